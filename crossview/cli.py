@@ -7,15 +7,24 @@ import sys
 # (name, module, help). Each module defines add_arguments(parser) and run(args) -> int.
 SUBCOMMANDS = [
     ("synth", "crossview.synth.cli", "write a synthetic multiview rig folder"),
+    ("check", "crossview.check", "per-view calibration-and-mask check: how well each view's mask is covered by the others' hull"),
+    ("train", "crossview.train.cli", "train one run from a spec"),
+    ("compare", "crossview.compare", "train the methods x labeled-views grid and print the paper's Table 1"),
+    ("predict", "crossview.predict", "export a checkpoint's masks for every frame of every camera"),
 ]
 
 
 def build_parser() -> argparse.ArgumentParser:
     import importlib
+    import importlib.util
 
     parser = argparse.ArgumentParser(prog="crossview", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     for name, module, help_text in SUBCOMMANDS:
+        # Subcommands land one by one; list only those whose module exists (import errors inside
+        # an existing module still propagate).
+        if importlib.util.find_spec(module.rsplit(".", 1)[0]) is None or importlib.util.find_spec(module) is None:
+            continue
         mod = importlib.import_module(module)
         p = sub.add_parser(name, help=help_text, description=getattr(mod, "__doc__", None))
         mod.add_arguments(p)
