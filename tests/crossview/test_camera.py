@@ -59,7 +59,7 @@ def test_cropped_camera_matches_cropped_image():
     # each crop pixel must read the original coordinate that the cropped camera says it sees.
     grid = cam.pixel_grid().astype(np.float32)
     crop = crop_image(grid, box, 80)
-    X = cam.unproject(crop_cam.pixel_grid()[20:60:7, 20:60:7], np.full((6, 6), 2.5))
+    X = crop_cam.unproject(crop_cam.pixel_grid()[20:60:7, 20:60:7], np.full((6, 6), 2.5))
     uv_orig, _ = cam.project(X)
     uv_crop, _ = crop_cam.project(X)
     np.testing.assert_allclose(uv_crop, crop_cam.pixel_grid()[20:60:7, 20:60:7], atol=1e-9)
