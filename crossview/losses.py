@@ -1,0 +1,168 @@
+"""The three loss terms of the paper's objective (Eq. final):
+
+    minimize_w  L_L + lambda_s L_S + lambda_p L_P
+
+All three are pure, batched functions over maps shaped ``(..., H, W)``. The paper writes each
+as a *sum* over pixels (and over images); here the default is the *mean* over the pixels that
+count, so that the weights lambda_s and lambda_p do not depend on the input resolution or the
+batch size. ``reduction="sum"`` gives the paper's sum (``sum == mean * count``) and
+``reduction="none"`` the per-pixel map (zero where ``valid`` is false).
+
+Every function takes an optional ``valid`` mask (bool, broadcastable to the per-pixel shape):
+pixels where it is false contribute nothing and are not counted by the mean. A mean over zero
+valid pixels is 0 (with a gradient of 0), never NaN: a batch whose target views all fell
+outside the ROI must not poison the optimiser.
+
+Inputs are checked for shape and dtype on entry, with errors naming the argument. Values are
+not scanned (a finiteness check costs a device synchronisation per call); probabilities in
+[0, 1] are the caller's business.
+"""
+from __future__ import annotations
+
+from typing import Literal
+
+import torch
+import torch.nn.functional as F
+
+Reduction = Literal["mean", "sum", "none"]
+REDUCTIONS = ("mean", "sum", "none")
+
+
+def labeled_loss(
+    logits: torch.Tensor,
+    labels: torch.Tensor,
+    valid: torch.Tensor | None = None,
+    reduction: Reduction = "mean",
+) -> torch.Tensor:
+    """L_L: pixelwise cross-entropy of the labeled views (paper Eq. for L_L).
+
+    The paper writes ``L_L = - sum_j sum_x y_j(x) log phi(I_j)|_x``, i.e. only the log
+    probability of the foreground at foreground pixels. Taken literally that term is minimised
+    by predicting foreground everywhere; we read it, as is standard, as the 2-class
+    cross-entropy ``- [y log phi_fg + (1 - y) log phi_bg]``, which is the paper's term summed
+    over both classes (the log probability of the *true* class at every pixel).
+
+    Args:
+        logits: ``(B, 2, H, W)`` float, channel 0 background, channel 1 foreground.
+        labels: ``(B, H, W)`` long or bool, 1 = foreground, 0 = background.
+        valid: optional bool mask broadcastable to ``(B, H, W)``.
+        reduction: ``"mean"`` over valid pixels (default), ``"sum"`` (the paper's), ``"none"``.
+
+    Returns:
+        A scalar, or ``(B, H, W)`` for ``reduction="none"``.
+    """
+    _check_reduction(reduction)
+    _check_float("logits", logits)
+    if logits.dim() != 4 or logits.shape[1] != 2:
+        raise ValueError(f"labeled_loss: 'logits' must be (B, 2, H, W), got {tuple(logits.shape)}")
+    expected = (logits.shape[0],) + tuple(logits.shape[2:])
+    if tuple(labels.shape) != expected:
+        raise ValueError(
+            f"labeled_loss: 'labels' must be (B, H, W) = {expected} to match 'logits', got {tuple(labels.shape)}"
+        )
+    if labels.dtype == torch.bool or labels.dtype == torch.uint8:
+        labels = labels.long()
+    elif labels.dtype != torch.long:
+        raise ValueError(f"labeled_loss: 'labels' must be long or bool, got {labels.dtype}")
+    per_pixel = F.cross_entropy(logits, labels, reduction="none")
+    return _reduce(per_pixel, valid, reduction, "labeled_loss")
+
+
+def cross_view_loss(
+    p_target: torch.Tensor,
+    p_transferred: torch.Tensor,
+    valid: torch.Tensor | None = None,
+    reduction: Reduction = "mean",
+) -> torch.Tensor:
+    """L_S = D_S(P_t || P_hat_t) = sum_x (1 - P_hat_t(x)) P_t(x)  (paper Eq. entropy).
+
+    The one-way relative cross-entropy: the transferred belief ``P_hat_t`` is an upper bound of
+    the target's ``P_t``, so only foreground predicted where the transfer says "no" is penalised.
+    Gradients flow into *both* arguments: through ``p_transferred`` they reach the source views,
+    which is how an unlabeled view is supervised when it serves as a source (paper Sec. on the
+    degenerate case: as a target alone, ``P_t = 0`` is the trivial global minimiser).
+
+    Args:
+        p_target: ``(..., H, W)`` foreground probability of the target view.
+        p_transferred: same shape, the shape-transferred upper bound (Eq. maxpool).
+        valid: optional bool mask broadcastable to that shape.
+        reduction: ``"mean"`` (default), ``"sum"`` (the paper's), ``"none"``.
+    """
+    _check_reduction(reduction)
+    _check_pair("cross_view_loss", "p_target", p_target, "p_transferred", p_transferred)
+    per_pixel = (1.0 - p_transferred) * p_target
+    return _reduce(per_pixel, valid, reduction, "cross_view_loss")
+
+
+def prior_loss(
+    p: torch.Tensor,
+    z_hat: torch.Tensor,
+    valid: torch.Tensor | None = None,
+    reduction: Reduction = "mean",
+) -> torch.Tensor:
+    """L_P = sum_x (1 - z_hat(x)) P(x)  (paper Eq. prior), per unlabeled view.
+
+    ``z_hat`` is the binary visual-hull prior (a superset of the true mask, paper Eq. sfs built
+    from binarised labels or bootstrapped predictions), so like L_S this is one-way: foreground
+    outside the hull is penalised, background inside it is not. ``z_hat`` is a constant target;
+    no gradient is taken with respect to it.
+
+    Args:
+        p: ``(..., H, W)`` foreground probability of the unlabeled view.
+        z_hat: same shape, binary (bool or float 0/1).
+        valid: optional bool mask broadcastable to that shape.
+        reduction: ``"mean"`` (default), ``"sum"`` (the paper's), ``"none"``.
+    """
+    _check_reduction(reduction)
+    _check_float("p", p)
+    if tuple(z_hat.shape) != tuple(p.shape):
+        raise ValueError(f"prior_loss: 'z_hat' must have the shape of 'p' {tuple(p.shape)}, got {tuple(z_hat.shape)}")
+    outside = 1.0 - z_hat.detach().to(p.dtype)
+    per_pixel = outside * p
+    return _reduce(per_pixel, valid, reduction, "prior_loss")
+
+
+# --- helpers -------------------------------------------------------------------------------
+
+
+def _check_reduction(reduction: str) -> None:
+    if reduction not in REDUCTIONS:
+        raise ValueError(f"'reduction' must be one of {REDUCTIONS}, got {reduction!r}")
+
+
+def _check_float(name: str, x: torch.Tensor) -> None:
+    if not isinstance(x, torch.Tensor):
+        raise ValueError(f"{name!r} must be a torch.Tensor, got {type(x).__name__}")
+    if not x.is_floating_point():
+        raise ValueError(f"{name!r} must be a floating-point tensor, got {x.dtype}")
+    if x.dim() < 2:
+        raise ValueError(f"{name!r} must be (..., H, W), got {tuple(x.shape)}")
+
+
+def _check_pair(fn: str, name_a: str, a: torch.Tensor, name_b: str, b: torch.Tensor) -> None:
+    _check_float(name_a, a)
+    _check_float(name_b, b)
+    if a.shape != b.shape:
+        raise ValueError(f"{fn}: {name_b!r} must have the shape of {name_a!r} {tuple(a.shape)}, got {tuple(b.shape)}")
+
+
+def _reduce(per_pixel: torch.Tensor, valid: torch.Tensor | None, reduction: str, fn: str) -> torch.Tensor:
+    if valid is not None:
+        if valid.dtype != torch.bool:
+            raise ValueError(f"{fn}: 'valid' must be a bool tensor, got {valid.dtype}")
+        try:
+            valid = torch.broadcast_to(valid, per_pixel.shape)
+        except RuntimeError:
+            raise ValueError(
+                f"{fn}: 'valid' of shape {tuple(valid.shape)} does not broadcast to {tuple(per_pixel.shape)}"
+            ) from None
+        # where(), not multiplication: a NaN or inf at an invalid pixel must not leak through.
+        per_pixel = torch.where(valid, per_pixel, torch.zeros((), dtype=per_pixel.dtype, device=per_pixel.device))
+    if reduction == "none":
+        return per_pixel
+    total = per_pixel.sum()
+    if reduction == "sum":
+        return total
+    count = per_pixel.numel() if valid is None else valid.sum()
+    # clamp: zero valid pixels give 0 / 1 = 0, not NaN.
+    return total / torch.clamp(torch.as_tensor(count, device=per_pixel.device, dtype=per_pixel.dtype), min=1)
