@@ -1,0 +1,236 @@
+"""Rerun recordings of training runs: one ``.rrd`` file per run, recording id = run id.
+
+The training loop knows nothing of rerun; it calls a :class:`RunRecorder` (DESIGN.md, "Rerun
+recordings"). The entity layout, documented in ``docs/recordings.md``:
+
+========================== ===================================== ===========================
+entity                     archetype                             when
+========================== ===================================== ===========================
+``rig``                    AnnotationContext (0 bg, 1 fg)        static
+``rig/<camera>``           Transform3D (camera to world) +       static
+                           Pinhole (cropped, network-resolution
+                           camera)
+``roi``                    Boxes3D                               static
+``rig/<camera>/image``     EncodedImage, JPEG                    ``iteration`` timeline
+``rig/<camera>/prediction`` EncodedImage, 8-bit grayscale PNG    ``iteration``
+``rig/<camera>/upper_bound`` EncodedImage, 8-bit grayscale PNG   ``iteration`` (cross)
+``rig/<camera>/prior``     SegmentationImage (0/1)               ``iteration`` (prior/cross)
+``rig/<camera>/ground_truth`` SegmentationImage (0/1)            ``iteration`` (eval views)
+``rig/<camera>/frame``     Scalars: the frame number of the view ``iteration``
+``<name>`` e.g. ``loss/total`` Scalars                           ``iteration``
+========================== ===================================== ===========================
+
+Files are written by rerun's streaming file sink and flushed after every :meth:`log_views`, so
+a copy taken while the run is still going is a valid (footer-less) recording that
+``rerun.chunk.RrdReader(...).stream()`` and the viewer read; :meth:`RunRecorder.close` writes
+the footer that makes the finished file randomly accessible (``RrdReader(...).store()``).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+from typing import Mapping, Sequence
+
+import cv2
+import numpy as np
+import rerun as rr
+
+from crossview.geometry.camera import Camera
+from crossview.geometry.rig import ROI
+
+TIMELINE = "iteration"
+RIG_ENTITY = "rig"
+ROI_ENTITY = "roi"
+# Children of ``rig/<camera>``; the camera entity itself holds Transform3D and Pinhole so that
+# every child image lives in that camera's image plane in the 3D view.
+IMAGE = "image"
+PREDICTION = "prediction"
+UPPER_BOUND = "upper_bound"
+PRIOR = "prior"
+GROUND_TRUTH = "ground_truth"
+FRAME = "frame"
+
+BACKGROUND_CLASS = 0
+FOREGROUND_CLASS = 1
+CLASS_COLORS = {BACKGROUND_CLASS: (0, 0, 0), FOREGROUND_CLASS: (255, 64, 32)}
+JPEG_QUALITY = 90
+
+
+def camera_entity(camera: str) -> str:
+    """``rig/<camera>``: the entity that holds the camera's Transform3D and Pinhole."""
+    return f"{RIG_ENTITY}/{camera}"
+
+
+def view_entity(camera: str, kind: str) -> str:
+    """``rig/<camera>/<kind>`` for kind in image, prediction, upper_bound, prior, ground_truth, frame."""
+    return f"{camera_entity(camera)}/{kind}"
+
+
+def rerun_intrinsics(camera: Camera) -> np.ndarray:
+    """The 3x3 ``image_from_camera`` matrix rerun needs to show ``camera``'s images in place.
+
+    crossview puts pixel centers at integer coordinates (OpenCV); rerun's image space puts the
+    top-left pixel's corner at (0, 0), so its center is at (0.5, 0.5). The principal point
+    therefore moves by half a pixel; focal lengths and skew are unchanged.
+    """
+    K = camera.K.copy()
+    K[0, 2] += 0.5
+    K[1, 2] += 0.5
+    return K
+
+
+@dataclass
+class ViewLog:
+    """What one view shows at one logged iteration (all maps at network resolution H x W).
+
+    image: (H, W, 3) uint8 RGB. prediction: (H, W) float, predicted foreground probability in
+    [0, 1]. upper_bound: (H, W) float in [0, 1], the transferred shape belief (cross only).
+    prior: (H, W) binary hull prior (prior/cross). ground_truth: (H, W) bool, evaluation views.
+    """
+
+    camera: str
+    frame: int
+    image: np.ndarray
+    prediction: np.ndarray
+    upper_bound: np.ndarray | None = None
+    prior: np.ndarray | None = None
+    ground_truth: np.ndarray | None = None
+
+    def check(self) -> None:
+        """Raise ValueError naming the first field whose shape or type is wrong."""
+        where = f"view {self.camera!r} frame {self.frame}"
+        image = np.asarray(self.image)
+        if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+            raise ValueError(f"{where}: field 'image': expected (H, W, 3) uint8, got {image.shape} {image.dtype}")
+        size = image.shape[:2]
+        for name in ("prediction", "upper_bound", "prior", "ground_truth"):
+            value = getattr(self, name)
+            if value is None:
+                continue
+            value = np.asarray(value)
+            if value.shape != size:
+                raise ValueError(f"{where}: field {name!r}: expected shape {size} like the image, got {value.shape}")
+            if name in ("prediction", "upper_bound") and not np.all(np.isfinite(value)):
+                raise ValueError(f"{where}: field {name!r}: contains NaN or infinite values")
+
+
+def _encode(array: np.ndarray, extension: str, params: Sequence[int] = ()) -> bytes:
+    ok, buffer = cv2.imencode(extension, array, list(params))
+    if not ok:
+        raise ValueError(f"could not encode a {array.shape} {array.dtype} image as {extension}")
+    return buffer.tobytes()
+
+
+def encoded_rgb(image: np.ndarray, quality: int = JPEG_QUALITY) -> rr.EncodedImage:
+    """JPEG of an (H, W, 3) uint8 RGB image (cv2 encodes BGR, hence the channel flip)."""
+    data = _encode(np.ascontiguousarray(image[..., ::-1]), ".jpg", (cv2.IMWRITE_JPEG_QUALITY, quality))
+    return rr.EncodedImage(contents=data, media_type="image/jpeg")
+
+
+def encoded_probability(probability: np.ndarray) -> rr.EncodedImage:
+    """Lossless 8-bit grayscale PNG of an (H, W) map in [0, 1] (value v is stored as round(255 v))."""
+    gray = np.rint(np.clip(np.asarray(probability, dtype=np.float64), 0.0, 1.0) * 255).astype(np.uint8)
+    return rr.EncodedImage(contents=_encode(gray, ".png"), media_type="image/png")
+
+
+def segmentation(mask: np.ndarray) -> rr.SegmentationImage:
+    """(H, W) mask as class ids (0 background, 1 foreground) colored by the annotation context."""
+    return rr.SegmentationImage(np.where(np.asarray(mask) != 0, FOREGROUND_CLASS, BACKGROUND_CLASS).astype(np.uint8))
+
+
+class RunRecorder:
+    """Streams one run's rig, views and scalars into ``path`` (a ``.rrd`` file).
+
+    The recording's id is ``run_id`` and its application id ``application_id``, so recordings
+    of runs of one comparison open side by side in one viewer. Use as a context manager or call
+    :meth:`close`; logging after close raises RuntimeError.
+    """
+
+    def __init__(self, path: str | Path, run_id: str, *, application_id: str = "crossview"):
+        if not isinstance(run_id, str) or not run_id:
+            raise ValueError(f"field 'run_id': must be a non-empty string, got {run_id!r}")
+        self.path = Path(path)
+        self.run_id = run_id
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        # An explicit stream (never the global one) so that two recorders in one process, e.g.
+        # a worker running two runs, cannot mix their data.
+        self._stream: rr.RecordingStream | None = rr.RecordingStream(application_id, recording_id=run_id)
+        self._stream.send_recording_name(run_id)
+        self._stream.save(self.path)
+
+    # ----------------------------------------------------------------- logging
+    def log_rig(self, cameras: Sequence[Camera], roi: ROI | tuple | None) -> None:
+        """Static: each (cropped, network-resolution) camera, the ROI box, the annotation context."""
+        stream = self._live()
+        stream.log(RIG_ENTITY, rr.AnnotationContext(
+            [(BACKGROUND_CLASS, "background", CLASS_COLORS[BACKGROUND_CLASS]),
+             (FOREGROUND_CLASS, "foreground", CLASS_COLORS[FOREGROUND_CLASS])]), static=True)
+        for camera in cameras:
+            entity = camera_entity(camera.name)
+            # Transform3D maps camera coordinates to world ones: X_world = R^T X_cam + center.
+            stream.log(entity, rr.Transform3D(translation=camera.center, mat3x3=camera.R.T), static=True)
+            stream.log(entity, rr.Pinhole(image_from_camera=rerun_intrinsics(camera),
+                                          resolution=[camera.width, camera.height],
+                                          camera_xyz=rr.ViewCoordinates.RDF), static=True)
+        if roi is not None:
+            lo, hi = roi.as_tuple() if isinstance(roi, ROI) else roi
+            roi = ROI(lo, hi)  # validates a tuple the same way as a rig's ROI
+            stream.log(ROI_ENTITY, rr.Boxes3D(mins=roi.min, sizes=roi.max - roi.min), static=True)
+        stream.flush()
+
+    def log_views(self, iteration: int, views: Sequence[ViewLog]) -> None:
+        """Every view's image and maps at ``iteration``; flushed so a mid-run copy holds them."""
+        stream = self._live()
+        for view in views:
+            view.check()
+        stream.set_time(TIMELINE, sequence=int(iteration))
+        for view in views:
+            stream.log(view_entity(view.camera, IMAGE), encoded_rgb(np.asarray(view.image)))
+            stream.log(view_entity(view.camera, PREDICTION), encoded_probability(view.prediction))
+            if view.upper_bound is not None:
+                stream.log(view_entity(view.camera, UPPER_BOUND), encoded_probability(view.upper_bound))
+            if view.prior is not None:
+                stream.log(view_entity(view.camera, PRIOR), segmentation(view.prior))
+            if view.ground_truth is not None:
+                stream.log(view_entity(view.camera, GROUND_TRUTH), segmentation(view.ground_truth))
+            stream.log(view_entity(view.camera, FRAME), rr.Scalars(float(view.frame)))
+        stream.flush()
+
+    def log_scalars(self, iteration: int, values: Mapping[str, float]) -> None:
+        """Each value at entity ``<name>`` (e.g. ``loss/total``) on the iteration timeline."""
+        stream = self._live()
+        stream.set_time(TIMELINE, sequence=int(iteration))
+        for name, value in values.items():
+            if not name or name.startswith("/") or name.startswith(RIG_ENTITY + "/"):
+                raise ValueError(f"scalar name {name!r}: must be a relative path outside {RIG_ENTITY}/")
+            stream.log(name, rr.Scalars(float(value)))
+
+    # ----------------------------------------------------------------- lifetime
+    def flush(self) -> None:
+        """Block until everything logged so far is in the file."""
+        self._live().flush()
+
+    def close(self) -> None:
+        """Flush, write the footer and close the file. Closing twice is harmless."""
+        if self._stream is None:
+            return
+        self._stream.flush()
+        self._stream.disconnect()
+        self._stream = None
+
+    @property
+    def closed(self) -> bool:
+        return self._stream is None
+
+    def __enter__(self) -> "RunRecorder":
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
+
+    def _live(self) -> rr.RecordingStream:
+        if self._stream is None:
+            raise RuntimeError(f"recorder for run {self.run_id!r} is closed ({self.path})")
+        return self._stream
