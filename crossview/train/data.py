@@ -1,0 +1,156 @@
+"""Training data: every frame x camera of a rig folder, cropped to the network input.
+
+Each camera's crop box comes from projecting the rig's ROI (DESIGN.md): the ROI is static, so the
+crop, and hence the cropped camera, is one per camera for the whole stream.
+
+Three disjoint roles, fixed by the experiment, never by the masks themselves:
+- labeled views: masks of the labeled cameras; the only masks any loss ever sees;
+- evaluation views: masks of every other camera, kept in :class:`EvalSet`, which the training
+  loop only hands to the evaluator (blanking them cannot change a single training loss);
+- unlabeled views: every view without a training mask (evaluation views included: their images
+  are unlabeled data, only their masks are held out).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import torch
+
+from crossview.formats.rig_folder import RigFolder
+from crossview.geometry import ROI, Camera, crop_image
+from crossview.geometry.roi import crop_box, estimate_roi
+
+
+@dataclass
+class EvalSet:
+    """Held-out masks: crop-resolution (V, S, S) bool and full-resolution per view."""
+
+    views: list[tuple[int, int]]                 # (frame index, camera index)
+    crop_masks: torch.Tensor                     # (V, S, S) bool
+    full_masks: list[np.ndarray] = field(default_factory=list)  # each (H, W) bool
+
+
+@dataclass
+class MultiviewData:
+    """Images and training masks of a rig at network resolution.
+
+    images: (F, C, 3, S, S) uint8; label_masks: (F, C, S, S) bool, meaningful where
+    ``labeled[f, c]``; cameras: the cropped cameras (network resolution), one per camera;
+    full_cameras: the original (undistorted) cameras; boxes: crop boxes in original pixels.
+    """
+
+    frames: list[int]
+    camera_names: list[str]
+    cameras: list[Camera]
+    full_cameras: list[Camera]
+    boxes: list[tuple[float, float, float, float]]
+    roi: ROI
+    images: torch.Tensor
+    label_masks: torch.Tensor
+    labeled: torch.Tensor                        # (F, C) bool
+    labeled_cameras: list[str]
+
+    @property
+    def size(self) -> int:
+        return self.images.shape[-1]
+
+    def labeled_views(self) -> list[tuple[int, int]]:
+        return [tuple(v) for v in torch.nonzero(self.labeled).tolist()]
+
+    def unlabeled_views(self) -> list[tuple[int, int]]:
+        return [tuple(v) for v in torch.nonzero(~self.labeled).tolist()]
+
+
+def load_rig_data(rig_dir: str | Path, labeled_cameras: Sequence[str], *, size: int = 200,
+                  frames: Sequence[int] | None = None, crop_margin: float = 0.1,
+                  progress=None) -> tuple[MultiviewData, EvalSet]:
+    """Read a rig folder into (training data, held-out evaluation set).
+
+    ``labeled_cameras`` must name cameras of the rig. The ROI comes from rig.json or, when it has
+    none, from the visual hull of the LABELED masks only (evaluation masks never shape training).
+    """
+    folder = RigFolder.open(rig_dir)
+    rig = folder.rig
+    names = rig.names
+    unknown = [c for c in labeled_cameras if c not in names]
+    if unknown:
+        raise ValueError(f"labeled_cameras: {unknown} not in rig {rig.name!r} (cameras: {', '.join(names)})")
+    available = folder.frames()
+    if frames is None:
+        frames = available
+    else:
+        missing = sorted(set(frames) - set(available))
+        if missing:
+            raise ValueError(f"frames: {missing} have no image in every camera of {rig_dir}")
+        frames = sorted(frames)
+    if not frames:
+        raise ValueError(f"frames: rig folder {rig_dir} has no frame with an image in every camera")
+
+    # Images and masks are undistorted once, here, so everything downstream is pinhole.
+    full_cameras = [cam if cam.is_pinhole else cam.replace(dist=np.zeros(0)) for cam in rig.cameras]
+    roi = rig.roi
+    if roi is None:
+        cams, masks = [], []
+        for f in frames:
+            for cam in rig.cameras:
+                if cam.name in labeled_cameras:
+                    m = folder.read_mask(cam.name, f)
+                    if m is not None:
+                        m, pin = cam.undistort_mask(m.astype(np.uint8))
+                        cams.append(pin)
+                        masks.append(m > 0)
+            if len(cams) >= 2:
+                break
+        if len(cams) < 2:
+            raise ValueError("roi: rig.json has no ROI and fewer than two labeled masks to estimate it from")
+        roi = estimate_roi(cams, masks)
+
+    boxes = [tuple(crop_box(cam, roi, margin=crop_margin)) for cam in full_cameras]
+    cameras = [cam.cropped(box, size) for cam, box in zip(full_cameras, boxes)]
+
+    F, C = len(frames), len(names)
+    images = torch.zeros((F, C, 3, size, size), dtype=torch.uint8)
+    label_masks = torch.zeros((F, C, size, size), dtype=torch.bool)
+    labeled = torch.zeros((F, C), dtype=torch.bool)
+    eval_views, eval_crop, eval_full = [], [], []
+    labeled_set = set(labeled_cameras)
+    for fi, frame in enumerate(frames):
+        for ci, cam in enumerate(rig.cameras):
+            image, _ = cam.undistort_image(folder.read_image(cam.name, frame))
+            images[fi, ci] = torch.from_numpy(np.ascontiguousarray(crop_image(image, boxes[ci], size).transpose(2, 0, 1)))
+            mask = folder.read_mask(cam.name, frame)
+            if mask is None:
+                continue
+            mask = cam.undistort_mask(mask.astype(np.uint8))[0] > 0
+            crop_mask = torch.from_numpy(crop_image(mask.astype(np.uint8), boxes[ci], size, mask=True) > 0)
+            if cam.name in labeled_set:
+                label_masks[fi, ci] = crop_mask
+                labeled[fi, ci] = True
+            else:
+                eval_views.append((fi, ci))
+                eval_crop.append(crop_mask)
+                eval_full.append(mask)
+        if progress is not None:
+            progress(fi + 1, F)
+    data = MultiviewData(list(frames), names, cameras, full_cameras, boxes, roi, images,
+                         label_masks, labeled, list(labeled_cameras))
+    crop_stack = torch.stack(eval_crop) if eval_crop else torch.zeros((0, size, size), dtype=torch.bool)
+    return data, EvalSet(eval_views, crop_stack, eval_full)
+
+
+def color_augment(images: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
+    """Random brightness, contrast and per-channel gain on float images (B, 3, H, W) in [0, 1].
+
+    Color only: geometric augmentation would move pixels off their cropped camera's rays and
+    break the shape transfer.
+    """
+    B = images.shape[0]
+    brightness = (torch.rand(B, 1, 1, 1, generator=generator) - 0.5) * 0.3
+    contrast = 1.0 + (torch.rand(B, 1, 1, 1, generator=generator) - 0.5) * 0.4
+    gain = 1.0 + (torch.rand(B, 3, 1, 1, generator=generator) - 0.5) * 0.2
+    mean = images.mean(dim=(1, 2, 3), keepdim=True)
+    out = ((images - mean) * contrast + mean) * gain + brightness
+    return out.clamp(0.0, 1.0)

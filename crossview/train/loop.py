@@ -1,0 +1,300 @@
+"""The training loop: labeled supervision, bootstrapped prior and triplet cross-supervision.
+
+Paper Eq. (1): minimize L_L + lambda_s L_S + lambda_p L_P.
+
+The loop knows nothing of HTTP, databases or rerun. It takes a spec and the data and calls the
+callbacks in :class:`Callbacks`; the offline command and the worker wire those to files or to
+the server.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+import torch
+
+from crossview.geometry import shape_transfer
+from crossview.geometry.hull import binary_hull
+from crossview.losses import cross_view_loss, labeled_loss, prior_loss
+from crossview.model import build_model
+from crossview.train.data import EvalSet, MultiviewData, color_augment
+from crossview.train.evaluate import evaluate, predict_probs
+from crossview.train.schedule import lr_at
+from crossview.train.spec import ExperimentSpec, resolve_device
+
+
+@dataclass
+class Callbacks:
+    """Hooks the loop calls; every one is optional."""
+
+    on_metrics: Callable[[int, dict], None] | None = None         # (iteration, {name: float})
+    on_record: Callable[[int, list[dict]], None] | None = None    # (iteration, [view dict])
+    on_checkpoint: Callable[[int, dict], None] | None = None      # (iteration, save_checkpoint kwargs)
+    on_progress: Callable[[int, int, dict], None] | None = None   # (iteration, total, losses)
+    should_stop: Callable[[], bool] | None = None                 # cancellation
+
+
+@dataclass
+class TrainResult:
+    model: torch.nn.Module
+    iterations_done: int
+    losses: list[dict] = field(default_factory=list)  # one dict per iteration
+    metrics: dict = field(default_factory=dict)       # final evaluation
+    evaluations: list[tuple[int, dict]] = field(default_factory=list)
+    seconds_per_iteration: float = 0.0
+    # Share of the loop's time spent in the transfer's FORWARD pass (its backward runs inside
+    # total.backward(); benchmarks/reproduce.py measures forward + backward separately).
+    transfer_forward_share: float = 0.0
+    cancelled: bool = False
+
+
+def _to_float(images_uint8: torch.Tensor, device) -> torch.Tensor:
+    return images_uint8.to(device=device, dtype=torch.float32) / 255.0
+
+
+def sample_triplets(data: MultiviewData, rng: np.random.Generator, count: int) -> list[list[tuple[int, int]]]:
+    """``count`` triplets of distinct cameras, each of one random frame (labeled or not)."""
+    F, C = data.labeled.shape
+    out = []
+    for _ in range(count):
+        f = int(rng.integers(F))
+        cams = rng.choice(C, size=3, replace=False)
+        out.append([(f, int(c)) for c in cams])
+    return out
+
+
+def transfer_triplet(data: MultiviewData, spec: ExperimentSpec, triplet, probs: torch.Tensor) -> torch.Tensor:
+    """Each view of a triplet is the target of the other two (paper, triplet network).
+
+    probs: (3, S, S) foreground probabilities of the triplet's views, with gradients.
+    Returns (3, S, S) transferred upper bounds, differentiable w.r.t. every source.
+    """
+    out = []
+    for t in range(3):
+        src = [s for s in range(3) if s != t]
+        out.append(shape_transfer(
+            data.cameras[triplet[t][1]], [data.cameras[triplet[s][1]] for s in src], probs[src],
+            data.roi.as_tuple(), method=spec.transfer_method, tolerance_px=spec.tolerance_px))
+    return torch.stack(out)
+
+
+def compute_priors(data: MultiviewData, spec: ExperimentSpec, device,
+                   bootstrap: Callable[[], torch.nn.Module] | None) -> torch.Tensor:
+    """Binary-hull prior z_hat (Eq. sfs) for every unlabeled view, (F, C, S, S) bool.
+
+    Frames with >= 2 labeled views: the hull of their labeled masks. Frames with fewer: the hull
+    of every other view's thresholded prediction from a model first trained with ``no_aug``
+    (paper, "Bootstrapping Prior"; labeled views keep their masks). ``bootstrap`` trains and
+    returns that model; it is called only if some frame needs it.
+    """
+    F, C = data.labeled.shape
+    priors = torch.ones((F, C, data.size, data.size), dtype=torch.bool)
+    roi = data.roi.as_tuple()
+    needs_bootstrap = [f for f in range(F) if int(data.labeled[f].sum()) < 2]
+    predicted = None
+    if needs_bootstrap and bootstrap is not None:
+        model = bootstrap()
+        views = [(f, c) for f in needs_bootstrap for c in range(C)]
+        probs = predict_probs(model, data, views, device)
+        predicted = {v: (p > spec.prior_threshold) for v, p in zip(views, probs)}
+    for f in range(F):
+        labeled = [c for c in range(C) if data.labeled[f, c]]
+        for c in range(C):
+            if data.labeled[f, c]:
+                continue
+            if len(labeled) >= 2:
+                sources = labeled
+                maps = data.label_masks[f, sources]
+            elif predicted is not None:
+                sources = [s for s in range(C) if s != c]
+                maps = torch.stack([data.label_masks[f, s] if data.labeled[f, s] else predicted[(f, s)]
+                                    for s in sources])
+            else:
+                continue  # no evidence: the prior stays all-ones (no constraint)
+            hull = binary_hull(data.cameras[c], [data.cameras[s] for s in sources], maps.to(torch.float32),
+                               roi, threshold=spec.prior_threshold, method=spec.transfer_method)
+            priors[f, c] = hull.cpu() > 0.5
+    return priors
+
+
+def _pick_record_views(data: MultiviewData, eval_set: EvalSet, spec: ExperimentSpec):
+    """Fixed unlabeled views to record, with two partner sources each; own RNG, so recording
+    never changes the training sample sequence."""
+    rng = np.random.default_rng(spec.seed + 7919)
+    candidates = list(eval_set.views) or data.unlabeled_views()
+    if not candidates:
+        return []
+    chosen = rng.choice(len(candidates), size=min(spec.record_views, len(candidates)), replace=False)
+    out = []
+    C = data.labeled.shape[1]
+    for i in sorted(int(k) for k in chosen):
+        f, c = candidates[i]
+        others = [s for s in range(C) if s != c]
+        partners = [int(s) for s in rng.choice(others, size=2, replace=False)]
+        gt_index = eval_set.views.index((f, c)) if (f, c) in eval_set.views else None
+        out.append((f, c, partners, gt_index))
+    return out
+
+
+def _record(model, data, eval_set, spec, device, views, priors) -> list[dict]:
+    logs = []
+    with torch.no_grad():
+        for f, c, partners, gt_index in views:
+            batch = _to_float(data.images[f, [c] + partners], device)
+            probs = torch.softmax(model(batch), dim=1)[:, 1]
+            upper = shape_transfer(data.cameras[c], [data.cameras[s] for s in partners], probs[1:],
+                                   data.roi.as_tuple(), method=spec.transfer_method,
+                                   tolerance_px=spec.tolerance_px)
+            logs.append({
+                "camera": data.camera_names[c], "frame": data.frames[f],
+                "image": data.images[f, c].permute(1, 2, 0).numpy(),
+                "prediction": probs[0].float().cpu().numpy(),
+                "upper_bound": upper.float().cpu().numpy(),
+                "prior": priors[f, c].numpy().astype(np.float32) if priors is not None else None,
+                "ground_truth": eval_set.crop_masks[gt_index].numpy() if gt_index is not None else None,
+            })
+    return logs
+
+
+def train(spec: ExperimentSpec, data: MultiviewData, eval_set: EvalSet, callbacks: Callbacks | None = None,
+          *, resume: dict | None = None, _bootstrap_depth: int = 0) -> TrainResult:
+    """Train one run. ``resume`` is a loaded checkpoint dict (crossview.train.checkpoint)."""
+    cb = callbacks or Callbacks()
+    device = resolve_device(spec)
+    labeled_views = data.labeled_views()
+    if not labeled_views:
+        raise ValueError("labeled_cameras: no labeled view has a mask; nothing supervises the model")
+    unlabeled_views = data.unlabeled_views()
+
+    # ---- model, optimizer and random streams (all seeded by the spec) ----------------------
+    torch.manual_seed(spec.seed)
+    model = build_model(spec.model, preset=spec.preset).to(device)
+    optimizer = torch.optim.Adam(model.parameters(), lr=lr_at(spec, 0), weight_decay=spec.weight_decay)
+    rng = np.random.default_rng(spec.seed)                       # which views each iteration uses
+    aug = torch.Generator().manual_seed(spec.seed + 1)           # color augmentation
+    generators = {"sampler": rng, "augment": aug}
+    start = 1
+    priors = None
+    if resume is not None:
+        from crossview.train.checkpoint import restore_rng
+
+        model.load_state_dict(resume["model"]["state"])
+        optimizer.load_state_dict(resume["optimizer"])
+        restore_rng(resume, generators)
+        start = int(resume["iteration"]) + 1
+        if resume.get("extra", {}).get("priors") is not None:
+            priors = resume["extra"]["priors"].to(torch.bool)
+
+    # ---- the bootstrapped prior (prior and cross) ---------------------------------------------
+    if spec.method in ("prior", "cross") and priors is None:
+        def bootstrap():
+            boot_spec = spec.model_copy(update={
+                "method": "no_aug", "iterations": spec.bootstrap_iterations or max(1, spec.iterations // 2),
+                "eval_interval": 10**9, "log_interval": 10**9, "checkpoint_interval": 10**9})
+            return train(boot_spec, data, eval_set, _bootstrap_depth=_bootstrap_depth + 1).model
+        priors = compute_priors(data, spec, device, bootstrap if _bootstrap_depth == 0 else None)
+    record_views = _pick_record_views(data, eval_set, spec) if cb.on_record else []
+
+    result = TrainResult(model=model, iterations_done=start - 1)
+    transfer_seconds = 0.0
+    loop_started = time.perf_counter()
+    model.train()
+    for iteration in range(start, spec.iterations + 1):
+        if cb.should_stop is not None and cb.should_stop():
+            result.cancelled = True
+            break
+        lr = lr_at(spec, iteration)
+        for group in optimizer.param_groups:
+            group["lr"] = lr
+
+        # ---- sample this iteration's views -----------------------------------------------------
+        sup = [labeled_views[i] for i in rng.integers(len(labeled_views), size=spec.supervised_batch)]
+        if spec.method == "cross":
+            triplets = sample_triplets(data, rng, spec.triplet_batch)
+            extra = [v for t in triplets for v in t]
+        elif spec.method == "prior" and unlabeled_views:
+            extra = [unlabeled_views[i] for i in rng.integers(len(unlabeled_views), size=3 * spec.triplet_batch)]
+        else:
+            extra = []
+        views = sup + extra
+        idx_f = torch.tensor([v[0] for v in views])
+        idx_c = torch.tensor([v[1] for v in views])
+        images = _to_float(data.images[idx_f, idx_c], device)
+        if spec.color_augment:
+            images = color_augment(images.cpu(), aug).to(device)
+
+        # ---- one forward pass through the shared network (Siamese branches share weights) ------
+        logits = model(images)
+        probs = torch.softmax(logits, dim=1)[:, 1]
+        n_sup = len(sup)
+
+        # ---- L_L: labeled cross-entropy ------------------------------------------------------------
+        labels = data.label_masks[idx_f[:n_sup], idx_c[:n_sup]].to(device).long()
+        loss_labeled = labeled_loss(logits[:n_sup], labels)
+        total = loss_labeled
+        terms = {"loss/labeled": float(loss_labeled)}
+
+        # ---- L_P: prior on the unlabeled views among the extra views --------------------------------
+        if spec.method in ("prior", "cross") and extra:
+            is_unlabeled = ~data.labeled[idx_f[n_sup:], idx_c[n_sup:]]
+            if bool(is_unlabeled.any()):
+                sel = torch.nonzero(is_unlabeled).squeeze(1)
+                z_hat = priors[idx_f[n_sup:][sel], idx_c[n_sup:][sel]].to(device=device, dtype=probs.dtype)
+                loss_prior = prior_loss(probs[n_sup:][sel.to(device)], z_hat)
+                total = total + spec.lambda_p * loss_prior
+                terms["loss/prior"] = float(loss_prior)
+
+        # ---- L_S: triplet cross-view supervision through shape transfer -----------------------------
+        if spec.method == "cross":
+            t0 = time.perf_counter()
+            cross_terms = []
+            for k, triplet in enumerate(triplets):
+                p = probs[n_sup + 3 * k: n_sup + 3 * k + 3]
+                upper = transfer_triplet(data, spec, triplet, p)
+                cross_terms.append(cross_view_loss(p, upper))
+            transfer_seconds += time.perf_counter() - t0
+            loss_cross = torch.stack(cross_terms).mean()
+            total = total + spec.lambda_s * loss_cross
+            terms["loss/cross"] = float(loss_cross)
+
+        # ---- step ----------------------------------------------------------------------------------
+        optimizer.zero_grad(set_to_none=True)
+        total.backward()
+        optimizer.step()
+        terms["loss/total"] = float(total)
+        terms["lr"] = lr
+        result.losses.append({"iteration": iteration, **terms})
+        result.iterations_done = iteration
+        if cb.on_metrics:
+            cb.on_metrics(iteration, terms)
+        if cb.on_progress:
+            cb.on_progress(iteration, spec.iterations, terms)
+
+        # ---- evaluate, record, checkpoint ----------------------------------------------------------
+        last = iteration == spec.iterations
+        if eval_set.views and (iteration % spec.eval_interval == 0 or last) and _bootstrap_depth == 0:
+            metrics = evaluate(model, data, eval_set, device)
+            result.evaluations.append((iteration, metrics))
+            if cb.on_metrics:
+                cb.on_metrics(iteration, {f"metric/{k}": v for k, v in metrics["overall"].items()})
+            model.train()
+        if record_views and (iteration % spec.log_interval == 0 or last or iteration == 1):
+            model.eval()
+            cb.on_record(iteration, _record(model, data, eval_set, spec, device, record_views, priors))
+            model.train()
+        if cb.on_checkpoint and (iteration % spec.checkpoint_interval == 0 or last):
+            cb.on_checkpoint(iteration, dict(
+                model=model, optimizer=optimizer, spec=spec, iteration=iteration,
+                metrics=result.evaluations[-1][1]["overall"] if result.evaluations else {},
+                extra={"priors": priors, "roi": [data.roi.min.tolist(), data.roi.max.tolist()]},
+                generators=generators))
+
+    elapsed = time.perf_counter() - loop_started
+    done = max(1, result.iterations_done - start + 1)
+    result.seconds_per_iteration = elapsed / done
+    result.transfer_forward_share = transfer_seconds / elapsed if elapsed > 0 else 0.0
+    if result.evaluations:
+        result.metrics = result.evaluations[-1][1]
+    return result
