@@ -1,0 +1,35 @@
+"""Binary visual hull seen from a target view (paper Eq. sfs).
+
+``S_t(x) = 1`` when every source whose image holds the ray's point says foreground for some
+point of the target ray inside the ROI, else 0: the shape transfer of thresholded masks.
+"""
+from __future__ import annotations
+
+from typing import Sequence
+
+import torch
+from torch import Tensor
+
+from crossview.geometry.camera import Camera
+from crossview.geometry.transfer import DEFAULT_MAX_MEMORY_BYTES, shape_transfer
+
+
+def binary_hull(target: Camera, sources: Sequence[Camera], source_masks: Tensor, roi, threshold: float = 0.5,
+                method: str = "rectified", *, tolerance_px: float = 0.0,
+                max_memory_bytes: int = DEFAULT_MAX_MEMORY_BYTES) -> Tensor:
+    """The visual hull's silhouette in the target (Eq. sfs). No gradient.
+
+    source_masks: (..., n, H, W) bool masks or maps, thresholded at ``threshold`` (``>=``).
+    Returns a (..., H_t, W_t) bool map. Same rules as :func:`shape_transfer`: outside a
+    source's image is not carved, rays that miss the ROI are False.
+    """
+    if not isinstance(source_masks, Tensor):
+        raise ValueError(f"source_masks: expected a torch.Tensor, got {type(source_masks).__name__}")
+    with torch.no_grad():
+        maps = source_masks if source_masks.dtype == torch.bool else source_masks >= threshold
+        maps = maps.to(torch.float64 if source_masks.dtype == torch.float64 else torch.float32)
+        # A product of {0,1} values is {0,1}: the transfer is already binary; the comparison
+        # only turns it into bool.
+        out = shape_transfer(target, sources, maps, roi, method=method, tolerance_px=tolerance_px,
+                             max_memory_bytes=max_memory_bytes)
+    return out >= 0.5

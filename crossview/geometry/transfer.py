@@ -1,0 +1,392 @@
+"""Shape-belief transfer: the upper bound a set of source views puts on a target view.
+
+For every target pixel ``x`` with ray ``L_x``, the transferred foreground belief is (paper
+Eq. maxpool)
+
+    P_t(x) = sup_{X in L_x, X in ROI}  prod_i  P_i(project_i(X)),
+
+the probability of the ray's most likely point of the subject's volume. On binary masks it is
+the visual hull seen from the target (Eq. sfs, :func:`crossview.geometry.hull.binary_hull`).
+
+Two implementations share :func:`shape_transfer`'s signature:
+
+``direct`` (this module)
+    samples each ray inside the ROI at steps of at most one pixel in every source and takes the
+    max of the product of bilinearly sampled source beliefs.
+``rectified`` (:mod:`crossview.geometry.transfer_rectified`)
+    the paper's Eq. maxpool1: rectify (target, first source) so the ray's image in the first
+    source is a row, run the max along the row's columns, find the other sources' positions as
+    an exact 1D homography of the column.
+
+Rules shared by both (DESIGN.md):
+
+* A point whose projection falls outside a source's map (``u`` outside ``[-0.5, W - 0.5]``,
+  ``v`` outside ``[-0.5, H - 0.5]``) or behind the source camera is *not carved* by that source:
+  its factor is 1. No evidence is not evidence of background, so the result stays an upper
+  bound on the target's true mask when the subject leaves some source views.
+* Rays that miss the ROI (or meet it only behind the target camera) get 0.
+* Pixel centers sit at integer coordinates. A map's value at a point is the largest of the
+  four pixel centers around it (conservative interpolation, see :func:`sample_maps`): with
+  exactly rendered binary masks, bilinear sampling leaves points just inside a silhouette's
+  edge below 0.5 and breaks the upper bound.
+* ``tolerance_px > 0`` max-pools every source map over a disc of that radius first, so a point
+  that projects within ``tolerance_px`` of a foreground pixel keeps its belief: this absorbs
+  calibration error (the paper's failure case on handheld social cameras) at the price of a
+  looser bound.
+
+Gradient. The max over a ray is found without autograd; the winning point is then evaluated
+again with autograd on, so the backward pass costs one sample per pixel and source, whatever
+the number of samples along the ray (the gradient of a max is the gradient at its argmax).
+Peak memory of the search is bounded by ``max_memory_bytes`` by chunking the target pixels.
+"""
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+from crossview.geometry.camera import Camera
+from crossview.geometry.rig import ROI
+
+DEFAULT_MAX_MEMORY_BYTES = 256 * 2**20
+# Largest distance, in source pixels, between the projections of two consecutive samples.
+MAX_STEP_PX = 1.0
+# A point closer than this to a source's image plane (camera-frame z) counts as behind it.
+MIN_DEPTH = 1e-9
+METHODS = ("rectified", "direct")
+
+
+# ------------------------------------------------------------------------------ public entry
+def shape_transfer(
+    target: Camera,
+    sources: Sequence[Camera],
+    source_probs: Tensor,
+    roi,
+    *,
+    method: str = "rectified",
+    tolerance_px: float = 0.0,
+    max_memory_bytes: int = DEFAULT_MAX_MEMORY_BYTES,
+) -> Tensor:
+    """Transfer source foreground beliefs to the target view (paper Eq. maxpool / maxpool1).
+
+    Args:
+        target: the target camera (pinhole, already cropped to network resolution).
+        sources: the n source cameras; source i's map lives in its own pixel grid.
+        source_probs: (..., n, H, W) foreground probabilities in [0, 1], float32 or float64,
+            on any device; H, W must equal every source camera's height, width.
+        roi: ``(min_xyz, max_xyz)`` or :class:`ROI`, the world box holding the subject.
+        method: ``"rectified"`` (paper's Eq. maxpool1) or ``"direct"`` (ray sampling).
+        tolerance_px: radius in source pixels of a max-pool applied to each source map first,
+            absorbing calibration error; 0 disables it.
+        max_memory_bytes: cap on the working memory of the search along rays.
+
+    Returns:
+        (..., H_t, W_t) transferred beliefs, same dtype and device as ``source_probs``,
+        differentiable with respect to it. Rays that miss the ROI are 0.
+
+    Raises:
+        ValueError naming the bad argument (``sources``, ``source_probs``, ``roi``, ...).
+    """
+    if method not in METHODS:
+        raise ValueError(f"method: expected one of {METHODS}, got {method!r}")
+    probs, lead = check_transfer_inputs(target, sources, source_probs, tolerance_px, max_memory_bytes)
+    lo, hi = roi_bounds(roi)
+    probs = dilate_maps(probs, tolerance_px)
+    if method == "direct":
+        out = transfer_direct(target, sources, probs, lo, hi, max_memory_bytes)
+    else:
+        from crossview.geometry.transfer_rectified import transfer_rectified
+
+        out = transfer_rectified(target, sources, probs, lo, hi, max_memory_bytes)
+    return out.reshape(*lead, target.height, target.width)
+
+
+# ------------------------------------------------------------------------------ input checks
+def check_transfer_inputs(target, sources, source_probs, tolerance_px, max_memory_bytes):
+    """Validate arguments; return source_probs flattened to (B, n, H, W) and the leading shape."""
+    if not isinstance(target, Camera):
+        raise ValueError(f"target: expected a Camera, got {type(target).__name__}")
+    sources = list(sources) if not isinstance(sources, Camera) else None
+    if not sources or not all(isinstance(c, Camera) for c in sources):
+        raise ValueError("sources: expected a non-empty sequence of Camera")
+    if not isinstance(source_probs, Tensor):
+        raise ValueError(f"source_probs: expected a torch.Tensor, got {type(source_probs).__name__}")
+    if source_probs.dtype not in (torch.float32, torch.float64):
+        raise ValueError(f"source_probs: expected float32 or float64, got {source_probs.dtype}")
+    n = len(sources)
+    if source_probs.ndim < 3 or source_probs.shape[-3] != n:
+        raise ValueError(f"source_probs: expected shape (..., n={n}, H, W), got {tuple(source_probs.shape)}")
+    H, W = source_probs.shape[-2:]
+    for i, cam in enumerate(sources):
+        if not cam.is_pinhole:
+            raise ValueError(f"sources[{i}]: camera {cam.name!r} has distortion; undistort at import")
+        if (cam.height, cam.width) != (H, W):
+            raise ValueError(f"source_probs: maps are {W}x{H} but sources[{i}] ({cam.name!r}) is "
+                             f"{cam.width}x{cam.height}")
+    if not target.is_pinhole:
+        raise ValueError(f"target: camera {target.name!r} has distortion; undistort at import")
+    if not (isinstance(tolerance_px, (int, float)) and math.isfinite(tolerance_px) and tolerance_px >= 0):
+        raise ValueError(f"tolerance_px: expected a finite number >= 0, got {tolerance_px!r}")
+    if not (isinstance(max_memory_bytes, (int, float)) and max_memory_bytes > 0):
+        raise ValueError(f"max_memory_bytes: expected a positive number, got {max_memory_bytes!r}")
+    lead = tuple(source_probs.shape[:-3])
+    return source_probs.reshape(-1, n, H, W), lead
+
+
+def roi_bounds(roi) -> tuple[np.ndarray, np.ndarray]:
+    """``(min_xyz, max_xyz)`` float64 arrays from an :class:`ROI` or a pair; ValueError names ``roi``."""
+    if isinstance(roi, ROI):
+        return roi.min, roi.max
+    try:
+        lo, hi = roi
+        lo = np.asarray(lo.detach().cpu() if isinstance(lo, Tensor) else lo, dtype=np.float64).reshape(-1)
+        hi = np.asarray(hi.detach().cpu() if isinstance(hi, Tensor) else hi, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"roi: expected (min_xyz, max_xyz) or ROI ({exc})") from None
+    if lo.shape != (3,) or hi.shape != (3,) or not (np.isfinite(lo).all() and np.isfinite(hi).all()):
+        raise ValueError(f"roi: min and max must be finite 3-vectors, got {lo.tolist()} and {hi.tolist()}")
+    if np.any(hi <= lo):
+        raise ValueError(f"roi: max must exceed min on every axis, got {lo.tolist()} .. {hi.tolist()}")
+    return lo, hi
+
+
+# ------------------------------------------------------------------------------ shared helpers
+def dilate_maps(probs: Tensor, radius_px: float) -> Tensor:
+    """Max-pool (B, n, H, W) maps over a disc of ``radius_px`` pixels (identity for 0).
+
+    Differentiable (the gradient goes to each window's maximum). Pixels beyond the border do
+    not take part.
+    """
+    r = int(math.floor(radius_px))
+    if r < 1:
+        return probs
+    padded = F.pad(probs, (r, r, r, r), value=-math.inf)
+    H, W = probs.shape[-2:]
+    out = None
+    for dy in range(-r, r + 1):
+        for dx in range(-r, r + 1):
+            if dx * dx + dy * dy > radius_px * radius_px:
+                continue
+            shifted = padded[..., r + dy:r + dy + H, r + dx:r + dx + W]
+            out = shifted if out is None else torch.maximum(out, shifted)
+    return out
+
+
+def sample_maps(maps: Tensor, uv: Tensor, mode: str = "conservative") -> Tensor:
+    """Sample source maps at pixel positions, with the no-evidence rule.
+
+    maps: (B, H, W) one source's maps for B batch items.
+    uv: (P, 2) positions shared by the batch, or (B, P, 2) per batch item; pixel centers at
+        integers. Positions with NaN (behind the camera) or outside ``[-0.5, W-0.5] x
+        [-0.5, H-0.5]`` give 1 (not carved).
+    mode: ``"conservative"`` (what the transfer uses): the largest value among the 2x2 pixel
+        centers around the point, i.e. a point is foreground if it lies in a pixel cell with a
+        foreground corner. A binary mask is the continuous silhouette sampled at pixel centers,
+        so every silhouette point keeps belief 1 unless the silhouette is thinner than a pixel
+        there; bilinear sampling gives < 0.5 to points just inside the silhouette's edge and
+        breaks the upper bound (measured in docs/transfer.md). ``"bilinear"``: plain
+        bilinear interpolation, kept for that comparison.
+    Returns (B, P). Differentiable w.r.t. ``maps`` (piecewise linear).
+    """
+    B, H, W = maps.shape
+    size = uv.new_tensor([W, H])
+    inside = ((uv >= -0.5) & (uv <= size - 0.5)).all(dim=-1)  # NaN compares False: behind
+    uv = torch.where(inside[..., None], uv, torch.zeros_like(uv))
+    if mode == "bilinear":
+        # align_corners=False puts -1 at u = -0.5 (left edge of pixel 0), so x = (2u + 1)/W - 1
+        # lands pixel centers exactly at integers and also works for W = 1.
+        grid = (2 * uv + 1) / size - 1
+        if uv.ndim == 2:  # one grid for all batch items: batch as channels
+            values = F.grid_sample(maps[None], grid[None, :, None, :], mode="bilinear",
+                                   padding_mode="border", align_corners=False)[0, :, :, 0]
+        else:
+            values = F.grid_sample(maps[:, None], grid[:, :, None, :], mode="bilinear",
+                                   padding_mode="border", align_corners=False)[:, 0, :, 0]
+    elif mode == "conservative":
+        u0 = torch.floor(uv[..., 0]).long()
+        v0 = torch.floor(uv[..., 1]).long()
+        flat = maps.reshape(B, H * W)
+        values = None
+        for du in (0, 1):
+            for dv in (0, 1):
+                index = (v0 + dv).clamp(0, H - 1) * W + (u0 + du).clamp(0, W - 1)
+                corner = flat[:, index] if uv.ndim == 2 else torch.gather(flat, 1, index)
+                values = corner if values is None else torch.maximum(values, corner)
+    else:
+        raise ValueError(f"mode: expected 'conservative' or 'bilinear', got {mode!r}")
+    if inside.ndim == 1:
+        inside = inside.expand(B, -1)
+    return torch.where(inside, values, torch.ones_like(values))
+
+
+def target_rays(target: Camera, dtype, device) -> tuple[Tensor, Tensor]:
+    """Target camera center (3,) and per-pixel ray directions (H_t*W_t, 3), row-major.
+
+    Directions are scaled so that the ray parameter is the target's camera-frame depth:
+    ``X(s) = C + s d`` has depth ``s`` in the target.
+    """
+    uv1 = np.concatenate([target.pixel_grid().reshape(-1, 2), np.ones((target.height * target.width, 1))], 1)
+    dirs = uv1 @ np.linalg.inv(target.K).T @ target.R  # (K^-1 x) rotated to world: R^T K^-1 x
+    return (torch.as_tensor(target.center, dtype=dtype, device=device),
+            torch.as_tensor(dirs, dtype=dtype, device=device))
+
+
+def ray_box_interval(origin: Tensor, dirs: Tensor, lo: np.ndarray, hi: np.ndarray) -> tuple[Tensor, Tensor]:
+    """Slab test: the parameter interval ``[near, far]`` of ``origin + s dirs`` inside the box, s >= 0.
+
+    origin (3,), dirs (P, 3). Returns near, far (P,); ``near > far`` where the ray misses.
+    """
+    lo_t, hi_t = dirs.new_tensor(lo), dirs.new_tensor(hi)
+    with np.errstate(divide="ignore"):
+        inv = 1.0 / dirs  # +-inf on axis-parallel rays: the slab then bounds nothing or everything
+    t0 = (lo_t - origin) * inv
+    t1 = (hi_t - origin) * inv
+    tmin = torch.minimum(t0, t1).nan_to_num(nan=-math.inf)
+    tmax = torch.maximum(t0, t1).nan_to_num(nan=math.inf)
+    near = tmin.amax(dim=-1).clamp_min(0.0)
+    far = tmax.amin(dim=-1)
+    return near, far
+
+
+def clip_to_halfspace(near: Tensor, far: Tensor, alpha: Tensor, beta: Tensor) -> tuple[Tensor, Tensor]:
+    """Shrink ``[near, far]`` to where ``alpha + beta s >= 0`` (elementwise, empty when infeasible)."""
+    root = -alpha / torch.where(beta == 0, torch.ones_like(beta), beta)
+    near = torch.where(beta > 0, torch.maximum(near, root), near)
+    far = torch.where(beta < 0, torch.minimum(far, root), far)
+    empty = (beta == 0) & (alpha < 0)
+    far = torch.where(empty, torch.full_like(far, -math.inf), far)
+    return near, far
+
+
+def visible_interval(a: Tensor, b: Tensor, near: Tensor, far: Tensor, width: int, height: int):
+    """Sub-interval of ``[near, far]`` where ``a + s b`` (homogeneous pixels) lies in the map.
+
+    a, b: (P, 3) homogeneous projections of the ray's origin and direction in one source.
+    The point is in front (depth > MIN_DEPTH) and within ``[-0.5, W-0.5] x [-0.5, H-0.5]``;
+    with positive depth each bound is a linear inequality in s, so the set is an interval.
+    """
+    za, zb = a[:, 2], b[:, 2]
+    near, far = clip_to_halfspace(near, far, za - MIN_DEPTH, zb)
+    for k, size in ((0, width), (1, height)):
+        near, far = clip_to_halfspace(near, far, a[:, k] + 0.5 * za, b[:, k] + 0.5 * zb)
+        near, far = clip_to_halfspace(near, far, (size - 0.5) * za - a[:, k], (size - 0.5) * zb - b[:, k])
+    return near, far
+
+
+def max_pixel_speed(a: Tensor, b: Tensor, near: Tensor, far: Tensor) -> Tensor:
+    """Bound on ``|d x / d s|`` (pixels per unit s) of ``x(s) = dehomog(a + s b)`` on ``[near, far]``.
+
+    ``d x / d s = (b_xy a_z - a_xy b_z) / z(s)^2`` with ``z(s) = a_z + s b_z`` linear and
+    positive on the interval, so the bound is attained at the endpoint of smaller depth.
+    Returns (P,), 0 where the interval is empty.
+    """
+    numer = torch.linalg.vector_norm(b[:, :2] * a[:, 2:] - a[:, :2] * b[:, 2:], dim=-1)
+    z_min = torch.minimum(a[:, 2] + near * b[:, 2], a[:, 2] + far * b[:, 2]).clamp_min(MIN_DEPTH)
+    speed = numer / z_min**2
+    return torch.where(far >= near, speed, torch.zeros_like(speed))
+
+
+def projection_tensors(cam: Camera, dtype, device) -> Tensor:
+    """3x4 projection matrix of ``cam`` as a tensor."""
+    return torch.as_tensor(cam.P, dtype=dtype, device=device)
+
+
+def plan_chunks(counts: Tensor, bytes_per_sample: int, max_memory_bytes: int) -> list[tuple[Tensor, int]]:
+    """Group rays into chunks of (indices, samples per ray) whose work arrays fit the cap.
+
+    Rays are sorted by sample count so each chunk pads few rays to its longest one.
+    """
+    order = torch.argsort(counts)
+    sorted_counts = counts[order].tolist()
+    chunks, start = [], 0
+    budget = max(1, int(max_memory_bytes // max(1, bytes_per_sample)))
+    while start < len(sorted_counts):
+        # Grow the chunk while (rays x longest ray) fits the budget; at least one ray.
+        end = start + 1
+        while end < len(sorted_counts) and (end + 1 - start) * sorted_counts[end] <= budget:
+            end += 1
+        chunks.append((order[start:end], int(sorted_counts[end - 1])))
+        start = end
+    return chunks
+
+
+# ------------------------------------------------------------------------------ direct method
+def transfer_direct(target: Camera, sources: Sequence[Camera], probs: Tensor, lo, hi,
+                    max_memory_bytes: int) -> Tensor:
+    """Eq. maxpool by sampling each target ray. probs (B, n, H, W) -> (B, H_t * W_t).
+
+    Samples are uniform in the target depth s on the ray's ROI interval, with a count per ray
+    chosen from :func:`max_pixel_speed` so that consecutive samples project at most
+    ``MAX_STEP_PX`` apart in every source that sees them: the projection is projective in s,
+    its speed is monotone along the ray, and the bound at the interval's nearer end holds for
+    the whole interval.
+    """
+    B, n, H, W = probs.shape
+    dtype, device = probs.dtype, probs.device
+    origin, dirs = target_rays(target, dtype, device)
+    near, far = ray_box_interval(origin, dirs, lo, hi)
+    hits = far >= near
+    origin_h = torch.cat([origin, origin.new_ones(1)])
+    dirs_h = torch.cat([dirs, dirs.new_zeros(dirs.shape[0], 1)], 1)
+    Ps = [projection_tensors(cam, dtype, device) for cam in sources]
+    a = [(P @ origin_h).expand(dirs.shape[0], 3) for P in Ps]
+    b = [dirs_h @ P.T for P in Ps]
+
+    speed = torch.zeros_like(near)
+    for i in range(n):
+        v_near, v_far = visible_interval(a[i], b[i], near, far, W, H)
+        speed = torch.maximum(speed, max_pixel_speed(a[i], b[i], v_near, v_far))
+    length = torch.where(hits, far - near, torch.zeros_like(near))
+    counts = torch.ceil(length * speed / MAX_STEP_PX).long().clamp_min(0) + 1
+    counts = torch.where(hits, counts, torch.zeros_like(counts))
+
+    # Working set per sample: s, per source 3 homogeneous coords + uv + B values, plus the
+    # running product (B) and bookkeeping; x2 for temporaries.
+    itemsize = probs.element_size()
+    bytes_per_sample = 2 * itemsize * (1 + n * (3 + 2 + B) + 2 * B)
+    best_s = torch.zeros(B, dirs.shape[0], dtype=dtype, device=device)
+    rays = torch.nonzero(hits).squeeze(1)
+    with torch.no_grad():
+        maps = probs.detach()
+        for idx_sorted, samples in plan_chunks(counts[rays], bytes_per_sample, max_memory_bytes):
+            idx = rays[idx_sorted]
+            s = ray_samples(near[idx], far[idx], counts[idx], samples)  # (P, S)
+            product = None
+            for i in range(n):
+                uv = dehomogenize(a[i][idx, None, :] + s[..., None] * b[i][idx, None, :])
+                values = sample_maps(maps[:, i], uv.reshape(-1, 2)).reshape(B, *s.shape)
+                product = values if product is None else product * values
+            winner = product.argmax(dim=-1)  # (B, P)
+            best_s[:, idx] = torch.gather(s.expand(B, -1, -1), 2, winner[..., None])[..., 0]
+
+    # Re-evaluate the winning point with autograd: its value is the max, its gradient the max's.
+    value = None
+    for i in range(n):
+        uv = dehomogenize(a[i][None] + best_s[..., None] * b[i][None])  # (B, P, 2)
+        factor = sample_maps(probs[:, i], uv)
+        value = factor if value is None else value * factor
+    return torch.where(hits[None], value, torch.zeros_like(value))
+
+
+def ray_samples(near: Tensor, far: Tensor, counts: Tensor, samples: int) -> Tensor:
+    """(P, samples) parameters: ``counts[p]`` uniform steps over ``[near, far]``, padded.
+
+    Each ray keeps its own sample positions whatever chunk it lands in (padding repeats the
+    last sample), so chunking never changes the result. A single sample sits mid-interval.
+    """
+    k = torch.arange(samples, device=near.device, dtype=near.dtype)
+    last = (counts - 1).clamp_min(0).to(near.dtype)[:, None]
+    fraction = torch.where(last > 0, torch.minimum(k, last) / last.clamp_min(1), torch.full_like(last, 0.5))
+    return near[:, None] + (far - near)[:, None] * fraction
+
+
+def dehomogenize(x: Tensor) -> Tensor:
+    """(..., 3) homogeneous pixels -> (..., 2); NaN where the depth is <= MIN_DEPTH (behind)."""
+    z = x[..., 2:]
+    safe = torch.where(z > MIN_DEPTH, z, torch.ones_like(z))
+    uv = x[..., :2] / safe
+    return torch.where(z > MIN_DEPTH, uv, torch.full_like(uv, math.nan))
