@@ -1,0 +1,194 @@
+"""The training loop end to end on a tiny synthetic rig: methods, isolation of evaluation masks,
+resume, recordings, prediction export and the command line."""
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from crossview.train.data import load_rig_data
+from crossview.train.loop import Callbacks, train
+from crossview.train.spec import ExperimentSpec
+
+SIZE = 48
+
+
+@pytest.fixture(scope="module")
+def rig_dir(tmp_path_factory) -> Path:
+    from crossview.synth import make_scene
+
+    out = tmp_path_factory.mktemp("rig") / "dome"
+    make_scene(rig="dome", cameras=6, frames=2, size=(96, 72), seed=3).write(out)
+    return out
+
+
+def tiny_spec(rig_dir, **changes) -> ExperimentSpec:
+    fields = dict(rig=str(rig_dir), labeled_cameras=["cam00", "cam02", "cam04"], method="cross",
+                  preset="tiny", input_size=SIZE, iterations=12, lr=3e-3, warmup_iterations=2,
+                  supervised_batch=3, triplet_batch=1, eval_interval=6, log_interval=6, checkpoint_interval=6,
+                  record_views=2, bootstrap_iterations=4, device="cpu", seed=1)
+    fields.update(changes)
+    return ExperimentSpec(**fields)
+
+
+def load(spec):
+    return load_rig_data(spec.rig, spec.labeled_cameras, size=spec.input_size, crop_margin=spec.crop_margin)
+
+
+@pytest.mark.parametrize("method", ["no_aug", "prior", "cross"])
+def test_each_method_runs_and_lowers_its_loss(rig_dir, method):
+    spec = tiny_spec(rig_dir, method=method, iterations=30, eval_interval=30, color_augment=False)
+    data, eval_set = load(spec)
+    result = train(spec, data, eval_set)
+    totals = [row["loss/total"] for row in result.losses]
+    assert len(totals) == 30
+    assert np.mean(totals[-5:]) < np.mean(totals[:5])
+    if method == "cross":
+        assert all("loss/cross" in row for row in result.losses)
+    if method in ("prior", "cross"):
+        assert any("loss/prior" in row for row in result.losses)
+    overall = result.metrics["overall"]
+    assert 0.0 <= overall["iou"] <= 1.0 and 0.0 <= overall["pixel_acc"] <= 1.0
+    assert overall["views"] == len(eval_set.views) > 0
+
+
+def test_evaluation_masks_never_influence_training(rig_dir):
+    spec = tiny_spec(rig_dir, method="cross")
+    data, eval_set = load(spec)
+    reference = train(spec, data, eval_set).losses
+
+    blanked = type(eval_set)(eval_set.views, torch.zeros_like(eval_set.crop_masks),
+                             [np.zeros_like(m) for m in eval_set.full_masks])
+    shuffled = type(eval_set)(eval_set.views, eval_set.crop_masks[torch.randperm(len(eval_set.views))],
+                              eval_set.full_masks[::-1])
+    for other in (blanked, shuffled):
+        losses = train(spec, data, other).losses
+        assert losses == reference  # bit-identical floats, every term, every iteration
+
+
+def test_cross_supervision_pulls_an_unlabeled_view_into_the_hull(rig_dir):
+    """Three views of one frame, one unlabeled: its L_S falls as training goes on."""
+    spec = tiny_spec(rig_dir, labeled_cameras=["cam00", "cam02"], frames=[0], method="cross",
+                     lambda_s=5.0, lambda_p=0.0, iterations=40, eval_interval=40, color_augment=False)
+    data, eval_set = load(spec)
+    # Keep three cameras only: two labeled, one unlabeled (cam04), so every triplet is this one.
+    keep = [data.camera_names.index(n) for n in ("cam00", "cam02", "cam04")]
+    data.images = data.images[:, keep]
+    data.label_masks = data.label_masks[:, keep]
+    data.labeled = data.labeled[:, keep]
+    data.cameras = [data.cameras[i] for i in keep]
+    data.full_cameras = [data.full_cameras[i] for i in keep]
+    data.boxes = [data.boxes[i] for i in keep]
+    data.camera_names = ["cam00", "cam02", "cam04"]
+    eval_set.views = []
+
+    from crossview.geometry import shape_transfer
+    from crossview.losses import cross_view_loss
+
+    def unlabeled_violation(model):
+        model.eval()
+        with torch.no_grad():
+            probs = torch.softmax(model(data.images[0].float() / 255), dim=1)[:, 1]
+        hull = shape_transfer(data.cameras[2], data.cameras[:2], probs[:2], data.roi.as_tuple())
+        model.train()
+        return float(cross_view_loss(probs[2], hull))
+
+    torch.manual_seed(spec.seed)
+    from crossview.model import build_model
+
+    before = unlabeled_violation(build_model(spec.model, preset=spec.preset))
+    result = train(spec, data, eval_set)
+    after = unlabeled_violation(result.model)
+    assert after < 0.5 * before
+    cross = [row["loss/cross"] for row in result.losses]
+    assert np.mean(cross[-5:]) < np.mean(cross[:5])
+
+
+def test_resume_reproduces_the_next_losses(rig_dir, tmp_path):
+    from crossview.train.checkpoint import load_checkpoint, save_checkpoint
+
+    spec = tiny_spec(rig_dir, method="cross", iterations=10, checkpoint_interval=5)
+    data, eval_set = load(spec)
+    saved = {}
+
+    def on_checkpoint(iteration, state):
+        if iteration == 5:
+            state = dict(state, spec=state["spec"].model_dump(mode="json"))
+            save_checkpoint(tmp_path / "ckpt.pt", **state)
+            saved["done"] = True
+
+    full = train(spec, data, eval_set, Callbacks(on_checkpoint=on_checkpoint)).losses
+    assert saved
+    resumed = train(spec, data, eval_set, resume=load_checkpoint(tmp_path / "ckpt.pt")).losses
+    assert [r["iteration"] for r in resumed] == list(range(6, 11))
+    assert resumed == full[5:]
+
+
+def test_offline_run_writes_a_readable_recording_and_exports_masks(rig_dir, tmp_path):
+    import rerun as rr
+
+    from crossview.predict import predict_rig, rle_decode
+    from crossview.train.checkpoint import load_checkpoint
+    from crossview.train.offline import run_offline
+
+    spec = tiny_spec(rig_dir, method="cross")
+    result = run_offline(spec, tmp_path / "run", progress=False, run_id="run-test")
+    summary = json.loads((tmp_path / "run" / "result.json").read_text())
+    assert summary["iterations"] == spec.iterations and summary["run_id"] == "run-test"
+    assert summary["metrics"]["iou"] == pytest.approx(result.metrics["overall"]["iou"])
+
+    paths = {chunk.entity_path.strip("/") for chunk in rr.chunk.RrdReader(str(tmp_path / "run" / "run.rrd")).stream()}
+    for cam in ("cam00", "cam01"):
+        assert f"rig/{cam}" in paths
+    assert "roi" in paths
+    for kind in ("image", "prediction", "upper_bound", "prior"):
+        assert any(p.endswith("/" + kind) for p in paths), kind
+    assert any(p.endswith("/ground_truth") for p in paths)
+    assert {"loss/total", "loss/cross", "metric/iou"} <= paths
+
+    export = predict_rig(load_checkpoint(tmp_path / "run" / "checkpoint.pt"), rig_dir, tmp_path / "export",
+                         progress=False)
+    coco = json.loads((export / "predictions.json").read_text())
+    assert len(coco["images"]) == 6 * 2 == len(coco["annotations"])
+    first = coco["annotations"][0]
+    image = coco["images"][0]
+    import cv2
+
+    png = cv2.imread(str(export / "masks" / image["file_name"]), cv2.IMREAD_GRAYSCALE) > 0
+    assert png.shape == (72, 96)
+    assert (rle_decode(first["segmentation"]) == png).all() and first["area"] == int(png.sum())
+
+
+def test_command_line_train_and_compare(rig_dir, tmp_path, capsys):
+    from crossview.cli import main
+    from crossview.train.spec import save_spec
+
+    spec_path = tmp_path / "spec.yaml"
+    save_spec(tiny_spec(rig_dir, method="no_aug", iterations=4), spec_path)
+    assert main(["train", str(spec_path), "--out", str(tmp_path / "one"), "--quiet", "--iterations", "3"]) == 0
+    assert json.loads((tmp_path / "one" / "result.json").read_text())["iterations"] == 3
+
+    assert main(["train", str(spec_path), "--out", str(tmp_path / "bad"), "--size", "8"]) == 2
+    assert "input_size" in capsys.readouterr().err
+
+    rc = main(["compare", "--rig", str(rig_dir), "--methods", "no_aug,cross", "--labeled", "1,2",
+               "--label-pool", "all", "--spec", str(spec_path), "--out", str(tmp_path / "grid"),
+               "--quiet", "--iterations", "3"])
+    assert rc == 0
+    out = capsys.readouterr().out
+    assert "No aug" in out and "Cross" in out and "IoU@1" in out and "Acc@2" in out
+    rows = json.loads((tmp_path / "grid" / "results.json").read_text())["runs"]
+    assert {(r["method"], r["labeled"]) for r in rows} == {("no_aug", 1), ("no_aug", 2), ("cross", 1), ("cross", 2)}
+    one = next(r for r in rows if r["labeled"] == 1)["labeled_cameras"]
+    two = next(r for r in rows if r["labeled"] == 2)["labeled_cameras"]
+    assert set(one) < set(two)  # nested draws: a controlled comparison
+    assert (tmp_path / "grid" / "results.png").stat().st_size > 0
+    assert (tmp_path / "grid" / "cross-L2" / "run.rrd").exists()
+    assert (tmp_path / "grid" / "cross-L2" / "checkpoint.pt").exists()
+
+    assert main(["compare", "--rig", str(rig_dir), "--methods", "bogus", "--out", str(tmp_path / "x")]) == 2
+    assert "--methods" in capsys.readouterr().err
