@@ -1,0 +1,162 @@
+"""``make_scene``: a seeded synthetic rig (cameras, ROI, moving subject, room) and its rig folder."""
+from __future__ import annotations
+
+import math
+import os
+import shutil
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from crossview.formats.rig_folder import frame_name, write_image, write_mask, write_rig_json
+from crossview.geometry import ROI, Rig
+from crossview.synth.render import Renderer
+from crossview.synth.rigs import RIG_KINDS, make_cameras, perturb_camera
+from crossview.synth.scene import ROI_MARGIN, Motion, Pose, Room, Subject, make_room
+
+MAX_CALIB_NOISE = 45.0  # degrees / percent; beyond that the "calibration" is meaningless
+MIN_SIDE, MAX_SIDE = 16, 8192
+
+# Independent random streams, so that e.g. --calib-noise never changes the images.
+STREAM_MOTION, STREAM_CAMERAS, STREAM_ROOM, STREAM_CALIB, STREAM_SENSOR = range(5)
+
+
+def _rng(seed: int, *stream: int) -> np.random.Generator:
+    return np.random.default_rng([seed, *stream])
+
+
+@dataclass(frozen=True, eq=False)
+class SynthScene:
+    """A synthetic multiview capture. See :func:`make_scene`.
+
+    ``rig`` holds the exact cameras (those the images are rendered with) and the ROI;
+    ``written_rig`` is what rig.json says (perturbed when ``calib_noise > 0``).
+    """
+
+    kind: str
+    seed: int
+    frames: int
+    calib_noise: float
+    rig: Rig
+    written_rig: Rig
+    subject: Subject
+    room: Room
+    renderer: Renderer
+
+    def _check_frame(self, frame: int) -> int:
+        if isinstance(frame, bool) or not isinstance(frame, (int, np.integer)) or not 0 <= frame < self.frames:
+            raise ValueError(f"frame: must be an integer in [0, {self.frames}), got {frame!r}")
+        return int(frame)
+
+    def pose(self, frame: int) -> Pose:
+        """The subject's primitives in ``frame`` (world coordinates)."""
+        return self.subject.pose(self._check_frame(frame))
+
+    def render(self, frame: int) -> tuple[np.ndarray, np.ndarray]:
+        """Images ``(n, H, W, 3) uint8`` and masks ``(n, H, W) bool``, one per camera in rig order."""
+        pose = self.pose(frame)
+        views = [self.renderer.render_view(cam, pose, _rng(self.seed, STREAM_SENSOR, frame, i))
+                 for i, cam in enumerate(self.rig.cameras)]
+        return np.stack([v[0] for v in views]), np.stack([v[1] for v in views])
+
+    def inside(self, points: np.ndarray, frame: int) -> np.ndarray:
+        """Exact occupancy of the subject in ``frame``: points ``(N, 3)`` -> ``(N,) bool``."""
+        points = np.asarray(points, dtype=np.float64)
+        if points.ndim != 2 or points.shape[1] != 3:
+            raise ValueError(f"points: expected shape (N, 3), got {points.shape}")
+        return self.pose(frame).inside(points)
+
+    def cast(self, origins: np.ndarray, dirs: np.ndarray, frame: int) -> np.ndarray:
+        """Distance along unit rays ``(N, 3)`` to the subject in ``frame`` (inf on a miss)."""
+        dirs = np.asarray(dirs, dtype=np.float64).reshape(-1, 3)
+        dirs = dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
+        origins = np.broadcast_to(np.asarray(origins, dtype=np.float64), dirs.shape)
+        return Renderer.cast_subject(self.pose(frame), origins, dirs)[0]
+
+    def write(self, out_dir: str | Path, *, force: bool = False,
+              progress: Callable[[str], None] | None = None) -> Path:
+        """Write the rig folder (DESIGN.md): rig.json, images/<camera>/<frame>.png, masks/... .
+
+        Refuses a non-empty ``out_dir`` unless ``force``. Everything is written to a temporary
+        sibling folder that is renamed at the end, so a failed run leaves nothing half-written.
+        """
+        out = Path(out_dir)
+        if out.exists() and not out.is_dir():
+            raise ValueError(f"--out: {out} exists and is not a folder")
+        if out.is_dir() and any(out.iterdir()) and not force:
+            raise ValueError(f"--out: {out} is not empty (pass --force to replace it)")
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.partial-"))
+        try:
+            write_rig_json(self.written_rig, tmp)
+            for frame in range(self.frames):
+                images, masks = self.render(frame)
+                for cam, image, mask in zip(self.rig.cameras, images, masks):
+                    write_image(tmp / "images" / cam.name / f"{frame_name(frame)}.png", image)
+                    write_mask(tmp / "masks" / cam.name / f"{frame_name(frame)}.png", mask)
+                if progress is not None:
+                    progress(f"frame {frame + 1}/{self.frames}: {len(self.rig)} views, "
+                             f"foreground {masks.mean():.1%} of pixels")
+            if out.exists():
+                shutil.rmtree(out)
+            os.replace(tmp, out)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+        return out
+
+
+def _check_int(name: str, value, low: int, high: int | None = None) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise ValueError(f"{name}: must be an integer, got {value!r}")
+    if value < low or (high is not None and value > high):
+        bound = f"in [{low}, {high}]" if high is not None else f">= {low}"
+        raise ValueError(f"{name}: must be {bound}, got {value}")
+    return int(value)
+
+
+def make_scene(rig: str = "dome", cameras: int = 8, frames: int = 2, size: tuple[int, int] = (160, 120),
+               seed: int = 0, calib_noise: float = 0.0) -> SynthScene:
+    """A seeded synthetic capture.
+
+    rig: ``"dome"`` | ``"ring"`` | ``"handheld"`` (see :mod:`crossview.synth.rigs`).
+    cameras: number of views (>= 1), named cam00, cam01, ...
+    frames: number of frames (>= 1), 0 .. frames - 1.
+    size: ``(width, height)`` in pixels, each in [16, 8192].
+    seed: >= 0; the same seed gives the same scene, byte for byte.
+    calib_noise: SIGMA >= 0: each written camera is rotated by SIGMA degrees and moved by SIGMA
+        percent of its distance to the ROI center (:func:`crossview.synth.rigs.perturb_camera`);
+        the images always use the exact cameras.
+    """
+    if rig not in RIG_KINDS:
+        raise ValueError(f"rig: unknown rig kind {rig!r} (choose from {', '.join(RIG_KINDS)})")
+    cameras = _check_int("cameras", cameras, 1, 999)
+    frames = _check_int("frames", frames, 1)
+    seed = _check_int("seed", seed, 0)
+    try:
+        width, height = size
+    except (TypeError, ValueError):
+        raise ValueError(f"size: expected (width, height), got {size!r}") from None
+    width = _check_int("size", width, MIN_SIDE, MAX_SIDE)
+    height = _check_int("size", height, MIN_SIDE, MAX_SIDE)
+    if isinstance(calib_noise, bool) or not isinstance(calib_noise, (int, float, np.floating)) \
+            or not math.isfinite(calib_noise) or not 0 <= calib_noise <= MAX_CALIB_NOISE:
+        raise ValueError(f"calib_noise: must be a number in [0, {MAX_CALIB_NOISE:g}], got {calib_noise!r}")
+
+    subject = Subject(Motion.from_seed(_rng(seed, STREAM_MOTION)))
+    lo, hi = subject.motion_bounds()
+    roi = ROI(lo - ROI_MARGIN, hi + ROI_MARGIN)
+    cams = make_cameras(rig, cameras, roi, (width, height), _rng(seed, STREAM_CAMERAS, RIG_KINDS.index(rig)))
+    room_rng = _rng(seed, STREAM_ROOM)
+    room = make_room(room_rng, subject.center_xy, np.array([c.center for c in cams]), roi.min, roi.max)
+    renderer = Renderer(room, room_rng)
+    name = f"synth-{rig}-s{seed}"
+    exact = Rig(name, cams, roi)
+    target = (roi.min + roi.max) / 2
+    calib_rng = _rng(seed, STREAM_CALIB)
+    written = exact if calib_noise == 0 else \
+        Rig(name, tuple(perturb_camera(c, float(calib_noise), target, calib_rng) for c in cams), roi)
+    return SynthScene(rig, seed, frames, float(calib_noise), exact, written, subject, room, renderer)
