@@ -319,6 +319,8 @@ def transfer_direct(target: Camera, sources: Sequence[Camera], probs: Tensor, lo
                     max_memory_bytes: int) -> Tensor:
     """Eq. maxpool by sampling each target ray. probs (B, n, H, W) -> (B, H_t * W_t).
 
+    lo, hi: ROI corners (3,) numpy.
+
     Samples are uniform in the target depth s on the ray's ROI interval, with a count per ray
     chosen from :func:`max_pixel_speed` so that consecutive samples project at most
     ``MAX_STEP_PX`` apart in every source that sees them: the projection is projective in s,
@@ -338,50 +340,65 @@ def transfer_direct(target: Camera, sources: Sequence[Camera], probs: Tensor, lo
 
     speed = torch.zeros_like(near)
     for i in range(n):
-        v_near, v_far = visible_interval(a[i], b[i], near, far, W, H)
-        speed = torch.maximum(speed, max_pixel_speed(a[i], b[i], v_near, v_far))
+        speed = torch.maximum(speed, source_speed(a[i], b[i], near, far, sources[i]))
     length = torch.where(hits, far - near, torch.zeros_like(near))
     counts = torch.ceil(length * speed / MAX_STEP_PX).long().clamp_min(0) + 1
     counts = torch.where(hits, counts, torch.zeros_like(counts))
+    # counts samples from near to far inclusive; a single sample sits mid-interval.
+    step = torch.where(counts > 1, length / (counts - 1).clamp_min(1), torch.zeros_like(length))
+    first = torch.where(counts > 1, near, (near + far) / 2)
+    return search_rays(probs, a, b, first, step, counts, hits, max_memory_bytes)
 
-    # Working set per sample: s, per source 3 homogeneous coords + uv + B values, plus the
-    # running product (B) and bookkeeping; x2 for temporaries.
+
+def source_speed(a: Tensor, b: Tensor, near: Tensor, far: Tensor, source: Camera) -> Tensor:
+    """Bound on the pixel speed in ``source`` over the part of ``[near, far]`` it sees."""
+    v_near, v_far = visible_interval(a, b, near, far, source.width, source.height)
+    return max_pixel_speed(a, b, v_near, v_far)
+
+
+def search_rays(probs: Tensor, a: list[Tensor], b: list[Tensor], first: Tensor, step: Tensor,
+                counts: Tensor, hits: Tensor, max_memory_bytes: int) -> Tensor:
+    """Max over samples of the product of source beliefs, per ray (the core of Eq. maxpool).
+
+    probs: (B, n, H, W). a[i], b[i]: (P, 3): ray point with parameter t projects in source i to
+    the homogeneous pixel ``a[i] + t b[i]``. Ray p is sampled at ``first[p] + k step[p]``,
+    ``k < counts[p]``. hits: (P,) rays that meet the ROI; the others get 0.
+    Returns (B, P), differentiable w.r.t. probs.
+
+    The search runs without autograd, in chunks of rays sized to ``max_memory_bytes``; each
+    ray's winning parameter is then evaluated again with autograd, so the backward pass
+    touches one point per ray and source (the gradient of a max is the gradient at its argmax).
+    """
+    B, n = probs.shape[:2]
+    P = first.shape[0]
+    # Working set per sample: t, per source 3 homogeneous coords + 2 uv + 4 corner indices
+    # and B values, plus the running product; x2 for temporaries.
     itemsize = probs.element_size()
-    bytes_per_sample = 2 * itemsize * (1 + n * (3 + 2 + B) + 2 * B)
-    best_s = torch.zeros(B, dirs.shape[0], dtype=dtype, device=device)
+    bytes_per_sample = 2 * (itemsize * (1 + n * (5 + 2 * B) + B) + 8 * 4)
+    best_t = first.new_zeros(B, P)
     rays = torch.nonzero(hits).squeeze(1)
     with torch.no_grad():
         maps = probs.detach()
-        for idx_sorted, samples in plan_chunks(counts[rays], bytes_per_sample, max_memory_bytes):
-            idx = rays[idx_sorted]
-            s = ray_samples(near[idx], far[idx], counts[idx], samples)  # (P, S)
+        for order, samples in plan_chunks(counts[rays], bytes_per_sample, max_memory_bytes):
+            idx = rays[order]
+            k = torch.arange(samples, device=first.device, dtype=first.dtype)
+            # Padding repeats a ray's last sample, so its samples never depend on its chunk.
+            k = torch.minimum(k, (counts[idx] - 1).to(first.dtype)[:, None])
+            t = first[idx, None] + step[idx, None] * k  # (R, S)
             product = None
             for i in range(n):
-                uv = dehomogenize(a[i][idx, None, :] + s[..., None] * b[i][idx, None, :])
-                values = sample_maps(maps[:, i], uv.reshape(-1, 2)).reshape(B, *s.shape)
+                uv = dehomogenize(a[i][idx, None, :] + t[..., None] * b[i][idx, None, :])
+                values = sample_maps(maps[:, i], uv.reshape(-1, 2)).reshape(B, *t.shape)
                 product = values if product is None else product * values
-            winner = product.argmax(dim=-1)  # (B, P)
-            best_s[:, idx] = torch.gather(s.expand(B, -1, -1), 2, winner[..., None])[..., 0]
+            winner = product.argmax(dim=-1)  # (B, R)
+            best_t[:, idx] = torch.gather(t.expand(B, -1, -1), 2, winner[..., None])[..., 0]
 
-    # Re-evaluate the winning point with autograd: its value is the max, its gradient the max's.
     value = None
     for i in range(n):
-        uv = dehomogenize(a[i][None] + best_s[..., None] * b[i][None])  # (B, P, 2)
+        uv = dehomogenize(a[i][None] + best_t[..., None] * b[i][None])  # (B, P, 2)
         factor = sample_maps(probs[:, i], uv)
         value = factor if value is None else value * factor
     return torch.where(hits[None], value, torch.zeros_like(value))
-
-
-def ray_samples(near: Tensor, far: Tensor, counts: Tensor, samples: int) -> Tensor:
-    """(P, samples) parameters: ``counts[p]`` uniform steps over ``[near, far]``, padded.
-
-    Each ray keeps its own sample positions whatever chunk it lands in (padding repeats the
-    last sample), so chunking never changes the result. A single sample sits mid-interval.
-    """
-    k = torch.arange(samples, device=near.device, dtype=near.dtype)
-    last = (counts - 1).clamp_min(0).to(near.dtype)[:, None]
-    fraction = torch.where(last > 0, torch.minimum(k, last) / last.clamp_min(1), torch.full_like(last, 0.5))
-    return near[:, None] + (far - near)[:, None] * fraction
 
 
 def dehomogenize(x: Tensor) -> Tensor:

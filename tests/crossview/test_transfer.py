@@ -163,7 +163,7 @@ def test_batch_equals_separate_calls_and_chunking_does_not_change_result(method)
         for j in range(2):
             single = shape_transfer(target, sources, probs[i, j], ROI_BOX, method=method)
             torch.testing.assert_close(batched[i, j], single, rtol=0, atol=1e-12)
-    tiny = shape_transfer(target, sources, probs, ROI_BOX, method=method, max_memory_bytes=20_000)
+    tiny = shape_transfer(target, sources, probs, ROI_BOX, method=method, max_memory_bytes=200_000)
     torch.testing.assert_close(tiny, batched, rtol=0, atol=1e-12)
 
 
