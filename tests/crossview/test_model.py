@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import pytest
 import torch
-import torch.nn.functional as F
 from torch import nn
 
 from crossview.losses import labeled_loss
@@ -69,8 +68,6 @@ def test_config_round_trip_loads_state_dict():
     x = torch.rand(1, 3, 40, 40)
     with torch.no_grad():
         torch.testing.assert_close(rebuilt.eval()(x), model.eval()(x))
-    # The normalisation constants are not state: a checkpoint holds only what training changed.
-    assert not any("mean" == k or "std" == k for k in model.state_dict())
 
 
 def test_different_architecture_does_not_load():
@@ -113,12 +110,14 @@ def test_input_checked_naming_images():
         model(torch.randint(0, 255, (2, 3, 32, 32), dtype=torch.uint8))
 
 
-def test_normalisation_is_internal():
-    # A constant mid-grey image and its per-channel mean image differ, and the model sees the
-    # difference: the normalisation is inside, fixed, and not learned.
+def test_normalisation_is_internal_and_fixed():
+    # Callers pass [0, 1] images; the model subtracts fixed per-channel constants itself. They are
+    # neither parameters (not learned) nor state (not in checkpoints).
     model = build_model("deeplab", "tiny")
     assert not any(name in ("mean", "std") for name, _ in model.named_parameters())
-    assert torch.allclose(model.mean.flatten(), torch.tensor([0.485, 0.456, 0.406]))
+    assert "mean" not in model.state_dict() and "std" not in model.state_dict()
+    torch.testing.assert_close(model.mean.flatten(), torch.tensor([0.485, 0.456, 0.406]))
+    torch.testing.assert_close(model.std.flatten(), torch.tensor([0.229, 0.224, 0.225]))
 
 
 def test_device_is_respected():
