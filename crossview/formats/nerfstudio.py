@@ -72,7 +72,8 @@ def _pose(matrix, camera: str, source: str) -> tuple[np.ndarray, np.ndarray]:
         raise CalibrationError(camera, "transform_matrix", f"bottom row must be [0, 0, 0, 1], got {M[3].tolist()}", source)
     R_cam_to_world = M[:3, :3] @ GL_TO_CV
     R = R_cam_to_world.T
-    return R, -R @ M[:3, 3]
+    with np.errstate(invalid="ignore", over="ignore"):  # NaN/inf reach Camera, which names them
+        return R, -R @ M[:3, 3]
 
 
 def _undo_applied_transform(matrix, applied, camera: str, source: str) -> np.ndarray:

@@ -53,6 +53,8 @@ def _value(node):
     if node.isMap():
         matrix = node.mat()
         if matrix is None:
+            if "data" in node.keys() and node.getNode("data").size() == 0:
+                return np.zeros(0)  # an empty matrix (OpenCV writes 1x0 for "no distortion")
             raise ValueError("a map where a matrix or number was expected")
         return np.asarray(matrix, dtype=np.float64)
     if node.isSeq():
