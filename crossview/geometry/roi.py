@@ -62,7 +62,7 @@ def _check_views(cameras: Sequence[Camera], masks: Sequence[np.ndarray]) -> list
 
 
 def _carve(cameras: Sequence[Camera], integrals: Sequence[np.ndarray], lo: np.ndarray,
-           hi: np.ndarray, resolution: int) -> tuple[np.ndarray, np.ndarray] | None:
+           hi: np.ndarray, resolution: int, min_views: int) -> tuple[np.ndarray, np.ndarray] | None:
     """Bounding box of the voxels of ``[lo, hi]`` (``resolution`` per axis) that survive carving.
 
     A camera *sees* a voxel when the voxel's center projects into its image, in front of it.
@@ -71,7 +71,7 @@ def _carve(cameras: Sequence[Camera], integrals: Sequence[np.ndarray], lo: np.nd
     border: a voxel holding a point of the visual hull that this camera sees is never carved.
     (Waiting for the whole projection to be inside the image would be exactly conservative but
     never carves the large voxels near the cameras, and the search box holds the cameras.)
-    A voxel is kept iff no camera carves it and at least 2 see it.
+    A voxel is kept iff no camera carves it and at least ``min_views`` see it.
     """
     step = (hi - lo) / resolution
     axes = [lo[k] + (np.arange(resolution) + 0.5) * step[k] for k in range(3)]
@@ -104,14 +104,15 @@ def _carve(cameras: Sequence[Camera], integrals: Sequence[np.ndarray], lo: np.nd
         centers, seen = centers[keep], seen[keep] + sees[keep]
         if len(centers) == 0:
             return None
-    centers = centers[seen >= 2]
+    centers = centers[seen >= min_views]
     if len(centers) == 0:
         return None
     return centers.min(axis=0) - step / 2, centers.max(axis=0) + step / 2
 
 
 def estimate_roi(cameras: Sequence[Camera], masks: Sequence[np.ndarray], *, search: ROI | None = None,
-                 resolution: int = 64, margin: float = 0.05, refinements: int = 2) -> ROI:
+                 resolution: int = 64, margin: float = 0.05, refinements: int = 2,
+                 min_views: int = 2) -> ROI:
     """The bounding box of the binary visual hull of ``masks``, padded by ``margin``.
 
     cameras: pinhole cameras (at least 2); masks: one (H, W) array per camera, nonzero =
@@ -123,9 +124,16 @@ def estimate_roi(cameras: Sequence[Camera], masks: Sequence[np.ndarray], *, sear
         final voxel is about ``extent / resolution`` of the subject's own extent.
     margin: the result is padded by ``margin`` times its extent on every side (ROI.padded).
 
+    min_views: cameras that must see a point for it to count (default 2, the least that makes
+        a hull).
+
     A point belongs to the hull iff it projects onto foreground in every camera whose image it
-    projects into, and at least 2 cameras see it (no evidence is not evidence of background,
-    DESIGN.md). Carving tests whole voxels against the masks (see ``_carve``): the result
+    projects into, and at least ``min_views`` cameras see it (no evidence is not evidence of
+    background, DESIGN.md). With narrow fields of view, points near the cameras are seen by
+    few views, and two views that both look through the subject keep a "phantom" cone there:
+    raise ``min_views`` for such rigs (on the Middlebury dino ring of 15 views, 2 gives a box
+    about ten times too large, 3 or 4 two to four times, 8 one within 1.5 times the tight box;
+    see docs/geometry.md). Carving tests whole voxels against the masks (see ``_carve``): the result
     contains the hull (up to points near an image border) and exceeds it by at most about one
     final voxel per side before padding.
     Raises ValueError naming the camera whose mask does not match, and when the hull is empty.
@@ -135,6 +143,8 @@ def estimate_roi(cameras: Sequence[Camera], masks: Sequence[np.ndarray], *, sear
         raise ValueError(f"resolution must be an integer >= 2, got {resolution!r}")
     if not margin >= 0:
         raise ValueError(f"margin must be >= 0, got {margin!r}")
+    if isinstance(min_views, bool) or int(min_views) != min_views or not 1 <= min_views <= len(cameras):
+        raise ValueError(f"min_views must be an integer in 1..{len(cameras)}, got {min_views!r}")
     if isinstance(refinements, bool) or int(refinements) != refinements or refinements < 0:
         raise ValueError(f"refinements must be a non-negative integer, got {refinements!r}")
     box = search if search is not None else default_search_box(cameras)
@@ -145,7 +155,7 @@ def estimate_roi(cameras: Sequence[Camera], masks: Sequence[np.ndarray], *, sear
 
     lo, hi = box.min, box.max
     for level in range(int(refinements) + 1):
-        found = _carve(cameras, integrals, lo, hi, int(resolution))
+        found = _carve(cameras, integrals, lo, hi, int(resolution), int(min_views))
         if found is None:
             raise ValueError(f"the visual hull of the masks is empty inside the search box "
                              f"{np.round(lo, 4).tolist()} .. {np.round(hi, 4).tolist()} (level {level}): "

@@ -233,3 +233,30 @@ def test_crop_box_rejects_bad_inputs():
         crop_box(cam, "box")
     with pytest.raises(ValueError, match="no ROI"):
         crop_boxes(Rig("bare", (cam,)))
+
+
+def test_estimate_on_the_middlebury_dino(middlebury_dir):
+    """Real masks (the data set's own thresholding recipe) from 15 narrow-FOV ring views."""
+    import cv2
+
+    from crossview.formats.middlebury import read_middlebury_par
+
+    folder = middlebury_dir / "dinoSparseRing"
+    rig = read_middlebury_par(folder / "dinoSR_par.txt")
+    good = set((folder / "dinoSR_good_silhouette_images.txt").read_text().split())
+    cameras, masks = [], []
+    for cam in rig:
+        if f"{cam.name}.png" not in good:
+            continue
+        image = cv2.imread(str(folder / f"{cam.name}.png")).astype(np.float32) / 255
+        mask = (image.max(axis=2) > 0.19).astype(np.uint8)
+        mask = cv2.dilate(mask, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (21, 21)))
+        mask = cv2.erode(mask, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (15, 15)))
+        cameras.append(cam)
+        masks.append(mask > 0)
+    # The README's tight bounding box of the dinosaur.
+    tight_lo = np.array([-0.061897, -0.018874, -0.057845])
+    tight_hi = np.array([0.010897, 0.068227, 0.015495])
+    roi = estimate_roi(cameras, masks, resolution=32, margin=0.0, min_views=8)
+    assert np.all(roi.min <= tight_lo) and np.all(roi.max >= tight_hi)
+    assert np.all(roi.max - roi.min < 2.0 * (tight_hi - tight_lo))
