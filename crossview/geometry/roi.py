@@ -133,9 +133,10 @@ def estimate_roi(cameras: Sequence[Camera], masks: Sequence[np.ndarray], *, sear
     few views, and two views that both look through the subject keep a "phantom" cone there:
     raise ``min_views`` for such rigs (on the Middlebury dino ring of 15 views, 2 gives a box
     about ten times too large, 3 or 4 two to four times, 8 one within 1.5 times the tight box;
-    see docs/geometry.md). Carving tests whole voxels against the masks (see ``_carve``): the result
-    contains the hull (up to points near an image border) and exceeds it by at most about one
-    final voxel per side before padding.
+    see docs/geometry.md).
+    Carving tests whole voxels against the masks (see ``_carve``): the result contains the hull
+    (up to points near an image border) and exceeds it by about one or two final voxels, or one
+    pixel's footprint, per side before padding.
     Raises ValueError naming the camera whose mask does not match, and when the hull is empty.
     """
     masks = _check_views(cameras, masks)
