@@ -174,7 +174,15 @@ def read_colmap_text(path: str | Path) -> Rig:
                                     width=width, height=height, dist=dist, source=source))
     if not cameras:
         raise RigFormatError(f"{images_path}: no images")
-    return build_rig(folder.name or "colmap", cameras, source)
+    return build_rig(_model_name(folder), cameras, source)
+
+
+def _model_name(folder: Path) -> str:
+    """The project's name for ``<project>/sparse/0``; else the folder's name."""
+    for part in reversed(folder.resolve().parts):
+        if part != "sparse" and not part.isdigit() and part != "/":
+            return part
+    return "colmap"
 
 
 def _colmap_camera_line(camera_id: int, cam: Camera) -> str:
