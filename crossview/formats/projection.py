@@ -59,14 +59,15 @@ def _snap_rotation(R) -> object:
 
 def build_camera(name: str, *, K, R, t, width, height, dist=(), source: str | Path | None = None) -> Camera:
     """A validated :class:`Camera`; a :class:`CalibrationError` names ``source``."""
+    origin = str(source) if source else None
     try:
-        return Camera(name=name, K=K, R=_snap_rotation(R), t=t, width=width, height=height,
-                      dist=np.asarray(dist if dist is not None else [], dtype=np.float64))
-    except CalibrationError as exc:
-        raise CalibrationError(exc.camera, exc.field, exc.problem, str(source) if source else None) from None
+        dist = np.asarray(dist if dist is not None else [], dtype=np.float64)
     except (TypeError, ValueError) as exc:
-        # e.g. dist holding strings: numpy refuses before Camera sees it.
-        raise CalibrationError(name, "dist", f"not numeric ({exc})", str(source) if source else None) from None
+        raise CalibrationError(name, "dist", f"not numeric ({exc})", origin) from None
+    try:
+        return Camera(name=name, K=K, R=_snap_rotation(R), t=t, width=width, height=height, dist=dist)
+    except CalibrationError as exc:
+        raise CalibrationError(exc.camera, exc.field, exc.problem, origin) from None
 
 
 def build_rig(name: str, cameras: Iterable[Camera], source: str | Path | None = None) -> Rig:

@@ -14,13 +14,13 @@ import numpy as np
 import pytest
 
 from crossview.errors import CalibrationError, RigFormatError
-from crossview.formats.colmap import read_colmap_text, rotation_to_quaternion, write_colmap_text
+from crossview.formats.colmap import (quaternion_to_rotation, read_colmap_text, rotation_to_quaternion,
+                                      write_colmap_text)
 from crossview.formats.middlebury import read_middlebury_par, write_middlebury_par
 from crossview.formats.nerfstudio import read_nerfstudio, write_nerfstudio
 from crossview.formats.opencv import read_opencv, write_opencv
 from crossview.formats.panoptic import read_panoptic, write_panoptic
-from crossview.formats.projection import (camera_from_projection, decompose_projection,
-                                          read_projection_txt, write_projection_txt)
+from crossview.formats.projection import camera_from_projection, read_projection_txt, write_projection_txt
 from crossview.formats.readers import detect_format, read_calibration
 from crossview.formats.rig_folder import write_rig_json
 from crossview.geometry.camera import Camera
@@ -410,8 +410,6 @@ def test_colmap_models_follow_colmaps_projection(tmp_path):
     image_lines = [f"{i} {_numbers(q)} {_numbers(t)} {i} img{i}.jpg" for i in range(1, 7)]
     rig = read_colmap_text(_colmap_folder(tmp_path, camera_lines, image_lines))
     X = np.random.default_rng(11).uniform(-0.5, 0.5, size=(20, 3))
-    from crossview.formats.colmap import quaternion_to_rotation
-
     cam_points = X @ quaternion_to_rotation(q).T + t
     x, y = cam_points[:, 0] / cam_points[:, 2], cam_points[:, 1] / cam_points[:, 2]
     for camera, (model, p) in zip(rig, models.items()):
@@ -431,6 +429,17 @@ def test_colmap_models_follow_colmaps_projection(tmp_path):
         colmap_uv = np.stack([fx * xd + cx, fy * yd + cy], axis=-1)
         uv, _ = camera.project(X, distort=True)
         assert np.abs(uv - (colmap_uv - 0.5)).max() < 1e-9 * np.abs(colmap_uv).max(), model
+
+
+def test_quaternions_round_trip_including_half_turns():
+    rng = np.random.default_rng(22)
+    rotations = [random_rotation(rng) for _ in range(200)]
+    rotations += [np.diag(d) for d in ([1.0, -1, -1], [-1.0, 1, -1], [-1.0, -1, 1], [1.0, 1, 1])]
+    rotations += [cv2.Rodrigues(np.pi * v / np.linalg.norm(v))[0] for v in rng.normal(size=(20, 3))]
+    for R in rotations:
+        q = rotation_to_quaternion(R)
+        assert q[0] >= 0 and abs(np.linalg.norm(q) - 1) < 1e-15 * 10
+        np.testing.assert_allclose(quaternion_to_rotation(q), R, atol=1e-12)
 
 
 @pytest.mark.parametrize("model", ["OPENCV_FISHEYE", "FOV", "THIN_PRISM_FISHEYE", "pinhole"])
