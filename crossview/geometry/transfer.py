@@ -54,7 +54,7 @@ from crossview.geometry.rig import ROI
 
 DEFAULT_MAX_MEMORY_BYTES = 256 * 2**20
 # Largest distance, in source pixels, between the projections of two consecutive samples.
-MAX_STEP_PX = 1.0
+MAX_STEP_PX = 0.5
 # A point closer than this to a source's image plane (camera-frame z) counts as behind it.
 MIN_DEPTH = 1e-9
 METHODS = ("rectified", "direct")

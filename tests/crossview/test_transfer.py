@@ -67,7 +67,8 @@ def make_rig(kind: str, n: int, seed: int = 0, size=(96, 72)) -> list[Camera]:
         else:
             raise ValueError(kind)
         at = rng.uniform(-0.15, 0.15, 3) if kind == "handheld" else (0, 0, 0)
-        cams.append(look_at(f"cam{i:02d}", center, at, size=size))
+        # Focal length scales with the image so the subject fills the same fraction of it.
+        cams.append(look_at(f"cam{i:02d}", center, at, f=70.0 * size[0] / 96, size=size))
     return cams
 
 
@@ -229,3 +230,28 @@ def test_bad_inputs_raise_value_error_naming_the_field():
         shape_transfer(cams[0], cams[1:], probs, ROI_BOX, tolerance_px=-1)
     with pytest.raises(ValueError, match="max_memory_bytes"):
         shape_transfer(cams[0], cams[1:], probs, ROI_BOX, max_memory_bytes=0)
+
+
+# ------------------------------------------------------------------------------ agreement
+@pytest.mark.parametrize("kind", ["ring", "dome", "handheld"])
+def test_rectified_and_direct_agree_on_soft_maps(kind):
+    cams = make_rig(kind, 4, seed=7, size=(64, 48))
+    probs = smooth_maps(3, 48, 64, seed=2)
+    direct = shape_transfer(cams[0], cams[1:], probs, ROI_BOX, method="direct")
+    rectified = shape_transfer(cams[0], cams[1:], probs, ROI_BOX, method="rectified")
+    assert (direct - rectified).abs().mean() <= 0.02
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_binary_transfer_matches_voxel_carving(method):
+    from crossview.geometry.carving import matched_resolution, render_occupancy, voxel_carve
+
+    cams = make_rig("ring", 4, seed=1, size=(96, 72))
+    masks = masks_of(cams[1:])
+    # Voxels at most half a pixel wide in every view: the reference's own discretization
+    # (a voxel is carved by its center, rendered by its whole extent) stays below the
+    # transfer's half-pixel sampling.
+    res = matched_resolution(cams, ROI_BOX, footprint_px=0.5)
+    carved = render_occupancy(voxel_carve(cams[1:], masks, ROI_BOX, res), ROI_BOX, cams[0]) >= 0.5
+    hull = shape_transfer(cams[0], cams[1:], masks, ROI_BOX, method=method) >= 0.5
+    assert iou(hull, carved) >= 0.98
