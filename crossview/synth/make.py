@@ -85,9 +85,9 @@ class SynthScene:
         """
         out = Path(out_dir)
         if out.exists() and not out.is_dir():
-            raise ValueError(f"--out: {out} exists and is not a folder")
+            raise ValueError(f"out_dir: {out} exists and is not a folder")
         if out.is_dir() and any(out.iterdir()) and not force:
-            raise ValueError(f"--out: {out} is not empty (pass --force to replace it)")
+            raise ValueError(f"out_dir: {out} is not empty (pass force=True to replace it)")
         out.parent.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.partial-"))
         try:

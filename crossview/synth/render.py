@@ -60,16 +60,32 @@ class Renderer:
         self.palette = make_palette(rng)
         self.pattern_noise = Noise(rng)
         self.shade_noise = Noise(rng)
-        self._rays: dict[int, np.ndarray] = {}
+        self._views: dict[int, tuple] = {}
 
-    # ------------------------------------------------------------------ rays
-    def rays(self, camera: Camera) -> np.ndarray:
-        """(H*W, 3) unit world directions through pixel centers, row-major; cached per camera."""
+    # ------------------------------------------------------------------ per-camera cache
+    def _view(self, camera: Camera) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(dirs (H*W, 3), t_background (H*W,), background color (H*W, 3))`` of a camera.
+
+        The room and the distractors never move, so each camera's background is cast and shaded
+        once; a frame then only casts the rays near the subject.
+        """
         key = id(camera)
-        if key not in self._rays:
+        if key not in self._views:
             _, dirs = camera.ray(camera.pixel_grid().reshape(-1, 2))
-            self._rays[key] = (camera, np.ascontiguousarray(dirs))  # keep camera alive: id stays unique
-        return self._rays[key][1]
+            dirs = np.ascontiguousarray(dirs)
+            origin = camera.center
+            t, surface = self.cast_background(origin, dirs)
+            points = origin + t[:, None] * dirs
+            albedo = self._room_albedo(points, surface)
+            normals = self._room_normals(points, dirs, surface)
+            color = self._shade(albedo, normals, dirs, 0.85 + 0.15 * self.shade_noise(points))
+            # Keep the camera itself alive so that its id stays unique while cached.
+            self._views[key] = (camera, dirs, t, color)
+        return self._views[key][1:]
+
+    def rays(self, camera: Camera) -> np.ndarray:
+        """(H*W, 3) unit world directions through pixel centers, row-major."""
+        return self._view(camera)[0]
 
     # ------------------------------------------------------------------ casting
     @staticmethod
@@ -79,23 +95,30 @@ class Renderer:
         Rays that miss the subject's bounding sphere skip the per-part tests (exact culling: a
         ray that hits a part hits the sphere around all parts).
         """
+        origins = np.asarray(origins, dtype=np.float64)
+        if origins.ndim == 1 or origins.strides[0] == 0:
+            # One camera center for all rays (the render path): the first cull is a mat-vec.
+            lo, hi = pose.bounds()
+            to_center = (lo + hi) / 2 - origins.reshape(-1, 3)[0]
+            radius = np.linalg.norm(hi - lo) / 2
+            along = dirs @ to_center
+            miss2 = to_center @ to_center - along * along
+            candidates = np.nonzero((miss2 <= radius * radius * (1 + 1e-9) + 1e-12) & (along + radius > 0))[0]
+        else:
+            candidates = _rays_near_box(origins, dirs, *pose.bounds())
         origins = np.broadcast_to(origins, dirs.shape)
-        lo, hi = pose.bounds()
-        center, radius = (lo + hi) / 2, np.linalg.norm(hi - lo) / 2
-        to_center = center - origins
-        along = np.einsum("ij,ij->i", to_center, dirs)
-        miss2 = np.einsum("ij,ij->i", to_center, to_center) - along * along
-        candidates = np.nonzero((miss2 <= radius * radius * (1 + 1e-9)) & (along + radius > 0))[0]
         t = np.full(len(dirs), np.inf)
         part = np.full(len(dirs), -1)
         o, d = np.ascontiguousarray(origins[candidates]), dirs[candidates]
         best = np.full(len(candidates), np.inf)
         best_part = np.full(len(candidates), -1)
         for k, shape in enumerate(pose.parts):
-            tk = shape.intersect(o, d)
-            closer = tk < best
-            best = np.where(closer, tk, best)
-            best_part = np.where(closer, k, best_part)
+            # Second, per-part cull: most candidate rays pass far from any one limb.
+            near = _rays_near_box(o, d, *shape.bounds())
+            tk = shape.intersect(o[near], d[near])
+            closer = tk < best[near]
+            best[near[closer]] = tk[closer]
+            best_part[near[closer]] = k
         t[candidates], part[candidates] = best, best_part
         return t, part
 
@@ -151,22 +174,15 @@ class Renderer:
 
     def render_view(self, camera: Camera, pose: Pose, noise_rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         """One camera's ``(image (H, W, 3) uint8, mask (H, W) bool)`` of the posed subject."""
-        dirs = self.rays(camera)
+        dirs, t_background, background = self._view(camera)
         origin = camera.center
         t_subject, part = self.cast_subject(pose, origin, dirs)
-        t_background, surface = self.cast_background(origin, dirs)
         mask = np.isfinite(t_subject)
         if np.any(t_background[mask] < t_subject[mask]):
             # The scene is built so this cannot happen (place_distractors); fail loudly if it does.
             raise RuntimeError(f"camera {camera.name}: a background surface occludes the subject")
 
-        color = np.empty((len(dirs), 3))
-        bg = np.nonzero(~mask)[0]
-        points = origin + t_background[bg, None] * dirs[bg]
-        albedo = self._room_albedo(points, surface[bg])
-        normals = self._room_normals(points, dirs[bg], surface[bg])
-        color[bg] = self._shade(albedo, normals, dirs[bg], 0.85 + 0.15 * self.shade_noise(points))
-
+        color = background.copy()
         fg = np.nonzero(mask)[0]
         points = origin + t_subject[fg, None] * dirs[fg]
         normals = np.empty_like(points)
@@ -180,3 +196,16 @@ class Renderer:
         levels = color * 255 + noise_rng.normal(0.0, SENSOR_NOISE, color.shape)
         image = np.clip(np.rint(levels), 0, 255).astype(np.uint8)
         return image.reshape(camera.height, camera.width, 3), mask.reshape(camera.height, camera.width)
+
+
+def _rays_near_box(origins: np.ndarray, dirs: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Indices of the rays that pass within the sphere circumscribing the box ``[lo, hi]``.
+
+    Conservative (every ray that hits something inside the box is kept), which keeps the
+    culling exact.
+    """
+    center, radius = (lo + hi) / 2, np.linalg.norm(hi - lo) / 2
+    to_center = center - origins
+    along = np.einsum("ij,ij->i", to_center, dirs)
+    miss2 = np.einsum("ij,ij->i", to_center, to_center) - along * along
+    return np.nonzero((miss2 <= radius * radius * (1 + 1e-9) + 1e-12) & (along + radius > 0))[0]

@@ -1,0 +1,85 @@
+"""Write a synthetic multiview rig folder: rig.json, images/<camera>/<frame>.png and
+masks/<camera>/<frame>.png for every view (docs/synthetic-data.md)."""
+from __future__ import annotations
+
+import argparse
+import math
+import time
+from pathlib import Path
+
+from crossview.synth.make import MAX_CALIB_NOISE, MAX_SIDE, MIN_SIDE, make_scene
+from crossview.synth.rigs import RIG_KINDS
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
+
+
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
+    return value
+
+
+def _size(text: str) -> tuple[int, int]:
+    parts = text.lower().split("x")
+    if len(parts) != 2 or not all(p.isdigit() for p in parts):
+        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT, e.g. 320x240, got {text!r}")
+    width, height = int(parts[0]), int(parts[1])
+    if not (MIN_SIDE <= width <= MAX_SIDE and MIN_SIDE <= height <= MAX_SIDE):
+        raise argparse.ArgumentTypeError(f"width and height must be in [{MIN_SIDE}, {MAX_SIDE}], got {text!r}")
+    return width, height
+
+
+def _calib_noise(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(value) or not 0 <= value <= MAX_CALIB_NOISE:
+        raise argparse.ArgumentTypeError(f"must be in [0, {MAX_CALIB_NOISE:g}], got {text!r}")
+    return value
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--rig", choices=RIG_KINDS, default="dome",
+                        help="camera layout: dome (ceiling hemisphere), ring (three layers), handheld (irregular)")
+    parser.add_argument("--cameras", type=_positive_int, default=8, help="number of cameras (default 8)")
+    parser.add_argument("--frames", type=_positive_int, default=4, help="number of frames (default 4)")
+    parser.add_argument("--size", type=_size, default=(160, 120), metavar="WxH", help="image size (default 160x120)")
+    parser.add_argument("--seed", type=_seed, default=0, help="random seed; same seed, same files (default 0)")
+    parser.add_argument("--calib-noise", type=_calib_noise, default=0.0, metavar="SIGMA",
+                        help="perturb the WRITTEN calibration: rotate each camera by SIGMA degrees and move it "
+                             "by SIGMA percent of its distance to the ROI center (images use the exact cameras)")
+    parser.add_argument("--out", required=True, help="output rig folder (must be empty or absent)")
+    parser.add_argument("--force", action="store_true", help="replace a non-empty --out folder")
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.cameras > 999:
+        raise ValueError(f"--cameras: at most 999, got {args.cameras}")
+    out = Path(args.out)
+    # Checked here as well as in write() so that the message names the flag, before any rendering.
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out: {out} exists and is not a folder")
+    if out.is_dir() and any(out.iterdir()) and not args.force:
+        raise ValueError(f"--out: {out} is not empty (pass --force to replace it)")
+    start = time.perf_counter()
+    scene = make_scene(rig=args.rig, cameras=args.cameras, frames=args.frames, size=args.size,
+                       seed=args.seed, calib_noise=args.calib_noise)
+    width, height = args.size
+    print(f"synth: {args.rig} rig, {args.cameras} cameras, {args.frames} frames at {width}x{height}, "
+          f"seed {args.seed}, calib noise {args.calib_noise:g} -> {args.out}", flush=True)
+    out = scene.write(args.out, force=args.force, progress=lambda line: print(f"synth: {line}", flush=True))
+    print(f"synth: wrote {out} in {time.perf_counter() - start:.1f} s", flush=True)
+    return 0
