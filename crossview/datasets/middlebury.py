@@ -2,7 +2,8 @@
 
 A ring folder holds 16 photographs (640x480) of one object on a black background, the
 calibration ``<prefix>_par.txt`` (``x ~ K [R | t]``, world-to-camera, pixel origin top-left,
-which is crossview's convention as is), a README with the object's tight bounding box and, for
+which is crossview's convention as is; read by :func:`crossview.formats.middlebury.read_middlebury_par`,
+which snaps the printed rotations to the nearest rotation), a README with the object's tight bounding box and, for
 the dino, the list of views whose silhouettes the authors could cut.
 
 No masks ship with the data. :func:`silhouette_mask` cuts them by the authors' recipe (dino
@@ -33,6 +34,7 @@ from typing import Sequence
 import numpy as np
 
 from crossview.errors import CalibrationError, RigFormatError
+from crossview.formats.middlebury import read_middlebury_par
 from crossview.formats.rig_folder import frame_name, write_image, write_mask, write_rig_json
 from crossview.geometry.camera import Camera
 from crossview.geometry.rig import ROI, Rig
@@ -43,7 +45,6 @@ ERODE_PX = 7
 # The tight boxes are the object itself; a small pad keeps a ray's object points inside the ROI
 # despite calibration error and the masks' deliberate 3 px growth.
 ROI_PAD_FRACTION = 0.05
-NEAR_ROTATION = 1e-4
 
 _TRIPLE = re.compile(r"\(\s*([-+0-9.eE]+)[\s,]+([-+0-9.eE]+)[\s,]+([-+0-9.eE]+)\s*\)")
 
@@ -129,52 +130,6 @@ def resize_view(camera: Camera, image: np.ndarray, size: tuple[int, int], *,
     return small, cv2.resize(image, (width, height), interpolation=cv2.INTER_AREA)
 
 
-def read_par_file(path: str | Path, width: int = 640, height: int = 480) -> Rig:
-    """Rig from a Middlebury ``*_par.txt``; camera names are the image stems (``dinoSR0001``).
-
-    Uses :func:`crossview.formats.middlebury.read_middlebury_par` where that module exists, and
-    otherwise a private parser of the same format (count line, then
-    ``name k11..k33 r11..r33 t1 t2 t3`` per image).
-    """
-    try:
-        from crossview.formats.middlebury import read_middlebury_par
-    except ImportError:
-        return _parse_par(Path(path), width, height)
-    return read_middlebury_par(path, width=width, height=height)
-
-
-def _parse_par(path: Path, width: int, height: int) -> Rig:
-    if not path.exists():
-        raise RigFormatError(f"{path}: no such calibration file")
-    lines = [ln.split() for ln in path.read_text().splitlines() if ln.strip()]
-    if not lines or len(lines[0]) != 1 or not lines[0][0].isdigit():
-        raise RigFormatError(f"{path}: first line must be the number of images")
-    count, rows = int(lines[0][0]), lines[1:]
-    if len(rows) != count:
-        raise RigFormatError(f"{path}: header says {count} images, found {len(rows)} lines")
-    cameras = []
-    for row in rows:
-        name = Path(row[0]).stem
-        if len(row) != 22:
-            raise CalibrationError(name, "line", f"expected name + 21 numbers, got {len(row) - 1}", str(path))
-        try:
-            values = np.array([float(v) for v in row[1:]])
-        except ValueError as exc:
-            raise CalibrationError(name, "line", f"not numeric ({exc})", str(path)) from None
-        R = values[9:18].reshape(3, 3)
-        # The published rotations are orthonormal only to ~1.4e-6 (printed and re-read), just
-        # past Camera's 1e-6 check; snap them to the nearest rotation when the gap is that small
-        # and let Camera reject anything worse.
-        if np.abs(R @ R.T - np.eye(3)).max() < NEAR_ROTATION:
-            u, _, vt = np.linalg.svd(R)
-            R = u @ vt
-        try:
-            cameras.append(Camera(name, values[:9].reshape(3, 3), R, values[18:], width, height))
-        except CalibrationError as exc:
-            raise CalibrationError(name, exc.field, exc.problem, str(path)) from None
-    return Rig(path.stem.removesuffix("_par"), tuple(cameras))
-
-
 def readme_bounding_box(readme: str | Path) -> ROI | None:
     """The "(tight) bounding box" of a ring's README.txt: the first two ``(x y z)`` triples."""
     readme = Path(readme)
@@ -201,7 +156,7 @@ def load_ring(folder: str | Path, *, roi_pad: float = ROI_PAD_FRACTION) -> Middl
     if len(pars) != 1:
         raise RigFormatError(f"{folder}: expected one *_par.txt, found {len(pars)}")
     prefix = pars[0].name.removesuffix("_par.txt")
-    rig = read_par_file(pars[0])
+    rig = read_middlebury_par(pars[0])  # image sizes from the PNGs next to it
     images, masks, cameras = {}, {}, []
     for cam in rig.cameras:
         path = folder / f"{cam.name}.png"
@@ -209,9 +164,6 @@ def load_ring(folder: str | Path, *, roi_pad: float = ROI_PAD_FRACTION) -> Middl
         if bgr is None:
             raise RigFormatError(f"{path}: missing or unreadable image for camera {cam.name!r}")
         rgb = bgr[:, :, ::-1].copy()
-        if (rgb.shape[1], rgb.shape[0]) != cam.size:
-            # The par file carries no image size; the image is the authority.
-            cam = cam.replace(width=rgb.shape[1], height=rgb.shape[0])
         cameras.append(cam)
         images[cam.name] = rgb
         masks[cam.name] = silhouette_mask(rgb)
