@@ -148,7 +148,8 @@ def make_scene(rig: str = "dome", cameras: int = 8, frames: int = 2, size: tuple
 
     subject = Subject(Motion.from_seed(_rng(seed, STREAM_MOTION)))
     lo, hi = subject.motion_bounds()
-    roi = ROI(lo - ROI_MARGIN, hi + ROI_MARGIN)
+    # The margin stops at the floor: nothing of the subject is below it (FLOOR_CLEARANCE).
+    roi = ROI(np.maximum(lo - ROI_MARGIN, [-np.inf, -np.inf, 0.0]), hi + ROI_MARGIN)
     cams = make_cameras(rig, cameras, roi, (width, height), _rng(seed, STREAM_CAMERAS, RIG_KINDS.index(rig)))
     room_rng = _rng(seed, STREAM_ROOM)
     room = make_room(room_rng, subject.center_xy, np.array([c.center for c in cams]), roi.min, roi.max)

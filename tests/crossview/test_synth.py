@@ -150,6 +150,23 @@ def test_cli_writes_the_rig_folder_layout(tmp_path, capsys):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["rig"]
 
 
+def test_a_failed_write_leaves_nothing_behind(tmp_path, monkeypatch):
+    import crossview.synth.make as make
+
+    scene = make_scene(cameras=2, frames=3, size=SMALL, seed=0)
+    calls = []
+
+    def failing_write_mask(path, mask):
+        calls.append(path)
+        if len(calls) == 3:
+            raise OSError("disk full")
+
+    monkeypatch.setattr(make, "write_mask", failing_write_mask)
+    with pytest.raises(OSError, match="disk full"):
+        scene.write(tmp_path / "rig")
+    assert list(tmp_path.iterdir()) == []
+
+
 @pytest.mark.parametrize("flag, value", [
     ("--cameras", "0"), ("--cameras", "two"), ("--frames", "-1"), ("--size", "10x10"), ("--size", "64by48"),
     ("--seed", "-3"), ("--calib-noise", "nan"), ("--calib-noise", "-1"), ("--rig", "cube"),
