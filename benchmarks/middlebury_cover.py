@@ -11,7 +11,8 @@ Prints one table per ring, writes benchmarks/results/middlebury_cover.json, and 
 montage per ring (benchmarks/results/<ring>_cover.png): white = mask inside the hull, red = mask
 the other views carve away (the disagreement), blue = hull outside the mask.
 
-    .venv/bin/python benchmarks/middlebury_cover.py [--size 160x120] [--culprits] [--figure]
+    .venv/bin/python benchmarks/middlebury_cover.py [--size 160x120] [--rings ...] [--methods ...]
+        [--culprits] [--figure] [--out JSON]
 """
 from __future__ import annotations
 
@@ -77,24 +78,26 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--size", type=parse_size, default=(160, 120))
     parser.add_argument("--data", type=Path, default=DATA)
+    parser.add_argument("--rings", nargs="+", choices=RINGS, default=list(RINGS))
+    parser.add_argument("--methods", nargs="+", choices=METHODS, default=list(METHODS))
     parser.add_argument("--culprits", action="store_true", help="name the culprit of each low view (slow)")
     parser.add_argument("--figure", action="store_true", help="write a mask-vs-hull montage per ring")
     parser.add_argument("--out", type=Path, default=REPO / "benchmarks" / "results" / "middlebury_cover.json")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     report = {"size": list(args.size), "threshold": DEFAULT_THRESHOLD, "rings": {}}
-    for name in RINGS:
+    for name in args.rings:
         ring = load_ring(args.data / name).resized(args.size)
         per_method = {}
-        for method in METHODS:
+        for method in args.methods:
             rows, hulls = measure(ring, method, args.culprits)
             per_method[method] = rows
             if args.figure and method == "rectified":
                 montage(ring, hulls, args.out.parent / f"{name}_cover.png")
-        good = [r for m in METHODS for r in per_method[m] if r["good"]]
+        good = [r for rows in per_method.values() for r in rows if r["good"]]
         report["rings"][ring.name] = {
             "roi": ring.rig.roi.to_dict(), "good": list(ring.good), "methods": per_method,
-            "min_good_cover": {m: min(r["cover"] for r in per_method[m] if r["good"]) for m in METHODS},
+            "min_good_cover": {m: min(r["cover"] for r in rows if r["good"]) for m, rows in per_method.items()},
             "all_good_pass": all(r["cover"] >= DEFAULT_THRESHOLD for r in good)}
         print_table(ring.name, per_method, args.size)
     args.out.parent.mkdir(parents=True, exist_ok=True)
@@ -105,9 +108,11 @@ def main(argv: list[str] | None = None) -> int:
 
 def print_table(name: str, per_method: dict[str, list[dict]], size) -> None:
     print(f"\n{name} at {size[0]}x{size[1]}: cover (excess) from the other 15 views")
-    print(f"{'view':<13} {'good':<5} {'rectified':>17} {'direct':>17}  culprit (rectified / direct)")
-    for i, row in enumerate(per_method["rectified"]):
-        cells = [per_method[m][i] for m in METHODS]
+    methods = list(per_method)
+    print(f"{'view':<13} {'good':<5} " + " ".join(f"{m:>17}" for m in methods)
+          + f"  culprit ({' / '.join(methods)})")
+    for i, row in enumerate(per_method[methods[0]]):
+        cells = [per_method[m][i] for m in methods]
         text = "  ".join(f"{c['cover']:.4f} ({c['excess']:.3f})" for c in cells)
         culprit = " / ".join(f"{c['culprit']}->{c['cover_without_culprit']:.3f}" if "culprit" in c else "-"
                              for c in cells)
