@@ -74,7 +74,7 @@ def rle_decode(rle: dict) -> np.ndarray:
 
 def predict_rig(checkpoint: dict, rig_dir: str | Path, out: str | Path, *, device: str = "cpu",
                 threshold: float = 0.5, progress: bool = True) -> Path:
-    from crossview.model import build_model
+    from crossview.model import build_model_from_config
     from crossview.train.evaluate import uncrop_probability
 
     folder = RigFolder.open(rig_dir)
@@ -86,7 +86,7 @@ def predict_rig(checkpoint: dict, rig_dir: str | Path, out: str | Path, *, devic
     if roi is None:
         raise ValueError("roi: neither the checkpoint nor rig.json gives the ROI the model was trained with")
     size = int(spec["input_size"])
-    model = build_model(**checkpoint["model"]["config"]).to(device)
+    model = build_model_from_config(checkpoint["model"]["config"]).to(device)
     model.load_state_dict(checkpoint["model"]["state"])
     model.eval()
 

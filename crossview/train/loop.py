@@ -191,7 +191,7 @@ def train(spec: ExperimentSpec, data: MultiviewData, eval_set: EvalSet, callback
     if spec.method in ("prior", "cross") and priors is None:
         def bootstrap():
             boot_spec = spec.model_copy(update={
-                "method": "no_aug", "iterations": spec.bootstrap_iterations or max(1, spec.iterations // 2),
+                "method": "no_aug", "iterations": spec.bootstrap_iterations_resolved,
                 "eval_interval": 10**9, "log_interval": 10**9, "checkpoint_interval": 10**9})
             return train(boot_spec, data, eval_set, _bootstrap_depth=_bootstrap_depth + 1).model
         priors = compute_priors(data, spec, device, bootstrap if _bootstrap_depth == 0 else None)
@@ -234,7 +234,7 @@ def train(spec: ExperimentSpec, data: MultiviewData, eval_set: EvalSet, callback
         labels = data.label_masks[idx_f[:n_sup], idx_c[:n_sup]].to(device).long()
         loss_labeled = labeled_loss(logits[:n_sup], labels)
         total = loss_labeled
-        terms = {"loss/labeled": float(loss_labeled)}
+        terms = {"loss/labeled": float(loss_labeled.detach())}
 
         # ---- L_P: prior on the unlabeled views among the extra views --------------------------------
         if spec.method in ("prior", "cross") and extra:
@@ -244,7 +244,7 @@ def train(spec: ExperimentSpec, data: MultiviewData, eval_set: EvalSet, callback
                 z_hat = priors[idx_f[n_sup:][sel], idx_c[n_sup:][sel]].to(device=device, dtype=probs.dtype)
                 loss_prior = prior_loss(probs[n_sup:][sel.to(device)], z_hat)
                 total = total + spec.lambda_p * loss_prior
-                terms["loss/prior"] = float(loss_prior)
+                terms["loss/prior"] = float(loss_prior.detach())
 
         # ---- L_S: triplet cross-view supervision through shape transfer -----------------------------
         if spec.method == "cross":
@@ -257,13 +257,13 @@ def train(spec: ExperimentSpec, data: MultiviewData, eval_set: EvalSet, callback
             transfer_seconds += time.perf_counter() - t0
             loss_cross = torch.stack(cross_terms).mean()
             total = total + spec.lambda_s * loss_cross
-            terms["loss/cross"] = float(loss_cross)
+            terms["loss/cross"] = float(loss_cross.detach())
 
         # ---- step ----------------------------------------------------------------------------------
         optimizer.zero_grad(set_to_none=True)
         total.backward()
         optimizer.step()
-        terms["loss/total"] = float(total)
+        terms["loss/total"] = float(total.detach())
         terms["lr"] = lr
         result.losses.append({"iteration": iteration, **terms})
         result.iterations_done = iteration

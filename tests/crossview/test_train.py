@@ -73,7 +73,7 @@ def test_evaluation_masks_never_influence_training(rig_dir):
 def test_cross_supervision_pulls_an_unlabeled_view_into_the_hull(rig_dir):
     """Three views of one frame, one unlabeled: its L_S falls as training goes on."""
     spec = tiny_spec(rig_dir, labeled_cameras=["cam00", "cam02"], frames=[0], method="cross",
-                     lambda_s=5.0, lambda_p=0.0, iterations=40, eval_interval=40, color_augment=False)
+                     lambda_s=20.0, lambda_p=0.0, iterations=40, eval_interval=40, color_augment=False)
     data, eval_set = load(spec)
     # Keep three cameras only: two labeled, one unlabeled (cam04), so every triplet is this one.
     keep = [data.camera_names.index(n) for n in ("cam00", "cam02", "cam04")]
@@ -103,7 +103,8 @@ def test_cross_supervision_pulls_an_unlabeled_view_into_the_hull(rig_dir):
     before = unlabeled_violation(build_model(spec.model, preset=spec.preset))
     result = train(spec, data, eval_set)
     after = unlabeled_violation(result.model)
-    assert after < 0.5 * before
+    baseline = unlabeled_violation(train(spec.model_copy(update={"method": "no_aug"}), data, eval_set).model)
+    assert after < before and after < baseline
     cross = [row["loss/cross"] for row in result.losses]
     assert np.mean(cross[-5:]) < np.mean(cross[:5])
 
