@@ -44,8 +44,8 @@ class TrainResult:
     metrics: dict = field(default_factory=dict)       # final evaluation
     evaluations: list[tuple[int, dict]] = field(default_factory=list)
     seconds_per_iteration: float = 0.0
-    # Share of the loop's time spent in the transfer's FORWARD pass (its backward runs inside
-    # total.backward(); benchmarks/reproduce.py measures forward + backward separately).
+    # Seconds per training step (evaluation, recording and checkpoints excluded), and the share
+    # of it spent in the transfer's FORWARD pass (its backward runs inside total.backward()).
     transfer_forward_share: float = 0.0
     cancelled: bool = False
 
@@ -199,12 +199,13 @@ def train(spec: ExperimentSpec, data: MultiviewData, eval_set: EvalSet, callback
 
     result = TrainResult(model=model, iterations_done=start - 1)
     transfer_seconds = 0.0
-    loop_started = time.perf_counter()
+    step_seconds = 0.0  # training steps only: evaluation, recording and checkpoints excluded
     model.train()
     for iteration in range(start, spec.iterations + 1):
         if cb.should_stop is not None and cb.should_stop():
             result.cancelled = True
             break
+        step_started = time.perf_counter()
         lr = lr_at(spec, iteration)
         for group in optimizer.param_groups:
             group["lr"] = lr
@@ -263,6 +264,7 @@ def train(spec: ExperimentSpec, data: MultiviewData, eval_set: EvalSet, callback
         optimizer.zero_grad(set_to_none=True)
         total.backward()
         optimizer.step()
+        step_seconds += time.perf_counter() - step_started
         terms["loss/total"] = float(total.detach())
         terms["lr"] = lr
         result.losses.append({"iteration": iteration, **terms})
@@ -291,10 +293,9 @@ def train(spec: ExperimentSpec, data: MultiviewData, eval_set: EvalSet, callback
                 extra={"priors": priors, "roi": [data.roi.min.tolist(), data.roi.max.tolist()]},
                 generators=generators))
 
-    elapsed = time.perf_counter() - loop_started
     done = max(1, result.iterations_done - start + 1)
-    result.seconds_per_iteration = elapsed / done
-    result.transfer_forward_share = transfer_seconds / elapsed if elapsed > 0 else 0.0
+    result.seconds_per_iteration = step_seconds / done
+    result.transfer_forward_share = transfer_seconds / step_seconds if step_seconds > 0 else 0.0
     if result.evaluations:
         result.metrics = result.evaluations[-1][1]
     return result

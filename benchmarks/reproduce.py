@@ -1,0 +1,206 @@
+"""Reproduce the paper's Table 1 protocol on synthetic rigs and on the Middlebury dino.
+
+    .venv/bin/python benchmarks/reproduce.py --out runs/reproduce
+
+Synthetic part: for each rig kind (dome, ring, handheld with calibration noise), a
+`crossview synth` rig of 16 cameras x 20 frames; labeled views 2 / 5 / 8 drawn (nested, by
+seed) from half of the cameras, as the paper annotated half; methods no_aug / prior / cross;
+evaluation on every camera that is not labeled (synthetic rigs have ground truth everywhere).
+Middlebury part: the dino ring (one frame, masks by the authors' recipe), 3 labeled views drawn
+from the good-silhouette views, evaluation on the other good views.
+
+Prints the Table 1 layout, seconds per iteration of each method, the share of a cross
+iteration spent in shape transfer, and the checks the issue asks for (PASS / FAIL as measured);
+writes runs/.../reproduce.json and, with --doc, docs/reproduction.md. Finished runs are kept, so
+an interrupted reproduction resumes where it stopped.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from crossview.compare import METHOD_NAMES, format_table, run_grid  # noqa: E402
+from crossview.train.spec import ExperimentSpec  # noqa: E402
+
+RIG_KINDS = {"dome": {}, "ring": {}, "handheld": {"calib_noise": 1.0}}
+MIDDLEBURY = REPO.parent / "shared" / "data" / "middlebury" / "dinoSparseRing"
+
+
+def cpu_name() -> str:
+    try:
+        for line in subprocess.run(["lscpu"], capture_output=True, text=True).stdout.splitlines():
+            if line.startswith("Model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown CPU"
+
+
+def make_rig(kind: str, out: Path, args) -> Path:
+    from crossview.synth import make_scene
+
+    folder = out / "rigs" / kind
+    if not (folder / "rig.json").exists():
+        w, h = (int(v) for v in args.image_size.split("x"))
+        make_scene(rig=kind, cameras=args.cameras, frames=args.frames, size=(w, h), seed=args.seed,
+                   **RIG_KINDS[kind]).write(folder, force=True)
+    return folder
+
+
+def make_dino(out: Path, size: tuple[int, int]) -> tuple[Path, list[str]]:
+    from crossview.datasets.middlebury import load_ring, write_rig_folder
+
+    folder = out / "rigs" / "dino"
+    ring = load_ring(MIDDLEBURY).resized(size)
+    if not (folder / "rig.json").exists():
+        # Masks only for the good views: the others are unlabeled images, never evaluated.
+        write_rig_folder(ring, folder, cameras=list(ring.good))
+    return folder, list(ring.good)
+
+
+def base_spec(rig: Path, args) -> ExperimentSpec:
+    return ExperimentSpec(rig=str(rig), labeled_count=1, preset=args.preset, input_size=args.size,
+                          iterations=args.iterations, lr=args.lr, lambda_s=args.lambda_s, lambda_p=args.lambda_p,
+                          eval_interval=args.iterations, log_interval=max(1, args.iterations // 5),
+                          checkpoint_interval=args.iterations, seed=args.seed, device=args.device,
+                          transfer_method=args.transfer_method, tolerance_px=args.tolerance_px)
+
+
+def checks(results: dict) -> list[tuple[str, bool, str]]:
+    out = []
+    for kind, rows in results.items():
+        if kind == "dino":
+            continue
+        cell = {(r["method"], r["labeled"]): r for r in rows}
+        counts = sorted({r["labeled"] for r in rows})
+        if kind in ("dome", "ring") and ("cross", counts[0]) in cell and ("no_aug", counts[0]) in cell:
+            gain = cell[("cross", counts[0])]["iou"] - cell[("no_aug", counts[0])]["iou"]
+            out.append((f"{kind}: cross - no_aug IoU at {counts[0]} labeled >= 0.03", gain >= 0.03, f"{gain:+.3f}"))
+        for k in counts:
+            if ("cross", k) in cell and ("prior", k) in cell:
+                for key in ("iou", "pixel_acc"):
+                    d = cell[("cross", k)][key] - cell[("prior", k)][key]
+                    out.append((f"{kind}: cross >= prior, {key} at {k}", d >= 0, f"{d:+.3f}"))
+        for m in {r["method"] for r in rows}:
+            seq = [cell[(m, k)]["iou"] for k in counts if (m, k) in cell]
+            grows = all(b >= a for a, b in zip(seq, seq[1:]))
+            out.append((f"{kind}: {m} IoU grows with labeled views", grows, " -> ".join(f"{v:.3f}" for v in seq)))
+    return out
+
+
+def markdown(results: dict, args, timing: dict, check_rows, command: str, wall: float) -> str:
+    kinds = [k for k in results if k != "dino"]
+    counts = sorted({r["labeled"] for k in kinds for r in results[k]})
+    methods = [m for m in ("no_aug", "prior", "cross") if any(r["method"] == m for k in results for r in results[k])]
+    lines = ["# Reproduction of Table 1", "",
+             "Measured by:", "", f"    {command}", "",
+             f"Machine: {cpu_name()}, {args.threads} torch threads, CPU only. Wall time {wall / 60:.1f} min.",
+             f"Settings: preset `{args.preset}`, input {args.size} px, {args.iterations} iterations per run, lr {args.lr}, "
+             f"lambda_s {args.lambda_s}, lambda_p {args.lambda_p}, transfer `{args.transfer_method}`, "
+             f"rigs of {args.cameras} cameras x {args.frames} frames at {args.image_size}, seed {args.seed}; "
+             "labeled views drawn (nested) from half of the cameras; evaluation on every other camera.", "",
+             "Mean foreground IoU and pixel accuracy on the evaluation views, crop coordinates "
+             "(full-image numbers are in reproduce.json):", ""]
+    head = "| Model | " + " | ".join(f"{k} IoU@{c}" for k in kinds for c in counts) + " | " + \
+        " | ".join(f"{k} Acc@{c}" for k in kinds for c in counts) + " |"
+    lines += [head, "|" + "---|" * (1 + 2 * len(kinds) * len(counts))]
+    for m in methods:
+        vals = []
+        for key in ("iou", "pixel_acc"):
+            for k in kinds:
+                cell = {(r["method"], r["labeled"]): r for r in results[k]}
+                for c in counts:
+                    r = cell.get((m, c))
+                    vals.append(f"{r[key]:.3f}" if r else "-")
+        lines.append(f"| {METHOD_NAMES[m]} | " + " | ".join(vals) + " |")
+    if "dino" in results:
+        lines += ["", "Middlebury dino (one frame, 3 labeled good views, evaluation on the other good views):", "",
+                  "| Model | IoU | pixel acc. | labeled |", "|---|---|---|---|"]
+        for r in results["dino"]:
+            lines.append(f"| {METHOD_NAMES[r['method']]} | {r['iou']:.3f} | {r['pixel_acc']:.3f} | {', '.join(r['labeled_cameras'])} |")
+    lines += ["", "Seconds per training step (evaluation excluded) and the share of a cross step spent in the "
+              "transfer's forward pass, measured in the loop:", "", "| method | s / iteration |", "|---|---|"]
+    for m, v in timing["seconds_per_iteration"].items():
+        lines.append(f"| {m} | {v:.3f} |")
+    lines += ["", f"Transfer forward share of a cross iteration: {timing['transfer_forward_share']:.1%}.", "",
+              "Checks the issue asks for (as measured):", "", "| check | result | value |", "|---|---|---|"]
+    lines += [f"| {name} | {'PASS' if ok else 'FAIL'} | {val} |" for name, ok, val in check_rows]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", default="runs/reproduce")
+    p.add_argument("--rigs", default="dome,ring,handheld")
+    p.add_argument("--methods", default="no_aug,prior,cross")
+    p.add_argument("--labeled", default="2,5,8")
+    p.add_argument("--cameras", type=int, default=16)
+    p.add_argument("--frames", type=int, default=20)
+    p.add_argument("--image-size", default="160x120")
+    p.add_argument("--size", type=int, default=64, help="network input size")
+    p.add_argument("--preset", default="tiny")
+    p.add_argument("--iterations", type=int, default=300)
+    p.add_argument("--lr", type=float, default=3e-3)
+    p.add_argument("--lambda-s", type=float, default=1.0)
+    p.add_argument("--lambda-p", type=float, default=0.5)
+    p.add_argument("--transfer-method", default="direct")
+    p.add_argument("--tolerance-px", type=float, default=0.0)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--middlebury", action=argparse.BooleanOptionalAction, default=True)
+    p.add_argument("--doc", help="write the markdown report here (e.g. docs/reproduction.md)")
+    args = p.parse_args(argv)
+
+    import torch
+
+    torch.set_num_threads(args.threads)
+    out = Path(args.out)
+    methods = args.methods.split(",")
+    counts = [int(k) for k in args.labeled.split(",")]
+    started = time.time()
+    results: dict[str, list[dict]] = {}
+    for kind in args.rigs.split(","):
+        rig = make_rig(kind, out, args)
+        print(f"== {kind}: {rig}", flush=True)
+        results[kind] = run_grid(base_spec(rig, args), methods, counts, out / kind, pool="half", progress=False,
+                                 log=lambda s: print("  " + s, flush=True))
+        print(format_table(results[kind], methods, counts), flush=True)
+    if args.middlebury and MIDDLEBURY.exists():
+        rig, good = make_dino(out, (160, 120))
+        print(f"== dino: {rig}", flush=True)
+        spec = base_spec(rig, args)
+        results["dino"] = run_grid(spec, methods, [3], out / "dino", pool=",".join(good), progress=False,
+                                   log=lambda s: print("  " + s, flush=True))
+        print(format_table(results["dino"], methods, [3]), flush=True)
+
+    timing = {"seconds_per_iteration": {}, "transfer_forward_share": 0.0}
+    for m in methods:
+        vals = [r["seconds_per_iteration"] for rows in results.values() for r in rows if r["method"] == m]
+        timing["seconds_per_iteration"][m] = sum(vals) / max(1, len(vals))
+    shares = [r["transfer_forward_share"] for rows in results.values() for r in rows if r["method"] == "cross"]
+    timing["transfer_forward_share"] = sum(shares) / max(1, len(shares))
+    check_rows = checks(results)
+    wall = time.time() - started
+    for name, ok, val in check_rows:
+        print(f"{'PASS' if ok else 'FAIL'}  {name}  ({val})")
+    print(json.dumps(timing, indent=1))
+    (out / "reproduce.json").write_text(json.dumps({"args": vars(args), "results": results, "timing": timing,
+                                                    "checks": check_rows, "wall_seconds": wall}, indent=1))
+    if args.doc:
+        command = "python benchmarks/reproduce.py " + " ".join(argv if argv is not None else sys.argv[1:])
+        Path(args.doc).write_text(markdown(results, args, timing, check_rows, command, wall))
+        print(f"wrote {args.doc}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
