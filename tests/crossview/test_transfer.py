@@ -38,7 +38,6 @@ def iou(a: torch.Tensor, b) -> float:
     return ((a & b).sum() / (a | b).sum()).item()
 
 
-
 # ------------------------------------------------------------------------------ synthetic rigs
 RIG_KINDS = ["dome", "ring", "handheld"]
 RIG_CAMERAS = 9  # one target and up to 8 sources
