@@ -41,8 +41,10 @@ Peak memory of the search is bounded by ``max_memory_bytes`` by chunking the tar
 """
 from __future__ import annotations
 
+import bisect
 import math
-from typing import Sequence
+from collections import OrderedDict
+from typing import NamedTuple, Sequence
 
 import numpy as np
 import torch
@@ -314,12 +316,101 @@ def plan_chunks(counts: Tensor, bytes_per_sample: int, max_memory_bytes: int) ->
     return chunks
 
 
+# ------------------------------------------------------------------------------ ray plans
+class RayPlan(NamedTuple):
+    """Where a transfer samples, independent of the maps (so it can be cached per camera set).
+
+    Only the R rays that meet the ROI are kept. rays: (R,) their indices among the target's
+    P = H_t * W_t pixels (row-major). a, b: (n, R, 3): the ray point with parameter t projects
+    in source i to the homogeneous pixel ``a[i] + t b[i]``. Ray r is sampled at
+    ``first[r] + k step[r]`` for integer ``k < counts[r]`` (counts >= 1). pixels: P.
+    """
+
+    rays: Tensor
+    a: Tensor
+    b: Tensor
+    first: Tensor
+    step: Tensor
+    counts: Tensor
+    pixels: int
+
+    @property
+    def nbytes(self) -> int:
+        return sum(x.element_size() * x.numel() for x in self[:6])
+
+    @classmethod
+    def from_rays(cls, a: list[Tensor], b: list[Tensor], first: Tensor, step: Tensor, counts: Tensor,
+                  hits: Tensor) -> "RayPlan":
+        """Keep the rays with ``hits``; a[i], b[i]: (P, 3) per source, first/step/counts/hits: (P,)."""
+        rays = torch.nonzero(hits).squeeze(1)
+        return cls(rays, torch.stack([x[rays] for x in a]), torch.stack([x[rays] for x in b]),
+                   first[rays].contiguous(), step[rays].contiguous(), counts[rays].contiguous(),
+                   int(hits.shape[0]))
+
+
+class PlanCache:
+    """Least-recently-used cache of :class:`RayPlan` by camera geometry, bounded in bytes.
+
+    In training the same (target, sources) sets come back every few iterations; their plans
+    (rays, ROI intervals, projections, sample counts) depend only on the cameras, the ROI, the
+    dtype and the device, so they are built once. Keys hold the cameras' matrices bytewise: a
+    camera that moves by one ulp is a new entry, never a stale hit.
+    """
+
+    def __init__(self, max_bytes: int = 128 * 2**20, max_entries: int = 4096):
+        self.max_bytes, self.max_entries = max_bytes, max_entries
+        self._plans: OrderedDict = OrderedDict()
+        self._bytes = 0
+        self.hits = self.misses = 0
+
+    @staticmethod
+    def key(method: str, target: Camera, sources: Sequence[Camera], lo, hi, dtype, device) -> tuple:
+        def camera_key(cam: Camera):
+            return (cam.width, cam.height, np.asarray(cam.K, np.float64).tobytes(),
+                    np.asarray(cam.R, np.float64).tobytes(), np.asarray(cam.t, np.float64).tobytes())
+
+        return (method, camera_key(target), tuple(camera_key(c) for c in sources),
+                np.asarray(lo, np.float64).tobytes(), np.asarray(hi, np.float64).tobytes(), dtype, str(device))
+
+    def get(self, key, build) -> RayPlan:
+        plan = self._plans.get(key)
+        if plan is not None:
+            self.hits += 1
+            self._plans.move_to_end(key)
+            return plan
+        self.misses += 1
+        plan = build()
+        if plan.nbytes <= self.max_bytes:
+            self._plans[key] = plan
+            self._bytes += plan.nbytes
+            while self._bytes > self.max_bytes or len(self._plans) > self.max_entries:
+                _, old = self._plans.popitem(last=False)
+                self._bytes -= old.nbytes
+        return plan
+
+    def clear(self) -> None:
+        self._plans.clear()
+        self._bytes = 0
+        self.hits = self.misses = 0
+
+
+PLAN_CACHE = PlanCache()
+
+
 # ------------------------------------------------------------------------------ direct method
 def transfer_direct(target: Camera, sources: Sequence[Camera], probs: Tensor, lo, hi,
                     max_memory_bytes: int) -> Tensor:
     """Eq. maxpool by sampling each target ray. probs (B, n, H, W) -> (B, H_t * W_t).
 
-    lo, hi: ROI corners (3,) numpy.
+    lo, hi: ROI corners (3,) numpy. The plan (:func:`direct_plan`) is cached per camera set.
+    """
+    key = PLAN_CACHE.key("direct", target, sources, lo, hi, probs.dtype, probs.device)
+    plan = PLAN_CACHE.get(key, lambda: direct_plan(target, sources, lo, hi, probs.dtype, probs.device))
+    return search_rays(probs, plan, max_memory_bytes)
+
+
+def direct_plan(target: Camera, sources: Sequence[Camera], lo, hi, dtype, device) -> RayPlan:
+    """Sample positions of the ``direct`` method.
 
     Samples are uniform in the target depth s on the ray's ROI interval, with a count per ray
     chosen from :func:`max_pixel_speed` so that consecutive samples project at most
@@ -327,8 +418,6 @@ def transfer_direct(target: Camera, sources: Sequence[Camera], probs: Tensor, lo
     its speed is monotone along the ray, and the bound at the interval's nearer end holds for
     the whole interval.
     """
-    B, n, H, W = probs.shape
-    dtype, device = probs.dtype, probs.device
     origin, dirs = target_rays(target, dtype, device)
     near, far = ray_box_interval(origin, dirs, lo, hi)
     hits = far >= near
@@ -339,15 +428,15 @@ def transfer_direct(target: Camera, sources: Sequence[Camera], probs: Tensor, lo
     b = [dirs_h @ P.T for P in Ps]
 
     speed = torch.zeros_like(near)
-    for i in range(n):
-        speed = torch.maximum(speed, source_speed(a[i], b[i], near, far, sources[i]))
+    for i, cam in enumerate(sources):
+        speed = torch.maximum(speed, source_speed(a[i], b[i], near, far, cam))
     length = torch.where(hits, far - near, torch.zeros_like(near))
     counts = torch.ceil(length * speed / MAX_STEP_PX).long().clamp_min(0) + 1
     counts = torch.where(hits, counts, torch.zeros_like(counts))
     # counts samples from near to far inclusive; a single sample sits mid-interval.
     step = torch.where(counts > 1, length / (counts - 1).clamp_min(1), torch.zeros_like(length))
     first = torch.where(counts > 1, near, (near + far) / 2)
-    return search_rays(probs, a, b, first, step, counts, hits, max_memory_bytes)
+    return RayPlan.from_rays(a, b, first, step, counts, hits)
 
 
 def source_speed(a: Tensor, b: Tensor, near: Tensor, far: Tensor, source: Camera) -> Tensor:
@@ -356,49 +445,256 @@ def source_speed(a: Tensor, b: Tensor, near: Tensor, far: Tensor, source: Camera
     return max_pixel_speed(a, b, v_near, v_far)
 
 
-def search_rays(probs: Tensor, a: list[Tensor], b: list[Tensor], first: Tensor, step: Tensor,
-                counts: Tensor, hits: Tensor, max_memory_bytes: int) -> Tensor:
+# ------------------------------------------------------------------------------ the search
+def search_rays(probs: Tensor, plan: RayPlan, max_memory_bytes: int, *, exhaustive: bool = False) -> Tensor:
     """Max over samples of the product of source beliefs, per ray (the core of Eq. maxpool).
 
-    probs: (B, n, H, W). a[i], b[i]: (P, 3): ray point with parameter t projects in source i to
-    the homogeneous pixel ``a[i] + t b[i]``. Ray p is sampled at ``first[p] + k step[p]``,
-    ``k < counts[p]``. hits: (P,) rays that meet the ROI; the others get 0.
-    Returns (B, P), differentiable w.r.t. probs.
+    probs: (B, n, H, W); plan: where to sample (:class:`RayPlan`). Returns (B, P),
+    differentiable w.r.t. probs; rays outside the plan (missing the ROI) get 0.
 
-    The search runs without autograd, in chunks of rays sized to ``max_memory_bytes``; each
-    ray's winning parameter is then evaluated again with autograd, so the backward pass
-    touches one point per ray and source (the gradient of a max is the gradient at its argmax).
+    The search for each ray's winning sample runs without autograd (:func:`best_samples_pruned`,
+    or the brute-force :func:`best_samples_exhaustive`, which gives the same winner); the
+    winning parameter is then evaluated again with autograd, so the backward pass touches one
+    point per ray and source (the gradient of a max is the gradient at its argmax).
     """
-    B, n = probs.shape[:2]
-    P = first.shape[0]
-    # Working set per sample: t, per source 3 homogeneous coords + 2 uv + 4 corner indices
-    # and B values, plus the running product; x2 for temporaries.
-    itemsize = probs.element_size()
-    bytes_per_sample = 2 * (itemsize * (1 + n * (5 + 2 * B) + B) + 8 * 4)
-    best_t = first.new_zeros(B, P)
-    rays = torch.nonzero(hits).squeeze(1)
     with torch.no_grad():
-        maps = probs.detach()
-        for order, samples in plan_chunks(counts[rays], bytes_per_sample, max_memory_bytes):
-            idx = rays[order]
-            k = torch.arange(samples, device=first.device, dtype=first.dtype)
-            # Padding repeats a ray's last sample, so its samples never depend on its chunk.
-            k = torch.minimum(k, (counts[idx] - 1).to(first.dtype)[:, None])
-            t = first[idx, None] + step[idx, None] * k  # (R, S)
-            product = None
-            for i in range(n):
-                uv = dehomogenize(a[i][idx, None, :] + t[..., None] * b[i][idx, None, :])
-                values = sample_maps(maps[:, i], uv.reshape(-1, 2)).reshape(B, *t.shape)
-                product = values if product is None else product * values
-            winner = product.argmax(dim=-1)  # (B, R)
-            best_t[:, idx] = torch.gather(t.expand(B, -1, -1), 2, winner[..., None])[..., 0]
-
+        find = best_samples_exhaustive if exhaustive else best_samples_pruned
+        best_k = find(probs.detach(), plan, max_memory_bytes)  # (B, R)
+    best_t = plan.first + plan.step * best_k.to(plan.first.dtype)
     value = None
-    for i in range(n):
-        uv = dehomogenize(a[i][None] + best_t[..., None] * b[i][None])  # (B, P, 2)
+    for i in range(probs.shape[1]):
+        uv = dehomogenize(plan.a[i][None] + best_t[..., None] * plan.b[i][None])  # (B, R, 2)
         factor = sample_maps(probs[:, i], uv)
         value = factor if value is None else value * factor
-    return torch.where(hits[None], value, torch.zeros_like(value))
+    out = value.new_zeros(probs.shape[0], plan.pixels)
+    return out.index_copy(1, plan.rays, value)
+
+
+def ray_chunks(counts: Tensor, bytes_per_sample: int, max_memory_bytes: int) -> list[tuple[int, int]]:
+    """Split rays (in plan order) into ranges [start, end) whose samples fit the memory cap."""
+    budget = max(1, int(max_memory_bytes // max(1, bytes_per_sample)))
+    ends = torch.cumsum(counts, 0).tolist()
+    chunks, start, base = [], 0, 0
+    while start < len(ends):
+        # The longest prefix of the remaining rays within budget; at least one ray.
+        end = max(start + 1, bisect.bisect_right(ends, base + budget, lo=start))
+        chunks.append((start, end))
+        base, start = ends[end - 1], end
+    return chunks
+
+
+def best_samples_exhaustive(maps: Tensor, plan: RayPlan, max_memory_bytes: int) -> Tensor:
+    """Reference search: every sample of every ray, 4-corner :func:`sample_maps`. (B, R) int64.
+
+    Returns each ray's winning sample index k (the first one, where several tie).
+    """
+    B, n = maps.shape[:2]
+    first, step, counts = plan.first, plan.step, plan.counts
+    itemsize = maps.element_size()
+    bytes_per_sample = 2 * (itemsize * (1 + n * (5 + 2 * B) + B) + 8 * 4)
+    best_k = torch.zeros(B, counts.shape[0], dtype=torch.long, device=maps.device)
+    for idx, samples in plan_chunks(counts, bytes_per_sample, max_memory_bytes):
+        k = torch.arange(samples, device=maps.device, dtype=first.dtype)
+        # Padding repeats a ray's last sample, which never wins over its first occurrence.
+        k = torch.minimum(k, (counts[idx] - 1).to(first.dtype)[:, None])
+        t = first[idx, None] + step[idx, None] * k  # (R, S)
+        product = None
+        for i in range(n):
+            uv = dehomogenize(plan.a[i][idx, None, :] + t[..., None] * plan.b[i][idx, None, :])
+            values = sample_maps(maps[:, i], uv.reshape(-1, 2)).reshape(B, *t.shape)
+            product = values if product is None else product * values
+        best_k[:, idx] = product.argmax(dim=-1)  # first maximum
+    return best_k
+
+
+# Spacing, in samples, of the coarse pass of the pruned search (measured in docs/benchmarks.md).
+COARSE_SPACING = 8
+# Levels of the bound pyramid: level l holds the max of the conservative table over windows of
+# 2**l x 2**l cells. A coarse segment spans at most COARSE_SPACING * MAX_STEP_PX pixels in each
+# source that sees it, i.e. a box of at most 6 cells; 16 leaves room.
+BOUND_LEVELS = 5
+# A segment's box must lie this far (pixels) inside a source's map, and its depth clear of the
+# camera plane, for the map to bound it: it absorbs the rounding of the samples' projections.
+BOUND_MARGIN_PX = 1e-2
+
+
+def lookup_tables(maps: Tensor) -> Tensor:
+    """Per-source value and bound tables, flattened into one row per batch item.
+
+    maps: (B, n, H, W) -> (B, n * L * (H+1) * (W+1) + 1), L = BOUND_LEVELS, laid out as
+    [source][level][row][column], then a final 1 (the no-evidence value).
+
+    Level 0 is the conservative table: entry ``[floor(v) + 1, floor(u) + 1]`` is the largest of
+    the 2x2 pixel centers around ``(u, v)`` with the index clamping of :func:`sample_maps`
+    (edge-replicated), so one read replaces four. Level l holds the max of level 0 over the
+    window of 2**l x 2**l entries whose top-left entry it indexes (entries beyond the table
+    count as -inf).
+    """
+    B, n, H, W = maps.shape
+    levels = [F.max_pool2d(F.pad(maps, (1, 1, 1, 1), mode="replicate"), 2, stride=1)]  # (B, n, H+1, W+1)
+    for level in range(1, BOUND_LEVELS):
+        half = 2 ** (level - 1)
+        padded = F.pad(levels[-1], (0, half, 0, half), value=-math.inf)
+        levels.append(F.max_pool2d(padded, 2, stride=1, dilation=half))
+    flat = torch.stack(levels, 2).reshape(B, -1)
+    return torch.cat([flat, flat.new_ones(B, 1)], 1)
+
+
+def project_samples(plan: RayPlan, ray: Tensor, k: Tensor) -> tuple[Tensor, Tensor]:
+    """Sample k of each ray in ``ray``: its parameter t (N,) and homogeneous pixels (n, N, 3).
+
+    Computed exactly as :func:`best_samples_exhaustive` and :func:`search_rays` do, so the
+    values (hence the winner) are bitwise those of the reference.
+    """
+    t = plan.first[ray] + plan.step[ray] * k.to(plan.first.dtype)
+    return t, plan.a[:, ray] + t[None, :, None] * plan.b[:, ray]
+
+
+def value_index(uv: Tensor, H: int, W: int, sentinel: int) -> Tensor:
+    """Index into :func:`lookup_tables` of the level-0 entry read at uv (n, N, 2) -> (n, N) int32.
+
+    Points outside ``[-0.5, W-0.5] x [-0.5, H-0.5]`` or behind (NaN) read the sentinel 1.
+    """
+    u, v = uv[..., 0], uv[..., 1]
+    inside = (u >= -0.5) & (u <= W - 0.5) & (v >= -0.5) & (v <= H - 0.5)
+    u = torch.where(inside, u, torch.zeros_like(u))
+    v = torch.where(inside, v, torch.zeros_like(v))
+    cell = (torch.floor(v).to(torch.int32) + 1) * (W + 1) + torch.floor(u).to(torch.int32) + 1
+    source_base = torch.arange(uv.shape[0], dtype=torch.int32, device=uv.device)[:, None] * (BOUND_LEVELS * (H + 1) * (W + 1))
+    return torch.where(inside, cell + source_base, torch.full_like(cell, sentinel))
+
+
+def bound_index(x0: Tensor, x1: Tensor, H: int, W: int, sentinel: int) -> Tensor:
+    """Index into :func:`lookup_tables` of an entry that bounds every sample between two samples.
+
+    x0, x1: (n, S, 3) homogeneous pixels of the two coarse samples that end each segment.
+    Between them the samples' points lie on a 3D segment; where both ends are in front of the
+    source, so is the whole segment, and its image is the 2D segment between the ends' images,
+    whose cells lie in the box of the ends' cells (widened by BOUND_MARGIN_PX for rounding). If
+    that box lies inside the map, the pyramid level whose window covers it bounds every
+    sample's value. Otherwise some sample may be outside the map, worth 1: the sentinel.
+    """
+    eps = torch.finfo(x0.dtype).eps
+    m = BOUND_MARGIN_PX
+    ok = torch.ones(x0.shape[:2], dtype=torch.bool, device=x0.device)
+    uvs = []
+    for x in (x0, x1):
+        z = x[..., 2]
+        # Rounding of z = a_z + t b_z is a few ulps of its terms' size; demand a clear margin.
+        ok &= z > MIN_DEPTH + 64 * eps * x.abs().amax(-1)
+        uv = dehomogenize(x)
+        uvs.append(uv)
+        ok &= (uv[..., 0] >= -0.5 + m) & (uv[..., 0] <= W - 0.5 - m)
+        ok &= (uv[..., 1] >= -0.5 + m) & (uv[..., 1] <= H - 0.5 - m)
+    low = torch.minimum(*uvs) - m
+    high = torch.maximum(*uvs) + m
+    low = torch.where(ok[..., None], low, torch.zeros_like(low))
+    high = torch.where(ok[..., None], high, torch.zeros_like(high))
+    c0 = torch.floor(low).to(torch.int32) + 1  # (n, S, 2) first cell (column, row)
+    c1 = torch.floor(high).to(torch.int32) + 1
+    side = (c1 - c0).amax(-1) + 1
+    level = torch.zeros_like(side)
+    for l in range(BOUND_LEVELS - 1):
+        level += (side > 2**l).to(torch.int32)
+    ok &= side <= 2 ** (BOUND_LEVELS - 1)
+    cells = (H + 1) * (W + 1)
+    source = torch.arange(x0.shape[0], dtype=torch.int32, device=x0.device)[:, None]
+    index = (source * BOUND_LEVELS + level) * cells + c0[..., 1] * (W + 1) + c0[..., 0]
+    return torch.where(ok, index, torch.full_like(index, sentinel))
+
+
+def product_of_reads(table: Tensor, index: Tensor) -> Tensor:
+    """table (B, T), index (n, N) -> (B, N): prod over sources of the entries read, in source order."""
+    values = table.index_select(1, index.reshape(-1)).reshape(table.shape[0], *index.shape)
+    product = values[:, 0]
+    for i in range(1, index.shape[0]):
+        product = product * values[:, i]
+    return product
+
+
+def best_samples_pruned(maps: Tensor, plan: RayPlan, max_memory_bytes: int) -> Tensor:
+    """Each ray's winning sample index (B, R), equal to :func:`best_samples_exhaustive`'s.
+
+    Two passes over each chunk of rays:
+
+    1. Coarse: the samples k = 0, G, 2G, ... and the last one (G = COARSE_SPACING), evaluated
+       exactly. Their best value LB is a lower bound of the ray's max, reached first at the
+       coarse sample k_win. Between consecutive coarse samples lies a segment of G - 1 (or
+       fewer) interior samples; the pyramid of :func:`lookup_tables` gives, per source, an
+       upper bound of their values (:func:`bound_index`), and the product of the bounds, UB,
+       bounds every interior sample's product (products of nonnegative factors are monotone,
+       in floating point too).
+    2. Fine: every interior sample of the segments with UB > LB, or UB == LB and starting
+       before k_win, is evaluated exactly.
+
+    Why this is exact. The reference returns the first sample of largest value. A sample left
+    out lies in a segment with UB < LB (its value is below LB <= the max: it cannot win) or
+    UB == LB starting at or after k_win (its value is at most LB, and k_win, evaluated and
+    earlier, has LB: it cannot be the FIRST max). So the first max over the evaluated samples
+    is the first max over all. Values are computed with the reference's arithmetic
+    (:func:`project_samples`; one read of the conservative table equals the max of the four
+    corners), so they are bitwise equal. Rays whose bounds are all below LB (e.g. far from
+    every silhouette, UB = LB = 0 and k_win = 0) cost only their coarse samples.
+    """
+    B, n, H, W = maps.shape
+    device, G = maps.device, COARSE_SPACING
+    table = lookup_tables(maps)
+    sentinel = table.shape[1] - 1
+    counts = plan.counts
+    best_k = torch.zeros(B, counts.shape[0], dtype=torch.long, device=device)
+    itemsize = maps.element_size()
+    # Per sample at worst (every segment refined): t, k, per source 3 homogeneous coordinates
+    # + 2 uv + index, B values and the product; x2 for temporaries.
+    bytes_per_sample = 2 * (itemsize * (2 + n * (5 + B) + B) + 4 * n + 8 * 2)
+    for start, end in ray_chunks(counts, bytes_per_sample, max_memory_bytes):
+        rays = torch.arange(start, end, device=device)
+        c = counts[start:end]
+        R = end - start
+        # ---- coarse samples: k = min(q G, c - 1), q = 0 .. m - 1 ------------------------------
+        m = (c + (G - 2)) // G + 1
+        offsets = torch.cumsum(m, 0) - m
+        point_ray = torch.repeat_interleave(torch.arange(R, device=device), m)
+        q = torch.arange(point_ray.shape[0], device=device) - offsets[point_ray]
+        k = torch.minimum(q * G, c[point_ray] - 1)
+        _, x = project_samples(plan, rays[point_ray], k)
+        coarse = product_of_reads(table, value_index(dehomogenize(x), H, W, sentinel))  # (B, N)
+        ray_index = point_ray.expand(B, -1)
+        lower = torch.full((B, R), -math.inf, dtype=maps.dtype, device=device)
+        lower = lower.scatter_reduce(1, ray_index, coarse, "amax")
+        big = torch.iinfo(torch.long).max
+        k_all = k.expand(B, -1)
+        k_win = torch.full((B, R), big, dtype=torch.long, device=device).scatter_reduce(
+            1, ray_index, torch.where(coarse == lower.gather(1, ray_index), k_all, big), "amin")
+
+        # ---- bounds of the segments between consecutive coarse samples -----------------------
+        seg = torch.nonzero(q < (m - 1)[point_ray]).squeeze(1)  # segment q: coarse q .. q + 1
+        if seg.numel():
+            seg_ray = point_ray[seg]
+            k0, k1 = k[seg], k[seg + 1]
+            upper = product_of_reads(table, bound_index(x[:, seg], x[:, seg + 1], H, W, sentinel))  # (B, S)
+            lb = lower[:, seg_ray]
+            need = (upper > lb) | ((upper == lb) & (k0 < k_win[:, seg_ray]))
+            need = need.any(0) & (k1 - k0 > 1)  # one refinement for the whole batch
+            cand = torch.nonzero(need).squeeze(1)
+        else:
+            cand = seg
+        # ---- exact values of the interior samples of the kept segments ------------------------
+        if cand.numel():
+            inner = torch.arange(1, G, device=device)
+            kk = torch.minimum(k0[cand, None] + inner, k1[cand, None] - 1).reshape(-1)  # repeats: harmless
+            fine_ray = seg_ray[cand, None].expand(-1, G - 1).reshape(-1)
+            _, xf = project_samples(plan, rays[fine_ray], kk)
+            fine = product_of_reads(table, value_index(dehomogenize(xf), H, W, sentinel))
+            fine_index = fine_ray.expand(B, -1)
+            best = lower.scatter_reduce(1, fine_index, fine, "amax")
+            k_best = torch.full((B, R), big, dtype=torch.long, device=device)
+            k_best = k_best.scatter_reduce(1, ray_index, torch.where(coarse == best.gather(1, ray_index), k_all, big), "amin")
+            k_best = k_best.scatter_reduce(1, fine_index, torch.where(fine == best.gather(1, fine_index),
+                                                                      kk.expand(B, -1), big), "amin")
+        else:
+            k_best = k_win
+        best_k[:, start:end] = k_best
+    return best_k
 
 
 def dehomogenize(x: Tensor) -> Tensor:

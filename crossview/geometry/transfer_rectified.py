@@ -43,23 +43,42 @@ import torch
 from torch import Tensor
 
 from crossview.geometry.camera import Camera
-from crossview.geometry.transfer import (MAX_STEP_PX, projection_tensors, ray_box_interval, search_rays,
-                                         source_speed, target_rays, transfer_direct)
+from crossview.geometry.transfer import (MAX_STEP_PX, PLAN_CACHE, RayPlan, direct_plan, projection_tensors,
+                                         ray_box_interval, search_rays, source_speed, target_rays)
 
 
 def transfer_rectified(target: Camera, sources: Sequence[Camera], probs: Tensor, lo, hi,
                        max_memory_bytes: int) -> Tensor:
-    """Eq. maxpool1 (exact form). probs (B, n, H, W) -> (B, H_t * W_t); lo, hi ROI corners."""
+    """Eq. maxpool1 (exact form). probs (B, n, H, W) -> (B, H_t * W_t); lo, hi ROI corners.
+
+    The plan (:func:`rectified_plan`, or the direct one for degenerate pairs) is cached per
+    camera set.
+    """
+    dtype, device = probs.dtype, probs.device
+
+    def build() -> RayPlan:
+        plan = rectified_plan(target, sources, lo, hi, dtype, device)
+        return plan if plan is not None else direct_plan(target, sources, lo, hi, dtype, device)
+
+    plan = PLAN_CACHE.get(PLAN_CACHE.key("rectified", target, sources, lo, hi, dtype, device), build)
+    return search_rays(probs, plan, max_memory_bytes)
+
+
+def rectified_plan(target: Camera, sources: Sequence[Camera], lo, hi, dtype, device) -> RayPlan | None:
+    """Sample positions of the rectified method: the row's columns, subdivided per ray.
+
+    Returns None where the pair (target, sources[0]) cannot be rectified or the target sits
+    inside the ROI; the caller then falls back to the direct plan.
+    """
     from crossview.geometry.rectify import rectify_pair
 
     if np.all(target.center >= lo) and np.all(target.center <= hi):
-        return transfer_direct(target, sources, probs, lo, hi, max_memory_bytes)
+        return None
     try:
         rect = rectify_pair(target, sources[0])
     except ValueError:
-        return transfer_direct(target, sources, probs, lo, hi, max_memory_bytes)
+        return None
 
-    dtype, device = probs.dtype, probs.device
     origin, dirs = target_rays(target, dtype, device)  # X = C + s d, s = target depth
     near, far = ray_box_interval(origin, dirs, lo, hi)
     hits = far >= near
@@ -71,7 +90,7 @@ def transfer_rectified(target: Camera, sources: Sequence[Camera], probs: Tensor,
     rect_dirs = dirs @ R_rect.T  # (P, 3), z = Z / s
     kappa = rect_dirs[:, 2]
     if not bool((kappa > 0).all()):  # rectify_pair guarantees it; guard the division anyway
-        return transfer_direct(target, sources, probs, lo, hi, max_memory_bytes)
+        return None
     rect_pix = rect_dirs @ K_rect.T
     u_t = rect_pix[:, 0] / rect_pix[:, 2]
     D = dirs / kappa[:, None]  # ray direction scaled to unit rectified depth
@@ -105,4 +124,4 @@ def transfer_rectified(target: Camera, sources: Sequence[Camera], probs: Tensor,
     first = torch.where(single, (u_near + u_far) / 2, first_j / per_column)
     step = 1.0 / per_column
     counts = torch.where(hits, counts, torch.zeros_like(counts))
-    return search_rays(probs, a, b, first, step, counts, hits, max_memory_bytes)
+    return RayPlan.from_rays(a, b, first, step, counts, hits)
