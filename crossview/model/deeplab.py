@@ -28,6 +28,8 @@ and image, so batch norm there fails on a batch of one in training); it has a bi
 """
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass, fields, replace
 from typing import Literal, Sequence
 
@@ -55,6 +57,12 @@ class DeepLabConfig:
     aspp_rates: tuple[int, int, int] | None  # None: the preset's rates for its output stride
     bn_momentum: float
     num_classes: int = 2
+    # Initial foreground probability of every pixel. The subject covers a small share of a crop,
+    # and the one-way losses L_S and L_P are linear in P: their gradient through the softmax,
+    # (1 - P_hat) P (1 - P), vanishes where a randomly initialised network starts out saturated
+    # at P ~ 1, so such pixels would never be pulled down. Starting every pixel at this prior
+    # (a small classifier and a bias, as in focal-loss detectors) keeps them in the useful range.
+    foreground_prior: float = 0.1
 
 
 PRESETS: dict[str, DeepLabConfig] = {
@@ -213,6 +221,12 @@ class DeepLabV3(nn.Module):
         for m in self.modules():
             if isinstance(m, (BasicBlock, Bottleneck)):
                 nn.init.zeros_(m.last_bn.weight)
+        classifier = self.head[-1]
+        nn.init.normal_(classifier.weight, std=0.01)
+        nn.init.zeros_(classifier.bias)
+        if self.arch.num_classes == 2:
+            prior = self.arch.foreground_prior
+            classifier.bias.data[1] = math.log(prior / (1 - prior))
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         if images.dim() != 4 or images.shape[1] != 3:
