@@ -213,13 +213,15 @@ def test_binary_transfer_differs_from_voxel_carving_only_at_the_edge(kind, metho
     differ = hull ^ carved
     # No holes, no blobs: every disagreement is one pixel off the reference's silhouette.
     assert not (differ & ~edge_band(carved)).any()
+    # What the reference keeps and the transfer drops is never true foreground.
+    assert not (carved & ~hull & truth).any()
     assert coverage(hull.double(), truth) >= 0.995
 
 
 @pytest.mark.xfail(raises=AssertionError, strict=False,
-                   reason="not met on the synthetic rigs: IoU 0.965-0.980 at 64 px crops, 0.971-0.984 at 96 px, "
-                          "0.977-0.982 with quarter-pixel voxels (docs/transfer.md); the carving keeps 8-40 "
-                          "edge pixels the transfer excludes, all outside the true mask")
+                   reason="not met on the synthetic rigs: IoU 0.967-0.979 here (docs/transfer.md); the carving "
+                          "keeps 7-21 edge pixels the transfer excludes, all outside the true mask, and "
+                          "quarter-pixel voxels do not close the gap")
 @pytest.mark.parametrize("method", METHODS)
 @pytest.mark.parametrize("kind", RIG_KINDS)
 def test_binary_transfer_matches_voxel_carving(kind, method):
