@@ -153,7 +153,7 @@ def main(argv=None) -> int:
     p.add_argument("--lambda-p", type=float, default=0.5)
     p.add_argument("--transfer-method", default="direct")
     p.add_argument("--tolerance-px", type=float, default=0.0)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=1, help="rig and draw seed (settings were chosen on seed-0 rigs, never on these)")
     p.add_argument("--device", default="cpu")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--middlebury", action=argparse.BooleanOptionalAction, default=True)

@@ -57,12 +57,13 @@ class DeepLabConfig:
     aspp_rates: tuple[int, int, int] | None  # None: the preset's rates for its output stride
     bn_momentum: float
     num_classes: int = 2
-    # Initial foreground probability of every pixel. The subject covers a small share of a crop,
-    # and the one-way losses L_S and L_P are linear in P: their gradient through the softmax,
-    # (1 - P_hat) P (1 - P), vanishes where a randomly initialised network starts out saturated
-    # at P ~ 1, so such pixels would never be pulled down. Starting every pixel at this prior
-    # (a small classifier and a bias, as in focal-loss detectors) keeps them in the useful range.
-    foreground_prior: float = 0.1
+    # Initial foreground probability of every pixel, from a near-zero classifier and a bias.
+    # L_S and L_P are linear in P, so their gradient through the softmax carries a factor
+    # P (1 - P) that vanishes where a randomly initialised network starts out saturated at
+    # P ~ 1: such pixels would never be pulled down. 0.5 (all logits ~ 0) is where that factor
+    # is largest; a small prior such as 0.1 made the labeled loss collapse to all-background
+    # on small subjects (benchmarks/prior_init.py measures both).
+    foreground_prior: float = 0.5
 
 
 PRESETS: dict[str, DeepLabConfig] = {

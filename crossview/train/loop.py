@@ -44,7 +44,7 @@ class TrainResult:
     metrics: dict = field(default_factory=dict)       # final evaluation
     evaluations: list[tuple[int, dict]] = field(default_factory=list)
     seconds_per_iteration: float = 0.0
-    # Seconds per training step (evaluation, recording and checkpoints excluded), and the share
+    # Median seconds per training step (evaluation, recording and checkpoints excluded), and the share
     # of it spent in the transfer's FORWARD pass (its backward runs inside total.backward()).
     transfer_forward_share: float = 0.0
     cancelled: bool = False
@@ -199,7 +199,7 @@ def train(spec: ExperimentSpec, data: MultiviewData, eval_set: EvalSet, callback
 
     result = TrainResult(model=model, iterations_done=start - 1)
     transfer_seconds = 0.0
-    step_seconds = 0.0  # training steps only: evaluation, recording and checkpoints excluded
+    step_times: list[float] = []  # training steps only: evaluation, recording and checkpoints excluded
     model.train()
     for iteration in range(start, spec.iterations + 1):
         if cb.should_stop is not None and cb.should_stop():
@@ -264,7 +264,7 @@ def train(spec: ExperimentSpec, data: MultiviewData, eval_set: EvalSet, callback
         optimizer.zero_grad(set_to_none=True)
         total.backward()
         optimizer.step()
-        step_seconds += time.perf_counter() - step_started
+        step_times.append(time.perf_counter() - step_started)
         terms["loss/total"] = float(total.detach())
         terms["lr"] = lr
         result.losses.append({"iteration": iteration, **terms})
@@ -293,9 +293,10 @@ def train(spec: ExperimentSpec, data: MultiviewData, eval_set: EvalSet, callback
                 extra={"priors": priors, "roi": [data.roi.min.tolist(), data.roi.max.tolist()]},
                 generators=generators))
 
-    done = max(1, result.iterations_done - start + 1)
-    result.seconds_per_iteration = step_seconds / done
-    result.transfer_forward_share = transfer_seconds / step_seconds if step_seconds > 0 else 0.0
+    # The median step, so that one-off warm-up (first allocations, thread pools) does not count.
+    result.seconds_per_iteration = float(np.median(step_times)) if step_times else 0.0
+    step_total = float(np.sum(step_times))
+    result.transfer_forward_share = transfer_seconds / step_total if step_total > 0 else 0.0
     if result.evaluations:
         result.metrics = result.evaluations[-1][1]
     return result
