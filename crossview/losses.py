@@ -19,6 +19,8 @@ not scanned (a finiteness check costs a device synchronisation per call); probab
 """
 from __future__ import annotations
 
+import math
+
 from typing import Literal
 
 import torch
@@ -33,6 +35,7 @@ def labeled_loss(
     labels: torch.Tensor,
     valid: torch.Tensor | None = None,
     reduction: Reduction = "mean",
+    foreground_weight: float = 1.0,
 ) -> torch.Tensor:
     """L_L: pixelwise cross-entropy of the labeled views (paper Eq. for L_L).
 
@@ -47,12 +50,17 @@ def labeled_loss(
         labels: ``(B, H, W)`` long or bool, 1 = foreground, 0 = background.
         valid: optional bool mask broadcastable to ``(B, H, W)``.
         reduction: ``"mean"`` over valid pixels (default), ``"sum"`` (the paper's), ``"none"``.
+        foreground_weight: factor on the loss of foreground pixels (1 = the paper's plain
+            cross-entropy). A subject covering a few percent of a crop otherwise lets a network
+            trained from scratch settle on "all background" for hundreds of iterations.
 
     Returns:
         A scalar, or ``(B, H, W)`` for ``reduction="none"``.
     """
     _check_reduction(reduction)
     _check_float("logits", logits)
+    if not (foreground_weight > 0 and math.isfinite(foreground_weight)):
+        raise ValueError(f"labeled_loss: 'foreground_weight' must be a positive number, got {foreground_weight!r}")
     if logits.dim() != 4 or logits.shape[1] != 2:
         raise ValueError(f"labeled_loss: 'logits' must be (B, 2, H, W), got {tuple(logits.shape)}")
     expected = (logits.shape[0],) + tuple(logits.shape[2:])
@@ -65,6 +73,8 @@ def labeled_loss(
     elif labels.dtype != torch.long:
         raise ValueError(f"labeled_loss: 'labels' must be long or bool, got {labels.dtype}")
     per_pixel = F.cross_entropy(logits, labels, reduction="none")
+    if foreground_weight != 1.0:
+        per_pixel = per_pixel * torch.where(labels == 1, foreground_weight, 1.0).to(per_pixel.dtype)
     return _reduce(per_pixel, valid, reduction, "labeled_loss")
 
 

@@ -233,7 +233,7 @@ def train(spec: ExperimentSpec, data: MultiviewData, eval_set: EvalSet, callback
 
         # ---- L_L: labeled cross-entropy ------------------------------------------------------------
         labels = data.label_masks[idx_f[:n_sup], idx_c[:n_sup]].to(device).long()
-        loss_labeled = labeled_loss(logits[:n_sup], labels)
+        loss_labeled = labeled_loss(logits[:n_sup], labels, foreground_weight=spec.foreground_weight)
         total = loss_labeled
         terms = {"loss/labeled": float(loss_labeled.detach())}
 

@@ -178,3 +178,20 @@ def test_shapes_rejected_naming_the_argument():
         cross_view_loss(torch.zeros(2, 4, 4, dtype=torch.long), torch.rand(2, 4, 4))
     with pytest.raises(ValueError, match="'reduction'"):
         prior_loss(torch.rand(4, 4), torch.rand(4, 4), reduction="avg")
+
+
+def test_foreground_weight_scales_only_foreground_pixels():
+    import torch
+
+    from crossview.losses import labeled_loss
+
+    logits = torch.randn(2, 2, 4, 5, dtype=torch.float64)
+    labels = torch.rand(2, 4, 5) > 0.6
+    plain = labeled_loss(logits, labels, reduction="none")
+    weighted = labeled_loss(logits, labels, reduction="none", foreground_weight=4.0)
+    assert torch.allclose(weighted[labels], 4.0 * plain[labels])
+    assert torch.equal(weighted[~labels], plain[~labels])
+    import pytest
+
+    with pytest.raises(ValueError, match="foreground_weight"):
+        labeled_loss(logits, labels, foreground_weight=0.0)
