@@ -41,7 +41,6 @@ Peak memory of the search is bounded by ``max_memory_bytes`` by chunking the tar
 """
 from __future__ import annotations
 
-import bisect
 import math
 from collections import OrderedDict
 from typing import NamedTuple, Sequence
@@ -323,7 +322,8 @@ class RayPlan(NamedTuple):
     Only the R rays that meet the ROI are kept. rays: (R,) their indices among the target's
     P = H_t * W_t pixels (row-major). a, b: (n, R, 3): the ray point with parameter t projects
     in source i to the homogeneous pixel ``a[i] + t b[i]``. Ray r is sampled at
-    ``first[r] + k step[r]`` for integer ``k < counts[r]`` (counts >= 1). pixels: P.
+    ``first[r] + k step[r]`` for integer ``k < counts[r]`` (counts >= 1, nondecreasing in r).
+    pixels: P.
     """
 
     rays: Tensor
@@ -343,6 +343,8 @@ class RayPlan(NamedTuple):
                   hits: Tensor) -> "RayPlan":
         """Keep the rays with ``hits``; a[i], b[i]: (P, 3) per source, first/step/counts/hits: (P,)."""
         rays = torch.nonzero(hits).squeeze(1)
+        # Sorted by sample count, so that chunks of consecutive rays pad little.
+        rays = rays[torch.argsort(counts[rays], stable=True)]
         return cls(rays, torch.stack([x[rays] for x in a]), torch.stack([x[rays] for x in b]),
                    first[rays].contiguous(), step[rays].contiguous(), counts[rays].contiguous(),
                    int(hits.shape[0]))
@@ -458,8 +460,12 @@ def search_rays(probs: Tensor, plan: RayPlan, max_memory_bytes: int, *, exhausti
     point per ray and source (the gradient of a max is the gradient at its argmax).
     """
     with torch.no_grad():
-        find = best_samples_exhaustive if exhaustive else best_samples_pruned
-        best_k = find(probs.detach(), plan, max_memory_bytes)  # (B, R)
+        if exhaustive:
+            best_k = best_samples_exhaustive(probs.detach(), plan, max_memory_bytes)  # (B, R)
+        else:
+            # Which of exactly tied samples wins matters only to the gradient.
+            ties = probs.requires_grad and torch.is_grad_enabled()
+            best_k = best_samples_pruned(probs.detach(), plan, max_memory_bytes, ties=ties)
     best_t = plan.first + plan.step * best_k.to(plan.first.dtype)
     value = None
     for i in range(probs.shape[1]):
@@ -468,19 +474,6 @@ def search_rays(probs: Tensor, plan: RayPlan, max_memory_bytes: int, *, exhausti
         value = factor if value is None else value * factor
     out = value.new_zeros(probs.shape[0], plan.pixels)
     return out.index_copy(1, plan.rays, value)
-
-
-def ray_chunks(counts: Tensor, bytes_per_sample: int, max_memory_bytes: int) -> list[tuple[int, int]]:
-    """Split rays (in plan order) into ranges [start, end) whose samples fit the memory cap."""
-    budget = max(1, int(max_memory_bytes // max(1, bytes_per_sample)))
-    ends = torch.cumsum(counts, 0).tolist()
-    chunks, start, base = [], 0, 0
-    while start < len(ends):
-        # The longest prefix of the remaining rays within budget; at least one ray.
-        end = max(start + 1, bisect.bisect_right(ends, base + budget, lo=start))
-        chunks.append((start, end))
-        base, start = ends[end - 1], end
-    return chunks
 
 
 def best_samples_exhaustive(maps: Tensor, plan: RayPlan, max_memory_bytes: int) -> Tensor:
@@ -510,8 +503,8 @@ def best_samples_exhaustive(maps: Tensor, plan: RayPlan, max_memory_bytes: int) 
 # Spacing, in samples, of the coarse pass of the pruned search (measured in docs/benchmarks.md).
 COARSE_SPACING = 8
 # Levels of the bound pyramid: level l holds the max of the conservative table over windows of
-# 2**l x 2**l cells. A coarse segment spans at most COARSE_SPACING * MAX_STEP_PX pixels in each
-# source that sees it, i.e. a box of at most 6 cells; 16 leaves room.
+# 2**l x 2**l entries. A coarse segment spans at most COARSE_SPACING * MAX_STEP_PX = 4 pixels
+# in each source that sees it, a box of at most 6 entries a side; levels 0..4 serve up to 16.
 BOUND_LEVELS = 5
 # A segment's box must lie this far (pixels) inside a source's map, and its depth clear of the
 # camera plane, for the map to bound it: it absorbs the rounding of the samples' projections.
@@ -527,84 +520,91 @@ def lookup_tables(maps: Tensor) -> Tensor:
     Level 0 is the conservative table: entry ``[floor(v) + 1, floor(u) + 1]`` is the largest of
     the 2x2 pixel centers around ``(u, v)`` with the index clamping of :func:`sample_maps`
     (edge-replicated), so one read replaces four. Level l holds the max of level 0 over the
-    window of 2**l x 2**l entries whose top-left entry it indexes (entries beyond the table
-    count as -inf).
+    window of 2**l x 2**l entries whose top-left entry it indexes (entries beyond the table do
+    not count).
     """
     B, n, H, W = maps.shape
-    levels = [F.max_pool2d(F.pad(maps, (1, 1, 1, 1), mode="replicate"), 2, stride=1)]  # (B, n, H+1, W+1)
+    cells = (H + 1) * (W + 1)
+    flat = maps.new_empty(B, n * BOUND_LEVELS * cells + 1)
+    flat[:, -1] = 1.0
+    levels = flat[:, :-1].view(B, n, BOUND_LEVELS, H + 1, W + 1)
+    padded = F.pad(maps, (1, 1, 1, 1), mode="replicate")  # (B, n, H+2, W+2)
+    rows = torch.maximum(padded[..., :-1, :], padded[..., 1:, :])
+    torch.maximum(rows[..., :-1], rows[..., 1:], out=levels[:, :, 0])
     for level in range(1, BOUND_LEVELS):
         half = 2 ** (level - 1)
-        padded = F.pad(levels[-1], (0, half, 0, half), value=-math.inf)
-        levels.append(F.max_pool2d(padded, 2, stride=1, dilation=half))
-    flat = torch.stack(levels, 2).reshape(B, -1)
-    return torch.cat([flat, flat.new_ones(B, 1)], 1)
+        prev, cur = levels[:, :, level - 1], levels[:, :, level]
+        cur.copy_(prev)
+        if half <= H:  # y: max with the entry `half` rows below, where there is one
+            torch.maximum(prev[..., :-half, :], prev[..., half:, :], out=cur[..., :-half, :])
+        if half <= W:
+            cur[..., :-half] = torch.maximum(cur[..., :-half], cur[..., half:])
+    return flat
 
 
-def project_samples(plan: RayPlan, ray: Tensor, k: Tensor) -> tuple[Tensor, Tensor]:
-    """Sample k of each ray in ``ray``: its parameter t (N,) and homogeneous pixels (n, N, 3).
+def value_index(x: Tensor, H: int, W: int, sentinel: int) -> Tensor:
+    """Index into :func:`lookup_tables` of the level-0 entry read at homogeneous pixels x (n, ..., 3).
 
-    Computed exactly as :func:`best_samples_exhaustive` and :func:`search_rays` do, so the
-    values (hence the winner) are bitwise those of the reference.
+    Returns (n, ...) int32. Points behind the source (depth <= MIN_DEPTH) or outside
+    ``[-0.5, W-0.5] x [-0.5, H-0.5]`` read the sentinel 1. In front, ``u = x / z`` is the same
+    division as :func:`dehomogenize`'s, so the cell is the reference's.
     """
-    t = plan.first[ray] + plan.step[ray] * k.to(plan.first.dtype)
-    return t, plan.a[:, ray] + t[None, :, None] * plan.b[:, ray]
+    z = x[..., 2]
+    u, v = x[..., 0] / z, x[..., 1] / z  # inf/NaN behind: masked below
+    inside = (z > MIN_DEPTH) & (u >= -0.5) & (u <= W - 0.5) & (v >= -0.5) & (v <= H - 0.5)
+    # Entry [floor(v) + 1, floor(u) + 1] of the source's level 0; exact in floating point
+    # while the table has fewer than 2**24 entries per source (maps up to ~4000 x 4000).
+    cell = (torch.floor(v) * (W + 1) + torch.floor(u)).to(torch.int32)
+    base = source_bases(x.shape[0], cell.ndim, H, W, x.device) + (W + 2)
+    return torch.where(inside, cell + base, torch.full_like(cell, sentinel))
 
 
-def value_index(uv: Tensor, H: int, W: int, sentinel: int) -> Tensor:
-    """Index into :func:`lookup_tables` of the level-0 entry read at uv (n, N, 2) -> (n, N) int32.
-
-    Points outside ``[-0.5, W-0.5] x [-0.5, H-0.5]`` or behind (NaN) read the sentinel 1.
-    """
-    u, v = uv[..., 0], uv[..., 1]
-    inside = (u >= -0.5) & (u <= W - 0.5) & (v >= -0.5) & (v <= H - 0.5)
-    u = torch.where(inside, u, torch.zeros_like(u))
-    v = torch.where(inside, v, torch.zeros_like(v))
-    cell = (torch.floor(v).to(torch.int32) + 1) * (W + 1) + torch.floor(u).to(torch.int32) + 1
-    source_base = torch.arange(uv.shape[0], dtype=torch.int32, device=uv.device)[:, None] * (BOUND_LEVELS * (H + 1) * (W + 1))
-    return torch.where(inside, cell + source_base, torch.full_like(cell, sentinel))
+def source_bases(n: int, ndim: int, H: int, W: int, device) -> Tensor:
+    """(n, 1, ..., 1) offsets of each source's block in :func:`lookup_tables`."""
+    base = torch.arange(n, dtype=torch.int32, device=device) * (BOUND_LEVELS * (H + 1) * (W + 1))
+    return base.reshape(n, *([1] * (ndim - 1)))
 
 
 def bound_index(x0: Tensor, x1: Tensor, H: int, W: int, sentinel: int) -> Tensor:
     """Index into :func:`lookup_tables` of an entry that bounds every sample between two samples.
 
-    x0, x1: (n, S, 3) homogeneous pixels of the two coarse samples that end each segment.
-    Between them the samples' points lie on a 3D segment; where both ends are in front of the
-    source, so is the whole segment, and its image is the 2D segment between the ends' images,
-    whose cells lie in the box of the ends' cells (widened by BOUND_MARGIN_PX for rounding). If
-    that box lies inside the map, the pyramid level whose window covers it bounds every
-    sample's value. Otherwise some sample may be outside the map, worth 1: the sentinel.
+    x0, x1: (n, ..., 3) homogeneous pixels of the two coarse samples that end each segment.
+    Returns (n, ...) int32. Between the two, the samples' points lie on a 3D segment; where
+    both ends are in front of the source, so is the whole segment, and its image is the 2D
+    segment between the ends' images, whose cells lie in the box of the ends' cells (widened by
+    BOUND_MARGIN_PX for rounding). If that box lies inside the map, the window of the first
+    level at least as wide as the box, anchored at its top-left entry, covers it: its entry
+    bounds every sample's value. Otherwise some sample may be outside the map, worth 1: the
+    sentinel.
     """
     eps = torch.finfo(x0.dtype).eps
     m = BOUND_MARGIN_PX
-    ok = torch.ones(x0.shape[:2], dtype=torch.bool, device=x0.device)
-    uvs = []
+    limit = x0.new_tensor([W - 0.5 - m, H - 0.5 - m])
+    ok = low = high = None
     for x in (x0, x1):
         z = x[..., 2]
         # Rounding of z = a_z + t b_z is a few ulps of its terms' size; demand a clear margin.
-        ok &= z > MIN_DEPTH + 64 * eps * x.abs().amax(-1)
-        uv = dehomogenize(x)
-        uvs.append(uv)
-        ok &= (uv[..., 0] >= -0.5 + m) & (uv[..., 0] <= W - 0.5 - m)
-        ok &= (uv[..., 1] >= -0.5 + m) & (uv[..., 1] <= H - 0.5 - m)
-    low = torch.minimum(*uvs) - m
-    high = torch.maximum(*uvs) + m
-    low = torch.where(ok[..., None], low, torch.zeros_like(low))
-    high = torch.where(ok[..., None], high, torch.zeros_like(high))
-    c0 = torch.floor(low).to(torch.int32) + 1  # (n, S, 2) first cell (column, row)
-    c1 = torch.floor(high).to(torch.int32) + 1
-    side = (c1 - c0).amax(-1) + 1
+        front = z > MIN_DEPTH + 64 * eps * x.abs().amax(-1)
+        uv = x[..., :2] / z[..., None]
+        inside = front & ((uv >= -0.5 + m) & (uv <= limit)).all(-1)
+        ok = inside if ok is None else ok & inside
+        low = uv if low is None else torch.minimum(low, uv)
+        high = uv if high is None else torch.maximum(high, uv)
+    c0 = torch.floor(low - m)  # (n, ..., 2) box's first and last entries minus 1 (column, row)
+    side = (torch.floor(high + m) - c0).amax(-1) + 1
     level = torch.zeros_like(side)
     for l in range(BOUND_LEVELS - 1):
-        level += (side > 2**l).to(torch.int32)
+        level += side > 2**l
     ok &= side <= 2 ** (BOUND_LEVELS - 1)
-    cells = (H + 1) * (W + 1)
-    source = torch.arange(x0.shape[0], dtype=torch.int32, device=x0.device)[:, None]
-    index = (source * BOUND_LEVELS + level) * cells + c0[..., 1] * (W + 1) + c0[..., 0]
-    return torch.where(ok, index, torch.full_like(index, sentinel))
+    # Float arithmetic is exact here: every term is an integer below 2**24 (see value_index).
+    cell = level * ((H + 1) * (W + 1)) + c0[..., 1] * (W + 1) + c0[..., 0]
+    cell = torch.where(ok, cell, torch.zeros_like(cell)).to(torch.int32)
+    base = source_bases(x0.shape[0], cell.ndim, H, W, x0.device) + (W + 2)
+    return torch.where(ok, cell + base, torch.full_like(cell, sentinel))
 
 
 def product_of_reads(table: Tensor, index: Tensor) -> Tensor:
-    """table (B, T), index (n, N) -> (B, N): prod over sources of the entries read, in source order."""
+    """table (B, T), index (n, ...) -> (B, ...): prod over sources of the entries read, in source order."""
     values = table.index_select(1, index.reshape(-1)).reshape(table.shape[0], *index.shape)
     product = values[:, 0]
     for i in range(1, index.shape[0]):
@@ -612,18 +612,37 @@ def product_of_reads(table: Tensor, index: Tensor) -> Tensor:
     return product
 
 
-def best_samples_pruned(maps: Tensor, plan: RayPlan, max_memory_bytes: int) -> Tensor:
+def sample_points(plan: RayPlan, rays: Tensor, k: Tensor) -> Tensor:
+    """Homogeneous pixels (n, R, S, 3) of samples k (R, S) of the plan's rays ``rays`` (R,).
+
+    Computed exactly as :func:`best_samples_exhaustive` and :func:`search_rays` do
+    (``t = first + step k``, then ``a + t b``), so the values, hence the winners, are bitwise
+    those of the reference.
+    """
+    t = plan.first.index_select(0, rays)[:, None] + plan.step.index_select(0, rays)[:, None] * k.to(plan.first.dtype)
+    return plan.a.index_select(1, rays)[:, :, None, :] + t[None, ..., None] * plan.b.index_select(1, rays)[:, :, None, :]
+
+
+def first_max(values: Tensor, k: Tensor) -> tuple[Tensor, Tensor]:
+    """Max over the last dim of values (B, R, S) and the smallest k (R, S) attaining it: (B, R) each."""
+    best = values.amax(-1)
+    big = torch.iinfo(k.dtype).max
+    return best, torch.where(values == best[..., None], k, torch.full_like(k, big)).amin(-1)
+
+
+def best_samples_pruned(maps: Tensor, plan: RayPlan, max_memory_bytes: int, *, ties: bool = True,
+                        stats: dict | None = None) -> Tensor:
     """Each ray's winning sample index (B, R), equal to :func:`best_samples_exhaustive`'s.
 
-    Two passes over each chunk of rays:
+    Two passes over each chunk of rays (rays sorted by sample count, padded to the longest):
 
     1. Coarse: the samples k = 0, G, 2G, ... and the last one (G = COARSE_SPACING), evaluated
        exactly. Their best value LB is a lower bound of the ray's max, reached first at the
-       coarse sample k_win. Between consecutive coarse samples lies a segment of G - 1 (or
-       fewer) interior samples; the pyramid of :func:`lookup_tables` gives, per source, an
-       upper bound of their values (:func:`bound_index`), and the product of the bounds, UB,
-       bounds every interior sample's product (products of nonnegative factors are monotone,
-       in floating point too).
+       coarse sample k_win. Between consecutive coarse samples lies a segment of at most G - 1
+       interior samples; the pyramid of :func:`lookup_tables` gives, per source, an upper bound
+       of their values (:func:`bound_index`), and the product of the bounds, UB, bounds every
+       interior sample's product (a product of nonnegative factors is monotone in each, in
+       floating point too).
     2. Fine: every interior sample of the segments with UB > LB, or UB == LB and starting
        before k_win, is evaluated exactly.
 
@@ -632,9 +651,17 @@ def best_samples_pruned(maps: Tensor, plan: RayPlan, max_memory_bytes: int) -> T
     UB == LB starting at or after k_win (its value is at most LB, and k_win, evaluated and
     earlier, has LB: it cannot be the FIRST max). So the first max over the evaluated samples
     is the first max over all. Values are computed with the reference's arithmetic
-    (:func:`project_samples`; one read of the conservative table equals the max of the four
-    corners), so they are bitwise equal. Rays whose bounds are all below LB (e.g. far from
-    every silhouette, UB = LB = 0 and k_win = 0) cost only their coarse samples.
+    (:func:`sample_points`; one read of the conservative table equals the max of the four
+    corners), so they are bitwise equal. Rays whose bounds all fall below LB (e.g. far from
+    every silhouette, where UB = LB = 0 and k_win = 0) cost only their coarse samples.
+
+    ties=False drops the second clause: the winner's VALUE is still the max, but among exactly
+    tied samples it may be another than the first. Only for callers that take no gradient
+    (the gradient is the only thing that depends on which tied sample wins).
+
+    stats: if a dict, receives the numbers of sample values the reference reads (``samples``:
+    rays' samples x batch) and this search reads in each pass (``coarse_samples``,
+    ``fine_samples``, padding included).
     """
     B, n, H, W = maps.shape
     device, G = maps.device, COARSE_SPACING
@@ -646,55 +673,92 @@ def best_samples_pruned(maps: Tensor, plan: RayPlan, max_memory_bytes: int) -> T
     # Per sample at worst (every segment refined): t, k, per source 3 homogeneous coordinates
     # + 2 uv + index, B values and the product; x2 for temporaries.
     bytes_per_sample = 2 * (itemsize * (2 + n * (5 + B) + B) + 4 * n + 8 * 2)
-    for start, end in ray_chunks(counts, bytes_per_sample, max_memory_bytes):
+    inner = torch.arange(1, G, device=device)
+    if stats is not None:
+        stats.update(samples=B * int(counts.sum()), coarse_samples=0, fine_samples=0)
+    for start, end in sorted_chunks(counts, bytes_per_sample, max_memory_bytes):
         rays = torch.arange(start, end, device=device)
-        c = counts[start:end]
-        R = end - start
-        # ---- coarse samples: k = min(q G, c - 1), q = 0 .. m - 1 ------------------------------
-        m = (c + (G - 2)) // G + 1
-        offsets = torch.cumsum(m, 0) - m
-        point_ray = torch.repeat_interleave(torch.arange(R, device=device), m)
-        q = torch.arange(point_ray.shape[0], device=device) - offsets[point_ray]
-        k = torch.minimum(q * G, c[point_ray] - 1)
-        _, x = project_samples(plan, rays[point_ray], k)
-        coarse = product_of_reads(table, value_index(dehomogenize(x), H, W, sentinel))  # (B, N)
-        ray_index = point_ray.expand(B, -1)
-        lower = torch.full((B, R), -math.inf, dtype=maps.dtype, device=device)
-        lower = lower.scatter_reduce(1, ray_index, coarse, "amax")
-        big = torch.iinfo(torch.long).max
-        k_all = k.expand(B, -1)
-        k_win = torch.full((B, R), big, dtype=torch.long, device=device).scatter_reduce(
-            1, ray_index, torch.where(coarse == lower.gather(1, ray_index), k_all, big), "amin")
-
+        c = counts[start:end, None]
+        # ---- coarse samples: k = min(q G, c - 1); padding repeats the last one ------------------
+        M = (int(counts[end - 1]) + G - 2) // G + 1  # counts are sorted: the last ray is longest
+        k = torch.minimum(torch.arange(M, device=device) * G, c - 1)  # (R, M)
+        x = sample_points(plan, rays, k)  # (n, R, M, 3)
+        lower, k_win = first_max(product_of_reads(table, value_index(x, H, W, sentinel)), k)
+        if stats is not None:
+            stats["coarse_samples"] += B * k.numel()
+        if M == 1:
+            best_k[:, start:end] = k_win
+            continue
         # ---- bounds of the segments between consecutive coarse samples -----------------------
-        seg = torch.nonzero(q < (m - 1)[point_ray]).squeeze(1)  # segment q: coarse q .. q + 1
-        if seg.numel():
-            seg_ray = point_ray[seg]
-            k0, k1 = k[seg], k[seg + 1]
-            upper = product_of_reads(table, bound_index(x[:, seg], x[:, seg + 1], H, W, sentinel))  # (B, S)
-            lb = lower[:, seg_ray]
-            need = (upper > lb) | ((upper == lb) & (k0 < k_win[:, seg_ray]))
-            need = need.any(0) & (k1 - k0 > 1)  # one refinement for the whole batch
-            cand = torch.nonzero(need).squeeze(1)
-        else:
-            cand = seg
-        # ---- exact values of the interior samples of the kept segments ------------------------
-        if cand.numel():
-            inner = torch.arange(1, G, device=device)
-            kk = torch.minimum(k0[cand, None] + inner, k1[cand, None] - 1).reshape(-1)  # repeats: harmless
-            fine_ray = seg_ray[cand, None].expand(-1, G - 1).reshape(-1)
-            _, xf = project_samples(plan, rays[fine_ray], kk)
-            fine = product_of_reads(table, value_index(dehomogenize(xf), H, W, sentinel))
-            fine_index = fine_ray.expand(B, -1)
-            best = lower.scatter_reduce(1, fine_index, fine, "amax")
-            k_best = torch.full((B, R), big, dtype=torch.long, device=device)
-            k_best = k_best.scatter_reduce(1, ray_index, torch.where(coarse == best.gather(1, ray_index), k_all, big), "amin")
-            k_best = k_best.scatter_reduce(1, fine_index, torch.where(fine == best.gather(1, fine_index),
-                                                                      kk.expand(B, -1), big), "amin")
-        else:
-            k_best = k_win
-        best_k[:, start:end] = k_best
+        product = product_of_reads(table, bound_index(x[:, :, :-1], x[:, :, 1:], H, W, sentinel))  # (B, R, M-1)
+        k0, k1 = k[:, :-1], k[:, 1:]
+        need = product > lower[..., None]
+        if ties:
+            need |= (product == lower[..., None]) & (k0 < k_win[..., None])
+        need &= k1 - k0 > 1  # padding repeats the last sample: no interior
+        cand = torch.nonzero(need.reshape(-1)).squeeze(1)  # over (B, R, M-1)
+        if cand.numel() == 0:
+            best_k[:, start:end] = k_win
+            continue
+        # ---- exact values of the kept segments' interior samples ----------------------------------
+        R = end - start
+        row = torch.div(cand, M - 1, rounding_mode="floor")  # b * R + ray
+        seg = cand - row * (M - 1)
+        ray = row - torch.div(row, R, rounding_mode="floor") * R
+        at = ray * M + seg
+        kk = torch.minimum(k.reshape(-1)[at, None] + inner, k.reshape(-1)[at + 1, None] - 1)  # (C, G-1)
+        xf = sample_points(plan, rays[ray], kk)  # (n, C, G-1, 3)
+        if stats is not None:
+            stats["fine_samples"] += kk.numel()
+        # Each candidate reads its own batch item's block of the table.
+        index = value_index(xf, H, W, sentinel)
+        batch = torch.div(row, R, rounding_mode="floor").to(torch.int32)
+        index = index + (batch * table.shape[1])[None, :, None]
+        fine, k_fine = first_max(product_of_reads(table.reshape(1, -1), index), kk)  # (1, C)
+        best = lower.reshape(-1).scatter_reduce(0, row, fine[0], "amax").reshape(B, R)
+        big = torch.iinfo(torch.long).max
+        k_best = torch.where(lower == best, k_win, torch.full_like(k_win, big)).reshape(-1)
+        k_best = k_best.scatter_reduce(0, row, torch.where(fine[0] == best.reshape(-1)[row], k_fine[0],
+                                                           torch.full_like(k_fine[0], big)), "amin")
+        best_k[:, start:end] = k_best.reshape(B, R)
     return best_k
+
+
+# Rays are searched in up to this many groups of similar length (they are padded to the
+# group's longest): more groups pad less but cost more calls.
+LENGTH_GROUPS = 4
+
+
+def sorted_chunks(counts: Tensor, bytes_per_sample: int, max_memory_bytes: int) -> list[tuple[int, int]]:
+    """Ranges [start, end) of rays (sorted by count) to search together.
+
+    Groups of similar length (LENGTH_GROUPS quarters of the longest count), each split further
+    so that its padded work (rays x longest) fits the memory cap.
+    """
+    R = counts.shape[0]
+    if R == 0:
+        return []
+    longest = int(counts[-1])
+    cuts = [longest * g // LENGTH_GROUPS for g in range(1, LENGTH_GROUPS)]
+    bounds = torch.searchsorted(counts, counts.new_tensor(cuts), right=True).tolist()
+    budget = max(1, int(max_memory_bytes // max(1, bytes_per_sample)))
+    chunks, start = [], 0
+    for group_end in sorted(set(bounds + [R])):
+        while start < group_end:
+            end = group_end
+            if (end - start) * int(counts[end - 1]) > budget:
+                # (end - start) * counts[end - 1] grows with end: bisect for the largest fit.
+                lo, hi = start + 1, end
+                while lo < hi:
+                    mid = (lo + hi + 1) // 2
+                    if (mid - start) * int(counts[mid - 1]) <= budget:
+                        lo = mid
+                    else:
+                        hi = mid - 1
+                end = lo
+            chunks.append((start, end))
+            start = end
+    return chunks
 
 
 def dehomogenize(x: Tensor) -> Tensor:

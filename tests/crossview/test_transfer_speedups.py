@@ -1,0 +1,233 @@
+"""The fast paths of shape transfer compute exactly what the brute-force search computes.
+
+Reference: :func:`best_samples_exhaustive` evaluates every sample of every ray with the 4-corner
+:func:`sample_maps`. The fast path (:func:`best_samples_pruned`) reads a precomputed
+conservative table once per sample and skips the segments whose upper bound cannot win. Both
+must pick the same sample (the first maximum) on every ray, so values AND gradients agree.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+import torch.nn.functional as F
+
+from crossview.geometry import Camera, shape_transfer
+from crossview.geometry import transfer as T
+from crossview.geometry.transfer_rectified import rectified_plan
+
+ROI_LO, ROI_HI = np.array([-1.0, -1.0, -1.0]), np.array([1.0, 1.0, 1.0])
+BIG = 2**30
+
+
+def look_at(name, center, at=(0.0, 0.0, 0.0), f=40.0, size=(48, 40)) -> Camera:
+    center, at = np.asarray(center, float), np.asarray(at, float)
+    z = (at - center) / np.linalg.norm(at - center)
+    x = np.cross(z, (0.0, 0.0, 1.0))
+    x /= np.linalg.norm(x)
+    R = np.stack([x, np.cross(z, x), z])
+    W, H = size
+    K = np.array([[f, 0, (W - 1) / 2], [0, f, (H - 1) / 2], [0, 0, 1]])
+    return Camera(name, K, R, -R @ center, W, H)
+
+
+def rig() -> tuple[Camera, list[Camera]]:
+    target = look_at("t", (3.2, 0.4, 0.6))
+    sources = [look_at("a", (0.5, 3.1, 1.0)), look_at("b", (-2.4, -1.9, 1.4)), look_at("c", (-1.0, 2.6, -1.2))]
+    return target, sources
+
+
+def blob_maps(n, H, W, seed, dtype=torch.float64, binary=False) -> torch.Tensor:
+    """(1, n, H, W) smooth random beliefs with foreground blobs (values spread over [0, 1])."""
+    g = torch.Generator().manual_seed(seed)
+    noise = torch.randn(1, n, H // 6 + 2, W // 6 + 2, generator=g, dtype=dtype)
+    smooth = F.interpolate(noise, size=(H, W), mode="bicubic", align_corners=True)
+    return (smooth > 0).to(dtype) if binary else torch.sigmoid(3 * smooth)
+
+
+def plans(target, sources, dtype):
+    direct = T.direct_plan(target, sources, ROI_LO, ROI_HI, dtype, "cpu")
+    rectified = rectified_plan(target, sources, ROI_LO, ROI_HI, dtype, "cpu")
+    assert rectified is not None
+    return {"direct": direct, "rectified": rectified}
+
+
+def assert_same_search(maps, plan, ties=True, memory=T.DEFAULT_MAX_MEMORY_BYTES):
+    """Pruned == exhaustive: the same winning sample on every ray, hence the same value."""
+    stats = {}
+    fast = T.best_samples_pruned(maps, plan, memory, ties=ties, stats=stats)
+    slow = T.best_samples_exhaustive(maps, plan, memory)
+    value_fast = T.search_rays(maps, plan, memory)
+    value_slow = T.search_rays(maps, plan, memory, exhaustive=True)
+    assert (value_fast - value_slow).abs().max().item() <= 1e-6
+    if ties:
+        assert torch.equal(fast, slow)
+    return stats
+
+
+# ------------------------------------------------------------------------------ tables
+def test_conservative_table_read_equals_four_corner_sampling_incl_border_band():
+    H, W = 9, 13
+    maps = torch.rand(2, 1, H, W, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
+    table = T.lookup_tables(maps)
+    g = torch.Generator().manual_seed(1)
+    # Points everywhere, with many in the half-pixel band at the border and on exact integers
+    # and half-integers; some outside the map and some behind the camera.
+    uv = torch.rand(4000, 2, dtype=torch.float64, generator=g) * torch.tensor([W + 2.0, H + 2.0]) - 1.5
+    uv[:500] = torch.round(uv[:500] * 2) / 2
+    uv[500:600, 0] = -0.5
+    uv[600:700, 0] = W - 0.5
+    uv[700:800, 1] = H - 0.5
+    z = torch.rand(4000, 1, dtype=torch.float64, generator=g) + 0.5
+    z[800:900] = -1.0  # behind
+    x = torch.cat([uv * z, z], 1)[None]  # (n=1, N, 3)
+    read = T.product_of_reads(table, T.value_index(x, H, W, table.shape[1] - 1))  # (B, N)
+    reference = T.sample_maps(maps[:, 0], T.dehomogenize(x[0]))
+    assert torch.equal(read, reference)
+    assert (reference == 1).sum() > 100  # outside and behind take part
+
+
+def test_bound_entry_bounds_every_point_of_the_segment():
+    H, W = 20, 24
+    maps = blob_maps(1, H, W, seed=3)
+    table = T.lookup_tables(maps)
+    sentinel = table.shape[1] - 1
+    g = torch.Generator().manual_seed(4)
+    n_seg = 3000
+    z0 = torch.rand(n_seg, dtype=torch.float64, generator=g) + 0.5
+    z1 = torch.rand(n_seg, dtype=torch.float64, generator=g) + 0.5
+    uv0 = torch.rand(n_seg, 2, dtype=torch.float64, generator=g) * torch.tensor([W + 1.0, H + 1.0]) - 1.0
+    uv1 = uv0 + (torch.rand(n_seg, 2, dtype=torch.float64, generator=g) - 0.5) * 9
+    x0 = torch.cat([uv0 * z0[:, None], z0[:, None]], 1)[None]
+    x1 = torch.cat([uv1 * z1[:, None], z1[:, None]], 1)[None]
+    bound = table[0, T.bound_index(x0, x1, H, W, sentinel)[0].long()]  # (S,)
+    s = torch.linspace(0, 1, 101, dtype=torch.float64)[:, None, None]
+    points = (1 - s) * x0 + s * x1  # (101, S, 3): the segment, in homogeneous coordinates
+    values = T.sample_maps(maps[:, 0], T.dehomogenize(points.reshape(-1, 3))).reshape(101, n_seg)
+    assert torch.all(values <= bound[None])
+    assert (bound < 1).float().mean() > 0.3  # the bound is informative, not just the sentinel
+
+
+# ------------------------------------------------------------------------------ search
+@pytest.mark.parametrize("method", ["direct", "rectified"])
+@pytest.mark.parametrize("binary", [False, True])
+def test_pruned_search_equals_exhaustive_float64(method, binary):
+    target, sources = rig()
+    maps = torch.cat([blob_maps(3, 40, 48, seed=s, binary=binary) for s in range(2)])  # (2, 3, H, W)
+    plan = plans(target, sources, torch.float64)[method]
+    stats = assert_same_search(maps, plan)
+    # The pruning path runs and pays: segments were skipped, some were refined. (This rig is
+    # hard on pruning: the ROI overflows the small source images, and segments near a border
+    # are bounded by the no-evidence value 1.)
+    work = stats["coarse_samples"] + stats["fine_samples"]
+    assert 0 < stats["fine_samples"] and work < (0.5 if binary else 0.8) * stats["samples"], stats
+
+
+def test_pruned_search_without_ties_keeps_the_value():
+    target, sources = rig()
+    maps = blob_maps(3, 40, 48, seed=5, binary=True)
+    plan = plans(target, sources, torch.float64)["direct"]
+    assert_same_search(maps, plan, ties=False)
+    with_ties, without = {}, {}
+    T.best_samples_pruned(maps, plan, T.DEFAULT_MAX_MEMORY_BYTES, ties=True, stats=with_ties)
+    T.best_samples_pruned(maps, plan, T.DEFAULT_MAX_MEMORY_BYTES, ties=False, stats=without)
+    assert without["fine_samples"] < with_ties["fine_samples"]
+
+
+def test_constant_maps_refine_only_segments_that_leave_a_source():
+    target, sources = rig()
+    maps = torch.full((1, 3, 40, 48), 0.5, dtype=torch.float64)
+    plan = plans(target, sources, torch.float64)["direct"]
+    stats = assert_same_search(maps, plan)
+    # Inside every source all values tie (UB = LB): only segments that may leave a source's
+    # map (bounded by 1, the no-evidence value) are refined.
+    assert stats["fine_samples"] < 0.02 * stats["samples"], stats
+
+
+def test_rays_missing_the_roi_and_sources_overflowing_or_behind():
+    # The target looks past the box's edge (rays with no hit); one source is so close that the
+    # subject overflows its image, another sits inside the ROI so ray points lie behind it.
+    target = look_at("t", (0.0, -3.5, 0.2), at=(1.2, 0.0, 0.2))
+    close = look_at("close", (0.3, 1.4, 0.3), at=(0.0, 0.0, 0.3), f=60.0)
+    inside = look_at("inside", (0.6, 0.2, 0.1), at=(0.0, 2.0, 0.0))
+    sources = [close, look_at("o", (-2.0, 2.5, 1.2)), inside]
+    plan = T.direct_plan(target, sources, ROI_LO, ROI_HI, torch.float64, "cpu")
+    assert plan.rays.numel() < target.width * target.height  # some rays miss
+    for binary in (False, True):
+        maps = blob_maps(3, 40, 48, seed=7, binary=binary)
+        assert_same_search(maps, plan)
+    out = T.search_rays(maps, plan, T.DEFAULT_MAX_MEMORY_BYTES)
+    missed = torch.ones(target.width * target.height, dtype=torch.bool)
+    missed[plan.rays] = False
+    assert torch.all(out[:, missed] == 0)
+    # Points outside the close source or behind the inside one are not carved by them.
+    t = plan.first[:, None] + plan.step[:, None] * torch.arange(int(plan.counts.max()), dtype=torch.float64)
+    for i in (0, 2):
+        x = plan.a[i][:, None] + t[..., None] * plan.b[i][:, None]
+        assert (T.value_index(x, 40, 48, BIG) == BIG).any()
+
+
+def test_small_memory_cap_splits_into_chunks_without_changing_the_result():
+    target, sources = rig()
+    maps = blob_maps(3, 40, 48, seed=8)
+    plan = plans(target, sources, torch.float64)["direct"]
+    chunks = T.sorted_chunks(plan.counts, 100, 200_000)
+    assert len(chunks) > 3
+    assert chunks[0][0] == 0 and chunks[-1][1] == plan.counts.numel()
+    assert all(a[1] == b[0] for a, b in zip(chunks, chunks[1:]))
+    full = T.best_samples_pruned(maps, plan, T.DEFAULT_MAX_MEMORY_BYTES)
+    assert torch.equal(T.best_samples_pruned(maps, plan, 200_000), full)
+    assert_same_search(maps, plan, memory=200_000)
+
+
+@pytest.mark.parametrize("method", ["direct", "rectified"])
+def test_gradient_equals_exhaustive_search(method):
+    target, sources = rig()
+    maps = blob_maps(3, 40, 48, seed=9)
+    plan = plans(target, sources, torch.float64)[method]
+    weights = torch.rand(1, target.width * target.height, dtype=torch.float64,
+                         generator=torch.Generator().manual_seed(2))
+    grads = []
+    for exhaustive in (False, True):
+        p = maps.clone().requires_grad_()
+        (T.search_rays(p, plan, T.DEFAULT_MAX_MEMORY_BYTES, exhaustive=exhaustive) * weights).sum().backward()
+        grads.append(p.grad)
+    assert grads[0].abs().sum() > 0
+    assert (grads[0] - grads[1]).abs().max().item() <= 1e-12
+
+
+def test_float32_fast_path_equals_float32_exhaustive():
+    target, sources = rig()
+    maps = blob_maps(3, 40, 48, seed=10, dtype=torch.float32)
+    plan = T.direct_plan(target, sources, ROI_LO, ROI_HI, torch.float32, "cpu")
+    assert_same_search(maps, plan)
+
+
+# ------------------------------------------------------------------------------ plan cache
+def test_plan_cache_hits_on_equal_cameras_and_misses_on_moved_ones():
+    target, sources = rig()
+    cache = T.PLAN_CACHE
+    cache.clear()
+    probs = blob_maps(3, 40, 48, seed=11)[0]
+    first = shape_transfer(target, sources, probs, (ROI_LO, ROI_HI), method="direct")
+    again = shape_transfer(target, sources, probs, (ROI_LO, ROI_HI), method="direct")
+    assert cache.hits == 1 and cache.misses == 1 and torch.equal(first, again)
+    moved = target.replace(t=target.t + np.array([0.0, 0.0, 1e-9]))
+    shape_transfer(moved, sources, probs, (ROI_LO, ROI_HI), method="direct")
+    shape_transfer(target, sources, probs.float(), (ROI_LO, ROI_HI), method="direct")
+    assert cache.misses == 3
+    cache.clear()
+    uncached = shape_transfer(target, sources, probs, (ROI_LO, ROI_HI), method="direct")
+    assert torch.equal(uncached, first)
+
+
+def test_plan_cache_is_bounded_in_bytes():
+    target, sources = rig()
+    plan = T.direct_plan(target, sources, ROI_LO, ROI_HI, torch.float64, "cpu")
+    cache = T.PlanCache(max_bytes=int(2.5 * plan.nbytes))
+    for shift in range(5):
+        cache.get(("k", shift), lambda: plan)
+    assert len(cache._plans) == 2 and cache._bytes <= cache.max_bytes
+    assert ("k", 4) in cache._plans and ("k", 0) not in cache._plans
