@@ -467,13 +467,43 @@ def search_rays(probs: Tensor, plan: RayPlan, max_memory_bytes: int, *, exhausti
             ties = probs.requires_grad and torch.is_grad_enabled()
             best_k = best_samples_pruned(probs.detach(), plan, max_memory_bytes, ties=ties)
     best_t = plan.first + plan.step * best_k.to(plan.first.dtype)
-    value = None
-    for i in range(probs.shape[1]):
-        uv = dehomogenize(plan.a[i][None] + best_t[..., None] * plan.b[i][None])  # (B, R, 2)
-        factor = sample_maps(probs[:, i], uv)
-        value = factor if value is None else value * factor
+    if exhaustive:  # the reference: sample_maps, one source at a time
+        value = None
+        for i in range(probs.shape[1]):
+            uv = dehomogenize(plan.a[i][None] + best_t[..., None] * plan.b[i][None])  # (B, R, 2)
+            factor = sample_maps(probs[:, i], uv)
+            value = factor if value is None else value * factor
+    else:
+        value = winners_value(probs, plan, best_t)
     out = value.new_zeros(probs.shape[0], plan.pixels)
     return out.index_copy(1, plan.rays, value)
+
+
+def winners_value(probs: Tensor, plan: RayPlan, best_t: Tensor) -> Tensor:
+    """Product over sources of :func:`sample_maps` at the winners, all sources in one read.
+
+    probs (B, n, H, W), best_t (B, R) -> (B, R), with autograd. Same arithmetic as the
+    reference (per source ``sample_maps``), including the order of the 2x2 corners' maximum, so
+    that where corners tie the gradient is split the same way.
+    """
+    B, n, H, W = probs.shape
+    x = plan.a[:, None] + best_t[None, ..., None] * plan.b[:, None]  # (n, B, R, 3)
+    uv = dehomogenize(x)
+    inside = ((uv >= -0.5) & (uv <= uv.new_tensor([W - 0.5, H - 0.5]))).all(-1)  # NaN: behind
+    corner = torch.floor(torch.where(inside[..., None], uv, torch.zeros_like(uv))).long()
+    u0, v0 = corner[..., 0], corner[..., 1]
+    # Offsets of map (b, i) in probs flattened: (b * n + i) * H * W.
+    base = (torch.arange(B, device=probs.device)[None, :, None] * n
+            + torch.arange(n, device=probs.device)[:, None, None]) * (H * W)
+    index = torch.stack([(v0 + dv).clamp(0, H - 1) * W + (u0 + du).clamp(0, W - 1) + base
+                         for du in (0, 1) for dv in (0, 1)])  # (4, n, B, R), sample_maps' order
+    corners = probs.reshape(-1).index_select(0, index.reshape(-1)).reshape(index.shape)
+    values = torch.maximum(torch.maximum(torch.maximum(corners[0], corners[1]), corners[2]), corners[3])
+    factors = torch.where(inside, values, torch.ones_like(values))
+    value = factors[0]
+    for i in range(1, n):
+        value = value * factors[i]
+    return value
 
 
 def best_samples_exhaustive(maps: Tensor, plan: RayPlan, max_memory_bytes: int) -> Tensor:
@@ -542,21 +572,38 @@ def lookup_tables(maps: Tensor) -> Tensor:
     return flat
 
 
-def value_index(x: Tensor, H: int, W: int, sentinel: int) -> Tensor:
-    """Index into :func:`lookup_tables` of the level-0 entry read at homogeneous pixels x (n, ..., 3).
+def pixel_positions(x: Tensor, H: int, W: int) -> tuple[Tensor, Tensor]:
+    """Homogeneous pixels x (n, ..., 3) -> positions uv (n, ..., 2) and ``inside`` (n, ...).
 
-    Returns (n, ...) int32. Points behind the source (depth <= MIN_DEPTH) or outside
-    ``[-0.5, W-0.5] x [-0.5, H-0.5]`` read the sentinel 1. In front, ``u = x / z`` is the same
-    division as :func:`dehomogenize`'s, so the cell is the reference's.
+    ``inside``: in front of the source (depth > MIN_DEPTH) and within ``[-0.5, W-0.5] x
+    [-0.5, H-0.5]``, the rule of :func:`sample_maps`. In front, ``uv = x / z`` is the same
+    division as :func:`dehomogenize`'s; behind, uv is junk (inf/NaN) and ``inside`` False.
     """
     z = x[..., 2]
-    u, v = x[..., 0] / z, x[..., 1] / z  # inf/NaN behind: masked below
-    inside = (z > MIN_DEPTH) & (u >= -0.5) & (u <= W - 0.5) & (v >= -0.5) & (v <= H - 0.5)
-    # Entry [floor(v) + 1, floor(u) + 1] of the source's level 0; exact in floating point
-    # while the table has fewer than 2**24 entries per source (maps up to ~4000 x 4000).
-    cell = (torch.floor(v) * (W + 1) + torch.floor(u)).to(torch.int32)
-    base = source_bases(x.shape[0], cell.ndim, H, W, x.device) + (W + 2)
+    uv = x[..., :2] / z[..., None]
+    limit = x.new_tensor([W - 0.5, H - 0.5])
+    inside = (z > MIN_DEPTH) & ((uv >= -0.5) & (uv <= limit)).all(-1)
+    return uv, inside
+
+
+def value_index(uv: Tensor, inside: Tensor, H: int, W: int, sentinel: int) -> Tensor:
+    """Index into :func:`lookup_tables` of the level-0 entry read at uv (n, ..., 2): (n, ...) int32.
+
+    Entry ``[floor(v) + 1, floor(u) + 1]`` of the source's level 0; points not ``inside`` read
+    the sentinel 1.
+    """
+    uv = exact_cells(uv, H, W)
+    cell = (torch.floor(uv) * uv.new_tensor([1.0, W + 1.0])).sum(-1)
+    cell = torch.where(inside, cell, torch.zeros_like(cell)).to(torch.int32)
+    base = source_bases(uv.shape[0], cell.ndim, H, W, uv.device) + (W + 2)
     return torch.where(inside, cell + base, torch.full_like(cell, sentinel))
+
+
+def exact_cells(uv: Tensor, H: int, W: int) -> Tensor:
+    """uv in a dtype whose integers are exact up to a source's table size (float64 if needed)."""
+    if uv.dtype == torch.float32 and BOUND_LEVELS * (H + 1) * (W + 1) >= 2**24:
+        return uv.double()
+    return uv
 
 
 def source_bases(n: int, ndim: int, H: int, W: int, device) -> Tensor:
@@ -565,41 +612,42 @@ def source_bases(n: int, ndim: int, H: int, W: int, device) -> Tensor:
     return base.reshape(n, *([1] * (ndim - 1)))
 
 
-def bound_index(x0: Tensor, x1: Tensor, H: int, W: int, sentinel: int) -> Tensor:
+def clear_of_border(x: Tensor, uv: Tensor, H: int, W: int) -> Tensor:
+    """(n, ...) points clearly in front of the source and inside its map, by BOUND_MARGIN_PX.
+
+    The margins absorb the rounding of the samples' projections: where both ends of a segment
+    are clear, every sample between them is inside (:func:`bound_index`).
+    """
+    eps = torch.finfo(x.dtype).eps
+    m = BOUND_MARGIN_PX
+    # Rounding of z = a_z + t b_z is a few ulps of its terms' size; demand a clear margin.
+    front = x[..., 2] > MIN_DEPTH + 64 * eps * x.abs().amax(-1)
+    return front & ((uv >= -0.5 + m) & (uv <= uv.new_tensor([W - 0.5 - m, H - 0.5 - m]))).all(-1)
+
+
+def bound_index(uv0: Tensor, uv1: Tensor, ok: Tensor, H: int, W: int, sentinel: int) -> Tensor:
     """Index into :func:`lookup_tables` of an entry that bounds every sample between two samples.
 
-    x0, x1: (n, ..., 3) homogeneous pixels of the two coarse samples that end each segment.
-    Returns (n, ...) int32. Between the two, the samples' points lie on a 3D segment; where
-    both ends are in front of the source, so is the whole segment, and its image is the 2D
-    segment between the ends' images, whose cells lie in the box of the ends' cells (widened by
-    BOUND_MARGIN_PX for rounding). If that box lies inside the map, the window of the first
-    level at least as wide as the box, anchored at its top-left entry, covers it: its entry
-    bounds every sample's value. Otherwise some sample may be outside the map, worth 1: the
-    sentinel.
+    uv0, uv1: (n, ..., 2) positions of the two coarse samples that end each segment; ok: both
+    are :func:`clear_of_border`. Returns (n, ...) int32. Between the two, the samples' points
+    lie on a 3D segment; both ends in front of the source, so is the whole segment, and its
+    image is the 2D segment between the ends' images, whose cells lie in the box of the ends'
+    cells (widened by BOUND_MARGIN_PX for rounding). With the ends inside the map by that
+    margin, so is the segment; the window of the first level at least as wide as the box,
+    anchored at its top-left entry, covers it, and its entry bounds every sample's value.
+    Where not ok, some sample may be outside the map, worth 1: the sentinel.
     """
-    eps = torch.finfo(x0.dtype).eps
     m = BOUND_MARGIN_PX
-    limit = x0.new_tensor([W - 0.5 - m, H - 0.5 - m])
-    ok = low = high = None
-    for x in (x0, x1):
-        z = x[..., 2]
-        # Rounding of z = a_z + t b_z is a few ulps of its terms' size; demand a clear margin.
-        front = z > MIN_DEPTH + 64 * eps * x.abs().amax(-1)
-        uv = x[..., :2] / z[..., None]
-        inside = front & ((uv >= -0.5 + m) & (uv <= limit)).all(-1)
-        ok = inside if ok is None else ok & inside
-        low = uv if low is None else torch.minimum(low, uv)
-        high = uv if high is None else torch.maximum(high, uv)
-    c0 = torch.floor(low - m)  # (n, ..., 2) box's first and last entries minus 1 (column, row)
-    side = (torch.floor(high + m) - c0).amax(-1) + 1
+    uv0, uv1 = exact_cells(uv0, H, W), exact_cells(uv1, H, W)
+    c0 = torch.floor(torch.minimum(uv0, uv1) - m)  # (n, ..., 2) box's first entry - 1 (column, row)
+    side = (torch.floor(torch.maximum(uv0, uv1) + m) - c0).amax(-1) + 1
     level = torch.zeros_like(side)
     for l in range(BOUND_LEVELS - 1):
         level += side > 2**l
-    ok &= side <= 2 ** (BOUND_LEVELS - 1)
-    # Float arithmetic is exact here: every term is an integer below 2**24 (see value_index).
-    cell = level * ((H + 1) * (W + 1)) + c0[..., 1] * (W + 1) + c0[..., 0]
+    ok = ok & (side <= 2 ** (BOUND_LEVELS - 1))
+    cell = level * ((H + 1) * (W + 1)) + (c0 * c0.new_tensor([1.0, W + 1.0])).sum(-1)
     cell = torch.where(ok, cell, torch.zeros_like(cell)).to(torch.int32)
-    base = source_bases(x0.shape[0], cell.ndim, H, W, x0.device) + (W + 2)
+    base = source_bases(uv0.shape[0], cell.ndim, H, W, uv0.device) + (W + 2)
     return torch.where(ok, cell + base, torch.full_like(cell, sentinel))
 
 
@@ -683,14 +731,18 @@ def best_samples_pruned(maps: Tensor, plan: RayPlan, max_memory_bytes: int, *, t
         M = (int(counts[end - 1]) + G - 2) // G + 1  # counts are sorted: the last ray is longest
         k = torch.minimum(torch.arange(M, device=device) * G, c - 1)  # (R, M)
         x = sample_points(plan, rays, k)  # (n, R, M, 3)
-        lower, k_win = first_max(product_of_reads(table, value_index(x, H, W, sentinel)), k)
+        uv, inside = pixel_positions(x, H, W)
+        lower, k_win = first_max(product_of_reads(table, value_index(uv, inside, H, W, sentinel)), k)
         if stats is not None:
             stats["coarse_samples"] += B * k.numel()
         if M == 1:
             best_k[:, start:end] = k_win
             continue
         # ---- bounds of the segments between consecutive coarse samples -----------------------
-        product = product_of_reads(table, bound_index(x[:, :, :-1], x[:, :, 1:], H, W, sentinel))  # (B, R, M-1)
+        clear = clear_of_border(x, uv, H, W)
+        ok = clear[..., :-1] & clear[..., 1:]
+        bound = bound_index(uv[:, :, :-1], uv[:, :, 1:], ok, H, W, sentinel)
+        product = product_of_reads(table, bound)  # (B, R, M-1)
         k0, k1 = k[:, :-1], k[:, 1:]
         need = product > lower[..., None]
         if ties:
@@ -711,7 +763,7 @@ def best_samples_pruned(maps: Tensor, plan: RayPlan, max_memory_bytes: int, *, t
         if stats is not None:
             stats["fine_samples"] += kk.numel()
         # Each candidate reads its own batch item's block of the table.
-        index = value_index(xf, H, W, sentinel)
+        index = value_index(*pixel_positions(xf, H, W), H, W, sentinel)
         batch = torch.div(row, R, rounding_mode="floor").to(torch.int32)
         index = index + (batch * table.shape[1])[None, :, None]
         fine, k_fine = first_max(product_of_reads(table.reshape(1, -1), index), kk)  # (1, C)
@@ -739,7 +791,9 @@ def sorted_chunks(counts: Tensor, bytes_per_sample: int, max_memory_bytes: int) 
     if R == 0:
         return []
     longest = int(counts[-1])
-    cuts = [longest * g // LENGTH_GROUPS for g in range(1, LENGTH_GROUPS)]
+    # Small searches are dominated by the per-call cost: one group per ~32k padded samples.
+    groups = max(1, min(LENGTH_GROUPS, R * longest // 2**15))
+    cuts = [longest * g // groups for g in range(1, groups)]
     bounds = torch.searchsorted(counts, counts.new_tensor(cuts), right=True).tolist()
     budget = max(1, int(max_memory_bytes // max(1, bytes_per_sample)))
     chunks, start = [], 0

@@ -83,7 +83,7 @@ def test_conservative_table_read_equals_four_corner_sampling_incl_border_band():
     z = torch.rand(4000, 1, dtype=torch.float64, generator=g) + 0.5
     z[800:900] = -1.0  # behind
     x = torch.cat([uv * z, z], 1)[None]  # (n=1, N, 3)
-    read = T.product_of_reads(table, T.value_index(x, H, W, table.shape[1] - 1))  # (B, N)
+    read = T.product_of_reads(table, T.value_index(*T.pixel_positions(x, H, W), H, W, table.shape[1] - 1))  # (B, N)
     reference = T.sample_maps(maps[:, 0], T.dehomogenize(x[0]))
     assert torch.equal(read, reference)
     assert (reference == 1).sum() > 100  # outside and behind take part
@@ -102,7 +102,9 @@ def test_bound_entry_bounds_every_point_of_the_segment():
     uv1 = uv0 + (torch.rand(n_seg, 2, dtype=torch.float64, generator=g) - 0.5) * 9
     x0 = torch.cat([uv0 * z0[:, None], z0[:, None]], 1)[None]
     x1 = torch.cat([uv1 * z1[:, None], z1[:, None]], 1)[None]
-    bound = table[0, T.bound_index(x0, x1, H, W, sentinel)[0].long()]  # (S,)
+    uv0, uv1 = T.pixel_positions(x0, H, W)[0], T.pixel_positions(x1, H, W)[0]
+    ok = T.clear_of_border(x0, uv0, H, W) & T.clear_of_border(x1, uv1, H, W)
+    bound = table[0, T.bound_index(uv0, uv1, ok, H, W, sentinel)[0].long()]  # (S,)
     s = torch.linspace(0, 1, 101, dtype=torch.float64)[:, None, None]
     points = (1 - s) * x0 + s * x1  # (101, S, 3): the segment, in homogeneous coordinates
     values = T.sample_maps(maps[:, 0], T.dehomogenize(points.reshape(-1, 3))).reshape(101, n_seg)
@@ -166,7 +168,7 @@ def test_rays_missing_the_roi_and_sources_overflowing_or_behind():
     t = plan.first[:, None] + plan.step[:, None] * torch.arange(int(plan.counts.max()), dtype=torch.float64)
     for i in (0, 2):
         x = plan.a[i][:, None] + t[..., None] * plan.b[i][:, None]
-        assert (T.value_index(x, 40, 48, BIG) == BIG).any()
+        assert (T.value_index(*T.pixel_positions(x, 40, 48), 40, 48, BIG) == BIG).any()
 
 
 def test_small_memory_cap_splits_into_chunks_without_changing_the_result():
@@ -183,9 +185,14 @@ def test_small_memory_cap_splits_into_chunks_without_changing_the_result():
 
 
 @pytest.mark.parametrize("method", ["direct", "rectified"])
-def test_gradient_equals_exhaustive_search(method):
+@pytest.mark.parametrize("plateaus", [False, True])
+def test_gradient_equals_exhaustive_search(method, plateaus):
+    # Plateaus (maps quantized to 3 levels) make corners and samples tie exactly: the same
+    # sample must win and the corners' gradient must be split as the reference splits it.
     target, sources = rig()
     maps = blob_maps(3, 40, 48, seed=9)
+    if plateaus:
+        maps = torch.round(maps * 2) / 2
     plan = plans(target, sources, torch.float64)[method]
     weights = torch.rand(1, target.width * target.height, dtype=torch.float64,
                          generator=torch.Generator().manual_seed(2))
