@@ -459,12 +459,12 @@ def search_rays(probs: Tensor, plan: RayPlan, max_memory_bytes: int, *, exhausti
     winning parameter is then evaluated again with autograd, so the backward pass touches one
     point per ray and source (the gradient of a max is the gradient at its argmax).
     """
+    # Which of exactly tied samples wins matters only to the gradient.
+    ties = probs.requires_grad and torch.is_grad_enabled()
     with torch.no_grad():
         if exhaustive:
             best_k = best_samples_exhaustive(probs.detach(), plan, max_memory_bytes)  # (B, R)
         else:
-            # Which of exactly tied samples wins matters only to the gradient.
-            ties = probs.requires_grad and torch.is_grad_enabled()
             best_k = best_samples_pruned(probs.detach(), plan, max_memory_bytes, ties=ties)
     best_t = plan.first + plan.step * best_k.to(plan.first.dtype)
     if exhaustive:  # the reference: sample_maps, one source at a time
