@@ -106,6 +106,73 @@ def shape_transfer(
     return out.reshape(*lead, target.height, target.width)
 
 
+def shape_transfer_many(
+    jobs: Sequence[tuple[Camera, Sequence[Camera], Tensor]],
+    roi,
+    *,
+    method: str = "rectified",
+    tolerance_px: float = 0.0,
+    max_memory_bytes: int = DEFAULT_MAX_MEMORY_BYTES,
+) -> list[Tensor]:
+    """Several transfers in one search: ``[shape_transfer(t, s, p, roi, ...) for t, s, p in jobs]``.
+
+    jobs: ``(target, sources, source_probs)`` triples, every ``source_probs`` of the same shape
+        (..., n, H, W), dtype and device (targets may differ in size). In training the 9
+        transfers of an iteration's triplets are such a set: searching their rays together pays
+        the per-call cost of the search once instead of 9 times.
+    Returns one tensor per job, each exactly what :func:`shape_transfer` returns for it (the
+    same samples win), differentiable with respect to its ``source_probs``.
+
+    Raises:
+        ValueError naming the bad argument (``jobs[j]...``, ``roi``, ``method``, ...).
+    """
+    if method not in METHODS:
+        raise ValueError(f"method: expected one of {METHODS}, got {method!r}")
+    try:
+        jobs = list(jobs)
+    except TypeError:
+        jobs = None
+    if not jobs:
+        raise ValueError("jobs: expected a non-empty sequence of (target, sources, source_probs)")
+    lo, hi = roi_bounds(roi)
+    maps, plans, leads = [], [], []
+    for j, job in enumerate(jobs):
+        try:
+            target, sources, source_probs = job
+        except (TypeError, ValueError):
+            raise ValueError(f"jobs[{j}]: expected (target, sources, source_probs)") from None
+        try:
+            probs, lead = check_transfer_inputs(target, sources, source_probs, tolerance_px, max_memory_bytes)
+        except ValueError as exc:
+            raise ValueError(f"jobs[{j}].{exc}") from None
+        if maps and (probs.shape != maps[0].shape or probs.dtype != maps[0].dtype or probs.device != maps[0].device):
+            raise ValueError(f"jobs[{j}].source_probs: expected {tuple(maps[0].shape)} {maps[0].dtype} on "
+                             f"{maps[0].device} like jobs[0], got {tuple(probs.shape)} {probs.dtype} on {probs.device}")
+        maps.append(dilate_maps(probs, tolerance_px))
+        plans.append(plan_for(method, target, list(sources), lo, hi, probs.dtype, probs.device))
+        leads.append((*lead, target.height, target.width))
+    B, n, H, W = maps[0].shape
+    out = search_rays(torch.stack(maps, 1).reshape(B, len(jobs) * n, H, W), combine_plans(plans), max_memory_bytes)
+    sizes = [plan.pixels for plan in plans]
+    return [part.reshape(shape) for part, shape in zip(out.split(sizes, dim=1), leads)]
+
+
+def combine_plans(plans: Sequence["RayPlan"]) -> "RayPlan":
+    """One plan searching every job's rays; pixels are numbered job after job."""
+    if len(plans) == 1:
+        return plans[0]
+    offsets = np.cumsum([0] + [plan.pixels for plan in plans[:-1]]).tolist()
+    counts = torch.cat([plan.counts for plan in plans])
+    order = torch.argsort(counts, stable=True)  # the search wants rays sorted by count
+    job = torch.cat([torch.full_like(plan.counts, j, dtype=torch.int32) for j, plan in enumerate(plans)])
+    return RayPlan(rays=torch.cat([plan.rays + off for plan, off in zip(plans, offsets)])[order],
+                   a=torch.cat([plan.a for plan in plans], 1)[:, order],
+                   b=torch.cat([plan.b for plan in plans], 1)[:, order],
+                   first=torch.cat([plan.first for plan in plans])[order],
+                   step=torch.cat([plan.step for plan in plans])[order],
+                   counts=counts[order], pixels=sum(plan.pixels for plan in plans), job=job[order])
+
+
 # ------------------------------------------------------------------------------ input checks
 def check_transfer_inputs(target, sources, source_probs, tolerance_px, max_memory_bytes):
     """Validate arguments; return source_probs flattened to (B, n, H, W) and the leading shape."""
@@ -333,6 +400,7 @@ class RayPlan(NamedTuple):
     step: Tensor
     counts: Tensor
     pixels: int
+    job: Tensor | None = None  # (R,) int32: which job's maps each ray reads (shape_transfer_many)
 
     @property
     def nbytes(self) -> int:
@@ -406,9 +474,22 @@ def transfer_direct(target: Camera, sources: Sequence[Camera], probs: Tensor, lo
 
     lo, hi: ROI corners (3,) numpy. The plan (:func:`direct_plan`) is cached per camera set.
     """
-    key = PLAN_CACHE.key("direct", target, sources, lo, hi, probs.dtype, probs.device)
-    plan = PLAN_CACHE.get(key, lambda: direct_plan(target, sources, lo, hi, probs.dtype, probs.device))
-    return search_rays(probs, plan, max_memory_bytes)
+    return search_rays(probs, plan_for("direct", target, sources, lo, hi, probs.dtype, probs.device),
+                       max_memory_bytes)
+
+
+def plan_for(method: str, target: Camera, sources: Sequence[Camera], lo, hi, dtype, device) -> RayPlan:
+    """The cached :class:`RayPlan` of one transfer by ``method`` (rectified falls back to direct)."""
+    if method == "direct":
+        def build() -> RayPlan:
+            return direct_plan(target, sources, lo, hi, dtype, device)
+    else:
+        from crossview.geometry.transfer_rectified import rectified_plan
+
+        def build() -> RayPlan:
+            plan = rectified_plan(target, sources, lo, hi, dtype, device)
+            return plan if plan is not None else direct_plan(target, sources, lo, hi, dtype, device)
+    return PLAN_CACHE.get(PLAN_CACHE.key(method, target, sources, lo, hi, dtype, device), build)
 
 
 def direct_plan(target: Camera, sources: Sequence[Camera], lo, hi, dtype, device) -> RayPlan:
@@ -461,6 +542,8 @@ def search_rays(probs: Tensor, plan: RayPlan, max_memory_bytes: int, *, exhausti
     """
     # Which of exactly tied samples wins matters only to the gradient.
     ties = probs.requires_grad and torch.is_grad_enabled()
+    if exhaustive and plan.job is not None:
+        raise ValueError("exhaustive: the reference search takes single-job plans")
     with torch.no_grad():
         if exhaustive:
             best_k = best_samples_exhaustive(probs.detach(), plan, max_memory_bytes)  # (B, R)
@@ -486,14 +569,16 @@ def winners_value(probs: Tensor, plan: RayPlan, best_t: Tensor) -> Tensor:
     reference (per source ``sample_maps``), including the order of the 2x2 corners' maximum, so
     that where corners tie the gradient is split the same way.
     """
-    B, n, H, W = probs.shape
+    B, maps_per_item, H, W = probs.shape
+    n = plan.a.shape[0]
     x = plan.a[:, None] + best_t[None, ..., None] * plan.b[:, None]  # (n, B, R, 3)
     uv = dehomogenize(x)
     inside = ((uv >= -0.5) & (uv <= uv.new_tensor([W - 0.5, H - 0.5]))).all(-1)  # NaN: behind
     corner = torch.floor(torch.where(inside[..., None], uv, torch.zeros_like(uv))).long()
     u0, v0 = corner[..., 0], corner[..., 1]
-    # Offsets of map (b, i) in probs flattened: (b * n + i) * H * W.
-    base = (torch.arange(B, device=probs.device)[None, :, None] * n
+    # Offsets of map (b, job, i) in probs flattened: (b * jobs * n + job * n + i) * H * W.
+    job = 0 if plan.job is None else plan.job.long()[None, None, :] * n
+    base = (torch.arange(B, device=probs.device)[None, :, None] * maps_per_item + job
             + torch.arange(n, device=probs.device)[:, None, None]) * (H * W)
     index = torch.stack([(v0 + dv).clamp(0, H - 1) * W + (u0 + du).clamp(0, W - 1) + base
                          for du in (0, 1) for dv in (0, 1)])  # (4, n, B, R), sample_maps' order
@@ -586,17 +671,18 @@ def pixel_positions(x: Tensor, H: int, W: int) -> tuple[Tensor, Tensor]:
     return uv, inside
 
 
-def value_index(uv: Tensor, inside: Tensor, H: int, W: int, sentinel: int) -> Tensor:
+def value_index(uv: Tensor, inside: Tensor, H: int, W: int, sentinel: int, offset=0) -> Tensor:
     """Index into :func:`lookup_tables` of the level-0 entry read at uv (n, ..., 2): (n, ...) int32.
 
     Entry ``[floor(v) + 1, floor(u) + 1]`` of the source's level 0; points not ``inside`` read
-    the sentinel 1.
+    the sentinel 1. offset: added to every non-sentinel index (a job's block, see
+    :func:`shape_transfer_many`).
     """
     uv = exact_cells(uv, H, W)
     cell = (torch.floor(uv) * uv.new_tensor([1.0, W + 1.0])).sum(-1)
     cell = torch.where(inside, cell, torch.zeros_like(cell)).to(torch.int32)
     base = source_bases(uv.shape[0], cell.ndim, H, W, uv.device) + (W + 2)
-    return torch.where(inside, cell + base, torch.full_like(cell, sentinel))
+    return torch.where(inside, cell + base + offset, torch.full_like(cell, sentinel))
 
 
 def exact_cells(uv: Tensor, H: int, W: int) -> Tensor:
@@ -625,7 +711,7 @@ def clear_of_border(x: Tensor, uv: Tensor, H: int, W: int) -> Tensor:
     return front & ((uv >= -0.5 + m) & (uv <= uv.new_tensor([W - 0.5 - m, H - 0.5 - m]))).all(-1)
 
 
-def bound_index(uv0: Tensor, uv1: Tensor, ok: Tensor, H: int, W: int, sentinel: int) -> Tensor:
+def bound_index(uv0: Tensor, uv1: Tensor, ok: Tensor, H: int, W: int, sentinel: int, offset=0) -> Tensor:
     """Index into :func:`lookup_tables` of an entry that bounds every sample between two samples.
 
     uv0, uv1: (n, ..., 2) positions of the two coarse samples that end each segment; ok: both
@@ -648,7 +734,7 @@ def bound_index(uv0: Tensor, uv1: Tensor, ok: Tensor, H: int, W: int, sentinel: 
     cell = level * ((H + 1) * (W + 1)) + (c0 * c0.new_tensor([1.0, W + 1.0])).sum(-1)
     cell = torch.where(ok, cell, torch.zeros_like(cell)).to(torch.int32)
     base = source_bases(uv0.shape[0], cell.ndim, H, W, uv0.device) + (W + 2)
-    return torch.where(ok, cell + base, torch.full_like(cell, sentinel))
+    return torch.where(ok, cell + base + offset, torch.full_like(cell, sentinel))
 
 
 def product_of_reads(table: Tensor, index: Tensor) -> Tensor:
@@ -711,9 +797,11 @@ def best_samples_pruned(maps: Tensor, plan: RayPlan, max_memory_bytes: int, *, t
     rays' samples x batch) and this search reads in each pass (``coarse_samples``,
     ``fine_samples``, padding included).
     """
-    B, n, H, W = maps.shape
+    B, _, H, W = maps.shape
+    n = plan.a.shape[0]  # maps holds n maps per job: (B, jobs * n, H, W)
     device, G = maps.device, COARSE_SPACING
     table = lookup_tables(maps)
+    job_block = n * BOUND_LEVELS * (H + 1) * (W + 1)
     sentinel = table.shape[1] - 1
     counts = plan.counts
     best_k = torch.zeros(B, counts.shape[0], dtype=torch.long, device=device)
@@ -727,12 +815,13 @@ def best_samples_pruned(maps: Tensor, plan: RayPlan, max_memory_bytes: int, *, t
     for start, end in sorted_chunks(counts, bytes_per_sample, max_memory_bytes):
         rays = torch.arange(start, end, device=device)
         c = counts[start:end, None]
+        offset = 0 if plan.job is None else (plan.job[start:end] * job_block)[:, None]  # (R, 1)
         # ---- coarse samples: k = min(q G, c - 1); padding repeats the last one ------------------
         M = (int(counts[end - 1]) + G - 2) // G + 1  # counts are sorted: the last ray is longest
         k = torch.minimum(torch.arange(M, device=device) * G, c - 1)  # (R, M)
         x = sample_points(plan, rays, k)  # (n, R, M, 3)
         uv, inside = pixel_positions(x, H, W)
-        lower, k_win = first_max(product_of_reads(table, value_index(uv, inside, H, W, sentinel)), k)
+        lower, k_win = first_max(product_of_reads(table, value_index(uv, inside, H, W, sentinel, offset)), k)
         if stats is not None:
             stats["coarse_samples"] += B * k.numel()
         if M == 1:
@@ -741,7 +830,7 @@ def best_samples_pruned(maps: Tensor, plan: RayPlan, max_memory_bytes: int, *, t
         # ---- bounds of the segments between consecutive coarse samples -----------------------
         clear = clear_of_border(x, uv, H, W)
         ok = clear[..., :-1] & clear[..., 1:]
-        bound = bound_index(uv[:, :, :-1], uv[:, :, 1:], ok, H, W, sentinel)
+        bound = bound_index(uv[:, :, :-1], uv[:, :, 1:], ok, H, W, sentinel, offset)
         product = product_of_reads(table, bound)  # (B, R, M-1)
         k0, k1 = k[:, :-1], k[:, 1:]
         need = product > lower[..., None]
@@ -763,7 +852,8 @@ def best_samples_pruned(maps: Tensor, plan: RayPlan, max_memory_bytes: int, *, t
         if stats is not None:
             stats["fine_samples"] += kk.numel()
         # Each candidate reads its own batch item's block of the table.
-        index = value_index(*pixel_positions(xf, H, W), H, W, sentinel)
+        fine_offset = 0 if plan.job is None else (plan.job[start:end][ray] * job_block)[:, None]
+        index = value_index(*pixel_positions(xf, H, W), H, W, sentinel, fine_offset)
         batch = torch.div(row, R, rounding_mode="floor").to(torch.int32)
         index = index + (batch * table.shape[1])[None, :, None]
         fine, k_fine = first_max(product_of_reads(table.reshape(1, -1), index), kk)  # (1, C)

@@ -43,8 +43,8 @@ import torch
 from torch import Tensor
 
 from crossview.geometry.camera import Camera
-from crossview.geometry.transfer import (MAX_STEP_PX, PLAN_CACHE, RayPlan, direct_plan, projection_tensors,
-                                         ray_box_interval, search_rays, source_speed, target_rays)
+from crossview.geometry.transfer import (MAX_STEP_PX, RayPlan, plan_for, projection_tensors, ray_box_interval,
+                                         search_rays, source_speed, target_rays)
 
 
 def transfer_rectified(target: Camera, sources: Sequence[Camera], probs: Tensor, lo, hi,
@@ -54,14 +54,8 @@ def transfer_rectified(target: Camera, sources: Sequence[Camera], probs: Tensor,
     The plan (:func:`rectified_plan`, or the direct one for degenerate pairs) is cached per
     camera set.
     """
-    dtype, device = probs.dtype, probs.device
-
-    def build() -> RayPlan:
-        plan = rectified_plan(target, sources, lo, hi, dtype, device)
-        return plan if plan is not None else direct_plan(target, sources, lo, hi, dtype, device)
-
-    plan = PLAN_CACHE.get(PLAN_CACHE.key("rectified", target, sources, lo, hi, dtype, device), build)
-    return search_rays(probs, plan, max_memory_bytes)
+    return search_rays(probs, plan_for("rectified", target, sources, lo, hi, probs.dtype, probs.device),
+                       max_memory_bytes)
 
 
 def rectified_plan(target: Camera, sources: Sequence[Camera], lo, hi, dtype, device) -> RayPlan | None:

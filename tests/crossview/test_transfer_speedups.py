@@ -15,6 +15,7 @@ import torch
 import torch.nn.functional as F
 
 from crossview.geometry import Camera, shape_transfer
+from crossview.geometry.transfer import shape_transfer_many
 from crossview.geometry import transfer as T
 from crossview.geometry.transfer_rectified import rectified_plan
 
@@ -238,3 +239,38 @@ def test_plan_cache_is_bounded_in_bytes():
         cache.get(("k", shift), lambda: plan)
     assert len(cache._plans) == 2 and cache._bytes <= cache.max_bytes
     assert ("k", 4) in cache._plans and ("k", 0) not in cache._plans
+
+
+# ------------------------------------------------------------------------------ many at once
+@pytest.mark.parametrize("method", ["direct", "rectified"])
+def test_many_equals_separate_transfers_values_and_gradients(method):
+    target, sources = rig()
+    cams = [target, *sources, look_at("small", (2.0, -2.4, 0.9), size=(30, 24))]
+    jobs_cams = [(cams[0], [cams[1], cams[2]]), (cams[1], [cams[3], cams[0]]), (cams[4], [cams[2], cams[3]])]
+    maps = [blob_maps(2, 40, 48, seed=20 + j)[0].requires_grad_() for j in range(3)]
+    together = shape_transfer_many([(t, s, m) for (t, s), m in zip(jobs_cams, maps)], (ROI_LO, ROI_HI),
+                                   method=method)
+    weights = [torch.rand(o.shape, dtype=torch.float64, generator=torch.Generator().manual_seed(j))
+               for j, o in enumerate(together)]
+    grads_together = torch.autograd.grad(sum((o * w).sum() for o, w in zip(together, weights)), maps)
+    for j, ((t, s), m) in enumerate(zip(jobs_cams, maps)):
+        alone = shape_transfer(t, s, m, (ROI_LO, ROI_HI), method=method)
+        assert together[j].shape == (t.height, t.width)
+        assert torch.equal(together[j], alone)
+        (grad_alone,) = torch.autograd.grad((alone * weights[j]).sum(), m)
+        assert (grads_together[j] - grad_alone).abs().max().item() <= 1e-12
+        assert grad_alone.abs().sum() > 0
+
+
+def test_many_names_the_bad_job():
+    target, sources = rig()
+    good = (target, sources[:2], torch.rand(2, 40, 48))
+    with pytest.raises(ValueError, match=r"jobs\[1\]\.source_probs"):
+        shape_transfer_many([good, (target, sources[:2], torch.rand(2, 40, 47))], (ROI_LO, ROI_HI))
+    with pytest.raises(ValueError, match=r"jobs\[1\]\.source_probs"):
+        shape_transfer_many([good, (target, sources[:2], torch.rand(2, 40, 48, dtype=torch.float64))],
+                            (ROI_LO, ROI_HI))
+    with pytest.raises(ValueError, match=r"jobs\[0\]"):
+        shape_transfer_many([(target, sources)], (ROI_LO, ROI_HI))
+    with pytest.raises(ValueError, match="jobs"):
+        shape_transfer_many([], (ROI_LO, ROI_HI))
