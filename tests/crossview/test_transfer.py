@@ -197,6 +197,15 @@ def carving_case(kind: str):
     return cameras[0], sources, masks[chosen], roi, carved, masks[0].bool()
 
 
+@functools.lru_cache(maxsize=None)
+def exact_case(kind: str) -> torch.Tensor:
+    """The exact silhouette of the conservative hull in carving_case's target (no step, no voxel)."""
+    from crossview.geometry.carving import exact_hull
+
+    target, sources, masks, roi, _, _ = carving_case(kind)
+    return exact_hull(target, sources, masks, roi)
+
+
 def edge_band(mask: torch.Tensor) -> torch.Tensor:
     """Pixels with an 8-neighbour of the other value (both sides of the silhouette's edge)."""
     m = mask.numpy().astype(np.uint8)
@@ -218,10 +227,39 @@ def test_binary_transfer_differs_from_voxel_carving_only_at_the_edge(kind, metho
     assert coverage(hull.double(), truth) >= 0.995
 
 
+@pytest.mark.parametrize("kind", RIG_KINDS)
+def test_octree_carving_brackets_the_exact_hull(kind):
+    # An independent check of exact_hull: boxes the octree proves inside the hull render inside
+    # its exact silhouette, and all boxes not proven outside render over it. Finest boxes 0.5 px.
+    from crossview.geometry.carving import matched_resolution, octree_carve, render_boxes
+
+    target, sources, masks, roi, _, truth = carving_case(kind)
+    exact = exact_case(kind)
+    boxes = octree_carve(sources, masks, roi, matched_resolution([target, *sources], roi, footprint_px=2.0), 2)
+    inner = render_boxes(boxes.select(boxes.proven), target)
+    outer = render_boxes(boxes, target)
+    assert inner.sum() > 0.9 * exact.sum()  # not vacuous: the bracket is tight
+    assert not (inner & ~exact).any()
+    assert not (exact & ~outer).any()
+    assert not (truth & ~exact).any()  # the hull holds the subject
+
+
+@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("kind", RIG_KINDS)
+def test_binary_transfer_matches_exact_hull(kind, method):
+    # The transfer samples the ray at <= 0.5 px steps, so it can only miss crossings of the
+    # hull shorter than a step: it is inside the exact answer and close to it.
+    target, sources, masks, roi, _, _ = carving_case(kind)
+    exact = exact_case(kind)
+    hull = shape_transfer(target, sources, masks, roi, method=method) >= 0.5
+    assert not (hull & ~exact).any()
+    assert iou(hull, exact) >= 0.98
+
+
 @pytest.mark.xfail(raises=AssertionError, strict=False,
-                   reason="not met on the synthetic rigs: IoU 0.967-0.979 here (docs/transfer.md); the carving "
-                          "keeps 7-21 edge pixels the transfer excludes, all outside the true mask, and "
-                          "quarter-pixel voxels do not close the gap")
+                   reason="not met at matched resolution: uniform half-pixel voxel carving is itself only "
+                          "IoU 0.975-0.979 from the exact hull (docs/transfer.md), the transfer 0.982-0.990; "
+                          "26 of 828 ring pixels flip under a 0.05 px shift of their center")
 @pytest.mark.parametrize("method", METHODS)
 @pytest.mark.parametrize("kind", RIG_KINDS)
 def test_binary_transfer_matches_voxel_carving(kind, method):
