@@ -16,6 +16,7 @@ import numpy as np
 import torch
 
 from crossview.geometry import shape_transfer
+from crossview.geometry.transfer import shape_transfer_many
 from crossview.geometry.hull import binary_hull
 from crossview.losses import cross_view_loss, labeled_loss, prior_loss
 from crossview.model import build_model
@@ -65,19 +66,21 @@ def sample_triplets(data: MultiviewData, rng: np.random.Generator, count: int) -
     return out
 
 
-def transfer_triplet(data: MultiviewData, spec: ExperimentSpec, triplet, probs: torch.Tensor) -> torch.Tensor:
+def transfer_triplets(data: MultiviewData, spec: ExperimentSpec, triplets, probs: torch.Tensor) -> torch.Tensor:
     """Each view of a triplet is the target of the other two (paper, triplet network).
 
-    probs: (3, S, S) foreground probabilities of the triplet's views, with gradients.
-    Returns (3, S, S) transferred upper bounds, differentiable w.r.t. every source.
+    probs: (T, 3, S, S) foreground probabilities of the triplets' views, with gradients.
+    Returns (T, 3, S, S) transferred upper bounds, differentiable w.r.t. every source. All
+    3T transfers run as one search (shape_transfer_many), which pays the per-call cost once.
     """
-    out = []
-    for t in range(3):
-        src = [s for s in range(3) if s != t]
-        out.append(shape_transfer(
-            data.cameras[triplet[t][1]], [data.cameras[triplet[s][1]] for s in src], probs[src],
-            data.roi.as_tuple(), method=spec.transfer_method, tolerance_px=spec.tolerance_px))
-    return torch.stack(out)
+    jobs = []
+    for k, triplet in enumerate(triplets):
+        for t in range(3):
+            src = [s for s in range(3) if s != t]
+            jobs.append((data.cameras[triplet[t][1]], [data.cameras[triplet[s][1]] for s in src], probs[k, src]))
+    upper = shape_transfer_many(jobs, data.roi.as_tuple(), method=spec.transfer_method,
+                                tolerance_px=spec.tolerance_px)
+    return torch.stack(upper).reshape(probs.shape)
 
 
 def compute_priors(data: MultiviewData, spec: ExperimentSpec, device,
@@ -250,13 +253,10 @@ def train(spec: ExperimentSpec, data: MultiviewData, eval_set: EvalSet, callback
         # ---- L_S: triplet cross-view supervision through shape transfer -----------------------------
         if spec.method == "cross":
             t0 = time.perf_counter()
-            cross_terms = []
-            for k, triplet in enumerate(triplets):
-                p = probs[n_sup + 3 * k: n_sup + 3 * k + 3]
-                upper = transfer_triplet(data, spec, triplet, p)
-                cross_terms.append(cross_view_loss(p, upper))
+            p = probs[n_sup:].reshape(len(triplets), 3, *probs.shape[-2:])
+            upper = transfer_triplets(data, spec, triplets, p)
             transfer_seconds += time.perf_counter() - t0
-            loss_cross = torch.stack(cross_terms).mean()
+            loss_cross = cross_view_loss(p, upper)
             total = total + spec.lambda_s * loss_cross
             terms["loss/cross"] = float(loss_cross.detach())
 
