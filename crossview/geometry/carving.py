@@ -7,6 +7,11 @@ On binary masks this is the visual hull of Eq. sfs; on soft maps it approximates
 The same rules as :func:`crossview.geometry.shape_transfer` hold: a voxel whose center
 projects outside a source's map (or behind it) is not carved by that source, and maps are read
 with the same conservative interpolation (:func:`crossview.geometry.transfer.sample_maps`).
+
+Uniform voxels at matched resolution (half a pixel) are about 2% of IoU from the exact answer on
+limb-sized silhouettes (docs/transfer.md), so two more tools sit here: :func:`exact_hull`, the
+exact pixel-center answer on binary masks (no voxels, no steps), and :func:`octree_carve` /
+:func:`render_boxes`, whose proven-inside and covering boxes bracket it independently.
 """
 from __future__ import annotations
 
