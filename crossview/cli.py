@@ -7,6 +7,7 @@ import sys
 # (name, module, help). Each module defines add_arguments(parser) and run(args) -> int.
 SUBCOMMANDS = [
     ("synth", "crossview.synth.cli", "write a synthetic multiview rig folder"),
+    ("import", "crossview.importer", "make a rig folder from a calibration file and image folders"),
     ("check", "crossview.check", "per-view calibration-and-mask check: how well each view's mask is covered by the others' hull"),
     ("train", "crossview.train.cli", "train one run from a spec"),
     ("compare", "crossview.compare", "train the methods x labeled-views grid and print the paper's Table 1"),

@@ -1,0 +1,132 @@
+"""Make a rig folder from a calibration file and image folders: ``crossview import``.
+
+    crossview import CALIBRATION --images DIR [--masks DIR] --out RIG [--format auto]
+                     [--roi=x0,y0,z0,x1,y1,z1]
+
+CALIBRATION is any format of docs/calibration-formats.md (detected from its name and content
+unless --format says). Images (and masks) are read from ``DIR/<camera>/<frame>.png|jpg`` where
+<camera> is a camera name of the calibration and <frame> an integer. Every image and mask is
+undistorted once, here (DESIGN.md), so the written rig.json is pinhole. The ROI is --roi when
+given, else the bounding box of the visual hull of the masks of the first frame that has masks
+in at least two cameras. Output is written to a temporary folder and renamed at the end, so a
+failed import leaves nothing half-written.
+"""
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from crossview.errors import CrossviewError, RigFormatError
+from crossview.formats.readers import FORMATS, read_calibration
+from crossview.formats.rig_folder import (IMAGE_SUFFIXES, frame_name, write_image, write_mask,
+                                          write_rig_json)
+from crossview.geometry import ROI, Rig
+
+
+def _frames_of(folder: Path) -> dict[int, Path]:
+    if not folder.is_dir():
+        return {}
+    return {int(p.stem): p for p in sorted(folder.iterdir())
+            if p.suffix.lower() in IMAGE_SUFFIXES and p.stem.isdigit()}
+
+
+def parse_roi(text: str) -> ROI:
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise CrossviewError(f"--roi: expected six numbers x0,y0,z0,x1,y1,z1, got {text!r}") from None
+    if len(values) != 6:
+        raise CrossviewError(f"--roi: expected six numbers x0,y0,z0,x1,y1,z1, got {len(values)}")
+    return ROI(values[:3], values[3:])
+
+
+def import_rig(calibration: str | Path, images: str | Path, out: str | Path, *, masks: str | Path | None = None,
+               format: str = "auto", roi: ROI | None = None, progress=None) -> Path:
+    """Write the rig folder ``out``; returns it. Raises CrossviewError naming what is wrong."""
+    import cv2
+
+    rig = read_calibration(calibration, format=format)
+    images, out = Path(images), Path(out)
+    if out.exists() and any(out.iterdir()):
+        raise CrossviewError(f"--out: {out} exists and is not empty")
+    image_files = {cam.name: _frames_of(images / cam.name) for cam in rig.cameras}
+    missing = [name for name, frames in image_files.items() if not frames]
+    if len(missing) == len(rig):
+        raise RigFormatError(f"--images: no <camera>/<frame>.png|jpg under {images} for any camera of "
+                             f"the calibration ({', '.join(rig.names[:5])}{', ...' if len(rig) > 5 else ''})")
+    mask_files = {cam.name: _frames_of(Path(masks) / cam.name) for cam in rig.cameras} if masks else {}
+
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=out.name + ".", dir=out.parent))
+    try:
+        pinhole, hull_views = [], {}
+        for i, cam in enumerate(rig.cameras):
+            undistorted = cam.replace(dist=np.zeros(0))
+            pinhole.append(undistorted)
+            for frame, path in image_files[cam.name].items():
+                bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+                if bgr is None:
+                    raise RigFormatError(f"{path}: unreadable image")
+                if bgr.shape[:2] != (cam.height, cam.width):
+                    raise CrossviewError(f"{path}: image is {bgr.shape[1]}x{bgr.shape[0]}, camera {cam.name!r} "
+                                         f"is calibrated at {cam.width}x{cam.height}")
+                rgb, _ = cam.undistort_image(bgr[:, :, ::-1].copy())
+                write_image(tmp / "images" / cam.name / f"{frame_name(frame)}.png", rgb)
+            for frame, path in mask_files.get(cam.name, {}).items():
+                m = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+                if m is None:
+                    raise RigFormatError(f"{path}: unreadable mask")
+                if m.shape != (cam.height, cam.width):
+                    raise CrossviewError(f"{path}: mask is {m.shape[1]}x{m.shape[0]}, camera {cam.name!r} "
+                                         f"is calibrated at {cam.width}x{cam.height}")
+                mask = cam.undistort_mask((m > 0).astype(np.uint8))[0] > 0
+                write_mask(tmp / "masks" / cam.name / f"{frame_name(frame)}.png", mask)
+                hull_views.setdefault(frame, []).append((undistorted, mask))
+            if progress is not None:
+                progress(i + 1, len(rig))
+        if roi is None:
+            frames = [f for f, views in sorted(hull_views.items()) if len(views) >= 2]
+            if not frames:
+                raise CrossviewError("--roi: not given, and no frame has masks in two cameras to estimate it from")
+            from crossview.geometry.roi import estimate_roi
+
+            views = hull_views[frames[0]]
+            # A voxel must be seen by most of the masked views: with only "two views" a phantom
+            # cone near the cameras survives on rings (docs/geometry.md, Middlebury).
+            roi = estimate_roi([c for c, _ in views], [m for _, m in views],
+                               min_views=max(2, (len(views) + 1) // 2))
+        write_rig_json(Rig(rig.name, tuple(pinhole), roi), tmp)
+        if out.exists():
+            out.rmdir()
+        tmp.rename(out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("calibration", help="calibration file or folder (docs/calibration-formats.md)")
+    parser.add_argument("--images", required=True, help="folder with <camera>/<frame>.png|jpg")
+    parser.add_argument("--masks", help="folder with <camera>/<frame>.png masks (nonzero = subject)")
+    parser.add_argument("--out", required=True, help="rig folder to write (must not exist or be empty)")
+    parser.add_argument("--format", default="auto", choices=("auto",) + FORMATS, help="calibration format")
+    parser.add_argument("--roi", help="world box x0,y0,z0,x1,y1,z1, written --roi=... when it starts with a minus "
+                        "sign (default: estimated from the masks)")
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        roi = parse_roi(args.roi) if args.roi else None
+        out = import_rig(args.calibration, args.images, args.out, masks=args.masks, format=args.format, roi=roi,
+                         progress=lambda i, n: print(f"\rimport: camera {i}/{n}", end="", file=sys.stderr))
+    except CrossviewError as exc:
+        print(f"\ncrossview import: error: {exc}", file=sys.stderr)
+        return 2
+    print(f"\nwrote {out}")
+    return 0
