@@ -8,11 +8,14 @@ synthetic dome rig, at network input sizes 64 and 96 and model presets tiny and 
 
 * model: forward of the 14 images, softmax, a labeled loss, backward, Adam step;
 * transfer: the 9 transfers of the triplets' probabilities (a leaf tensor with gradients),
-  the cross-view loss and its backward into that leaf.
+  the cross-view loss and its backward into that leaf; as 9 ``shape_transfer`` calls
+  (``per-call``, what crossview/train/loop.py does) or one ``shape_transfer_many`` call
+  (``many``).
 
-The transfer share is transfer / (model + transfer), the median over timed iterations after a
-warm-up (the first call of a (target, sources) set builds its cached geometry; in training the
-same camera sets come back every few iterations, so the steady state is what counts).
+The transfer share is transfer / (model + transfer), each the median over the timed
+iterations after a warm-up. Triplets are drawn at random as in training: with 16 cameras there
+are 3360 ordered (target, sources) sets, so most calls here build their geometry (the plan
+cache of crossview.geometry.transfer hits only when a set comes back).
 
     .venv/bin/python benchmarks/train_step.py            # 2 torch threads, both methods
 
@@ -48,7 +51,18 @@ def synth_rig(folder: Path) -> Path:
     return folder
 
 
-def time_parts(data, preset: str, method: str, iterations: int, warmup: int, seed: int = 0) -> dict:
+def triplet_jobs(data, triplets, leaf):
+    """The 9 (target, sources, probs) transfers of the triplets (crossview/train/loop.py)."""
+    jobs = []
+    for k, triplet in enumerate(triplets):
+        p = leaf[3 * k:3 * k + 3]
+        for t in range(3):
+            src = [s for s in range(3) if s != t]
+            jobs.append((data.cameras[triplet[t][1]], [data.cameras[triplet[s][1]] for s in src], p[src], p[t]))
+    return jobs
+
+
+def time_parts(data, preset: str, method: str, mode: str, iterations: int, warmup: int, seed: int = 0) -> dict:
     from crossview.losses import cross_view_loss, labeled_loss
     from crossview.model import build_model
     from crossview.train.loop import sample_triplets
@@ -80,14 +94,14 @@ def time_parts(data, preset: str, method: str, iterations: int, warmup: int, see
 
         leaf = probs[SUPERVISED_BATCH:].detach().requires_grad_()
         start = time.perf_counter()
-        terms = []
-        for k, triplet in enumerate(triplets):
-            p = leaf[3 * k:3 * k + 3]
-            for t in range(3):
-                src = [s for s in range(3) if s != t]
-                upper = shape_transfer(data.cameras[triplet[t][1]], [data.cameras[triplet[s][1]] for s in src],
-                                       p[src], roi, method=method)
-                terms.append(cross_view_loss(p[t], upper))
+        jobs = triplet_jobs(data, triplets, leaf)
+        if mode == "many":  # one call for the 9 transfers
+            from crossview.geometry.transfer import shape_transfer_many
+
+            uppers = shape_transfer_many([job[:3] for job in jobs], roi, method=method)
+        else:
+            uppers = [shape_transfer(target, sources, p, roi, method=method) for target, sources, p, _ in jobs]
+        terms = [cross_view_loss(job[3], upper) for job, upper in zip(jobs, uppers)]
         torch.stack(terms).mean().backward()
         t_transfer = time.perf_counter() - start
         if it >= warmup:
@@ -103,6 +117,8 @@ def main() -> None:
     parser.add_argument("--iterations", type=int, default=6)
     parser.add_argument("--warmup", type=int, default=2)
     parser.add_argument("--methods", nargs="+", default=["rectified", "direct"])
+    parser.add_argument("--modes", nargs="+", default=["per-call", "many"], choices=["per-call", "many"],
+                        help="9 shape_transfer calls, or one shape_transfer_many call")
     parser.add_argument("--rig-dir", type=Path, default=Path(tempfile.gettempdir()) / "crossview_train_step_rig")
     parser.add_argument("--out", type=Path, default=REPO / "benchmarks" / "results" / "train_step.json")
     args = parser.parse_args()
@@ -111,15 +127,16 @@ def main() -> None:
 
     rig = synth_rig(args.rig_dir)
     rows = []
-    print(f"{'size':>4} {'preset':>6} {'method':>9} {'model ms':>9} {'transfer ms':>11} {'share':>6}")
+    print(f"{'size':>4} {'preset':>6} {'method':>9} {'mode':>8} {'model ms':>9} {'transfer ms':>11} {'share':>6}")
     for size in (64, 96):
         data, _ = load_rig_data(rig, ["cam00", "cam01", "cam02"], size=size)
         for preset in ("tiny", "small"):
             for method in args.methods:
-                r = time_parts(data, preset, method, args.iterations, args.warmup)
-                rows.append({"size": size, "preset": preset, "method": method, **r})
-                print(f"{size:>4} {preset:>6} {method:>9} {1e3 * r['model_s']:>9.1f} {1e3 * r['transfer_s']:>11.1f} "
-                      f"{r['share']:>6.1%}", flush=True)
+                for mode in args.modes:
+                    r = time_parts(data, preset, method, mode, args.iterations, args.warmup)
+                    rows.append({"size": size, "preset": preset, "method": method, "mode": mode, **r})
+                    print(f"{size:>4} {preset:>6} {method:>9} {mode:>8} {1e3 * r['model_s']:>9.1f} "
+                          f"{1e3 * r['transfer_s']:>11.1f} {r['share']:>6.1%}", flush=True)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps({"rig": {**RIG, "size": list(RIG["size"])}, "threads": args.threads,
                                     "supervised_batch": SUPERVISED_BATCH, "triplets": TRIPLETS,

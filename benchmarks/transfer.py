@@ -5,6 +5,8 @@ batch of 3 map sets (three frames' beliefs) per call, float32 on CPU. Each measu
 a fresh subprocess; peak memory is that process's peak resident set size (ru_maxrss) minus its
 size just before the measured call, so it counts every allocation torch makes on the CPU.
 Accuracy: IoU of each method's binary hull (true masks, thresholded at 0.5) with the carving's.
+Every call is the first of its process, so it includes building the transfer's geometry (no
+plan-cache hit).
 
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/transfer.py
 """
@@ -24,11 +26,73 @@ SIZE = (200, 200)
 BATCH = 3
 
 
-def scene(n_sources: int):
-    from tests.crossview.test_transfer import ROI_BOX, make_rig, masks_of, smooth_maps
+# ------------------------------------------------------------------------------ the scene
+# The analytic dome of the original tests/crossview/test_transfer.py (kept here verbatim so the
+# numbers stay comparable while the tests move to crossview.synth): three ellipsoids in the
+# box ROI_BOX, cameras on a dome of radius 3.5 looking at the origin.
+ROI_BOX = ((-1.0, -1.0, -1.0), (1.0, 1.0, 1.0))
+ELLIPSOIDS = [((0.0, 0.0, 0.0), (0.45, 0.3, 0.55)), ((0.1, 0.05, 0.75), (0.2, 0.2, 0.2)),
+              ((0.5, -0.1, 0.1), (0.35, 0.08, 0.08))]
 
-    cams = make_rig("dome", n_sources + 1, seed=11, size=SIZE)
-    return cams[0], cams[1:], ROI_BOX, masks_of(cams[1:], dtype=__import__("torch").float32), smooth_maps
+
+def look_at(name, center, at, f, size):
+    import numpy as np
+    from crossview.geometry import Camera
+
+    center, at = np.asarray(center, float), np.asarray(at, float)
+    z = (at - center) / np.linalg.norm(at - center)
+    x = np.cross(z, (0, 0, 1))
+    x /= np.linalg.norm(x)
+    R = np.stack([x, np.cross(z, x), z])
+    W, H = size
+    K = np.array([[f, 0, (W - 1) / 2], [0, f, (H - 1) / 2], [0, 0, 1]])
+    return Camera(name, K, R, -R @ center, W, H)
+
+
+def dome(n: int, size):
+    import numpy as np
+
+    cams = []
+    for i in range(n):
+        a = 2 * np.pi * i / n + 0.4 * (i % 2)
+        elev = np.deg2rad(15 + 50 * ((i * 0.618) % 1.0))
+        center = 3.5 * np.array([np.cos(elev) * np.cos(a), np.cos(elev) * np.sin(a), np.sin(elev)])
+        cams.append(look_at(f"cam{i:02d}", center, (0, 0, 0), 70.0 * size[0] / 96, size))
+    return cams
+
+
+def render_mask(cam):
+    """(H, W) bool: the ray through each pixel center hits an ellipsoid in front of the camera."""
+    import numpy as np
+
+    o, d = cam.ray(cam.pixel_grid().reshape(-1, 2))
+    hit = np.zeros(d.shape[0], bool)
+    for c, axes in ELLIPSOIDS:
+        oc = (o - np.asarray(c)) / np.asarray(axes)
+        dd = d / np.asarray(axes)
+        a, b, q = (dd * dd).sum(1), dd @ oc, oc @ oc - 1
+        disc = b * b - a * q
+        hit |= (disc >= 0) & ((-b + np.sqrt(np.maximum(disc, 0))) > 0)
+    return hit.reshape(cam.height, cam.width)
+
+
+def smooth_maps(n, H, W, seed, dtype):
+    """Random smooth probability maps: blurred noise squashed into (0, 1)."""
+    import torch
+
+    g = torch.Generator().manual_seed(seed)
+    noise = torch.randn(n, 1, H // 8 + 2, W // 8 + 2, generator=g, dtype=dtype)
+    up = torch.nn.functional.interpolate(noise, size=(H, W), mode="bicubic", align_corners=True)
+    return torch.sigmoid(2 * up[:, 0])
+
+
+def scene(n_sources: int):
+    import numpy as np
+    import torch
+
+    cams = dome(n_sources + 1, SIZE)
+    masks = torch.tensor(np.stack([render_mask(c) for c in cams[1:]]), dtype=torch.float32)
+    return cams[0], cams[1:], ROI_BOX, masks
 
 
 def measure(method: str, n_sources: int) -> dict:
@@ -38,7 +102,7 @@ def measure(method: str, n_sources: int) -> dict:
     from crossview.geometry import shape_transfer
     from crossview.geometry.carving import matched_resolution, render_occupancy, voxel_carve
 
-    target, sources, roi, masks, smooth_maps = scene(n_sources)
+    target, sources, roi, masks = scene(n_sources)
     probs = torch.stack([smooth_maps(n_sources, SIZE[1], SIZE[0], seed=s, dtype=torch.float32) for s in range(BATCH)])
     probs.requires_grad_()
     res = matched_resolution([target, *sources], roi, footprint_px=1.0)
