@@ -38,6 +38,14 @@ Gradient. The max over a ray is found without autograd; the winning point is the
 again with autograd on, so the backward pass costs one sample per pixel and source, whatever
 the number of samples along the ray (the gradient of a max is the gradient at its argmax).
 Peak memory of the search is bounded by ``max_memory_bytes`` by chunking the target pixels.
+
+Speed (measured in docs/benchmarks.md). The search reads a precomputed conservative table once
+per sample instead of four corners, and prunes exactly: a coarse pass gives each ray a lower
+bound, a pyramid of max-pooled tables bounds every segment between coarse samples from above,
+and only segments that could hold the (first) maximum are sampled finely
+(:func:`best_samples_pruned`; :func:`best_samples_exhaustive` is the reference it equals). The
+sample positions (:class:`RayPlan`) depend only on the cameras and the ROI and are cached
+(``PLAN_CACHE``); :func:`shape_transfer_many` runs several transfers as one search.
 """
 from __future__ import annotations
 
