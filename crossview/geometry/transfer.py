@@ -11,8 +11,9 @@ the visual hull seen from the target (Eq. sfs, :func:`crossview.geometry.hull.bi
 Two implementations share :func:`shape_transfer`'s signature:
 
 ``direct`` (this module)
-    samples each ray inside the ROI at steps of at most one pixel in every source and takes the
-    max of the product of bilinearly sampled source beliefs.
+    samples each ray inside the ROI at steps of at most ``MAX_STEP_PX`` (half a pixel) in every
+    source and takes the max of the product of the conservatively sampled source beliefs (see
+    below); an exact pruned search skips the segments that provably cannot hold the maximum.
 ``rectified`` (:mod:`crossview.geometry.transfer_rectified`)
     the paper's Eq. maxpool1: rectify (target, first source) so the ray's image in the first
     source is a row, run the max along the row's columns, find the other sources' positions as
