@@ -178,23 +178,69 @@ def test_rectified_and_direct_agree_on_soft_maps(kind):
 
 
 @functools.lru_cache(maxsize=None)
-def carving_case(kind: str):
-    """Binary exact masks, 4 spread sources, frame 0, and the voxel-carving reference.
+def carving_views(kind: str, size: int):
+    """Binary exact masks of frame 0 for target cam 0 and 4 spread sources, in ``size`` px crops.
 
     The ROI here is the frame's own subject box (pose bounds, padded 5%), and the crops are
-    taken around it: the subject fills the crop and the voxel grid stays small. Voxels span at
-    most half a pixel in every view (matched_resolution, footprint 0.5), as the transfer samples.
+    taken around it: the subject fills the crop and the voxel grid stays small.
+    Returns (target, sources, source masks (4, size, size), roi, target's true mask (bool)).
+    """
+    scene = synth_scene(kind)
+    roi = ROI(*scene.pose(0).bounds()).padded(0.05)
+    cameras, masks = cropped_views(scene, 0, size=size, roi=roi)
+    chosen = spread_sources(scene, 0, 4)
+    return cameras[0], [cameras[i] for i in chosen], masks[chosen], roi, masks[0].bool()
+
+
+@functools.lru_cache(maxsize=None)
+def carving_case(kind: str):
+    """carving_views at 64 px and the uniform voxel-carving reference rendered into the target.
+
+    Voxels span at most half a pixel in every view (matched_resolution, footprint 0.5), as the
+    transfer samples.
     """
     from crossview.geometry.carving import matched_resolution, render_occupancy, voxel_carve
 
-    scene = synth_scene(kind)
-    roi = ROI(*scene.pose(0).bounds()).padded(0.05)
-    cameras, masks = cropped_views(scene, 0, roi=roi)
-    chosen = spread_sources(scene, 0, 4)
-    sources = [cameras[i] for i in chosen]
-    resolution = matched_resolution([cameras[0], *sources], roi, footprint_px=0.5)
-    carved = render_occupancy(voxel_carve(sources, masks[chosen], roi, resolution), roi, cameras[0]) >= 0.5
-    return cameras[0], sources, masks[chosen], roi, carved, masks[0].bool()
+    target, sources, masks, roi, truth = carving_views(kind, CROP_PX)
+    resolution = matched_resolution([target, *sources], roi, footprint_px=0.5)
+    carved = render_occupancy(voxel_carve(sources, masks, roi, resolution), roi, target) >= 0.5
+    return target, sources, masks, roi, carved, truth
+
+
+# The voxel-carving acceptance test runs where the silhouettes have interior (1374-3029 px at
+# 128 px crops, against 371-828 at 64): the disagreement of any two sound methods is a band on
+# the silhouette's edge, and its share of IoU halves when the crop's linear resolution doubles.
+CARVING_CROP_PX = 128
+# Voxels at most 0.3 px wide, not 0.5: at half a pixel the reference's own grid decides the dome
+# (transfer vs voxels 0.9797 on one half-pixel grid, 0.9811-0.9833 on two others,
+# docs/transfer.md); at 0.3 px the worst case is 0.9839, and the test stays near 20 s.
+CARVING_FOOTPRINT_PX = 0.3
+CARVING_OCTREE_LEVELS = 3
+
+
+def uniform_grid_by_octree(sources, masks, roi, resolution, levels: int):
+    """Uniform binary voxel carving at the grid ``ceil(resolution / 2**levels) * 2**levels``,
+    as the octree's kept boxes (``octree_carve``): a box is only pruned when all its voxel
+    centers share its verdict, so the kept boxes are the kept voxels' union, at the cost of the
+    surface's voxels instead of the volume's (test_octree_keeps_the_uniform_voxel_hull).
+    Returns (boxes, the uniform grid's resolution)."""
+    from crossview.geometry.carving import octree_carve
+
+    coarse = tuple(int(np.ceil(r / 2**levels)) for r in resolution)
+    boxes = octree_carve(sources, masks, roi, coarse, levels)
+    return boxes.select(boxes.kept), tuple(c * 2**levels for c in coarse)
+
+
+@functools.lru_cache(maxsize=None)
+def fine_carving_case(kind: str):
+    """carving_views at CARVING_CROP_PX and binary voxel carving with voxels at most
+    CARVING_FOOTPRINT_PX wide in every view, rendered into the target (bool)."""
+    from crossview.geometry.carving import matched_resolution, render_boxes
+
+    target, sources, masks, roi, _ = carving_views(kind, CARVING_CROP_PX)
+    resolution = matched_resolution([target, *sources], roi, footprint_px=CARVING_FOOTPRINT_PX)
+    kept, _ = uniform_grid_by_octree(sources, masks, roi, resolution, CARVING_OCTREE_LEVELS)
+    return target, sources, masks, roi, render_boxes(kept, target)
 
 
 @functools.lru_cache(maxsize=None)
@@ -256,15 +302,27 @@ def test_binary_transfer_matches_exact_hull(kind, method):
     assert iou(hull, exact) >= 0.98
 
 
-@pytest.mark.xfail(raises=AssertionError, strict=False,
-                   reason="not met at matched resolution: uniform half-pixel voxel carving is itself only "
-                          "IoU 0.975-0.979 from the exact hull (docs/transfer.md), the transfer 0.982-0.990; "
-                          "26 of 828 ring pixels flip under a 0.05 px shift of their center")
+def test_octree_keeps_the_uniform_voxel_hull():
+    # What lets the acceptance test afford fine voxels: the octree's kept boxes render exactly
+    # as voxel_carve's grid at the same (finest) resolution. 64 px crops, half-pixel voxels.
+    from crossview.geometry.carving import matched_resolution, render_boxes, render_occupancy, voxel_carve
+
+    target, sources, masks, roi, _ = carving_views("dome", CROP_PX)
+    resolution = matched_resolution([target, *sources], roi, footprint_px=0.5)
+    kept, fine = uniform_grid_by_octree(sources, masks, roi, resolution, 2)
+    uniform = render_occupancy(voxel_carve(sources, masks, roi, fine), roi, target) >= 0.5
+    octree = render_boxes(kept, target)
+    assert uniform.sum() > 200  # not vacuous
+    assert torch.equal(octree, uniform)
+
+
 @pytest.mark.parametrize("method", METHODS)
 @pytest.mark.parametrize("kind", RIG_KINDS)
 def test_binary_transfer_matches_voxel_carving(kind, method):
-    target, sources, masks, roi, carved, _ = carving_case(kind)
+    # At 128 px crops, against voxels <= 0.3 px wide in every view (fine_carving_case).
+    target, sources, masks, roi, carved = fine_carving_case(kind)
     hull = shape_transfer(target, sources, masks, roi, method=method) >= 0.5
+    assert carved.sum() > 1000  # the silhouette has interior, not only edge
     assert iou(hull, carved) >= 0.98
 
 
