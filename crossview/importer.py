@@ -14,17 +14,15 @@ failed import leaves nothing half-written.
 from __future__ import annotations
 
 import argparse
-import shutil
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from crossview.errors import CrossviewError, RigFormatError
 from crossview.formats.readers import FORMATS, read_calibration
-from crossview.formats.rig_folder import (IMAGE_SUFFIXES, frame_name, write_image, write_mask,
-                                          write_rig_json)
+from crossview.formats.rig_folder import (IMAGE_SUFFIXES, frame_name, staged_folder, write_image,
+                                          write_mask, write_rig_json)
 from crossview.geometry import ROI, Rig
 
 
@@ -61,9 +59,7 @@ def import_rig(calibration: str | Path, images: str | Path, out: str | Path, *, 
                              f"the calibration ({', '.join(rig.names[:5])}{', ...' if len(rig) > 5 else ''})")
     mask_files = {cam.name: _frames_of(Path(masks) / cam.name) for cam in rig.cameras} if masks else {}
 
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=out.name + ".", dir=out.parent))
-    try:
+    with staged_folder(out) as tmp:
         pinhole, hull_views = [], {}
         for i, cam in enumerate(rig.cameras):
             undistorted = cam.replace(dist=np.zeros(0))
@@ -101,12 +97,6 @@ def import_rig(calibration: str | Path, images: str | Path, out: str | Path, *, 
             roi = estimate_roi([c for c, _ in views], [m for _, m in views],
                                min_views=max(2, (len(views) + 1) // 2))
         write_rig_json(Rig(rig.name, tuple(pinhole), roi), tmp)
-        if out.exists():
-            out.rmdir()
-        tmp.rename(out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return out
 
 

@@ -10,15 +10,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import shutil
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from crossview.formats.rig_folder import RigFolder, frame_name, write_mask
+from crossview.formats.rig_folder import RigFolder, frame_name, staged_folder, write_mask
 from crossview.geometry import ROI, crop_image
 from crossview.geometry.roi import crop_box
 
@@ -91,13 +89,11 @@ def predict_rig(checkpoint: dict, rig_dir: str | Path, out: str | Path, *, devic
     model.eval()
 
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=out.name + ".", dir=out.parent))
     coco = {"images": [], "annotations": [], "categories": [{"id": 1, "name": "subject"}]}
     frames = folder.frames()
     cameras = folder.rig.cameras
     total, done = len(frames) * len(cameras), 0
-    try:
+    with staged_folder(out) as tmp:
         for cam in cameras:
             box = crop_box(cam, roi, margin=float(spec.get("crop_margin", 0.1)))
             for frame in frames:
@@ -121,12 +117,6 @@ def predict_rig(checkpoint: dict, rig_dir: str | Path, out: str | Path, *, devic
         if progress:
             print(file=sys.stderr)
         (tmp / "predictions.json").write_text(json.dumps(coco))
-        if out.exists():
-            shutil.rmtree(out)
-        tmp.rename(out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return out
 
 

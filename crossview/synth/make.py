@@ -2,16 +2,13 @@
 from __future__ import annotations
 
 import math
-import os
-import shutil
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
-from crossview.formats.rig_folder import frame_name, write_image, write_mask, write_rig_json
+from crossview.formats.rig_folder import frame_name, staged_folder, write_image, write_mask, write_rig_json
 from crossview.geometry import ROI, Rig
 from crossview.synth.render import Renderer
 from crossview.synth.rigs import RIG_KINDS, make_cameras, perturb_camera
@@ -88,9 +85,7 @@ class SynthScene:
             raise ValueError(f"out_dir: {out} exists and is not a folder")
         if out.is_dir() and any(out.iterdir()) and not force:
             raise ValueError(f"out_dir: {out} is not empty (pass force=True to replace it)")
-        out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.partial-"))
-        try:
+        with staged_folder(out) as tmp:
             write_rig_json(self.written_rig, tmp)
             for frame in range(self.frames):
                 images, masks = self.render(frame)
@@ -100,12 +95,6 @@ class SynthScene:
                 if progress is not None:
                     progress(f"frame {frame + 1}/{self.frames}: {len(self.rig)} views, "
                              f"foreground {masks.mean():.1%} of pixels")
-            if out.exists():
-                shutil.rmtree(out)
-            os.replace(tmp, out)
-        except BaseException:
-            shutil.rmtree(tmp, ignore_errors=True)
-            raise
         return out
 
 

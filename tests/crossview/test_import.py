@@ -72,7 +72,7 @@ def test_import_errors_name_the_problem_and_leave_nothing(scene_folder, tmp_path
     err = capsys.readouterr().err
     assert "cam02" in err and "40x30" in err
     assert not (tmp_path / "out").exists()
-    assert [p.name for p in tmp_path.iterdir() if p.name.startswith("out")] == []
+    assert [p.name for p in tmp_path.iterdir() if "out" in p.name] == []
 
     assert main(["import", str(root / "calib.yaml"), "--images", str(root / "rig" / "images"),
                  "--roi=1,2,3", "--out", str(tmp_path / "x")]) == 2
