@@ -229,10 +229,14 @@ def train(spec: ExperimentSpec, data: MultiviewData, eval_set: EvalSet, callback
         if spec.color_augment:
             images = color_augment(images.cpu(), aug).to(device)
 
-        # ---- one forward pass through the shared network (Siamese branches share weights) ------
-        logits = model(images)
-        probs = torch.softmax(logits, dim=1)[:, 1]
+        # ---- the Siamese branches: one network, one forward pass per branch --------------------
+        # The supervised branch and the triplet/prior branch are separate passes through the
+        # shared weights, as in the paper's four networks, so each branch's batch norm sees its
+        # own batch. One joint batch of labeled and unlabeled views trained measurably worse
+        # (docs/training.md).
         n_sup = len(sup)
+        logits = torch.cat([model(images[:n_sup])] + ([model(images[n_sup:])] if extra else []))
+        probs = torch.softmax(logits, dim=1)[:, 1]
 
         # ---- L_L: labeled cross-entropy ------------------------------------------------------------
         labels = data.label_masks[idx_f[:n_sup], idx_c[:n_sup]].to(device).long()
