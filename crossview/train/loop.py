@@ -233,7 +233,7 @@ def train(spec: ExperimentSpec, data: MultiviewData, eval_set: EvalSet, callback
         # The supervised branch and the triplet/prior branch are separate passes through the
         # shared weights, as in the paper's four networks, so each branch's batch norm sees its
         # own batch. One joint batch of labeled and unlabeled views trained measurably worse
-        # (docs/training.md).
+        # (docs/benchmarks.md).
         n_sup = len(sup)
         logits = torch.cat([model(images[:n_sup])] + ([model(images[n_sup:])] if extra else []))
         probs = torch.softmax(logits, dim=1)[:, 1]
