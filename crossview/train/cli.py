@@ -18,11 +18,13 @@ def add_overrides(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--iterations", type=int, help="training iterations (overrides the spec)")
     parser.add_argument("--size", type=int, help="network input size in pixels (overrides the spec's input_size)")
     parser.add_argument("--seed", type=int, help="random seed (overrides the spec)")
+    parser.add_argument("--lr", type=float, help="learning rate (overrides the spec)")
     parser.add_argument("--device", help="cpu, cuda, cuda:N or auto (overrides the spec)")
 
 
 def overrides(args: argparse.Namespace) -> dict:
-    names = {"preset": "preset", "iterations": "iterations", "size": "input_size", "seed": "seed", "device": "device"}
+    names = {"preset": "preset", "iterations": "iterations", "size": "input_size", "seed": "seed", "device": "device",
+             "lr": "lr"}
     return {field: getattr(args, flag) for flag, field in names.items() if getattr(args, flag, None) is not None}
 
 
