@@ -55,14 +55,29 @@ def _to_float(images_uint8: torch.Tensor, device) -> torch.Tensor:
     return images_uint8.to(device=device, dtype=torch.float32) / 255.0
 
 
-def sample_triplets(data: MultiviewData, rng: np.random.Generator, count: int) -> list[list[tuple[int, int]]]:
-    """``count`` triplets of distinct cameras, each of one random frame (labeled or not)."""
+def sample_triplets(data: MultiviewData, rng: np.random.Generator, count: int,
+                    min_labeled: int = 0) -> list[list[tuple[int, int]]]:
+    """``count`` triplets of distinct cameras, each of one random frame.
+
+    ``min_labeled`` views of each triplet are drawn from the frame's labeled cameras (0: labeled
+    or not, uniformly, as the paper describes). A labeled view in a triplet gives its unlabeled
+    sources the lower bound of the degenerate-case analysis.
+    """
     F, C = data.labeled.shape
+    frames = [f for f in range(F) if int(data.labeled[f].sum()) >= min_labeled]
+    if not frames:
+        raise ValueError(f"triplet_min_labeled: no frame has {min_labeled} labeled views")
     out = []
     for _ in range(count):
-        f = int(rng.integers(F))
-        cams = rng.choice(C, size=3, replace=False)
-        out.append([(f, int(c)) for c in cams])
+        f = frames[int(rng.integers(len(frames)))]
+        if min_labeled == 0:
+            cams = [int(c) for c in rng.choice(C, size=3, replace=False)]
+        else:
+            labeled = np.flatnonzero(data.labeled[f].numpy())
+            first = [int(c) for c in rng.choice(labeled, size=min_labeled, replace=False)]
+            rest = [c for c in range(C) if c not in first]
+            cams = first + [int(c) for c in rng.choice(rest, size=3 - min_labeled, replace=False)]
+        out.append([(f, c) for c in cams])
     return out
 
 
@@ -216,7 +231,7 @@ def train(spec: ExperimentSpec, data: MultiviewData, eval_set: EvalSet, callback
         # ---- sample this iteration's views -----------------------------------------------------
         sup = [labeled_views[i] for i in rng.integers(len(labeled_views), size=spec.supervised_batch)]
         if spec.method == "cross":
-            triplets = sample_triplets(data, rng, spec.triplet_batch)
+            triplets = sample_triplets(data, rng, spec.triplet_batch, spec.triplet_min_labeled)
             extra = [v for t in triplets for v in t]
         elif spec.method == "prior" and unlabeled_views:
             extra = [unlabeled_views[i] for i in rng.integers(len(unlabeled_views), size=3 * spec.triplet_batch)]

@@ -91,6 +91,7 @@ class ExperimentSpec(BaseModel):
     weight_decay: float = Field(1e-4, ge=0)
     supervised_batch: int = Field(5, ge=1)
     triplet_batch: int = Field(3, ge=1)
+    triplet_min_labeled: int = Field(0, ge=0, le=3, description="labeled views per triplet (paper: any)")
 
     # --- prior and transfer ---------------------------------------------------------------------
     bootstrap_iterations: int | None = Field(None, gt=0)

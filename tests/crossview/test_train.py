@@ -193,3 +193,17 @@ def test_command_line_train_and_compare(rig_dir, tmp_path, capsys):
 
     assert main(["compare", "--rig", str(rig_dir), "--methods", "bogus", "--out", str(tmp_path / "x")]) == 2
     assert "--methods" in capsys.readouterr().err
+
+
+def test_triplets_can_be_required_to_contain_labeled_views(rig_dir):
+    from crossview.train.loop import sample_triplets
+
+    data, _ = load(tiny_spec(rig_dir))
+    rng = np.random.default_rng(0)
+    for k in (0, 1, 2):
+        for triplet in sample_triplets(data, rng, 50, min_labeled=k):
+            cams = [c for _, c in triplet]
+            assert len(set(cams)) == 3 and len({f for f, _ in triplet}) == 1
+            assert sum(bool(data.labeled[f, c]) for f, c in triplet) >= k
+    with pytest.raises(ValueError, match="triplet_min_labeled"):
+        sample_triplets(data, rng, 1, min_labeled=3 + 1)
