@@ -79,6 +79,22 @@ def voxel_carve(sources: Sequence[Camera], source_probs: Tensor, roi, resolution
     return occupancy.reshape(*lead, *res.tolist())
 
 
+
+def box_pixel_span(corners: torch.Tensor, P: torch.Tensor, width: int, height: int):
+    """Pixel centers covered by the projected bounding box of each box's 8 ``corners`` (V, 8, 3).
+
+    Returns ``(u0, u1, v0, v1, ok)``: inclusive integer column and row ranges clipped to the
+    image, and ``ok`` (V,) where the box is in front of the camera and covers a pixel center.
+    """
+    hom = torch.cat([corners, corners.new_ones(*corners.shape[:2], 1)], -1) @ P.T
+    front = (hom[..., 2] > MIN_DEPTH).all(dim=1)
+    uv = dehomogenize(hom)
+    u0 = torch.ceil(uv[..., 0].amin(1)).clamp(0, width)
+    u1 = torch.floor(uv[..., 0].amax(1)).clamp(-1, width - 1)
+    v0 = torch.ceil(uv[..., 1].amin(1)).clamp(0, height)
+    v1 = torch.floor(uv[..., 1].amax(1)).clamp(-1, height - 1)
+    return u0, u1, v0, v1, front & (u1 >= u0) & (v1 >= v0)
+
 def render_occupancy(grid: Tensor, roi, target: Camera,
                      max_memory_bytes: int = DEFAULT_MAX_MEMORY_BYTES) -> Tensor:
     """Render occupancy (..., Rx, Ry, Rz) into the target: (..., H_t, W_t).
@@ -105,14 +121,7 @@ def render_occupancy(grid: Tensor, roi, target: Camera,
     for start in range(0, centers.shape[0], chunk):
         c = centers[start:start + chunk]
         corners = c[:, None, :] + offsets  # (V, 8, 3)
-        hom = torch.cat([corners, corners.new_ones(*corners.shape[:2], 1)], -1) @ P.T
-        front = (hom[..., 2] > MIN_DEPTH).all(dim=1)
-        uv = dehomogenize(hom)
-        u0 = torch.ceil(uv[..., 0].amin(1)).clamp(0, Wt)
-        u1 = torch.floor(uv[..., 0].amax(1)).clamp(-1, Wt - 1)
-        v0 = torch.ceil(uv[..., 1].amin(1)).clamp(0, Ht)
-        v1 = torch.floor(uv[..., 1].amax(1)).clamp(-1, Ht - 1)
-        ok = front & (u1 >= u0) & (v1 >= v0)
+        u0, u1, v0, v1, ok = box_pixel_span(corners, P, Wt, Ht)
         span = int(torch.maximum(u1 - u0, v1 - v0)[ok].max().item()) + 1 if ok.any() else 0
         values = occ[:, start:start + chunk]
         for du in range(span):
@@ -284,14 +293,7 @@ def render_boxes(boxes: CarvedBoxes, target: Camera, max_memory_bytes: int = DEF
         for start in range(0, lo_all.shape[0], chunk):
             lo, hi = lo_all[start:start + chunk], hi_all[start:start + chunk]
             corners = lo[:, None, :] + offsets * (hi - lo)[:, None, :]
-            hom = torch.cat([corners, corners.new_ones(*corners.shape[:2], 1)], -1) @ P.T
-            front = (hom[..., 2] > MIN_DEPTH).all(dim=1)
-            uv = dehomogenize(hom)
-            u0 = torch.ceil(uv[..., 0].amin(1)).clamp(0, Wt)
-            u1 = torch.floor(uv[..., 0].amax(1)).clamp(-1, Wt - 1)
-            v0 = torch.ceil(uv[..., 1].amin(1)).clamp(0, Ht)
-            v1 = torch.floor(uv[..., 1].amax(1)).clamp(-1, Ht - 1)
-            ok = front & (u1 >= u0) & (v1 >= v0)
+            u0, u1, v0, v1, ok = box_pixel_span(corners, P, Wt, Ht)
             if not ok.any():
                 continue
             lo, hi, u0, u1, v0, v1 = lo[ok], hi[ok], u0[ok], u1[ok], v0[ok], v1[ok]
