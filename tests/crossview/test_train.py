@@ -207,3 +207,26 @@ def test_triplets_can_be_required_to_contain_labeled_views(rig_dir):
             assert sum(bool(data.labeled[f, c]) for f, c in triplet) >= k
     with pytest.raises(ValueError, match="triplet_min_labeled"):
         sample_triplets(data, rng, 1, min_labeled=3 + 1)
+
+
+def test_frames_with_fewer_than_two_labeled_views_bootstrap_the_prior(rig_dir):
+    """One labeled camera: every frame's prior comes from a no_aug model's thresholded predictions."""
+    from crossview.train.loop import compute_priors
+
+    spec = tiny_spec(rig_dir, labeled_cameras=["cam00"], method="prior", iterations=6, bootstrap_iterations=3)
+    data, eval_set = load(spec)
+    calls = []
+
+    def bootstrap():
+        calls.append(1)
+        return train(spec.model_copy(update={"method": "no_aug", "iterations": 3}), data, eval_set).model
+
+    priors = compute_priors(data, spec, "cpu", bootstrap)
+    assert calls == [1]
+    unlabeled = ~data.labeled
+    assert priors.shape == data.label_masks.shape
+    # The hull of the other views' binarised predictions carves something: not the all-ones
+    # "no evidence" prior, and it is computed for every unlabeled view.
+    assert not bool(priors[unlabeled].all())
+    result = train(spec, data, eval_set)
+    assert any("loss/prior" in row for row in result.losses)
