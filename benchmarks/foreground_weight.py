@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -20,6 +19,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from benchmarks.tuning_rig import tuning_rig  # noqa: E402
 from crossview.train.data import load_rig_data  # noqa: E402
 from crossview.train.evaluate import mask_scores, predict_probs  # noqa: E402
 from crossview.train.loop import train  # noqa: E402
@@ -34,12 +34,7 @@ def main() -> int:
     p.add_argument("--threads", type=int, default=1)
     args = p.parse_args()
     torch.set_num_threads(args.threads)
-    rig = args.rig
-    if rig is None:
-        from crossview.synth import make_scene
-
-        rig = str(Path(tempfile.mkdtemp()) / "dome")
-        make_scene(rig="dome", cameras=16, frames=4, size=(160, 120), seed=0).write(rig)
+    rig = tuning_rig(args.rig)
     labeled = ["cam00", "cam08"]
     data, eval_set = load_rig_data(rig, labeled, size=96)
     print(f"{'weight':>6} {'train IoU':>9} {'eval IoU':>8} {'eval acc':>8} {'seconds':>7}")

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +19,7 @@ from torch import nn
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from benchmarks.tuning_rig import tuning_rig  # noqa: E402
 from crossview.losses import labeled_loss, prior_loss  # noqa: E402
 from crossview.model import build_model  # noqa: E402
 from crossview.train.data import load_rig_data  # noqa: E402
@@ -33,12 +33,7 @@ def main() -> int:
     p.add_argument("--iterations", type=int, default=80)
     args = p.parse_args()
     torch.set_num_threads(1)
-    rig = args.rig
-    if rig is None:
-        from crossview.synth import make_scene
-
-        rig = str(Path(tempfile.mkdtemp()) / "dome")
-        make_scene(rig="dome", cameras=16, frames=4, size=(160, 120), seed=0).write(rig)
+    rig = tuning_rig(args.rig)
     labeled = ["cam00", "cam08"]
     data, _ = load_rig_data(rig, labeled, size=64)
     spec = ExperimentSpec(rig=rig, labeled_cameras=labeled, method="prior", transfer_method="direct")
