@@ -85,7 +85,6 @@ def run_offline(spec: ExperimentSpec, out: str | Path, *, resume: bool = False, 
         def on_checkpoint(iteration: int, state: dict) -> None:
             state = dict(state)
             state["extra"] = {**state.get("extra", {}), "run_id": run_id}
-            state["spec"] = state["spec"].model_dump(mode="json")
             save_checkpoint(checkpoint_path, **state)
 
         result = train(spec, data, eval_set,

@@ -118,7 +118,6 @@ def test_resume_reproduces_the_next_losses(rig_dir, tmp_path):
 
     def on_checkpoint(iteration, state):
         if iteration == 5:
-            state = dict(state, spec=state["spec"].model_dump(mode="json"))
             save_checkpoint(tmp_path / "ckpt.pt", **state)
             saved["done"] = True
 
