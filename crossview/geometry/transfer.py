@@ -59,6 +59,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from crossview.geometry.transfer_compiled import best_samples_compiled
+
 from crossview.geometry.camera import Camera
 from crossview.geometry.rig import ROI
 
@@ -171,15 +173,13 @@ def combine_plans(plans: Sequence["RayPlan"]) -> "RayPlan":
     if len(plans) == 1:
         return plans[0]
     offsets = np.cumsum([0] + [plan.pixels for plan in plans[:-1]]).tolist()
-    counts = torch.cat([plan.counts for plan in plans])
-    order = torch.argsort(counts, stable=True)  # the search wants rays sorted by count
     job = torch.cat([torch.full_like(plan.counts, j, dtype=torch.int32) for j, plan in enumerate(plans)])
-    return RayPlan(rays=torch.cat([plan.rays + off for plan, off in zip(plans, offsets)])[order],
-                   a=torch.cat([plan.a for plan in plans], 1)[:, order],
-                   b=torch.cat([plan.b for plan in plans], 1)[:, order],
-                   first=torch.cat([plan.first for plan in plans])[order],
-                   step=torch.cat([plan.step for plan in plans])[order],
-                   counts=counts[order], pixels=sum(plan.pixels for plan in plans), job=job[order])
+    # Not sorted by count: search_rays sorts where the search needs it.
+    return RayPlan(rays=torch.cat([plan.rays + off for plan, off in zip(plans, offsets)]),
+                   a=torch.cat([plan.a for plan in plans], 1), b=torch.cat([plan.b for plan in plans], 1),
+                   first=torch.cat([plan.first for plan in plans]), step=torch.cat([plan.step for plan in plans]),
+                   counts=torch.cat([plan.counts for plan in plans]), pixels=sum(plan.pixels for plan in plans),
+                   job=job)
 
 
 # ------------------------------------------------------------------------------ input checks
@@ -398,7 +398,7 @@ class RayPlan(NamedTuple):
     Only the R rays that meet the ROI are kept. rays: (R,) their indices among the target's
     P = H_t * W_t pixels (row-major). a, b: (n, R, 3): the ray point with parameter t projects
     in source i to the homogeneous pixel ``a[i] + t b[i]``. Ray r is sampled at
-    ``first[r] + k step[r]`` for integer ``k < counts[r]`` (counts >= 1, nondecreasing in r).
+    ``first[r] + k step[r]`` for integer ``k < counts[r]`` (counts >= 1; in any order).
     pixels: P.
     """
 
@@ -444,12 +444,8 @@ class PlanCache:
 
     @staticmethod
     def key(method: str, target: Camera, sources: Sequence[Camera], lo, hi, dtype, device) -> tuple:
-        def camera_key(cam: Camera):
-            return (cam.width, cam.height, np.asarray(cam.K, np.float64).tobytes(),
-                    np.asarray(cam.R, np.float64).tobytes(), np.asarray(cam.t, np.float64).tobytes())
-
-        return (method, camera_key(target), tuple(camera_key(c) for c in sources),
-                np.asarray(lo, np.float64).tobytes(), np.asarray(hi, np.float64).tobytes(), dtype, str(device))
+        return (method, camera_key(target), tuple(camera_key(c) for c in sources), bytes_of(lo), bytes_of(hi),
+                dtype, str(device))
 
     def get(self, key, build) -> RayPlan:
         plan = self._plans.get(key)
@@ -459,12 +455,13 @@ class PlanCache:
             return plan
         self.misses += 1
         plan = build()
-        if plan.nbytes <= self.max_bytes:
+        size = _nbytes(plan)
+        if size <= self.max_bytes:
             self._plans[key] = plan
-            self._bytes += plan.nbytes
+            self._bytes += size
             while self._bytes > self.max_bytes or len(self._plans) > self.max_entries:
                 _, old = self._plans.popitem(last=False)
-                self._bytes -= old.nbytes
+                self._bytes -= _nbytes(old)
         return plan
 
     def clear(self) -> None:
@@ -473,7 +470,25 @@ class PlanCache:
         self.hits = self.misses = 0
 
 
+def _nbytes(entry) -> int:
+    if isinstance(entry, RayPlan):
+        return entry.nbytes
+    return sum(x.element_size() * x.numel() for x in entry)  # a tuple of tensors
+
+
 PLAN_CACHE = PlanCache()
+# Pieces of direct plans (direct_plan): per target its ROI rays, per (target, source) projections.
+PIECE_CACHE = PlanCache(max_bytes=256 * 2**20)
+
+
+def camera_key(cam: Camera) -> tuple:
+    """A camera's geometry, bytewise: one that moves by one ulp is another key."""
+    return (cam.width, cam.height, np.asarray(cam.K, np.float64).tobytes(),
+            np.asarray(cam.R, np.float64).tobytes(), np.asarray(cam.t, np.float64).tobytes())
+
+
+def bytes_of(x) -> bytes:
+    return np.asarray(x, np.float64).tobytes()
 
 
 # ------------------------------------------------------------------------------ direct method
@@ -509,26 +524,50 @@ def direct_plan(target: Camera, sources: Sequence[Camera], lo, hi, dtype, device
     ``MAX_STEP_PX`` apart in every source that sees them: the projection is projective in s,
     its speed is monotone along the ray, and the bound at the interval's nearer end holds for
     the whole interval.
-    """
-    origin, dirs = target_rays(target, dtype, device)
-    near, far = ray_box_interval(origin, dirs, lo, hi)
-    hits = far >= near
-    origin_h = torch.cat([origin, origin.new_ones(1)])
-    dirs_h = torch.cat([dirs, dirs.new_zeros(dirs.shape[0], 1)], 1)
-    Ps = [projection_tensors(cam, dtype, device) for cam in sources]
-    a = [(P @ origin_h).expand(dirs.shape[0], 3) for P in Ps]
-    b = [dirs_h @ P.T for P in Ps]
 
-    speed = torch.zeros_like(near)
-    for i, cam in enumerate(sources):
-        speed = torch.maximum(speed, source_speed(a[i], b[i], near, far, cam))
-    length = torch.where(hits, far - near, torch.zeros_like(near))
+    The plan is composed from pieces cached separately (``PIECE_CACHE``): the target's rays
+    through the ROI, and per (target, source) the rays' projections and pixel-speed bound. In
+    training the ordered camera sets of random triplets rarely repeat (3360 with 16 cameras),
+    but their (target, source) pairs do (240), and composing costs a few elementwise operations.
+    """
+    rays, near, far = PIECE_CACHE.get(("rays", camera_key(target), bytes_of(lo), bytes_of(hi), dtype, str(device)),
+                                      lambda: _rays_through_roi(target, lo, hi, dtype, device))
+    pieces = [PIECE_CACHE.get(("source", camera_key(target), camera_key(cam), bytes_of(lo), bytes_of(hi), dtype,
+                               str(device)), lambda cam=cam: _source_piece(target, cam, lo, hi, dtype, device))
+              for cam in sources]
+    speed = pieces[0][2]
+    for piece in pieces[1:]:
+        speed = torch.maximum(speed, piece[2])
+    length = far - near
     counts = torch.ceil(length * speed / MAX_STEP_PX).long().clamp_min(0) + 1
-    counts = torch.where(hits, counts, torch.zeros_like(counts))
     # counts samples from near to far inclusive; a single sample sits mid-interval.
     step = torch.where(counts > 1, length / (counts - 1).clamp_min(1), torch.zeros_like(length))
     first = torch.where(counts > 1, near, (near + far) / 2)
-    return RayPlan.from_rays(a, b, first, step, counts, hits)
+    return RayPlan(rays, torch.stack([p[0] for p in pieces]), torch.stack([p[1] for p in pieces]),
+                   first, step, counts, target.height * target.width)
+
+
+def _rays_through_roi(target: Camera, lo, hi, dtype, device):
+    """The target pixels whose rays meet the ROI (R,) and their intervals near, far (R,)."""
+    origin, dirs = target_rays(target, dtype, device)
+    near, far = ray_box_interval(origin, dirs, lo, hi)
+    rays = torch.nonzero(far >= near).squeeze(1)
+    return rays, near[rays], far[rays]
+
+
+def _source_piece(target: Camera, source: Camera, lo, hi, dtype, device):
+    """Homogeneous projections a, b (R, 3) of the ROI rays' ``C + s d`` in ``source``, and the
+    rays' pixel-speed bound there (R,) (0 where the source does not see the ray)."""
+    rays, near, far = PIECE_CACHE.get(("rays", camera_key(target), bytes_of(lo), bytes_of(hi), dtype, str(device)),
+                                      lambda: _rays_through_roi(target, lo, hi, dtype, device))
+    origin, dirs = target_rays(target, dtype, device)
+    dirs = dirs[rays]
+    origin_h = torch.cat([origin, origin.new_ones(1)])
+    dirs_h = torch.cat([dirs, dirs.new_zeros(dirs.shape[0], 1)], 1)
+    P = projection_tensors(source, dtype, device)
+    a = (P @ origin_h).expand(dirs.shape[0], 3).contiguous()
+    b = dirs_h @ P.T
+    return a, b, source_speed(a, b, near, far, source)
 
 
 def source_speed(a: Tensor, b: Tensor, near: Tensor, far: Tensor, source: Camera) -> Tensor:
@@ -553,6 +592,11 @@ def search_rays(probs: Tensor, plan: RayPlan, max_memory_bytes: int, *, exhausti
     ties = probs.requires_grad and torch.is_grad_enabled()
     if exhaustive and plan.job is not None:
         raise ValueError("exhaustive: the reference search takes single-job plans")
+    if use_compiled_search(probs) and not exhaustive:
+        with torch.no_grad():
+            _, corners, inside = best_samples_compiled(probs.detach(), plan)
+        out = probs.new_zeros(probs.shape[0], plan.pixels)
+        return out.index_copy(1, plan.rays, value_at_corners(probs, corners, inside))
     with torch.no_grad():
         if exhaustive:
             best_k = best_samples_exhaustive(probs.detach(), plan, max_memory_bytes)  # (B, R)
@@ -569,6 +613,44 @@ def search_rays(probs: Tensor, plan: RayPlan, max_memory_bytes: int, *, exhausti
         value = winners_value(probs, plan, best_t)
     out = value.new_zeros(probs.shape[0], plan.pixels)
     return out.index_copy(1, plan.rays, value)
+
+
+# "auto": the compiled search (crossview.geometry.transfer_compiled) for CPU tensors, the tensor
+# search (best_samples_pruned) elsewhere; "tensor" forces the latter (tests compare the two).
+SEARCH = "auto"
+
+
+def use_compiled_search(probs: Tensor) -> bool:
+    return SEARCH == "auto" and probs.device.type == "cpu"
+
+
+def sorted_by_count(plan: RayPlan) -> tuple[RayPlan, Tensor | None]:
+    """The plan with its rays sorted by sample count, and the permutation (None: it was sorted).
+
+    The tensor search pads chunks of consecutive rays to the longest; the compiled search
+    takes rays in any order, so plans are not kept sorted.
+    """
+    counts = plan.counts
+    if counts.numel() < 2 or bool((counts[1:] >= counts[:-1]).all()):
+        return plan, None
+    order = torch.argsort(counts, stable=True)
+    return RayPlan(plan.rays[order], plan.a[:, order], plan.b[:, order], plan.first[order], plan.step[order],
+                   counts[order], plan.pixels, None if plan.job is None else plan.job[order]), order
+
+
+def value_at_corners(probs: Tensor, corners: Tensor, inside: Tensor) -> Tensor:
+    """The winners' values with autograd, from their corners (n, B, R, 4) and inside (n, B, R).
+
+    The arithmetic of :func:`winners_value` (maximum of the corners in the same order, factor 1
+    outside a map, product in source order), so values and gradients are the same.
+    """
+    c = probs.reshape(-1)[corners]
+    values = torch.maximum(torch.maximum(torch.maximum(c[..., 0], c[..., 1]), c[..., 2]), c[..., 3])
+    factors = torch.where(inside, values, torch.ones_like(values))
+    value = factors[0]
+    for i in range(1, factors.shape[0]):
+        value = value * factors[i]
+    return value
 
 
 def winners_value(probs: Tensor, plan: RayPlan, best_t: Tensor) -> Tensor:
@@ -806,6 +888,10 @@ def best_samples_pruned(maps: Tensor, plan: RayPlan, max_memory_bytes: int, *, t
     rays' samples x batch) and this search reads in each pass (``coarse_samples``,
     ``fine_samples``, padding included).
     """
+    ordered, order = sorted_by_count(plan)
+    if order is not None:
+        best_sorted = best_samples_pruned(maps, ordered, max_memory_bytes, ties=ties, stats=stats)
+        return torch.empty_like(best_sorted).index_copy_(1, order, best_sorted)
     B, _, H, W = maps.shape
     n = plan.a.shape[0]  # maps holds n maps per job: (B, jobs * n, H, W)
     device, G = maps.device, COARSE_SPACING

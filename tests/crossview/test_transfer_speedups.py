@@ -1,12 +1,14 @@
 """The fast paths of shape transfer compute exactly what the brute-force search computes.
 
 Reference: :func:`best_samples_exhaustive` evaluates every sample of every ray with the 4-corner
-:func:`sample_maps`. The fast path (:func:`best_samples_pruned`) reads a precomputed
-conservative table once per sample and skips the segments whose upper bound cannot win. Both
-must pick the same sample (the first maximum) on every ray, so values AND gradients agree.
+:func:`sample_maps`. The fast paths, :func:`best_samples_pruned` (tensor code: reads a
+precomputed conservative table once per sample and skips the segments whose upper bound cannot
+win) and :func:`best_samples_compiled` (numba, the CPU default), must pick the same sample (the
+first maximum) on every ray, so values AND gradients agree.
 """
 from __future__ import annotations
 
+import contextlib
 import math
 
 import numpy as np
@@ -17,6 +19,7 @@ import torch.nn.functional as F
 from crossview.geometry import Camera, shape_transfer
 from crossview.geometry.transfer import shape_transfer_many
 from crossview.geometry import transfer as T
+from crossview.geometry.transfer_compiled import best_samples_compiled
 from crossview.geometry.transfer_rectified import rectified_plan
 
 ROI_LO, ROI_HI = np.array([-1.0, -1.0, -1.0]), np.array([1.0, 1.0, 1.0])
@@ -57,15 +60,29 @@ def plans(target, sources, dtype):
 
 def assert_same_search(maps, plan, ties=True, memory=T.DEFAULT_MAX_MEMORY_BYTES):
     """Pruned == exhaustive: the same winning sample on every ray, hence the same value."""
+    """... and compiled == exhaustive, and search_rays gives the reference's values either way."""
     stats = {}
     fast = T.best_samples_pruned(maps, plan, memory, ties=ties, stats=stats)
     slow = T.best_samples_exhaustive(maps, plan, memory)
-    value_fast = T.search_rays(maps, plan, memory)
+    assert torch.equal(best_samples_compiled(maps, plan)[0], slow)
     value_slow = T.search_rays(maps, plan, memory, exhaustive=True)
-    assert (value_fast - value_slow).abs().max().item() <= 1e-6
+    for search in ("auto", "tensor"):
+        with search_mode(search):
+            value_fast = T.search_rays(maps, plan, memory)
+        assert torch.equal(value_fast, value_slow)
     if ties:
         assert torch.equal(fast, slow)
     return stats
+
+
+@contextlib.contextmanager
+def search_mode(mode: str):
+    """T.SEARCH set to mode ("auto": compiled on CPU; "tensor": best_samples_pruned)."""
+    before, T.SEARCH = T.SEARCH, mode
+    try:
+        yield
+    finally:
+        T.SEARCH = before
 
 
 # ------------------------------------------------------------------------------ tables
@@ -185,9 +202,10 @@ def test_small_memory_cap_splits_into_chunks_without_changing_the_result():
     assert_same_search(maps, plan, memory=200_000)
 
 
+@pytest.mark.parametrize("search", ["auto", "tensor"])
 @pytest.mark.parametrize("method", ["direct", "rectified"])
 @pytest.mark.parametrize("plateaus", [False, True])
-def test_gradient_equals_exhaustive_search(method, plateaus):
+def test_gradient_equals_exhaustive_search(method, plateaus, search):
     # Plateaus (maps quantized to 3 levels) make corners and samples tie exactly: the same
     # sample must win and the corners' gradient must be split as the reference splits it.
     target, sources = rig()
@@ -200,7 +218,8 @@ def test_gradient_equals_exhaustive_search(method, plateaus):
     grads = []
     for exhaustive in (False, True):
         p = maps.clone().requires_grad_()
-        (T.search_rays(p, plan, T.DEFAULT_MAX_MEMORY_BYTES, exhaustive=exhaustive) * weights).sum().backward()
+        with search_mode(search):
+            (T.search_rays(p, plan, T.DEFAULT_MAX_MEMORY_BYTES, exhaustive=exhaustive) * weights).sum().backward()
         grads.append(p.grad)
     assert grads[0].abs().sum() > 0
     assert (grads[0] - grads[1]).abs().max().item() <= 1e-12
@@ -274,3 +293,38 @@ def test_many_names_the_bad_job():
         shape_transfer_many([(target, sources)], (ROI_LO, ROI_HI))
     with pytest.raises(ValueError, match="jobs"):
         shape_transfer_many([], (ROI_LO, ROI_HI))
+
+
+# ------------------------------------------------------------------------------ compiled search
+def test_compiled_search_takes_unsorted_multi_job_batched_plans():
+    # Three jobs (different targets and source sets) in one combined, unsorted plan, with a
+    # batch of two map sets: each ray's winner is its own job's exhaustive winner.
+    target, sources = rig()
+    cams = [target, *sources]
+    jobs = [(cams[0], [cams[1], cams[2]]), (cams[1], [cams[3], cams[0]]), (cams[3], [cams[2], cams[1]])]
+    job_plans = [T.direct_plan(t, s, ROI_LO, ROI_HI, torch.float64, "cpu") for t, s in jobs]
+    maps = [torch.cat([blob_maps(2, 40, 48, seed=30 + 2 * j + b, binary=(j == 1)) for b in range(2)])
+            for j in range(3)]  # each (B=2, 2, H, W)
+    combined = T.combine_plans(job_plans)
+    assert not bool((combined.counts[1:] >= combined.counts[:-1]).all())  # really unsorted
+    best, corners, inside = best_samples_compiled(torch.cat(maps, 1), combined)
+    expected = torch.cat([T.best_samples_exhaustive(m, plan, T.DEFAULT_MAX_MEMORY_BYTES)
+                          for m, plan in zip(maps, job_plans)], 1)
+    assert torch.equal(best, expected)
+    assert corners.shape == (2, 2, combined.counts.numel(), 4) and inside.shape == (2, 2, combined.counts.numel())
+    assert bool(inside.any()) and not bool(inside.all())  # some winners fall outside a source
+    # The tensor path on the same combined plan agrees.
+    with search_mode("tensor"):
+        tensor_values = T.search_rays(torch.cat(maps, 1), combined, T.DEFAULT_MAX_MEMORY_BYTES)
+    assert torch.equal(T.search_rays(torch.cat(maps, 1), combined, T.DEFAULT_MAX_MEMORY_BYTES), tensor_values)
+
+
+def test_compiled_search_float32_is_bitwise_the_float32_reference():
+    target = look_at("t", (0.0, -3.5, 0.2), at=(1.2, 0.0, 0.2))
+    sources = [look_at("close", (0.3, 1.4, 0.3), at=(0.0, 0.0, 0.3), f=60.0), look_at("o", (-2.0, 2.5, 1.2)),
+               look_at("inside", (0.6, 0.2, 0.1), at=(0.0, 2.0, 0.0))]
+    plan = T.direct_plan(target, sources, ROI_LO, ROI_HI, torch.float32, "cpu")
+    for seed in range(3):
+        maps = torch.round(blob_maps(3, 40, 48, seed=40 + seed, dtype=torch.float32) * 4) / 4  # ties
+        assert torch.equal(best_samples_compiled(maps, plan)[0],
+                           T.best_samples_exhaustive(maps, plan, T.DEFAULT_MAX_MEMORY_BYTES))

@@ -1,0 +1,160 @@
+"""The search along rays, compiled (numba): the CPU fast path of :func:`transfer.search_rays`.
+
+The search finds, for every ray of a :class:`transfer.RayPlan`, the first sample of largest
+product of conservatively read source beliefs: exactly what
+:func:`transfer.best_samples_exhaustive` returns, with the same arithmetic (``t = first + step
+k``, ``x = a + t b``, ``u = x / z``, one read of the level-0 conservative table, the product in
+source order), so the winners are bitwise the reference's. Eager PyTorch pays ~5-10 us per
+operation and materialises every sample; a compiled, vectorised loop per ray pays neither
+(docs/benchmarks.md has the measured speed-up).
+
+On CUDA tensors :func:`transfer.best_samples_pruned` (tensor code) is used instead.
+"""
+from __future__ import annotations
+
+import os
+import threading
+
+import numba
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+# Rays per work item of the search (the parallel kernel's unit of scheduling).
+CHUNK = 64
+
+# numba's OpenMP layer shares the OpenMP runtime torch loaded: launching its pool set torch's
+# thread count from 1 to 2 behind the caller's back (measured), and its idle threads spin
+# after each kernel. The workqueue layer is numba's own; it is not re-entrant, hence the lock.
+if "NUMBA_THREADING_LAYER" not in os.environ:
+    numba.config.THREADING_LAYER = "workqueue"
+_KERNEL_LOCK = threading.Lock()
+
+
+@numba.njit(parallel=True, cache=True, nogil=True, error_model="numpy")
+def _first_max_kernel(table, n, H, W, a, b, first, step, counts, job, consts, ks, best_k, corners, inside_at):
+    """The search of every ray of every batch item; rays in parallel chunks of CHUNK.
+
+    table (B, T) from :func:`conservative_table`; a, b (n, R, 3); first, step (R,); counts (R,)
+    int64; job (R,) int64; consts = [MIN_DEPTH, -0.5, W - 0.5, H - 0.5] and ks (K,) = 0, 1, ...
+    in the plan's dtype (so every operation stays in that dtype, as in the tensor reference).
+    Writes best_k (B, R) int64; and for the winner of every ray, per source i, the flat
+    indices into the maps (B, jobs * n, H, W) of its 2x2 pixel corners, corners (n, B, R, 4),
+    in the order of transfer.winners_value, and whether it is inside the map, inside_at (n, B, R).
+
+    Per ray, every sample's product is computed source by source into a buffer, in loops
+    without branches (selects only), which the compiler vectorises; then the first maximum.
+    Exhaustive: measured faster than pruning with branches (docs/benchmarks.md). A point
+    behind the source divides by z <= 0 (inf or NaN, error_model="numpy"): it is masked out.
+
+    Compiled with parallel=True even for one thread: numba then compiles the loop body with
+    its arrays declared unaliased, which lets the compiler vectorise it; the same loop in a
+    plain njit function measured 2.5x slower.
+    """
+    B = table.shape[0]
+    R = counts.shape[0]
+    block = (H + 1) * (W + 1)
+    sentinel = table.shape[1] - 1
+    maps_per_item = sentinel // block
+    min_depth, lo, u_hi, v_hi = consts[0], consts[1], consts[2], consts[3]
+    chunks = (R + CHUNK - 1) // CHUNK
+    for bi in range(B):
+        row = table[bi]
+        for chunk in numba.prange(chunks):
+            values = np.empty(ks.shape[0], dtype=table.dtype)
+            for r in range(chunk * CHUNK, min(R, chunk * CHUNK + CHUNK)):
+                c = counts[r]
+                first_r, step_r = first[r], step[r]
+                for k in range(c):
+                    values[k] = 1.0
+                for i in range(n):
+                    ax, ay, az = a[i, r, 0], a[i, r, 1], a[i, r, 2]
+                    bx, by, bz = b[i, r, 0], b[i, r, 1], b[i, r, 2]
+                    # Entry [floor(v) + 1, floor(u) + 1] of source i's table (of ray r's job).
+                    base = (job[r] * n + i) * block + W + 2
+                    for k in range(c):
+                        t = first_r + step_r * ks[k]
+                        x = ax + t * bx
+                        y = ay + t * by
+                        z = az + t * bz
+                        u = x / z
+                        v = y / z
+                        inside = (z > min_depth) & (u >= lo) & (u <= u_hi) & (v >= lo) & (v <= v_hi)
+                        fu = np.floor(u) if inside else 0.0
+                        fv = np.floor(v) if inside else 0.0
+                        index = base + np.int64(fv) * (W + 1) + np.int64(fu)
+                        # 1 * f == f: the product in source order, as the reference's.
+                        values[k] = values[k] * row[index if inside else sentinel]
+                best = values[0]
+                for k in range(1, c):
+                    best = max(best, values[k])
+                at = 0
+                for k in range(c):
+                    if values[k] == best:
+                        at = k
+                        break
+                best_k[bi, r] = at
+                # The winner's corners, with transfer.winners_value's arithmetic and clamping.
+                t = first_r + step_r * ks[at]
+                for i in range(n):
+                    x = a[i, r, 0] + t * b[i, r, 0]
+                    y = a[i, r, 1] + t * b[i, r, 1]
+                    z = a[i, r, 2] + t * b[i, r, 2]
+                    u = x / z
+                    v = y / z
+                    inside = (z > min_depth) & (u >= lo) & (u <= u_hi) & (v >= lo) & (v <= v_hi)
+                    u0 = np.int64(np.floor(u)) if inside else 0
+                    v0 = np.int64(np.floor(v)) if inside else 0
+                    base = (bi * maps_per_item + job[r] * n + i) * (H * W)
+                    m = 0
+                    for du in range(2):
+                        for dv in range(2):
+                            corners[i, bi, r, m] = base + min(max(v0 + dv, 0), H - 1) * W + min(max(u0 + du, 0), W - 1)
+                            m += 1
+                    inside_at[i, bi, r] = inside
+
+
+def conservative_table(maps: Tensor) -> Tensor:
+    """maps (B, m, H, W) -> (B, m * (H+1) * (W+1) + 1): level 0 of :func:`transfer.lookup_tables`.
+
+    Entry ``[floor(v) + 1, floor(u) + 1]`` of map j's block is the largest of the 2x2 pixel
+    centers around (u, v), edge-replicated; the last entry is the no-evidence value 1.
+    """
+    B, m, H, W = maps.shape
+    padded = F.pad(maps, (1, 1, 1, 1), mode="replicate")
+    rows = torch.maximum(padded[..., :-1, :], padded[..., 1:, :])
+    level0 = torch.maximum(rows[..., :-1], rows[..., 1:])  # (B, m, H+1, W+1)
+    return torch.cat([level0.reshape(B, -1), maps.new_ones(B, 1)], 1)
+
+
+def best_samples_compiled(maps: Tensor, plan) -> tuple[Tensor, Tensor, Tensor]:
+    """Each ray's winning sample, equal to :func:`transfer.best_samples_exhaustive`'s, and its corners.
+
+    maps: (B, jobs * n, H, W) on the CPU, float32 or float64, the plan's dtype; plan: a
+    :class:`transfer.RayPlan` (``plan.job`` says which job's maps a ray reads; rays in any
+    order). Returns best_k (B, R) int64; corners (n, B, R, 4) int64, flat indices into maps of
+    the winner's 2x2 pixel corners per source; inside (n, B, R) bool: the winner projects into
+    source i's map (else source i gives no evidence there: factor 1).
+    """
+    from crossview.geometry.transfer import MIN_DEPTH
+
+    B, _, H, W = maps.shape
+    n, R = plan.a.shape[0], plan.counts.shape[0]
+    dtype = plan.first.dtype
+    best_k = np.zeros((B, R), dtype=np.int64)
+    corners = np.zeros((n, B, R, 4), dtype=np.int64)
+    inside = np.zeros((n, B, R), dtype=np.bool_)
+    if R > 0:
+        table = conservative_table(maps.detach().to(dtype)).contiguous()
+        np_dtype = np.float32 if dtype == torch.float32 else np.float64
+        consts = np.array([MIN_DEPTH, -0.5, W - 0.5, H - 0.5], dtype=np_dtype)
+        ks = np.arange(int(plan.counts.max()) + 1, dtype=np_dtype)
+        job = np.zeros(R, np.int64) if plan.job is None else plan.job.numpy().astype(np.int64)
+        args = (table.numpy(), n, H, W, plan.a.contiguous().numpy(), plan.b.contiguous().numpy(),
+                plan.first.contiguous().numpy(), plan.step.contiguous().numpy(),
+                plan.counts.numpy().astype(np.int64), job, consts, ks, best_k, corners, inside)
+        with _KERNEL_LOCK:
+            numba.set_num_threads(max(1, min(torch.get_num_threads(), numba.config.NUMBA_NUM_THREADS)))
+            _first_max_kernel(*args)
+    return torch.from_numpy(best_k), torch.from_numpy(corners), torch.from_numpy(inside)
