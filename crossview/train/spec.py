@@ -96,7 +96,9 @@ class ExperimentSpec(BaseModel):
     # --- prior and transfer ---------------------------------------------------------------------
     bootstrap_iterations: int | None = Field(None, gt=0)
     prior_threshold: float = Field(0.5, gt=0, lt=1)
-    transfer_method: Literal["rectified", "direct"] = "rectified"
+    # direct, not the paper's rectified: both compute the same transfer (docs/transfer.md), and
+    # direct plans compose from per-camera-pair pieces, so training pays no geometry per step.
+    transfer_method: Literal["rectified", "direct"] = "direct"
     tolerance_px: float = Field(0.0, ge=0)
     crop_margin: float = Field(0.1, ge=0)
     color_augment: bool = True

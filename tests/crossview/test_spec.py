@@ -36,7 +36,7 @@ def test_defaults_follow_the_paper_where_it_gives_values():
     assert spec.prior_threshold == 0.5  # paper
     assert spec.preset == "small" and spec.model == "deeplab"
     assert spec.lr == 1e-3 and spec.lr_schedule == "cosine" and spec.iterations == 2000
-    assert spec.device == "auto" and spec.transfer_method == "rectified"
+    assert spec.device == "auto" and spec.transfer_method == "direct"  # same transfer as rectified, cheaper plans
     assert spec.lambda_s >= 0 and spec.lambda_p >= 0
     assert spec.bootstrap_iterations is None and spec.bootstrap_iterations_resolved == 1000
     assert make(bootstrap_iterations=7).bootstrap_iterations_resolved == 7
