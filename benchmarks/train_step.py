@@ -114,11 +114,16 @@ def time_parts(data, preset: str, method: str, mode: str, iterations: int, warmu
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--iterations", type=int, default=6)
-    parser.add_argument("--warmup", type=int, default=2)
+    parser.add_argument("--iterations", type=int, default=20)
+    parser.add_argument("--warmup", type=int, default=5)
     parser.add_argument("--methods", nargs="+", default=["rectified", "direct"])
     parser.add_argument("--modes", nargs="+", default=["per-call", "many"], choices=["per-call", "many"],
                         help="9 shape_transfer calls, or one shape_transfer_many call")
+    parser.add_argument("--searches", nargs="+", default=["auto", "tensor"], choices=["auto", "tensor"],
+                        help="crossview.geometry.transfer.SEARCH: auto = the compiled search on CPU, "
+                             "tensor = the pruned tensor search")
+    parser.add_argument("--sizes", nargs="+", type=int, default=[64, 96])
+    parser.add_argument("--presets", nargs="+", default=["tiny", "small"])
     parser.add_argument("--rig-dir", type=Path, default=Path(tempfile.gettempdir()) / "crossview_train_step_rig")
     parser.add_argument("--out", type=Path, default=REPO / "benchmarks" / "results" / "train_step.json")
     args = parser.parse_args()
@@ -127,16 +132,22 @@ def main() -> None:
 
     rig = synth_rig(args.rig_dir)
     rows = []
-    print(f"{'size':>4} {'preset':>6} {'method':>9} {'mode':>8} {'model ms':>9} {'transfer ms':>11} {'share':>6}")
-    for size in (64, 96):
+    from crossview.geometry import transfer as T
+
+    print(f"{'size':>4} {'preset':>6} {'method':>9} {'mode':>8} {'search':>6} {'model ms':>9} {'transfer ms':>11} "
+          f"{'share':>6}")
+    for size in args.sizes:
         data, _ = load_rig_data(rig, ["cam00", "cam01", "cam02"], size=size)
-        for preset in ("tiny", "small"):
+        for preset in args.presets:
             for method in args.methods:
                 for mode in args.modes:
-                    r = time_parts(data, preset, method, mode, args.iterations, args.warmup)
-                    rows.append({"size": size, "preset": preset, "method": method, "mode": mode, **r})
-                    print(f"{size:>4} {preset:>6} {method:>9} {mode:>8} {1e3 * r['model_s']:>9.1f} "
-                          f"{1e3 * r['transfer_s']:>11.1f} {r['share']:>6.1%}", flush=True)
+                    for search in args.searches:
+                        T.SEARCH = search
+                        r = time_parts(data, preset, method, mode, args.iterations, args.warmup)
+                        rows.append({"size": size, "preset": preset, "method": method, "mode": mode,
+                                     "search": search, **r})
+                        print(f"{size:>4} {preset:>6} {method:>9} {mode:>8} {search:>6} {1e3 * r['model_s']:>9.1f} "
+                              f"{1e3 * r['transfer_s']:>11.1f} {r['share']:>6.1%}", flush=True)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps({"rig": {**RIG, "size": list(RIG["size"])}, "threads": args.threads,
                                     "supervised_batch": SUPERVISED_BATCH, "triplets": TRIPLETS,

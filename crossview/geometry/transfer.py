@@ -40,13 +40,15 @@ again with autograd on, so the backward pass costs one sample per pixel and sour
 the number of samples along the ray (the gradient of a max is the gradient at its argmax).
 Peak memory of the search is bounded by ``max_memory_bytes`` by chunking the target pixels.
 
-Speed (measured in docs/benchmarks.md). The search reads a precomputed conservative table once
-per sample instead of four corners, and prunes exactly: a coarse pass gives each ray a lower
-bound, a pyramid of max-pooled tables bounds every segment between coarse samples from above,
-and only segments that could hold the (first) maximum are sampled finely
-(:func:`best_samples_pruned`; :func:`best_samples_exhaustive` is the reference it equals). The
-sample positions (:class:`RayPlan`) depend only on the cameras and the ROI and are cached
-(``PLAN_CACHE``); :func:`shape_transfer_many` runs several transfers as one search.
+Speed (measured in docs/benchmarks.md). On the CPU the search is a compiled, vectorised loop
+(:mod:`crossview.geometry.transfer_compiled`). Elsewhere (CUDA) it is tensor code that reads a
+precomputed conservative table once per sample instead of four corners, and prunes exactly: a
+coarse pass gives each ray a lower bound, a pyramid of max-pooled tables bounds every segment
+between coarse samples from above, and only segments that could hold the (first) maximum are
+sampled finely (:func:`best_samples_pruned`). Both equal :func:`best_samples_exhaustive`, the
+reference. The sample positions (:class:`RayPlan`) depend only on the cameras and the ROI and
+are cached (``PLAN_CACHE``; direct plans are composed from per-camera-pair pieces,
+``PIECE_CACHE``); :func:`shape_transfer_many` runs several transfers as one search.
 """
 from __future__ import annotations
 
@@ -59,10 +61,9 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from crossview.geometry.transfer_compiled import best_samples_compiled
-
 from crossview.geometry.camera import Camera
 from crossview.geometry.rig import ROI
+from crossview.geometry.transfer_compiled import best_samples_compiled
 
 DEFAULT_MAX_MEMORY_BYTES = 256 * 2**20
 # Largest distance, in source pixels, between the projections of two consecutive samples.
@@ -174,7 +175,7 @@ def combine_plans(plans: Sequence["RayPlan"]) -> "RayPlan":
         return plans[0]
     offsets = np.cumsum([0] + [plan.pixels for plan in plans[:-1]]).tolist()
     job = torch.cat([torch.full_like(plan.counts, j, dtype=torch.int32) for j, plan in enumerate(plans)])
-    # Not sorted by count: search_rays sorts where the search needs it.
+    # Not sorted by count: best_samples_pruned sorts where it needs to, the compiled search does not.
     return RayPlan(rays=torch.cat([plan.rays + off for plan, off in zip(plans, offsets)]),
                    a=torch.cat([plan.a for plan in plans], 1), b=torch.cat([plan.b for plan in plans], 1),
                    first=torch.cat([plan.first for plan in plans]), step=torch.cat([plan.step for plan in plans]),
