@@ -48,9 +48,9 @@ def _first_max_kernel(table, n, H, W, a, b, first, step, counts, job, consts, ks
     Exhaustive: measured faster than pruning with branches (docs/benchmarks.md). A point
     behind the source divides by z <= 0 (inf or NaN, error_model="numpy"): it is masked out.
 
-    Compiled with parallel=True even for one thread: numba then compiles the loop body with
-    its arrays declared unaliased, which lets the compiler vectorise it; the same loop in a
-    plain njit function measured 2.5x slower.
+    Compiled with parallel=True even for one thread: the same loop in a plain njit function
+    measured 2.5x slower (numba's parallel lowering marks the body's arrays as not aliasing,
+    which we take to be what lets the compiler vectorise it).
     """
     B = table.shape[0]
     R = counts.shape[0]
