@@ -735,9 +735,7 @@ def lookup_tables(maps: Tensor) -> Tensor:
     flat = maps.new_empty(B, n * BOUND_LEVELS * cells + 1)
     flat[:, -1] = 1.0
     levels = flat[:, :-1].view(B, n, BOUND_LEVELS, H + 1, W + 1)
-    padded = F.pad(maps, (1, 1, 1, 1), mode="replicate")  # (B, n, H+2, W+2)
-    rows = torch.maximum(padded[..., :-1, :], padded[..., 1:, :])
-    torch.maximum(rows[..., :-1], rows[..., 1:], out=levels[:, :, 0])
+    levels[:, :, 0] = conservative_level0(maps)
     for level in range(1, BOUND_LEVELS):
         half = 2 ** (level - 1)
         prev, cur = levels[:, :, level - 1], levels[:, :, level]
@@ -747,6 +745,17 @@ def lookup_tables(maps: Tensor) -> Tensor:
         if half <= W:
             cur[..., :-half] = torch.maximum(cur[..., :-half], cur[..., half:])
     return flat
+
+
+def conservative_level0(maps: Tensor) -> Tensor:
+    """(B, n, H, W) -> (B, n, H+1, W+1): entry [y, x] is the max of maps[y-1..y, x-1..x], edge-replicated.
+
+    Read at ``[floor(v) + 1, floor(u) + 1]`` it is the conservative value at (u, v) (the largest
+    of the four pixel centers around it, with :func:`sample_maps`' index clamping).
+    """
+    padded = F.pad(maps, (1, 1, 1, 1), mode="replicate")  # (B, n, H+2, W+2)
+    rows = torch.maximum(padded[..., :-1, :], padded[..., 1:, :])
+    return torch.maximum(rows[..., :-1], rows[..., 1:])
 
 
 def pixel_positions(x: Tensor, H: int, W: int) -> tuple[Tensor, Tensor]:

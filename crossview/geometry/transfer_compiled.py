@@ -18,7 +18,6 @@ import threading
 import numba
 import numpy as np
 import torch
-import torch.nn.functional as F
 from torch import Tensor
 
 # Rays per work item of the search (the parallel kernel's unit of scheduling).
@@ -121,11 +120,10 @@ def conservative_table(maps: Tensor) -> Tensor:
     Entry ``[floor(v) + 1, floor(u) + 1]`` of map j's block is the largest of the 2x2 pixel
     centers around (u, v), edge-replicated; the last entry is the no-evidence value 1.
     """
-    B, m, H, W = maps.shape
-    padded = F.pad(maps, (1, 1, 1, 1), mode="replicate")
-    rows = torch.maximum(padded[..., :-1, :], padded[..., 1:, :])
-    level0 = torch.maximum(rows[..., :-1], rows[..., 1:])  # (B, m, H+1, W+1)
-    return torch.cat([level0.reshape(B, -1), maps.new_ones(B, 1)], 1)
+    from crossview.geometry.transfer import conservative_level0
+
+    B = maps.shape[0]
+    return torch.cat([conservative_level0(maps).reshape(B, -1), maps.new_ones(B, 1)], 1)
 
 
 def best_samples_compiled(maps: Tensor, plan) -> tuple[Tensor, Tensor, Tensor]:
