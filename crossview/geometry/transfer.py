@@ -531,10 +531,10 @@ def direct_plan(target: Camera, sources: Sequence[Camera], lo, hi, dtype, device
     training the ordered camera sets of random triplets rarely repeat (3360 with 16 cameras),
     but their (target, source) pairs do (240), and composing costs a few elementwise operations.
     """
-    rays, near, far = PIECE_CACHE.get(("rays", camera_key(target), bytes_of(lo), bytes_of(hi), dtype, str(device)),
-                                      lambda: _rays_through_roi(target, lo, hi, dtype, device))
-    pieces = [PIECE_CACHE.get(("source", camera_key(target), camera_key(cam), bytes_of(lo), bytes_of(hi), dtype,
-                               str(device)), lambda cam=cam: _source_piece(target, cam, lo, hi, dtype, device))
+    where = (camera_key(target), bytes_of(lo), bytes_of(hi), dtype, str(device))
+    roi_rays = PIECE_CACHE.get(("rays", *where), lambda: _rays_through_roi(target, lo, hi, dtype, device))
+    rays, near, far = roi_rays[:3]
+    pieces = [PIECE_CACHE.get(("source", camera_key(cam), *where), lambda cam=cam: _source_piece(roi_rays, cam))
               for cam in sources]
     speed = pieces[0][2]
     for piece in pieces[1:]:
@@ -549,23 +549,21 @@ def direct_plan(target: Camera, sources: Sequence[Camera], lo, hi, dtype, device
 
 
 def _rays_through_roi(target: Camera, lo, hi, dtype, device):
-    """The target pixels whose rays meet the ROI (R,) and their intervals near, far (R,)."""
+    """The target pixels whose rays meet the ROI (R,), their intervals near, far (R,), the
+    target's center (3,) and those rays' directions (R, 3)."""
     origin, dirs = target_rays(target, dtype, device)
     near, far = ray_box_interval(origin, dirs, lo, hi)
     rays = torch.nonzero(far >= near).squeeze(1)
-    return rays, near[rays], far[rays]
+    return rays, near[rays], far[rays], origin, dirs[rays]
 
 
-def _source_piece(target: Camera, source: Camera, lo, hi, dtype, device):
-    """Homogeneous projections a, b (R, 3) of the ROI rays' ``C + s d`` in ``source``, and the
-    rays' pixel-speed bound there (R,) (0 where the source does not see the ray)."""
-    rays, near, far = PIECE_CACHE.get(("rays", camera_key(target), bytes_of(lo), bytes_of(hi), dtype, str(device)),
-                                      lambda: _rays_through_roi(target, lo, hi, dtype, device))
-    origin, dirs = target_rays(target, dtype, device)
-    dirs = dirs[rays]
+def _source_piece(roi_rays, source: Camera):
+    """Homogeneous projections a, b (R, 3) of the ROI rays' ``C + s d`` (:func:`_rays_through_roi`)
+    in ``source``, and the rays' pixel-speed bound there (R,) (0 where the source does not see the ray)."""
+    _, near, far, origin, dirs = roi_rays
     origin_h = torch.cat([origin, origin.new_ones(1)])
     dirs_h = torch.cat([dirs, dirs.new_zeros(dirs.shape[0], 1)], 1)
-    P = projection_tensors(source, dtype, device)
+    P = projection_tensors(source, dirs.dtype, dirs.device)
     a = (P @ origin_h).expand(dirs.shape[0], 3).contiguous()
     b = dirs_h @ P.T
     return a, b, source_speed(a, b, near, far, source)
