@@ -620,7 +620,13 @@ SEARCH = "auto"
 
 
 def use_compiled_search(probs: Tensor) -> bool:
-    return SEARCH == "auto" and probs.device.type == "cpu"
+    """The compiled search for CPU maps whose table its float indices address exactly."""
+    from crossview.geometry.transfer_compiled import EXACT_INDEX_LIMIT
+
+    if SEARCH != "auto" or probs.device.type != "cpu":
+        return False
+    _, maps, H, W = probs.shape
+    return maps * (H + 1) * (W + 1) + 1 < EXACT_INDEX_LIMIT[probs.dtype]
 
 
 def sorted_by_count(plan: RayPlan) -> tuple[RayPlan, Tensor | None]:
@@ -638,13 +644,13 @@ def sorted_by_count(plan: RayPlan) -> tuple[RayPlan, Tensor | None]:
 
 
 def value_at_corners(probs: Tensor, corners: Tensor, inside: Tensor) -> Tensor:
-    """The winners' values with autograd, from their corners (n, B, R, 4) and inside (n, B, R).
+    """The winners' values with autograd, from their corners (4, n, B, R) and inside (n, B, R).
 
     The arithmetic of :func:`winners_value` (maximum of the corners in the same order, factor 1
     outside a map, product in source order), so values and gradients are the same.
     """
     c = probs.reshape(-1)[corners]
-    values = torch.maximum(torch.maximum(torch.maximum(c[..., 0], c[..., 1]), c[..., 2]), c[..., 3])
+    values = torch.maximum(torch.maximum(torch.maximum(c[0], c[1]), c[2]), c[3])
     factors = torch.where(inside, values, torch.ones_like(values))
     value = factors[0]
     for i in range(1, factors.shape[0]):

@@ -22,6 +22,8 @@ from torch import Tensor
 
 # Rays per work item of the search (the parallel kernel's unit of scheduling).
 CHUNK = 64
+# The kernel computes table indices in the table's float type; integers are exact below these.
+EXACT_INDEX_LIMIT = {torch.float32: 2**24, torch.float64: 2**53}
 
 # numba's OpenMP layer shares the OpenMP runtime torch loaded: launching its pool set torch's
 # thread count from 1 to 2 behind the caller's back (measured), and its idle threads spin
@@ -32,14 +34,16 @@ _KERNEL_LOCK = threading.Lock()
 
 
 @numba.njit(parallel=True, cache=True, nogil=True, error_model="numpy")
-def _first_max_kernel(table, n, H, W, a, b, first, step, counts, job, consts, ks, best_k, corners, inside_at):
+def _first_max_kernel(table, n, H, W, a, b, first, step, counts, job, consts, bases, ks, best_k, corners,
+                      inside_at):
     """The search of every ray of every batch item; rays in parallel chunks of CHUNK.
 
     table (B, T) from :func:`conservative_table`; a, b (n, R, 3); first, step (R,); counts (R,)
-    int64; job (R,) int64; consts = [MIN_DEPTH, -0.5, W - 0.5, H - 0.5] and ks (K,) = 0, 1, ...
-    in the plan's dtype (so every operation stays in that dtype, as in the tensor reference).
+    int64; job (R,) int64; consts = [MIN_DEPTH, -0.5, W - 0.5, H - 0.5, W + 1, T - 1], bases
+    (jobs * n,) = the table entry [1, 1] of each map, and ks (K,) = 0, 1, ... in the plan's dtype
+    (so every operation stays in that dtype, as in the tensor reference).
     Writes best_k (B, R) int64; and for the winner of every ray, per source i, the flat
-    indices into the maps (B, jobs * n, H, W) of its 2x2 pixel corners, corners (n, B, R, 4),
+    indices into the maps (B, jobs * n, H, W) of its 2x2 pixel corners, corners (4, n, B, R),
     in the order of transfer.winners_value, and whether it is inside the map, inside_at (n, B, R).
 
     Per ray, every sample's product is computed source by source into a buffer, in loops
@@ -57,12 +61,18 @@ def _first_max_kernel(table, n, H, W, a, b, first, step, counts, job, consts, ks
     sentinel = table.shape[1] - 1
     maps_per_item = sentinel // block
     min_depth, lo, u_hi, v_hi = consts[0], consts[1], consts[2], consts[3]
+    # Table indices in the table's float type: exact below 2**24 entries (float32; the caller
+    # checks), and 8 float lanes per vector instead of 4 int64 ones (measured ~8% faster than
+    # int64 index arithmetic; benchmarks/train_step.py).
+    row_step, no_evidence = consts[4], consts[5]
     chunks = (R + CHUNK - 1) // CHUNK
     for bi in range(B):
         row = table[bi]
         for chunk in numba.prange(chunks):
             values = np.empty(ks.shape[0], dtype=table.dtype)
-            for r in range(chunk * CHUNK, min(R, chunk * CHUNK + CHUNK)):
+            t_win = np.empty(CHUNK, dtype=table.dtype)
+            start, end = chunk * CHUNK, min(R, chunk * CHUNK + CHUNK)
+            for r in range(start, end):
                 c = counts[r]
                 first_r, step_r = first[r], step[r]
                 for k in range(c):
@@ -71,7 +81,7 @@ def _first_max_kernel(table, n, H, W, a, b, first, step, counts, job, consts, ks
                     ax, ay, az = a[i, r, 0], a[i, r, 1], a[i, r, 2]
                     bx, by, bz = b[i, r, 0], b[i, r, 1], b[i, r, 2]
                     # Entry [floor(v) + 1, floor(u) + 1] of source i's table (of ray r's job).
-                    base = (job[r] * n + i) * block + W + 2
+                    base = bases[job[r] * n + i]
                     for k in range(c):
                         t = first_r + step_r * ks[k]
                         x = ax + t * bx
@@ -80,11 +90,10 @@ def _first_max_kernel(table, n, H, W, a, b, first, step, counts, job, consts, ks
                         u = x / z
                         v = y / z
                         inside = (z > min_depth) & (u >= lo) & (u <= u_hi) & (v >= lo) & (v <= v_hi)
-                        fu = np.floor(u) if inside else 0.0
-                        fv = np.floor(v) if inside else 0.0
-                        index = base + np.int64(fv) * (W + 1) + np.int64(fu)
-                        # 1 * f == f: the product in source order, as the reference's.
-                        values[k] = values[k] * row[index if inside else sentinel]
+                        index = base + np.floor(v) * row_step + np.floor(u)
+                        # 1 * f == f: the product in source order, as the reference's. An unsigned
+                        # index skips numba's negative-index wraparound (measured ~3% faster).
+                        values[k] = values[k] * row[np.uint64(index if inside else no_evidence)]
                 best = values[0]
                 for k in range(1, c):
                     best = max(best, values[k])
@@ -94,9 +103,13 @@ def _first_max_kernel(table, n, H, W, a, b, first, step, counts, job, consts, ks
                         at = k
                         break
                 best_k[bi, r] = at
-                # The winner's corners, with transfer.winners_value's arithmetic and clamping.
-                t = first_r + step_r * ks[at]
-                for i in range(n):
+                t_win[r - start] = first_r + step_r * ks[at]
+            # The winners' corners, with transfer.winners_value's arithmetic and clamping; a
+            # loop over the chunk's rays per source, which the compiler vectorises (stores in
+            # ray order: corners is (4, n, B, R)).
+            for i in range(n):
+                for r in range(start, end):
+                    t = t_win[r - start]
                     x = a[i, r, 0] + t * b[i, r, 0]
                     y = a[i, r, 1] + t * b[i, r, 1]
                     z = a[i, r, 2] + t * b[i, r, 2]
@@ -106,11 +119,12 @@ def _first_max_kernel(table, n, H, W, a, b, first, step, counts, job, consts, ks
                     u0 = np.int64(np.floor(u)) if inside else 0
                     v0 = np.int64(np.floor(v)) if inside else 0
                     base = (bi * maps_per_item + job[r] * n + i) * (H * W)
-                    m = 0
-                    for du in range(2):
-                        for dv in range(2):
-                            corners[i, bi, r, m] = base + min(max(v0 + dv, 0), H - 1) * W + min(max(u0 + du, 0), W - 1)
-                            m += 1
+                    u_a, u_b = min(max(u0, 0), W - 1), min(max(u0 + 1, 0), W - 1)
+                    v_a, v_b = min(max(v0, 0), H - 1) * W, min(max(v0 + 1, 0), H - 1) * W
+                    corners[0, i, bi, r] = base + v_a + u_a
+                    corners[1, i, bi, r] = base + v_b + u_a
+                    corners[2, i, bi, r] = base + v_a + u_b
+                    corners[3, i, bi, r] = base + v_b + u_b
                     inside_at[i, bi, r] = inside
 
 
@@ -131,7 +145,7 @@ def best_samples_compiled(maps: Tensor, plan) -> tuple[Tensor, Tensor, Tensor]:
 
     maps: (B, jobs * n, H, W) on the CPU, float32 or float64, the plan's dtype; plan: a
     :class:`transfer.RayPlan` (``plan.job`` says which job's maps a ray reads; rays in any
-    order). Returns best_k (B, R) int64; corners (n, B, R, 4) int64, flat indices into maps of
+    order). Returns best_k (B, R) int64; corners (4, n, B, R) int64, flat indices into maps of
     the winner's 2x2 pixel corners per source; inside (n, B, R) bool: the winner projects into
     source i's map (else source i gives no evidence there: factor 1).
     """
@@ -141,17 +155,22 @@ def best_samples_compiled(maps: Tensor, plan) -> tuple[Tensor, Tensor, Tensor]:
     n, R = plan.a.shape[0], plan.counts.shape[0]
     dtype = plan.first.dtype
     best_k = np.zeros((B, R), dtype=np.int64)
-    corners = np.zeros((n, B, R, 4), dtype=np.int64)
+    corners = np.zeros((4, n, B, R), dtype=np.int64)
     inside = np.zeros((n, B, R), dtype=np.bool_)
     if R > 0:
         table = conservative_table(maps.detach().to(dtype)).contiguous()
         np_dtype = np.float32 if dtype == torch.float32 else np.float64
-        consts = np.array([MIN_DEPTH, -0.5, W - 0.5, H - 0.5], dtype=np_dtype)
+        entries = table.shape[1]
+        if entries >= EXACT_INDEX_LIMIT[dtype]:
+            raise ValueError(f"maps: {entries} table entries per item are too many for exact {dtype} indices "
+                             f"(limit {EXACT_INDEX_LIMIT[dtype]}); use the tensor search")
+        consts = np.array([MIN_DEPTH, -0.5, W - 0.5, H - 0.5, W + 1, entries - 1], dtype=np_dtype)
+        bases = (np.arange(table.shape[1] // ((H + 1) * (W + 1))) * ((H + 1) * (W + 1)) + W + 2).astype(np_dtype)
         ks = np.arange(int(plan.counts.max()) + 1, dtype=np_dtype)
         job = np.zeros(R, np.int64) if plan.job is None else plan.job.numpy().astype(np.int64)
         args = (table.numpy(), n, H, W, plan.a.contiguous().numpy(), plan.b.contiguous().numpy(),
                 plan.first.contiguous().numpy(), plan.step.contiguous().numpy(),
-                plan.counts.numpy().astype(np.int64), job, consts, ks, best_k, corners, inside)
+                plan.counts.numpy().astype(np.int64), job, consts, bases, ks, best_k, corners, inside)
         with _KERNEL_LOCK:
             numba.set_num_threads(max(1, min(torch.get_num_threads(), numba.config.NUMBA_NUM_THREADS)))
             _first_max_kernel(*args)

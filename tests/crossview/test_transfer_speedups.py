@@ -311,7 +311,7 @@ def test_compiled_search_takes_unsorted_multi_job_batched_plans():
     expected = torch.cat([T.best_samples_exhaustive(m, plan, T.DEFAULT_MAX_MEMORY_BYTES)
                           for m, plan in zip(maps, job_plans)], 1)
     assert torch.equal(best, expected)
-    assert corners.shape == (2, 2, combined.counts.numel(), 4) and inside.shape == (2, 2, combined.counts.numel())
+    assert corners.shape == (4, 2, 2, combined.counts.numel()) and inside.shape == (2, 2, combined.counts.numel())
     assert bool(inside.any()) and not bool(inside.all())  # some winners fall outside a source
     # The tensor path on the same combined plan agrees.
     with search_mode("tensor"):
