@@ -147,7 +147,7 @@ def shape_transfer_many(
     if not jobs:
         raise ValueError("jobs: expected a non-empty sequence of (target, sources, source_probs)")
     lo, hi = roi_bounds(roi)
-    maps, plans, leads = [], [], []
+    maps, leads = [], []
     for j, job in enumerate(jobs):
         try:
             target, sources, source_probs = job
@@ -161,11 +161,16 @@ def shape_transfer_many(
             raise ValueError(f"jobs[{j}].source_probs: expected {tuple(maps[0].shape)} {maps[0].dtype} on "
                              f"{maps[0].device} like jobs[0], got {tuple(probs.shape)} {probs.dtype} on {probs.device}")
         maps.append(dilate_maps(probs, tolerance_px))
-        plans.append(plan_for(method, target, list(sources), lo, hi, probs.dtype, probs.device))
         leads.append((*lead, target.height, target.width))
     B, n, H, W = maps[0].shape
-    out = search_rays(torch.stack(maps, 1).reshape(B, len(jobs) * n, H, W), combine_plans(plans), max_memory_bytes)
-    sizes = [plan.pixels for plan in plans]
+    maps = torch.stack(maps, 1).reshape(B, len(jobs) * n, H, W)
+    if method == "direct" and use_compiled_search(maps):
+        plan = combined_direct_plan_cpu([(job[0], list(job[1])) for job in jobs], lo, hi, maps.dtype)
+    else:
+        plan = combine_plans([plan_for(method, target, list(sources), lo, hi, maps.dtype, maps.device)
+                              for target, sources, _ in jobs])
+    out = search_rays(maps, plan, max_memory_bytes)
+    sizes = [job[0].height * job[0].width for job in jobs]
     return [part.reshape(shape) for part, shape in zip(out.split(sizes, dim=1), leads)]
 
 
@@ -531,11 +536,8 @@ def direct_plan(target: Camera, sources: Sequence[Camera], lo, hi, dtype, device
     training the ordered camera sets of random triplets rarely repeat (3360 with 16 cameras),
     but their (target, source) pairs do (240), and composing costs a few elementwise operations.
     """
-    where = (camera_key(target), bytes_of(lo), bytes_of(hi), dtype, str(device))
-    roi_rays = PIECE_CACHE.get(("rays", *where), lambda: _rays_through_roi(target, lo, hi, dtype, device))
+    roi_rays, pieces = direct_pieces(target, sources, lo, hi, dtype, device)
     rays, near, far = roi_rays[:3]
-    pieces = [PIECE_CACHE.get(("source", camera_key(cam), *where), lambda cam=cam: _source_piece(roi_rays, cam))
-              for cam in sources]
     speed = pieces[0][2]
     for piece in pieces[1:]:
         speed = torch.maximum(speed, piece[2])
@@ -546,6 +548,59 @@ def direct_plan(target: Camera, sources: Sequence[Camera], lo, hi, dtype, device
     first = torch.where(counts > 1, near, (near + far) / 2)
     return RayPlan(rays, torch.stack([p[0] for p in pieces]), torch.stack([p[1] for p in pieces]),
                    first, step, counts, target.height * target.width)
+
+
+def direct_pieces(target: Camera, sources: Sequence[Camera], lo, hi, dtype, device):
+    """The cached pieces of a direct plan: the target's ROI rays (:func:`_rays_through_roi`) and
+    per source its projections and speed bound (:func:`_source_piece`)."""
+    where = (camera_key(target), bytes_of(lo), bytes_of(hi), dtype, str(device))
+    roi_rays = PIECE_CACHE.get(("rays", *where), lambda: _rays_through_roi(target, lo, hi, dtype, device))
+    pieces = [PIECE_CACHE.get(("source", camera_key(cam), *where), lambda cam=cam: _source_piece(roi_rays, cam))
+              for cam in sources]
+    return roi_rays, pieces
+
+
+def combined_direct_plan_cpu(jobs: Sequence[tuple[Camera, Sequence[Camera]]], lo, hi, dtype) -> RayPlan:
+    """``combine_plans([direct_plan(t, s, ...) for t, s in jobs])`` on the CPU, bitwise, in numpy.
+
+    The training step's 9 transfers each need a plan; composing them with tensor operations
+    cost ~0.2 ms each plus ~1 ms to concatenate (eager PyTorch pays microseconds per call),
+    numpy's elementwise float32 arithmetic is the same IEEE arithmetic at a fraction of the
+    overhead (tests compare the two field by field).
+    """
+    np_float = np.float32 if dtype == torch.float32 else np.float64
+    parts = [direct_pieces(target, sources, lo, hi, dtype, "cpu") for target, sources in jobs]
+    n = len(parts[0][1])
+    sizes = [roi_rays[0].shape[0] for roi_rays, _ in parts]
+    total = sum(sizes)
+    # Filled in place, job after job (no per-job stacking and concatenating).
+    rays = np.empty(total, np.int64)
+    a, b = np.empty((n, total, 3), np_float), np.empty((n, total, 3), np_float)
+    first, step = np.empty(total, np_float), np.empty(total, np_float)
+    counts = np.empty(total, np.int64)
+    job = np.repeat(np.arange(len(jobs), dtype=np.int32), sizes)
+    start, offset = 0, 0
+    for (target, _), (roi_rays, pieces), size in zip(jobs, parts, sizes):
+        if len(pieces) != n:
+            raise ValueError(f"jobs: every job needs {n} sources like jobs[0], got {len(pieces)}")
+        end = start + size
+        near, far = roi_rays[1].numpy(), roi_rays[2].numpy()
+        speed = pieces[0][2].numpy()
+        for i, piece in enumerate(pieces):
+            a[i, start:end], b[i, start:end] = piece[0].numpy(), piece[1].numpy()
+            if i:
+                speed = np.maximum(speed, piece[2].numpy())
+        length = far - near
+        count = np.maximum(np.ceil(length * speed / np_float(MAX_STEP_PX)).astype(np.int64), 0) + 1
+        many = count > 1
+        step[start:end] = np.where(many, length / np.maximum(count - 1, 1).astype(np_float), np_float(0))
+        first[start:end] = np.where(many, near, (near + far) / np_float(2))
+        counts[start:end] = count
+        rays[start:end] = roi_rays[0].numpy() + offset
+        start, offset = end, offset + target.height * target.width
+    return RayPlan(rays=torch.from_numpy(rays), a=torch.from_numpy(a), b=torch.from_numpy(b),
+                   first=torch.from_numpy(first), step=torch.from_numpy(step), counts=torch.from_numpy(counts),
+                   pixels=offset, job=torch.from_numpy(job) if len(jobs) > 1 else None)
 
 
 def _rays_through_roi(target: Camera, lo, hi, dtype, device):

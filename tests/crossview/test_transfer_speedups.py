@@ -328,3 +328,29 @@ def test_compiled_search_float32_is_bitwise_the_float32_reference():
         maps = torch.round(blob_maps(3, 40, 48, seed=40 + seed, dtype=torch.float32) * 4) / 4  # ties
         assert torch.equal(best_samples_compiled(maps, plan)[0],
                            T.best_samples_exhaustive(maps, plan, T.DEFAULT_MAX_MEMORY_BYTES))
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_numpy_composed_direct_plan_is_bitwise_the_tensor_composition(dtype):
+    # shape_transfer_many composes the CPU training step's direct plans in numpy; every field
+    # must be bitwise what combine_plans(direct_plan(...)) gives, including single-sample rays
+    # (sources that look away from the ROI see no ray), and three sources.
+    target, sources = rig()
+    inside = look_at("inside", (0.6, 0.2, 0.1), at=(0.0, 2.0, 0.0))
+    away = [look_at("away1", (0.0, 0.0, 5.0), at=(0.0, 0.5, 9.0)), look_at("away2", (4.0, 0.0, 5.0), at=(9.0, 0.0, 5.0))]
+    cams = [target, *sources, inside]
+    jobs = [(cams[0], [cams[1], cams[2]]), (cams[1], [cams[3], cams[0]]), (cams[3], away),
+            (cams[2], [cams[4], cams[0]]), (cams[0], [cams[1], cams[2], cams[3]])]
+    single_samples = []
+    for jobs_here in (jobs[:4], jobs[4:]):
+        expected = T.combine_plans([T.direct_plan(t, s, ROI_LO, ROI_HI, dtype, "cpu") for t, s in jobs_here])
+        got = T.combined_direct_plan_cpu(jobs_here, ROI_LO, ROI_HI, dtype)
+        for field in ("rays", "a", "b", "first", "step", "counts"):
+            assert torch.equal(getattr(got, field), getattr(expected, field)), field
+            assert getattr(got, field).dtype == getattr(expected, field).dtype, field
+        assert got.pixels == expected.pixels
+        assert (got.job is None) == (expected.job is None)
+        if expected.job is not None:
+            assert torch.equal(got.job, expected.job) and got.job.dtype == expected.job.dtype
+        single_samples.append(int((expected.counts == 1).sum()))
+    assert single_samples[0] > 0, "the case of single-sample rays is not exercised"
