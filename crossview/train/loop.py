@@ -105,7 +105,8 @@ def compute_priors(data: MultiviewData, spec: ExperimentSpec, device,
     Frames with >= 2 labeled views: the hull of their labeled masks. Frames with fewer: the hull
     of every other view's thresholded prediction from a model first trained with ``no_aug``
     (paper, "Bootstrapping Prior"; labeled views keep their masks). ``bootstrap`` trains and
-    returns that model; it is called only if some frame needs it.
+    returns that model; it is called only if some frame needs it. ``tolerance_px`` widens the
+    hull as it widens L_S's transfer: both absorb the same calibration error.
     """
     F, C = data.labeled.shape
     priors = torch.ones((F, C, data.size, data.size), dtype=torch.bool)
@@ -132,7 +133,8 @@ def compute_priors(data: MultiviewData, spec: ExperimentSpec, device,
             else:
                 continue  # no evidence: the prior stays all-ones (no constraint)
             hull = binary_hull(data.cameras[c], [data.cameras[s] for s in sources], maps.to(torch.float32),
-                               roi, threshold=spec.prior_threshold, method=spec.transfer_method)
+                               roi, threshold=spec.prior_threshold, method=spec.transfer_method,
+                               tolerance_px=spec.tolerance_px)
             priors[f, c] = hull.cpu() > 0.5
     return priors
 

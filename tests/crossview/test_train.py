@@ -229,3 +229,17 @@ def test_frames_with_fewer_than_two_labeled_views_bootstrap_the_prior(rig_dir):
     assert not bool(priors[unlabeled].all())
     result = train(spec, data, eval_set)
     assert any("loss/prior" in row for row in result.losses)
+
+
+def test_tolerance_px_widens_the_prior_as_it_widens_the_transfer(rig_dir):
+    """tolerance_px is slack for calibration error: the prior's hull gets it too, so a prior
+    built with it contains the exact prior and is larger somewhere."""
+    from crossview.train.loop import compute_priors
+
+    spec = tiny_spec(rig_dir, method="prior")
+    data, _ = load(spec)
+    exact = compute_priors(data, spec, "cpu", None)
+    wide = compute_priors(data, spec.model_copy(update={"tolerance_px": 2.0}), "cpu", None)
+    unlabeled = ~data.labeled
+    assert bool((wide | ~exact)[unlabeled].all())          # wide contains exact
+    assert int(wide[unlabeled].sum()) > int(exact[unlabeled].sum())
