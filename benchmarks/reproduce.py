@@ -71,12 +71,23 @@ def make_dino(out: Path, size: tuple[int, int]) -> tuple[Path, list[str]]:
     return folder, list(ring.good)
 
 
-def base_spec(rig: Path, args, seed: int) -> ExperimentSpec:
+def tolerance_for(kind: str, text: str) -> float:
+    """``--tolerance-px``: one number for every rig, or ``KIND=PX,...`` (rigs not named: 0)."""
+    if "=" not in text:
+        return float(text)
+    for part in text.split(","):
+        name, _, value = part.partition("=")
+        if name.strip() == kind:
+            return float(value)
+    return 0.0
+
+
+def base_spec(rig: Path, args, seed: int, kind: str) -> ExperimentSpec:
     return ExperimentSpec(rig=str(rig), labeled_count=1, preset=args.preset, input_size=args.size,
                           iterations=args.iterations, lr=args.lr, lambda_s=args.lambda_s, lambda_p=args.lambda_p,
                           eval_interval=args.iterations, log_interval=max(1, args.iterations // 5),
                           checkpoint_interval=args.iterations, seed=seed, device=args.device,
-                          transfer_method=args.transfer_method, tolerance_px=args.tolerance_px)
+                          transfer_method=args.transfer_method, tolerance_px=tolerance_for(kind, args.tolerance_px))
 
 
 def run_unit(kind: str, seed: int, args) -> tuple[str, int, list[dict]]:
@@ -89,11 +100,11 @@ def run_unit(kind: str, seed: int, args) -> tuple[str, int, list[dict]]:
     log = lambda s: print(f"  [seed {seed} {kind}] {s}", flush=True)  # noqa: E731
     if kind == "dino":
         rig, good = make_dino(out, (160, 120))
-        rows = run_grid(base_spec(rig, args, seed), methods, [3], out / "dino", pool=",".join(good), progress=False,
+        rows = run_grid(base_spec(rig, args, seed, kind), methods, [3], out / "dino", pool=",".join(good), progress=False,
                         log=log)
     else:
         rig = make_rig(kind, out, args, seed)
-        rows = run_grid(base_spec(rig, args, seed), methods, [int(k) for k in args.labeled.split(",")], out / kind,
+        rows = run_grid(base_spec(rig, args, seed, kind), methods, [int(k) for k in args.labeled.split(",")], out / kind,
                         pool="half", progress=False, log=log)
     return kind, seed, rows
 
@@ -180,6 +191,7 @@ def markdown(results: dict, per_seed: dict, args, timing: dict, check_rows, comm
              f"Wall time {wall / 60:.1f} min.",
              f"Settings: preset `{args.preset}`, input {args.size} px, {args.iterations} iterations per run, lr {args.lr}, "
              f"lambda_s {args.lambda_s}, lambda_p {args.lambda_p}, transfer `{args.transfer_method}`, "
+             f"tolerance_px {args.tolerance_px}, "
              f"rigs of {args.cameras} cameras x {args.frames} frames at {args.image_size}; seeds {', '.join(map(str, seeds))} "
              "(one seed: one scene of each kind and one labeled draw); "
              "labeled views drawn (nested) from half of the cameras; evaluation on every other camera.", "",
@@ -207,7 +219,11 @@ def markdown(results: dict, per_seed: dict, args, timing: dict, check_rows, comm
     for m, v in timing["seconds_per_iteration"].items():
         lines.append(f"| {m} | {v:.3f} |")
     lines += ["", f"Transfer forward share of a cross iteration: {timing['transfer_forward_share']:.1%} "
-              f"(runs range {timing['transfer_forward_share_min']:.1%} to {timing['transfer_forward_share_max']:.1%}).", "",
+              f"(runs range {timing['transfer_forward_share_min']:.1%} to {timing['transfer_forward_share_max']:.1%}); "
+              "per rig, min / mean / max over its cross runs:", "", "| rig | min | mean | max |", "|---|---|---|---|"]
+    lines += [f"| {kind} | {lo:.1%} | {mean:.1%} | {hi:.1%} |"
+              for kind, (lo, mean, hi) in timing.get("transfer_forward_share_by_rig", {}).items()]
+    lines += ["",
               "Checks the issue asks for, on the means over seeds (as measured):", "",
               "| check | result | value |", "|---|---|---|"]
     lines += [f"| {name} | {'PASS' if ok else 'FAIL'} | {val} |" for name, ok, val in check_rows]
@@ -232,7 +248,8 @@ def main(argv=None) -> int:
     p.add_argument("--lambda-s", type=float, default=1.0)
     p.add_argument("--lambda-p", type=float, default=0.5)
     p.add_argument("--transfer-method", default="direct")
-    p.add_argument("--tolerance-px", type=float, default=0.0)
+    p.add_argument("--tolerance-px", default="0",
+                   help="tolerance_px of every run, or per rig kind as KIND=PX,... (e.g. handheld=3; others 0)")
     p.add_argument("--seeds", default="1,2,3",
                    help="rig and draw seeds (settings were chosen on seed-0 rigs, never on these)")
     p.add_argument("--device", default="cpu")
@@ -265,8 +282,18 @@ def main(argv=None) -> int:
         timing["seconds_per_iteration"][m] = sum(vals) / max(1, len(vals))
     shares = [r["transfer_forward_share"] for r in every if r["method"] == "cross"] or [0.0]
     timing.update(transfer_forward_share=sum(shares) / len(shares), transfer_forward_share_min=min(shares),
-                  transfer_forward_share_max=max(shares))
+                  transfer_forward_share_max=max(shares), transfer_forward_share_by_rig={})
+    for kind in kinds:
+        rig_shares = [r["transfer_forward_share"] for seed in seeds for r in per_seed[seed][kind]
+                      if r["method"] == "cross"]
+        if rig_shares:
+            timing["transfer_forward_share_by_rig"][kind] = [min(rig_shares), sum(rig_shares) / len(rig_shares),
+                                                             max(rig_shares)]
     check_rows = checks(results)
+    if "cross" in args.methods.split(","):
+        check_rows.append(("transfer forward share of a cross iteration < 15% (every run)",
+                           timing["transfer_forward_share_max"] < 0.15,
+                           f"mean {timing['transfer_forward_share']:.1%}, max {timing['transfer_forward_share_max']:.1%}"))
     wall = time.time() - started
     for name, ok, val in check_rows:
         print(f"{'PASS' if ok else 'FAIL'}  {name}  ({val})")

@@ -242,20 +242,28 @@ def dilate_maps(probs: Tensor, radius_px: float) -> Tensor:
     """Max-pool (B, n, H, W) maps over a disc of ``radius_px`` pixels (identity for 0).
 
     Differentiable (the gradient goes to each window's maximum). Pixels beyond the border do
-    not take part.
+    not take part. The disc is a stack of centred rows: the horizontal maxima of growing
+    half-width are built incrementally (two maxima per pixel of width), then each row of the
+    disc is one of them shifted vertically, so a radius of 3 costs 12 elementwise maxima
+    instead of one per offset (28), and their backward is as cheap (docs/transfer.md).
     """
     r = int(math.floor(radius_px))
     if r < 1:
         return probs
-    padded = F.pad(probs, (r, r, r, r), value=-math.inf)
     H, W = probs.shape[-2:]
+    padded = F.pad(probs, (r, r, r, r), value=-math.inf)  # (..., H + 2r, W + 2r)
+    # across[w][..., y, x] = max of padded[..., y, x - w .. x + w], for the W output columns.
+    across = [padded[..., r:r + W]]
+    for w in range(1, r + 1):
+        across.append(torch.maximum(across[-1], torch.maximum(padded[..., r - w:r - w + W],
+                                                              padded[..., r + w:r + w + W])))
     out = None
     for dy in range(-r, r + 1):
-        for dx in range(-r, r + 1):
-            if dx * dx + dy * dy > radius_px * radius_px:
-                continue
-            shifted = padded[..., r + dy:r + dy + H, r + dx:r + dx + W]
-            out = shifted if out is None else torch.maximum(out, shifted)
+        half = 0  # the largest dx with dx^2 + dy^2 <= radius^2
+        while (half + 1) ** 2 + dy * dy <= radius_px * radius_px:
+            half += 1
+        row = across[half][..., r + dy:r + dy + H, :]
+        out = row if out is None else torch.maximum(out, row)
     return out
 
 

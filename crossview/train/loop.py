@@ -136,6 +136,15 @@ def compute_priors(data: MultiviewData, spec: ExperimentSpec, device,
                                roi, threshold=spec.prior_threshold, method=spec.transfer_method,
                                tolerance_px=spec.tolerance_px)
             priors[f, c] = hull.cpu() > 0.5
+    if spec.prior_margin_px > 0:
+        # Not penalised within the margin of the hull, in the view's own pixels: a smooth network
+        # cannot follow a hull that hugs the subject, and L_P right outside it pushes the
+        # subject's own edge down too (docs/training.md).
+        from crossview.geometry.transfer import dilate_maps
+
+        unlabeled = ~data.labeled
+        wide = dilate_maps(priors[unlabeled][None].to(torch.float32), spec.prior_margin_px)[0] > 0.5
+        priors[unlabeled] = wide
     return priors
 
 

@@ -100,6 +100,7 @@ class ExperimentSpec(BaseModel):
     # direct plans compose from per-camera-pair pieces, so training pays no geometry per step.
     transfer_method: Literal["rectified", "direct"] = "direct"
     tolerance_px: float = Field(0.0, ge=0)
+    prior_margin_px: float = Field(0.0, ge=0)
     crop_margin: float = Field(0.1, ge=0)
     color_augment: bool = True
 

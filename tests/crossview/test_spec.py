@@ -56,6 +56,7 @@ def test_defaults_follow_the_paper_where_it_gives_values():
         ("lambda_s", -0.1),
         ("lambda_p", -1.0),
         ("tolerance_px", -0.5),
+        ("prior_margin_px", -1.0),
         ("prior_threshold", 1.0),
         ("frames", []),
         ("frames", [0, 0]),

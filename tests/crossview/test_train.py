@@ -243,3 +243,20 @@ def test_tolerance_px_widens_the_prior_as_it_widens_the_transfer(rig_dir):
     unlabeled = ~data.labeled
     assert bool((wide | ~exact)[unlabeled].all())          # wide contains exact
     assert int(wide[unlabeled].sum()) > int(exact[unlabeled].sum())
+
+
+def test_prior_margin_dilates_the_prior_in_the_view_by_a_disc(rig_dir):
+    """prior_margin_px: z_hat grows by a disc of that radius in the view's own pixels, and only
+    on unlabeled views (labeled views never take L_P)."""
+    from crossview.geometry.transfer import dilate_maps
+    from crossview.train.loop import compute_priors
+
+    spec = tiny_spec(rig_dir, method="prior")
+    data, _ = load(spec)
+    exact = compute_priors(data, spec, "cpu", None)
+    wide = compute_priors(data, spec.model_copy(update={"prior_margin_px": 2.0}), "cpu", None)
+    unlabeled = ~data.labeled
+    expected = dilate_maps(exact[unlabeled][None].float(), 2.0)[0] > 0.5
+    assert torch.equal(wide[unlabeled], expected)
+    assert int(wide[unlabeled].sum()) > int(exact[unlabeled].sum())
+    assert torch.equal(wide[~unlabeled], exact[~unlabeled])

@@ -13,6 +13,7 @@ ellipsoids whose masks are exact ray tests, with cameras placed where each rule 
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -507,3 +508,30 @@ def test_bad_inputs_raise_value_error_naming_the_field():
         shape_transfer(cams[0], cams[1:], probs, ROI_BOX, max_memory_bytes=0)
 
 
+
+
+@pytest.mark.parametrize("radius", [0.0, 0.7, 1.0, 1.5, 2.0, 2.9, 3.0, 4.3])
+def test_dilate_maps_is_the_max_over_the_disc(radius):
+    # Reference: every offset (dx, dy) with dx^2 + dy^2 <= radius^2, pixels beyond the border
+    # not taking part; on random maps with ties (quantised values), values must be equal.
+    from crossview.geometry.transfer import dilate_maps
+
+    g = torch.Generator().manual_seed(int(radius * 10))
+    maps = torch.round(torch.rand(2, 3, 17, 23, generator=g, dtype=torch.float64) * 8) / 8
+    r = int(math.floor(radius))
+    expected = maps.clone()
+    H, W = maps.shape[-2:]
+    for dy in range(-r, r + 1):
+        for dx in range(-r, r + 1):
+            if dx * dx + dy * dy > radius * radius:
+                continue
+            shifted = torch.full_like(maps, -math.inf)
+            ys, xs = slice(max(0, -dy), min(H, H - dy)), slice(max(0, -dx), min(W, W - dx))
+            yt, xt = slice(max(0, dy), min(H, H + dy)), slice(max(0, dx), min(W, W + dx))
+            shifted[..., ys, xs] = maps[..., yt, xt]
+            expected = torch.maximum(expected, shifted)
+    assert torch.equal(dilate_maps(maps, radius), expected)
+    # Differentiable: the gradient is one unit per output pixel, routed to the window's maxima.
+    x = torch.rand(1, 2, 9, 11, dtype=torch.float64, requires_grad=True)
+    dilate_maps(x, radius).sum().backward()
+    assert torch.allclose(x.grad.sum(), torch.tensor(float(2 * 9 * 11), dtype=torch.float64))
