@@ -75,7 +75,7 @@ class ExperimentSpec(BaseModel):
     # --- method and loss weights (paper Eq. final) ------------------------------------------
     method: Literal["no_aug", "prior", "cross"] = "cross"
     lambda_s: float = Field(1.0, ge=0)
-    lambda_p: float = Field(0.5, ge=0)
+    lambda_p: float = Field(0.1, ge=0)
     foreground_weight: float = Field(5.0, gt=0, description="weight of foreground pixels in L_L (paper: 1, plain cross-entropy)")
 
     # --- model --------------------------------------------------------------------------------
