@@ -245,7 +245,7 @@ def dilate_maps(probs: Tensor, radius_px: float) -> Tensor:
     not take part. The disc is a stack of centred rows: the horizontal maxima of growing
     half-width are built incrementally (two maxima per pixel of width), then each row of the
     disc is one of them shifted vertically, so a radius of 3 costs 12 elementwise maxima
-    instead of one per offset (28), and their backward is as cheap (docs/transfer.md).
+    instead of one per offset (28), and the backward pass has as many fewer to undo.
     """
     r = int(math.floor(radius_px))
     if r < 1:

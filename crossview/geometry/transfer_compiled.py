@@ -62,8 +62,8 @@ def _first_max_kernel(table, n, H, W, a, b, first, step, counts, job, consts, ba
     maps_per_item = sentinel // block
     min_depth, lo, u_hi, v_hi = consts[0], consts[1], consts[2], consts[3]
     # Table indices in the table's float type: exact below 2**24 entries (float32; the caller
-    # checks), and 8 float lanes per vector instead of 4 int64 ones (measured ~8% faster than
-    # int64 index arithmetic; benchmarks/train_step.py).
+    # checks), and 8 float lanes per vector instead of 4 int64 ones (~8% faster than int64
+    # index arithmetic in an ad-hoc comparison of kernel variants; docs/benchmarks.md).
     row_step, no_evidence = consts[4], consts[5]
     chunks = (R + CHUNK - 1) // CHUNK
     for bi in range(B):

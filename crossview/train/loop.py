@@ -139,7 +139,7 @@ def compute_priors(data: MultiviewData, spec: ExperimentSpec, device,
     if spec.prior_margin_px > 0:
         # Not penalised within the margin of the hull, in the view's own pixels: a smooth network
         # cannot follow a hull that hugs the subject, and L_P right outside it pushes the
-        # subject's own edge down too (docs/training.md).
+        # subject's own edge down too (docs/tuning.md).
         from crossview.geometry.transfer import dilate_maps
 
         unlabeled = ~data.labeled
