@@ -94,9 +94,23 @@ def _first_max_kernel(table, n, H, W, a, b, first, step, counts, job, consts, ba
                         # 1 * f == f: the product in source order, as the reference's. An unsigned
                         # index skips numba's negative-index wraparound (measured ~3% faster).
                         values[k] = values[k] * row[np.uint64(index if inside else no_evidence)]
-                best = values[0]
-                for k in range(1, c):
-                    best = max(best, values[k])
+                # The largest product, over 8 interleaved running maxima: one running maximum is a
+                # chain of dependent compares that the compiler does not vectorise (a float max
+                # reduction needs fast-math), and it cost ~25% of the kernel (docs/benchmarks.md).
+                # The maximum of non-negative, non-NaN values does not depend on the order.
+                m0 = values[0]
+                m1, m2, m3, m4, m5, m6, m7 = m0, m0, m0, m0, m0, m0, m0
+                k = 0
+                while k + 8 <= c:
+                    m0, m1 = max(m0, values[k]), max(m1, values[k + 1])
+                    m2, m3 = max(m2, values[k + 2]), max(m3, values[k + 3])
+                    m4, m5 = max(m4, values[k + 4]), max(m5, values[k + 5])
+                    m6, m7 = max(m6, values[k + 6]), max(m7, values[k + 7])
+                    k += 8
+                while k < c:
+                    m0 = max(m0, values[k])
+                    k += 1
+                best = max(max(max(m0, m1), max(m2, m3)), max(max(m4, m5), max(m6, m7)))
                 at = 0
                 for k in range(c):
                     if values[k] == best:
