@@ -15,7 +15,6 @@ one-way losses then push down.
 from __future__ import annotations
 
 import argparse
-import statistics
 import sys
 import tempfile
 from pathlib import Path
@@ -42,8 +41,8 @@ def main(argv=None) -> int:
     from crossview.formats.rig_folder import RigFolder
     from crossview.synth import make_scene
     from crossview.train.data import load_rig_data
-    from crossview.train.loop import compute_priors
     from crossview.train.spec import ExperimentSpec
+    from prior_diagnosis import prior_quality  # the same cover / IoU measure, benchmarks/prior_diagnosis.py
 
     folder = Path(tempfile.mkdtemp()) / args.rig
     make_scene(rig=args.rig, cameras=16, frames=20, size=(160, 120), seed=args.seed,
@@ -57,16 +56,8 @@ def main(argv=None) -> int:
     for spec in specs:
         data, eval_set = load_rig_data(spec.rig, spec.labeled_cameras, size=spec.input_size)
         for tol in (float(t) for t in args.tolerances.split(",")):
-            priors = compute_priors(data, spec.model_copy(update={"tolerance_px": tol}), "cpu", None)
-            cover, iou = [], []
-            for (f, c), truth in zip(eval_set.views, eval_set.crop_masks):
-                if truth.sum() == 0:
-                    continue
-                z = priors[f, c]
-                cover.append(float((z & truth).sum() / truth.sum()))
-                iou.append(float((z & truth).sum() / (z | truth).sum()))
-            line = (f"| {len(spec.labeled_cameras)} | {tol:g} | {statistics.fmean(cover):.3f} | "
-                    f"{statistics.fmean(iou):.3f} |")
+            cover, iou = prior_quality(data, eval_set, spec.model_copy(update={"tolerance_px": tol}))
+            line = f"| {len(spec.labeled_cameras)} | {tol:g} | {cover:.3f} | {iou:.3f} |"
             lines.append(line)
             print(line, flush=True)
     text = "\n".join(lines) + "\n"
