@@ -63,7 +63,7 @@ from torch import Tensor
 
 from crossview.geometry.camera import Camera
 from crossview.geometry.rig import ROI
-from crossview.geometry.transfer_compiled import best_samples_compiled
+from crossview.geometry.transfer_compiled import EXACT_INDEX_LIMIT, best_samples_compiled
 
 DEFAULT_MAX_MEMORY_BYTES = 256 * 2**20
 # Largest distance, in source pixels, between the projections of two consecutive samples.
@@ -684,8 +684,6 @@ SEARCH = "auto"
 
 def use_compiled_search(probs: Tensor) -> bool:
     """The compiled search for CPU maps whose table its float indices address exactly."""
-    from crossview.geometry.transfer_compiled import EXACT_INDEX_LIMIT
-
     if SEARCH != "auto" or probs.device.type != "cpu":
         return False
     _, maps, H, W = probs.shape

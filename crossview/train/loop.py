@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from crossview.geometry import shape_transfer
-from crossview.geometry.transfer import shape_transfer_many
+from crossview.geometry.transfer import dilate_maps, shape_transfer_many
 from crossview.geometry.hull import binary_hull
 from crossview.losses import cross_view_loss, labeled_loss, prior_loss
 from crossview.model import build_model
@@ -140,8 +140,6 @@ def compute_priors(data: MultiviewData, spec: ExperimentSpec, device,
         # Not penalised within the margin of the hull, in the view's own pixels: a smooth network
         # cannot follow a hull that hugs the subject, and L_P right outside it pushes the
         # subject's own edge down too (docs/tuning.md).
-        from crossview.geometry.transfer import dilate_maps
-
         unlabeled = ~data.labeled
         wide = dilate_maps(priors[unlabeled][None].to(torch.float32), spec.prior_margin_px)[0] > 0.5
         priors[unlabeled] = wide
