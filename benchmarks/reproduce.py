@@ -87,7 +87,22 @@ def base_spec(rig: Path, args, seed: int, kind: str) -> ExperimentSpec:
                           iterations=args.iterations, lr=args.lr, lambda_s=args.lambda_s, lambda_p=args.lambda_p,
                           eval_interval=args.iterations, log_interval=max(1, args.iterations // 5),
                           checkpoint_interval=args.iterations, seed=seed, device=args.device,
-                          transfer_method=args.transfer_method, tolerance_px=tolerance_for(kind, args.tolerance_px))
+                          transfer_method=args.transfer_method, tolerance_px=tolerance_for(kind, args.tolerance_px),
+                          **spec_settings(args.set))
+
+
+def spec_settings(pairs: list[str]) -> dict:
+    """``--set FIELD=VALUE`` (repeatable): any other spec field; VALUE is read as JSON, else as text."""
+    fields = {}
+    for pair in pairs:
+        name, sep, text = pair.partition("=")
+        if not sep or not name:
+            raise SystemExit(f"--set: expected FIELD=VALUE, got {pair!r}")
+        try:
+            fields[name] = json.loads(text)
+        except json.JSONDecodeError:
+            fields[name] = text
+    return fields
 
 
 def run_unit(kind: str, seed: int, args) -> tuple[str, int, list[dict]]:
@@ -192,6 +207,7 @@ def markdown(results: dict, per_seed: dict, args, timing: dict, check_rows, comm
              f"Settings: preset `{args.preset}`, input {args.size} px, {args.iterations} iterations per run, lr {args.lr}, "
              f"lambda_s {args.lambda_s}, lambda_p {args.lambda_p}, transfer `{args.transfer_method}`, "
              f"tolerance_px {args.tolerance_px}, "
+             + "".join(f"{name} {value}, " for name, value in spec_settings(args.set).items()) +
              f"rigs of {args.cameras} cameras x {args.frames} frames at {args.image_size}; seeds {', '.join(map(str, seeds))} "
              "(one seed: one scene of each kind and one labeled draw); "
              "labeled views drawn (nested) from half of the cameras; evaluation on every other camera.", "",
@@ -250,6 +266,8 @@ def main(argv=None) -> int:
     p.add_argument("--transfer-method", default="direct")
     p.add_argument("--tolerance-px", default="0",
                    help="tolerance_px of every run, or per rig kind as KIND=PX,... (e.g. handheld=3; others 0)")
+    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                   help="any other spec field for every run, e.g. --set source_push=labeled (repeatable)")
     p.add_argument("--seeds", default="1,2,3",
                    help="rig and draw seeds (settings were chosen on seed-0 rigs, never on these)")
     p.add_argument("--device", default="cpu")

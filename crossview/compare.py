@@ -103,9 +103,12 @@ def run_grid(base: ExperimentSpec, methods, counts, out: Path, *, pool: str = "h
     for i, spec in enumerate(specs, 1):
         run_dir = out / spec.name
         result_path = run_dir / "result.json"
-        if result_path.exists() and not json.loads(result_path.read_text()).get("cancelled"):
+        if _finished_with(run_dir, spec):
             log(f"[{i}/{len(specs)}] {spec.name}: kept finished run in {run_dir}")
         else:
+            if result_path.exists():
+                log(f"[{i}/{len(specs)}] {spec.name}: the finished run in {run_dir} had another spec or was "
+                    "cancelled; training it again")
             log(f"[{i}/{len(specs)}] {spec.name}: labeled {', '.join(spec.labeled_cameras)}")
             run_offline(spec, run_dir, progress=progress)
         summary = json.loads(result_path.read_text())
@@ -115,6 +118,21 @@ def run_grid(base: ExperimentSpec, methods, counts, out: Path, *, pool: str = "h
                      "transfer_forward_share": summary["transfer_forward_share"], "run": spec.name})
     write_outputs(rows, methods, counts, out, title=Path(base.rig).name)
     return rows
+
+
+def _finished_with(run_dir: Path, spec: ExperimentSpec) -> bool:
+    """A finished, uncancelled run of exactly this spec is in ``run_dir`` (a run of another spec,
+    say an earlier lambda_s, must not be reported under this one)."""
+    result_path, spec_path = run_dir / "result.json", run_dir / "spec.json"
+    if not (result_path.exists() and spec_path.exists()):
+        return False
+    if json.loads(result_path.read_text()).get("cancelled"):
+        return False
+    try:
+        saved = load_spec(spec_path)  # fields added since it was saved take their defaults
+    except (SpecError, ValueError):
+        return False
+    return saved.model_dump() == spec.model_dump()
 
 
 def write_outputs(rows, methods, counts, out: Path, title: str) -> None:

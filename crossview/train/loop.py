@@ -98,6 +98,31 @@ def transfer_triplets(data: MultiviewData, spec: ExperimentSpec, triplets, probs
     return torch.stack(upper).reshape(probs.shape)
 
 
+def triplet_cross_loss(data: MultiviewData, spec: ExperimentSpec, triplets,
+                       probs: torch.Tensor) -> tuple[torch.Tensor, float]:
+    """L_S of a batch of triplets, and the seconds its transfer's forward pass took.
+
+    probs: (T, 3, S, S) the triplets' predicted foreground probabilities, with gradients.
+    ``spec.triplet_labeled_belief`` and ``spec.source_push`` choose how labeled views take part
+    and which targets may raise their sources (docs/spec.md); the paper's reading is
+    "prediction" and "all".
+    """
+    views_f = torch.tensor([f for t in triplets for f, _ in t])
+    views_c = torch.tensor([c for t in triplets for _, c in t])
+    in_label = data.labeled[views_f, views_c].reshape(len(triplets), 3, 1, 1).to(probs.device)
+    if spec.triplet_labeled_belief == "mask":
+        masks = data.label_masks[views_f, views_c].to(device=probs.device, dtype=probs.dtype)
+        probs = torch.where(in_label, masks.reshape(probs.shape), probs)
+    started = time.perf_counter()
+    upper = transfer_triplets(data, spec, triplets, probs)
+    seconds = time.perf_counter() - started
+    if spec.source_push == "labeled":
+        # The bound still limits an unlabeled target, but its own (possibly wrong) foreground
+        # cannot pull its sources up: that would feed a false positive back into other views.
+        upper = torch.where(in_label, upper, upper.detach())
+    return cross_view_loss(probs, upper), seconds
+
+
 def compute_priors(data: MultiviewData, spec: ExperimentSpec, device,
                    bootstrap: Callable[[], torch.nn.Module] | None) -> torch.Tensor:
     """Binary-hull prior z_hat (Eq. sfs) for every unlabeled view, (F, C, S, S) bool.
@@ -280,11 +305,9 @@ def train(spec: ExperimentSpec, data: MultiviewData, eval_set: EvalSet, callback
 
         # ---- L_S: triplet cross-view supervision through shape transfer -----------------------------
         if spec.method == "cross":
-            t0 = time.perf_counter()
             p = probs[n_sup:].reshape(len(triplets), 3, *probs.shape[-2:])
-            upper = transfer_triplets(data, spec, triplets, p)
-            transfer_seconds += time.perf_counter() - t0
-            loss_cross = cross_view_loss(p, upper)
+            loss_cross, seconds = triplet_cross_loss(data, spec, triplets, p)
+            transfer_seconds += seconds
             total = total + spec.lambda_s * loss_cross
             terms["loss/cross"] = float(loss_cross.detach())
 

@@ -92,6 +92,13 @@ class ExperimentSpec(BaseModel):
     supervised_batch: int = Field(5, ge=1)
     triplet_batch: int = Field(3, ge=1)
     triplet_min_labeled: int = Field(0, ge=0, le=3, description="labeled views per triplet (paper: any)")
+    # How a labeled view takes part in L_S: "prediction" (paper: its network belief, like any
+    # view) or "mask" (its label: as a source it transfers the exact bound, as a target it
+    # pushes its sources up only where the subject truly is).
+    triplet_labeled_belief: Literal["prediction", "mask"] = "prediction"
+    # Which targets' L_S may raise their sources' beliefs: "all" (paper) or "labeled" (only
+    # labeled targets; an unlabeled target's L_S then only pushes the target itself down).
+    source_push: Literal["all", "labeled"] = "all"
 
     # --- prior and transfer ---------------------------------------------------------------------
     bootstrap_iterations: int | None = Field(None, gt=0)

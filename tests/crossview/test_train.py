@@ -260,3 +260,82 @@ def test_prior_margin_dilates_the_prior_in_the_view_by_a_disc(rig_dir):
     assert torch.equal(wide[unlabeled], expected)
     assert int(wide[unlabeled].sum()) > int(exact[unlabeled].sum())
     assert torch.equal(wide[~unlabeled], exact[~unlabeled])
+
+
+def _triplet_probs(data, triplet, seed=0):
+    """Random foreground beliefs for one triplet's views, as a leaf that collects gradients."""
+    generator = torch.Generator().manual_seed(seed)
+    return torch.rand((1, 3, data.size, data.size), generator=generator).requires_grad_(True)
+
+
+def test_source_push_labeled_lets_an_unlabeled_target_only_lower_beliefs(rig_dir):
+    """With source_push "all" (the paper) an unlabeled target raises its sources somewhere (a
+    negative gradient); with "labeled" a triplet of unlabeled views only pushes beliefs down."""
+    from crossview.train.loop import triplet_cross_loss
+
+    spec = tiny_spec(rig_dir)
+    data, _ = load(spec)
+    triplet = [[(0, c) for c in (1, 3, 5)]]
+    assert not any(bool(data.labeled[f, c]) for f, c in triplet[0])
+    gradients = {}
+    for push in ("all", "labeled"):
+        probs = _triplet_probs(data, triplet)
+        loss, _ = triplet_cross_loss(data, spec.model_copy(update={"source_push": push}), triplet, probs)
+        loss.backward()
+        gradients[push] = probs.grad
+    assert float(gradients["all"].min()) < 0
+    assert float(gradients["labeled"].min()) >= 0
+    assert float(gradients["labeled"].max()) > 0
+
+
+def test_labeled_views_can_enter_a_triplet_as_their_masks(rig_dir):
+    """triplet_labeled_belief "mask": a labeled view's belief is its label, so its prediction
+    takes no L_S gradient and the loss is the one computed with the masks in its place."""
+    from crossview.losses import cross_view_loss
+    from crossview.train.loop import transfer_triplets, triplet_cross_loss
+
+    spec = tiny_spec(rig_dir)
+    data, _ = load(spec)
+    triplet = [[(0, 0), (0, 1), (0, 2)]]  # cam00 and cam02 labeled, cam01 not
+    labeled = torch.tensor([bool(data.labeled[f, c]) for f, c in triplet[0]])
+    assert labeled.tolist() == [True, False, True]
+
+    probs = _triplet_probs(data, triplet)
+    loss, _ = triplet_cross_loss(data, spec.model_copy(update={"triplet_labeled_belief": "mask"}), triplet, probs)
+    loss.backward()
+    assert float(probs.grad[0, labeled].abs().max()) == 0.0
+    assert float(probs.grad[0, ~labeled].abs().max()) > 0.0
+    with torch.no_grad():
+        substituted = probs.detach().clone()
+        substituted[0, labeled] = data.label_masks[0, [0, 2]].float()
+        expected = cross_view_loss(substituted, transfer_triplets(data, spec, triplet, substituted))
+    assert torch.allclose(loss.detach(), expected)
+
+    probs = _triplet_probs(data, triplet)
+    loss, _ = triplet_cross_loss(data, spec, triplet, probs)  # "prediction", the paper's reading
+    loss.backward()
+    assert float(probs.grad[0, labeled].abs().max()) > 0.0
+
+
+def test_compare_keeps_a_finished_run_only_when_its_spec_is_unchanged(rig_dir, tmp_path):
+    """Rerunning a grid into the same folder keeps runs of the same spec and retrains those whose
+    spec changed, so a table never mixes results of other settings."""
+    from crossview.compare import run_grid
+
+    base = tiny_spec(rig_dir, iterations=3, eval_interval=3, record_views=0)
+    messages = []
+    run_grid(base, ["no_aug", "cross"], [2], tmp_path, pool="all", progress=False, log=messages.append)
+    assert not any("kept" in m for m in messages)
+
+    messages.clear()
+    run_grid(base, ["no_aug", "cross"], [2], tmp_path, pool="all", progress=False, log=messages.append)
+    assert sum("kept finished run" in m for m in messages) == 2
+
+    messages.clear()
+    changed = base.model_copy(update={"lambda_s": 0.5})
+    rows = run_grid(changed, ["no_aug", "cross"], [2], tmp_path, pool="all", progress=False, log=messages.append)
+    # Any field counts, even one a method does not read: no_aug is retrained too.
+    assert not any("kept finished run" in m for m in messages)
+    assert sum("training it again" in m for m in messages) == 2
+    saved = json.loads((tmp_path / "cross-L2" / "spec.json").read_text())
+    assert saved["lambda_s"] == 0.5 and {r["method"] for r in rows} == {"no_aug", "cross"}
