@@ -261,7 +261,7 @@ def main(argv=None) -> int:
     p.add_argument("--preset", default="tiny")
     p.add_argument("--iterations", type=int, default=300)
     p.add_argument("--lr", type=float, default=3e-3)
-    p.add_argument("--lambda-s", type=float, default=1.0)
+    p.add_argument("--lambda-s", type=float, default=0.3)
     p.add_argument("--lambda-p", type=float, default=0.1)
     p.add_argument("--transfer-method", default="direct")
     p.add_argument("--tolerance-px", default="0",

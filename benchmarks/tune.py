@@ -38,8 +38,8 @@ def main(argv: list[str]) -> int:
         spec = ExperimentSpec(**{**fields, **json.loads(extra)})
         started = time.time()
         result = train(spec, data, eval_set)
-        evals = [(it, round(m["overall"]["iou"], 3), round(m["overall"]["pixel_acc"], 3)) for it, m in result.evaluations]
-        print(Path(rig).name, method, size, preset, iterations, extra, evals,
+        evals = [(it, round(m["overall"]["iou"], 3), round(m["overall"]["pixel_acc"], 4)) for it, m in result.evaluations]
+        print(Path(rig).name, f"L{len(labeled)}", method, size, preset, iterations, extra, evals,
               f"{result.seconds_per_iteration:.3f}s/it share {result.transfer_forward_share:.2f} "
               f"{time.time() - started:.0f}s", flush=True)
     return 0

@@ -74,7 +74,7 @@ class ExperimentSpec(BaseModel):
 
     # --- method and loss weights (paper Eq. final) ------------------------------------------
     method: Literal["no_aug", "prior", "cross"] = "cross"
-    lambda_s: float = Field(1.0, ge=0)
+    lambda_s: float = Field(0.3, ge=0)
     lambda_p: float = Field(0.1, ge=0)
     foreground_weight: float = Field(5.0, gt=0, description="weight of foreground pixels in L_L (paper: 1, plain cross-entropy)")
 
@@ -91,14 +91,16 @@ class ExperimentSpec(BaseModel):
     weight_decay: float = Field(1e-4, ge=0)
     supervised_batch: int = Field(5, ge=1)
     triplet_batch: int = Field(3, ge=1)
-    triplet_min_labeled: int = Field(0, ge=0, le=3, description="labeled views per triplet (paper: any)")
+    # The next three depart from the paper's reading (any views; predictions; every target
+    # raises its sources), chosen on the seed-0 tuning rigs (docs/tuning.md).
+    triplet_min_labeled: int = Field(1, ge=0, le=3, description="labeled views per triplet (paper: any)")
     # How a labeled view takes part in L_S: "prediction" (paper: its network belief, like any
     # view) or "mask" (its label: as a source it transfers the exact bound, as a target it
     # pushes its sources up only where the subject truly is).
-    triplet_labeled_belief: Literal["prediction", "mask"] = "prediction"
+    triplet_labeled_belief: Literal["prediction", "mask"] = "mask"
     # Which targets' L_S may raise their sources' beliefs: "all" (paper) or "labeled" (only
     # labeled targets; an unlabeled target's L_S then only pushes the target itself down).
-    source_push: Literal["all", "labeled"] = "all"
+    source_push: Literal["all", "labeled"] = "labeled"
 
     # --- prior and transfer ---------------------------------------------------------------------
     bootstrap_iterations: int | None = Field(None, gt=0)

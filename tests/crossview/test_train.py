@@ -294,7 +294,7 @@ def test_labeled_views_can_enter_a_triplet_as_their_masks(rig_dir):
     from crossview.losses import cross_view_loss
     from crossview.train.loop import transfer_triplets, triplet_cross_loss
 
-    spec = tiny_spec(rig_dir)
+    spec = tiny_spec(rig_dir, triplet_labeled_belief="prediction", source_push="all")  # the paper's reading
     data, _ = load(spec)
     triplet = [[(0, 0), (0, 1), (0, 2)]]  # cam00 and cam02 labeled, cam01 not
     labeled = torch.tensor([bool(data.labeled[f, c]) for f, c in triplet[0]])
@@ -312,7 +312,7 @@ def test_labeled_views_can_enter_a_triplet_as_their_masks(rig_dir):
     assert torch.allclose(loss.detach(), expected)
 
     probs = _triplet_probs(data, triplet)
-    loss, _ = triplet_cross_loss(data, spec, triplet, probs)  # "prediction", the paper's reading
+    loss, _ = triplet_cross_loss(data, spec, triplet, probs)
     loss.backward()
     assert float(probs.grad[0, labeled].abs().max()) > 0.0
 
