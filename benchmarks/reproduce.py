@@ -83,12 +83,12 @@ def tolerance_for(kind: str, text: str) -> float:
 
 
 def base_spec(rig: Path, args, seed: int, kind: str) -> ExperimentSpec:
-    return ExperimentSpec(rig=str(rig), labeled_count=1, preset=args.preset, input_size=args.size,
-                          iterations=args.iterations, lr=args.lr, lambda_s=args.lambda_s, lambda_p=args.lambda_p,
-                          eval_interval=args.iterations, log_interval=max(1, args.iterations // 5),
-                          checkpoint_interval=args.iterations, seed=seed, device=args.device,
-                          transfer_method=args.transfer_method, tolerance_px=tolerance_for(kind, args.tolerance_px),
-                          **spec_settings(args.set))
+    fields = dict(rig=str(rig), labeled_count=1, preset=args.preset, input_size=args.size,
+                  iterations=args.iterations, lr=args.lr, lambda_s=args.lambda_s, lambda_p=args.lambda_p,
+                  eval_interval=args.iterations, log_interval=max(1, args.iterations // 5),
+                  checkpoint_interval=args.iterations, seed=seed, device=args.device,
+                  transfer_method=args.transfer_method, tolerance_px=tolerance_for(kind, args.tolerance_px))
+    return ExperimentSpec(**{**fields, **spec_settings(args.set)})  # --set has the last word
 
 
 def spec_settings(pairs: list[str]) -> dict:
