@@ -98,14 +98,14 @@ def transfer_triplets(data: MultiviewData, spec: ExperimentSpec, triplets, probs
     return torch.stack(upper).reshape(probs.shape)
 
 
-def triplet_cross_loss(data: MultiviewData, spec: ExperimentSpec, triplets,
-                       probs: torch.Tensor) -> tuple[torch.Tensor, float]:
-    """L_S of a batch of triplets, and the seconds its transfer's forward pass took.
+def triplet_bounds(data: MultiviewData, spec: ExperimentSpec, triplets,
+                   probs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, float]:
+    """The beliefs and upper bounds L_S compares, and the seconds the transfer's forward took.
 
     probs: (T, 3, S, S) the triplets' predicted foreground probabilities, with gradients.
-    ``spec.triplet_labeled_belief`` and ``spec.source_push`` choose how labeled views take part
-    and which targets may raise their sources (docs/spec.md); the paper's reading is
-    "prediction" and "all".
+    ``spec.triplet_labeled_belief``, ``spec.source_push`` and ``spec.unlabeled_bound`` choose
+    how labeled views take part, which targets may raise their sources and what bounds an
+    unlabeled target (docs/spec.md); the paper's reading is "prediction", "all" and "soft".
     """
     views_f = torch.tensor([f for t in triplets for f, _ in t])
     views_c = torch.tensor([c for t in triplets for _, c in t])
@@ -116,11 +116,22 @@ def triplet_cross_loss(data: MultiviewData, spec: ExperimentSpec, triplets,
     started = time.perf_counter()
     upper = transfer_triplets(data, spec, triplets, probs)
     seconds = time.perf_counter() - started
-    if spec.source_push == "labeled":
+    if spec.unlabeled_bound == "binary":
+        # Thresholding commutes with the transfer's max and min, so this is the binary hull of
+        # the thresholded sources (Eq. sfs) without a second search.
+        upper = torch.where(in_label, upper, (upper.detach() > spec.prior_threshold).to(upper.dtype))
+    elif spec.source_push == "labeled":
         # The bound still limits an unlabeled target, but its own (possibly wrong) foreground
         # cannot pull its sources up: that would feed a false positive back into other views.
         upper = torch.where(in_label, upper, upper.detach())
-    return cross_view_loss(probs, upper), seconds
+    return probs, upper, seconds
+
+
+def triplet_cross_loss(data: MultiviewData, spec: ExperimentSpec, triplets,
+                       probs: torch.Tensor) -> tuple[torch.Tensor, float]:
+    """L_S of a batch of triplets (see triplet_bounds), and the seconds its transfer's forward took."""
+    beliefs, upper, seconds = triplet_bounds(data, spec, triplets, probs)
+    return cross_view_loss(beliefs, upper), seconds
 
 
 def compute_priors(data: MultiviewData, spec: ExperimentSpec, device,

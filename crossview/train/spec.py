@@ -101,6 +101,11 @@ class ExperimentSpec(BaseModel):
     # Which targets' L_S may raise their sources' beliefs: "all" (paper) or "labeled" (only
     # labeled targets; an unlabeled target's L_S then only pushes the target itself down).
     source_push: Literal["all", "labeled"] = "labeled"
+    # The bound an unlabeled target's L_S uses: "soft" (paper: the transferred beliefs) or
+    # "binary" (the hull of its sources thresholded at prior_threshold, Eq. sfs, as the prior).
+    # A soft bound below 1 pushes the target down even inside the true hull, wherever a source is
+    # unsure. Needs source_push "labeled": a binary bound carries no gradient to the sources.
+    unlabeled_bound: Literal["soft", "binary"] = "soft"
 
     # --- prior and transfer ---------------------------------------------------------------------
     bootstrap_iterations: int | None = Field(None, gt=0)
@@ -179,6 +184,11 @@ class ExperimentSpec(BaseModel):
             raise _CrossFieldError(
                 ["labeled_count", "label_pool"],
                 f"cannot draw {self.labeled_count} cameras from a pool of {len(self.label_pool)}",
+            )
+        if self.unlabeled_bound == "binary" and self.source_push != "labeled":
+            raise _CrossFieldError(
+                ["unlabeled_bound", "source_push"],
+                "a binary bound carries no gradient to the sources, so it needs source_push 'labeled'",
             )
         return self
 

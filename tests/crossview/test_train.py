@@ -12,7 +12,7 @@ import torch
 
 from crossview.train.data import load_rig_data
 from crossview.train.loop import Callbacks, train
-from crossview.train.spec import ExperimentSpec
+from crossview.train.spec import ExperimentSpec, SpecError
 
 SIZE = 48
 
@@ -315,6 +315,41 @@ def test_labeled_views_can_enter_a_triplet_as_their_masks(rig_dir):
     loss, _ = triplet_cross_loss(data, spec, triplet, probs)
     loss.backward()
     assert float(probs.grad[0, labeled].abs().max()) > 0.0
+
+
+def test_binary_unlabeled_bound_is_the_hull_of_the_thresholded_sources(rig_dir):
+    """unlabeled_bound "binary": an unlabeled target is bounded by the binary hull of its
+    sources thresholded at prior_threshold (Eq. sfs, as the prior is), a constant; a labeled
+    target keeps the soft, differentiable bound that raises its sources."""
+    from crossview.train.loop import transfer_triplets, triplet_bounds
+
+    spec = tiny_spec(rig_dir, unlabeled_bound="binary")
+    data, _ = load(spec)
+    triplet = [[(0, 0), (0, 1), (0, 3)]]  # cam00 labeled, cam01 and cam03 not
+    labeled = torch.tensor([bool(data.labeled[f, c]) for f, c in triplet[0]])
+    assert labeled.tolist() == [True, False, False]
+
+    probs = _triplet_probs(data, triplet)
+    beliefs, upper, _ = triplet_bounds(data, spec, triplet, probs)
+    with torch.no_grad():
+        soft = transfer_triplets(data, spec, triplet, beliefs)
+        hull = transfer_triplets(data, spec, triplet, (beliefs > spec.prior_threshold).float())
+    assert set(upper[0, ~labeled].unique().tolist()) == {0.0, 1.0}
+    assert torch.equal(upper[0, ~labeled], hull[0, ~labeled])
+    assert not torch.equal(hull[0, ~labeled], soft[0, ~labeled])  # the random beliefs are soft
+    assert torch.equal(upper[0, labeled].detach(), soft[0, labeled])
+    upper[0, ~labeled].sum().backward(retain_graph=True)
+    assert probs.grad is None or float(probs.grad.abs().max()) == 0.0
+    upper[0, labeled].sum().backward()
+    assert float(probs.grad[0, ~labeled].abs().max()) > 0.0
+
+
+def test_binary_unlabeled_bound_needs_source_push_labeled(rig_dir):
+    """A binary bound has no gradient: with source_push "all" it would silently act as
+    "labeled", so the combination is rejected, naming both fields."""
+    with pytest.raises(SpecError) as caught:
+        tiny_spec(rig_dir, unlabeled_bound="binary", source_push="all")
+    assert "unlabeled_bound" in str(caught.value) and "source_push" in str(caught.value)
 
 
 def test_compare_keeps_a_finished_run_only_when_its_spec_is_unchanged(rig_dir, tmp_path):
