@@ -6,7 +6,7 @@
 # For 2 and 8 labeled cameras (cam00,cam08 and the 8 even cameras): prior once, then cross with
 # each SPEC_JSON (spec fields, e.g. '{"lambda_s": 0.3, "source_push": "labeled"}'), all at
 # lambda_p 0.1 and the given tolerance_px. One line per run (benchmarks/tune.py), two runs at a
-# time, one torch thread each.
+# time, one torch thread each. PRIOR=0 skips the prior runs (they repeat to the digit).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 rig=$1 tol=$2
@@ -14,7 +14,7 @@ shift 2
 with_tolerance() { .venv/bin/python -c 'import json, sys; d = json.loads(sys.argv[1]); d["tolerance_px"] = float(sys.argv[2]); print(json.dumps(d))' "$1" "$tol"; }
 jobs=()
 for labeled in cam00,cam08 cam00,cam02,cam04,cam06,cam08,cam10,cam12,cam14; do
-  jobs+=("prior|$(with_tolerance '{}')|$labeled")
+  if [ "${PRIOR:-1}" != 0 ]; then jobs+=("prior|$(with_tolerance '{}')|$labeled"); fi
   for variant in "$@"; do
     jobs+=("cross|$(with_tolerance "$variant")|$labeled")
   done

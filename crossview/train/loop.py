@@ -131,7 +131,13 @@ def triplet_cross_loss(data: MultiviewData, spec: ExperimentSpec, triplets,
                        probs: torch.Tensor) -> tuple[torch.Tensor, float]:
     """L_S of a batch of triplets (see triplet_bounds), and the seconds its transfer's forward took."""
     beliefs, upper, seconds = triplet_bounds(data, spec, triplets, probs)
-    return cross_view_loss(beliefs, upper), seconds
+    if spec.unlabeled_target_weight == "uniform":
+        return cross_view_loss(beliefs, upper), seconds
+    in_label = torch.tensor([[bool(data.labeled[f, c]) for f, c in t] for t in triplets])
+    labeled_sources = in_label.sum(dim=1, keepdim=True) - in_label.long()  # per target, 0-2
+    weight = torch.where(in_label, 1.0, labeled_sources / 2.0).to(device=probs.device, dtype=probs.dtype)
+    per_view = cross_view_loss(beliefs, upper, reduction="none").mean(dim=(-2, -1))
+    return (weight * per_view).mean(), seconds
 
 
 def compute_priors(data: MultiviewData, spec: ExperimentSpec, device,

@@ -106,6 +106,10 @@ class ExperimentSpec(BaseModel):
     # A soft bound below 1 pushes the target down even inside the true hull, wherever a source is
     # unsure. Needs source_push "labeled": a binary bound carries no gradient to the sources.
     unlabeled_bound: Literal["soft", "binary"] = "soft"
+    # How much an unlabeled target's L_S term counts: "uniform" (paper: every term alike) or
+    # "labeled_sources" (the share of its two sources that are labeled): a bound from masks is
+    # exact on exact calibration, one through a prediction carries that prediction's errors.
+    unlabeled_target_weight: Literal["uniform", "labeled_sources"] = "uniform"
 
     # --- prior and transfer ---------------------------------------------------------------------
     bootstrap_iterations: int | None = Field(None, gt=0)

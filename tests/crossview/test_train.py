@@ -344,6 +344,37 @@ def test_binary_unlabeled_bound_is_the_hull_of_the_thresholded_sources(rig_dir):
     assert float(probs.grad[0, ~labeled].abs().max()) > 0.0
 
 
+def test_labeled_sources_weighting_halves_a_bound_through_one_prediction(rig_dir):
+    """unlabeled_target_weight "labeled_sources": an unlabeled target's L_S term counts by the
+    share of its two sources that are labeled (masks); labeled targets count fully."""
+    from crossview.losses import cross_view_loss
+    from crossview.train.loop import triplet_bounds, triplet_cross_loss
+
+    spec = tiny_spec(rig_dir, unlabeled_target_weight="labeled_sources")
+    data, _ = load(spec)
+    triplet = [[(0, 0), (0, 1), (0, 2)]]  # cam00 and cam02 labeled, cam01 not
+    probs = _triplet_probs(data, triplet)
+    loss, _ = triplet_cross_loss(data, spec, triplet, probs)
+    with torch.no_grad():
+        beliefs, upper, _ = triplet_bounds(data, spec, triplet, probs)
+        per_view = cross_view_loss(beliefs, upper, reduction="none").mean(dim=(-2, -1))[0]
+    # Labeled targets count fully, and cam01's two sources are both masks: every weight is 1.
+    assert torch.allclose(loss.detach(), per_view.mean())
+
+    triplet = [[(0, 0), (0, 1), (0, 3)]]  # cam00 labeled, cam01 and cam03 not
+    probs = _triplet_probs(data, triplet)
+    loss, _ = triplet_cross_loss(data, spec, triplet, probs)
+    with torch.no_grad():
+        beliefs, upper, _ = triplet_bounds(data, spec, triplet, probs)
+        per_view = cross_view_loss(beliefs, upper, reduction="none").mean(dim=(-2, -1))[0]
+        uniform, _ = triplet_cross_loss(data, spec.model_copy(update={"unlabeled_target_weight": "uniform"}),
+                                        triplet, probs)
+    expected = (per_view[0] + 0.5 * per_view[1] + 0.5 * per_view[2]) / 3
+    assert torch.allclose(loss.detach(), expected)
+    assert torch.allclose(uniform, per_view.mean())
+    assert not torch.allclose(loss.detach(), uniform)
+
+
 def test_binary_unlabeled_bound_needs_source_push_labeled(rig_dir):
     """A binary bound has no gradient: with source_push "all" it would silently act as
     "labeled", so the combination is rejected, naming both fields."""
