@@ -88,7 +88,20 @@ def base_spec(rig: Path, args, seed: int, kind: str) -> ExperimentSpec:
                   eval_interval=args.iterations, log_interval=max(1, args.iterations // 5),
                   checkpoint_interval=args.iterations, seed=seed, device=args.device,
                   transfer_method=args.transfer_method, tolerance_px=tolerance_for(kind, args.tolerance_px))
-    return ExperimentSpec(**{**fields, **spec_settings(args.set)})  # --set has the last word
+    # --set has the last word, and --set-for over it for its rig kind.
+    return ExperimentSpec(**{**fields, **spec_settings(args.set), **spec_settings(settings_for(kind, args.set_for))})
+
+
+def settings_for(kind: str, pairs: list[str]) -> list[str]:
+    """``--set-for KIND:FIELD=VALUE`` (repeatable): the FIELD=VALUE pairs of one rig kind."""
+    out = []
+    for pair in pairs:
+        name, sep, setting = pair.partition(":")
+        if not sep or not name or "=" not in setting:
+            raise SystemExit(f"--set-for: expected KIND:FIELD=VALUE, got {pair!r}")
+        if name == kind:
+            out.append(setting)
+    return out
 
 
 def spec_settings(pairs: list[str]) -> dict:
@@ -207,7 +220,8 @@ def markdown(results: dict, per_seed: dict, args, timing: dict, check_rows, comm
              f"Settings: preset `{args.preset}`, input {args.size} px, {args.iterations} iterations per run, lr {args.lr}, "
              f"lambda_s {args.lambda_s}, lambda_p {args.lambda_p}, transfer `{args.transfer_method}`, "
              f"tolerance_px {args.tolerance_px}, "
-             + "".join(f"{name} {value}, " for name, value in spec_settings(args.set).items()) +
+             + "".join(f"{name} {value}, " for name, value in spec_settings(args.set).items())
+             + "".join(f"on {pair.partition(':')[0]} {pair.partition(':')[2].replace('=', ' ')}, " for pair in args.set_for) +
              f"rigs of {args.cameras} cameras x {args.frames} frames at {args.image_size}; seeds {', '.join(map(str, seeds))} "
              "(one seed: one scene of each kind and one labeled draw); "
              "labeled views drawn (nested) from half of the cameras; evaluation on every other camera.", "",
@@ -268,6 +282,8 @@ def main(argv=None) -> int:
                    help="tolerance_px of every run, or per rig kind as KIND=PX,... (e.g. handheld=3; others 0)")
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                    help="any other spec field for every run, e.g. --set source_push=labeled (repeatable)")
+    p.add_argument("--set-for", action="append", default=[], metavar="KIND:FIELD=VALUE",
+                   help="a spec field for one rig kind's runs, over --set, e.g. --set-for dome:lambda_s=0.6 (repeatable)")
     p.add_argument("--seeds", default="1,2,3",
                    help="rig and draw seeds (settings were chosen on seed-0 rigs, never on these)")
     p.add_argument("--device", default="cpu")
