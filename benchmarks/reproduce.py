@@ -295,6 +295,11 @@ def main(argv=None) -> int:
 
     seeds = [int(v) for v in args.seeds.split(",")]
     kinds = args.rigs.split(",") + (["dino"] if args.middlebury and MIDDLEBURY.exists() else [])
+    for pair in args.set_for:
+        kind = pair.partition(":")[0]
+        if kind not in kinds:
+            raise SystemExit(f"--set-for: {kind!r} is not one of the rigs run ({', '.join(kinds)}), in {pair!r}")
+        settings_for(kind, [pair])  # the pair's own form, checked before hours of training
     started = time.time()
     per_seed: dict[int, dict[str, list[dict]]] = {seed: {} for seed in seeds}
     # Synthetic grids first (the long ones), the dino's last.

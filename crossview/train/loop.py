@@ -98,6 +98,11 @@ def transfer_triplets(data: MultiviewData, spec: ExperimentSpec, triplets, probs
     return torch.stack(upper).reshape(probs.shape)
 
 
+def labeled_in_triplets(data: MultiviewData, triplets) -> torch.Tensor:
+    """(T, 3) bool: which views of each triplet have a training mask."""
+    return torch.tensor([[bool(data.labeled[f, c]) for f, c in t] for t in triplets])
+
+
 def triplet_bounds(data: MultiviewData, spec: ExperimentSpec, triplets,
                    probs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, float]:
     """The beliefs and upper bounds L_S compares, and the seconds the transfer's forward took.
@@ -109,7 +114,7 @@ def triplet_bounds(data: MultiviewData, spec: ExperimentSpec, triplets,
     """
     views_f = torch.tensor([f for t in triplets for f, _ in t])
     views_c = torch.tensor([c for t in triplets for _, c in t])
-    in_label = data.labeled[views_f, views_c].reshape(len(triplets), 3, 1, 1).to(probs.device)
+    in_label = labeled_in_triplets(data, triplets).reshape(len(triplets), 3, 1, 1).to(probs.device)
     if spec.triplet_labeled_belief == "mask":
         masks = data.label_masks[views_f, views_c].to(device=probs.device, dtype=probs.dtype)
         probs = torch.where(in_label, masks.reshape(probs.shape), probs)
@@ -133,7 +138,7 @@ def triplet_cross_loss(data: MultiviewData, spec: ExperimentSpec, triplets,
     beliefs, upper, seconds = triplet_bounds(data, spec, triplets, probs)
     if spec.unlabeled_target_weight == "uniform":
         return cross_view_loss(beliefs, upper), seconds
-    in_label = torch.tensor([[bool(data.labeled[f, c]) for f, c in t] for t in triplets])
+    in_label = labeled_in_triplets(data, triplets)
     labeled_sources = in_label.sum(dim=1, keepdim=True) - in_label.long()  # per target, 0-2
     weight = torch.where(in_label, 1.0, labeled_sources / 2.0).to(device=probs.device, dtype=probs.dtype)
     per_view = cross_view_loss(beliefs, upper, reduction="none").mean(dim=(-2, -1))
