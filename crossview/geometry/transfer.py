@@ -710,7 +710,10 @@ def value_at_corners(probs: Tensor, corners: Tensor, inside: Tensor) -> Tensor:
     The arithmetic of :func:`winners_value` (maximum of the corners in the same order, factor 1
     outside a map, product in source order), so values and gradients are the same.
     """
-    c = probs.reshape(-1)[corners]
+    # index_select, not indexing: many rays share a winning pixel, and indexing's backward
+    # (index_put_ accumulating) sums in thread order on a multi-threaded CPU, so the same spec
+    # trained to different models; index_select's backward sums in index order.
+    c = probs.reshape(-1).index_select(0, corners.reshape(-1)).reshape(corners.shape)
     values = torch.maximum(torch.maximum(torch.maximum(c[0], c[1]), c[2]), c[3])
     factors = torch.where(inside, values, torch.ones_like(values))
     value = factors[0]

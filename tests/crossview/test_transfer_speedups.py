@@ -354,3 +354,29 @@ def test_numpy_composed_direct_plan_is_bitwise_the_tensor_composition(dtype):
             assert torch.equal(got.job, expected.job) and got.job.dtype == expected.job.dtype
         single_samples.append(int((expected.counts == 1).sum()))
     assert single_samples[0] > 0, "the case of single-sample rays is not exercised"
+
+
+def test_winners_gradient_repeats_bit_for_bit_with_several_threads():
+    """Many rays share a winning pixel, so the backward accumulates into it. Indexing's backward
+    (index_put_ with accumulate) sums in thread order on a multi-threaded CPU, and the same spec
+    then trained to different models; gather's scatter_add sums in index order."""
+    generator = torch.Generator().manual_seed(0)
+    probs0 = torch.rand((2, 9, 96, 96), generator=generator)
+    corners = torch.randint(0, probs0.numel() // 50, (4, 9, 2, 4 * 96 * 96), generator=generator)
+    inside = torch.rand(corners.shape[1:], generator=generator) > 0.1
+    weights = torch.rand(corners.shape[2:], generator=generator)
+
+    def gradient():
+        probs = probs0.clone().requires_grad_(True)
+        (T.value_at_corners(probs, corners, inside) * weights).sum().backward()
+        return probs.grad
+
+    threads = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        reference = gradient()
+        assert all(torch.equal(reference, gradient()) for _ in range(5))
+        torch.set_num_threads(1)
+        assert torch.equal(reference, gradient())  # and the one-thread sum is the same
+    finally:
+        torch.set_num_threads(threads)
