@@ -2,8 +2,11 @@
 from __future__ import annotations
 
 import os
+import random
+import zlib
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -13,6 +16,20 @@ MIDDLEBURY = SHARED_DATA / "middlebury"
 
 # Two cores, two xdist workers: one torch thread each keeps them from fighting.
 torch.set_num_threads(1)
+
+# Every test starts from random state derived from its own name, so a CI run repeats exactly
+# whichever xdist worker takes the test and in whichever order. Set CROSSVIEW_TEST_SEED to draw
+# other inputs: the properties must hold for any of them, and a sweep over seeds finds the
+# tolerances that only held by luck.
+TEST_SEED = int(os.environ.get("CROSSVIEW_TEST_SEED", "0"))
+
+
+@pytest.fixture(autouse=True)
+def _seed_random_state(request):
+    seed = zlib.crc32(f"{TEST_SEED}:{request.node.nodeid}".encode())
+    torch.manual_seed(seed)
+    np.random.seed(seed)
+    random.seed(seed)
 
 
 @pytest.fixture

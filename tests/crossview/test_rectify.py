@@ -171,7 +171,12 @@ def test_warp_integer_translation_is_a_shift_with_fill():
     H = np.array([[1.0, 0, 3], [0, 1, -2], [0, 0, 1]])  # input (u, v) -> output (u + 3, v - 2)
     out = warp_map(prob, H, (25, 19), fill=-1.0)
     assert out.dtype == torch.float32
-    torch.testing.assert_close(out[:17, 3:], prob[2:, :22], rtol=0, atol=1e-6)
+    # grid_sample takes its grid in the maps' dtype, and a float32 coordinate normalised to
+    # [-1, 1] and back lands up to (size - 1) ulps of 1.0 off the integer; bilinear weights
+    # turn that into the same fraction of a neighbour difference (< 1 for maps in [0, 1]).
+    # A wrong shift is off by a whole neighbour difference, ~0.3 on average.
+    coordinate_error = (25 - 1) * torch.finfo(torch.float32).eps
+    torch.testing.assert_close(out[:17, 3:], prob[2:, :22], rtol=0, atol=coordinate_error)
     assert torch.all(out[:, :3] == -1.0) and torch.all(out[17:, :] == -1.0)
 
 
