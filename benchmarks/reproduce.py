@@ -92,16 +92,20 @@ def base_spec(rig: Path, args, seed: int, kind: str) -> ExperimentSpec:
     return ExperimentSpec(**{**fields, **spec_settings(args.set), **spec_settings(settings_for(kind, args.set_for))})
 
 
-def settings_for(kind: str, pairs: list[str]) -> list[str]:
-    """``--set-for KIND:FIELD=VALUE`` (repeatable): the FIELD=VALUE pairs of one rig kind."""
+def per_kind_settings(pairs: list[str]) -> list[tuple[str, str]]:
+    """``--set-for KIND:FIELD=VALUE`` (repeatable) as (KIND, "FIELD=VALUE") pairs."""
     out = []
     for pair in pairs:
-        name, sep, setting = pair.partition(":")
-        if not sep or not name or "=" not in setting:
+        kind, sep, setting = pair.partition(":")
+        if not sep or not kind or "=" not in setting:
             raise SystemExit(f"--set-for: expected KIND:FIELD=VALUE, got {pair!r}")
-        if name == kind:
-            out.append(setting)
+        out.append((kind, setting))
     return out
+
+
+def settings_for(kind: str, pairs: list[str]) -> list[str]:
+    """The FIELD=VALUE pairs that ``--set-for`` gives one rig kind."""
+    return [setting for name, setting in per_kind_settings(pairs) if name == kind]
 
 
 def spec_settings(pairs: list[str]) -> dict:
@@ -221,7 +225,7 @@ def markdown(results: dict, per_seed: dict, args, timing: dict, check_rows, comm
              f"lambda_s {args.lambda_s}, lambda_p {args.lambda_p}, transfer `{args.transfer_method}`, "
              f"tolerance_px {args.tolerance_px}, "
              + "".join(f"{name} {value}, " for name, value in spec_settings(args.set).items())
-             + "".join(f"on {pair.partition(':')[0]} {pair.partition(':')[2].replace('=', ' ')}, " for pair in args.set_for) +
+             + "".join(f"on {kind} {setting.replace('=', ' ')}, " for kind, setting in per_kind_settings(args.set_for)) +
              f"rigs of {args.cameras} cameras x {args.frames} frames at {args.image_size}; seeds {', '.join(map(str, seeds))} "
              "(one seed: one scene of each kind and one labeled draw); "
              "labeled views drawn (nested) from half of the cameras; evaluation on every other camera.", "",
@@ -295,11 +299,11 @@ def main(argv=None) -> int:
 
     seeds = [int(v) for v in args.seeds.split(",")]
     kinds = args.rigs.split(",") + (["dino"] if args.middlebury and MIDDLEBURY.exists() else [])
-    for pair in args.set_for:
-        kind = pair.partition(":")[0]
+    # Checked before hours of training: each pair's form, and that its rig kind is run.
+    for kind, setting in per_kind_settings(args.set_for):
         if kind not in kinds:
-            raise SystemExit(f"--set-for: {kind!r} is not one of the rigs run ({', '.join(kinds)}), in {pair!r}")
-        settings_for(kind, [pair])  # the pair's own form, checked before hours of training
+            raise SystemExit(f"--set-for: {kind!r} is not one of the rigs run ({', '.join(kinds)}), "
+                             f"in {kind}:{setting}")
     started = time.time()
     per_seed: dict[int, dict[str, list[dict]]] = {seed: {} for seed in seeds}
     # Synthetic grids first (the long ones), the dino's last.
