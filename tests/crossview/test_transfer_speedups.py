@@ -359,7 +359,7 @@ def test_numpy_composed_direct_plan_is_bitwise_the_tensor_composition(dtype):
 def test_winners_gradient_repeats_bit_for_bit_with_several_threads():
     """Many rays share a winning pixel, so the backward accumulates into it. Indexing's backward
     (index_put_ with accumulate) sums in thread order on a multi-threaded CPU, and the same spec
-    then trained to different models; gather's scatter_add sums in index order."""
+    then trained to different models; index_select's backward sums in index order."""
     generator = torch.Generator().manual_seed(0)
     probs0 = torch.rand((2, 9, 96, 96), generator=generator)
     corners = torch.randint(0, probs0.numel() // 50, (4, 9, 2, 4 * 96 * 96), generator=generator)
