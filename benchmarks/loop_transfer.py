@@ -35,12 +35,11 @@ def main(argv=None) -> int:
     import torch
 
     torch.set_num_threads(args.threads)
-    from crossview.geometry import transfer as T
+    from crossview.geometry.transfer import api, search, search_mode
     from crossview.train import loop
     from crossview.train.data import load_rig_data
     from crossview.train.spec import ExperimentSpec
 
-    T.SEARCH = args.search
     times: dict[str, list[float]] = {"shape_transfer_many": [], "kernel": [], "plan_for": []}
 
     def timed(name, fn, keep=lambda *a, **k: True):
@@ -52,17 +51,21 @@ def main(argv=None) -> int:
             return out
         return wrapper
 
+    # Each wrapper replaces the name in the module that calls it: the loop calls
+    # shape_transfer_many, search.search_rays the compiled kernel, the api's entry points plan_for.
     loop.shape_transfer_many = timed("shape_transfer_many", loop.shape_transfer_many)
     # Only the training step's kernel calls (jobs combined), not the priors' single transfers.
-    T.best_samples_compiled = timed("kernel", T.best_samples_compiled, keep=lambda maps, plan: plan.job is not None)
-    T.plan_for = timed("plan_for", T.plan_for)
+    search.best_samples_compiled = timed("kernel", search.best_samples_compiled,
+                                         keep=lambda maps, plan: plan.job is not None)
+    api.plan_for = timed("plan_for", api.plan_for)
 
     labeled = args.labeled.split(",")
     data, eval_set = load_rig_data(args.rig, labeled, size=args.size)
     spec = ExperimentSpec(rig=args.rig, labeled_cameras=labeled, method="cross", preset=args.preset,
                           input_size=args.size, iterations=args.iterations, eval_interval=10**6, lr=3e-3,
                           transfer_method=args.method, device="cpu", seed=5)
-    result = loop.train(spec, data, eval_set)
+    with search_mode(args.search):
+        result = loop.train(spec, data, eval_set)
     print(f"rig {args.rig}, method {args.method}, search {args.search}, {args.iterations} iterations, "
           f"{args.threads} thread(s)")
     print(f"median s / step {result.seconds_per_iteration:.4f}, transfer forward share {result.transfer_forward_share:.1%}")

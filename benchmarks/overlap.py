@@ -39,7 +39,7 @@ def main() -> None:
     torch.set_num_threads(1)
     from crossview.geometry import shape_transfer
     from crossview.synth import make_scene
-    from tests.crossview.test_transfer import RIG_CAMERAS, coverage, cropped_views, iou, spread_sources
+    from crossview.synth.testing import RIG_CAMERAS, coverage, cropped_views, iou, spread_sources
 
     start = time.perf_counter()
     rows = []

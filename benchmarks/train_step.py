@@ -120,7 +120,7 @@ def main() -> None:
     parser.add_argument("--modes", nargs="+", default=["per-call", "many"], choices=["per-call", "many"],
                         help="9 shape_transfer calls, or one shape_transfer_many call")
     parser.add_argument("--searches", nargs="+", default=["auto", "tensor"], choices=["auto", "tensor"],
-                        help="crossview.geometry.transfer.SEARCH: auto = the compiled search on CPU, "
+                        help="crossview.geometry.transfer.search_mode: auto = the compiled search on CPU, "
                              "tensor = the pruned tensor search")
     parser.add_argument("--sizes", nargs="+", type=int, default=[64, 96])
     parser.add_argument("--presets", nargs="+", default=["tiny", "small"])
@@ -132,7 +132,7 @@ def main() -> None:
 
     rig = synth_rig(args.rig_dir)
     rows = []
-    from crossview.geometry import transfer as T
+    from crossview.geometry.transfer import search_mode
 
     print(f"{'size':>4} {'preset':>6} {'method':>9} {'mode':>8} {'search':>6} {'model ms':>9} {'transfer ms':>11} "
           f"{'share':>6}")
@@ -142,8 +142,8 @@ def main() -> None:
             for method in args.methods:
                 for mode in args.modes:
                     for search in args.searches:
-                        T.SEARCH = search
-                        r = time_parts(data, preset, method, mode, args.iterations, args.warmup)
+                        with search_mode(search):
+                            r = time_parts(data, preset, method, mode, args.iterations, args.warmup)
                         rows.append({"size": size, "preset": preset, "method": method, "mode": mode,
                                      "search": search, **r})
                         print(f"{size:>4} {preset:>6} {method:>9} {mode:>8} {search:>6} {1e3 * r['model_s']:>9.1f} "

@@ -27,70 +27,16 @@ BATCH = 3
 
 
 # ------------------------------------------------------------------------------ the scene
-# The analytic dome of the original tests/crossview/test_transfer.py (kept here verbatim so the
-# numbers stay comparable while the tests move to crossview.synth): three ellipsoids in the
-# box ROI_BOX, cameras on a dome of radius 3.5 looking at the origin.
-ROI_BOX = ((-1.0, -1.0, -1.0), (1.0, 1.0, 1.0))
-ELLIPSOIDS = [((0.0, 0.0, 0.0), (0.45, 0.3, 0.55)), ((0.1, 0.05, 0.75), (0.2, 0.2, 0.2)),
-              ((0.5, -0.1, 0.1), (0.35, 0.08, 0.08))]
-
-
-def look_at(name, center, at, f, size):
-    import numpy as np
-    from crossview.geometry import Camera
-
-    center, at = np.asarray(center, float), np.asarray(at, float)
-    z = (at - center) / np.linalg.norm(at - center)
-    x = np.cross(z, (0, 0, 1))
-    x /= np.linalg.norm(x)
-    R = np.stack([x, np.cross(z, x), z])
-    W, H = size
-    K = np.array([[f, 0, (W - 1) / 2], [0, f, (H - 1) / 2], [0, 0, 1]])
-    return Camera(name, K, R, -R @ center, W, H)
-
-
-def dome(n: int, size):
-    import numpy as np
-
-    cams = []
-    for i in range(n):
-        a = 2 * np.pi * i / n + 0.4 * (i % 2)
-        elev = np.deg2rad(15 + 50 * ((i * 0.618) % 1.0))
-        center = 3.5 * np.array([np.cos(elev) * np.cos(a), np.cos(elev) * np.sin(a), np.sin(elev)])
-        cams.append(look_at(f"cam{i:02d}", center, (0, 0, 0), 70.0 * size[0] / 96, size))
-    return cams
-
-
-def render_mask(cam):
-    """(H, W) bool: the ray through each pixel center hits an ellipsoid in front of the camera."""
-    import numpy as np
-
-    o, d = cam.ray(cam.pixel_grid().reshape(-1, 2))
-    hit = np.zeros(d.shape[0], bool)
-    for c, axes in ELLIPSOIDS:
-        oc = (o - np.asarray(c)) / np.asarray(axes)
-        dd = d / np.asarray(axes)
-        a, b, q = (dd * dd).sum(1), dd @ oc, oc @ oc - 1
-        disc = b * b - a * q
-        hit |= (disc >= 0) & ((-b + np.sqrt(np.maximum(disc, 0))) > 0)
-    return hit.reshape(cam.height, cam.width)
-
-
-def smooth_maps(n, H, W, seed, dtype):
-    """Random smooth probability maps: blurred noise squashed into (0, 1)."""
-    import torch
-
-    g = torch.Generator().manual_seed(seed)
-    noise = torch.randn(n, 1, H // 8 + 2, W // 8 + 2, generator=g, dtype=dtype)
-    up = torch.nn.functional.interpolate(noise, size=(H, W), mode="bicubic", align_corners=True)
-    return torch.sigmoid(2 * up[:, 0])
-
-
+# The analytic scene of crossview.synth.testing (the transfer tests' own): three ellipsoids in
+# the box ROI_BOX, n + 1 cameras on a dome of radius 3.5 looking at the origin, the first the
+# target. Imported inside the functions: the parent process only spawns and tabulates.
 def scene(n_sources: int):
     import numpy as np
     import torch
 
-    cams = dome(n_sources + 1, SIZE)
+    from crossview.synth.testing import ROI_BOX, make_rig, render_mask
+
+    cams = make_rig("dome", n_sources + 1, size=SIZE)
     masks = torch.tensor(np.stack([render_mask(c) for c in cams[1:]]), dtype=torch.float32)
     return cams[0], cams[1:], ROI_BOX, masks
 
@@ -101,6 +47,7 @@ def measure(method: str, n_sources: int) -> dict:
     torch.set_num_threads(1)
     from crossview.geometry import shape_transfer
     from crossview.geometry.carving import matched_resolution, render_occupancy, voxel_carve
+    from crossview.synth.testing import smooth_maps
 
     target, sources, roi, masks = scene(n_sources)
     probs = torch.stack([smooth_maps(n_sources, SIZE[1], SIZE[0], seed=s, dtype=torch.float32) for s in range(BATCH)])

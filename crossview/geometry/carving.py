@@ -6,7 +6,7 @@ the target: a pixel takes the max over the voxels whose projected footprint cove
 On binary masks this is the visual hull of Eq. sfs; on soft maps it approximates Eq. maxpool.
 The same rules as :func:`crossview.geometry.shape_transfer` hold: a voxel whose center
 projects outside a source's map (or behind it) is not carved by that source, and maps are read
-with the same conservative interpolation (:func:`crossview.geometry.transfer.sample_maps`).
+with the same conservative interpolation (:func:`crossview.geometry.sampling.sample_maps`).
 
 Uniform voxels at matched resolution (half a pixel) are about 2% of IoU from the exact answer on
 limb-sized silhouettes (docs/transfer.md), so two more tools sit here: :func:`exact_hull`, the
@@ -22,9 +22,8 @@ import torch
 from torch import Tensor
 
 from crossview.geometry.camera import Camera
-from crossview.geometry.transfer import (DEFAULT_MAX_MEMORY_BYTES, MIN_DEPTH, dehomogenize, projection_tensors,
-                                         ray_box_interval, target_rays,
-                                         roi_bounds, sample_maps)
+from crossview.geometry.sampling import (DEFAULT_MAX_MEMORY_BYTES, MIN_DEPTH, dehomogenize, projection_tensors,
+                                         ray_box_interval, roi_bounds, sample_maps, target_rays)
 
 
 def voxel_centers(roi, resolution, dtype=torch.float64, device=None) -> tuple[Tensor, np.ndarray]:
@@ -172,7 +171,7 @@ def octree_carve(sources: Sequence[Camera], masks: Tensor, roi, resolution, leve
 
     Start from the grid ``resolution`` over the ROI. A box is *full* if in every source each
     pixel cell its projection's bounding box meets reads foreground (conservative reading, as
-    :func:`crossview.geometry.transfer.sample_maps`), so the whole box lies in the hull;
+    :func:`crossview.geometry.sampling.sample_maps`), so the whole box lies in the hull;
     *empty* if in some source every such cell reads background and the box projects inside that
     source's map, so no point of it does; otherwise it is split into 8 and tested again, down
     to ``levels`` splits. A box still undecided at the finest level is kept iff its center is

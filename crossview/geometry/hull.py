@@ -11,7 +11,8 @@ import torch
 from torch import Tensor
 
 from crossview.geometry.camera import Camera
-from crossview.geometry.transfer import DEFAULT_MAX_MEMORY_BYTES, shape_transfer
+from crossview.geometry.sampling import DEFAULT_MAX_MEMORY_BYTES
+from crossview.geometry.transfer import shape_transfer
 
 
 def binary_hull(target: Camera, sources: Sequence[Camera], source_masks: Tensor, roi, threshold: float = 0.5,

@@ -8,33 +8,31 @@ first maximum) on every ray, so values AND gradients agree.
 """
 from __future__ import annotations
 
-import contextlib
-import math
-
 import numpy as np
 import pytest
 import torch
 import torch.nn.functional as F
 
 from crossview.geometry import Camera, shape_transfer
-from crossview.geometry.transfer import shape_transfer_many
-from crossview.geometry import transfer as T
-from crossview.geometry.transfer_compiled import best_samples_compiled
-from crossview.geometry.transfer_rectified import rectified_plan
+from crossview.geometry.sampling import DEFAULT_MAX_MEMORY_BYTES, dehomogenize, sample_maps
+from crossview.geometry.transfer import PLAN_CACHE, PlanCache, search_mode, shape_transfer_many
+from crossview.geometry.transfer.compiled import best_samples_compiled
+from crossview.geometry.transfer.direct import combined_direct_plan_cpu, direct_plan
+from crossview.geometry.transfer.plans import combine_plans
+from crossview.geometry.transfer.rectified import rectified_plan
+from crossview.geometry.transfer.search import search_rays, value_at_corners
+from crossview.geometry.transfer.tables import (bound_index, clear_of_border, lookup_tables, pixel_positions,
+                                                product_of_reads, value_index)
+from crossview.geometry.transfer.tensor_search import best_samples_exhaustive, best_samples_pruned, sorted_chunks
+from crossview.synth import testing
 
 ROI_LO, ROI_HI = np.array([-1.0, -1.0, -1.0]), np.array([1.0, 1.0, 1.0])
 BIG = 2**30
 
 
-def look_at(name, center, at=(0.0, 0.0, 0.0), f=40.0, size=(48, 40)) -> Camera:
-    center, at = np.asarray(center, float), np.asarray(at, float)
-    z = (at - center) / np.linalg.norm(at - center)
-    x = np.cross(z, (0.0, 0.0, 1.0))
-    x /= np.linalg.norm(x)
-    R = np.stack([x, np.cross(z, x), z])
-    W, H = size
-    K = np.array([[f, 0, (W - 1) / 2], [0, f, (H - 1) / 2], [0, 0, 1]])
-    return Camera(name, K, R, -R @ center, W, H)
+def look_at(name, center, at=(0.0, 0.0, 0.0), f=40.0, size=(48, 40)):
+    """The analytic scene's camera (crossview.synth.testing.look_at) with this file's small images."""
+    return testing.look_at(name, center, at, f=f, size=size)
 
 
 def rig() -> tuple[Camera, list[Camera]]:
@@ -52,44 +50,34 @@ def blob_maps(n, H, W, seed, dtype=torch.float64, binary=False) -> torch.Tensor:
 
 
 def plans(target, sources, dtype):
-    direct = T.direct_plan(target, sources, ROI_LO, ROI_HI, dtype, "cpu")
+    direct = direct_plan(target, sources, ROI_LO, ROI_HI, dtype, "cpu")
     rectified = rectified_plan(target, sources, ROI_LO, ROI_HI, dtype, "cpu")
     assert rectified is not None
     return {"direct": direct, "rectified": rectified}
 
 
-def assert_same_search(maps, plan, ties=True, memory=T.DEFAULT_MAX_MEMORY_BYTES):
+def assert_same_search(maps, plan, ties=True, memory=DEFAULT_MAX_MEMORY_BYTES):
     """Pruned == exhaustive: the same winning sample on every ray, hence the same value."""
     """... and compiled == exhaustive, and search_rays gives the reference's values either way."""
     stats = {}
-    fast = T.best_samples_pruned(maps, plan, memory, ties=ties, stats=stats)
-    slow = T.best_samples_exhaustive(maps, plan, memory)
+    fast = best_samples_pruned(maps, plan, memory, ties=ties, stats=stats)
+    slow = best_samples_exhaustive(maps, plan, memory)
     assert torch.equal(best_samples_compiled(maps, plan)[0], slow)
-    value_slow = T.search_rays(maps, plan, memory, exhaustive=True)
+    value_slow = search_rays(maps, plan, memory, exhaustive=True)
     for search in ("auto", "tensor"):
         with search_mode(search):
-            value_fast = T.search_rays(maps, plan, memory)
+            value_fast = search_rays(maps, plan, memory)
         assert torch.equal(value_fast, value_slow)
     if ties:
         assert torch.equal(fast, slow)
     return stats
 
 
-@contextlib.contextmanager
-def search_mode(mode: str):
-    """T.SEARCH set to mode ("auto": compiled on CPU; "tensor": best_samples_pruned)."""
-    before, T.SEARCH = T.SEARCH, mode
-    try:
-        yield
-    finally:
-        T.SEARCH = before
-
-
 # ------------------------------------------------------------------------------ tables
 def test_conservative_table_read_equals_four_corner_sampling_incl_border_band():
     H, W = 9, 13
     maps = torch.rand(2, 1, H, W, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
-    table = T.lookup_tables(maps)
+    table = lookup_tables(maps)
     g = torch.Generator().manual_seed(1)
     # Points everywhere, with many in the half-pixel band at the border and on exact integers
     # and half-integers; some outside the map and some behind the camera.
@@ -101,8 +89,8 @@ def test_conservative_table_read_equals_four_corner_sampling_incl_border_band():
     z = torch.rand(4000, 1, dtype=torch.float64, generator=g) + 0.5
     z[800:900] = -1.0  # behind
     x = torch.cat([uv * z, z], 1)[None]  # (n=1, N, 3)
-    read = T.product_of_reads(table, T.value_index(*T.pixel_positions(x, H, W), H, W, table.shape[1] - 1))  # (B, N)
-    reference = T.sample_maps(maps[:, 0], T.dehomogenize(x[0]))
+    read = product_of_reads(table, value_index(*pixel_positions(x, H, W), H, W, table.shape[1] - 1))  # (B, N)
+    reference = sample_maps(maps[:, 0], dehomogenize(x[0]))
     assert torch.equal(read, reference)
     assert (reference == 1).sum() > 100  # outside and behind take part
 
@@ -110,7 +98,7 @@ def test_conservative_table_read_equals_four_corner_sampling_incl_border_band():
 def test_bound_entry_bounds_every_point_of_the_segment():
     H, W = 20, 24
     maps = blob_maps(1, H, W, seed=3)
-    table = T.lookup_tables(maps)
+    table = lookup_tables(maps)
     sentinel = table.shape[1] - 1
     g = torch.Generator().manual_seed(4)
     n_seg = 3000
@@ -120,12 +108,12 @@ def test_bound_entry_bounds_every_point_of_the_segment():
     uv1 = uv0 + (torch.rand(n_seg, 2, dtype=torch.float64, generator=g) - 0.5) * 9
     x0 = torch.cat([uv0 * z0[:, None], z0[:, None]], 1)[None]
     x1 = torch.cat([uv1 * z1[:, None], z1[:, None]], 1)[None]
-    uv0, uv1 = T.pixel_positions(x0, H, W)[0], T.pixel_positions(x1, H, W)[0]
-    ok = T.clear_of_border(x0, uv0, H, W) & T.clear_of_border(x1, uv1, H, W)
-    bound = table[0, T.bound_index(uv0, uv1, ok, H, W, sentinel)[0].long()]  # (S,)
+    uv0, uv1 = pixel_positions(x0, H, W)[0], pixel_positions(x1, H, W)[0]
+    ok = clear_of_border(x0, uv0, H, W) & clear_of_border(x1, uv1, H, W)
+    bound = table[0, bound_index(uv0, uv1, ok, H, W, sentinel)[0].long()]  # (S,)
     s = torch.linspace(0, 1, 101, dtype=torch.float64)[:, None, None]
     points = (1 - s) * x0 + s * x1  # (101, S, 3): the segment, in homogeneous coordinates
-    values = T.sample_maps(maps[:, 0], T.dehomogenize(points.reshape(-1, 3))).reshape(101, n_seg)
+    values = sample_maps(maps[:, 0], dehomogenize(points.reshape(-1, 3))).reshape(101, n_seg)
     assert torch.all(values <= bound[None])
     assert (bound < 1).float().mean() > 0.3  # the bound is informative, not just the sentinel
 
@@ -151,8 +139,8 @@ def test_pruned_search_without_ties_keeps_the_value():
     plan = plans(target, sources, torch.float64)["direct"]
     assert_same_search(maps, plan, ties=False)
     with_ties, without = {}, {}
-    T.best_samples_pruned(maps, plan, T.DEFAULT_MAX_MEMORY_BYTES, ties=True, stats=with_ties)
-    T.best_samples_pruned(maps, plan, T.DEFAULT_MAX_MEMORY_BYTES, ties=False, stats=without)
+    best_samples_pruned(maps, plan, DEFAULT_MAX_MEMORY_BYTES, ties=True, stats=with_ties)
+    best_samples_pruned(maps, plan, DEFAULT_MAX_MEMORY_BYTES, ties=False, stats=without)
     assert without["fine_samples"] < with_ties["fine_samples"]
 
 
@@ -173,12 +161,12 @@ def test_rays_missing_the_roi_and_sources_overflowing_or_behind():
     close = look_at("close", (0.3, 1.4, 0.3), at=(0.0, 0.0, 0.3), f=60.0)
     inside = look_at("inside", (0.6, 0.2, 0.1), at=(0.0, 2.0, 0.0))
     sources = [close, look_at("o", (-2.0, 2.5, 1.2)), inside]
-    plan = T.direct_plan(target, sources, ROI_LO, ROI_HI, torch.float64, "cpu")
+    plan = direct_plan(target, sources, ROI_LO, ROI_HI, torch.float64, "cpu")
     assert plan.rays.numel() < target.width * target.height  # some rays miss
     for binary in (False, True):
         maps = blob_maps(3, 40, 48, seed=7, binary=binary)
         assert_same_search(maps, plan)
-    out = T.search_rays(maps, plan, T.DEFAULT_MAX_MEMORY_BYTES)
+    out = search_rays(maps, plan, DEFAULT_MAX_MEMORY_BYTES)
     missed = torch.ones(target.width * target.height, dtype=torch.bool)
     missed[plan.rays] = False
     assert torch.all(out[:, missed] == 0)
@@ -186,19 +174,19 @@ def test_rays_missing_the_roi_and_sources_overflowing_or_behind():
     t = plan.first[:, None] + plan.step[:, None] * torch.arange(int(plan.counts.max()), dtype=torch.float64)
     for i in (0, 2):
         x = plan.a[i][:, None] + t[..., None] * plan.b[i][:, None]
-        assert (T.value_index(*T.pixel_positions(x, 40, 48), 40, 48, BIG) == BIG).any()
+        assert (value_index(*pixel_positions(x, 40, 48), 40, 48, BIG) == BIG).any()
 
 
 def test_small_memory_cap_splits_into_chunks_without_changing_the_result():
     target, sources = rig()
     maps = blob_maps(3, 40, 48, seed=8)
     plan = plans(target, sources, torch.float64)["direct"]
-    chunks = T.sorted_chunks(plan.counts, 100, 200_000)
+    chunks = sorted_chunks(plan.counts, 100, 200_000)
     assert len(chunks) > 3
     assert chunks[0][0] == 0 and chunks[-1][1] == plan.counts.numel()
     assert all(a[1] == b[0] for a, b in zip(chunks, chunks[1:]))
-    full = T.best_samples_pruned(maps, plan, T.DEFAULT_MAX_MEMORY_BYTES)
-    assert torch.equal(T.best_samples_pruned(maps, plan, 200_000), full)
+    full = best_samples_pruned(maps, plan, DEFAULT_MAX_MEMORY_BYTES)
+    assert torch.equal(best_samples_pruned(maps, plan, 200_000), full)
     assert_same_search(maps, plan, memory=200_000)
 
 
@@ -219,7 +207,7 @@ def test_gradient_equals_exhaustive_search(method, plateaus, search):
     for exhaustive in (False, True):
         p = maps.clone().requires_grad_()
         with search_mode(search):
-            (T.search_rays(p, plan, T.DEFAULT_MAX_MEMORY_BYTES, exhaustive=exhaustive) * weights).sum().backward()
+            (search_rays(p, plan, DEFAULT_MAX_MEMORY_BYTES, exhaustive=exhaustive) * weights).sum().backward()
         grads.append(p.grad)
     assert grads[0].abs().sum() > 0
     assert (grads[0] - grads[1]).abs().max().item() <= 1e-12
@@ -228,14 +216,14 @@ def test_gradient_equals_exhaustive_search(method, plateaus, search):
 def test_float32_fast_path_equals_float32_exhaustive():
     target, sources = rig()
     maps = blob_maps(3, 40, 48, seed=10, dtype=torch.float32)
-    plan = T.direct_plan(target, sources, ROI_LO, ROI_HI, torch.float32, "cpu")
+    plan = direct_plan(target, sources, ROI_LO, ROI_HI, torch.float32, "cpu")
     assert_same_search(maps, plan)
 
 
 # ------------------------------------------------------------------------------ plan cache
 def test_plan_cache_hits_on_equal_cameras_and_misses_on_moved_ones():
     target, sources = rig()
-    cache = T.PLAN_CACHE
+    cache = PLAN_CACHE
     cache.clear()
     probs = blob_maps(3, 40, 48, seed=11)[0]
     first = shape_transfer(target, sources, probs, (ROI_LO, ROI_HI), method="direct")
@@ -252,8 +240,8 @@ def test_plan_cache_hits_on_equal_cameras_and_misses_on_moved_ones():
 
 def test_plan_cache_is_bounded_in_bytes():
     target, sources = rig()
-    plan = T.direct_plan(target, sources, ROI_LO, ROI_HI, torch.float64, "cpu")
-    cache = T.PlanCache(max_bytes=int(2.5 * plan.nbytes))
+    plan = direct_plan(target, sources, ROI_LO, ROI_HI, torch.float64, "cpu")
+    cache = PlanCache(max_bytes=int(2.5 * plan.nbytes))
     for shift in range(5):
         cache.get(("k", shift), lambda: plan)
     assert len(cache._plans) == 2 and cache._bytes <= cache.max_bytes
@@ -302,32 +290,32 @@ def test_compiled_search_takes_unsorted_multi_job_batched_plans():
     target, sources = rig()
     cams = [target, *sources]
     jobs = [(cams[0], [cams[1], cams[2]]), (cams[1], [cams[3], cams[0]]), (cams[3], [cams[2], cams[1]])]
-    job_plans = [T.direct_plan(t, s, ROI_LO, ROI_HI, torch.float64, "cpu") for t, s in jobs]
+    job_plans = [direct_plan(t, s, ROI_LO, ROI_HI, torch.float64, "cpu") for t, s in jobs]
     maps = [torch.cat([blob_maps(2, 40, 48, seed=30 + 2 * j + b, binary=(j == 1)) for b in range(2)])
             for j in range(3)]  # each (B=2, 2, H, W)
-    combined = T.combine_plans(job_plans)
+    combined = combine_plans(job_plans)
     assert not bool((combined.counts[1:] >= combined.counts[:-1]).all())  # really unsorted
     best, corners, inside = best_samples_compiled(torch.cat(maps, 1), combined)
-    expected = torch.cat([T.best_samples_exhaustive(m, plan, T.DEFAULT_MAX_MEMORY_BYTES)
+    expected = torch.cat([best_samples_exhaustive(m, plan, DEFAULT_MAX_MEMORY_BYTES)
                           for m, plan in zip(maps, job_plans)], 1)
     assert torch.equal(best, expected)
     assert corners.shape == (4, 2, 2, combined.counts.numel()) and inside.shape == (2, 2, combined.counts.numel())
     assert bool(inside.any()) and not bool(inside.all())  # some winners fall outside a source
     # The tensor path on the same combined plan agrees.
     with search_mode("tensor"):
-        tensor_values = T.search_rays(torch.cat(maps, 1), combined, T.DEFAULT_MAX_MEMORY_BYTES)
-    assert torch.equal(T.search_rays(torch.cat(maps, 1), combined, T.DEFAULT_MAX_MEMORY_BYTES), tensor_values)
+        tensor_values = search_rays(torch.cat(maps, 1), combined, DEFAULT_MAX_MEMORY_BYTES)
+    assert torch.equal(search_rays(torch.cat(maps, 1), combined, DEFAULT_MAX_MEMORY_BYTES), tensor_values)
 
 
 def test_compiled_search_float32_is_bitwise_the_float32_reference():
     target = look_at("t", (0.0, -3.5, 0.2), at=(1.2, 0.0, 0.2))
     sources = [look_at("close", (0.3, 1.4, 0.3), at=(0.0, 0.0, 0.3), f=60.0), look_at("o", (-2.0, 2.5, 1.2)),
                look_at("inside", (0.6, 0.2, 0.1), at=(0.0, 2.0, 0.0))]
-    plan = T.direct_plan(target, sources, ROI_LO, ROI_HI, torch.float32, "cpu")
+    plan = direct_plan(target, sources, ROI_LO, ROI_HI, torch.float32, "cpu")
     for seed in range(3):
         maps = torch.round(blob_maps(3, 40, 48, seed=40 + seed, dtype=torch.float32) * 4) / 4  # ties
         assert torch.equal(best_samples_compiled(maps, plan)[0],
-                           T.best_samples_exhaustive(maps, plan, T.DEFAULT_MAX_MEMORY_BYTES))
+                           best_samples_exhaustive(maps, plan, DEFAULT_MAX_MEMORY_BYTES))
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
@@ -343,8 +331,8 @@ def test_numpy_composed_direct_plan_is_bitwise_the_tensor_composition(dtype):
             (cams[2], [cams[4], cams[0]]), (cams[0], [cams[1], cams[2], cams[3]])]
     single_samples = []
     for jobs_here in (jobs[:4], jobs[4:]):
-        expected = T.combine_plans([T.direct_plan(t, s, ROI_LO, ROI_HI, dtype, "cpu") for t, s in jobs_here])
-        got = T.combined_direct_plan_cpu(jobs_here, ROI_LO, ROI_HI, dtype)
+        expected = combine_plans([direct_plan(t, s, ROI_LO, ROI_HI, dtype, "cpu") for t, s in jobs_here])
+        got = combined_direct_plan_cpu(jobs_here, ROI_LO, ROI_HI, dtype)
         for field in ("rays", "a", "b", "first", "step", "counts"):
             assert torch.equal(getattr(got, field), getattr(expected, field)), field
             assert getattr(got, field).dtype == getattr(expected, field).dtype, field
@@ -368,7 +356,7 @@ def test_winners_gradient_repeats_bit_for_bit_with_several_threads():
 
     def gradient():
         probs = probs0.clone().requires_grad_(True)
-        (T.value_at_corners(probs, corners, inside) * weights).sum().backward()
+        (value_at_corners(probs, corners, inside) * weights).sum().backward()
         return probs.grad
 
     threads = torch.get_num_threads()

@@ -1,4 +1,4 @@
-"""The ``rectified`` shape transfer: paper Eq. maxpool1, with exact correspondences.
+"""The ``rectified`` method's ray plans: paper Eq. maxpool1, with exact correspondences.
 
 Rectify the pair (target, first source) (:func:`crossview.geometry.rectify.rectify_pair`).
 In the rectified frame both cameras share ``K_rect`` and ``R_rect`` and the baseline is the x
@@ -40,22 +40,11 @@ from typing import Sequence
 
 import numpy as np
 import torch
-from torch import Tensor
 
 from crossview.geometry.camera import Camera
-from crossview.geometry.transfer import (MAX_STEP_PX, RayPlan, plan_for, projection_tensors, ray_box_interval,
-                                         search_rays, source_speed, target_rays)
-
-
-def transfer_rectified(target: Camera, sources: Sequence[Camera], probs: Tensor, lo, hi,
-                       max_memory_bytes: int) -> Tensor:
-    """Eq. maxpool1 (exact form). probs (B, n, H, W) -> (B, H_t * W_t); lo, hi ROI corners.
-
-    The plan (:func:`rectified_plan`, or the direct one for degenerate pairs) is cached per
-    camera set.
-    """
-    return search_rays(probs, plan_for("rectified", target, sources, lo, hi, probs.dtype, probs.device),
-                       max_memory_bytes)
+from crossview.geometry.rectify import rectify_pair
+from crossview.geometry.sampling import projection_tensors, ray_box_interval, target_rays
+from crossview.geometry.transfer.plans import MAX_STEP_PX, RayPlan, source_speed
 
 
 def rectified_plan(target: Camera, sources: Sequence[Camera], lo, hi, dtype, device) -> RayPlan | None:
@@ -64,8 +53,6 @@ def rectified_plan(target: Camera, sources: Sequence[Camera], lo, hi, dtype, dev
     Returns None where the pair (target, sources[0]) cannot be rectified or the target sits
     inside the ROI; the caller then falls back to the direct plan.
     """
-    from crossview.geometry.rectify import rectify_pair
-
     if np.all(target.center >= lo) and np.all(target.center <= hi):
         return None
     try:

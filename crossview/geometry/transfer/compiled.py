@@ -1,14 +1,14 @@
-"""The search along rays, compiled (numba): the CPU fast path of :func:`transfer.search_rays`.
+"""The search along rays, compiled (numba): the CPU fast path of :func:`.search.search_rays`.
 
-The search finds, for every ray of a :class:`transfer.RayPlan`, the first sample of largest
+The search finds, for every ray of a :class:`.plans.RayPlan`, the first sample of largest
 product of conservatively read source beliefs: exactly what
-:func:`transfer.best_samples_exhaustive` returns, with the same arithmetic (``t = first + step
+:func:`.tensor_search.best_samples_exhaustive` returns, with the same arithmetic (``t = first + step
 k``, ``x = a + t b``, ``u = x / z``, one read of the level-0 conservative table, the product in
 source order), so the winners are bitwise the reference's. Eager PyTorch pays ~5-10 us per
 operation and materialises every sample; a compiled, vectorised loop per ray pays neither
 (docs/benchmarks.md has the measured speed-up).
 
-On CUDA tensors :func:`transfer.best_samples_pruned` (tensor code) is used instead.
+On CUDA tensors :func:`.tensor_search.best_samples_pruned` (tensor code) is used instead.
 """
 from __future__ import annotations
 
@@ -19,6 +19,9 @@ import numba
 import numpy as np
 import torch
 from torch import Tensor
+
+from crossview.geometry.sampling import MIN_DEPTH
+from crossview.geometry.transfer.tables import conservative_level0
 
 # Rays per work item of the search (the parallel kernel's unit of scheduling).
 CHUNK = 64
@@ -44,7 +47,7 @@ def _first_max_kernel(table, n, H, W, a, b, first, step, counts, job, consts, ba
     (so every operation stays in that dtype, as in the tensor reference).
     Writes best_k (B, R) int64; and for the winner of every ray, per source i, the flat
     indices into the maps (B, jobs * n, H, W) of its 2x2 pixel corners, corners (4, n, B, R),
-    in the order of transfer.winners_value, and whether it is inside the map, inside_at (n, B, R).
+    in the order of search.winners_value, and whether it is inside the map, inside_at (n, B, R).
 
     Per ray, every sample's product is computed source by source into a buffer, in loops
     without branches (selects only), which the compiler vectorises; then the first maximum.
@@ -118,7 +121,7 @@ def _first_max_kernel(table, n, H, W, a, b, first, step, counts, job, consts, ba
                         break
                 best_k[bi, r] = at
                 t_win[r - start] = first_r + step_r * ks[at]
-            # The winners' corners, with transfer.winners_value's arithmetic and clamping; a
+            # The winners' corners, with search.winners_value's arithmetic and clamping; a
             # loop over the chunk's rays per source, which the compiler vectorises (stores in
             # ray order: corners is (4, n, B, R)).
             for i in range(n):
@@ -143,28 +146,24 @@ def _first_max_kernel(table, n, H, W, a, b, first, step, counts, job, consts, ba
 
 
 def conservative_table(maps: Tensor) -> Tensor:
-    """maps (B, m, H, W) -> (B, m * (H+1) * (W+1) + 1): level 0 of :func:`transfer.lookup_tables`.
+    """maps (B, m, H, W) -> (B, m * (H+1) * (W+1) + 1): level 0 of :func:`.tables.lookup_tables`.
 
     Entry ``[floor(v) + 1, floor(u) + 1]`` of map j's block is the largest of the 2x2 pixel
     centers around (u, v), edge-replicated; the last entry is the no-evidence value 1.
     """
-    from crossview.geometry.transfer import conservative_level0
-
     B = maps.shape[0]
     return torch.cat([conservative_level0(maps).reshape(B, -1), maps.new_ones(B, 1)], 1)
 
 
 def best_samples_compiled(maps: Tensor, plan) -> tuple[Tensor, Tensor, Tensor]:
-    """Each ray's winning sample, equal to :func:`transfer.best_samples_exhaustive`'s, and its corners.
+    """Each ray's winning sample, equal to :func:`.tensor_search.best_samples_exhaustive`'s, and its corners.
 
     maps: (B, jobs * n, H, W) on the CPU, float32 or float64, the plan's dtype; plan: a
-    :class:`transfer.RayPlan` (``plan.job`` says which job's maps a ray reads; rays in any
+    :class:`.plans.RayPlan` (``plan.job`` says which job's maps a ray reads; rays in any
     order). Returns best_k (B, R) int64; corners (4, n, B, R) int64, flat indices into maps of
     the winner's 2x2 pixel corners per source; inside (n, B, R) bool: the winner projects into
     source i's map (else source i gives no evidence there: factor 1).
     """
-    from crossview.geometry.transfer import MIN_DEPTH
-
     B, _, H, W = maps.shape
     n, R = plan.a.shape[0], plan.counts.shape[0]
     dtype = plan.first.dtype

@@ -7,8 +7,9 @@ true foreground), hull IoU growing with the number of sources, rectified vs dire
 maps, both vs voxel carving on binary maps.
 
 The rules (rays missing the ROI, subjects leaving a source, batching and chunking, gradcheck,
-float32, calibration tolerance, bad inputs) use a small analytic scene written here: a few
-ellipsoids whose masks are exact ray tests, with cameras placed where each rule needs them.
+float32, calibration tolerance, bad inputs) use the small analytic scene of
+:mod:`crossview.synth.testing`: a few ellipsoids whose masks are exact ray tests, with cameras
+placed where each rule needs them. The voxel-carving reference's own tests are in test_carving.py.
 """
 from __future__ import annotations
 
@@ -21,27 +22,19 @@ import numpy as np
 import pytest
 import torch
 
-from crossview.geometry import ROI, Camera, shape_transfer
-from crossview.geometry.roi import crop_camera
+from crossview.geometry import ROI, shape_transfer
+from crossview.geometry.carving import (exact_hull, matched_resolution, octree_carve, render_boxes, render_occupancy,
+                                        voxel_carve)
+from crossview.geometry.transfer import dilate_maps
 from crossview.synth import SynthScene, make_scene
+from crossview.synth.testing import (RIG_CAMERAS, ROI_BOX, coverage, cropped_views, iou, look_at, make_rig,
+                                     masks_of, render_mask, smooth_maps, spread_sources)
 
 METHODS = ["direct", "rectified"]
-ROI_BOX = ((-1.0, -1.0, -1.0), (1.0, 1.0, 1.0))
-
-
-def coverage(transferred: torch.Tensor, truth: np.ndarray) -> float:
-    truth = torch.as_tensor(truth)
-    return (transferred[truth] >= 0.5).double().mean().item()
-
-
-def iou(a: torch.Tensor, b) -> float:
-    b = torch.as_tensor(b)
-    return ((a & b).sum() / (a | b).sum()).item()
 
 
 # ------------------------------------------------------------------------------ synthetic rigs
 RIG_KINDS = ["dome", "ring", "handheld"]
-RIG_CAMERAS = 9  # one target and up to 8 sources
 CROP_PX = 64  # network-resolution crop side (the project's default is 200; 64 keeps tests fast)
 SOURCE_COUNTS = (2, 4, 8)
 FRAMES = (0, 1)
@@ -53,49 +46,6 @@ def synth_scene(kind: str, seed: int = 0) -> SynthScene:
     """A 9-camera ``make_scene`` rig of ``kind``, exact calibration, 2 frames at 160x120."""
     return make_scene(rig=kind, cameras=RIG_CAMERAS, frames=len(FRAMES), size=(160, 120), seed=seed,
                       calib_noise=0.0)
-
-
-def exact_mask(scene: SynthScene, camera: Camera, frame: int) -> np.ndarray:
-    """(H, W) bool: the subject's exact silhouette in ``camera``, cast through its pixel centers.
-
-    Used for cropped cameras instead of ``crop_image(mask=True)`` of a full render: a
-    nearest-neighbour resize of an exact mask is not the exact mask of the cropped camera (at
-    64 px crops of 160x120 renders, 4 to 42 of 130 to 320 foreground pixels differ), and the
-    upper bound is a statement about exact masks.
-    """
-    origin, dirs = camera.ray(camera.pixel_grid().reshape(-1, 2))
-    return np.isfinite(scene.cast(origin, dirs, frame)).reshape(camera.height, camera.width)
-
-
-def cropped_views(scene: SynthScene, frame: int, size: int = CROP_PX, roi: ROI | None = None,
-                  ) -> tuple[list[Camera], torch.Tensor]:
-    """Every camera cropped to the square box around ``roi``'s projection (default: the rig's
-    ROI, margin 0.1) and resized to ``size``; and their exact masks, (n, size, size) float64."""
-    roi = scene.rig.roi if roi is None else roi
-    cameras = [crop_camera(cam, roi, size=size)[0] for cam in scene.rig.cameras]
-    masks = np.stack([exact_mask(scene, cam, frame) for cam in cameras])
-    return cameras, torch.as_tensor(masks, dtype=torch.float64)
-
-
-def spread_sources(scene: SynthScene, target: int, count: int) -> list[int]:
-    """Indices of ``count`` sources spread evenly in azimuth around camera ``target``.
-
-    The other m cameras are sorted by azimuth about the vertical axis through the ROI's center,
-    counted from the target's; the sources are those at sorted positions
-    ``floor((j + 1/2) m / count)``, j < count. With m = 8: 2 sources -> positions {2, 6}
-    (roughly 90 and 270 degrees from the target on a ring), 4 -> {1, 3, 5, 7}, 8 -> all.
-    The sets are not nested: each count gets its own well-spread views, as a rig would.
-    """
-    roi = scene.rig.roi
-    middle = (roi.min + roi.max) / 2
-    azimuth = np.array([np.arctan2(*(cam.center - middle)[1::-1]) for cam in scene.rig.cameras])
-    others = [i for i in range(len(azimuth)) if i != target]
-    offsets = [(azimuth[i] - azimuth[target]) % (2 * np.pi) for i in others]
-    ordered = [others[k] for k in np.argsort(offsets, kind="stable")]
-    m = len(ordered)
-    if not 1 <= count <= m:
-        raise ValueError(f"count: expected 1..{m}, got {count}")
-    return [ordered[int((j + 0.5) * m / count)] for j in range(count)]
 
 
 @dataclass(frozen=True)
@@ -114,7 +64,7 @@ def true_mask_transfers(kind: str, method: str) -> tuple[TransferScore, ...]:
     scene = synth_scene(kind)
     scores = []
     for frame in FRAMES:
-        cameras, masks = cropped_views(scene, frame)
+        cameras, masks = cropped_views(scene, frame, size=CROP_PX)
         for target in TARGETS:
             truth = masks[target].bool()
             for count in SOURCE_COUNTS:
@@ -168,7 +118,7 @@ def test_hull_iou_grows_with_sources(kind, method):
 @pytest.mark.parametrize("kind", RIG_KINDS)
 def test_rectified_and_direct_agree_on_soft_maps(kind):
     scene = synth_scene(kind)
-    cameras, masks = cropped_views(scene, frame=1)
+    cameras, masks = cropped_views(scene, frame=1, size=CROP_PX)
     chosen = spread_sources(scene, 0, 4)
     probs = blurred(masks[chosen])
     sources = [cameras[i] for i in chosen]
@@ -200,8 +150,6 @@ def carving_case(kind: str):
     Voxels span at most half a pixel in every view (matched_resolution, footprint 0.5), as the
     transfer samples.
     """
-    from crossview.geometry.carving import matched_resolution, render_occupancy, voxel_carve
-
     target, sources, masks, roi, truth = carving_views(kind, CROP_PX)
     resolution = matched_resolution([target, *sources], roi, footprint_px=0.5)
     carved = render_occupancy(voxel_carve(sources, masks, roi, resolution), roi, target) >= 0.5
@@ -225,8 +173,6 @@ def uniform_grid_by_octree(sources, masks, roi, resolution, levels: int):
     centers share its verdict, so the kept boxes are the kept voxels' union, at the cost of the
     surface's voxels instead of the volume's (test_octree_keeps_the_uniform_voxel_hull).
     Returns (boxes, the uniform grid's resolution)."""
-    from crossview.geometry.carving import octree_carve
-
     coarse = tuple(int(np.ceil(r / 2**levels)) for r in resolution)
     boxes = octree_carve(sources, masks, roi, coarse, levels)
     return boxes.select(boxes.kept), tuple(c * 2**levels for c in coarse)
@@ -236,8 +182,6 @@ def uniform_grid_by_octree(sources, masks, roi, resolution, levels: int):
 def fine_carving_case(kind: str):
     """carving_views at CARVING_CROP_PX and binary voxel carving with voxels at most
     CARVING_FOOTPRINT_PX wide in every view, rendered into the target (bool)."""
-    from crossview.geometry.carving import matched_resolution, render_boxes
-
     target, sources, masks, roi, _ = carving_views(kind, CARVING_CROP_PX)
     resolution = matched_resolution([target, *sources], roi, footprint_px=CARVING_FOOTPRINT_PX)
     kept, _ = uniform_grid_by_octree(sources, masks, roi, resolution, CARVING_OCTREE_LEVELS)
@@ -247,8 +191,6 @@ def fine_carving_case(kind: str):
 @functools.lru_cache(maxsize=None)
 def exact_case(kind: str) -> torch.Tensor:
     """The exact silhouette of the conservative hull in carving_case's target (no step, no voxel)."""
-    from crossview.geometry.carving import exact_hull
-
     target, sources, masks, roi, _, _ = carving_case(kind)
     return exact_hull(target, sources, masks, roi)
 
@@ -274,23 +216,6 @@ def test_binary_transfer_differs_from_voxel_carving_only_at_the_edge(kind, metho
     assert coverage(hull.double(), truth) >= 0.995
 
 
-@pytest.mark.parametrize("kind", RIG_KINDS)
-def test_octree_carving_brackets_the_exact_hull(kind):
-    # An independent check of exact_hull: boxes the octree proves inside the hull render inside
-    # its exact silhouette, and all boxes not proven outside render over it. Finest boxes 0.5 px.
-    from crossview.geometry.carving import matched_resolution, octree_carve, render_boxes
-
-    target, sources, masks, roi, _, truth = carving_case(kind)
-    exact = exact_case(kind)
-    boxes = octree_carve(sources, masks, roi, matched_resolution([target, *sources], roi, footprint_px=2.0), 2)
-    inner = render_boxes(boxes.select(boxes.proven), target)
-    outer = render_boxes(boxes, target)
-    assert inner.sum() > 0.9 * exact.sum()  # not vacuous: the bracket is tight
-    assert not (inner & ~exact).any()
-    assert not (exact & ~outer).any()
-    assert not (truth & ~exact).any()  # the hull holds the subject
-
-
 @pytest.mark.parametrize("method", METHODS)
 @pytest.mark.parametrize("kind", RIG_KINDS)
 def test_binary_transfer_matches_exact_hull(kind, method):
@@ -303,20 +228,6 @@ def test_binary_transfer_matches_exact_hull(kind, method):
     assert iou(hull, exact) >= 0.98
 
 
-def test_octree_keeps_the_uniform_voxel_hull():
-    # What lets the acceptance test afford fine voxels: the octree's kept boxes render exactly
-    # as voxel_carve's grid at the same (finest) resolution. 64 px crops, half-pixel voxels.
-    from crossview.geometry.carving import matched_resolution, render_boxes, render_occupancy, voxel_carve
-
-    target, sources, masks, roi, _ = carving_views("dome", CROP_PX)
-    resolution = matched_resolution([target, *sources], roi, footprint_px=0.5)
-    kept, fine = uniform_grid_by_octree(sources, masks, roi, resolution, 2)
-    uniform = render_occupancy(voxel_carve(sources, masks, roi, fine), roi, target) >= 0.5
-    octree = render_boxes(kept, target)
-    assert uniform.sum() > 200  # not vacuous
-    assert torch.equal(octree, uniform)
-
-
 @pytest.mark.parametrize("method", METHODS)
 @pytest.mark.parametrize("kind", RIG_KINDS)
 def test_binary_transfer_matches_voxel_carving(kind, method):
@@ -325,74 +236,6 @@ def test_binary_transfer_matches_voxel_carving(kind, method):
     hull = shape_transfer(target, sources, masks, roi, method=method) >= 0.5
     assert carved.sum() > 1000  # the silhouette has interior, not only edge
     assert iou(hull, carved) >= 0.98
-
-
-# ------------------------------------------------------------------------------ analytic scene
-def look_at(name, center, at=(0, 0, 0), f=70.0, size=(96, 72), up=(0, 0, 1)) -> Camera:
-    center, at = np.asarray(center, float), np.asarray(at, float)
-    z = at - center
-    z /= np.linalg.norm(z)
-    x = np.cross(z, up)
-    if np.linalg.norm(x) < 1e-6:
-        x = np.cross(z, (0, 1, 0))
-    x /= np.linalg.norm(x)
-    R = np.stack([x, np.cross(z, x), z])
-    W, H = size
-    K = np.array([[f, 0, (W - 1) / 2], [0, f, (H - 1) / 2], [0, 0, 1]])
-    return Camera(name, K, R, -R @ center, W, H)
-
-
-# (center, semi-axes): a body, a head, a limb, all inside ROI_BOX.
-ELLIPSOIDS = [((0.0, 0.0, 0.0), (0.45, 0.3, 0.55)), ((0.1, 0.05, 0.75), (0.2, 0.2, 0.2)),
-              ((0.5, -0.1, 0.1), (0.35, 0.08, 0.08))]
-
-
-def render_mask(cam: Camera, ellipsoids=ELLIPSOIDS) -> np.ndarray:
-    """(H, W) bool: the ray through each pixel center hits an ellipsoid in front of the camera."""
-    o, d = cam.ray(cam.pixel_grid().reshape(-1, 2))
-    hit = np.zeros(d.shape[0], bool)
-    for c, axes in ellipsoids:
-        oc = (o - np.asarray(c)) / np.asarray(axes)
-        dd = d / np.asarray(axes)
-        a, b, q = (dd * dd).sum(1), dd @ oc, oc @ oc - 1
-        disc = b * b - a * q
-        hit |= (disc >= 0) & ((-b + np.sqrt(np.maximum(disc, 0))) > 0)
-    return hit.reshape(cam.height, cam.width)
-
-
-def make_rig(kind: str, n: int, seed: int = 0, size=(96, 72)) -> list[Camera]:
-    rng = np.random.default_rng(seed)
-    cams = []
-    for i in range(n):
-        if kind == "ring":
-            a = 2 * np.pi * i / n
-            center = (3.2 * np.cos(a), 3.2 * np.sin(a), 0.3)
-        elif kind == "dome":
-            a = 2 * np.pi * i / n + 0.4 * (i % 2)
-            elev = np.deg2rad(15 + 50 * ((i * 0.618) % 1.0))
-            center = 3.5 * np.array([np.cos(elev) * np.cos(a), np.cos(elev) * np.sin(a), np.sin(elev)])
-        elif kind == "handheld":
-            a = 2 * np.pi * i / n + rng.uniform(-0.3, 0.3)
-            r = rng.uniform(2.6, 4.5)
-            center = (r * np.cos(a), r * np.sin(a), rng.uniform(-0.4, 1.0))
-        else:
-            raise ValueError(kind)
-        at = rng.uniform(-0.15, 0.15, 3) if kind == "handheld" else (0, 0, 0)
-        # Focal length scales with the image so the subject fills the same fraction of it.
-        cams.append(look_at(f"cam{i:02d}", center, at, f=70.0 * size[0] / 96, size=size))
-    return cams
-
-
-def masks_of(cams, dtype=torch.float64) -> torch.Tensor:
-    return torch.tensor(np.stack([render_mask(c) for c in cams]), dtype=dtype)
-
-
-def smooth_maps(n, H, W, seed, dtype=torch.float64) -> torch.Tensor:
-    """Random smooth probability maps: blurred noise squashed into (0, 1)."""
-    g = torch.Generator().manual_seed(seed)
-    noise = torch.randn(n, 1, H // 8 + 2, W // 8 + 2, generator=g, dtype=dtype)
-    up = torch.nn.functional.interpolate(noise, size=(H, W), mode="bicubic", align_corners=True)
-    return torch.sigmoid(2 * up[:, 0])
 
 
 # ------------------------------------------------------------------------------ rules
@@ -514,8 +357,6 @@ def test_bad_inputs_raise_value_error_naming_the_field():
 def test_dilate_maps_is_the_max_over_the_disc(radius):
     # Reference: every offset (dx, dy) with dx^2 + dy^2 <= radius^2, pixels beyond the border
     # not taking part; on random maps with ties (quantised values), values must be equal.
-    from crossview.geometry.transfer import dilate_maps
-
     g = torch.Generator().manual_seed(int(radius * 10))
     maps = torch.round(torch.rand(2, 3, 17, 23, generator=g, dtype=torch.float64) * 8) / 8
     r = int(math.floor(radius))

@@ -5,8 +5,8 @@ import pytest
 import torch
 
 from crossview.geometry import binary_hull, shape_transfer
-from tests.crossview.test_transfer import (ROI_BOX, coverage, cropped_views, iou, make_rig, spread_sources,
-                                           synth_scene)
+from crossview.synth.testing import ROI_BOX, coverage, cropped_views, iou, make_rig, spread_sources
+from tests.crossview.geometry.test_transfer import synth_scene
 
 
 @pytest.mark.parametrize(("kind", "method"), [("dome", "direct"), ("ring", "rectified"), ("handheld", "direct")])

@@ -112,7 +112,10 @@ def test_bad_camera_fields_are_named(field, kwargs, needle):
 
 def test_rotation_within_float_parsing_tolerance_is_accepted():
     R = np.round(look_at_camera().R, 8)  # what a text file with 8 decimals gives back
-    Camera("c", np.eye(3) * [5, 5, 1], R, np.zeros(3), 10, 10)
+    error = np.abs(R @ R.T - np.eye(3)).max()
+    assert 0 < error <= 1e-6  # not exactly a rotation, within the tolerance
+    cam = Camera("c", np.eye(3) * [5, 5, 1], R, np.zeros(3), 10, 10)
+    np.testing.assert_array_equal(cam.R, R)  # kept as read, not re-orthonormalised
 
 
 def test_rig_rejects_duplicate_names_and_roi_checks_extent():

@@ -1,0 +1,167 @@
+"""No import cycle among crossview's modules.
+
+The graph is read from the source with ``ast``, nothing is imported (so this test needs no torch):
+every ``import`` and ``from ... import`` statement counts, at module level and inside functions
+alike, because an import inside a function that dodges a cycle is still a cycle, only one that
+fails later, at the first call. Relative imports are resolved against the importing module's
+package, and a name taken from a package (``from crossview.geometry import shape_transfer``)
+leads to the module that defines it, following the package ``__init__``'s re-exports: importing
+a re-exported name runs the defining module, not just the ``__init__``.
+"""
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def module_files(root: Path, package: str) -> dict[str, Path]:
+    """Dotted module name -> file, for every .py file under ``root`` (the folder of ``package``)."""
+    modules = {}
+    for path in sorted(root.rglob("*.py")):
+        parts = [package, *path.relative_to(root).with_suffix("").parts]
+        if parts[-1] == "__init__":
+            parts.pop()
+        modules[".".join(parts)] = path
+    return modules
+
+
+class ImportGraph:
+    """Who imports whom among the modules of one package tree, read with ``ast``."""
+
+    def __init__(self, root: Path, package: str):
+        self.files = module_files(root, package)
+        self.trees = {name: ast.parse(path.read_text(), str(path)) for name, path in self.files.items()}
+        self.edges = {name: sorted(self._imports_of(name)) for name in self.files}
+
+    def is_package(self, module: str) -> bool:
+        return self.files[module].name == "__init__.py"
+
+    def _absolute(self, module: str, node: ast.ImportFrom) -> str:
+        """The module named by ``from <node.module> import ...``, relative levels resolved."""
+        if not node.level:
+            return node.module or ""
+        base = module.split(".")
+        if not self.is_package(module):
+            base.pop()  # a plain module's level 1 is its package
+        base = base[:len(base) - (node.level - 1)]
+        return ".".join(base + ([node.module] if node.module else []))
+
+    def defining_module(self, package: str, name: str, seen: frozenset = frozenset()) -> str:
+        """Where ``from package import name`` leads: the submodule ``package.name``, or the module
+        the package's ``__init__`` re-exports ``name`` from (followed further), else the package."""
+        if f"{package}.{name}" in self.files:
+            return f"{package}.{name}"
+        if package not in self.files or not self.is_package(package) or package in seen:
+            return package
+        for node in self.trees[package].body:  # re-exports sit at the __init__'s top level
+            if isinstance(node, ast.ImportFrom):
+                source = self._absolute(package, node)
+                for alias in node.names:
+                    if (alias.asname or alias.name) == name and source in self.files:
+                        return self.defining_module(source, alias.name, seen | {package})
+        return package
+
+    def _imports_of(self, module: str) -> set[str]:
+        found = set()
+        for node in ast.walk(self.trees[module]):  # every statement, function bodies included
+            if isinstance(node, ast.Import):
+                found.update(alias.name for alias in node.names if alias.name in self.files)
+            elif isinstance(node, ast.ImportFrom):
+                source = self._absolute(module, node)
+                if source not in self.files:
+                    continue
+                for alias in node.names:
+                    found.add(source if alias.name == "*" else self.defining_module(source, alias.name))
+        found.discard(module)
+        return found
+
+    def cycles(self) -> list[tuple[list[str], list[str]]]:
+        """The strongly connected components with more than one module (Tarjan), sorted: each as
+        its sorted members and one shortest cycle through the first of them."""
+        index, low, stack, on_stack, components = {}, {}, [], set(), []
+
+        def visit(node: str) -> None:
+            index[node] = low[node] = len(index)
+            stack.append(node)
+            on_stack.add(node)
+            for succ in self.edges[node]:
+                if succ not in index:
+                    visit(succ)
+                    low[node] = min(low[node], low[succ])
+                elif succ in on_stack:
+                    low[node] = min(low[node], index[succ])
+            if low[node] == index[node]:
+                component = []
+                while True:
+                    member = stack.pop()
+                    on_stack.discard(member)
+                    component.append(member)
+                    if member == node:
+                        break
+                if len(component) > 1:
+                    components.append(sorted(component))
+
+        for node in sorted(self.edges):
+            if node not in index:
+                visit(node)
+        return sorted((component, self._cycle_through(component)) for component in components)
+
+    def _cycle_through(self, component: list[str]) -> list[str]:
+        """One closed path start -> ... -> start inside a strongly connected component."""
+        members, start = set(component), component[0]
+        # Breadth-first from start's successors back to start: the shortest such path.
+        parents = {succ: start for succ in self.edges[start] if succ in members}
+        frontier = list(parents)
+        while start not in parents:
+            nxt = []
+            for node in frontier:
+                for succ in self.edges[node]:
+                    if succ in members and succ not in parents:
+                        parents[succ] = node
+                        nxt.append(succ)
+            frontier = nxt
+        path, node = [start], parents[start]
+        while node != start:
+            path.append(node)
+            node = parents[node]
+        return [start, *reversed(path[1:]), start]
+
+
+def test_crossview_has_no_import_cycle():
+    graph = ImportGraph(REPO / "crossview", "crossview")
+    assert "crossview.geometry.camera" in graph.edges  # the walk found the package
+    cycles = graph.cycles()
+    assert not cycles, "import cycles:\n" + "\n".join(
+        f"{', '.join(members)} (e.g. {' -> '.join(cycle)})" for members, cycle in cycles)
+
+
+def write_package(root: Path, files: dict[str, str]) -> Path:
+    for name, text in files.items():
+        path = root / name
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(text)
+    return root
+
+
+def test_the_walk_finds_cycles_hidden_in_functions_relative_imports_and_re_exports(tmp_path):
+    # pkg.a imports pkg.b at module level; pkg.b imports pkg.a back inside a function, through
+    # a relative import of a name pkg/__init__ re-exports from pkg.a.
+    pkg = write_package(tmp_path / "pkg", {
+        "__init__.py": "from pkg.a import helper\n",
+        "a.py": "from pkg.b import other\n\ndef helper():\n    return other()\n",
+        "b.py": "def other():\n    from . import helper\n    return helper\n",
+        "sub/__init__.py": "",
+        "sub/c.py": "from ..b import other\nimport pkg.a\n",
+    })
+    graph = ImportGraph(pkg, "pkg")
+    assert graph.edges["pkg.b"] == ["pkg.a"]  # through the re-export, not to pkg's __init__
+    assert graph.edges["pkg.sub.c"] == ["pkg.a", "pkg.b"]  # `..` from a subpackage's module
+    assert graph.cycles() == [(["pkg.a", "pkg.b"], ["pkg.a", "pkg.b", "pkg.a"])]
+    # Imports that run one way are no cycle, and a name the __init__ defines itself leads there.
+    write_package(pkg, {"b.py": "def other():\n    return 1\n", "sub/c.py": "from pkg import VERSION\n",
+                        "__init__.py": "from pkg.a import helper\nVERSION = 1\n"})
+    graph = ImportGraph(pkg, "pkg")
+    assert graph.edges["pkg.sub.c"] == ["pkg"]
+    assert graph.cycles() == []
