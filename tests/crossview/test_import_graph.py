@@ -6,7 +6,10 @@ alike, because an import inside a function that dodges a cycle is still a cycle,
 fails later, at the first call. Relative imports are resolved against the importing module's
 package, and a name taken from a package (``from crossview.geometry import shape_transfer``)
 leads to the module that defines it, following the package ``__init__``'s re-exports: importing
-a re-exported name runs the defining module, not just the ``__init__``.
+a re-exported name runs the defining module, not just the ``__init__``. Importing a module also
+runs its parent packages' ``__init__`` first; that edge is left out (a package's ``__init__``
+importing its own submodules is how packages are built, and Python runs it first whatever the
+import order).
 """
 from __future__ import annotations
 

@@ -20,7 +20,7 @@ def direct_plan(target: Camera, sources: Sequence[Camera], lo, hi, dtype, device
     """Sample positions of the ``direct`` method.
 
     Samples are uniform in the target depth s on the ray's ROI interval, with a count per ray
-    chosen from :func:`max_pixel_speed` so that consecutive samples project at most
+    chosen from :func:`.plans.max_pixel_speed` so that consecutive samples project at most
     ``MAX_STEP_PX`` apart in every source that sees them: the projection is projective in s,
     its speed is monotone along the ray, and the bound at the interval's nearer end holds for
     the whole interval.

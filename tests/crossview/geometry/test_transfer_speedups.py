@@ -8,6 +8,8 @@ first maximum) on every ray, so values AND gradients agree.
 """
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 import pytest
 import torch
@@ -20,7 +22,7 @@ from crossview.geometry.transfer.compiled import best_samples_compiled
 from crossview.geometry.transfer.direct import combined_direct_plan_cpu, direct_plan
 from crossview.geometry.transfer.plans import combine_plans
 from crossview.geometry.transfer.rectified import rectified_plan
-from crossview.geometry.transfer.search import search_rays, value_at_corners
+from crossview.geometry.transfer.search import search_rays, use_compiled_search, value_at_corners
 from crossview.geometry.transfer.tables import (bound_index, clear_of_border, lookup_tables, pixel_positions,
                                                 product_of_reads, value_index)
 from crossview.geometry.transfer.tensor_search import best_samples_exhaustive, best_samples_pruned, sorted_chunks
@@ -281,6 +283,30 @@ def test_many_names_the_bad_job():
         shape_transfer_many([(target, sources)], (ROI_LO, ROI_HI))
     with pytest.raises(ValueError, match="jobs"):
         shape_transfer_many([], (ROI_LO, ROI_HI))
+
+
+# ------------------------------------------------------------------------------ search_mode
+def test_search_mode_holds_in_its_block_only():
+    maps = torch.zeros(1, 3, 40, 48)
+    assert use_compiled_search(maps)  # the CPU default
+    with search_mode("tensor"):
+        assert not use_compiled_search(maps)
+        with search_mode("auto"):
+            assert use_compiled_search(maps)
+        assert not use_compiled_search(maps)
+        seen_by_thread = []
+        thread = threading.Thread(target=lambda: seen_by_thread.append(use_compiled_search(maps)))
+        thread.start()
+        thread.join()
+        assert seen_by_thread == [True]  # another thread keeps the default
+    assert use_compiled_search(maps)
+    with pytest.raises(RuntimeError, match="inside"):
+        with search_mode("tensor"):
+            raise RuntimeError("inside")
+    assert use_compiled_search(maps)  # restored when the block raises
+    with pytest.raises(ValueError, match="search: expected one of"):
+        with search_mode("numba"):
+            pass
 
 
 # ------------------------------------------------------------------------------ compiled search
