@@ -32,6 +32,11 @@ class EvalSet:
     crop_masks: torch.Tensor                     # (V, S, S) bool
     full_masks: list[np.ndarray] = field(default_factory=list)  # each (H, W) bool
 
+    @classmethod
+    def empty(cls, size: int) -> "EvalSet":
+        """No evaluation views (a run that evaluates nothing, e.g. the prior's bootstrap model)."""
+        return cls([], torch.zeros((0, size, size), dtype=torch.bool), [])
+
 
 @dataclass
 class MultiviewData:

@@ -17,7 +17,7 @@ from crossview.formats.rig_folder import RigFolder, write_json_atomic
 from crossview.recording import RunRecorder, ViewLog
 from crossview.train.checkpoint import load_checkpoint, save_checkpoint
 from crossview.train.data import load_rig_data
-from crossview.train.loop import Callbacks, TrainResult, train
+from crossview.train.loop import Callbacks, TrainResult, prepare_priors, train
 from crossview.train.spec import ExperimentSpec, resolve_labeled_cameras, save_spec
 
 
@@ -66,6 +66,8 @@ def run_offline(spec: ExperimentSpec, out: str | Path, *, resume: bool = False, 
     started = time.time()
     data, eval_set = load_rig_data(spec.rig, spec.labeled_cameras, size=spec.input_size,
                                    frames=spec.frames, crop_margin=spec.crop_margin)
+    # The prior first (prior, cross): it may train the bootstrap model; a resumed run keeps its own.
+    priors = prepare_priors(spec, data, resume=resume_state)
     log_mode = "a" if resume_state is not None else "w"
     # A resumed run appends to its recording under the same recording id.
     rrd_path = out / "run.rrd" if resume_state is None else out / f"run.resumed-{resume_state['iteration']}.rrd"
@@ -89,7 +91,7 @@ def run_offline(spec: ExperimentSpec, out: str | Path, *, resume: bool = False, 
 
         result = train(spec, data, eval_set,
                        Callbacks(on_metrics=on_metrics, on_record=on_record, on_checkpoint=on_checkpoint,
-                                 on_progress=bar), resume=resume_state)
+                                 on_progress=bar), resume=resume_state, priors=priors)
     bar.close()
     summary = {
         "run_id": run_id, "method": spec.method, "labeled_cameras": spec.labeled_cameras,

@@ -59,6 +59,127 @@ class _CrossFieldError(ValueError):
         super().__init__(f"spec fields {names}: {problem}" if len(fields) > 1 else f"spec field {names}: {problem}")
 
 
+class CrossSupervision(BaseModel):
+    """How the cross-view term L_S is formed (paper Eq. for L_S; docs/spec.md, docs/tuning.md).
+
+    Three choices, each a closed set, so that no combination is invalid:
+
+    - ``labeled_per_triplet``: how many views of each triplet are drawn from the frame's labeled
+      cameras, 0-3 (paper: 0, any views). A labeled view gives its unlabeled partners the lower
+      bound of the paper's degenerate-case analysis.
+    - ``labeled_belief``: how a labeled view of a triplet enters L_S: ``"prediction"`` (paper:
+      the network's belief, as any view's) or ``"mask"`` (its label: as a source it transfers the
+      exact bound, as a target it raises its sources only where the subject truly is).
+    - ``unlabeled_bound``: the bound an unlabeled target is compared with, and whether that
+      target may raise its sources through it (labeled targets always do):
+      ``"soft_raises_sources"`` (paper: the transferred beliefs, gradients reach the sources),
+      ``"soft"`` (the transferred beliefs, held fixed: the target's own, possibly wrong,
+      foreground cannot pull its sources up) or ``"binary"`` (the hull of its sources
+      thresholded at ``prior_threshold``, Eq. sfs, as the prior; a constant).
+
+    Named presets: ``"tuned"`` (the defaults, chosen on the tuning rigs) and ``"paper"`` (the
+    paper's reading). A spec field of this type accepts a preset's name.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    labeled_per_triplet: int = Field(1, ge=0, le=3)
+    labeled_belief: Literal["prediction", "mask"] = "mask"
+    unlabeled_bound: Literal["soft_raises_sources", "soft", "binary"] = "soft"
+
+    @classmethod
+    def named(cls, preset: str) -> "CrossSupervision":
+        """The preset ``"tuned"`` or ``"paper"``."""
+        if preset not in CROSS_SUPERVISION_PRESETS:
+            raise SpecError(f"cross_supervision: unknown preset {preset!r} (presets: "
+                            f"{', '.join(CROSS_SUPERVISION_PRESETS)})", ["cross_supervision"])
+        return cls(**CROSS_SUPERVISION_PRESETS[preset])
+
+    @property
+    def preset(self) -> str | None:
+        """The name of the preset these choices are, or None."""
+        return next((name for name, fields in CROSS_SUPERVISION_PRESETS.items() if self == CrossSupervision(**fields)),
+                    None)
+
+
+CROSS_SUPERVISION_PRESETS: dict[str, dict[str, Any]] = {
+    "tuned": {},  # the defaults (docs/tuning.md, "How labeled views and gradients enter L_S")
+    "paper": {"labeled_per_triplet": 0, "labeled_belief": "prediction", "unlabeled_bound": "soft_raises_sources"},
+}
+
+# Spec fields of crossview before CrossSupervision, each now one part of it (or gone). A spec
+# that uses them loads as before (_upgrade_old_cross_fields), so old spec files, the specs
+# stored in checkpoints and finished runs' spec.json keep their meaning.
+OLD_CROSS_FIELDS = {
+    "triplet_min_labeled": "cross_supervision.labeled_per_triplet",
+    "triplet_labeled_belief": "cross_supervision.labeled_belief",
+    "source_push": "cross_supervision.unlabeled_bound",
+    "unlabeled_bound": "cross_supervision.unlabeled_bound",
+    "unlabeled_target_weight": None,  # measured and rejected (docs/tuning.md): every term counts alike
+}
+def _reject_old_cross_fields(names) -> None:
+    """Setting an old field on a spec that exists (assignment, model_copy) is an error naming
+    its replacement; only a new spec (a file, a dict) is upgraded."""
+    old = [name for name in names if name in OLD_CROSS_FIELDS]
+    if old:
+        name = old[0]
+        replacement = OLD_CROSS_FIELDS[name]
+        raise SpecError(f"spec field {name!r}: no longer a field; " + (
+            f"use {replacement} (set spec.cross_supervision to a preset name, the three fields or a "
+            "CrossSupervision)" if replacement else
+            "measured and rejected (docs/tuning.md): every L_S term counts alike"), [name])
+
+
+# (source_push, unlabeled_bound) of the old fields -> CrossSupervision.unlabeled_bound.
+_OLD_BOUNDS = {("all", "soft"): "soft_raises_sources", ("labeled", "soft"): "soft", ("labeled", "binary"): "binary"}
+_OLD_VALUES = {"source_push": ("all", "labeled"), "unlabeled_bound": ("soft", "binary"),
+               "triplet_labeled_belief": ("prediction", "mask")}
+
+
+def _upgrade_old_cross_fields(data: dict[str, Any]) -> dict[str, Any]:
+    """``data`` with the old L_S fields (OLD_CROSS_FIELDS) folded into ``cross_supervision``.
+
+    Each old field keeps its old meaning, and one left out its old default (also the new one),
+    so an old spec trains exactly as it did. What cannot be expressed any more, or was invalid
+    before, raises naming the old field and what replaces it.
+    """
+    old = {name: data[name] for name in OLD_CROSS_FIELDS if name in data}
+    if not old:
+        return data
+    if "cross_supervision" in data:
+        raise _CrossFieldError([*old, "cross_supervision"],
+                               f"{', '.join(old)} {'is' if len(old) == 1 else 'are'} now part of cross_supervision; "
+                               "give only cross_supervision")
+    weight = old.get("unlabeled_target_weight", "uniform")
+    if weight != "uniform":
+        raise _CrossFieldError(["unlabeled_target_weight"],
+                               f"{weight!r} was measured and rejected (docs/tuning.md) and is no longer available; "
+                               "every L_S term counts alike, as 'uniform' did: remove the field")
+    for name, allowed in _OLD_VALUES.items():
+        if name in old and old[name] not in allowed:
+            raise _CrossFieldError([name], f"expected one of {', '.join(map(repr, allowed))}, got {old[name]!r} "
+                                           f"(the field is now {OLD_CROSS_FIELDS[name]})")
+    push, bound = old.get("source_push", "labeled"), old.get("unlabeled_bound", "soft")
+    if (push, bound) == ("all", "binary"):
+        raise _CrossFieldError(["unlabeled_bound", "source_push"],
+                               "a binary bound carries no gradient to the sources, so it needs source_push 'labeled' "
+                               "(both are now cross_supervision.unlabeled_bound: 'soft_raises_sources', 'soft' or "
+                               "'binary')")
+    upgraded: dict[str, Any] = {"unlabeled_bound": _OLD_BOUNDS[(push, bound)]}
+    if "triplet_labeled_belief" in old:
+        upgraded["labeled_belief"] = old["triplet_labeled_belief"]
+    if "triplet_min_labeled" in old:
+        upgraded["labeled_per_triplet"] = old["triplet_min_labeled"]
+        try:
+            CrossSupervision(**upgraded)
+        except ValidationError as exc:
+            problem = "; ".join(item["msg"] for item in exc.errors())
+            raise _CrossFieldError(["triplet_min_labeled"],
+                                   f"{problem} (the field is now {OLD_CROSS_FIELDS['triplet_min_labeled']})") from None
+    rest = {k: v for k, v in data.items() if k not in old}
+    return {**rest, "cross_supervision": upgraded}
+
+
 class ExperimentSpec(BaseModel):
     """One training run. See docs/spec.md for every field; paper values are noted inline."""
 
@@ -91,25 +212,9 @@ class ExperimentSpec(BaseModel):
     weight_decay: float = Field(1e-4, ge=0)
     supervised_batch: int = Field(5, ge=1)
     triplet_batch: int = Field(3, ge=1)
-    # The next three depart from the paper's reading (any views; predictions; every target
-    # raises its sources), chosen on the seed-0 tuning rigs (docs/tuning.md).
-    triplet_min_labeled: int = Field(1, ge=0, le=3, description="labeled views per triplet (paper: any)")
-    # How a labeled view takes part in L_S: "prediction" (paper: its network belief, like any
-    # view) or "mask" (its label: as a source it transfers the exact bound, as a target it
-    # pushes its sources up only where the subject truly is).
-    triplet_labeled_belief: Literal["prediction", "mask"] = "mask"
-    # Which targets' L_S may raise their sources' beliefs: "all" (paper) or "labeled" (only
-    # labeled targets; an unlabeled target's L_S then only pushes the target itself down).
-    source_push: Literal["all", "labeled"] = "labeled"
-    # The bound an unlabeled target's L_S uses: "soft" (paper: the transferred beliefs) or
-    # "binary" (the hull of its sources thresholded at prior_threshold, Eq. sfs, as the prior).
-    # A soft bound below 1 pushes the target down even inside the true hull, wherever a source is
-    # unsure. Needs source_push "labeled": a binary bound carries no gradient to the sources.
-    unlabeled_bound: Literal["soft", "binary"] = "soft"
-    # How much an unlabeled target's L_S term counts: "uniform" (paper: every term alike) or
-    # "labeled_sources" (the share of its two sources that are labeled): a bound from masks is
-    # exact on exact calibration, one through a prediction carries that prediction's errors.
-    unlabeled_target_weight: Literal["uniform", "labeled_sources"] = "uniform"
+    # How L_S is formed: which triplets, how labeled views enter, what bounds an unlabeled target.
+    # A preset name ("tuned", the default; "paper") or the three fields (CrossSupervision).
+    cross_supervision: CrossSupervision = Field(default_factory=CrossSupervision)
 
     # --- prior and transfer ---------------------------------------------------------------------
     bootstrap_iterations: int | None = Field(None, gt=0)
@@ -138,10 +243,32 @@ class ExperimentSpec(BaseModel):
             raise SpecError.from_validation_error(exc) from None
 
     def __setattr__(self, name: str, value: Any) -> None:
+        _reject_old_cross_fields([name])
         try:
             super().__setattr__(name, value)
         except ValidationError as exc:
             raise SpecError.from_validation_error(exc) from None
+
+    def model_copy(self, *, update: dict[str, Any] | None = None, deep: bool = False) -> "ExperimentSpec":
+        # model_copy does not validate: an old field name would be kept as a stray attribute
+        # that nothing reads, and the copy would silently train with the default.
+        _reject_old_cross_fields(update or {})
+        return super().model_copy(update=update, deep=deep)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _old_cross_fields(cls, data: Any) -> Any:
+        return _upgrade_old_cross_fields(data) if isinstance(data, dict) else data
+
+    @field_validator("cross_supervision", mode="before")
+    @classmethod
+    def _cross_supervision_preset(cls, value: Any) -> Any:
+        if isinstance(value, str):
+            if value not in CROSS_SUPERVISION_PRESETS:
+                raise ValueError(f"unknown preset {value!r} (presets: {', '.join(CROSS_SUPERVISION_PRESETS)}; "
+                                 "or give the fields labeled_per_triplet, labeled_belief, unlabeled_bound)")
+            return CROSS_SUPERVISION_PRESETS[value]
+        return value
 
     @field_validator("frames")
     @classmethod
@@ -188,11 +315,6 @@ class ExperimentSpec(BaseModel):
             raise _CrossFieldError(
                 ["labeled_count", "label_pool"],
                 f"cannot draw {self.labeled_count} cameras from a pool of {len(self.label_pool)}",
-            )
-        if self.unlabeled_bound == "binary" and self.source_push != "labeled":
-            raise _CrossFieldError(
-                ["unlabeled_bound", "source_push"],
-                "a binary bound carries no gradient to the sources, so it needs source_push 'labeled'",
             )
         return self
 

@@ -1,0 +1,170 @@
+"""The three methods' parts the loop calls: which views each step trains on, L_P and L_S.
+
+Paper Eq. (1): minimize L_L + lambda_s L_S + lambda_p L_P.
+
+- ``no_aug``: L_L on labeled views only.
+- ``prior``: adds L_P, the binary-hull prior (crossview.train.prior), on ``3 x triplet_batch``
+  unlabeled views.
+- ``cross``: adds L_P and L_S on ``triplet_batch`` triplets of views of one frame, each view the
+  target of the other two (paper, triplet network).
+
+How L_S is formed is a :class:`~crossview.train.spec.CrossSupervision`: which triplets are
+drawn, how labeled views enter as beliefs, and what bounds an unlabeled target. Every function
+here takes the values it needs, not the spec; the shape transfer's settings travel together as
+one :class:`Transfer`, which L_S, the prior and the recordings share.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from crossview.geometry.transfer import shape_transfer_many
+from crossview.losses import cross_view_loss, prior_loss
+from crossview.train.data import MultiviewData
+from crossview.train.spec import CrossSupervision
+
+View = tuple[int, int]          # (frame index, camera index)
+Triplet = list[View]            # three views of one frame, distinct cameras
+
+
+@dataclass(frozen=True)
+class Transfer:
+    """How beliefs move between views: shape_transfer's ``method`` and ``tolerance_px``
+    (docs/transfer.md; the spec's ``transfer_method`` and ``tolerance_px``)."""
+
+    method: str = "direct"
+    tolerance_px: float = 0.0
+
+    @classmethod
+    def of(cls, spec) -> "Transfer":
+        return cls(method=spec.transfer_method, tolerance_px=spec.tolerance_px)
+
+
+def uses_prior(method: str) -> bool:
+    """Whether ``method`` trains with L_P, so that its run needs priors (prepare_priors)."""
+    return method in ("prior", "cross")
+
+
+# --------------------------------------------------------------------------- sampling
+def sample_triplets(data: MultiviewData, rng: np.random.Generator, count: int,
+                    min_labeled: int = 0) -> list[Triplet]:
+    """``count`` triplets of distinct cameras, each of one random frame.
+
+    ``min_labeled`` views of each triplet are drawn from the frame's labeled cameras (0: labeled
+    or not, uniformly, as the paper describes; CrossSupervision.labeled_per_triplet). A labeled
+    view in a triplet gives its unlabeled sources the lower bound of the degenerate-case analysis.
+    """
+    F, C = data.labeled.shape
+    frames = [f for f in range(F) if int(data.labeled[f].sum()) >= min_labeled]
+    if not frames:
+        raise ValueError(f"cross_supervision.labeled_per_triplet: no frame has {min_labeled} labeled views")
+    out = []
+    for _ in range(count):
+        f = frames[int(rng.integers(len(frames)))]
+        if min_labeled == 0:
+            cams = [int(c) for c in rng.choice(C, size=3, replace=False)]
+        else:
+            labeled = np.flatnonzero(data.labeled[f].numpy())
+            first = [int(c) for c in rng.choice(labeled, size=min_labeled, replace=False)]
+            rest = [c for c in range(C) if c not in first]
+            cams = first + [int(c) for c in rng.choice(rest, size=3 - min_labeled, replace=False)]
+        out.append([(f, c) for c in cams])
+    return out
+
+
+def sample_branch_views(method: str, data: MultiviewData, rng: np.random.Generator, *, triplet_batch: int,
+                        labeled_per_triplet: int) -> tuple[list[View], list[Triplet] | None]:
+    """The views of the second Siamese branch, and the triplets they form (``cross`` only).
+
+    ``cross``: ``triplet_batch`` triplets, their views in order; ``prior``: ``3 x triplet_batch``
+    unlabeled views (none when every view is labeled); ``no_aug``: none.
+    """
+    if method == "cross":
+        triplets = sample_triplets(data, rng, triplet_batch, labeled_per_triplet)
+        return [v for t in triplets for v in t], triplets
+    unlabeled = data.unlabeled_views()
+    if method == "prior" and unlabeled:
+        return [unlabeled[i] for i in rng.integers(len(unlabeled), size=3 * triplet_batch)], None
+    return [], None
+
+
+# --------------------------------------------------------------------------- L_P
+def prior_term(probs: torch.Tensor, views: list[View], labeled: torch.Tensor,
+               priors: torch.Tensor) -> torch.Tensor | None:
+    """L_P = mean (1 - z_hat) P over the unlabeled ones among ``views`` (labeled views have L_L).
+
+    probs: (V, S, S) foreground probabilities of ``views``; labeled: (F, C) bool; priors:
+    (F, C, S, S) bool. None when every view is labeled (the term is then absent, not 0).
+    """
+    idx_f = torch.tensor([v[0] for v in views])
+    idx_c = torch.tensor([v[1] for v in views])
+    is_unlabeled = ~labeled[idx_f, idx_c]
+    if not bool(is_unlabeled.any()):
+        return None
+    sel = torch.nonzero(is_unlabeled).squeeze(1)
+    z_hat = priors[idx_f[sel], idx_c[sel]].to(device=probs.device, dtype=probs.dtype)
+    return prior_loss(probs[sel.to(probs.device)], z_hat)
+
+
+# --------------------------------------------------------------------------- L_S
+def transfer_triplets(data: MultiviewData, triplets: list[Triplet], probs: torch.Tensor,
+                      transfer: Transfer) -> torch.Tensor:
+    """Each view of a triplet is the target of the other two (paper, triplet network).
+
+    probs: (T, 3, S, S) beliefs of the triplets' views, with gradients. Returns (T, 3, S, S)
+    transferred upper bounds, differentiable w.r.t. every source. All 3T transfers run as one
+    search (shape_transfer_many), which pays the per-call cost once.
+    """
+    jobs = []
+    for k, triplet in enumerate(triplets):
+        for t in range(3):
+            src = [s for s in range(3) if s != t]
+            jobs.append((data.cameras[triplet[t][1]], [data.cameras[triplet[s][1]] for s in src], probs[k, src]))
+    upper = shape_transfer_many(jobs, data.roi.as_tuple(), method=transfer.method,
+                                tolerance_px=transfer.tolerance_px)
+    return torch.stack(upper).reshape(probs.shape)
+
+
+def labeled_in_triplets(data: MultiviewData, triplets: list[Triplet]) -> torch.Tensor:
+    """(T, 3) bool: which views of each triplet have a training mask."""
+    return torch.tensor([[bool(data.labeled[f, c]) for f, c in t] for t in triplets])
+
+
+def triplet_bounds(data: MultiviewData, triplets: list[Triplet], probs: torch.Tensor, choice: CrossSupervision, *,
+                   threshold: float, transfer: Transfer) -> tuple[torch.Tensor, torch.Tensor, float]:
+    """The beliefs and upper bounds L_S compares, and the seconds the transfer's forward took.
+
+    probs: (T, 3, S, S) the triplets' predicted foreground probabilities, with gradients.
+    ``choice.labeled_belief`` says what a labeled view's belief is, ``choice.unlabeled_bound``
+    what bounds an unlabeled target and whether it raises its sources through that bound; a
+    binary bound thresholds the sources at ``threshold`` (the prior's ``prior_threshold``).
+    """
+    views_f = torch.tensor([f for t in triplets for f, _ in t])
+    views_c = torch.tensor([c for t in triplets for _, c in t])
+    in_label = labeled_in_triplets(data, triplets).reshape(len(triplets), 3, 1, 1).to(probs.device)
+    if choice.labeled_belief == "mask":
+        masks = data.label_masks[views_f, views_c].to(device=probs.device, dtype=probs.dtype)
+        probs = torch.where(in_label, masks.reshape(probs.shape), probs)
+    started = time.perf_counter()
+    upper = transfer_triplets(data, triplets, probs, transfer)
+    seconds = time.perf_counter() - started
+    if choice.unlabeled_bound == "binary":
+        # Thresholding commutes with the transfer's max and min, so this is the binary hull of
+        # the thresholded sources (Eq. sfs) without a second search.
+        upper = torch.where(in_label, upper, (upper.detach() > threshold).to(upper.dtype))
+    elif choice.unlabeled_bound == "soft":
+        # The bound still limits an unlabeled target, but its own (possibly wrong) foreground
+        # cannot pull its sources up: that would feed a false positive back into other views.
+        upper = torch.where(in_label, upper, upper.detach())
+    return probs, upper, seconds
+
+
+def triplet_cross_loss(data: MultiviewData, triplets: list[Triplet], probs: torch.Tensor, choice: CrossSupervision, *,
+                       threshold: float, transfer: Transfer) -> tuple[torch.Tensor, float]:
+    """L_S = mean (1 - P_hat) P of a batch of triplets (see triplet_bounds), and the seconds
+    its transfer's forward took."""
+    beliefs, upper, seconds = triplet_bounds(data, triplets, probs, choice, threshold=threshold, transfer=transfer)
+    return cross_view_loss(beliefs, upper), seconds

@@ -1,0 +1,102 @@
+"""The prior z_hat of L_P: the binary visual hull of every unlabeled view (paper Eq. sfs).
+
+A frame with two or more labeled views takes the hull of its labeled masks. A frame with fewer
+needs the paper's "Bootstrapping Prior": a ``no_aug`` model is trained first and the hull is
+built from every other view, labeled views by their masks, the others by that model's
+thresholded predictions. Training that model is a step of its own, before the run
+(crossview.train.loop.prepare_priors); this module only turns predictions into hulls.
+"""
+from __future__ import annotations
+
+from typing import Callable
+
+import torch
+
+from crossview.geometry.hull import binary_hull
+from crossview.geometry.transfer import dilate_maps
+from crossview.train.data import MultiviewData
+from crossview.train.evaluate import predict_probs
+from crossview.train.method import Transfer, View
+
+
+def frames_to_bootstrap(labeled: torch.Tensor) -> list[int]:
+    """Frames (indices) with fewer than two labeled views: their prior needs a bootstrap model.
+
+    labeled: (F, C) bool.
+    """
+    return [f for f in range(labeled.shape[0]) if int(labeled[f].sum()) < 2]
+
+
+def bootstrap_spec(spec):
+    """The spec of the bootstrap model: ``spec`` as ``no_aug`` for ``bootstrap_iterations_resolved``
+    iterations, with no evaluation, recording or checkpoint of its own."""
+    return spec.model_copy(update={
+        "method": "no_aug", "iterations": spec.bootstrap_iterations_resolved,
+        "eval_interval": 10**9, "log_interval": 10**9, "checkpoint_interval": 10**9})
+
+
+def thresholded_predictions(model: torch.nn.Module, data: MultiviewData, frames: list[int], device,
+                            threshold: float) -> dict[View, torch.Tensor]:
+    """``P > threshold`` of ``model`` for every view of ``frames``, (S, S) bool each."""
+    C = data.labeled.shape[1]
+    views = [(f, c) for f in frames for c in range(C)]
+    probs = predict_probs(model, data, views, device)
+    return {v: (p > threshold) for v, p in zip(views, probs)}
+
+
+def hull_priors(data: MultiviewData, predicted: dict[View, torch.Tensor] | None, *, threshold: float,
+                transfer: Transfer, margin_px: float = 0.0) -> torch.Tensor:
+    """Binary-hull prior z_hat (Eq. sfs) for every unlabeled view, (F, C, S, S) bool.
+
+    Frames with >= 2 labeled views: the hull of their labeled masks. Frames with fewer: the hull
+    of every other view, labeled ones by their masks, the others by ``predicted`` (a bootstrap
+    model's thresholded predictions, thresholded_predictions); without ``predicted`` their prior
+    stays all-ones (no evidence, no constraint). ``transfer.tolerance_px`` widens the hull as it
+    widens L_S's transfer: both absorb the same calibration error. Labeled views keep all-ones
+    (they take L_L, never L_P).
+    """
+    F, C = data.labeled.shape
+    priors = torch.ones((F, C, data.size, data.size), dtype=torch.bool)
+    roi = data.roi.as_tuple()
+    for f in range(F):
+        labeled = [c for c in range(C) if data.labeled[f, c]]
+        for c in range(C):
+            if data.labeled[f, c]:
+                continue
+            if len(labeled) >= 2:
+                sources = labeled
+                maps = data.label_masks[f, sources]
+            elif predicted is not None:
+                sources = [s for s in range(C) if s != c]
+                maps = torch.stack([data.label_masks[f, s] if data.labeled[f, s] else predicted[(f, s)]
+                                    for s in sources])
+            else:
+                continue  # no evidence: the prior stays all-ones (no constraint)
+            hull = binary_hull(data.cameras[c], [data.cameras[s] for s in sources], maps.to(torch.float32),
+                               roi, threshold=threshold, method=transfer.method,
+                               tolerance_px=transfer.tolerance_px)
+            priors[f, c] = hull.cpu() > 0.5
+    if margin_px > 0:
+        # Not penalised within the margin of the hull, in the view's own pixels: a smooth network
+        # cannot follow a hull that hugs the subject, and L_P right outside it pushes the
+        # subject's own edge down too (docs/tuning.md).
+        unlabeled = ~data.labeled
+        wide = dilate_maps(priors[unlabeled][None].to(torch.float32), margin_px)[0] > 0.5
+        priors[unlabeled] = wide
+    return priors
+
+
+def compute_priors(data: MultiviewData, spec, device,
+                   bootstrap: Callable[[], torch.nn.Module] | None) -> torch.Tensor:
+    """hull_priors with ``spec``'s settings; ``bootstrap`` returns the bootstrap model and is
+    called only if some frame needs it (None: those frames keep the all-ones prior).
+
+    The spec-level form the diagnosis benchmarks use; a run prepares its priors with
+    crossview.train.loop.prepare_priors.
+    """
+    frames = frames_to_bootstrap(data.labeled)
+    predicted = None
+    if frames and bootstrap is not None:
+        predicted = thresholded_predictions(bootstrap(), data, frames, device, spec.prior_threshold)
+    return hull_priors(data, predicted, threshold=spec.prior_threshold, transfer=Transfer.of(spec),
+                       margin_px=spec.prior_margin_px)
