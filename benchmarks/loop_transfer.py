@@ -36,7 +36,7 @@ def main(argv=None) -> int:
 
     torch.set_num_threads(args.threads)
     from crossview.geometry import transfer as T
-    from crossview.train import loop
+    from crossview.train import loop, method
     from crossview.train.data import load_rig_data
     from crossview.train.spec import ExperimentSpec
 
@@ -52,7 +52,7 @@ def main(argv=None) -> int:
             return out
         return wrapper
 
-    loop.shape_transfer_many = timed("shape_transfer_many", loop.shape_transfer_many)
+    method.shape_transfer_many = timed("shape_transfer_many", method.shape_transfer_many)
     # Only the training step's kernel calls (jobs combined), not the priors' single transfers.
     T.best_samples_compiled = timed("kernel", T.best_samples_compiled, keep=lambda maps, plan: plan.job is not None)
     T.plan_for = timed("plan_for", T.plan_for)
@@ -62,7 +62,7 @@ def main(argv=None) -> int:
     spec = ExperimentSpec(rig=args.rig, labeled_cameras=labeled, method="cross", preset=args.preset,
                           input_size=args.size, iterations=args.iterations, eval_interval=10**6, lr=3e-3,
                           transfer_method=args.method, device="cpu", seed=5)
-    result = loop.train(spec, data, eval_set)
+    result = loop.train(spec, data, eval_set, priors=loop.prepare_priors(spec, data))
     print(f"rig {args.rig}, method {args.method}, search {args.search}, {args.iterations} iterations, "
           f"{args.threads} thread(s)")
     print(f"median s / step {result.seconds_per_iteration:.4f}, transfer forward share {result.transfer_forward_share:.1%}")

@@ -285,7 +285,8 @@ def main(argv=None) -> int:
     p.add_argument("--tolerance-px", default="0",
                    help="tolerance_px of every run, or per rig kind as KIND=PX,... (e.g. handheld=3; others 0)")
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
-                   help="any other spec field for every run, e.g. --set source_push=labeled (repeatable)")
+                   help="any other spec field for every run, e.g. --set cross_supervision=paper (repeatable; "
+                        "the L_S fields of before cross_supervision, e.g. source_push=labeled, are read as before)")
     p.add_argument("--set-for", action="append", default=[], metavar="KIND:FIELD=VALUE",
                    help="a spec field for one rig kind's runs, over --set, e.g. --set-for dome:lambda_s=0.6 (repeatable)")
     p.add_argument("--seeds", default="1,2,3",

@@ -3,7 +3,7 @@ evaluation points, median seconds per step and the transfer's forward share.
 
     .venv/bin/python benchmarks/tune.py RIG SIZE PRESET ITERATIONS METHODS SPEC_JSON LABELED [THREADS]
 
-e.g. ``benchmarks/tune.py /tmp/rigs/dome 96 small 600 cross '{"triplet_min_labeled": 1}' cam00,cam08 1``
+e.g. ``benchmarks/tune.py /tmp/rigs/dome 96 small 600 cross '{"cross_supervision": "paper"}' cam00,cam08 1``
 with RIG written by ``crossview synth --rig dome --cameras 16 --frames 20 --size 160x120 --seed 0``.
 Fixed: lr 3e-3, transfer `direct`, seed 5, foreground weight 5, CPU; SPEC_JSON overrides spec fields.
 """
@@ -19,7 +19,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from crossview.train.data import load_rig_data  # noqa: E402
-from crossview.train.loop import train  # noqa: E402
+from crossview.train.loop import prepare_priors, train  # noqa: E402
 from crossview.train.spec import ExperimentSpec  # noqa: E402
 
 
@@ -37,7 +37,7 @@ def main(argv: list[str]) -> int:
                       transfer_method="direct", device="cpu", seed=5, foreground_weight=5.0)
         spec = ExperimentSpec(**{**fields, **json.loads(extra)})
         started = time.time()
-        result = train(spec, data, eval_set)
+        result = train(spec, data, eval_set, priors=prepare_priors(spec, data))
         evals = [(it, round(m["overall"]["iou"], 3), round(m["overall"]["pixel_acc"], 4)) for it, m in result.evaluations]
         print(Path(rig).name, f"L{len(labeled)}", method, size, preset, iterations, extra, evals,
               f"{result.seconds_per_iteration:.3f}s/it share {result.transfer_forward_share:.2f} "
