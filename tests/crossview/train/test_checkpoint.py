@@ -1,7 +1,9 @@
 """Checkpoints round-trip model, optimizer and every random stream; bad files fail clearly."""
 from __future__ import annotations
 
+import json
 import random
+from pathlib import Path
 
 import numpy as np
 import pydantic
@@ -202,3 +204,21 @@ def test_unstorable_values_are_named(tmp_path):
     with pytest.raises(CheckpointError, match="'model.config'"):
         save_checkpoint(tmp_path / "c.pt", model=nn.Linear(2, 2), optimizer=optimizer, spec={}, iteration=0)
     assert not list(tmp_path.iterdir())
+
+
+def test_a_spec_stored_before_cross_supervision_loads_from_the_checkpoint(tmp_path):
+    """Checkpoints store the spec as the dict its run saved: one written before the L_S fields
+    became cross_supervision still validates into the spec it was trained with."""
+    from crossview.train.spec import ExperimentSpec, spec_from_dict
+
+    old = json.loads((Path(__file__).parent / "data" / "spec-before-cross-supervision.json").read_text())
+    old.update(unlabeled_bound="binary", lambda_s=0.6)
+    model, optimizer, generators = make_run()
+    save_checkpoint(tmp_path / "old.pt", model=model, optimizer=optimizer, spec=old, iteration=1, generators=generators)
+    stored = load_checkpoint(tmp_path / "old.pt")["spec"]
+    assert stored == old and stored["source_push"] == "labeled"
+    spec = spec_from_dict(stored)
+    assert spec == ExperimentSpec(rig="rigs/dome", labeled_count=2, lambda_s=0.6,
+                                  cross_supervision={"unlabeled_bound": "binary"})
+    save_checkpoint(tmp_path / "new.pt", model=model, optimizer=optimizer, spec=spec, iteration=1, generators=generators)
+    assert spec_from_dict(load_checkpoint(tmp_path / "new.pt")["spec"]) == spec

@@ -1,13 +1,17 @@
-"""ExperimentSpec validation, file round-trips, labeled-camera draws, device and lr schedule."""
+"""ExperimentSpec validation, file round-trips, labeled-camera draws, device, and how L_S is formed
+(CrossSupervision), old spec files included."""
 from __future__ import annotations
 
 import json
+import re
+from pathlib import Path
 
+import pydantic
 import pytest
 import torch
 
-from crossview.train.schedule import lr_at
 from crossview.train.spec import (
+    CrossSupervision,
     ExperimentSpec,
     SpecError,
     load_spec,
@@ -18,6 +22,7 @@ from crossview.train.spec import (
 )
 
 CAMERAS = [f"cam{i:02d}" for i in range(10)]
+DATA = Path(__file__).parent / "data"
 
 
 def make(**fields) -> ExperimentSpec:
@@ -198,42 +203,120 @@ def test_resolve_device():
             resolve_device(make(device=f"cuda:{torch.cuda.device_count()}"))
 
 
-# --- lr_at ---------------------------------------------------------------------------------
+# --- cross_supervision: how L_S is formed ----------------------------------------------------
+
+OLD_DEFAULTS = dict(triplet_min_labeled=1, triplet_labeled_belief="mask", source_push="labeled",
+                    unlabeled_bound="soft", unlabeled_target_weight="uniform")
+OLD_PAPER = dict(triplet_min_labeled=0, triplet_labeled_belief="prediction", source_push="all",
+                 unlabeled_bound="soft", unlabeled_target_weight="uniform")
 
 
-@pytest.mark.parametrize("schedule", ["constant", "cosine", "step"])
-def test_lr_warmup_is_monotone_and_reaches_lr(schedule):
-    spec = make(lr=2e-3, warmup_iterations=10, iterations=100, lr_schedule=schedule)
-    warm = [lr_at(spec, i) for i in range(0, 11)]
-    assert warm[0] == 0.0
-    assert all(b > a for a, b in zip(warm, warm[1:]))
-    assert warm[-1] == pytest.approx(2e-3)
-    after = [lr_at(spec, i) for i in range(11, 101)]
-    assert after[0] == pytest.approx(2e-3)  # the first post-warmup step runs at full rate
-    assert all(b <= a for a, b in zip(after, after[1:]))
-    assert all(lr > 0 for lr in after)  # no step is wasted at rate 0
+def test_cross_supervision_defaults_to_the_tuned_choices_and_names_the_papers():
+    assert make().cross_supervision == CrossSupervision() == CrossSupervision.named("tuned")
+    assert CrossSupervision().model_dump() == {"labeled_per_triplet": 1, "labeled_belief": "mask",
+                                               "unlabeled_bound": "soft"}
+    paper = make(cross_supervision="paper").cross_supervision
+    assert paper.model_dump() == {"labeled_per_triplet": 0, "labeled_belief": "prediction",
+                                  "unlabeled_bound": "soft_raises_sources"}
+    assert (paper.preset, CrossSupervision().preset, CrossSupervision(labeled_per_triplet=2).preset) == \
+        ("paper", "tuned", None)
+    assert make(cross_supervision={"unlabeled_bound": "binary"}).cross_supervision == \
+        CrossSupervision(labeled_per_triplet=1, labeled_belief="mask", unlabeled_bound="binary")
 
 
-def test_lr_schedule_endpoints():
-    cosine = make(lr=1e-3, warmup_iterations=0, iterations=1000, lr_schedule="cosine")
-    assert lr_at(cosine, 1) == pytest.approx(1e-3)
-    assert lr_at(cosine, 501) == pytest.approx(0.5e-3)
-    assert 0 < lr_at(cosine, 1000) < 1e-8
-    constant = make(lr=1e-3, warmup_iterations=5, iterations=50, lr_schedule="constant")
-    assert lr_at(constant, 50) == 1e-3
-    step = make(lr=1e-3, warmup_iterations=0, iterations=900, lr_schedule="step")
-    assert lr_at(step, 600) == pytest.approx(1e-3)
-    assert lr_at(step, 601) == pytest.approx(1e-4)
-    assert lr_at(step, 900) == pytest.approx(1e-5)
-    # Warmup longer than the run still ramps without dividing by zero.
-    short = make(lr=1e-3, warmup_iterations=50, iterations=10)
-    assert lr_at(short, 10) == pytest.approx(1e-3 * 10 / 50)
+@pytest.mark.parametrize("value, named", [
+    ("bogus", "unknown preset 'bogus'"),
+    ({"unlabeled_bound": "hard"}, "'cross_supervision.unlabeled_bound'"),
+    ({"labeled_per_triplet": 4}, "'cross_supervision.labeled_per_triplet'"),
+    ({"source_push": "all"}, "'cross_supervision.source_push'"),
+])
+def test_cross_supervision_has_closed_choices_named_on_error(value, named):
+    with pytest.raises(SpecError, match=re.escape(named)) as info:
+        make(cross_supervision=value)
+    assert info.value.fields == ["cross_supervision"]
 
 
-def test_lr_at_is_pure_and_checks_iteration():
+def test_cross_supervision_is_frozen_and_its_assignment_validated():
     spec = make()
-    assert lr_at(spec, 123) == lr_at(spec, 123)
-    with pytest.raises(ValueError, match="'iteration'"):
-        lr_at(spec, -1)
-    with pytest.raises(ValueError, match="'iteration'"):
-        lr_at(spec, 1.5)
+    with pytest.raises(pydantic.ValidationError, match="frozen"):
+        spec.cross_supervision.unlabeled_bound = "binary"
+    spec.cross_supervision = "paper"
+    assert spec.cross_supervision.preset == "paper"
+    with pytest.raises(SpecError, match="'cross_supervision.labeled_belief'"):
+        spec.cross_supervision = {"labeled_belief": "guess"}
+
+
+@pytest.mark.parametrize("old, new", [
+    ({}, CrossSupervision()),
+    (OLD_DEFAULTS, CrossSupervision()),
+    (OLD_PAPER, CrossSupervision.named("paper")),
+    ({"unlabeled_bound": "binary"}, CrossSupervision(unlabeled_bound="binary")),
+    ({"unlabeled_bound": "binary", "source_push": "labeled"}, CrossSupervision(unlabeled_bound="binary")),
+    ({"source_push": "all"}, CrossSupervision(unlabeled_bound="soft_raises_sources")),
+    ({"triplet_min_labeled": 2}, CrossSupervision(labeled_per_triplet=2)),
+    ({"triplet_labeled_belief": "prediction", "unlabeled_target_weight": "uniform"},
+     CrossSupervision(labeled_belief="prediction")),
+])
+def test_old_cross_fields_load_with_their_old_meaning(old, new):
+    """A spec written with the five fields of before cross_supervision means what it meant: each
+    old field its value, one left out its old default (the new default too)."""
+    spec = make(**old)
+    assert spec.cross_supervision == new
+    assert set(OLD_DEFAULTS).isdisjoint(spec.model_dump())
+    assert ExperimentSpec(**spec.model_dump()) == spec  # and it saves in the new form
+
+
+@pytest.mark.parametrize("old, fields, named", [
+    ({"unlabeled_target_weight": "labeled_sources"}, ["unlabeled_target_weight"], "remove the field"),
+    ({"unlabeled_bound": "binary", "source_push": "all"}, ["unlabeled_bound", "source_push"],
+     "cross_supervision.unlabeled_bound"),
+    ({"triplet_min_labeled": 4}, ["triplet_min_labeled"], "cross_supervision.labeled_per_triplet"),
+    ({"triplet_labeled_belief": "label"}, ["triplet_labeled_belief"], "cross_supervision.labeled_belief"),
+    ({"source_push": "some"}, ["source_push"], "cross_supervision.unlabeled_bound"),
+    ({"source_push": "all", "cross_supervision": "paper"}, ["source_push", "cross_supervision"],
+     "give only cross_supervision"),
+])
+def test_old_cross_fields_that_cannot_load_fail_naming_the_field_and_its_replacement(old, fields, named):
+    with pytest.raises(SpecError) as info:
+        make(**old)
+    assert info.value.fields == fields
+    assert all(f"'{field}'" in str(info.value) for field in fields) and named in str(info.value)
+
+
+def test_binary_unlabeled_bound_needs_source_push_labeled():
+    """A binary bound has no gradient: with source_push "all" it would silently act as
+    "labeled", so the old combination is rejected, naming both fields; the new choices cannot
+    express it."""
+    with pytest.raises(SpecError) as caught:
+        make(unlabeled_bound="binary", source_push="all")
+    assert "unlabeled_bound" in str(caught.value) and "source_push" in str(caught.value)
+
+
+def test_an_existing_spec_takes_no_old_cross_field():
+    """Assignment and model_copy (which does not validate) would keep an old name as a stray
+    attribute that nothing reads: both raise, naming the replacement."""
+    spec = make()
+    with pytest.raises(SpecError, match="'source_push'.*cross_supervision.unlabeled_bound") as info:
+        spec.source_push = "all"
+    assert info.value.fields == ["source_push"]
+    for name in OLD_DEFAULTS:
+        with pytest.raises(SpecError, match=f"'{name}'"):
+            spec.model_copy(update={name: OLD_DEFAULTS[name]})
+    assert spec.cross_supervision == CrossSupervision()
+
+
+@pytest.mark.parametrize("name, expected", [
+    ("spec-before-cross-supervision.json", {}),
+    ("spec-before-cross-supervision-binary.yaml", {"lambda_s": 0.6, "cross_supervision": {"unlabeled_bound": "binary"}}),
+    ("spec-before-cross-supervision-paper.yaml", {"lambda_s": 1.0, "cross_supervision": "paper"}),
+])
+def test_spec_files_written_before_cross_supervision_load_unchanged(tmp_path, name, expected):
+    """Files saved by crossview before cross_supervision (tests/crossview/train/data/, written by
+    its save_spec, every field included) load into the spec they described."""
+    path = DATA / name
+    assert "source_push" in path.read_text() and "unlabeled_target_weight" in path.read_text()
+    spec = load_spec(path)
+    assert spec == make(**expected)
+    save_spec(spec, tmp_path / name)
+    assert "source_push" not in (tmp_path / name).read_text()
+    assert load_spec(tmp_path / name) == spec
