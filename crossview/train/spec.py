@@ -96,7 +96,7 @@ class CrossSupervision(BaseModel):
         return cls(**CROSS_SUPERVISION_PRESETS[preset])
 
     @property
-    def preset(self) -> str | None:
+    def preset_name(self) -> str | None:
         """The name of the preset these choices are, or None."""
         return next((name for name, fields in CROSS_SUPERVISION_PRESETS.items() if self == CrossSupervision(**fields)),
                     None)
@@ -117,6 +117,8 @@ OLD_CROSS_FIELDS = {
     "unlabeled_bound": "cross_supervision.unlabeled_bound",
     "unlabeled_target_weight": None,  # measured and rejected (docs/tuning.md): every term counts alike
 }
+
+
 def _reject_old_cross_fields(names) -> None:
     """Setting an old field on a spec that exists (assignment, model_copy) is an error naming
     its replacement; only a new spec (a file, a dict) is upgraded."""

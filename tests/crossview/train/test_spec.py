@@ -218,7 +218,7 @@ def test_cross_supervision_defaults_to_the_tuned_choices_and_names_the_papers():
     paper = make(cross_supervision="paper").cross_supervision
     assert paper.model_dump() == {"labeled_per_triplet": 0, "labeled_belief": "prediction",
                                   "unlabeled_bound": "soft_raises_sources"}
-    assert (paper.preset, CrossSupervision().preset, CrossSupervision(labeled_per_triplet=2).preset) == \
+    assert (paper.preset_name, CrossSupervision().preset_name, CrossSupervision(labeled_per_triplet=2).preset_name) == \
         ("paper", "tuned", None)
     assert make(cross_supervision={"unlabeled_bound": "binary"}).cross_supervision == \
         CrossSupervision(labeled_per_triplet=1, labeled_belief="mask", unlabeled_bound="binary")
@@ -241,7 +241,7 @@ def test_cross_supervision_is_frozen_and_its_assignment_validated():
     with pytest.raises(pydantic.ValidationError, match="frozen"):
         spec.cross_supervision.unlabeled_bound = "binary"
     spec.cross_supervision = "paper"
-    assert spec.cross_supervision.preset == "paper"
+    assert spec.cross_supervision.preset_name == "paper"
     with pytest.raises(SpecError, match="'cross_supervision.labeled_belief'"):
         spec.cross_supervision = {"labeled_belief": "guess"}
 
