@@ -36,7 +36,7 @@ def main(argv=None) -> int:
 
     torch.set_num_threads(args.threads)
     from crossview.geometry.transfer import api, search, search_mode
-    from crossview.train import loop
+    from crossview.train import loop, method
     from crossview.train.data import load_rig_data
     from crossview.train.spec import ExperimentSpec
 
@@ -51,9 +51,9 @@ def main(argv=None) -> int:
             return out
         return wrapper
 
-    # Each wrapper replaces the name in the module that calls it: the loop calls
+    # Each wrapper replaces the name in the module that calls it: the method calls
     # shape_transfer_many, search.search_rays the compiled kernel, the api's entry points plan_for.
-    loop.shape_transfer_many = timed("shape_transfer_many", loop.shape_transfer_many)
+    method.shape_transfer_many = timed("shape_transfer_many", method.shape_transfer_many)
     # Only the training step's kernel calls (jobs combined), not the priors' single transfers.
     search.best_samples_compiled = timed("kernel", search.best_samples_compiled,
                                          keep=lambda maps, plan: plan.job is not None)
@@ -65,7 +65,7 @@ def main(argv=None) -> int:
                           input_size=args.size, iterations=args.iterations, eval_interval=10**6, lr=3e-3,
                           transfer_method=args.method, device="cpu", seed=5)
     with search_mode(args.search):
-        result = loop.train(spec, data, eval_set)
+        result = loop.train(spec, data, eval_set, priors=loop.prepare_priors(spec, data))
     print(f"rig {args.rig}, method {args.method}, search {args.search}, {args.iterations} iterations, "
           f"{args.threads} thread(s)")
     print(f"median s / step {result.seconds_per_iteration:.4f}, transfer forward share {result.transfer_forward_share:.1%}")
