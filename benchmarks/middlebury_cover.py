@@ -25,7 +25,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from crossview.check import DEFAULT_THRESHOLD, cover_and_excess, find_culprit, parse_size
+from crossview.check import DEFAULT_THRESHOLD, cover_and_excess, find_culprit
+from crossview.commands.check import parse_size
 from crossview.datasets.middlebury import load_ring
 from crossview.geometry.hull import binary_hull
 

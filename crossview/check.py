@@ -18,19 +18,17 @@ Exit status: 0 when every checked view has cover >= --threshold, 1 when some vie
 """
 from __future__ import annotations
 
-import argparse
-import json
 import math
-import sys
-from dataclasses import asdict, dataclass
-from pathlib import Path
-from typing import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Callable, Mapping, Sequence
 
-import numpy as np
-import torch
+# numpy, torch and the geometry are imported in the functions that use them: `crossview check`'s
+# parser (crossview/commands/check.py) reads this module's constants and must stay light.
+if TYPE_CHECKING:
+    import numpy as np
+    import torch
 
-from crossview.geometry.camera import Camera
-from crossview.geometry.hull import binary_hull
+    from crossview.geometry.camera import Camera
 
 DEFAULT_THRESHOLD = 0.99
 # Default working resolution: views are scaled so that their longer side is this many pixels,
@@ -61,6 +59,7 @@ class ViewCheck:
 def erode_one_pixel(mask: np.ndarray) -> np.ndarray:
     """(H, W) bool mask eroded by a 3x3 square; pixels past the border count as foreground."""
     import cv2
+    import numpy as np
 
     return cv2.erode(mask.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
 
@@ -88,6 +87,11 @@ def check_rig(cameras: Sequence[Camera], masks: Mapping[str, np.ndarray], roi, *
     views: names of the cameras to check (default all masked ones); all masked cameras carve.
     Returns one :class:`ViewCheck` per checked camera, in ``cameras`` order.
     """
+    import numpy as np
+    import torch
+
+    from crossview.geometry.hull import binary_hull
+
     if method not in METHODS:
         raise ValueError(f"method: expected one of {METHODS}, got {method!r}")
     if not 0.0 <= threshold <= 1.0:
@@ -133,6 +137,11 @@ def find_culprit(target: Camera, sources: Sequence[Camera], stack: torch.Tensor,
     1 everywhere, exactly as if j were not a source. All n leave-one-out hulls go through one
     batched transfer, (n, n, H, W).
     """
+    import numpy as np
+    import torch
+
+    from crossview.geometry.hull import binary_hull
+
     n = len(sources)
     batch = stack.unsqueeze(0).repeat(n, 1, 1, 1)
     batch[torch.arange(n), torch.arange(n)] = True
@@ -161,92 +170,3 @@ def format_table(results: Sequence[ViewCheck], threshold: float) -> str:
     failed = sum(not r.passed for r in results)
     lines.append(f"{len(results) - failed}/{len(results)} views pass (cover >= {threshold:g})")
     return "\n".join(lines)
-
-
-# ------------------------------------------------------------------------------ command line
-def parse_size(text: str) -> tuple[int, int]:
-    try:
-        w, h = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--size: expected WxH, e.g. 160x120, got {text!r}") from None
-    if w <= 0 or h <= 0:
-        raise argparse.ArgumentTypeError(f"--size: width and height must be positive, got {text!r}")
-    return w, h
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("rigdir", type=Path, help="rig folder (rig.json, images/, masks/)")
-    parser.add_argument("--frame", type=int, default=None,
-                        help="frame to check (default: the first frame with masks of two or more cameras)")
-    parser.add_argument("--size", type=parse_size, default=None,
-                        help=f"working resolution WxH for every view (default: each view scaled so that its "
-                             f"longer side is {DEFAULT_LONG_SIDE} px; needs all masked cameras of one size)")
-    parser.add_argument("--method", choices=METHODS, default="rectified", help="shape-transfer method")
-    parser.add_argument("--tolerance", type=float, default=0.0,
-                        help="calibration tolerance in source pixels (at the working resolution)")
-    parser.add_argument("--threshold", type=float, default=DEFAULT_THRESHOLD,
-                        help="cover a view needs to pass (default 0.99)")
-    parser.add_argument("--json", type=Path, default=None, help="also write the results as JSON here")
-
-
-def working_size(cameras: Sequence[Camera], size: tuple[int, int] | None) -> tuple[int, int]:
-    if size is not None:
-        return size
-    sizes = {c.size for c in cameras}
-    if len(sizes) != 1:
-        raise ValueError(f"--size: the masked cameras have several sizes ({sorted(sizes)}); pass --size WxH")
-    (w, h), = sizes
-    scale = min(1.0, DEFAULT_LONG_SIDE / max(w, h))
-    return max(1, round(w * scale)), max(1, round(h * scale))
-
-
-def run(args: argparse.Namespace) -> int:
-    from crossview.datasets.middlebury import resize_view
-    from crossview.formats.rig_folder import RigFolder
-
-    if not 0.0 <= args.threshold <= 1.0:
-        raise ValueError(f"--threshold: expected a share in [0, 1], got {args.threshold}")
-    if not (math.isfinite(args.tolerance) and args.tolerance >= 0):
-        raise ValueError(f"--tolerance: expected a number >= 0, got {args.tolerance}")
-    folder = RigFolder.open(args.rigdir)
-    rig = folder.rig
-    if rig.roi is None:
-        raise ValueError(f"{args.rigdir}: rig.json has no roi; the transfer needs the subject's box")
-    frame = args.frame if args.frame is not None else default_frame(folder)
-    full = {c.name: folder.read_mask(c.name, frame) for c in rig.cameras}
-    masked = [c for c in rig.cameras if full[c.name] is not None]
-    if len(masked) < 2:
-        raise ValueError(f"--frame: frame {frame} has masks for {len(masked)} camera(s); need two or more")
-    size = working_size(masked, args.size)
-    cameras, masks = [], {}
-    for cam in masked:
-        if not cam.is_pinhole:
-            raise ValueError(f"camera {cam.name!r} has distortion; rig folders hold undistorted images")
-        small, masks[cam.name] = resize_view(cam, full[cam.name], size, mask=True)
-        cameras.append(small)
-    print(f"checking {len(cameras)} views of {rig.name!r}, frame {frame}, at {size[0]}x{size[1]}, "
-          f"method {args.method}, tolerance {args.tolerance:g} px", file=sys.stderr)
-    results = check_rig(cameras, masks, rig.roi, method=args.method, tolerance_px=args.tolerance,
-                        threshold=args.threshold,
-                        progress=lambda msg: print(msg, file=sys.stderr, flush=True))
-    print(format_table(results, args.threshold))
-    passed = all(r.passed for r in results)
-    if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps({
-            "rig": rig.name, "frame": frame, "size": list(size), "method": args.method,
-            "tolerance_px": args.tolerance, "threshold": args.threshold, "passed": passed,
-            "views": [dict(asdict(r), cover=None if math.isnan(r.cover) else r.cover, verdict=r.verdict)
-                      for r in results]}, indent=1))
-    return 0 if passed else 1
-
-
-def default_frame(folder) -> int:
-    counts: dict[int, int] = {}
-    for cam in folder.rig.cameras:
-        for frame in folder.mask_paths(cam.name):
-            counts[frame] = counts.get(frame, 0) + 1
-    frames = sorted(f for f, n in counts.items() if n >= 2)
-    if not frames:
-        raise ValueError(f"{folder.root}: no frame has masks of two or more cameras")
-    return frames[0]

@@ -2,32 +2,27 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
 
-# (name, module, help). Each module defines add_arguments(parser) and run(args) -> int.
+# (name, module, help). Each module defines add_arguments(parser) and run(args) -> int and imports
+# its heavy modules inside run(), so that building this parser stays light (crossview/commands/).
 SUBCOMMANDS = [
-    ("synth", "crossview.synth.cli", "write a synthetic multiview rig folder"),
-    ("import", "crossview.importer", "make a rig folder from a calibration file and image folders"),
-    ("check", "crossview.check", "per-view calibration-and-mask check: how well each view's mask is covered by the others' hull"),
-    ("train", "crossview.train.cli", "train one run from a spec"),
-    ("compare", "crossview.compare", "train the methods x labeled-views grid and print the paper's Table 1"),
-    ("predict", "crossview.predict", "export a checkpoint's masks for every frame of every camera"),
+    ("synth", "crossview.commands.synth", "write a synthetic multiview rig folder"),
+    ("import", "crossview.commands.import_rig", "make a rig folder from a calibration file and image folders"),
+    ("check", "crossview.commands.check", "per-view calibration-and-mask check: how well each view's mask is covered by the others' hull"),
+    ("train", "crossview.commands.train", "train one run from a spec"),
+    ("compare", "crossview.commands.compare", "train the methods x labeled-views grid and print the paper's Table 1"),
+    ("predict", "crossview.commands.predict", "export a checkpoint's masks for every frame of every camera"),
 ]
 
 
 def build_parser() -> argparse.ArgumentParser:
-    import importlib
-    import importlib.util
-
     parser = argparse.ArgumentParser(prog="crossview", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     for name, module, help_text in SUBCOMMANDS:
-        # Subcommands land one by one; list only those whose module exists (import errors inside
-        # an existing module still propagate).
-        if importlib.util.find_spec(module.rsplit(".", 1)[0]) is None or importlib.util.find_spec(module) is None:
-            continue
         mod = importlib.import_module(module)
-        p = sub.add_parser(name, help=help_text, description=getattr(mod, "__doc__", None))
+        p = sub.add_parser(name, help=help_text, description=mod.__doc__)
         mod.add_arguments(p)
         p.set_defaults(_run=mod.run)
     return parser

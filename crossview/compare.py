@@ -12,14 +12,11 @@ against labeled views per method, like the paper's Fig. acc).
 """
 from __future__ import annotations
 
-import argparse
 import csv
 import json
-import sys
 from pathlib import Path
 
 from crossview.formats.rig_folder import RigFolder, write_json_atomic
-from crossview.train.cli import add_overrides, overrides
 from crossview.train.spec import ExperimentSpec, SpecError, load_spec, resolve_labeled_cameras
 
 METHODS = ("no_aug", "prior", "cross")
@@ -145,43 +142,3 @@ def write_outputs(rows, methods, counts, out: Path, title: str) -> None:
         writer.writeheader()
         writer.writerows(rows)
     plot(rows, methods, counts, out / "results.png", title)
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--rig", required=True, help="rig folder")
-    parser.add_argument("--methods", default="no_aug,prior,cross", help="comma list of no_aug, prior, cross")
-    parser.add_argument("--labeled", default="2,5,8", help="comma list of labeled-view counts")
-    parser.add_argument("--label-pool", default="half", help="half (default), all, or a comma list of cameras")
-    parser.add_argument("--spec", help="base spec for every run (.json/.yaml); method and labels are set per run")
-    parser.add_argument("--out", required=True, help="folder for the runs and the results")
-    parser.add_argument("--quiet", action="store_true", help="no progress bars")
-    add_overrides(parser)
-
-
-def run(args: argparse.Namespace) -> int:
-    try:
-        methods = [m.strip() for m in args.methods.split(",") if m.strip()]
-        bad = [m for m in methods if m not in METHODS]
-        if bad or not methods:
-            raise SpecError(f"--methods: unknown {bad or 'empty list'} (choose from {', '.join(METHODS)})", ["method"])
-        try:
-            counts = sorted({int(k) for k in args.labeled.split(",") if k.strip()})
-        except ValueError:
-            raise SpecError(f"--labeled: expected a comma list of integers, got {args.labeled!r}", ["labeled_count"]) from None
-        if not counts or min(counts) < 1:
-            raise SpecError("--labeled: counts must be positive integers", ["labeled_count"])
-        base = load_spec(args.spec) if args.spec else None
-        fields = {**(base.model_dump() if base else {}), "rig": args.rig, **overrides(args)}
-        fields.update({"labeled_cameras": None, "labeled_count": 1})
-        base = ExperimentSpec(**fields)
-        if not Path(args.rig, "rig.json").exists():
-            raise SpecError(f"--rig: {args.rig} has no rig.json", ["rig"])
-    except SpecError as exc:
-        print(f"crossview compare: error: {exc}", file=sys.stderr)
-        return 2
-    out = Path(args.out)
-    rows = run_grid(base, methods, counts, out, pool=args.label_pool, progress=not args.quiet,
-                    log=lambda s: print(s, file=sys.stderr))
-    print(format_table(rows, methods, counts))
-    print(f"\nwrote {out / 'results.csv'}, {out / 'results.json'}, {out / 'results.png'}")
-    return 0

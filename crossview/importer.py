@@ -13,14 +13,12 @@ failed import leaves nothing half-written.
 """
 from __future__ import annotations
 
-import argparse
-import sys
 from pathlib import Path
 
 import numpy as np
 
 from crossview.errors import CrossviewError, RigFormatError
-from crossview.formats.readers import FORMATS, read_calibration
+from crossview.formats.readers import read_calibration
 from crossview.formats.rig_folder import (IMAGE_SUFFIXES, frame_name, staged_folder, write_image,
                                           write_mask, write_rig_json)
 from crossview.geometry import ROI, Rig
@@ -98,25 +96,3 @@ def import_rig(calibration: str | Path, images: str | Path, out: str | Path, *, 
                                min_views=max(2, (len(views) + 1) // 2))
         write_rig_json(Rig(rig.name, tuple(pinhole), roi), tmp)
     return out
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("calibration", help="calibration file or folder (docs/calibration-formats.md)")
-    parser.add_argument("--images", required=True, help="folder with <camera>/<frame>.png|jpg")
-    parser.add_argument("--masks", help="folder with <camera>/<frame>.png masks (nonzero = subject)")
-    parser.add_argument("--out", required=True, help="rig folder to write (must not exist or be empty)")
-    parser.add_argument("--format", default="auto", choices=("auto",) + FORMATS, help="calibration format")
-    parser.add_argument("--roi", help="world box x0,y0,z0,x1,y1,z1, written --roi=... when it starts with a minus "
-                        "sign (default: estimated from the masks)")
-
-
-def run(args: argparse.Namespace) -> int:
-    try:
-        roi = parse_roi(args.roi) if args.roi else None
-        out = import_rig(args.calibration, args.images, args.out, masks=args.masks, format=args.format, roi=roi,
-                         progress=lambda i, n: print(f"\rimport: camera {i}/{n}", end="", file=sys.stderr))
-    except CrossviewError as exc:
-        print(f"\ncrossview import: error: {exc}", file=sys.stderr)
-        return 2
-    print(f"\nwrote {out}")
-    return 0

@@ -8,7 +8,6 @@ to a temporary folder first, so an interrupted export leaves no half-written OUT
 """
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from pathlib import Path
@@ -118,26 +117,3 @@ def predict_rig(checkpoint: dict, rig_dir: str | Path, out: str | Path, *, devic
             print(file=sys.stderr)
         (tmp / "predictions.json").write_text(json.dumps(coco))
     return out
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("checkpoint", help="checkpoint.pt written by crossview train / compare")
-    parser.add_argument("--rig", required=True, help="rig folder whose frames to segment")
-    parser.add_argument("--out", required=True, help="output folder (replaced when it exists)")
-    parser.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N")
-    parser.add_argument("--threshold", type=float, default=0.5, help="foreground probability threshold")
-
-
-def run(args: argparse.Namespace) -> int:
-    from crossview.train.checkpoint import load_checkpoint
-
-    if not Path(args.checkpoint).exists():
-        print(f"crossview predict: error: checkpoint {args.checkpoint} not found", file=sys.stderr)
-        return 2
-    if not Path(args.rig, "rig.json").exists():
-        print(f"crossview predict: error: --rig: {args.rig} has no rig.json", file=sys.stderr)
-        return 2
-    out = predict_rig(load_checkpoint(args.checkpoint), args.rig, args.out, device=args.device,
-                      threshold=args.threshold)
-    print(f"wrote {out / 'masks'} and {out / 'predictions.json'}")
-    return 0

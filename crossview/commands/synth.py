@@ -7,8 +7,7 @@ import math
 import time
 from pathlib import Path
 
-from crossview.synth.make import MAX_CALIB_NOISE, MAX_SIDE, MIN_SIDE, make_scene
-from crossview.synth.rigs import RIG_KINDS
+from crossview.synth.limits import MAX_CALIB_NOISE, MAX_SIDE, MIN_SIDE, RIG_KINDS
 
 
 def _positive_int(text: str) -> int:
@@ -66,6 +65,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from crossview.synth.make import make_scene
+
     if args.cameras > 999:
         raise ValueError(f"--cameras: at most 999, got {args.cameras}")
     out = Path(args.out)

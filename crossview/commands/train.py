@@ -10,8 +10,6 @@ import argparse
 import json
 import sys
 
-from crossview.train.spec import SpecError, load_spec
-
 
 def add_overrides(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--preset", choices=["tiny", "small", "paper"], help="model preset (overrides the spec)")
@@ -38,6 +36,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from crossview.train.offline import run_offline
+    from crossview.train.spec import SpecError, load_spec
 
     try:
         spec = load_spec(args.spec)

@@ -25,10 +25,9 @@ import json
 from pathlib import Path
 
 from crossview.errors import RigFormatError
+from crossview.formats import FORMATS
 from crossview.formats.projection import build_rig
 from crossview.geometry.rig import Rig
-
-FORMATS = ("rig", "colmap", "nerfstudio", "panoptic", "middlebury", "opencv", "projection")
 
 
 def _json_format(path: Path) -> str | None:

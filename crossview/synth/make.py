@@ -11,11 +11,9 @@ import numpy as np
 from crossview.formats.rig_folder import frame_name, staged_folder, write_image, write_mask, write_rig_json
 from crossview.geometry import ROI, Rig
 from crossview.synth.render import Renderer
-from crossview.synth.rigs import RIG_KINDS, make_cameras, perturb_camera
+from crossview.synth.limits import MAX_CALIB_NOISE, MAX_SIDE, MIN_SIDE, RIG_KINDS
+from crossview.synth.rigs import make_cameras, perturb_camera
 from crossview.synth.scene import ROI_MARGIN, Motion, Pose, Room, Subject, make_room
-
-MAX_CALIB_NOISE = 45.0  # degrees / percent; beyond that the "calibration" is meaningless
-MIN_SIDE, MAX_SIDE = 16, 8192
 
 # Independent random streams, so that e.g. --calib-noise never changes the images.
 STREAM_MOTION, STREAM_CAMERAS, STREAM_ROOM, STREAM_CALIB, STREAM_SENSOR = range(5)

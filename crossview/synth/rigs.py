@@ -16,8 +16,8 @@ from __future__ import annotations
 import numpy as np
 
 from crossview.geometry import Camera, ROI
+from crossview.synth.limits import RIG_KINDS
 
-RIG_KINDS = ("dome", "ring", "handheld")
 IMAGE_MARGIN_PX = 2.0  # the ROI's projection stays this far inside the image border
 GOLDEN_ANGLE = np.pi * (3 - np.sqrt(5))
 

@@ -1,0 +1,122 @@
+"""Check a rig's calibration against its masks: is every view's mask inside the others' hull?
+
+For each camera with a mask in the frame, the other cameras' masks are transferred into it
+(shape transfer of binary masks: the visual hull seen from that view, paper Eq. sfs). With a
+right calibration and right masks, the hull contains the view's own mask; so
+
+* cover  = share of the view's mask, eroded by one pixel (edge pixels are resampling noise),
+  that falls inside the others' hull. Low cover means this view, or a view that carves it,
+  has a bad mask or a bad calibration.
+* excess = share of the hull outside the view's mask: how loose the bound is (few views, or
+  views that see the subject alike, leave a fat hull).
+
+For a view with low cover the check also names its culprit: the source whose removal (its map
+set to "not carved") raises the cover the most, with the cover then reached.
+
+Exit status: 0 when every checked view has cover >= --threshold, 1 when some view does not,
+2 on bad arguments or an unreadable rig folder. The table goes to stdout, progress to stderr.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from dataclasses import asdict
+from pathlib import Path
+from typing import TYPE_CHECKING, Sequence
+
+# Light at import: crossview.check defers numpy and torch to the functions that use them.
+from crossview.check import DEFAULT_LONG_SIDE, DEFAULT_THRESHOLD, METHODS
+
+if TYPE_CHECKING:
+    from crossview.geometry.camera import Camera
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--size: expected WxH, e.g. 160x120, got {text!r}") from None
+    if w <= 0 or h <= 0:
+        raise argparse.ArgumentTypeError(f"--size: width and height must be positive, got {text!r}")
+    return w, h
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("rigdir", type=Path, help="rig folder (rig.json, images/, masks/)")
+    parser.add_argument("--frame", type=int, default=None,
+                        help="frame to check (default: the first frame with masks of two or more cameras)")
+    parser.add_argument("--size", type=parse_size, default=None,
+                        help=f"working resolution WxH for every view (default: each view scaled so that its "
+                             f"longer side is {DEFAULT_LONG_SIDE} px; needs all masked cameras of one size)")
+    parser.add_argument("--method", choices=METHODS, default="rectified", help="shape-transfer method")
+    parser.add_argument("--tolerance", type=float, default=0.0,
+                        help="calibration tolerance in source pixels (at the working resolution)")
+    parser.add_argument("--threshold", type=float, default=DEFAULT_THRESHOLD,
+                        help="cover a view needs to pass (default 0.99)")
+    parser.add_argument("--json", type=Path, default=None, help="also write the results as JSON here")
+
+
+def working_size(cameras: Sequence[Camera], size: tuple[int, int] | None) -> tuple[int, int]:
+    if size is not None:
+        return size
+    sizes = {c.size for c in cameras}
+    if len(sizes) != 1:
+        raise ValueError(f"--size: the masked cameras have several sizes ({sorted(sizes)}); pass --size WxH")
+    (w, h), = sizes
+    scale = min(1.0, DEFAULT_LONG_SIDE / max(w, h))
+    return max(1, round(w * scale)), max(1, round(h * scale))
+
+
+def run(args: argparse.Namespace) -> int:
+    from crossview.check import check_rig, format_table
+    from crossview.datasets.middlebury import resize_view
+    from crossview.formats.rig_folder import RigFolder
+
+    if not 0.0 <= args.threshold <= 1.0:
+        raise ValueError(f"--threshold: expected a share in [0, 1], got {args.threshold}")
+    if not (math.isfinite(args.tolerance) and args.tolerance >= 0):
+        raise ValueError(f"--tolerance: expected a number >= 0, got {args.tolerance}")
+    folder = RigFolder.open(args.rigdir)
+    rig = folder.rig
+    if rig.roi is None:
+        raise ValueError(f"{args.rigdir}: rig.json has no roi; the transfer needs the subject's box")
+    frame = args.frame if args.frame is not None else default_frame(folder)
+    full = {c.name: folder.read_mask(c.name, frame) for c in rig.cameras}
+    masked = [c for c in rig.cameras if full[c.name] is not None]
+    if len(masked) < 2:
+        raise ValueError(f"--frame: frame {frame} has masks for {len(masked)} camera(s); need two or more")
+    size = working_size(masked, args.size)
+    cameras, masks = [], {}
+    for cam in masked:
+        if not cam.is_pinhole:
+            raise ValueError(f"camera {cam.name!r} has distortion; rig folders hold undistorted images")
+        small, masks[cam.name] = resize_view(cam, full[cam.name], size, mask=True)
+        cameras.append(small)
+    print(f"checking {len(cameras)} views of {rig.name!r}, frame {frame}, at {size[0]}x{size[1]}, "
+          f"method {args.method}, tolerance {args.tolerance:g} px", file=sys.stderr)
+    results = check_rig(cameras, masks, rig.roi, method=args.method, tolerance_px=args.tolerance,
+                        threshold=args.threshold,
+                        progress=lambda msg: print(msg, file=sys.stderr, flush=True))
+    print(format_table(results, args.threshold))
+    passed = all(r.passed for r in results)
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps({
+            "rig": rig.name, "frame": frame, "size": list(size), "method": args.method,
+            "tolerance_px": args.tolerance, "threshold": args.threshold, "passed": passed,
+            "views": [dict(asdict(r), cover=None if math.isnan(r.cover) else r.cover, verdict=r.verdict)
+                      for r in results]}, indent=1))
+    return 0 if passed else 1
+
+
+def default_frame(folder) -> int:
+    counts: dict[int, int] = {}
+    for cam in folder.rig.cameras:
+        for frame in folder.mask_paths(cam.name):
+            counts[frame] = counts.get(frame, 0) + 1
+    frames = sorted(f for f, n in counts.items() if n >= 2)
+    if not frames:
+        raise ValueError(f"{folder.root}: no frame has masks of two or more cameras")
+    return frames[0]

@@ -1,0 +1,62 @@
+"""Train the methods x labeled-views grid and print the paper's Table 1.
+
+``crossview compare --rig DIR --methods no_aug,prior,cross --labeled 2,5,8 --out DIR``
+
+Each run gets its own folder ``OUT/<method>-L<k>/`` (spec, metrics, run.rrd, checkpoint). The
+labeled cameras for k views are the first k of one seeded shuffle of the label pool, so the sets
+are nested (2 of 5 of 8) and every method at k sees the same labels. The pool defaults to half
+of the cameras (every other one), as the paper annotated half of its sampled cameras.
+Finished runs (result.json present) are kept, so an interrupted comparison picks up where it
+stopped. Writes OUT/results.csv, OUT/results.json and OUT/results.png (IoU and pixel accuracy
+against labeled views per method, like the paper's Fig. acc).
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from crossview.commands.train import add_overrides, overrides
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--rig", required=True, help="rig folder")
+    parser.add_argument("--methods", default="no_aug,prior,cross", help="comma list of no_aug, prior, cross")
+    parser.add_argument("--labeled", default="2,5,8", help="comma list of labeled-view counts")
+    parser.add_argument("--label-pool", default="half", help="half (default), all, or a comma list of cameras")
+    parser.add_argument("--spec", help="base spec for every run (.json/.yaml); method and labels are set per run")
+    parser.add_argument("--out", required=True, help="folder for the runs and the results")
+    parser.add_argument("--quiet", action="store_true", help="no progress bars")
+    add_overrides(parser)
+
+
+def run(args: argparse.Namespace) -> int:
+    from crossview.compare import METHODS, format_table, run_grid
+    from crossview.train.spec import ExperimentSpec, SpecError, load_spec
+
+    try:
+        methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+        bad = [m for m in methods if m not in METHODS]
+        if bad or not methods:
+            raise SpecError(f"--methods: unknown {bad or 'empty list'} (choose from {', '.join(METHODS)})", ["method"])
+        try:
+            counts = sorted({int(k) for k in args.labeled.split(",") if k.strip()})
+        except ValueError:
+            raise SpecError(f"--labeled: expected a comma list of integers, got {args.labeled!r}", ["labeled_count"]) from None
+        if not counts or min(counts) < 1:
+            raise SpecError("--labeled: counts must be positive integers", ["labeled_count"])
+        base = load_spec(args.spec) if args.spec else None
+        fields = {**(base.model_dump() if base else {}), "rig": args.rig, **overrides(args)}
+        fields.update({"labeled_cameras": None, "labeled_count": 1})
+        base = ExperimentSpec(**fields)
+        if not Path(args.rig, "rig.json").exists():
+            raise SpecError(f"--rig: {args.rig} has no rig.json", ["rig"])
+    except SpecError as exc:
+        print(f"crossview compare: error: {exc}", file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    rows = run_grid(base, methods, counts, out, pool=args.label_pool, progress=not args.quiet,
+                    log=lambda s: print(s, file=sys.stderr))
+    print(format_table(rows, methods, counts))
+    print(f"\nwrote {out / 'results.csv'}, {out / 'results.json'}, {out / 'results.png'}")
+    return 0

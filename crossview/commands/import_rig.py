@@ -1,0 +1,44 @@
+"""Make a rig folder from a calibration file and image folders: ``crossview import``.
+
+    crossview import CALIBRATION --images DIR [--masks DIR] --out RIG [--format auto]
+                     [--roi=x0,y0,z0,x1,y1,z1]
+
+CALIBRATION is any format of docs/calibration-formats.md (detected from its name and content
+unless --format says). Images (and masks) are read from ``DIR/<camera>/<frame>.png|jpg`` where
+<camera> is a camera name of the calibration and <frame> an integer. Every image and mask is
+undistorted once, here (DESIGN.md), so the written rig.json is pinhole. The ROI is --roi when
+given, else the bounding box of the visual hull of the masks of the first frame that has masks
+in at least two cameras. Output is written to a temporary folder and renamed at the end, so a
+failed import leaves nothing half-written.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+
+from crossview.formats import FORMATS
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("calibration", help="calibration file or folder (docs/calibration-formats.md)")
+    parser.add_argument("--images", required=True, help="folder with <camera>/<frame>.png|jpg")
+    parser.add_argument("--masks", help="folder with <camera>/<frame>.png masks (nonzero = subject)")
+    parser.add_argument("--out", required=True, help="rig folder to write (must not exist or be empty)")
+    parser.add_argument("--format", default="auto", choices=("auto",) + FORMATS, help="calibration format")
+    parser.add_argument("--roi", help="world box x0,y0,z0,x1,y1,z1, written --roi=... when it starts with a minus "
+                        "sign (default: estimated from the masks)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from crossview.errors import CrossviewError
+    from crossview.importer import import_rig, parse_roi
+
+    try:
+        roi = parse_roi(args.roi) if args.roi else None
+        out = import_rig(args.calibration, args.images, args.out, masks=args.masks, format=args.format, roi=roi,
+                         progress=lambda i, n: print(f"\rimport: camera {i}/{n}", end="", file=sys.stderr))
+    except CrossviewError as exc:
+        print(f"\ncrossview import: error: {exc}", file=sys.stderr)
+        return 2
+    print(f"\nwrote {out}")
+    return 0

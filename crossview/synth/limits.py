@@ -1,0 +1,6 @@
+"""The synthetic rigs' kinds and limits, free of numpy and torch: `crossview synth`'s parser reads
+them (choices, argument checks) without loading the renderer, so `crossview --help` stays fast."""
+
+RIG_KINDS = ("dome", "ring", "handheld")
+MAX_CALIB_NOISE = 45.0  # degrees / percent; beyond that the "calibration" is meaningless
+MIN_SIDE, MAX_SIDE = 16, 8192
