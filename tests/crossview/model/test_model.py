@@ -72,7 +72,7 @@ def test_config_round_trip_loads_state_dict():
 
 def test_different_architecture_does_not_load():
     state = build_model("deeplab", "tiny").state_dict()
-    with pytest.raises(RuntimeError):
+    with pytest.raises(RuntimeError, match="size mismatch"):
         build_model("deeplab", "small").load_state_dict(state)
 
 
@@ -126,6 +126,9 @@ def test_device_is_respected():
     assert model.mean.device.type == "cpu"
     model = model.to(torch.float64)  # buffers follow .to(): the forward still works
     assert model(torch.rand(1, 3, 24, 24, dtype=torch.float64)).dtype == torch.float64
+    # On a CPU-only machine the checks above hold for any model; this one fails if the
+    # normalisation constants were plain attributes that .to() leaves behind.
+    assert model.mean.dtype == torch.float64 and model.std.dtype == torch.float64
     if torch.cuda.is_available():
         cuda = build_model("deeplab", "tiny").to("cuda")
         assert cuda(torch.rand(1, 3, 24, 24, device="cuda")).device.type == "cuda"
