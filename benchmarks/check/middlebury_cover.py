@@ -11,7 +11,7 @@ Prints one table per ring, writes benchmarks/results/middlebury_cover.json, and 
 montage per ring (benchmarks/results/<ring>_cover.png): white = mask inside the hull, red = mask
 the other views carve away (the disagreement), blue = hull outside the mask.
 
-    .venv/bin/python benchmarks/middlebury_cover.py [--size 160x120] [--rings ...] [--methods ...]
+    .venv/bin/python benchmarks/check/middlebury_cover.py [--size 160x120] [--rings ...] [--methods ...]
         [--culprits] [--figure] [--out JSON]
 """
 from __future__ import annotations
@@ -30,7 +30,7 @@ from crossview.commands.check import parse_size
 from crossview.datasets.middlebury import load_ring
 from crossview.geometry.hull import binary_hull
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 DATA = REPO.parent / "shared" / "data" / "middlebury"
 RINGS = ("dinoSparseRing", "templeSparseRing")
 METHODS = ("rectified", "direct")

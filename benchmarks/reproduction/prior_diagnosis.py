@@ -1,8 +1,8 @@
 """Why the prior baseline does not grow with labeled views: the prior itself vs what the model learns.
 
-    .venv/bin/python benchmarks/prior_diagnosis.py runs/reproduce_v2 --doc docs/prior-diagnosis.md
+    .venv/bin/python benchmarks/reproduction/prior_diagnosis.py runs/reproduce_v2 --doc docs/prior-diagnosis.md
 
-Reads the finished runs of ``benchmarks/reproduce.py`` (``OUT/seed*/<rig>/<method>-L<k>``). For
+Reads the finished runs of ``benchmarks/reproduction/reproduce.py`` (``OUT/seed*/<rig>/<method>-L<k>``). For
 every prior run it rebuilds the run's visual-hull prior z_hat (crossview.train.loop.compute_priors,
 from the labeled masks only, as training did) and measures it against the evaluation masks:
 coverage (share of true foreground inside z_hat: an upper bound covers ~all of it) and IoU. For
@@ -19,7 +19,7 @@ from pathlib import Path
 
 import torch
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO))
 
 from crossview.model import build_model_from_config  # noqa: E402
@@ -57,7 +57,7 @@ def model_scores(run: Path, data, eval_set) -> tuple[float, float]:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("out", help="the --out folder of benchmarks/reproduce.py")
+    p.add_argument("out", help="the --out folder of benchmarks/reproduction/reproduce.py")
     p.add_argument("--rigs", default="dome,ring,handheld")
     p.add_argument("--doc", help="write the markdown table here")
     args = p.parse_args(argv)
@@ -85,7 +85,7 @@ def main(argv=None) -> int:
     for r in rows:
         cells.setdefault((r["rig"], r["method"], r["labeled"]), []).append(r)
     lines = ["# Why the prior baseline does not grow with labeled views", "",
-             "Measured by:", "", "    python benchmarks/prior_diagnosis.py " + " ".join(argv or sys.argv[1:]), "",
+             "Measured by:", "", "    python benchmarks/reproduction/prior_diagnosis.py " + " ".join(argv or sys.argv[1:]), "",
              "On the runs of docs/reproduction.md, mean over seeds. `prior cover` / `prior IoU`: the visual-hull "
              "prior z_hat of the unlabeled views (built from the labeled masks, as in training) against the "
              "evaluation masks. `precision` / `recall`: the trained model's foreground on the evaluation views.", "",

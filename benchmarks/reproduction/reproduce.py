@@ -1,6 +1,6 @@
 """Reproduce the paper's Table 1 protocol on synthetic rigs and on the Middlebury dino.
 
-    .venv/bin/python benchmarks/reproduce.py --out runs/reproduce
+    .venv/bin/python benchmarks/reproduction/reproduce.py --out runs/reproduce
 
 Synthetic part: for each rig kind (dome, ring, handheld with calibration noise) and each seed
 of ``--seeds``, a `crossview synth` rig of 16 cameras x 20 frames written with that seed;
@@ -29,7 +29,7 @@ import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO))
 
 from crossview.compare import METHOD_NAMES, format_table, run_grid  # noqa: E402
@@ -347,7 +347,7 @@ def main(argv=None) -> int:
                                                     "timing": timing, "checks": check_rows, "wall_seconds": wall},
                                                    indent=1))
     if args.doc:
-        command = "python benchmarks/reproduce.py " + " ".join(argv if argv is not None else sys.argv[1:])
+        command = "python benchmarks/reproduction/reproduce.py " + " ".join(argv if argv is not None else sys.argv[1:])
         Path(args.doc).write_text(markdown(results, per_seed, args, timing, check_rows, command, wall))
         print(f"wrote {args.doc}")
     return 0

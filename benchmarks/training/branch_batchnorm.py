@@ -1,6 +1,6 @@
 """One joint forward pass vs one pass per Siamese branch, and what batch norm makes of it.
 
-    .venv/bin/python benchmarks/branch_batchnorm.py [--rig DIR]
+    .venv/bin/python benchmarks/training/branch_batchnorm.py [--rig DIR]
 
 Trains with L_L only (lambda_p = 0) but, as the `prior` method does, also feeds 9 unlabeled
 views per iteration through the network: either in the SAME forward pass as the 5 labeled views
@@ -19,9 +19,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-from benchmarks.tuning_rig import tuning_rig  # noqa: E402
+from benchmarks.training.tuning_rig import tuning_rig  # noqa: E402
 from crossview.losses import labeled_loss  # noqa: E402
 from crossview.model import build_model  # noqa: E402
 from crossview.train.data import load_rig_data  # noqa: E402

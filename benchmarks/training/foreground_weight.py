@@ -1,6 +1,6 @@
 """Plain vs foreground-weighted cross-entropy for a network trained from scratch.
 
-    .venv/bin/python benchmarks/foreground_weight.py [--rig DIR] [--weights 1,5]
+    .venv/bin/python benchmarks/training/foreground_weight.py [--rig DIR] [--weights 1,5]
 
 `no_aug` runs (2 labeled cameras, `small` preset at 96 px, 400 iterations, lr 3e-3, seed 5) on a
 synthetic dome rig (16 cameras x 4 frames, seed 0 unless --rig), one per foreground weight;
@@ -17,9 +17,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-from benchmarks.tuning_rig import tuning_rig  # noqa: E402
+from benchmarks.training.tuning_rig import tuning_rig  # noqa: E402
 from crossview.train.data import load_rig_data  # noqa: E402
 from crossview.train.evaluate import mask_scores, predict_probs  # noqa: E402
 from crossview.train.loop import train  # noqa: E402

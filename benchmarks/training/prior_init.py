@@ -1,6 +1,6 @@
 """Why the classifier starts at a small foreground prior: L_P with and without it.
 
-    .venv/bin/python benchmarks/prior_init.py [--rig DIR]
+    .venv/bin/python benchmarks/training/prior_init.py [--rig DIR]
 
 Trains L_L + 0.5 L_P (the `prior` method's loss) for 80 iterations on a synthetic dome rig with
 2 labeled cameras, `tiny` preset at 64 px, once with the model as built (classifier at a
@@ -17,9 +17,9 @@ import numpy as np
 import torch
 from torch import nn
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-from benchmarks.tuning_rig import tuning_rig  # noqa: E402
+from benchmarks.training.tuning_rig import tuning_rig  # noqa: E402
 from crossview.losses import labeled_loss, prior_loss  # noqa: E402
 from crossview.model import build_model  # noqa: E402
 from crossview.train.data import load_rig_data  # noqa: E402

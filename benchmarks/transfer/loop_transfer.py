@@ -1,9 +1,9 @@
 """Where the transfer's time goes inside the training loop: one `cross` run, timed per call.
 
-    .venv/bin/python benchmarks/loop_transfer.py RIG [--method direct|rectified] [--iterations 200]
+    .venv/bin/python benchmarks/transfer/loop_transfer.py RIG [--method direct|rectified] [--iterations 200]
         [--labeled cam06,cam12] [--size 96] [--preset small] [--threads 1] [--search auto|tensor]
 
-Runs crossview.train.loop.train on RIG (e.g. a rig of benchmarks/reproduce.py) and prints the
+Runs crossview.train.loop.train on RIG (e.g. a rig of benchmarks/reproduction/reproduce.py) and prints the
 loop's own measurements (median seconds per step, the transfer forward share) and, from
 wrappers around the calls, the median time per step of the whole `shape_transfer_many` call,
 of the compiled search kernel, and of building or fetching one plan (`plan_for`).
@@ -16,7 +16,7 @@ import sys
 import time
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO))
 
 

@@ -7,7 +7,7 @@ cropped_views). Every camera in turn is the target, in every frame; its k source
 evenly in azimuth around it (spread_sources). True masks, float64, hull = transfer >= 0.5.
 Coverage is the fraction of the target's true foreground with transferred belief >= 0.5.
 
-    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/overlap.py [--size 80] [--frames 2]
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/transfer/overlap.py [--size 80] [--frames 2]
 """
 from __future__ import annotations
 
@@ -18,7 +18,7 @@ import sys
 import time
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO))
 
 KINDS = ("dome", "ring", "handheld")

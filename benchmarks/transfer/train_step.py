@@ -17,7 +17,7 @@ iterations after a warm-up. Triplets are drawn at random as in training: with 16
 are 3360 ordered (target, sources) sets, so most calls here build their geometry (the plan
 cache of crossview.geometry.transfer hits only when a set comes back).
 
-    .venv/bin/python benchmarks/train_step.py            # 2 torch threads, both methods
+    .venv/bin/python benchmarks/transfer/train_step.py            # 2 torch threads, both methods
 
 Writes benchmarks/results/train_step.json.
 """
@@ -31,7 +31,7 @@ import tempfile
 import time
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO))
 
 import numpy as np  # noqa: E402

@@ -8,7 +8,7 @@ Accuracy: IoU of each method's binary hull (true masks, thresholded at 0.5) with
 Every call is the first of its process, so it includes building the transfer's geometry (no
 plan-cache hit).
 
-    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/transfer.py
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/transfer/transfer.py
 """
 from __future__ import annotations
 
@@ -19,7 +19,7 @@ import sys
 import time
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO))
 
 SIZE = (200, 200)

@@ -1,11 +1,11 @@
 """How much calibration slack (`tolerance_px`) a rig needs: the prior's cover of the truth against it.
 
-    .venv/bin/python benchmarks/tolerance_cover.py [--rig handheld] [--calib-noise 1.0] [--seed 0]
+    .venv/bin/python benchmarks/tuning/tolerance_cover.py [--rig handheld] [--calib-noise 1.0] [--seed 0]
         [--tolerances 0,1,2,3,4] [--labeled 2,5,8] [--size 96] [--doc FILE]
 
 Writes a `crossview synth` rig (16 cameras x 20 frames at 160x120, the reproduction's shape) with
 ``--seed`` (default 0: the tuning seed, never one of docs/reproduction.md's), draws the labeled
-cameras as benchmarks/reproduce.py does (nested, from half of the cameras), and for every
+cameras as benchmarks/reproduction/reproduce.py does (nested, from half of the cameras), and for every
 tolerance builds the training prior z_hat (crossview.train.loop.compute_priors, from the labeled
 masks only) and measures it against the rig's other masks: cover (share of true foreground
 inside z_hat; an upper bound covers ~all of it) and IoU (how tight it stays). On a rig with exact
@@ -19,7 +19,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO))
 
 
@@ -42,7 +42,7 @@ def main(argv=None) -> int:
     from crossview.synth import make_scene
     from crossview.train.data import load_rig_data
     from crossview.train.spec import ExperimentSpec
-    from prior_diagnosis import prior_quality  # the same cover / IoU measure, benchmarks/prior_diagnosis.py
+    from benchmarks.reproduction.prior_diagnosis import prior_quality  # the same cover / IoU measure
 
     folder = Path(tempfile.mkdtemp()) / args.rig
     make_scene(rig=args.rig, cameras=16, frames=20, size=(160, 120), seed=args.seed,

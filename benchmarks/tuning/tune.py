@@ -1,9 +1,9 @@
 """Ad-hoc training runs on a tuning rig: one line per method with IoU / pixel accuracy at three
 evaluation points, median seconds per step and the transfer's forward share.
 
-    .venv/bin/python benchmarks/tune.py RIG SIZE PRESET ITERATIONS METHODS SPEC_JSON LABELED [THREADS]
+    .venv/bin/python benchmarks/tuning/tune.py RIG SIZE PRESET ITERATIONS METHODS SPEC_JSON LABELED [THREADS]
 
-e.g. ``benchmarks/tune.py /tmp/rigs/dome 96 small 600 cross '{"triplet_min_labeled": 1}' cam00,cam08 1``
+e.g. ``benchmarks/tuning/tune.py /tmp/rigs/dome 96 small 600 cross '{"triplet_min_labeled": 1}' cam00,cam08 1``
 with RIG written by ``crossview synth --rig dome --cameras 16 --frames 20 --size 160x120 --seed 0``.
 Fixed: lr 3e-3, transfer `direct`, seed 5, foreground weight 5, CPU; SPEC_JSON overrides spec fields.
 """
@@ -16,7 +16,7 @@ from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from crossview.train.data import load_rig_data  # noqa: E402
 from crossview.train.loop import train  # noqa: E402

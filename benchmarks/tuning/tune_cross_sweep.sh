@@ -1,14 +1,14 @@
 #!/usr/bin/env bash
 # The L_S-options sweep of docs/tuning.md on a seed-0 tuning rig (never one of the reproduction's).
 #
-#   benchmarks/tune_cross_sweep.sh RIG TOLERANCE SPEC_JSON [SPEC_JSON ...]
+#   benchmarks/tuning/tune_cross_sweep.sh RIG TOLERANCE SPEC_JSON [SPEC_JSON ...]
 #
 # For 2 and 8 labeled cameras (cam00,cam08 and the 8 even cameras): prior once, then cross with
 # each SPEC_JSON (spec fields, e.g. '{"lambda_s": 0.3, "source_push": "labeled"}'), all at
-# lambda_p 0.1 and the given tolerance_px. One line per run (benchmarks/tune.py), two runs at a
+# lambda_p 0.1 and the given tolerance_px. One line per run (benchmarks/tuning/tune.py), two runs at a
 # time, one torch thread each. PRIOR=0 skips the prior runs (they repeat to the digit).
 set -euo pipefail
-cd "$(dirname "$0")/.."
+cd "$(dirname "$0")/../.."
 rig=$1 tol=$2
 shift 2
 with_tolerance() { .venv/bin/python -c 'import json, sys; d = json.loads(sys.argv[1]); d["tolerance_px"] = float(sys.argv[2]); print(json.dumps(d))' "$1" "$tol"; }
@@ -23,4 +23,4 @@ printf '%s\n' "${jobs[@]}" | xargs -P 2 -d '\n' -I{} sh -c \
   'IFS="|" read -r method spec labeled <<JOB
 {}
 JOB
-  .venv/bin/python benchmarks/tune.py "$0" 96 small 600 "$method" "$spec" "$labeled" 1' "$rig"
+  .venv/bin/python benchmarks/tuning/tune.py "$0" 96 small 600 "$method" "$spec" "$labeled" 1' "$rig"
