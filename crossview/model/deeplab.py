@@ -62,7 +62,7 @@ class DeepLabConfig:
     # P (1 - P) that vanishes where a randomly initialised network starts out saturated at
     # P ~ 1: such pixels would never be pulled down. 0.5 (all logits ~ 0) is where that factor
     # is largest; a small prior such as 0.1 made the labeled loss collapse to all-background
-    # on small subjects. benchmarks/prior_init.py compares it with a Kaiming-initialised
+    # on small subjects. benchmarks/training/prior_init.py compares it with a Kaiming-initialised
     # classifier (docs/benchmarks.md: mixed, but independent of the draw).
     foreground_prior: float = 0.5
 
