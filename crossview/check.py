@@ -13,8 +13,7 @@ right calibration and right masks, the hull contains the view's own mask; so
 For a view with low cover the check also names its culprit: the source whose removal (its map
 set to "not carved") raises the cover the most, with the cover then reached.
 
-Exit status: 0 when every checked view has cover >= --threshold, 1 when some view does not,
-2 on bad arguments or an unreadable rig folder. The table goes to stdout, progress to stderr.
+The command, `crossview check`, is crossview/commands/check.py.
 """
 from __future__ import annotations
 
