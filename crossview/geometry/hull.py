@@ -2,6 +2,7 @@
 
 ``S_t(x) = 1`` when every source whose image holds the ray's point says foreground for some
 point of the target ray inside the ROI, else 0: the shape transfer of thresholded masks.
+With ``robust = k``, all but at most k of those sources must say foreground at that point.
 """
 from __future__ import annotations
 
@@ -17,12 +18,13 @@ from crossview.geometry.transfer import shape_transfer
 
 def binary_hull(target: Camera, sources: Sequence[Camera], source_masks: Tensor, roi, threshold: float = 0.5,
                 method: str = "rectified", *, tolerance_px: float = 0.0,
-                max_memory_bytes: int = DEFAULT_MAX_MEMORY_BYTES) -> Tensor:
+                max_memory_bytes: int = DEFAULT_MAX_MEMORY_BYTES, robust: int = 0) -> Tensor:
     """The visual hull's silhouette in the target (Eq. sfs). No gradient.
 
     source_masks: (..., n, H, W) bool masks or maps, thresholded at ``threshold`` (``>=``).
     Returns a (..., H_t, W_t) bool map. Same rules as :func:`shape_transfer`: outside a
-    source's image is not carved, rays that miss the ROI are False.
+    source's image is not carved, rays that miss the ROI are False. ``robust = k``: a point is
+    carved only where more than k sources say background (the same rule as the transfer's).
     """
     if not isinstance(source_masks, Tensor):
         raise ValueError(f"source_masks: expected a torch.Tensor, got {type(source_masks).__name__}")
@@ -32,5 +34,5 @@ def binary_hull(target: Camera, sources: Sequence[Camera], source_masks: Tensor,
         # A product of {0,1} values is {0,1}: the transfer is already binary; the comparison
         # only turns it into bool.
         out = shape_transfer(target, sources, maps, roi, method=method, tolerance_px=tolerance_px,
-                             max_memory_bytes=max_memory_bytes)
+                             max_memory_bytes=max_memory_bytes, robust=robust)
     return out >= 0.5

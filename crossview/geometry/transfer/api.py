@@ -39,6 +39,7 @@ def shape_transfer(
     method: str = DEFAULT_METHOD,
     tolerance_px: float = 0.0,
     max_memory_bytes: int = DEFAULT_MAX_MEMORY_BYTES,
+    robust: int = 0,
 ) -> Tensor:
     """Transfer source foreground beliefs to the target view (paper Eq. maxpool / maxpool1).
 
@@ -53,6 +54,13 @@ def shape_transfer(
         tolerance_px: radius in source pixels of a max-pool applied to each source map first,
             absorbing calibration error; 0 disables it.
         max_memory_bytes: cap on the working memory of the search along rays.
+        robust: how many bad views to tolerate: at every point of the ray, the ``robust``
+            smallest source factors are left out of the product (the sources that carve the
+            point most). On binary masks a point is carved only where more than ``robust``
+            sources say background, so one wrong mask or calibration no longer carves the
+            subject away. 0 (the default) is Eq. maxpool as is, bitwise. The result is
+            nondecreasing in ``robust`` (an upper bound still) and differentiable (the gradient
+            reaches the kept factors at each ray's winning point).
 
     Returns:
         (..., H_t, W_t) transferred beliefs, same dtype and device as ``source_probs``,
@@ -64,10 +72,11 @@ def shape_transfer(
     if method not in METHODS:
         raise ValueError(f"method: expected one of {METHODS}, got {method!r}")
     probs, lead = check_transfer_inputs(target, sources, source_probs, tolerance_px, max_memory_bytes)
+    check_robust(robust)
     lo, hi = roi_bounds(roi)
     probs = dilate_maps(probs, tolerance_px)
     plan = plan_for(method, target, sources, lo, hi, probs.dtype, probs.device)
-    out = search_rays(probs, plan, max_memory_bytes)
+    out = search_rays(probs, plan, max_memory_bytes, robust=robust)
     return out.reshape(*lead, target.height, target.width)
 
 
@@ -78,6 +87,7 @@ def shape_transfer_many(
     method: str = DEFAULT_METHOD,
     tolerance_px: float = 0.0,
     max_memory_bytes: int = DEFAULT_MAX_MEMORY_BYTES,
+    robust: int = 0,
 ) -> list[Tensor]:
     """Several transfers in one search: ``[shape_transfer(t, s, p, roi, ...) for t, s, p in jobs]``.
 
@@ -99,6 +109,7 @@ def shape_transfer_many(
         jobs = None
     if not jobs:
         raise ValueError("jobs: expected a non-empty sequence of (target, sources, source_probs)")
+    check_robust(robust)
     lo, hi = roi_bounds(roi)
     maps, leads = [], []
     for j, job in enumerate(jobs):
@@ -122,7 +133,7 @@ def shape_transfer_many(
     else:
         plan = combine_plans([plan_for(method, target, list(sources), lo, hi, maps.dtype, maps.device)
                               for target, sources, _ in jobs])
-    out = search_rays(maps, plan, max_memory_bytes)
+    out = search_rays(maps, plan, max_memory_bytes, robust=robust)
     sizes = [job[0].height * job[0].width for job in jobs]
     return [part.reshape(shape) for part, shape in zip(out.split(sizes, dim=1), leads)]
 
@@ -141,6 +152,12 @@ def plan_for(method: str, target: Camera, sources: Sequence[Camera], lo, hi, dty
 
 
 # ------------------------------------------------------------------------------ input checks
+def check_robust(robust) -> None:
+    """``robust`` must be an int >= 0 (a count of sources; bool is refused)."""
+    if isinstance(robust, bool) or not isinstance(robust, int) or robust < 0:
+        raise ValueError(f"robust: expected a number of sources >= 0, got {robust!r}")
+
+
 def check_transfer_inputs(target, sources, source_probs, tolerance_px, max_memory_bytes):
     """Validate arguments; return source_probs flattened to (B, n, H, W) and the leading shape."""
     if not isinstance(target, Camera):

@@ -37,7 +37,7 @@ _KERNEL_LOCK = threading.Lock()
 
 
 @numba.njit(parallel=True, cache=True, nogil=True, error_model="numpy")
-def _first_max_kernel(table, n, H, W, a, b, first, step, counts, job, consts, bases, ks, best_k, corners,
+def _first_max_kernel(table, n, H, W, a, b, first, step, counts, job, consts, bases, ks, robust, best_k, corners,
                       inside_at):
     """The search of every ray of every batch item; rays in parallel chunks of CHUNK.
 
@@ -45,7 +45,8 @@ def _first_max_kernel(table, n, H, W, a, b, first, step, counts, job, consts, ba
     int64; job (R,) int64; consts = [MIN_DEPTH, -0.5, W - 0.5, H - 0.5, W + 1, T - 1], bases
     (jobs * n,) = the table entry [1, 1] of each map, and ks (K,) = 0, 1, ... in the plan's dtype
     (so every operation stays in that dtype, as in the tensor reference).
-    Writes best_k (B, R) int64; and for the winner of every ray, per source i, the flat
+    robust: how many of the smallest factors each sample's product leaves out
+    (:func:`.tables.combine_factors`; 0: the plain product). Writes best_k (B, R) int64; and for the winner of every ray, per source i, the flat
     indices into the maps (B, jobs * n, H, W) of its 2x2 pixel corners, corners (4, n, B, R),
     in the order of search.winners_value, and whether it is inside the map, inside_at (n, B, R).
 
@@ -73,6 +74,9 @@ def _first_max_kernel(table, n, H, W, a, b, first, step, counts, job, consts, ba
         row = table[bi]
         for chunk in numba.prange(chunks):
             values = np.empty(ks.shape[0], dtype=table.dtype)
+            # robust > 0: this source's factors, and the robust smallest factors so far per sample.
+            factors = np.empty(ks.shape[0] if robust else 0, dtype=table.dtype)
+            smallest = np.empty((robust, ks.shape[0]), dtype=table.dtype)
             t_win = np.empty(CHUNK, dtype=table.dtype)
             start, end = chunk * CHUNK, min(R, chunk * CHUNK + CHUNK)
             for r in range(start, end):
@@ -80,11 +84,18 @@ def _first_max_kernel(table, n, H, W, a, b, first, step, counts, job, consts, ba
                 first_r, step_r = first[r], step[r]
                 for k in range(c):
                     values[k] = 1.0
+                for j in range(robust):
+                    for k in range(c):
+                        smallest[j, k] = 1.0
                 for i in range(n):
                     ax, ay, az = a[i, r, 0], a[i, r, 1], a[i, r, 2]
                     bx, by, bz = b[i, r, 0], b[i, r, 1], b[i, r, 2]
                     # Entry [floor(v) + 1, floor(u) + 1] of source i's table (of ray r's job).
                     base = bases[job[r] * n + i]
+                    if robust:
+                        _robust_factors(row, ax, ay, az, bx, by, bz, base, first_r, step_r, ks, c, consts, factors,
+                                        smallest, values)
+                        continue
                     for k in range(c):
                         t = first_r + step_r * ks[k]
                         x = ax + t * bx
@@ -145,6 +156,36 @@ def _first_max_kernel(table, n, H, W, a, b, first, step, counts, job, consts, ba
                     inside_at[i, bi, r] = inside
 
 
+@numba.njit(inline="always", error_model="numpy")
+def _robust_factors(row, ax, ay, az, bx, by, bz, base, first_r, step_r, ks, c, consts, factors, smallest, values):
+    """One source's factors of one ray's c samples, merged into the robust product (robust > 0).
+
+    The reads are the plain product's; each factor then goes through the sorted list of the
+    smallest factors so far (``smallest`` (robust, S), ascending), and what falls out multiplies
+    ``values``: :func:`.tables.combine_factors`' minima, maxima and products in its order, in
+    three loops over the samples without branches.
+    """
+    min_depth, lo, u_hi, v_hi = consts[0], consts[1], consts[2], consts[3]
+    row_step, no_evidence = consts[4], consts[5]
+    for k in range(c):
+        t = first_r + step_r * ks[k]
+        x = ax + t * bx
+        y = ay + t * by
+        z = az + t * bz
+        u = x / z
+        v = y / z
+        inside = (z > min_depth) & (u >= lo) & (u <= u_hi) & (v >= lo) & (v <= v_hi)
+        index = base + np.floor(v) * row_step + np.floor(u)
+        factors[k] = row[np.uint64(index if inside else no_evidence)]
+    for j in range(smallest.shape[0]):
+        for k in range(c):
+            kept, carry = smallest[j, k], factors[k]
+            smallest[j, k] = min(kept, carry)
+            factors[k] = max(kept, carry)
+    for k in range(c):
+        values[k] = values[k] * factors[k]
+
+
 def conservative_table(maps: Tensor) -> Tensor:
     """maps (B, m, H, W) -> (B, m * (H+1) * (W+1) + 1): level 0 of :func:`.tables.lookup_tables`.
 
@@ -155,12 +196,13 @@ def conservative_table(maps: Tensor) -> Tensor:
     return torch.cat([conservative_level0(maps).reshape(B, -1), maps.new_ones(B, 1)], 1)
 
 
-def best_samples_compiled(maps: Tensor, plan) -> tuple[Tensor, Tensor, Tensor]:
+def best_samples_compiled(maps: Tensor, plan, robust: int = 0) -> tuple[Tensor, Tensor, Tensor]:
     """Each ray's winning sample, equal to :func:`.tensor_search.best_samples_exhaustive`'s, and its corners.
 
     maps: (B, jobs * n, H, W) on the CPU, float32 or float64, the plan's dtype; plan: a
     :class:`.plans.RayPlan` (``plan.job`` says which job's maps a ray reads; rays in any
-    order). Returns best_k (B, R) int64; corners (4, n, B, R) int64, flat indices into maps of
+    order); robust: the samples' values leave out that many smallest factors
+    (:func:`.tables.combine_factors`). Returns best_k (B, R) int64; corners (4, n, B, R) int64, flat indices into maps of
     the winner's 2x2 pixel corners per source; inside (n, B, R) bool: the winner projects into
     source i's map (else source i gives no evidence there: factor 1).
     """
@@ -183,7 +225,8 @@ def best_samples_compiled(maps: Tensor, plan) -> tuple[Tensor, Tensor, Tensor]:
         job = np.zeros(R, np.int64) if plan.job is None else plan.job.numpy().astype(np.int64)
         args = (table.numpy(), n, H, W, plan.a.contiguous().numpy(), plan.b.contiguous().numpy(),
                 plan.first.contiguous().numpy(), plan.step.contiguous().numpy(),
-                plan.counts.numpy().astype(np.int64), job, consts, bases, ks, best_k, corners, inside)
+                plan.counts.numpy().astype(np.int64), job, consts, bases, ks, int(robust), best_k, corners,
+                inside)
         with _KERNEL_LOCK:
             numba.set_num_threads(max(1, min(torch.get_num_threads(), numba.config.NUMBA_NUM_THREADS)))
             _first_max_kernel(*args)

@@ -18,6 +18,7 @@ from torch import Tensor
 from crossview.geometry.sampling import dehomogenize, sample_maps
 from crossview.geometry.transfer.compiled import EXACT_INDEX_LIMIT, best_samples_compiled
 from crossview.geometry.transfer.plans import RayPlan
+from crossview.geometry.transfer.tables import combine_factors
 from crossview.geometry.transfer.tensor_search import best_samples_exhaustive, best_samples_pruned
 
 # "auto": the compiled search for CPU tensors, the tensor search (best_samples_pruned)
@@ -45,11 +46,14 @@ def search_mode(search: str) -> Iterator[None]:
         _SEARCH.reset(token)
 
 
-def search_rays(probs: Tensor, plan: RayPlan, max_memory_bytes: int, *, exhaustive: bool = False) -> Tensor:
+def search_rays(probs: Tensor, plan: RayPlan, max_memory_bytes: int, *, exhaustive: bool = False,
+                robust: int = 0) -> Tensor:
     """Max over samples of the product of source beliefs, per ray (the core of Eq. maxpool).
 
     probs: (B, n, H, W); plan: where to sample (:class:`RayPlan`). Returns (B, P),
-    differentiable w.r.t. probs; rays outside the plan (missing the ROI) get 0.
+    differentiable w.r.t. probs; rays outside the plan (missing the ROI) get 0. robust: each
+    sample's product leaves out its ``robust`` smallest factors
+    (:func:`~crossview.geometry.transfer.tables.combine_factors`); 0 is Eq. maxpool as is.
 
     The search for each ray's winning sample runs without autograd (:func:`best_samples_pruned`,
     or the brute-force :func:`best_samples_exhaustive`, which gives the same winner); the
@@ -62,23 +66,21 @@ def search_rays(probs: Tensor, plan: RayPlan, max_memory_bytes: int, *, exhausti
         raise ValueError("exhaustive: the reference search takes single-job plans")
     if use_compiled_search(probs) and not exhaustive:
         with torch.no_grad():
-            _, corners, inside = best_samples_compiled(probs.detach(), plan)
+            _, corners, inside = best_samples_compiled(probs.detach(), plan, robust)
         out = probs.new_zeros(probs.shape[0], plan.pixels)
-        return out.index_copy(1, plan.rays, value_at_corners(probs, corners, inside))
+        return out.index_copy(1, plan.rays, value_at_corners(probs, corners, inside, robust))
     with torch.no_grad():
         if exhaustive:
-            best_k = best_samples_exhaustive(probs.detach(), plan, max_memory_bytes)  # (B, R)
+            best_k = best_samples_exhaustive(probs.detach(), plan, max_memory_bytes, robust=robust)  # (B, R)
         else:
-            best_k = best_samples_pruned(probs.detach(), plan, max_memory_bytes, ties=ties)
+            best_k = best_samples_pruned(probs.detach(), plan, max_memory_bytes, ties=ties, robust=robust)
     best_t = plan.first + plan.step * best_k.to(plan.first.dtype)
     if exhaustive:  # the reference: sample_maps, one source at a time
-        value = None
-        for i in range(probs.shape[1]):
-            uv = dehomogenize(plan.a[i][None] + best_t[..., None] * plan.b[i][None])  # (B, R, 2)
-            factor = sample_maps(probs[:, i], uv)
-            value = factor if value is None else value * factor
+        factors = [sample_maps(probs[:, i], dehomogenize(plan.a[i][None] + best_t[..., None] * plan.b[i][None]))
+                   for i in range(probs.shape[1])]  # (B, R) each
+        value = combine_factors(factors, robust)
     else:
-        value = winners_value(probs, plan, best_t)
+        value = winners_value(probs, plan, best_t, robust)
     out = value.new_zeros(probs.shape[0], plan.pixels)
     return out.index_copy(1, plan.rays, value)
 
@@ -92,11 +94,11 @@ def use_compiled_search(probs: Tensor) -> bool:
     return maps * (H + 1) * (W + 1) + 1 < EXACT_INDEX_LIMIT[probs.dtype]
 
 
-def value_at_corners(probs: Tensor, corners: Tensor, inside: Tensor) -> Tensor:
+def value_at_corners(probs: Tensor, corners: Tensor, inside: Tensor, robust: int = 0) -> Tensor:
     """The winners' values with autograd, from their corners (4, n, B, R) and inside (n, B, R).
 
     The arithmetic of :func:`winners_value` (maximum of the corners in the same order, factor 1
-    outside a map, product in source order), so values and gradients are the same.
+    outside a map, :func:`combine_factors` in source order), so values and gradients are the same.
     """
     # index_select, not indexing: many rays share a winning pixel, and indexing's backward
     # (index_put_ accumulating) sums in thread order on a multi-threaded CPU, so the same spec
@@ -104,16 +106,13 @@ def value_at_corners(probs: Tensor, corners: Tensor, inside: Tensor) -> Tensor:
     c = probs.reshape(-1).index_select(0, corners.reshape(-1)).reshape(corners.shape)
     values = torch.maximum(torch.maximum(torch.maximum(c[0], c[1]), c[2]), c[3])
     factors = torch.where(inside, values, torch.ones_like(values))
-    value = factors[0]
-    for i in range(1, factors.shape[0]):
-        value = value * factors[i]
-    return value
+    return combine_factors(factors.unbind(0), robust)
 
 
-def winners_value(probs: Tensor, plan: RayPlan, best_t: Tensor) -> Tensor:
+def winners_value(probs: Tensor, plan: RayPlan, best_t: Tensor, robust: int = 0) -> Tensor:
     """Product over sources of :func:`sample_maps` at the winners, all sources in one read.
 
-    probs (B, n, H, W), best_t (B, R) -> (B, R), with autograd. Same arithmetic as the
+    probs (B, n, H, W), best_t (B, R) -> (B, R), with autograd; robust: as :func:`search_rays`. Same arithmetic as the
     reference (per source ``sample_maps``), including the order of the 2x2 corners' maximum, so
     that where corners tie the gradient is split the same way.
     """
@@ -133,7 +132,4 @@ def winners_value(probs: Tensor, plan: RayPlan, best_t: Tensor) -> Tensor:
     corners = probs.reshape(-1).index_select(0, index.reshape(-1)).reshape(index.shape)
     values = torch.maximum(torch.maximum(torch.maximum(corners[0], corners[1]), corners[2]), corners[3])
     factors = torch.where(inside, values, torch.ones_like(values))
-    value = factors[0]
-    for i in range(1, n):
-        value = value * factors[i]
-    return value
+    return combine_factors(factors.unbind(0), robust)

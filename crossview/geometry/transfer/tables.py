@@ -9,6 +9,8 @@ coarse samples (:func:`bound_index`).
 """
 from __future__ import annotations
 
+from typing import Sequence
+
 import torch
 import torch.nn.functional as F
 from torch import Tensor
@@ -145,10 +147,39 @@ def bound_index(uv0: Tensor, uv1: Tensor, ok: Tensor, H: int, W: int, sentinel: 
     return torch.where(ok, cell + base + offset, torch.full_like(cell, sentinel))
 
 
-def product_of_reads(table: Tensor, index: Tensor) -> Tensor:
-    """table (B, T), index (n, ...) -> (B, ...): prod over sources of the entries read, in source order."""
+def product_of_reads(table: Tensor, index: Tensor, robust: int = 0) -> Tensor:
+    """table (B, T), index (n, ...) -> (B, ...): the entries read, combined over sources by
+    :func:`combine_factors` (the product in source order for ``robust = 0``)."""
     values = table.index_select(1, index.reshape(-1)).reshape(table.shape[0], *index.shape)
-    product = values[:, 0]
-    for i in range(1, index.shape[0]):
-        product = product * values[:, i]
-    return product
+    return combine_factors([values[:, i] for i in range(index.shape[0])], robust)
+
+
+def combine_factors(factors: Sequence[Tensor], robust: int = 0) -> Tensor:
+    """One point's belief from its per-source factors (n tensors of one shape, in source order).
+
+    ``robust = 0``: their product in source order (Eq. maxpool). ``robust = k > 0``: the
+    product of all factors but the k smallest, i.e. the k sources that carve the point most
+    are ignored; on binary masks a point is carved only where more than k sources say
+    background. Computed by inserting each factor into a sorted list of the k smallest so far
+    (started at k ones, the no-evidence value: beliefs lie in [0, 1]), the factor pushed out of
+    the list multiplying the product: ``value = c_0 c_1 ... c_{n-1}`` in source order, where
+    ``c_i`` is the (k+1)-th smallest of the first i+1 factors and k ones. Each ``c_i`` is an
+    order statistic, nondecreasing in every factor, and rounding is monotone, so the computed
+    value is nondecreasing in every factor: the pruned search's bounds stay bounds. The same
+    sequence of minima, maxima and products as the compiled kernel's, so values agree bitwise;
+    with autograd, the gradient reaches the kept factors only (a tie splits it, as
+    :func:`torch.maximum` does).
+    """
+    if robust == 0:
+        value = factors[0]
+        for factor in factors[1:]:
+            value = value * factor
+        return value
+    smallest = [torch.ones_like(factors[0]) for _ in range(robust)]  # ascending
+    value = None
+    for factor in factors:
+        carry = factor
+        for j in range(robust):
+            smallest[j], carry = torch.minimum(smallest[j], carry), torch.maximum(smallest[j], carry)
+        value = carry if value is None else value * carry
+    return value

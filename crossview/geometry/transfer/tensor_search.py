@@ -14,31 +14,31 @@ from torch import Tensor
 
 from crossview.geometry.sampling import dehomogenize, sample_maps
 from crossview.geometry.transfer.plans import RayPlan, sorted_by_count
-from crossview.geometry.transfer.tables import (BOUND_LEVELS, bound_index, clear_of_border, lookup_tables,
-                                                pixel_positions, product_of_reads, value_index)
+from crossview.geometry.transfer.tables import (BOUND_LEVELS, bound_index, clear_of_border, combine_factors,
+                                                lookup_tables, pixel_positions, product_of_reads, value_index)
 
 # ------------------------------------------------------------------------------ the reference
-def best_samples_exhaustive(maps: Tensor, plan: RayPlan, max_memory_bytes: int) -> Tensor:
+def best_samples_exhaustive(maps: Tensor, plan: RayPlan, max_memory_bytes: int, *, robust: int = 0) -> Tensor:
     """Reference search: every sample of every ray, 4-corner :func:`sample_maps`. (B, R) int64.
 
-    Returns each ray's winning sample index k (the first one, where several tie).
+    Returns each ray's winning sample index k (the first one, where several tie). robust: a
+    sample's value leaves out its ``robust`` smallest factors (:func:`.tables.combine_factors`).
     """
     B, n = maps.shape[:2]
     first, step, counts = plan.first, plan.step, plan.counts
     itemsize = maps.element_size()
-    bytes_per_sample = 2 * (itemsize * (1 + n * (5 + 2 * B) + B) + 8 * 4)
+    bytes_per_sample = 2 * (itemsize * (1 + n * (5 + 2 * B) + B * (1 + 2 * robust)) + 8 * 4)
     best_k = torch.zeros(B, counts.shape[0], dtype=torch.long, device=maps.device)
     for idx, samples in plan_chunks(counts, bytes_per_sample, max_memory_bytes):
         k = torch.arange(samples, device=maps.device, dtype=first.dtype)
         # Padding repeats a ray's last sample, which never wins over its first occurrence.
         k = torch.minimum(k, (counts[idx] - 1).to(first.dtype)[:, None])
         t = first[idx, None] + step[idx, None] * k  # (R, S)
-        product = None
+        factors = []
         for i in range(n):
             uv = dehomogenize(plan.a[i][idx, None, :] + t[..., None] * plan.b[i][idx, None, :])
-            values = sample_maps(maps[:, i], uv.reshape(-1, 2)).reshape(B, *t.shape)
-            product = values if product is None else product * values
-        best_k[:, idx] = product.argmax(dim=-1)  # first maximum
+            factors.append(sample_maps(maps[:, i], uv.reshape(-1, 2)).reshape(B, *t.shape))
+        best_k[:, idx] = combine_factors(factors, robust).argmax(dim=-1)  # first maximum
     return best_k
 
 
@@ -67,7 +67,7 @@ COARSE_SPACING = 8
 
 
 def best_samples_pruned(maps: Tensor, plan: RayPlan, max_memory_bytes: int, *, ties: bool = True,
-                        stats: dict | None = None) -> Tensor:
+                        stats: dict | None = None, robust: int = 0) -> Tensor:
     """Each ray's winning sample index (B, R), equal to :func:`best_samples_exhaustive`'s.
 
     Two passes over each chunk of rays (rays sorted by sample count, padded to the longest):
@@ -78,7 +78,8 @@ def best_samples_pruned(maps: Tensor, plan: RayPlan, max_memory_bytes: int, *, t
        interior samples; the pyramid of :func:`lookup_tables` gives, per source, an upper bound
        of their values (:func:`bound_index`), and the product of the bounds, UB, bounds every
        interior sample's product (a product of nonnegative factors is monotone in each, in
-       floating point too).
+       floating point too; so is the robust product, ``robust > 0``, see
+       :func:`.tables.combine_factors`).
     2. Fine: every interior sample of the segments with UB > LB, or UB == LB and starting
        before k_win, is evaluated exactly.
 
@@ -95,13 +96,16 @@ def best_samples_pruned(maps: Tensor, plan: RayPlan, max_memory_bytes: int, *, t
     tied samples it may be another than the first. Only for callers that take no gradient
     (the gradient is the only thing that depends on which tied sample wins).
 
+    robust: values leave out their ``robust`` smallest factors (:func:`.tables.combine_factors`),
+    bounds too.
+
     stats: if a dict, receives the numbers of sample values the reference reads (``samples``:
     rays' samples x batch) and this search reads in each pass (``coarse_samples``,
     ``fine_samples``, padding included).
     """
     ordered, order = sorted_by_count(plan)
     if order is not None:
-        best_sorted = best_samples_pruned(maps, ordered, max_memory_bytes, ties=ties, stats=stats)
+        best_sorted = best_samples_pruned(maps, ordered, max_memory_bytes, ties=ties, stats=stats, robust=robust)
         return torch.empty_like(best_sorted).index_copy_(1, order, best_sorted)
     B, _, H, W = maps.shape
     n = plan.a.shape[0]  # maps holds n maps per job: (B, jobs * n, H, W)
@@ -114,7 +118,7 @@ def best_samples_pruned(maps: Tensor, plan: RayPlan, max_memory_bytes: int, *, t
     itemsize = maps.element_size()
     # Per sample at worst (every segment refined): t, k, per source 3 homogeneous coordinates
     # + 2 uv + index, B values and the product; x2 for temporaries.
-    bytes_per_sample = 2 * (itemsize * (2 + n * (5 + B) + B) + 4 * n + 8 * 2)
+    bytes_per_sample = 2 * (itemsize * (2 + n * (5 + B) + B * (1 + 2 * robust)) + 4 * n + 8 * 2)
     inner = torch.arange(1, G, device=device)
     if stats is not None:
         stats.update(samples=B * int(counts.sum()), coarse_samples=0, fine_samples=0)
@@ -127,7 +131,7 @@ def best_samples_pruned(maps: Tensor, plan: RayPlan, max_memory_bytes: int, *, t
         k = torch.minimum(torch.arange(M, device=device) * G, c - 1)  # (R, M)
         x = sample_points(plan, rays, k)  # (n, R, M, 3)
         uv, inside = pixel_positions(x, H, W)
-        lower, k_win = first_max(product_of_reads(table, value_index(uv, inside, H, W, sentinel, offset)), k)
+        lower, k_win = first_max(product_of_reads(table, value_index(uv, inside, H, W, sentinel, offset), robust), k)
         if stats is not None:
             stats["coarse_samples"] += B * k.numel()
         if M == 1:
@@ -137,7 +141,7 @@ def best_samples_pruned(maps: Tensor, plan: RayPlan, max_memory_bytes: int, *, t
         clear = clear_of_border(x, uv, H, W)
         ok = clear[..., :-1] & clear[..., 1:]
         bound = bound_index(uv[:, :, :-1], uv[:, :, 1:], ok, H, W, sentinel, offset)
-        product = product_of_reads(table, bound)  # (B, R, M-1)
+        product = product_of_reads(table, bound, robust)  # (B, R, M-1)
         k0, k1 = k[:, :-1], k[:, 1:]
         need = product > lower[..., None]
         if ties:
@@ -162,7 +166,7 @@ def best_samples_pruned(maps: Tensor, plan: RayPlan, max_memory_bytes: int, *, t
         index = value_index(*pixel_positions(xf, H, W), H, W, sentinel, fine_offset)
         batch = torch.div(row, R, rounding_mode="floor").to(torch.int32)
         index = index + (batch * table.shape[1])[None, :, None]
-        fine, k_fine = first_max(product_of_reads(table.reshape(1, -1), index), kk)  # (1, C)
+        fine, k_fine = first_max(product_of_reads(table.reshape(1, -1), index, robust), kk)  # (1, C)
         best = lower.reshape(-1).scatter_reduce(0, row, fine[0], "amax").reshape(B, R)
         big = torch.iinfo(torch.long).max
         k_best = torch.where(lower == best, k_win, torch.full_like(k_win, big)).reshape(-1)
