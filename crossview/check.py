@@ -10,6 +10,11 @@ right calibration and right masks, the hull contains the view's own mask; so
 * excess = share of the hull outside the view's mask: how loose the bound is (few views, or
   views that see the subject alike, leave a fat hull).
 
+With ``--robust K`` the hull is the robust one (a point is carved only where more than K of the
+other views say background, :func:`crossview.geometry.shape_transfer`'s ``robust``): one bad
+view then no longer fails the views it carves, and training's bounds use the same rule when the
+spec's ``transfer_robust`` is K.
+
 For a view with low cover the check also names its culprit: the source whose removal (its map
 set to "not carved") raises the cover the most, with the cover then reached.
 
@@ -76,7 +81,8 @@ def cover_and_excess(mask: np.ndarray, hull: np.ndarray) -> tuple[float, float]:
 def check_rig(cameras: Sequence[Camera], masks: Mapping[str, np.ndarray], roi, *,
               method: str = "rectified", tolerance_px: float = 0.0,
               threshold: float = DEFAULT_THRESHOLD, find_culprits: bool = True,
-              views: Sequence[str] | None = None, progress: Callable[[str], None] | None = None) -> list[ViewCheck]:
+              views: Sequence[str] | None = None, progress: Callable[[str], None] | None = None,
+              robust: int = 0) -> list[ViewCheck]:
     """Check every camera that has a mask against the hull of all the other masked cameras.
 
     cameras: pinhole cameras, all of one size W x H (resize first, e.g. with
@@ -86,6 +92,8 @@ def check_rig(cameras: Sequence[Camera], masks: Mapping[str, np.ndarray], roi, *
     threshold: the cover a view needs to pass.
     find_culprits: name, for each view that fails, the source whose removal helps most.
     views: names of the cameras to check (default all masked ones); all masked cameras carve.
+    robust: as :func:`shape_transfer`: a point is carved only where more than ``robust`` sources
+        say background (0: the exact hull).
     Returns one :class:`ViewCheck` per checked camera, in ``cameras`` order.
     """
     if method not in METHODS:
@@ -112,13 +120,14 @@ def check_rig(cameras: Sequence[Camera], masks: Mapping[str, np.ndarray], roi, *
     for k, target in enumerate(targets):
         sources = [c for c in masked if c.name != target.name]
         stack = torch.from_numpy(np.stack([maps[c.name] for c in sources]))
-        hull = binary_hull(target, sources, stack, roi, method=method, tolerance_px=tolerance_px).numpy()
+        hull = binary_hull(target, sources, stack, roi, method=method, tolerance_px=tolerance_px,
+                           robust=robust).numpy()
         mask = maps[target.name]
         cover, excess = cover_and_excess(mask, hull)
         passed = not math.isnan(cover) and cover >= threshold
         culprit = best_cover = None
         if find_culprits and not passed and not math.isnan(cover):
-            culprit, best_cover = find_culprit(target, sources, stack, mask, roi, method, tolerance_px)
+            culprit, best_cover = find_culprit(target, sources, stack, mask, roi, method, tolerance_px, robust)
         results.append(ViewCheck(target.name, int(mask.sum()), cover, excess, passed, culprit, best_cover))
         say(f"[{k + 1}/{len(targets)}] {target.name}: cover {cover:.4f}"
             + (f", culprit {culprit}" if culprit else ""))
@@ -126,7 +135,7 @@ def check_rig(cameras: Sequence[Camera], masks: Mapping[str, np.ndarray], roi, *
 
 
 def find_culprit(target: Camera, sources: Sequence[Camera], stack: torch.Tensor, mask: np.ndarray,
-                 roi, method: str, tolerance_px: float) -> tuple[str, float]:
+                 roi, method: str, tolerance_px: float, robust: int = 0) -> tuple[str, float]:
     """The source whose removal raises ``target``'s cover the most, and that cover.
 
     Removing source j is setting its map to all foreground: the transfer's factor for j is then
@@ -136,14 +145,15 @@ def find_culprit(target: Camera, sources: Sequence[Camera], stack: torch.Tensor,
     n = len(sources)
     batch = stack.unsqueeze(0).repeat(n, 1, 1, 1)
     batch[torch.arange(n), torch.arange(n)] = True
-    hulls = binary_hull(target, sources, batch, roi, method=method, tolerance_px=tolerance_px).numpy()
+    hulls = binary_hull(target, sources, batch, roi, method=method, tolerance_px=tolerance_px,
+                        robust=robust).numpy()
     covers = [cover_and_excess(mask, h)[0] for h in hulls]
     best = int(np.argmax(covers))
     return sources[best].name, float(covers[best])
 
 
-def format_table(results: Sequence[ViewCheck], threshold: float) -> str:
-    """The per-view table printed by ``crossview check``."""
+def format_table(results: Sequence[ViewCheck], threshold: float, robust: int = 0) -> str:
+    """The per-view table printed by ``crossview check``; its last line names a robust hull."""
     name_w = max(6, *(len(r.camera) for r in results))
     lines = [f"{'camera':<{name_w}}  {'mask px':>8}  {'cover':>7}  {'excess':>7}  verdict"]
     for r in results:
@@ -159,7 +169,9 @@ def format_table(results: Sequence[ViewCheck], threshold: float) -> str:
                             f"{r.cover_without_culprit:.4f}): suspect this view's own mask or calibration")
         lines.append(f"{r.camera:<{name_w}}  {r.mask_pixels:>8d}  {r.cover:>7.4f}  {r.excess:>7.4f}  {verdict}")
     failed = sum(not r.passed for r in results)
-    lines.append(f"{len(results) - failed}/{len(results)} views pass (cover >= {threshold:g})")
+    rule = (f"; robust hull: a point is carved only where more than {robust} sources say background"
+            if robust else "")
+    lines.append(f"{len(results) - failed}/{len(results)} views pass (cover >= {threshold:g}{rule})")
     return "\n".join(lines)
 
 
@@ -187,6 +199,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threshold", type=float, default=DEFAULT_THRESHOLD,
                         help="cover a view needs to pass (default 0.99)")
     parser.add_argument("--json", type=Path, default=None, help="also write the results as JSON here")
+    parser.add_argument("--robust", type=int, default=0, metavar="K",
+                        help="robust hull: a point is carved only where more than K of the other views say "
+                             "background, so K bad views are tolerated (default 0: the exact hull)")
 
 
 def working_size(cameras: Sequence[Camera], size: tuple[int, int] | None) -> tuple[int, int]:
@@ -208,6 +223,9 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--threshold: expected a share in [0, 1], got {args.threshold}")
     if not (math.isfinite(args.tolerance) and args.tolerance >= 0):
         raise ValueError(f"--tolerance: expected a number >= 0, got {args.tolerance}")
+    robust = args.robust
+    if robust < 0:
+        raise ValueError(f"--robust: expected a number of views >= 0, got {robust}")
     folder = RigFolder.open(args.rigdir)
     rig = folder.rig
     if rig.roi is None:
@@ -225,17 +243,17 @@ def run(args: argparse.Namespace) -> int:
         small, masks[cam.name] = resize_view(cam, full[cam.name], size, mask=True)
         cameras.append(small)
     print(f"checking {len(cameras)} views of {rig.name!r}, frame {frame}, at {size[0]}x{size[1]}, "
-          f"method {args.method}, tolerance {args.tolerance:g} px", file=sys.stderr)
+          f"method {args.method}, tolerance {args.tolerance:g} px, robust {robust}", file=sys.stderr)
     results = check_rig(cameras, masks, rig.roi, method=args.method, tolerance_px=args.tolerance,
-                        threshold=args.threshold,
+                        threshold=args.threshold, robust=robust,
                         progress=lambda msg: print(msg, file=sys.stderr, flush=True))
-    print(format_table(results, args.threshold))
+    print(format_table(results, args.threshold, robust))
     passed = all(r.passed for r in results)
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({
             "rig": rig.name, "frame": frame, "size": list(size), "method": args.method,
-            "tolerance_px": args.tolerance, "threshold": args.threshold, "passed": passed,
+            "tolerance_px": args.tolerance, "robust": robust, "threshold": args.threshold, "passed": passed,
             "views": [dict(asdict(r), cover=None if math.isnan(r.cover) else r.cover, verdict=r.verdict)
                       for r in results]}, indent=1))
     return 0 if passed else 1

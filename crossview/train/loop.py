@@ -94,7 +94,7 @@ def transfer_triplets(data: MultiviewData, spec: ExperimentSpec, triplets, probs
             src = [s for s in range(3) if s != t]
             jobs.append((data.cameras[triplet[t][1]], [data.cameras[triplet[s][1]] for s in src], probs[k, src]))
     upper = shape_transfer_many(jobs, data.roi.as_tuple(), method=spec.transfer_method,
-                                tolerance_px=spec.tolerance_px)
+                                tolerance_px=spec.tolerance_px, robust=spec.transfer_robust)
     return torch.stack(upper).reshape(probs.shape)
 
 
@@ -181,7 +181,7 @@ def compute_priors(data: MultiviewData, spec: ExperimentSpec, device,
                 continue  # no evidence: the prior stays all-ones (no constraint)
             hull = binary_hull(data.cameras[c], [data.cameras[s] for s in sources], maps.to(torch.float32),
                                roi, threshold=spec.prior_threshold, method=spec.transfer_method,
-                               tolerance_px=spec.tolerance_px)
+                               tolerance_px=spec.tolerance_px, robust=spec.transfer_robust)
             priors[f, c] = hull.cpu() > 0.5
     if spec.prior_margin_px > 0:
         # Not penalised within the margin of the hull, in the view's own pixels: a smooth network
@@ -220,7 +220,7 @@ def _record(model, data, eval_set, spec, device, views, priors) -> list[dict]:
             probs = torch.softmax(model(batch), dim=1)[:, 1]
             upper = shape_transfer(data.cameras[c], [data.cameras[s] for s in partners], probs[1:],
                                    data.roi.as_tuple(), method=spec.transfer_method,
-                                   tolerance_px=spec.tolerance_px)
+                                   tolerance_px=spec.tolerance_px, robust=spec.transfer_robust)
             logs.append({
                 "camera": data.camera_names[c], "frame": data.frames[f],
                 "image": data.images[f, c].permute(1, 2, 0).numpy(),

@@ -118,6 +118,11 @@ class ExperimentSpec(BaseModel):
     # direct plans compose from per-camera-pair pieces, so training pays no geometry per step.
     transfer_method: Literal["rectified", "direct"] = "direct"
     tolerance_px: float = Field(0.0, ge=0)
+    # Robust transfer (shape_transfer's robust, docs/transfer.md): every transfer and hull of
+    # training leaves out the k most carving sources at each point, as `crossview check --robust
+    # K` does. 0 (off) is the exact transfer. A triplet's transfer has 2 sources, so k = 1 leaves
+    # each point its larger factor; the prior's hull over many labeled views is where it pays.
+    transfer_robust: int = Field(0, ge=0)
     prior_margin_px: float = Field(0.0, ge=0)
     crop_margin: float = Field(0.1, ge=0)
     color_augment: bool = True

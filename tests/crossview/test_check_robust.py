@@ -1,0 +1,79 @@
+"""`crossview check --robust K` / check_rig(robust=K): the check under the robust hull.
+
+On the real dino (80x60, as tests/crossview/test_check.py): a mask with its top half erased
+fails the views it carves under the exact hull and not under robust 1; a camera turned by one
+degree fails its neighbour under the exact hull and not under robust 1; the table and the JSON
+say which hull was used.
+"""
+from __future__ import annotations
+
+import functools
+import json
+from pathlib import Path
+
+import numpy as np
+
+from crossview.check import check_rig, format_table
+from crossview.cli import main
+from crossview.datasets.middlebury import load_ring, write_rig_folder
+
+SIZE = (80, 60)
+
+
+@functools.lru_cache(maxsize=1)
+def small_dino(folder: Path):
+    return load_ring(folder / "dinoSparseRing").resized(SIZE)
+
+
+def top_half_erased(mask: np.ndarray) -> np.ndarray:
+    rows = np.flatnonzero(mask.any(axis=1))
+    out = mask.copy()
+    out[: int(rows.mean())] = False
+    return out
+
+
+def turned(camera, degrees: float):
+    """The camera panned by ``degrees`` about its own center (its y axis)."""
+    a = np.radians(degrees)
+    Rd = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+    return camera.replace(R=Rd @ camera.R, t=Rd @ camera.t)
+
+
+def test_robust_check_tolerates_one_damaged_mask(middlebury_dir):
+    dino = small_dino(middlebury_dir)
+    masks = dict(dino.masks, dinoSR0008=top_half_erased(dino.masks["dinoSR0008"]))
+    views = ["dinoSR0007", "dinoSR0009"]
+    exact = check_rig(dino.cameras, masks, dino.rig.roi, method="direct", views=views, find_culprits=False)
+    robust = check_rig(dino.cameras, masks, dino.rig.roi, method="direct", views=views, robust=1)
+    assert not any(r.passed for r in exact), format_table(exact, 0.99)
+    assert all(r.passed for r in robust), format_table(robust, 0.99, 1)
+    assert all(r.cover >= e.cover for r, e in zip(robust, exact))
+
+
+def test_robust_check_tolerates_one_turned_camera(middlebury_dir):
+    dino = small_dino(middlebury_dir)
+    cameras = [turned(c, 1.0) if c.name == "dinoSR0009" else c for c in dino.cameras]
+    exact, = check_rig(cameras, dino.masks, dino.rig.roi, method="direct", views=["dinoSR0010"],
+                       find_culprits=False)
+    robust, = check_rig(cameras, dino.masks, dino.rig.roi, method="direct", views=["dinoSR0010"], robust=1)
+    assert not exact.passed and robust.passed, (exact, robust)
+
+
+def test_cli_robust_option_passes_the_damaged_rig_and_says_so(middlebury_dir, tmp_path, capsys):
+    dino = small_dino(middlebury_dir)
+    views = ["dinoSR0007", "dinoSR0008", "dinoSR0009", "dinoSR0010"]
+    damaged = dino.__class__(dino.name, dino.folder, dino.rig, dino.images,
+                             dict(dino.masks, dinoSR0008=top_half_erased(dino.masks["dinoSR0008"])),
+                             dino.good)
+    folder = write_rig_folder(damaged, tmp_path / "damaged", cameras=views)
+    assert main(["check", str(folder), "--method", "direct"]) == 1
+    plain = capsys.readouterr().out
+    assert "robust" not in plain
+    out = tmp_path / "check.json"
+    assert main(["check", str(folder), "--method", "direct", "--robust", "1", "--json", str(out)]) == 0
+    printed = capsys.readouterr()
+    last = printed.out.strip().splitlines()[-1]
+    assert last.startswith("4/4 views pass") and "more than 1 sources say background" in last, printed.out
+    assert "robust 1" in printed.err
+    assert json.loads(out.read_text())["robust"] == 1
+    assert main(["check", str(folder), "--robust", "-1"]) == 2

@@ -1,0 +1,57 @@
+"""The spec's ``transfer_robust`` (issue 11, point 4): off by default; when set, training's prior
+hull and transfers leave out the k most carving sources, as ``crossview check --robust K`` does."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+
+from crossview.train.data import load_rig_data
+from crossview.train.spec import ExperimentSpec, SpecError
+
+SIZE = 48
+
+
+@pytest.fixture(scope="module")
+def rig_dir(tmp_path_factory) -> Path:
+    from crossview.synth import make_scene
+
+    out = tmp_path_factory.mktemp("rig") / "dome"
+    make_scene(rig="dome", cameras=6, frames=1, size=(96, 72), seed=3).write(out)
+    return out
+
+
+def spec_for(rig_dir, **changes) -> ExperimentSpec:
+    fields = dict(rig=str(rig_dir), labeled_cameras=["cam00", "cam01", "cam02", "cam04"], method="prior",
+                  preset="tiny", input_size=SIZE, iterations=2, device="cpu", seed=1)
+    fields.update(changes)
+    return ExperimentSpec(**fields)
+
+
+def test_transfer_robust_is_off_by_default_and_a_count(rig_dir):
+    assert spec_for(rig_dir).transfer_robust == 0
+    assert spec_for(rig_dir, transfer_robust=2).transfer_robust == 2
+    with pytest.raises(SpecError, match="'transfer_robust'"):
+        spec_for(rig_dir, transfer_robust=-1)
+
+
+def test_robust_prior_tolerates_one_corrupted_labeled_mask(rig_dir):
+    from crossview.train.loop import compute_priors
+
+    spec = spec_for(rig_dir)
+    data, eval_set = load_rig_data(spec.rig, spec.labeled_cameras, size=spec.input_size)
+    # One labeled view's mask loses its subject's upper half.
+    bad = data.camera_names.index("cam01")
+    rows = torch.nonzero(data.label_masks[0, bad].any(1)).squeeze(1).double()
+    data.label_masks[0, bad, : int(rows.mean())] = False
+    exact = compute_priors(data, spec, "cpu", None)
+    robust = compute_priors(data, spec.model_copy(update={"transfer_robust": 1}), "cpu", None)
+    unlabeled = ~data.labeled
+    assert bool((robust | ~exact)[unlabeled].all())  # robust contains exact
+    truth = eval_set.crop_masks  # the unlabeled views' true masks, in the same crops
+    views = [c for _, c in eval_set.views]
+    miss_exact = int((truth & ~exact[0, views]).sum())
+    miss_robust = int((truth & ~robust[0, views]).sum())
+    assert miss_exact > 0.05 * int(truth.sum())  # the corrupted mask carves the others
+    assert miss_robust <= 0.01 * int(truth.sum()), (miss_exact, miss_robust, int(truth.sum()))
