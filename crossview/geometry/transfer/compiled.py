@@ -37,7 +37,7 @@ _KERNEL_LOCK = threading.Lock()
 
 
 @numba.njit(parallel=True, cache=True, nogil=True, error_model="numpy")
-def _first_max_kernel(table, n, H, W, a, b, first, step, counts, job, consts, bases, ks, robust, best_k, corners,
+def _first_max_kernel(table, n, H, W, a, b, first, step, counts, job, consts, bases, ks, best_k, corners,
                       inside_at):
     """The search of every ray of every batch item; rays in parallel chunks of CHUNK.
 
@@ -45,8 +45,7 @@ def _first_max_kernel(table, n, H, W, a, b, first, step, counts, job, consts, ba
     int64; job (R,) int64; consts = [MIN_DEPTH, -0.5, W - 0.5, H - 0.5, W + 1, T - 1], bases
     (jobs * n,) = the table entry [1, 1] of each map, and ks (K,) = 0, 1, ... in the plan's dtype
     (so every operation stays in that dtype, as in the tensor reference).
-    robust: how many of the smallest factors each sample's product leaves out
-    (:func:`.tables.combine_factors`; 0: the plain product). Writes best_k (B, R) int64; and for the winner of every ray, per source i, the flat
+    Writes best_k (B, R) int64; and for the winner of every ray, per source i, the flat
     indices into the maps (B, jobs * n, H, W) of its 2x2 pixel corners, corners (4, n, B, R),
     in the order of search.winners_value, and whether it is inside the map, inside_at (n, B, R).
 
@@ -74,9 +73,6 @@ def _first_max_kernel(table, n, H, W, a, b, first, step, counts, job, consts, ba
         row = table[bi]
         for chunk in numba.prange(chunks):
             values = np.empty(ks.shape[0], dtype=table.dtype)
-            # robust > 0: this source's factors, and the robust smallest factors so far per sample.
-            factors = np.empty(ks.shape[0] if robust else 0, dtype=table.dtype)
-            smallest = np.empty((robust, ks.shape[0]), dtype=table.dtype)
             t_win = np.empty(CHUNK, dtype=table.dtype)
             start, end = chunk * CHUNK, min(R, chunk * CHUNK + CHUNK)
             for r in range(start, end):
@@ -84,18 +80,11 @@ def _first_max_kernel(table, n, H, W, a, b, first, step, counts, job, consts, ba
                 first_r, step_r = first[r], step[r]
                 for k in range(c):
                     values[k] = 1.0
-                for j in range(robust):
-                    for k in range(c):
-                        smallest[j, k] = 1.0
                 for i in range(n):
                     ax, ay, az = a[i, r, 0], a[i, r, 1], a[i, r, 2]
                     bx, by, bz = b[i, r, 0], b[i, r, 1], b[i, r, 2]
                     # Entry [floor(v) + 1, floor(u) + 1] of source i's table (of ray r's job).
                     base = bases[job[r] * n + i]
-                    if robust:
-                        _robust_factors(row, ax, ay, az, bx, by, bz, base, first_r, step_r, ks, c, consts, factors,
-                                        smallest, values)
-                        continue
                     for k in range(c):
                         t = first_r + step_r * ks[k]
                         x = ax + t * bx
@@ -157,33 +146,129 @@ def _first_max_kernel(table, n, H, W, a, b, first, step, counts, job, consts, ba
 
 
 @numba.njit(inline="always", error_model="numpy")
-def _robust_factors(row, ax, ay, az, bx, by, bz, base, first_r, step_r, ks, c, consts, factors, smallest, values):
-    """One source's factors of one ray's c samples, merged into the robust product (robust > 0).
+def _read(row, ax, ay, az, bx, by, bz, base, t, min_depth, lo, u_hi, v_hi, row_step, no_evidence):
+    """The conservative table entry of a source at the ray point of parameter t (1 outside the
+    map or behind the source): :func:`_first_max_kernel`'s read, for the robust kernel."""
+    x = ax + t * bx
+    y = ay + t * by
+    z = az + t * bz
+    u = x / z
+    v = y / z
+    inside = (z > min_depth) & (u >= lo) & (u <= u_hi) & (v >= lo) & (v <= v_hi)
+    index = base + np.floor(v) * row_step + np.floor(u)
+    return row[np.uint64(index if inside else no_evidence)]
 
-    The reads are the plain product's; each factor then goes through the sorted list of the
-    smallest factors so far (``smallest`` (robust, S), ascending), and what falls out multiplies
-    ``values``: :func:`.tables.combine_factors`' minima, maxima and products in its order, in
-    three loops over the samples without branches.
+
+@numba.njit(parallel=True, cache=True, nogil=True, error_model="numpy")
+def _first_max_robust_kernel(table, n, H, W, a, b, first, step, counts, job, consts, bases, ks, robust, best_k,
+                             corners, inside_at):
+    """:func:`_first_max_kernel` where a sample's value leaves out its ``robust`` (>= 1) smallest factors.
+
+    The same arguments (and ``robust``), reads, first maximum and corners. Per source, each
+    factor goes through the ascending list of the sample's smallest factors so far (started at
+    ones) and what falls out multiplies the sample's value: the minima, maxima and products of
+    :func:`.tables.combine_factors`, in its order, so the winners are bitwise the reference's.
+    Each place of the list is updated in a loop over the samples of its own, without branches.
+    A separate kernel, not a branch in :func:`_first_max_kernel`: with the robust loops beside it
+    the plain product's loop measured 3-4x slower (the compiler stopped vectorising it).
     """
+    B = table.shape[0]
+    R = counts.shape[0]
+    block = (H + 1) * (W + 1)
+    sentinel = table.shape[1] - 1
+    maps_per_item = sentinel // block
     min_depth, lo, u_hi, v_hi = consts[0], consts[1], consts[2], consts[3]
+    # Table indices in the table's float type: exact below 2**24 entries (float32; the caller
+    # checks), and 8 float lanes per vector instead of 4 int64 ones (~8% faster than int64
+    # index arithmetic in an ad-hoc comparison of kernel variants; docs/benchmarks.md).
     row_step, no_evidence = consts[4], consts[5]
-    for k in range(c):
-        t = first_r + step_r * ks[k]
-        x = ax + t * bx
-        y = ay + t * by
-        z = az + t * bz
-        u = x / z
-        v = y / z
-        inside = (z > min_depth) & (u >= lo) & (u <= u_hi) & (v >= lo) & (v <= v_hi)
-        index = base + np.floor(v) * row_step + np.floor(u)
-        factors[k] = row[np.uint64(index if inside else no_evidence)]
-    for j in range(smallest.shape[0]):
-        for k in range(c):
-            kept, carry = smallest[j, k], factors[k]
-            smallest[j, k] = min(kept, carry)
-            factors[k] = max(kept, carry)
-    for k in range(c):
-        values[k] = values[k] * factors[k]
+    chunks = (R + CHUNK - 1) // CHUNK
+    for bi in range(B):
+        row = table[bi]
+        for chunk in numba.prange(chunks):
+            values = np.empty(ks.shape[0], dtype=table.dtype)
+            low0 = np.empty(ks.shape[0], dtype=table.dtype)  # the list's first place, per sample
+            smallest = np.empty((robust - 1, ks.shape[0]), dtype=table.dtype)  # its other places
+            carry = np.empty(ks.shape[0], dtype=table.dtype)  # what falls out of it
+            t_win = np.empty(CHUNK, dtype=table.dtype)
+            start, end = chunk * CHUNK, min(R, chunk * CHUNK + CHUNK)
+            for r in range(start, end):
+                c = counts[r]
+                first_r, step_r = first[r], step[r]
+                for k in range(c):
+                    values[k] = 1.0
+                    low0[k] = 1.0
+                for j in range(robust - 1):
+                    for k in range(c):
+                        smallest[j, k] = 1.0
+                for i in range(n):
+                    ax, ay, az = a[i, r, 0], a[i, r, 1], a[i, r, 2]
+                    bx, by, bz = b[i, r, 0], b[i, r, 1], b[i, r, 2]
+                    base = bases[job[r] * n + i]
+                    # The read and the list's first place, each further place, the product: loops of
+                    # their own over the samples, each touching few arrays, and the places read as
+                    # [j, k], not through row views. Measured on a 15-source hull (process time, one
+                    # thread): 15.6 ms at robust 1 against 14.5 ms for the plain kernel; two places
+                    # updated in one loop, or row views, 53-59 ms (the compiler stops vectorising).
+                    for k in range(c):
+                        f = _read(row, ax, ay, az, bx, by, bz, base, first_r + step_r * ks[k], min_depth, lo,
+                                  u_hi, v_hi, row_step, no_evidence)
+                        m = low0[k]
+                        low0[k] = min(m, f)
+                        carry[k] = max(m, f)
+                    for j in range(robust - 1):
+                        for k in range(c):
+                            m, f = smallest[j, k], carry[k]
+                            smallest[j, k] = min(m, f)
+                            carry[k] = max(m, f)
+                    for k in range(c):
+                        values[k] = values[k] * carry[k]
+                # The largest product, over 8 interleaved running maxima: one running maximum is a
+                # chain of dependent compares that the compiler does not vectorise (a float max
+                # reduction needs fast-math), and it cost ~25% of the kernel (docs/benchmarks.md).
+                # The maximum of non-negative, non-NaN values does not depend on the order.
+                m0 = values[0]
+                m1, m2, m3, m4, m5, m6, m7 = m0, m0, m0, m0, m0, m0, m0
+                k = 0
+                while k + 8 <= c:
+                    m0, m1 = max(m0, values[k]), max(m1, values[k + 1])
+                    m2, m3 = max(m2, values[k + 2]), max(m3, values[k + 3])
+                    m4, m5 = max(m4, values[k + 4]), max(m5, values[k + 5])
+                    m6, m7 = max(m6, values[k + 6]), max(m7, values[k + 7])
+                    k += 8
+                while k < c:
+                    m0 = max(m0, values[k])
+                    k += 1
+                best = max(max(max(m0, m1), max(m2, m3)), max(max(m4, m5), max(m6, m7)))
+                at = 0
+                for k in range(c):
+                    if values[k] == best:
+                        at = k
+                        break
+                best_k[bi, r] = at
+                t_win[r - start] = first_r + step_r * ks[at]
+            # The winners' corners, with search.winners_value's arithmetic and clamping; a
+            # loop over the chunk's rays per source, which the compiler vectorises (stores in
+            # ray order: corners is (4, n, B, R)).
+            for i in range(n):
+                for r in range(start, end):
+                    t = t_win[r - start]
+                    x = a[i, r, 0] + t * b[i, r, 0]
+                    y = a[i, r, 1] + t * b[i, r, 1]
+                    z = a[i, r, 2] + t * b[i, r, 2]
+                    u = x / z
+                    v = y / z
+                    inside = (z > min_depth) & (u >= lo) & (u <= u_hi) & (v >= lo) & (v <= v_hi)
+                    u0 = np.int64(np.floor(u)) if inside else 0
+                    v0 = np.int64(np.floor(v)) if inside else 0
+                    base = (bi * maps_per_item + job[r] * n + i) * (H * W)
+                    u_a, u_b = min(max(u0, 0), W - 1), min(max(u0 + 1, 0), W - 1)
+                    v_a, v_b = min(max(v0, 0), H - 1) * W, min(max(v0 + 1, 0), H - 1) * W
+                    corners[0, i, bi, r] = base + v_a + u_a
+                    corners[1, i, bi, r] = base + v_b + u_a
+                    corners[2, i, bi, r] = base + v_a + u_b
+                    corners[3, i, bi, r] = base + v_b + u_b
+                    inside_at[i, bi, r] = inside
 
 
 def conservative_table(maps: Tensor) -> Tensor:
@@ -201,8 +286,8 @@ def best_samples_compiled(maps: Tensor, plan, robust: int = 0) -> tuple[Tensor, 
 
     maps: (B, jobs * n, H, W) on the CPU, float32 or float64, the plan's dtype; plan: a
     :class:`.plans.RayPlan` (``plan.job`` says which job's maps a ray reads; rays in any
-    order); robust: the samples' values leave out that many smallest factors
-    (:func:`.tables.combine_factors`). Returns best_k (B, R) int64; corners (4, n, B, R) int64, flat indices into maps of
+    order); robust: a sample's value leaves out its ``robust`` smallest factors
+    (:func:`.tables.combine_factors`, 0: the plain product). Returns best_k (B, R) int64; corners (4, n, B, R) int64, flat indices into maps of
     the winner's 2x2 pixel corners per source; inside (n, B, R) bool: the winner projects into
     source i's map (else source i gives no evidence there: factor 1).
     """
@@ -225,9 +310,11 @@ def best_samples_compiled(maps: Tensor, plan, robust: int = 0) -> tuple[Tensor, 
         job = np.zeros(R, np.int64) if plan.job is None else plan.job.numpy().astype(np.int64)
         args = (table.numpy(), n, H, W, plan.a.contiguous().numpy(), plan.b.contiguous().numpy(),
                 plan.first.contiguous().numpy(), plan.step.contiguous().numpy(),
-                plan.counts.numpy().astype(np.int64), job, consts, bases, ks, int(robust), best_k, corners,
-                inside)
+                plan.counts.numpy().astype(np.int64), job, consts, bases, ks, best_k, corners, inside)
         with _KERNEL_LOCK:
             numba.set_num_threads(max(1, min(torch.get_num_threads(), numba.config.NUMBA_NUM_THREADS)))
-            _first_max_kernel(*args)
+            if robust:
+                _first_max_robust_kernel(*args[:13], int(robust), *args[13:])
+            else:
+                _first_max_kernel(*args)
     return torch.from_numpy(best_k), torch.from_numpy(corners), torch.from_numpy(inside)
