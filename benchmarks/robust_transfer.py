@@ -23,7 +23,8 @@ iou     Exact synthetic rigs (dome, ring, handheld; seed 0): IoU of the robust h
 time    Transfer time with k = 1, 2 against k = 0, runs alternated (the machine is shared): a
         training step's 9 transfers of 2 sources (shape_transfer_many, 96 px crops of a 16-camera
         dome, float32 soft maps, forward + backward) with the compiled and with the tensor search,
-        and one check hull (15 sources, 160x120 binary masks). Median of ``--repeats`` runs.
+        and one check hull (15 sources, 160x120 binary masks). Median of ``--repeats`` runs of
+        process time (CPU time of the process, one thread), and of wall time.
 
 Prints markdown tables and writes JSON (``--out``).
 """
@@ -218,13 +219,18 @@ def measure_time(args) -> list[dict]:
         with search_mode(search):
             for k in ROBUST:  # warm-up: numba compilation, plan caches
                 fn(steps[0], k)
-            seconds = {k: [] for k in ROBUST}
+            wall = {k: [] for k in ROBUST}
+            cpu = {k: [] for k in ROBUST}
             for r, triplets in enumerate(steps):
                 for k in ROBUST[r % 3:] + ROBUST[:r % 3]:  # alternate, rotating the order
-                    start = time.perf_counter()
+                    start, start_cpu = time.perf_counter(), time.process_time()
                     fn(triplets, k)
-                    seconds[k].append(time.perf_counter() - start)
-        row = {"case": name, **{f"k{k}_ms": 1000 * statistics.median(s) for k, s in seconds.items()}}
+                    cpu[k].append(time.process_time() - start_cpu)
+                    wall[k].append(time.perf_counter() - start)
+        # Process time (CPU time of this process, all its threads; one here) is what the call
+        # costs; wall time on this shared machine adds however long others held the core.
+        row = {"case": name, **{f"k{k}_ms": 1000 * statistics.median(s) for k, s in cpu.items()},
+               **{f"k{k}_wall_ms": 1000 * statistics.median(s) for k, s in wall.items()}}
         rows.append(row)
         print(f"time: {row}", file=sys.stderr, flush=True)
     return rows
@@ -258,10 +264,11 @@ def print_tables(result: dict) -> None:
                   f"{r['k2']['mean']:.4f} ({r['k2']['min']:.4f}) |")
         print()
     if result.get("time"):
-        print("| case | k=0 ms | k=1 ms | k=2 ms |")
-        print("|---|---|---|---|")
+        print("| case | k=0 ms | k=1 ms | k=2 ms | wall k=0 / 1 / 2 ms |")
+        print("|---|---|---|---|---|")
         for r in result["time"]:
-            print(f"| {r['case']} | {r['k0_ms']:.1f} | {r['k1_ms']:.1f} | {r['k2_ms']:.1f} |")
+            print(f"| {r['case']} | {r['k0_ms']:.1f} | {r['k1_ms']:.1f} | {r['k2_ms']:.1f} | "
+                  f"{r['k0_wall_ms']:.0f} / {r['k1_wall_ms']:.0f} / {r['k2_wall_ms']:.0f} |")
 
 
 def main(argv=None) -> int:
