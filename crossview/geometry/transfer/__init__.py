@@ -45,6 +45,11 @@ Rules shared by both methods (DESIGN.md):
   that projects within ``tolerance_px`` of a foreground pixel keeps its belief: this absorbs
   calibration error (the paper's failure case on handheld social cameras) at the price of a
   looser bound.
+* ``robust = k > 0`` leaves out, at every point, the k smallest source factors (the k sources
+  that carve it most; :func:`~crossview.geometry.transfer.tables.combine_factors`): on binary
+  masks a point is carved only where more than k sources say background, so k bad views are
+  tolerated, at the price of a looser hull everywhere (measured in docs/transfer.md). The
+  search, its pruning bounds and the gradient through the winner hold as for k = 0.
 
 Gradient. The max over a ray is found without autograd; the winning point is then evaluated
 again with autograd on, so the backward pass costs one sample per pixel and source, whatever
