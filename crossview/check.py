@@ -10,6 +10,11 @@ right calibration and right masks, the hull contains the view's own mask; so
 * excess = share of the hull outside the view's mask: how loose the bound is (few views, or
   views that see the subject alike, leave a fat hull).
 
+With ``--robust K`` the hull is the robust one (a point is carved only where more than K of the
+other views say background, :func:`crossview.geometry.shape_transfer`'s ``robust``): one bad
+view then no longer fails the views it carves, and training's bounds use the same rule when the
+spec's ``transfer_robust`` is K.
+
 For a view with low cover the check also names its culprit: the source whose removal (its map
 set to "not carved") raises the cover the most, with the cover then reached.
 
@@ -74,7 +79,8 @@ def cover_and_excess(mask: np.ndarray, hull: np.ndarray) -> tuple[float, float]:
 def check_rig(cameras: Sequence[Camera], masks: Mapping[str, np.ndarray], roi, *,
               method: str = "rectified", tolerance_px: float = 0.0,
               threshold: float = DEFAULT_THRESHOLD, find_culprits: bool = True,
-              views: Sequence[str] | None = None, progress: Callable[[str], None] | None = None) -> list[ViewCheck]:
+              views: Sequence[str] | None = None, progress: Callable[[str], None] | None = None,
+              robust: int = 0) -> list[ViewCheck]:
     """Check every camera that has a mask against the hull of all the other masked cameras.
 
     cameras: pinhole cameras, all of one size W x H (resize first, e.g. with
@@ -84,6 +90,8 @@ def check_rig(cameras: Sequence[Camera], masks: Mapping[str, np.ndarray], roi, *
     threshold: the cover a view needs to pass.
     find_culprits: name, for each view that fails, the source whose removal helps most.
     views: names of the cameras to check (default all masked ones); all masked cameras carve.
+    robust: as :func:`shape_transfer`: a point is carved only where more than ``robust`` sources
+        say background (0: the exact hull).
     Returns one :class:`ViewCheck` per checked camera, in ``cameras`` order.
     """
     import numpy as np
@@ -115,13 +123,14 @@ def check_rig(cameras: Sequence[Camera], masks: Mapping[str, np.ndarray], roi, *
     for k, target in enumerate(targets):
         sources = [c for c in masked if c.name != target.name]
         stack = torch.from_numpy(np.stack([maps[c.name] for c in sources]))
-        hull = binary_hull(target, sources, stack, roi, method=method, tolerance_px=tolerance_px).numpy()
+        hull = binary_hull(target, sources, stack, roi, method=method, tolerance_px=tolerance_px,
+                           robust=robust).numpy()
         mask = maps[target.name]
         cover, excess = cover_and_excess(mask, hull)
         passed = not math.isnan(cover) and cover >= threshold
         culprit = best_cover = None
         if find_culprits and not passed and not math.isnan(cover):
-            culprit, best_cover = find_culprit(target, sources, stack, mask, roi, method, tolerance_px)
+            culprit, best_cover = find_culprit(target, sources, stack, mask, roi, method, tolerance_px, robust)
         results.append(ViewCheck(target.name, int(mask.sum()), cover, excess, passed, culprit, best_cover))
         say(f"[{k + 1}/{len(targets)}] {target.name}: cover {cover:.4f}"
             + (f", culprit {culprit}" if culprit else ""))
@@ -129,7 +138,7 @@ def check_rig(cameras: Sequence[Camera], masks: Mapping[str, np.ndarray], roi, *
 
 
 def find_culprit(target: Camera, sources: Sequence[Camera], stack: torch.Tensor, mask: np.ndarray,
-                 roi, method: str, tolerance_px: float) -> tuple[str, float]:
+                 roi, method: str, tolerance_px: float, robust: int = 0) -> tuple[str, float]:
     """The source whose removal raises ``target``'s cover the most, and that cover.
 
     Removing source j is setting its map to all foreground: the transfer's factor for j is then
@@ -144,14 +153,15 @@ def find_culprit(target: Camera, sources: Sequence[Camera], stack: torch.Tensor,
     n = len(sources)
     batch = stack.unsqueeze(0).repeat(n, 1, 1, 1)
     batch[torch.arange(n), torch.arange(n)] = True
-    hulls = binary_hull(target, sources, batch, roi, method=method, tolerance_px=tolerance_px).numpy()
+    hulls = binary_hull(target, sources, batch, roi, method=method, tolerance_px=tolerance_px,
+                        robust=robust).numpy()
     covers = [cover_and_excess(mask, h)[0] for h in hulls]
     best = int(np.argmax(covers))
     return sources[best].name, float(covers[best])
 
 
-def format_table(results: Sequence[ViewCheck], threshold: float) -> str:
-    """The per-view table printed by ``crossview check``."""
+def format_table(results: Sequence[ViewCheck], threshold: float, robust: int = 0) -> str:
+    """The per-view table printed by ``crossview check``; its last line names a robust hull."""
     name_w = max(6, *(len(r.camera) for r in results))
     lines = [f"{'camera':<{name_w}}  {'mask px':>8}  {'cover':>7}  {'excess':>7}  verdict"]
     for r in results:
@@ -167,5 +177,7 @@ def format_table(results: Sequence[ViewCheck], threshold: float) -> str:
                             f"{r.cover_without_culprit:.4f}): suspect this view's own mask or calibration")
         lines.append(f"{r.camera:<{name_w}}  {r.mask_pixels:>8d}  {r.cover:>7.4f}  {r.excess:>7.4f}  {verdict}")
     failed = sum(not r.passed for r in results)
-    lines.append(f"{len(results) - failed}/{len(results)} views pass (cover >= {threshold:g})")
+    rule = (f"; robust hull: a point is carved only where more than {robust} sources say background"
+            if robust else "")
+    lines.append(f"{len(results) - failed}/{len(results)} views pass (cover >= {threshold:g}{rule})")
     return "\n".join(lines)

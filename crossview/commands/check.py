@@ -56,6 +56,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threshold", type=float, default=DEFAULT_THRESHOLD,
                         help="cover a view needs to pass (default 0.99)")
     parser.add_argument("--json", type=Path, default=None, help="also write the results as JSON here")
+    parser.add_argument("--robust", type=int, default=0, metavar="K",
+                        help="robust hull: a point is carved only where more than K of the other views say "
+                             "background, so K bad views are tolerated (default 0: the exact hull)")
 
 
 def working_size(cameras: Sequence[Camera], size: tuple[int, int] | None) -> tuple[int, int]:
@@ -76,6 +79,9 @@ def run(args: argparse.Namespace) -> int:
 
     if not 0.0 <= args.threshold <= 1.0:
         raise ValueError(f"--threshold: expected a share in [0, 1], got {args.threshold}")
+    robust = args.robust
+    if robust < 0:
+        raise ValueError(f"--robust: expected a number of views >= 0, got {robust}")
     if not (math.isfinite(args.tolerance) and args.tolerance >= 0):
         raise ValueError(f"--tolerance: expected a number >= 0, got {args.tolerance}")
     folder = RigFolder.open(args.rigdir)
@@ -95,17 +101,17 @@ def run(args: argparse.Namespace) -> int:
         small, masks[cam.name] = resize_view(cam, full[cam.name], size, mask=True)
         cameras.append(small)
     print(f"checking {len(cameras)} views of {rig.name!r}, frame {frame}, at {size[0]}x{size[1]}, "
-          f"method {args.method}, tolerance {args.tolerance:g} px", file=sys.stderr)
+          f"method {args.method}, tolerance {args.tolerance:g} px, robust {robust}", file=sys.stderr)
     results = check_rig(cameras, masks, rig.roi, method=args.method, tolerance_px=args.tolerance,
-                        threshold=args.threshold,
+                        threshold=args.threshold, robust=robust,
                         progress=lambda msg: print(msg, file=sys.stderr, flush=True))
-    print(format_table(results, args.threshold))
+    print(format_table(results, args.threshold, robust))
     passed = all(r.passed for r in results)
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({
             "rig": rig.name, "frame": frame, "size": list(size), "method": args.method,
-            "tolerance_px": args.tolerance, "threshold": args.threshold, "passed": passed,
+            "tolerance_px": args.tolerance, "robust": robust, "threshold": args.threshold, "passed": passed,
             "views": [dict(asdict(r), cover=None if math.isnan(r.cover) else r.cover, verdict=r.verdict)
                       for r in results]}, indent=1))
     return 0 if passed else 1

@@ -115,7 +115,7 @@ def _record(model, data, eval_set, transfer: Transfer, device, views, priors) ->
             probs = torch.softmax(model(batch), dim=1)[:, 1]
             upper = shape_transfer(data.cameras[c], [data.cameras[s] for s in partners], probs[1:],
                                    data.roi.as_tuple(), method=transfer.method,
-                                   tolerance_px=transfer.tolerance_px)
+                                   tolerance_px=transfer.tolerance_px, robust=transfer.robust)
             logs.append({
                 "camera": data.camera_names[c], "frame": data.frames[f],
                 "image": data.images[f, c].permute(1, 2, 0).numpy(),

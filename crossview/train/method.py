@@ -37,10 +37,11 @@ class Transfer:
 
     method: str = "direct"
     tolerance_px: float = 0.0
+    robust: int = 0  # shape_transfer's robust: leave out the k most carving sources at each point
 
     @classmethod
     def of(cls, spec) -> "Transfer":
-        return cls(method=spec.transfer_method, tolerance_px=spec.tolerance_px)
+        return cls(method=spec.transfer_method, tolerance_px=spec.tolerance_px, robust=spec.transfer_robust)
 
 
 def uses_prior(method: str) -> bool:
@@ -124,7 +125,7 @@ def transfer_triplets(data: MultiviewData, triplets: list[Triplet], probs: torch
             src = [s for s in range(3) if s != t]
             jobs.append((data.cameras[triplet[t][1]], [data.cameras[triplet[s][1]] for s in src], probs[k, src]))
     upper = shape_transfer_many(jobs, data.roi.as_tuple(), method=transfer.method,
-                                tolerance_px=transfer.tolerance_px)
+                                tolerance_px=transfer.tolerance_px, robust=transfer.robust)
     return torch.stack(upper).reshape(probs.shape)
 
 

@@ -74,7 +74,7 @@ def hull_priors(data: MultiviewData, predicted: dict[View, torch.Tensor] | None,
                 continue  # no evidence: the prior stays all-ones (no constraint)
             hull = binary_hull(data.cameras[c], [data.cameras[s] for s in sources], maps.to(torch.float32),
                                roi, threshold=threshold, method=transfer.method,
-                               tolerance_px=transfer.tolerance_px)
+                               tolerance_px=transfer.tolerance_px, robust=transfer.robust)
             priors[f, c] = hull.cpu() > 0.5
     if margin_px > 0:
         # Not penalised within the margin of the hull, in the view's own pixels: a smooth network
