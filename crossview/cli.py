@@ -12,6 +12,8 @@ SUBCOMMANDS = [
     ("train", "crossview.train.cli", "train one run from a spec"),
     ("compare", "crossview.compare", "train the methods x labeled-views grid and print the paper's Table 1"),
     ("predict", "crossview.predict", "export a checkpoint's masks for every frame of every camera"),
+    ("serve", "server.serve_cli", "run the service: REST API and store for rigs, masks, comparisons and runs"),
+    ("token", "server.token_cli", "create, list or revoke the service's bearer tokens"),
 ]
 
 

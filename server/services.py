@@ -1,0 +1,35 @@
+"""What one running app holds: settings, database, blob store and the stores over them."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from server.blobs import BlobStore
+from server.db import Database
+from server.settings import Settings
+from server.stores.rigs import RigStore
+from server.stores.runs import RunStore
+from server.stores.tokens import TokenStore
+
+
+@dataclass
+class Services:
+    settings: Settings
+    db: Database
+    blobs: BlobStore
+    rigs: RigStore
+    runs: RunStore
+    tokens: TokenStore
+
+    @classmethod
+    def open(cls, settings: Settings) -> "Services":
+        """Create the data folder, migrate the database to head, open the stores."""
+        from server.db import upgrade
+
+        settings.data_dir.mkdir(parents=True, exist_ok=True)
+        upgrade(settings.resolved_database_url)
+        db = Database(settings.resolved_database_url, busy_timeout_ms=settings.sqlite_busy_timeout_ms)
+        blobs = BlobStore(settings.blob_dir)
+        return cls(settings, db, blobs, RigStore(db, blobs), RunStore(db), TokenStore(db))
+
+    def close(self) -> None:
+        self.db.dispose()

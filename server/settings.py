@@ -1,0 +1,46 @@
+"""The service's settings: environment variables with the ``CROSSVIEW_`` prefix (docs/service.md).
+
+Read through :func:`get_settings`, cached, never a module-level global, so that tests and
+``crossview serve`` can build an app from explicit settings instead.
+"""
+from __future__ import annotations
+
+from functools import lru_cache
+from pathlib import Path
+
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class Settings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="CROSSVIEW_", extra="ignore")
+
+    data_dir: Path = Field(default=Path("crossview-data"),
+                           description="holds crossview.db (SQLite) and blobs/; created on start-up")
+    database_url: str | None = Field(default=None,
+                                     description="SQLAlchemy URL; default sqlite:///<data_dir>/crossview.db, "
+                                                 "postgresql+psycopg://user@host/db for Postgres")
+    host: str = "127.0.0.1"
+    port: int = 8000
+    # Limits on what one request may carry (413 past max_upload_bytes; 422 past max_image_pixels).
+    max_upload_bytes: int = Field(default=2 * 1024**3, gt=0)
+    max_image_pixels: int = Field(default=40_000_000, gt=0, description="width x height of one image or mask")
+    thumbnail_px: int = Field(default=128, gt=0, description="longer side of listing thumbnails")
+    sqlite_busy_timeout_ms: int = Field(default=30_000, ge=0)
+    # Origins allowed to read recordings (rerun's web viewer); every other route sends no CORS header.
+    recording_cors_origins: list[str] = ["*"]
+
+    @property
+    def resolved_database_url(self) -> str:
+        if self.database_url:
+            return self.database_url
+        return f"sqlite:///{(self.data_dir / 'crossview.db').resolve()}"
+
+    @property
+    def blob_dir(self) -> Path:
+        return self.data_dir / "blobs"
+
+
+@lru_cache
+def get_settings() -> Settings:
+    return Settings()

@@ -1,0 +1,164 @@
+"""Fixtures of the service tests: a fresh database per test, on SQLite and on Postgres; the
+service opened on it; a real uvicorn on loopback in a thread (``api``) or as a process
+(``serve_process``)."""
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import threading
+import time
+from contextlib import contextmanager
+from pathlib import Path
+
+import httpx
+import pytest
+
+from tests.server import postgres
+
+BACKENDS = ["sqlite", "postgres"]
+
+
+@pytest.fixture(scope="session")
+def postgres_admin_url():
+    """An admin URL of a Postgres server for this test session, or a skip saying why there is none."""
+    given = os.environ.get("CROSSVIEW_TEST_POSTGRES_URL")
+    if given:
+        try:
+            postgres.check_reachable(given)
+        except postgres.PostgresUnavailable as exc:
+            pytest.fail(f"CROSSVIEW_TEST_POSTGRES_URL is set but unusable: {exc}")
+        yield given
+        return
+    try:
+        cluster = postgres.throwaway_cluster()
+        url = cluster.__enter__()
+    except postgres.PostgresUnavailable as exc:
+        if os.environ.get("CI"):
+            pytest.fail(f"CI must run the Postgres tests, and no Postgres could be started: {exc}")
+        pytest.skip(f"Postgres tests need CROSSVIEW_TEST_POSTGRES_URL or initdb/pg_ctl: {exc}")
+    try:
+        yield url
+    finally:
+        cluster.__exit__(None, None, None)
+
+
+@pytest.fixture(params=BACKENDS)
+def database_url(request, tmp_path):
+    """A fresh, empty database: a temporary SQLite file, or a new database on the test Postgres."""
+    if request.param == "sqlite":
+        yield f"sqlite:///{tmp_path / 'crossview.db'}"
+        return
+    admin = request.getfixturevalue("postgres_admin_url")
+    with postgres.fresh_database(admin) as url:
+        yield url
+
+
+@pytest.fixture
+def settings(database_url, tmp_path):
+    from server.settings import Settings
+
+    return Settings(data_dir=tmp_path / "data", database_url=database_url)
+
+
+@pytest.fixture
+def services(settings):
+    from server.services import Services
+
+    opened = Services.open(settings)
+    try:
+        yield opened
+    finally:
+        opened.close()
+
+
+class ThreadedServer:
+    """uvicorn serving ``app`` on a loopback port from a background thread."""
+
+    def __init__(self, app):
+        import uvicorn
+
+        self.sock = socket.socket()
+        self.sock.bind(("127.0.0.1", 0))
+        self.port = self.sock.getsockname()[1]
+        self.url = f"http://127.0.0.1:{self.port}"
+        self.server = uvicorn.Server(uvicorn.Config(app, log_level="warning", lifespan="on"))
+        self.thread = threading.Thread(target=self.server.run, kwargs={"sockets": [self.sock]}, daemon=True)
+
+    def __enter__(self) -> "ThreadedServer":
+        self.thread.start()
+        deadline = time.monotonic() + 60
+        while not self.server.started:
+            if not self.thread.is_alive() or time.monotonic() > deadline:
+                raise RuntimeError("uvicorn did not start")
+            time.sleep(0.01)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.server.should_exit = True
+        self.thread.join(timeout=30)
+        self.sock.close()
+
+
+class Api:
+    """A client of a served app, with the app's services at hand to look at the store directly."""
+
+    def __init__(self, server: ThreadedServer, app):
+        self.server = server
+        self.app = app
+        self.client = httpx.Client(base_url=server.url, timeout=60)
+
+    @property
+    def services(self):
+        return self.app.state.services
+
+    def __getattr__(self, name):  # get, post, patch, delete, request, stream ...
+        return getattr(self.client, name)
+
+
+@pytest.fixture
+def api(settings):
+    from server.app import create_app
+
+    app = create_app(settings)
+    with ThreadedServer(app) as server:
+        client = Api(server, app)
+        try:
+            yield client
+        finally:
+            client.client.close()
+
+
+@contextmanager
+def serve_process(settings, *args: str, env: dict | None = None, timeout: float = 60):
+    """``crossview serve`` as a real process on a free loopback port; yields its base URL."""
+    port = postgres.free_port()
+    environment = {**os.environ, "CROSSVIEW_DATA_DIR": str(settings.data_dir),
+                   "CROSSVIEW_DATABASE_URL": settings.resolved_database_url, **(env or {})}
+    log = Path(settings.data_dir).parent / f"serve-{port}.log"
+    with open(log, "wb") as out:
+        proc = subprocess.Popen([sys.executable, "-m", "crossview.cli", "serve", "--port", str(port), *args],
+                                env=environment, stdout=out, stderr=subprocess.STDOUT)
+    url = f"http://127.0.0.1:{port}"
+    try:
+        deadline = time.monotonic() + timeout
+        while True:
+            if proc.poll() is not None:
+                raise RuntimeError(f"crossview serve exited {proc.returncode}: {log.read_text()[-2000:]}")
+            try:
+                if httpx.get(f"{url}/api/health", timeout=2).status_code == 200:
+                    break
+            except httpx.HTTPError:
+                pass
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"crossview serve did not answer in {timeout} s: {log.read_text()[-2000:]}")
+            time.sleep(0.1)
+        yield url
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
