@@ -11,21 +11,27 @@ from server.settings import Settings, get_settings
 def create_app(settings: Settings | None = None) -> FastAPI:
     """The app for ``settings`` (default: from the environment). Its start-up migrates the
     database to head and opens the stores; it answers only after that."""
-    from server.routes import health
+    from server.middleware import RecordingCors, UploadLimit
+    from server.routes import blobs, checks, frames, health, masks, rigs
     from server.services import Services
 
     settings = settings or get_settings()
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
-        app.state.services = Services.open(settings)
+        services = Services.open(settings)
+        services.start_background()
+        app.state.services = services
         try:
             yield
         finally:
-            app.state.services.close()
+            services.close()
 
     app = FastAPI(title="crossview", version="0.1.0", lifespan=lifespan,
                   description="The lab's store and REST API for rigs, frames, masks, comparisons and runs "
                               "(docs/service.md).")
-    app.include_router(health.router)
+    for module in (health, rigs, frames, masks, checks, blobs):
+        app.include_router(module.router)
+    app.add_middleware(RecordingCors, origins=settings.recording_cors_origins)
+    app.add_middleware(UploadLimit, max_bytes=settings.max_upload_bytes)
     return app

@@ -50,3 +50,4 @@ def require_worker(token: Annotated[TokenInfo, Depends(current_token)]) -> Token
 
 UserDep = Annotated[TokenInfo, Depends(require_user)]
 WorkerDep = Annotated[TokenInfo, Depends(require_worker)]
+TokenDep = Annotated[TokenInfo, Depends(current_token)]

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from server.blobs import BlobStore
 from server.db import Database
@@ -9,6 +10,9 @@ from server.settings import Settings
 from server.stores.rigs import RigStore
 from server.stores.runs import RunStore
 from server.stores.tokens import TokenStore
+
+if TYPE_CHECKING:
+    from server.checks import CheckRunner
 
 
 @dataclass
@@ -19,6 +23,7 @@ class Services:
     rigs: RigStore
     runs: RunStore
     tokens: TokenStore
+    checks: "CheckRunner | None" = None
 
     @classmethod
     def open(cls, settings: Settings) -> "Services":
@@ -31,5 +36,13 @@ class Services:
         blobs = BlobStore(settings.blob_dir)
         return cls(settings, db, blobs, RigStore(db, blobs), RunStore(db), TokenStore(db))
 
+    def start_background(self) -> None:
+        """The app's background work (checks); commands that only touch the store skip it."""
+        from server.checks import CheckRunner
+
+        self.checks = CheckRunner(self)
+
     def close(self) -> None:
+        if self.checks is not None:
+            self.checks.close()
         self.db.dispose()

@@ -117,8 +117,9 @@ class Api:
         return getattr(self.client, name)
 
 
-@pytest.fixture
-def api(settings):
+@contextmanager
+def serving(settings):
+    """The app for ``settings`` on a loopback port (a thread); yields an :class:`Api`."""
     from server.app import create_app
 
     app = create_app(settings)
@@ -128,6 +129,20 @@ def api(settings):
             yield client
         finally:
             client.client.close()
+
+
+@pytest.fixture
+def api(settings):
+    with serving(settings) as client:
+        yield client
+
+
+@pytest.fixture(scope="session")
+def synth_folder(tmp_path_factory):
+    """A small synthetic rig folder (4 cameras, 2 frames, 64x48), written once per test session."""
+    from tests.server.rigdata import write_synth_rig
+
+    return write_synth_rig(tmp_path_factory.mktemp("synth") / "rig")
 
 
 @contextmanager

@@ -1,0 +1,29 @@
+"""Blobs by content hash: images, thumbnails, masks (and later checkpoints, recordings)."""
+from __future__ import annotations
+
+from fastapi import APIRouter, HTTPException, Request, Response, status
+from fastapi.responses import FileResponse
+
+from server.blobs import SHA256_RE
+from server.deps import ServicesDep, TokenDep
+from server.models import Blob
+
+router = APIRouter(prefix="/api", tags=["blobs"])
+
+
+@router.get("/blobs/{sha256}", response_class=Response,
+            responses={200: {"content": {"application/octet-stream": {}}}, 404: {"description": "no such blob"}})
+def read_blob(sha256: str, request: Request, services: ServicesDep, _: TokenDep) -> Response:
+    """A stored file; its hash is its ETag (it never changes)."""
+    if not SHA256_RE.match(sha256):
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"blob {sha256!r} not found")
+    with services.db.read() as s:
+        row = s.get(Blob, sha256)
+        media_type = row.media_type if row is not None else None
+    if media_type is None or not services.blobs.exists(sha256):
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"blob {sha256!r} not found")
+    etag = f'"{sha256}"'
+    if request.headers.get("if-none-match") == etag:
+        return Response(status_code=status.HTTP_304_NOT_MODIFIED, headers={"ETag": etag})
+    return FileResponse(services.blobs.path(sha256), media_type=media_type,
+                        headers={"ETag": etag, "Cache-Control": "private, max-age=31536000, immutable"})

@@ -1,0 +1,115 @@
+"""Synthetic rig data for the API tests, and helpers that upload it through the API."""
+from __future__ import annotations
+
+import json
+import zlib
+import struct
+from pathlib import Path
+
+import numpy as np
+
+
+def write_synth_rig(out: Path, cameras: int = 4, frames: int = 2, size=(64, 48)) -> Path:
+    from crossview.synth.make import make_scene
+
+    return make_scene("dome", cameras=cameras, frames=frames, size=size, seed=0).write(out)
+
+
+def files_of(paths: list[Path], field: str = "files") -> list[tuple[str, tuple[str, bytes, str]]]:
+    return [(field, (p.name, p.read_bytes(), "application/octet-stream")) for p in paths]
+
+
+def rig_json(folder: Path) -> dict:
+    return json.loads((folder / "rig.json").read_text())
+
+
+def create_rig(api, name: str = "dome", **body) -> dict:
+    reply = api.post("/api/rigs", json={"name": name, **body})
+    assert reply.status_code == 201, reply.text
+    return reply.json()
+
+
+def upload_calibration(api, rig, folder: Path) -> dict:
+    reply = api.post(f"/api/rigs/{rig}/calibration", files=files_of([folder / "rig.json"]))
+    assert reply.status_code == 200, reply.text
+    return reply.json()
+
+
+def image_path(folder: Path, camera: str, frame: int) -> Path:
+    return folder / "images" / camera / f"{frame:06d}.png"
+
+
+def mask_path(folder: Path, camera: str, frame: int) -> Path:
+    return folder / "masks" / camera / f"{frame:06d}.png"
+
+
+def upload_frames(api, rig, folder: Path, cameras: list[str], frames: list[int]) -> dict:
+    pairs = [(c, f) for f in frames for c in cameras]
+    reply = api.post(f"/api/rigs/{rig}/frames", files=files_of([image_path(folder, c, f) for c, f in pairs]),
+                     data={"camera": [c for c, _ in pairs], "frame": [str(f) for _, f in pairs]})
+    assert reply.status_code == 200, reply.text
+    return reply.json()
+
+
+def upload_masks(api, rig, folder: Path, cameras: list[str], frames: list[int]) -> dict:
+    pairs = [(c, f) for f in frames for c in cameras]
+    reply = api.post(f"/api/rigs/{rig}/masks", files=files_of([mask_path(folder, c, f) for c, f in pairs]),
+                     data={"camera": [c for c, _ in pairs], "frame": [str(f) for _, f in pairs]})
+    assert reply.status_code == 200, reply.text
+    return reply.json()
+
+
+def loaded_rig(api, folder: Path, name: str = "dome", masks: bool = True) -> dict:
+    """A rig with the synthetic folder's calibration, every frame, and (by default) every mask."""
+    rig = create_rig(api, name)
+    cams = [c["name"] for c in rig_json(folder)["cameras"]]
+    frames = sorted(int(p.stem) for p in (folder / "images" / cams[0]).glob("*.png"))
+    upload_calibration(api, rig["id"], folder)
+    upload_frames(api, rig["id"], folder, cams, frames)
+    if masks:
+        upload_masks(api, rig["id"], folder, cams, frames)
+    return api.get(f"/api/rigs/{rig['id']}").json()
+
+
+def png_bomb(width: int, height: int) -> bytes:
+    """A valid grayscale PNG of width x height zeros: tiny on the wire, huge once decoded."""
+    compressor = zlib.compressobj(9)
+    row = bytes(width + 1)  # filter byte + pixels
+    parts = [compressor.compress(row) for _ in range(height)]
+    raw = b"".join(parts) + compressor.flush()
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
+
+    header = struct.pack(">IIBBBBB", width, height, 8, 0, 0, 0, 0)
+    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header) + chunk(b"IDAT", raw) + chunk(b"IEND", b"")
+
+
+def encode_rle_string(counts: list[int]) -> str:
+    """pycocotools' rleToString, to make compressed RLE test input."""
+    out = []
+    for i, x in enumerate(counts):
+        if i > 2:
+            x -= counts[i - 2]
+        more = True
+        while more:
+            c = x & 0x1F
+            x >>= 5
+            more = (x != -1) if (c & 0x10) else (x != 0)
+            if more:
+                c |= 0x20
+            out.append(chr(c + 48))
+    return "".join(out)
+
+
+def mask_to_rle_counts(mask: np.ndarray) -> list[int]:
+    flat = mask.T.reshape(-1).astype(bool)  # column-major
+    counts, value, run = [], False, 0
+    for v in flat:
+        if v == value:
+            run += 1
+        else:
+            counts.append(run)
+            value, run = v, 1
+    counts.append(run)
+    return counts
