@@ -26,9 +26,11 @@ def check(rig: str, services: ServicesDep, _: UserDep,
     with http_errors():
         manifest = services.rigs.manifest(rig, version)
         record = services.checks.request(manifest, frame)
+    table = record.result if record.state == "done" and record.result else {}
     body = CheckRead(manifest=ManifestRef(version=manifest.version, hash=manifest.hash), frame=record.frame,
                      state=record.state, done=record.done, total=record.total, error=record.error,
-                     **(record.result or {}) if record.state == "done" else {})
+                     passed=table.get("passed"), size=table.get("size"), threshold=table.get("threshold"),
+                     views=table.get("views"))
     if record.state in ("queued", "running"):
         return JSONResponse(body.model_dump(mode="json"), status_code=status.HTTP_202_ACCEPTED)
     return body
