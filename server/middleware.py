@@ -4,6 +4,8 @@ from __future__ import annotations
 import json
 import re
 
+from starlette.exceptions import HTTPException
+
 RECORDING_PATH = re.compile(r"^/api/runs/[^/]+/recording\.rrd$")
 
 
@@ -15,8 +17,12 @@ async def _send_json(send, status: int, detail: str) -> None:
     await send({"type": "http.response.body", "body": body})
 
 
-class _TooLarge(Exception):
-    pass
+class _TooLarge(HTTPException):
+    """Raised from ``receive``: an HTTPException, so the body parser passes it on and the app
+    answers it (413) like any other; caught here too in case it escapes before a response."""
+
+    def __init__(self, detail: str):
+        super().__init__(413, detail)
 
 
 class UploadLimit:
@@ -42,7 +48,7 @@ class UploadLimit:
             if event["type"] == "http.request":
                 received += len(event.get("body", b""))
                 if received > self.max_bytes:
-                    raise _TooLarge()
+                    raise _TooLarge(message)
             return event
 
         async def tracking_send(event):
