@@ -7,12 +7,14 @@ from fastapi.responses import FileResponse
 from server.blobs import SHA256_RE
 from server.deps import ServicesDep, TokenDep
 from server.models import Blob
+from server.routes.errors import ERRORS
 
 router = APIRouter(prefix="/api", tags=["blobs"])
 
 
 @router.get("/blobs/{sha256}", response_class=Response,
-            responses={200: {"content": {"application/octet-stream": {}}}, 404: {"description": "no such blob"}})
+            responses={**ERRORS, 200: {"content": {"application/octet-stream": {}}},
+                       304: {"description": "not modified (If-None-Match matched the ETag)"}})
 def read_blob(sha256: str, request: Request, services: ServicesDep, _: TokenDep) -> Response:
     """A stored file; its hash is its ETag (it never changes)."""
     if not SHA256_RE.match(sha256):
