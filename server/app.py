@@ -13,6 +13,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     database to head and opens the stores; it answers only after that."""
     from server.middleware import RecordingCors, UploadLimit
     from server.routes import blobs, checks, frames, health, masks, rigs
+    from server.routes import web
     from server.services import Services
 
     settings = settings or get_settings()
@@ -32,6 +33,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                               "(docs/service.md).")
     for module in (health, rigs, frames, masks, checks, blobs):
         app.include_router(module.router)
+    web.mount(app)  # the browser UI and the rerun web viewer (web/, server/routes/web.py)
     app.add_middleware(RecordingCors, origins=settings.recording_cors_origins)
     app.add_middleware(UploadLimit, max_bytes=settings.max_upload_bytes)
     return app

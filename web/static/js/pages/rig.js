@@ -1,0 +1,156 @@
+// #/rigs/:id: the rig's summary, camera layout, uploads, frames x cameras grid and calibration check.
+import { get, request, setImage } from "../api.js";
+import { clear, errorBox, field, fmt, h } from "../dom.js";
+import { cameraLayout } from "../svg.js";
+import { uploadPanel } from "../upload.js";
+
+async function allFrames(rigId) {
+  const out = [];
+  for (let offset = 0; ; offset += 1000) {
+    const page = await get(`/api/rigs/${rigId}/frames?offset=${offset}&limit=1000`);
+    out.push(...page);
+    if (page.length < 1000) return out;
+  }
+}
+
+// Mask over thumbnail: the mask's nonzero pixels in translucent red, drawn on a canvas.
+async function overlay(canvas, img, maskUrl) {
+  const mask = new Image();
+  await setImage(mask, maskUrl);
+  await mask.decode();
+  canvas.width = img.naturalWidth;
+  canvas.height = img.naturalHeight;
+  const ctx = canvas.getContext("2d");
+  ctx.drawImage(mask, 0, 0, canvas.width, canvas.height);
+  const data = ctx.getImageData(0, 0, canvas.width, canvas.height);
+  for (let i = 0; i < data.data.length; i += 4) {
+    const on = data.data[i] + data.data[i + 1] + data.data[i + 2] > 0;
+    data.data.set(on ? [255, 40, 20, 120] : [0, 0, 0, 0], i);
+  }
+  ctx.putImageData(data, 0, 0);
+}
+
+function frameGrid(frames, masks, cameras, showMasks) {
+  if (!frames.length) return h("p", { class: "muted" }, "No frames yet: upload images or videos.");
+  const names = cameras.length ? cameras.map((c) => c.name)
+    : [...new Set(frames.flatMap((f) => f.images.map((i) => i.camera)))];
+  const masked = new Map(masks.map((m) => [`${m.camera}/${m.frame}`, m]));
+  const body = frames.map((f) => {
+    const byCam = new Map(f.images.map((i) => [i.camera, i]));
+    return h("tr", {}, h("th", { scope: "row" }, String(f.frame).padStart(6, "0")), names.map((name) => {
+      const image = byCam.get(name);
+      const mask = masked.get(`${name}/${f.frame}`);
+      if (!image) return h("td", { class: "missing" }, h("span", { class: "muted" }, "no image"));
+      const img = h("img", { alt: `${name} frame ${f.frame}${mask ? ", has a mask" : ""}`, loading: "lazy", width: 96 });
+      const cell = h("td", { class: mask ? "view masked" : "view", dataset: { camera: name, frame: f.frame } },
+        h("a", { href: image.url, target: "_blank", class: "thumb" }, img),
+        mask ? h("span", { class: "badge", title: `${mask.pixels} mask pixels (${mask.source})` }, "mask") : null);
+      setImage(img, image.thumbnail_url);
+      if (mask && showMasks) {
+        const canvas = h("canvas", { class: "overlay", "aria-hidden": "true" });
+        cell.querySelector(".thumb").append(canvas);
+        img.addEventListener("load", () => overlay(canvas, img, mask.url).catch(() => canvas.remove()), { once: true });
+      }
+      return cell;
+    }));
+  });
+  return h("div", { class: "grid-scroll" }, h("table", { class: "frames" },
+    h("caption", {}, `${frames.length} frame(s) x ${names.length} camera(s); ${masks.length} view(s) with a mask`),
+    h("thead", {}, h("tr", {}, h("th", { scope: "col" }, "frame"), names.map((n) => h("th", { scope: "col" }, n)))),
+    h("tbody", {}, body)));
+}
+
+function checkSection(rigId, cameras) {
+  const out = h("div", { id: "check-result" });
+  const button = h("button", { type: "button", id: "run-check" }, "Run the check");
+  const section = h("section", { "aria-labelledby": "check-title" },
+    h("h2", { id: "check-title" }, "Calibration and mask check"),
+    h("p", { class: "hint" }, "For each view with a mask: how much of the mask the visual hull of the other masks covers "
+      + "(a bad calibration or mask leaves it uncovered), and which source view carves it most."),
+    button, out);
+  let timer = null;
+  async function poll() {
+    try {
+      const { status, data } = await request(`/api/rigs/${rigId}/check`);
+      if (status === 202 || data.state === "queued" || data.state === "running") {
+        clear(out, h("p", { role: "status" }, `Checking: ${data.done} of ${data.total} views…`),
+          h("progress", { max: data.total || 1, value: data.done, "aria-label": "check progress" }));
+        timer = setTimeout(poll, 1000);
+        return;
+      }
+      if (data.state === "failed") { clear(out, errorBox(`The check failed: ${data.error}`)); return; }
+      renderCheck(out, rigId, data, cameras);
+    } catch (err) {
+      clear(out, errorBox(err.message));
+    }
+  }
+  button.addEventListener("click", () => { clearTimeout(timer); poll(); });
+  return { section, stop: () => clearTimeout(timer), start: poll };
+}
+
+function renderCheck(out, rigId, check, cameras) {
+  const views = check.views || [];
+  const scored = views.filter((v) => v.cover != null);
+  const worst = scored.reduce((a, v) => (a == null || v.cover < a.cover ? v : a), null);
+  const rows = views.map((v) => h("tr", { class: v.passed ? "" : "bad", dataset: { camera: v.camera } },
+    h("th", { scope: "row" }, v.camera), h("td", { class: "num" }, v.mask_pixels),
+    h("td", { class: "num" }, fmt(v.cover)), h("td", { class: "num" }, fmt(v.excess)),
+    h("td", {}, v.passed ? "✓ pass" : "✗ fail"), h("td", {}, v.verdict),
+    h("td", {}, v.culprit || "–"), h("td", { class: "num" }, fmt(v.cover_without_culprit))));
+  const select = h("select", {}, (cameras.length ? cameras.map((c) => c.name) : views.map((v) => v.camera))
+    .map((n) => h("option", { value: n, selected: worst && n === worst.camera }, n)));
+  const img = h("img", { class: "hull", alt: "" });
+  const showHull = () => {
+    img.alt = `visual hull of the other masks seen from ${select.value}, frame ${check.frame}`;
+    setImage(img, `/api/rigs/${rigId}/frames/${check.frame}/hull?target=${encodeURIComponent(select.value)}&size=360`);
+  };
+  select.addEventListener("change", showHull);
+  clear(out,
+    h("p", { class: check.passed ? "ok-text" : "error" },
+      `${check.passed ? "Every view passes" : "Some views fail"} (frame ${check.frame}, threshold ${fmt(check.threshold, 2)}, manifest v${check.manifest.version}).`),
+    worst ? h("p", { id: "worst-view" }, "Worst view: ", h("strong", {}, worst.camera), ` (cover ${fmt(worst.cover)})`,
+      worst.culprit ? [", carved most by ", h("strong", {}, worst.culprit),
+        ` (cover ${fmt(worst.cover_without_culprit)} without it)`] : "", ".") : null,
+    h("table", { class: "table", id: "check-table" },
+      h("thead", {}, h("tr", {}, ["Camera", "Mask px", "Cover", "Excess", "Passed", "Verdict", "Carves most", "Cover without it"]
+        .map((t) => h("th", { scope: "col" }, t)))),
+      h("tbody", {}, rows)),
+    h("div", { class: "hull-view" }, field("hull-camera", "Hull seen from camera", select), img));
+  showHull();
+}
+
+export async function rigPage(main, rigId) {
+  const head = h("div", {}), layout = h("div", { class: "layout-box" }), grid = h("div", {});
+  const maskToggle = h("input", { type: "checkbox", id: "show-masks", checked: true });
+  let cameras = [];
+  const check = checkSection(rigId, cameras);
+  async function refresh() {
+    const [rig, cams, frames, masks] = await Promise.all([get(`/api/rigs/${rigId}`), get(`/api/rigs/${rigId}/cameras`),
+      allFrames(rigId), get(`/api/rigs/${rigId}/masks`)]);
+    cameras.splice(0, cameras.length, ...cams);
+    document.title = `${rig.name} · crossview`;
+    clear(head, h("h1", {}, `Rig ${rig.name}`),
+      h("p", { class: "facts" }, `${rig.cameras} cameras · ${rig.frames} frames · ${rig.images} images · ${rig.masks} masks · `
+        + `manifest v${rig.manifest.version} (${rig.manifest.hash.slice(0, 12)})`,
+      rig.roi ? ` · ROI [${rig.roi.min.map((v) => fmt(v, 2))}] – [${rig.roi.max.map((v) => fmt(v, 2))}]` : " · no ROI yet"),
+      h("p", {}, h("a", { class: "button-like", href: `#/compare/new?rig=${rig.id}` }, "Launch a comparison on this rig")));
+    clear(layout, cameraLayout(cams, rig.roi));
+    clear(grid, frameGrid(frames, masks, cams, maskToggle.checked));
+    return rig;
+  }
+  maskToggle.addEventListener("change", () => refresh());
+  main.append(head,
+    h("div", { class: "two-col" },
+      h("section", { "aria-labelledby": "layout-title" }, h("h2", { id: "layout-title" }, "Camera layout"), layout),
+      uploadPanel(rigId, async () => { await refresh(); })),
+    h("section", { "aria-labelledby": "frames-title" }, h("h2", { id: "frames-title" }, "Frames x cameras"),
+      h("p", {}, maskToggle, h("label", { for: "show-masks" }, " show mask overlays")), grid),
+    check.section);
+  try {
+    const rig = await refresh();
+    if (rig.masks > 0) check.start();
+  } catch (err) {
+    main.append(errorBox(err.message));
+  }
+  return check.stop;
+}
