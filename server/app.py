@@ -13,6 +13,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     database to head and opens the stores; it answers only after that."""
     from server.middleware import RecordingCors, UploadLimit
     from server.routes import blobs, checks, frames, health, masks, rigs
+    from server.routes import comparisons, runs
     from server.services import Services
 
     settings = settings or get_settings()
@@ -30,7 +31,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app = FastAPI(title="crossview", version="0.1.0", lifespan=lifespan,
                   description="The lab's store and REST API for rigs, frames, masks, comparisons and runs "
                               "(docs/service.md).")
-    for module in (health, rigs, frames, masks, checks, blobs):
+    for module in (health, rigs, frames, masks, checks, blobs, comparisons, runs):
         app.include_router(module.router)
     app.add_middleware(RecordingCors, origins=settings.recording_cors_origins)
     app.add_middleware(UploadLimit, max_bytes=settings.max_upload_bytes)

@@ -14,13 +14,15 @@ import json
 import random
 import re
 from pathlib import Path
-from typing import Any, Literal, Sequence
+from typing import TYPE_CHECKING, Any, Literal, Sequence
 
-import torch
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from crossview.errors import CrossviewError
+
+if TYPE_CHECKING:  # the server validates specs and must not pay for torch; resolve_device imports it
+    import torch
 
 DEVICE_PATTERN = re.compile(r"^(auto|cpu|cuda|cuda:\d+)$")
 
@@ -279,6 +281,8 @@ def resolve_labeled_cameras(spec: ExperimentSpec, camera_names: Sequence[str]) -
 
 def resolve_device(spec: ExperimentSpec) -> torch.device:
     """``auto`` = the first CUDA device when one is available, else the CPU."""
+    import torch
+
     if spec.device == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     device = torch.device(spec.device)

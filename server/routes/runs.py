@@ -1,0 +1,194 @@
+"""Runs as users see them: list, read, cancel, retry; metrics, recording, checkpoint, log, predictions."""
+from __future__ import annotations
+
+import json
+import zipfile
+from typing import Annotated, Literal
+
+from fastapi import APIRouter, Depends, HTTPException, Path, Query, Request, Response, status
+from fastapi.responses import FileResponse, JSONResponse, PlainTextResponse, StreamingResponse
+from fastapi.security import HTTPAuthorizationCredentials
+
+from server.deps import ServicesDep, UserDep, _bearer, require_user
+from server.domain import TokenInfo
+from server.routes.errors import http_errors
+from server.run_schemas import ErrorRead, MetricSeriesRead, MetricsRead, RunPage, RunRead, RunState, RunSummaryRead
+
+router = APIRouter(prefix="/api/runs", tags=["runs"])
+RunId = Annotated[int, Path(ge=1, le=2**31 - 1)]
+NOT_FOUND = {404: {"model": ErrorRead, "description": "no such run, or it has not produced this yet"}}
+WRONG_STATE = {409: {"model": ErrorRead, "description": "the run is in a state this move does not start from"}}
+
+
+def _files(services):
+    from server.stores.run_files import RunFileStore
+
+    return RunFileStore(services.db, services.blobs)
+
+
+@router.get("", response_model=RunPage)
+def list_runs(services: ServicesDep, _: UserDep,
+              comparison: Annotated[int | None, Query(ge=1, le=2**31 - 1)] = None,
+              state: Annotated[RunState | None, Query(description="only runs in this state")] = None,
+              cursor: Annotated[int | None, Query(ge=0, le=2**31 - 1, description="next_cursor of the previous "
+                                                  "page")] = None,
+              limit: Annotated[int, Query(ge=1, le=1000)] = 100) -> RunPage:
+    """Runs in id order, a page at a time."""
+    page = services.runs.list(comparison_id=comparison, state=state, after=cursor, limit=limit + 1)
+    more = len(page) > limit
+    page = page[:limit]
+    return RunPage(runs=[RunSummaryRead.of(r) for r in page], next_cursor=page[-1].id if more else None)
+
+
+@router.get("/{run}", response_model=RunRead, responses=NOT_FOUND)
+def read_run(run: RunId, services: ServicesDep, _: UserDep) -> RunRead:
+    with http_errors():
+        return RunRead.of(services.runs.get(run))
+
+
+@router.post("/{run}/cancel", response_model=RunRead, responses={**NOT_FOUND, **WRONG_STATE})
+def cancel_run(run: RunId, services: ServicesDep, _: UserDep) -> RunRead:
+    """queued or running -> cancelled; a running worker stops at its next heartbeat."""
+    with http_errors():
+        return RunRead.of(services.runs.cancel(run))
+
+
+@router.post("/{run}/retry", response_model=RunRead, responses={**NOT_FOUND, **WRONG_STATE})
+def retry_run(run: RunId, services: ServicesDep, _: UserDep) -> RunRead:
+    """failed or cancelled -> queued (resumes from its last checkpoint when it has one)."""
+    with http_errors():
+        return RunRead.of(services.runs.retry(run))
+
+
+@router.get("/{run}/metrics", response_model=MetricsRead, responses=NOT_FOUND)
+def run_metrics(run: RunId, services: ServicesDep, _: UserDep,
+                names: Annotated[list[str] | None, Query(description="metric names (repeat, or comma "
+                                                         "separated); default all")] = None,
+                max_points: Annotated[int, Query(ge=1, le=100_000, description="buckets per series at most; "
+                                                 "each keeps its min, max and last value")] = 1000) -> MetricsRead:
+    from server.run_schemas import finite
+    from server.stores.metrics import metric_series
+
+    wanted = [n for item in names or [] for n in item.split(",") if n] or None
+    with http_errors():
+        services.runs.get(run)
+    series = metric_series(services.db, run, wanted, max_points)
+    return MetricsRead(run=run, max_points=max_points, series=[
+        MetricSeriesRead(name=s.name, count=s.count, downsampled=s.downsampled, iteration=s.iteration,
+                         value=finite(s.value), min=finite(s.min), max=finite(s.max)) for s in series])
+
+
+def recording_reader(services: ServicesDep,
+                     credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
+                     token: Annotated[str | None, Query(description="a user token, for viewers that cannot send "
+                                                        "an Authorization header (rerun's web viewer)")] = None
+                     ) -> TokenInfo:
+    from server.deps import current_token
+
+    if credentials is None and token:
+        credentials = HTTPAuthorizationCredentials(scheme="Bearer", credentials=token)
+    return require_user(current_token(services, credentials))
+
+
+RECORDING_ANSWERS = {200: {"content": {"application/octet-stream": {}}, "description": "the whole .rrd"},
+                     206: {"content": {"application/octet-stream": {}}, "description": "the range asked"},
+                     304: {"description": "unchanged since the ETag given in If-None-Match"},
+                     416: {"description": "the range starts past the end"}, **NOT_FOUND}
+
+
+@router.get("/{run}/recording.rrd", response_class=Response, responses=RECORDING_ANSWERS)
+def run_recording(run: RunId, request: Request, services: ServicesDep,
+                  _: Annotated[TokenInfo, Depends(recording_reader)]) -> Response:
+    """The run's rerun recording, everything uploaded so far (valid while the run goes). HTTP Range,
+    ETag; CORS for GET from rerun's web viewer (``CROSSVIEW_RECORDING_CORS_ORIGINS``)."""
+    return _recording(run, request, services)
+
+
+@router.head("/{run}/recording.rrd", response_class=Response, responses=RECORDING_ANSWERS)
+def run_recording_head(run: RunId, request: Request, services: ServicesDep,
+                       _: Annotated[TokenInfo, Depends(recording_reader)]) -> Response:
+    """The headers of GET: size (Content-Length), ETag, Accept-Ranges."""
+    return _recording(run, request, services)
+
+
+def _recording(run: int, request: Request, services) -> Response:
+    from server.recordings import RangeNotSatisfiable, etag, parse_range, read_range, stream_pieces
+
+    with http_errors():
+        pieces = stream_pieces(_files(services).recording_chunks(run))
+    if not pieces:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"run {run} has no recording yet")
+    total = sum(p.length for p in pieces)
+    tag = etag(run, pieces)
+    headers = {"ETag": tag, "Accept-Ranges": "bytes", "Cache-Control": "no-cache",
+               "Content-Disposition": f'inline; filename="run-{run}.rrd"'}
+    if tag in [t.strip() for t in request.headers.get("if-none-match", "").split(",")]:
+        return Response(status_code=status.HTTP_304_NOT_MODIFIED, headers=headers)
+    wanted = request.headers.get("range")
+    if_range = request.headers.get("if-range")
+    if if_range is not None and if_range.strip() != tag:
+        wanted = None  # the client's copy is of another version: send it all
+    try:
+        span = parse_range(wanted, total)
+    except RangeNotSatisfiable:
+        return Response(status_code=status.HTTP_416_RANGE_NOT_SATISFIABLE,
+                        headers={**headers, "Content-Range": f"bytes */{total}"})
+    start, end = span if span is not None else (0, total - 1)
+    headers["Content-Length"] = str(end - start + 1)
+    code = status.HTTP_200_OK
+    if span is not None:
+        code = status.HTTP_206_PARTIAL_CONTENT
+        headers["Content-Range"] = f"bytes {start}-{end}/{total}"
+    if request.method == "HEAD":
+        return Response(status_code=code, headers=headers, media_type="application/octet-stream")
+    return StreamingResponse(read_range(services.blobs, pieces, start, end), status_code=code, headers=headers,
+                             media_type="application/octet-stream")
+
+
+@router.get("/{run}/checkpoint", response_class=Response,
+            responses={200: {"content": {"application/octet-stream": {}}, "description": "the latest checkpoint "
+                             "(torch.load-able dict; X-Checkpoint-Iteration names its iteration)"}, **NOT_FOUND})
+def run_checkpoint(run: RunId, services: ServicesDep, _: UserDep) -> Response:
+    with http_errors():
+        latest = _files(services).latest_checkpoint(run)
+    if latest is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"run {run} has no checkpoint yet")
+    return FileResponse(services.blobs.path(latest.sha256), media_type="application/octet-stream",
+                        filename=f"run-{run}-checkpoint-{latest.iteration}.pt",
+                        headers={"ETag": f'"{latest.sha256}"', "X-Checkpoint-Iteration": str(latest.iteration)})
+
+
+@router.get("/{run}/log", response_class=PlainTextResponse,
+            responses={200: {"content": {"text/plain": {}}, "description": "the tail of the run's log"},
+                       **NOT_FOUND})
+def run_log(run: RunId, services: ServicesDep, _: UserDep) -> PlainTextResponse:
+    with http_errors():
+        return PlainTextResponse(_files(services).log(run))
+
+
+@router.get("/{run}/predictions", response_class=Response,
+            responses={200: {"content": {"application/zip": {}, "application/json": {}},
+                             "description": "zip: masks/<camera>/<frame>.png (0/255) and predictions.json; "
+                                            "coco: the COCO JSON (compressed RLE) alone"}, **NOT_FOUND})
+def run_predictions(run: RunId, services: ServicesDep, _: UserDep,
+                    format: Annotated[Literal["zip", "coco"], Query(description="zip of PNG masks, or COCO RLE "
+                                                                    "JSON")] = "zip") -> Response:
+    """Masks for every frame x camera, predicted by the run's final model (the worker uploads them
+    when the run succeeds)."""
+    from server.stores.run_files import PREDICTIONS_KEY
+
+    with http_errors():
+        record = services.runs.get(run)
+    sha = (record.result or {}).get(PREDICTIONS_KEY)
+    if not sha or not services.blobs.exists(sha):
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"run {run} has no predictions (state {record.state}; a "
+                                                       "worker uploads them when the run succeeds)")
+    if format == "zip":
+        return FileResponse(services.blobs.path(sha), media_type="application/zip",
+                            filename=f"run-{run}-predictions.zip", headers={"ETag": f'"{sha}"'})
+    with zipfile.ZipFile(services.blobs.path(sha)) as archive:
+        try:
+            coco = json.loads(archive.read("predictions.json"))
+        except KeyError:
+            raise HTTPException(status.HTTP_404_NOT_FOUND, f"run {run}'s predictions hold no predictions.json") from None
+    return JSONResponse(coco, headers={"ETag": f'"{sha}-coco"'})
