@@ -166,7 +166,7 @@ export function uploadPanel(rigId, onDone) {
 
   return h("section", { class: "upload", "aria-labelledby": "upload-title" },
     h("h2", { id: "upload-title" }, "Upload"), zone, summary,
-    h("table", { class: "table uploads" },
+    h("div", { class: "uploads-scroll" }, h("table", { class: "table uploads" },
       h("thead", {}, h("tr", {}, ["File", "As", "Camera", "Frame", "Progress", "Result"].map((t) => h("th", { scope: "col" }, t)))),
-      rows));
+      rows)));
 }

@@ -17,6 +17,22 @@ function targetOf(key) {
   return { rig: "rig", name: "name", methods: "methods", labeled: "labeled", label_pool: "cameras" }[parts[0]] || "form";
 }
 
+// One problem may name several spec fields ("spec field 'a': ...; spec field 'b': ..."): each part
+// goes to its own field.
+function splitSpecErrors(errors) {
+  const out = {};
+  const add = (k, m) => { out[k] = out[k] ? `${out[k]}; ${m}` : m; };
+  for (const [key, msg] of Object.entries(errors)) {
+    const parts = msg.split(/;\s+(?=spec field ')/);
+    if (!key.startsWith("base_spec") || parts.length < 2) { add(key, msg); continue; }
+    for (const part of parts) {
+      const m = part.match(/^spec field '([^'.]+)/);
+      add(m ? `base_spec.${m[1]}` : key, part);
+    }
+  }
+  return out;
+}
+
 export async function launchPage(main, rigId) {
   const rigs = await get("/api/rigs");
   const rigSelect = h("select", { name: "rig" }, rigs.map((r) => h("option", { value: r.id, selected: r.id === rigId }, r.name)));
@@ -100,7 +116,7 @@ export async function launchPage(main, rigId) {
   });
 
   function showErrors(err) {
-    const errors = err instanceof ApiError ? fieldErrors(err.detail) : {};
+    const errors = err instanceof ApiError ? splitSpecErrors(fieldErrors(err.detail)) : {};
     const unplaced = [];
     let first = null;
     for (const [key, msg] of Object.entries(errors)) {

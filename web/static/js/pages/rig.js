@@ -142,7 +142,7 @@ export async function rigPage(main, rigId) {
   main.append(head,
     h("div", { class: "two-col" },
       h("section", { "aria-labelledby": "layout-title" }, h("h2", { id: "layout-title" }, "Camera layout"), layout),
-      uploadPanel(rigId, async () => { await refresh(); })),
+      uploadPanel(rigId, async () => { const rig = await refresh(); if (rig.masks > 0) check.start(); })),
     h("section", { "aria-labelledby": "frames-title" }, h("h2", { id: "frames-title" }, "Frames x cameras"),
       h("p", {}, maskToggle, h("label", { for: "show-masks" }, " show mask overlays")), grid),
     check.section);

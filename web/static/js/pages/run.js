@@ -1,0 +1,95 @@
+// #/runs/:id: one run: state, loss and metric curves (other runs of its comparison can be overlaid),
+// the log tail, downloads, and its recording in the rerun web viewer bundled with the rerun-sdk.
+import { get, token } from "../api.js";
+import { clear, errorBox, fmt, h } from "../dom.js";
+import { colorFor, lineChart } from "../svg.js";
+import { runActions } from "./comparison.js";
+
+const POLL_MS = 2000;
+const FINISHED = new Set(["succeeded", "failed", "cancelled"]);
+
+function recordingUrl(id) {
+  const t = token();
+  return `${location.origin}/api/runs/${id}/recording.rrd${t ? `?token=${encodeURIComponent(t)}` : ""}`;
+}
+
+// Curves of one group of metrics (loss/* or metric/*) for the run and the runs overlaid on it.
+function chartOf(prefix, title, yLabel, runs, metricsById, mainId) {
+  const series = [];
+  let i = 0;
+  for (const run of runs) {
+    const m = metricsById.get(run.id);
+    if (!m) continue;
+    for (const s of m.series.filter((x) => x.name.startsWith(prefix))) {
+      const other = run.id !== mainId;
+      series.push({ name: other ? `#${run.id} ${s.name}` : s.name, color: colorFor(s.name.replace(prefix, ""), i++),
+        dashed: other, opacity: other ? 0.7 : 1, points: s.iteration.map((x, k) => [x, s.value[k]]) });
+    }
+  }
+  return lineChart(series, { title, xLabel: "iteration", yLabel, width: 520, height: 280 });
+}
+
+export async function runPage(main, id) {
+  let run = await get(`/api/runs/${id}`);
+  const others = run.comparison_id
+    ? (await get(`/api/runs?comparison=${run.comparison_id}&limit=1000`)).runs.filter((r) => r.id !== id) : [];
+  const head = h("div", {}), charts = h("div", { class: "charts", id: "run-charts" });
+  const log = h("pre", { class: "log", id: "run-log", tabindex: "0", "aria-label": "log tail" });
+  const overlay = h("select", { id: "overlay-runs", multiple: true, size: Math.min(6, Math.max(2, others.length)) },
+    others.map((r) => h("option", { value: r.id }, `#${r.id} ${r.method} L${r.labeled} (${r.state})`)));
+  const rrd = recordingUrl(id);
+  const viewer = `/viewer/?url=${encodeURIComponent(rrd)}`;
+  const downloads = h("section", { "aria-labelledby": "downloads-title" }, h("h2", { id: "downloads-title" }, "Recording and downloads"),
+    h("p", {}, h("a", { class: "button-like", id: "open-viewer", href: viewer, target: "_blank" }, "Open in viewer"),
+      " the rerun web viewer shipped with the installed rerun-sdk (also while the run goes)."),
+    h("p", {}, h("label", { for: "desktop-command" }, "Desktop viewer: "),
+      h("input", { id: "desktop-command", class: "command", readonly: true, value: `rerun ${rrd}`, size: 60 })),
+    h("ul", { class: "downloads" },
+      h("li", {}, h("a", { href: `/api/runs/${id}/recording.rrd`, download: `run-${id}.rrd` }, "recording (.rrd)")),
+      h("li", {}, h("a", { href: `/api/runs/${id}/checkpoint`, download: "" }, "checkpoint (.pt)")),
+      h("li", {}, h("a", { href: `/api/runs/${id}/predictions`, download: "" }, "predicted masks (PNG in a zip)")),
+      h("li", {}, h("a", { href: `/api/runs/${id}/predictions?format=coco`, download: `run-${id}-predictions.json` }, "predicted masks (COCO RLE JSON)"))));
+  main.append(head,
+    h("section", { "aria-labelledby": "curves-title" }, h("h2", { id: "curves-title" }, "Curves"),
+      others.length ? h("p", { class: "overlay-pick" }, h("label", { for: "overlay-runs" }, "Overlay runs (dashed): "), overlay) : null,
+      charts),
+    h("section", { "aria-labelledby": "log-title" }, h("h2", { id: "log-title" }, "Log tail"), log),
+    downloads);
+
+  const cache = new Map();
+  let timer = null, stopped = false;
+  async function metricsOf(r, force) {
+    if (!force && cache.has(r.id)) return cache.get(r.id);
+    const m = await get(`/api/runs/${r.id}/metrics?max_points=500`);
+    cache.set(r.id, m);
+    return m;
+  }
+  async function tick() {
+    try {
+      run = await get(`/api/runs/${id}`);
+      const picked = [...overlay.selectedOptions].map((o) => others.find((r) => r.id === Number(o.value)));
+      const shown = [run, ...picked];
+      const metrics = new Map(await Promise.all(shown.map(async (r) => [r.id, await metricsOf(r, r.id === id && !FINISHED.has(run.state) || !cache.has(r.id))])));
+      const overall = (run.result && run.result.metrics) || {};
+      clear(head, h("h1", {}, `Run #${id}: ${run.method}, ${run.labeled} labeled`),
+        h("p", { class: "facts" }, h("span", { class: `state ${run.state}`, id: "run-state" }, run.state),
+          ` attempt ${run.attempt} · labeled ${run.labeled_cameras.join(", ")} · ${run.spec.preset} preset, `
+          + `${run.spec.iterations} iterations, input ${run.spec.input_size}, λ_S ${run.spec.lambda_s}, λ_P ${run.spec.lambda_p}, seed ${run.spec.seed}`
+          + (run.lease_owner != null ? ` · worker ${run.lease_owner}` : ""),
+          run.comparison_id ? [" · ", h("a", { href: `#/comparisons/${run.comparison_id}` }, `comparison ${run.comparison_id}`)] : null),
+        h("p", {}, `IoU ${fmt(overall.iou)} · pixel accuracy ${fmt(overall.pixel_acc)}`, " ", runActions(run, poke)),
+        run.error ? errorBox(run.error) : null);
+      clear(charts, chartOf("loss/", "Losses", "loss", shown, metrics, id), chartOf("metric/", "Metrics", "value", shown, metrics, id));
+      log.textContent = (await get(`/api/runs/${id}/log`)) || "(no log yet)";
+      log.scrollTop = log.scrollHeight;
+      main.dataset.loaded = "true";
+      if (!stopped && !FINISHED.has(run.state)) timer = setTimeout(tick, POLL_MS);
+    } catch (err) {
+      head.append(errorBox(`Could not update: ${err.message}`));
+    }
+  }
+  function poke() { clearTimeout(timer); tick(); }
+  overlay.addEventListener("change", poke);
+  await tick();
+  return () => { stopped = true; clearTimeout(timer); };
+}
