@@ -90,6 +90,8 @@ def recording_reader(services: ServicesDep,
     return require_user(current_token(services, credentials))
 
 
+Segment = Annotated[int | None, Query(ge=0, le=2**31 - 1, description="one attempt's segment alone (a "
+                                      "complete .rrd with its own footer); default all, concatenated")]
 RECORDING_ANSWERS = {200: {"content": {"application/octet-stream": {}}, "description": "the whole .rrd"},
                      206: {"content": {"application/octet-stream": {}}, "description": "the range asked"},
                      304: {"description": "unchanged since the ETag given in If-None-Match"},
@@ -98,26 +100,30 @@ RECORDING_ANSWERS = {200: {"content": {"application/octet-stream": {}}, "descrip
 
 @router.get("/{run}/recording.rrd", response_class=Response, responses=RECORDING_ANSWERS)
 def run_recording(run: RunId, request: Request, services: ServicesDep,
-                  _: Annotated[TokenInfo, Depends(recording_reader)]) -> Response:
+                  _: Annotated[TokenInfo, Depends(recording_reader)], segment: Segment = None) -> Response:
     """The run's rerun recording, everything uploaded so far (valid while the run goes). HTTP Range,
     ETag; CORS for GET from rerun's web viewer (``CROSSVIEW_RECORDING_CORS_ORIGINS``)."""
-    return _recording(run, request, services)
+    return _recording(run, request, services, segment)
 
 
 @router.head("/{run}/recording.rrd", response_class=Response, responses=RECORDING_ANSWERS)
 def run_recording_head(run: RunId, request: Request, services: ServicesDep,
-                       _: Annotated[TokenInfo, Depends(recording_reader)]) -> Response:
+                       _: Annotated[TokenInfo, Depends(recording_reader)], segment: Segment = None) -> Response:
     """The headers of GET: size (Content-Length), ETag, Accept-Ranges."""
-    return _recording(run, request, services)
+    return _recording(run, request, services, segment)
 
 
-def _recording(run: int, request: Request, services) -> Response:
+def _recording(run: int, request: Request, services, segment: int | None) -> Response:
     from server.recordings import RangeNotSatisfiable, etag, parse_range, read_range, stream_pieces
 
     with http_errors():
-        pieces = stream_pieces(_files(services).recording_chunks(run))
+        chunks = _files(services).recording_chunks(run)
+    if segment is not None:
+        chunks = [c for c in chunks if c.segment == segment]
+    pieces = stream_pieces(chunks)
     if not pieces:
-        raise HTTPException(status.HTTP_404_NOT_FOUND, f"run {run} has no recording yet")
+        which = f"segment {segment} of its recording" if segment is not None else "recording"
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"run {run} has no {which} yet")
     total = sum(p.length for p in pieces)
     tag = etag(run, pieces)
     headers = {"ETag": tag, "Accept-Ranges": "bytes", "Cache-Control": "no-cache",

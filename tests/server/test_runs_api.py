@@ -1,0 +1,295 @@
+"""Runs over HTTP: listing, state moves, metrics, recording, checkpoint, log, predictions.
+
+What the worker endpoints will write (issue "Workers") is written here through the stores.
+"""
+from __future__ import annotations
+
+import io
+import json
+import math
+import zipfile
+
+import pytest
+
+from server.stores.run_files import PREDICTIONS_KEY, RunFileStore
+from server.stores.runs import NewRun
+from tests.server.snapshot import unchanged
+
+
+@pytest.fixture
+def runs(api):
+    """Five queued runs on one rig (no comparison), by id."""
+    services = api.services
+    rig = services.rigs.create("dome")
+    manifest = services.rigs.manifest(rig.id)
+    made = services.runs.create([NewRun(rig.id, manifest.id, manifest.hash, {"method": m}, m, ["cam00"])
+                                 for m in ("no_aug", "prior", "cross", "cross", "cross")])
+    return [r.id for r in made]
+
+
+def files(api) -> RunFileStore:
+    return RunFileStore(api.services.db, api.services.blobs)
+
+
+def test_runs_page_by_cursor_and_filter_by_state(api, runs):
+    first = api.get("/api/runs", params={"limit": 2}).json()
+    assert [r["id"] for r in first["runs"]] == runs[:2] and first["next_cursor"] == runs[1]
+    second = api.get("/api/runs", params={"limit": 2, "cursor": first["next_cursor"]}).json()
+    third = api.get("/api/runs", params={"limit": 2, "cursor": second["next_cursor"]}).json()
+    assert [r["id"] for r in second["runs"] + third["runs"]] == runs[2:] and third["next_cursor"] is None
+    api.services.runs.cancel(runs[1])
+    cancelled = api.get("/api/runs", params={"state": "cancelled"}).json()
+    assert [r["id"] for r in cancelled["runs"]] == [runs[1]]
+    assert api.get("/api/runs", params={"comparison": 1}).json() == {"runs": [], "next_cursor": None}
+    bad = api.get("/api/runs", params={"state": "sleeping"})
+    assert bad.status_code == 422 and bad.json()["detail"][0]["loc"] == ["query", "state"]
+    one = api.get(f"/api/runs/{runs[2]}").json()
+    assert (one["id"], one["method"], one["state"], one["spec"], one["result"]) == (runs[2], "cross", "queued",
+                                                                                   {"method": "cross"}, None)
+
+
+def test_unknown_runs_answer_404_and_change_nothing(api, runs):
+    for method, path in [("GET", "/api/runs/99"), ("POST", "/api/runs/99/cancel"), ("POST", "/api/runs/99/retry"),
+                         ("GET", "/api/runs/99/metrics"), ("GET", "/api/runs/99/recording.rrd"),
+                         ("GET", "/api/runs/99/checkpoint"), ("GET", "/api/runs/99/log"),
+                         ("GET", "/api/runs/99/predictions")]:
+        with unchanged(api.services):
+            reply = api.request(method, path)
+        assert (reply.status_code, reply.json()) == (404, {"detail": "run 99 not found"}), path
+
+
+def test_cancel_and_retry_answer_409_naming_the_state(api, runs):
+    worker = api.services.runs.register_worker("w")
+    running = api.services.runs.claim(worker, lease_seconds=60)
+    assert running.id == runs[0]
+    with unchanged(api.services):
+        reply = api.post(f"/api/runs/{runs[1]}/retry")
+    assert (reply.status_code, reply.json()) == (409, {"detail": f"run {runs[1]} is queued; only a failed or "
+                                                                 "cancelled run can be retried"})
+    with unchanged(api.services):
+        reply = api.post(f"/api/runs/{runs[0]}/retry")
+    assert (reply.status_code, reply.json()) == (409, {"detail": f"run {runs[0]} is running; only a failed or "
+                                                                 "cancelled run can be retried"})
+    cancelled = api.post(f"/api/runs/{runs[0]}/cancel")
+    assert cancelled.status_code == 200 and cancelled.json()["state"] == "cancelled"
+    # The worker learns it from its next heartbeat.
+    assert api.services.runs.heartbeat(runs[0], worker, running.attempt, 60) == "cancelled"
+    with unchanged(api.services):
+        reply = api.post(f"/api/runs/{runs[0]}/cancel")
+    assert (reply.status_code, reply.json()) == (409, {"detail": f"run {runs[0]} is cancelled; only a queued or "
+                                                                 "running run can be cancelled"})
+    again = api.post(f"/api/runs/{runs[0]}/retry").json()
+    assert (again["state"], again["attempt"]) == ("queued", 1)
+    finished = api.services.runs.claim(worker, lease_seconds=60)
+    api.services.runs.finish(finished.id, worker, finished.attempt, "succeeded", result={"metrics": {"iou": 0.5}})
+    with unchanged(api.services):
+        reply = api.post(f"/api/runs/{finished.id}/cancel")
+    assert (reply.status_code, reply.json()) == (409, {"detail": f"run {finished.id} is succeeded; only a queued "
+                                                                 "or running run can be cancelled"})
+    assert api.get(f"/api/runs/{finished.id}").json()["iou"] == 0.5
+
+
+def test_metrics_downsample_in_buckets_that_keep_every_spike(api, runs):
+    run = runs[0]
+    values = [1.0 / (1 + i) for i in range(10_000)]
+    values[4321] = 50.0  # a one-iteration divergence
+    values[7777] = -3.0
+    api.services.runs.add_metrics(run, [("loss/total", i, v) for i, v in enumerate(values)]
+                                  + [("metric/iou", i, 0.1 * k) for k, i in enumerate(range(0, 10_000, 2000))])
+    reply = api.get(f"/api/runs/{run}/metrics", params={"max_points": 100})
+    assert reply.status_code == 200
+    body = reply.json()
+    assert (body["run"], body["max_points"]) == (run, 100)
+    loss, iou = (next(s for s in body["series"] if s["name"] == n) for n in ("loss/total", "metric/iou"))
+    assert (loss["count"], loss["downsampled"], len(loss["iteration"])) == (10_000, True, 100)
+    assert max(loss["max"]) == 50.0 and min(loss["min"]) == -3.0
+    assert (loss["iteration"][-1], loss["value"][-1]) == (9999, values[9999])
+    # Each bucket is 100 iterations: its last point, and its extremes.
+    k = 4321 // 100
+    assert loss["iteration"][k] == k * 100 + 99 and loss["max"][k] == 50.0
+    assert loss["value"][k] == values[k * 100 + 99] and loss["min"][k] == min(values[k * 100:k * 100 + 100])
+    assert iou == {"name": "metric/iou", "count": 5, "downsampled": False, "iteration": [0, 2000, 4000, 6000, 8000],
+                   "value": [0.0, 0.1, 0.2, 0.30000000000000004, 0.4],
+                   "min": [0.0, 0.1, 0.2, 0.30000000000000004, 0.4], "max": [0.0, 0.1, 0.2, 0.30000000000000004, 0.4]}
+    only = api.get(f"/api/runs/{run}/metrics", params={"names": "metric/iou,nope"}).json()
+    assert [s["name"] for s in only["series"]] == ["metric/iou"]
+    repeated = api.get(f"/api/runs/{run}/metrics", params=[("names", "metric/iou"), ("names", "loss/total")]).json()
+    assert [s["name"] for s in repeated["series"]] == ["loss/total", "metric/iou"]
+    assert len(repeated["series"][0]["iteration"]) == 1000
+    bad = api.get(f"/api/runs/{run}/metrics", params={"max_points": 0})
+    assert bad.status_code == 422 and bad.json()["detail"][0]["loc"] == ["query", "max_points"]
+
+
+def test_a_diverged_metric_goes_out_as_null(api, runs):
+    # (NaN is not tried: SQLite stores it as NULL, which the NOT NULL value column refuses.)
+    api.services.runs.add_metrics(runs[0], [("loss/total", 0, 1.0), ("loss/total", 1, math.inf),
+                                            ("loss/total", 2, -math.inf)])
+    series = api.get(f"/api/runs/{runs[0]}/metrics").json()["series"][0]
+    assert series["value"] == [1.0, None, None]
+
+
+def _stage(api, data: bytes, media_type="application/octet-stream"):
+    return api.services.blobs.stage_bytes(data, media_type)
+
+
+def test_the_recording_serves_every_contiguous_chunk_with_ranges_and_etags(api, runs):
+    run = runs[0]
+    store = files(api)
+    assert api.get(f"/api/runs/{run}/recording.rrd").json() == {"detail": f"run {run} has no recording yet"}
+    first, second, later = b"A" * 100, b"B" * 50, b"C" * 30
+    store.add_recording_chunk(run, 1, 0, _stage(api, first))
+    store.add_recording_chunk(run, 1, 150, _stage(api, later))  # a hole at 100..149: not served yet
+    whole = api.get(f"/api/runs/{run}/recording.rrd")
+    assert (whole.status_code, whole.content) == (200, first)
+    assert whole.headers["accept-ranges"] == "bytes" and whole.headers["content-length"] == "100"
+    tag = whole.headers["etag"]
+    assert api.get(f"/api/runs/{run}/recording.rrd", headers={"If-None-Match": tag}).status_code == 304
+    store.add_recording_chunk(run, 1, 100, _stage(api, second))  # the hole filled: the stream grows
+    # The same chunk again (a retried upload) changes nothing.
+    store.add_recording_chunk(run, 1, 100, _stage(api, second))
+    grown = api.get(f"/api/runs/{run}/recording.rrd", headers={"If-None-Match": tag})
+    assert (grown.status_code, grown.content) == (200, first + second + later)
+    assert grown.headers["etag"] != tag
+    part = api.get(f"/api/runs/{run}/recording.rrd", headers={"Range": "bytes=95-104"})
+    assert (part.status_code, part.content, part.headers["content-range"]) == (206, b"A" * 5 + b"B" * 5,
+                                                                              "bytes 95-104/180")
+    tail = api.get(f"/api/runs/{run}/recording.rrd", headers={"Range": "bytes=-10"})
+    assert (tail.status_code, tail.content) == (206, b"C" * 10)
+    rest = api.get(f"/api/runs/{run}/recording.rrd", headers={"Range": "bytes=170-"})
+    assert (rest.status_code, rest.content, rest.headers["content-range"]) == (206, b"C" * 10, "bytes 170-179/180")
+    past = api.get(f"/api/runs/{run}/recording.rrd", headers={"Range": "bytes=180-"})
+    assert (past.status_code, past.headers["content-range"]) == (416, "bytes */180")
+    stale = api.get(f"/api/runs/{run}/recording.rrd", headers={"Range": "bytes=0-9", "If-Range": tag})
+    assert (stale.status_code, len(stale.content)) == (200, 180)  # the client's copy is outdated: all of it
+    # A resumed run: segment 2 follows segment 1, one stream.
+    store.add_recording_chunk(run, 2, 0, _stage(api, b"D" * 7))
+    assert api.get(f"/api/runs/{run}/recording.rrd").content == first + second + later + b"D" * 7
+    head = api.head(f"/api/runs/{run}/recording.rrd")
+    assert (head.status_code, head.headers["content-length"], head.content) == (200, "187", b"")
+    # rerun's web viewer reads it from another origin; nothing else is CORS-open.
+    cors = api.get(f"/api/runs/{run}/recording.rrd", headers={"Origin": "https://app.rerun.io"})
+    assert cors.headers["access-control-allow-origin"] == "*"
+    assert "access-control-allow-origin" not in api.get(f"/api/runs/{run}", headers={"Origin": "https://x"}).headers
+    with pytest.raises(Exception, match="other bytes at offset 0"):
+        store.add_recording_chunk(run, 2, 0, _stage(api, b"E" * 7))
+
+
+def _scalar_iterations(path) -> list[int]:
+    from rerun.chunk import RrdReader
+
+    reader = RrdReader(path)
+    assert [e.recording_id for e in reader.recordings()] == ["run-1"]
+    return sorted(i for chunk in reader.stream() if chunk.entity_path.lstrip("/") == "loss/total"
+                  for i in chunk.to_record_batch().column("iteration").to_pylist())
+
+
+def test_a_real_recording_uploaded_in_pieces_opens_with_rerun_s_readers(api, runs, tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from crossview.recording import RunRecorder
+
+    segments = []
+    for attempt, iterations in ((1, range(0, 3)), (2, range(3, 6))):  # a run resumed on a second worker
+        rrd = tmp_path / f"attempt-{attempt}.rrd"
+        with RunRecorder(rrd, "run-1") as recorder:
+            for iteration in iterations:
+                recorder.log_scalars(iteration, {"loss/total": 1.0 / (1 + iteration)})
+        segments.append(rrd.read_bytes())
+    store = files(api)
+    cut = len(segments[0]) // 3  # an upload boundary anywhere in the file
+    store.add_recording_chunk(runs[0], 1, 0, _stage(api, segments[0][:cut]))
+    store.add_recording_chunk(runs[0], 1, cut, _stage(api, segments[0][cut:]))
+    first = tmp_path / "first.rrd"
+    first.write_bytes(api.get(f"/api/runs/{runs[0]}/recording.rrd").content)
+    assert first.read_bytes() == segments[0] and _scalar_iterations(first) == [0, 1, 2]
+    store.add_recording_chunk(runs[0], 2, 0, _stage(api, segments[1]))
+    whole = tmp_path / "whole.rrd"
+    whole.write_bytes(api.get(f"/api/runs/{runs[0]}/recording.rrd").content)
+    assert whole.read_bytes() == segments[0] + segments[1]
+    # rerun's stream decoder (the viewer's, and `rerun rrd print`) reads the concatenated
+    # segments as one recording; the footer-based RrdReader needs one segment at a time.
+    rerun = Path(sys.executable).with_name("rerun")
+    printed = subprocess.run([str(rerun), "rrd", "print", str(whole)], capture_output=True, text=True, timeout=120)
+    assert printed.returncode == 0, printed.stderr[-2000:]
+    assert printed.stdout.count("/loss/total") == 2
+    second = tmp_path / "second.rrd"
+    second.write_bytes(api.get(f"/api/runs/{runs[0]}/recording.rrd", params={"segment": 2}).content)
+    assert _scalar_iterations(second) == [3, 4, 5]
+    assert api.get(f"/api/runs/{runs[0]}/recording.rrd", params={"segment": 3}).json() == {
+        "detail": f"run {runs[0]} has no segment 3 of its recording yet"}
+
+
+def test_the_latest_checkpoint_and_the_log(api, runs):
+    run = runs[0]
+    assert api.get(f"/api/runs/{run}/checkpoint").json() == {"detail": f"run {run} has no checkpoint yet"}
+    assert api.get(f"/api/runs/{run}/log").text == ""
+    store = files(api)
+    store.add_checkpoint(run, 100, _stage(api, b"ckpt-100"))
+    store.add_checkpoint(run, 200, _stage(api, b"ckpt-200"))
+    reply = api.get(f"/api/runs/{run}/checkpoint")
+    assert (reply.content, reply.headers["x-checkpoint-iteration"]) == (b"ckpt-200", "200")
+    assert 'filename="run-1-checkpoint-200.pt"' in reply.headers["content-disposition"].replace(f"run-{run}", "run-1")
+    store.set_log(run, "iteration 200 loss 0.1\n")
+    log = api.get(f"/api/runs/{run}/log")
+    assert (log.text, log.headers["content-type"]) == ("iteration 200 loss 0.1\n", "text/plain; charset=utf-8")
+
+
+def test_a_worker_that_does_not_hold_the_run_cannot_write_its_files(api, runs):
+    worker = api.services.runs.register_worker("w")
+    other = api.services.runs.register_worker("x")
+    claimed = api.services.runs.claim(worker, lease_seconds=60)
+    store = files(api)
+    with unchanged(api.services):
+        for write in (lambda: store.add_checkpoint(claimed.id, 1, _stage(api, b"c"), worker_id=other, attempt=1),
+                      lambda: store.add_recording_chunk(claimed.id, 1, 0, _stage(api, b"r"), worker_id=other,
+                                                        attempt=1),
+                      lambda: store.set_log(claimed.id, "x", worker_id=worker, attempt=2)):
+            with pytest.raises(Exception, match="does not hold attempt"):
+                write()
+    store.add_checkpoint(claimed.id, 1, _stage(api, b"c"), worker_id=worker, attempt=1)
+
+
+def _predictions_zip() -> tuple[bytes, dict]:
+    import cv2
+    import numpy as np
+
+    coco = {"images": [{"id": 1, "file_name": "cam00/000000.png", "camera": "cam00", "frame": 0, "width": 4,
+                        "height": 3}], "annotations": [], "categories": [{"id": 1, "name": "subject"}]}
+    mask = np.zeros((3, 4), np.uint8)
+    mask[1, 2] = 255
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w") as archive:
+        archive.writestr("masks/cam00/000000.png", cv2.imencode(".png", mask)[1].tobytes())
+        archive.writestr("predictions.json", json.dumps(coco))
+    return buffer.getvalue(), coco
+
+
+def test_predictions_download_as_png_zip_and_coco_json(api, runs):
+    worker = api.services.runs.register_worker("w")
+    claimed = api.services.runs.claim(worker, lease_seconds=60)
+    missing = api.get(f"/api/runs/{claimed.id}/predictions")
+    assert missing.json() == {"detail": f"run {claimed.id} has no predictions (state running; a worker uploads "
+                                        "them when the run succeeds)"}
+    data, coco = _predictions_zip()
+    sha = files(api).store_predictions(_stage(api, data, "application/zip"))
+    api.services.runs.finish(claimed.id, worker, claimed.attempt, "succeeded", result={PREDICTIONS_KEY: sha})
+    archive = api.get(f"/api/runs/{claimed.id}/predictions")
+    assert (archive.status_code, archive.content, archive.headers["content-type"]) == (200, data, "application/zip")
+    assert api.get(f"/api/runs/{claimed.id}/predictions", params={"format": "coco"}).json() == coco
+    bad = api.get(f"/api/runs/{claimed.id}/predictions", params={"format": "tiff"})
+    assert bad.status_code == 422 and bad.json()["detail"][0]["loc"] == ["query", "format"]
+
+
+def test_with_tokens_the_recording_also_takes_a_token_in_the_query(api, runs):
+    files(api).add_recording_chunk(runs[0], 1, 0, _stage(api, b"rrd"))
+    _, user = api.services.tokens.create("alice", "user")
+    _, worker = api.services.tokens.create("gpu", "worker")
+    path = f"/api/runs/{runs[0]}/recording.rrd"
+    assert api.get(path).status_code == 401
+    assert api.get(path, params={"token": user}).content == b"rrd"
+    assert api.get(path, headers={"Authorization": f"Bearer {user}"}).content == b"rrd"
+    assert api.get(path, params={"token": worker}).status_code == 403
+    assert api.get(path, params={"token": "cv_wrong"}).status_code == 401
+    assert api.get(f"/api/runs/{runs[0]}", headers={"Authorization": f"Bearer {worker}"}).status_code == 403
