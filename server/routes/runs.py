@@ -114,7 +114,7 @@ def run_recording_head(run: RunId, request: Request, services: ServicesDep,
 
 
 def _recording(run: int, request: Request, services, segment: int | None) -> Response:
-    from server.recordings import RangeNotSatisfiable, etag, parse_range, read_range, stream_pieces
+    from server.byte_ranges import RangeNotSatisfiable, etag, parse_range, read_range, stream_pieces
 
     with http_errors():
         chunks = _files(services).recording_chunks(run)
