@@ -14,6 +14,7 @@ SUBCOMMANDS = [
     ("predict", "crossview.predict", "export a checkpoint's masks for every frame of every camera"),
     ("serve", "server.serve_cli", "run the service: REST API and store for rigs, masks, comparisons and runs"),
     ("token", "server.token_cli", "create, list or revoke the service's bearer tokens"),
+    ("worker", "worker.cli", "claim runs from a crossview server, train them and send back their results"),
 ]
 
 

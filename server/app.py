@@ -13,7 +13,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     database to head and opens the stores; it answers only after that."""
     from server.middleware import RecordingCors, UploadLimit
     from server.routes import blobs, checks, frames, health, masks, rigs
+    from server.routes import worker as worker_routes
     from server.services import Services
+    from server.sweeper import LeaseSweeper
 
     settings = settings or get_settings()
 
@@ -22,15 +24,17 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         services = Services.open(settings)
         services.start_background()
         app.state.services = services
+        sweeper = LeaseSweeper(services.runs, settings.lease_sweep_seconds).start()
         try:
             yield
         finally:
+            sweeper.close()
             services.close()
 
     app = FastAPI(title="crossview", version="0.1.0", lifespan=lifespan,
                   description="The lab's store and REST API for rigs, frames, masks, comparisons and runs "
                               "(docs/service.md).")
-    for module in (health, rigs, frames, masks, checks, blobs):
+    for module in (health, rigs, frames, masks, checks, blobs, worker_routes):
         app.include_router(module.router)
     app.add_middleware(RecordingCors, origins=settings.recording_cors_origins)
     app.add_middleware(UploadLimit, max_bytes=settings.max_upload_bytes)

@@ -29,6 +29,11 @@ class Settings(BaseSettings):
     sqlite_busy_timeout_ms: int = Field(default=30_000, ge=0)
     # Origins allowed to read recordings (rerun's web viewer); every other route sends no CORS header.
     recording_cors_origins: list[str] = ["*"]
+    # Workers (docs/service.md, "Workers"): a run whose lease is not renewed for lease_seconds goes
+    # back to the queue; the sweeper looks for lapsed leases every lease_sweep_seconds. Tests
+    # shorten both.
+    lease_seconds: float = Field(default=60.0, gt=0, description="a worker's lease on a run, renewed by heartbeats")
+    lease_sweep_seconds: float = Field(default=5.0, gt=0, description="how often lapsed leases are requeued")
 
     @property
     def resolved_database_url(self) -> str:

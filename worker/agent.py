@@ -1,0 +1,116 @@
+"""The worker's main loop: register, then claim the oldest queued run, train it, repeat.
+
+SIGTERM (or SIGINT) asks it to stop: an idle worker exits at once; a busy one stops its run
+between two iterations, checkpoints it, sends what it has and releases the lease, so the run
+goes back to the queue and the next worker resumes it (worker/job.py).
+"""
+from __future__ import annotations
+
+import logging
+import platform
+import signal
+import socket
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from worker.cache import BlobCache
+from worker.client import ApiError, Backoff, ServerClient, ServerUnreachable
+from worker.job import Claim, RunJob
+
+log = logging.getLogger("crossview.worker")
+
+
+@dataclass
+class WorkerOptions:
+    server: str
+    token: str | None
+    name: str
+    cache_dir: Path
+    device: str = "cpu"
+    poll_seconds: float = 1.0
+    upload_seconds: float = 3.0
+    metric_seconds: float = 2.0
+    max_runs: int | None = None          # exit after this many runs (tests, batch schedulers)
+    exit_when_idle: float | None = None  # exit after the queue stayed empty this long
+    give_up_after: float = 3600.0        # seconds the server may stay unreachable
+
+
+def describe_device(device: str) -> str:
+    import torch
+
+    if device.startswith("cuda") and torch.cuda.is_available():
+        return f"{device} ({torch.cuda.get_device_name(torch.device(device))})"
+    return f"cpu ({platform.processor() or platform.machine()}, {torch.get_num_threads()} threads)"
+
+
+class Worker:
+    def __init__(self, options: WorkerOptions):
+        self.options = options
+        self.shutdown = threading.Event()
+        self.client = ServerClient(options.server, options.token, give_up_after=options.give_up_after,
+                                   stopping=self.shutdown.is_set)
+        self.cache = BlobCache(options.cache_dir)
+        self.id: int | None = None
+        self.outcomes: list[tuple[int, str]] = []
+
+    def install_signal_handlers(self) -> None:
+        def stop(signum, _frame):
+            log.info("worker %s: %s: stopping after the current iteration", self.id, signal.Signals(signum).name)
+            self.shutdown.set()
+
+        signal.signal(signal.SIGTERM, stop)
+        signal.signal(signal.SIGINT, stop)
+
+    def register(self) -> int:
+        import torch
+
+        reply = self.client.json("POST", "/api/worker/register", json={
+            "name": self.options.name, "host": socket.gethostname(),
+            "device": describe_device(self.options.device)[:100], "torch_version": torch.__version__})
+        self.id = reply["id"]
+        log.info("worker %s registered as %r at %s", self.id, self.options.name, self.options.server)
+        return self.id
+
+    def claim(self) -> Claim | None:
+        reply = self.client.json("POST", "/api/worker/claim", json={"worker": self.id})
+        return None if reply is None else Claim.of(reply)
+
+    def run_forever(self) -> int:
+        """Claim and train until told to stop; returns the process exit status."""
+        try:
+            self.register()
+        except ServerUnreachable as exc:
+            log.error("worker: cannot reach the server: %s", exc)
+            return 1
+        except ApiError as exc:
+            log.error("worker: the server refused to register this worker: %s", exc)
+            return 2
+        idle_since = time.monotonic()
+        backoff = Backoff(self.options.poll_seconds, max(self.options.poll_seconds, 5.0))
+        while not self.shutdown.is_set():
+            if self.options.max_runs is not None and len(self.outcomes) >= self.options.max_runs:
+                break
+            try:
+                claim = self.claim()
+            except ServerUnreachable as exc:
+                if self.shutdown.is_set():
+                    break
+                log.error("worker %s: server unreachable: %s", self.id, exc)
+                return 1
+            if claim is None:
+                if self.options.exit_when_idle is not None and time.monotonic() - idle_since > self.options.exit_when_idle:
+                    break
+                self.shutdown.wait(backoff.next)
+                backoff.next = min(backoff.next * 1.5, backoff.longest)
+                continue
+            backoff.next = backoff.first
+            job = RunJob(self.client, self.cache, self.options.cache_dir / "work", self.id, claim, self.shutdown,
+                         upload_seconds=self.options.upload_seconds, metric_seconds=self.options.metric_seconds)
+            outcome = job.run()
+            self.outcomes.append((claim.run, outcome))
+            log.info("worker %s: run %s %s", self.id, claim.run, outcome)
+            idle_since = time.monotonic()
+        log.info("worker %s: stopped", self.id)
+        return 0

@@ -1,0 +1,61 @@
+"""Run a worker: ``crossview worker --server URL --token T``.
+
+The worker registers with the server, claims queued runs one after another, fetches their rig
+data into its cache, trains them and sends metrics, recordings, checkpoints and results back
+(docs/service.md, "Workers"). SIGTERM stops it after the current iteration: the run is
+checkpointed and released to the queue.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import socket
+from pathlib import Path
+
+
+def default_cache_dir() -> Path:
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "crossview-worker"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--server", default=os.environ.get("CROSSVIEW_SERVER", "http://127.0.0.1:8000"),
+                        help="the server's URL (default CROSSVIEW_SERVER or http://127.0.0.1:8000)")
+    parser.add_argument("--token", default=os.environ.get("CROSSVIEW_WORKER_TOKEN"),
+                        help="a worker token (crossview token create NAME --role worker; default "
+                             "CROSSVIEW_WORKER_TOKEN); none for a server without tokens")
+    parser.add_argument("--name", default=None, help="the worker's name (default host:pid)")
+    parser.add_argument("--cache-dir", default=os.environ.get("CROSSVIEW_WORKER_CACHE"),
+                        help="blob cache and work folder (default CROSSVIEW_WORKER_CACHE or "
+                             "~/.cache/crossview-worker); workers of one machine may share it")
+    parser.add_argument("--threads", type=int, default=None,
+                        help="torch and numba threads (default: the machine's cores, or CROSSVIEW_WORKER_THREADS)")
+    parser.add_argument("--device", default="cpu", help="the device this worker reports (runs use their spec's)")
+    parser.add_argument("--poll-seconds", type=float, default=1.0, help="longest wait between claims while idle")
+    parser.add_argument("--upload-seconds", type=float, default=3.0,
+                        help="send the recording at least this often while training")
+    parser.add_argument("--max-runs", type=int, default=None, help="exit after this many runs")
+    parser.add_argument("--exit-when-idle", type=float, default=None, metavar="SECONDS",
+                        help="exit once the queue stayed empty this long")
+    parser.add_argument("--log-level", default="INFO")
+
+
+def run(args: argparse.Namespace) -> int:
+    import logging
+
+    from worker.threads import apply_threads, available_cores
+
+    threads = args.threads or int(os.environ.get("CROSSVIEW_WORKER_THREADS", 0)) or available_cores()
+    apply_threads(threads)  # before the trainer's modules load their thread pools
+
+    from worker.agent import Worker, WorkerOptions
+
+    logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    options = WorkerOptions(server=args.server, token=args.token,
+                            name=args.name or f"{socket.gethostname()}:{os.getpid()}",
+                            cache_dir=Path(args.cache_dir) if args.cache_dir else default_cache_dir(),
+                            device=args.device, poll_seconds=args.poll_seconds, upload_seconds=args.upload_seconds,
+                            max_runs=args.max_runs, exit_when_idle=args.exit_when_idle)
+    worker = Worker(options)
+    worker.install_signal_handlers()
+    return worker.run_forever()

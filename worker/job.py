@@ -1,0 +1,303 @@
+"""One claimed run, start to end: fetch its data, train it with the library's loop, and wire the
+loop's callbacks to the server (DESIGN.md, "Runs").
+
+    metrics      buffered, sent in batches (idempotent by run, name, iteration) every few seconds,
+                 before each checkpoint and at the end
+    recording    the attempt's .rrd (segment = attempt) appended to the server in chunks at an
+                 offset, at least every ``upload_seconds`` and at the end
+    checkpoints  uploaded as they are written; the latest resumes the run after a lapsed lease
+    cancellation seen in the heartbeat reply; a 409 on any write means the lease was lost
+    log tail     the last lines of this run's log, sent with the metric batches
+    result       succeeded with the final metrics, or failed with the traceback's tail
+
+A heartbeat thread renews the lease every ``heartbeat_seconds``. The loop asks ``should_stop``
+before each iteration, so a cancel, a lost lease or SIGTERM stops it between iterations.
+"""
+from __future__ import annotations
+
+import collections
+import io
+import logging
+import threading
+import time
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from worker.cache import BlobCache
+from worker.client import LeaseLost, ServerClient, ServerUnreachable
+
+log = logging.getLogger("crossview.worker")
+
+METRIC_BATCH = 1000
+LOG_LINES = 200
+
+
+@dataclass
+class Claim:
+    """What the server's claim reply says (server/schemas_worker.py ClaimRead)."""
+
+    run: int
+    attempt: int
+    recording_id: str
+    segment: int
+    spec: dict
+    method: str
+    labeled_cameras: list[str]
+    manifest_hash: str
+    manifest_url: str
+    resume: dict | None
+    heartbeat_seconds: float
+    lease_seconds: float
+
+    @classmethod
+    def of(cls, reply: dict) -> "Claim":
+        return cls(**{k: reply[k] for k in cls.__dataclass_fields__})
+
+
+@dataclass
+class StopFlags:
+    """Why the run should stop; set by the heartbeat thread and the signal handler."""
+
+    cancelled: threading.Event = field(default_factory=threading.Event)
+    lost: threading.Event = field(default_factory=threading.Event)
+    shutdown: threading.Event = field(default_factory=threading.Event)
+    lost_reason: str = ""
+
+    def any(self) -> bool:
+        return self.cancelled.is_set() or self.lost.is_set() or self.shutdown.is_set()
+
+
+class _RunLog(logging.Handler):
+    """The last LOG_LINES lines logged while this run goes (the log tail the server shows)."""
+
+    def __init__(self):
+        super().__init__(logging.INFO)
+        self.lines: collections.deque[str] = collections.deque(maxlen=LOG_LINES)
+        self.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.lines.append(self.format(record))
+
+    def text(self) -> str:
+        return "\n".join(self.lines) + "\n"
+
+
+class RunJob:
+    def __init__(self, client: ServerClient, cache: BlobCache, work_dir: Path, worker_id: int, claim: Claim,
+                 shutdown: threading.Event, *, upload_seconds: float = 3.0, metric_seconds: float = 2.0):
+        self.client = client
+        self.cache = cache
+        self.worker_id = worker_id
+        self.claim = claim
+        self.dir = Path(work_dir) / f"run-{claim.run}" / f"attempt-{claim.attempt}"
+        self.flags = StopFlags(shutdown=shutdown)
+        self.upload_seconds = upload_seconds
+        self.metric_seconds = metric_seconds
+        self.lease = {"worker": worker_id, "attempt": claim.attempt}
+        self._points: list[dict] = []
+        self._last_metrics_sent = time.monotonic()
+        self._last_upload = time.monotonic()
+        self._uploaded = 0  # bytes of the segment the server holds
+        self._log = _RunLog()
+        self._heartbeat_stop = threading.Event()
+
+    # ------------------------------------------------------------------ the server calls
+    def _path(self, what: str) -> str:
+        return f"/api/worker/runs/{self.claim.run}/{what}"
+
+    def _write(self, method: str, what: str, **kwargs):
+        """A write under the lease: a 409 marks the lease lost (and is re-raised)."""
+        try:
+            return self.client.json(method, self._path(what), **kwargs)
+        except LeaseLost as exc:
+            self._lose(str(exc.detail))
+            raise
+
+    def _lose(self, reason: str) -> None:
+        if not self.flags.lost.is_set():
+            self.flags.lost_reason = reason
+            self.flags.lost.set()
+            log.warning("run %s: giving the run up: %s", self.claim.run, reason)
+
+    def _heartbeats(self) -> None:
+        while not self._heartbeat_stop.wait(self.claim.heartbeat_seconds):
+            try:
+                reply = self.client.json("POST", self._path("heartbeat"), json=self.lease)
+            except LeaseLost as exc:
+                self._lose(str(exc.detail))
+                return
+            except ServerUnreachable as exc:
+                log.warning("run %s: heartbeat: %s", self.claim.run, exc)
+                continue
+            if reply["state"] == "cancelled" and not self.flags.cancelled.is_set():
+                log.info("run %s: cancelled by the server", self.claim.run)
+                self.flags.cancelled.set()
+
+    def send_metrics(self) -> None:
+        while self._points:
+            batch, self._points = self._points[:METRIC_BATCH], self._points[METRIC_BATCH:]
+            self._write("POST", "metrics", json={**self.lease, "points": batch})
+        self._write("PUT", "log", json={**self.lease, "text": self._log.text()})
+        self._last_metrics_sent = time.monotonic()
+
+    def upload_recording(self, path: Path) -> None:
+        """Send the segment's bytes past what the server holds (the file was just flushed)."""
+        size = path.stat().st_size
+        if size > self._uploaded:
+            with open(path, "rb") as fh:
+                fh.seek(self._uploaded)
+                data = fh.read(size - self._uploaded)
+            reply = self._write("PUT", f"recording/{self.claim.segment}", content=data,
+                                params={**self.lease, "offset": self._uploaded},
+                                headers={"Content-Type": "application/octet-stream"})
+            self._uploaded = reply["offset"] + reply["size"]
+        self._last_upload = time.monotonic()
+
+    def upload_checkpoint(self, path: Path, iteration: int) -> None:
+        self._write("PUT", "checkpoint", content=path.read_bytes(), params={**self.lease, "iteration": iteration},
+                    headers={"Content-Type": "application/octet-stream"})
+
+    # ------------------------------------------------------------------ the run
+    def run(self) -> str:
+        """Train the run; returns how it ended: succeeded, failed, cancelled, lost or released."""
+        root = logging.getLogger("crossview")
+        root.addHandler(self._log)
+        beat = threading.Thread(target=self._heartbeats, name=f"heartbeat-{self.claim.run}", daemon=True)
+        beat.start()
+        try:
+            return self._train()
+        except LeaseLost:
+            return "lost"
+        except Exception as exc:  # noqa: BLE001 - any failure of the run is reported as its result
+            tail = "".join(traceback.format_exception(exc))[-8000:]
+            log.error("run %s failed: %s", self.claim.run, exc)
+            if self.flags.lost.is_set():
+                return "lost"
+            try:
+                self.send_metrics()
+                self._write("POST", "result", json={**self.lease, "state": "failed", "error": tail})
+            except (LeaseLost, ServerUnreachable) as again:
+                log.warning("run %s: could not report the failure: %s", self.claim.run, again)
+                return "lost"
+            return "failed"
+        finally:
+            self._heartbeat_stop.set()
+            beat.join(timeout=self.claim.heartbeat_seconds + 5)
+            root.removeHandler(self._log)
+
+    def _load(self):
+        """The spec, data, priors and resume state of the run, from the server."""
+        from crossview.train.checkpoint import load_checkpoint
+        from crossview.train.data import load_rig_data
+        from crossview.train.spec import spec_from_dict
+
+        manifest = self.client.json("GET", self.claim.manifest_url)
+        rig_dir = self.cache.materialize(self.client, manifest, self.cache.root / "rigs" / manifest["hash"])
+        spec = spec_from_dict({**self.claim.spec, "rig": str(rig_dir), "method": self.claim.method,
+                               "labeled_cameras": list(self.claim.labeled_cameras), "labeled_count": None})
+        resume = None
+        if self.claim.resume is not None:
+            path = self.cache.fetch(self.client, self.claim.resume["sha256"])
+            resume = load_checkpoint(path)
+            log.info("run %s: resuming from the checkpoint of iteration %s", self.claim.run, resume["iteration"])
+        data, eval_set = load_rig_data(spec.rig, spec.labeled_cameras, size=spec.input_size, frames=spec.frames,
+                                       crop_margin=spec.crop_margin)
+        return spec, data, eval_set, resume
+
+    def _train(self) -> str:
+        from crossview.recording import RunRecorder, ViewLog
+        from crossview.train import loop
+        from crossview.train.checkpoint import save_checkpoint
+
+        self.dir.mkdir(parents=True, exist_ok=True)
+        log.info("run %s: attempt %s on worker %s", self.claim.run, self.claim.attempt, self.worker_id)
+        spec, data, eval_set, resume = self._load()
+        train_kwargs = {"resume": resume}
+        if hasattr(loop, "prepare_priors"):
+            # The reshaped loop (prior bootstrap as its own step) takes the priors as an argument.
+            train_kwargs["priors"] = loop.prepare_priors(spec, data, resume=resume)
+        rrd_path = self.dir / f"segment-{self.claim.segment}.rrd"
+        checkpoint_path = self.dir / "checkpoint.pt"
+        live: dict = {}       # the loop's live model / optimizer / generators (see _stop_checkpoint)
+        done = {"iteration": int(resume["iteration"]) if resume else 0}
+        started = time.time()
+
+        with RunRecorder(rrd_path, self.claim.recording_id) as recorder:
+            recorder.log_rig(data.cameras, data.roi)
+            recorder.flush()
+            self.upload_recording(rrd_path)
+
+            def on_metrics(iteration: int, values: dict) -> None:
+                self._points += [{"name": k, "iteration": iteration, "value": float(v)} for k, v in values.items()]
+                done["iteration"] = iteration
+                if iteration % 10 == 0 or any(k.startswith("metric/") for k in values):
+                    recorder.log_scalars(iteration, values)
+                now = time.monotonic()
+                if now - self._last_metrics_sent >= self.metric_seconds or len(self._points) >= METRIC_BATCH:
+                    self.send_metrics()
+                if now - self._last_upload >= self.upload_seconds:
+                    recorder.flush()
+                    self.upload_recording(rrd_path)
+
+            def on_record(iteration: int, views: list[dict]) -> None:
+                recorder.log_views(iteration, [ViewLog(**v) for v in views])
+
+            def on_checkpoint(iteration: int, state: dict) -> None:
+                live.update(state)
+                state = dict(state)
+                state["extra"] = {**state.get("extra", {}), "run_id": self.claim.recording_id}
+                save_checkpoint(checkpoint_path, **state)
+                # Metrics and recording first: a run resumed from this checkpoint replays only
+                # the iterations after it, so everything up to it must be on the server.
+                self.send_metrics()
+                recorder.flush()
+                self.upload_recording(rrd_path)
+                self.upload_checkpoint(checkpoint_path, iteration)
+                log.info("run %s: checkpoint at iteration %s", self.claim.run, iteration)
+
+            callbacks = loop.Callbacks(on_metrics=on_metrics, on_record=on_record, on_checkpoint=on_checkpoint,
+                                       should_stop=self.flags.any)
+            result = loop.train(spec, data, eval_set, callbacks, **train_kwargs)
+            if self.flags.lost.is_set():
+                return "lost"
+            if self.flags.cancelled.is_set():
+                log.info("run %s: stopped after iteration %s (cancelled)", self.claim.run, done["iteration"])
+                return "cancelled"
+            if result.cancelled:  # SIGTERM: checkpoint this iteration, then give the run back
+                return self._release(recorder, rrd_path, checkpoint_path, live, done["iteration"])
+        # The recorder is closed: its footer is written; send the rest, then the metrics and result.
+        self.upload_recording(rrd_path)
+        self.send_metrics()
+        summary = {
+            "run_id": self.claim.run, "method": spec.method, "labeled_cameras": spec.labeled_cameras,
+            "iterations": result.iterations_done, "cancelled": result.cancelled,
+            "metrics": result.metrics.get("overall", {}), "per_camera": result.metrics.get("per_camera", {}),
+            "seconds_per_iteration": result.seconds_per_iteration,
+            "transfer_forward_share": result.transfer_forward_share,
+            "wall_seconds": time.time() - started,
+            "final_losses": result.losses[-1] if result.losses else {},
+            "attempt": self.claim.attempt,
+        }
+        self._write("POST", "result", json={**self.lease, "state": "succeeded", "result": summary})
+        log.info("run %s: succeeded", self.claim.run)
+        return "succeeded"
+
+    def _release(self, recorder, rrd_path: Path, checkpoint_path: Path, live: dict, iteration: int) -> str:
+        """On SIGTERM: checkpoint the last finished iteration, send everything, release the lease."""
+        from crossview.train.checkpoint import save_checkpoint
+
+        self.send_metrics()
+        recorder.close()
+        self.upload_recording(rrd_path)
+        if live and iteration > int(live.get("iteration", 0)):
+            # ``live`` holds the very model, optimizer and random generators the loop trains with
+            # (the loop hands them to on_checkpoint), so after the loop stopped they are the state
+            # after ``iteration``: the checkpoint the loop would have written there.
+            state = {**live, "iteration": iteration,
+                     "extra": {**live.get("extra", {}), "run_id": self.claim.recording_id}}
+            save_checkpoint(checkpoint_path, **state)
+            self.upload_checkpoint(checkpoint_path, iteration)
+        self._write("POST", "release", json=self.lease)
+        log.info("run %s: released after iteration %s", self.claim.run, iteration)
+        return "released"

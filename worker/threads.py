@@ -1,0 +1,41 @@
+"""Threads per worker: workers on one machine share its cores, so each takes its share.
+
+Measured on the 2-core development machine (issue "Workers"): a training that shares the cores
+with another 2-thread training ran 6 times slower per iteration than with one thread each.
+The counts are set in the environment before torch or numba load (their thread pools read it
+once), and through their APIs in case they are already loaded.
+"""
+from __future__ import annotations
+
+import os
+
+THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMBA_NUM_THREADS")
+
+
+def available_cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        return os.cpu_count() or 1
+
+
+def share_of_cores(workers: int, cores: int | None = None) -> int:
+    """Threads for each of ``workers`` workers so that together they never exceed the cores."""
+    cores = available_cores() if cores is None else cores
+    return max(1, cores // max(1, workers))
+
+
+def thread_environment(threads: int) -> dict[str, str]:
+    return {name: str(threads) for name in THREAD_VARIABLES}
+
+
+def apply_threads(threads: int) -> None:
+    os.environ.update(thread_environment(threads))
+    import torch
+
+    torch.set_num_threads(threads)
+    try:
+        import numba
+    except ImportError:  # pragma: no cover - numba is a dependency of crossview
+        return
+    numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
