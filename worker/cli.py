@@ -51,6 +51,7 @@ def run(args: argparse.Namespace) -> int:
     from worker.agent import Worker, WorkerOptions
 
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    logging.getLogger("httpx").setLevel(logging.WARNING)  # one line per request would drown the run's log
     options = WorkerOptions(server=args.server, token=args.token,
                             name=args.name or f"{socket.gethostname()}:{os.getpid()}",
                             cache_dir=Path(args.cache_dir) if args.cache_dir else default_cache_dir(),

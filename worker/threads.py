@@ -2,12 +2,14 @@
 
 Measured on the 2-core development machine (issue "Workers"): a training that shares the cores
 with another 2-thread training ran 6 times slower per iteration than with one thread each.
-The counts are set in the environment before torch or numba load (their thread pools read it
-once), and through their APIs in case they are already loaded.
+The counts are set in the environment for the libraries that have not loaded yet (their thread
+pools read it once), and through their APIs for those already loaded (``crossview``'s parser
+loads torch and numba before a subcommand runs).
 """
 from __future__ import annotations
 
 import os
+import sys
 
 THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMBA_NUM_THREADS")
 
@@ -30,7 +32,12 @@ def thread_environment(threads: int) -> dict[str, str]:
 
 
 def apply_threads(threads: int) -> None:
-    os.environ.update(thread_environment(threads))
+    environment = thread_environment(threads)
+    if "numba" in sys.modules:
+        # numba read NUMBA_NUM_THREADS at import (its pool's size) and refuses a changed value
+        # later; set_num_threads below limits it instead.
+        environment.pop("NUMBA_NUM_THREADS")
+    os.environ.update(environment)
     import torch
 
     torch.set_num_threads(threads)
