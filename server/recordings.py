@@ -1,106 +1,101 @@
-"""A run's ``.rrd`` as one byte stream: its segments (one per attempt) in order, each the
-contiguous prefix of its chunks from offset 0, so a reader never sees a hole while a worker is
-still uploading. Rerun reads concatenated ``.rrd`` streams as one recording (same recording id).
+"""A run's recording as one ``.rrd``, from the segments its attempts uploaded.
 
-HTTP byte ranges (one range per request; RFC 9110 lets a server answer a multi-range request
-with the whole body) and an ETag that changes whenever the stream grows.
+One attempt (one segment) is its chunks concatenated: exactly the file the worker is writing,
+valid at every chunk boundary (the worker uploads only after a flush) and finished with rerun's
+footer when the attempt closed it. Several attempts (a run resumed after a lapsed lease) cannot
+simply be concatenated: rerun's reader accepts a second stream only after a closed one, and a
+killed worker never closed its file. So their chunks are read with rerun's own reader and
+written again into one recording (same recording id: the run id), with rerun's own writer.
+The result is cached under ``<data dir>/recordings/`` by a key of the chunk list, which is also
+the download's ETag: it changes whenever a chunk arrives.
 """
 from __future__ import annotations
 
 import hashlib
-import re
+import os
+import tempfile
 from dataclasses import dataclass
-from typing import Iterator
+from pathlib import Path
 
 from server.blobs import BlobStore
-from server.stores.run_files import ChunkEntry
+from server.stores.worker_runs import ChunkRef
 
-RANGE = re.compile(r"^bytes=(\d*)-(\d*)$")
-READ = 1 << 20
+APPLICATION_ID = "crossview"
 
 
 @dataclass(frozen=True)
-class Piece:
-    """``length`` bytes of blob ``sha256`` from ``skip``; together the pieces are the stream."""
-
-    sha256: str
-    skip: int
-    length: int
-
-
-def stream_pieces(chunks: list[ChunkEntry]) -> list[Piece]:
-    pieces: list[Piece] = []
-    segment, expected = None, 0
-    for chunk in chunks:  # ordered by segment, offset
-        if chunk.segment != segment:
-            segment, expected = chunk.segment, 0
-        if expected < 0 or chunk.offset > expected:
-            expected = -1  # a hole: the rest of this segment waits for the missing chunk
-            continue
-        end = chunk.offset + chunk.size
-        if end <= expected:
-            continue  # already covered by an earlier chunk
-        skip = expected - chunk.offset
-        pieces.append(Piece(chunk.sha256, skip, chunk.size - skip))
-        expected = end
-    return pieces
+class AssembledRecording:
+    path: Path
+    etag: str
+    size: int
+    segments: int
 
 
-def etag(run_id: int, pieces: list[Piece]) -> str:
+def recording_key(run_id: int, chunks: list[ChunkRef]) -> str:
     digest = hashlib.sha256(f"run {run_id}".encode())
-    for p in pieces:
-        digest.update(f"{p.sha256}:{p.skip}:{p.length};".encode())
-    return f'"rrd-{digest.hexdigest()[:32]}"'
+    for c in chunks:
+        digest.update(f"{c.segment}:{c.offset}:{c.size}:{c.sha256};".encode())
+    return digest.hexdigest()[:32]
 
 
-class RangeNotSatisfiable(Exception):
-    pass
+def _concatenate(blobs: BlobStore, chunks: list[ChunkRef], out) -> None:
+    for chunk in chunks:
+        with blobs.open(chunk.sha256) as fh:
+            while block := fh.read(1 << 20):
+                out.write(block)
 
 
-def parse_range(header: str | None, total: int) -> tuple[int, int] | None:
-    """``(start, end)`` inclusive for a single ``bytes=`` range; None means the whole body.
+def _merge_segments(blobs: BlobStore, run_id: int, segments: dict[int, list[ChunkRef]], out_path: Path,
+                    work: Path) -> None:
+    import warnings
 
-    Raises RangeNotSatisfiable when the range lies wholly past the end (answer 416).
-    A header that is not one well-formed byte range is ignored, as RFC 9110 allows.
-    """
-    if not header:
+    import rerun as rr
+    from rerun.chunk import RrdReader
+
+    stream = rr.RecordingStream(APPLICATION_ID, recording_id=str(run_id))
+    stream.save(out_path)
+    try:
+        for segment in sorted(segments):
+            part = work / f"segment-{segment}.rrd"
+            with open(part, "wb") as fh:
+                _concatenate(blobs, segments[segment], fh)
+            with warnings.catch_warnings():
+                # An unclosed segment (a killed worker's) has no footer; the reader says so and scans it.
+                warnings.simplefilter("ignore")
+                stream.send_chunks(list(RrdReader(part).stream()))
+            part.unlink()
+        stream.flush()
+    finally:
+        stream.disconnect()
+
+
+def assemble(blobs: BlobStore, cache_dir: Path, run_id: int, chunks: list[ChunkRef]) -> AssembledRecording | None:
+    """The run's recording as one file (None when no chunk arrived yet)."""
+    if not chunks:
         return None
-    match = RANGE.match(header.strip())
-    if match is None or match.groups() == ("", ""):
-        return None
-    first, last = match.groups()
-    if first == "":  # the final N bytes
-        n = int(last)
-        if n == 0:
-            raise RangeNotSatisfiable()
-        return max(0, total - n), total - 1
-    start = int(first)
-    end = total - 1 if last == "" else min(int(last), total - 1)
-    if last != "" and int(last) < start:
-        return None  # invalid: ignored
-    if start >= total:
-        raise RangeNotSatisfiable()
-    return start, end
-
-
-def read_range(blobs: BlobStore, pieces: list[Piece], start: int, end: int) -> Iterator[bytes]:
-    """The stream's bytes ``start..end`` (inclusive), read piece by piece."""
-    position = 0
-    for piece in pieces:
-        lo, hi = position, position + piece.length  # this piece covers [lo, hi)
-        position = hi
-        if hi <= start:
-            continue
-        if lo > end:
-            break
-        take_from = max(start, lo) - lo
-        take_to = min(end + 1, hi) - lo
-        with blobs.open(piece.sha256) as fh:
-            fh.seek(piece.skip + take_from)
-            left = take_to - take_from
-            while left > 0:
-                data = fh.read(min(READ, left))
-                if not data:
-                    raise IOError(f"blob {piece.sha256} is shorter than its recorded size")
-                left -= len(data)
-                yield data
+    key = recording_key(run_id, chunks)
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    final = cache_dir / f"run-{run_id}-{key}.rrd"
+    segments: dict[int, list[ChunkRef]] = {}
+    for c in chunks:
+        segments.setdefault(c.segment, []).append(c)
+    if not final.is_file():
+        work = Path(tempfile.mkdtemp(prefix=f"run-{run_id}-", dir=cache_dir))
+        try:
+            staged = work / "recording.rrd"
+            if len(segments) == 1:
+                with open(staged, "wb") as fh:
+                    _concatenate(blobs, chunks, fh)
+                    fh.flush()
+                    os.fsync(fh.fileno())
+            else:
+                _merge_segments(blobs, run_id, segments, staged, work)
+            os.replace(staged, final)
+        finally:
+            for leftover in work.glob("*"):
+                leftover.unlink(missing_ok=True)
+            work.rmdir()
+        for old in cache_dir.glob(f"run-{run_id}-*.rrd"):
+            if old != final:
+                old.unlink(missing_ok=True)
+    return AssembledRecording(final, key, final.stat().st_size, len(segments))
