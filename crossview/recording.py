@@ -20,6 +20,11 @@ entity                     archetype                             when
 ``<name>`` e.g. ``loss/total`` Scalars                           ``iteration``
 ========================== ===================================== ===========================
 
+The recording carries a blueprint (:func:`run_blueprint`, sent with the first logged views, when
+the recorded cameras are known), so it opens laid out for this work: per recorded camera one row
+of image, prediction, upper bound and ground truth at the same iteration; the loss and metric
+curves; the 3D rig with the ROI.
+
 Files are written by rerun's streaming file sink and flushed after every :meth:`log_views`, so
 a copy taken while the run is still going is a valid (footer-less) recording that
 ``rerun.chunk.RrdReader(...).stream()`` and the viewer read; :meth:`RunRecorder.close` writes
@@ -139,6 +144,27 @@ def segmentation(mask: np.ndarray) -> rr.SegmentationImage:
     return rr.SegmentationImage(np.where(np.asarray(mask) != 0, FOREGROUND_CLASS, BACKGROUND_CLASS).astype(np.uint8))
 
 
+def run_blueprint(cameras: Sequence[str], *, upper_bound: bool = True, ground_truth: bool = True):
+    """The viewer layout of a run: a row per recorded camera (image, prediction, upper bound,
+    ground truth, each a 2D view in that camera's image plane), beside the 3D rig with the ROI
+    above the loss and metric curves."""
+    import rerun.blueprint as rrb
+
+    kinds = [IMAGE, PREDICTION] + ([UPPER_BOUND] if upper_bound else []) + ([GROUND_TRUTH] if ground_truth else [])
+    rows = [rrb.Horizontal(*[rrb.Spatial2DView(origin=camera_entity(camera), contents=f"$origin/{kind}",
+                                               name=f"{camera} {kind.replace('_', ' ')}") for kind in kinds],
+                           name=camera)
+            for camera in cameras]
+    side = rrb.Vertical(
+        rrb.Spatial3DView(origin="/", contents=[f"{RIG_ENTITY}/**", ROI_ENTITY], name="rig and ROI"),
+        rrb.TimeSeriesView(origin="loss", name="losses"),
+        rrb.TimeSeriesView(origin="metric", name="metrics"),
+        row_shares=[2, 1, 1])
+    # The side panels start collapsed, so the views get the window; the time panel stays, to scrub iterations.
+    return rrb.Blueprint(rrb.Horizontal(rrb.Vertical(*rows, name="views"), side, column_shares=[3, 2]),
+                         rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"))
+
+
 class RunRecorder:
     """Streams one run's rig, views and scalars into ``path`` (a ``.rrd`` file).
 
@@ -158,6 +184,7 @@ class RunRecorder:
         self._stream: rr.RecordingStream | None = rr.RecordingStream(application_id, recording_id=run_id)
         self._stream.send_recording_name(run_id)
         self._stream.save(self.path)
+        self._blueprint_sent = False
 
     # ----------------------------------------------------------------- logging
     def log_rig(self, cameras: Sequence[Camera], roi: ROI | tuple | None) -> None:
@@ -184,6 +211,12 @@ class RunRecorder:
         stream = self._live()
         for view in views:
             view.check()
+        if not self._blueprint_sent and views:
+            # A camera recorded at two frames is one entity, so one row.
+            stream.send_blueprint(run_blueprint(list(dict.fromkeys(v.camera for v in views)),
+                                                upper_bound=any(v.upper_bound is not None for v in views),
+                                                ground_truth=any(v.ground_truth is not None for v in views)))
+            self._blueprint_sent = True
         stream.set_time(TIMELINE, sequence=int(iteration))
         for view in views:
             stream.log(view_entity(view.camera, IMAGE), encoded_rgb(np.asarray(view.image)))
