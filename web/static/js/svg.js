@@ -13,7 +13,7 @@ export function s(tag, attrs = {}, ...children) {
 }
 
 export const METHOD_COLORS = { no_aug: "#7a7a7a", prior: "#2f6fd0", cross: "#d0442f" };
-const PALETTE = ["#d0442f", "#2f6fd0", "#2a9d52", "#a05bc8", "#d08a1f", "#1fa3a8", "#7a7a7a", "#c8417f"];
+export const PALETTE = ["#d0442f", "#2f6fd0", "#2a9d52", "#a05bc8", "#d08a1f", "#1fa3a8", "#7a7a7a", "#c8417f"];
 
 export function colorFor(key, i) {
   return METHOD_COLORS[key] || PALETTE[i % PALETTE.length];
@@ -39,7 +39,8 @@ function label(v) {
 // Options: title, xLabel, yLabel, width, height, yMin/yMax (fixed range), markers (dots).
 export function lineChart(series, opts = {}) {
   const W = opts.width || 560, H = opts.height || 280;
-  const m = { l: 56, r: 12, t: opts.title ? 26 : 10, b: 40 };
+  const legendWidth = opts.legend === false ? 0 : 130;
+  const m = { l: 56, r: 12 + legendWidth, t: opts.title ? 26 : 10, b: 40 };
   const pts = series.flatMap((sr) => sr.points.filter((p) => p[1] != null && Number.isFinite(p[1])));
   const svg = s("svg", { viewBox: `0 0 ${W} ${H}`, width: W, height: H, class: "chart", role: "img",
     "aria-label": `${opts.title || "chart"}: ${series.map((sr) => sr.name).join(", ")}` });
@@ -48,7 +49,8 @@ export function lineChart(series, opts = {}) {
     svg.append(s("text", { x: W / 2, y: H / 2, "text-anchor": "middle", class: "muted" }, opts.empty || "no data yet"));
     return svg;
   }
-  let [x0, x1] = [Math.min(...pts.map((p) => p[0])), Math.max(...pts.map((p) => p[0]))];
+  let x0 = opts.xMin ?? Math.min(...pts.map((p) => p[0]));
+  let x1 = opts.xMax ?? Math.max(...pts.map((p) => p[0]));
   let y0 = opts.yMin ?? Math.min(...pts.map((p) => p[1]));
   let y1 = opts.yMax ?? Math.max(...pts.map((p) => p[1]));
   if (x1 === x0) { x0 -= 1; x1 += 1; }
@@ -83,7 +85,8 @@ export function lineChart(series, opts = {}) {
     const g = s("g", { class: "series", "data-series": sr.name });
     g.append(s("path", { d, stroke: color, fill: "none", "stroke-width": sr.width || 1.6,
       "stroke-dasharray": sr.dashed ? "5 3" : null, "stroke-opacity": sr.opacity ?? 1 }, s("title", {}, sr.name)));
-    if (opts.markers) {
+    // A series of a few points (an evaluation every few hundred iterations) gets its dots drawn.
+    if (opts.markers || sr.points.length <= 3) {
       for (const [x, y] of sr.points) if (y != null) g.append(s("circle", { cx: X(x), cy: Y(y), r: 3.5, fill: color }));
     }
     lines.append(g);
@@ -96,11 +99,11 @@ export function lineChart(series, opts = {}) {
     if (!keys.some((k) => k.key === key)) keys.push({ key, color: sr.color || colorFor(sr.name, i), dashed: sr.dashed });
   });
   const legend = s("g", { class: "legend" });
-  keys.slice(0, 12).forEach((k, i) => {
-    const y = m.t + 4 + i * 15;
-    legend.append(s("line", { x1: W - m.r - 110, x2: W - m.r - 92, y1: y, y2: y, stroke: k.color, "stroke-width": 2.5,
+  if (legendWidth) keys.slice(0, 14).forEach((k, i) => {
+    const y = m.t + 4 + i * 15, x = W - legendWidth + 4;
+    legend.append(s("line", { x1: x, x2: x + 18, y1: y, y2: y, stroke: k.color, "stroke-width": 2.5,
       "stroke-dasharray": k.dashed ? "5 3" : null }),
-    s("text", { x: W - m.r - 88, y: y + 4 }, k.key));
+    s("text", { x: x + 22, y: y + 4 }, k.key));
   });
   svg.append(legend);
   return svg;

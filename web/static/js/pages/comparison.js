@@ -96,14 +96,14 @@ function resultsTable(results) {
 function resultsPlot(results) {
   const series = (key) => results.rows.map((row) => ({ name: row.method,
     points: results.labeled.map((k, j) => [k, row[key][j]]) }));
-  const opts = { width: 380, height: 260, xLabel: "labeled views", markers: true, xTicks: results.labeled };
+  const opts = { width: 460, height: 260, xLabel: "labeled views", markers: true, xTicks: results.labeled };
   return h("div", { class: "charts", id: "results-plot" },
     lineChart(series("iou"), { ...opts, title: "IoU vs labeled views", yLabel: "IoU" }),
     lineChart(series("pixel_acc"), { ...opts, title: "Pixel accuracy vs labeled views", yLabel: "pixel accuracy" }));
 }
 
 // Curves of every run, a colour per method: the legend has one entry per method.
-function curves(runs, metrics) {
+function curves(runs, metrics, iterations) {
   const loss = [], iou = [];
   for (const run of runs) {
     const m = metrics.get(run.id);
@@ -116,8 +116,8 @@ function curves(runs, metrics) {
     }
   }
   return h("div", { class: "charts", id: "curves" },
-    lineChart(loss, { title: "Total loss", xLabel: "iteration", yLabel: "loss", width: 480 }),
-    lineChart(iou, { title: "IoU of the evaluation views", xLabel: "iteration", yLabel: "IoU", width: 480 }));
+    lineChart(loss, { title: "Total loss", xLabel: "iteration", yLabel: "loss", width: 560, xMin: 0, xMax: iterations }),
+    lineChart(iou, { title: "IoU of the evaluation views", xLabel: "iteration", yLabel: "IoU", width: 560, xMin: 0, xMax: iterations }));
 }
 
 export async function comparisonPage(main, id) {
@@ -181,7 +181,7 @@ export async function comparisonPage(main, id) {
         clear(resultsBody, resultsTable(table), resultsPlot(table));
         lastResultsKey = key;
       }
-      clear(curveBox, curves(runs, metrics));
+      clear(curveBox, curves(runs, metrics, iterations));
       // For the browser test: how long drawing (not fetching) the table and charts took.
       window.__crossviewRender = { runs: runs.length, fetch_ms: fetched - started, render_ms: performance.now() - fetched };
       main.dataset.loaded = "true";

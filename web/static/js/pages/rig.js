@@ -43,7 +43,7 @@ function frameGrid(frames, masks, cameras, showMasks) {
       if (!image) return h("td", { class: "missing" }, h("span", { class: "muted" }, "no image"));
       const img = h("img", { alt: `${name} frame ${f.frame}${mask ? ", has a mask" : ""}`, loading: "lazy", width: 96 });
       const cell = h("td", { class: mask ? "view masked" : "view", dataset: { camera: name, frame: f.frame } },
-        h("a", { href: image.url, target: "_blank", class: "thumb" }, img),
+        h("a", { href: image.url, target: "_blank", class: "thumb", "aria-label": `open the ${name} image of frame ${f.frame}` }, img),
         mask ? h("span", { class: "badge", title: `${mask.pixels} mask pixels (${mask.source})` }, "mask") : null);
       setImage(img, image.thumbnail_url);
       if (mask && showMasks) {

@@ -2,7 +2,7 @@
 // the log tail, downloads, and its recording in the rerun web viewer bundled with the rerun-sdk.
 import { get, token } from "../api.js";
 import { clear, errorBox, fmt, h } from "../dom.js";
-import { colorFor, lineChart } from "../svg.js";
+import { PALETTE, lineChart } from "../svg.js";
 import { runActions } from "./comparison.js";
 
 const POLL_MS = 2000;
@@ -14,19 +14,20 @@ function recordingUrl(id) {
 }
 
 // Curves of one group of metrics (loss/* or metric/*) for the run and the runs overlaid on it.
-function chartOf(prefix, title, yLabel, runs, metricsById, mainId) {
+function chartOf(prefix, title, yLabel, runs, metricsById, mainId, iterations) {
   const series = [];
   let i = 0;
   for (const run of runs) {
     const m = metricsById.get(run.id);
     if (!m) continue;
-    for (const s of m.series.filter((x) => x.name.startsWith(prefix))) {
+    // metric/views counts evaluation views, not a score: it would flatten the other curves.
+    for (const s of m.series.filter((x) => x.name.startsWith(prefix) && x.name !== "metric/views")) {
       const other = run.id !== mainId;
-      series.push({ name: other ? `#${run.id} ${s.name}` : s.name, color: colorFor(s.name.replace(prefix, ""), i++),
+      series.push({ name: other ? `#${run.id} ${s.name}` : s.name, color: PALETTE[i++ % PALETTE.length],
         dashed: other, opacity: other ? 0.7 : 1, points: s.iteration.map((x, k) => [x, s.value[k]]) });
     }
   }
-  return lineChart(series, { title, xLabel: "iteration", yLabel, width: 520, height: 280 });
+  return lineChart(series, { title, xLabel: "iteration", yLabel, width: 560, height: 280, xMin: 0, xMax: iterations });
 }
 
 export async function runPage(main, id) {
@@ -79,7 +80,8 @@ export async function runPage(main, id) {
           run.comparison_id ? [" · ", h("a", { href: `#/comparisons/${run.comparison_id}` }, `comparison ${run.comparison_id}`)] : null),
         h("p", {}, `IoU ${fmt(overall.iou)} · pixel accuracy ${fmt(overall.pixel_acc)}`, " ", runActions(run, poke)),
         run.error ? errorBox(run.error) : null);
-      clear(charts, chartOf("loss/", "Losses", "loss", shown, metrics, id), chartOf("metric/", "Metrics", "value", shown, metrics, id));
+      clear(charts, chartOf("loss/", "Losses", "loss", shown, metrics, id, run.spec.iterations),
+        chartOf("metric/", "Metrics of the evaluation views", "value", shown, metrics, id, run.spec.iterations));
       log.textContent = (await get(`/api/runs/${id}/log`)) || "(no log yet)";
       log.scrollTop = log.scrollHeight;
       main.dataset.loaded = "true";

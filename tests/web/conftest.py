@@ -1,0 +1,151 @@
+"""Browser tests: Playwright driving Debian's headless Chromium against a real ``crossview serve``
+(and a real ``crossview worker``), each a process of its own on loopback.
+
+Screenshots of every page go to ``runs/test-artifacts/web/`` (git-ignored), to be looked at.
+"""
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+
+CHROMIUM = Path(os.environ.get("CROSSVIEW_CHROMIUM", "/usr/bin/chromium"))
+REPO = Path(__file__).resolve().parents[2]
+ARTIFACTS = Path(os.environ.get("CROSSVIEW_TEST_ARTIFACTS", REPO / "runs" / "test-artifacts")) / "web"
+# Playwright's own browser download cannot reach its host here: Debian's chromium, headless.
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                 "--disable-component-update", "--disable-sync"]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def crossview(*args: str) -> list[str]:
+    return [sys.executable, "-m", "crossview.cli", *args]
+
+
+class Processes:
+    """Child processes of one test module, each logging to a file; all stopped at the end."""
+
+    def __init__(self, root: Path):
+        self.root = root
+        self.procs: list[tuple[subprocess.Popen, Path]] = []
+
+    def start(self, name: str, command: list[str], env: dict | None = None) -> subprocess.Popen:
+        log = self.root / f"{name}.log"
+        environment = {**os.environ, "OMP_NUM_THREADS": "1", **(env or {})}
+        with open(log, "wb") as out:
+            proc = subprocess.Popen(command, stdout=out, stderr=subprocess.STDOUT, env=environment, cwd=REPO)
+        self.procs.append((proc, log))
+        return proc
+
+    def logs(self) -> str:
+        return "\n".join(f"--- {log.name}\n{log.read_text(errors='replace')[-3000:]}" for _, log in self.procs)
+
+    def stop_all(self) -> None:
+        for proc, _ in reversed(self.procs):
+            if proc.poll() is None:
+                proc.terminate()
+        for proc, _ in self.procs:
+            try:
+                proc.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+
+
+class Service:
+    """A real ``crossview serve`` on a loopback port, and optionally real workers beside it."""
+
+    def __init__(self, root: Path, processes: Processes):
+        self.root = root
+        self.processes = processes
+        self.port = _free_port()
+        self.url = f"http://127.0.0.1:{self.port}"
+        self.data = root / "data"
+        processes.start("serve", crossview("serve", "--port", str(self.port), "--data-dir", str(self.data),
+                                           "--log-level", "warning"))
+        deadline = time.monotonic() + 90
+        while True:
+            try:
+                if httpx.get(f"{self.url}/api/health", timeout=2).status_code == 200:
+                    break
+            except httpx.HTTPError:
+                pass
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"crossview serve did not start:\n{processes.logs()}")
+            time.sleep(0.2)
+        self.api = httpx.Client(base_url=self.url, timeout=60)
+
+    def start_worker(self, name: str = "worker") -> subprocess.Popen:
+        return self.processes.start(name, crossview("worker", "--server", self.url, "--threads", "1",
+                                                    "--cache-dir", str(self.root / f"{name}-cache"),
+                                                    "--poll-seconds", "0.2", "--upload-seconds", "1"))
+
+
+@pytest.fixture(scope="module")
+def processes(tmp_path_factory):
+    procs = Processes(tmp_path_factory.mktemp("procs"))
+    yield procs
+    procs.stop_all()
+
+
+@pytest.fixture(scope="module")
+def service(tmp_path_factory, processes) -> Service:
+    return Service(tmp_path_factory.mktemp("service"), processes)
+
+
+@pytest.fixture(scope="session")
+def browser():
+    if not CHROMIUM.exists():
+        pytest.skip(f"{CHROMIUM} is missing: ./dev setup installs Debian's chromium (apt-get install chromium)")
+    playwright_api = pytest.importorskip("playwright.sync_api", reason="playwright is in the test extras")
+    with playwright_api.sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+        yield browser
+        browser.close()
+
+
+@pytest.fixture
+def page(browser, request):
+    """A fresh page that fails the test on any uncaught script error, and keeps the console."""
+    context = browser.new_context(viewport={"width": 1300, "height": 900}, accept_downloads=True)
+    page = context.new_page()
+    page.set_default_timeout(30_000)
+    errors: list[str] = []
+    page.on("pageerror", lambda exc: errors.append(str(exc)))
+    page.console_lines = []
+    page.on("console", lambda m: page.console_lines.append(f"{m.type}: {m.text[:300]}"))
+    yield page
+    context.close()
+    assert not errors, f"script errors on the page: {errors}"
+
+
+def shot(page, name: str) -> Path:
+    """A full-page screenshot into the artifacts folder."""
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    path = ARTIFACTS / f"{name}.png"
+    page.screenshot(path=str(path), full_page=True)
+    return path
+
+
+def unlabelled_controls(page) -> list[str]:
+    """Every visible or focusable control without an accessible label (labels, aria-label, text)."""
+    return page.evaluate("""() => [...document.querySelectorAll('input, select, textarea, button, a[href]')]
+      .filter((el) => el.type !== 'hidden')
+      .filter((el) => {
+        if (el.tagName === 'BUTTON' || el.tagName === 'A') return !(el.getAttribute('aria-label') || el.textContent.trim()
+          || [...el.querySelectorAll('img[alt]')].some((i) => i.alt.trim()));
+        if (el.type === 'radio' || el.type === 'checkbox') return !(el.labels.length || el.closest('label') || el.getAttribute('aria-label'));
+        return !(el.labels.length || el.getAttribute('aria-label') || el.getAttribute('aria-labelledby'));
+      })
+      .map((el) => el.outerHTML.slice(0, 120))""")
