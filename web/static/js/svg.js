@@ -55,6 +55,10 @@ export function lineChart(series, opts = {}) {
   let y1 = opts.yMax ?? Math.max(...pts.map((p) => p[1]));
   if (x1 === x0) { x0 -= 1; x1 += 1; }
   if (y1 === y0) { y0 -= 0.5; y1 += 0.5; }
+  // A little air above and below, so the extreme points are not drawn on the frame.
+  const air = (y1 - y0) * 0.06;
+  if (opts.yMin == null) y0 -= air;
+  if (opts.yMax == null) y1 += air;
   const X = (x) => m.l + ((x - x0) / (x1 - x0)) * (W - m.l - m.r);
   const Y = (y) => H - m.b - ((y - y0) / (y1 - y0)) * (H - m.t - m.b);
   const axes = s("g", { class: "axes" });
@@ -62,7 +66,9 @@ export function lineChart(series, opts = {}) {
     axes.append(s("line", { x1: m.l, x2: W - m.r, y1: Y(t), y2: Y(t), class: "grid" }),
       s("text", { x: m.l - 6, y: Y(t) + 4, "text-anchor": "end" }, label(t)));
   }
-  const xt = opts.xTicks || ticks(x0, x1, 6);
+  // Given ticks (the labeled counts) are thinned to about a dozen, so their labels stay apart.
+  const given = opts.xTicks;
+  const xt = given ? given.filter((_, i) => i % Math.ceil(given.length / 12) === 0) : ticks(x0, x1, 6);
   for (const t of xt) {
     axes.append(s("line", { x1: X(t), x2: X(t), y1: H - m.b, y2: H - m.b + 4, class: "tick" }),
       s("text", { x: X(t), y: H - m.b + 16, "text-anchor": "middle" }, label(t)));

@@ -97,8 +97,8 @@ export function uploadPanel(rigId, onDone) {
     h("p", {}, "Drop a rig folder (rig.json, images/<camera>/<frame>.png, masks/<camera>/<frame>.png), "
       + "calibration files, videos (named <camera>.mp4), PNG masks or COCO JSON here, or choose them:"),
     h("div", { class: "pickers" },
-      h("label", { for: "upload-files", class: "button-like" }, "Choose files…"), picker,
-      h("label", { for: "upload-folder", class: "button-like" }, "Choose a folder…"), folder,
+      picker, h("label", { for: "upload-files", class: "button-like" }, "Choose files…"),
+      folder, h("label", { for: "upload-folder", class: "button-like" }, "Choose a folder…"),
       h("label", { for: "upload-kind" }, "Upload as"), kind));
   for (const ev of ["dragenter", "dragover"]) zone.addEventListener(ev, (e) => { e.preventDefault(); zone.classList.add("over"); });
   zone.addEventListener("dragleave", () => zone.classList.remove("over"));

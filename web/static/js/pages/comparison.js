@@ -160,13 +160,17 @@ export async function comparisonPage(main, id) {
         metrics.set(r.id, m);
         if (FINISHED.has(r.state)) finishedMetrics.set(r.id, m);
       }));
+      const key = runs.map((r) => `${r.id}:${r.state}`).join(",");
+      const table = key !== lastResultsKey ? await get(`/api/comparisons/${id}/results`) : null;
       const fetched = performance.now();
       const fragment = document.createDocumentFragment();
       for (const run of runs) {
         let tr = rows.get(run.id);
         if (!tr) { tr = h("tr", { dataset: { run: run.id } }); rows.set(run.id, tr); }
         tr.dataset.state = run.state;
-        const cells = runRow(run, iterations, live.get(run.id));
+        // A finished run's last loss comes from its curve (the summary carries only IoU and accuracy).
+        const curve = metrics.get(run.id)?.series.find((x) => x.name === "loss/total");
+        const cells = runRow(run, iterations, live.get(run.id) ?? (curve ? { loss: curve.value.at(-1) } : undefined));
         cells.at(-1).replaceChildren(...runActions(run, poke));
         tr.replaceChildren(...cells);
         fragment.append(tr);
@@ -175,10 +179,8 @@ export async function comparisonPage(main, id) {
       const counts = {};
       for (const r of runs) counts[r.state] = (counts[r.state] || 0) + 1;
       status.textContent = `${runs.length} runs: ${Object.entries(counts).map(([s, n]) => `${n} ${s}`).join(", ")} · updated ${new Date().toLocaleTimeString()}`;
-      const key = runs.map((r) => `${r.id}:${r.state}`).join(",");
-      if (key !== lastResultsKey) {
-        const table = await get(`/api/comparisons/${id}/results`);
-        clear(resultsBody, resultsTable(table), resultsPlot(table));
+      if (table) {
+        clear(resultsBody, h("div", { class: "wide-scroll" }, resultsTable(table)), resultsPlot(table));
         lastResultsKey = key;
       }
       clear(curveBox, curves(runs, metrics, iterations));
