@@ -146,6 +146,11 @@ def test_rig_upload_check_launch_runs_results_viewer(service, page, rig_folder):
     assert page.locator("#run-charts svg").count() == 2
     assert page.locator("#run-charts svg:first-child g.series").count() >= 2  # loss/labeled, loss/total
     assert "run" in page.inner_text("#run-log")
+    # The other runs of the comparison overlaid (dashed), picked from the keyboard.
+    page.focus("#overlay-runs")
+    page.keyboard.press("ArrowDown")
+    page.keyboard.press("Shift+ArrowDown")
+    page.wait_for_function("() => document.querySelectorAll('#run-charts svg:first-child path[stroke-dasharray]').length >= 2")
     href = page.get_attribute("#open-viewer", "href")
     rrd_url = f"{service.url}/api/runs/{run_id}/recording.rrd"
     assert href == f"/viewer/?url={rrd_url.replace(':', '%3A').replace('/', '%2F')}"

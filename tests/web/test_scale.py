@@ -79,3 +79,15 @@ def test_200_runs_table_and_charts_render(service, page, tmp_path):
           f"render of table and charts {measured['render_ms']:.0f} ms); next poll fetch {again['fetch_ms']:.0f} ms, "
           f"render {again['render_ms']:.0f} ms")
     shot(page, "08-comparison-200-runs")
+
+    # Cancel a running run and retry it, by keyboard; the table follows without a reload.
+    row = page.locator("#runs-table tr[data-state=running]").first
+    run_id = row.get_attribute("data-run")
+    page.focus(f"button[aria-label='Cancel run {run_id}']")
+    page.keyboard.press("Enter")
+    page.wait_for_selector(f"#runs-table tr[data-run='{run_id}'][data-state=cancelled]")
+    assert service.api.get(f"/api/runs/{run_id}").json()["state"] == "cancelled"
+    page.focus(f"button[aria-label='Retry run {run_id}']")
+    page.keyboard.press("Enter")
+    page.wait_for_selector(f"#runs-table tr[data-run='{run_id}'][data-state=queued]")
+    assert service.api.get(f"/api/runs/{run_id}").json()["state"] == "queued"
