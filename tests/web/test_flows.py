@@ -178,6 +178,16 @@ def test_rig_upload_check_launch_runs_results_viewer(service, page, rig_folder):
     assert not [line for line in page.console_lines if "Rerun has crashed" in line]
     shot(page, "07-viewer")
 
+    # --- the lists, now that they hold something -------------------------------------------------
+    page.goto(f"{service.url}/#/rigs")
+    page.wait_for_selector(f"a[href='#/rigs/{rig_id}']")
+    shot(page, "09-rigs-list")
+    page.goto(f"{service.url}/#/comparisons")
+    page.wait_for_selector(f"a[href='#/comparisons/{comparison_id}']")
+    assert "3 succeeded" in page.inner_text("main table")
+    assert_labelled(page, "comparisons page")
+    shot(page, "10-comparisons-list")
+
 
 def test_results_json_matches_the_page(service):
     """The table the page drew is the API's (no number made up in the browser)."""
