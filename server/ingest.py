@@ -22,7 +22,11 @@ from server.domain import ImageEntry, Invalid, Manifest, MaskEntry, NotFound
 from server.images import (check_file_name, decode_image, decode_mask, encode_mask_png, encode_png,
                            thumbnail_jpeg)
 from server.services import Services
-from server.stores.rigs import KEEP, ManifestChange
+from server.stores.rigs import KEEP, ManifestChange, ManifestRace
+
+# A change validated against version n and refused because n+1 landed meanwhile is validated
+# and committed again on the new version, this many times before the 409 reaches the client.
+RACE_RETRIES = 5
 
 
 @dataclass
@@ -31,6 +35,25 @@ class Upload:
 
     filename: str | None
     file: BinaryIO
+
+
+def retrying_races(fn):
+    """Run ``fn(services, rig, uploads, ...)`` again from the top when another change won the race."""
+    import functools
+
+    @functools.wraps(fn)
+    def wrapper(services, rig, *args, **kwargs):
+        uploads = args[0] if args and isinstance(args[0], (list, tuple)) else ()
+        for attempt in range(RACE_RETRIES + 1):
+            try:
+                return fn(services, rig, *args, **kwargs)
+            except ManifestRace:
+                if attempt == RACE_RETRIES:
+                    raise
+                for upload in uploads:
+                    if isinstance(upload, Upload):
+                        upload.file.seek(0)
+    return wrapper
 
 
 def _discard(staged: Sequence[StagedBlob]) -> None:
@@ -71,6 +94,7 @@ def _without_tmp(message: str, tmp: Path) -> str:
     return message.replace(f"{tmp}{os.sep}", "").replace(str(tmp), "<upload>")
 
 
+@retrying_races
 def replace_calibration(services: Services, rig, uploads: Sequence[Upload], format: str,
                         options: dict) -> Manifest:
     calibration = read_uploaded_calibration(services, uploads, format, options)
@@ -124,6 +148,7 @@ def _check_pairs(uploads: Sequence, cameras: Sequence[str], frames: Sequence[int
             raise Invalid(f"frame[{k}]: a frame index is >= 0, got {key[1]}")
 
 
+@retrying_races
 def add_frames(services: Services, rig, uploads: Sequence[Upload], cameras: Sequence[str],
                frames: Sequence[int]) -> Manifest:
     """Images, each for a camera and frame (replacing the image there, if any)."""
@@ -150,6 +175,7 @@ def add_frames(services: Services, rig, uploads: Sequence[Upload], cameras: Sequ
         _discard(staged)
 
 
+@retrying_races
 def add_videos(services: Services, rig, uploads: Sequence[Upload], cameras: Sequence[str],
                offsets: Sequence[int], stride: int, first_frame: int, max_frames: int | None) -> Manifest:
     """One video per camera, decoded with OpenCV frame by frame (never whole in memory).
@@ -212,6 +238,7 @@ def add_videos(services: Services, rig, uploads: Sequence[Upload], cameras: Sequ
         shutil.rmtree(work, ignore_errors=True)
 
 
+@retrying_races
 def delete_frame(services: Services, rig, frame: int) -> Manifest:
     base = services.rigs.manifest(rig)
     images = [(i.camera, i.frame) for i in base.images if i.frame == frame]
@@ -237,6 +264,7 @@ def _mask_entry(services: Services, base: Manifest, camera: str, frame: int, mas
     return MaskEntry(camera, frame, blob.sha256, int(mask.sum()), source)
 
 
+@retrying_races
 def add_masks(services: Services, rig, uploads: Sequence[Upload], cameras: Sequence[str],
               frames: Sequence[int]) -> Manifest:
     """PNG masks (one camera and frame per file) or COCO JSON files (mapped by file_name)."""
@@ -275,6 +303,7 @@ def add_masks(services: Services, rig, uploads: Sequence[Upload], cameras: Seque
         _discard(staged)
 
 
+@retrying_races
 def delete_mask(services: Services, rig, camera: str, frame: int) -> Manifest:
     base = services.rigs.manifest(rig)
     if base.mask(camera, frame) is None:
@@ -283,6 +312,7 @@ def delete_mask(services: Services, rig, camera: str, frame: int) -> Manifest:
                                                                   drop_masks=[(camera, frame)]))
 
 
+@retrying_races
 def set_roi(services: Services, rig, roi: ROI | None) -> Manifest:
     base = services.rigs.manifest(rig)
     return services.rigs.commit(rig, base.version, ManifestChange("roi", roi=roi))

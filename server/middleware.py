@@ -25,6 +25,21 @@ class _TooLarge(HTTPException):
         super().__init__(413, detail)
 
 
+# After refusing a body, read and discard up to this much more of it before answering: closing a
+# socket with unread bytes resets the connection, and the client would lose the 413.
+DRAIN_BYTES = 64 * 1024 * 1024
+
+
+async def _drain(receive, budget: int) -> None:
+    while budget > 0:
+        event = await receive()
+        if event["type"] != "http.request":
+            return
+        budget -= len(event.get("body", b""))
+        if not event.get("more_body", False):
+            return
+
+
 class UploadLimit:
     """Refuse a request body over ``max_bytes``: at once by its Content-Length, or while it streams."""
 
@@ -38,6 +53,8 @@ class UploadLimit:
         message = (f"request body over the upload limit of {self.max_bytes} bytes (CROSSVIEW_MAX_UPLOAD_BYTES)")
         length = dict(scope["headers"]).get(b"content-length")
         if length is not None and length.isdigit() and int(length) > self.max_bytes:
+            if int(length) <= self.max_bytes + DRAIN_BYTES:
+                await _drain(receive, DRAIN_BYTES)
             return await _send_json(send, 413, message)
         received = 0
         started = False
@@ -48,6 +65,8 @@ class UploadLimit:
             if event["type"] == "http.request":
                 received += len(event.get("body", b""))
                 if received > self.max_bytes:
+                    if event.get("more_body", False):
+                        await _drain(receive, DRAIN_BYTES)
                     raise _TooLarge(message)
             return event
 

@@ -6,7 +6,6 @@ from fastapi.responses import FileResponse
 
 from server.blobs import SHA256_RE
 from server.deps import ServicesDep, TokenDep
-from server.models import Blob
 from server.routes.errors import ERRORS
 
 router = APIRouter(prefix="/api", tags=["blobs"])
@@ -19,9 +18,7 @@ def read_blob(sha256: str, request: Request, services: ServicesDep, _: TokenDep)
     """A stored file; its hash is its ETag (it never changes)."""
     if not SHA256_RE.match(sha256):
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"blob {sha256!r} not found")
-    with services.db.read() as s:
-        row = s.get(Blob, sha256)
-        media_type = row.media_type if row is not None else None
+    media_type = services.rigs.blob_media_type(sha256)
     if media_type is None or not services.blobs.exists(sha256):
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"blob {sha256!r} not found")
     etag = f'"{sha256}"'

@@ -18,10 +18,14 @@ from server.models import Camera as CameraRow
 from server.models import Image as ImageRow
 from server.models import Mask as MaskRow
 from server.models import Rig as RigRow
-from server.models import RigManifest, Run, utcnow
+from server.models import Blob, RigManifest, Run, utcnow
 from server.stores.common import record_blobs
 
 KEEP = object()  # "leave as it is" for optional changes
+
+
+class ManifestRace(Conflict):
+    """Another change landed between the caller's read of the manifest and its commit."""
 
 
 @dataclass
@@ -119,6 +123,11 @@ class RigStore:
                 raise NotFound(f"manifest {digest!r} not found")
             return self._load_manifest(s, head)
 
+    def blob_media_type(self, sha256: str) -> str | None:
+        """The media type of a stored blob, or None when no row names it."""
+        with self.db.read() as s:
+            return s.scalar(select(Blob.media_type).where(Blob.sha256 == sha256))
+
     def runs_using(self, rig_id: int) -> list[RunRef]:
         with self.db.read() as s:
             return self._runs_using(s, rig_id)
@@ -181,14 +190,14 @@ class RigStore:
                 with self.db.write() as s:
                     return self._commit(s, rig, base_version, change, staged)
             except IntegrityError as exc:
-                raise Conflict(f"rig {rig!r} changed while this request was handled; retry ({exc.orig})") from None
+                raise ManifestRace(f"rig {rig!r} changed while this request was handled; retry ({exc.orig})") from None
 
     def _commit(self, s: Session, rig, base_version: int, change: ManifestChange, staged) -> Manifest:
         row = self._rig_row(s, rig)
         head = self._head(s, row.id)
         if head.version != base_version:
-            raise Conflict(f"rig {row.name!r} changed while this request was handled (version {head.version}, "
-                           f"expected {base_version}); retry")
+            raise ManifestRace(f"rig {row.name!r} changed while this request was handled (version {head.version}, "
+                               f"expected {base_version}); retry")
         base = self._load_manifest(s, head)
         cameras = tuple(change.cameras) if change.cameras is not None else base.cameras
         roi = base.roi if change.roi is KEEP else change.roi

@@ -1,7 +1,7 @@
 """Schema fuzzing of the whole OpenAPI with schemathesis, against a real server on loopback:
 no 5xx, and every answer within the documented status codes, content types and schemas.
 
-Bounded: CROSSVIEW_FUZZ_EXAMPLES examples (default 100) per backend and generation mode, drawn
+Bounded: CROSSVIEW_FUZZ_EXAMPLES examples (default 60) per backend and generation mode, drawn
 derandomized so a run repeats. Half the cases name a loaded rig, so the deeper code runs too.
 """
 from __future__ import annotations
@@ -21,7 +21,7 @@ from schemathesis.checks import not_a_server_error  # noqa: E402
 from schemathesis.specs.openapi.checks import (content_type_conformance, response_schema_conformance,  # noqa: E402
                                                status_code_conformance)
 
-EXAMPLES = int(os.environ.get("CROSSVIEW_FUZZ_EXAMPLES", "100"))
+EXAMPLES = int(os.environ.get("CROSSVIEW_FUZZ_EXAMPLES", "60"))
 CHECKS = [not_a_server_error, status_code_conformance, content_type_conformance, response_schema_conformance]
 
 

@@ -2,9 +2,7 @@
 from __future__ import annotations
 
 import hashlib
-import os
 import subprocess
-import sys
 
 import httpx
 import pytest
@@ -13,11 +11,16 @@ from sqlalchemy import select
 from tests.server.conftest import serve_process
 
 
-def crossview(settings, *args, timeout=120):
-    env = {**os.environ, "CROSSVIEW_DATA_DIR": str(settings.data_dir),
-           "CROSSVIEW_DATABASE_URL": settings.resolved_database_url}
-    return subprocess.run([sys.executable, "-m", "crossview.cli", *args], env=env, capture_output=True, text=True,
-                          timeout=timeout)
+def crossview(settings, *args, capsys, monkeypatch):
+    """The command line's main() in this process (the subprocess path is test_serve_migrates_...)."""
+    from crossview.cli import main
+
+    monkeypatch.setenv("CROSSVIEW_DATA_DIR", str(settings.data_dir))
+    monkeypatch.setenv("CROSSVIEW_DATABASE_URL", settings.resolved_database_url)
+    capsys.readouterr()
+    code = main(list(args))
+    out, err = capsys.readouterr()
+    return subprocess.CompletedProcess(args, code, out, err)
 
 
 def test_serve_migrates_and_answers_health(settings):
@@ -30,24 +33,25 @@ def test_serve_migrates_and_answers_health(settings):
 
 
 @pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
-def test_serve_refuses_a_non_loopback_bind_without_a_token(settings):
-    done = crossview(settings, "serve", "--host", "0.0.0.0", "--port", "1")
+def test_serve_refuses_a_non_loopback_bind_without_a_token(settings, capsys, monkeypatch):
+    done = crossview(settings, "serve", "--host", "0.0.0.0", "--port", "1", capsys=capsys, monkeypatch=monkeypatch)
     assert done.returncode == 2
     assert "refusing to bind 0.0.0.0: the server has no token" in done.stderr
 
 
 @pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
-def test_token_create_prints_the_token_once_and_stores_only_its_hash(settings, services):
+def test_token_create_prints_the_token_once_and_stores_only_its_hash(settings, services, capsys, monkeypatch):
     from server.models import Token
 
-    done = crossview(settings, "token", "create", "lab-gpu-1", "--role", "worker")
+    cli = {"capsys": capsys, "monkeypatch": monkeypatch}
+    done = crossview(settings, "token", "create", "lab-gpu-1", "--role", "worker", **cli)
     assert done.returncode == 0, done.stderr
     token = done.stdout.strip()
     assert token.startswith("cv_") and len(token) > 30
     with services.db.read() as s:
         rows = s.execute(select(Token.name, Token.role, Token.token_hash)).all()
     assert rows == [("lab-gpu-1", "worker", hashlib.sha256(token.encode()).hexdigest())]
-    listed = crossview(settings, "token", "list")
+    listed = crossview(settings, "token", "list", **cli)
     assert "lab-gpu-1\tworker" in listed.stdout and token not in listed.stdout
-    again = crossview(settings, "token", "create", "lab-gpu-1")
+    again = crossview(settings, "token", "create", "lab-gpu-1", **cli)
     assert again.returncode == 2 and "a token named 'lab-gpu-1' exists" in again.stderr
