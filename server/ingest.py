@@ -62,6 +62,22 @@ def _discard(staged: Sequence[StagedBlob]) -> None:
 
 
 # ------------------------------------------------------------------------------ calibration
+def stand_in_name(name: str, k: int) -> str:
+    """The name a calibration upload is written under: chosen here, never the client's, but telling
+    the format detection (crossview.formats.readers.detect_format) what the client's name told it."""
+    lower = name.lower()
+    suffix = Path(lower).suffix if Path(lower).suffix in (".json", ".txt", ".yaml", ".yml", ".xml") else ""
+    if lower in ("rig.json", "cameras.txt", "images.txt", "transforms.json"):
+        return lower
+    if lower.startswith("transforms") and suffix == ".json":
+        return f"transforms_{k}.json"
+    if lower.startswith("calibration_") and suffix == ".json":
+        return f"calibration_{k}.json"
+    if lower.endswith("_par.txt"):
+        return f"upload{k}_par.txt"
+    return f"upload{k}{suffix}"
+
+
 def read_uploaded_calibration(services: Services, uploads: Sequence[Upload], format: str,
                               options: dict) -> "object":
     """The Rig of one calibration upload (several files for COLMAP's cameras.txt + images.txt)."""
@@ -71,27 +87,31 @@ def read_uploaded_calibration(services: Services, uploads: Sequence[Upload], for
         raise Invalid("files: no calibration file uploaded")
     tmp = Path(tempfile.mkdtemp(prefix="calibration-", dir=services.blobs.tmp))
     try:
-        names = []
+        names: dict[str, str] = {}  # stand-in -> the client's name, for messages
         for k, upload in enumerate(uploads):
-            name = check_file_name(upload.filename, f"files[{k}]") or f"calibration-{k}"
+            given = check_file_name(upload.filename, f"files[{k}]") or f"files[{k}]"
+            name = stand_in_name(given, k)
             if name in names:
-                raise Invalid(f"files[{k}]: file name {name!r} is given twice")
-            names.append(name)
+                raise Invalid(f"files[{k}]: file name {given!r} is given twice")
+            names[name] = given
             with open(tmp / name, "wb") as out:
                 shutil.copyfileobj(upload.file, out, 1 << 20)
-        target = tmp if len(names) > 1 else tmp / names[0]
+        target = tmp if len(names) > 1 else tmp / next(iter(names))
         try:
             return read_calibration(target, format=format, **options)
         except CalibrationError as exc:
-            raise Invalid(_without_tmp(str(exc), tmp)) from None
+            raise Invalid(_client_names(str(exc), tmp, names)) from None
         except (CrossviewError, ValueError, KeyError, TypeError, IndexError, UnicodeDecodeError) as exc:
-            raise Invalid(f"calibration: {_without_tmp(str(exc), tmp)}") from None
+            raise Invalid(f"calibration: {_client_names(str(exc), tmp, names)}") from None
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
-def _without_tmp(message: str, tmp: Path) -> str:
-    return message.replace(f"{tmp}{os.sep}", "").replace(str(tmp), "<upload>")
+def _client_names(message: str, tmp: Path, names: dict[str, str]) -> str:
+    """A reader's message with our temporary paths put back as the client's file names."""
+    for stand_in, given in names.items():
+        message = message.replace(f"{tmp}{os.sep}{stand_in}", given)
+    return message.replace(str(tmp), "<upload>")
 
 
 @retrying_races

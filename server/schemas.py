@@ -132,6 +132,13 @@ class MaskRead(BaseModel):
                    sha256=mask.sha256, url=f"/api/blobs/{mask.sha256}")
 
 
+class ManifestVersionRead(BaseModel):
+    version: int
+    hash: str
+    change: str
+    created_at: datetime | None
+
+
 class ManifestRead(BaseModel):
     """One version of a rig, everything a worker needs to materialize a rig folder."""
 

@@ -10,8 +10,8 @@ from crossview.formats.readers import FORMATS
 from server.deps import ServicesDep, TokenDep, UserDep
 from server.ingest import Upload, replace_calibration, set_roi
 from server.routes.errors import ERRORS, http_errors
-from server.schemas import (CameraRead, ManifestChangeRead, ManifestRead, ManifestRef, RigCreate, RigRead,
-                            RigUpdate, RoiEstimateRead, RoiModel)
+from server.schemas import (CameraRead, ManifestChangeRead, ManifestRead, ManifestRef, ManifestVersionRead,
+                            RigCreate, RigRead, RigUpdate, RoiEstimateRead, RoiModel)
 
 router = APIRouter(prefix="/api", tags=["rigs"], responses=ERRORS)
 RigKey = Annotated[str, "rig id, or its name"]
@@ -99,6 +99,14 @@ def read_manifest(rig: RigKey, services: ServicesDep, _: TokenDep,
                   ) -> ManifestRead:
     with http_errors():
         return ManifestRead.of(services.rigs.manifest(rig, version))
+
+
+@router.get("/rigs/{rig}/manifests", response_model=list[ManifestVersionRead])
+def list_manifests(rig: RigKey, services: ServicesDep, _: UserDep) -> list[ManifestVersionRead]:
+    """The rig's history: every version, oldest first, with what changed."""
+    with http_errors():
+        return [ManifestVersionRead(version=v, hash=h, change=c, created_at=t) for v, h, c, t in
+                services.rigs.versions(rig)]
 
 
 @router.get("/manifests/{digest}", response_model=ManifestRead)

@@ -115,6 +115,14 @@ class RigStore:
                     raise NotFound(f"rig {rig!r} has no manifest version {version}")
             return self._load_manifest(s, head)
 
+    def versions(self, rig: int | str) -> list[tuple[int, str, str, object]]:
+        """Every manifest of the rig, oldest first: (version, hash, change, created_at)."""
+        with self.db.read() as s:
+            row = self._rig_row(s, rig)
+            return [tuple(r) for r in s.execute(
+                select(RigManifest.version, RigManifest.hash, RigManifest.change, RigManifest.created_at)
+                .where(RigManifest.rig_id == row.id).order_by(RigManifest.version))]
+
     def manifest_by_hash(self, digest: str) -> Manifest:
         with self.db.read() as s:
             head = s.scalars(select(RigManifest).where(RigManifest.hash == digest)

@@ -284,3 +284,7 @@ def test_manifests_are_immutable_versions_named_by_their_hash(api, synth_folder)
     restored = api.get(f"/api/rigs/{rig['id']}/manifest").json()
     assert (restored["version"], restored["hash"]) == (after["version"] + 1, before["hash"])
     assert api.get("/api/manifests/" + "0" * 64).status_code == 404
+    history = api.get(f"/api/rigs/{rig['id']}/manifests").json()
+    assert [h["version"] for h in history] == list(range(1, restored["version"] + 1))
+    assert [h["change"] for h in history][:2] == ["created", "calibration: 4 camera(s)"]
+    assert history[-1]["hash"] == history[-3]["hash"] == before["hash"]
