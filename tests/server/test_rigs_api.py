@@ -164,3 +164,27 @@ def test_a_calibration_that_drops_a_camera_with_images_is_refused(api, synth_fol
     assert (reply.status_code, reply.json()["detail"]) == (
         422, "calibration: camera 'cam03' has 1 image(s) in the rig and is not in the new calibration; "
              "delete its frames first")
+
+
+def test_renaming_onto_a_taken_name_answers_409(api):
+    create_rig(api, "dome")
+    other = create_rig(api, "ring")
+    with unchanged(api.services):
+        reply = api.patch(f"/api/rigs/{other['id']}", json={"name": "dome"})
+    assert (reply.status_code, reply.json()) == (409, {"detail": "name: a rig named 'dome' exists"})
+
+
+def test_deleting_a_loaded_rig_removes_its_manifests_and_their_rows(api, synth_folder):
+    from sqlalchemy import func, select
+
+    from server.models import Camera, Image, Mask, RigManifest
+    from tests.server.rigdata import loaded_rig
+
+    rig = loaded_rig(api, synth_folder)
+    keep = create_rig(api, "other")
+    assert api.delete(f"/api/rigs/{rig['id']}").status_code == 204
+    with api.services.db.read() as s:
+        counts = {m.__tablename__: s.scalar(select(func.count()).select_from(m)) for m in (Camera, Image, Mask)}
+        manifests = s.execute(select(RigManifest.rig_id)).scalars().all()
+    assert counts == {"cameras": 0, "images": 0, "masks": 0}
+    assert manifests == [keep["id"]]
