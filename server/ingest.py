@@ -22,7 +22,11 @@ from server.domain import ImageEntry, Invalid, Manifest, MaskEntry, NotFound
 from server.images import (check_file_name, decode_image, decode_mask, encode_mask_png, encode_png,
                            thumbnail_jpeg)
 from server.services import Services
-from server.stores.rigs import KEEP, ManifestChange
+from server.stores.rigs import KEEP, ManifestChange, ManifestRace
+
+# A change validated against version n and refused because n+1 landed meanwhile is validated
+# and committed again on the new version, this many times before the 409 reaches the client.
+RACE_RETRIES = 5
 
 
 @dataclass
@@ -33,12 +37,47 @@ class Upload:
     file: BinaryIO
 
 
+def retrying_races(fn):
+    """Run ``fn(services, rig, uploads, ...)`` again from the top when another change won the race."""
+    import functools
+
+    @functools.wraps(fn)
+    def wrapper(services, rig, *args, **kwargs):
+        uploads = args[0] if args and isinstance(args[0], (list, tuple)) else ()
+        for attempt in range(RACE_RETRIES + 1):
+            try:
+                return fn(services, rig, *args, **kwargs)
+            except ManifestRace:
+                if attempt == RACE_RETRIES:
+                    raise
+                for upload in uploads:
+                    if isinstance(upload, Upload):
+                        upload.file.seek(0)
+    return wrapper
+
+
 def _discard(staged: Sequence[StagedBlob]) -> None:
     for blob in staged:
         blob.discard()
 
 
 # ------------------------------------------------------------------------------ calibration
+def stand_in_name(name: str, k: int) -> str:
+    """The name a calibration upload is written under: chosen here, never the client's, but telling
+    the format detection (crossview.formats.readers.detect_format) what the client's name told it."""
+    lower = name.lower()
+    suffix = Path(lower).suffix if Path(lower).suffix in (".json", ".txt", ".yaml", ".yml", ".xml") else ""
+    if lower in ("rig.json", "cameras.txt", "images.txt", "transforms.json"):
+        return lower
+    if lower.startswith("transforms") and suffix == ".json":
+        return f"transforms_{k}.json"
+    if lower.startswith("calibration_") and suffix == ".json":
+        return f"calibration_{k}.json"
+    if lower.endswith("_par.txt"):
+        return f"upload{k}_par.txt"
+    return f"upload{k}{suffix}"
+
+
 def read_uploaded_calibration(services: Services, uploads: Sequence[Upload], format: str,
                               options: dict) -> "object":
     """The Rig of one calibration upload (several files for COLMAP's cameras.txt + images.txt)."""
@@ -48,29 +87,34 @@ def read_uploaded_calibration(services: Services, uploads: Sequence[Upload], for
         raise Invalid("files: no calibration file uploaded")
     tmp = Path(tempfile.mkdtemp(prefix="calibration-", dir=services.blobs.tmp))
     try:
-        names = []
+        names: dict[str, str] = {}  # stand-in -> the client's name, for messages
         for k, upload in enumerate(uploads):
-            name = check_file_name(upload.filename, f"files[{k}]") or f"calibration-{k}"
+            given = check_file_name(upload.filename, f"files[{k}]") or f"files[{k}]"
+            name = stand_in_name(given, k)
             if name in names:
-                raise Invalid(f"files[{k}]: file name {name!r} is given twice")
-            names.append(name)
+                raise Invalid(f"files[{k}]: file name {given!r} is given twice")
+            names[name] = given
             with open(tmp / name, "wb") as out:
                 shutil.copyfileobj(upload.file, out, 1 << 20)
-        target = tmp if len(names) > 1 else tmp / names[0]
+        target = tmp if len(names) > 1 else tmp / next(iter(names))
         try:
             return read_calibration(target, format=format, **options)
         except CalibrationError as exc:
-            raise Invalid(_without_tmp(str(exc), tmp)) from None
+            raise Invalid(_client_names(str(exc), tmp, names)) from None
         except (CrossviewError, ValueError, KeyError, TypeError, IndexError, UnicodeDecodeError) as exc:
-            raise Invalid(f"calibration: {_without_tmp(str(exc), tmp)}") from None
+            raise Invalid(f"calibration: {_client_names(str(exc), tmp, names)}") from None
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
-def _without_tmp(message: str, tmp: Path) -> str:
-    return message.replace(f"{tmp}{os.sep}", "").replace(str(tmp), "<upload>")
+def _client_names(message: str, tmp: Path, names: dict[str, str]) -> str:
+    """A reader's message with our temporary paths put back as the client's file names."""
+    for stand_in, given in names.items():
+        message = message.replace(f"{tmp}{os.sep}{stand_in}", given)
+    return message.replace(str(tmp), "<upload>")
 
 
+@retrying_races
 def replace_calibration(services: Services, rig, uploads: Sequence[Upload], format: str,
                         options: dict) -> Manifest:
     calibration = read_uploaded_calibration(services, uploads, format, options)
@@ -124,6 +168,7 @@ def _check_pairs(uploads: Sequence, cameras: Sequence[str], frames: Sequence[int
             raise Invalid(f"frame[{k}]: a frame index is >= 0, got {key[1]}")
 
 
+@retrying_races
 def add_frames(services: Services, rig, uploads: Sequence[Upload], cameras: Sequence[str],
                frames: Sequence[int]) -> Manifest:
     """Images, each for a camera and frame (replacing the image there, if any)."""
@@ -150,6 +195,7 @@ def add_frames(services: Services, rig, uploads: Sequence[Upload], cameras: Sequ
         _discard(staged)
 
 
+@retrying_races
 def add_videos(services: Services, rig, uploads: Sequence[Upload], cameras: Sequence[str],
                offsets: Sequence[int], stride: int, first_frame: int, max_frames: int | None) -> Manifest:
     """One video per camera, decoded with OpenCV frame by frame (never whole in memory).
@@ -212,6 +258,7 @@ def add_videos(services: Services, rig, uploads: Sequence[Upload], cameras: Sequ
         shutil.rmtree(work, ignore_errors=True)
 
 
+@retrying_races
 def delete_frame(services: Services, rig, frame: int) -> Manifest:
     base = services.rigs.manifest(rig)
     images = [(i.camera, i.frame) for i in base.images if i.frame == frame]
@@ -237,6 +284,7 @@ def _mask_entry(services: Services, base: Manifest, camera: str, frame: int, mas
     return MaskEntry(camera, frame, blob.sha256, int(mask.sum()), source)
 
 
+@retrying_races
 def add_masks(services: Services, rig, uploads: Sequence[Upload], cameras: Sequence[str],
               frames: Sequence[int]) -> Manifest:
     """PNG masks (one camera and frame per file) or COCO JSON files (mapped by file_name)."""
@@ -275,6 +323,7 @@ def add_masks(services: Services, rig, uploads: Sequence[Upload], cameras: Seque
         _discard(staged)
 
 
+@retrying_races
 def delete_mask(services: Services, rig, camera: str, frame: int) -> Manifest:
     base = services.rigs.manifest(rig)
     if base.mask(camera, frame) is None:
@@ -283,6 +332,7 @@ def delete_mask(services: Services, rig, camera: str, frame: int) -> Manifest:
                                                                   drop_masks=[(camera, frame)]))
 
 
+@retrying_races
 def set_roi(services: Services, rig, roi: ROI | None) -> Manifest:
     base = services.rigs.manifest(rig)
     return services.rigs.commit(rig, base.version, ManifestChange("roi", roi=roi))
