@@ -1,56 +1,12 @@
-"""A run's ``.rrd`` as one byte stream: its segments (one per attempt) in order, each the
-contiguous prefix of its chunks from offset 0, so a reader never sees a hole while a worker is
-still uploading. Rerun reads concatenated ``.rrd`` streams as one recording (same recording id).
-
-HTTP byte ranges (one range per request; RFC 9110 lets a server answer a multi-range request
-with the whole body) and an ETag that changes whenever the stream grows.
-"""
+"""HTTP byte ranges of a file (a run's recording): one range per request; RFC 9110 lets a
+server answer a multi-range request, or a malformed one, with the whole body."""
 from __future__ import annotations
 
-import hashlib
 import re
-from dataclasses import dataclass
-from typing import Iterator
-
-from server.blobs import BlobStore
-from server.stores.run_files import ChunkEntry
+from typing import BinaryIO, Iterator
 
 RANGE = re.compile(r"^bytes=(\d*)-(\d*)$")
 READ = 1 << 20
-
-
-@dataclass(frozen=True)
-class Piece:
-    """``length`` bytes of blob ``sha256`` from ``skip``; together the pieces are the stream."""
-
-    sha256: str
-    skip: int
-    length: int
-
-
-def stream_pieces(chunks: list[ChunkEntry]) -> list[Piece]:
-    pieces: list[Piece] = []
-    segment, expected = None, 0
-    for chunk in chunks:  # ordered by segment, offset
-        if chunk.segment != segment:
-            segment, expected = chunk.segment, 0
-        if expected < 0 or chunk.offset > expected:
-            expected = -1  # a hole: the rest of this segment waits for the missing chunk
-            continue
-        end = chunk.offset + chunk.size
-        if end <= expected:
-            continue  # already covered by an earlier chunk
-        skip = expected - chunk.offset
-        pieces.append(Piece(chunk.sha256, skip, chunk.size - skip))
-        expected = end
-    return pieces
-
-
-def etag(run_id: int, pieces: list[Piece]) -> str:
-    digest = hashlib.sha256(f"run {run_id}".encode())
-    for p in pieces:
-        digest.update(f"{p.sha256}:{p.skip}:{p.length};".encode())
-    return f'"rrd-{digest.hexdigest()[:32]}"'
 
 
 class RangeNotSatisfiable(Exception):
@@ -83,24 +39,16 @@ def parse_range(header: str | None, total: int) -> tuple[int, int] | None:
     return start, end
 
 
-def read_range(blobs: BlobStore, pieces: list[Piece], start: int, end: int) -> Iterator[bytes]:
-    """The stream's bytes ``start..end`` (inclusive), read piece by piece."""
-    position = 0
-    for piece in pieces:
-        lo, hi = position, position + piece.length  # this piece covers [lo, hi)
-        position = hi
-        if hi <= start:
-            continue
-        if lo > end:
-            break
-        take_from = max(start, lo) - lo
-        take_to = min(end + 1, hi) - lo
-        with blobs.open(piece.sha256) as fh:
-            fh.seek(piece.skip + take_from)
-            left = take_to - take_from
-            while left > 0:
-                data = fh.read(min(READ, left))
-                if not data:
-                    raise IOError(f"blob {piece.sha256} is shorter than its recorded size")
-                left -= len(data)
-                yield data
+def read_file_range(fh: BinaryIO, start: int, end: int) -> Iterator[bytes]:
+    """Bytes ``start..end`` (inclusive) of an open file, a block at a time; closes it at the end."""
+    try:
+        fh.seek(start)
+        left = end - start + 1
+        while left > 0:
+            data = fh.read(min(READ, left))
+            if not data:
+                raise IOError("the file is shorter than its size was")
+            left -= len(data)
+            yield data
+    finally:
+        fh.close()

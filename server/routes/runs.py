@@ -21,9 +21,10 @@ WRONG_STATE = {409: {"model": ErrorRead, "description": "the run is in a state t
 
 
 def _files(services):
-    from server.stores.run_files import RunFileStore
+    """What workers wrote about their runs (server/stores/worker_runs.py)."""
+    from server.stores.worker_runs import WorkerRunStore
 
-    return RunFileStore(services.db, services.blobs)
+    return WorkerRunStore(services.db, services.blobs)
 
 
 @router.get("", response_model=RunPage)
@@ -114,21 +115,24 @@ def run_recording_head(run: RunId, request: Request, services: ServicesDep,
 
 
 def _recording(run: int, request: Request, services, segment: int | None) -> Response:
-    from server.byte_ranges import RangeNotSatisfiable, etag, parse_range, read_range, stream_pieces
+    from server.byte_ranges import RangeNotSatisfiable, parse_range, read_file_range
+    from server.recordings import assemble
 
     with http_errors():
-        chunks = _files(services).recording_chunks(run)
+        chunks = _files(services).chunks(run)
     if segment is not None:
         chunks = [c for c in chunks if c.segment == segment]
-    pieces = stream_pieces(chunks)
-    if not pieces:
+    recording = assemble(services.blobs, services.settings.data_dir / "recordings", run, chunks)
+    if recording is None:
         which = f"segment {segment} of its recording" if segment is not None else "recording"
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"run {run} has no {which} yet")
-    total = sum(p.length for p in pieces)
-    tag = etag(run, pieces)
+    # Opened at once: a newer chunk makes a newer file and removes this one, and an open file survives that.
+    fh = open(recording.path, "rb")
+    total, tag = recording.size, f'"{recording.etag}"'
     headers = {"ETag": tag, "Accept-Ranges": "bytes", "Cache-Control": "no-cache",
                "Content-Disposition": f'inline; filename="run-{run}.rrd"'}
     if tag in [t.strip() for t in request.headers.get("if-none-match", "").split(",")]:
+        fh.close()
         return Response(status_code=status.HTTP_304_NOT_MODIFIED, headers=headers)
     wanted = request.headers.get("range")
     if_range = request.headers.get("if-range")
@@ -137,6 +141,7 @@ def _recording(run: int, request: Request, services, segment: int | None) -> Res
     try:
         span = parse_range(wanted, total)
     except RangeNotSatisfiable:
+        fh.close()
         return Response(status_code=status.HTTP_416_RANGE_NOT_SATISFIABLE,
                         headers={**headers, "Content-Range": f"bytes */{total}"})
     start, end = span if span is not None else (0, total - 1)
@@ -146,8 +151,9 @@ def _recording(run: int, request: Request, services, segment: int | None) -> Res
         code = status.HTTP_206_PARTIAL_CONTENT
         headers["Content-Range"] = f"bytes {start}-{end}/{total}"
     if request.method == "HEAD":
+        fh.close()
         return Response(status_code=code, headers=headers, media_type="application/octet-stream")
-    return StreamingResponse(read_range(services.blobs, pieces, start, end), status_code=code, headers=headers,
+    return StreamingResponse(read_file_range(fh, start, end), status_code=code, headers=headers,
                              media_type="application/octet-stream")
 
 
@@ -156,6 +162,7 @@ def _recording(run: int, request: Request, services, segment: int | None) -> Res
                              "(torch.load-able dict; X-Checkpoint-Iteration names its iteration)"}, **NOT_FOUND})
 def run_checkpoint(run: RunId, services: ServicesDep, _: UserDep) -> Response:
     with http_errors():
+        services.runs.get(run)
         latest = _files(services).latest_checkpoint(run)
     if latest is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"run {run} has no checkpoint yet")
@@ -169,7 +176,7 @@ def run_checkpoint(run: RunId, services: ServicesDep, _: UserDep) -> Response:
                        **NOT_FOUND})
 def run_log(run: RunId, services: ServicesDep, _: UserDep) -> PlainTextResponse:
     with http_errors():
-        return PlainTextResponse(_files(services).log(run))
+        return PlainTextResponse(_files(services).log_tail(run))
 
 
 @router.get("/{run}/predictions", response_class=Response,
@@ -181,11 +188,11 @@ def run_predictions(run: RunId, services: ServicesDep, _: UserDep,
                                                                     "JSON")] = "zip") -> Response:
     """Masks for every frame x camera, predicted by the run's final model (the worker uploads them
     when the run succeeds)."""
-    from server.stores.run_files import PREDICTIONS_KEY
+    from server.stores.predictions import predictions_blob
 
     with http_errors():
         record = services.runs.get(run)
-    sha = (record.result or {}).get(PREDICTIONS_KEY)
+    sha = predictions_blob(record.result)
     if not sha or not services.blobs.exists(sha):
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"run {run} has no predictions (state {record.state}; a "
                                                        "worker uploads them when the run succeeds)")

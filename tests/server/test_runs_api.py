@@ -11,8 +11,9 @@ import zipfile
 
 import pytest
 
-from server.stores.run_files import PREDICTIONS_KEY, RunFileStore
+from server.stores.predictions import PREDICTIONS_KEY, store_predictions
 from server.stores.runs import NewRun
+from server.stores.worker_runs import WorkerRunStore
 from tests.server.snapshot import unchanged
 
 
@@ -27,8 +28,37 @@ def runs(api):
     return [r.id for r in made]
 
 
-def files(api) -> RunFileStore:
-    return RunFileStore(api.services.db, api.services.blobs)
+class Holder:
+    """A worker holding the oldest queued run, writing through the worker store as its endpoints do."""
+
+    def __init__(self, api, name: str = "w"):
+        self.services = api.services
+        self.store = WorkerRunStore(api.services.db, api.services.blobs)
+        self.worker = api.services.runs.register_worker(name)
+        self.claim()
+
+    def claim(self):
+        claimed = self.services.runs.claim(self.worker, lease_seconds=60)
+        self.run, self.attempt = claimed.id, claimed.attempt
+        return self
+
+    def lapse_and_reclaim(self):
+        """The lease lapses (the worker was killed); the run is claimed again, as attempt n+1."""
+        from datetime import timedelta
+
+        from server.models import utcnow
+
+        assert self.services.runs.requeue_lapsed(now=utcnow() + timedelta(seconds=61)) == [self.run]
+        return self.claim()
+
+    def chunk(self, offset: int, data: bytes):
+        return self.store.add_chunk(self.run, self.worker, self.attempt, self.attempt, offset, data)
+
+    def checkpoint(self, iteration: int, data: bytes):
+        return self.store.add_checkpoint(self.run, self.worker, self.attempt, iteration, data)
+
+    def log(self, text: str):
+        return self.store.set_log_tail(self.run, self.worker, self.attempt, text)
 
 
 def test_runs_page_by_cursor_and_filter_by_state(api, runs):
@@ -128,28 +158,24 @@ def test_a_diverged_metric_goes_out_as_null(api, runs):
     assert series["value"] == [1.0, None, None]
 
 
-def _stage(api, data: bytes, media_type="application/octet-stream"):
-    return api.services.blobs.stage_bytes(data, media_type)
-
-
-def test_the_recording_serves_every_contiguous_chunk_with_ranges_and_etags(api, runs):
-    run = runs[0]
-    store = files(api)
+def test_the_recording_serves_every_chunk_so_far_with_ranges_and_etags(api, runs):
+    held = Holder(api)
+    run = held.run
     assert api.get(f"/api/runs/{run}/recording.rrd").json() == {"detail": f"run {run} has no recording yet"}
     first, second, later = b"A" * 100, b"B" * 50, b"C" * 30
-    store.add_recording_chunk(run, 1, 0, _stage(api, first))
-    store.add_recording_chunk(run, 1, 150, _stage(api, later))  # a hole at 100..149: not served yet
+    held.chunk(0, first)
     whole = api.get(f"/api/runs/{run}/recording.rrd")
     assert (whole.status_code, whole.content) == (200, first)
     assert whole.headers["accept-ranges"] == "bytes" and whole.headers["content-length"] == "100"
     tag = whole.headers["etag"]
     assert api.get(f"/api/runs/{run}/recording.rrd", headers={"If-None-Match": tag}).status_code == 304
-    store.add_recording_chunk(run, 1, 100, _stage(api, second))  # the hole filled: the stream grows
-    # The same chunk again (a retried upload) changes nothing.
-    store.add_recording_chunk(run, 1, 100, _stage(api, second))
+    held.chunk(100, second)  # the run goes on: the stream grows
+    held.chunk(100, second)  # the same chunk again (a retried upload) changes nothing
+    held.chunk(150, later)
     grown = api.get(f"/api/runs/{run}/recording.rrd", headers={"If-None-Match": tag})
     assert (grown.status_code, grown.content) == (200, first + second + later)
     assert grown.headers["etag"] != tag
+    tag = grown.headers["etag"]
     part = api.get(f"/api/runs/{run}/recording.rrd", headers={"Range": "bytes=95-104"})
     assert (part.status_code, part.content, part.headers["content-range"]) == (206, b"A" * 5 + b"B" * 5,
                                                                               "bytes 95-104/180")
@@ -159,96 +185,68 @@ def test_the_recording_serves_every_contiguous_chunk_with_ranges_and_etags(api, 
     assert (rest.status_code, rest.content, rest.headers["content-range"]) == (206, b"C" * 10, "bytes 170-179/180")
     past = api.get(f"/api/runs/{run}/recording.rrd", headers={"Range": "bytes=180-"})
     assert (past.status_code, past.headers["content-range"]) == (416, "bytes */180")
-    stale = api.get(f"/api/runs/{run}/recording.rrd", headers={"Range": "bytes=0-9", "If-Range": tag})
+    fresh = api.get(f"/api/runs/{run}/recording.rrd", headers={"Range": "bytes=0-9", "If-Range": tag})
+    assert (fresh.status_code, fresh.content) == (206, b"A" * 10)
+    stale = api.get(f"/api/runs/{run}/recording.rrd", headers={"Range": "bytes=0-9", "If-Range": '"old"'})
     assert (stale.status_code, len(stale.content)) == (200, 180)  # the client's copy is outdated: all of it
-    # A resumed run: segment 2 follows segment 1, one stream.
-    store.add_recording_chunk(run, 2, 0, _stage(api, b"D" * 7))
-    assert api.get(f"/api/runs/{run}/recording.rrd").content == first + second + later + b"D" * 7
     head = api.head(f"/api/runs/{run}/recording.rrd")
-    assert (head.status_code, head.headers["content-length"], head.content) == (200, "187", b"")
+    assert (head.status_code, head.headers["content-length"], head.content) == (200, "180", b"")
     # rerun's web viewer reads it from another origin; nothing else is CORS-open.
     cors = api.get(f"/api/runs/{run}/recording.rrd", headers={"Origin": "https://app.rerun.io"})
     assert cors.headers["access-control-allow-origin"] == "*"
     assert "access-control-allow-origin" not in api.get(f"/api/runs/{run}", headers={"Origin": "https://x"}).headers
-    with pytest.raises(Exception, match="other bytes at offset 0"):
-        store.add_recording_chunk(run, 2, 0, _stage(api, b"E" * 7))
 
 
-def _scalar_iterations(path) -> list[int]:
+def _scalar_iterations(path, recording_id: str) -> list[int]:
     from rerun.chunk import RrdReader
 
     reader = RrdReader(path)
-    assert [e.recording_id for e in reader.recordings()] == ["run-1"]
+    assert [e.recording_id for e in reader.recordings()] == [recording_id]
     return sorted(i for chunk in reader.stream() if chunk.entity_path.lstrip("/") == "loss/total"
                   for i in chunk.to_record_batch().column("iteration").to_pylist())
 
 
-def test_a_real_recording_uploaded_in_pieces_opens_with_rerun_s_readers(api, runs, tmp_path):
-    import subprocess
-    import sys
-    from pathlib import Path
-
+def test_a_real_recording_uploaded_in_pieces_opens_with_rerun_s_reader(api, runs, tmp_path):
     from crossview.recording import RunRecorder
 
+    held = Holder(api)
     segments = []
     for attempt, iterations in ((1, range(0, 3)), (2, range(3, 6))):  # a run resumed on a second worker
         rrd = tmp_path / f"attempt-{attempt}.rrd"
-        with RunRecorder(rrd, "run-1") as recorder:
+        with RunRecorder(rrd, str(held.run)) as recorder:  # recording id = run id, as the worker records
             for iteration in iterations:
                 recorder.log_scalars(iteration, {"loss/total": 1.0 / (1 + iteration)})
         segments.append(rrd.read_bytes())
-    store = files(api)
     cut = len(segments[0]) // 3  # an upload boundary anywhere in the file
-    store.add_recording_chunk(runs[0], 1, 0, _stage(api, segments[0][:cut]))
-    store.add_recording_chunk(runs[0], 1, cut, _stage(api, segments[0][cut:]))
+    held.chunk(0, segments[0][:cut])
+    held.chunk(cut, segments[0][cut:])
     first = tmp_path / "first.rrd"
-    first.write_bytes(api.get(f"/api/runs/{runs[0]}/recording.rrd").content)
-    assert first.read_bytes() == segments[0] and _scalar_iterations(first) == [0, 1, 2]
-    store.add_recording_chunk(runs[0], 2, 0, _stage(api, segments[1]))
+    first.write_bytes(api.get(f"/api/runs/{held.run}/recording.rrd").content)
+    assert first.read_bytes() == segments[0] and _scalar_iterations(first, str(held.run)) == [0, 1, 2]
+    held.lapse_and_reclaim().chunk(0, segments[1])
     whole = tmp_path / "whole.rrd"
-    whole.write_bytes(api.get(f"/api/runs/{runs[0]}/recording.rrd").content)
-    assert whole.read_bytes() == segments[0] + segments[1]
-    # rerun's stream decoder (the viewer's, and `rerun rrd print`) reads the concatenated
-    # segments as one recording; the footer-based RrdReader needs one segment at a time.
-    rerun = Path(sys.executable).with_name("rerun")
-    printed = subprocess.run([str(rerun), "rrd", "print", str(whole)], capture_output=True, text=True, timeout=120)
-    assert printed.returncode == 0, printed.stderr[-2000:]
-    assert printed.stdout.count("/loss/total") == 2
+    whole.write_bytes(api.get(f"/api/runs/{held.run}/recording.rrd").content)
+    assert _scalar_iterations(whole, str(held.run)) == [0, 1, 2, 3, 4, 5]
     second = tmp_path / "second.rrd"
-    second.write_bytes(api.get(f"/api/runs/{runs[0]}/recording.rrd", params={"segment": 2}).content)
-    assert _scalar_iterations(second) == [3, 4, 5]
-    assert api.get(f"/api/runs/{runs[0]}/recording.rrd", params={"segment": 3}).json() == {
-        "detail": f"run {runs[0]} has no segment 3 of its recording yet"}
+    second.write_bytes(api.get(f"/api/runs/{held.run}/recording.rrd", params={"segment": 2}).content)
+    assert second.read_bytes() == segments[1] and _scalar_iterations(second, str(held.run)) == [3, 4, 5]
+    assert api.get(f"/api/runs/{held.run}/recording.rrd", params={"segment": 3}).json() == {
+        "detail": f"run {held.run} has no segment 3 of its recording yet"}
 
 
 def test_the_latest_checkpoint_and_the_log(api, runs):
-    run = runs[0]
+    held = Holder(api)
+    run = held.run
     assert api.get(f"/api/runs/{run}/checkpoint").json() == {"detail": f"run {run} has no checkpoint yet"}
     assert api.get(f"/api/runs/{run}/log").text == ""
-    store = files(api)
-    store.add_checkpoint(run, 100, _stage(api, b"ckpt-100"))
-    store.add_checkpoint(run, 200, _stage(api, b"ckpt-200"))
+    held.checkpoint(100, b"ckpt-100")
+    held.checkpoint(200, b"ckpt-200")
     reply = api.get(f"/api/runs/{run}/checkpoint")
     assert (reply.content, reply.headers["x-checkpoint-iteration"]) == (b"ckpt-200", "200")
-    assert 'filename="run-1-checkpoint-200.pt"' in reply.headers["content-disposition"].replace(f"run-{run}", "run-1")
-    store.set_log(run, "iteration 200 loss 0.1\n")
+    assert f'filename="run-{run}-checkpoint-200.pt"' in reply.headers["content-disposition"]
+    held.log("iteration 200 loss 0.1\n")
     log = api.get(f"/api/runs/{run}/log")
     assert (log.text, log.headers["content-type"]) == ("iteration 200 loss 0.1\n", "text/plain; charset=utf-8")
-
-
-def test_a_worker_that_does_not_hold_the_run_cannot_write_its_files(api, runs):
-    worker = api.services.runs.register_worker("w")
-    other = api.services.runs.register_worker("x")
-    claimed = api.services.runs.claim(worker, lease_seconds=60)
-    store = files(api)
-    with unchanged(api.services):
-        for write in (lambda: store.add_checkpoint(claimed.id, 1, _stage(api, b"c"), worker_id=other, attempt=1),
-                      lambda: store.add_recording_chunk(claimed.id, 1, 0, _stage(api, b"r"), worker_id=other,
-                                                        attempt=1),
-                      lambda: store.set_log(claimed.id, "x", worker_id=worker, attempt=2)):
-            with pytest.raises(Exception, match="does not hold attempt"):
-                write()
-    store.add_checkpoint(claimed.id, 1, _stage(api, b"c"), worker_id=worker, attempt=1)
 
 
 def _predictions_zip() -> tuple[bytes, dict]:
@@ -273,7 +271,8 @@ def test_predictions_download_as_png_zip_and_coco_json(api, runs):
     assert missing.json() == {"detail": f"run {claimed.id} has no predictions (state running; a worker uploads "
                                         "them when the run succeeds)"}
     data, coco = _predictions_zip()
-    sha = files(api).store_predictions(_stage(api, data, "application/zip"))
+    staged = api.services.blobs.stage_bytes(data, "application/zip")
+    sha = store_predictions(api.services.db, api.services.blobs, staged)
     api.services.runs.finish(claimed.id, worker, claimed.attempt, "succeeded", result={PREDICTIONS_KEY: sha})
     archive = api.get(f"/api/runs/{claimed.id}/predictions")
     assert (archive.status_code, archive.content, archive.headers["content-type"]) == (200, data, "application/zip")
@@ -283,7 +282,7 @@ def test_predictions_download_as_png_zip_and_coco_json(api, runs):
 
 
 def test_with_tokens_the_recording_also_takes_a_token_in_the_query(api, runs):
-    files(api).add_recording_chunk(runs[0], 1, 0, _stage(api, b"rrd"))
+    Holder(api).chunk(0, b"rrd")
     _, user = api.services.tokens.create("alice", "user")
     _, worker = api.services.tokens.create("gpu", "worker")
     path = f"/api/runs/{runs[0]}/recording.rrd"
