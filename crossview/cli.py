@@ -14,6 +14,8 @@ SUBCOMMANDS = [
     ("predict", "crossview.predict", "export a checkpoint's masks for every frame of every camera"),
     ("serve", "server.serve_cli", "run the service: REST API and store for rigs, masks, comparisons and runs"),
     ("token", "server.token_cli", "create, list or revoke the service's bearer tokens"),
+    ("push", "crossview.commands.push", "upload a rig folder to a crossview server and print the rig's id"),
+    ("pull", "crossview.commands.pull", "download a run's results (spec, metrics, recording, checkpoint, masks) from a server"),
     ("worker", "worker.cli", "claim runs from a crossview server, train them and send back their results"),
 ]
 

@@ -153,12 +153,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--labeled", default="2,5,8", help="comma list of labeled-view counts")
     parser.add_argument("--label-pool", default="half", help="half (default), all, or a comma list of cameras")
     parser.add_argument("--spec", help="base spec for every run (.json/.yaml); method and labels are set per run")
-    parser.add_argument("--out", required=True, help="folder for the runs and the results")
+    parser.add_argument("--out", help="folder for the runs and the results (required without --server)")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
     add_overrides(parser)
+    from crossview.commands.compare_server import add_server_options
+
+    add_server_options(parser)
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.server:
+        from crossview.commands.compare_server import run_on_server
+
+        return run_on_server(args)
+    if not args.out:
+        print("crossview compare: error: --out is required (unless the grid goes to a --server)", file=sys.stderr)
+        return 2
     try:
         methods = [m.strip() for m in args.methods.split(",") if m.strip()]
         bad = [m for m in methods if m not in METHODS]
