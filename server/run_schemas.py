@@ -25,11 +25,6 @@ def finite(value: Any) -> Any:
     return value
 
 
-class ErrorRead(BaseModel):
-    detail: Any = Field(description="what was wrong, naming the field or state (a string, or a list of "
-                                    "{loc, msg, type} for a refused body)")
-
-
 class CellCreate(BaseModel):
     """One cell given explicitly: a method and its labeled cameras."""
 

@@ -6,10 +6,10 @@ from typing import Annotated
 from fastapi import APIRouter, Path, Query, Response, status
 
 from server.deps import ServicesDep, UserDep
-from server.routes.errors import http_errors
-from server.run_schemas import ComparisonCreate, ComparisonPage, ComparisonRead, ErrorRead, ResultsRead
+from server.routes.errors import ERRORS, ErrorRead, http_errors
+from server.run_schemas import ComparisonCreate, ComparisonPage, ComparisonRead, ResultsRead
 
-router = APIRouter(prefix="/api/comparisons", tags=["comparisons"])
+router = APIRouter(prefix="/api/comparisons", tags=["comparisons"], responses=ERRORS)
 ComparisonId = Annotated[int, Path(ge=1, le=2**31 - 1)]
 NOT_FOUND = {404: {"model": ErrorRead, "description": "no such comparison"}}
 

@@ -11,10 +11,10 @@ from fastapi.security import HTTPAuthorizationCredentials
 
 from server.deps import ServicesDep, UserDep, _bearer, require_user
 from server.domain import TokenInfo
-from server.routes.errors import http_errors
-from server.run_schemas import ErrorRead, MetricSeriesRead, MetricsRead, RunPage, RunRead, RunState, RunSummaryRead
+from server.routes.errors import ERRORS, ErrorRead, http_errors
+from server.run_schemas import MetricSeriesRead, MetricsRead, RunPage, RunRead, RunState, RunSummaryRead
 
-router = APIRouter(prefix="/api/runs", tags=["runs"])
+router = APIRouter(prefix="/api/runs", tags=["runs"], responses=ERRORS)
 RunId = Annotated[int, Path(ge=1, le=2**31 - 1)]
 NOT_FOUND = {404: {"model": ErrorRead, "description": "no such run, or it has not produced this yet"}}
 WRONG_STATE = {409: {"model": ErrorRead, "description": "the run is in a state this move does not start from"}}
@@ -171,10 +171,10 @@ def run_checkpoint(run: RunId, services: ServicesDep, _: UserDep) -> Response:
                         headers={"ETag": f'"{latest.sha256}"', "X-Checkpoint-Iteration": str(latest.iteration)})
 
 
-@router.get("/{run}/log", response_class=PlainTextResponse,
+@router.get("/{run}/log", response_class=Response,
             responses={200: {"content": {"text/plain": {}}, "description": "the tail of the run's log"},
                        **NOT_FOUND})
-def run_log(run: RunId, services: ServicesDep, _: UserDep) -> PlainTextResponse:
+def run_log(run: RunId, services: ServicesDep, _: UserDep) -> Response:
     with http_errors():
         return PlainTextResponse(_files(services).log_tail(run))
 
