@@ -37,6 +37,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                               "(docs/service.md).")
     for module in (health, rigs, frames, masks, checks, blobs, comparisons, runs, worker_routes):
         app.include_router(module.router)
+    # Metric series of recently read runs, so a plot that polls reads only new points (server/stores/metrics.py).
+    from server.stores.metrics import MetricCache
+
+    app.state.metric_cache = MetricCache()
     app.add_middleware(RecordingCors, origins=settings.recording_cors_origins)
     app.add_middleware(UploadLimit, max_bytes=settings.max_upload_bytes)
     return app

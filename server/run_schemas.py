@@ -87,6 +87,14 @@ class RunSummaryRead(BaseModel):
                    pixel_acc=finite(overall.get("pixel_acc")))
 
 
+    @classmethod
+    def of_row(cls, row: dict) -> "RunSummaryRead":
+        """From a row of server/stores/run_listing.py (the summary's columns only)."""
+        overall = (row["result"] or {}).get("metrics") or {}
+        return cls(**{k: v for k, v in row.items() if k != "result"}, labeled=len(row["labeled_cameras"]),
+                   iou=finite(overall.get("iou")), pixel_acc=finite(overall.get("pixel_acc")))
+
+
 class RunRead(RunSummaryRead):
     """A run in full: its spec, lease, error and result (the worker's summary: metrics, per_camera, ...)."""
 

@@ -35,10 +35,12 @@ def list_runs(services: ServicesDep, _: UserDep,
                                                   "page")] = None,
               limit: Annotated[int, Query(ge=1, le=1000)] = 100) -> RunPage:
     """Runs in id order, a page at a time."""
-    page = services.runs.list(comparison_id=comparison, state=state, after=cursor, limit=limit + 1)
+    from server.stores.run_listing import run_summaries
+
+    page = run_summaries(services.db, comparison_id=comparison, state=state, after=cursor, limit=limit + 1)
     more = len(page) > limit
     page = page[:limit]
-    return RunPage(runs=[RunSummaryRead.of(r) for r in page], next_cursor=page[-1].id if more else None)
+    return RunPage(runs=[RunSummaryRead.of_row(r) for r in page], next_cursor=page[-1]["id"] if more else None)
 
 
 @router.get("/{run}", response_model=RunRead, responses=NOT_FOUND)
@@ -62,18 +64,17 @@ def retry_run(run: RunId, services: ServicesDep, _: UserDep) -> RunRead:
 
 
 @router.get("/{run}/metrics", response_model=MetricsRead, responses=NOT_FOUND)
-def run_metrics(run: RunId, services: ServicesDep, _: UserDep,
+def run_metrics(run: RunId, request: Request, services: ServicesDep, _: UserDep,
                 names: Annotated[list[str] | None, Query(description="metric names (repeat, or comma "
                                                          "separated); default all")] = None,
                 max_points: Annotated[int, Query(ge=1, le=100_000, description="buckets per series at most; "
                                                  "each keeps its min, max and last value")] = 1000) -> MetricsRead:
     from server.run_schemas import finite
-    from server.stores.metrics import metric_series
 
     wanted = [n for item in names or [] for n in item.split(",") if n] or None
     with http_errors():
         services.runs.get(run)
-    series = metric_series(services.db, run, wanted, max_points)
+    series = request.app.state.metric_cache.series(services.db, run, wanted, max_points)
     return MetricsRead(run=run, max_points=max_points, series=[
         MetricSeriesRead(name=s.name, count=s.count, downsampled=s.downsampled, iteration=s.iteration,
                          value=finite(s.value), min=finite(s.min), max=finite(s.max)) for s in series])

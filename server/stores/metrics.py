@@ -1,13 +1,25 @@
-"""A run's metric series, downsampled in the database: per bucket of iterations its min, max and
-last value, so a plot of ``max_points`` points still shows every spike (a mean, or every k-th
-point, would hide a one-iteration divergence)."""
+"""A run's metric series, downsampled: per bucket of iterations its min, max and last value, so
+a plot of ``max_points`` points still shows every spike (a mean, or every k-th point, would hide
+a one-iteration divergence).
+
+Reading 100,000 points per request costs a scan of them all (hundreds of ms on a loaded 2-core
+machine); a plot polls while the run goes. So the series are kept in memory per run
+(:class:`MetricCache`, a bounded LRU) and each request reads only what arrived since: per series
+the points past its last cached iteration (a range of the (run, name, iteration) key), and the
+series' names by a loose scan of the same key (one short query per name). That is exact because
+a series' points arrive in iteration order: a worker posts them in order, and a run resumed from
+a checkpoint replays iterations whose points are stored already (ignored, issue "Workers").
+"""
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+import threading
+from collections import OrderedDict
+from dataclasses import dataclass, field
 from typing import Sequence
 
-from sqlalchemy import and_, func, select
+import numpy as np
+from sqlalchemy import select
 
 from server.db import Database
 from server.models import MetricPoint
@@ -32,29 +44,78 @@ def bucket_width(first: int, last: int, max_points: int) -> int:
     return max(1, math.ceil((last - first + 1) / max_points))
 
 
+def downsample(name: str, iterations: np.ndarray, values: np.ndarray, max_points: int) -> Series:
+    """Buckets of equal iteration width; each keeps its last point, its min and its max."""
+    count = len(iterations)
+    if count <= max_points:
+        vals = values.tolist()
+        return Series(name, count, False, iterations.tolist(), vals, vals, vals)
+    width = bucket_width(int(iterations[0]), int(iterations[-1]), max_points)
+    buckets = (iterations - iterations[0]) // width
+    starts = np.concatenate([[0], np.flatnonzero(np.diff(buckets)) + 1])
+    ends = np.concatenate([starts[1:], [count]]) - 1
+    with np.errstate(invalid="ignore"):  # a NaN in a bucket makes its min/max NaN, which is what it is
+        lo, hi = np.minimum.reduceat(values, starts), np.maximum.reduceat(values, starts)
+    return Series(name, count, True, iterations[ends].tolist(), values[ends].tolist(), lo.tolist(), hi.tolist())
+
+
+@dataclass
+class _RunSeries:
+    lock: threading.Lock = field(default_factory=threading.Lock)
+    iterations: dict[str, np.ndarray] = field(default_factory=dict)
+    values: dict[str, np.ndarray] = field(default_factory=dict)
+
+
+class MetricCache:
+    """The metric series of the ``max_runs`` runs read last, refreshed on every read."""
+
+    def __init__(self, max_runs: int = 32):
+        self.max_runs = max_runs
+        self._runs: OrderedDict[int, _RunSeries] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def _entry(self, run_id: int) -> _RunSeries:
+        with self._lock:
+            entry = self._runs.pop(run_id, None) or _RunSeries()
+            self._runs[run_id] = entry
+            while len(self._runs) > self.max_runs:
+                self._runs.popitem(last=False)
+            return entry
+
+    @staticmethod
+    def _names(s, run_id: int) -> list[str]:
+        """The run's series names: a loose scan of the (run, name, iteration) key, one step per name."""
+        mp, names, after = MetricPoint, [], None
+        while True:
+            query = select(mp.name).where(mp.run_id == run_id).order_by(mp.name).limit(1)
+            if after is not None:
+                query = query.where(mp.name > after)
+            after = s.scalar(query)
+            if after is None:
+                return names
+            names.append(after)
+
+    def series(self, db: Database, run_id: int, names: Sequence[str] | None, max_points: int) -> list[Series]:
+        mp = MetricPoint
+        entry = self._entry(run_id)
+        with entry.lock, db.read() as s:
+            wanted = [n for n in self._names(s, run_id) if not names or n in names]
+            for name in wanted:
+                known = entry.iterations.get(name)
+                query = select(mp.iteration, mp.value).where(mp.run_id == run_id, mp.name == name)
+                if known is not None and len(known):
+                    query = query.where(mp.iteration > int(known[-1]))
+                rows = s.execute(query.order_by(mp.iteration)).all()
+                if not rows and known is not None:
+                    continue
+                its = np.fromiter((r[0] for r in rows), np.int64, len(rows))
+                vals = np.fromiter((r[1] for r in rows), np.float64, len(rows))
+                if known is not None:
+                    its, vals = np.concatenate([known, its]), np.concatenate([entry.values[name], vals])
+                entry.iterations[name], entry.values[name] = its, vals
+            return [downsample(n, entry.iterations[n], entry.values[n], max_points) for n in wanted]
+
+
 def metric_series(db: Database, run_id: int, names: Sequence[str] | None, max_points: int) -> list[Series]:
-    mp = MetricPoint
-    where = [mp.run_id == run_id] + ([mp.name.in_(list(names))] if names else [])
-    out = []
-    with db.read() as s:
-        stats = s.execute(select(mp.name, func.count(), func.min(mp.iteration), func.max(mp.iteration))
-                          .where(*where).group_by(mp.name).order_by(mp.name)).all()
-        for name, count, first, last in stats:
-            if count <= max_points:
-                rows = s.execute(select(mp.iteration, mp.value).where(mp.run_id == run_id, mp.name == name)
-                                 .order_by(mp.iteration)).all()
-                its = [r[0] for r in rows]
-                vals = [r[1] for r in rows]
-                out.append(Series(name, count, False, its, vals, vals, vals))
-                continue
-            width = bucket_width(first, last, max_points)
-            bucket = ((mp.iteration - first) // width).label("bucket")  # integer division
-            agg = (select(bucket, func.min(mp.value).label("lo"), func.max(mp.value).label("hi"),
-                          func.max(mp.iteration).label("last_it"))
-                   .where(mp.run_id == run_id, mp.name == name).group_by(bucket).subquery())
-            rows = s.execute(select(agg.c.last_it, mp.value, agg.c.lo, agg.c.hi)
-                             .join(mp, and_(mp.run_id == run_id, mp.name == name, mp.iteration == agg.c.last_it))
-                             .order_by(agg.c.last_it)).all()
-            out.append(Series(name, count, True, [r[0] for r in rows], [r[1] for r in rows], [r[2] for r in rows],
-                              [r[3] for r in rows]))
-    return out
+    """The series without a cache (each call reads every point)."""
+    return MetricCache(max_runs=1).series(db, run_id, names, max_points)

@@ -292,3 +292,23 @@ def test_with_tokens_the_recording_also_takes_a_token_in_the_query(api, runs):
     assert api.get(path, params={"token": worker}).status_code == 403
     assert api.get(path, params={"token": "cv_wrong"}).status_code == 401
     assert api.get(f"/api/runs/{runs[0]}", headers={"Authorization": f"Bearer {worker}"}).status_code == 403
+
+
+def test_metrics_read_while_the_run_goes_include_every_new_point(api, runs):
+    run = runs[0]
+    api.services.runs.add_metrics(run, [("loss/total", i, 1.0) for i in range(3000)])
+    before = api.get(f"/api/runs/{run}/metrics", params={"max_points": 10}).json()["series"]
+    assert [(s["name"], s["count"], max(s["max"])) for s in before] == [("loss/total", 3000, 1.0)]
+    # New points (a spike among them), a replayed old one, and a new series arrive after that read.
+    api.services.runs.add_metrics(run, [("loss/total", i, 9.0 if i == 3500 else 0.5) for i in range(2990, 4000)]
+                                  + [("lr", 0, 0.001)])
+    after = api.get(f"/api/runs/{run}/metrics", params={"max_points": 10}).json()["series"]
+    total, lr = after
+    assert (total["name"], total["count"], max(total["max"]), total["value"][-1]) == ("loss/total", 4000, 9.0, 0.5)
+    assert total["value"][0] == 1.0 and min(total["min"]) == 0.5  # the replay of 2990..2999 kept the stored 1.0
+    assert (lr["name"], lr["value"]) == ("lr", [0.001])
+    from server.stores.metrics import metric_series
+
+    fresh = metric_series(api.services.db, run, None, 10)  # no cache: the same answer
+    assert [s.max for s in fresh] == [total["max"], lr["max"]] and [s.value for s in fresh] == [total["value"],
+                                                                                                lr["value"]]
