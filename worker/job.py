@@ -101,18 +101,38 @@ class RunJob:
         self._uploaded = 0  # bytes of the segment the server holds
         self._log = _RunLog()
         self._heartbeat_stop = threading.Event()
+        self.done_iteration = 0
 
     # ------------------------------------------------------------------ the server calls
     def _path(self, what: str) -> str:
         return f"/api/worker/runs/{self.claim.run}/{what}"
 
     def _write(self, method: str, what: str, **kwargs):
-        """A write under the lease: a 409 marks the lease lost (and is re-raised)."""
+        """A write under the lease. A 409 is either a cancel (which the heartbeat reply confirms)
+        or a lost lease; either way the run stops and the error is re-raised."""
         try:
             return self.client.json(method, self._path(what), **kwargs)
         except LeaseLost as exc:
-            self._lose(str(exc.detail))
+            if not self._confirm_cancelled():
+                self._lose(str(exc.detail))
             raise
+
+    def _confirm_cancelled(self) -> bool:
+        if self.flags.cancelled.is_set():
+            return True
+        try:
+            reply = self.client.json("POST", self._path("heartbeat"), json=self.lease)
+        except (LeaseLost, ServerUnreachable):
+            return False
+        if reply["state"] == "cancelled":
+            self._cancel()
+            return True
+        return False
+
+    def _cancel(self) -> None:
+        if not self.flags.cancelled.is_set():
+            log.info("run %s: cancelled by the server", self.claim.run)
+            self.flags.cancelled.set()
 
     def _lose(self, reason: str) -> None:
         if not self.flags.lost.is_set():
@@ -130,9 +150,8 @@ class RunJob:
             except ServerUnreachable as exc:
                 log.warning("run %s: heartbeat: %s", self.claim.run, exc)
                 continue
-            if reply["state"] == "cancelled" and not self.flags.cancelled.is_set():
-                log.info("run %s: cancelled by the server", self.claim.run)
-                self.flags.cancelled.set()
+            if reply["state"] == "cancelled":
+                self._cancel()
 
     def send_metrics(self) -> None:
         while self._points:
@@ -168,6 +187,9 @@ class RunJob:
         try:
             return self._train()
         except LeaseLost:
+            if self.flags.cancelled.is_set():
+                log.info("run %s: stopped after iteration %s (cancelled)", self.claim.run, self.done_iteration)
+                return "cancelled"
             return "lost"
         except Exception as exc:  # noqa: BLE001 - any failure of the run is reported as its result
             tail = "".join(traceback.format_exception(exc))[-8000:]
@@ -220,7 +242,7 @@ class RunJob:
         rrd_path = self.dir / f"segment-{self.claim.segment}.rrd"
         checkpoint_path = self.dir / "checkpoint.pt"
         live: dict = {}       # the loop's live model / optimizer / generators (see _stop_checkpoint)
-        done = {"iteration": int(resume["iteration"]) if resume else 0}
+        self.done_iteration = int(resume["iteration"]) if resume else 0
         started = time.time()
 
         with RunRecorder(rrd_path, self.claim.recording_id) as recorder:
@@ -230,7 +252,7 @@ class RunJob:
 
             def on_metrics(iteration: int, values: dict) -> None:
                 self._points += [{"name": k, "iteration": iteration, "value": float(v)} for k, v in values.items()]
-                done["iteration"] = iteration
+                self.done_iteration = iteration
                 if iteration % 10 == 0 or any(k.startswith("metric/") for k in values):
                     recorder.log_scalars(iteration, values)
                 now = time.monotonic()
@@ -262,10 +284,10 @@ class RunJob:
             if self.flags.lost.is_set():
                 return "lost"
             if self.flags.cancelled.is_set():
-                log.info("run %s: stopped after iteration %s (cancelled)", self.claim.run, done["iteration"])
+                log.info("run %s: stopped after iteration %s (cancelled)", self.claim.run, self.done_iteration)
                 return "cancelled"
             if result.cancelled:  # SIGTERM: checkpoint this iteration, then give the run back
-                return self._release(recorder, rrd_path, checkpoint_path, live, done["iteration"])
+                return self._release(recorder, rrd_path, checkpoint_path, live, self.done_iteration)
         # The recorder is closed: its footer is written; send the rest, then the metrics and result.
         self.upload_recording(rrd_path)
         self.send_metrics()
