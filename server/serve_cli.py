@@ -18,6 +18,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--database-url", default=None, help="SQLAlchemy URL (default CROSSVIEW_DATABASE_URL or "
                         "SQLite in the data folder)")
     parser.add_argument("--log-level", default="info", help="uvicorn log level")
+    parser.add_argument("--workers", type=int, default=1, help="local worker processes to start beside the "
+                        "server (default 1; 0 for none); each takes its share of the cores")
+    parser.add_argument("--worker-threads", type=int, default=None, help="torch threads per local worker "
+                        "(default: cores / workers)")
 
 
 def is_loopback(host: str) -> bool:
@@ -55,5 +59,51 @@ def run(args: argparse.Namespace) -> int:
         return 2
     print(f"crossview serve: http://{settings.host}:{settings.port} (database {services.db.backend}, "
           f"data {settings.data_dir})", file=sys.stderr, flush=True)
-    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level=args.log_level)
+    workers = start_local_workers(args, settings, tokens)
+    try:
+        uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level=args.log_level)
+    finally:
+        stop_local_workers(workers, settings)
     return 0
+
+
+def start_local_workers(args: argparse.Namespace, settings, tokens: int):
+    """``--workers N``: N ``crossview worker`` processes on this server (server/local_workers.py)."""
+    if args.workers <= 0:
+        return None
+    from server.local_workers import LocalWorkers, client_host
+
+    token = token_name = None
+    if tokens:  # the server checks tokens: the local workers get a worker token of their own
+        import os
+
+        from server.services import Services
+
+        services = Services.open(settings)
+        try:
+            token_name = f"local-workers-{os.getpid()}"
+            token = services.tokens.create(token_name, "worker")[1]
+        finally:
+            services.close()
+    workers = LocalWorkers(f"http://{client_host(settings.host)}:{settings.port}", args.workers,
+                           settings.data_dir / "worker-cache", threads=args.worker_threads, token=token)
+    workers.token_name = token_name
+    pids = workers.start()
+    print(f"crossview serve: {len(pids)} local worker(s), {workers.threads} thread(s) each "
+          f"(pids {' '.join(map(str, pids))})", file=sys.stderr, flush=True)
+    return workers
+
+
+def stop_local_workers(workers, settings) -> None:
+    """SIGTERM the local workers (they checkpoint and release their runs), then revoke their token."""
+    if workers is None:
+        return
+    workers.stop()
+    if workers.token_name:
+        from server.services import Services
+
+        services = Services.open(settings)
+        try:
+            services.tokens.revoke(workers.token_name)
+        finally:
+            services.close()

@@ -63,6 +63,18 @@ class Worker:
         signal.signal(signal.SIGTERM, stop)
         signal.signal(signal.SIGINT, stop)
 
+    def stop_with_parent(self, parent_pid: int, every: float = 1.0) -> None:
+        """Stop as on SIGTERM once ``parent_pid`` is gone (the server that started this worker died)."""
+        import os
+
+        def watch():
+            while not self.shutdown.wait(every):
+                if os.getppid() != parent_pid:
+                    log.warning("worker %s: parent process %s is gone: stopping", self.id, parent_pid)
+                    self.shutdown.set()
+
+        threading.Thread(target=watch, name="parent-watch", daemon=True).start()
+
     def register(self) -> int:
         import torch
 

@@ -37,6 +37,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-runs", type=int, default=None, help="exit after this many runs")
     parser.add_argument("--exit-when-idle", type=float, default=None, metavar="SECONDS",
                         help="exit once the queue stayed empty this long")
+    parser.add_argument("--parent-pid", type=int, default=None,
+                        help="stop (as on SIGTERM) once this process is gone (crossview serve --workers)")
     parser.add_argument("--log-level", default="INFO")
 
 
@@ -59,4 +61,6 @@ def run(args: argparse.Namespace) -> int:
                             max_runs=args.max_runs, exit_when_idle=args.exit_when_idle)
     worker = Worker(options)
     worker.install_signal_handlers()
+    if args.parent_pid:
+        worker.stop_with_parent(args.parent_pid)
     return worker.run_forever()

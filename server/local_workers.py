@@ -1,0 +1,78 @@
+"""``crossview serve --workers N``: N local ``crossview worker`` processes beside the server.
+
+They are separate processes that speak HTTP to the server like any remote worker (the server
+never imports the worker). Each gets its share of the machine's cores for torch and numba, so
+that together they never exceed them; each exits when the server's process is gone. When the
+server has tokens, the local workers get a worker token of their own for as long as they run.
+"""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMBA_NUM_THREADS")
+
+
+def available_cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        return os.cpu_count() or 1
+
+
+def threads_per_worker(workers: int, cores: int | None = None) -> int:
+    """Threads for each of ``workers`` so that together they never exceed the cores (at least 1)."""
+    cores = available_cores() if cores is None else cores
+    return max(1, cores // max(1, workers))
+
+
+def client_host(host: str) -> str:
+    """Where a local worker reaches a server bound to ``host`` (an any-address bind answers on loopback)."""
+    if host in ("0.0.0.0", "", "::", "[::]"):
+        return "127.0.0.1"
+    return f"[{host}]" if ":" in host and not host.startswith("[") else host
+
+
+class LocalWorkers:
+    def __init__(self, server_url: str, count: int, cache_dir: Path, *, threads: int | None = None,
+                 token: str | None = None, log_dir: Path | None = None):
+        self.server_url = server_url
+        self.count = count
+        self.cache_dir = Path(cache_dir)
+        self.threads = threads or threads_per_worker(count)
+        self.token = token
+        self.log_dir = Path(log_dir) if log_dir else None
+        self.procs: list[subprocess.Popen] = []
+        self.token_name: str | None = None  # the token made for them, revoked when they stop
+
+    def start(self) -> list[int]:
+        env = {**os.environ, **{name: str(self.threads) for name in THREAD_VARIABLES}}
+        if self.token:
+            env["CROSSVIEW_WORKER_TOKEN"] = self.token
+        for i in range(self.count):
+            command = [sys.executable, "-m", "crossview.cli", "worker", "--server", self.server_url,
+                       "--threads", str(self.threads), "--cache-dir", str(self.cache_dir),
+                       "--name", f"local-{i}", "--parent-pid", str(os.getpid())]
+            out = None
+            if self.log_dir is not None:
+                self.log_dir.mkdir(parents=True, exist_ok=True)
+                out = open(self.log_dir / f"worker-{i}.log", "ab")
+            self.procs.append(subprocess.Popen(command, env=env, stdout=out, stderr=subprocess.STDOUT if out else None))
+            if out is not None:
+                out.close()
+        return [p.pid for p in self.procs]
+
+    def stop(self, timeout: float = 60.0) -> None:
+        """SIGTERM: each worker checkpoints and releases its run; killed if it takes longer than ``timeout``."""
+        for proc in self.procs:
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+        for proc in self.procs:
+            try:
+                proc.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
