@@ -70,7 +70,7 @@ class WorkerProcesses:
         env = {**os.environ, "CROSSVIEW_TEST_SEED": os.environ.get("CROSSVIEW_TEST_SEED", "")}
         command = [sys.executable, "-m", "crossview.cli", "worker", "--server", url, "--threads", str(threads),
                    "--cache-dir", str(self.root / cache), "--poll-seconds", "0.2", "--upload-seconds", "0.5",
-                   "--name", f"test-worker-{len(self.procs)}", *args]
+                   "--name", f"test-worker-{len(self.procs)}", "--parent-pid", str(os.getpid()), *args]
         if token:
             command += ["--token", token]
         with open(log, "wb") as out:
