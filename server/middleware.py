@@ -4,6 +4,8 @@ from __future__ import annotations
 import json
 import re
 
+from starlette.exceptions import HTTPException
+
 RECORDING_PATH = re.compile(r"^/api/runs/[^/]+/recording\.rrd$")
 
 
@@ -15,8 +17,27 @@ async def _send_json(send, status: int, detail: str) -> None:
     await send({"type": "http.response.body", "body": body})
 
 
-class _TooLarge(Exception):
-    pass
+class _TooLarge(HTTPException):
+    """Raised from ``receive``: an HTTPException, so the body parser passes it on and the app
+    answers it (413) like any other; caught here too in case it escapes before a response."""
+
+    def __init__(self, detail: str):
+        super().__init__(413, detail)
+
+
+# After refusing a body, read and discard up to this much more of it before answering: closing a
+# socket with unread bytes resets the connection, and the client would lose the 413.
+DRAIN_BYTES = 64 * 1024 * 1024
+
+
+async def _drain(receive, budget: int) -> None:
+    while budget > 0:
+        event = await receive()
+        if event["type"] != "http.request":
+            return
+        budget -= len(event.get("body", b""))
+        if not event.get("more_body", False):
+            return
 
 
 class UploadLimit:
@@ -32,6 +53,8 @@ class UploadLimit:
         message = (f"request body over the upload limit of {self.max_bytes} bytes (CROSSVIEW_MAX_UPLOAD_BYTES)")
         length = dict(scope["headers"]).get(b"content-length")
         if length is not None and length.isdigit() and int(length) > self.max_bytes:
+            if int(length) <= self.max_bytes + DRAIN_BYTES:
+                await _drain(receive, DRAIN_BYTES)
             return await _send_json(send, 413, message)
         received = 0
         started = False
@@ -42,7 +65,9 @@ class UploadLimit:
             if event["type"] == "http.request":
                 received += len(event.get("body", b""))
                 if received > self.max_bytes:
-                    raise _TooLarge()
+                    if event.get("more_body", False):
+                        await _drain(receive, DRAIN_BYTES)
+                    raise _TooLarge(message)
             return event
 
         async def tracking_send(event):
