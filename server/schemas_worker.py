@@ -115,3 +115,8 @@ class RunResult(LeaseBody):
 class RunStateRead(BaseModel):
     run: int
     state: str
+
+
+class PredictionsStored(BaseModel):
+    sha256: str
+    size: int

@@ -291,6 +291,7 @@ class RunJob:
         # The recorder is closed: its footer is written; send the rest, then the metrics and result.
         self.upload_recording(rrd_path)
         self.send_metrics()
+        predictions = self.upload_predictions(checkpoint_path, spec)
         summary = {
             "run_id": self.claim.run, "method": spec.method, "labeled_cameras": spec.labeled_cameras,
             "iterations": result.iterations_done, "cancelled": result.cancelled,
@@ -301,9 +302,36 @@ class RunJob:
             "final_losses": result.losses[-1] if result.losses else {},
             "attempt": self.claim.attempt,
         }
+        if predictions is not None:
+            summary["predictions_sha256"] = predictions
         self._write("POST", "result", json={**self.lease, "state": "succeeded", "result": summary})
         log.info("run %s: succeeded", self.claim.run)
         return "succeeded"
+
+    def upload_predictions(self, checkpoint_path: Path, spec) -> str | None:
+        """The final model's masks of every frame x camera (``crossview predict``), zipped and sent;
+        returns the sha256 the result names. None when the run wrote no checkpoint to predict from."""
+        import shutil
+        import zipfile
+
+        from crossview.predict import predict_rig
+        from crossview.train.checkpoint import load_checkpoint
+
+        if not checkpoint_path.is_file():
+            return None
+        out = self.dir / "predictions"
+        shutil.rmtree(out, ignore_errors=True)
+        from crossview.train.spec import resolve_device
+
+        predict_rig(load_checkpoint(checkpoint_path), spec.rig, out, device=str(resolve_device(spec)), progress=False)
+        archive = self.dir / "predictions.zip"
+        with zipfile.ZipFile(archive, "w", zipfile.ZIP_DEFLATED) as zf:
+            for path in sorted(out.rglob("*")):
+                if path.is_file():
+                    zf.write(path, path.relative_to(out).as_posix())
+        reply = self._write("PUT", "predictions", content=archive.read_bytes(), params=self.lease,
+                            headers={"Content-Type": "application/zip"})
+        return reply["sha256"]
 
     def _release(self, recorder, rrd_path: Path, checkpoint_path: Path, live: dict, iteration: int) -> str:
         """On SIGTERM: checkpoint the last finished iteration, send everything, release the lease."""

@@ -17,7 +17,7 @@ from server.deps import ServicesDep, WorkerDep
 from server.domain import NotFound, TokenInfo
 from server.routes.errors import http_errors
 from server.schemas_worker import (CheckpointRefRead, CheckpointStored, ChunkRead, ClaimRead, ClaimRequest,
-                                   HeartbeatRead, LeaseBody, LogTail, MetricBatch, MetricBatchRead, RunResult,
+                                   HeartbeatRead, LeaseBody, LogTail, MetricBatch, MetricBatchRead, PredictionsStored, RunResult,
                                    RunStateRead, WorkerRead, WorkerRegister)
 from server.services import Services
 from server.stores.worker_runs import WorkerRunStore
@@ -145,6 +145,18 @@ async def put_checkpoint(run: int, request: Request, services: ServicesDep, stor
     with http_errors():
         ref, new = await run_in_threadpool(store.add_checkpoint, run, worker, attempt, iteration, data)
     return CheckpointStored(iteration=ref.iteration, sha256=ref.sha256, size=ref.size, new=new)
+
+
+@router.put("/runs/{run}/predictions", response_model=PredictionsStored,
+            openapi_extra={"requestBody": {"content": {"application/zip": {}}, "required": True}})
+async def put_predictions(run: int, request: Request, services: ServicesDep, store: StoreDep, token: WorkerDep,
+                          worker: Annotated[int, Query()], attempt: Annotated[int, Query()]) -> PredictionsStored:
+    """The run's predicted masks (``crossview predict``'s folder as a zip); the result names its sha256."""
+    await run_in_threadpool(_own_worker, store, token, worker)
+    data = await _body(request, services.settings.max_upload_bytes)
+    with http_errors():
+        sha = await run_in_threadpool(store.add_predictions, run, worker, attempt, data)
+    return PredictionsStored(sha256=sha, size=len(data))
 
 
 @router.put("/runs/{run}/log", status_code=status.HTTP_204_NO_CONTENT)

@@ -195,6 +195,25 @@ class WorkerRunStore:
         blob = s.get(Blob, row.blob_sha256)
         return CheckpointRef(row.run_id, row.iteration, row.blob_sha256, blob.size if blob else 0)
 
+    # ---------------------------------------------------------------- predictions
+    def add_predictions(self, run_id: int, worker_id: int, attempt: int, data: bytes) -> str:
+        """Keep the run's predictions zip (server/stores/predictions.py); returns the sha256 the
+        worker's result then names under ``predictions_sha256``."""
+        import io
+        import zipfile
+
+        try:
+            with zipfile.ZipFile(io.BytesIO(data)) as archive:
+                if "predictions.json" not in archive.namelist():
+                    raise Invalid("body: the predictions zip holds no predictions.json")
+        except zipfile.BadZipFile:
+            raise Invalid("body: not a zip file") from None
+        staged = self.blobs.stage_bytes(data, "application/zip")
+        with self.blobs.publishing([staged]), self.db.write() as s:
+            _require_lease(s, run_id, worker_id, attempt)
+            record_blobs(s, [staged])
+        return staged.sha256
+
     # ---------------------------------------------------------------- giving a run back
     def release(self, run_id: int, worker_id: int, attempt: int, now: datetime | None = None) -> None:
         """running -> queued at once (a worker stopping on SIGTERM): the next claim resumes it

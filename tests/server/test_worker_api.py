@@ -209,3 +209,27 @@ def test_worker_tokens_reach_only_worker_endpoints_of_their_own_workers(wapi):
     assert beat.status_code == 403
     unknown = wapi.post("/api/worker/claim", json={"worker": 9999}, headers=auth(worker_a))
     assert unknown.status_code == 404 and "worker 9999 not found" in unknown.json()["detail"]
+
+
+def test_predictions_upload_is_a_zip_under_the_lease(wapi):
+    import io
+    import zipfile
+
+    run = queue_runs(wapi.services, 1)[0]
+    w = register(wapi)
+    lease = {"worker": w, "attempt": claim(wapi, w)["attempt"]}
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w") as archive:
+        archive.writestr("predictions.json", "{}")
+        archive.writestr("masks/cam00/000000.png", b"png")
+    with unchanged(wapi.services):
+        not_zip = wapi.put(f"/api/worker/runs/{run}/predictions", content=b"nope", params=lease)
+        other = wapi.put(f"/api/worker/runs/{run}/predictions", content=buffer.getvalue(),
+                         params={**lease, "attempt": 2})
+    assert not_zip.status_code == 422 and not_zip.json()["detail"] == "body: not a zip file"
+    assert other.status_code == 409
+    stored = wapi.put(f"/api/worker/runs/{run}/predictions", content=buffer.getvalue(), params=lease)
+    assert stored.status_code == 200 and wapi.services.blobs.read_bytes(stored.json()["sha256"]) == buffer.getvalue()
+    result = {"metrics": {}, "predictions_sha256": stored.json()["sha256"]}
+    wapi.post(f"/api/worker/runs/{run}/result", json={**lease, "state": "succeeded", "result": result})
+    assert wapi.get(f"/api/runs/{run}/predictions").content == buffer.getvalue()

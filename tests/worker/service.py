@@ -99,22 +99,27 @@ class WorkerProcesses:
 def read_recording(services, run_id: int):
     """The run's recording as the server assembles it, opened with rerun's own reader:
     (recording ids, entity paths, segments)."""
-    import warnings
-
-    from rerun.chunk import RrdReader
-
     from server.recordings import assemble
 
     assembled = assemble(services.blobs, services.settings.data_dir / "recordings", run_id,
                          store_of(services).chunks(run_id))
     assert assembled is not None, f"run {run_id} has no recording"
+    return (*open_recording(assembled.path), assembled.segments)
+
+
+def open_recording(path) -> tuple[list[str], set[str]]:
+    """(recording ids, entity paths) of a finished .rrd, read with rerun's own reader."""
+    import warnings
+
+    from rerun.chunk import RrdReader
+
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        reader = RrdReader(assembled.path)
+        reader = RrdReader(path)
         ids = [entry.recording_id for entry in reader.recordings()]
         entities = {str(chunk.entity_path).lstrip("/") for chunk in reader.stream()}
         reader.store()  # random access: the file is finished (footer written)
-    return ids, entities, assembled.segments
+    return ids, entities
 
 
 def expected_entities(cameras: list[str], method: str, scalars=("loss/total", "loss/labeled", "lr")) -> set[str]:

@@ -1,13 +1,19 @@
-"""End to end on loopback, on SQLite and Postgres: a real uvicorn, a synthetic rig uploaded
-through the API, a 3-method x 2-count grid of tiny runs, two real worker processes. Every run
-succeeds, is claimed exactly once (the claim log), and its recording opens with rerun's reader
-holding the entities of docs/recordings.md. Also: many workers, many runs, each run once."""
+"""End to end on loopback, on SQLite and Postgres: a real uvicorn, ``crossview push`` of a
+synthetic rig, a 3-method x 2-count comparison of tiny runs, two real worker processes. Every run
+succeeds, is claimed exactly once (the claim log), the results table is complete, and every
+``recording.rrd`` downloads and opens with rerun's reader holding the entities of
+docs/recordings.md. Also: many workers, many runs, each run once."""
 from __future__ import annotations
+
+import io
+import subprocess
+import sys
+import zipfile
 
 import pytest
 
 from tests.server.rigdata import loaded_rig, rig_json
-from tests.worker.service import (assert_series_complete, expected_entities, queue_runs, read_recording,
+from tests.worker.service import (TINY, assert_series_complete, open_recording, expected_entities, queue_runs,
                                   store_of, view_kinds, wait_until_final)
 
 
@@ -26,11 +32,23 @@ def wapi(short_lease):
         yield client
 
 
-def test_comparison_grid_trains_on_two_workers(wapi, synth_folder, workers):
-    rig = loaded_rig(wapi, synth_folder)
+def push(url: str, folder) -> int:
+    done = subprocess.run([sys.executable, "-m", "crossview.cli", "push", str(folder), "--server", url],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    return int(done.stdout.split()[-1])
+
+
+def test_comparison_grid_trains_on_two_workers(wapi, synth_folder, workers, tmp_path):
+    rig = push(wapi.server.url, synth_folder)
     cameras = [c["name"] for c in rig_json(synth_folder)["cameras"]]
-    cells = [(m, cameras[:k]) for m in ("no_aug", "prior", "cross") for k in (2, 3)]
-    runs = queue_runs(wapi.services, rig, cells)
+    base = {k: v for k, v in TINY.items() if k not in ("name", "rig")}
+    reply = wapi.post("/api/comparisons", json={"rig": str(rig), "base_spec": base, "label_pool": "all",
+                                                "methods": ["no_aug", "prior", "cross"], "labeled": [2, 3]})
+    assert reply.status_code == 201, reply.text
+    comparison = reply.json()
+    runs = [r["id"] for r in comparison["runs"]]
+    assert len(runs) == 6
     for _ in range(2):
         workers.start(wapi.server.url, "--exit-when-idle", "3")
     states = wait_until_final(wapi.services, runs)
@@ -39,16 +57,27 @@ def test_comparison_grid_trains_on_two_workers(wapi, synth_folder, workers):
     assert sorted(r for r, *_ in log) == sorted(runs), log  # one claim per run
     assert {outcome for *_, outcome in log} == {"succeeded"}
     assert len({w for _, _, w, _ in log}) == 2, "both workers should have trained"
-    for run, (method, labeled) in zip(runs, cells):
-        record = wapi.services.runs.get(run)
-        assert record.result["labeled_cameras"] == labeled and record.result["method"] == method
-        assert set(record.result["metrics"]) >= {"iou", "pixel_acc"}
-        assert_series_complete(wapi.services, run, 10)
-        ids, entities, segments = read_recording(wapi.services, run)
-        assert ids == [str(run)] and segments == 1
+    results = wapi.get(f"/api/comparisons/{comparison['id']}/results").json()
+    assert results["complete"] is True and len(results["cells"]) == 6
+    assert all(v is not None for row in results["rows"] for v in row["iou"] + row["pixel_acc"])
+    for run in runs:
+        record = wapi.get(f"/api/runs/{run}").json()
+        method = record["method"]
+        assert_series_complete(wapi.services, run, TINY["iterations"])
+        download = wapi.get(f"/api/runs/{run}/recording.rrd")
+        assert download.status_code == 200, download.text
+        path = tmp_path / f"run-{run}.rrd"
+        path.write_bytes(download.content)
+        ids, entities = open_recording(path)
+        assert ids == [str(run)]
         assert entities >= expected_entities(cameras, method), sorted(entities)
         kinds = {"image", "prediction", "upper_bound", "frame"} | ({"prior"} if method != "no_aug" else set())
         assert view_kinds(entities) >= kinds | {"ground_truth"}, sorted(entities)
+        predictions = wapi.get(f"/api/runs/{run}/predictions")
+        assert predictions.status_code == 200, predictions.text
+        with zipfile.ZipFile(io.BytesIO(predictions.content)) as archive:
+            names = set(archive.namelist())
+        assert "predictions.json" in names and f"masks/{cameras[0]}/000000.png" in names
 
 
 def test_four_workers_forty_runs_each_executes_once(wapi, synth_folder, workers):
