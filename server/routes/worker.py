@@ -15,18 +15,22 @@ from starlette.concurrency import run_in_threadpool
 
 from server.deps import ServicesDep, WorkerDep
 from server.domain import NotFound, TokenInfo
-from server.routes.errors import http_errors
+from server.routes.errors import ERRORS, ErrorRead, http_errors
 from server.schemas_worker import (CheckpointRefRead, CheckpointStored, ChunkRead, ClaimRead, ClaimRequest,
                                    HeartbeatRead, LeaseBody, LogTail, MetricBatch, MetricBatchRead, PredictionsStored, RunResult,
                                    RunStateRead, WorkerRead, WorkerRegister)
 from server.services import Services
 from server.stores.worker_runs import WorkerRunStore
 
+# ERRORS first: a body that cannot be parsed answers 400 and a missing token 401 here too
+# (found by schemathesis: POST /api/worker/runs/{run}/release with a non-JSON body).
 router = APIRouter(prefix="/api/worker", tags=["worker"],
-                   responses={403: {"description": "not a worker token, or a worker of another token"},
-                              404: {"description": "no such worker or run"},
-                              409: {"description": "the worker does not hold the run's attempt; detail says why"},
-                              422: {"description": "bad field; detail names it"}})
+                   responses={**ERRORS,
+                              403: {"model": ErrorRead, "description": "not a worker token, or a worker of another token"},
+                              404: {"model": ErrorRead, "description": "no such worker or run"},
+                              409: {"model": ErrorRead, "description": "the worker does not hold the run's attempt; "
+                                                                       "detail says why"},
+                              422: {"model": ErrorRead, "description": "bad field; detail names it"}})
 
 MAX_CHUNK_BYTES = 256 * 1024 * 1024
 

@@ -58,7 +58,8 @@ class RigStore:
     @staticmethod
     def _rig_row(session: Session, rig: int | str) -> RigRow:
         if isinstance(rig, int) or (isinstance(rig, str) and rig.isdigit()):
-            row = session.get(RigRow, int(rig))
+            # An id past the column's range names no rig (SQLite would overflow, Postgres refuse).
+            row = session.get(RigRow, int(rig)) if 0 <= int(rig) <= 2**31 - 1 else None
         else:
             row = session.scalars(select(RigRow).where(RigRow.name == rig)).one_or_none()
         if row is None:

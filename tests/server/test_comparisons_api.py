@@ -207,3 +207,9 @@ def test_a_worker_token_cannot_create_or_read_comparisons(api, rig):
         reply = api.post("/api/comparisons", json={"rig": "dome", "labeled": [1]})
     assert reply.status_code == 401
     assert api.get("/api/comparisons", headers=headers).status_code == 403
+
+
+def test_a_rig_id_past_the_integer_range_is_not_found(api):
+    huge = "9" * 30
+    for reply in (api.post("/api/comparisons", json={"rig": huge, "labeled": [1]}), api.get(f"/api/rigs/{huge}")):
+        assert (reply.status_code, reply.json()) == (404, {"detail": f"rig '{huge}' not found"})
