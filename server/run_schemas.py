@@ -25,11 +25,6 @@ def finite(value: Any) -> Any:
     return value
 
 
-class ErrorRead(BaseModel):
-    detail: Any = Field(description="what was wrong, naming the field or state (a string, or a list of "
-                                    "{loc, msg, type} for a refused body)")
-
-
 class CellCreate(BaseModel):
     """One cell given explicitly: a method and its labeled cameras."""
 
@@ -90,6 +85,14 @@ class RunSummaryRead(BaseModel):
                    state=run.state, attempt=run.attempt, created_at=run.created_at, updated_at=run.updated_at,
                    started_at=run.started_at, finished_at=run.finished_at, iou=finite(overall.get("iou")),
                    pixel_acc=finite(overall.get("pixel_acc")))
+
+
+    @classmethod
+    def of_row(cls, row: dict) -> "RunSummaryRead":
+        """From a row of server/stores/run_listing.py (the summary's columns only)."""
+        overall = (row["result"] or {}).get("metrics") or {}
+        return cls(**{k: v for k, v in row.items() if k != "result"}, labeled=len(row["labeled_cameras"]),
+                   iou=finite(overall.get("iou")), pixel_acc=finite(overall.get("pixel_acc")))
 
 
 class RunRead(RunSummaryRead):

@@ -101,18 +101,38 @@ class RunJob:
         self._uploaded = 0  # bytes of the segment the server holds
         self._log = _RunLog()
         self._heartbeat_stop = threading.Event()
+        self.done_iteration = 0
 
     # ------------------------------------------------------------------ the server calls
     def _path(self, what: str) -> str:
         return f"/api/worker/runs/{self.claim.run}/{what}"
 
     def _write(self, method: str, what: str, **kwargs):
-        """A write under the lease: a 409 marks the lease lost (and is re-raised)."""
+        """A write under the lease. A 409 is either a cancel (which the heartbeat reply confirms)
+        or a lost lease; either way the run stops and the error is re-raised."""
         try:
             return self.client.json(method, self._path(what), **kwargs)
         except LeaseLost as exc:
-            self._lose(str(exc.detail))
+            if not self._confirm_cancelled():
+                self._lose(str(exc.detail))
             raise
+
+    def _confirm_cancelled(self) -> bool:
+        if self.flags.cancelled.is_set():
+            return True
+        try:
+            reply = self.client.json("POST", self._path("heartbeat"), json=self.lease)
+        except (LeaseLost, ServerUnreachable):
+            return False
+        if reply["state"] == "cancelled":
+            self._cancel()
+            return True
+        return False
+
+    def _cancel(self) -> None:
+        if not self.flags.cancelled.is_set():
+            log.info("run %s: cancelled by the server", self.claim.run)
+            self.flags.cancelled.set()
 
     def _lose(self, reason: str) -> None:
         if not self.flags.lost.is_set():
@@ -130,9 +150,8 @@ class RunJob:
             except ServerUnreachable as exc:
                 log.warning("run %s: heartbeat: %s", self.claim.run, exc)
                 continue
-            if reply["state"] == "cancelled" and not self.flags.cancelled.is_set():
-                log.info("run %s: cancelled by the server", self.claim.run)
-                self.flags.cancelled.set()
+            if reply["state"] == "cancelled":
+                self._cancel()
 
     def send_metrics(self) -> None:
         while self._points:
@@ -168,6 +187,9 @@ class RunJob:
         try:
             return self._train()
         except LeaseLost:
+            if self.flags.cancelled.is_set():
+                log.info("run %s: stopped after iteration %s (cancelled)", self.claim.run, self.done_iteration)
+                return "cancelled"
             return "lost"
         except Exception as exc:  # noqa: BLE001 - any failure of the run is reported as its result
             tail = "".join(traceback.format_exception(exc))[-8000:]
@@ -220,7 +242,7 @@ class RunJob:
         rrd_path = self.dir / f"segment-{self.claim.segment}.rrd"
         checkpoint_path = self.dir / "checkpoint.pt"
         live: dict = {}       # the loop's live model / optimizer / generators (see _stop_checkpoint)
-        done = {"iteration": int(resume["iteration"]) if resume else 0}
+        self.done_iteration = int(resume["iteration"]) if resume else 0
         started = time.time()
 
         with RunRecorder(rrd_path, self.claim.recording_id) as recorder:
@@ -230,7 +252,7 @@ class RunJob:
 
             def on_metrics(iteration: int, values: dict) -> None:
                 self._points += [{"name": k, "iteration": iteration, "value": float(v)} for k, v in values.items()]
-                done["iteration"] = iteration
+                self.done_iteration = iteration
                 if iteration % 10 == 0 or any(k.startswith("metric/") for k in values):
                     recorder.log_scalars(iteration, values)
                 now = time.monotonic()
@@ -262,13 +284,14 @@ class RunJob:
             if self.flags.lost.is_set():
                 return "lost"
             if self.flags.cancelled.is_set():
-                log.info("run %s: stopped after iteration %s (cancelled)", self.claim.run, done["iteration"])
+                log.info("run %s: stopped after iteration %s (cancelled)", self.claim.run, self.done_iteration)
                 return "cancelled"
             if result.cancelled:  # SIGTERM: checkpoint this iteration, then give the run back
-                return self._release(recorder, rrd_path, checkpoint_path, live, done["iteration"])
+                return self._release(recorder, rrd_path, checkpoint_path, live, self.done_iteration)
         # The recorder is closed: its footer is written; send the rest, then the metrics and result.
         self.upload_recording(rrd_path)
         self.send_metrics()
+        predictions = self.upload_predictions(checkpoint_path, spec)
         summary = {
             "run_id": self.claim.run, "method": spec.method, "labeled_cameras": spec.labeled_cameras,
             "iterations": result.iterations_done, "cancelled": result.cancelled,
@@ -279,9 +302,36 @@ class RunJob:
             "final_losses": result.losses[-1] if result.losses else {},
             "attempt": self.claim.attempt,
         }
+        if predictions is not None:
+            summary["predictions_sha256"] = predictions
         self._write("POST", "result", json={**self.lease, "state": "succeeded", "result": summary})
         log.info("run %s: succeeded", self.claim.run)
         return "succeeded"
+
+    def upload_predictions(self, checkpoint_path: Path, spec) -> str | None:
+        """The final model's masks of every frame x camera (``crossview predict``), zipped and sent;
+        returns the sha256 the result names. None when the run wrote no checkpoint to predict from."""
+        import shutil
+        import zipfile
+
+        from crossview.predict import predict_rig
+        from crossview.train.checkpoint import load_checkpoint
+
+        if not checkpoint_path.is_file():
+            return None
+        out = self.dir / "predictions"
+        shutil.rmtree(out, ignore_errors=True)
+        from crossview.train.spec import resolve_device
+
+        predict_rig(load_checkpoint(checkpoint_path), spec.rig, out, device=str(resolve_device(spec)), progress=False)
+        archive = self.dir / "predictions.zip"
+        with zipfile.ZipFile(archive, "w", zipfile.ZIP_DEFLATED) as zf:
+            for path in sorted(out.rglob("*")):
+                if path.is_file():
+                    zf.write(path, path.relative_to(out).as_posix())
+        reply = self._write("PUT", "predictions", content=archive.read_bytes(), params=self.lease,
+                            headers={"Content-Type": "application/zip"})
+        return reply["sha256"]
 
     def _release(self, recorder, rrd_path: Path, checkpoint_path: Path, live: dict, iteration: int) -> str:
         """On SIGTERM: checkpoint the last finished iteration, send everything, release the lease."""

@@ -11,19 +11,20 @@ from fastapi.security import HTTPAuthorizationCredentials
 
 from server.deps import ServicesDep, UserDep, _bearer, require_user
 from server.domain import TokenInfo
-from server.routes.errors import http_errors
-from server.run_schemas import ErrorRead, MetricSeriesRead, MetricsRead, RunPage, RunRead, RunState, RunSummaryRead
+from server.routes.errors import ERRORS, ErrorRead, http_errors
+from server.run_schemas import MetricSeriesRead, MetricsRead, RunPage, RunRead, RunState, RunSummaryRead
 
-router = APIRouter(prefix="/api/runs", tags=["runs"])
+router = APIRouter(prefix="/api/runs", tags=["runs"], responses=ERRORS)
 RunId = Annotated[int, Path(ge=1, le=2**31 - 1)]
 NOT_FOUND = {404: {"model": ErrorRead, "description": "no such run, or it has not produced this yet"}}
 WRONG_STATE = {409: {"model": ErrorRead, "description": "the run is in a state this move does not start from"}}
 
 
 def _files(services):
-    from server.stores.run_files import RunFileStore
+    """What workers wrote about their runs (server/stores/worker_runs.py)."""
+    from server.stores.worker_runs import WorkerRunStore
 
-    return RunFileStore(services.db, services.blobs)
+    return WorkerRunStore(services.db, services.blobs)
 
 
 @router.get("", response_model=RunPage)
@@ -34,10 +35,12 @@ def list_runs(services: ServicesDep, _: UserDep,
                                                   "page")] = None,
               limit: Annotated[int, Query(ge=1, le=1000)] = 100) -> RunPage:
     """Runs in id order, a page at a time."""
-    page = services.runs.list(comparison_id=comparison, state=state, after=cursor, limit=limit + 1)
+    from server.stores.run_listing import run_summaries
+
+    page = run_summaries(services.db, comparison_id=comparison, state=state, after=cursor, limit=limit + 1)
     more = len(page) > limit
     page = page[:limit]
-    return RunPage(runs=[RunSummaryRead.of(r) for r in page], next_cursor=page[-1].id if more else None)
+    return RunPage(runs=[RunSummaryRead.of_row(r) for r in page], next_cursor=page[-1]["id"] if more else None)
 
 
 @router.get("/{run}", response_model=RunRead, responses=NOT_FOUND)
@@ -61,18 +64,17 @@ def retry_run(run: RunId, services: ServicesDep, _: UserDep) -> RunRead:
 
 
 @router.get("/{run}/metrics", response_model=MetricsRead, responses=NOT_FOUND)
-def run_metrics(run: RunId, services: ServicesDep, _: UserDep,
+def run_metrics(run: RunId, request: Request, services: ServicesDep, _: UserDep,
                 names: Annotated[list[str] | None, Query(description="metric names (repeat, or comma "
                                                          "separated); default all")] = None,
                 max_points: Annotated[int, Query(ge=1, le=100_000, description="buckets per series at most; "
                                                  "each keeps its min, max and last value")] = 1000) -> MetricsRead:
     from server.run_schemas import finite
-    from server.stores.metrics import metric_series
 
     wanted = [n for item in names or [] for n in item.split(",") if n] or None
     with http_errors():
         services.runs.get(run)
-    series = metric_series(services.db, run, wanted, max_points)
+    series = request.app.state.metric_cache.series(services.db, run, wanted, max_points)
     return MetricsRead(run=run, max_points=max_points, series=[
         MetricSeriesRead(name=s.name, count=s.count, downsampled=s.downsampled, iteration=s.iteration,
                          value=finite(s.value), min=finite(s.min), max=finite(s.max)) for s in series])
@@ -114,21 +116,24 @@ def run_recording_head(run: RunId, request: Request, services: ServicesDep,
 
 
 def _recording(run: int, request: Request, services, segment: int | None) -> Response:
-    from server.byte_ranges import RangeNotSatisfiable, etag, parse_range, read_range, stream_pieces
+    from server.byte_ranges import RangeNotSatisfiable, parse_range, read_file_range
+    from server.recordings import assemble
 
     with http_errors():
-        chunks = _files(services).recording_chunks(run)
+        chunks = _files(services).chunks(run)
     if segment is not None:
         chunks = [c for c in chunks if c.segment == segment]
-    pieces = stream_pieces(chunks)
-    if not pieces:
+    recording = assemble(services.blobs, services.settings.data_dir / "recordings", run, chunks)
+    if recording is None:
         which = f"segment {segment} of its recording" if segment is not None else "recording"
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"run {run} has no {which} yet")
-    total = sum(p.length for p in pieces)
-    tag = etag(run, pieces)
+    # Opened at once: a newer chunk makes a newer file and removes this one, and an open file survives that.
+    fh = open(recording.path, "rb")
+    total, tag = recording.size, f'"{recording.etag}"'
     headers = {"ETag": tag, "Accept-Ranges": "bytes", "Cache-Control": "no-cache",
                "Content-Disposition": f'inline; filename="run-{run}.rrd"'}
     if tag in [t.strip() for t in request.headers.get("if-none-match", "").split(",")]:
+        fh.close()
         return Response(status_code=status.HTTP_304_NOT_MODIFIED, headers=headers)
     wanted = request.headers.get("range")
     if_range = request.headers.get("if-range")
@@ -137,6 +142,7 @@ def _recording(run: int, request: Request, services, segment: int | None) -> Res
     try:
         span = parse_range(wanted, total)
     except RangeNotSatisfiable:
+        fh.close()
         return Response(status_code=status.HTTP_416_RANGE_NOT_SATISFIABLE,
                         headers={**headers, "Content-Range": f"bytes */{total}"})
     start, end = span if span is not None else (0, total - 1)
@@ -146,8 +152,9 @@ def _recording(run: int, request: Request, services, segment: int | None) -> Res
         code = status.HTTP_206_PARTIAL_CONTENT
         headers["Content-Range"] = f"bytes {start}-{end}/{total}"
     if request.method == "HEAD":
+        fh.close()
         return Response(status_code=code, headers=headers, media_type="application/octet-stream")
-    return StreamingResponse(read_range(services.blobs, pieces, start, end), status_code=code, headers=headers,
+    return StreamingResponse(read_file_range(fh, start, end), status_code=code, headers=headers,
                              media_type="application/octet-stream")
 
 
@@ -156,6 +163,7 @@ def _recording(run: int, request: Request, services, segment: int | None) -> Res
                              "(torch.load-able dict; X-Checkpoint-Iteration names its iteration)"}, **NOT_FOUND})
 def run_checkpoint(run: RunId, services: ServicesDep, _: UserDep) -> Response:
     with http_errors():
+        services.runs.get(run)
         latest = _files(services).latest_checkpoint(run)
     if latest is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"run {run} has no checkpoint yet")
@@ -164,12 +172,12 @@ def run_checkpoint(run: RunId, services: ServicesDep, _: UserDep) -> Response:
                         headers={"ETag": f'"{latest.sha256}"', "X-Checkpoint-Iteration": str(latest.iteration)})
 
 
-@router.get("/{run}/log", response_class=PlainTextResponse,
+@router.get("/{run}/log", response_class=Response,
             responses={200: {"content": {"text/plain": {}}, "description": "the tail of the run's log"},
                        **NOT_FOUND})
-def run_log(run: RunId, services: ServicesDep, _: UserDep) -> PlainTextResponse:
+def run_log(run: RunId, services: ServicesDep, _: UserDep) -> Response:
     with http_errors():
-        return PlainTextResponse(_files(services).log(run))
+        return PlainTextResponse(_files(services).log_tail(run))
 
 
 @router.get("/{run}/predictions", response_class=Response,
@@ -181,11 +189,11 @@ def run_predictions(run: RunId, services: ServicesDep, _: UserDep,
                                                                     "JSON")] = "zip") -> Response:
     """Masks for every frame x camera, predicted by the run's final model (the worker uploads them
     when the run succeeds)."""
-    from server.stores.run_files import PREDICTIONS_KEY
+    from server.stores.predictions import predictions_blob
 
     with http_errors():
         record = services.runs.get(run)
-    sha = (record.result or {}).get(PREDICTIONS_KEY)
+    sha = predictions_blob(record.result)
     if not sha or not services.blobs.exists(sha):
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"run {run} has no predictions (state {record.state}; a "
                                                        "worker uploads them when the run succeeds)")

@@ -15,18 +15,22 @@ from starlette.concurrency import run_in_threadpool
 
 from server.deps import ServicesDep, WorkerDep
 from server.domain import NotFound, TokenInfo
-from server.routes.errors import http_errors
+from server.routes.errors import ERRORS, ErrorRead, http_errors
 from server.schemas_worker import (CheckpointRefRead, CheckpointStored, ChunkRead, ClaimRead, ClaimRequest,
-                                   HeartbeatRead, LeaseBody, LogTail, MetricBatch, MetricBatchRead, RunResult,
+                                   HeartbeatRead, LeaseBody, LogTail, MetricBatch, MetricBatchRead, PredictionsStored, RunResult,
                                    RunStateRead, WorkerRead, WorkerRegister)
 from server.services import Services
 from server.stores.worker_runs import WorkerRunStore
 
+# ERRORS first: a body that cannot be parsed answers 400 and a missing token 401 here too
+# (found by schemathesis: POST /api/worker/runs/{run}/release with a non-JSON body).
 router = APIRouter(prefix="/api/worker", tags=["worker"],
-                   responses={403: {"description": "not a worker token, or a worker of another token"},
-                              404: {"description": "no such worker or run"},
-                              409: {"description": "the worker does not hold the run's attempt; detail says why"},
-                              422: {"description": "bad field; detail names it"}})
+                   responses={**ERRORS,
+                              403: {"model": ErrorRead, "description": "not a worker token, or a worker of another token"},
+                              404: {"model": ErrorRead, "description": "no such worker or run"},
+                              409: {"model": ErrorRead, "description": "the worker does not hold the run's attempt; "
+                                                                       "detail says why"},
+                              422: {"model": ErrorRead, "description": "bad field; detail names it"}})
 
 MAX_CHUNK_BYTES = 256 * 1024 * 1024
 
@@ -145,6 +149,18 @@ async def put_checkpoint(run: int, request: Request, services: ServicesDep, stor
     with http_errors():
         ref, new = await run_in_threadpool(store.add_checkpoint, run, worker, attempt, iteration, data)
     return CheckpointStored(iteration=ref.iteration, sha256=ref.sha256, size=ref.size, new=new)
+
+
+@router.put("/runs/{run}/predictions", response_model=PredictionsStored,
+            openapi_extra={"requestBody": {"content": {"application/zip": {}}, "required": True}})
+async def put_predictions(run: int, request: Request, services: ServicesDep, store: StoreDep, token: WorkerDep,
+                          worker: Annotated[int, Query()], attempt: Annotated[int, Query()]) -> PredictionsStored:
+    """The run's predicted masks (``crossview predict``'s folder as a zip); the result names its sha256."""
+    await run_in_threadpool(_own_worker, store, token, worker)
+    data = await _body(request, services.settings.max_upload_bytes)
+    with http_errors():
+        sha = await run_in_threadpool(store.add_predictions, run, worker, attempt, data)
+    return PredictionsStored(sha256=sha, size=len(data))
 
 
 @router.put("/runs/{run}/log", status_code=status.HTTP_204_NO_CONTENT)
