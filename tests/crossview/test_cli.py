@@ -44,11 +44,12 @@ def test_help_builds_every_subcommand_and_imports_no_heavy_module(args):
     assert loaded == [], f"`crossview {' '.join(args)}` imported {loaded}"
 
 
-def test_top_help_lists_all_six_subcommands():
+def test_top_help_lists_every_subcommand():
     proc, _ = imported_modules("--help")
     listed = re.findall(r"^    (\w+)\s", proc.stdout, flags=re.MULTILINE)
     assert listed == [name for name, _, _ in SUBCOMMANDS]
-    assert [name for name, _, _ in SUBCOMMANDS] == ["synth", "import", "check", "train", "compare", "predict"]
+    assert [name for name, _, _ in SUBCOMMANDS] == ["synth", "import", "check", "train", "compare", "predict",
+                                                    "serve", "token", "push", "pull", "worker"]
 
 
 def test_python_dash_m_reports_errors_like_the_console_script(tmp_path):
