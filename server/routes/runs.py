@@ -75,9 +75,13 @@ def run_metrics(run: RunId, request: Request, services: ServicesDep, _: UserDep,
     with http_errors():
         services.runs.get(run)
     series = request.app.state.metric_cache.series(services.db, run, wanted, max_points)
-    return MetricsRead(run=run, max_points=max_points, series=[
-        MetricSeriesRead(name=s.name, count=s.count, downsampled=s.downsampled, iteration=s.iteration,
-                         value=finite(s.value), min=finite(s.min), max=finite(s.max)) for s in series])
+    body = MetricsRead.model_construct(run=run, max_points=max_points, series=[
+        MetricSeriesRead.model_construct(name=s.name, count=s.count, downsampled=s.downsampled, iteration=s.iteration,
+                                         value=finite(s.value), min=finite(s.min), max=finite(s.max))
+        for s in series])
+    # Built from typed arrays, so validating 4 x 1,000 numbers per series again would only cost time
+    # (a plot polls this); the response model still documents the shape.
+    return Response(body.model_dump_json(), media_type="application/json")
 
 
 def recording_reader(services: ServicesDep,
