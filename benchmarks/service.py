@@ -65,8 +65,9 @@ def served(data_dir: Path, database_url: str):
     env = {**os.environ, "CROSSVIEW_DATA_DIR": str(data_dir), "CROSSVIEW_DATABASE_URL": database_url,
            "OMP_NUM_THREADS": "1"}
     log = open(data_dir.parent / "serve.log", "wb")
+    # --workers 0: a local worker would claim the benchmark's queued runs and load the machine.
     proc = subprocess.Popen([sys.executable, "-m", "crossview.cli", "serve", "--port", str(port), "--log-level",
-                             "warning"], env=env, stdout=log, stderr=subprocess.STDOUT, cwd=REPO)
+                             "warning", "--workers", "0"], env=env, stdout=log, stderr=subprocess.STDOUT, cwd=REPO)
     url = f"http://127.0.0.1:{port}"
     try:
         deadline = time.monotonic() + 120

@@ -138,7 +138,8 @@ def serve_on(settings, port: int, env: dict):
                    "CROSSVIEW_DATABASE_URL": settings.resolved_database_url, **env}
     log = Path(settings.data_dir).parent / f"serve-{port}-{time.monotonic_ns()}.log"
     with open(log, "wb") as out:
-        proc = subprocess.Popen([sys.executable, "-m", "crossview.cli", "serve", "--port", str(port)],
+        # --workers 0: the server's own local worker would race the test's worker for the run.
+        proc = subprocess.Popen([sys.executable, "-m", "crossview.cli", "serve", "--port", str(port), "--workers", "0"],
                                 env=environment, stdout=out, stderr=subprocess.STDOUT)
     url = f"http://127.0.0.1:{port}"
     try:
