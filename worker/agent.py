@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from worker.cache import BlobCache
-from worker.client import ApiError, Backoff, ServerClient, ServerUnreachable
+from worker.client import ApiError, ServerClient, ServerUnreachable
 from worker.job import Claim, RunJob
 
 log = logging.getLogger("crossview.worker")
@@ -29,7 +29,7 @@ class WorkerOptions:
     name: str
     cache_dir: Path
     device: str = "cpu"
-    poll_seconds: float = 1.0
+    poll_seconds: float = 0.5           # an idle worker claims this often: a queued run starts within it
     upload_seconds: float = 3.0
     metric_seconds: float = 2.0
     max_runs: int | None = None          # exit after this many runs (tests, batch schedulers)
@@ -100,7 +100,6 @@ class Worker:
             log.error("worker: the server refused to register this worker: %s", exc)
             return 2
         idle_since = time.monotonic()
-        backoff = Backoff(self.options.poll_seconds, max(self.options.poll_seconds, 5.0))
         while not self.shutdown.is_set():
             if self.options.max_runs is not None and len(self.outcomes) >= self.options.max_runs:
                 break
@@ -114,10 +113,8 @@ class Worker:
             if claim is None:
                 if self.options.exit_when_idle is not None and time.monotonic() - idle_since > self.options.exit_when_idle:
                     break
-                self.shutdown.wait(backoff.next)
-                backoff.next = min(backoff.next * 1.5, backoff.longest)
+                self.shutdown.wait(self.options.poll_seconds)
                 continue
-            backoff.next = backoff.first
             job = RunJob(self.client, self.cache, self.options.cache_dir / "work", self.id, claim, self.shutdown,
                          upload_seconds=self.options.upload_seconds, metric_seconds=self.options.metric_seconds)
             outcome = job.run()

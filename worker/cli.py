@@ -18,12 +18,28 @@ def default_cache_dir() -> Path:
     return Path(base) / "crossview-worker"
 
 
+def read_token_file(path: Path, timeout: float = 300.0) -> str:
+    """The first line of ``path``, once the file exists and holds one."""
+    import time
+
+    deadline = time.monotonic() + timeout
+    while True:
+        if path.is_file() and (text := path.read_text().strip()):
+            return text.splitlines()[0].strip()
+        if time.monotonic() > deadline:
+            raise FileNotFoundError(f"--token-file {path}: no token appeared in {timeout:.0f} s")
+        time.sleep(0.5)
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--server", default=os.environ.get("CROSSVIEW_SERVER", "http://127.0.0.1:8000"),
                         help="the server's URL (default CROSSVIEW_SERVER or http://127.0.0.1:8000)")
     parser.add_argument("--token", default=os.environ.get("CROSSVIEW_WORKER_TOKEN"),
                         help="a worker token (crossview token create NAME --role worker; default "
                              "CROSSVIEW_WORKER_TOKEN); none for a server without tokens")
+    parser.add_argument("--token-file", default=os.environ.get("CROSSVIEW_WORKER_TOKEN_FILE"),
+                        help="read the token from this file, waiting for it to appear (docker-compose.yml: the "
+                             "server writes it to a shared volume)")
     parser.add_argument("--name", default=None, help="the worker's name (default host:pid)")
     parser.add_argument("--cache-dir", default=os.environ.get("CROSSVIEW_WORKER_CACHE"),
                         help="blob cache and work folder (default CROSSVIEW_WORKER_CACHE or "
@@ -31,7 +47,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threads", type=int, default=None,
                         help="torch and numba threads (default: the machine's cores, or CROSSVIEW_WORKER_THREADS)")
     parser.add_argument("--device", default="cpu", help="the device this worker reports (runs use their spec's)")
-    parser.add_argument("--poll-seconds", type=float, default=1.0, help="longest wait between claims while idle")
+    parser.add_argument("--poll-seconds", type=float, default=0.5,
+                        help="an idle worker asks for a run this often (a queued run starts within it)")
     parser.add_argument("--upload-seconds", type=float, default=3.0,
                         help="send the recording at least this often while training")
     parser.add_argument("--max-runs", type=int, default=None, help="exit after this many runs")
@@ -59,6 +76,8 @@ def run(args: argparse.Namespace) -> int:
                             cache_dir=Path(args.cache_dir) if args.cache_dir else default_cache_dir(),
                             device=args.device, poll_seconds=args.poll_seconds, upload_seconds=args.upload_seconds,
                             max_runs=args.max_runs, exit_when_idle=args.exit_when_idle)
+    if args.token_file and not args.token:
+        options.token = read_token_file(Path(args.token_file))
     worker = Worker(options)
     worker.install_signal_handlers()
     if args.parent_pid:

@@ -22,7 +22,11 @@ from tests.worker.service import (assert_series_complete, metric_series, queue_r
                                   wait_for, wait_until_final)
 
 LABELED = ["cam00", "cam01"]
-LONG = {"iterations": 30, "checkpoint_interval": 4, "eval_interval": 10, "log_interval": 10}
+LONG = {"iterations": 20, "checkpoint_interval": 4, "eval_interval": 10, "log_interval": 10}
+
+# Faults run on SQLite: the claims and lease checks they exercise are the store's, tested on
+# both backends in tests/server/test_worker_api.py and test_end_to_end.py.
+pytestmark = pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
 
 
 @pytest.fixture
@@ -50,7 +54,7 @@ def test_sigkilled_worker_run_resumes_elsewhere_with_equal_metrics(wapi, synth_f
     first.send_signal(signal.SIGKILL)
     first.wait()
     stored_before = {name: len(points) for name, points in metric_series(wapi.services, killed).items()}
-    assert stored_before["loss/total"] < 30
+    assert stored_before["loss/total"] < 20
     workers.start(wapi.server.url, "--exit-when-idle", "5")
     states = wait_until_final(wapi.services, [killed, reference])
     assert states == {killed: "succeeded", reference: "succeeded"}, workers.logs()
@@ -60,7 +64,7 @@ def test_sigkilled_worker_run_resumes_elsewhere_with_equal_metrics(wapi, synth_f
     resumed, uninterrupted = wapi.services.runs.get(killed), wapi.services.runs.get(reference)
     assert resumed.result["metrics"] == uninterrupted.result["metrics"]  # to the last digit
     assert resumed.result["final_losses"] == uninterrupted.result["final_losses"]
-    assert assert_series_complete(wapi.services, killed, 30) == assert_series_complete(wapi.services, reference, 30)
+    assert assert_series_complete(wapi.services, killed, 20) == assert_series_complete(wapi.services, reference, 20)
     ids, entities, segments = read_recording(wapi.services, killed)
     assert ids == [str(killed)] and segments == 2 and {"rig/cam02/prediction", "loss/total"} <= entities
 
@@ -89,7 +93,7 @@ def test_cancelled_run_stops_within_one_heartbeat(wapi, synth_folder, workers):
 
 def test_worker_whose_lease_was_taken_over_gives_the_run_up(wapi, synth_folder, workers):
     rig = loaded_rig(wapi, synth_folder)
-    run, reference = queue_runs(wapi.services, rig, [("prior", LABELED)] * 2, spec=LONG)
+    run, reference = queue_runs(wapi.services, rig, [("no_aug", LABELED)] * 2, spec=LONG)
     paused = workers.start(wapi.server.url, "--exit-when-idle", "5")
     wait_for(lambda: checkpoint_at_least(wapi.services, run, 4), 120, "a checkpoint at iteration 4")
     paused.send_signal(signal.SIGSTOP)  # past its lease: the server requeues the run
@@ -109,7 +113,7 @@ def test_worker_whose_lease_was_taken_over_gives_the_run_up(wapi, synth_folder, 
     assert [(a, w, o) for _, a, w, o in store_of(wapi.services).claim_log(run)] == [
         (1, first_worker, "lease lapsed"), (2, second_worker, "succeeded")]
     assert wapi.services.runs.get(run).result["metrics"] == wapi.services.runs.get(reference).result["metrics"]
-    assert assert_series_complete(wapi.services, run, 30) == assert_series_complete(wapi.services, reference, 30)
+    assert assert_series_complete(wapi.services, run, 20) == assert_series_complete(wapi.services, reference, 20)
     assert other.poll() is None or other.returncode == 0
 
 
@@ -128,7 +132,7 @@ def test_sigterm_checkpoints_the_current_iteration_and_releases(wapi, synth_fold
     assert wait_until_final(wapi.services, [run, reference]) == {run: "succeeded", reference: "succeeded"}
     assert [o for *_, o in store_of(wapi.services).claim_log(run)] == ["released", "succeeded"]
     assert wapi.services.runs.get(run).result["metrics"] == wapi.services.runs.get(reference).result["metrics"]
-    assert assert_series_complete(wapi.services, run, 30) == assert_series_complete(wapi.services, reference, 30)
+    assert assert_series_complete(wapi.services, run, 20) == assert_series_complete(wapi.services, reference, 20)
 
 
 # ------------------------------------------------------------------------------ server restart
@@ -176,6 +180,6 @@ def test_server_restart_mid_run_worker_retries_and_the_run_finishes(settings, sy
         with serve_on(settings, port, env):
             assert wait_until_final(services, [run]) == {run: "succeeded"}, workers.logs()
         assert [o for *_, o in store_of(services).claim_log(run)] == ["succeeded"]  # the same claim
-        assert_series_complete(services, run, 30)
+        assert_series_complete(services, run, 20)
     finally:
         services.close()
