@@ -102,6 +102,7 @@ class RunJob:
         self._log = _RunLog()
         self._heartbeat_stop = threading.Event()
         self.done_iteration = 0
+        self._beat: threading.Thread | None = None
 
     # ------------------------------------------------------------------ the server calls
     def _path(self, what: str) -> str:
@@ -145,13 +146,19 @@ class RunJob:
             try:
                 reply = self.client.json("POST", self._path("heartbeat"), json=self.lease)
             except LeaseLost as exc:
-                self._lose(str(exc.detail))
+                if not self._heartbeat_stop.is_set():
+                    self._lose(str(exc.detail))
                 return
             except ServerUnreachable as exc:
                 log.warning("run %s: heartbeat: %s", self.claim.run, exc)
                 continue
             if reply["state"] == "cancelled":
                 self._cancel()
+
+    def _stop_heartbeats(self) -> None:
+        self._heartbeat_stop.set()
+        if self._beat is not None and self._beat is not threading.current_thread():
+            self._beat.join(timeout=self.claim.heartbeat_seconds + 65)
 
     def send_metrics(self) -> None:
         while self._points:
@@ -182,8 +189,8 @@ class RunJob:
         """Train the run; returns how it ended: succeeded, failed, cancelled, lost or released."""
         root = logging.getLogger("crossview")
         root.addHandler(self._log)
-        beat = threading.Thread(target=self._heartbeats, name=f"heartbeat-{self.claim.run}", daemon=True)
-        beat.start()
+        self._beat = threading.Thread(target=self._heartbeats, name=f"heartbeat-{self.claim.run}", daemon=True)
+        self._beat.start()
         try:
             return self._train()
         except LeaseLost:
@@ -198,14 +205,14 @@ class RunJob:
                 return "lost"
             try:
                 self.send_metrics()
+                self._stop_heartbeats()
                 self._write("POST", "result", json={**self.lease, "state": "failed", "error": tail})
             except (LeaseLost, ServerUnreachable) as again:
                 log.warning("run %s: could not report the failure: %s", self.claim.run, again)
                 return "lost"
             return "failed"
         finally:
-            self._heartbeat_stop.set()
-            beat.join(timeout=self.claim.heartbeat_seconds + 5)
+            self._stop_heartbeats()
             root.removeHandler(self._log)
 
     def _load(self):
@@ -304,6 +311,7 @@ class RunJob:
         }
         if predictions is not None:
             summary["predictions_sha256"] = predictions
+        self._stop_heartbeats()  # the result ends the lease: a heartbeat after it would be refused
         self._write("POST", "result", json={**self.lease, "state": "succeeded", "result": summary})
         log.info("run %s: succeeded", self.claim.run)
         return "succeeded"
@@ -348,6 +356,7 @@ class RunJob:
                      "extra": {**live.get("extra", {}), "run_id": self.claim.recording_id}}
             save_checkpoint(checkpoint_path, **state)
             self.upload_checkpoint(checkpoint_path, iteration)
+        self._stop_heartbeats()
         self._write("POST", "release", json=self.lease)
         log.info("run %s: released after iteration %s", self.claim.run, iteration)
         return "released"

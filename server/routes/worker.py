@@ -15,18 +15,18 @@ from starlette.concurrency import run_in_threadpool
 
 from server.deps import ServicesDep, WorkerDep
 from server.domain import NotFound, TokenInfo
-from server.routes.errors import http_errors
+from server.routes.errors import ERRORS, ErrorRead, http_errors
 from server.schemas_worker import (CheckpointRefRead, CheckpointStored, ChunkRead, ClaimRead, ClaimRequest,
                                    HeartbeatRead, LeaseBody, LogTail, MetricBatch, MetricBatchRead, PredictionsStored, RunResult,
                                    RunStateRead, WorkerRead, WorkerRegister)
 from server.services import Services
 from server.stores.worker_runs import WorkerRunStore
 
-router = APIRouter(prefix="/api/worker", tags=["worker"],
-                   responses={403: {"description": "not a worker token, or a worker of another token"},
-                              404: {"description": "no such worker or run"},
-                              409: {"description": "the worker does not hold the run's attempt; detail says why"},
-                              422: {"description": "bad field; detail names it"}})
+router = APIRouter(prefix="/api/worker", tags=["worker"], responses={
+    **ERRORS,
+    403: {"model": ErrorRead, "description": "not a worker token, or a worker registered with another token"},
+    404: {"model": ErrorRead, "description": "no such worker or run"},
+    409: {"model": ErrorRead, "description": "the worker does not hold the run's attempt; detail says why"}})
 
 MAX_CHUNK_BYTES = 256 * 1024 * 1024
 

@@ -21,7 +21,8 @@ from tests.worker.service import (TINY, assert_series_complete, open_recording, 
 
 @pytest.fixture
 def short_lease(settings):
-    return settings.model_copy(update={"lease_seconds": 6.0, "lease_sweep_seconds": 0.2})
+    # No lease may lapse here (each run is claimed once): generous on a loaded machine.
+    return settings.model_copy(update={"lease_seconds": 60.0, "lease_sweep_seconds": 0.5})
 
 
 @pytest.fixture

@@ -31,7 +31,9 @@ pytestmark = pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
 
 @pytest.fixture
 def lease_settings(settings):
-    return settings.model_copy(update={"lease_seconds": 3.0, "lease_sweep_seconds": 0.2})
+    # Short enough that a lapse comes quickly, long enough that a loaded 2-core machine (a first
+    # run's numba compilation holds the GIL for seconds) never misses three heartbeats in a row.
+    return settings.model_copy(update={"lease_seconds": 8.0, "lease_sweep_seconds": 0.2})
 
 
 @pytest.fixture
@@ -142,7 +144,7 @@ def serve_on(settings, port: int, env: dict):
                    "CROSSVIEW_DATABASE_URL": settings.resolved_database_url, **env}
     log = Path(settings.data_dir).parent / f"serve-{port}-{time.monotonic_ns()}.log"
     with open(log, "wb") as out:
-        proc = subprocess.Popen([sys.executable, "-m", "crossview.cli", "serve", "--port", str(port)],
+        proc = subprocess.Popen([sys.executable, "-m", "crossview.cli", "serve", "--port", str(port), "--workers", "0"],
                                 env=environment, stdout=out, stderr=subprocess.STDOUT)
     url = f"http://127.0.0.1:{port}"
     try:
