@@ -46,10 +46,16 @@ class ServerClient:
     def __init__(self, url: str, token: str | None = None, *, timeout: float = 60.0,
                  give_up_after: float = 3600.0, stopping: Callable[[], bool] = lambda: False):
         headers = {"Authorization": f"Bearer {token}"} if token else {}
+        self._args = (url, token, timeout, give_up_after, stopping)
         self.url = url.rstrip("/")
         self.http = httpx.Client(base_url=self.url, headers=headers, timeout=timeout)
         self.give_up_after = give_up_after
         self.stopping = stopping
+
+    def clone(self) -> "ServerClient":
+        """A client of its own (connections not shared), e.g. for the heartbeat thread."""
+        url, token, timeout, give_up_after, stopping = self._args
+        return ServerClient(url, token, timeout=timeout, give_up_after=give_up_after, stopping=stopping)
 
     def close(self) -> None:
         self.http.close()

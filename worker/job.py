@@ -142,9 +142,16 @@ class RunJob:
             log.warning("run %s: giving the run up: %s", self.claim.run, reason)
 
     def _heartbeats(self) -> None:
+        client = self.client.clone()  # its own connections: the training thread uses the other client
+        try:
+            self._beat_until_stopped(client)
+        finally:
+            client.close()
+
+    def _beat_until_stopped(self, client: ServerClient) -> None:
         while not self._heartbeat_stop.wait(self.claim.heartbeat_seconds):
             try:
-                reply = self.client.json("POST", self._path("heartbeat"), json=self.lease)
+                reply = client.json("POST", self._path("heartbeat"), json=self.lease)
             except LeaseLost as exc:
                 if not self._heartbeat_stop.is_set():
                     self._lose(str(exc.detail))
