@@ -15,12 +15,20 @@ from tests.server.snapshot import unchanged
 
 @pytest.fixture
 def short_lease(settings):
-    return settings.model_copy(update={"lease_seconds": 1.0, "lease_sweep_seconds": 0.1})
+    return settings.model_copy(update={"lease_seconds": 2.0, "lease_sweep_seconds": 0.1})
 
 
 @pytest.fixture
-def wapi(short_lease):
+def lapsing(short_lease):
+    """A server whose leases lapse after 2 s (swept every 0.1 s): for the tests of lapsing."""
     with serving(short_lease) as client:
+        yield client
+
+
+@pytest.fixture
+def wapi(settings):
+    """A server with the default 60 s lease: nothing lapses while a loaded machine runs the test."""
+    with serving(settings) as client:
         yield client
 
 
@@ -59,20 +67,20 @@ def test_claim_gives_the_oldest_queued_run_then_nothing(wapi):
     assert store.claim_log() == [(runs[0], 1, w, None), (runs[1], 1, w, None)]
 
 
-def test_heartbeat_renews_and_carries_cancellation(wapi):
-    run = queue_runs(wapi.services, 1)[0]
-    w = register(wapi)
-    c = claim(wapi, w)
+def test_heartbeat_renews_and_carries_cancellation(lapsing):
+    run = queue_runs(lapsing.services, 1)[0]
+    w = register(lapsing)
+    c = claim(lapsing, w)
     lease = {"worker": w, "attempt": c["attempt"]}
-    for _ in range(4):  # 4 x 0.4 s > the 1 s lease: only the heartbeats keep it
-        time.sleep(0.4)
-        reply = wapi.post(f"/api/worker/runs/{run}/heartbeat", json=lease)
-        assert reply.json() == {"state": "running", "lease_seconds": 1.0}
-    assert wapi.services.runs.get(run).state == "running"
-    wapi.services.runs.cancel(run)
-    reply = wapi.post(f"/api/worker/runs/{run}/heartbeat", json=lease)
+    for _ in range(5):  # 5 x 0.5 s > the 2 s lease: only the heartbeats keep it
+        time.sleep(0.5)
+        reply = lapsing.post(f"/api/worker/runs/{run}/heartbeat", json=lease)
+        assert reply.json() == {"state": "running", "lease_seconds": 2.0}, reply.text
+    assert lapsing.services.runs.get(run).state == "running"
+    lapsing.services.runs.cancel(run)
+    reply = lapsing.post(f"/api/worker/runs/{run}/heartbeat", json=lease)
     assert reply.status_code == 200 and reply.json()["state"] == "cancelled"
-    reply = wapi.post(f"/api/worker/runs/{run}/metrics", json={**lease, "points": [
+    reply = lapsing.post(f"/api/worker/runs/{run}/metrics", json={**lease, "points": [
         {"name": "loss/total", "iteration": 1, "value": 1.0}]})
     assert reply.status_code == 409 and reply.json()["detail"] == f"run {run} was cancelled"
 
@@ -151,18 +159,32 @@ def test_failed_result_keeps_the_traceback_tail(wapi):
     assert wapi.post("/api/worker/claim", json={"worker": w}).status_code == 204  # never retried on its own
 
 
-def test_lapsed_lease_is_requeued_and_the_late_writer_refused(wapi):
+def test_the_sweeper_requeues_a_lapsed_lease(lapsing):
+    run = queue_runs(lapsing.services, 1)[0]
+    w = register(lapsing)
+    lease = {"worker": w, "attempt": claim(lapsing, w)["attempt"]}
+    deadline = time.monotonic() + 20
+    while lapsing.services.runs.get(run).state != "queued":  # the sweeper (2 s lease, 0.1 s sweeps)
+        assert time.monotonic() < deadline, "the lapsed lease was never requeued"
+        time.sleep(0.05)
+    lapsed = lapsing.post(f"/api/worker/runs/{run}/heartbeat", json=lease)
+    assert lapsed.status_code == 409
+    assert lapsed.json()["detail"] == f"run {run}: the lease of attempt 1 lapsed and the run went back to the queue"
+    store = WorkerRunStore(lapsing.services.db, lapsing.services.blobs)
+    assert store.claim_log(run) == [(run, 1, w, "lease lapsed")]
+
+
+def test_a_lease_taken_over_refuses_the_late_writer(wapi):
+    from datetime import timedelta
+
+    from server.models import utcnow
+
     run = queue_runs(wapi.services, 1)[0]
     w1, w2 = register(wapi, "w1"), register(wapi, "w2")
     old = {"worker": w1, "attempt": claim(wapi, w1)["attempt"]}
     wapi.put(f"/api/worker/runs/{run}/checkpoint", content=b"ckpt", params={**old, "iteration": 5})
-    deadline = time.monotonic() + 10
-    while wapi.services.runs.get(run).state != "queued":  # the sweeper (1 s lease, 0.1 s sweeps)
-        assert time.monotonic() < deadline, "the lapsed lease was never requeued"
-        time.sleep(0.05)
-    lapsed = wapi.post(f"/api/worker/runs/{run}/heartbeat", json=old)
-    assert lapsed.status_code == 409
-    assert lapsed.json()["detail"] == f"run {run}: the lease of attempt 1 lapsed and the run went back to the queue"
+    # The lease lapses (as the sweeper sees it two minutes on), and another worker takes the run.
+    assert wapi.services.runs.requeue_lapsed(now=utcnow() + timedelta(seconds=120)) == [run]
     again = claim(wapi, w2)
     assert (again["run"], again["attempt"], again["segment"]) == (run, 2, 2)
     assert again["resume"]["iteration"] == 5 and wapi.get(again["resume"]["url"]).content == b"ckpt"
@@ -171,9 +193,10 @@ def test_lapsed_lease_is_requeued_and_the_late_writer_refused(wapi):
                     {"name": "loss/total", "iteration": 1, "value": 1.0}]}),
                 wapi.put(f"/api/worker/runs/{run}/recording/1", content=b"x", params={**old, "offset": 0}),
                 wapi.put(f"/api/worker/runs/{run}/checkpoint", content=b"y", params={**old, "iteration": 6}),
+                wapi.post(f"/api/worker/runs/{run}/heartbeat", json=old),
                 wapi.post(f"/api/worker/runs/{run}/result", json={**old, "state": "succeeded"})]
     taken = f"run {run}: lease taken over: attempt 2 is held by worker {w2}; worker {w1} holds attempt 1 no longer"
-    assert [(r.status_code, r.json()["detail"]) for r in late] == [(409, taken)] * 4
+    assert [(r.status_code, r.json()["detail"]) for r in late] == [(409, taken)] * 5
     store = WorkerRunStore(wapi.services.db, wapi.services.blobs)
     assert store.claim_log(run) == [(run, 1, w1, "lease lapsed"), (run, 2, w2, None)]
 
@@ -231,5 +254,6 @@ def test_predictions_upload_is_a_zip_under_the_lease(wapi):
     stored = wapi.put(f"/api/worker/runs/{run}/predictions", content=buffer.getvalue(), params=lease)
     assert stored.status_code == 200 and wapi.services.blobs.read_bytes(stored.json()["sha256"]) == buffer.getvalue()
     result = {"metrics": {}, "predictions_sha256": stored.json()["sha256"]}
-    wapi.post(f"/api/worker/runs/{run}/result", json={**lease, "state": "succeeded", "result": result})
+    assert wapi.post(f"/api/worker/runs/{run}/result", json={**lease, "state": "succeeded",
+                                                             "result": result}).status_code == 200
     assert wapi.get(f"/api/runs/{run}/predictions").content == buffer.getvalue()

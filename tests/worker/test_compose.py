@@ -69,7 +69,8 @@ class Stack:
                 name, default = v[2:-1].split(":-", 1)
                 env[k] = os.environ.get(name, default)
         bindir = str(Path(sys.executable).parent)  # `crossview` is the project's entry point
-        return {**os.environ, **env, "PATH": f"{bindir}:{os.environ['PATH']}"}
+        # PYTHONPATH: this checkout's packages even where the editable install predates one of them.
+        return {**os.environ, **env, "PATH": f"{bindir}:{os.environ['PATH']}", "PYTHONPATH": str(ROOT)}
 
     def start(self, name: str, service: dict) -> subprocess.Popen:
         command = service["command"]
@@ -140,7 +141,7 @@ def test_the_compose_stack_trains_a_comparison(postgres_admin_url, synth_folder,
         def done():
             results = httpx.get(f"{url}/api/comparisons/{comparison}/results", headers=auth, timeout=30).json()
             return results if results["complete"] else None
-        results = wait_for(done, 300, "the comparison to finish", interval=0.5)
+        results = wait_for(done, 300, "the comparison to finish: " + stack.text(), interval=0.5)
         assert [row["method"] for row in results["rows"]] == ["no_aug", "cross"]
         assert all(v is not None for row in results["rows"] for v in row["iou"])
         worker_logs = "\n".join(log.read_text() for log in stack.logs if log.name.startswith("worker"))
