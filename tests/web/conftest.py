@@ -66,13 +66,15 @@ class Processes:
 class Service:
     """A real ``crossview serve`` on a loopback port, and optionally real workers beside it."""
 
-    def __init__(self, root: Path, processes: Processes):
+    def __init__(self, root: Path, processes: Processes, workers: int = 0):
         self.root = root
         self.processes = processes
         self.port = _free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.data = root / "data"
+        # --workers N: the server's own local worker processes (crossview serve --workers).
         processes.start("serve", crossview("serve", "--port", str(self.port), "--data-dir", str(self.data),
+                                           "--workers", str(workers), "--worker-threads", "1",
                                            "--log-level", "warning"))
         deadline = time.monotonic() + 90
         while True:
@@ -101,6 +103,7 @@ def processes(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def service(tmp_path_factory, processes) -> Service:
+    """A server without workers (a test module that trains overrides this)."""
     return Service(tmp_path_factory.mktemp("service"), processes)
 
 

@@ -12,12 +12,18 @@ import time
 
 import pytest
 
-from tests.web.conftest import crossview, shot, unlabelled_controls
+from tests.web.conftest import Service, crossview, shot, unlabelled_controls
 
 pytestmark = pytest.mark.slow
 
 CAMERAS, FRAMES = 6, 2
 METHODS = ["no_aug", "prior", "cross"]
+
+
+@pytest.fixture(scope="module")
+def service(tmp_path_factory, processes) -> Service:
+    """``crossview serve --workers 1``: the server and its real local worker process."""
+    return Service(tmp_path_factory.mktemp("service"), processes, workers=1)
 
 
 @pytest.fixture(scope="module")
@@ -36,7 +42,6 @@ def assert_labelled(page, what: str) -> None:
 
 
 def test_rig_upload_check_launch_runs_results_viewer(service, page, rig_folder):
-    service.start_worker()
     page.goto(f"{service.url}/")
     page.wait_for_selector("#rig-name")
     assert_labelled(page, "rigs page")

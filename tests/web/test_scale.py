@@ -33,7 +33,9 @@ def fill_runs(api, comparison: dict) -> None:
     """Claim every run as one worker; post a loss curve and an IoU per run; finish all but 10."""
     worker = api.post("/api/worker/register", json={"name": "scale-test"}).json()["id"]
     for i in range(RUNS):
-        claim = api.post("/api/worker/claim", json={"worker": worker}).json()
+        response = api.post("/api/worker/claim", json={"worker": worker})
+        assert response.status_code == 200, (i, response.status_code, response.text[:300])
+        claim = response.json()
         lease = {"worker": worker, "attempt": claim["attempt"]}
         points = [{"name": "loss/total", "iteration": it, "value": 1.0 / (1 + 0.02 * it + 0.001 * i)}
                   for it in range(1, ITERATIONS + 1)]
