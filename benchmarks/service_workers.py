@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import random
 import socket
 import statistics
 import subprocess
@@ -118,10 +119,13 @@ def main() -> int:
     # Offline first, on one thread.
     (tmp / "spec.json").write_text(json.dumps({**spec, "rig": str(folder), "method": "cross",
                                                "labeled_cameras": LABELED}))
-    started = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "crossview.cli", "train", str(tmp / "spec.json"), "--out",
-                    str(tmp / "offline"), "--quiet"], env={**os.environ, **ONE_THREAD}, check=True)
-    offline_process = time.perf_counter() - started
+    # Twice: the first process compiles numba's kernels into its cache, as the worker's warm-up run does.
+    for out in ("offline-warmup", "offline"):
+        started = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "crossview.cli", "train", str(tmp / "spec.json"), "--out",
+                        str(tmp / out), "--quiet"], env={**os.environ, **ONE_THREAD}, check=True,
+                       stdout=subprocess.DEVNULL)
+        offline_process = time.perf_counter() - started
     offline = json.loads((tmp / "offline" / "result.json").read_text())
 
     rows = {}
@@ -160,6 +164,7 @@ def main() -> int:
                                       "max_s": max(latencies)}
 
             cancels = []
+            pause = random.Random(0)
             with httpx.Client(base_url=server.url, timeout=30) as http:
                 for _ in range(3):
                     long_run = queue(services, rig_id, {**spec, "iterations": 100000, "eval_interval": 100000,
@@ -167,6 +172,9 @@ def main() -> int:
                                      method="no_aug")
                     next_run = queue(services, rig_id, {**spec, "iterations": 1, "record_views": 0}, method="no_aug")
                     wait(lambda: len(services.runs.metrics(long_run, ["loss/total"]).get("loss/total", [])) >= 5)
+                    # Points arrive in batches every 2 s: cancel at a drawn moment between two
+                    # batches, not right after one (when the batch's log upload would see it at once).
+                    time.sleep(pause.uniform(0.0, 2.0))
                     cancelled_at = time.perf_counter()
                     assert http.post(f"/api/runs/{long_run}/cancel").status_code == 200
                     wait(lambda: services.runs.get(next_run).started_at is not None)
