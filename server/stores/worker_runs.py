@@ -104,10 +104,7 @@ class WorkerRunStore:
         rows = [{"run_id": run_id, "name": n, "iteration": int(i), "value": float(v)} for n, i, v in points]
         with self.db.write() as s:
             _require_lease(s, run_id, worker_id, attempt)
-            before = s.scalar(select(func.count()).select_from(MetricPoint).where(MetricPoint.run_id == run_id))
-            insert_ignoring_duplicates(s, MetricPoint, rows)
-            after = s.scalar(select(func.count()).select_from(MetricPoint).where(MetricPoint.run_id == run_id))
-            return after - before
+            return insert_ignoring_duplicates(s, MetricPoint, rows)
 
     def set_log_tail(self, run_id: int, worker_id: int, attempt: int, text: str) -> None:
         with self.db.write() as s:

@@ -100,6 +100,21 @@ def test_metric_batches_are_idempotent_by_run_name_iteration(wapi):
     assert series["lr"] == [(3, 0.1)]
 
 
+def test_stored_counts_new_points_of_a_batch_larger_than_one_insert_page(wapi):
+    """``stored`` comes from the insert's RETURNING rows, which SQLAlchemy sends in pages of
+    1,000 rows: a 2,500-point batch half of which was stored before counts every page."""
+    run = queue_runs(wapi.services, 1)[0]
+    w = register(wapi)
+    lease = {"worker": w, "attempt": claim(wapi, w)["attempt"]}
+    url = f"/api/worker/runs/{run}/metrics"
+    early = [{"name": "loss/total", "iteration": i, "value": 1.0} for i in range(0, 2500, 2)]
+    assert wapi.post(url, json={**lease, "points": early}).json() == {"received": 1250, "stored": 1250}
+    every = [{"name": "loss/total", "iteration": i, "value": 2.0} for i in range(2500)]
+    assert wapi.post(url, json={**lease, "points": every}).json() == {"received": 2500, "stored": 1250}
+    stored = wapi.services.runs.metrics(run)["loss/total"]
+    assert len(stored) == 2500 and all(v == (1.0 if i % 2 == 0 else 2.0) for i, v in stored)
+
+
 def test_recording_chunks_at_offsets(wapi):
     run = queue_runs(wapi.services, 1)[0]
     w = register(wapi)
