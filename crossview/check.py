@@ -65,9 +65,21 @@ def erode_one_pixel(mask: np.ndarray) -> np.ndarray:
     return cv2.erode(mask.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
 
 
-def cover_and_excess(mask: np.ndarray, hull: np.ndarray) -> tuple[float, float]:
-    """(cover, excess) of a view's bool ``mask`` (H, W) against the others' bool ``hull`` (H, W)."""
+def cover_and_excess(mask: np.ndarray, hull: np.ndarray,
+                     in_image: np.ndarray | None = None) -> tuple[float, float]:
+    """(cover, excess) of a view's bool ``mask`` (H, W) against the others' bool ``hull`` (H, W).
+
+    ``in_image`` (H, W) bool: the pixels that are image (a crop's padding is not); only they
+    count, in the mask's core and in the hull (default: every pixel).
+    """
+    mask, hull = np.asarray(mask, dtype=bool), np.asarray(hull, dtype=bool)
+    if in_image is not None:
+        in_image = np.asarray(in_image, dtype=bool)
+        mask, hull = mask & in_image, hull & in_image
     core = erode_one_pixel(mask)
+    if in_image is not None:
+        # Erosion reads padding as foreground; padding itself is no mask pixel.
+        core &= in_image
     cover = float(hull[core].mean()) if core.any() else float("nan")
     excess = float((hull & ~mask).sum() / hull.sum()) if hull.any() else 0.0
     return cover, excess
@@ -76,7 +88,8 @@ def cover_and_excess(mask: np.ndarray, hull: np.ndarray) -> tuple[float, float]:
 def check_rig(cameras: Sequence[Camera], masks: Mapping[str, np.ndarray], roi, *,
               method: str = "rectified", tolerance_px: float = 0.0,
               threshold: float = DEFAULT_THRESHOLD, find_culprits: bool = True,
-              views: Sequence[str] | None = None, progress: Callable[[str], None] | None = None) -> list[ViewCheck]:
+              views: Sequence[str] | None = None, progress: Callable[[str], None] | None = None,
+              in_image: Mapping[str, np.ndarray] | None = None) -> list[ViewCheck]:
     """Check every camera that has a mask against the hull of all the other masked cameras.
 
     cameras: pinhole cameras, all of one size W x H (resize first, e.g. with
@@ -86,6 +99,10 @@ def check_rig(cameras: Sequence[Camera], masks: Mapping[str, np.ndarray], roi, *
     threshold: the cover a view needs to pass.
     find_culprits: name, for each view that fails, the source whose removal helps most.
     views: names of the cameras to check (default all masked ones); all masked cameras carve.
+    in_image: camera name -> (H, W) bool, the pixels that are image, for views that are crops
+        reaching past their image (``crossview.geometry.roi.crop_in_image``). Padding is no
+        evidence (DESIGN.md): as a source it carves nothing, as a target it is not counted.
+        Default: every pixel is image.
     Returns one :class:`ViewCheck` per checked camera, in ``cameras`` order.
     """
     if method not in METHODS:
@@ -101,6 +118,9 @@ def check_rig(cameras: Sequence[Camera], masks: Mapping[str, np.ndarray], roi, *
         if m.shape != (cam.height, cam.width):
             raise ValueError(f"masks[{cam.name!r}]: is {m.shape[1]}x{m.shape[0]}, camera is "
                              f"{cam.width}x{cam.height}")
+        if in_image is not None and in_image.get(cam.name) is not None:
+            # A source that holds True does not carve, exactly as outside its map.
+            m = m | ~np.asarray(in_image[cam.name], dtype=bool)
         maps[cam.name] = m
     say = progress or (lambda _msg: None)
     if views is not None:
@@ -113,12 +133,15 @@ def check_rig(cameras: Sequence[Camera], masks: Mapping[str, np.ndarray], roi, *
         sources = [c for c in masked if c.name != target.name]
         stack = torch.from_numpy(np.stack([maps[c.name] for c in sources]))
         hull = binary_hull(target, sources, stack, roi, method=method, tolerance_px=tolerance_px).numpy()
-        mask = maps[target.name]
-        cover, excess = cover_and_excess(mask, hull)
+        valid = None if in_image is None else in_image.get(target.name)
+        mask = np.asarray(masks[target.name]).astype(bool)
+        cover, excess = cover_and_excess(mask, hull, valid)
+        if valid is not None:
+            mask = mask & np.asarray(valid, dtype=bool)
         passed = not math.isnan(cover) and cover >= threshold
         culprit = best_cover = None
         if find_culprits and not passed and not math.isnan(cover):
-            culprit, best_cover = find_culprit(target, sources, stack, mask, roi, method, tolerance_px)
+            culprit, best_cover = find_culprit(target, sources, stack, mask, roi, method, tolerance_px, valid)
         results.append(ViewCheck(target.name, int(mask.sum()), cover, excess, passed, culprit, best_cover))
         say(f"[{k + 1}/{len(targets)}] {target.name}: cover {cover:.4f}"
             + (f", culprit {culprit}" if culprit else ""))
@@ -126,7 +149,8 @@ def check_rig(cameras: Sequence[Camera], masks: Mapping[str, np.ndarray], roi, *
 
 
 def find_culprit(target: Camera, sources: Sequence[Camera], stack: torch.Tensor, mask: np.ndarray,
-                 roi, method: str, tolerance_px: float) -> tuple[str, float]:
+                 roi, method: str, tolerance_px: float,
+                 in_image: np.ndarray | None = None) -> tuple[str, float]:
     """The source whose removal raises ``target``'s cover the most, and that cover.
 
     Removing source j is setting its map to all foreground: the transfer's factor for j is then
@@ -137,7 +161,7 @@ def find_culprit(target: Camera, sources: Sequence[Camera], stack: torch.Tensor,
     batch = stack.unsqueeze(0).repeat(n, 1, 1, 1)
     batch[torch.arange(n), torch.arange(n)] = True
     hulls = binary_hull(target, sources, batch, roi, method=method, tolerance_px=tolerance_px).numpy()
-    covers = [cover_and_excess(mask, h)[0] for h in hulls]
+    covers = [cover_and_excess(mask, h, in_image)[0] for h in hulls]
     best = int(np.argmax(covers))
     return sources[best].name, float(covers[best])
 

@@ -95,7 +95,9 @@ def predict_rig(checkpoint: dict, rig_dir: str | Path, out: str | Path, *, devic
     total, done = len(frames) * len(cameras), 0
     with staged_folder(out) as tmp:
         for cam in cameras:
-            box = crop_box(cam, roi, margin=float(spec.get("crop_margin", 0.1)))
+            # Checkpoints from before crop_mode existed were trained on uncut square crops.
+            box = crop_box(cam, roi, margin=float(spec.get("crop_margin", 0.1)),
+                           mode=spec.get("crop_mode", "square"))
             for frame in frames:
                 image, _ = cam.undistort_image(folder.read_image(cam.name, frame))
                 crop = crop_image(image, box, size)

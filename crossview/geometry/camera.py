@@ -259,11 +259,11 @@ def crop_image(image: np.ndarray, box: Sequence[float], size: int | tuple[int, i
     out_w, out_h = (size, size) if np.isscalar(size) else size
     interp = cv2.INTER_NEAREST if mask else cv2.INTER_LINEAR
     if not mask:
-        # Pre-blur when shrinking a lot so that bilinear sampling does not alias.
-        scale = H[0, 0]
-        if scale < 0.5:
-            sigma = 0.5 / scale * 0.5
-            image = cv2.GaussianBlur(image, (0, 0), sigmaX=sigma)
+        # Pre-blur when shrinking a lot so that bilinear sampling does not alias; per axis, as a
+        # box cut to the image scales its two axes differently.
+        sigmas = [0.5 / scale * 0.5 if scale < 0.5 else 0.0 for scale in (H[0, 0], H[1, 1])]
+        if max(sigmas) > 0:
+            image = cv2.GaussianBlur(image, (0, 0), sigmaX=sigmas[0] or 1e-3, sigmaY=sigmas[1] or 1e-3)
     return cv2.warpAffine(image, H[:2], (int(out_w), int(out_h)), flags=interp,
                           borderMode=cv2.BORDER_CONSTANT, borderValue=0)
 

@@ -3,7 +3,7 @@
 The ROI is an axis-aligned world box holding the subject (DESIGN.md). Either the rig gives it,
 or :func:`estimate_roi` estimates it as the bounding box of the binary visual hull of the
 available masks. Each view is then cropped to the square box around the ROI's projection
-(:func:`crop_box`), resized to the network's input (200 pixels by default, paper Appendix A,
+(:func:`crop_box`; in training cut to the image), resized to the network's input (200 pixels by default, paper Appendix A,
 ``^c H_b``); the cropped camera is ``camera.cropped(box, size)``.
 """
 from __future__ import annotations
@@ -189,8 +189,12 @@ def _place(center: float, side: float, need_lo: float, need_hi: float, extent: i
     return float(np.clip(center, need_hi - side / 2, need_lo + side / 2))
 
 
-def crop_box(camera: Camera, roi, *, margin: float = 0.1) -> tuple[float, float, float, float]:
-    """Square crop box ``(x0, y0, x1, y1)`` around the projection of ``roi`` in ``camera``.
+CROP_MODES = ("clipped", "square")
+
+
+def crop_box(camera: Camera, roi, *, margin: float = 0.1,
+             mode: str = "square") -> tuple[float, float, float, float]:
+    """Crop box ``(x0, y0, x1, y1)`` around the projection of ``roi`` in ``camera``.
 
     Box edges are in pixel coordinates (pixel i spans [i - 0.5, i + 0.5]), as
     :meth:`Camera.cropped` and :func:`crop_image` take them.
@@ -202,11 +206,19 @@ def crop_box(camera: Camera, roi, *, margin: float = 0.1) -> tuple[float, float,
        when it does not, but never so far that part of the projection leaves the box. The
        box may still extend past the image (the crop is then zero-padded); sliding only
        trades needless padding for image content.
+    4. ``mode="clipped"`` (what training uses): cut that square to the image. Nothing of the
+       network's input is then spent on padding, which holds no evidence (DESIGN.md); a box cut
+       on one axis is no longer square, and its crop, resized to a square input, scales the two
+       axes differently (``K' = H_crop K`` is anisotropic; the transfer is exact for any K).
+       The cut box still holds all of the ROI's projection that lies in the image. When none
+       of the ROI is in the image, the square is kept. ``mode="square"``: step 3's box.
     Raises ValueError naming the camera when a corner is not in front of it.
     """
     roi = _as_roi(roi)
     if not margin >= 0:
         raise ValueError(f"margin must be >= 0, got {margin!r}")
+    if mode not in CROP_MODES:
+        raise ValueError(f"mode must be one of {CROP_MODES}, got {mode!r}")
     uv, depth = camera.project(roi.corners)
     if np.any(depth <= 1e-9):
         raise ValueError(f"camera {camera.name!r}: {int(np.sum(depth <= 1e-9))} of the ROI's 8 corners "
@@ -217,18 +229,51 @@ def crop_box(camera: Camera, roi, *, margin: float = 0.1) -> tuple[float, float,
         raise ValueError(f"camera {camera.name!r}: the ROI projects to a single point")
     cx = _place((lo[0] + hi[0]) / 2, side, lo[0], hi[0], camera.width)
     cy = _place((lo[1] + hi[1]) / 2, side, lo[1], hi[1], camera.height)
-    return (cx - side / 2, cy - side / 2, cx + side / 2, cy + side / 2)
+    box = (cx - side / 2, cy - side / 2, cx + side / 2, cy + side / 2)
+    if mode == "clipped":
+        clipped = (max(box[0], -0.5), max(box[1], -0.5),
+                   min(box[2], camera.width - 0.5), min(box[3], camera.height - 0.5))
+        if clipped[2] > clipped[0] and clipped[3] > clipped[1]:
+            box = clipped
+    return box
 
 
-def crop_boxes(rig: Rig, roi=None, *, margin: float = 0.1) -> dict[str, tuple[float, float, float, float]]:
+def crop_in_image(box, size: int | tuple[int, int], width: int, height: int) -> np.ndarray:
+    """(out_h, out_w) bool: the crop pixels whose center lies inside the original image.
+
+    Every other pixel of a crop is padding: no evidence of anything (DESIGN.md), so a map read
+    as a shape-transfer source must hold 1 there (``crossview.train.data.no_evidence_outside``).
+    ``box`` as :func:`crop_box` returns it, ``width`` x ``height`` the original image.
+    """
+    x0, y0, x1, y1 = (float(v) for v in box)
+    out_w, out_h = (size, size) if np.isscalar(size) else size
+    # Crop pixel j's center is at x0 + (j + 1/2) s in the original image (crop_homography).
+    u = x0 + (np.arange(out_w) + 0.5) * (x1 - x0) / out_w
+    v = y0 + (np.arange(out_h) + 0.5) * (y1 - y0) / out_h
+    inside_u = (u >= -0.5) & (u < width - 0.5)
+    inside_v = (v >= -0.5) & (v < height - 0.5)
+    return inside_v[:, None] & inside_u[None, :]
+
+
+def in_image_share(box, width: int, height: int) -> float:
+    """Share of the crop box's area that lies inside the ``width`` x ``height`` image."""
+    x0, y0, x1, y1 = (float(v) for v in box)
+    w = max(0.0, min(x1, width - 0.5) - max(x0, -0.5))
+    h = max(0.0, min(y1, height - 0.5) - max(y0, -0.5))
+    return w * h / ((x1 - x0) * (y1 - y0))
+
+
+def crop_boxes(rig: Rig, roi=None, *, margin: float = 0.1,
+               mode: str = "square") -> dict[str, tuple[float, float, float, float]]:
     """:func:`crop_box` of every camera of ``rig``, by name; ``roi`` defaults to the rig's."""
     roi = roi if roi is not None else rig.roi
     if roi is None:
         raise ValueError(f"rig {rig.name!r} has no ROI; pass one or estimate it (estimate_roi)")
-    return {cam.name: crop_box(cam, roi, margin=margin) for cam in rig}
+    return {cam.name: crop_box(cam, roi, margin=margin, mode=mode) for cam in rig}
 
 
-def crop_camera(camera: Camera, roi, size: int = 200, margin: float = 0.1) -> tuple[Camera, tuple[float, float, float, float]]:
+def crop_camera(camera: Camera, roi, size: int = 200, margin: float = 0.1,
+                mode: str = "square") -> tuple[Camera, tuple[float, float, float, float]]:
     """The cropped camera ``camera.cropped(box, size)`` and its :func:`crop_box`."""
-    box = crop_box(camera, roi, margin=margin)
+    box = crop_box(camera, roi, margin=margin, mode=mode)
     return camera.cropped(box, size), box

@@ -7,7 +7,7 @@ import math
 import time
 from pathlib import Path
 
-from crossview.synth.make import MAX_CALIB_NOISE, MAX_SIDE, MIN_SIDE, make_scene
+from crossview.synth.make import MAX_CALIB_NOISE, MAX_SIDE, MAX_ZOOM, MIN_SIDE, MIN_ZOOM, make_scene
 from crossview.synth.rigs import RIG_KINDS
 
 
@@ -51,6 +51,16 @@ def _calib_noise(text: str) -> float:
     return value
 
 
+def _zoom(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(value) or not MIN_ZOOM <= value <= MAX_ZOOM:
+        raise argparse.ArgumentTypeError(f"must be in [{MIN_ZOOM:g}, {MAX_ZOOM:g}], got {text!r}")
+    return value
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rig", choices=RIG_KINDS, default="dome",
                         help="camera layout: dome (ceiling hemisphere), ring (three layers), handheld (irregular)")
@@ -61,6 +71,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--calib-noise", type=_calib_noise, default=0.0, metavar="SIGMA",
                         help="perturb the WRITTEN calibration: rotate each camera by SIGMA degrees and move it "
                              "by SIGMA percent of its distance to the ROI center (images use the exact cameras)")
+    parser.add_argument("--zoom", type=_zoom, default=1.0,
+                        help="focal lengths times the one that fits the ROI in each image (default 1); above 1 "
+                             "the subject fills the view and touches or leaves its border")
     parser.add_argument("--out", required=True, help="output rig folder (must be empty or absent)")
     parser.add_argument("--force", action="store_true", help="replace a non-empty --out folder")
 
@@ -76,10 +89,10 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--out: {out} is not empty (pass --force to replace it)")
     start = time.perf_counter()
     scene = make_scene(rig=args.rig, cameras=args.cameras, frames=args.frames, size=args.size,
-                       seed=args.seed, calib_noise=args.calib_noise)
+                       seed=args.seed, calib_noise=args.calib_noise, zoom=args.zoom)
     width, height = args.size
     print(f"synth: {args.rig} rig, {args.cameras} cameras, {args.frames} frames at {width}x{height}, "
-          f"seed {args.seed}, calib noise {args.calib_noise:g} -> {args.out}", flush=True)
+          f"seed {args.seed}, calib noise {args.calib_noise:g}, zoom {args.zoom:g} -> {args.out}", flush=True)
     out = scene.write(args.out, force=args.force, progress=lambda line: print(f"synth: {line}", flush=True))
     print(f"synth: wrote {out} in {time.perf_counter() - start:.1f} s", flush=True)
     return 0

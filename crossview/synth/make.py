@@ -16,6 +16,7 @@ from crossview.synth.scene import ROI_MARGIN, Motion, Pose, Room, Subject, make_
 
 MAX_CALIB_NOISE = 45.0  # degrees / percent; beyond that the "calibration" is meaningless
 MIN_SIDE, MAX_SIDE = 16, 8192
+MIN_ZOOM, MAX_ZOOM = 0.25, 8.0
 
 # Independent random streams, so that e.g. --calib-noise never changes the images.
 STREAM_MOTION, STREAM_CAMERAS, STREAM_ROOM, STREAM_CALIB, STREAM_SENSOR = range(5)
@@ -108,7 +109,7 @@ def _check_int(name: str, value, low: int, high: int | None = None) -> int:
 
 
 def make_scene(rig: str = "dome", cameras: int = 8, frames: int = 2, size: tuple[int, int] = (160, 120),
-               seed: int = 0, calib_noise: float = 0.0) -> SynthScene:
+               seed: int = 0, calib_noise: float = 0.0, zoom: float = 1.0) -> SynthScene:
     """A seeded synthetic capture.
 
     rig: ``"dome"`` | ``"ring"`` | ``"handheld"`` (see :mod:`crossview.synth.rigs`).
@@ -119,6 +120,10 @@ def make_scene(rig: str = "dome", cameras: int = 8, frames: int = 2, size: tuple
     calib_noise: SIGMA >= 0: each written camera is rotated by SIGMA degrees and moved by SIGMA
         percent of its distance to the ROI center (:func:`crossview.synth.rigs.perturb_camera`);
         the images always use the exact cameras.
+    zoom: every camera's focal length times the one that fits the ROI in its image (default 1:
+        the whole ROI, and so the whole subject, is in every view). Above 1 the ROI's projection
+        reaches past the image and the subject fills a large part of the view and touches or
+        leaves its border, as on a lab rig framed tight on its subject. Changes no random draw.
     """
     if rig not in RIG_KINDS:
         raise ValueError(f"rig: unknown rig kind {rig!r} (choose from {', '.join(RIG_KINDS)})")
@@ -134,16 +139,20 @@ def make_scene(rig: str = "dome", cameras: int = 8, frames: int = 2, size: tuple
     if isinstance(calib_noise, bool) or not isinstance(calib_noise, (int, float, np.floating)) \
             or not math.isfinite(calib_noise) or not 0 <= calib_noise <= MAX_CALIB_NOISE:
         raise ValueError(f"calib_noise: must be a number in [0, {MAX_CALIB_NOISE:g}], got {calib_noise!r}")
+    if isinstance(zoom, bool) or not isinstance(zoom, (int, float, np.floating)) \
+            or not math.isfinite(zoom) or not MIN_ZOOM <= zoom <= MAX_ZOOM:
+        raise ValueError(f"zoom: must be a number in [{MIN_ZOOM:g}, {MAX_ZOOM:g}], got {zoom!r}")
 
     subject = Subject(Motion.from_seed(_rng(seed, STREAM_MOTION)))
     lo, hi = subject.motion_bounds()
     # The margin stops at the floor: nothing of the subject is below it (FLOOR_CLEARANCE).
     roi = ROI(np.maximum(lo - ROI_MARGIN, [-np.inf, -np.inf, 0.0]), hi + ROI_MARGIN)
-    cams = make_cameras(rig, cameras, roi, (width, height), _rng(seed, STREAM_CAMERAS, RIG_KINDS.index(rig)))
+    cams = make_cameras(rig, cameras, roi, (width, height), _rng(seed, STREAM_CAMERAS, RIG_KINDS.index(rig)),
+                        zoom=float(zoom))
     room_rng = _rng(seed, STREAM_ROOM)
     room = make_room(room_rng, subject.center_xy, np.array([c.center for c in cams]), roi.min, roi.max)
     renderer = Renderer(room, room_rng)
-    name = f"synth-{rig}-s{seed}"
+    name = f"synth-{rig}-s{seed}" + (f"-z{zoom:g}" if zoom != 1 else "")
     exact = Rig(name, cams, roi)
     target = (roi.min + roi.max) / 2
     calib_rng = _rng(seed, STREAM_CALIB)

@@ -9,7 +9,8 @@
 
 All cameras are pinhole (``dist`` empty), square pixels, principal point at the image center.
 Each camera's focal length is chosen so that the ROI's eight corners project inside the image
-with a margin, so every camera sees the whole subject in every frame.
+with a margin, so every camera sees the whole subject in every frame; ``zoom`` > 1 multiplies
+the focal lengths, so the subject fills the view and reaches past its border.
 """
 from __future__ import annotations
 
@@ -99,26 +100,31 @@ def handheld_centers(count: int, target: np.ndarray, rng: np.random.Generator) -
     return np.stack([target[0] + radius * np.cos(azimuth), target[1] + radius * np.sin(azimuth), z], 1)
 
 
-def make_cameras(kind: str, count: int, roi: ROI, size: tuple[int, int], rng: np.random.Generator) -> tuple[Camera, ...]:
-    """``count`` cameras of layout ``kind`` around ``roi``, named cam00, cam01, ..."""
+def make_cameras(kind: str, count: int, roi: ROI, size: tuple[int, int], rng: np.random.Generator,
+                 zoom: float = 1.0) -> tuple[Camera, ...]:
+    """``count`` cameras of layout ``kind`` around ``roi``, named cam00, cam01, ...
+
+    ``zoom`` multiplies every focal length (1: the ROI just fits each image; above 1 it reaches
+    past the border). It draws nothing from ``rng``, so the layout is the same at any zoom.
+    """
     if kind not in RIG_KINDS:
         raise ValueError(f"rig: unknown rig kind {kind!r} (choose from {', '.join(RIG_KINDS)})")
     target = (roi.min + roi.max) / 2
     names = camera_names(count)
     if kind == "dome":
         centers = dome_centers(count, target, rng)
-        return tuple(_camera(n, c, target, roi, size) for n, c in zip(names, centers))
+        return tuple(_camera(n, c, target, roi, size, zoom=zoom) for n, c in zip(names, centers))
     if kind == "ring":
         centers = ring_centers(count, target, rng)
-        return tuple(_camera(n, c, target, roi, size) for n, c in zip(names, centers))
+        return tuple(_camera(n, c, target, roi, size, zoom=zoom) for n, c in zip(names, centers))
     centers = handheld_centers(count, target, rng)
     cameras = []
     for name, center in zip(names, centers):
         # People aim roughly at the subject, hold the phone a little crooked, and zoom differently.
         aim = target + rng.normal(0.0, 0.08, 3)
         roll = np.radians(rng.uniform(-8, 8))
-        zoom = rng.uniform(0.55, 1.0)
-        cameras.append(_camera(name, center, aim, roi, size, roll=roll, zoom=zoom))
+        own_zoom = rng.uniform(0.55, 1.0)
+        cameras.append(_camera(name, center, aim, roi, size, roll=roll, zoom=own_zoom * zoom))
     return tuple(cameras)
 
 

@@ -21,7 +21,7 @@ import torch
 
 from crossview.formats.rig_folder import RigFolder
 from crossview.geometry import ROI, Camera, crop_image
-from crossview.geometry.roi import crop_box, estimate_roi
+from crossview.geometry.roi import crop_box, crop_in_image, estimate_roi
 
 
 @dataclass
@@ -39,7 +39,10 @@ class MultiviewData:
 
     images: (F, C, 3, S, S) uint8; label_masks: (F, C, S, S) bool, meaningful where
     ``labeled[f, c]``; cameras: the cropped cameras (network resolution), one per camera;
-    full_cameras: the original (undistorted) cameras; boxes: crop boxes in original pixels.
+    full_cameras: the original (undistorted) cameras; boxes: crop boxes in original pixels;
+    in_image: (C, S, S) bool, the crop pixels whose center lies inside the original image
+    (None: all of them). The rest is padding, which is no evidence (DESIGN.md): a source map
+    holds 1 there (:meth:`source_evidence`) and no metric counts it.
     """
 
     frames: list[int]
@@ -52,10 +55,26 @@ class MultiviewData:
     label_masks: torch.Tensor
     labeled: torch.Tensor                        # (F, C) bool
     labeled_cameras: list[str]
+    in_image: torch.Tensor | None = None
 
     @property
     def size(self) -> int:
         return self.images.shape[-1]
+
+    def in_image_of(self, cameras) -> torch.Tensor:
+        """(..., S, S) bool in-image pixels of camera indices ``cameras`` (an int, list or tensor)."""
+        index = torch.as_tensor(cameras, dtype=torch.long)
+        if self.in_image is None:
+            return torch.ones((*index.shape, self.size, self.size), dtype=torch.bool)
+        return self.in_image[index]
+
+    def source_evidence(self, cameras, maps: torch.Tensor) -> torch.Tensor:
+        """``maps`` (..., S, S) of views of ``cameras`` as shape-transfer sources: 1 on padding.
+
+        A crop's padding beyond the original image says nothing about the subject; left at the
+        0 it was padded with, it would carve the subject away in every view that it sees.
+        """
+        return no_evidence_outside(maps, self.in_image_of(cameras))
 
     def labeled_views(self) -> list[tuple[int, int]]:
         return [tuple(v) for v in torch.nonzero(self.labeled).tolist()]
@@ -64,10 +83,25 @@ class MultiviewData:
         return [tuple(v) for v in torch.nonzero(~self.labeled).tolist()]
 
 
+def no_evidence_outside(maps: torch.Tensor, in_image: torch.Tensor) -> torch.Tensor:
+    """``maps`` (..., H, W) with 1 (True for bool maps) wherever ``in_image`` (broadcast) is False.
+
+    A transfer source that holds 1 at a pixel does not carve there: exactly what the transfer
+    does for points outside a source's map. Gradients pass where ``in_image`` holds.
+    """
+    in_image = in_image.to(maps.device)
+    one = torch.ones((), dtype=maps.dtype, device=maps.device)
+    return torch.where(in_image, maps, one)
+
+
 def load_rig_data(rig_dir: str | Path, labeled_cameras: Sequence[str], *, size: int = 200,
                   frames: Sequence[int] | None = None, crop_margin: float = 0.1,
-                  progress=None) -> tuple[MultiviewData, EvalSet]:
+                  crop_mode: str = "clipped", progress=None) -> tuple[MultiviewData, EvalSet]:
     """Read a rig folder into (training data, held-out evaluation set).
+
+    ``crop_mode``: "clipped" (the square box around the ROI's projection, cut to the image) or
+    "square" (the box uncut, zero-padded where it leaves the image); see
+    :func:`crossview.geometry.roi.crop_box`.
 
     ``labeled_cameras`` must name cameras of the rig. The ROI comes from rig.json or, when it has
     none, from the visual hull of the LABELED masks only (evaluation masks never shape training).
@@ -108,8 +142,10 @@ def load_rig_data(rig_dir: str | Path, labeled_cameras: Sequence[str], *, size: 
             raise ValueError("roi: rig.json has no ROI and fewer than two labeled masks to estimate it from")
         roi = estimate_roi(cams, masks)
 
-    boxes = [tuple(crop_box(cam, roi, margin=crop_margin)) for cam in full_cameras]
+    boxes = [tuple(crop_box(cam, roi, margin=crop_margin, mode=crop_mode)) for cam in full_cameras]
     cameras = [cam.cropped(box, size) for cam, box in zip(full_cameras, boxes)]
+    in_image = torch.from_numpy(np.stack([crop_in_image(box, size, cam.width, cam.height)
+                                          for cam, box in zip(full_cameras, boxes)]))
 
     F, C = len(frames), len(names)
     images = torch.zeros((F, C, 3, size, size), dtype=torch.uint8)
@@ -136,7 +172,7 @@ def load_rig_data(rig_dir: str | Path, labeled_cameras: Sequence[str], *, size: 
         if progress is not None:
             progress(fi + 1, F)
     data = MultiviewData(list(frames), names, cameras, full_cameras, boxes, roi, images,
-                         label_masks, labeled, list(labeled_cameras))
+                         label_masks, labeled, list(labeled_cameras), in_image)
     crop_stack = torch.stack(eval_crop) if eval_crop else torch.zeros((0, size, size), dtype=torch.bool)
     return data, EvalSet(eval_views, crop_stack, eval_full)
 

@@ -92,7 +92,10 @@ def transfer_triplets(data: MultiviewData, spec: ExperimentSpec, triplets, probs
     for k, triplet in enumerate(triplets):
         for t in range(3):
             src = [s for s in range(3) if s != t]
-            jobs.append((data.cameras[triplet[t][1]], [data.cameras[triplet[s][1]] for s in src], probs[k, src]))
+            cams = [triplet[s][1] for s in src]
+            # The sources' padding beyond their images is no evidence (DESIGN.md): 1 there.
+            jobs.append((data.cameras[triplet[t][1]], [data.cameras[s] for s in cams],
+                         data.source_evidence(cams, probs[k, src])))
     upper = shape_transfer_many(jobs, data.roi.as_tuple(), method=spec.transfer_method,
                                 tolerance_px=spec.tolerance_px)
     return torch.stack(upper).reshape(probs.shape)
@@ -179,6 +182,7 @@ def compute_priors(data: MultiviewData, spec: ExperimentSpec, device,
                                     for s in sources])
             else:
                 continue  # no evidence: the prior stays all-ones (no constraint)
+            maps = data.source_evidence(sources, maps)  # padding beyond an image carves nothing
             hull = binary_hull(data.cameras[c], [data.cameras[s] for s in sources], maps.to(torch.float32),
                                roi, threshold=spec.prior_threshold, method=spec.transfer_method,
                                tolerance_px=spec.tolerance_px)
@@ -218,7 +222,8 @@ def _record(model, data, eval_set, spec, device, views, priors) -> list[dict]:
         for f, c, partners, gt_index in views:
             batch = _to_float(data.images[f, [c] + partners], device)
             probs = torch.softmax(model(batch), dim=1)[:, 1]
-            upper = shape_transfer(data.cameras[c], [data.cameras[s] for s in partners], probs[1:],
+            upper = shape_transfer(data.cameras[c], [data.cameras[s] for s in partners],
+                                   data.source_evidence(partners, probs[1:]),
                                    data.roi.as_tuple(), method=spec.transfer_method,
                                    tolerance_px=spec.tolerance_px)
             logs.append({

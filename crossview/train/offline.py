@@ -65,7 +65,8 @@ def run_offline(spec: ExperimentSpec, out: str | Path, *, resume: bool = False, 
 
     started = time.time()
     data, eval_set = load_rig_data(spec.rig, spec.labeled_cameras, size=spec.input_size,
-                                   frames=spec.frames, crop_margin=spec.crop_margin)
+                                   frames=spec.frames, crop_margin=spec.crop_margin,
+                                   crop_mode=spec.crop_mode)
     log_mode = "a" if resume_state is not None else "w"
     # A resumed run appends to its recording under the same recording id.
     rrd_path = out / "run.rrd" if resume_state is None else out / f"run.resumed-{resume_state['iteration']}.rrd"

@@ -120,6 +120,9 @@ class ExperimentSpec(BaseModel):
     tolerance_px: float = Field(0.0, ge=0)
     prior_margin_px: float = Field(0.0, ge=0)
     crop_margin: float = Field(0.1, ge=0)
+    # "clipped": the square around the ROI's projection cut to the image, so no input is spent
+    # on padding (anisotropic when cut); "square": uncut and zero-padded, as before 2026-12-15.
+    crop_mode: Literal["clipped", "square"] = "clipped"
     color_augment: bool = True
 
     # --- bookkeeping ----------------------------------------------------------------------------
