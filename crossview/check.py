@@ -242,16 +242,20 @@ def run(args: argparse.Namespace) -> int:
     if len(masked) < 2:
         raise ValueError(f"--frame: frame {frame} has masks for {len(masked)} camera(s); need two or more")
     size = working_size(masked, args.size)
-    cameras, masks = [], {}
+    cameras, masks, in_image = [], {}, {}
     for cam in masked:
+        # Undistorted here as the trainer undistorts at load (crossview.train.data), so that a
+        # rig folder is checked exactly as it trains: one rule for both.
+        mask, pinhole = cam.undistort_mask(full[cam.name].astype(np.uint8))
+        small, masks[cam.name] = resize_view(pinhole, mask > 0, size, mask=True)
         if not cam.is_pinhole:
-            raise ValueError(f"camera {cam.name!r} has distortion; rig folders hold undistorted images")
-        small, masks[cam.name] = resize_view(cam, full[cam.name], size, mask=True)
+            # Where undistortion read from outside the image there is no evidence.
+            in_image[cam.name] = resize_view(pinhole, cam.undistorted_in_image(), size, mask=True)[1]
         cameras.append(small)
     print(f"checking {len(cameras)} views of {rig.name!r}, frame {frame}, at {size[0]}x{size[1]}, "
           f"method {args.method}, tolerance {args.tolerance:g} px", file=sys.stderr)
     results = check_rig(cameras, masks, rig.roi, method=args.method, tolerance_px=args.tolerance,
-                        threshold=args.threshold,
+                        threshold=args.threshold, in_image=in_image or None,
                         progress=lambda msg: print(msg, file=sys.stderr, flush=True))
     print(format_table(results, args.threshold))
     passed = all(r.passed for r in results)

@@ -209,6 +209,17 @@ class Camera:
     def undistort_mask(self, mask: np.ndarray) -> tuple[np.ndarray, "Camera"]:
         return self.undistort_image(mask, mask=True)
 
+    def undistorted_in_image(self) -> np.ndarray:
+        """(H, W) bool: pixels of the undistorted image that some pixel of the original holds.
+
+        Undistortion with the same K moves pixels; where it reads from outside the original
+        image (the corners, under pincushion distortion) it pads with 0, which is no evidence
+        of background (DESIGN.md). All True for a pinhole camera.
+        """
+        if self.is_pinhole:
+            return np.ones((self.height, self.width), dtype=bool)
+        return self.undistort_mask(np.ones((self.height, self.width), dtype=np.uint8))[0] > 0
+
     # ----------------------------------------------------------------- serialisation
     def to_dict(self) -> dict:
         return {"name": self.name, "width": self.width, "height": self.height,

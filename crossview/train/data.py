@@ -40,8 +40,8 @@ class MultiviewData:
     images: (F, C, 3, S, S) uint8; label_masks: (F, C, S, S) bool, meaningful where
     ``labeled[f, c]``; cameras: the cropped cameras (network resolution), one per camera;
     full_cameras: the original (undistorted) cameras; boxes: crop boxes in original pixels;
-    in_image: (C, S, S) bool, the crop pixels whose center lies inside the original image
-    (None: all of them). The rest is padding, which is no evidence (DESIGN.md): a source map
+    in_image: (C, S, S) bool, the crop pixels whose center lies inside the original image and,
+    for a camera with distortion, that its undistorted image holds (None: all of them). The rest is padding, which is no evidence (DESIGN.md): a source map
     holds 1 there (:meth:`source_evidence`) and no metric counts it.
     """
 
@@ -144,8 +144,11 @@ def load_rig_data(rig_dir: str | Path, labeled_cameras: Sequence[str], *, size: 
 
     boxes = [tuple(crop_box(cam, roi, margin=crop_margin, mode=crop_mode)) for cam in full_cameras]
     cameras = [cam.cropped(box, size) for cam, box in zip(full_cameras, boxes)]
-    in_image = torch.from_numpy(np.stack([crop_in_image(box, size, cam.width, cam.height)
-                                          for cam, box in zip(full_cameras, boxes)]))
+    # Image pixels: inside the original image, and held by it after undistortion.
+    in_image = torch.from_numpy(np.stack([
+        crop_in_image(box, size, full.width, full.height)
+        & (cam.is_pinhole or crop_image(cam.undistorted_in_image().astype(np.uint8), box, size, mask=True) > 0)
+        for cam, full, box in zip(rig.cameras, full_cameras, boxes)]))
 
     F, C = len(frames), len(names)
     images = torch.zeros((F, C, 3, size, size), dtype=torch.uint8)

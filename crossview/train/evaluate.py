@@ -4,7 +4,12 @@ Metrics are computed per view and averaged: ``iou`` is the mean over evaluation 
 foreground IoU |P & G| / |P | G| (1 when both are empty), ``pixel_acc`` the mean share of pixels
 whose foreground/background label is right. Both in crop coordinates (network resolution) and in
 full-image coordinates (the prediction mapped back through the inverse crop; outside the crop
-counts as background).
+counts as background). Which pixels count:
+
+- ``iou``, ``pixel_acc``: the crop's pixels whose center lies inside the original image
+  (``MultiviewData.in_image``); a crop's padding beyond the image is neither prediction nor
+  truth (it would count as right background wherever the ROI's projection leaves the image);
+- ``iou_full``, ``pixel_acc_full``: every pixel of the original (undistorted) image.
 """
 from __future__ import annotations
 
@@ -48,26 +53,32 @@ def uncrop_probability(prob: np.ndarray, box, full_size: tuple[int, int]) -> np.
                           borderMode=cv2.BORDER_CONSTANT, borderValue=0)
 
 
-def mask_scores(pred: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
-    """(foreground IoU, pixel accuracy) of two bool maps."""
+def mask_scores(pred: np.ndarray, truth: np.ndarray, counted: np.ndarray | None = None) -> tuple[float, float]:
+    """(foreground IoU, pixel accuracy) of two bool maps, over the pixels ``counted`` (default all)."""
+    if counted is not None:
+        counted = np.asarray(counted, dtype=bool)
+        pred, truth = pred[counted], truth[counted]
     inter = np.logical_and(pred, truth).sum()
     union = np.logical_or(pred, truth).sum()
     iou = 1.0 if union == 0 else inter / union
-    return float(iou), float((pred == truth).mean())
+    acc = float((pred == truth).mean()) if pred.size else 1.0
+    return float(iou), acc
 
 
 def evaluate(model: torch.nn.Module, data: MultiviewData, eval_set: EvalSet, device,
              threshold: float = 0.5) -> dict:
     """Scores on every evaluation view: {"overall": {...}, "per_camera": {name: {...}}}.
 
-    Keys: ``iou``, ``pixel_acc`` (crop coordinates) and ``iou_full``, ``pixel_acc_full``.
+    Keys: ``iou``, ``pixel_acc`` (crop coordinates, image pixels only) and ``iou_full``,
+    ``pixel_acc_full`` (every pixel of the full image); see the module docstring.
     """
     probs = predict_probs(model, data, eval_set.views, device)
     per_camera: dict[str, list] = defaultdict(list)
     rows = []
     for k, (f, c) in enumerate(eval_set.views):
         prob = probs[k].numpy()
-        crop_iou, crop_acc = mask_scores(prob > threshold, eval_set.crop_masks[k].numpy())
+        crop_iou, crop_acc = mask_scores(prob > threshold, eval_set.crop_masks[k].numpy(),
+                                         data.in_image_of(c).numpy())
         full_cam = data.full_cameras[c]
         full = uncrop_probability(prob, data.boxes[c], (full_cam.width, full_cam.height))
         full_iou, full_acc = mask_scores(full > threshold, eval_set.full_masks[k])
