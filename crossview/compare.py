@@ -6,7 +6,9 @@ Each run gets its own folder ``OUT/<method>-L<k>/`` (spec, metrics, run.rrd, che
 labeled cameras for k views are the first k of one seeded shuffle of the label pool, so the sets
 are nested (2 of 5 of 8) and every method at k sees the same labels. The pool defaults to half
 of the cameras (every other one), as the paper annotated half of its sampled cameras.
-Finished runs (result.json present) are kept, so an interrupted comparison picks up where it
+``--cameras N`` (N cameras spread evenly over the rig's order) or ``--cameras a,b,c`` limits
+the runs to those cameras: they train on ``OUT/rig/``, a rig folder of only those cameras whose
+images and masks link to the original's. Finished runs (result.json present) are kept, so an interrupted comparison picks up where it
 stopped. Writes OUT/results.csv, OUT/results.json and OUT/results.png (IoU and pixel accuracy
 against labeled views per method, like the paper's Fig. acc).
 """
@@ -36,6 +38,70 @@ def label_pool(names: list[str], pool: str) -> list[str]:
     if unknown:
         raise SpecError(f"--label-pool: cameras {unknown} are not in the rig", ["label_pool"])
     return chosen
+
+
+def select_cameras(names: list[str], text: str) -> list[str]:
+    """``--cameras``: a count N (N cameras spread evenly in rig order) or a comma list of names."""
+    text = text.strip()
+    if text.isdigit():
+        count = int(text)
+        if not 3 <= count <= len(names):
+            raise SpecError(f"--cameras: expected a count in 3..{len(names)} (a triplet needs three), got {count}",
+                            ["rig"])
+        return [names[(i * len(names)) // count] for i in range(count)]
+    chosen = [c.strip() for c in text.split(",") if c.strip()]
+    unknown = [c for c in chosen if c not in names]
+    if unknown:
+        raise SpecError(f"--cameras: cameras {unknown} are not in the rig", ["rig"])
+    if len(set(chosen)) != len(chosen) or len(chosen) < 3:
+        raise SpecError(f"--cameras: expected at least three distinct cameras, got {chosen}", ["rig"])
+    return [c for c in names if c in set(chosen)]
+
+
+def subset_rig(rig_dir: Path, cameras: list[str], out: Path) -> Path:
+    """A rig folder ``out`` holding only ``cameras`` of ``rig_dir``: its own rig.json (same ROI),
+    images and masks as links to the original folders. Kept when it already holds exactly that."""
+    from crossview.formats.rig_folder import rig_to_dict, staged_folder, write_rig_json
+    from crossview.geometry import Rig
+
+    rig = RigFolder.open(rig_dir).rig
+    subset = Rig(rig.name, tuple(c for c in rig.cameras if c.name in set(cameras)), rig.roi)
+    if (out / "rig.json").exists():
+        try:
+            if RigFolder.open(out).rig.names == subset.names and \
+                    json.loads((out / "rig.json").read_text()) == json.loads(json.dumps(rig_to_dict(subset))):
+                return out
+        except Exception:  # an unreadable leftover is replaced below
+            pass
+    with staged_folder(out) as tmp:
+        write_rig_json(subset, tmp)
+        for kind in ("images", "masks"):
+            for cam in subset.cameras:
+                source = (Path(rig_dir) / kind / cam.name).resolve()
+                if source.is_dir():
+                    link = tmp / kind / cam.name
+                    link.parent.mkdir(parents=True, exist_ok=True)
+                    link.symlink_to(source, target_is_directory=True)
+    return out
+
+
+def read_base_fields(path: str | Path) -> dict:
+    """The fields of a ``--spec`` base file, not yet a spec: compare sets ``rig`` and the labels
+    itself, so the base need not give them."""
+    import yaml
+
+    path = Path(path)
+    text = path.read_text()
+    suffix = path.suffix.lower()
+    if suffix not in (".json", ".yaml", ".yml"):
+        raise SpecError(f"--spec {path}: unknown suffix {suffix!r} (use .json, .yaml or .yml)")
+    try:
+        data = json.loads(text) if suffix == ".json" else yaml.safe_load(text)
+    except (json.JSONDecodeError, yaml.YAMLError) as exc:
+        raise SpecError(f"--spec {path}: cannot parse: {exc}") from None
+    if not isinstance(data, dict):
+        raise SpecError(f"--spec {path}: expected a mapping of spec fields, got {type(data).__name__}")
+    return data
 
 
 def grid_specs(base: ExperimentSpec, rig_names: list[str], methods, counts, pool: list[str]) -> list[ExperimentSpec]:
@@ -152,7 +218,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--methods", default="no_aug,prior,cross", help="comma list of no_aug, prior, cross")
     parser.add_argument("--labeled", default="2,5,8", help="comma list of labeled-view counts")
     parser.add_argument("--label-pool", default="half", help="half (default), all, or a comma list of cameras")
-    parser.add_argument("--spec", help="base spec for every run (.json/.yaml); method and labels are set per run")
+    parser.add_argument("--spec", help="base spec for every run (.json/.yaml); rig, method and labels are set "
+                        "per run, so the base need not give them")
+    parser.add_argument("--cameras", help="use only these cameras: a count N (spread evenly in rig order) or a "
+                        "comma list of names; the runs train on OUT/rig, a rig folder of those cameras")
+    parser.add_argument("--tolerance", type=float, default=None, metavar="PX",
+                        help="spec field tolerance_px (calibration slack of the transfer and the prior)")
     parser.add_argument("--out", required=True, help="folder for the runs and the results")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
     add_overrides(parser)
@@ -170,16 +241,23 @@ def run(args: argparse.Namespace) -> int:
             raise SpecError(f"--labeled: expected a comma list of integers, got {args.labeled!r}", ["labeled_count"]) from None
         if not counts or min(counts) < 1:
             raise SpecError("--labeled: counts must be positive integers", ["labeled_count"])
-        base = load_spec(args.spec) if args.spec else None
-        fields = {**(base.model_dump() if base else {}), "rig": args.rig, **overrides(args)}
+        fields = read_base_fields(args.spec) if args.spec else {}
+        fields.update({"rig": args.rig, **overrides(args)})
+        if args.tolerance is not None:
+            fields["tolerance_px"] = args.tolerance
         fields.update({"labeled_cameras": None, "labeled_count": 1})
         base = ExperimentSpec(**fields)
         if not Path(args.rig, "rig.json").exists():
             raise SpecError(f"--rig: {args.rig} has no rig.json", ["rig"])
+        cameras = select_cameras(RigFolder.open(args.rig).rig.names, args.cameras) if args.cameras else None
     except SpecError as exc:
         print(f"crossview compare: error: {exc}", file=sys.stderr)
         return 2
     out = Path(args.out)
+    if cameras is not None:
+        rig_dir = subset_rig(Path(args.rig), cameras, out / "rig")
+        print(f"compare: {len(cameras)} cameras ({', '.join(cameras)}) in {rig_dir}", file=sys.stderr)
+        base = base.model_copy(update={"rig": str(rig_dir)})
     rows = run_grid(base, methods, counts, out, pool=args.label_pool, progress=not args.quiet,
                     log=lambda s: print(s, file=sys.stderr))
     print(format_table(rows, methods, counts))

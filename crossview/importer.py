@@ -5,7 +5,11 @@
 
 CALIBRATION is any format of docs/calibration-formats.md (detected from its name and content
 unless --format says). Images (and masks) are read from ``DIR/<camera>/<frame>.png|jpg`` where
-<camera> is a camera name of the calibration and <frame> an integer. Every image and mask is
+<camera> is a camera name of the calibration and <frame> an integer, or, for a photo collection
+as COLMAP lays it out (one image per camera, the camera named by its image's name), from
+``DIR/<camera>.png|jpg`` as frame 0, with masks ``MASKS/<camera>.png|jpg`` or, COLMAP's own
+convention, ``MASKS/<image file name>.png``. JPEG masks are thresholded at mid-grey
+(``crossview.formats.rig_folder.mask_from_gray``). Every image and mask is
 undistorted once, here (DESIGN.md), so the written rig.json is pinhole. The ROI is --roi when
 given, else the bounding box of the visual hull of the masks of the first frame that has masks
 in at least two cameras. Output is written to a temporary folder and renamed at the end, so a
@@ -21,8 +25,8 @@ import numpy as np
 
 from crossview.errors import CrossviewError, RigFormatError
 from crossview.formats.readers import FORMATS, read_calibration
-from crossview.formats.rig_folder import (IMAGE_SUFFIXES, frame_name, staged_folder, write_image,
-                                          write_mask, write_rig_json)
+from crossview.formats.rig_folder import (IMAGE_SUFFIXES, frame_name, mask_from_gray, staged_folder,
+                                          write_image, write_mask, write_rig_json)
 from crossview.geometry import ROI, Rig
 
 
@@ -31,6 +35,37 @@ def _frames_of(folder: Path) -> dict[int, Path]:
         return {}
     return {int(p.stem): p for p in sorted(folder.iterdir())
             if p.suffix.lower() in IMAGE_SUFFIXES and p.stem.isdigit()}
+
+
+def _single_file(folder: Path, name: str, extra: tuple[str, ...] = ()) -> Path | None:
+    """``folder/<name><suffix>`` for an image suffix (any case), else ``folder/<name><extra>``."""
+    parent = (folder / name).parent
+    if not parent.is_dir():
+        return None
+    stem = Path(name).name
+    wanted = {stem + suffix for suffix in IMAGE_SUFFIXES} | {stem + e for e in extra}
+    matches = sorted(p for p in parent.iterdir() if p.is_file()
+                     and (p.name in wanted or p.name.lower() in {w.lower() for w in wanted}))
+    return matches[0] if matches else None
+
+
+def _image_files(images: Path, camera: str) -> tuple[dict[int, Path], bool]:
+    """A camera's frames, and whether they are one photo: ``images/<camera>/<frame>.*``, else
+    its one photo ``images/<camera>.*`` as frame 0."""
+    frames = _frames_of(images / camera)
+    if frames:
+        return frames, False
+    photo = _single_file(images, camera)
+    return ({0: photo}, True) if photo is not None else ({}, False)
+
+
+def _mask_files(masks: Path, camera: str, photo: Path | None) -> dict[int, Path]:
+    """``masks/<camera>/<frame>.*``; beside a photo, ``masks/<camera>.*`` or COLMAP's
+    ``masks/<image file name>.png`` as frame 0."""
+    if photo is None:
+        return _frames_of(masks / camera)
+    mask = _single_file(masks, camera, extra=(f"{photo.suffix}.png",))
+    return {0: mask} if mask is not None else {}
 
 
 def parse_roi(text: str) -> ROI:
@@ -52,12 +87,15 @@ def import_rig(calibration: str | Path, images: str | Path, out: str | Path, *, 
     images, out = Path(images), Path(out)
     if out.exists() and any(out.iterdir()):
         raise CrossviewError(f"--out: {out} exists and is not empty")
-    image_files = {cam.name: _frames_of(images / cam.name) for cam in rig.cameras}
+    found = {cam.name: _image_files(images, cam.name) for cam in rig.cameras}
+    image_files = {name: frames for name, (frames, _) in found.items()}
+    photos = {name: frames[0] if is_photo else None for name, (frames, is_photo) in found.items()}
     missing = [name for name, frames in image_files.items() if not frames]
     if len(missing) == len(rig):
-        raise RigFormatError(f"--images: no <camera>/<frame>.png|jpg under {images} for any camera of "
-                             f"the calibration ({', '.join(rig.names[:5])}{', ...' if len(rig) > 5 else ''})")
-    mask_files = {cam.name: _frames_of(Path(masks) / cam.name) for cam in rig.cameras} if masks else {}
+        raise RigFormatError(f"--images: no <camera>/<frame>.png|jpg nor <camera>.png|jpg under {images} for "
+                             f"any camera of the calibration ({', '.join(rig.names[:5])}"
+                             f"{', ...' if len(rig) > 5 else ''})")
+    mask_files = {cam.name: _mask_files(Path(masks), cam.name, photos[cam.name]) for cam in rig.cameras} if masks else {}
 
     with staged_folder(out) as tmp:
         pinhole, hull_views = [], {}
@@ -80,7 +118,7 @@ def import_rig(calibration: str | Path, images: str | Path, out: str | Path, *, 
                 if m.shape != (cam.height, cam.width):
                     raise CrossviewError(f"{path}: mask is {m.shape[1]}x{m.shape[0]}, camera {cam.name!r} "
                                          f"is calibrated at {cam.width}x{cam.height}")
-                mask = cam.undistort_mask((m > 0).astype(np.uint8))[0] > 0
+                mask = cam.undistort_mask(mask_from_gray(m, path).astype(np.uint8))[0] > 0
                 write_mask(tmp / "masks" / cam.name / f"{frame_name(frame)}.png", mask)
                 hull_views.setdefault(frame, []).append((undistorted, mask))
             if progress is not None:
@@ -102,8 +140,11 @@ def import_rig(calibration: str | Path, images: str | Path, out: str | Path, *, 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("calibration", help="calibration file or folder (docs/calibration-formats.md)")
-    parser.add_argument("--images", required=True, help="folder with <camera>/<frame>.png|jpg")
-    parser.add_argument("--masks", help="folder with <camera>/<frame>.png masks (nonzero = subject)")
+    parser.add_argument("--images", required=True,
+                        help="folder with <camera>/<frame>.png|jpg, or a photo collection: <camera>.png|jpg")
+    parser.add_argument("--masks", help="folder with <camera>/<frame>.png|jpg masks, or <camera>.png|jpg / "
+                        "<image file name>.png beside a photo collection (PNG: nonzero = subject; "
+                        "JPEG: above 127 = subject)")
     parser.add_argument("--out", required=True, help="rig folder to write (must not exist or be empty)")
     parser.add_argument("--format", default="auto", choices=("auto",) + FORMATS, help="calibration format")
     parser.add_argument("--roi", help="world box x0,y0,z0,x1,y1,z1, written --roi=... when it starts with a minus "

@@ -155,7 +155,25 @@ class RigFolder:
         m = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
         if m is None:
             raise RigFormatError(f"{path}: unreadable mask")
-        return m > 0
+        return mask_from_gray(m, path)
+
+
+# A JPEG's compression rings around every edge and speckles flat areas with small nonzero
+# values: read as "> 0" they became subject (about 3% extra pixels on hand-drawn masks, issue
+# 11). A lossy mask is subject where it is brighter than mid-grey; a lossless one where nonzero.
+LOSSY_MASK_SUFFIXES = (".jpg", ".jpeg")
+LOSSY_MASK_THRESHOLD = 127
+
+
+def mask_from_gray(gray: np.ndarray, path: str | Path) -> np.ndarray:
+    """bool (H, W) subject mask from a grayscale mask image read from ``path``.
+
+    PNG (lossless): nonzero is subject. JPEG: above ``LOSSY_MASK_THRESHOLD`` (127 of 255) is
+    subject, so that compression noise is not (docs/calibration-formats.md).
+    """
+    if Path(path).suffix.lower() in LOSSY_MASK_SUFFIXES:
+        return gray > LOSSY_MASK_THRESHOLD
+    return gray > 0
 
 
 def write_image(path: Path, rgb: np.ndarray) -> None:

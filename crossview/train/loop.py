@@ -34,6 +34,7 @@ class Callbacks:
     on_record: Callable[[int, list[dict]], None] | None = None    # (iteration, [view dict])
     on_checkpoint: Callable[[int, dict], None] | None = None      # (iteration, save_checkpoint kwargs)
     on_progress: Callable[[int, int, dict], None] | None = None   # (iteration, total, losses)
+    on_bootstrap_progress: Callable[[int, int, dict], None] | None = None  # the prior's no_aug model, as on_progress
     should_stop: Callable[[], bool] | None = None                 # cancellation
 
 
@@ -272,7 +273,8 @@ def train(spec: ExperimentSpec, data: MultiviewData, eval_set: EvalSet, callback
             boot_spec = spec.model_copy(update={
                 "method": "no_aug", "iterations": spec.bootstrap_iterations_resolved,
                 "eval_interval": 10**9, "log_interval": 10**9, "checkpoint_interval": 10**9})
-            return train(boot_spec, data, eval_set, _bootstrap_depth=_bootstrap_depth + 1).model
+            boot_callbacks = Callbacks(on_progress=cb.on_bootstrap_progress, should_stop=cb.should_stop)
+            return train(boot_spec, data, eval_set, boot_callbacks, _bootstrap_depth=_bootstrap_depth + 1).model
         priors = compute_priors(data, spec, device, bootstrap if _bootstrap_depth == 0 else None)
     record_views = _pick_record_views(data, eval_set, spec) if cb.on_record else []
 

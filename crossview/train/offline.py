@@ -71,6 +71,17 @@ def run_offline(spec: ExperimentSpec, out: str | Path, *, resume: bool = False, 
     # A resumed run appends to its recording under the same recording id.
     rrd_path = out / "run.rrd" if resume_state is None else out / f"run.resumed-{resume_state['iteration']}.rrd"
     bar = _Progress(spec.iterations, f"{spec.method} L{len(spec.labeled_cameras)}", progress)
+    boot_bar = None
+
+    def on_bootstrap_progress(iteration: int, total: int, losses: dict) -> None:
+        # The prior's no_aug model trains before the run's first iteration (docs/training.md).
+        nonlocal boot_bar
+        if boot_bar is None:
+            boot_bar = _Progress(total, f"bootstrap of the prior ({spec.method} L{len(spec.labeled_cameras)})",
+                                 progress)
+        boot_bar(iteration, total, losses)
+        if iteration == total:
+            boot_bar.close()
     with open(out / "metrics.jsonl", log_mode) as metrics_file, RunRecorder(rrd_path, run_id) as recorder:
         recorder.log_rig(data.cameras, data.roi)
 
@@ -90,7 +101,8 @@ def run_offline(spec: ExperimentSpec, out: str | Path, *, resume: bool = False, 
 
         result = train(spec, data, eval_set,
                        Callbacks(on_metrics=on_metrics, on_record=on_record, on_checkpoint=on_checkpoint,
-                                 on_progress=bar), resume=resume_state)
+                                 on_progress=bar, on_bootstrap_progress=on_bootstrap_progress),
+                       resume=resume_state)
     bar.close()
     summary = {
         "run_id": run_id, "method": spec.method, "labeled_cameras": spec.labeled_cameras,
