@@ -74,6 +74,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--zoom", type=_zoom, default=1.0,
                         help="focal lengths times the one that fits the ROI in each image (default 1); above 1 "
                              "the subject fills the view and touches or leaves its border")
+    parser.add_argument("--corrupt-masks", type=int, default=0, metavar="K",
+                        help="corrupt the WRITTEN masks of K cameras (drawn by the seed): each loses the part of "
+                             "its subject beyond a random line (default 0)")
     parser.add_argument("--out", required=True, help="output rig folder (must be empty or absent)")
     parser.add_argument("--force", action="store_true", help="replace a non-empty --out folder")
 
@@ -89,10 +92,13 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--out: {out} is not empty (pass --force to replace it)")
     start = time.perf_counter()
     scene = make_scene(rig=args.rig, cameras=args.cameras, frames=args.frames, size=args.size,
-                       seed=args.seed, calib_noise=args.calib_noise, zoom=args.zoom)
+                       seed=args.seed, calib_noise=args.calib_noise, zoom=args.zoom,
+                       corrupt_masks=args.corrupt_masks)
     width, height = args.size
     print(f"synth: {args.rig} rig, {args.cameras} cameras, {args.frames} frames at {width}x{height}, "
           f"seed {args.seed}, calib noise {args.calib_noise:g}, zoom {args.zoom:g} -> {args.out}", flush=True)
+    if scene.corrupted:
+        print(f"synth: corrupted masks of {', '.join(scene.corrupted)}", flush=True)
     out = scene.write(args.out, force=args.force, progress=lambda line: print(f"synth: {line}", flush=True))
     print(f"synth: wrote {out} in {time.perf_counter() - start:.1f} s", flush=True)
     return 0

@@ -19,7 +19,10 @@ MIN_SIDE, MAX_SIDE = 16, 8192
 MIN_ZOOM, MAX_ZOOM = 0.25, 8.0
 
 # Independent random streams, so that e.g. --calib-noise never changes the images.
-STREAM_MOTION, STREAM_CAMERAS, STREAM_ROOM, STREAM_CALIB, STREAM_SENSOR = range(5)
+STREAM_MOTION, STREAM_CAMERAS, STREAM_ROOM, STREAM_CALIB, STREAM_SENSOR, STREAM_CORRUPT = range(6)
+# A corrupted mask loses the part of the subject beyond a random line through its centroid, at
+# this share of the subject's extent from the centroid (a missed limb, a careless polygon).
+CORRUPT_CUT = 0.15
 
 
 def _rng(seed: int, *stream: int) -> np.random.Generator:
@@ -31,7 +34,8 @@ class SynthScene:
     """A synthetic multiview capture. See :func:`make_scene`.
 
     ``rig`` holds the exact cameras (those the images are rendered with) and the ROI;
-    ``written_rig`` is what rig.json says (perturbed when ``calib_noise > 0``).
+    ``written_rig`` is what rig.json says (perturbed when ``calib_noise > 0``);
+    ``corrupted``: names of the cameras whose WRITTEN masks are corrupted (:meth:`written_masks`).
     """
 
     kind: str
@@ -43,6 +47,24 @@ class SynthScene:
     subject: Subject
     room: Room
     renderer: Renderer
+    corrupted: tuple[str, ...] = ()
+
+    def written_masks(self, frame: int, masks: np.ndarray) -> np.ndarray:
+        """``masks`` (n, H, W) of ``frame`` as the rig folder holds them: the views of
+        ``corrupted`` lose the part of their subject beyond a random line (own random stream)."""
+        out = masks.copy()
+        for i, cam in enumerate(self.rig.cameras):
+            if cam.name not in self.corrupted or not masks[i].any():
+                continue
+            rng = _rng(self.seed, STREAM_CORRUPT, frame, i)
+            angle = rng.uniform(0, 2 * np.pi)
+            ys, xs = np.nonzero(masks[i])
+            cy, cx = ys.mean(), xs.mean()
+            extent = max(ys.max() - ys.min(), xs.max() - xs.min()) + 1
+            yy, xx = np.mgrid[: masks.shape[1], : masks.shape[2]]
+            beyond = (xx - cx) * np.cos(angle) + (yy - cy) * np.sin(angle) > CORRUPT_CUT * extent
+            out[i] &= ~beyond
+        return out
 
     def _check_frame(self, frame: int) -> int:
         if isinstance(frame, bool) or not isinstance(frame, (int, np.integer)) or not 0 <= frame < self.frames:
@@ -90,6 +112,7 @@ class SynthScene:
             write_rig_json(self.written_rig, tmp)
             for frame in range(self.frames):
                 images, masks = self.render(frame)
+                masks = self.written_masks(frame, masks)
                 for cam, image, mask in zip(self.rig.cameras, images, masks):
                     write_image(tmp / "images" / cam.name / f"{frame_name(frame)}.png", image)
                     write_mask(tmp / "masks" / cam.name / f"{frame_name(frame)}.png", mask)
@@ -109,7 +132,8 @@ def _check_int(name: str, value, low: int, high: int | None = None) -> int:
 
 
 def make_scene(rig: str = "dome", cameras: int = 8, frames: int = 2, size: tuple[int, int] = (160, 120),
-               seed: int = 0, calib_noise: float = 0.0, zoom: float = 1.0) -> SynthScene:
+               seed: int = 0, calib_noise: float = 0.0, zoom: float = 1.0,
+               corrupt_masks: int = 0) -> SynthScene:
     """A seeded synthetic capture.
 
     rig: ``"dome"`` | ``"ring"`` | ``"handheld"`` (see :mod:`crossview.synth.rigs`).
@@ -124,6 +148,9 @@ def make_scene(rig: str = "dome", cameras: int = 8, frames: int = 2, size: tuple
         the whole ROI, and so the whole subject, is in every view). Above 1 the ROI's projection
         reaches past the image and the subject fills a large part of the view and touches or
         leaves its border, as on a lab rig framed tight on its subject. Changes no random draw.
+    corrupt_masks: how many cameras (drawn by the seed, own random stream) get corrupted
+        WRITTEN masks: each loses the part of its subject beyond a random line through the
+        mask's centroid (:meth:`SynthScene.written_masks`); ``render`` stays exact.
     """
     if rig not in RIG_KINDS:
         raise ValueError(f"rig: unknown rig kind {rig!r} (choose from {', '.join(RIG_KINDS)})")
@@ -139,6 +166,7 @@ def make_scene(rig: str = "dome", cameras: int = 8, frames: int = 2, size: tuple
     if isinstance(calib_noise, bool) or not isinstance(calib_noise, (int, float, np.floating)) \
             or not math.isfinite(calib_noise) or not 0 <= calib_noise <= MAX_CALIB_NOISE:
         raise ValueError(f"calib_noise: must be a number in [0, {MAX_CALIB_NOISE:g}], got {calib_noise!r}")
+    corrupt_masks = _check_int("corrupt_masks", corrupt_masks, 0, cameras)
     if isinstance(zoom, bool) or not isinstance(zoom, (int, float, np.floating)) \
             or not math.isfinite(zoom) or not MIN_ZOOM <= zoom <= MAX_ZOOM:
         raise ValueError(f"zoom: must be a number in [{MIN_ZOOM:g}, {MAX_ZOOM:g}], got {zoom!r}")
@@ -158,4 +186,6 @@ def make_scene(rig: str = "dome", cameras: int = 8, frames: int = 2, size: tuple
     calib_rng = _rng(seed, STREAM_CALIB)
     written = exact if calib_noise == 0 else \
         Rig(name, tuple(perturb_camera(c, float(calib_noise), target, calib_rng) for c in cams), roi)
-    return SynthScene(rig, seed, frames, float(calib_noise), exact, written, subject, room, renderer)
+    picked = _rng(seed, STREAM_CORRUPT).choice(cameras, size=corrupt_masks, replace=False) if corrupt_masks else []
+    corrupted = tuple(exact.cameras[int(i)].name for i in sorted(picked))
+    return SynthScene(rig, seed, frames, float(calib_noise), exact, written, subject, room, renderer, corrupted)
