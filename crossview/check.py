@@ -210,6 +210,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="calibration tolerance in source pixels (at the working resolution)")
     parser.add_argument("--threshold", type=float, default=DEFAULT_THRESHOLD,
                         help="cover a view needs to pass (default 0.99)")
+    parser.add_argument("--crops", type=int, default=None, metavar="SIZE",
+                        help="check in the training crops (the ROI's crop box at SIZE px, crop_mode clipped, "
+                             "as crossview train makes them) instead of whole images at --size")
     parser.add_argument("--json", type=Path, default=None, help="also write the results as JSON here")
 
 
@@ -241,6 +244,11 @@ def run(args: argparse.Namespace) -> int:
     masked = [c for c in rig.cameras if full[c.name] is not None]
     if len(masked) < 2:
         raise ValueError(f"--frame: frame {frame} has masks for {len(masked)} camera(s); need two or more")
+    if getattr(args, "crops", None) is not None:
+        cameras, masks, in_image, where = training_crop_views(args.rigdir, [c.name for c in masked], frame,
+                                                              args.crops)
+        size = (args.crops, args.crops)
+        return _report(args, rig, frame, size, cameras, masks, in_image, where)
     size = working_size(masked, args.size)
     cameras, masks, in_image = [], {}, {}
     for cam in masked:
@@ -252,7 +260,26 @@ def run(args: argparse.Namespace) -> int:
             # Where undistortion read from outside the image there is no evidence.
             in_image[cam.name] = resize_view(pinhole, cam.undistorted_in_image(), size, mask=True)[1]
         cameras.append(small)
-    print(f"checking {len(cameras)} views of {rig.name!r}, frame {frame}, at {size[0]}x{size[1]}, "
+    return _report(args, rig, frame, size, cameras, masks, in_image, f"at {size[0]}x{size[1]}")
+
+
+def training_crop_views(rigdir, names: Sequence[str], frame: int, size: int):
+    """The views ``names`` of ``frame`` as training sees them: cropped cameras, crop masks and
+    their image pixels (``crossview.train.data.load_rig_data``, crop_mode clipped)."""
+    from crossview.train.data import load_rig_data
+
+    data, _ = load_rig_data(rigdir, list(names), size=size, frames=[frame])
+    cameras, masks, in_image = [], {}, {}
+    for c, name in enumerate(data.camera_names):
+        if data.labeled[0, c]:
+            cameras.append(data.cameras[c])
+            masks[name] = data.label_masks[0, c].numpy()
+            in_image[name] = data.in_image[c].numpy()
+    return cameras, masks, in_image, f"in {size} px training crops"
+
+
+def _report(args, rig, frame, size, cameras, masks, in_image, where: str) -> int:
+    print(f"checking {len(cameras)} views of {rig.name!r}, frame {frame}, {where}, "
           f"method {args.method}, tolerance {args.tolerance:g} px", file=sys.stderr)
     results = check_rig(cameras, masks, rig.roi, method=args.method, tolerance_px=args.tolerance,
                         threshold=args.threshold, in_image=in_image or None,
