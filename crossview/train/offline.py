@@ -65,13 +65,27 @@ def run_offline(spec: ExperimentSpec, out: str | Path, *, resume: bool = False, 
 
     started = time.time()
     data, eval_set = load_rig_data(spec.rig, spec.labeled_cameras, size=spec.input_size,
-                                   frames=spec.frames, crop_margin=spec.crop_margin)
-    # The prior first (prior, cross): it may train the bootstrap model; a resumed run keeps its own.
-    priors = prepare_priors(spec, data, resume=resume_state)
+                                   frames=spec.frames, crop_margin=spec.crop_margin,
+                                   crop_mode=spec.crop_mode)
     log_mode = "a" if resume_state is not None else "w"
     # A resumed run appends to its recording under the same recording id.
     rrd_path = out / "run.rrd" if resume_state is None else out / f"run.resumed-{resume_state['iteration']}.rrd"
     bar = _Progress(spec.iterations, f"{spec.method} L{len(spec.labeled_cameras)}", progress)
+    boot_bar = None
+
+    def on_bootstrap_progress(iteration: int, total: int, losses: dict) -> None:
+        # The prior's no_aug model trains before the run's first iteration (docs/training.md).
+        nonlocal boot_bar
+        if boot_bar is None:
+            boot_bar = _Progress(total, f"bootstrap of the prior ({spec.method} L{len(spec.labeled_cameras)})",
+                                 progress)
+        boot_bar(iteration, total, losses)
+        if iteration == total:
+            boot_bar.close()
+
+    # The prior first (prior, cross): it may train the bootstrap model; a resumed run keeps its own.
+    priors = prepare_priors(spec, data, resume=resume_state,
+                            callbacks=Callbacks(on_bootstrap_progress=on_bootstrap_progress))
     with open(out / "metrics.jsonl", log_mode) as metrics_file, RunRecorder(rrd_path, run_id) as recorder:
         recorder.log_rig(data.cameras, data.roi)
 
