@@ -44,7 +44,6 @@ class Callbacks:
     on_record: Callable[[int, list[dict]], None] | None = None    # (iteration, [view dict])
     on_checkpoint: Callable[[int, dict], None] | None = None      # (iteration, save_checkpoint kwargs)
     on_progress: Callable[[int, int, dict], None] | None = None   # (iteration, total, losses)
-    on_bootstrap_progress: Callable[[int, int, dict], None] | None = None  # the prior's no_aug model, as on_progress
     should_stop: Callable[[], bool] | None = None                 # cancellation
 
 
@@ -67,15 +66,17 @@ def _to_float(images_uint8: torch.Tensor, device) -> torch.Tensor:
 
 
 def prepare_priors(spec: ExperimentSpec, data: MultiviewData, *, resume: dict | None = None,
-                   callbacks: Callbacks | None = None) -> torch.Tensor | None:
+                   progress: Callable[[int, int, dict], None] | None = None,
+                   should_stop: Callable[[], bool] | None = None) -> torch.Tensor | None:
     """The prior z_hat (F, C, S, S) bool that a ``prior`` or ``cross`` run trains against; None
     for ``no_aug``. Run it before :func:`train` and pass the result as ``priors``.
 
     Resuming, the checkpoint's priors. Otherwise the binary hulls (crossview.train.prior), for
     which frames with fewer than two labeled views first need the bootstrap model: a ``no_aug``
     run of ``bootstrap_iterations`` on the same data (paper, "Bootstrapping Prior"), trained here
-    with no evaluation, recording or checkpoint of its own. ``callbacks``: the run's; the
-    bootstrap reports through their ``on_bootstrap_progress`` and stops on their ``should_stop``.
+    with no evaluation, recording or checkpoint of its own. ``progress`` and ``should_stop`` are
+    the bootstrap's :class:`Callbacks` ``on_progress`` and ``should_stop`` (``crossview train``
+    shows that progress as a bar of its own).
     """
     if not uses_prior(spec.method):
         return None
@@ -85,11 +86,8 @@ def prepare_priors(spec: ExperimentSpec, data: MultiviewData, *, resume: dict | 
     predicted = None
     frames = frames_to_bootstrap(data.labeled)
     if frames:
-        cb = callbacks or Callbacks()
-        # The bootstrap's progress is reported apart from the run's (crossview train shows it as a
-        # second bar); cancelling the run cancels it too.
-        boot_callbacks = Callbacks(on_progress=cb.on_bootstrap_progress, should_stop=cb.should_stop)
-        bootstrap = train(bootstrap_spec(spec), data, EvalSet.empty(data.size), boot_callbacks).model
+        bootstrap = train(bootstrap_spec(spec), data, EvalSet.empty(data.size),
+                          Callbacks(on_progress=progress, should_stop=should_stop)).model
         predicted = thresholded_predictions(bootstrap, data, frames, resolve_device(spec), spec.prior_threshold)
     return hull_priors(data, predicted, threshold=spec.prior_threshold, transfer=Transfer.of(spec),
                        margin_px=spec.prior_margin_px)

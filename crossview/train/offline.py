@@ -84,8 +84,7 @@ def run_offline(spec: ExperimentSpec, out: str | Path, *, resume: bool = False, 
             boot_bar.close()
 
     # The prior first (prior, cross): it may train the bootstrap model; a resumed run keeps its own.
-    priors = prepare_priors(spec, data, resume=resume_state,
-                            callbacks=Callbacks(on_bootstrap_progress=on_bootstrap_progress))
+    priors = prepare_priors(spec, data, resume=resume_state, progress=on_bootstrap_progress)
     with open(out / "metrics.jsonl", log_mode) as metrics_file, RunRecorder(rrd_path, run_id) as recorder:
         recorder.log_rig(data.cameras, data.roi)
 

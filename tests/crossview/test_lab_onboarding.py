@@ -123,11 +123,8 @@ def test_the_bootstrap_of_the_prior_reports_progress(rig_dir):
                           supervised_batch=2, triplet_batch=1, record_views=0, device="cpu")
     data, eval_set = load_rig_data(rig_dir, ["cam00"], size=32)
     boot, main_steps = [], []
-    callbacks = Callbacks(on_bootstrap_progress=lambda i, n, _: boot.append((i, n)),
-                          on_progress=lambda i, n, _: main_steps.append((i, n)))
     # The bootstrap trains in prepare_priors, the step before train (crossview.train.loop).
-    priors = prepare_priors(spec, data, callbacks=callbacks)
-    assert boot == [(1, 4), (2, 4), (3, 4), (4, 4)] and main_steps == []
-    train(spec, data, eval_set, callbacks, priors=priors)
+    priors = prepare_priors(spec, data, progress=lambda i, n, _: boot.append((i, n)))
+    train(spec, data, eval_set, Callbacks(on_progress=lambda i, n, _: main_steps.append((i, n))), priors=priors)
     assert boot == [(1, 4), (2, 4), (3, 4), (4, 4)]
     assert main_steps == [(1, 3), (2, 3), (3, 3)]
