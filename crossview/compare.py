@@ -6,7 +6,9 @@ Each run gets its own folder ``OUT/<method>-L<k>/`` (spec, metrics, run.rrd, che
 labeled cameras for k views are the first k of one seeded shuffle of the label pool, so the sets
 are nested (2 of 5 of 8) and every method at k sees the same labels. The pool defaults to half
 of the cameras (every other one), as the paper annotated half of its sampled cameras.
-Finished runs (result.json present) are kept, so an interrupted comparison picks up where it
+``--cameras N`` (N cameras spread evenly over the rig's order) or ``--cameras a,b,c`` limits
+the runs to those cameras: they train on ``OUT/rig/``, a rig folder of only those cameras whose
+images and masks link to the original's. Finished runs (result.json present) are kept, so an interrupted comparison picks up where it
 stopped. Writes OUT/results.csv, OUT/results.json and OUT/results.png (IoU and pixel accuracy
 against labeled views per method, like the paper's Fig. acc).
 """
@@ -33,6 +35,70 @@ def label_pool(names: list[str], pool: str) -> list[str]:
     if unknown:
         raise SpecError(f"--label-pool: cameras {unknown} are not in the rig", ["label_pool"])
     return chosen
+
+
+def select_cameras(names: list[str], text: str) -> list[str]:
+    """``--cameras``: a count N (N cameras spread evenly in rig order) or a comma list of names."""
+    text = text.strip()
+    if text.isdigit():
+        count = int(text)
+        if not 3 <= count <= len(names):
+            raise SpecError(f"--cameras: expected a count in 3..{len(names)} (a triplet needs three), got {count}",
+                            ["rig"])
+        return [names[(i * len(names)) // count] for i in range(count)]
+    chosen = [c.strip() for c in text.split(",") if c.strip()]
+    unknown = [c for c in chosen if c not in names]
+    if unknown:
+        raise SpecError(f"--cameras: cameras {unknown} are not in the rig", ["rig"])
+    if len(set(chosen)) != len(chosen) or len(chosen) < 3:
+        raise SpecError(f"--cameras: expected at least three distinct cameras, got {chosen}", ["rig"])
+    return [c for c in names if c in set(chosen)]
+
+
+def subset_rig(rig_dir: Path, cameras: list[str], out: Path) -> Path:
+    """A rig folder ``out`` holding only ``cameras`` of ``rig_dir``: its own rig.json (same ROI),
+    images and masks as links to the original folders. Kept when it already holds exactly that."""
+    from crossview.formats.rig_folder import rig_to_dict, staged_folder, write_rig_json
+    from crossview.geometry import Rig
+
+    rig = RigFolder.open(rig_dir).rig
+    subset = Rig(rig.name, tuple(c for c in rig.cameras if c.name in set(cameras)), rig.roi)
+    if (out / "rig.json").exists():
+        try:
+            if RigFolder.open(out).rig.names == subset.names and \
+                    json.loads((out / "rig.json").read_text()) == json.loads(json.dumps(rig_to_dict(subset))):
+                return out
+        except Exception:  # an unreadable leftover is replaced below
+            pass
+    with staged_folder(out) as tmp:
+        write_rig_json(subset, tmp)
+        for kind in ("images", "masks"):
+            for cam in subset.cameras:
+                source = (Path(rig_dir) / kind / cam.name).resolve()
+                if source.is_dir():
+                    link = tmp / kind / cam.name
+                    link.parent.mkdir(parents=True, exist_ok=True)
+                    link.symlink_to(source, target_is_directory=True)
+    return out
+
+
+def read_base_fields(path: str | Path) -> dict:
+    """The fields of a ``--spec`` base file, not yet a spec: compare sets ``rig`` and the labels
+    itself, so the base need not give them."""
+    import yaml
+
+    path = Path(path)
+    text = path.read_text()
+    suffix = path.suffix.lower()
+    if suffix not in (".json", ".yaml", ".yml"):
+        raise SpecError(f"--spec {path}: unknown suffix {suffix!r} (use .json, .yaml or .yml)")
+    try:
+        data = json.loads(text) if suffix == ".json" else yaml.safe_load(text)
+    except (json.JSONDecodeError, yaml.YAMLError) as exc:
+        raise SpecError(f"--spec {path}: cannot parse: {exc}") from None
+    if not isinstance(data, dict):
+        raise SpecError(f"--spec {path}: expected a mapping of spec fields, got {type(data).__name__}")
+    return data
 
 
 def grid_specs(base: ExperimentSpec, rig_names: list[str], methods, counts, pool: list[str]) -> list[ExperimentSpec]:

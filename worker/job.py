@@ -238,7 +238,7 @@ class RunJob:
             resume = load_checkpoint(path)
             log.info("run %s: resuming from the checkpoint of iteration %s", self.claim.run, resume["iteration"])
         data, eval_set = load_rig_data(spec.rig, spec.labeled_cameras, size=spec.input_size, frames=spec.frames,
-                                       crop_margin=spec.crop_margin)
+                                       crop_margin=spec.crop_margin, crop_mode=spec.crop_mode)
         return spec, data, eval_set, resume
 
     def _train(self) -> str:

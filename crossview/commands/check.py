@@ -55,6 +55,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="calibration tolerance in source pixels (at the working resolution)")
     parser.add_argument("--threshold", type=float, default=DEFAULT_THRESHOLD,
                         help="cover a view needs to pass (default 0.99)")
+    parser.add_argument("--crops", type=int, default=None, metavar="SIZE",
+                        help="check in the training crops (the ROI's crop box at SIZE px, crop_mode clipped, "
+                             "as crossview train makes them) instead of whole images at --size")
     parser.add_argument("--json", type=Path, default=None, help="also write the results as JSON here")
     parser.add_argument("--robust", type=int, default=0, metavar="K",
                         help="robust hull: a point is carved only where more than K of the other views say "
@@ -73,7 +76,8 @@ def working_size(cameras: Sequence[Camera], size: tuple[int, int] | None) -> tup
 
 
 def run(args: argparse.Namespace) -> int:
-    from crossview.check import check_rig, format_table
+    import numpy as np
+
     from crossview.datasets.middlebury import resize_view
     from crossview.formats.rig_folder import RigFolder
 
@@ -93,17 +97,52 @@ def run(args: argparse.Namespace) -> int:
     masked = [c for c in rig.cameras if full[c.name] is not None]
     if len(masked) < 2:
         raise ValueError(f"--frame: frame {frame} has masks for {len(masked)} camera(s); need two or more")
+    if getattr(args, "crops", None) is not None:
+        cameras, masks, in_image, where = training_crop_views(args.rigdir, [c.name for c in masked], frame,
+                                                              args.crops)
+        size = (args.crops, args.crops)
+        return _report(args, rig, frame, size, cameras, masks, in_image, where)
     size = working_size(masked, args.size)
-    cameras, masks = [], {}
+    cameras, masks, in_image = [], {}, {}
     for cam in masked:
+        # Undistorted here as the trainer undistorts at load (crossview.train.data), so that a
+        # rig folder is checked exactly as it trains: one rule for both.
+        mask, pinhole = cam.undistort_mask(full[cam.name].astype(np.uint8))
+        small, masks[cam.name] = resize_view(pinhole, mask > 0, size, mask=True)
         if not cam.is_pinhole:
-            raise ValueError(f"camera {cam.name!r} has distortion; rig folders hold undistorted images")
-        small, masks[cam.name] = resize_view(cam, full[cam.name], size, mask=True)
+            # Where undistortion read from outside the image there is no evidence.
+            in_image[cam.name] = resize_view(pinhole, cam.undistorted_in_image(), size, mask=True)[1]
         cameras.append(small)
-    print(f"checking {len(cameras)} views of {rig.name!r}, frame {frame}, at {size[0]}x{size[1]}, "
+    return _report(args, rig, frame, size, cameras, masks, in_image, f"at {size[0]}x{size[1]}")
+
+
+def training_crop_views(rigdir, names: Sequence[str], frame: int, size: int):
+    """The views ``names`` of ``frame`` as training sees them: cropped cameras, crop masks and
+    their image pixels (``crossview.train.data.load_rig_data``, crop_mode clipped).
+
+    Returns (cameras, masks by name, in_image by name, a phrase saying where the check runs).
+    """
+    from crossview.train.data import load_rig_data
+
+    data, _ = load_rig_data(rigdir, list(names), size=size, frames=[frame])
+    cameras, masks, in_image = [], {}, {}
+    for c, name in enumerate(data.camera_names):
+        if data.labeled[0, c]:
+            cameras.append(data.cameras[c])
+            masks[name] = data.label_masks[0, c].numpy()
+            in_image[name] = data.in_image[c].numpy()
+    return cameras, masks, in_image, f"in {size} px training crops"
+
+
+def _report(args, rig, frame, size, cameras, masks, in_image, where: str) -> int:
+    """Run the check on the prepared views, print its table, write --json; the exit status."""
+    from crossview.check import check_rig, format_table
+
+    robust = args.robust
+    print(f"checking {len(cameras)} views of {rig.name!r}, frame {frame}, {where}, "
           f"method {args.method}, tolerance {args.tolerance:g} px, robust {robust}", file=sys.stderr)
     results = check_rig(cameras, masks, rig.roi, method=args.method, tolerance_px=args.tolerance,
-                        threshold=args.threshold, robust=robust,
+                        threshold=args.threshold, robust=robust, in_image=in_image or None,
                         progress=lambda msg: print(msg, file=sys.stderr, flush=True))
     print(format_table(results, args.threshold, robust))
     passed = all(r.passed for r in results)

@@ -49,6 +49,8 @@ def comparison_body(args: argparse.Namespace) -> dict:
         raise ValueError(f"--labeled: expected a comma list of integers, got {args.labeled!r}") from None
     base = load_spec(args.spec).model_dump(mode="json") if args.spec else {}
     base = {k: v for k, v in {**base, **_overrides(args)}.items() if k not in GRID_FIELDS}
+    if getattr(args, "tolerance", None) is not None:
+        base["tolerance_px"] = args.tolerance
     pool = args.label_pool if args.label_pool in ("half", "all") else \
         [c.strip() for c in args.label_pool.split(",") if c.strip()]
     return {"rig": args.rig, "name": args.name, "base_spec": base, "methods": methods, "labeled": counts,

@@ -5,7 +5,11 @@
 
 CALIBRATION is any format of docs/calibration-formats.md (detected from its name and content
 unless --format says). Images (and masks) are read from ``DIR/<camera>/<frame>.png|jpg`` where
-<camera> is a camera name of the calibration and <frame> an integer. Every image and mask is
+<camera> is a camera name of the calibration and <frame> an integer, or, for a photo collection
+as COLMAP lays it out (one image per camera, the camera named by its image's name), from
+``DIR/<camera>.png|jpg`` as frame 0, with masks ``MASKS/<camera>.png|jpg`` or, COLMAP's own
+convention, ``MASKS/<image file name>.png``. JPEG masks are thresholded at mid-grey
+(``crossview.formats.rig_folder.mask_from_gray``). Every image and mask is
 undistorted once, here (DESIGN.md), so the written rig.json is pinhole. The ROI is --roi when
 given, else the bounding box of the visual hull of the masks of the first frame that has masks
 in at least two cameras. Output is written to a temporary folder and renamed at the end, so a
@@ -21,8 +25,11 @@ from crossview.formats import FORMATS
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("calibration", help="calibration file or folder (docs/calibration-formats.md)")
-    parser.add_argument("--images", required=True, help="folder with <camera>/<frame>.png|jpg")
-    parser.add_argument("--masks", help="folder with <camera>/<frame>.png masks (nonzero = subject)")
+    parser.add_argument("--images", required=True,
+                        help="folder with <camera>/<frame>.png|jpg, or a photo collection: <camera>.png|jpg")
+    parser.add_argument("--masks", help="folder with <camera>/<frame>.png|jpg masks, or <camera>.png|jpg / "
+                        "<image file name>.png beside a photo collection (PNG: nonzero = subject; "
+                        "JPEG: above 127 = subject)")
     parser.add_argument("--out", required=True, help="rig folder to write (must not exist or be empty)")
     parser.add_argument("--format", default="auto", choices=("auto",) + FORMATS, help="calibration format")
     parser.add_argument("--roi", help="world box x0,y0,z0,x1,y1,z1, written --roi=... when it starts with a minus "

@@ -65,14 +65,18 @@ def _to_float(images_uint8: torch.Tensor, device) -> torch.Tensor:
     return images_uint8.to(device=device, dtype=torch.float32) / 255.0
 
 
-def prepare_priors(spec: ExperimentSpec, data: MultiviewData, *, resume: dict | None = None) -> torch.Tensor | None:
+def prepare_priors(spec: ExperimentSpec, data: MultiviewData, *, resume: dict | None = None,
+                   progress: Callable[[int, int, dict], None] | None = None,
+                   should_stop: Callable[[], bool] | None = None) -> torch.Tensor | None:
     """The prior z_hat (F, C, S, S) bool that a ``prior`` or ``cross`` run trains against; None
     for ``no_aug``. Run it before :func:`train` and pass the result as ``priors``.
 
     Resuming, the checkpoint's priors. Otherwise the binary hulls (crossview.train.prior), for
     which frames with fewer than two labeled views first need the bootstrap model: a ``no_aug``
     run of ``bootstrap_iterations`` on the same data (paper, "Bootstrapping Prior"), trained here
-    with no evaluation, recording or checkpoint of its own.
+    with no evaluation, recording or checkpoint of its own. ``progress`` and ``should_stop`` are
+    the bootstrap's :class:`Callbacks` ``on_progress`` and ``should_stop`` (``crossview train``
+    shows that progress as a bar of its own).
     """
     if not uses_prior(spec.method):
         return None
@@ -82,7 +86,8 @@ def prepare_priors(spec: ExperimentSpec, data: MultiviewData, *, resume: dict | 
     predicted = None
     frames = frames_to_bootstrap(data.labeled)
     if frames:
-        bootstrap = train(bootstrap_spec(spec), data, EvalSet.empty(data.size)).model
+        bootstrap = train(bootstrap_spec(spec), data, EvalSet.empty(data.size),
+                          Callbacks(on_progress=progress, should_stop=should_stop)).model
         predicted = thresholded_predictions(bootstrap, data, frames, resolve_device(spec), spec.prior_threshold)
     return hull_priors(data, predicted, threshold=spec.prior_threshold, transfer=Transfer.of(spec),
                        margin_px=spec.prior_margin_px)
@@ -113,7 +118,8 @@ def _record(model, data, eval_set, transfer: Transfer, device, views, priors) ->
         for f, c, partners, gt_index in views:
             batch = _to_float(data.images[f, [c] + partners], device)
             probs = torch.softmax(model(batch), dim=1)[:, 1]
-            upper = shape_transfer(data.cameras[c], [data.cameras[s] for s in partners], probs[1:],
+            upper = shape_transfer(data.cameras[c], [data.cameras[s] for s in partners],
+                                   data.source_evidence(partners, probs[1:]),
                                    data.roi.as_tuple(), method=transfer.method,
                                    tolerance_px=transfer.tolerance_px, robust=transfer.robust)
             logs.append({

@@ -123,7 +123,10 @@ def transfer_triplets(data: MultiviewData, triplets: list[Triplet], probs: torch
     for k, triplet in enumerate(triplets):
         for t in range(3):
             src = [s for s in range(3) if s != t]
-            jobs.append((data.cameras[triplet[t][1]], [data.cameras[triplet[s][1]] for s in src], probs[k, src]))
+            cams = [triplet[s][1] for s in src]
+            # The sources' padding beyond their images is no evidence (DESIGN.md): 1 there.
+            jobs.append((data.cameras[triplet[t][1]], [data.cameras[s] for s in cams],
+                         data.source_evidence(cams, probs[k, src])))
     upper = shape_transfer_many(jobs, data.roi.as_tuple(), method=transfer.method,
                                 tolerance_px=transfer.tolerance_px, robust=transfer.robust)
     return torch.stack(upper).reshape(probs.shape)

@@ -52,8 +52,9 @@ def hull_priors(data: MultiviewData, predicted: dict[View, torch.Tensor] | None,
     of every other view, labeled ones by their masks, the others by ``predicted`` (a bootstrap
     model's thresholded predictions, thresholded_predictions); without ``predicted`` their prior
     stays all-ones (no evidence, no constraint). ``transfer.tolerance_px`` widens the hull as it
-    widens L_S's transfer: both absorb the same calibration error. Labeled views keep all-ones
-    (they take L_L, never L_P).
+    widens L_S's transfer: both absorb the same calibration error. A source's crop padding
+    beyond its image is no evidence (MultiviewData.source_evidence): it carves nothing. Labeled
+    views keep all-ones (they take L_L, never L_P).
     """
     F, C = data.labeled.shape
     priors = torch.ones((F, C, data.size, data.size), dtype=torch.bool)
@@ -72,6 +73,7 @@ def hull_priors(data: MultiviewData, predicted: dict[View, torch.Tensor] | None,
                                     for s in sources])
             else:
                 continue  # no evidence: the prior stays all-ones (no constraint)
+            maps = data.source_evidence(sources, maps)  # padding beyond an image carves nothing
             hull = binary_hull(data.cameras[c], [data.cameras[s] for s in sources], maps.to(torch.float32),
                                roi, threshold=threshold, method=transfer.method,
                                tolerance_px=transfer.tolerance_px, robust=transfer.robust)
