@@ -54,9 +54,14 @@ def _spec_problems(exc: ValidationError, loc: list) -> list[dict]:
 
 
 def _validate(fields: dict, loc: list, problems: list[dict]) -> ExperimentSpec | None:
+    # ExperimentSpec's __init__ turns pydantic's errors into one SpecError whose message joins them,
+    # and pydantic calls that __init__ from model_validate too (a custom __init__), so two bad fields
+    # would come back as one problem at the first. Validating into a bare instance, as
+    # BaseModel.__init__ itself does, gives the raw errors: one per field, each at its own loc.
+    spec = ExperimentSpec.__new__(ExperimentSpec)
     try:
-        # model_validate, not ExperimentSpec(...): the raw errors, one per field, not one joined message.
-        return ExperimentSpec.model_validate(fields)
+        ExperimentSpec.__pydantic_validator__.validate_python(fields, self_instance=spec)
+        return spec
     except ValidationError as exc:
         problems.extend(_spec_problems(exc, loc))
         return None

@@ -87,12 +87,26 @@ class RunSummaryRead(BaseModel):
                    pixel_acc=finite(overall.get("pixel_acc")))
 
 
+class RunListedRead(RunSummaryRead):
+    """A run in a listing, with what a live runs table shows: its last loss/total point (iteration
+    and value), its last evaluation IoU (metric/iou, while it trains; ``iou`` is the final one) and
+    the name of the worker of its current attempt."""
+
+    iteration: int | None = Field(None, description="iteration of the last loss/total point; null before it")
+    loss: float | None = Field(None, description="the last loss/total value")
+    eval_iou: float | None = Field(None, description="the last metric/iou value (the evaluation views)")
+    worker: str | None = Field(None, description="name of the worker that took the current attempt")
+
     @classmethod
-    def of_row(cls, row: dict) -> "RunSummaryRead":
-        """From a row of server/stores/run_listing.py (the summary's columns only)."""
-        overall = (row["result"] or {}).get("metrics") or {}
-        return cls(**{k: v for k, v in row.items() if k != "result"}, labeled=len(row["labeled_cameras"]),
-                   iou=finite(overall.get("iou")), pixel_acc=finite(overall.get("pixel_acc")))
+    def of_summary(cls, run) -> "RunListedRead":
+        """From a :class:`server.stores.run_listing.RunSummary`."""
+        overall = (run.result or {}).get("metrics") or {}
+        return cls(id=run.id, comparison_id=run.comparison_id, rig_id=run.rig_id, manifest_hash=run.manifest_hash,
+                   method=run.method, labeled=len(run.labeled_cameras), labeled_cameras=run.labeled_cameras,
+                   state=run.state, attempt=run.attempt, created_at=run.created_at, updated_at=run.updated_at,
+                   started_at=run.started_at, finished_at=run.finished_at, iou=finite(overall.get("iou")),
+                   pixel_acc=finite(overall.get("pixel_acc")), iteration=run.iteration, loss=finite(run.loss),
+                   eval_iou=finite(run.eval_iou), worker=run.worker)
 
 
 class RunRead(RunSummaryRead):
@@ -113,7 +127,7 @@ class RunRead(RunSummaryRead):
 
 
 class RunPage(BaseModel):
-    runs: list[RunSummaryRead]
+    runs: list[RunListedRead]
     next_cursor: int | None = Field(description="pass as ?cursor= for the next page; null on the last page")
 
 
@@ -198,3 +212,12 @@ class MetricsRead(BaseModel):
     run: int
     max_points: int
     series: list[MetricSeriesRead]
+
+
+class ComparisonMetricsRead(BaseModel):
+    """The series of many runs of one comparison in one answer (a runs page draws them all)."""
+
+    comparison: int
+    max_points: int
+    runs: list[MetricsRead] = Field(description="every run asked for, in id order; a run without points has no "
+                                    "series")

@@ -3,11 +3,12 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Path, Query, Response, status
+from fastapi import APIRouter, HTTPException, Path, Query, Response, status
 
 from server.deps import ServicesDep, UserDep
 from server.routes.errors import ERRORS, ErrorRead, http_errors
-from server.run_schemas import ComparisonCreate, ComparisonPage, ComparisonRead, ResultsRead
+from server.run_schemas import (ComparisonCreate, ComparisonMetricsRead, ComparisonPage, ComparisonRead, MetricsRead,
+                                ResultsRead)
 
 router = APIRouter(prefix="/api/comparisons", tags=["comparisons"], responses=ERRORS)
 ComparisonId = Annotated[int, Path(ge=1, le=2**31 - 1)]
@@ -78,3 +79,39 @@ def comparison_plot(comparison: ComparisonId, services: ServicesDep, _: UserDep)
         record = _store(services).get(comparison)
         title = record.name or f"comparison {record.id}"
         return Response(results_png(record, title), media_type="image/png", headers={"Cache-Control": "no-cache"})
+
+
+@router.get("/{comparison}/metrics", response_model=ComparisonMetricsRead,
+            responses={**NOT_FOUND, 422: {"model": ErrorRead, "description": "a bad query field, or runs not in "
+                                                                              "this comparison"}})
+def comparison_metrics(comparison: ComparisonId, services: ServicesDep, _: UserDep,
+                       names: Annotated[list[str] | None, Query(description="metric names (repeat, or comma "
+                                                                "separated); default all")] = None,
+                       max_points: Annotated[int, Query(ge=1, le=2000, description="buckets per series at most; "
+                                                        "each keeps its min, max and last value")] = 300,
+                       runs: Annotated[list[str] | None, Query(description="only these runs of the comparison "
+                                                               "(ids, repeat or comma separated); default all")]
+                       = None) -> Response:
+    """Every run's series in one answer, downsampled as ``/api/runs/{run}/metrics`` does: what the
+    comparison page draws, without a request per run."""
+    from server.routes.runs import metric_names, series_read
+    from server.stores.metrics import comparison_series
+
+    wanted_runs = None
+    if runs is not None:
+        try:
+            wanted_runs = [int(r) for item in runs for r in item.split(",") if r.strip()]
+        except ValueError:
+            raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, [{
+                "loc": ["query", "runs"], "type": "int_parsing",
+                "msg": "runs: run ids, comma separated (e.g. runs=3,4,7)"}]) from None
+        if any(not 1 <= r <= 2**31 - 1 for r in wanted_runs):
+            raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, [{
+                "loc": ["query", "runs"], "type": "value_error", "msg": "runs: run ids are 1 to 2147483647"}])
+    with http_errors():
+        by_run = comparison_series(services.db, comparison, metric_names(names), max_points, wanted_runs)
+    body = ComparisonMetricsRead.model_construct(comparison=comparison, max_points=max_points, runs=[
+        MetricsRead.model_construct(run=run, max_points=max_points, series=series_read(series))
+        for run, series in by_run.items()])
+    # Unvalidated on the way out, as /api/runs/{run}/metrics (200 runs x 2 series x 300 points).
+    return Response(body.model_dump_json(), media_type="application/json")

@@ -12,7 +12,7 @@ from fastapi.security import HTTPAuthorizationCredentials
 from server.deps import ServicesDep, UserDep, _bearer, require_user
 from server.domain import TokenInfo
 from server.routes.errors import ERRORS, ErrorRead, http_errors
-from server.run_schemas import MetricSeriesRead, MetricsRead, RunPage, RunRead, RunState, RunSummaryRead
+from server.run_schemas import MetricSeriesRead, MetricsRead, RunListedRead, RunPage, RunRead, RunState
 
 router = APIRouter(prefix="/api/runs", tags=["runs"], responses=ERRORS)
 RunId = Annotated[int, Path(ge=1, le=2**31 - 1)]
@@ -34,13 +34,14 @@ def list_runs(services: ServicesDep, _: UserDep,
               cursor: Annotated[int | None, Query(ge=0, le=2**31 - 1, description="next_cursor of the previous "
                                                   "page")] = None,
               limit: Annotated[int, Query(ge=1, le=1000)] = 100) -> RunPage:
-    """Runs in id order, a page at a time."""
+    """Runs in id order, a page at a time, each with its last loss, iteration and evaluation IoU and
+    its worker's name (what a live runs table shows, without a request per run)."""
     from server.stores.run_listing import run_summaries
 
     page = run_summaries(services.db, comparison_id=comparison, state=state, after=cursor, limit=limit + 1)
     more = len(page) > limit
     page = page[:limit]
-    return RunPage(runs=[RunSummaryRead.of_row(r) for r in page], next_cursor=page[-1]["id"] if more else None)
+    return RunPage(runs=[RunListedRead.of_summary(r) for r in page], next_cursor=page[-1].id if more else None)
 
 
 @router.get("/{run}", response_model=RunRead, responses=NOT_FOUND)
@@ -69,19 +70,28 @@ def run_metrics(run: RunId, request: Request, services: ServicesDep, _: UserDep,
                                                          "separated); default all")] = None,
                 max_points: Annotated[int, Query(ge=1, le=100_000, description="buckets per series at most; "
                                                  "each keeps its min, max and last value")] = 1000) -> MetricsRead:
-    from server.run_schemas import finite
-
-    wanted = [n for item in names or [] for n in item.split(",") if n] or None
+    wanted = metric_names(names)
     with http_errors():
         services.runs.get(run)
     series = request.app.state.metric_cache.series(services.db, run, wanted, max_points)
-    body = MetricsRead.model_construct(run=run, max_points=max_points, series=[
-        MetricSeriesRead.model_construct(name=s.name, count=s.count, downsampled=s.downsampled, iteration=s.iteration,
-                                         value=finite(s.value), min=finite(s.min), max=finite(s.max))
-        for s in series])
+    body = MetricsRead.model_construct(run=run, max_points=max_points, series=series_read(series))
     # Built from typed arrays, so validating 4 x 1,000 numbers per series again would only cost time
     # (a plot polls this); the response model still documents the shape.
     return Response(body.model_dump_json(), media_type="application/json")
+
+
+def series_read(series) -> list[MetricSeriesRead]:
+    """Series of server/stores/metrics.py as response bodies, unvalidated (see run_metrics)."""
+    from server.run_schemas import finite
+
+    return [MetricSeriesRead.model_construct(name=s.name, count=s.count, downsampled=s.downsampled,
+                                             iteration=s.iteration, value=finite(s.value), min=finite(s.min),
+                                             max=finite(s.max)) for s in series]
+
+
+def metric_names(names: list[str] | None) -> list[str] | None:
+    """?names=a,b&names=c -> [a, b, c]; none -> None (all)."""
+    return [n for item in names or [] for n in item.split(",") if n] or None
 
 
 def recording_reader(services: ServicesDep,

@@ -119,3 +119,45 @@ class MetricCache:
 def metric_series(db: Database, run_id: int, names: Sequence[str] | None, max_points: int) -> list[Series]:
     """The series without a cache (each call reads every point)."""
     return MetricCache(max_runs=1).series(db, run_id, names, max_points)
+
+
+def comparison_series(db: Database, comparison_id: int, names: Sequence[str] | None, max_points: int,
+                      run_ids: Sequence[int] | None = None) -> dict[int, list[Series]]:
+    """The series of every run of a comparison (or of those of ``run_ids`` in it), downsampled,
+    by run id in id order; a run without points maps to ``[]``. :class:`NotFound` for an unknown
+    comparison, :class:`Invalid` (located at the ``runs`` query) for run ids not in it.
+
+    Two queries whatever the number of runs: the runs' ids, then their points, joined on the
+    comparison and read in the (run, name, iteration) key's order (a range of the primary key per
+    run and name, on SQLite and Postgres). Not through :class:`MetricCache`: a comparison's page
+    asks once for all its runs, then only for the runs still going."""
+    from server.domain import Invalid, NotFound
+    from server.models import Comparison, Run
+
+    mp = MetricPoint
+    runs = select(Run.id).where(Run.comparison_id == comparison_id).order_by(Run.id)
+    points = (select(mp.run_id, mp.name, mp.iteration, mp.value).join(Run, Run.id == mp.run_id)
+              .where(Run.comparison_id == comparison_id).order_by(mp.run_id, mp.name, mp.iteration))
+    if run_ids is not None:
+        runs = runs.where(Run.id.in_(list(run_ids)))
+        points = points.where(mp.run_id.in_(list(run_ids)))
+    if names:
+        points = points.where(mp.name.in_(list(names)))
+    with db.read() as s:
+        if s.get(Comparison, comparison_id) is None:
+            raise NotFound(f"comparison {comparison_id} not found")
+        out: dict[int, list[Series]] = {rid: [] for rid in s.scalars(runs)}
+        if run_ids is not None and len(out) < len(set(run_ids)):
+            strangers = sorted(set(run_ids) - set(out))
+            raise Invalid([{"loc": ["query", "runs"], "type": "value_error",
+                            "msg": f"runs {strangers} are not in comparison {comparison_id}"}])
+        rows = s.execute(points).all() if out else []
+    if not rows:
+        return out
+    its = np.fromiter((r[2] for r in rows), np.int64, len(rows))
+    vals = np.fromiter((r[3] for r in rows), np.float64, len(rows))
+    # A new series starts where the run or the name changes (rows come sorted by both).
+    starts = [0] + [i for i in range(1, len(rows)) if rows[i][0] != rows[i - 1][0] or rows[i][1] != rows[i - 1][1]]
+    for start, end in zip(starts, starts[1:] + [len(rows)]):
+        out[rows[start][0]].append(downsample(rows[start][1], its[start:end], vals[start:end], max_points))
+    return out

@@ -213,3 +213,53 @@ def test_a_rig_id_past_the_integer_range_is_not_found(api):
     huge = "9" * 30
     for reply in (api.post("/api/comparisons", json={"rig": huge, "labeled": [1]}), api.get(f"/api/rigs/{huge}")):
         assert (reply.status_code, reply.json()) == (404, {"detail": f"rig '{huge}' not found"})
+
+
+def test_two_bad_spec_fields_answer_one_entry_each_at_its_field(api, rig):
+    with unchanged(api.services):
+        reply = post(api, base_spec={**TINY, "lambda_s": -1, "iterations": 0}, labeled=[1])
+    assert (reply.status_code, reply.json()) == (422, {"detail": [
+        *_spec_error(["base_spec", "lambda_s"], "spec field 'lambda_s': Input should be greater than or equal to 0"),
+        *_spec_error(["base_spec", "iterations"], "spec field 'iterations': Input should be greater than 0")]})
+    # In a cell as well: each problem at the cell's own field.
+    with unchanged(api.services):
+        reply = post(api, base_spec={**TINY, "lambda_p": -1, "seed": "x"}, labeled=[1])
+    assert (reply.status_code, [d["loc"] for d in reply.json()["detail"]]) == (
+        422, [["body", "base_spec", "lambda_p"], ["body", "base_spec", "seed"]])
+
+
+def test_the_metrics_of_every_run_of_a_comparison_in_one_request(api, rig):
+    comparison = post(api, methods=["no_aug", "cross"], labeled=[1, 2]).json()
+    ids = [r["id"] for r in comparison["runs"]]
+    runs = api.services.runs
+    runs.add_metrics(ids[0], [("loss/total", i, 1.0 / (1 + i)) for i in range(1000)]
+                     + [("metric/iou", i, 0.1 * i / 200) for i in range(0, 1000, 200)] + [("lr", 0, 0.001)])
+    runs.add_metrics(ids[2], [("loss/total", i, 2.0) for i in range(5)])
+    path = f"/api/comparisons/{comparison['id']}/metrics"
+    reply = api.get(path, params={"names": "loss/total,metric/iou", "max_points": 50})
+    assert reply.status_code == 200
+    body = reply.json()
+    assert (body["comparison"], body["max_points"], [r["run"] for r in body["runs"]]) == (comparison["id"], 50, ids)
+    # Each run's series are exactly what /api/runs/{run}/metrics answers for it.
+    for entry in body["runs"]:
+        alone = api.get(f"/api/runs/{entry['run']}/metrics", params={"names": "loss/total,metric/iou",
+                                                                     "max_points": 50}).json()
+        assert entry == alone
+    first = body["runs"][0]["series"]
+    assert [(s["name"], s["count"], s["downsampled"], len(s["iteration"])) for s in first] == [
+        ("loss/total", 1000, True, 50), ("metric/iou", 5, False, 5)]
+    assert body["runs"][1]["series"] == [] and body["runs"][3]["series"] == []
+    # Only some runs; every name by default.
+    some = api.get(path, params={"runs": f"{ids[2]},{ids[0]}"}).json()
+    assert [r["run"] for r in some["runs"]] == [ids[0], ids[2]]
+    assert [s["name"] for s in some["runs"][0]["series"]] == ["loss/total", "lr", "metric/iou"]
+    assert some["runs"][1]["series"][0]["value"] == [2.0] * 5
+    missing = api.get("/api/comparisons/999/metrics")
+    assert (missing.status_code, missing.json()) == (404, {"detail": "comparison 999 not found"})
+    stranger = api.get(path, params={"runs": f"{ids[0]},999"})
+    assert (stranger.status_code, stranger.json()) == (422, {"detail": [
+        {"loc": ["query", "runs"], "type": "value_error", "msg": f"runs [999] are not in comparison "
+                                                                 f"{comparison['id']}"}]})
+    for bad in ({"runs": "two"}, {"runs": "0"}, {"max_points": 0}, {"max_points": 2001}):
+        reply = api.get(path, params=bad)
+        assert (reply.status_code, reply.json()["detail"][0]["loc"]) == (422, ["query", next(iter(bad))]), bad

@@ -78,6 +78,30 @@ def test_runs_page_by_cursor_and_filter_by_state(api, runs):
                                                                                    {"method": "cross"}, None)
 
 
+def test_the_listing_carries_each_run_s_last_loss_iteration_iou_and_worker(api, runs):
+    services = api.services
+    blank = api.get("/api/runs").json()["runs"][0]
+    assert (blank["iteration"], blank["loss"], blank["eval_iou"], blank["worker"]) == (None, None, None, None)
+    gpu = services.runs.register_worker("gpu-a")
+    claimed = services.runs.claim(gpu, lease_seconds=60)
+    services.runs.add_metrics(claimed.id, [("loss/total", i, 1.0 / (1 + i)) for i in range(1, 41)]
+                              + [("metric/iou", 20, 0.25), ("metric/iou", 40, 0.5), ("loss/labeled", 45, 9.0)])
+    going = api.get("/api/runs", params={"state": "running"}).json()["runs"]
+    assert [(r["id"], r["iteration"], r["loss"], r["eval_iou"], r["worker"], r["iou"]) for r in going] == [
+        (claimed.id, 40, 1.0 / 41, 0.5, "gpu-a", None)]
+    services.runs.finish(claimed.id, gpu, claimed.attempt, "failed", error="out of memory")
+    # Finished, the lease is gone; the worker of its attempt is still named.
+    done = api.get(f"/api/runs/{claimed.id}").json()
+    listed = api.get("/api/runs", params={"state": "failed"}).json()["runs"][0]
+    assert (done["lease_owner"], listed["worker"], listed["iteration"]) == (None, "gpu-a", 40)
+    # Retried and taken by another worker: the listing names the new one.
+    services.runs.retry(claimed.id)
+    other = services.runs.register_worker("gpu-b")
+    assert services.runs.claim(other, lease_seconds=60).id == claimed.id
+    again = next(r for r in api.get("/api/runs").json()["runs"] if r["id"] == claimed.id)
+    assert (again["state"], again["attempt"], again["worker"]) == ("running", 2, "gpu-b")
+
+
 def test_unknown_runs_answer_404_and_change_nothing(api, runs):
     for method, path in [("GET", "/api/runs/99"), ("POST", "/api/runs/99/cancel"), ("POST", "/api/runs/99/retry"),
                          ("GET", "/api/runs/99/metrics"), ("GET", "/api/runs/99/recording.rrd"),
