@@ -152,3 +152,30 @@ def unlabelled_controls(page) -> list[str]:
         return !(el.labels.length || el.getAttribute('aria-label') || el.getAttribute('aria-labelledby'));
       })
       .map((el) => el.outerHTML.slice(0, 120))""")
+
+
+def tab_to(page, selector: str, limit: int = 120, back: bool = False) -> None:
+    """Press Tab (Shift+Tab with ``back``) until the focused element matches ``selector``: proof that
+    a keyboard reaches it, in the page's own tab order. Each step waits on the focus having moved
+    (state, not a sleep), so a loaded machine only makes it slower."""
+    key = "Shift+Tab" if back else "Tab"
+    for _ in range(limit):
+        if page.evaluate("(s) => !!document.activeElement && document.activeElement.matches(s)", selector):
+            return
+        before = page.evaluate("() => { window.__tabMark = document.activeElement; return true; }")
+        assert before
+        page.keyboard.press(key)
+        page.wait_for_function("() => document.activeElement !== window.__tabMark || document.activeElement === document.body")
+    raise AssertionError(f"{selector} is not reached by {limit} presses of {key}; focus is on "
+                         + page.evaluate("() => document.activeElement && document.activeElement.outerHTML.slice(0, 160)"))
+
+
+def open_chooser_by_key(page, selector: str, key: str = "Enter", timeout: float = 60_000):
+    """Focus ``selector`` by Tab, then open its file chooser with ``key`` (Enter or Space), as a
+    keyboard user does; returns Playwright's FileChooser. Waits on the input having the focus
+    before the key press, and on the chooser event after it (no sleep)."""
+    tab_to(page, selector)
+    page.wait_for_function("(s) => document.activeElement && document.activeElement.matches(s)", arg=selector)
+    with page.expect_file_chooser(timeout=timeout) as chooser:
+        page.keyboard.press(key)
+    return chooser.value

@@ -72,14 +72,26 @@ def test_200_runs_table_and_charts_render(service, page, tmp_path):
     assert page.locator("#runs-table tbody tr").count() == RUNS
     assert page.locator("#curves svg:first-child g.series").count() == RUNS
     assert page.locator("#runs-table tr[data-state=succeeded]").count() == RUNS - 10
+    # The listing's last loss and worker reach the table (no request per run gives them now).
+    first = page.locator("#runs-table tbody tr").first
+    assert first.locator("td").nth(7).inner_text() == f"{1.0 / (1 + 0.02 * ITERATIONS):.3f}"
+    assert first.locator("td").nth(9).inner_text() == "scale-test"
     measured = page.evaluate("window.__crossviewRender")
     # The poll after the first: every finished run's curve is cached, as while a user watches.
     page.evaluate("window.__crossviewRender = null")
     page.wait_for_function("() => window.__crossviewRender", timeout=60_000)
     again = page.evaluate("window.__crossviewRender")
-    print(f"\n200-run comparison in the browser: first load {wall:.2f} s wall (fetch {measured['fetch_ms']:.0f} ms, "
-          f"render of table and charts {measured['render_ms']:.0f} ms); next poll fetch {again['fetch_ms']:.0f} ms, "
+    api_calls = page.evaluate("""() => performance.getEntriesByType('resource').filter((e) => e.name.includes('/api/'))
+      .map((e) => [e.name.replace(location.origin, ''), Math.round(e.startTime), Math.round(e.duration)])""")
+    print(f"\n200-run comparison in the browser: first load {wall:.2f} s wall in the test "
+          f"({measured['at_ms']:.0f} ms from the document's navigation start to table, Table 1 and charts drawn; "
+          f"{measured['page_ms']:.0f} ms of it in the page: fetch {measured['fetch_ms']:.0f} ms, "
+          f"render {measured['render_ms']:.0f} ms); next poll fetch {again['fetch_ms']:.0f} ms, "
           f"render {again['render_ms']:.0f} ms")
+    print("API requests of the first load (path, start ms, duration ms):",
+          *[f"  {path[:90]} {start} {took}" for path, start, took in api_calls[:8]], sep="\n")
+    # One request for the listing, one for every run's curves: no request per run any more.
+    assert not [path for path, _, _ in api_calls if "/api/runs/" in path], api_calls
     shot(page, "08-comparison-200-runs")
 
     # Cancel a running run and retry it, by keyboard; the table follows without a reload.

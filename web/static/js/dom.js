@@ -53,3 +53,20 @@ export function field(id, label, control, hint) {
 export function errorBox(message) {
   return h("p", { class: "error", role: "alert" }, message);
 }
+
+// Polling pages re-render parts of themselves; a keyboard user's focus on a replaced control would
+// fall back to the body (and the next Enter would do nothing). The focused control is found again
+// in the new content by its id, aria-label or href, and focused.
+export function keepFocus(container, render) {
+  const el = document.activeElement;
+  let key = null;
+  if (el && el !== document.body && container.contains(el)) {
+    for (const attr of ["id", "aria-label", "href"]) {
+      const v = el.getAttribute(attr);
+      if (v) { key = `${el.tagName}[${attr}="${CSS.escape(v)}"]`; break; }
+    }
+  }
+  const out = render();
+  if (key && !container.contains(el)) container.querySelector(key)?.focus();
+  return out;
+}

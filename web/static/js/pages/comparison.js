@@ -2,7 +2,7 @@
 // paper's Table 1 with the best per column marked, its IoU / pixel accuracy plot, and the curves of
 // every run overlaid, a colour per method.
 import { allPages, get, post } from "../api.js";
-import { clear, duration, errorBox, fmt, h } from "../dom.js";
+import { clear, duration, errorBox, fmt, h, keepFocus } from "../dom.js";
 import { colorFor, lineChart } from "../svg.js";
 
 const POLL_MS = 1500;
@@ -23,15 +23,6 @@ export async function comparisonsPage(main) {
       h("td", {}, new Date(c.created_at).toLocaleString()))))));
 }
 
-// Progress of a run that is going: its last iteration and losses (one bucket = the last point).
-export async function liveProgress(run) {
-  const m = await get(`/api/runs/${run.id}/metrics?names=loss/total,metric/iou&max_points=1`);
-  const last = (name) => m.series.find((s) => s.name === name);
-  const loss = last("loss/total"), iou = last("metric/iou");
-  return { iteration: loss ? loss.iteration.at(-1) : 0, loss: loss ? loss.value.at(-1) : null,
-    iou: iou ? iou.value.at(-1) : null };
-}
-
 export function runActions(run, onChange) {
   const out = [];
   if (run.state === "queued" || run.state === "running") {
@@ -45,15 +36,15 @@ export function runActions(run, onChange) {
   return out;
 }
 
-function runRow(run, iterations, live) {
-  const it = run.state === "succeeded" ? iterations : live?.iteration ?? 0;
+// The listing carries what a row shows (last loss point, evaluation IoU, worker): no request per run.
+function runRow(run, iterations) {
+  const it = run.state === "succeeded" ? iterations : run.iteration ?? 0;
   const fraction = iterations ? Math.min(1, it / iterations) : 0;
   let eta = null;
   if (run.state === "running" && run.started_at && it > 0) {
     const elapsed = (Date.now() - new Date(run.started_at).getTime()) / 1000;
     eta = (elapsed / it) * (iterations - it);
   }
-  const iou = run.iou ?? live?.iou;
   return [
     h("td", {}, h("a", { href: `#/runs/${run.id}` }, `#${run.id}`)),
     h("td", {}, run.method), h("td", { class: "num" }, run.labeled),
@@ -61,9 +52,9 @@ function runRow(run, iterations, live) {
     h("td", {}, h("progress", { max: 1, value: fraction, "aria-label": `run ${run.id} progress` }), ` ${Math.round(fraction * 100)}%`),
     h("td", { class: "num" }, `${it} / ${iterations}`),
     h("td", { class: "num" }, run.state === "running" ? duration(eta) : "–"),
-    h("td", { class: "num" }, fmt(live?.loss)),
-    h("td", { class: "num" }, fmt(iou)),
-    h("td", {}, live?.worker ?? (run.lease_owner != null ? `worker ${run.lease_owner}` : "–")),
+    h("td", { class: "num" }, fmt(run.loss)),
+    h("td", { class: "num" }, fmt(run.iou ?? run.eval_iou)),
+    h("td", {}, run.worker ?? "–"),
     h("td", {}),
   ];
 }
@@ -120,7 +111,13 @@ function curves(runs, metrics, iterations) {
     lineChart(iou, { title: "IoU of the evaluation views", xLabel: "iteration", yLabel: "IoU", width: 560, xMin: 0, xMax: iterations }));
 }
 
+const listing = (id) => allPages(`/api/runs?comparison=${id}`, "runs", 1000);
+
 export async function comparisonPage(main, id) {
+  const started = performance.now();
+  // The comparison's facts and its first page of runs at once (neither needs the other).
+  let firstRuns = listing(id);
+  firstRuns.catch(() => {}); // a failure is reported by the first tick, which awaits it
   const comparison = await get(`/api/comparisons/${id}`);
   const iterations = comparison.base_spec.iterations ?? 2000;
   const head = h("div", {}), tbody = h("tbody", {}), status = h("p", { role: "status", id: "runs-status" });
@@ -147,35 +144,42 @@ export async function comparisonPage(main, id) {
   let timer = null, stopped = false, lastResultsKey = "";
   async function tick() {
     try {
-      const started = performance.now();
-      const runs = await allPages(`/api/runs?comparison=${id}`, "runs", 1000);
-      const going = runs.filter((r) => r.state === "running");
-      const live = new Map(await Promise.all(going.map(async (r) => {
-        const [progress, full] = await Promise.all([liveProgress(r), get(`/api/runs/${r.id}`)]);
-        return [r.id, { ...progress, worker: full.lease_owner != null ? `worker ${full.lease_owner}` : null }];
-      })));
+      const began = performance.now();
+      const runs = await (firstRuns || listing(id));
+      firstRuns = null;
+      // Every run's curves in one request: all of them first, then only those not finished when
+      // last read (a finished run's curves no longer change); Table 1 beside it when a state moved.
       const metrics = new Map(finishedMetrics);
-      await Promise.all(runs.filter((r) => r.state !== "queued" && !finishedMetrics.has(r.id)).map(async (r) => {
-        const m = await get(`/api/runs/${r.id}/metrics?names=loss/total,metric/iou&max_points=300`);
-        metrics.set(r.id, m);
-        if (FINISHED.has(r.state)) finishedMetrics.set(r.id, m);
-      }));
+      const wanted = runs.filter((r) => r.state !== "queued" && !finishedMetrics.has(r.id));
+      const only = wanted.length === runs.length ? "" : `&runs=${wanted.map((r) => r.id).join(",")}`;
       const key = runs.map((r) => `${r.id}:${r.state}`).join(",");
-      const table = key !== lastResultsKey ? await get(`/api/comparisons/${id}/results`) : null;
-      const fetched = performance.now();
-      const fragment = document.createDocumentFragment();
-      for (const run of runs) {
-        let tr = rows.get(run.id);
-        if (!tr) { tr = h("tr", { dataset: { run: run.id } }); rows.set(run.id, tr); }
-        tr.dataset.state = run.state;
-        // A finished run's last loss comes from its curve (the summary carries only IoU and accuracy).
-        const curve = metrics.get(run.id)?.series.find((x) => x.name === "loss/total");
-        const cells = runRow(run, iterations, live.get(run.id) ?? (curve ? { loss: curve.value.at(-1) } : undefined));
-        cells.at(-1).replaceChildren(...runActions(run, poke));
-        tr.replaceChildren(...cells);
-        fragment.append(tr);
+      const [batch, table] = await Promise.all([
+        wanted.length ? get(`/api/comparisons/${id}/metrics?names=loss/total,metric/iou&max_points=300${only}`) : null,
+        key !== lastResultsKey ? get(`/api/comparisons/${id}/results`) : null]);
+      const states = new Map(runs.map((r) => [r.id, r.state]));
+      for (const m of batch ? batch.runs : []) {
+        metrics.set(m.run, m);
+        if (FINISHED.has(states.get(m.run))) finishedMetrics.set(m.run, m);
       }
-      tbody.replaceChildren(fragment);
+      const fetched = performance.now();
+      keepFocus(tbody, () => {
+        const fragment = document.createDocumentFragment();
+        for (const run of runs) {
+          let tr = rows.get(run.id);
+          if (!tr) { tr = h("tr", { dataset: { run: run.id } }); rows.set(run.id, tr); }
+          // A row is redrawn only when what it shows moved (a queued row stays as it is).
+          const shows = JSON.stringify([run.state, run.attempt, run.iteration, run.loss, run.iou, run.eval_iou, run.worker]);
+          if (tr.dataset.shows !== shows || run.state === "running") {
+            tr.dataset.state = run.state;
+            tr.dataset.shows = shows;
+            const cells = runRow(run, iterations);
+            cells.at(-1).replaceChildren(...runActions(run, poke));
+            tr.replaceChildren(...cells);
+          }
+          fragment.append(tr);
+        }
+        tbody.replaceChildren(fragment);
+      });
       const counts = {};
       for (const r of runs) counts[r.state] = (counts[r.state] || 0) + 1;
       status.textContent = `${runs.length} runs: ${Object.entries(counts).map(([s, n]) => `${n} ${s}`).join(", ")} · updated ${new Date().toLocaleTimeString()}`;
@@ -184,8 +188,11 @@ export async function comparisonPage(main, id) {
         lastResultsKey = key;
       }
       clear(curveBox, curves(runs, metrics, iterations));
-      // For the browser test: how long drawing (not fetching) the table and charts took.
-      window.__crossviewRender = { runs: runs.length, fetch_ms: fetched - started, render_ms: performance.now() - fetched };
+      // For the browser test: how long fetching and drawing (table, Table 1, charts) took; page_ms
+      // from entering the page, at_ms from the document's navigation start, to all of it drawn.
+      const done = performance.now();
+      window.__crossviewRender = { runs: runs.length, fetch_ms: fetched - began, render_ms: done - fetched,
+        page_ms: done - started, at_ms: done };
       main.dataset.loaded = "true";
       if (!stopped && runs.some((r) => !FINISHED.has(r.state))) timer = setTimeout(tick, POLL_MS);
     } catch (err) {

@@ -17,22 +17,6 @@ function targetOf(key) {
   return { rig: "rig", name: "name", methods: "methods", labeled: "labeled", label_pool: "cameras" }[parts[0]] || "form";
 }
 
-// One problem may name several spec fields ("spec field 'a': ...; spec field 'b': ..."): each part
-// goes to its own field.
-function splitSpecErrors(errors) {
-  const out = {};
-  const add = (k, m) => { out[k] = out[k] ? `${out[k]}; ${m}` : m; };
-  for (const [key, msg] of Object.entries(errors)) {
-    const parts = msg.split(/;\s+(?=spec field ')/);
-    if (!key.startsWith("base_spec") || parts.length < 2) { add(key, msg); continue; }
-    for (const part of parts) {
-      const m = part.match(/^spec field '([^'.]+)/);
-      add(m ? `base_spec.${m[1]}` : key, part);
-    }
-  }
-  return out;
-}
-
 export async function launchPage(main, rigId) {
   const rigs = await get("/api/rigs");
   const rigSelect = h("select", { name: "rig" }, rigs.map((r) => h("option", { value: r.id, selected: r.id === rigId }, r.name)));
@@ -116,7 +100,8 @@ export async function launchPage(main, rigId) {
   });
 
   function showErrors(err) {
-    const errors = err instanceof ApiError ? splitSpecErrors(fieldErrors(err.detail)) : {};
+    // The API answers one entry per bad field (loc naming it), so each lands at its own field.
+    const errors = err instanceof ApiError ? fieldErrors(err.detail) : {};
     const unplaced = [];
     let first = null;
     for (const [key, msg] of Object.entries(errors)) {

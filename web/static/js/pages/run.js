@@ -1,7 +1,7 @@
 // #/runs/:id: one run: state, loss and metric curves (other runs of its comparison can be overlaid),
 // the log tail, downloads, and its recording in the rerun web viewer bundled with the rerun-sdk.
 import { get, token } from "../api.js";
-import { clear, errorBox, fmt, h } from "../dom.js";
+import { clear, errorBox, fmt, h, keepFocus } from "../dom.js";
 import { PALETTE, lineChart } from "../svg.js";
 import { runActions } from "./comparison.js";
 
@@ -72,14 +72,19 @@ export async function runPage(main, id) {
       const shown = [run, ...picked];
       const metrics = new Map(await Promise.all(shown.map(async (r) => [r.id, await metricsOf(r, r.id === id && !FINISHED.has(run.state) || !cache.has(r.id))])));
       const overall = (run.result && run.result.metrics) || {};
-      clear(head, h("h1", {}, `Run #${id}: ${run.method}, ${run.labeled} labeled`),
-        h("p", { class: "facts" }, h("span", { class: `state ${run.state}`, id: "run-state" }, run.state),
-          ` attempt ${run.attempt} · labeled ${run.labeled_cameras.join(", ")} · ${run.spec.preset} preset, `
-          + `${run.spec.iterations} iterations, input ${run.spec.input_size}, λ_S ${run.spec.lambda_s}, λ_P ${run.spec.lambda_p}, seed ${run.spec.seed}`
-          + (run.lease_owner != null ? ` · worker ${run.lease_owner}` : ""),
-          run.comparison_id ? [" · ", h("a", { href: `#/comparisons/${run.comparison_id}` }, `comparison ${run.comparison_id}`)] : null),
-        h("p", {}, `IoU ${fmt(overall.iou)} · pixel accuracy ${fmt(overall.pixel_acc)}`, " ", runActions(run, poke)),
-        run.error ? errorBox(run.error) : null);
+      // The head is redrawn only when the run moved (a keyboard user's focus stays on its buttons).
+      const shows = JSON.stringify([run.state, run.attempt, run.lease_owner, run.error, overall]);
+      if (head.dataset.shows !== shows) {
+        head.dataset.shows = shows;
+        keepFocus(head, () => clear(head, h("h1", {}, `Run #${id}: ${run.method}, ${run.labeled} labeled`),
+          h("p", { class: "facts" }, h("span", { class: `state ${run.state}`, id: "run-state" }, run.state),
+            ` attempt ${run.attempt} · labeled ${run.labeled_cameras.join(", ")} · ${run.spec.preset} preset, `
+            + `${run.spec.iterations} iterations, input ${run.spec.input_size}, λ_S ${run.spec.lambda_s}, λ_P ${run.spec.lambda_p}, seed ${run.spec.seed}`
+            + (run.lease_owner != null ? ` · worker ${run.lease_owner}` : ""),
+            run.comparison_id ? [" · ", h("a", { href: `#/comparisons/${run.comparison_id}` }, `comparison ${run.comparison_id}`)] : null),
+          h("p", {}, `IoU ${fmt(overall.iou)} · pixel accuracy ${fmt(overall.pixel_acc)}`, " ", runActions(run, poke)),
+          run.error ? errorBox(run.error) : null));
+      }
       clear(charts, chartOf("loss/", "Losses", "loss", shown, metrics, id, run.spec.iterations),
         chartOf("metric/", "Metrics of the evaluation views", "value", shown, metrics, id, run.spec.iterations));
       log.textContent = (await get(`/api/runs/${id}/log`)) || "(no log yet)";
@@ -87,6 +92,7 @@ export async function runPage(main, id) {
       main.dataset.loaded = "true";
       if (!stopped && !FINISHED.has(run.state)) timer = setTimeout(tick, POLL_MS);
     } catch (err) {
+      head.dataset.shows = "";  // redrawn (without this message) once an update works again
       head.append(errorBox(`Could not update: ${err.message}`));
     }
   }
