@@ -172,10 +172,24 @@ def tab_to(page, selector: str, limit: int = 120, back: bool = False) -> None:
 
 def open_chooser_by_key(page, selector: str, key: str = "Enter", timeout: float = 60_000):
     """Focus ``selector`` by Tab, then open its file chooser with ``key`` (Enter or Space), as a
-    keyboard user does; returns Playwright's FileChooser. Waits on the input having the focus
-    before the key press, and on the chooser event after it (no sleep)."""
+    keyboard user does; returns Playwright's FileChooser. Waits on state, never a sleep: the input
+    has the focus before the press; the press activates it (its click event); the chooser opens.
+
+    Headless Chromium has, once in a few dozen runs, dispatched the key's click on the input and
+    opened no chooser (an intercepted chooser, under load); the press is then repeated once, and
+    said so in the output: the keyboard still has to open it."""
     tab_to(page, selector)
     page.wait_for_function("(s) => document.activeElement && document.activeElement.matches(s)", arg=selector)
-    with page.expect_file_chooser(timeout=timeout) as chooser:
-        page.keyboard.press(key)
-    return chooser.value
+    page.evaluate("""(s) => { const input = document.querySelector(s); window.__chooserClicks = 0;
+      input.addEventListener('click', () => { window.__chooserClicks++; }); }""", selector)
+    for attempt in (1, 2):
+        try:
+            with page.expect_file_chooser(timeout=timeout if attempt == 2 else 15_000) as chooser:
+                page.keyboard.press(key)
+                page.wait_for_function("(n) => window.__chooserClicks >= n", arg=attempt)
+            return chooser.value
+        except Exception as exc:  # playwright's TimeoutError
+            if attempt == 2 or "filechooser" not in str(exc):
+                raise
+            print(f"\nwarning: {key!r} on {selector} activated it but no file chooser came in 15 s; pressing again "
+                  f"(console: {getattr(page, 'console_lines', [])[-3:]})")
