@@ -37,6 +37,8 @@ def http_errors() -> Iterator[None]:
     try:
         yield
     except (NotFound, Conflict, Invalid, TooLarge) as exc:
-        raise HTTPException(STATUS[type(exc)], exc.detail) from None
+        # By class or base class: a subclass (rig store's ManifestRace, a Conflict) is its base's answer.
+        code = next(code for kind, code in STATUS.items() if isinstance(exc, kind))
+        raise HTTPException(code, exc.detail) from None
     except BlobTooLarge as exc:
         raise HTTPException(status.HTTP_413_CONTENT_TOO_LARGE, f"upload {exc}") from None

@@ -193,3 +193,65 @@ def open_chooser_by_key(page, selector: str, key: str = "Enter", timeout: float 
                 raise
             print(f"\nwarning: {key!r} on {selector} activated it but no file chooser came in 15 s; pressing again "
                   f"(console: {getattr(page, 'console_lines', [])[-3:]})")
+
+
+def protobuf_strings(data: bytes) -> set[str]:
+    """Every text of a protobuf message and of the messages nested in it, without its schema: a
+    length-delimited field is read as a nested message where it parses as one, and as text where it
+    is UTF-8 (both where both hold). For the rerun viewer's ``GetStateResponse`` (its Viewer Control
+    API, ``WebHandle.viewer_state()``): the active recording's id, and each view of the blueprint
+    with its class, name and origin."""
+    out: set[str] = set()
+
+    def varint(buf: bytes, i: int) -> tuple[int, int]:
+        shift = value = 0
+        while True:
+            if i >= len(buf) or shift > 63:
+                raise ValueError("truncated varint")
+            b = buf[i]
+            value |= (b & 0x7F) << shift
+            i += 1
+            if not b & 0x80:
+                return value, i
+            shift += 7
+
+    def walk(buf: bytes, depth: int) -> bool:
+        """True when ``buf`` parses as a whole message; its texts are added as they are found."""
+        i, found = 0, []
+        try:
+            while i < len(buf):
+                key, i = varint(buf, i)
+                wire, field = key & 7, key >> 3
+                if field == 0:
+                    return False
+                if wire == 0:
+                    _, i = varint(buf, i)
+                elif wire == 1:
+                    i += 8
+                elif wire == 5:
+                    i += 4
+                elif wire == 2:
+                    size, i = varint(buf, i)
+                    if i + size > len(buf):
+                        return False
+                    found.append(buf[i:i + size])
+                    i += size
+                else:
+                    return False
+            if i != len(buf):
+                return False
+        except ValueError:
+            return False
+        for part in found:
+            try:
+                text = part.decode("utf-8")
+                if text.isprintable():
+                    out.add(text)
+            except UnicodeDecodeError:
+                pass
+            if depth < 12 and part:
+                walk(part, depth + 1)
+        return True
+
+    walk(bytes(data), 0)
+    return out

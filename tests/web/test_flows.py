@@ -12,7 +12,7 @@ import time
 
 import pytest
 
-from tests.web.conftest import Service, crossview, shot, unlabelled_controls
+from tests.web.conftest import Service, crossview, open_chooser_by_key, protobuf_strings, shot, unlabelled_controls
 
 pytestmark = pytest.mark.slow
 
@@ -41,7 +41,12 @@ def assert_labelled(page, what: str) -> None:
     assert not missing, f"{what}: controls without a label: {missing}"
 
 
-def test_rig_upload_check_launch_runs_results_viewer(service, page, rig_folder):
+def entity_paths(reader) -> set[str]:
+    """The entity paths of a recording's chunks, rerun's own bookkeeping ("/__properties") left out."""
+    return {chunk.entity_path for chunk in reader.stream() if not chunk.entity_path.startswith("/__")}
+
+
+def test_rig_upload_check_launch_runs_results_viewer(service, page, rig_folder, tmp_path):
     page.goto(f"{service.url}/")
     page.wait_for_selector("#rig-name")
     assert_labelled(page, "rigs page")
@@ -61,16 +66,14 @@ def test_rig_upload_check_launch_runs_results_viewer(service, page, rig_folder):
     page.wait_for_selector("#dropzone")
 
     # --- upload the folder ------------------------------------------------------------------------
-    # The pickers are reachable by Tab (a visually hidden input before its visible label); the
-    # files are then given to the input directly: a keyboard-opened chooser timed out under load.
-    page.focus("#upload-files")
-    page.keyboard.press("Tab")
-    assert page.evaluate("document.activeElement.id") == "upload-folder"
-    page.set_input_files("#upload-folder", str(rig_folder))
+    # The folder picker by keyboard: Tab to it (a visually hidden input before its visible label),
+    # Enter opens the chooser; the folder is given to that chooser.
+    open_chooser_by_key(page, "#upload-folder", "Enter").set_files(str(rig_folder))
     page.wait_for_selector(".upload-summary:has-text('done')", timeout=120_000)
     summary = page.inner_text(".upload-summary")
     files = 1 + 2 * CAMERAS * FRAMES  # rig.json, images, masks
-    assert summary == f"done: {files} uploaded, 1 failed", (summary, page.locator("tr.failed").all_inner_texts())
+    assert summary == f"done: {files} uploaded, 1 failed", (summary, page.locator("tr.failed").all_inner_texts(),
+                                                             service.processes.logs())
     bad = page.locator("tr.failed")
     assert bad.count() == 1
     assert "000009.png" in bad.inner_text() and bad.locator(".status").inner_text().strip()
@@ -175,11 +178,35 @@ def test_rig_upload_check_launch_runs_results_viewer(service, page, rig_folder):
     assert rrd.value.status in (200, 206)
     assert len(rrd.value.body()) == expected_size
     # The viewer says when the recording has been read (its own log line), and did not crash.
+    page.wait_for_function("() => window._handle", timeout=120_000)  # index.html sets it once started
     deadline = time.monotonic() + 90
     while not any("has finished" in line and "recording.rrd" in line for line in page.console_lines):
         assert time.monotonic() < deadline, "the viewer never finished reading the recording:\n" + "\n".join(page.console_lines[-20:])
-        page.wait_for_timeout(500)
-    page.wait_for_timeout(3000)  # let it draw the blueprint's views
+        page.wait_for_timeout(250)
+    # What the viewer shows, through its own Viewer Control API (WebHandle.viewer_state(), a
+    # GetStateResponse): the run's recording is the active one, laid out by crossview's blueprint
+    # (views the automatic layout never names so), one row per recorded camera. An empty viewer,
+    # or one showing another recording, answers none of these.
+    recording = tmp_path / "served.rrd"
+    recording.write_bytes(service.api.get(f"/api/runs/{run_id}/recording.rrd").content)
+    from rerun.chunk import RrdReader
+
+    served = RrdReader(str(recording))
+    [(application_id, recording_id)] = [(r.application_id, r.recording_id) for r in served.recordings()]
+    cameras = sorted({p.split("/")[2] for p in entity_paths(served) if p.startswith("/views/")})
+    assert cameras, sorted(entity_paths(served))
+    views = ["rig and ROI", "losses", "metrics"] + [f"{c} {k}" for c in cameras for k in ("image", "prediction")]
+    page.wait_for_function("""(names) => { const text = new TextDecoder().decode(window._handle.viewer_state());
+      return names.every((n) => text.includes(n)); }""", arg=views, timeout=60_000)
+    state = protobuf_strings(page.evaluate("Array.from(window._handle.viewer_state())"))
+    assert f"Recording:{application_id}:{recording_id}" in state, sorted(state)
+    assert set(views) <= state, sorted(state)
+    assert {"2D", "3D", "TimeSeries"} <= state
+    # The viewer's own store holds every entity of the served recording (WebHandle.save_recording(),
+    # the active recording as the viewer has it, read back with rerun's reader).
+    held = tmp_path / "viewer.rrd"
+    held.write_bytes(bytes(page.evaluate("Array.from(window._handle.save_recording())")))
+    assert entity_paths(RrdReader(str(held))) == entity_paths(served)
     # On a panic the viewer's page removes its canvas and logs "Rerun has crashed".
     assert page.locator("canvas#the_canvas_id").count() == 1
     assert not [line for line in page.console_lines if "Rerun has crashed" in line]
