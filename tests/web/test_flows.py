@@ -193,7 +193,8 @@ def test_rig_upload_check_launch_runs_results_viewer(service, page, rig_folder, 
 
     served = RrdReader(str(recording))
     [(application_id, recording_id)] = [(r.application_id, r.recording_id) for r in served.recordings()]
-    cameras = sorted({p.split("/")[2] for p in entity_paths(served) if p.startswith("/views/")})
+    # The recorded cameras: rig/<camera>/image (crossview.recording.camera_entity).
+    cameras = sorted({p.split("/")[2] for p in entity_paths(served) if re.fullmatch(r"/rig/[^/]+/image", p)})
     assert cameras, sorted(entity_paths(served))
     views = ["rig and ROI", "losses", "metrics"] + [f"{c} {k}" for c in cameras for k in ("image", "prediction")]
     page.wait_for_function("""(names) => { const text = new TextDecoder().decode(window._handle.viewer_state());
