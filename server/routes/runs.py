@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import math
 import zipfile
 from typing import Annotated, Literal
 
@@ -80,13 +81,19 @@ def run_metrics(run: RunId, request: Request, services: ServicesDep, _: UserDep,
     return Response(body.model_dump_json(), media_type="application/json")
 
 
-def series_read(series) -> list[MetricSeriesRead]:
-    """Series of server/stores/metrics.py as response bodies, unvalidated (see run_metrics)."""
+def _finite(values: list[float]) -> list[float | None]:
+    """finite() of a list of floats, the common all-finite case checked in C (a comparison's page
+    sends 200 runs x 2 series x 3 lists: finite()'s call per number took half the answer's time)."""
     from server.run_schemas import finite
 
+    return values if all(map(math.isfinite, values)) else finite(values)
+
+
+def series_read(series) -> list[MetricSeriesRead]:
+    """Series of server/stores/metrics.py as response bodies, unvalidated (see run_metrics)."""
     return [MetricSeriesRead.model_construct(name=s.name, count=s.count, downsampled=s.downsampled,
-                                             iteration=s.iteration, value=finite(s.value), min=finite(s.min),
-                                             max=finite(s.max)) for s in series]
+                                             iteration=s.iteration, value=_finite(s.value), min=_finite(s.min),
+                                             max=_finite(s.max)) for s in series]
 
 
 def metric_names(names: list[str] | None) -> list[str] | None:

@@ -8,6 +8,12 @@ import { colorFor, lineChart } from "../svg.js";
 const POLL_MS = 1500;
 const FINISHED = new Set(["succeeded", "failed", "cancelled"]);
 
+// The curves' last loss iteration and last IoU are the listing's (the run's last points).
+function curvesEndAt(m, run) {
+  const last = (name, key) => m.series.find((x) => x.name === name)?.[key].at(-1) ?? null;
+  return last("loss/total", "iteration") === (run.iteration ?? null) && last("metric/iou", "value") === (run.eval_iou ?? null);
+}
+
 export async function comparisonsPage(main) {
   const page = await get("/api/comparisons?limit=200");
   main.append(h("h1", {}, "Comparisons"),
@@ -112,12 +118,16 @@ function curves(runs, metrics, iterations) {
 }
 
 const listing = (id) => allPages(`/api/runs?comparison=${id}`, "runs", 1000);
+// Every run's loss and IoU curves of a comparison (or of the runs given) in one request.
+const curvesUrl = (id, runs) => `/api/comparisons/${id}/metrics?names=loss/total,metric/iou&max_points=300`
+  + (runs ? `&runs=${runs.join(",")}` : "");
 
 export async function comparisonPage(main, id) {
   const started = performance.now();
-  // The comparison's facts and its first page of runs at once (neither needs the other).
-  let firstRuns = listing(id);
-  firstRuns.catch(() => {}); // a failure is reported by the first tick, which awaits it
+  // The first load asks for everything at once: the comparison's facts, its runs, every run's
+  // curves and Table 1 (none needs another's answer); later polls ask only for what moved.
+  let first = [listing(id), get(curvesUrl(id)), get(`/api/comparisons/${id}/results`)];
+  for (const p of first) p.catch(() => {}); // a failure is reported by the first tick, which awaits them
   const comparison = await get(`/api/comparisons/${id}`);
   const iterations = comparison.base_spec.iterations ?? 2000;
   const head = h("div", {}), tbody = h("tbody", {}), status = h("p", { role: "status", id: "runs-status" });
@@ -145,21 +155,29 @@ export async function comparisonPage(main, id) {
   async function tick() {
     try {
       const began = performance.now();
-      const runs = await (firstRuns || listing(id));
-      firstRuns = null;
-      // Every run's curves in one request: all of them first, then only those not finished when
-      // last read (a finished run's curves no longer change); Table 1 beside it when a state moved.
+      let runs, batch, table, key;
+      if (first) {
+        [runs, batch, table] = await Promise.all(first);
+        first = null;
+        key = runs.map((r) => `${r.id}:${r.state}`).join(",");
+      } else {
+        // Every run's curves in one request: only those not finished when last read (a finished
+        // run's curves no longer change); Table 1 beside it when a state moved.
+        runs = await listing(id);
+        const wanted = runs.filter((r) => r.state !== "queued" && !finishedMetrics.has(r.id));
+        key = runs.map((r) => `${r.id}:${r.state}`).join(",");
+        [batch, table] = await Promise.all([
+          wanted.length ? get(curvesUrl(id, wanted.map((r) => r.id))) : null,
+          key !== lastResultsKey ? get(`/api/comparisons/${id}/results`) : null]);
+      }
       const metrics = new Map(finishedMetrics);
-      const wanted = runs.filter((r) => r.state !== "queued" && !finishedMetrics.has(r.id));
-      const only = wanted.length === runs.length ? "" : `&runs=${wanted.map((r) => r.id).join(",")}`;
-      const key = runs.map((r) => `${r.id}:${r.state}`).join(",");
-      const [batch, table] = await Promise.all([
-        wanted.length ? get(`/api/comparisons/${id}/metrics?names=loss/total,metric/iou&max_points=300${only}`) : null,
-        key !== lastResultsKey ? get(`/api/comparisons/${id}/results`) : null]);
-      const states = new Map(runs.map((r) => [r.id, r.state]));
+      const byId = new Map(runs.map((r) => [r.id, r]));
       for (const m of batch ? batch.runs : []) {
         metrics.set(m.run, m);
-        if (FINISHED.has(states.get(m.run))) finishedMetrics.set(m.run, m);
+        // Kept for good once finished, and only if the curves end where the listing says (the first
+        // load reads both at once, so a run may have finished between the two reads).
+        const run = byId.get(m.run);
+        if (run && FINISHED.has(run.state) && curvesEndAt(m, run)) finishedMetrics.set(m.run, m);
       }
       const fetched = performance.now();
       keepFocus(tbody, () => {
