@@ -151,8 +151,13 @@ def comparison_series(db: Database, comparison_id: int, names: Sequence[str] | N
             strangers = sorted(set(run_ids) - set(out))
             raise Invalid([{"loc": ["query", "runs"], "type": "value_error",
                             "msg": f"runs {strangers} are not in comparison {comparison_id}"}])
-        # Core rows, not through the ORM's row loading (a third of the read, measured, for 20,000 rows).
-        rows = s.connection().execute(points).all() if out else []
+        # The DBAPI cursor's own tuples (plain ints, strings and floats on SQLite and Postgres alike):
+        # building 20,000 ORM or Core rows took one to two thirds of the read, measured.
+        rows = []
+        if out:
+            result = s.connection().execute(points)
+            rows = result.cursor.fetchall()
+            result.close()
     if not rows:
         return out
     its = np.fromiter((r[2] for r in rows), np.int64, len(rows))
