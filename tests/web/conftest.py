@@ -152,3 +152,106 @@ def unlabelled_controls(page) -> list[str]:
         return !(el.labels.length || el.getAttribute('aria-label') || el.getAttribute('aria-labelledby'));
       })
       .map((el) => el.outerHTML.slice(0, 120))""")
+
+
+def tab_to(page, selector: str, limit: int = 120, back: bool = False) -> None:
+    """Press Tab (Shift+Tab with ``back``) until the focused element matches ``selector``: proof that
+    a keyboard reaches it, in the page's own tab order. Each step waits on the focus having moved
+    (state, not a sleep), so a loaded machine only makes it slower."""
+    key = "Shift+Tab" if back else "Tab"
+    for _ in range(limit):
+        if page.evaluate("(s) => !!document.activeElement && document.activeElement.matches(s)", selector):
+            return
+        before = page.evaluate("() => { window.__tabMark = document.activeElement; return true; }")
+        assert before
+        page.keyboard.press(key)
+        page.wait_for_function("() => document.activeElement !== window.__tabMark || document.activeElement === document.body")
+    raise AssertionError(f"{selector} is not reached by {limit} presses of {key}; focus is on "
+                         + page.evaluate("() => document.activeElement && document.activeElement.outerHTML.slice(0, 160)"))
+
+
+def open_chooser_by_key(page, selector: str, key: str = "Enter", timeout: float = 60_000):
+    """Focus ``selector`` by Tab, then open its file chooser with ``key`` (Enter or Space), as a
+    keyboard user does; returns Playwright's FileChooser. Waits on state, never a sleep: the input
+    has the focus before the press; the press activates it (its click event); the chooser opens.
+
+    Headless Chromium has, once in a few dozen runs, dispatched the key's click on the input and
+    opened no chooser (an intercepted chooser, under load); the press is then repeated once, and
+    said so in the output: the keyboard still has to open it."""
+    tab_to(page, selector)
+    page.wait_for_function("(s) => document.activeElement && document.activeElement.matches(s)", arg=selector)
+    page.evaluate("""(s) => { const input = document.querySelector(s); window.__chooserClicks = 0;
+      input.addEventListener('click', () => { window.__chooserClicks++; }); }""", selector)
+    for attempt in (1, 2):
+        try:
+            with page.expect_file_chooser(timeout=timeout if attempt == 2 else 15_000) as chooser:
+                page.keyboard.press(key)
+                page.wait_for_function("(n) => window.__chooserClicks >= n", arg=attempt)
+            return chooser.value
+        except Exception as exc:  # playwright's TimeoutError
+            if attempt == 2 or "filechooser" not in str(exc):
+                raise
+            print(f"\nwarning: {key!r} on {selector} activated it but no file chooser came in 15 s; pressing again "
+                  f"(console: {getattr(page, 'console_lines', [])[-3:]})")
+
+
+def protobuf_strings(data: bytes) -> set[str]:
+    """Every text of a protobuf message and of the messages nested in it, without its schema: a
+    length-delimited field is read as a nested message where it parses as one, and as text where it
+    is UTF-8 (both where both hold). For the rerun viewer's ``GetStateResponse`` (its Viewer Control
+    API, ``WebHandle.viewer_state()``): the active recording's id, and each view of the blueprint
+    with its class, name and origin."""
+    out: set[str] = set()
+
+    def varint(buf: bytes, i: int) -> tuple[int, int]:
+        shift = value = 0
+        while True:
+            if i >= len(buf) or shift > 63:
+                raise ValueError("truncated varint")
+            b = buf[i]
+            value |= (b & 0x7F) << shift
+            i += 1
+            if not b & 0x80:
+                return value, i
+            shift += 7
+
+    def walk(buf: bytes, depth: int) -> bool:
+        """True when ``buf`` parses as a whole message; its texts are added as they are found."""
+        i, found = 0, []
+        try:
+            while i < len(buf):
+                key, i = varint(buf, i)
+                wire, field = key & 7, key >> 3
+                if field == 0:
+                    return False
+                if wire == 0:
+                    _, i = varint(buf, i)
+                elif wire == 1:
+                    i += 8
+                elif wire == 5:
+                    i += 4
+                elif wire == 2:
+                    size, i = varint(buf, i)
+                    if i + size > len(buf):
+                        return False
+                    found.append(buf[i:i + size])
+                    i += size
+                else:
+                    return False
+            if i != len(buf):
+                return False
+        except ValueError:
+            return False
+        for part in found:
+            try:
+                text = part.decode("utf-8")
+                if text.isprintable():
+                    out.add(text)
+            except UnicodeDecodeError:
+                pass
+            if depth < 12 and part:
+                walk(part, depth + 1)
+        return True
+
+    walk(bytes(data), 0)
+    return out
