@@ -13,7 +13,11 @@ right calibration and right masks, the hull contains the view's own mask; so
 With ``--robust K`` the hull is the robust one (a point is carved only where more than K of the
 other views say background, :func:`crossview.geometry.shape_transfer`'s ``robust``): one bad
 view then no longer fails the views it carves, and training's bounds use the same rule when the
-spec's ``transfer_robust`` is K.
+spec's ``transfer_robust`` is K. That pointwise rule cannot tell "carved by one source" from
+"one bad source", so it also loosens the hull of an exact rig. ``--robust views`` is the per-view
+rule (:func:`flag_views`): the views that carve the others' masks are found from the masks and
+the calibration themselves and left out as sources (they are still checked, against the others);
+on an exact rig nothing is flagged and the hull is the exact one.
 
 Pixels that are no image (a training crop's padding beyond its image, ``--crops``; the corners an
 undistorted view read from outside its original) are no evidence (DESIGN.md): given as
@@ -39,6 +43,13 @@ if TYPE_CHECKING:
     from crossview.geometry.camera import Camera
 
 DEFAULT_THRESHOLD = 0.99
+# The per-view robust rule (flag_views): robust="views" in check_rig, `--robust views`, the spec's
+# transfer_robust="views".
+VIEWS_RULE = "views"
+# flag_views: a target blames a source when leaving that source out gives back at least this
+# share of what the target's cover misses; a source is flagged only when two targets blame it.
+MIN_EXPLAINED = 0.25
+MIN_BLAMERS = 2
 # Default working resolution: views are scaled so that their longer side is this many pixels,
 # as fine as the transfer stays quick on a CPU (160x120 for 640x480 cameras).
 DEFAULT_LONG_SIDE = 160
@@ -56,6 +67,7 @@ class ViewCheck:
     passed: bool
     culprit: str | None = None          # source whose removal raises the cover the most
     cover_without_culprit: float | None = None
+    left_out: bool = False              # flagged by the per-view rule: carves no other view
 
     @property
     def verdict(self) -> str:
@@ -98,7 +110,8 @@ def check_rig(cameras: Sequence[Camera], masks: Mapping[str, np.ndarray], roi, *
               method: str = "rectified", tolerance_px: float = 0.0,
               threshold: float = DEFAULT_THRESHOLD, find_culprits: bool = True,
               views: Sequence[str] | None = None, progress: Callable[[str], None] | None = None,
-              robust: int = 0, in_image: Mapping[str, np.ndarray] | None = None) -> list[ViewCheck]:
+              robust: int | str = 0, in_image: Mapping[str, np.ndarray] | None = None,
+              budget: int | None = None) -> list[ViewCheck]:
     """Check every camera that has a mask against the hull of all the other masked cameras.
 
     cameras: pinhole cameras, all of one size W x H (resize first, e.g. with
@@ -108,8 +121,10 @@ def check_rig(cameras: Sequence[Camera], masks: Mapping[str, np.ndarray], roi, *
     threshold: the cover a view needs to pass.
     find_culprits: name, for each view that fails, the source whose removal helps most.
     views: names of the cameras to check (default all masked ones); all masked cameras carve.
-    robust: as :func:`shape_transfer`: a point is carved only where more than ``robust`` sources
-        say background (0: the exact hull).
+    robust: an int k, as :func:`shape_transfer`: a point is carved only where more than k
+        sources say background (0: the exact hull); or ``"views"``, the per-view rule: the views
+        :func:`flag_views` finds (with ``budget``) carve nothing, every other view carves as in
+        the exact hull. Flagged views are still checked; their results say ``left_out``.
     in_image: camera name -> (H, W) bool, the pixels that are image, for views that are crops
         reaching past their image (``crossview.geometry.roi.crop_in_image``). Padding is no
         evidence (DESIGN.md): as a source it carves nothing, as a target it is not counted.
@@ -120,11 +135,63 @@ def check_rig(cameras: Sequence[Camera], masks: Mapping[str, np.ndarray], roi, *
     import torch
 
     from crossview.geometry.hull import binary_hull
+    from crossview.geometry.transfer import leave_out_sources
 
+    check_robust_rule(robust)
     if method not in METHODS:
         raise ValueError(f"method: expected one of {METHODS}, got {method!r}")
     if not 0.0 <= threshold <= 1.0:
         raise ValueError(f"threshold: expected a share in [0, 1], got {threshold}")
+    masked, maps = source_maps(cameras, masks, in_image)
+    say = progress or (lambda _msg: None)
+    if views is not None:
+        unknown = sorted(set(views) - set(maps))
+        if unknown:
+            raise ValueError(f"views: no masked camera named {unknown}")
+    flagged: tuple[str, ...] = ()
+    if robust == VIEWS_RULE:
+        flagged = flag_views(masked, masks, roi, method=method, tolerance_px=tolerance_px, threshold=threshold,
+                             budget=budget, in_image=in_image, progress=say)
+        say(f"per-view rule: left out as sources: {', '.join(flagged) or 'none'}")
+        robust = 0
+    targets = [c for c in masked if views is None or c.name in views]
+    results = []
+    for k, target in enumerate(targets):
+        sources = [c for c in masked if c.name != target.name]
+        stack = leave_out_sources(torch.from_numpy(np.stack([maps[c.name] for c in sources])),
+                                  [c.name in flagged for c in sources])
+        hull = binary_hull(target, sources, stack, roi, method=method, tolerance_px=tolerance_px,
+                           robust=robust).numpy()
+        valid = None if in_image is None else in_image.get(target.name)
+        mask = np.asarray(masks[target.name]).astype(bool)
+        cover, excess = cover_and_excess(mask, hull, valid)
+        if valid is not None:
+            mask = mask & np.asarray(valid, dtype=bool)
+        passed = not math.isnan(cover) and cover >= threshold
+        culprit = best_cover = None
+        if find_culprits and not passed and not math.isnan(cover):
+            culprit, best_cover = find_culprit(target, sources, stack, mask, roi, method, tolerance_px, robust,
+                                               valid)
+        results.append(ViewCheck(target.name, int(mask.sum()), cover, excess, passed, culprit, best_cover,
+                                 target.name in flagged))
+        say(f"[{k + 1}/{len(targets)}] {target.name}: cover {cover:.4f}"
+            + (f", culprit {culprit}" if culprit else ""))
+    return results
+
+
+def check_robust_rule(robust) -> None:
+    """``robust`` must be a count of sources >= 0 (bool refused) or ``"views"``."""
+    if robust == VIEWS_RULE:
+        return
+    if isinstance(robust, bool) or not isinstance(robust, int) or robust < 0:
+        raise ValueError(f"robust: expected a number of sources >= 0 or {VIEWS_RULE!r}, got {robust!r}")
+
+
+def source_maps(cameras: Sequence[Camera], masks: Mapping[str, np.ndarray],
+                in_image: Mapping[str, np.ndarray] | None) -> tuple[list[Camera], dict[str, np.ndarray]]:
+    """The masked cameras, and their masks as sources: bool, True on padding (no evidence)."""
+    import numpy as np
+
     masked = [c for c in cameras if masks.get(c.name) is not None]
     if len(masked) < 2:
         raise ValueError(f"masks: need masks of at least two cameras, got {len(masked)}")
@@ -138,32 +205,81 @@ def check_rig(cameras: Sequence[Camera], masks: Mapping[str, np.ndarray], roi, *
             # A source that holds True does not carve, exactly as outside its map.
             m = m | ~np.asarray(in_image[cam.name], dtype=bool)
         maps[cam.name] = m
+    return masked, maps
+
+
+def flag_views(cameras: Sequence[Camera], masks: Mapping[str, np.ndarray], roi, *,
+               method: str = "rectified", tolerance_px: float = 0.0, threshold: float = DEFAULT_THRESHOLD,
+               budget: int | None = None, in_image: Mapping[str, np.ndarray] | None = None,
+               progress: Callable[[str], None] | None = None) -> tuple[str, ...]:
+    """The views whose masks or calibration carve the other views' masks: the per-view rule.
+
+    Rounds, each on the views not flagged yet: check every one of them against the hull of the
+    others (as :func:`check_rig`); if every cover reaches ``threshold`` (they agree), stop.
+    Otherwise, for every failing target t and every source s, the share of t's missing cover
+    that leaving s out gives back (``explained``; leave-one-out hulls as :func:`find_culprit`
+    forms them). The source with the largest sum of shares is flagged if at least
+    ``MIN_BLAMERS`` targets blame it (share >= ``MIN_EXPLAINED``); if none is, stop. Then the
+    next round. At most ``budget`` views are flagged (default: a third of the masked views).
+
+    Why a source, and why two blamers: a wrong mask (cut) or a wrong camera carves the subject
+    away in every view it disagrees with, so several views' misses point at it. A view whose
+    OWN mask holds too much (a backdrop fold) fails as a target, but no single source explains
+    its miss, and it carves nothing; it is not flagged. With two views, or two that disagree
+    alone, nothing says which one is wrong: nothing is flagged.
+
+    On an exact rig every view passes in the first round: nothing is flagged, and the transfer
+    with no source left out is the exact one. Arguments as :func:`check_rig`. Returns the
+    flagged views' names in the order they were flagged.
+    """
+    import numpy as np
+    import torch
+
+    from crossview.geometry.hull import binary_hull
+
+    if method not in METHODS:
+        raise ValueError(f"method: expected one of {METHODS}, got {method!r}")
+    masked, maps = source_maps(cameras, masks, in_image)
+    if budget is None:
+        budget = len(masked) // 3
+    if isinstance(budget, bool) or not isinstance(budget, int) or budget < 0:
+        raise ValueError(f"budget: expected a number of views >= 0, got {budget!r}")
     say = progress or (lambda _msg: None)
-    if views is not None:
-        unknown = sorted(set(views) - set(maps))
-        if unknown:
-            raise ValueError(f"views: no masked camera named {unknown}")
-    targets = [c for c in masked if views is None or c.name in views]
-    results = []
-    for k, target in enumerate(targets):
-        sources = [c for c in masked if c.name != target.name]
-        stack = torch.from_numpy(np.stack([maps[c.name] for c in sources]))
-        hull = binary_hull(target, sources, stack, roi, method=method, tolerance_px=tolerance_px,
-                           robust=robust).numpy()
-        valid = None if in_image is None else in_image.get(target.name)
-        mask = np.asarray(masks[target.name]).astype(bool)
-        cover, excess = cover_and_excess(mask, hull, valid)
-        if valid is not None:
-            mask = mask & np.asarray(valid, dtype=bool)
-        passed = not math.isnan(cover) and cover >= threshold
-        culprit = best_cover = None
-        if find_culprits and not passed and not math.isnan(cover):
-            culprit, best_cover = find_culprit(target, sources, stack, mask, roi, method, tolerance_px, robust,
-                                               valid)
-        results.append(ViewCheck(target.name, int(mask.sum()), cover, excess, passed, culprit, best_cover))
-        say(f"[{k + 1}/{len(targets)}] {target.name}: cover {cover:.4f}"
-            + (f", culprit {culprit}" if culprit else ""))
-    return results
+    valid = {c.name: None if in_image is None else in_image.get(c.name) for c in masked}
+    own = {c.name: np.asarray(masks[c.name]).astype(bool) for c in masked}
+    flagged: list[str] = []
+    while len(flagged) < budget:
+        active = [c for c in masked if c.name not in flagged]
+        if len(active) <= MIN_BLAMERS:
+            break
+        failing = []
+        for target in active:
+            sources = [c for c in active if c.name != target.name]
+            stack = torch.from_numpy(np.stack([maps[c.name] for c in sources]))
+            hull = binary_hull(target, sources, stack, roi, method=method, tolerance_px=tolerance_px).numpy()
+            cover, _ = cover_and_excess(own[target.name], hull, valid[target.name])
+            if not math.isnan(cover) and cover < threshold:
+                failing.append((target, sources, stack, cover))
+        if not failing:
+            break
+        score = {c.name: 0.0 for c in active}
+        blamers = {c.name: 0 for c in active}
+        for target, sources, stack, cover in failing:
+            n = len(sources)
+            batch = stack.unsqueeze(0).repeat(n, 1, 1, 1)
+            batch[torch.arange(n), torch.arange(n)] = True
+            hulls = binary_hull(target, sources, batch, roi, method=method, tolerance_px=tolerance_px).numpy()
+            for s, h in zip(sources, hulls):
+                share = (cover_and_excess(own[target.name], h, valid[target.name])[0] - cover) / (1.0 - cover)
+                score[s.name] += share
+                blamers[s.name] += share >= MIN_EXPLAINED
+        worst = max(score, key=lambda name: (score[name], -[c.name for c in active].index(name)))
+        say(f"per-view rule, round {len(flagged) + 1}: {len(failing)} of {len(active)} views below {threshold:g}; "
+            f"{worst} explains {score[worst]:.2f} of their misses, blamed by {blamers[worst]}")
+        if blamers[worst] < MIN_BLAMERS:
+            break
+        flagged.append(worst)
+    return tuple(flagged)
 
 
 def find_culprit(target: Camera, sources: Sequence[Camera], stack: torch.Tensor, mask: np.ndarray,

@@ -50,6 +50,10 @@ Rules shared by both methods (DESIGN.md):
   masks a point is carved only where more than k sources say background, so k bad views are
   tolerated, at the price of a looser hull everywhere (measured in docs/transfer.md). The
   search, its pruning bounds and the gradient through the winner hold as for k = 0.
+* The per-view rule (``robust``'s other half, :mod:`.robust`): the views that the calibration
+  check flags (``crossview.check.flag_views``) are left out as sources, their maps set to 1
+  (:func:`leave_out_sources`), and every other factor is kept; on an exact rig nothing is
+  flagged and the transfer is the exact one.
 
 Gradient. The max over a ray is found without autograd; the winning point is then evaluated
 again with autograd on, so the backward pass costs one sample per pixel and source, whatever
@@ -68,9 +72,11 @@ from crossview.geometry.sampling import DEFAULT_MAX_MEMORY_BYTES, MIN_DEPTH, sam
 from crossview.geometry.transfer.api import DEFAULT_METHOD, METHODS, shape_transfer, shape_transfer_many
 from crossview.geometry.transfer.compiled import EXACT_INDEX_LIMIT
 from crossview.geometry.transfer.plans import MAX_STEP_PX, PIECE_CACHE, PLAN_CACHE, PlanCache, RayPlan
+from crossview.geometry.transfer.robust import leave_out_sources
 from crossview.geometry.transfer.search import SEARCHES, search_mode
 from crossview.geometry.transfer.tolerance import dilate_maps
 
 __all__ = ["DEFAULT_MAX_MEMORY_BYTES", "DEFAULT_METHOD", "EXACT_INDEX_LIMIT", "MAX_STEP_PX", "METHODS", "MIN_DEPTH",
-           "PIECE_CACHE", "PLAN_CACHE", "PlanCache", "RayPlan", "SEARCHES", "dilate_maps", "sample_maps",
+           "PIECE_CACHE", "PLAN_CACHE", "PlanCache", "RayPlan", "SEARCHES", "dilate_maps", "leave_out_sources",
+           "sample_maps",
            "search_mode", "shape_transfer", "shape_transfer_many"]
