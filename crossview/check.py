@@ -306,7 +306,7 @@ def find_culprit(target: Camera, sources: Sequence[Camera], stack: torch.Tensor,
     return sources[best].name, float(covers[best])
 
 
-def format_table(results: Sequence[ViewCheck], threshold: float, robust: int = 0) -> str:
+def format_table(results: Sequence[ViewCheck], threshold: float, robust: int | str = 0) -> str:
     """The per-view table printed by ``crossview check``; its last line names a robust hull."""
     name_w = max(6, *(len(r.camera) for r in results))
     lines = [f"{'camera':<{name_w}}  {'mask px':>8}  {'cover':>7}  {'excess':>7}  verdict"]
@@ -321,10 +321,17 @@ def format_table(results: Sequence[ViewCheck], threshold: float, robust: int = 0
             elif r.culprit:
                 verdict += (f"; no single source explains it (without {r.culprit}: "
                             f"{r.cover_without_culprit:.4f}): suspect this view's own mask or calibration")
+        if r.left_out:
+            verdict += "; LEFT OUT as a source: it carves the others' masks, check its mask and calibration"
         lines.append(f"{r.camera:<{name_w}}  {r.mask_pixels:>8d}  {r.cover:>7.4f}  {r.excess:>7.4f}  {verdict}")
     failed = sum(not r.passed for r in results)
-    rule = (f"; robust hull: a point is carved only where more than {robust} sources say background"
-            if robust else "")
+    if robust == VIEWS_RULE:
+        left_out = [r.camera for r in results if r.left_out]
+        rule = (f"; per-view rule: {len(left_out)} view(s) left out as sources"
+                + (f": {', '.join(left_out)}" if left_out else ""))
+    elif robust:
+        rule = f"; robust hull: a point is carved only where more than {robust} sources say background"
+    else:
+        rule = ""
     lines.append(f"{len(results) - failed}/{len(results)} views pass (cover >= {threshold:g}{rule})")
     return "\n".join(lines)
-

@@ -13,6 +13,10 @@ right calibration and right masks, the hull contains the view's own mask; so
 For a view with low cover the check also names its culprit: the source whose removal (its map
 set to "not carved") raises the cover the most, with the cover then reached.
 
+``--robust views`` checks under the per-view rule (crossview.check.flag_views): the views that
+carve the others' masks are flagged and left out as sources; the table marks them, its last line
+names them, the JSON lists them as ``left_out``.
+
 Exit status: 0 when every checked view has cover >= --threshold, 1 when some view does not,
 2 on bad arguments or an unreadable rig folder. The table goes to stdout, progress to stderr.
 """
@@ -27,7 +31,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Sequence
 
 # Light at import: crossview.check defers numpy and torch to the functions that use them.
-from crossview.check import DEFAULT_LONG_SIDE, DEFAULT_THRESHOLD, METHODS
+from crossview.check import DEFAULT_LONG_SIDE, DEFAULT_THRESHOLD, METHODS, VIEWS_RULE
 
 if TYPE_CHECKING:
     from crossview.geometry.camera import Camera
@@ -59,9 +63,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="check in the training crops (the ROI's crop box at SIZE px, crop_mode clipped, "
                              "as crossview train makes them) instead of whole images at --size")
     parser.add_argument("--json", type=Path, default=None, help="also write the results as JSON here")
-    parser.add_argument("--robust", type=int, default=0, metavar="K",
-                        help="robust hull: a point is carved only where more than K of the other views say "
-                             "background, so K bad views are tolerated (default 0: the exact hull)")
+    parser.add_argument("--robust", type=parse_robust, default=0, metavar="K|views",
+                        help="robust hull: K, a point is carved only where more than K of the other views say "
+                             "background, so K bad views are tolerated; 'views', the per-view rule: the views "
+                             "that carve the others' masks are found and left out as sources, the others carve "
+                             "as in the exact hull (default 0: the exact hull)")
+    parser.add_argument("--budget", type=int, default=None, metavar="N",
+                        help="with --robust views: flag at most N views (default: a third of the masked views)")
+
+
+def parse_robust(text: str) -> int | str:
+    if text == VIEWS_RULE:
+        return text
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of views or {VIEWS_RULE!r}, "
+                                         f"got {text!r}") from None
 
 
 def working_size(cameras: Sequence[Camera], size: tuple[int, int] | None) -> tuple[int, int]:
@@ -84,8 +102,10 @@ def run(args: argparse.Namespace) -> int:
     if not 0.0 <= args.threshold <= 1.0:
         raise ValueError(f"--threshold: expected a share in [0, 1], got {args.threshold}")
     robust = args.robust
-    if robust < 0:
-        raise ValueError(f"--robust: expected a number of views >= 0, got {robust}")
+    if robust != VIEWS_RULE and robust < 0:
+        raise ValueError(f"--robust: expected a number of views >= 0 or {VIEWS_RULE!r}, got {robust}")
+    if args.budget is not None and (robust != VIEWS_RULE or args.budget < 0):
+        raise ValueError(f"--budget: expected a number of views >= 0, with --robust {VIEWS_RULE}")
     if not (math.isfinite(args.tolerance) and args.tolerance >= 0):
         raise ValueError(f"--tolerance: expected a number >= 0, got {args.tolerance}")
     folder = RigFolder.open(args.rigdir)
@@ -142,7 +162,7 @@ def _report(args, rig, frame, size, cameras, masks, in_image, where: str) -> int
     print(f"checking {len(cameras)} views of {rig.name!r}, frame {frame}, {where}, "
           f"method {args.method}, tolerance {args.tolerance:g} px, robust {robust}", file=sys.stderr)
     results = check_rig(cameras, masks, rig.roi, method=args.method, tolerance_px=args.tolerance,
-                        threshold=args.threshold, robust=robust, in_image=in_image or None,
+                        threshold=args.threshold, robust=robust, in_image=in_image or None, budget=args.budget,
                         progress=lambda msg: print(msg, file=sys.stderr, flush=True))
     print(format_table(results, args.threshold, robust))
     passed = all(r.passed for r in results)
@@ -151,6 +171,7 @@ def _report(args, rig, frame, size, cameras, masks, in_image, where: str) -> int
         args.json.write_text(json.dumps({
             "rig": rig.name, "frame": frame, "size": list(size), "method": args.method,
             "tolerance_px": args.tolerance, "robust": robust, "threshold": args.threshold, "passed": passed,
+            "left_out": [r.camera for r in results if r.left_out],
             "views": [dict(asdict(r), cover=None if math.isnan(r.cover) else r.cover, verdict=r.verdict)
                       for r in results]}, indent=1))
     return 0 if passed else 1

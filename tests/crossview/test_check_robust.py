@@ -12,8 +12,9 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 
-from crossview.check import check_rig, format_table
+from crossview.check import check_rig, flag_views, format_table
 from crossview.cli import main
 from crossview.datasets.middlebury import load_ring, write_rig_folder
 
@@ -77,3 +78,38 @@ def test_cli_robust_option_passes_the_damaged_rig_and_says_so(middlebury_dir, tm
     assert "robust 1" in printed.err
     assert json.loads(out.read_text())["robust"] == 1
     assert main(["check", str(folder), "--robust", "-1"]) == 2
+
+
+# ------------------------------------------------------------------------------ per-view rule
+def test_per_view_rule_leaves_out_the_damaged_mask_only(middlebury_dir):
+    dino = small_dino(middlebury_dir)
+    assert flag_views(dino.cameras, dino.masks, dino.rig.roi, method="direct") == ()
+    masks = dict(dino.masks, dinoSR0008=top_half_erased(dino.masks["dinoSR0008"]))
+    results = check_rig(dino.cameras, masks, dino.rig.roi, method="direct", robust="views", find_culprits=False)
+    assert [r.camera for r in results if r.left_out] == ["dinoSR0008"]
+    assert all(r.passed for r in results), format_table(results, 0.99, "views")
+
+
+def test_cli_per_view_rule_names_the_views_it_leaves_out(middlebury_dir, tmp_path, capsys):
+    dino = small_dino(middlebury_dir)
+    views = ["dinoSR0007", "dinoSR0008", "dinoSR0009", "dinoSR0010"]
+    damaged = dino.__class__(dino.name, dino.folder, dino.rig, dino.images,
+                             dict(dino.masks, dinoSR0008=top_half_erased(dino.masks["dinoSR0008"])),
+                             dino.good)
+    folder = write_rig_folder(damaged, tmp_path / "damaged", cameras=views)
+    out = tmp_path / "check.json"
+    assert main(["check", str(folder), "--method", "direct", "--robust", "views", "--json", str(out)]) == 0
+    printed = capsys.readouterr()
+    last = printed.out.strip().splitlines()[-1]
+    assert last == "4/4 views pass (cover >= 0.99; per-view rule: 1 view(s) left out as sources: dinoSR0008)", \
+        printed.out
+    assert "LEFT OUT as a source" in printed.out
+    report = json.loads(out.read_text())
+    assert report["robust"] == "views" and report["left_out"] == ["dinoSR0008"]
+    assert [v["left_out"] for v in report["views"]] == [False, True, False, False]
+    assert main(["check", str(folder), "--robust", "views", "--budget", "0"]) == 1  # nothing may be left out
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exit_info:  # argparse refuses it
+        main(["check", str(folder), "--robust", "some"])
+    assert exit_info.value.code == 2
+    assert main(["check", str(folder), "--budget", "1"]) == 2  # --budget needs --robust views
