@@ -89,7 +89,7 @@ def prepare_priors(spec: ExperimentSpec, data: MultiviewData, *, resume: dict | 
         bootstrap = train(bootstrap_spec(spec), data, EvalSet.empty(data.size),
                           Callbacks(on_progress=progress, should_stop=should_stop)).model
         predicted = thresholded_predictions(bootstrap, data, frames, resolve_device(spec), spec.prior_threshold)
-    return hull_priors(data, predicted, threshold=spec.prior_threshold, transfer=Transfer.of(spec),
+    return hull_priors(data, predicted, threshold=spec.prior_threshold, transfer=Transfer.of(spec, data),
                        margin_px=spec.prior_margin_px)
 
 
@@ -119,7 +119,7 @@ def _record(model, data, eval_set, transfer: Transfer, device, views, priors) ->
             batch = _to_float(data.images[f, [c] + partners], device)
             probs = torch.softmax(model(batch), dim=1)[:, 1]
             upper = shape_transfer(data.cameras[c], [data.cameras[s] for s in partners],
-                                   data.source_evidence(partners, probs[1:]),
+                                   transfer.evidence(data, partners, probs[1:]),
                                    data.roi.as_tuple(), method=transfer.method,
                                    tolerance_px=transfer.tolerance_px, robust=transfer.robust)
             logs.append({
@@ -145,7 +145,7 @@ def train(spec: ExperimentSpec, data: MultiviewData, eval_set: EvalSet, callback
     if uses_prior(spec.method) and priors is None:
         raise ValueError(f"method {spec.method!r} trains against the prior z_hat: pass "
                          "priors=prepare_priors(spec, data, resume=resume) (crossview.train.loop)")
-    choice, transfer = spec.cross_supervision, Transfer.of(spec)
+    choice, transfer = spec.cross_supervision, Transfer.of(spec, data)
 
     # ---- model, optimizer and random streams (all seeded by the spec) ----------------------
     torch.manual_seed(spec.seed)

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from crossview.geometry.transfer import shape_transfer_many
+from crossview.geometry.transfer import leave_out_sources, shape_transfer_many
 from crossview.losses import cross_view_loss, prior_loss
 from crossview.train.data import MultiviewData
 from crossview.train.spec import CrossSupervision
@@ -38,10 +38,52 @@ class Transfer:
     method: str = "direct"
     tolerance_px: float = 0.0
     robust: int = 0  # shape_transfer's robust: leave out the k most carving sources at each point
+    # The per-view rule (spec transfer_robust "views"): camera indices whose maps carve nothing.
+    left_out: frozenset[int] = frozenset()
 
     @classmethod
-    def of(cls, spec) -> "Transfer":
+    def of(cls, spec, data: MultiviewData | None = None) -> "Transfer":
+        """The spec's transfer; with ``transfer_robust="views"`` the cameras it leaves out are
+        found in ``data`` (flagged_cameras), which must then be given."""
+        if spec.transfer_robust == "views":
+            if data is None:
+                raise ValueError("transfer_robust 'views': the cameras left out are found in the run's data; pass it")
+            exact = cls(method=spec.transfer_method, tolerance_px=spec.tolerance_px)
+            return cls(method=exact.method, tolerance_px=exact.tolerance_px, left_out=flagged_cameras(data, exact))
         return cls(method=spec.transfer_method, tolerance_px=spec.tolerance_px, robust=spec.transfer_robust)
+
+    def evidence(self, data: MultiviewData, cameras, maps: torch.Tensor) -> torch.Tensor:
+        """``maps`` (..., n, S, S) of ``cameras`` (n indices) as sources: 1 on a crop's padding
+        (MultiviewData.source_evidence) and, for the cameras left out, everywhere."""
+        maps = data.source_evidence(cameras, maps)
+        if self.left_out:
+            maps = leave_out_sources(maps, [c in self.left_out for c in cameras])
+        return maps
+
+
+def flagged_cameras(data: MultiviewData, transfer: Transfer) -> frozenset[int]:
+    """The cameras the per-view rule leaves out: crossview.check.flag_views on each frame's
+    labeled views, in the training crops (padding no evidence), with ``transfer``'s method and
+    tolerance; the union over frames (a camera's calibration is the same in every frame).
+
+    Only labeled views have a mask to check, so only they can be flagged, and a frame needs three
+    labeled views (two that disagree do not say which is wrong). Run once, before training.
+    """
+    from crossview.check import flag_views
+
+    out: set[int] = set()
+    for f in range(data.labeled.shape[0]):
+        labeled = [int(c) for c in torch.nonzero(data.labeled[f]).squeeze(1)]
+        if len(labeled) < 3:
+            continue
+        names = {data.cameras[c].name: c for c in labeled}
+        masks = {data.cameras[c].name: data.label_masks[f, c].numpy() for c in labeled}
+        in_image = None if data.in_image is None else {data.cameras[c].name: data.in_image[c].numpy()
+                                                       for c in labeled}
+        flagged = flag_views([data.cameras[c] for c in labeled], masks, data.roi.as_tuple(),
+                             method=transfer.method, tolerance_px=transfer.tolerance_px, in_image=in_image)
+        out.update(names[name] for name in flagged)
+    return frozenset(out)
 
 
 def uses_prior(method: str) -> bool:
@@ -126,7 +168,7 @@ def transfer_triplets(data: MultiviewData, triplets: list[Triplet], probs: torch
             cams = [triplet[s][1] for s in src]
             # The sources' padding beyond their images is no evidence (DESIGN.md): 1 there.
             jobs.append((data.cameras[triplet[t][1]], [data.cameras[s] for s in cams],
-                         data.source_evidence(cams, probs[k, src])))
+                         transfer.evidence(data, cams, probs[k, src])))
     upper = shape_transfer_many(jobs, data.roi.as_tuple(), method=transfer.method,
                                 tolerance_px=transfer.tolerance_px, robust=transfer.robust)
     return torch.stack(upper).reshape(probs.shape)

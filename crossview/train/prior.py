@@ -73,7 +73,7 @@ def hull_priors(data: MultiviewData, predicted: dict[View, torch.Tensor] | None,
                                     for s in sources])
             else:
                 continue  # no evidence: the prior stays all-ones (no constraint)
-            maps = data.source_evidence(sources, maps)  # padding beyond an image carves nothing
+            maps = transfer.evidence(data, sources, maps)  # padding carves nothing, nor a view left out
             hull = binary_hull(data.cameras[c], [data.cameras[s] for s in sources], maps.to(torch.float32),
                                roi, threshold=threshold, method=transfer.method,
                                tolerance_px=transfer.tolerance_px, robust=transfer.robust)
@@ -100,5 +100,5 @@ def compute_priors(data: MultiviewData, spec, device,
     predicted = None
     if frames and bootstrap is not None:
         predicted = thresholded_predictions(bootstrap(), data, frames, device, spec.prior_threshold)
-    return hull_priors(data, predicted, threshold=spec.prior_threshold, transfer=Transfer.of(spec),
+    return hull_priors(data, predicted, threshold=spec.prior_threshold, transfer=Transfer.of(spec, data),
                        margin_px=spec.prior_margin_px)

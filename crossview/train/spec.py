@@ -231,7 +231,11 @@ class ExperimentSpec(BaseModel):
     # training leaves out the k most carving sources at each point, as `crossview check --robust
     # K` does. 0 (off) is the exact transfer. A triplet's transfer has 2 sources, so k = 1 leaves
     # each point its larger factor; the prior's hull over many labeled views is where it pays.
-    transfer_robust: int = Field(0, ge=0)
+    # "views": the per-view rule instead (`crossview check --robust views`): the labeled views
+    # whose masks carve the other labeled masks in the training crops are found once, before
+    # training (crossview.train.method.flagged_cameras), and carve nothing as sources; every other
+    # source carves exactly. Unlabeled views cannot be flagged (no mask to check).
+    transfer_robust: int | Literal["views"] = 0
     prior_margin_px: float = Field(0.0, ge=0)
     crop_margin: float = Field(0.1, ge=0)
     # "clipped": the square around the ROI's projection cut to the image, so no input is spent
@@ -280,6 +284,16 @@ class ExperimentSpec(BaseModel):
                 raise ValueError(f"unknown preset {value!r} (presets: {', '.join(CROSS_SUPERVISION_PRESETS)}; "
                                  "or give the fields labeled_per_triplet, labeled_belief, unlabeled_bound)")
             return CROSS_SUPERVISION_PRESETS[value]
+        return value
+
+    @field_validator("transfer_robust", mode="before")
+    @classmethod
+    def _robust_rule(cls, value: Any) -> Any:
+        # One message for every bad value (a union's own errors would name its branches).
+        if value == "views":
+            return value
+        if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+            raise ValueError(f"expected a number of sources >= 0 or 'views', got {value!r}")
         return value
 
     @field_validator("frames")

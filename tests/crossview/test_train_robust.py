@@ -8,6 +8,7 @@ import pytest
 import torch
 
 from crossview.train.data import load_rig_data
+from crossview.train.method import Transfer
 from crossview.train.spec import ExperimentSpec, SpecError
 
 SIZE = 48
@@ -55,3 +56,41 @@ def test_robust_prior_tolerates_one_corrupted_labeled_mask(rig_dir):
     miss_robust = int((truth & ~robust[0, views]).sum())
     assert miss_exact > 0.05 * int(truth.sum())  # the corrupted mask carves the others
     assert miss_robust <= 0.01 * int(truth.sum()), (miss_exact, miss_robust, int(truth.sum()))
+
+
+# ------------------------------------------------------------------------------ per-view rule
+def test_transfer_robust_takes_the_per_view_rule_by_name(rig_dir):
+    assert spec_for(rig_dir, transfer_robust="views").transfer_robust == "views"
+    with pytest.raises(SpecError, match="'transfer_robust'"):
+        spec_for(rig_dir, transfer_robust="some")
+    with pytest.raises(ValueError, match="pass it"):
+        Transfer.of(spec_for(rig_dir, transfer_robust="views"))
+
+
+def test_per_view_prior_leaves_out_the_corrupted_labeled_view_only(rig_dir):
+    from crossview.train.loop import compute_priors
+
+    spec = spec_for(rig_dir, transfer_robust="views")
+    data, eval_set = load_rig_data(spec.rig, spec.labeled_cameras, size=spec.input_size)
+    exact = compute_priors(data, spec.model_copy(update={"transfer_robust": 0}), "cpu", None)
+    assert Transfer.of(spec, data).left_out == frozenset()  # exact labels: nothing flagged ...
+    assert torch.equal(compute_priors(data, spec, "cpu", None), exact)  # ... and the exact prior
+    bad = data.camera_names.index("cam01")
+    rows = torch.nonzero(data.label_masks[0, bad].any(1)).squeeze(1).double()
+    data.label_masks[0, bad, : int(rows.mean())] = False
+    assert Transfer.of(spec, data).left_out == frozenset({bad})
+    ruled = compute_priors(data, spec, "cpu", None)
+    truth = eval_set.crop_masks
+    views = [c for _, c in eval_set.views]
+    assert int((truth & ~ruled[0, views]).sum()) <= 0.01 * int(truth.sum())
+
+
+def test_evidence_sets_the_left_out_cameras_maps_to_one(rig_dir):
+    spec = spec_for(rig_dir)
+    data, _ = load_rig_data(spec.rig, spec.labeled_cameras, size=spec.input_size)
+    maps = torch.rand(2, SIZE, SIZE, requires_grad=True)
+    out = Transfer(left_out=frozenset({3})).evidence(data, [1, 3], maps)
+    assert torch.equal(out[1], torch.ones(SIZE, SIZE))
+    assert torch.equal(out[0], data.source_evidence([1], maps[:1])[0])
+    out.sum().backward()
+    assert float(maps.grad[1].abs().sum()) == 0.0
