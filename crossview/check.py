@@ -46,8 +46,8 @@ DEFAULT_THRESHOLD = 0.99
 # The per-view robust rule (flag_views): robust="views" in check_rig, `--robust views`, the spec's
 # transfer_robust="views".
 VIEWS_RULE = "views"
-# flag_views: a target blames a source when leaving that source out gives back at least this
-# share of what the target's cover misses; a source is flagged only when two targets blame it.
+# flag_views: a target blames a source that alone carves at least this share of what the
+# target's cover misses; a source is flagged when two targets blame it (or one, not blamed back).
 MIN_EXPLAINED = 0.25
 MIN_BLAMERS = 2
 # Default working resolution: views are scaled so that their longer side is this many pixels,
@@ -214,28 +214,29 @@ def flag_views(cameras: Sequence[Camera], masks: Mapping[str, np.ndarray], roi, 
                progress: Callable[[str], None] | None = None) -> tuple[str, ...]:
     """The views whose masks or calibration carve the other views' masks: the per-view rule.
 
-    Rounds, each on the views not flagged yet: check every one of them against the hull of the
-    others (as :func:`check_rig`); if every cover reaches ``threshold`` (they agree), stop.
-    Otherwise, for every failing target t and every source s, the share of t's missing cover
-    that leaving s out gives back (``explained``; leave-one-out hulls as :func:`find_culprit`
-    forms them). The source with the largest sum of shares is flagged if at least
-    ``MIN_BLAMERS`` targets blame it (share >= ``MIN_EXPLAINED``); if none is, stop. Then the
-    next round. At most ``budget`` views are flagged (default: a third of the masked views).
+    Rounds, each on the views not flagged yet (at least three): check every one of them against
+    the hull of the others (as :func:`check_rig`); if every cover reaches ``threshold`` (they
+    agree), stop. Otherwise every failing target t blames the sources that carve its mask alone:
+    ``explained[t][s]``, the share of t's missing pixels (eroded mask outside the hull) whose
+    ray has a point carved by s and no other source (leaving s out would give the pixel back;
+    :func:`sole_carvers`). The source with the largest sum of shares is flagged if two targets
+    blame it (share >= ``MIN_EXPLAINED``), or one target that it does not blame back; else stop.
+    At most ``budget`` views are flagged (default: a third of the masked views).
 
-    Why a source, and why two blamers: a wrong mask (cut) or a wrong camera carves the subject
-    away in every view it disagrees with, so several views' misses point at it. A view whose
-    OWN mask holds too much (a backdrop fold) fails as a target, but no single source explains
-    its miss, and it carves nothing; it is not flagged. With two views, or two that disagree
-    alone, nothing says which one is wrong: nothing is flagged.
+    Why a source, and why this vote: a wrong mask (cut) or a wrong camera carves the subject away
+    in the views it disagrees with, so their misses point at it. A view whose OWN mask holds too
+    much (a backdrop fold) fails as a target, but no single source explains its miss (several
+    carve it), and it carves nothing itself: it is not flagged. Two views that blame each other
+    and no one else say nothing about which is wrong: nothing is flagged. A view blamed by one
+    target that it does not blame back is taken to be the wrong one: it carves a view that all
+    the other views let be.
 
     On an exact rig every view passes in the first round: nothing is flagged, and the transfer
-    with no source left out is the exact one. Arguments as :func:`check_rig`. Returns the
-    flagged views' names in the order they were flagged.
+    with no source left out is the exact one. Cost: two transfers per view and round (no
+    leave-one-out hulls). Arguments as :func:`check_rig`. Returns the flagged views' names in
+    the order they were flagged.
     """
     import numpy as np
-    import torch
-
-    from crossview.geometry.hull import binary_hull
 
     if method not in METHODS:
         raise ValueError(f"method: expected one of {METHODS}, got {method!r}")
@@ -245,41 +246,75 @@ def flag_views(cameras: Sequence[Camera], masks: Mapping[str, np.ndarray], roi, 
     if isinstance(budget, bool) or not isinstance(budget, int) or budget < 0:
         raise ValueError(f"budget: expected a number of views >= 0, got {budget!r}")
     say = progress or (lambda _msg: None)
-    valid = {c.name: None if in_image is None else in_image.get(c.name) for c in masked}
-    own = {c.name: np.asarray(masks[c.name]).astype(bool) for c in masked}
     flagged: list[str] = []
     while len(flagged) < budget:
         active = [c for c in masked if c.name not in flagged]
-        if len(active) <= MIN_BLAMERS:
+        if len(active) < 3:
             break
-        failing = []
+        explained: dict[str, dict[str, float]] = {}
         for target in active:
             sources = [c for c in active if c.name != target.name]
-            stack = torch.from_numpy(np.stack([maps[c.name] for c in sources]))
-            hull = binary_hull(target, sources, stack, roi, method=method, tolerance_px=tolerance_px).numpy()
-            cover, _ = cover_and_excess(own[target.name], hull, valid[target.name])
-            if not math.isnan(cover) and cover < threshold:
-                failing.append((target, sources, stack, cover))
-        if not failing:
+            valid = None if in_image is None else in_image.get(target.name)
+            mask = np.asarray(masks[target.name]).astype(bool)
+            hull, carvers = sole_carvers(target, sources, [maps[c.name] for c in sources], roi, method, tolerance_px)
+            cover, _ = cover_and_excess(mask, hull, valid)
+            if math.isnan(cover) or cover >= threshold:
+                continue
+            if valid is not None:
+                mask = mask & np.asarray(valid, dtype=bool)
+            core = erode_one_pixel(mask) & (True if valid is None else np.asarray(valid, dtype=bool))
+            missed = core & ~hull
+            explained[target.name] = {c.name: float(carvers[j][missed].mean()) for j, c in enumerate(sources)}
+        if not explained:
             break
-        score = {c.name: 0.0 for c in active}
-        blamers = {c.name: 0 for c in active}
-        for target, sources, stack, cover in failing:
-            n = len(sources)
-            batch = stack.unsqueeze(0).repeat(n, 1, 1, 1)
-            batch[torch.arange(n), torch.arange(n)] = True
-            hulls = binary_hull(target, sources, batch, roi, method=method, tolerance_px=tolerance_px).numpy()
-            for s, h in zip(sources, hulls):
-                share = (cover_and_excess(own[target.name], h, valid[target.name])[0] - cover) / (1.0 - cover)
-                score[s.name] += share
-                blamers[s.name] += share >= MIN_EXPLAINED
-        worst = max(score, key=lambda name: (score[name], -[c.name for c in active].index(name)))
-        say(f"per-view rule, round {len(flagged) + 1}: {len(failing)} of {len(active)} views below {threshold:g}; "
-            f"{worst} explains {score[worst]:.2f} of their misses, blamed by {blamers[worst]}")
-        if blamers[worst] < MIN_BLAMERS:
+        score = {c.name: sum(e.get(c.name, 0.0) for e in explained.values()) for c in active}
+        worst = max(score, key=lambda name: score[name])  # the first of equals: views in rig order
+        blamers = [t for t, e in explained.items() if e.get(worst, 0.0) >= MIN_EXPLAINED]
+        mutual = [t for t in blamers if explained.get(worst, {}).get(t, 0.0) >= MIN_EXPLAINED]
+        say(f"per-view rule, round {len(flagged) + 1}: {len(explained)} of {len(active)} views below "
+            f"{threshold:g}; {worst} explains {score[worst]:.2f} of their misses, blamed by {len(blamers)}"
+            + (f" (mutually by {', '.join(mutual)})" if mutual else ""))
+        if not (len(blamers) >= MIN_BLAMERS or (len(blamers) == 1 and not mutual)):
             break
         flagged.append(worst)
     return tuple(flagged)
+
+
+def sole_carvers(target: Camera, sources: Sequence[Camera], source_masks: Sequence[np.ndarray], roi,
+                 method: str, tolerance_px: float) -> tuple[np.ndarray, list[np.ndarray]]:
+    """The binary hull in ``target`` (H, W) bool, and per source the pixels it carves alone.
+
+    ``carvers[j][x]``: some point of x's ray is carved by source j and by no other source, so
+    that leaving j out would put x in the hull (only for x outside the hull). Found with two
+    transfers instead of one per source: each source's background is given a weight w_j in
+    [0.6, 0.7) instead of 0, so a point's product is 1 (in the hull), w_j (carved by j alone) or
+    below 0.49 (by two or more); the ray's max is then 1, or the w_j of one sole carver. The
+    transfer's max names one sole carver per ray, the one of largest weight, so the weights
+    are given in both orders and both winners count: the credit goes to at most two of a
+    pixel's sole carvers (leave-one-out hulls would find them all, at a transfer per source).
+    The hull is exactly :func:`binary_hull`'s (the same plan; a sample's product is 1 iff all
+    its factors are).
+    """
+    import numpy as np
+    import torch
+
+    from crossview.geometry.transfer import shape_transfer
+
+    n = len(sources)
+    stack = torch.from_numpy(np.stack([np.asarray(m, dtype=bool) for m in source_masks]))
+    weights = 0.6 + 0.1 * torch.arange(n, dtype=torch.float64) / n  # distinct, every pair below 0.6
+    hull, carvers = None, [np.zeros((target.height, target.width), dtype=bool) for _ in range(n)]
+    for order in (weights, weights.flip(0)):
+        maps = torch.where(stack, torch.ones((), dtype=torch.float64), order[:, None, None])
+        with torch.no_grad():
+            value = shape_transfer(target, sources, maps, roi, method=method, tolerance_px=tolerance_px).numpy()
+        hull = value >= 1.0
+        alone = (value >= 0.6) & ~hull
+        # The winner's value is exactly one w_j (a product of ones and one weight).
+        which = np.abs(value[..., None] - order.numpy()).argmin(-1)
+        for j in range(n):
+            carvers[j] |= alone & (which == j)
+    return hull, carvers
 
 
 def find_culprit(target: Camera, sources: Sequence[Camera], stack: torch.Tensor, mask: np.ndarray,

@@ -147,3 +147,22 @@ def test_binary_hull_with_flagged_sources_equals_masks_set_to_foreground():
     manual = stack.clone()
     manual[torch.tensor(left_out)] = True
     assert torch.equal(by_rule, binary_hull(cams[0], cams[1:], manual, roi, method="direct"))
+
+
+def test_sole_carvers_agree_with_leave_one_out_hulls():
+    from crossview.check import sole_carvers
+
+    cams, masks, roi, _ = noisy_rig()
+    target, sources = cams[9], [c for c in cams if c.name != "cam09"]
+    stack = torch.from_numpy(np.stack([masks[c.name] for c in sources]))
+    hull, carvers = sole_carvers(target, sources, list(stack.numpy()), roi, "direct", 0.0)
+    assert np.array_equal(hull, binary_hull(target, sources, stack, roi, method="direct").numpy())
+    restorable = binary_hull(target, sources, stack, roi, method="direct", robust=1).numpy() & ~hull
+    assert restorable.any()
+    credited = np.zeros_like(hull)
+    for j, c in enumerate(sources):
+        alone = leave_out_sources(stack, [i == j for i in range(len(sources))])
+        gained = binary_hull(target, sources, alone, roi, method="direct").numpy() & ~hull
+        assert not (carvers[j] & ~gained).any(), c.name  # credit only where leaving j out helps
+        credited |= carvers[j]
+    assert np.array_equal(credited, restorable)  # and every pixel one source can give back is credited
