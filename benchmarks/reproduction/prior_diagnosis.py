@@ -55,6 +55,20 @@ def model_scores(run: Path, data, eval_set) -> tuple[float, float]:
     return tp / max(1.0, float(pred.sum())), tp / max(1.0, float(truth.sum()))
 
 
+def run_data(result: dict, fields: dict):
+    """A finished run's training data and evaluation set, cropped as that run was trained.
+
+    ``crop_mode`` as the run's spec.json stores it; a spec saved before the field existed was
+    trained on uncut square crops (as crossview/predict.py reads such checkpoints), whatever
+    today's default is.
+    """
+    spec = ExperimentSpec(**{k: v for k, v in fields.items() if k in ExperimentSpec.model_fields})
+    crop_mode = fields.get("crop_mode", "square")
+    data, eval_set = load_rig_data(spec.rig, result["labeled_cameras"], size=spec.input_size, frames=spec.frames,
+                                   crop_margin=spec.crop_margin, crop_mode=crop_mode)
+    return spec.model_copy(update={"crop_mode": crop_mode}), data, eval_set
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("out", help="the --out folder of benchmarks/reproduction/reproduce.py")
@@ -65,14 +79,14 @@ def main(argv=None) -> int:
     rows = []
     for seed_dir in sorted(Path(args.out).glob("seed*")):
         for kind in args.rigs.split(","):
-            for run in sorted((seed_dir / kind).glob("*-L*")):
+            # reproduce.py's draws beyond the first sit beside it, as <rig>-d<draw>.
+            runs = [r for grid in [seed_dir / kind, *sorted(seed_dir.glob(f"{kind}-d*"))] for r in sorted(grid.glob("*-L*"))]
+            for run in runs:
                 if not (run / "result.json").exists():
                     continue
                 result = json.loads((run / "result.json").read_text())
                 fields = json.loads((run / "spec.json").read_text())
-                spec = ExperimentSpec(**{k: v for k, v in fields.items() if k in ExperimentSpec.model_fields})
-                data, eval_set = load_rig_data(spec.rig, result["labeled_cameras"], size=spec.input_size,
-                                               frames=spec.frames, crop_margin=spec.crop_margin)
+                spec, data, eval_set = run_data(result, fields)
                 row = {"seed": seed_dir.name, "rig": kind, "method": result["method"],
                        "labeled": len(result["labeled_cameras"]), "iou": result["metrics"]["iou"]}
                 row["precision"], row["recall"] = model_scores(run, data, eval_set)

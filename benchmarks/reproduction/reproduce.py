@@ -1,27 +1,37 @@
-"""Reproduce the paper's Table 1 protocol on synthetic rigs and on the Middlebury dino.
+"""Reproduce the paper's Table 1 protocol on synthetic rigs, and issue 11's held-out families.
 
-    .venv/bin/python benchmarks/reproduction/reproduce.py --out runs/reproduce
+    .venv/bin/python benchmarks/reproduction/reproduce.py --out runs/reproduce [--draws 2] [--doc docs/reproduction.md]
+    .venv/bin/python benchmarks/reproduction/reproduce.py --dry-run        # the units and specs, no training
 
-Synthetic part: for each rig kind (dome, ring, handheld with calibration noise) and each seed
-of ``--seeds``, a `crossview synth` rig of 16 cameras x 20 frames written with that seed;
-labeled views 2 / 5 / 8 drawn (nested, by the same seed) from half of the cameras, as the
-paper annotated half; methods no_aug / prior / cross; evaluation on every camera that is not
-labeled (synthetic rigs have ground truth everywhere). One seed is one scene and one labeled
-draw; the table reports the mean and spread over seeds, and every seed's numbers.
-Middlebury part: the dino ring (one frame, masks by the authors' recipe), 3 labeled views drawn
-(per seed) from the good-silhouette views, evaluation on the other good views.
+Table 1 part (``--rigs``): for each rig kind (dome, ring, handheld with calibration noise) and
+each seed of ``--seeds``, a `crossview synth` rig of 16 cameras x 20 frames written with that
+seed; labeled views 2 / 5 / 8 drawn (nested) from half of the cameras, as the paper annotated
+half; methods no_aug / prior / cross; evaluation on every camera that is not labeled.
+Held-out part (``--families``): the held-out families of docs/regimes.md (many cameras, one
+frame, subjects on the border, a noisy handheld rig, the Middlebury dino and temple), their rigs
+made by benchmarks/reproduction/regime.py (``make_rig``; its split: seeds of the tuning side
+are refused), labeled 2 / 5 (2 / 3 on dino and temple) from half of the cameras (the good views
+on the Middlebury rings).
 
-The (seed, rig) grids run in ``--jobs`` worker processes of ``--threads`` torch threads each.
-Prints the Table 1 layout, seconds per iteration of each method, the share of a cross
-iteration spent in shape transfer, and the checks the issue asks for (PASS / FAIL as measured);
-writes runs/.../reproduce.json and, with --doc, docs/reproduction.md. Finished runs are kept, so
-an interrupted reproduction resumes where it stopped.
+One unit is one (rig, seed, labeled draw): the scene's seed is the seed, the run's seed (the
+labeled draw and the initialisation) is ``seed + DRAW_STRIDE * draw`` for ``draw < --draws``
+(draw 0: the seed itself, as docs/regimes.md defines it). Every cell is reported as the mean and
+sample standard deviation over its units, and so is each method's gain over no_aug (paired by
+unit). Every run has the same spec: the spec's defaults, except the training budget below and
+``--set`` (one setting for every rig; there is no per-rig setting).
+
+The units run in ``--jobs`` worker processes of ``--threads`` torch threads each. Prints the
+tables, seconds per iteration of each method, the share of a cross iteration spent in shape
+transfer, and the checks the issue asks for (PASS / FAIL as measured); writes OUT/reproduce.json
+and, with --doc, the markdown report. Finished runs are kept, so an interrupted reproduction
+resumes where it stopped.
 """
 from __future__ import annotations
 
 import argparse
 import json
 import platform
+import shlex
 import statistics
 import subprocess
 import sys
@@ -31,12 +41,15 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+import regime  # noqa: E402  (benchmarks/reproduction/regime.py: the families, their rigs, the split)
 from crossview.compare import METHOD_NAMES, format_table, run_grid  # noqa: E402
 from crossview.train.spec import ExperimentSpec  # noqa: E402
 
 RIG_KINDS = {"dome": {}, "ring": {}, "handheld": {"calib_noise": 1.0}}
-MIDDLEBURY = REPO.parent / "shared" / "data" / "middlebury" / "dinoSparseRing"
+# A unit's run seed is seed + DRAW_STRIDE * draw: no draw of one seed is another seed's draw 0.
+DRAW_STRIDE = 1000
 
 
 def cpu_name() -> str:
@@ -60,52 +73,13 @@ def make_rig(kind: str, out: Path, args, seed: int) -> Path:
     return folder
 
 
-def make_dino(out: Path, size: tuple[int, int]) -> tuple[Path, list[str]]:
-    from crossview.datasets.middlebury import load_ring, write_rig_folder
-
-    folder = out / "rigs" / "dino"
-    ring = load_ring(MIDDLEBURY).resized(size)
-    if not (folder / "rig.json").exists():
-        # Masks only for the good views: the others are unlabeled images, never evaluated.
-        write_rig_folder(ring, folder, cameras=list(ring.good))
-    return folder, list(ring.good)
-
-
-def tolerance_for(kind: str, text: str) -> float:
-    """``--tolerance-px``: one number for every rig, or ``KIND=PX,...`` (rigs not named: 0)."""
-    if "=" not in text:
-        return float(text)
-    for part in text.split(","):
-        name, _, value = part.partition("=")
-        if name.strip() == kind:
-            return float(value)
-    return 0.0
-
-
-def base_spec(rig: Path, args, seed: int, kind: str) -> ExperimentSpec:
+def base_spec(rig: Path, args, seed: int) -> ExperimentSpec:
+    """The spec every run of a unit starts from (compare sets method and labels): one for all rigs."""
     fields = dict(rig=str(rig), labeled_count=1, preset=args.preset, input_size=args.size,
-                  iterations=args.iterations, lr=args.lr, lambda_s=args.lambda_s, lambda_p=args.lambda_p,
-                  eval_interval=args.iterations, log_interval=max(1, args.iterations // 5),
-                  checkpoint_interval=args.iterations, seed=seed, device=args.device,
-                  transfer_method=args.transfer_method, tolerance_px=tolerance_for(kind, args.tolerance_px))
-    # --set has the last word, and --set-for over it for its rig kind.
-    return ExperimentSpec(**{**fields, **spec_settings(args.set), **spec_settings(settings_for(kind, args.set_for))})
-
-
-def per_kind_settings(pairs: list[str]) -> list[tuple[str, str]]:
-    """``--set-for KIND:FIELD=VALUE`` (repeatable) as (KIND, "FIELD=VALUE") pairs."""
-    out = []
-    for pair in pairs:
-        kind, sep, setting = pair.partition(":")
-        if not sep or not kind or "=" not in setting:
-            raise SystemExit(f"--set-for: expected KIND:FIELD=VALUE, got {pair!r}")
-        out.append((kind, setting))
-    return out
-
-
-def settings_for(kind: str, pairs: list[str]) -> list[str]:
-    """The FIELD=VALUE pairs that ``--set-for`` gives one rig kind."""
-    return [setting for name, setting in per_kind_settings(pairs) if name == kind]
+                  iterations=args.iterations, lr=args.lr, eval_interval=args.iterations,
+                  log_interval=max(1, args.iterations // 5), checkpoint_interval=args.iterations, seed=seed,
+                  device=args.device, record_views=0)
+    return ExperimentSpec(**{**fields, **spec_settings(args.set)})
 
 
 def spec_settings(pairs: list[str]) -> dict:
@@ -122,66 +96,118 @@ def spec_settings(pairs: list[str]) -> dict:
     return fields
 
 
-def run_unit(kind: str, seed: int, args) -> tuple[str, int, list[dict]]:
-    """One rig's grid (or the dino's) for one seed, in a worker process."""
+Unit = tuple[str, int, int]  # (rig kind or family, seed, draw)
+
+
+def unit_name(unit: Unit) -> str:
+    rig, seed, draw = unit
+    return f"{rig}-s{seed}" + (f"-d{draw}" if draw else "")
+
+
+def is_real(rig: str) -> bool:
+    return "middlebury" in regime.FAMILIES.get(rig, {})
+
+
+def unit_setup(unit: Unit, args) -> tuple[Path, str, list[int], Path]:
+    """(rig folder, label pool, labeled counts, grid folder) of a unit; writes its rig if missing."""
+    rig, seed, draw = unit
+    out = Path(args.out)
+    if rig in RIG_KINDS:
+        folder = make_rig(rig, out / f"seed{seed}", args, seed)
+        grid = out / f"seed{seed}" / (rig + (f"-d{draw}" if draw else ""))
+        return folder, "half", args.labeled, grid
+    folder, pool = regime.make_rig(rig, seed, out)
+    return folder, pool, args.labeled_real if is_real(rig) else args.labeled_families, out / unit_name(unit)
+
+
+def run_unit(unit: Unit, args) -> tuple[Unit, list[dict]]:
+    """One unit's grid (methods x labeled counts), in a worker process."""
     import torch
 
     torch.set_num_threads(args.threads)
-    out = Path(args.out) / f"seed{seed}"
-    methods = args.methods.split(",")
-    log = lambda s: print(f"  [seed {seed} {kind}] {s}", flush=True)  # noqa: E731
-    if kind == "dino":
-        rig, good = make_dino(out, (160, 120))
-        rows = run_grid(base_spec(rig, args, seed, kind), methods, [3], out / "dino", pool=",".join(good), progress=False,
-                        log=log)
-    else:
-        rig = make_rig(kind, out, args, seed)
-        rows = run_grid(base_spec(rig, args, seed, kind), methods, [int(k) for k in args.labeled.split(",")], out / kind,
-                        pool="half", progress=False, log=log)
-    return kind, seed, rows
+    rig, seed, draw = unit
+    folder, pool, counts, grid = unit_setup(unit, args)
+    log = lambda s: print(f"  [{unit_name(unit)}] {s}", flush=True)  # noqa: E731
+    rows = run_grid(base_spec(folder, args, seed + DRAW_STRIDE * draw), args.methods, counts, grid, pool=pool,
+                    progress=False, log=log)
+    return unit, rows
 
 
-def mean_rows(per_seed: dict[int, list[dict]]) -> list[dict]:
-    """Rows of the mean over seeds per (method, labeled), with the spread (sample std) and values."""
+def mean_rows(units: dict[Unit, list[dict]]) -> list[dict]:
+    """Rows of the mean over units per (method, labeled), with the spread (sample std) and values,
+    and each method's gain over no_aug paired by unit (``gain``, ``gain_std``, ``gain_values``)."""
     cells: dict[tuple, list[dict]] = {}
-    for rows in per_seed.values():
+    base: dict[tuple, float] = {}
+    for unit, rows in units.items():
         for r in rows:
-            cells.setdefault((r["method"], r["labeled"]), []).append(r)
+            cells.setdefault((r["method"], r["labeled"]), []).append(dict(r, unit=unit))
+            if r["method"] == "no_aug":
+                base[(unit, r["labeled"])] = r["iou"]
     out = []
     for (method, labeled), rs in cells.items():
-        row = {"method": method, "labeled": labeled, "seeds": len(rs)}
+        row = {"method": method, "labeled": labeled, "seeds": len(rs), "units": [unit_name(r["unit"]) for r in rs]}
         for key in ("iou", "pixel_acc", "iou_full", "pixel_acc_full"):
             vals = [r[key] for r in rs]
             row[key] = statistics.fmean(vals)
             row[f"{key}_std"] = statistics.stdev(vals) if len(vals) > 1 else 0.0
             row[f"{key}_values"] = vals
+        gains = [r["iou"] - base[(r["unit"], labeled)] for r in rs if (r["unit"], labeled) in base]
+        if gains and method != "no_aug":
+            row.update(gain=statistics.fmean(gains), gain_std=statistics.stdev(gains) if len(gains) > 1 else 0.0,
+                       gain_values=gains)
         out.append(row)
     return out
 
 
 def checks(results: dict) -> list[tuple[str, bool, str]]:
+    """The checks of the Table 1 rigs (as before) and issue 11's acceptance on the families."""
     out = []
     for kind, rows in results.items():
-        if kind == "dino":
-            continue
         cell = {(r["method"], r["labeled"]): r for r in rows}
         counts = sorted({r["labeled"] for r in rows})
-        if kind in ("dome", "ring") and ("cross", counts[0]) in cell and ("no_aug", counts[0]) in cell:
-            gain = cell[("cross", counts[0])]["iou"] - cell[("no_aug", counts[0])]["iou"]
-            out.append((f"{kind}: cross - no_aug IoU at {counts[0]} labeled >= 0.03", gain >= 0.03, f"{gain:+.3f}"))
+        if kind in RIG_KINDS:
+            if kind in ("dome", "ring") and ("cross", counts[0]) in cell and ("no_aug", counts[0]) in cell:
+                gain = cell[("cross", counts[0])]["iou"] - cell[("no_aug", counts[0])]["iou"]
+                out.append((f"{kind}: cross - no_aug IoU at {counts[0]} labeled >= 0.03", gain >= 0.03, f"{gain:+.3f}"))
+            for k in counts:
+                if ("cross", k) in cell and ("prior", k) in cell:
+                    for key in ("iou", "pixel_acc"):
+                        d = cell[("cross", k)][key] - cell[("prior", k)][key]
+                        out.append((f"{kind}: cross >= prior, {key} at {k}", d >= 0, f"{d:+.3f}"))
+            for m in {r["method"] for r in rows}:
+                seq = [cell[(m, k)]["iou"] for k in counts if (m, k) in cell]
+                grows = all(b >= a for a, b in zip(seq, seq[1:]))
+                out.append((f"{kind}: {m} IoU grows with labeled views", grows, " -> ".join(f"{v:.3f}" for v in seq)))
+            continue
+        # Issue 11, acceptance: cross beats no_aug by 0.03 at 2 labeled views on every synthetic
+        # family and is never below it by more than its spread; prior never below by more than
+        # its spread; on dino and temple cross >= no_aug at 2 and 3.
         for k in counts:
-            if ("cross", k) in cell and ("prior", k) in cell:
-                for key in ("iou", "pixel_acc"):
-                    d = cell[("cross", k)][key] - cell[("prior", k)][key]
-                    out.append((f"{kind}: cross >= prior, {key} at {k}", d >= 0, f"{d:+.3f}"))
-        for m in {r["method"] for r in rows}:
-            seq = [cell[(m, k)]["iou"] for k in counts if (m, k) in cell]
-            grows = all(b >= a for a, b in zip(seq, seq[1:]))
-            out.append((f"{kind}: {m} IoU grows with labeled views", grows, " -> ".join(f"{v:.3f}" for v in seq)))
+            for m in ("cross", "prior"):
+                r = cell.get((m, k))
+                if r is None or "gain" not in r:
+                    continue
+                value = f"{r['gain']:+.3f} ± {r['gain_std']:.3f}"
+                if is_real(kind) and m == "cross":
+                    out.append((f"{kind}: cross >= no_aug at {k}", r["gain"] >= 0, value))
+                elif not is_real(kind) and m == "cross" and k == 2:
+                    out.append((f"{kind}: cross - no_aug >= 0.03 at 2", r["gain"] >= 0.03, value))
+                if not (is_real(kind) and m == "cross"):
+                    out.append((f"{kind}: {m} not below no_aug by more than its spread at {k}",
+                                r["gain"] >= -r["gain_std"], value))
     return out
 
 
+def cell_text(r: dict | None, key: str, spread: bool) -> str:
+    if r is None:
+        return "-"
+    if spread and r.get("seeds", 1) > 1:
+        return f"{r[key]:.3f} ± {r[key + '_std']:.3f}"
+    return f"{r[key]:.3f}"
+
+
 def table_lines(results: dict, kinds: list[str], counts: list[int], methods: list[str], spread: bool) -> list[str]:
+    """Table 1's layout: one row per method, IoU then accuracy per (rig, labeled count)."""
     head = "| Model | " + " | ".join(f"{k} IoU@{c}" for k in kinds for c in counts) + " | " + \
         " | ".join(f"{k} Acc@{c}" for k in kinds for c in counts) + " |"
     lines = [head, "|" + "---|" * (1 + 2 * len(kinds) * len(counts))]
@@ -190,63 +216,65 @@ def table_lines(results: dict, kinds: list[str], counts: list[int], methods: lis
         for key in ("iou", "pixel_acc"):
             for k in kinds:
                 cell = {(r["method"], r["labeled"]): r for r in results[k]}
-                for c in counts:
-                    r = cell.get((m, c))
-                    if r is None:
-                        vals.append("-")
-                    elif spread and r.get("seeds", 1) > 1:
-                        vals.append(f"{r[key]:.3f} ± {r[key + '_std']:.3f}")
-                    else:
-                        vals.append(f"{r[key]:.3f}")
+                vals += [cell_text(cell.get((m, c)), key, spread) for c in counts]
         lines.append(f"| {METHOD_NAMES[m]} | " + " | ".join(vals) + " |")
     return lines
 
 
-def seed_gains(per_seed: dict, kind: str, count: int) -> str:
-    """cross - no_aug IoU at ``count`` labeled views, per seed."""
-    parts = []
-    for seed, results in sorted(per_seed.items()):
-        cell = {(r["method"], r["labeled"]): r for r in results.get(kind, [])}
-        if ("cross", count) in cell and ("no_aug", count) in cell:
-            parts.append(f"seed {seed}: {cell[('cross', count)]['iou'] - cell[('no_aug', count)]['iou']:+.3f}")
-    return ", ".join(parts)
+def family_lines(results: dict, families: list[str], methods: list[str]) -> list[str]:
+    """One row per (family, labeled count): IoU of each method and the gains over no_aug."""
+    others = [m for m in methods if m != "no_aug"]
+    head = ("| family | labeled | units | " + " | ".join(f"{METHOD_NAMES[m]} IoU" for m in methods) + " | "
+            + " | ".join(f"{m} - no_aug" for m in others) + " |")
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    for family in families:
+        cell = {(r["method"], r["labeled"]): r for r in results[family]}
+        for k in sorted({r["labeled"] for r in results[family]}):
+            units = max(r["seeds"] for r in results[family] if r["labeled"] == k)
+            gains = [f"{cell[(m, k)]['gain']:+.3f} ± {cell[(m, k)]['gain_std']:.3f}"
+                     if "gain" in cell.get((m, k), {}) else "-" for m in others]
+            lines.append(f"| {family} | {k} | {units} | " + " | ".join(cell_text(cell.get((m, k)), "iou", True)
+                                                                   for m in methods) + " | " + " | ".join(gains) + " |")
+    return lines
 
 
-def markdown(results: dict, per_seed: dict, args, timing: dict, check_rows, command: str, wall: float) -> str:
-    kinds = [k for k in results if k != "dino"]
-    counts = sorted({r["labeled"] for k in kinds for r in results[k]})
-    methods = [m for m in ("no_aug", "prior", "cross") if any(r["method"] == m for k in results for r in results[k])]
-    seeds = sorted(per_seed)
-    lines = ["# Reproduction of Table 1", "",
+def unit_lines(per_unit: dict[Unit, list[dict]], methods: list[str]) -> list[str]:
+    """Every unit's IoU, one row per (unit, labeled count), with its labeled cameras."""
+    lines = ["| unit | labeled | " + " | ".join(f"{METHOD_NAMES[m]} IoU" for m in methods) + " | labeled cameras |",
+             "|" + "---|" * (3 + len(methods))]
+    for unit, rows in per_unit.items():
+        for k in sorted({r["labeled"] for r in rows}):
+            cell = {r["method"]: r for r in rows if r["labeled"] == k}
+            cams = next(iter(cell.values()))["labeled_cameras"]
+            lines.append(f"| {unit_name(unit)} | {k} | " + " | ".join(cell_text(cell.get(m), "iou", False)
+                                                                    for m in methods) + f" | {', '.join(cams)} |")
+    return lines
+
+
+def markdown(results: dict, per_unit: dict, args, timing: dict, check_rows, command: str, wall: float) -> str:
+    kinds = [k for k in results if k in RIG_KINDS]
+    families = [k for k in results if k not in RIG_KINDS]
+    methods = [m for m in args.methods if any(r["method"] == m for k in results for r in results[k])]
+    lines = ["# Reproduction: Table 1 and the held-out families", "",
              "Measured by:", "", f"    {command}", "",
              f"Machine: {cpu_name()}, CPU only; {args.jobs} worker processes of {args.threads} torch thread(s) each. "
              f"Wall time {wall / 60:.1f} min.",
-             f"Settings: preset `{args.preset}`, input {args.size} px, {args.iterations} iterations per run, lr {args.lr}, "
-             f"lambda_s {args.lambda_s}, lambda_p {args.lambda_p}, transfer `{args.transfer_method}`, "
-             f"tolerance_px {args.tolerance_px}, "
-             + "".join(f"{name} {value}, " for name, value in spec_settings(args.set).items())
-             + "".join(f"on {kind} {setting.replace('=', ' ')}, " for kind, setting in per_kind_settings(args.set_for)) +
-             f"rigs of {args.cameras} cameras x {args.frames} frames at {args.image_size}; seeds {', '.join(map(str, seeds))} "
-             "(one seed: one scene of each kind and one labeled draw); "
-             "labeled views drawn (nested) from half of the cameras; evaluation on every other camera.", "",
-             f"Mean foreground IoU and pixel accuracy on the evaluation views, crop coordinates, mean ± sample standard "
-             f"deviation over the {len(seeds)} seeds (full-image numbers are in reproduce.json):", ""]
-    lines += table_lines(results, kinds, counts, methods, spread=True)
-    for seed in seeds:
-        lines += ["", f"Seed {seed}:", ""]
-        lines += table_lines(per_seed[seed], [k for k in per_seed[seed] if k != "dino"], counts, methods, spread=False)
-    if "dino" in results:
-        lines += ["", "Middlebury dino (one frame, 3 labeled good views drawn per seed, evaluation on the other good "
-                  "views), mean ± std over seeds, then per seed:", "",
-                  "| Model | IoU | pixel acc. |", "|---|---|---|"]
-        for r in results["dino"]:
-            lines.append(f"| {METHOD_NAMES[r['method']]} | {r['iou']:.3f} ± {r['iou_std']:.3f} | "
-                         f"{r['pixel_acc']:.3f} ± {r['pixel_acc_std']:.3f} |")
-        lines += ["", "| seed | Model | IoU | pixel acc. | labeled |", "|---|---|---|---|---|"]
-        for seed in seeds:
-            for r in per_seed[seed].get("dino", []):
-                lines.append(f"| {seed} | {METHOD_NAMES[r['method']]} | {r['iou']:.3f} | {r['pixel_acc']:.3f} | "
-                             f"{', '.join(r['labeled_cameras'])} |")
+             f"Settings, the same for every rig: the spec's defaults, with preset `{args.preset}`, input {args.size} px, "
+             f"{args.iterations} iterations per run, lr {args.lr}"
+             + "".join(f", {name} {value}" for name, value in spec_settings(args.set).items()) +
+             f". Units: {args.draws} labeled draw(s) per seed (run seed = seed + {DRAW_STRIDE} x draw). "
+             "Cells: mean ± sample standard deviation over units; gains over no_aug paired by unit.", ""]
+    if kinds:
+        counts = sorted({r["labeled"] for k in kinds for r in results[k]})
+        lines += [f"Table 1 rigs: {args.cameras} cameras x {args.frames} frames at {args.image_size}, seeds "
+                  f"{', '.join(map(str, args.seeds))}; labeled views drawn (nested) from half of the cameras; "
+                  "evaluation on every other camera. Foreground IoU and pixel accuracy, crop coordinates "
+                  "(full-image numbers in reproduce.json):", ""]
+        lines += table_lines(results, kinds, counts, methods, spread=True)
+    if families:
+        lines += ["", f"Held-out families (docs/regimes.md), seeds {', '.join(map(str, args.family_seeds))}:", ""]
+        lines += family_lines(results, families, methods)
+    lines += ["", "Every unit:", ""] + unit_lines(per_unit, methods)
     lines += ["", "Median seconds per training step (evaluation excluded), averaged over runs, and the share of a "
               "cross step spent in the transfer's forward pass, measured in the loop:", "",
               "| method | s / iteration |", "|---|---|"]
@@ -257,84 +285,109 @@ def markdown(results: dict, per_seed: dict, args, timing: dict, check_rows, comm
               "per rig, min / mean / max over its cross runs:", "", "| rig | min | mean | max |", "|---|---|---|---|"]
     lines += [f"| {kind} | {lo:.1%} | {mean:.1%} | {hi:.1%} |"
               for kind, (lo, mean, hi) in timing.get("transfer_forward_share_by_rig", {}).items()]
-    lines += ["",
-              "Checks the issue asks for, on the means over seeds (as measured):", "",
+    lines += ["", "Checks the issue asks for, on the means over units (as measured):", "",
               "| check | result | value |", "|---|---|---|"]
     lines += [f"| {name} | {'PASS' if ok else 'FAIL'} | {val} |" for name, ok, val in check_rows]
-    lines += ["", "cross - no_aug IoU at the smallest labeled count, per seed: "]
-    lines += [f"- {kind}: {seed_gains(per_seed, kind, counts[0])}" for kind in kinds]
     return "\n".join(lines) + "\n"
 
 
-def main(argv=None) -> int:
+def int_list(text: str) -> list[int]:
+    return [int(v) for v in text.split(",") if v.strip()]
+
+
+def parse_args(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", default="runs/reproduce")
-    p.add_argument("--rigs", default="dome,ring,handheld")
+    p.add_argument("--rigs", default="dome,ring,handheld", help="Table 1 rig kinds ('' for none)")
+    p.add_argument("--seeds", default="1,2,3", help="Table 1 rigs' seeds (settings were never chosen on these)")
+    p.add_argument("--labeled", default="2,5,8", help="labeled counts on the Table 1 rigs")
+    p.add_argument("--families", default=",".join(regime.HELDOUT["families"]),
+                   help="held-out families of docs/regimes.md ('' for none)")
+    p.add_argument("--family-seeds", default=",".join(map(str, regime.HELDOUT["seeds"])),
+                   help="the families' seeds: held-out seeds only (regime.py's split)")
+    p.add_argument("--labeled-families", default="2,5", help="labeled counts on the synthetic families")
+    p.add_argument("--labeled-real", default="2,3", help="labeled counts on dino and temple")
+    p.add_argument("--draws", type=int, default=1, help="labeled draws (run seeds) per rig seed")
     p.add_argument("--methods", default="no_aug,prior,cross")
-    p.add_argument("--labeled", default="2,5,8")
     p.add_argument("--cameras", type=int, default=16)
     p.add_argument("--frames", type=int, default=20)
     p.add_argument("--image-size", default="160x120")
-    p.add_argument("--size", type=int, default=64, help="network input size")
-    p.add_argument("--preset", default="tiny")
-    p.add_argument("--iterations", type=int, default=300)
+    p.add_argument("--size", type=int, default=96, help="network input size")
+    p.add_argument("--preset", default="small")
+    p.add_argument("--iterations", type=int, default=600)
     p.add_argument("--lr", type=float, default=3e-3)
-    p.add_argument("--lambda-s", type=float, default=0.3)
-    p.add_argument("--lambda-p", type=float, default=0.1)
-    p.add_argument("--transfer-method", default="direct")
-    p.add_argument("--tolerance-px", default="0",
-                   help="tolerance_px of every run, or per rig kind as KIND=PX,... (e.g. handheld=3; others 0)")
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
-                   help="any other spec field for every run, e.g. --set cross_supervision=paper (repeatable; "
-                        "the L_S fields of before cross_supervision, e.g. source_push=labeled, are read as before)")
-    p.add_argument("--set-for", action="append", default=[], metavar="KIND:FIELD=VALUE",
-                   help="a spec field for one rig kind's runs, over --set, e.g. --set-for dome:lambda_s=0.6 (repeatable)")
-    p.add_argument("--seeds", default="1,2,3",
-                   help="rig and draw seeds (settings were chosen on seed-0 rigs, never on these)")
+                   help="any other spec field, for every run of every rig (repeatable)")
     p.add_argument("--device", default="cpu")
     p.add_argument("--jobs", type=int, default=2, help="worker processes")
     p.add_argument("--threads", type=int, default=1, help="torch threads per worker")
-    p.add_argument("--middlebury", action=argparse.BooleanOptionalAction, default=True)
+    p.add_argument("--dry-run", action="store_true", help="print the units and their base spec; train nothing")
     p.add_argument("--doc", help="write the markdown report here (e.g. docs/reproduction.md)")
     args = p.parse_args(argv)
+    args.seeds, args.family_seeds = int_list(args.seeds), int_list(args.family_seeds)
+    args.labeled, args.labeled_families, args.labeled_real = (int_list(args.labeled), int_list(args.labeled_families),
+                                                              int_list(args.labeled_real))
+    args.rigs = [k for k in args.rigs.split(",") if k]
+    args.families = [f for f in args.families.split(",") if f]
+    args.methods = args.methods.split(",")
+    unknown = [k for k in args.rigs if k not in RIG_KINDS] + [f for f in args.families if f not in regime.FAMILIES]
+    if unknown:
+        p.error(f"--rigs / --families: unknown {unknown}")
+    # regime.py's split (docs/regimes.md): a number reported here must never have informed a choice.
+    wrong = ([f for f in args.families if f not in regime.HELDOUT["families"]]
+             + [s for s in args.family_seeds if s not in regime.HELDOUT["seeds"]])
+    if wrong:
+        p.error(f"--families / --family-seeds: {wrong} are not on the held-out side of docs/regimes.md's split")
+    if args.draws < 1:
+        p.error("--draws: at least 1")
+    spec_settings(args.set)  # refuse a malformed --set before any training
+    return args
 
-    seeds = [int(v) for v in args.seeds.split(",")]
-    kinds = args.rigs.split(",") + (["dino"] if args.middlebury and MIDDLEBURY.exists() else [])
-    # Checked before hours of training: each pair's form, and that its rig kind is run.
-    for kind, setting in per_kind_settings(args.set_for):
-        if kind not in kinds:
-            raise SystemExit(f"--set-for: {kind!r} is not one of the rigs run ({', '.join(kinds)}), "
-                             f"in {kind}:{setting}")
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    units: list[Unit] = ([(kind, seed, d) for kind in args.rigs for seed in args.seeds for d in range(args.draws)]
+                         + [(f, seed, d) for f in args.families for seed in args.family_seeds for d in range(args.draws)])
+    if args.dry_run:
+        example = ExperimentSpec(rig="RIG", labeled_count=1)  # validates --set against the spec
+        base = base_spec(Path("RIG"), args, 0).model_dump(exclude={"rig", "seed"})
+        changed = {k: v for k, v in base.items() if v != example.model_dump().get(k)}
+        print(f"{len(units)} units, base spec (beyond the spec's defaults) for every one: {json.dumps(changed)}")
+        for unit in units:
+            rig, seed, draw = unit
+            counts = args.labeled if rig in RIG_KINDS else args.labeled_real if is_real(rig) else args.labeled_families
+            print(f"  {unit_name(unit)}: run seed {seed + DRAW_STRIDE * draw}, labeled {counts}, methods "
+                  f"{','.join(args.methods)}")
+        return 0
     started = time.time()
-    per_seed: dict[int, dict[str, list[dict]]] = {seed: {} for seed in seeds}
-    # Synthetic grids first (the long ones), the dino's last.
-    units = [(kind, seed) for kind in kinds for seed in seeds]
+    per_unit: dict[Unit, list[dict]] = {}
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
-        futures = [pool.submit(run_unit, kind, seed, args) for kind, seed in units]
+        futures = [pool.submit(run_unit, unit, args) for unit in units]
         for future in as_completed(futures):
-            kind, seed, rows = future.result()
-            per_seed[seed][kind] = rows
-            print(f"== seed {seed} {kind} ({(time.time() - started) / 60:.1f} min)", flush=True)
-            print(format_table(rows, args.methods.split(","), sorted({r["labeled"] for r in rows})), flush=True)
-    per_seed = {seed: {kind: per_seed[seed][kind] for kind in kinds} for seed in seeds}  # stable order
-    results = {kind: mean_rows({seed: per_seed[seed][kind] for seed in seeds}) for kind in kinds}
+            unit, rows = future.result()
+            per_unit[unit] = rows
+            print(f"== {unit_name(unit)} ({(time.time() - started) / 60:.1f} min)", flush=True)
+            print(format_table(rows, args.methods, sorted({r["labeled"] for r in rows})), flush=True)
+    per_unit = {unit: per_unit[unit] for unit in units}  # stable order
+    rigs = list(dict.fromkeys(rig for rig, _, _ in units))
+    results = {rig: mean_rows({u: rows for u, rows in per_unit.items() if u[0] == rig}) for rig in rigs}
 
-    every = [r for seed in seeds for rows in per_seed[seed].values() for r in rows]
+    every = [r for rows in per_unit.values() for r in rows]
     timing = {"seconds_per_iteration": {}}
-    for m in args.methods.split(","):
+    for m in args.methods:
         vals = [r["seconds_per_iteration"] for r in every if r["method"] == m]
         timing["seconds_per_iteration"][m] = sum(vals) / max(1, len(vals))
     shares = [r["transfer_forward_share"] for r in every if r["method"] == "cross"] or [0.0]
     timing.update(transfer_forward_share=sum(shares) / len(shares), transfer_forward_share_min=min(shares),
                   transfer_forward_share_max=max(shares), transfer_forward_share_by_rig={})
-    for kind in kinds:
-        rig_shares = [r["transfer_forward_share"] for seed in seeds for r in per_seed[seed][kind]
+    for rig in rigs:
+        rig_shares = [r["transfer_forward_share"] for u, rows in per_unit.items() if u[0] == rig for r in rows
                       if r["method"] == "cross"]
         if rig_shares:
-            timing["transfer_forward_share_by_rig"][kind] = [min(rig_shares), sum(rig_shares) / len(rig_shares),
-                                                             max(rig_shares)]
+            timing["transfer_forward_share_by_rig"][rig] = [min(rig_shares), sum(rig_shares) / len(rig_shares),
+                                                            max(rig_shares)]
     check_rows = checks(results)
-    if "cross" in args.methods.split(","):
+    if "cross" in args.methods:
         check_rows.append(("transfer forward share of a cross iteration < 15% (every run)",
                            timing["transfer_forward_share_max"] < 0.15,
                            f"mean {timing['transfer_forward_share']:.1%}, max {timing['transfer_forward_share_max']:.1%}"))
@@ -344,12 +397,13 @@ def main(argv=None) -> int:
     print(json.dumps(timing, indent=1))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "reproduce.json").write_text(json.dumps({"args": vars(args), "results": results, "per_seed": per_seed,
-                                                    "timing": timing, "checks": check_rows, "wall_seconds": wall},
-                                                   indent=1))
+    (out / "reproduce.json").write_text(json.dumps({
+        "args": vars(args), "results": results, "per_unit": {unit_name(u): rows for u, rows in per_unit.items()},
+        "timing": timing, "checks": check_rows, "wall_seconds": wall}, indent=1))
     if args.doc:
-        command = "python benchmarks/reproduction/reproduce.py " + " ".join(argv if argv is not None else sys.argv[1:])
-        Path(args.doc).write_text(markdown(results, per_seed, args, timing, check_rows, command, wall))
+        command = shlex.join(["python", "benchmarks/reproduction/reproduce.py",
+                              *(argv if argv is not None else sys.argv[1:])])
+        Path(args.doc).write_text(markdown(results, per_unit, args, timing, check_rows, command, wall))
         print(f"wrote {args.doc}")
     return 0
 

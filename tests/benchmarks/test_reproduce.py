@@ -1,0 +1,50 @@
+"""benchmarks/reproduction/reproduce.py: the held-out families through regime.py's split, one
+set of settings for every rig, cells as mean and spread over units (seeds x labeled draws)."""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks" / "reproduction"))
+
+import regime  # noqa: E402
+import reproduce  # noqa: E402
+
+
+def test_families_are_regime_heldout_and_tuning_seeds_are_refused(capsys):
+    args = reproduce.parse_args([])
+    assert args.families == list(regime.HELDOUT["families"])
+    assert args.family_seeds == list(regime.HELDOUT["seeds"])
+    for seed in regime.TUNING["seeds"]:
+        with pytest.raises(SystemExit):
+            reproduce.parse_args(["--family-seeds", str(seed)])
+        assert "held-out side" in capsys.readouterr().err
+
+
+def test_no_per_rig_setting():
+    with pytest.raises(SystemExit):
+        reproduce.parse_args(["--set-for", "dome:lambda_s=0.6"])
+    with pytest.raises(SystemExit):
+        reproduce.parse_args(["--tolerance-px", "handheld=3"])
+
+
+def test_dry_run_lists_every_unit_with_its_draws(capsys):
+    assert reproduce.main(["--dry-run", "--rigs", "dome", "--seeds", "1", "--families", "dome16,temple",
+                           "--family-seeds", "100,101", "--draws", "2"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("10 units")
+    assert "dome16-s101-d1: run seed 1101" in out and "temple-s100: run seed 100, labeled [2, 3]" in out
+
+
+def test_mean_rows_pair_gains_by_unit():
+    def rows(no_aug, cross):
+        return [{"method": "no_aug", "labeled": 2, "iou": no_aug, "pixel_acc": 0, "iou_full": 0, "pixel_acc_full": 0},
+                {"method": "cross", "labeled": 2, "iou": cross, "pixel_acc": 0, "iou_full": 0, "pixel_acc_full": 0}]
+
+    cells = reproduce.mean_rows({("dome16", 100, 0): rows(0.5, 0.6), ("dome16", 100, 1): rows(0.7, 0.72)})
+    cross = next(r for r in cells if r["method"] == "cross")
+    assert cross["seeds"] == 2 and cross["units"] == ["dome16-s100", "dome16-s100-d1"]
+    assert cross["gain"] == pytest.approx(0.06) and cross["gain_values"] == pytest.approx([0.1, 0.02])
+    assert cross["gain_std"] == pytest.approx(0.0565685, abs=1e-6)
