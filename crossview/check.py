@@ -76,6 +76,34 @@ class ViewCheck:
         return "OK" if self.passed else "LOW COVER"
 
 
+def working_views(cameras: Sequence[Camera], masks: Mapping[str, np.ndarray], size: tuple[int, int]
+                  ) -> tuple[list[Camera], dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """The views as the check takes them: undistorted, scaled to ``size``, and where they are image.
+
+    cameras: the rig's cameras (distortion allowed); masks: name -> (H, W) mask at the camera's
+    own size, for the cameras to use. Returns (pinhole cameras at ``size``, name -> bool mask,
+    name -> bool in_image for each distorted view). Masks are undistorted as training undistorts
+    at load (crossview.train.data), and where undistortion read from outside the original image
+    there is no evidence (DESIGN.md): ``in_image`` is False there, so as a source it carves
+    nothing. One rule for every check: ``crossview check`` and the service's rig check both
+    call this.
+    """
+    import numpy as np
+
+    from crossview.datasets.middlebury import resize_view
+
+    views, out_masks, in_image = [], {}, {}
+    for cam in cameras:
+        if masks.get(cam.name) is None:
+            continue
+        mask, pinhole = cam.undistort_mask(np.asarray(masks[cam.name]).astype(np.uint8))
+        small, out_masks[cam.name] = resize_view(pinhole, mask > 0, size, mask=True)
+        if not cam.is_pinhole:
+            in_image[cam.name] = resize_view(pinhole, cam.undistorted_in_image(), size, mask=True)[1]
+        views.append(small)
+    return views, out_masks, in_image
+
+
 def erode_one_pixel(mask: np.ndarray) -> np.ndarray:
     """(H, W) bool mask eroded by a 3x3 square; pixels past the border count as foreground."""
     import cv2

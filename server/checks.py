@@ -14,7 +14,7 @@ from dataclasses import asdict
 
 import numpy as np
 
-from crossview.check import DEFAULT_LONG_SIDE, DEFAULT_THRESHOLD, check_rig
+from crossview.check import DEFAULT_LONG_SIDE, DEFAULT_THRESHOLD, check_rig, working_views
 from crossview.geometry import Camera, ROI
 
 from server.domain import CheckRecord, Invalid, Manifest
@@ -49,32 +49,21 @@ def scaled(camera: Camera, size: tuple[int, int]) -> Camera:
     return camera.cropped((-0.5, -0.5, camera.width - 0.5, camera.height - 0.5), size)
 
 
-def resize_mask(mask: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-    import cv2
-
-    return cv2.resize(mask.astype(np.float32), size, interpolation=cv2.INTER_AREA) >= 0.5
-
-
 def load_views(services, manifest: Manifest, frame: int, size: tuple[int, int] | None = None,
-               long_side: int = DEFAULT_LONG_SIDE) -> tuple[list[Camera], dict[str, np.ndarray]]:
-    """The masked views of ``frame``, undistorted and scaled to one size: (cameras, name -> bool mask)."""
+               long_side: int = DEFAULT_LONG_SIDE
+               ) -> tuple[list[Camera], dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """The masked views of ``frame`` as the library's check takes them (crossview.check.working_views):
+    undistorted, scaled to one size, and for each distorted view where it is image (undistortion
+    fill is no evidence). Returns (cameras, name -> bool mask, name -> bool in_image)."""
     limit = services.settings.max_image_pixels
     names = {m.camera for m in manifest.masks if m.frame == frame}
     cams = [c for c in manifest.cameras if c.name in names]  # camera order
     if not cams:
-        return [], {}
+        return [], {}, {}
     size = size or common_size(cams, long_side)
-    cameras, masks = [], {}
-    for cam in cams:
-        entry = manifest.mask(cam.name, frame)
-        mask = decode_mask(services.blobs.read_bytes(entry.sha256), limit, f"mask {cam.name}/{frame}")
-        if not cam.is_pinhole:
-            mask = cam.undistort_mask(mask.astype(np.uint8))[0] > 0
-            cam = cam.replace(dist=np.zeros(0))
-        small = scaled(cam, size)
-        cameras.append(small)
-        masks[cam.name] = resize_mask(mask, size)
-    return cameras, masks
+    masks = {cam.name: decode_mask(services.blobs.read_bytes(manifest.mask(cam.name, frame).sha256), limit,
+                                   f"mask {cam.name}/{frame}") for cam in cams}
+    return working_views(cams, masks, size)
 
 
 # ------------------------------------------------------------------------------ ROI
@@ -82,7 +71,7 @@ def estimate_manifest_roi(services, manifest: Manifest, frame: int | None) -> RO
     from crossview.geometry.roi import estimate_roi
 
     frame = default_frame(manifest, "frame") if frame is None else frame
-    cameras, masks = load_views(services, manifest, frame, long_side=320)
+    cameras, masks, _ = load_views(services, manifest, frame, long_side=320)
     if len(cameras) < 2:
         raise Invalid(f"frame: frame {frame} has masks of {len(cameras)} camera(s); the estimate needs two or more")
     # As crossview import: a voxel must be seen by most masked views (a phantom cone survives "two").
@@ -123,7 +112,7 @@ class CheckRunner:
 
     def _run(self, manifest: Manifest, frame: int) -> None:
         try:
-            cameras, masks = load_views(self.services, manifest, frame)
+            cameras, masks, in_image = load_views(self.services, manifest, frame)
             total = len(cameras)
             self.store.progress(manifest.id, frame, 0, total)
             done = [0]
@@ -132,7 +121,8 @@ class CheckRunner:
                 done[0] += 1
                 self.store.progress(manifest.id, frame, done[0], total)
 
-            results = check_rig(cameras, masks, manifest.roi, threshold=DEFAULT_THRESHOLD, progress=progress)
+            results = check_rig(cameras, masks, manifest.roi, threshold=DEFAULT_THRESHOLD, progress=progress,
+                                in_image=in_image or None)
             size = (cameras[0].width, cameras[0].height)
             self.store.finish(manifest.id, frame, check_table(results, frame, size, DEFAULT_THRESHOLD), None)
         except Exception as exc:  # noqa: BLE001 - recorded for the client, and logged
@@ -160,12 +150,14 @@ def hull_png(services, manifest: Manifest, frame: int, target: str, long_side: i
     if manifest.roi is None:
         raise Invalid("roi: the rig has no ROI; set it or estimate it first")
     size = common_size([cam], long_side)
-    sources, masks = load_views(services, manifest, frame, size=size)
+    sources, masks, in_image = load_views(services, manifest, frame, size=size)
     keep = [i for i, c in enumerate(sources) if c.name != target]
     if not keep:
         raise Invalid(f"frame: frame {frame} has no mask of a camera other than {target!r}")
     sources = [sources[i] for i in keep]
-    stack = torch.from_numpy(np.stack([masks[c.name] for c in sources]))
+    # Undistortion fill carves nothing, as in the check.
+    stack = torch.from_numpy(np.stack([masks[c.name] | ~in_image[c.name] if c.name in in_image else masks[c.name]
+                                       for c in sources]))
     _, rgb = decode_image(services.blobs.read_bytes(image.sha256), services.settings.max_image_pixels, "image")
     if not cam.is_pinhole:
         rgb, cam = cam.undistort_image(np.ascontiguousarray(rgb))

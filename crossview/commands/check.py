@@ -94,9 +94,7 @@ def working_size(cameras: Sequence[Camera], size: tuple[int, int] | None) -> tup
 
 
 def run(args: argparse.Namespace) -> int:
-    import numpy as np
-
-    from crossview.datasets.middlebury import resize_view
+    from crossview.check import working_views
     from crossview.formats.rig_folder import RigFolder
 
     if not 0.0 <= args.threshold <= 1.0:
@@ -123,16 +121,9 @@ def run(args: argparse.Namespace) -> int:
         size = (args.crops, args.crops)
         return _report(args, rig, frame, size, cameras, masks, in_image, where)
     size = working_size(masked, args.size)
-    cameras, masks, in_image = [], {}, {}
-    for cam in masked:
-        # Undistorted here as the trainer undistorts at load (crossview.train.data), so that a
-        # rig folder is checked exactly as it trains: one rule for both.
-        mask, pinhole = cam.undistort_mask(full[cam.name].astype(np.uint8))
-        small, masks[cam.name] = resize_view(pinhole, mask > 0, size, mask=True)
-        if not cam.is_pinhole:
-            # Where undistortion read from outside the image there is no evidence.
-            in_image[cam.name] = resize_view(pinhole, cam.undistorted_in_image(), size, mask=True)[1]
-        cameras.append(small)
+    # Undistorted as the trainer undistorts at load, undistortion fill no evidence: one rule for
+    # this command, training and the service's check (crossview.check.working_views).
+    cameras, masks, in_image = working_views(masked, full, size)
     return _report(args, rig, frame, size, cameras, masks, in_image, f"at {size[0]}x{size[1]}")
 
 

@@ -123,3 +123,42 @@ def test_roi_estimate_needs_two_masked_views(api, synth_folder):
     with unchanged(api.services):
         reply = api.post(f"/api/rigs/{rig['id']}/roi/estimate")
     assert (reply.status_code, reply.json()["detail"]) == (422, "frame: no frame has masks of two or more cameras")
+
+
+@pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
+def test_check_of_a_distorted_rig_is_the_library_check_with_undistortion_fill_as_no_evidence(api, tmp_path):
+    import json
+
+    from crossview.check import working_views
+    from crossview.cli import main
+
+    from crossview.synth import make_scene
+
+    # A synthetic rig framed tightly (zoom 2) with strong pincushion distortion written into its
+    # calibration: its undistorted views read from outside the image at the corners (the fill),
+    # and the ROI reaches there.
+    folder = make_scene("dome", cameras=4, frames=1, size=(64, 48), seed=0, zoom=2.0).write(tmp_path / "distorted")
+    rig_file = json.loads((folder / "rig.json").read_text())
+    for cam in rig_file["cameras"]:
+        cam["dist"] = [0.8, 0.0, 0.0, 0.0, 0.0]
+    (folder / "rig.json").write_text(json.dumps(rig_file))
+    rig = loaded_rig(api, folder, name="distorted")
+    reply, _ = wait_for_check(api, rig["id"])
+    table = reply.json()
+    size = tuple(table["size"])
+    # The same table as `crossview check` of the same folder at the same size: one rule.
+    out = tmp_path / "check.json"
+    main(["check", str(folder), "--size", f"{size[0]}x{size[1]}", "--json", str(out)])
+    library = json.loads(out.read_text())["views"]
+    assert [(v["camera"], v["mask_pixels"], v["verdict"]) for v in table["views"]] == \
+        [(v["camera"], v["mask_pixels"], v["verdict"]) for v in library]
+    np.testing.assert_allclose([(v["cover"], v["excess"]) for v in table["views"]],
+                               [(v["cover"], v["excess"]) for v in library], rtol=0, atol=1e-12)
+    # And the fill matters here: read as background it would carve the hull and count as image.
+    folder_rig = RigFolder.open(folder)
+    cams, masks, in_image = working_views(folder_rig.rig.cameras,
+                                          {c.name: folder_rig.read_mask(c.name, 0) for c in folder_rig.rig.cameras},
+                                          size)
+    assert in_image and not all(v.all() for v in in_image.values())
+    as_background = check_rig(cams, masks, folder_rig.rig.roi, find_culprits=False)
+    assert max(abs(r.excess - v["excess"]) for r, v in zip(as_background, table["views"])) > 0.02
