@@ -1,16 +1,26 @@
 """Workers, measured (issue "Workers"): a script, not a test.
 
-    .venv/bin/python benchmarks/service_workers.py [--database-url URL] [--iterations 60] [--out JSON]
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/service_workers.py [--database-url URL] [--iterations 60]
+        [--rounds 3] [--latency-runs 10] [--out JSON]
 
 On a synthetic rig (dome, 4 cameras, 2 frames, 64x48) loaded through the API of a real uvicorn
-on loopback, with one real ``crossview worker`` process (one thread) waiting:
+on loopback:
 
-- worker overhead: one ``cross`` run of the tiny preset trained offline (``crossview train``,
-  one thread) and the same spec through the worker. Compared: the loop's own wall time
-  (``wall_seconds`` of each result: data loading, priors, training, evaluation, recording,
-  checkpoints and, for the worker, its uploads) and the wall time from the run being queued to
-  its result being stored. Goal: under 5 %.
-- queue-to-start latency: a run queued while the worker is idle; the time until the worker
+- worker overhead: one ``cross`` run of the tiny preset trained offline (``crossview train``)
+  and the same spec through a worker, ``--rounds`` times each, alternating which goes first.
+  Both sides do the same work measured the same way: each run is a fresh process (``crossview
+  train``, or ``crossview worker --max-runs 1`` started with the run already queued) with the
+  same thread settings (one thread: OMP/MKL/NUMBA_NUM_THREADS=1, ``--threads 1``) and the same
+  numba cache (a warm-up of each kind first compiles the kernels into numba's on-disk cache,
+  which both then load). Compared: each run's own ``wall_seconds``, which both time over the
+  same span: from the spec in hand through loading the rig, the prior's bootstrap, the loop,
+  its evaluations, recording and checkpoints, to the recording closed; for the worker, with
+  every upload it makes inside that span (metric batches, recording chunks, checkpoints, the
+  log tail, heartbeats). Goal: median worker / median offline under 5 %. Start-up (interpreter,
+  imports; the worker also registers and claims) and what lies outside that span (the worker's
+  fetch from its cache before it; its predictions and last uploads after it) are reported apart.
+  The same spec is also run on one long-lived (warm) worker, as a service runs them.
+- queue-to-start latency: a run queued while a warm worker is idle; the time until the worker
   claimed it (the run's ``started_at`` minus its ``created_at``, both stamped by the server).
   Goal: under 1 s.
 - cancel latency: a long run cancelled while it trains; the time from the cancel request to
@@ -97,10 +107,76 @@ def final(services, run: int):
     return record if record.state in ("succeeded", "failed", "cancelled") else None
 
 
+def offline_once(spec_path: Path, out: Path) -> dict:
+    """``crossview train`` in a fresh process: its own wall_seconds and the process's."""
+    started = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "crossview.cli", "train", str(spec_path), "--out", str(out), "--quiet"],
+                   env={**os.environ, **ONE_THREAD}, check=True, stdout=subprocess.DEVNULL)
+    process = time.perf_counter() - started
+    result = json.loads((out / "result.json").read_text())
+    return {"train_s": result["wall_seconds"], "process_s": process, "startup_s": process - result["wall_seconds"],
+            "metrics": result["metrics"]}
+
+
+WARM_OFFLINE = """
+import json, sys, time
+from crossview.train.offline import run_offline
+from crossview.train.spec import load_spec
+spec, out, runs = load_spec(sys.argv[1]), sys.argv[2], int(sys.argv[3])
+for i in range(runs):
+    run_offline(spec, f"{out}/run-{i}", progress=False)
+    result = json.load(open(f"{out}/run-{i}/result.json"))
+    print(json.dumps({"train_s": result["wall_seconds"], "metrics": result["metrics"]}), flush=True)
+"""
+
+
+def offline_warm(spec_path: Path, out: Path, runs: int) -> list[dict]:
+    """``runs`` offline trainings one after another in one process (what ``crossview train`` runs,
+    ``run_offline``): the wall_seconds of each; the first paid the process's first-use costs."""
+    done = subprocess.run([sys.executable, "-c", WARM_OFFLINE, str(spec_path), str(out), str(runs)], cwd=ROOT,
+                          env={**os.environ, **ONE_THREAD}, check=True, capture_output=True, text=True)
+    return [json.loads(line) for line in done.stdout.splitlines() if line.startswith("{")]
+
+
+def worker_command(url: str, cache: Path, *extra: str) -> list[str]:
+    return [sys.executable, "-m", "crossview.cli", "worker", "--server", url, "--threads", "1",
+            "--cache-dir", str(cache), "--parent-pid", str(os.getpid()), *extra]
+
+
+def fresh_worker_once(server, rig_id: int, spec: dict, cache: Path, log: Path) -> dict:
+    """The run queued first, then a fresh ``crossview worker --max-runs 1`` that claims it at once."""
+    services = server.services
+    run = queue(services, rig_id, spec)
+    spawned = time.time()
+    started = time.perf_counter()
+    with open(log, "ab") as out:
+        proc = subprocess.run(worker_command(server.url, cache, "--max-runs", "1"), env={**os.environ, **ONE_THREAD},
+                              stdout=out, stderr=subprocess.STDOUT, timeout=1800)
+    process = time.perf_counter() - started
+    assert proc.returncode == 0, f"worker exited {proc.returncode} (log {log})"
+    record = final(services, run)
+    assert record is not None and record.state == "succeeded", (record and record.error, log)
+    r = record.result
+    return {"train_s": r["wall_seconds"], "process_s": process,
+            "startup_s": record.started_at.timestamp() - spawned,  # interpreter, imports, register, claim
+            "fetch_s": r["fetch_seconds"], "finish_s": r["finish_seconds"], "writes_s": r["server_write_seconds"],
+            "queued_to_result_s": (record.finished_at - record.created_at).total_seconds(),
+            "metrics": r["metrics"]}
+
+
+def summary(values: list[float]) -> dict:
+    return {"median": statistics.median(values), "min": min(values), "max": max(values), "all": values}
+
+
+def load_average() -> list[float]:
+    return [round(x, 2) for x in os.getloadavg()]
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--database-url", default=None, help="default: SQLite in a temporary folder")
     parser.add_argument("--iterations", type=int, default=60)
+    parser.add_argument("--rounds", type=int, default=3, help="fresh offline and fresh worker runs, each")
     parser.add_argument("--latency-runs", type=int, default=10)
     parser.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "service_workers.json"))
     args = parser.parse_args()
@@ -110,23 +186,16 @@ def main() -> int:
     from crossview.synth.make import make_scene
     from server.settings import Settings
 
+    load_before = load_average()
     tmp = Path(tempfile.mkdtemp(prefix="bench-workers-"))
     folder = make_scene("dome", cameras=4, frames=2, size=(64, 48), seed=0).write(tmp / "rig")
     spec = {**SPEC, "iterations": args.iterations}
     settings = Settings(data_dir=tmp / "data", database_url=args.database_url or f"sqlite:///{tmp / 'db.sqlite'}",
                         lease_seconds=30)
-
-    # Offline first, on one thread.
-    (tmp / "spec.json").write_text(json.dumps({**spec, "rig": str(folder), "method": "cross",
-                                               "labeled_cameras": LABELED}))
-    # Twice: the first process compiles numba's kernels into its cache, as the worker's warm-up run does.
-    for out in ("offline-warmup", "offline"):
-        started = time.perf_counter()
-        subprocess.run([sys.executable, "-m", "crossview.cli", "train", str(tmp / "spec.json"), "--out",
-                        str(tmp / out), "--quiet"], env={**os.environ, **ONE_THREAD}, check=True,
-                       stdout=subprocess.DEVNULL)
-        offline_process = time.perf_counter() - started
-    offline = json.loads((tmp / "offline" / "result.json").read_text())
+    spec_path = tmp / "spec.json"
+    spec_path.write_text(json.dumps({**spec, "rig": str(folder), "method": "cross", "labeled_cameras": LABELED}))
+    cache = tmp / "cache"
+    log_path = tmp / "worker.log"
 
     rows = {}
     with Server(settings) as server:
@@ -134,25 +203,56 @@ def main() -> int:
         pushed = subprocess.run([sys.executable, "-m", "crossview.cli", "push", str(folder), "--server", server.url],
                                 capture_output=True, text=True, check=True)
         rig_id = int(pushed.stdout.split()[-1])
-        log = open(tmp / "worker.log", "wb")
-        worker = subprocess.Popen([sys.executable, "-m", "crossview.cli", "worker", "--server", server.url,
-                                   "--threads", "1", "--cache-dir", str(tmp / "cache"), "--parent-pid", str(os.getpid())],
+
+        # Warm-up of each kind: numba compiles its kernels into its on-disk cache (if they are
+        # not there yet), the worker fetches the rig into its blob cache. Not measured.
+        offline_once(spec_path, tmp / "offline-warmup")
+        fresh_worker_once(server, rig_id, {**spec, "iterations": 2}, cache, log_path)
+
+        offline, fresh = [], []
+        for round_ in range(args.rounds):
+            sides = [("offline", lambda: offline.append(offline_once(spec_path, tmp / f"offline-{round_}"))),
+                     ("worker", lambda: fresh.append(fresh_worker_once(server, rig_id, spec, cache, log_path)))]
+            for _, side in (sides if round_ % 2 == 0 else sides[::-1]):
+                side()
+        o_train = summary([r["train_s"] for r in offline])
+        w_train = summary([r["train_s"] for r in fresh])
+        rows["overhead"] = {
+            "rounds": args.rounds,
+            "offline_train_s": o_train, "worker_train_s": w_train,
+            "overhead_pct": 100 * (w_train["median"] / o_train["median"] - 1),
+            "paired_overhead_pct": summary([100 * (w["train_s"] / o["train_s"] - 1) for o, w in zip(offline, fresh)]),
+            "offline_startup_s": summary([r["startup_s"] for r in offline]),
+            "offline_process_s": summary([r["process_s"] for r in offline]),
+            "worker_startup_s": summary([r["startup_s"] for r in fresh]),
+            "worker_fetch_s": summary([r["fetch_s"] for r in fresh]),
+            "worker_finish_s": summary([r["finish_s"] for r in fresh]),
+            "worker_writes_s": summary([r["writes_s"] for r in fresh]),
+            "worker_queued_to_result_s": summary([r["queued_to_result_s"] for r in fresh]),
+            "worker_process_s": summary([r["process_s"] for r in fresh]),
+            "same_metrics": all(r["metrics"] == offline[0]["metrics"] for r in offline + fresh),
+        }
+
+        warm_offline = offline_warm(spec_path, tmp / "offline-warm", args.rounds + 1)
+        log = open(log_path, "ab")
+        worker = subprocess.Popen(worker_command(server.url, cache), env={**os.environ, **ONE_THREAD},
                                   stdout=log, stderr=subprocess.STDOUT)
         try:
-            # Warm up: the worker registers, fetches the rig into its cache, compiles what numba compiles.
-            warm = queue(services, rig_id, {**spec, "iterations": 2})
-            wait(lambda: final(services, warm), interval=0.05)
-
-            run = queue(services, rig_id, spec)
-            record = wait(lambda: final(services, run))
-            assert record.state == "succeeded", record.error
-            through_worker = (record.finished_at - record.created_at).total_seconds()
-            rows["overhead"] = {
-                "offline_loop_s": offline["wall_seconds"], "worker_loop_s": record.result["wall_seconds"],
-                "loop_overhead_pct": 100 * (record.result["wall_seconds"] / offline["wall_seconds"] - 1),
-                "offline_process_s": offline_process, "queued_to_result_s": through_worker,
-                "same_metrics": record.result["metrics"] == offline["metrics"],
-            }
+            warm_runs = []
+            for _ in range(args.rounds + 1):  # the first one warms this process (torch, numba); not counted
+                run = queue(services, rig_id, spec)
+                record = wait(lambda: final(services, run), interval=0.2)
+                assert record.state == "succeeded", record.error
+                warm_runs.append({"train_s": record.result["wall_seconds"], "metrics": record.result["metrics"],
+                                  "writes_s": record.result["server_write_seconds"]})
+            # The first run of each process paid its first-use costs (below); the others are the
+            # steady state of a long-lived worker, and of a process that trains run after run.
+            ow, ww = [r["train_s"] for r in warm_offline], [r["train_s"] for r in warm_runs]
+            rows["warm"] = {"offline_train_s": summary(ow[1:]), "worker_train_s": summary(ww[1:]),
+                            "worker_writes_s": summary([r["writes_s"] for r in warm_runs[1:]]),
+                            "overhead_pct": 100 * (statistics.median(ww[1:]) / statistics.median(ow[1:]) - 1),
+                            "first_run_offline_s": ow[0], "first_run_worker_s": ww[0],
+                            "same_metrics": all(r["metrics"] == offline[0]["metrics"] for r in warm_offline + warm_runs)}
 
             latencies = []
             for _ in range(args.latency_runs):
@@ -160,8 +260,7 @@ def main() -> int:
                 run = queue(services, rig_id, {**spec, "iterations": 1, "record_views": 0}, method="no_aug")
                 record = wait(lambda: final(services, run))
                 latencies.append((record.started_at - record.created_at).total_seconds())
-            rows["queue_to_start"] = {"runs": len(latencies), "median_s": statistics.median(latencies),
-                                      "max_s": max(latencies)}
+            rows["queue_to_start"] = {"runs": len(latencies), **summary(latencies)}
 
             cancels = []
             pause = random.Random(0)
@@ -180,28 +279,54 @@ def main() -> int:
                     wait(lambda: services.runs.get(next_run).started_at is not None)
                     cancels.append(time.perf_counter() - cancelled_at)
                     wait(lambda: final(services, next_run))
-            rows["cancel"] = {"runs": len(cancels), "median_s": statistics.median(cancels), "max_s": max(cancels),
-                              "heartbeat_s": settings.lease_seconds / 3}
+                    assert services.runs.get(long_run).state == "cancelled"
+            rows["cancel"] = {"runs": len(cancels), **summary(cancels), "heartbeat_s": settings.lease_seconds / 3}
         finally:
             worker.terminate()
             worker.wait(timeout=60)
             log.close()
 
-    o, q, c = rows["overhead"], rows["queue_to_start"], rows["cancel"]
+    o, w, q, c = rows["overhead"], rows["warm"], rows["queue_to_start"], rows["cancel"]
     backend = settings.resolved_database_url.split(":")[0]
-    print(f"workers on {backend}, {os.cpu_count()} cores, cross run of {args.iterations} iterations (tiny, 64 px)")
-    print(f"| measure | value | goal |\n|---|---|---|")
-    print(f"| loop wall, offline (crossview train, 1 thread) | {o['offline_loop_s']:.2f} s | |")
-    print(f"| loop wall, through the worker (1 thread) | {o['worker_loop_s']:.2f} s | |")
-    print(f"| worker overhead on the loop | {o['loop_overhead_pct']:+.1f} % | < 5 % |")
-    print(f"| queued to result stored (worker) / offline process | {o['queued_to_result_s']:.2f} s / "
-          f"{o['offline_process_s']:.2f} s | |")
-    print(f"| same final metrics | {o['same_metrics']} | True |")
-    print(f"| queue to start, median / max of {q['runs']} | {q['median_s']:.3f} s / {q['max_s']:.3f} s | < 1 s |")
-    print(f"| cancel to the next run starting, median / max of {c['runs']} | {c['median_s']:.2f} s / "
-          f"{c['max_s']:.2f} s | heartbeat {c['heartbeat_s']:.0f} s |")
+    load_after = load_average()
+
+    def spread(row: dict, digits: int = 2) -> str:
+        return f"{row['median']:.{digits}f} s ({row['min']:.{digits}f}-{row['max']:.{digits}f})"
+
+    print(f"workers on {backend}, {os.cpu_count()} cores, cross run of {args.iterations} iterations (tiny, 64 px), "
+          f"one thread; {o['rounds']} fresh processes of each side, median (min-max); load average "
+          f"{' '.join(map(str, load_before))} before, {' '.join(map(str, load_after))} after")
+    print("| measure | value | goal |\n|---|---|---|")
+    print(f"| train, offline (`crossview train`, fresh process) | {spread(o['offline_train_s'])} | |")
+    print(f"| train, through a fresh worker (`crossview worker --max-runs 1`) | {spread(o['worker_train_s'])} | |")
+    print(f"| worker overhead, fresh processes (medians) | {o['overhead_pct']:+.1f} % | < 5 % |")
+    p = o["paired_overhead_pct"]
+    print(f"| worker overhead, per round | {p['median']:+.1f} % ({p['min']:+.1f} to {p['max']:+.1f}) | |")
+    print(f"| train, offline, warm process (runs 2-{len(w['offline_train_s']['all']) + 1} of one process) | "
+          f"{spread(w['offline_train_s'])} | |")
+    print(f"| train, warm worker (runs 2-{len(w['worker_train_s']['all']) + 1} of one worker) | "
+          f"{spread(w['worker_train_s'])} | |")
+    print(f"| worker overhead, warm (medians) | {w['overhead_pct']:+.1f} % | < 5 % |")
+    print(f"| of the worker's train: waiting on the server's answers, warm / fresh | "
+          f"{spread(w['worker_writes_s'], 3)} / {spread(o['worker_writes_s'], 3)} | |")
+    print(f"| first run of a process: offline / worker | {w['first_run_offline_s']:.2f} s / "
+          f"{w['first_run_worker_s']:.2f} s | |")
+    print(f"| start-up: offline process beyond its train / worker spawn to claim | {spread(o['offline_startup_s'])} / "
+          f"{spread(o['worker_startup_s'])} | |")
+    print(f"| worker outside train: fetch (blob cache warm) / predictions and last uploads | "
+          f"{spread(o['worker_fetch_s'], 3)} / {spread(o['worker_finish_s'])} | |")
+    print(f"| whole: offline process / fresh worker queued to result | {spread(o['offline_process_s'])} / "
+          f"{spread(o['worker_queued_to_result_s'])} | |")
+    print(f"| same final metrics, every run | {o['same_metrics'] and w['same_metrics']} | True |")
+    print(f"| queue to start (warm idle worker), median / max of {q['runs']} | {q['median']:.3f} s / {q['max']:.3f} s "
+          f"| < 1 s |")
+    print(f"| cancel to the next run starting, median / max of {c['runs']} | {c['median']:.2f} s / "
+          f"{c['max']:.2f} s | heartbeat {c['heartbeat_s']:.0f} s |")
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps({"backend": backend, "iterations": args.iterations, **rows}, indent=1))
+    Path(args.out).write_text(json.dumps({"backend": backend, "iterations": args.iterations, "cores": os.cpu_count(),
+                                          "load_average_before": load_before, "load_average_after": load_after,
+                                          "measured_at": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+                                          **rows}, indent=1))
     return 0
 
 

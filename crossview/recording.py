@@ -25,6 +25,12 @@ the recorded cameras are known), so it opens laid out for this work: per recorde
 of image, prediction, upper bound and ground truth at the same iteration; the loss and metric
 curves; the 3D rig with the ROI.
 
+With ``live_url`` (a worker of ``crossview serve --live``), everything is also sent to that
+rerun gRPC proxy as it is logged, by a second stream with the same recording id, so a viewer
+connected to the proxy sees the run as it trains. The file's stream is the same either way
+(the file is the recording of record); the live one never blocks logging and is dropped, with
+one warning, on its first error (:meth:`RunRecorder.stop_live` drops it on request).
+
 Files are written by rerun's streaming file sink and flushed after every :meth:`log_views`, so
 a copy taken while the run is still going is a valid (footer-less) recording that
 ``rerun.chunk.RrdReader(...).stream()`` and the viewer read; :meth:`RunRecorder.close` writes
@@ -32,6 +38,8 @@ the footer that makes the finished file randomly accessible (``RrdReader(...).st
 """
 from __future__ import annotations
 
+import logging
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
@@ -60,6 +68,8 @@ BACKGROUND_CLASS = 0
 FOREGROUND_CLASS = 1
 CLASS_COLORS = {BACKGROUND_CLASS: (0, 0, 0), FOREGROUND_CLASS: (255, 64, 32)}
 JPEG_QUALITY = 90
+
+log = logging.getLogger("crossview.recording")
 
 
 def camera_entity(camera: str) -> str:
@@ -173,7 +183,8 @@ class RunRecorder:
     :meth:`close`; logging after close raises RuntimeError.
     """
 
-    def __init__(self, path: str | Path, run_id: str, *, application_id: str = "crossview"):
+    def __init__(self, path: str | Path, run_id: str, *, application_id: str = "crossview",
+                 live_url: str | None = None):
         if not isinstance(run_id, str) or not run_id:
             raise ValueError(f"field 'run_id': must be a non-empty string, got {run_id!r}")
         self.path = Path(path)
@@ -185,64 +196,79 @@ class RunRecorder:
         self._stream.send_recording_name(run_id)
         self._stream.save(self.path)
         self._blueprint_sent = False
+        # The live tee: a stream of its own (not a second sink of the file's stream), so the
+        # file is written exactly as without it, and a proxy that goes away costs the file nothing.
+        self.live_url = live_url
+        self._live_stream: rr.RecordingStream | None = None
+        if live_url:
+            try:
+                live = rr.RecordingStream(application_id, recording_id=run_id)
+                live.send_recording_name(run_id)
+                live.connect_grpc(live_url)
+                self._live_stream = live
+            except Exception as exc:  # noqa: BLE001 - the live view is optional, the file is not
+                log.warning("recording %s: cannot stream to %s: %s (the file is still written)", run_id, live_url, exc)
 
     # ----------------------------------------------------------------- logging
     def log_rig(self, cameras: Sequence[Camera], roi: ROI | tuple | None) -> None:
         """Static: each (cropped, network-resolution) camera, the ROI box, the annotation context."""
-        stream = self._live()
-        stream.log(RIG_ENTITY, rr.AnnotationContext(
+        self._open_stream()
+        self._log(RIG_ENTITY, rr.AnnotationContext(
             [(BACKGROUND_CLASS, "background", CLASS_COLORS[BACKGROUND_CLASS]),
              (FOREGROUND_CLASS, "foreground", CLASS_COLORS[FOREGROUND_CLASS])]), static=True)
         for camera in cameras:
             entity = camera_entity(camera.name)
             # Transform3D maps camera coordinates to world ones: X_world = R^T X_cam + center.
-            stream.log(entity, rr.Transform3D(translation=camera.center, mat3x3=camera.R.T), static=True)
-            stream.log(entity, rr.Pinhole(image_from_camera=rerun_intrinsics(camera),
-                                          resolution=[camera.width, camera.height],
-                                          camera_xyz=rr.ViewCoordinates.RDF), static=True)
+            self._log(entity, rr.Transform3D(translation=camera.center, mat3x3=camera.R.T), static=True)
+            self._log(entity, rr.Pinhole(image_from_camera=rerun_intrinsics(camera),
+                                         resolution=[camera.width, camera.height],
+                                         camera_xyz=rr.ViewCoordinates.RDF), static=True)
         if roi is not None:
             lo, hi = roi.as_tuple() if isinstance(roi, ROI) else roi
             roi = ROI(lo, hi)  # validates a tuple the same way as a rig's ROI
-            stream.log(ROI_ENTITY, rr.Boxes3D(mins=roi.min, sizes=roi.max - roi.min), static=True)
-        stream.flush()
+            self._log(ROI_ENTITY, rr.Boxes3D(mins=roi.min, sizes=roi.max - roi.min), static=True)
+        self.flush()
 
     def log_views(self, iteration: int, views: Sequence[ViewLog]) -> None:
         """Every view's image and maps at ``iteration``; flushed so a mid-run copy holds them."""
-        stream = self._live()
+        self._open_stream()
         for view in views:
             view.check()
         if not self._blueprint_sent and views:
             # A camera recorded at two frames is one entity, so one row.
-            stream.send_blueprint(run_blueprint(list(dict.fromkeys(v.camera for v in views)),
-                                                upper_bound=any(v.upper_bound is not None for v in views),
-                                                ground_truth=any(v.ground_truth is not None for v in views)))
+            blueprint = run_blueprint(list(dict.fromkeys(v.camera for v in views)),
+                                      upper_bound=any(v.upper_bound is not None for v in views),
+                                      ground_truth=any(v.ground_truth is not None for v in views))
+            self._each("send_blueprint", blueprint)
             self._blueprint_sent = True
-        stream.set_time(TIMELINE, sequence=int(iteration))
+        self._each("set_time", TIMELINE, sequence=int(iteration))
         for view in views:
-            stream.log(view_entity(view.camera, IMAGE), encoded_rgb(np.asarray(view.image)))
-            stream.log(view_entity(view.camera, PREDICTION), encoded_probability(view.prediction))
+            self._log(view_entity(view.camera, IMAGE), encoded_rgb(np.asarray(view.image)))
+            self._log(view_entity(view.camera, PREDICTION), encoded_probability(view.prediction))
             if view.upper_bound is not None:
-                stream.log(view_entity(view.camera, UPPER_BOUND), encoded_probability(view.upper_bound))
+                self._log(view_entity(view.camera, UPPER_BOUND), encoded_probability(view.upper_bound))
             if view.prior is not None:
-                stream.log(view_entity(view.camera, PRIOR), segmentation(view.prior))
+                self._log(view_entity(view.camera, PRIOR), segmentation(view.prior))
             if view.ground_truth is not None:
-                stream.log(view_entity(view.camera, GROUND_TRUTH), segmentation(view.ground_truth))
-            stream.log(view_entity(view.camera, FRAME), rr.Scalars(float(view.frame)))
-        stream.flush()
+                self._log(view_entity(view.camera, GROUND_TRUTH), segmentation(view.ground_truth))
+            self._log(view_entity(view.camera, FRAME), rr.Scalars(float(view.frame)))
+        self.flush()
 
     def log_scalars(self, iteration: int, values: Mapping[str, float]) -> None:
         """Each value at entity ``<name>`` (e.g. ``loss/total``) on the iteration timeline."""
-        stream = self._live()
-        stream.set_time(TIMELINE, sequence=int(iteration))
-        for name, value in values.items():
+        self._open_stream()
+        for name in values:
             if not name or name.startswith("/") or name.startswith(RIG_ENTITY + "/"):
                 raise ValueError(f"scalar name {name!r}: must be a relative path outside {RIG_ENTITY}/")
-            stream.log(name, rr.Scalars(float(value)))
+        self._each("set_time", TIMELINE, sequence=int(iteration))
+        for name, value in values.items():
+            self._log(name, rr.Scalars(float(value)))
 
     # ----------------------------------------------------------------- lifetime
     def flush(self) -> None:
-        """Block until everything logged so far is in the file."""
-        self._live().flush()
+        """Block until everything logged so far is in the file (the live stream: started, not waited for)."""
+        self._open_stream().flush()
+        self._each_live("flush", timeout_sec=0.0)
 
     def close(self) -> None:
         """Flush, write the footer and close the file. Closing twice is harmless."""
@@ -251,6 +277,39 @@ class RunRecorder:
         self._stream.flush()
         self._stream.disconnect()
         self._stream = None
+        self.stop_live(reason=None)
+
+    @property
+    def streaming_live(self) -> bool:
+        return self._live_stream is not None
+
+    def stop_live(self, reason: str | None = "stopped") -> None:
+        """Stop the live tee (if any); the file goes on. The proxy's connection is closed in a
+        thread of its own: rerun waits up to 5 s there for a proxy it cannot reach."""
+        live, self._live_stream = self._live_stream, None
+        if live is None:
+            return
+        if reason:
+            log.warning("recording %s: no longer streaming to %s: %s (the file is still written)",
+                        self.run_id, self.live_url, reason)
+        threading.Thread(target=_close_quietly, args=(live,), name=f"live-close-{self.run_id}", daemon=True).start()
+
+    # ----------------------------------------------------------------- the streams
+    def _log(self, entity: str, value, static: bool = False) -> None:
+        self._stream.log(entity, value, static=static)
+        self._each_live("log", entity, value, static=static)
+
+    def _each(self, method: str, *args, **kwargs) -> None:
+        getattr(self._stream, method)(*args, **kwargs)
+        self._each_live(method, *args, **kwargs)
+
+    def _each_live(self, method: str, *args, **kwargs) -> None:
+        if self._live_stream is None:
+            return
+        try:
+            getattr(self._live_stream, method)(*args, **kwargs)
+        except Exception as exc:  # noqa: BLE001 - the live view is optional, the file is not
+            self.stop_live(reason=f"{type(exc).__name__}: {exc}")
 
     @property
     def closed(self) -> bool:
@@ -263,7 +322,19 @@ class RunRecorder:
                  tb: TracebackType | None) -> None:
         self.close()
 
-    def _live(self) -> rr.RecordingStream:
+    def _open_stream(self) -> rr.RecordingStream:
+        """The file's stream (raises once closed)."""
         if self._stream is None:
             raise RuntimeError(f"recorder for run {self.run_id!r} is closed ({self.path})")
         return self._stream
+
+
+def _close_quietly(stream: rr.RecordingStream) -> None:
+    try:
+        stream.flush(timeout_sec=5.0)
+    except Exception:  # noqa: BLE001 - a proxy gone away: what it did not get is in the file
+        pass
+    try:
+        stream.disconnect()
+    except Exception:  # noqa: BLE001
+        pass

@@ -56,6 +56,9 @@ class ClaimRead(BaseModel):
     lease_expires_at: datetime | None
     lease_seconds: float
     heartbeat_seconds: float
+    # crossview serve --live: the rerun gRPC proxy to tee the run's recording to (the file
+    # recording and its chunks stay as they are); null when the server has no live view.
+    live_url: str | None = None
 
 
 class LeaseBody(BaseModel):

@@ -1,4 +1,4 @@
-"""Run the crossview service: ``crossview serve [--host H] [--port P] [--data-dir D]``.
+"""Run the crossview service: ``crossview serve [--host H] [--port P] [--data-dir D] [--workers N] [--live]``.
 
 SQLite at ``<data dir>/crossview.db`` unless CROSSVIEW_DATABASE_URL (or --database-url) names
 another database; the database is migrated to head before the server answers. Without any
@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import ipaddress
+import signal
 import sys
 
 
@@ -22,6 +23,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "server (default 1; 0 for none); each takes its share of the cores")
     parser.add_argument("--worker-threads", type=int, default=None, help="torch threads per local worker "
                         "(default: cores / workers)")
+    parser.add_argument("--live", action="store_true", default=None,
+                        help="also run rerun's gRPC proxy; workers stream their runs' recordings to it as they "
+                             "train, and a viewer connected to it (rerun rerun+http://HOST:PORT/proxy) sees them "
+                             "live (default CROSSVIEW_LIVE)")
+    parser.add_argument("--live-port", type=int, default=None, help="the proxy's port (default 9876, or "
+                        "CROSSVIEW_LIVE_PORT)")
 
 
 def is_loopback(host: str) -> bool:
@@ -36,7 +43,8 @@ def is_loopback(host: str) -> bool:
 def settings_from_args(args: argparse.Namespace):
     from server.settings import Settings
 
-    overrides = {"host": args.host, "port": args.port, "data_dir": args.data_dir, "database_url": args.database_url}
+    overrides = {"host": args.host, "port": args.port, "data_dir": args.data_dir, "database_url": args.database_url,
+                 "live": getattr(args, "live", None), "live_port": getattr(args, "live_port", None)}
     return Settings(**{k: v for k, v in overrides.items() if v is not None})
 
 
@@ -59,12 +67,43 @@ def run(args: argparse.Namespace) -> int:
         return 2
     print(f"crossview serve: http://{settings.host}:{settings.port} (database {services.db.backend}, "
           f"data {settings.data_dir})", file=sys.stderr, flush=True)
-    workers = start_local_workers(args, settings, tokens)
     try:
-        uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level=args.log_level)
+        proxy = start_live_proxy(settings)
+    except RuntimeError as exc:
+        print(f"crossview serve: error: --live: {exc}", file=sys.stderr)
+        return 2
+    # uvicorn stops on SIGTERM and then raises the signal again, which by default ends the process
+    # before any `finally` below: stop as on Ctrl-C instead, so the local workers and the live
+    # proxy are stopped with the server.
+    signal.signal(signal.SIGTERM, _exit_on_sigterm)
+    try:
+        workers = start_local_workers(args, settings, tokens)
+        try:
+            uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level=args.log_level)
+        finally:
+            stop_local_workers(workers, settings)
     finally:
-        stop_local_workers(workers, settings)
+        if proxy is not None:
+            proxy.stop()
     return 0
+
+
+def _exit_on_sigterm(signum, frame):
+    raise SystemExit(0)
+
+
+def start_live_proxy(settings):
+    """``--live``: rerun's gRPC proxy on the server's address (server/live_proxy.py); None without it."""
+    if not settings.live:
+        return None
+    from server.live_proxy import LiveProxy
+
+    settings.data_dir.mkdir(parents=True, exist_ok=True)
+    proxy = LiveProxy(settings.host, settings.live_port, memory_limit=settings.live_memory_limit,
+                      log_path=settings.data_dir / "live-proxy.log").start()
+    print(f"crossview serve: live view at {settings.live_url or proxy.url} (rerun's gRPC proxy, pid "
+          f"{proxy.proc.pid}; connect a viewer with: rerun {settings.live_url or proxy.url})", file=sys.stderr, flush=True)
+    return proxy
 
 
 def start_local_workers(args: argparse.Namespace, settings, tokens: int):

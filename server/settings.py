@@ -34,6 +34,13 @@ class Settings(BaseSettings):
     # shorten both.
     lease_seconds: float = Field(default=60.0, gt=0, description="a worker's lease on a run, renewed by heartbeats")
     lease_sweep_seconds: float = Field(default=5.0, gt=0, description="how often lapsed leases are requeued")
+    # The live view (crossview serve --live): rerun's gRPC proxy on live_port, named to workers
+    # in each claim so they tee their recordings to it. live_url overrides the URL they are told
+    # (default: rerun+http://<the host the worker reached this server at>:<live_port>/proxy).
+    live: bool = Field(default=False, description="run rerun's gRPC proxy and have workers stream to it")
+    live_port: int = Field(default=9876, gt=0, lt=65536, description="the proxy's port")
+    live_url: str | None = Field(default=None, description="the proxy's URL as workers and viewers reach it")
+    live_memory_limit: str = Field(default="1GiB", description="what the proxy buffers for late viewers")
 
     @property
     def resolved_database_url(self) -> str:

@@ -18,6 +18,7 @@ from pathlib import Path
 from worker.cache import BlobCache
 from worker.client import ApiError, ServerClient, ServerUnreachable
 from worker.job import Claim, RunJob
+from worker.live import LiveProxy
 
 log = logging.getLogger("crossview.worker")
 
@@ -52,6 +53,7 @@ class Worker:
         self.client = ServerClient(options.server, options.token, give_up_after=options.give_up_after,
                                    stopping=self.shutdown.is_set)
         self.cache = BlobCache(options.cache_dir)
+        self.live = LiveProxy()  # shared by the runs: an unreachable proxy is warned about once
         self.id: int | None = None
         self.outcomes: list[tuple[int, str]] = []
 
@@ -116,7 +118,8 @@ class Worker:
                 self.shutdown.wait(self.options.poll_seconds)
                 continue
             job = RunJob(self.client, self.cache, self.options.cache_dir / "work", self.id, claim, self.shutdown,
-                         upload_seconds=self.options.upload_seconds, metric_seconds=self.options.metric_seconds)
+                         upload_seconds=self.options.upload_seconds, metric_seconds=self.options.metric_seconds,
+                         live=self.live)
             outcome = job.run()
             self.outcomes.append((claim.run, outcome))
             log.info("worker %s: run %s %s", self.id, claim.run, outcome)

@@ -16,6 +16,7 @@ before each iteration, so a cancel, a lost lease or SIGTERM stops it between ite
 from __future__ import annotations
 
 import collections
+import dataclasses
 import io
 import logging
 import threading
@@ -26,6 +27,8 @@ from pathlib import Path
 
 from worker.cache import BlobCache
 from worker.client import LeaseLost, ServerClient, ServerUnreachable
+from worker.live import LiveProxy
+from worker.uploads import Uploads
 
 log = logging.getLogger("crossview.worker")
 
@@ -49,10 +52,13 @@ class Claim:
     resume: dict | None
     heartbeat_seconds: float
     lease_seconds: float
+    live_url: str | None = None  # the server's rerun gRPC proxy (crossview serve --live); older servers send none
 
     @classmethod
     def of(cls, reply: dict) -> "Claim":
-        return cls(**{k: reply[k] for k in cls.__dataclass_fields__})
+        fields = cls.__dataclass_fields__
+        required = [k for k, f in fields.items() if f.default is dataclasses.MISSING]
+        return cls(**{k: reply[k] for k in required}, **{k: reply[k] for k in fields if k not in required and k in reply})
 
 
 @dataclass
@@ -85,7 +91,8 @@ class _RunLog(logging.Handler):
 
 class RunJob:
     def __init__(self, client: ServerClient, cache: BlobCache, work_dir: Path, worker_id: int, claim: Claim,
-                 shutdown: threading.Event, *, upload_seconds: float = 3.0, metric_seconds: float = 2.0):
+                 shutdown: threading.Event, *, upload_seconds: float = 3.0, metric_seconds: float = 2.0,
+                 live: LiveProxy | None = None):
         self.client = client
         self.cache = cache
         self.worker_id = worker_id
@@ -94,6 +101,7 @@ class RunJob:
         self.flags = StopFlags(shutdown=shutdown)
         self.upload_seconds = upload_seconds
         self.metric_seconds = metric_seconds
+        self.live = live or LiveProxy()
         self.lease = {"worker": worker_id, "attempt": claim.attempt}
         self._points: list[dict] = []
         self._last_metrics_sent = time.monotonic()
@@ -102,6 +110,8 @@ class RunJob:
         self._log = _RunLog()
         self._heartbeat_stop = threading.Event()
         self.done_iteration = 0
+        self.write_seconds = 0.0  # spent waiting on the server's answers to this run's writes
+        self.upload_wait_seconds = 0.0
         self._beat: threading.Thread | None = None
 
     # ------------------------------------------------------------------ the server calls
@@ -111,12 +121,15 @@ class RunJob:
     def _write(self, method: str, what: str, **kwargs):
         """A write under the lease. A 409 is either a cancel (which the heartbeat reply confirms)
         or a lost lease; either way the run stops and the error is re-raised."""
+        started = time.perf_counter()
         try:
             return self.client.json(method, self._path(what), **kwargs)
         except LeaseLost as exc:
             if not self._confirm_cancelled():
                 self._lose(str(exc.detail))
             raise
+        finally:
+            self.write_seconds += time.perf_counter() - started
 
     def _confirm_cancelled(self) -> bool:
         if self.flags.cancelled.is_set():
@@ -168,15 +181,20 @@ class RunJob:
             self._beat.join(timeout=self.claim.heartbeat_seconds + 65)
 
     def send_metrics(self) -> None:
-        while self._points:
-            batch, self._points = self._points[:METRIC_BATCH], self._points[METRIC_BATCH:]
-            self._write("POST", "metrics", json={**self.lease, "points": batch})
-        self._write("PUT", "log", json={**self.lease, "text": self._log.text()})
+        """The buffered points and the log tail, now (outside training; inside it, see queue_metrics)."""
+        points, self._points = self._points, []
+        self._send_points(points, self._log.text())
         self._last_metrics_sent = time.monotonic()
 
-    def upload_recording(self, path: Path) -> None:
-        """Send the segment's bytes past what the server holds (the file was just flushed)."""
-        size = path.stat().st_size
+    def _send_points(self, points: list[dict], log_text: str) -> None:
+        for start in range(0, len(points), METRIC_BATCH):
+            self._write("POST", "metrics", json={**self.lease, "points": points[start:start + METRIC_BATCH]})
+        self._write("PUT", "log", json={**self.lease, "text": log_text})
+
+    def upload_recording(self, path: Path, size: int | None = None) -> None:
+        """Send the segment's bytes past what the server holds, up to ``size`` (default: the
+        file's size now; the file was flushed up to there)."""
+        size = path.stat().st_size if size is None else size
         if size > self._uploaded:
             with open(path, "rb") as fh:
                 fh.seek(self._uploaded)
@@ -187,9 +205,24 @@ class RunJob:
             self._uploaded = reply["offset"] + reply["size"]
         self._last_upload = time.monotonic()
 
-    def upload_checkpoint(self, path: Path, iteration: int) -> None:
-        self._write("PUT", "checkpoint", content=path.read_bytes(), params={**self.lease, "iteration": iteration},
+    def upload_checkpoint(self, path: Path, iteration: int, data: bytes | None = None) -> None:
+        self._write("PUT", "checkpoint", content=path.read_bytes() if data is None else data,
+                    params={**self.lease, "iteration": iteration},
                     headers={"Content-Type": "application/octet-stream"})
+
+    # While training, the same writes go through the run's upload thread (worker/uploads.py):
+    # the training thread hands them over and goes on.
+    def queue_metrics(self, uploads: Uploads) -> None:
+        points, self._points = self._points, []
+        uploads.submit(self._send_points, points, self._log.text())
+        self._last_metrics_sent = time.monotonic()
+
+    def queue_recording(self, uploads: Uploads, recorder, path: Path) -> None:
+        if recorder.streaming_live and not self.live.check(recorder.live_url):
+            recorder.stop_live(reason=None)  # the proxy went away (check warned): the file goes on
+        recorder.flush()  # the file holds everything logged so far: send up to its size now
+        uploads.submit(self.upload_recording, path, path.stat().st_size)
+        self._last_upload = time.monotonic()
 
     # ------------------------------------------------------------------ the run
     def run(self) -> str:
@@ -222,10 +255,9 @@ class RunJob:
             self._stop_heartbeats()
             root.removeHandler(self._log)
 
-    def _load(self):
-        """The spec, data, priors and resume state of the run, from the server."""
+    def _fetch(self):
+        """The run's spec on its materialized rig folder, and its resume state, from the server."""
         from crossview.train.checkpoint import load_checkpoint
-        from crossview.train.data import load_rig_data
         from crossview.train.spec import spec_from_dict
 
         manifest = self.client.json("GET", self.claim.manifest_url)
@@ -237,72 +269,86 @@ class RunJob:
             path = self.cache.fetch(self.client, self.claim.resume["sha256"])
             resume = load_checkpoint(path)
             log.info("run %s: resuming from the checkpoint of iteration %s", self.claim.run, resume["iteration"])
-        data, eval_set = load_rig_data(spec.rig, spec.labeled_cameras, size=spec.input_size, frames=spec.frames,
-                                       crop_margin=spec.crop_margin, crop_mode=spec.crop_mode)
-        return spec, data, eval_set, resume
+        return spec, resume
 
     def _train(self) -> str:
         from crossview.recording import RunRecorder, ViewLog
         from crossview.train import loop
         from crossview.train.checkpoint import save_checkpoint
+        from crossview.train.data import load_rig_data
 
         self.dir.mkdir(parents=True, exist_ok=True)
         log.info("run %s: attempt %s on worker %s", self.claim.run, self.claim.attempt, self.worker_id)
-        spec, data, eval_set, resume = self._load()
-        train_kwargs = {"resume": resume}
-        if hasattr(loop, "prepare_priors"):
-            # The reshaped loop (prior bootstrap as its own step) takes the priors as an argument.
-            train_kwargs["priors"] = loop.prepare_priors(spec, data, resume=resume)
+        fetch_started = time.perf_counter()
+        spec, resume = self._fetch()
+        # From here to the recording's close is what ``crossview train`` times as its
+        # ``wall_seconds`` (crossview/train/offline.py): data, priors, the loop, its recording and
+        # checkpoints. The worker's uploads inside that span count; fetching before it and the
+        # predictions after it are timed apart (benchmarks/service_workers.py compares the two).
+        started = time.perf_counter()
+        data, eval_set = load_rig_data(spec.rig, spec.labeled_cameras, size=spec.input_size, frames=spec.frames,
+                                       crop_margin=spec.crop_margin, crop_mode=spec.crop_mode)
+        # The bootstrap of the prior may train for a while: a cancel, a lost lease or SIGTERM
+        # stops it too, and then the run stops before its first iteration.
+        priors = loop.prepare_priors(spec, data, resume=resume, should_stop=self.flags.any)
+        if self.flags.any():
+            return self._stop_before_training()
         rrd_path = self.dir / f"segment-{self.claim.segment}.rrd"
         checkpoint_path = self.dir / "checkpoint.pt"
-        live: dict = {}       # the loop's live model / optimizer / generators (see _stop_checkpoint)
+        loop_state: dict = {}  # the loop's model / optimizer / generators, as it trains them (see _release)
         self.done_iteration = int(resume["iteration"]) if resume else 0
-        started = time.time()
 
-        with RunRecorder(rrd_path, self.claim.recording_id) as recorder:
-            recorder.log_rig(data.cameras, data.roi)
-            recorder.flush()
-            self.upload_recording(rrd_path)
+        uploads = Uploads(f"uploads-{self.claim.run}")
+        try:
+            live_url = self.live.url_for(self.claim.live_url, self.claim.run)
+            with RunRecorder(rrd_path, self.claim.recording_id, live_url=live_url) as recorder:
+                recorder.log_rig(data.cameras, data.roi)
+                self.queue_recording(uploads, recorder, rrd_path)
 
-            def on_metrics(iteration: int, values: dict) -> None:
-                self._points += [{"name": k, "iteration": iteration, "value": float(v)} for k, v in values.items()]
-                self.done_iteration = iteration
-                if iteration % 10 == 0 or any(k.startswith("metric/") for k in values):
-                    recorder.log_scalars(iteration, values)
-                now = time.monotonic()
-                if now - self._last_metrics_sent >= self.metric_seconds or len(self._points) >= METRIC_BATCH:
-                    self.send_metrics()
-                if now - self._last_upload >= self.upload_seconds:
-                    recorder.flush()
-                    self.upload_recording(rrd_path)
+                def on_metrics(iteration: int, values: dict) -> None:
+                    self._points += [{"name": k, "iteration": iteration, "value": float(v)} for k, v in values.items()]
+                    self.done_iteration = iteration
+                    if iteration % 10 == 0 or any(k.startswith("metric/") for k in values):
+                        recorder.log_scalars(iteration, values)
+                    now = time.monotonic()
+                    if now - self._last_metrics_sent >= self.metric_seconds or len(self._points) >= METRIC_BATCH:
+                        self.queue_metrics(uploads)
+                    if now - self._last_upload >= self.upload_seconds:
+                        self.queue_recording(uploads, recorder, rrd_path)
 
-            def on_record(iteration: int, views: list[dict]) -> None:
-                recorder.log_views(iteration, [ViewLog(**v) for v in views])
+                def on_record(iteration: int, views: list[dict]) -> None:
+                    recorder.log_views(iteration, [ViewLog(**v) for v in views])
 
-            def on_checkpoint(iteration: int, state: dict) -> None:
-                live.update(state)
-                state = dict(state)
-                state["extra"] = {**state.get("extra", {}), "run_id": self.claim.recording_id}
-                save_checkpoint(checkpoint_path, **state)
-                # Metrics and recording first: a run resumed from this checkpoint replays only
-                # the iterations after it, so everything up to it must be on the server.
-                self.send_metrics()
-                recorder.flush()
-                self.upload_recording(rrd_path)
-                self.upload_checkpoint(checkpoint_path, iteration)
-                log.info("run %s: checkpoint at iteration %s", self.claim.run, iteration)
+                def on_checkpoint(iteration: int, state: dict) -> None:
+                    loop_state.update(state)
+                    state = dict(state)
+                    state["extra"] = {**state.get("extra", {}), "run_id": self.claim.recording_id}
+                    save_checkpoint(checkpoint_path, **state)
+                    # Metrics and recording first (the upload thread keeps the order): a run
+                    # resumed from this checkpoint replays only the iterations after it, so
+                    # everything up to it must be on the server.
+                    self.queue_metrics(uploads)
+                    self.queue_recording(uploads, recorder, rrd_path)
+                    uploads.submit(self.upload_checkpoint, checkpoint_path, iteration, checkpoint_path.read_bytes())
+                    log.info("run %s: checkpoint at iteration %s", self.claim.run, iteration)
 
-            callbacks = loop.Callbacks(on_metrics=on_metrics, on_record=on_record, on_checkpoint=on_checkpoint,
-                                       should_stop=self.flags.any)
-            result = loop.train(spec, data, eval_set, callbacks, **train_kwargs)
-            if self.flags.lost.is_set():
-                return "lost"
-            if self.flags.cancelled.is_set():
-                log.info("run %s: stopped after iteration %s (cancelled)", self.claim.run, self.done_iteration)
-                return "cancelled"
-            if result.cancelled:  # SIGTERM: checkpoint this iteration, then give the run back
-                return self._release(recorder, rrd_path, checkpoint_path, live, self.done_iteration)
+                callbacks = loop.Callbacks(on_metrics=on_metrics, on_record=on_record, on_checkpoint=on_checkpoint,
+                                           should_stop=lambda: self.flags.any() or uploads.failed)
+                result = loop.train(spec, data, eval_set, callbacks, resume=resume, priors=priors)
+                uploads.drain()  # raises what a write raised: a 409 (cancel, lost lease), the server gone
+                if self.flags.lost.is_set():
+                    return "lost"
+                if self.flags.cancelled.is_set():
+                    log.info("run %s: stopped after iteration %s (cancelled)", self.claim.run, self.done_iteration)
+                    return "cancelled"
+                if result.cancelled:  # SIGTERM: checkpoint this iteration, then give the run back
+                    return self._release(recorder, rrd_path, checkpoint_path, loop_state, self.done_iteration)
+        finally:
+            uploads.close()
+            self.upload_wait_seconds = uploads.waited
         # The recorder is closed: its footer is written; send the rest, then the metrics and result.
+        trained = time.perf_counter()
+        writes_in_training, waited_in_training = self.write_seconds, self.upload_wait_seconds
         self.upload_recording(rrd_path)
         self.send_metrics()
         predictions = self.upload_predictions(checkpoint_path, spec)
@@ -312,9 +358,17 @@ class RunJob:
             "metrics": result.metrics.get("overall", {}), "per_camera": result.metrics.get("per_camera", {}),
             "seconds_per_iteration": result.seconds_per_iteration,
             "transfer_forward_share": result.transfer_forward_share,
-            "wall_seconds": time.time() - started,
+            "wall_seconds": trained - started,
             "final_losses": result.losses[-1] if result.losses else {},
             "attempt": self.claim.attempt,
+            # Before and after the span of wall_seconds: the manifest, blobs and checkpoint from
+            # the server; the last recording bytes, metrics and the predictions to it.
+            "fetch_seconds": started - fetch_started,
+            "finish_seconds": time.perf_counter() - trained,
+            # During wall_seconds: how long the writes took on the upload thread, and how long
+            # the training thread waited on them (a full queue, the last ones at the end).
+            "server_write_seconds": writes_in_training,
+            "upload_wait_seconds": waited_in_training,
         }
         if predictions is not None:
             summary["predictions_sha256"] = predictions
@@ -348,19 +402,31 @@ class RunJob:
                             headers={"Content-Type": "application/zip"})
         return reply["sha256"]
 
-    def _release(self, recorder, rrd_path: Path, checkpoint_path: Path, live: dict, iteration: int) -> str:
+    def _stop_before_training(self) -> str:
+        """Stopped during the prior's bootstrap: nothing trained, nothing to checkpoint."""
+        if self.flags.lost.is_set():
+            return "lost"
+        if self.flags.cancelled.is_set():
+            log.info("run %s: stopped before its first iteration (cancelled)", self.claim.run)
+            return "cancelled"
+        self._stop_heartbeats()
+        self._write("POST", "release", json=self.lease)
+        log.info("run %s: released before its first iteration", self.claim.run)
+        return "released"
+
+    def _release(self, recorder, rrd_path: Path, checkpoint_path: Path, loop_state: dict, iteration: int) -> str:
         """On SIGTERM: checkpoint the last finished iteration, send everything, release the lease."""
         from crossview.train.checkpoint import save_checkpoint
 
         self.send_metrics()
         recorder.close()
         self.upload_recording(rrd_path)
-        if live and iteration > int(live.get("iteration", 0)):
-            # ``live`` holds the very model, optimizer and random generators the loop trains with
+        if loop_state and iteration > int(loop_state.get("iteration", 0)):
+            # ``loop_state`` holds the very model, optimizer and random generators the loop trains with
             # (the loop hands them to on_checkpoint), so after the loop stopped they are the state
             # after ``iteration``: the checkpoint the loop would have written there.
-            state = {**live, "iteration": iteration,
-                     "extra": {**live.get("extra", {}), "run_id": self.claim.recording_id}}
+            state = {**loop_state, "iteration": iteration,
+                     "extra": {**loop_state.get("extra", {}), "run_id": self.claim.recording_id}}
             save_checkpoint(checkpoint_path, **state)
             self.upload_checkpoint(checkpoint_path, iteration)
         self._stop_heartbeats()

@@ -73,8 +73,20 @@ def register(body: WorkerRegister, services: ServicesDep, token: WorkerDep) -> W
                       heartbeat_seconds=heartbeat_seconds(services))
 
 
+def live_url(services: Services, request: Request) -> str | None:
+    """The live proxy as this worker reaches it: CROSSVIEW_LIVE_URL, or this server's host as the
+    worker named it (its request's Host) on the proxy's port."""
+    settings = services.settings
+    if not settings.live:
+        return None
+    if settings.live_url:
+        return settings.live_url
+    host = request.url.hostname or "127.0.0.1"
+    return f"rerun+http://{f'[{host}]' if ':' in host else host}:{settings.live_port}/proxy"
+
+
 @router.post("/claim", response_model=ClaimRead, responses={204: {"description": "no run is queued"}})
-def claim(body: ClaimRequest, services: ServicesDep, store: StoreDep, token: WorkerDep):
+def claim(body: ClaimRequest, request: Request, services: ServicesDep, store: StoreDep, token: WorkerDep):
     """The oldest queued run, leased to the worker; 204 when the queue is empty."""
     _own_worker(store, token, body.worker)
     run = services.runs.claim(body.worker, services.settings.lease_seconds)
@@ -88,7 +100,8 @@ def claim(body: ClaimRequest, services: ServicesDep, store: StoreDep, token: Wor
                      spec=run.spec, method=run.method, labeled_cameras=run.labeled_cameras,
                      manifest_hash=run.manifest_hash, manifest_url=f"/api/manifests/{run.manifest_hash}",
                      resume=resume, lease_expires_at=run.lease_expires_at,
-                     lease_seconds=services.settings.lease_seconds, heartbeat_seconds=heartbeat_seconds(services))
+                     lease_seconds=services.settings.lease_seconds, heartbeat_seconds=heartbeat_seconds(services),
+                     live_url=live_url(services, request))
 
 
 def _refused(store: WorkerRunStore, run: int, lease: LeaseBody) -> HTTPException:
