@@ -19,7 +19,12 @@ on loopback:
   log tail, heartbeats). Goal: median worker / median offline under 5 %. Start-up (interpreter,
   imports; the worker also registers and claims) and what lies outside that span (the worker's
   fetch from its cache before it; its predictions and last uploads after it) are reported apart.
-  The same spec is also run on one long-lived (warm) worker, as a service runs them.
+  The fresh workers run with ``--no-warm-up``, so that like ``crossview train`` their first
+  training pays the process's one-off costs. The same spec is then run ``--rounds`` + 1 times
+  in one process of each kind, a long-lived worker (warmed up before its first claim, as
+  ``crossview worker`` does by default) and a process calling ``run_offline`` (what
+  ``crossview train`` runs) again and again; their runs after the first are the steady state
+  compared (goal: under 5 %), the first runs and the worker's warm-up reported apart.
 - queue-to-start latency: a run queued while a warm worker is idle; the time until the worker
   claimed it (the run's ``started_at`` minus its ``created_at``, both stamped by the server).
   Goal: under 1 s.
@@ -150,7 +155,9 @@ def fresh_worker_once(server, rig_id: int, spec: dict, cache: Path, log: Path) -
     spawned = time.time()
     started = time.perf_counter()
     with open(log, "ab") as out:
-        proc = subprocess.run(worker_command(server.url, cache, "--max-runs", "1"), env={**os.environ, **ONE_THREAD},
+        # --no-warm-up: like `crossview train`, the process's first training pays its one-off costs.
+        proc = subprocess.run(worker_command(server.url, cache, "--max-runs", "1", "--no-warm-up"),
+                              env={**os.environ, **ONE_THREAD},
                               stdout=out, stderr=subprocess.STDOUT, timeout=1800)
     process = time.perf_counter() - started
     assert proc.returncode == 0, f"worker exited {proc.returncode} (log {log})"
@@ -160,6 +167,7 @@ def fresh_worker_once(server, rig_id: int, spec: dict, cache: Path, log: Path) -
     return {"train_s": r["wall_seconds"], "process_s": process,
             "startup_s": record.started_at.timestamp() - spawned,  # interpreter, imports, register, claim
             "fetch_s": r["fetch_seconds"], "finish_s": r["finish_seconds"], "writes_s": r["server_write_seconds"],
+            "waited_s": r["upload_wait_seconds"],
             "queued_to_result_s": (record.finished_at - record.created_at).total_seconds(),
             "metrics": r["metrics"]}
 
@@ -228,6 +236,7 @@ def main() -> int:
             "worker_fetch_s": summary([r["fetch_s"] for r in fresh]),
             "worker_finish_s": summary([r["finish_s"] for r in fresh]),
             "worker_writes_s": summary([r["writes_s"] for r in fresh]),
+            "worker_waited_s": summary([r["waited_s"] for r in fresh]),
             "worker_queued_to_result_s": summary([r["queued_to_result_s"] for r in fresh]),
             "worker_process_s": summary([r["process_s"] for r in fresh]),
             "same_metrics": all(r["metrics"] == offline[0]["metrics"] for r in offline + fresh),
@@ -235,21 +244,29 @@ def main() -> int:
 
         warm_offline = offline_warm(spec_path, tmp / "offline-warm", args.rounds + 1)
         log = open(log_path, "ab")
+        # A long-lived worker, as a service runs them (it warms up before its first claim).
+        first = queue(services, rig_id, spec)
+        spawned = time.time()
         worker = subprocess.Popen(worker_command(server.url, cache), env={**os.environ, **ONE_THREAD},
                                   stdout=log, stderr=subprocess.STDOUT)
         try:
             warm_runs = []
-            for _ in range(args.rounds + 1):  # the first one warms this process (torch, numba); not counted
-                run = queue(services, rig_id, spec)
+            for i in range(args.rounds + 1):  # the first run of each process is reported apart
+                run = first if i == 0 else queue(services, rig_id, spec)
                 record = wait(lambda: final(services, run), interval=0.2)
                 assert record.state == "succeeded", record.error
                 warm_runs.append({"train_s": record.result["wall_seconds"], "metrics": record.result["metrics"],
-                                  "writes_s": record.result["server_write_seconds"]})
+                                  "writes_s": record.result["server_write_seconds"],
+                                  "waited_s": record.result["upload_wait_seconds"]})
+                if i == 0:
+                    warm_startup = record.started_at.timestamp() - spawned
             # The first run of each process paid its first-use costs (below); the others are the
             # steady state of a long-lived worker, and of a process that trains run after run.
             ow, ww = [r["train_s"] for r in warm_offline], [r["train_s"] for r in warm_runs]
             rows["warm"] = {"offline_train_s": summary(ow[1:]), "worker_train_s": summary(ww[1:]),
                             "worker_writes_s": summary([r["writes_s"] for r in warm_runs[1:]]),
+                            "worker_waited_s": summary([r["waited_s"] for r in warm_runs[1:]]),
+                            "worker_startup_with_warm_up_s": warm_startup,
                             "overhead_pct": 100 * (statistics.median(ww[1:]) / statistics.median(ow[1:]) - 1),
                             "first_run_offline_s": ow[0], "first_run_worker_s": ww[0],
                             "same_metrics": all(r["metrics"] == offline[0]["metrics"] for r in warm_offline + warm_runs)}
@@ -307,10 +324,14 @@ def main() -> int:
     print(f"| train, warm worker (runs 2-{len(w['worker_train_s']['all']) + 1} of one worker) | "
           f"{spread(w['worker_train_s'])} | |")
     print(f"| worker overhead, warm (medians) | {w['overhead_pct']:+.1f} % | < 5 % |")
-    print(f"| of the worker's train: waiting on the server's answers, warm / fresh | "
+    print(f"| during the worker's train: its writes took (upload thread), warm / fresh | "
           f"{spread(w['worker_writes_s'], 3)} / {spread(o['worker_writes_s'], 3)} | |")
-    print(f"| first run of a process: offline / worker | {w['first_run_offline_s']:.2f} s / "
-          f"{w['first_run_worker_s']:.2f} s | |")
+    print(f"| during the worker's train: training waited on writes, warm / fresh | "
+          f"{spread(w['worker_waited_s'], 3)} / {spread(o['worker_waited_s'], 3)} | |")
+    print(f"| first run of a process: offline / worker (warmed up before its claim) | "
+          f"{w['first_run_offline_s']:.2f} s / {w['first_run_worker_s']:.2f} s | |")
+    print(f"| worker spawn to first claim, with its warm-up / without (fresh rows) | "
+          f"{w['worker_startup_with_warm_up_s']:.2f} s / {o['worker_startup_s']['median']:.2f} s | |")
     print(f"| start-up: offline process beyond its train / worker spawn to claim | {spread(o['offline_startup_s'])} / "
           f"{spread(o['worker_startup_s'])} | |")
     print(f"| worker outside train: fetch (blob cache warm) / predictions and last uploads | "

@@ -36,6 +36,7 @@ class WorkerOptions:
     max_runs: int | None = None          # exit after this many runs (tests, batch schedulers)
     exit_when_idle: float | None = None  # exit after the queue stayed empty this long
     give_up_after: float = 3600.0        # seconds the server may stay unreachable
+    warm_up: bool = True                 # a tiny run of its own before the first claim (worker/warmup.py)
 
 
 def describe_device(device: str) -> str:
@@ -87,6 +88,16 @@ class Worker:
         log.info("worker %s registered as %r at %s", self.id, self.options.name, self.options.server)
         return self.id
 
+    def warm_up(self) -> None:
+        """Pay the process's one-off costs before holding any lease (worker/warmup.py)."""
+        from worker.warmup import warm_up
+
+        try:
+            warm_up()
+        except Exception as exc:  # noqa: BLE001 - a failed warm-up costs only its purpose
+            log.warning("worker %s: warm-up failed (%s: %s); the first run pays its one-off costs",
+                        self.id, type(exc).__name__, exc)
+
     def claim(self) -> Claim | None:
         reply = self.client.json("POST", "/api/worker/claim", json={"worker": self.id})
         return None if reply is None else Claim.of(reply)
@@ -101,6 +112,8 @@ class Worker:
         except ApiError as exc:
             log.error("worker: the server refused to register this worker: %s", exc)
             return 2
+        if self.options.warm_up and not self.shutdown.is_set():
+            self.warm_up()
         idle_since = time.monotonic()
         while not self.shutdown.is_set():
             if self.options.max_runs is not None and len(self.outcomes) >= self.options.max_runs:

@@ -54,6 +54,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-runs", type=int, default=None, help="exit after this many runs")
     parser.add_argument("--exit-when-idle", type=float, default=None, metavar="SECONDS",
                         help="exit once the queue stayed empty this long")
+    parser.add_argument("--no-warm-up", dest="warm_up", action="store_false",
+                        help="claim at once, without first training a tiny run of its own (which pays the "
+                             "process's one-off imports and numba kernels before any lease is held)")
     parser.add_argument("--parent-pid", type=int, default=None,
                         help="stop (as on SIGTERM) once this process is gone (crossview serve --workers)")
     parser.add_argument("--log-level", default="INFO")
@@ -75,7 +78,7 @@ def run(args: argparse.Namespace) -> int:
                             name=args.name or f"{socket.gethostname()}:{os.getpid()}",
                             cache_dir=Path(args.cache_dir) if args.cache_dir else default_cache_dir(),
                             device=args.device, poll_seconds=args.poll_seconds, upload_seconds=args.upload_seconds,
-                            max_runs=args.max_runs, exit_when_idle=args.exit_when_idle)
+                            max_runs=args.max_runs, exit_when_idle=args.exit_when_idle, warm_up=args.warm_up)
     if args.token_file and not args.token:
         options.token = read_token_file(Path(args.token_file))
     worker = Worker(options)
