@@ -23,7 +23,7 @@ on loopback:
   training pays the process's one-off costs. The same spec is then run ``--rounds`` + 1 times
   in one process of each kind, a long-lived worker (warmed up before its first claim, as
   ``crossview worker`` does by default) and a process calling ``run_offline`` (what
-  ``crossview train`` runs) again and again; their runs after the first are the steady state
+  ``crossview train`` runs) again and again, their runs interleaved; those after the first are the steady state
   compared (goal: under 5 %), the first runs and the worker's warm-up reported apart.
 - queue-to-start latency: a run queued while a warm worker is idle; the time until the worker
   claimed it (the run's ``started_at`` minus its ``created_at``, both stamped by the server).
@@ -124,23 +124,38 @@ def offline_once(spec_path: Path, out: Path) -> dict:
 
 
 WARM_OFFLINE = """
-import json, sys, time
+import json, sys
 from crossview.train.offline import run_offline
 from crossview.train.spec import load_spec
-spec, out, runs = load_spec(sys.argv[1]), sys.argv[2], int(sys.argv[3])
-for i in range(runs):
-    run_offline(spec, f"{out}/run-{i}", progress=False)
-    result = json.load(open(f"{out}/run-{i}/result.json"))
+spec = load_spec(sys.argv[1])
+for out in sys.stdin:
+    run_offline(spec, out.strip(), progress=False)
+    result = json.load(open(out.strip() + "/result.json"))
     print(json.dumps({"train_s": result["wall_seconds"], "metrics": result["metrics"]}), flush=True)
 """
 
 
-def offline_warm(spec_path: Path, out: Path, runs: int) -> list[dict]:
-    """``runs`` offline trainings one after another in one process (what ``crossview train`` runs,
-    ``run_offline``): the wall_seconds of each; the first paid the process's first-use costs."""
-    done = subprocess.run([sys.executable, "-c", WARM_OFFLINE, str(spec_path), str(out), str(runs)], cwd=ROOT,
-                          env={**os.environ, **ONE_THREAD}, check=True, capture_output=True, text=True)
-    return [json.loads(line) for line in done.stdout.splitlines() if line.startswith("{")]
+class WarmOffline:
+    """One process that trains the spec offline (``run_offline``, what ``crossview train`` runs)
+    each time it is asked, so its runs after the first are warm, like a long-lived worker's,
+    and can be interleaved with the worker's runs."""
+
+    def __init__(self, spec_path: Path):
+        self.proc = subprocess.Popen([sys.executable, "-c", WARM_OFFLINE, str(spec_path)], cwd=ROOT,
+                                     env={**os.environ, **ONE_THREAD}, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                     text=True)
+
+    def run(self, out: Path) -> dict:
+        self.proc.stdin.write(f"{out}\n")
+        self.proc.stdin.flush()
+        while not (line := self.proc.stdout.readline()).startswith("{"):
+            if not line:
+                raise RuntimeError(f"the offline process exited {self.proc.wait()}")
+        return json.loads(line)
+
+    def close(self) -> None:
+        self.proc.stdin.close()
+        self.proc.wait(timeout=60)
 
 
 def worker_command(url: str, cache: Path, *extra: str) -> list[str]:
@@ -242,24 +257,33 @@ def main() -> int:
             "same_metrics": all(r["metrics"] == offline[0]["metrics"] for r in offline + fresh),
         }
 
-        warm_offline = offline_warm(spec_path, tmp / "offline-warm", args.rounds + 1)
+        # Steady state: a long-lived worker, as a service runs them (it warms up before its first
+        # claim), and one offline process asked for run after run; their runs interleaved.
+        warm_process = WarmOffline(spec_path)
+        warm_offline = [warm_process.run(tmp / "offline-warm-0")]
         log = open(log_path, "ab")
-        # A long-lived worker, as a service runs them (it warms up before its first claim).
         first = queue(services, rig_id, spec)
         spawned = time.time()
         worker = subprocess.Popen(worker_command(server.url, cache), env={**os.environ, **ONE_THREAD},
                                   stdout=log, stderr=subprocess.STDOUT)
         try:
             warm_runs = []
-            for i in range(args.rounds + 1):  # the first run of each process is reported apart
-                run = first if i == 0 else queue(services, rig_id, spec)
+
+            def worker_run(run: int | None = None) -> None:
+                run = run or queue(services, rig_id, spec)
                 record = wait(lambda: final(services, run), interval=0.2)
                 assert record.state == "succeeded", record.error
                 warm_runs.append({"train_s": record.result["wall_seconds"], "metrics": record.result["metrics"],
                                   "writes_s": record.result["server_write_seconds"],
-                                  "waited_s": record.result["upload_wait_seconds"]})
-                if i == 0:
-                    warm_startup = record.started_at.timestamp() - spawned
+                                  "waited_s": record.result["upload_wait_seconds"], "started_at": record.started_at})
+
+            worker_run(first)
+            warm_startup = warm_runs[0]["started_at"].timestamp() - spawned
+            for round_ in range(1, args.rounds + 1):
+                sides = [lambda: warm_offline.append(warm_process.run(tmp / f"offline-warm-{round_}")), worker_run]
+                for side in (sides if round_ % 2 else sides[::-1]):
+                    side()
+            warm_process.close()
             # The first run of each process paid its first-use costs (below); the others are the
             # steady state of a long-lived worker, and of a process that trains run after run.
             ow, ww = [r["train_s"] for r in warm_offline], [r["train_s"] for r in warm_runs]

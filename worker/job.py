@@ -335,20 +335,25 @@ class RunJob:
                 callbacks = loop.Callbacks(on_metrics=on_metrics, on_record=on_record, on_checkpoint=on_checkpoint,
                                            should_stop=lambda: self.flags.any() or uploads.failed)
                 result = loop.train(spec, data, eval_set, callbacks, resume=resume, priors=priors)
-                uploads.drain()  # raises what a write raised: a 409 (cancel, lost lease), the server gone
-                if self.flags.lost.is_set():
-                    return "lost"
-                if self.flags.cancelled.is_set():
-                    log.info("run %s: stopped after iteration %s (cancelled)", self.claim.run, self.done_iteration)
-                    return "cancelled"
-                if result.cancelled:  # SIGTERM: checkpoint this iteration, then give the run back
-                    return self._release(recorder, rrd_path, checkpoint_path, loop_state, self.done_iteration)
+                if result.cancelled or self.flags.lost.is_set() or self.flags.cancelled.is_set() or uploads.failed:
+                    uploads.drain()  # raises what a write raised: a 409 (cancel, lost lease), the server gone
+                    if self.flags.lost.is_set():
+                        return "lost"
+                    if self.flags.cancelled.is_set():
+                        log.info("run %s: stopped after iteration %s (cancelled)", self.claim.run,
+                                 self.done_iteration)
+                        return "cancelled"
+                    if result.cancelled:  # SIGTERM: checkpoint this iteration, then give the run back
+                        return self._release(recorder, rrd_path, checkpoint_path, loop_state, self.done_iteration)
+            # Trained, and the recorder closed (its footer written): where `crossview train`'s
+            # wall_seconds ends. The writes still queued are the worker's tail (finish_seconds).
+            trained = time.perf_counter()
+            writes_in_training, waited_in_training = self.write_seconds, uploads.waited
+            uploads.drain()
         finally:
             uploads.close()
             self.upload_wait_seconds = uploads.waited
-        # The recorder is closed: its footer is written; send the rest, then the metrics and result.
-        trained = time.perf_counter()
-        writes_in_training, waited_in_training = self.write_seconds, self.upload_wait_seconds
+        # Send the rest of the recording, then the metrics, predictions and result.
         self.upload_recording(rrd_path)
         self.send_metrics()
         predictions = self.upload_predictions(checkpoint_path, spec)
@@ -366,7 +371,8 @@ class RunJob:
             "fetch_seconds": started - fetch_started,
             "finish_seconds": time.perf_counter() - trained,
             # During wall_seconds: how long the writes took on the upload thread, and how long
-            # the training thread waited on them (a full queue, the last ones at the end).
+            # the training thread waited on them (a full queue); the wait for the last ones
+            # after it is in finish_seconds.
             "server_write_seconds": writes_in_training,
             "upload_wait_seconds": waited_in_training,
         }
