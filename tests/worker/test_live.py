@@ -21,7 +21,7 @@ from tests.server import postgres
 from tests.server.conftest import serve_process, serving
 from tests.server.rigdata import loaded_rig
 from tests.worker.test_serve_workers import alive
-from tests.worker.service import (TINY, expected_entities, open_recording, queue_runs, read_recording, wait_for,
+from tests.worker.service import (expected_entities, open_recording, queue_runs, read_recording, wait_for,
                                   wait_until_final)
 from worker.live import LiveProxy as WorkerLive
 from worker.live import proxy_address
