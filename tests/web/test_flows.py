@@ -139,6 +139,12 @@ def test_rig_upload_check_launch_runs_results_viewer(service, page, rig_folder, 
                            "![...document.querySelectorAll('#results-table td.num')].some((c) => c.textContent.startsWith('–'))")
     assert [page.locator("#results-table tbody th").nth(i).inner_text() for i in range(3)] == METHODS
     assert page.locator("#results-table td.best").count() >= 2  # one per column at least
+    # The table the page drew is the API's: no number made up in the browser.
+    results = service.api.get(f"/api/comparisons/{comparison_id}/results").json()
+    from_api = sorted(f"{v:.3f}" for row in results["rows"] for v in row["iou"] + row["pixel_acc"])
+    on_page = sorted(t.replace("(best)", "").replace("★", "").strip()
+                     for t in page.locator("#results-table td.num").all_inner_texts())
+    assert on_page == from_api, (on_page, json.dumps(results))
     for chart in ("#results-plot svg:nth-child(1)", "#results-plot svg:nth-child(2)"):
         assert sorted(page.locator(f"{chart} g.series").evaluate_all("gs => gs.map((g) => g.dataset.series)")) == sorted(METHODS)
     page.wait_for_function("() => document.querySelectorAll('#curves svg:first-child g.series').length === 3")
@@ -222,13 +228,3 @@ def test_rig_upload_check_launch_runs_results_viewer(service, page, rig_folder, 
     assert "3 succeeded" in page.inner_text("main table")
     assert_labelled(page, "comparisons page")
     shot(page, "10-comparisons-list")
-
-
-def test_results_json_matches_the_page(service):
-    """The table the page drew is the API's (no number made up in the browser)."""
-    comparisons = service.api.get("/api/comparisons").json()["comparisons"]
-    if not comparisons:
-        pytest.skip("runs after the flow test")
-    results = service.api.get(f"/api/comparisons/{comparisons[0]['id']}/results").json()
-    assert [row["method"] for row in results["rows"]] == METHODS
-    assert all(v is not None for row in results["rows"] for v in row["iou"] + row["pixel_acc"]), json.dumps(results)
