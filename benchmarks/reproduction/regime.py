@@ -12,6 +12,12 @@ OUT/regime.json.
 
 ``--side`` is the split of docs/regimes.md: ``tuning`` may inform a choice, ``heldout`` only
 reports; the script refuses seeds and families of the other side.
+
+``--spec-set KEY=VALUE`` (repeatable) sets a spec field of every run, for a candidate default:
+``transfer_robust=1``, ``lambda_s=0.1``, ``cross_supervision.labeled_per_triplet=2``. VALUE is read
+as JSON where it parses (numbers, true, null), else as a string. A run whose spec differs is
+trained again, so give each setting its own ``--out``; a setting that leaves ``no_aug`` alone
+(every L_S and prior field) can run ``--methods prior,cross`` beside the default's ``no_aug``.
 """
 from __future__ import annotations
 
@@ -64,6 +70,25 @@ def make_rig(family: str, seed: int, out: Path) -> tuple[Path, str]:
     return folder, "half"
 
 
+def spec_overrides(items: list[str]) -> dict:
+    """``--spec-set`` items as ExperimentSpec fields; ``a.b=v`` sets field b of the sub-object a."""
+    out: dict = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        if not sep or not key:
+            raise ValueError(f"--spec-set {item!r}: expected KEY=VALUE")
+        try:
+            value = json.loads(text)
+        except json.JSONDecodeError:
+            value = text
+        head, _, field = key.partition(".")
+        if field:
+            out.setdefault(head, {})[field] = value
+        else:
+            out[head] = value
+    return out
+
+
 def run_unit(family: str, seed: int, args) -> tuple[str, int, list[dict], float]:
     import torch
 
@@ -76,7 +101,7 @@ def run_unit(family: str, seed: int, args) -> tuple[str, int, list[dict], float]
     counts = args.labeled_real if "middlebury" in FAMILIES[family] else args.labeled
     base = ExperimentSpec(rig=str(rig), labeled_count=1, preset="small", input_size=args.size,
                           iterations=args.iterations, lr=args.lr, seed=seed, device="cpu", record_views=0,
-                          eval_interval=args.iterations)
+                          eval_interval=args.iterations, **args.spec_set)
     rows = run_grid(base, args.methods, counts, Path(args.out) / f"{family}-s{seed}", pool=pool,
                     progress=False, log=lambda s: print(f"{family} s{seed}: {s}", file=sys.stderr, flush=True))
     return family, seed, rows, time.perf_counter() - started
@@ -119,6 +144,8 @@ def main(argv=None) -> int:
     parser.add_argument("--lr", type=float, default=3e-3)
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--spec-set", action="append", default=[], metavar="KEY=VALUE",
+                        help="a spec field of every run (repeatable), e.g. transfer_robust=1")
     parser.add_argument("--out", default="runs/regime")
     args = parser.parse_args(argv)
     side = TUNING if args.side == "tuning" else HELDOUT
@@ -129,6 +156,13 @@ def main(argv=None) -> int:
         parser.error(f"--side {args.side}: {wrong} belong to the other side of docs/regimes.md's split")
     if args.jobs > 2:
         parser.error("--jobs: at most 2 (the machine is shared)")
+    from crossview.train.spec import ExperimentSpec, SpecError
+
+    try:
+        args.spec_set = spec_overrides(args.spec_set)
+        ExperimentSpec(rig="x", labeled_count=1, **args.spec_set)  # a bad field fails here, not in a worker
+    except (ValueError, SpecError) as exc:
+        parser.error(f"--spec-set: {exc}")
     args.methods = args.methods.split(",")
     args.labeled = [int(k) for k in args.labeled.split(",")]
     args.labeled_real = [int(k) for k in args.labeled_real.split(",")]
