@@ -84,7 +84,7 @@ def test_keyboard_only_video_and_coco_upload_and_a_launch_on_picked_cameras(serv
     chooser = open_chooser_by_key(page, "#upload-files", " ")
     assert chooser.is_multiple()
     chooser.set_files([str(p) for p in media["videos"]])
-    wait_for_batch(page, f"done: {CAMERAS} uploaded, 0 failed")
+    wait_for_batch(page, f"done: {CAMERAS} uploaded, 0 failed ({CAMERAS + 1} uploaded, 0 failed in 2 batches)")
     kinds = page.locator("table.uploads tbody tr").evaluate_all(
         "rows => rows.map((r) => [...r.cells].slice(0, 3).map((c) => c.textContent))")
     assert kinds[1:] == [[f"cam{k:02d}.avi", "video", f"cam{k:02d}"] for k in range(CAMERAS)]
@@ -93,7 +93,7 @@ def test_keyboard_only_video_and_coco_upload_and_a_launch_on_picked_cameras(serv
     assert (rig["cameras"], rig["frames"], rig["images"], rig["masks"]) == (CAMERAS, FRAMES, CAMERAS * FRAMES, 0)
 
     open_chooser_by_key(page, "#upload-files", "Enter").set_files(str(media["coco"]))
-    wait_for_batch(page, "done: 1 uploaded, 0 failed")
+    wait_for_batch(page, f"done: 1 uploaded, 0 failed ({CAMERAS + 2} uploaded, 0 failed in 3 batches)")
     assert page.locator("table.uploads tbody tr").last.locator("td").nth(1).inner_text() == "mask"
     masked = len(COCO_CAMERAS) * FRAMES
     page.wait_for_function(f"() => document.querySelectorAll('table.frames td.masked').length === {masked}")

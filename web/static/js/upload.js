@@ -130,6 +130,8 @@ export function uploadPanel(rigId, onDone) {
     }
   }
 
+  let batches = 0, allOk = 0, allFailed = 0;  // over every batch dropped or chosen on this page
+
   async function start(files) {
     const entries = pairColmap(files.filter((f) => !f.name.startsWith(".")).map((f) => classify(f, kind.value)))
       .sort((a, b) => (ORDER[a.kind] ?? 3) - (ORDER[b.kind] ?? 3) || a.path.localeCompare(b.path));
@@ -160,7 +162,11 @@ export function uploadPanel(rigId, onDone) {
       await Promise.all([worker(), worker()]);
       if (group === 0 && queue.length === 0 && jobs.some((j) => j.entry.kind === "calibration")) await onDone();
     }
-    summary.textContent = `done: ${ok} uploaded, ${failed} failed`;
+    // The table keeps every batch's rows; the summary names this batch and, after the first, the
+    // whole table, so "done: 1 uploaded" under six uploaded rows reads as what it is.
+    batches += 1; allOk += ok; allFailed += failed;
+    summary.textContent = `done: ${ok} uploaded, ${failed} failed`
+      + (batches > 1 ? ` (${allOk} uploaded, ${allFailed} failed in ${batches} batches)` : "");
     await onDone();
   }
 
