@@ -61,8 +61,12 @@ class LiveProxy:
         if not binary.is_file():
             raise RuntimeError(f"no rerun CLI at {binary} (the rerun-sdk wheel installs it; or set RERUN_CLI_PATH)")
         self._check_port_free()  # else the wait below would take another program's port for the proxy
+        # The web viewer crossview serves is another origin than the proxy's port: without a CORS
+        # pattern rerun allows localhost origins only, so a browser on a lab's network could not
+        # watch. The proxy has no authentication of its own (anyone who reaches its port can read
+        # it), so allowing every origin opens nothing a direct client could not already do.
         command = [str(binary), "--serve-grpc", "--bind", self.host, "--port", str(self.port),
-                   "--server-memory-limit", self.memory_limit]
+                   "--server-memory-limit", self.memory_limit, "--cors-allow-origin", "*"]
         out = open(self.log_path, "ab") if self.log_path else subprocess.DEVNULL
         try:
             self.proc = subprocess.Popen(command, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
@@ -105,3 +109,15 @@ class LiveProxy:
         except subprocess.TimeoutExpired:
             self.proc.kill()
             self.proc.wait()
+
+
+def live_url(settings, host: str | None) -> str | None:
+    """The live proxy's URL as a client that reached this server at ``host`` reaches it (a worker
+    in its claim, a browser on a run's page): CROSSVIEW_LIVE_URL when set, else that host on the
+    proxy's port; None when the server has no live view."""
+    if not settings.live:
+        return None
+    if settings.live_url:
+        return settings.live_url
+    host = host or "127.0.0.1"
+    return f"rerun+http://{f'[{host}]' if ':' in host else host}:{settings.live_port}/proxy"

@@ -118,6 +118,8 @@ class RunRead(RunSummaryRead):
     lease_expires_at: datetime | None
     error: str | None
     result: dict[str, Any] | None
+    live_url: str | None = Field(default=None, description="while the run is running on a server started with "
+                                 "--live: the rerun gRPC proxy its worker streams to (open it in a rerun viewer)")
 
     @classmethod
     def of(cls, run: RunRecord) -> "RunRead":

@@ -12,6 +12,7 @@ from fastapi.security import HTTPAuthorizationCredentials
 
 from server.deps import ServicesDep, UserDep, _bearer, require_user
 from server.domain import TokenInfo
+from server.live_proxy import live_url
 from server.routes.errors import ERRORS, ErrorRead, http_errors
 from server.run_schemas import MetricSeriesRead, MetricsRead, RunListedRead, RunPage, RunRead, RunState
 
@@ -46,9 +47,12 @@ def list_runs(services: ServicesDep, _: UserDep,
 
 
 @router.get("/{run}", response_model=RunRead, responses=NOT_FOUND)
-def read_run(run: RunId, services: ServicesDep, _: UserDep) -> RunRead:
+def read_run(run: RunId, request: Request, services: ServicesDep, _: UserDep) -> RunRead:
     with http_errors():
-        return RunRead.of(services.runs.get(run))
+        read = RunRead.of(services.runs.get(run))
+    if read.state == "running":  # its worker tees to the proxy (serve --live) only while it runs
+        read.live_url = live_url(services.settings, request.url.hostname)
+    return read
 
 
 @router.post("/{run}/cancel", response_model=RunRead, responses={**NOT_FOUND, **WRONG_STATE})

@@ -14,6 +14,7 @@ from fastapi import APIRouter, Depends, HTTPException, Query, Request, Response,
 from starlette.concurrency import run_in_threadpool
 
 from server.deps import ServicesDep, WorkerDep
+from server.live_proxy import live_url
 from server.domain import NotFound, TokenInfo
 from server.routes.errors import ERRORS, ErrorRead, http_errors
 from server.schemas_worker import (CheckpointRefRead, CheckpointStored, ChunkRead, ClaimRead, ClaimRequest,
@@ -73,18 +74,6 @@ def register(body: WorkerRegister, services: ServicesDep, token: WorkerDep) -> W
                       heartbeat_seconds=heartbeat_seconds(services))
 
 
-def live_url(services: Services, request: Request) -> str | None:
-    """The live proxy as this worker reaches it: CROSSVIEW_LIVE_URL, or this server's host as the
-    worker named it (its request's Host) on the proxy's port."""
-    settings = services.settings
-    if not settings.live:
-        return None
-    if settings.live_url:
-        return settings.live_url
-    host = request.url.hostname or "127.0.0.1"
-    return f"rerun+http://{f'[{host}]' if ':' in host else host}:{settings.live_port}/proxy"
-
-
 @router.post("/claim", response_model=ClaimRead, responses={204: {"description": "no run is queued"}})
 def claim(body: ClaimRequest, request: Request, services: ServicesDep, store: StoreDep, token: WorkerDep):
     """The oldest queued run, leased to the worker; 204 when the queue is empty."""
@@ -101,7 +90,7 @@ def claim(body: ClaimRequest, request: Request, services: ServicesDep, store: St
                      manifest_hash=run.manifest_hash, manifest_url=f"/api/manifests/{run.manifest_hash}",
                      resume=resume, lease_expires_at=run.lease_expires_at,
                      lease_seconds=services.settings.lease_seconds, heartbeat_seconds=heartbeat_seconds(services),
-                     live_url=live_url(services, request))
+                     live_url=live_url(services.settings, request.url.hostname))
 
 
 def _refused(store: WorkerRunStore, run: int, lease: LeaseBody) -> HTTPException:

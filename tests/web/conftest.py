@@ -66,7 +66,7 @@ class Processes:
 class Service:
     """A real ``crossview serve`` on a loopback port, and optionally real workers beside it."""
 
-    def __init__(self, root: Path, processes: Processes, workers: int = 0):
+    def __init__(self, root: Path, processes: Processes, workers: int = 0, serve_args: tuple[str, ...] = ()):
         self.root = root
         self.processes = processes
         self.port = _free_port()
@@ -75,7 +75,7 @@ class Service:
         # --workers N: the server's own local worker processes (crossview serve --workers).
         processes.start("serve", crossview("serve", "--port", str(self.port), "--data-dir", str(self.data),
                                            "--workers", str(workers), "--worker-threads", "1",
-                                           "--log-level", "warning"))
+                                           "--log-level", "warning", *serve_args))
         deadline = time.monotonic() + 90
         while True:
             try:

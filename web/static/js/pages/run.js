@@ -38,11 +38,15 @@ export async function runPage(main, id) {
   const log = h("pre", { class: "log", id: "run-log", tabindex: "0", "aria-label": "log tail" });
   const overlay = h("select", { id: "overlay-runs", multiple: true, size: Math.min(6, Math.max(2, others.length)) },
     others.map((r) => h("option", { value: r.id }, `#${r.id} ${r.method} L${r.labeled} (${r.state})`)));
+  // Filled while the run runs on a server started with --live (run.live_url): the viewer connects
+  // to rerun's gRPC proxy and receives each iteration as the worker logs it.
+  const live = h("div", { id: "live-view" });
   const rrd = recordingUrl(id);
   const viewer = `/viewer/?url=${encodeURIComponent(rrd)}`;
   const downloads = h("section", { "aria-labelledby": "downloads-title" }, h("h2", { id: "downloads-title" }, "Recording and downloads"),
     h("p", {}, h("a", { class: "button-like", id: "open-viewer", href: viewer, target: "_blank" }, "Open in viewer"),
       " the rerun web viewer shipped with the installed rerun-sdk (also while the run goes)."),
+    live,
     h("p", {}, h("label", { for: "desktop-command" }, "Desktop viewer: "),
       h("input", { id: "desktop-command", class: "command", readonly: true, value: `rerun ${rrd}`, size: 60 })),
     h("ul", { class: "downloads" },
@@ -84,6 +88,15 @@ export async function runPage(main, id) {
             run.comparison_id ? [" · ", h("a", { href: `#/comparisons/${run.comparison_id}` }, `comparison ${run.comparison_id}`)] : null),
           h("p", {}, `IoU ${fmt(overall.iou)} · pixel accuracy ${fmt(overall.pixel_acc)}`, " ", runActions(run, poke)),
           run.error ? errorBox(run.error) : null));
+      }
+      if (live.dataset.url !== (run.live_url || "")) {
+        live.dataset.url = run.live_url || "";
+        keepFocus(live, () => clear(live, run.live_url ? [
+          h("p", {}, h("a", { class: "button-like", id: "watch-live", href: `/viewer/?url=${encodeURIComponent(run.live_url)}`,
+            target: "_blank" }, "Watch live"), " the same viewer, connected to the server's live stream: "
+            + "iterations arrive as the worker logs them (every run streaming now, this one among them)."),
+          h("p", {}, h("label", { for: "live-command" }, "Desktop viewer, live: "),
+            h("input", { id: "live-command", class: "command", readonly: true, value: `rerun ${run.live_url}`, size: 60 }))] : []));
       }
       clear(charts, chartOf("loss/", "Losses", "loss", shown, metrics, id, run.spec.iterations),
         chartOf("metric/", "Metrics of the evaluation views", "value", shown, metrics, id, run.spec.iterations));

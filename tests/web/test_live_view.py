@@ -1,0 +1,76 @@
+"""``crossview serve --live`` in the browser: while a run runs, its page offers the live stream
+(``run.live_url``), and the bundled web viewer opened from that link connects to rerun's gRPC
+proxy (another origin: the proxy must answer CORS) and shows the run's recording as the worker
+streams it. Real server, proxy, worker and Chromium; the viewer's own state is read back."""
+from __future__ import annotations
+
+import subprocess
+import time
+from urllib.parse import parse_qs, urlparse
+
+import pytest
+
+from tests.web.conftest import Service, _free_port, crossview, protobuf_strings, shot
+from tests.web.test_scale import upload_rig
+
+
+@pytest.fixture(scope="module")
+def service(tmp_path_factory, processes) -> Service:
+    live_port = _free_port()
+    started = Service(tmp_path_factory.mktemp("service"), processes, serve_args=("--live", "--live-port", str(live_port)))
+    started.live_url = f"rerun+http://127.0.0.1:{live_port}/proxy"
+    return started
+
+
+def test_a_running_run_links_its_live_stream_and_the_viewer_receives_it(service, page, tmp_path):
+    folder = tmp_path / "rig"
+    subprocess.run(crossview("synth", "--rig", "dome", "--cameras", "4", "--frames", "2", "--size", "64x48",
+                             "--out", str(folder)), check=True, capture_output=True)
+    rig = upload_rig(service.api, folder)
+    # Long enough to still be running while the page and the viewer load; cancelled at the end.
+    response = service.api.post("/api/comparisons", json={
+        "rig": str(rig["id"]), "name": "live", "cells": [{"method": "cross", "labeled_cameras": ["cam00", "cam01"]}],
+        "base_spec": {"preset": "tiny", "iterations": 20000, "input_size": 32, "log_interval": 5,
+                      "eval_interval": 50, "checkpoint_interval": 1000, "record_views": 2}})
+    assert response.status_code == 201, response.text[:1000]
+    [run] = [r["id"] for r in service.api.get("/api/runs", params={"comparison": response.json()["id"]}).json()["runs"]]
+    # Not running yet: no live link (the proxy only gets what a running worker tees).
+    assert service.api.get(f"/api/runs/{run}").json()["live_url"] is None
+    service.start_worker()
+    deadline = time.monotonic() + 180
+    while (record := service.api.get(f"/api/runs/{run}").json())["state"] != "running":
+        assert record["state"] == "queued" and time.monotonic() < deadline, (record["state"], service.processes.logs())
+        time.sleep(0.2)
+    assert record["live_url"] == service.live_url
+
+    page.goto(f"{service.url}/#/runs/{run}")
+    page.wait_for_selector("#watch-live")
+    href = page.get_attribute("#watch-live", "href")
+    assert parse_qs(urlparse(href).query)["url"] == [service.live_url]
+    assert page.input_value("#live-command") == f"rerun {service.live_url}"
+    shot(page, "15-run-with-live-link")
+
+    page.goto(f"{service.url}{href}")
+    page.wait_for_function("() => window._handle", timeout=120_000)
+    # The viewer's own state (WebHandle.viewer_state()) names the run's recording once the stream
+    # has reached it through the proxy; a viewer that cannot reach the proxy shows none. (Here the
+    # page's origin is loopback, which rerun allows anyway; tests/worker/test_live.py checks that
+    # the proxy allows a lab network's origin too.)
+    want = f"Recording:crossview:{run}"
+    page.wait_for_function("(want) => new TextDecoder().decode(window._handle.viewer_state()).includes(want)",
+                           arg=want, timeout=120_000)
+    state = protobuf_strings(page.evaluate("Array.from(window._handle.viewer_state())"))
+    assert want in state, sorted(state)
+    # Iterations keep arriving while it runs: the viewer's store grows between two reads.
+    held = lambda: len(page.evaluate("Array.from(window._handle.save_recording())"))  # noqa: E731
+    first = held()
+    page.wait_for_function("(n) => window._handle.save_recording().length > n", arg=first, timeout=60_000)
+    assert service.api.get(f"/api/runs/{run}").json()["state"] == "running"
+    assert not [line for line in page.console_lines if "Rerun has crashed" in line]
+    shot(page, "16-viewer-live")
+    assert service.api.post(f"/api/runs/{run}/cancel").status_code == 200
+    deadline = time.monotonic() + 60
+    while (record := service.api.get(f"/api/runs/{run}").json())["state"] == "running":
+        assert time.monotonic() < deadline
+        time.sleep(0.2)
+    assert record["state"] == "cancelled" and record["live_url"] is None
