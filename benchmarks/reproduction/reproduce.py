@@ -120,17 +120,49 @@ def unit_setup(unit: Unit, args) -> tuple[Path, str, list[int], Path]:
     return folder, pool, args.labeled_real if is_real(rig) else args.labeled_families, out / unit_name(unit)
 
 
+def finished_counts(base: ExperimentSpec, methods: list[str], counts: list[int], grid: Path, pool: str) -> list[int]:
+    """The labeled counts of a unit whose every method has a finished run of exactly its spec."""
+    from crossview.compare import _finished_with, grid_specs, label_pool
+    from crossview.formats.rig_folder import RigFolder
+
+    names = RigFolder.open(base.rig).rig.names
+    specs = grid_specs(base, names, methods, counts, label_pool(names, pool))
+    return [k for k in counts if all(_finished_with(grid / s.name, s) for s in specs if len(s.labeled_cameras) == k)]
+
+
 def run_unit(unit: Unit, args) -> tuple[Unit, list[dict]]:
-    """One unit's grid (methods x labeled counts), in a worker process."""
+    """One unit's grid (methods x labeled counts), in a worker process. With ``--finished-only``
+    nothing is trained: only the counts whose runs all finished are read (none: an empty list)."""
     import torch
 
     torch.set_num_threads(args.threads)
     rig, seed, draw = unit
-    folder, pool, counts, grid = unit_setup(unit, args)
     log = lambda s: print(f"  [{unit_name(unit)}] {s}", flush=True)  # noqa: E731
-    rows = run_grid(base_spec(folder, args, seed + DRAW_STRIDE * draw), args.methods, counts, grid, pool=pool,
-                    progress=False, log=log)
+    if args.finished_only and not is_real(rig) and not regime_rig_exists(unit, args):
+        return unit, []  # its rig was never written: nothing of it was trained
+    folder, pool, counts, grid = unit_setup(unit, args)
+    base = base_spec(folder, args, seed + DRAW_STRIDE * draw)
+    if args.finished_only:
+        counts = finished_counts(base, args.methods, counts, grid, pool)
+        if not counts:
+            return unit, []
+        log = lambda s: None  # noqa: E731  (every run is kept; nothing to say)
+    rows = run_grid(base, args.methods, counts, grid, pool=pool, progress=False, log=log)
     return unit, rows
+
+
+def regime_rig_exists(unit: Unit, args) -> bool:
+    rig, seed, _ = unit
+    out = Path(args.out)
+    folder = make_rig_folder(rig, seed, out)
+    return (folder / "rig.json").exists()
+
+
+def make_rig_folder(rig: str, seed: int, out: Path) -> Path:
+    """Where a unit's rig folder is (or would be) written, without writing it."""
+    if rig in RIG_KINDS:
+        return out / f"seed{seed}" / "rigs" / rig
+    return out / "rigs" / f"{rig}-s{seed}"
 
 
 def mean_rows(units: dict[Unit, list[dict]]) -> list[dict]:
@@ -251,7 +283,13 @@ def unit_lines(per_unit: dict[Unit, list[dict]], methods: list[str]) -> list[str
     return lines
 
 
-def markdown(results: dict, per_unit: dict, args, timing: dict, check_rows, command: str, wall: float) -> str:
+def unit_counts(unit: Unit, args) -> list[int]:
+    rig = unit[0]
+    return args.labeled if rig in RIG_KINDS else args.labeled_real if is_real(rig) else args.labeled_families
+
+
+def markdown(results: dict, per_unit: dict, args, timing: dict, check_rows, command: str, wall: float,
+             missing: list[str] = ()) -> str:
     kinds = [k for k in results if k in RIG_KINDS]
     families = [k for k in results if k not in RIG_KINDS]
     methods = [m for m in args.methods if any(r["method"] == m for k in results for r in results[k])]
@@ -264,6 +302,9 @@ def markdown(results: dict, per_unit: dict, args, timing: dict, check_rows, comm
              + "".join(f", {name} {value}" for name, value in spec_settings(args.set).items()) +
              f". Units: {args.draws} labeled draw(s) per seed (run seed = seed + {DRAW_STRIDE} x draw). "
              "Cells: mean ± sample standard deviation over units; gains over no_aug paired by unit.", ""]
+    if missing:
+        lines += [f"**Not measured yet** (a reproduction stopped for time; this report holds the finished cells "
+                  f"only, `--finished-only`): {', '.join(missing)}.", ""]
     if kinds:
         counts = sorted({r["labeled"] for k in kinds for r in results[k]})
         lines += [f"Table 1 rigs: {args.cameras} cameras x {args.frames} frames at {args.image_size}, seeds "
@@ -322,6 +363,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--jobs", type=int, default=2, help="worker processes")
     p.add_argument("--threads", type=int, default=1, help="torch threads per worker")
     p.add_argument("--dry-run", action="store_true", help="print the units and their base spec; train nothing")
+    p.add_argument("--finished-only", action="store_true",
+                   help="train nothing: report the (unit, labeled count) cells whose runs all finished, and "
+                        "name the ones left out (a reproduction stopped for time)")
     p.add_argument("--doc", help="write the markdown report here (e.g. docs/reproduction.md)")
     args = p.parse_args(argv)
     args.seeds, args.family_seeds = int_list(args.seeds), int_list(args.family_seeds)
@@ -355,7 +399,7 @@ def main(argv=None) -> int:
         print(f"{len(units)} units, base spec (beyond the spec's defaults) for every one: {json.dumps(changed)}")
         for unit in units:
             rig, seed, draw = unit
-            counts = args.labeled if rig in RIG_KINDS else args.labeled_real if is_real(rig) else args.labeled_families
+            counts = unit_counts(unit, args)
             print(f"  {unit_name(unit)}: run seed {seed + DRAW_STRIDE * draw}, labeled {counts}, methods "
                   f"{','.join(args.methods)}")
         return 0
@@ -366,10 +410,19 @@ def main(argv=None) -> int:
         for future in as_completed(futures):
             unit, rows = future.result()
             per_unit[unit] = rows
-            print(f"== {unit_name(unit)} ({(time.time() - started) / 60:.1f} min)", flush=True)
-            print(format_table(rows, args.methods, sorted({r["labeled"] for r in rows})), flush=True)
-    per_unit = {unit: per_unit[unit] for unit in units}  # stable order
-    rigs = list(dict.fromkeys(rig for rig, _, _ in units))
+            if rows:
+                print(f"== {unit_name(unit)} ({(time.time() - started) / 60:.1f} min)", flush=True)
+                print(format_table(rows, args.methods, sorted({r["labeled"] for r in rows})), flush=True)
+    # Cells a --finished-only report lacks: (unit, labeled count) pairs asked for but not finished.
+    missing = [f"{unit_name(u)} at {k}" for u in units for k in unit_counts(u, args)
+               if k not in {r["labeled"] for r in per_unit[u]}]
+    if missing:
+        print(f"not finished, left out of this report: {', '.join(missing)}")
+    per_unit = {unit: per_unit[unit] for unit in units if per_unit[unit]}  # stable order
+    if not per_unit:
+        print("no unit has a finished run: nothing to report")
+        return 1
+    rigs = list(dict.fromkeys(rig for rig, _, _ in per_unit))
     results = {rig: mean_rows({u: rows for u, rows in per_unit.items() if u[0] == rig}) for rig in rigs}
 
     every = [r for rows in per_unit.values() for r in rows]
@@ -399,11 +452,11 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     (out / "reproduce.json").write_text(json.dumps({
         "args": vars(args), "results": results, "per_unit": {unit_name(u): rows for u, rows in per_unit.items()},
-        "timing": timing, "checks": check_rows, "wall_seconds": wall}, indent=1))
+        "timing": timing, "checks": check_rows, "wall_seconds": wall, "not_finished": missing}, indent=1))
     if args.doc:
         command = shlex.join(["python", "benchmarks/reproduction/reproduce.py",
                               *(argv if argv is not None else sys.argv[1:])])
-        Path(args.doc).write_text(markdown(results, per_unit, args, timing, check_rows, command, wall))
+        Path(args.doc).write_text(markdown(results, per_unit, args, timing, check_rows, command, wall, missing))
         print(f"wrote {args.doc}")
     return 0
 

@@ -48,3 +48,22 @@ def test_mean_rows_pair_gains_by_unit():
     assert cross["seeds"] == 2 and cross["units"] == ["dome16-s100", "dome16-s100-d1"]
     assert cross["gain"] == pytest.approx(0.06) and cross["gain_values"] == pytest.approx([0.1, 0.02])
     assert cross["gain_std"] == pytest.approx(0.0565685, abs=1e-6)
+
+
+def test_finished_only_reports_the_finished_cells_and_names_the_rest(tmp_path, capsys):
+    out, doc = tmp_path / "reproduce", tmp_path / "report.md"
+    tiny = ["--rigs", "", "--families", "dome16", "--family-seeds", "100", "--methods", "no_aug",
+            "--preset", "tiny", "--size", "32", "--iterations", "2", "--jobs", "1", "--out", str(out)]
+    assert reproduce.main([*tiny, "--labeled-families", "2,5", "--finished-only"]) == 1  # nothing trained yet
+    assert "nothing to report" in capsys.readouterr().out
+    assert not (out / "dome16-s100").exists()
+    assert reproduce.main([*tiny, "--labeled-families", "2"]) == 0  # trains the 2-label cell only
+    trained = sorted(p.name for p in (out / "dome16-s100").iterdir() if p.is_dir())
+    capsys.readouterr()
+    assert reproduce.main([*tiny, "--labeled-families", "2,5", "--finished-only", "--doc", str(doc)]) == 0
+    printed = capsys.readouterr().out
+    assert "not finished, left out of this report: dome16-s100 at 5" in printed
+    assert sorted(p.name for p in (out / "dome16-s100").iterdir() if p.is_dir()) == trained  # nothing new trained
+    report = doc.read_text()
+    assert "**Not measured yet**" in report and "dome16-s100 at 5" in report
+    assert "| dome16-s100 | 2 |" in report
