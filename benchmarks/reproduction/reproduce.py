@@ -295,8 +295,11 @@ def markdown(results: dict, per_unit: dict, args, timing: dict, check_rows, comm
     methods = [m for m in args.methods if any(r["method"] == m for k in results for r in results[k])]
     lines = ["# Reproduction: Table 1 and the held-out families", "",
              "Measured by:", "", f"    {command}", "",
-             f"Machine: {cpu_name()}, CPU only; {args.jobs} worker processes of {args.threads} torch thread(s) each. "
-             f"Wall time {wall / 60:.1f} min.",
+             (f"Machine: {cpu_name()}, CPU only. Collected from finished runs (`--finished-only`: this command "
+              "trained nothing; the runs were trained by the same command without it, docs/regime-results.md "
+              "says when and how)." if args.finished_only else
+              f"Machine: {cpu_name()}, CPU only; {args.jobs} worker processes of {args.threads} torch thread(s) each. "
+              f"Wall time {wall / 60:.1f} min."),
              f"Settings, the same for every rig: the spec's defaults, with preset `{args.preset}`, input {args.size} px, "
              f"{args.iterations} iterations per run, lr {args.lr}"
              + "".join(f", {name} {value}" for name, value in spec_settings(args.set).items()) +
