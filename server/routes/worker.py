@@ -14,8 +14,8 @@ from fastapi import APIRouter, Depends, HTTPException, Query, Request, Response,
 from starlette.concurrency import run_in_threadpool
 
 from server.deps import ServicesDep, WorkerDep
-from server.live_proxy import live_url
 from server.domain import NotFound, TokenInfo
+from server.live_proxy import live_url
 from server.routes.errors import ERRORS, ErrorRead, http_errors
 from server.schemas_worker import (CheckpointRefRead, CheckpointStored, ChunkRead, ClaimRead, ClaimRequest,
                                    HeartbeatRead, LeaseBody, LogTail, MetricBatch, MetricBatchRead, PredictionsStored, RunResult,
