@@ -133,11 +133,11 @@ def page(browser, request):
     assert not errors, f"script errors on the page: {errors}"
 
 
-def shot(page, name: str) -> Path:
+def shot(page, name: str, timeout_ms: float = 30_000) -> Path:
     """A full-page screenshot into the artifacts folder."""
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
     path = ARTIFACTS / f"{name}.png"
-    page.screenshot(path=str(path), full_page=True)
+    page.screenshot(path=str(path), full_page=True, timeout=timeout_ms)
     return path
 
 

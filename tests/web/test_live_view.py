@@ -67,10 +67,13 @@ def test_a_running_run_links_its_live_stream_and_the_viewer_receives_it(service,
     page.wait_for_function("(n) => window._handle.save_recording().length > n", arg=first, timeout=60_000)
     assert service.api.get(f"/api/runs/{run}").json()["state"] == "running"
     assert not [line for line in page.console_lines if "Rerun has crashed" in line]
-    shot(page, "16-viewer-live")
     assert service.api.post(f"/api/runs/{run}/cancel").status_code == 200
     deadline = time.monotonic() + 60
     while (record := service.api.get(f"/api/runs/{run}").json())["state"] == "running":
         assert time.monotonic() < deadline
         time.sleep(0.2)
     assert record["state"] == "cancelled" and record["live_url"] is None
+    # The picture of what the viewer received, taken once the stream has stopped: while the
+    # worker trains and the viewer redraws every arriving iteration, a screenshot on a loaded
+    # 2-core machine waited past 30 s for a frame (CI, 2026-12-19).
+    shot(page, "16-viewer-live", timeout_ms=120_000)
