@@ -44,9 +44,32 @@ FAMILIES = {
     "dino": dict(middlebury="dinoSparseRing"),
     "temple": dict(middlebury="templeSparseRing"),
 }
-# docs/regimes.md, "Split".
-TUNING = {"families": ("dome48", "ring48", "dome16", "handheld32"), "seeds": (0, 1, 2)}
-HELDOUT = {"families": tuple(FAMILIES), "seeds": (100, 101, 102)}
+# docs/regimes.md, "Split": each side's seeds of each family. A seed is the scene's seed and the
+# run's (on dino and temple, whose scene is fixed, the labeled draw's and the run's).
+SPLIT = {
+    "tuning": {"dome48": (0, 1, 2), "ring48": (0, 1, 2), "dome16": (0, 1, 2), "handheld32": (0, 1, 2),
+               # Moved here 2026-12-19: candidate 1's dino draws (100-102) inform candidate 2.
+               "dino": (0, 1, 2, 100, 101, 102)},
+    "heldout": {"dome48": (100, 101, 102), "ring48": (100, 101, 102), "dome16": (100, 101, 102),
+                "handheld32": (100, 101, 102), "dome64": (100, 101, 102), "ring32": (100, 101, 102),
+                "dino": (103, 104, 105), "temple": (100, 101, 102)},
+}
+TUNING = {"families": tuple(SPLIT["tuning"])}
+HELDOUT = {"families": tuple(SPLIT["heldout"])}
+
+
+def seeds_of(side: str, family: str) -> tuple[int, ...]:
+    """The seeds of ``family`` on ``side`` ("tuning" or "heldout"); none where it has no such side."""
+    return SPLIT[side].get(family, ())
+
+
+def wrong_side(side: str, families, seeds=None) -> list:
+    """The families, and ``(family, seed)`` pairs, of ``families`` x ``seeds`` that are not on
+    ``side`` (seeds None: each family's own seeds of the side, always right)."""
+    wrong: list = [f for f in families if f not in SPLIT[side]]
+    if seeds is not None:
+        wrong += [(f, s) for f in families if f in SPLIT[side] for s in seeds if s not in seeds_of(side, f)]
+    return wrong
 IMAGE_SIZE = (160, 120)
 SHARED_DATA = Path(os.environ.get("CROSSVIEW_SHARED_DATA", "/work/shared/data"))
 
@@ -148,10 +171,9 @@ def main(argv=None) -> int:
                         help="a spec field of every run (repeatable), e.g. transfer_robust=1")
     parser.add_argument("--out", default="runs/regime")
     args = parser.parse_args(argv)
-    side = TUNING if args.side == "tuning" else HELDOUT
-    families = args.families.split(",") if args.families else list(side["families"])
-    seeds = [int(s) for s in args.seeds.split(",")] if args.seeds else list(side["seeds"])
-    wrong = [f for f in families if f not in side["families"]] + [s for s in seeds if s not in side["seeds"]]
+    families = args.families.split(",") if args.families else list(SPLIT[args.side])
+    seeds = [int(s) for s in args.seeds.split(",")] if args.seeds else None
+    wrong = wrong_side(args.side, families, seeds)
     if wrong:
         parser.error(f"--side {args.side}: {wrong} belong to the other side of docs/regimes.md's split")
     if args.jobs > 2:
@@ -170,7 +192,7 @@ def main(argv=None) -> int:
     started = time.perf_counter()
     results, seconds = {}, {}
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
-        futures = [pool.submit(run_unit, f, s, args) for f in families for s in seeds]
+        futures = [pool.submit(run_unit, f, s, args) for f in families for s in (seeds or seeds_of(args.side, f))]
         for future in as_completed(futures):
             family, seed, rows, took = future.result()
             results[(family, seed)] = rows

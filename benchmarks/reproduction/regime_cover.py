@@ -48,9 +48,9 @@ def main() -> None:
     import torch
 
     torch.set_num_threads(1)
-    from regime import FAMILIES, TUNING, make_rig
+    from regime import FAMILIES, make_rig, wrong_side
 
-    if args.family not in TUNING["families"] or args.seed not in TUNING["seeds"]:
+    if wrong_side("tuning", [args.family], [args.seed]):
         parser.error("tuning families and seeds only (docs/regimes.md)")
     from crossview.check import cover_and_excess
     from crossview.compare import label_pool

@@ -316,7 +316,8 @@ def markdown(results: dict, per_unit: dict, args, timing: dict, check_rows, comm
                   "(full-image numbers in reproduce.json):", ""]
         lines += table_lines(results, kinds, counts, methods, spread=True)
     if families:
-        lines += ["", f"Held-out families (docs/regimes.md), seeds {', '.join(map(str, args.family_seeds))}:", ""]
+        seeds = "; ".join(f"{f} {', '.join(map(str, family_seeds(args, f)))}" for f in families)
+        lines += ["", f"Held-out families (docs/regimes.md), seeds: {seeds}:", ""]
         lines += family_lines(results, families, methods)
     lines += ["", "Every unit:", ""] + unit_lines(per_unit, methods)
     lines += ["", "Median seconds per training step (evaluation excluded), averaged over runs, and the share of a "
@@ -339,6 +340,11 @@ def int_list(text: str) -> list[int]:
     return [int(v) for v in text.split(",") if v.strip()]
 
 
+def family_seeds(args, family: str) -> tuple[int, ...]:
+    """``family``'s seeds of this reproduction: ``--family-seeds``, or its held-out seeds."""
+    return tuple(args.family_seeds) if args.family_seeds is not None else regime.seeds_of("heldout", family)
+
+
 def parse_args(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", default="runs/reproduce")
@@ -347,8 +353,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--labeled", default="2,5,8", help="labeled counts on the Table 1 rigs")
     p.add_argument("--families", default=",".join(regime.HELDOUT["families"]),
                    help="held-out families of docs/regimes.md ('' for none)")
-    p.add_argument("--family-seeds", default=",".join(map(str, regime.HELDOUT["seeds"])),
-                   help="the families' seeds: held-out seeds only (regime.py's split)")
+    p.add_argument("--family-seeds", default=None,
+                   help="the families' seeds (default: each family's held-out seeds; held-out seeds only, "
+                        "regime.py's split)")
     p.add_argument("--labeled-families", default="2,5", help="labeled counts on the synthetic families")
     p.add_argument("--labeled-real", default="2,3", help="labeled counts on dino and temple")
     p.add_argument("--draws", type=int, default=1, help="labeled draws (run seeds) per rig seed")
@@ -371,7 +378,8 @@ def parse_args(argv=None) -> argparse.Namespace:
                         "name the ones left out (a reproduction stopped for time)")
     p.add_argument("--doc", help="write the markdown report here (e.g. docs/reproduction.md)")
     args = p.parse_args(argv)
-    args.seeds, args.family_seeds = int_list(args.seeds), int_list(args.family_seeds)
+    args.seeds = int_list(args.seeds)
+    args.family_seeds = None if args.family_seeds is None else int_list(args.family_seeds)
     args.labeled, args.labeled_families, args.labeled_real = (int_list(args.labeled), int_list(args.labeled_families),
                                                               int_list(args.labeled_real))
     args.rigs = [k for k in args.rigs.split(",") if k]
@@ -381,8 +389,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     if unknown:
         p.error(f"--rigs / --families: unknown {unknown}")
     # regime.py's split (docs/regimes.md): a number reported here must never have informed a choice.
-    wrong = ([f for f in args.families if f not in regime.HELDOUT["families"]]
-             + [s for s in args.family_seeds if s not in regime.HELDOUT["seeds"]])
+    wrong = regime.wrong_side("heldout", args.families, args.family_seeds)
     if wrong:
         p.error(f"--families / --family-seeds: {wrong} are not on the held-out side of docs/regimes.md's split")
     if args.draws < 1:
@@ -394,7 +401,7 @@ def parse_args(argv=None) -> argparse.Namespace:
 def main(argv=None) -> int:
     args = parse_args(argv)
     units: list[Unit] = ([(kind, seed, d) for kind in args.rigs for seed in args.seeds for d in range(args.draws)]
-                         + [(f, seed, d) for f in args.families for seed in args.family_seeds for d in range(args.draws)])
+                         + [(f, seed, d) for f in args.families for seed in family_seeds(args, f) for d in range(args.draws)])
     if args.dry_run:
         example = ExperimentSpec(rig="RIG", labeled_count=1)  # validates --set against the spec
         base = base_spec(Path("RIG"), args, 0).model_dump(exclude={"rig", "seed"})

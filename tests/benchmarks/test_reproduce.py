@@ -16,11 +16,26 @@ import reproduce  # noqa: E402
 def test_families_are_regime_heldout_and_tuning_seeds_are_refused(capsys):
     args = reproduce.parse_args([])
     assert args.families == list(regime.HELDOUT["families"])
-    assert args.family_seeds == list(regime.HELDOUT["seeds"])
-    for seed in regime.TUNING["seeds"]:
-        with pytest.raises(SystemExit):
-            reproduce.parse_args(["--family-seeds", str(seed)])
-        assert "held-out side" in capsys.readouterr().err
+    assert reproduce.family_seeds(args, "dome16") == (100, 101, 102)
+    # The dino's first held-out draws informed a choice (docs/regimes.md, 2026-12-19): tuning now.
+    assert reproduce.family_seeds(args, "dino") == (103, 104, 105)
+    for family in regime.TUNING["families"]:
+        for seed in regime.seeds_of("tuning", family):
+            with pytest.raises(SystemExit):
+                reproduce.parse_args(["--families", family, "--family-seeds", str(seed)])
+            assert "held-out side" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        reproduce.parse_args(["--families", "dino", "--family-seeds", "101"])
+    assert "('dino', 101)" in capsys.readouterr().err
+
+
+def test_regime_refuses_the_other_side(capsys):
+    with pytest.raises(SystemExit):
+        regime.main(["--side", "tuning", "--families", "temple"])
+    assert "['temple'] belong to the other side" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        regime.main(["--side", "heldout", "--families", "dino", "--seeds", "101"])
+    assert "('dino', 101)" in capsys.readouterr().err
 
 
 def test_no_per_rig_setting():
