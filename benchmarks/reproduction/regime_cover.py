@@ -62,17 +62,20 @@ def main() -> None:
     from crossview.train.spec import ExperimentSpec, resolve_labeled_cameras
 
     started = time.perf_counter()
-    rig_dir, _ = make_rig(args.family, args.seed, Path(args.rigs))
+    rig_dir, pool = make_rig(args.family, args.seed, Path(args.rigs))
     names = RigFolder.open(rig_dir).rig.names
-    draw = ExperimentSpec(rig=str(rig_dir), labeled_count=args.labeled, label_pool=label_pool(names, "half"),
+    draw = ExperimentSpec(rig=str(rig_dir), labeled_count=args.labeled, label_pool=label_pool(names, pool),
                           seed=args.seed)
     labeled = resolve_labeled_cameras(draw, names)
-    corrupted = set(make_scene(frames=1, size=(160, 120), seed=args.seed, **FAMILIES[args.family]).corrupted)
+    # Middlebury rings (dino): no synthetic corruption; their views without a mask are never evaluated.
+    corrupted = set() if "middlebury" in FAMILIES[args.family] else \
+        set(make_scene(frames=1, size=(160, 120), seed=args.seed, **FAMILIES[args.family]).corrupted)
     data, eval_set = load_rig_data(rig_dir, labeled, size=args.size)
     C = len(names)
     lab = [c for c in range(C) if data.labeled[0, c]]
-    unl = [c for c in range(C) if not data.labeled[0, c]]
     truth = {v: eval_set.crop_masks[k] for k, v in enumerate(eval_set.views)}
+    # Unlabeled views with a mask (a ring's view without one trains, but has no belief to stand in here).
+    unl = [c for c in range(C) if not data.labeled[0, c] and (0, c) in truth]
     truth.update({v: data.label_masks[v] for v in data.labeled_views()})
     print(f"{args.family} s{args.seed}: labeled {labeled}; corrupted {sorted(corrupted)} "
           f"(labeled among them: {sorted(corrupted & set(labeled))})")
