@@ -167,6 +167,15 @@ def test_rig_upload_check_launch_runs_results_viewer(service, page, rig_folder, 
     page.keyboard.press("ArrowDown")
     page.keyboard.press("Shift+ArrowDown")
     page.wait_for_function("() => document.querySelectorAll('#run-charts svg:first-child path[stroke-dasharray]').length >= 2")
+    # Every legend name stays inside its chart, the overlaid runs' long ones ("#7 metric/pixel_acc_full")
+    # included: cut with an ellipsis where too long, the whole name kept (data-key, tooltip).
+    page.wait_for_function("() => [...document.querySelectorAll('#run-charts g.legend text')]"
+                           ".some((t) => t.dataset.key.startsWith('#') && t.dataset.key.includes('metric/'))")
+    past_edge = page.evaluate("""() => [...document.querySelectorAll('#run-charts svg')].flatMap((svg) =>
+        [...svg.querySelectorAll('g.legend text')]
+          .filter((t) => { const b = t.getBBox(); return b.x + b.width > svg.viewBox.baseVal.width; })
+          .map((t) => t.dataset.key))""")
+    assert past_edge == []
     href = page.get_attribute("#open-viewer", "href")
     rrd_url = f"{service.url}/api/runs/{run_id}/recording.rrd"
     assert href == f"/viewer/?url={rrd_url.replace(':', '%3A').replace('/', '%2F')}"

@@ -35,11 +35,26 @@ function label(v) {
   return String(+v.toPrecision(4));
 }
 
+// Legend geometry: an upper estimate of the 11 px sans-serif font's average character width, so
+// that a name never runs past the chart's edge.
+const LEGEND_CHAR_PX = 6.4, LEGEND_SWATCH_PX = 22, LEGEND_MIN_PX = 100, LEGEND_MAX_PX = 230;
+
 // series: [{name, color, points: [[x, y], ...], dashed}], a line per series with a legend.
 // Options: title, xLabel, yLabel, width, height, yMin/yMax (fixed range), markers (dots).
 export function lineChart(series, opts = {}) {
   const W = opts.width || 560, H = opts.height || 280;
-  const legendWidth = opts.legend === false ? 0 : 130;
+  // Legend: one entry per distinct legend key (runs of one method share one entry), as wide as
+  // its longest name needs (LEGEND_CHAR_PX per character at the chart's 11 px font) up to a cap;
+  // a longer name is cut with an ellipsis and keeps its whole text as a tooltip.
+  const keys = [];
+  series.forEach((sr, i) => {
+    const key = String(sr.legend ?? sr.name);
+    if (!keys.some((k) => k.key === key)) keys.push({ key, color: sr.color || colorFor(sr.name, i), dashed: sr.dashed });
+  });
+  const longest = Math.max(0, ...keys.map((k) => k.key.length));
+  const legendWidth = opts.legend === false ? 0
+    : Math.min(LEGEND_MAX_PX, Math.max(LEGEND_MIN_PX, LEGEND_SWATCH_PX + 8 + Math.ceil(longest * LEGEND_CHAR_PX)));
+  const legendChars = Math.floor((legendWidth - LEGEND_SWATCH_PX - 8) / LEGEND_CHAR_PX);
   const m = { l: 56, r: 12 + legendWidth, t: opts.title ? 26 : 10, b: 40 };
   const pts = series.flatMap((sr) => sr.points.filter((p) => p[1] != null && Number.isFinite(p[1])));
   const svg = s("svg", { viewBox: `0 0 ${W} ${H}`, width: W, height: H, class: "chart", role: "img",
@@ -98,18 +113,14 @@ export function lineChart(series, opts = {}) {
     lines.append(g);
   });
   svg.append(lines);
-  // Legend: one entry per distinct legend key (runs of one method share one entry).
-  const keys = [];
-  series.forEach((sr, i) => {
-    const key = sr.legend ?? sr.name;
-    if (!keys.some((k) => k.key === key)) keys.push({ key, color: sr.color || colorFor(sr.name, i), dashed: sr.dashed });
-  });
   const legend = s("g", { class: "legend" });
   if (legendWidth) keys.slice(0, 14).forEach((k, i) => {
     const y = m.t + 4 + i * 15, x = W - legendWidth + 4;
-    legend.append(s("line", { x1: x, x2: x + 18, y1: y, y2: y, stroke: k.color, "stroke-width": 2.5,
-      "stroke-dasharray": k.dashed ? "5 3" : null }),
-    s("text", { x: x + 22, y: y + 4 }, k.key));
+    const shown = k.key.length > legendChars ? `${k.key.slice(0, legendChars - 1)}…` : k.key;
+    legend.append(s("g", { class: "legend-entry" }, s("title", {}, k.key),
+      s("line", { x1: x, x2: x + 18, y1: y, y2: y, stroke: k.color, "stroke-width": 2.5,
+        "stroke-dasharray": k.dashed ? "5 3" : null }),
+      s("text", { x: x + LEGEND_SWATCH_PX, y: y + 4, "data-key": k.key }, shown)));
   });
   svg.append(legend);
   return svg;
