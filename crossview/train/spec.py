@@ -87,7 +87,10 @@ class CrossSupervision(BaseModel):
 
     labeled_per_triplet: int = Field(1, ge=0, le=3)
     labeled_belief: Literal["prediction", "mask"] = "mask"
-    unlabeled_bound: Literal["soft_raises_sources", "soft", "binary"] = "soft"
+    # soft_raises_sources since 2026-12-19 ("soft" before): chosen on issue 11's tuning rigs, where
+    # a held-fixed bound let L_S carve the subject away through the network's own beliefs
+    # (docs/regime-results.md, "Candidate 2").
+    unlabeled_bound: Literal["soft_raises_sources", "soft", "binary"] = "soft_raises_sources"
 
     @classmethod
     def named(cls, preset: str) -> "CrossSupervision":
@@ -143,8 +146,10 @@ _OLD_VALUES = {"source_push": ("all", "labeled"), "unlabeled_bound": ("soft", "b
 def _upgrade_old_cross_fields(data: dict[str, Any]) -> dict[str, Any]:
     """``data`` with the old L_S fields (OLD_CROSS_FIELDS) folded into ``cross_supervision``.
 
-    Each old field keeps its old meaning, and one left out its old default (also the new one),
-    so an old spec trains exactly as it did. What cannot be expressed any more, or was invalid
+    Each old field keeps its old meaning, and one left out its old default, so an old spec trains
+    exactly as it did: its bound is always given explicitly (the old default, source_push
+    ``labeled`` with a soft bound, is ``"soft"``, no longer the default), the other two old
+    defaults are still the new ones. What cannot be expressed any more, or was invalid
     before, raises naming the old field and what replaces it.
     """
     old = {name: data[name] for name in OLD_CROSS_FIELDS if name in data}

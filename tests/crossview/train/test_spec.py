@@ -213,8 +213,9 @@ OLD_PAPER = dict(triplet_min_labeled=0, triplet_labeled_belief="prediction", sou
 
 def test_cross_supervision_defaults_to_the_tuned_choices_and_names_the_papers():
     assert make().cross_supervision == CrossSupervision() == CrossSupervision.named("tuned")
+    # unlabeled_bound soft_raises_sources since 2026-12-19 (issue 11's candidate 2; "soft" before).
     assert CrossSupervision().model_dump() == {"labeled_per_triplet": 1, "labeled_belief": "mask",
-                                               "unlabeled_bound": "soft"}
+                                               "unlabeled_bound": "soft_raises_sources"}
     paper = make(cross_supervision="paper").cross_supervision
     assert paper.model_dump() == {"labeled_per_triplet": 0, "labeled_belief": "prediction",
                                   "unlabeled_bound": "soft_raises_sources"}
@@ -248,14 +249,15 @@ def test_cross_supervision_is_frozen_and_its_assignment_validated():
 
 @pytest.mark.parametrize("old, new", [
     ({}, CrossSupervision()),
-    (OLD_DEFAULTS, CrossSupervision()),
+    # The old defaults' bound is "soft", the default until 2026-12-19: an old spec keeps it.
+    (OLD_DEFAULTS, CrossSupervision(unlabeled_bound="soft")),
     (OLD_PAPER, CrossSupervision.named("paper")),
     ({"unlabeled_bound": "binary"}, CrossSupervision(unlabeled_bound="binary")),
     ({"unlabeled_bound": "binary", "source_push": "labeled"}, CrossSupervision(unlabeled_bound="binary")),
     ({"source_push": "all"}, CrossSupervision(unlabeled_bound="soft_raises_sources")),
-    ({"triplet_min_labeled": 2}, CrossSupervision(labeled_per_triplet=2)),
+    ({"triplet_min_labeled": 2}, CrossSupervision(labeled_per_triplet=2, unlabeled_bound="soft")),
     ({"triplet_labeled_belief": "prediction", "unlabeled_target_weight": "uniform"},
-     CrossSupervision(labeled_belief="prediction")),
+     CrossSupervision(labeled_belief="prediction", unlabeled_bound="soft")),
 ])
 def test_old_cross_fields_load_with_their_old_meaning(old, new):
     """A spec written with the five fields of before cross_supervision means what it meant: each
@@ -306,7 +308,7 @@ def test_an_existing_spec_takes_no_old_cross_field():
 
 
 @pytest.mark.parametrize("name, expected", [
-    ("spec-before-cross-supervision.json", {}),
+    ("spec-before-cross-supervision.json", {"cross_supervision": {"unlabeled_bound": "soft"}}),
     ("spec-before-cross-supervision-binary.yaml", {"lambda_s": 0.6, "cross_supervision": {"unlabeled_bound": "binary"}}),
     ("spec-before-cross-supervision-paper.yaml", {"lambda_s": 1.0, "cross_supervision": "paper"}),
 ])
