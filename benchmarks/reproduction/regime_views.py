@@ -57,6 +57,10 @@ def main(argv=None) -> int:
     def angle(name: str) -> float:
         return min(float(np.degrees(np.arccos(np.clip(axes[name] @ axes[l], -1, 1)))) for l in labeled)
 
+    def label(run: Path) -> str:
+        # <out>/<run> (e.g. tune-v0/cross-L2): runs of two settings share their own names.
+        return f"{run.parent.parent.name}/{run.name}" if len(run.parts) >= 3 else run.name
+
     table: dict[str, dict[str, dict]] = {}
     for run in args.runs:
         exported = RigFolder(predicted(run, args.rig).parent, rig)
@@ -65,8 +69,8 @@ def main(argv=None) -> int:
                 continue
             for frame in folder.mask_paths(cam):
                 truth, pred = folder.read_mask(cam, frame), exported.read_mask(cam, frame)
-                table.setdefault(f"{cam}/{frame}", {})[run.name] = scores(pred, truth)
-    base, others = args.runs[0].name, [r.name for r in args.runs[1:]]
+                table.setdefault(f"{cam}/{frame}", {})[label(run)] = scores(pred, truth)
+    base, others = label(args.runs[0]), [label(r) for r in args.runs[1:]]
     head = f"{'view':>18} {'angle':>6} | {base + ' IoU / prec / rec':>28}"
     for o in others:
         head += f" | {o + ' dIoU / dprec / drec':>30}"
