@@ -22,6 +22,9 @@ let leave = null;
 async function route() {
   const main = document.getElementById("main");
   if (leave) { leave(); leave = null; }
+  // data-loaded says the page now shown has loaded: the page left behind must not keep saying so
+  // while the next one fetches (a test waiting on it read a run page with its log still empty).
+  delete main.dataset.loaded;
   const hash = location.hash || "#/rigs";
   for (const a of document.querySelectorAll("nav a")) {
     a.toggleAttribute("aria-current", hash.startsWith(a.getAttribute("href")));
