@@ -105,9 +105,9 @@ def bench_backend(backend: str, database_url: str, work: Path, requests: int) ->
     import httpx
 
     from crossview.train.spec import ExperimentSpec
-    from server.services import Services
-    from server.settings import Settings
-    from server.stores.runs import NewRun
+    from server.services.container import Services
+    from server.core.settings import Settings
+    from server.store.runs import NewRun
 
     data_dir = work / "data"
     rows = []

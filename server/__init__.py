@@ -1,4 +1,5 @@
-"""The crossview service: FastAPI app, store and blob storage (DESIGN.md "The pieces").
+"""The crossview service: FastAPI app, store and blob storage, in layers whose folders name them
+(docs/architecture.md "Layers"): core < store < services < api < cli, imports only downwards.
 
 May import crossview's geometry and formats, never its training loop.
 """

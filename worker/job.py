@@ -38,7 +38,7 @@ LOG_LINES = 200
 
 @dataclass
 class Claim:
-    """What the server's claim reply says (server/schemas_worker.py ClaimRead)."""
+    """What the server's claim reply says (server/api/schemas/worker.py ClaimRead)."""
 
     run: int
     attempt: int

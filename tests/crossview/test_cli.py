@@ -38,7 +38,7 @@ def test_help_builds_every_subcommand_and_imports_no_heavy_module(args):
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert proc.stdout.startswith("usage: crossview"), proc.stdout[:200]
     # The full parser was built: every subcommand's module was imported and registered.
-    assert {module for _, module, _ in SUBCOMMANDS} <= names
+    assert {module.__name__ for _, module, _ in SUBCOMMANDS} <= names
     assert "torch" not in names
     loaded = sorted(h for h in HEAVY if h in names or any(n.startswith(h + ".") for n in names))
     assert loaded == [], f"`crossview {' '.join(args)}` imported {loaded}"

@@ -57,14 +57,14 @@ def database_url(request, tmp_path):
 
 @pytest.fixture
 def settings(database_url, tmp_path):
-    from server.settings import Settings
+    from server.core.settings import Settings
 
     return Settings(data_dir=tmp_path / "data", database_url=database_url)
 
 
 @pytest.fixture
 def services(settings):
-    from server.services import Services
+    from server.services.container import Services
 
     opened = Services.open(settings)
     try:
@@ -120,7 +120,7 @@ class Api:
 @contextmanager
 def serving(settings):
     """The app for ``settings`` on a loopback port (a thread); yields an :class:`Api`."""
-    from server.app import create_app
+    from server.api.app import create_app
 
     app = create_app(settings)
     with ThreadedServer(app) as server:

@@ -5,7 +5,7 @@ import hashlib
 
 import pytest
 
-from server.blobs import BlobStore, BlobTooLarge
+from server.store.blobs import BlobStore, BlobTooLarge
 
 
 def files(store: BlobStore) -> set[str]:

@@ -1,12 +1,12 @@
-"""Domain errors to HTTP answers (server/routes/errors.py), subclasses included."""
+"""Domain errors to HTTP answers (server/api/errors.py), subclasses included."""
 from __future__ import annotations
 
 import pytest
 from fastapi import HTTPException
 
-from server.domain import Conflict, Invalid, NotFound, TooLarge
-from server.routes.errors import http_errors
-from server.stores.rigs import ManifestRace
+from server.core.domain import Conflict, Invalid, NotFound, TooLarge
+from server.api.errors import http_errors
+from server.store.rigs import ManifestRace
 
 
 @pytest.mark.parametrize("error, code", [(NotFound("x"), 404), (Conflict("x"), 409), (Invalid("x"), 422),

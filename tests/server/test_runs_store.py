@@ -6,9 +6,9 @@ from datetime import timedelta
 
 import pytest
 
-from server.domain import Conflict
-from server.models import utcnow
-from server.stores.runs import NewRun
+from server.core.domain import Conflict
+from server.store.models import utcnow
+from server.store.runs import NewRun
 
 
 @pytest.fixture

@@ -1,10 +1,10 @@
 """The rerun web viewer bundled in the installed rerun-sdk, served same-origin under /viewer/:
-its files come from the SDK itself (server/viewer.py), offline, and only by a fixed list of names."""
+its files come from the SDK itself (server/api/viewer.py), offline, and only by a fixed list of names."""
 from __future__ import annotations
 
 import pytest
 
-from server.settings import Settings
+from server.core.settings import Settings
 from tests.server.conftest import serving
 
 

@@ -9,8 +9,8 @@ import sys
 import time
 from pathlib import Path
 
-from server.stores.runs import NewRun
-from server.stores.worker_runs import WorkerRunStore
+from server.store.runs import NewRun
+from server.store.worker_runs import WorkerRunStore
 
 # A tiny run: 32 px input, 10 iterations (the loss scalars reach the recording every 10th), a
 # checkpoint every 2, evaluation and recorded views every 5.
@@ -99,7 +99,7 @@ class WorkerProcesses:
 def read_recording(services, run_id: int):
     """The run's recording as the server assembles it, opened with rerun's own reader:
     (recording ids, entity paths, segments)."""
-    from server.recordings import assemble
+    from server.services.recordings import assemble
 
     assembled = assemble(services.blobs, services.settings.data_dir / "recordings", run_id,
                          store_of(services).chunks(run_id))

@@ -16,7 +16,7 @@ import pytest
 
 from crossview.geometry.camera import Camera
 from crossview.recording import RunRecorder, ViewLog
-from server.live_proxy import LiveProxy, rerun_binary
+from server.services.live_proxy import LiveProxy, rerun_binary
 from tests.server import postgres
 from tests.server.conftest import serve_process, serving
 from tests.server.rigdata import loaded_rig

@@ -1,0 +1,48 @@
+"""The FastAPI app: ``create_app(settings)``; ``crossview serve`` runs it under uvicorn."""
+from __future__ import annotations
+
+from contextlib import asynccontextmanager
+
+from fastapi import FastAPI
+
+from server.core.settings import Settings, get_settings
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    """The app for ``settings`` (default: from the environment). Its start-up migrates the
+    database to head and opens the stores; it answers only after that."""
+    from server.api.middleware import RecordingCors, UploadLimit
+    from server.api.routes import blobs, checks, frames, health, masks, rigs
+    from server.api.routes import comparisons, runs
+    from server.api.routes import worker as worker_routes
+    from server.api.routes import web
+    from server.services.container import Services
+    from server.services.sweeper import LeaseSweeper
+
+    settings = settings or get_settings()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI):
+        services = Services.open(settings)
+        services.start_background()
+        app.state.services = services
+        sweeper = LeaseSweeper(services.runs, settings.lease_sweep_seconds).start()
+        try:
+            yield
+        finally:
+            sweeper.close()
+            services.close()
+
+    app = FastAPI(title="crossview", version="0.1.0", lifespan=lifespan,
+                  description="The lab's store and REST API for rigs, frames, masks, comparisons and runs "
+                              "(docs/service.md).")
+    for module in (health, rigs, frames, masks, checks, blobs, comparisons, runs, worker_routes):
+        app.include_router(module.router)
+    web.mount(app)  # the browser UI and the rerun web viewer (web/, server/api/routes/web.py)
+    # Metric series of recently read runs, so a plot that polls reads only new points (server/store/metrics.py).
+    from server.store.metrics import MetricCache
+
+    app.state.metric_cache = MetricCache()
+    app.add_middleware(RecordingCors, origins=settings.recording_cors_origins)
+    app.add_middleware(UploadLimit, max_bytes=settings.max_upload_bytes)
+    return app

@@ -1,0 +1,28 @@
+"""Blobs by content hash: images, thumbnails, masks (and later checkpoints, recordings)."""
+from __future__ import annotations
+
+from fastapi import APIRouter, HTTPException, Request, Response, status
+from fastapi.responses import FileResponse
+
+from server.store.blobs import SHA256_RE
+from server.api.deps import ServicesDep, TokenDep
+from server.api.errors import ERRORS
+
+router = APIRouter(prefix="/api", tags=["blobs"])
+
+
+@router.get("/blobs/{sha256}", response_class=Response,
+            responses={**ERRORS, 200: {"content": {"application/octet-stream": {}}},
+                       304: {"description": "not modified (If-None-Match matched the ETag)"}})
+def read_blob(sha256: str, request: Request, services: ServicesDep, _: TokenDep) -> Response:
+    """A stored file; its hash is its ETag (it never changes)."""
+    if not SHA256_RE.match(sha256):
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"blob {sha256!r} not found")
+    media_type = services.rigs.blob_media_type(sha256)
+    if media_type is None or not services.blobs.exists(sha256):
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"blob {sha256!r} not found")
+    etag = f'"{sha256}"'
+    if request.headers.get("if-none-match") == etag:
+        return Response(status_code=status.HTTP_304_NOT_MODIFIED, headers={"ETag": etag})
+    return FileResponse(services.blobs.path(sha256), media_type=media_type,
+                        headers={"ETag": etag, "Cache-Control": "private, max-age=31536000, immutable"})

@@ -1,0 +1,233 @@
+"""Runs as users see them: list, read, cancel, retry; metrics, recording, checkpoint, log, predictions."""
+from __future__ import annotations
+
+import json
+import math
+import zipfile
+from typing import Annotated, Literal
+
+from fastapi import APIRouter, Depends, HTTPException, Path, Query, Request, Response, status
+from fastapi.responses import FileResponse, JSONResponse, PlainTextResponse, StreamingResponse
+from fastapi.security import HTTPAuthorizationCredentials
+
+from server.api.deps import ServicesDep, UserDep, bearer_scheme, require_user
+from server.core.domain import TokenInfo
+from server.services.live_proxy import live_url
+from server.api.errors import ERRORS, ErrorRead, http_errors
+from server.api.schemas.runs import MetricSeriesRead, MetricsRead, RunListedRead, RunPage, RunRead, RunState
+
+router = APIRouter(prefix="/api/runs", tags=["runs"], responses=ERRORS)
+RunId = Annotated[int, Path(ge=1, le=2**31 - 1)]
+NOT_FOUND = {404: {"model": ErrorRead, "description": "no such run, or it has not produced this yet"}}
+WRONG_STATE = {409: {"model": ErrorRead, "description": "the run is in a state this move does not start from"}}
+
+
+def _files(services):
+    """What workers wrote about their runs (server/store/worker_runs.py)."""
+    from server.store.worker_runs import WorkerRunStore
+
+    return WorkerRunStore(services.db, services.blobs)
+
+
+@router.get("", response_model=RunPage)
+def list_runs(services: ServicesDep, _: UserDep,
+              comparison: Annotated[int | None, Query(ge=1, le=2**31 - 1)] = None,
+              state: Annotated[RunState | None, Query(description="only runs in this state")] = None,
+              cursor: Annotated[int | None, Query(ge=0, le=2**31 - 1, description="next_cursor of the previous "
+                                                  "page")] = None,
+              limit: Annotated[int, Query(ge=1, le=1000)] = 100) -> RunPage:
+    """Runs in id order, a page at a time, each with its last loss, iteration and evaluation IoU and
+    its worker's name (what a live runs table shows, without a request per run)."""
+    from server.store.run_listing import run_summaries
+
+    page = run_summaries(services.db, comparison_id=comparison, state=state, after=cursor, limit=limit + 1)
+    more = len(page) > limit
+    page = page[:limit]
+    return RunPage(runs=[RunListedRead.of_summary(r) for r in page], next_cursor=page[-1].id if more else None)
+
+
+@router.get("/{run}", response_model=RunRead, responses=NOT_FOUND)
+def read_run(run: RunId, request: Request, services: ServicesDep, _: UserDep) -> RunRead:
+    with http_errors():
+        read = RunRead.of(services.runs.get(run))
+    if read.state == "running":  # its worker tees to the proxy (serve --live) only while it runs
+        read.live_url = live_url(services.settings, request.url.hostname)
+    return read
+
+
+@router.post("/{run}/cancel", response_model=RunRead, responses={**NOT_FOUND, **WRONG_STATE})
+def cancel_run(run: RunId, services: ServicesDep, _: UserDep) -> RunRead:
+    """queued or running -> cancelled; a running worker stops at its next heartbeat."""
+    with http_errors():
+        return RunRead.of(services.runs.cancel(run))
+
+
+@router.post("/{run}/retry", response_model=RunRead, responses={**NOT_FOUND, **WRONG_STATE})
+def retry_run(run: RunId, services: ServicesDep, _: UserDep) -> RunRead:
+    """failed or cancelled -> queued (resumes from its last checkpoint when it has one)."""
+    with http_errors():
+        return RunRead.of(services.runs.retry(run))
+
+
+@router.get("/{run}/metrics", response_model=MetricsRead, responses=NOT_FOUND)
+def run_metrics(run: RunId, request: Request, services: ServicesDep, _: UserDep,
+                names: Annotated[list[str] | None, Query(description="metric names (repeat, or comma "
+                                                         "separated); default all")] = None,
+                max_points: Annotated[int, Query(ge=1, le=100_000, description="buckets per series at most; "
+                                                 "each keeps its min, max and last value")] = 1000) -> MetricsRead:
+    wanted = metric_names(names)
+    with http_errors():
+        services.runs.get(run)
+    series = request.app.state.metric_cache.series(services.db, run, wanted, max_points)
+    body = MetricsRead.model_construct(run=run, max_points=max_points, series=series_read(series))
+    # Built from typed arrays, so validating 4 x 1,000 numbers per series again would only cost time
+    # (a plot polls this); the response model still documents the shape.
+    return Response(body.model_dump_json(), media_type="application/json")
+
+
+def _finite(values: list[float]) -> list[float | None]:
+    """finite() of a list of floats, the common all-finite case checked in C (a comparison's page
+    sends 200 runs x 2 series x 3 lists: finite()'s call per number took half the answer's time)."""
+    from server.api.schemas.runs import finite
+
+    return values if all(map(math.isfinite, values)) else finite(values)
+
+
+def series_read(series) -> list[MetricSeriesRead]:
+    """Series of server/store/metrics.py as response bodies, unvalidated (see run_metrics)."""
+    return [MetricSeriesRead.model_construct(name=s.name, count=s.count, downsampled=s.downsampled,
+                                             iteration=s.iteration, value=_finite(s.value), min=_finite(s.min),
+                                             max=_finite(s.max)) for s in series]
+
+
+def metric_names(names: list[str] | None) -> list[str] | None:
+    """?names=a,b&names=c -> [a, b, c]; none -> None (all)."""
+    return [n for item in names or [] for n in item.split(",") if n] or None
+
+
+def recording_reader(services: ServicesDep,
+                     credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer_scheme)],
+                     token: Annotated[str | None, Query(description="a user token, for viewers that cannot send "
+                                                        "an Authorization header (rerun's web viewer)")] = None
+                     ) -> TokenInfo:
+    from server.api.deps import current_token
+
+    if credentials is None and token:
+        credentials = HTTPAuthorizationCredentials(scheme="Bearer", credentials=token)
+    return require_user(current_token(services, credentials))
+
+
+Segment = Annotated[int | None, Query(ge=0, le=2**31 - 1, description="one attempt's segment alone (a "
+                                      "complete .rrd with its own footer); default all, concatenated")]
+RECORDING_ANSWERS = {200: {"content": {"application/octet-stream": {}}, "description": "the whole .rrd"},
+                     206: {"content": {"application/octet-stream": {}}, "description": "the range asked"},
+                     304: {"description": "unchanged since the ETag given in If-None-Match"},
+                     416: {"description": "the range starts past the end"}, **NOT_FOUND}
+
+
+@router.get("/{run}/recording.rrd", response_class=Response, responses=RECORDING_ANSWERS)
+def run_recording(run: RunId, request: Request, services: ServicesDep,
+                  _: Annotated[TokenInfo, Depends(recording_reader)], segment: Segment = None) -> Response:
+    """The run's rerun recording, everything uploaded so far (valid while the run goes). HTTP Range,
+    ETag; CORS for GET from rerun's web viewer (``CROSSVIEW_RECORDING_CORS_ORIGINS``)."""
+    return _recording(run, request, services, segment)
+
+
+@router.head("/{run}/recording.rrd", response_class=Response, responses=RECORDING_ANSWERS)
+def run_recording_head(run: RunId, request: Request, services: ServicesDep,
+                       _: Annotated[TokenInfo, Depends(recording_reader)], segment: Segment = None) -> Response:
+    """The headers of GET: size (Content-Length), ETag, Accept-Ranges."""
+    return _recording(run, request, services, segment)
+
+
+def _recording(run: int, request: Request, services, segment: int | None) -> Response:
+    from server.api.byte_ranges import RangeNotSatisfiable, parse_range, read_file_range
+    from server.services.recordings import assemble
+
+    with http_errors():
+        chunks = _files(services).chunks(run)
+    if segment is not None:
+        chunks = [c for c in chunks if c.segment == segment]
+    recording = assemble(services.blobs, services.settings.data_dir / "recordings", run, chunks)
+    if recording is None:
+        which = f"segment {segment} of its recording" if segment is not None else "recording"
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"run {run} has no {which} yet")
+    # Opened at once: a newer chunk makes a newer file and removes this one, and an open file survives that.
+    fh = open(recording.path, "rb")
+    total, tag = recording.size, f'"{recording.etag}"'
+    headers = {"ETag": tag, "Accept-Ranges": "bytes", "Cache-Control": "no-cache",
+               "Content-Disposition": f'inline; filename="run-{run}.rrd"'}
+    if tag in [t.strip() for t in request.headers.get("if-none-match", "").split(",")]:
+        fh.close()
+        return Response(status_code=status.HTTP_304_NOT_MODIFIED, headers=headers)
+    wanted = request.headers.get("range")
+    if_range = request.headers.get("if-range")
+    if if_range is not None and if_range.strip() != tag:
+        wanted = None  # the client's copy is of another version: send it all
+    try:
+        span = parse_range(wanted, total)
+    except RangeNotSatisfiable:
+        fh.close()
+        return Response(status_code=status.HTTP_416_RANGE_NOT_SATISFIABLE,
+                        headers={**headers, "Content-Range": f"bytes */{total}"})
+    start, end = span if span is not None else (0, total - 1)
+    headers["Content-Length"] = str(end - start + 1)
+    code = status.HTTP_200_OK
+    if span is not None:
+        code = status.HTTP_206_PARTIAL_CONTENT
+        headers["Content-Range"] = f"bytes {start}-{end}/{total}"
+    if request.method == "HEAD":
+        fh.close()
+        return Response(status_code=code, headers=headers, media_type="application/octet-stream")
+    return StreamingResponse(read_file_range(fh, start, end), status_code=code, headers=headers,
+                             media_type="application/octet-stream")
+
+
+@router.get("/{run}/checkpoint", response_class=Response,
+            responses={200: {"content": {"application/octet-stream": {}}, "description": "the latest checkpoint "
+                             "(torch.load-able dict; X-Checkpoint-Iteration names its iteration)"}, **NOT_FOUND})
+def run_checkpoint(run: RunId, services: ServicesDep, _: UserDep) -> Response:
+    with http_errors():
+        services.runs.get(run)
+        latest = _files(services).latest_checkpoint(run)
+    if latest is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"run {run} has no checkpoint yet")
+    return FileResponse(services.blobs.path(latest.sha256), media_type="application/octet-stream",
+                        filename=f"run-{run}-checkpoint-{latest.iteration}.pt",
+                        headers={"ETag": f'"{latest.sha256}"', "X-Checkpoint-Iteration": str(latest.iteration)})
+
+
+@router.get("/{run}/log", response_class=Response,
+            responses={200: {"content": {"text/plain": {}}, "description": "the tail of the run's log"},
+                       **NOT_FOUND})
+def run_log(run: RunId, services: ServicesDep, _: UserDep) -> Response:
+    with http_errors():
+        return PlainTextResponse(_files(services).log_tail(run))
+
+
+@router.get("/{run}/predictions", response_class=Response,
+            responses={200: {"content": {"application/zip": {}, "application/json": {}},
+                             "description": "zip: masks/<camera>/<frame>.png (0/255) and predictions.json; "
+                                            "coco: the COCO JSON (compressed RLE) alone"}, **NOT_FOUND})
+def run_predictions(run: RunId, services: ServicesDep, _: UserDep,
+                    format: Annotated[Literal["zip", "coco"], Query(description="zip of PNG masks, or COCO RLE "
+                                                                    "JSON")] = "zip") -> Response:
+    """Masks for every frame x camera, predicted by the run's final model (the worker uploads them
+    when the run succeeds)."""
+    from server.store.predictions import predictions_blob
+
+    with http_errors():
+        record = services.runs.get(run)
+    sha = predictions_blob(record.result)
+    if not sha or not services.blobs.exists(sha):
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"run {run} has no predictions (state {record.state}; a "
+                                                       "worker uploads them when the run succeeds)")
+    if format == "zip":
+        return FileResponse(services.blobs.path(sha), media_type="application/zip",
+                            filename=f"run-{run}-predictions.zip", headers={"ETag": f'"{sha}"'})
+    with zipfile.ZipFile(services.blobs.path(sha)) as archive:
+        try:
+            coco = json.loads(archive.read("predictions.json"))
+        except KeyError:
+            raise HTTPException(status.HTTP_404_NOT_FOUND, f"run {run}'s predictions hold no predictions.json") from None
+    return JSONResponse(coco, headers={"ETag": f'"{sha}-coco"'})

@@ -1,0 +1,217 @@
+"""Request and response bodies: separate Create / Update / Read models (FastAPI template style)."""
+from __future__ import annotations
+
+import math
+from datetime import datetime
+from typing import Annotated, Any
+
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field
+
+from crossview.geometry import ROI
+
+from server.core.domain import ImageEntry, Manifest, MaskEntry, RigSummary
+
+
+def _not_only_digits(name: str) -> str:
+    if name.isdigit():
+        raise ValueError("a rig name cannot be all digits (a number in a path is a rig id)")
+    return name
+
+
+RigName = Annotated[str, Field(min_length=1, max_length=100, pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]*$",
+                               description="letters, digits, '.', '_', '-'; not all digits"),
+                    AfterValidator(_not_only_digits)]
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+
+
+class RoiModel(BaseModel):
+    """Axis-aligned world box holding the subject."""
+
+    model_config = ConfigDict(extra="forbid")
+    min: Annotated[list[Finite], Field(min_length=3, max_length=3)]
+    max: Annotated[list[Finite], Field(min_length=3, max_length=3)]
+
+    def to_roi(self) -> ROI:
+        return ROI(self.min, self.max)
+
+    @classmethod
+    def of(cls, roi: ROI | None) -> "RoiModel | None":
+        return None if roi is None else cls(min=roi.min.tolist(), max=roi.max.tolist())
+
+
+def _roi_ordered(roi: RoiModel | None) -> RoiModel | None:
+    if roi is not None and any(not hi > lo for lo, hi in zip(roi.min, roi.max)):
+        raise ValueError("max must exceed min on every axis")
+    return roi
+
+
+CheckedRoi = Annotated[RoiModel | None, AfterValidator(_roi_ordered)]
+
+
+class RigCreate(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    name: RigName
+    roi: CheckedRoi = None
+
+
+class RigUpdate(BaseModel):
+    """PATCH: the fields given change; ``roi: null`` clears the ROI."""
+
+    model_config = ConfigDict(extra="forbid")
+    name: RigName | None = None
+    roi: CheckedRoi = None
+
+
+class ManifestRef(BaseModel):
+    version: int
+    hash: str
+
+
+class RigRead(BaseModel):
+    id: int
+    name: str
+    created_at: datetime
+    updated_at: datetime
+    manifest: ManifestRef
+    roi: RoiModel | None
+    cameras: int
+    frames: int
+    images: int
+    masks: int
+
+    @classmethod
+    def of(cls, rig: RigSummary) -> "RigRead":
+        return cls(id=rig.id, name=rig.name, created_at=rig.created_at, updated_at=rig.updated_at,
+                   manifest=ManifestRef(version=rig.manifest_version, hash=rig.manifest_hash),
+                   roi=RoiModel.of(rig.roi), cameras=rig.cameras, frames=rig.frames, images=rig.images,
+                   masks=rig.masks)
+
+
+class CameraRead(BaseModel):
+    name: str
+    width: int
+    height: int
+    K: list[list[float]]
+    dist: list[float]
+    R: list[list[float]]
+    t: list[float]
+
+
+class ImageRead(BaseModel):
+    camera: str
+    frame: int
+    width: int
+    height: int
+    sha256: str
+    url: str
+    thumbnail_url: str
+
+    @classmethod
+    def of(cls, image: ImageEntry) -> "ImageRead":
+        return cls(camera=image.camera, frame=image.frame, width=image.width, height=image.height,
+                   sha256=image.sha256, url=f"/api/blobs/{image.sha256}",
+                   thumbnail_url=f"/api/blobs/{image.thumbnail_sha256}")
+
+
+class FrameRead(BaseModel):
+    frame: int
+    images: list[ImageRead]
+
+
+class MaskRead(BaseModel):
+    camera: str
+    frame: int
+    pixels: int
+    source: str
+    sha256: str
+    url: str
+
+    @classmethod
+    def of(cls, mask: MaskEntry) -> "MaskRead":
+        return cls(camera=mask.camera, frame=mask.frame, pixels=mask.pixels, source=mask.source,
+                   sha256=mask.sha256, url=f"/api/blobs/{mask.sha256}")
+
+
+class ManifestVersionRead(BaseModel):
+    version: int
+    hash: str
+    change: str
+    created_at: datetime | None
+
+
+class ManifestRead(BaseModel):
+    """One version of a rig, everything a worker needs to materialize a rig folder."""
+
+    rig_id: int
+    version: int
+    hash: str
+    change: str
+    created_at: datetime | None
+    roi: RoiModel | None
+    cameras: list[CameraRead]
+    images: list[ImageRead]
+    masks: list[MaskRead]
+
+    @classmethod
+    def of(cls, m: Manifest) -> "ManifestRead":
+        return cls(rig_id=m.rig_id, version=m.version, hash=m.hash, change=m.change, created_at=m.created_at,
+                   roi=RoiModel.of(m.roi), cameras=[CameraRead(**c.to_dict()) for c in m.cameras],
+                   images=[ImageRead.of(i) for i in m.images], masks=[MaskRead.of(k) for k in m.masks])
+
+
+class ManifestChangeRead(BaseModel):
+    """What a write answers: the rig's manifest after it."""
+
+    version: int
+    hash: str
+    change: str
+    cameras: int
+    images: int
+    masks: int
+
+    @classmethod
+    def of(cls, m: Manifest) -> "ManifestChangeRead":
+        return cls(version=m.version, hash=m.hash, change=m.change, cameras=len(m.cameras), images=len(m.images),
+                   masks=len(m.masks))
+
+
+class RoiEstimateRead(BaseModel):
+    roi: RoiModel
+    frame: int | None
+    applied: bool
+    manifest: ManifestRef
+
+
+class ViewCheckRead(BaseModel):
+    camera: str
+    mask_pixels: int
+    cover: float | None
+    excess: float
+    passed: bool
+    verdict: str
+    culprit: str | None
+    cover_without_culprit: float | None
+
+
+class CheckRead(BaseModel):
+    """``state`` queued/running (HTTP 202, with progress ``done`` of ``total`` views), done or failed."""
+
+    manifest: ManifestRef
+    frame: int
+    state: str
+    done: int
+    total: int
+    passed: bool | None = None
+    size: list[int] | None = None
+    threshold: float | None = None
+    views: list[ViewCheckRead] | None = None
+    error: str | None = None
+
+
+class RigInUse(BaseModel):
+    message: str
+    runs: list[int]
+
+
+def finite_or_none(value: Any) -> Any:
+    return None if isinstance(value, float) and not math.isfinite(value) else value

@@ -1,0 +1,148 @@
+"""Run the crossview service: ``crossview serve [--host H] [--port P] [--data-dir D] [--workers N] [--live]``.
+
+SQLite at ``<data dir>/crossview.db`` unless CROSSVIEW_DATABASE_URL (or --database-url) names
+another database; the database is migrated to head before the server answers. Without any
+token (``crossview token create``) the server binds only a loopback address.
+"""
+from __future__ import annotations
+
+import argparse
+import ipaddress
+import signal
+import sys
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--host", default=None, help="address to bind (default 127.0.0.1, or CROSSVIEW_HOST)")
+    parser.add_argument("--port", type=int, default=None, help="port (default 8000, or CROSSVIEW_PORT)")
+    parser.add_argument("--data-dir", default=None, help="data folder (default CROSSVIEW_DATA_DIR or ./crossview-data)")
+    parser.add_argument("--database-url", default=None, help="SQLAlchemy URL (default CROSSVIEW_DATABASE_URL or "
+                        "SQLite in the data folder)")
+    parser.add_argument("--log-level", default="info", help="uvicorn log level")
+    parser.add_argument("--workers", type=int, default=1, help="local worker processes to start beside the "
+                        "server (default 1; 0 for none); each takes its share of the cores")
+    parser.add_argument("--worker-threads", type=int, default=None, help="torch threads per local worker "
+                        "(default: cores / workers)")
+    parser.add_argument("--live", action="store_true", default=None,
+                        help="also run rerun's gRPC proxy; workers stream their runs' recordings to it as they "
+                             "train, and a viewer connected to it (rerun rerun+http://HOST:PORT/proxy) sees them "
+                             "live (default CROSSVIEW_LIVE)")
+    parser.add_argument("--live-port", type=int, default=None, help="the proxy's port (default 9876, or "
+                        "CROSSVIEW_LIVE_PORT)")
+
+
+def is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False
+
+
+def settings_from_args(args: argparse.Namespace):
+    from server.core.settings import Settings
+
+    overrides = {"host": args.host, "port": args.port, "data_dir": args.data_dir, "database_url": args.database_url,
+                 "live": getattr(args, "live", None), "live_port": getattr(args, "live_port", None)}
+    return Settings(**{k: v for k, v in overrides.items() if v is not None})
+
+
+def run(args: argparse.Namespace) -> int:
+    import uvicorn
+
+    from server.api.app import create_app
+    from server.services.container import Services
+
+    settings = settings_from_args(args)
+    services = Services.open(settings)  # migrates; the app's start-up then finds head
+    try:
+        tokens = services.tokens.count_active()
+    finally:
+        services.close()
+    if tokens == 0 and not is_loopback(settings.host):
+        print(f"crossview serve: error: refusing to bind {settings.host}: the server has no token, so anyone who "
+              f"reaches it could use it. Create one first (crossview token create NAME --role user), or bind "
+              f"127.0.0.1.", file=sys.stderr)
+        return 2
+    print(f"crossview serve: http://{settings.host}:{settings.port} (database {services.db.backend}, "
+          f"data {settings.data_dir})", file=sys.stderr, flush=True)
+    try:
+        proxy = start_live_proxy(settings)
+    except RuntimeError as exc:
+        print(f"crossview serve: error: --live: {exc}", file=sys.stderr)
+        return 2
+    # uvicorn stops on SIGTERM and then raises the signal again, which by default ends the process
+    # before any `finally` below: stop as on Ctrl-C instead, so the local workers and the live
+    # proxy are stopped with the server.
+    signal.signal(signal.SIGTERM, _exit_on_sigterm)
+    try:
+        workers = start_local_workers(args, settings, tokens)
+        try:
+            uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level=args.log_level)
+        finally:
+            stop_local_workers(workers, settings)
+    finally:
+        if proxy is not None:
+            proxy.stop()
+    return 0
+
+
+def _exit_on_sigterm(signum, frame):
+    raise SystemExit(0)
+
+
+def start_live_proxy(settings):
+    """``--live``: rerun's gRPC proxy on the server's address (server/services/live_proxy.py); None without it."""
+    if not settings.live:
+        return None
+    from server.services.live_proxy import LiveProxy
+
+    settings.data_dir.mkdir(parents=True, exist_ok=True)
+    proxy = LiveProxy(settings.host, settings.live_port, memory_limit=settings.live_memory_limit,
+                      log_path=settings.data_dir / "live-proxy.log").start()
+    print(f"crossview serve: live view at {settings.live_url or proxy.url} (rerun's gRPC proxy, pid "
+          f"{proxy.proc.pid}; connect a viewer with: rerun {settings.live_url or proxy.url})", file=sys.stderr, flush=True)
+    return proxy
+
+
+def start_local_workers(args: argparse.Namespace, settings, tokens: int):
+    """``--workers N``: N ``crossview worker`` processes on this server (server/cli/local_workers.py)."""
+    if args.workers <= 0:
+        return None
+    from server.cli.local_workers import LocalWorkers, client_host
+
+    token = token_name = None
+    if tokens:  # the server checks tokens: the local workers get a worker token of their own
+        import os
+
+        from server.services.container import Services
+
+        services = Services.open(settings)
+        try:
+            token_name = f"local-workers-{os.getpid()}"
+            token = services.tokens.create(token_name, "worker")[1]
+        finally:
+            services.close()
+    workers = LocalWorkers(f"http://{client_host(settings.host)}:{settings.port}", args.workers,
+                           settings.data_dir / "worker-cache", threads=args.worker_threads, token=token)
+    workers.token_name = token_name
+    pids = workers.start()
+    print(f"crossview serve: {len(pids)} local worker(s), {workers.threads} thread(s) each "
+          f"(pids {' '.join(map(str, pids))})", file=sys.stderr, flush=True)
+    return workers
+
+
+def stop_local_workers(workers, settings) -> None:
+    """SIGTERM the local workers (they checkpoint and release their runs), then revoke their token."""
+    if workers is None:
+        return
+    workers.stop()
+    if workers.token_name:
+        from server.services.container import Services
+
+        services = Services.open(settings)
+        try:
+            services.tokens.revoke(workers.token_name)
+        finally:
+            services.close()

@@ -1,0 +1,26 @@
+"""A manifest's identity: the sha256 of its canonical JSON (cameras in order, ROI, sorted images
+and masks by blob hash). The rig's name is a label, not content: renaming keeps the hash."""
+from __future__ import annotations
+
+import hashlib
+import json
+from typing import Iterable
+
+from crossview.geometry import Camera, ROI
+
+from server.core.domain import ImageEntry, MaskEntry
+
+
+def canonical_manifest(cameras: Iterable[Camera], roi: ROI | None, images: Iterable[ImageEntry],
+                       masks: Iterable[MaskEntry]) -> dict:
+    return {
+        "cameras": [c.to_dict() for c in cameras],
+        "roi": roi.to_dict() if roi is not None else None,
+        "images": sorted([i.camera, i.frame, i.sha256] for i in images),
+        "masks": sorted([m.camera, m.frame, m.sha256] for m in masks),
+    }
+
+
+def manifest_hash(cameras, roi, images, masks) -> str:
+    text = json.dumps(canonical_manifest(cameras, roi, images, masks), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()

@@ -1,1 +1,0 @@
-"""One router module per resource (FastAPI full-stack template style)."""

@@ -1,0 +1,171 @@
+"""The library's geometry on a manifest: ROI estimate, calibration-and-mask check, hull picture.
+
+Views are undistorted (masks and images are stored as uploaded) and scaled to one working size,
+as ``crossview check`` does: the check takes minutes at full size on a big rig, so it runs in
+the background, one at a time, and its table is kept per manifest and frame.
+"""
+from __future__ import annotations
+
+import logging
+import math
+import traceback
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import asdict
+
+import numpy as np
+
+from crossview.check import DEFAULT_LONG_SIDE, DEFAULT_THRESHOLD, check_rig, working_views
+from crossview.geometry import Camera, ROI
+
+from server.core.domain import CheckRecord, Invalid, Manifest
+from server.services.images import decode_image, decode_mask, encode_png
+from server.store.check_results import CheckStore
+
+log = logging.getLogger("crossview.server.checks")
+
+
+def masked_frames(manifest: Manifest) -> dict[int, list[str]]:
+    out: dict[int, list[str]] = {}
+    for m in manifest.masks:
+        out.setdefault(m.frame, []).append(m.camera)
+    return out
+
+
+def default_frame(manifest: Manifest, what: str) -> int:
+    frames = sorted(f for f, cams in masked_frames(manifest).items() if len(cams) >= 2)
+    if not frames:
+        raise Invalid(f"{what}: no frame has masks of two or more cameras")
+    return frames[0]
+
+
+def common_size(cameras: list[Camera], long_side: int) -> tuple[int, int]:
+    """One working size for all views (sources are stacked): the first camera's, scaled."""
+    w, h = cameras[0].width, cameras[0].height
+    scale = min(1.0, long_side / max(w, h))
+    return max(1, round(w * scale)), max(1, round(h * scale))
+
+
+def scaled(camera: Camera, size: tuple[int, int]) -> Camera:
+    return camera.cropped((-0.5, -0.5, camera.width - 0.5, camera.height - 0.5), size)
+
+
+def load_views(services, manifest: Manifest, frame: int, size: tuple[int, int] | None = None,
+               long_side: int = DEFAULT_LONG_SIDE
+               ) -> tuple[list[Camera], dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """The masked views of ``frame`` as the library's check takes them (crossview.check.working_views):
+    undistorted, scaled to one size, and for each distorted view where it is image (undistortion
+    fill is no evidence). Returns (cameras, name -> bool mask, name -> bool in_image)."""
+    limit = services.settings.max_image_pixels
+    names = {m.camera for m in manifest.masks if m.frame == frame}
+    cams = [c for c in manifest.cameras if c.name in names]  # camera order
+    if not cams:
+        return [], {}, {}
+    size = size or common_size(cams, long_side)
+    masks = {cam.name: decode_mask(services.blobs.read_bytes(manifest.mask(cam.name, frame).sha256), limit,
+                                   f"mask {cam.name}/{frame}") for cam in cams}
+    return working_views(cams, masks, size)
+
+
+# ------------------------------------------------------------------------------ ROI
+def estimate_manifest_roi(services, manifest: Manifest, frame: int | None) -> ROI:
+    from crossview.geometry.roi import estimate_roi
+
+    frame = default_frame(manifest, "frame") if frame is None else frame
+    cameras, masks, _ = load_views(services, manifest, frame, long_side=320)
+    if len(cameras) < 2:
+        raise Invalid(f"frame: frame {frame} has masks of {len(cameras)} camera(s); the estimate needs two or more")
+    # As crossview import: a voxel must be seen by most masked views (a phantom cone survives "two").
+    try:
+        return estimate_roi(cameras, [masks[c.name] for c in cameras], min_views=max(2, (len(cameras) + 1) // 2))
+    except ValueError as exc:
+        raise Invalid(f"roi: {exc}") from None
+
+
+# ------------------------------------------------------------------------------ check
+def check_table(results, frame: int, size, threshold: float) -> dict:
+    return {"frame": frame, "size": list(size), "threshold": threshold,
+            "passed": all(r.passed for r in results),
+            "views": [dict(asdict(r), cover=None if math.isnan(r.cover) else r.cover, verdict=r.verdict)
+                      for r in results]}
+
+
+class CheckRunner:
+    """Runs checks in one background thread; their progress and tables go to the store."""
+
+    def __init__(self, services):
+        self.services = services
+        self.store = CheckStore(services.db)
+        self.store.forget_unfinished()
+        self.pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="crossview-check")
+
+    def request(self, manifest: Manifest, frame: int | None) -> CheckRecord:
+        frame = default_frame(manifest, "frame") if frame is None else frame
+        masked = masked_frames(manifest).get(frame, [])
+        if len(masked) < 2:
+            raise Invalid(f"frame: frame {frame} has masks of {len(masked)} camera(s); the check needs two or more")
+        if manifest.roi is None:
+            raise Invalid("roi: the rig has no ROI; set it (PATCH) or estimate it (POST .../roi/estimate) first")
+        record, queued = self.store.get_or_queue(manifest.id, frame, len(masked))
+        if queued:
+            self.pool.submit(self._run, manifest, frame)
+        return record
+
+    def _run(self, manifest: Manifest, frame: int) -> None:
+        try:
+            cameras, masks, in_image = load_views(self.services, manifest, frame)
+            total = len(cameras)
+            self.store.progress(manifest.id, frame, 0, total)
+            done = [0]
+
+            def progress(_message: str) -> None:
+                done[0] += 1
+                self.store.progress(manifest.id, frame, done[0], total)
+
+            results = check_rig(cameras, masks, manifest.roi, threshold=DEFAULT_THRESHOLD, progress=progress,
+                                in_image=in_image or None)
+            size = (cameras[0].width, cameras[0].height)
+            self.store.finish(manifest.id, frame, check_table(results, frame, size, DEFAULT_THRESHOLD), None)
+        except Exception as exc:  # noqa: BLE001 - recorded for the client, and logged
+            log.exception("check of manifest %s frame %s failed", manifest.id, frame)
+            self.store.finish(manifest.id, frame, None, f"{type(exc).__name__}: {exc}\n"
+                              + "".join(traceback.format_exc(limit=3))[-2000:])
+
+    def close(self) -> None:
+        self.pool.shutdown(wait=True, cancel_futures=True)
+
+
+# ------------------------------------------------------------------------------ hull picture
+def hull_png(services, manifest: Manifest, frame: int, target: str, long_side: int) -> bytes:
+    """The visual hull of the other masks at ``frame`` seen from ``target``, red over its image."""
+    import torch
+
+    from crossview.geometry import binary_hull
+
+    cam = manifest.camera(target)
+    if cam is None:
+        raise Invalid(f"target: the rig has no camera {target!r}")
+    image = manifest.image(target, frame)
+    if image is None:
+        raise Invalid(f"target: the rig has no image of camera {target!r} at frame {frame}")
+    if manifest.roi is None:
+        raise Invalid("roi: the rig has no ROI; set it or estimate it first")
+    size = common_size([cam], long_side)
+    sources, masks, in_image = load_views(services, manifest, frame, size=size)
+    keep = [i for i, c in enumerate(sources) if c.name != target]
+    if not keep:
+        raise Invalid(f"frame: frame {frame} has no mask of a camera other than {target!r}")
+    sources = [sources[i] for i in keep]
+    # Undistortion fill carves nothing, as in the check.
+    stack = torch.from_numpy(np.stack([masks[c.name] | ~in_image[c.name] if c.name in in_image else masks[c.name]
+                                       for c in sources]))
+    _, rgb = decode_image(services.blobs.read_bytes(image.sha256), services.settings.max_image_pixels, "image")
+    if not cam.is_pinhole:
+        rgb, cam = cam.undistort_image(np.ascontiguousarray(rgb))
+    target_cam = scaled(cam, size)
+    hull = binary_hull(target_cam, sources, stack, manifest.roi).numpy()
+    import cv2
+
+    picture = cv2.resize(np.ascontiguousarray(rgb), size, interpolation=cv2.INTER_AREA).astype(np.float32)
+    red = np.array([255.0, 0.0, 0.0], np.float32)
+    picture[hull] = 0.5 * picture[hull] + 0.5 * red
+    return encode_png(np.ascontiguousarray(picture.round().astype(np.uint8)[:, :, ::-1]))

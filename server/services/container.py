@@ -1,0 +1,48 @@
+"""What one running app holds: settings, database, blob store and the stores over them."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+from server.store.blobs import BlobStore
+from server.store.db import Database
+from server.core.settings import Settings
+from server.store.rigs import RigStore
+from server.store.runs import RunStore
+from server.store.tokens import TokenStore
+
+if TYPE_CHECKING:
+    from server.services.check_runner import CheckRunner
+
+
+@dataclass
+class Services:
+    settings: Settings
+    db: Database
+    blobs: BlobStore
+    rigs: RigStore
+    runs: RunStore
+    tokens: TokenStore
+    checks: "CheckRunner | None" = None
+
+    @classmethod
+    def open(cls, settings: Settings) -> "Services":
+        """Create the data folder, migrate the database to head, open the stores."""
+        from server.store.db import upgrade
+
+        settings.data_dir.mkdir(parents=True, exist_ok=True)
+        upgrade(settings.resolved_database_url)
+        db = Database(settings.resolved_database_url, busy_timeout_ms=settings.sqlite_busy_timeout_ms)
+        blobs = BlobStore(settings.blob_dir)
+        return cls(settings, db, blobs, RigStore(db, blobs), RunStore(db), TokenStore(db))
+
+    def start_background(self) -> None:
+        """The app's background work (checks); commands that only touch the store skip it."""
+        from server.services.check_runner import CheckRunner
+
+        self.checks = CheckRunner(self)
+
+    def close(self) -> None:
+        if self.checks is not None:
+            self.checks.close()
+        self.db.dispose()

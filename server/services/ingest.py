@@ -1,0 +1,339 @@
+"""What the rig endpoints do with an upload: validate everything, stage the blobs, then commit
+one new manifest. Nothing is written before every part of the request has been checked, and the
+commit is one transaction with its blobs (server/store/rigs.py), so a refused request leaves
+the store as it was."""
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import BinaryIO, Sequence
+
+import numpy as np
+
+from crossview.errors import CalibrationError, CrossviewError
+from crossview.geometry import Camera, ROI
+
+from server.store.blobs import StagedBlob
+from server.services.coco import parse_coco
+from server.core.domain import ImageEntry, Invalid, Manifest, MaskEntry, NotFound
+from server.services.images import (check_file_name, decode_image, decode_mask, encode_mask_png, encode_png,
+                           thumbnail_jpeg)
+from server.services.container import Services
+from server.store.rigs import KEEP, ManifestChange, ManifestRace
+
+# A change validated against version n and refused because n+1 landed meanwhile is validated
+# and committed again on the new version, this many times before the 409 reaches the client.
+RACE_RETRIES = 5
+
+
+@dataclass
+class Upload:
+    """One uploaded file: its client-side name (only read, never a path) and its content."""
+
+    filename: str | None
+    file: BinaryIO
+
+
+def retrying_races(fn):
+    """Run ``fn(services, rig, uploads, ...)`` again from the top when another change won the race."""
+    import functools
+
+    @functools.wraps(fn)
+    def wrapper(services, rig, *args, **kwargs):
+        uploads = args[0] if args and isinstance(args[0], (list, tuple)) else ()
+        for attempt in range(RACE_RETRIES + 1):
+            try:
+                return fn(services, rig, *args, **kwargs)
+            except ManifestRace:
+                if attempt == RACE_RETRIES:
+                    raise
+                for upload in uploads:
+                    if isinstance(upload, Upload):
+                        upload.file.seek(0)
+    return wrapper
+
+
+def _discard(staged: Sequence[StagedBlob]) -> None:
+    for blob in staged:
+        blob.discard()
+
+
+# ------------------------------------------------------------------------------ calibration
+def stand_in_name(name: str, k: int) -> str:
+    """The name a calibration upload is written under: chosen here, never the client's, but telling
+    the format detection (crossview.formats.readers.detect_format) what the client's name told it."""
+    lower = name.lower()
+    suffix = Path(lower).suffix if Path(lower).suffix in (".json", ".txt", ".yaml", ".yml", ".xml") else ""
+    if lower in ("rig.json", "cameras.txt", "images.txt", "transforms.json"):
+        return lower
+    if lower.startswith("transforms") and suffix == ".json":
+        return f"transforms_{k}.json"
+    if lower.startswith("calibration_") and suffix == ".json":
+        return f"calibration_{k}.json"
+    if lower.endswith("_par.txt"):
+        return f"upload{k}_par.txt"
+    return f"upload{k}{suffix}"
+
+
+def read_uploaded_calibration(services: Services, uploads: Sequence[Upload], format: str,
+                              options: dict) -> "object":
+    """The Rig of one calibration upload (several files for COLMAP's cameras.txt + images.txt)."""
+    from crossview.formats.readers import read_calibration
+
+    if not uploads:
+        raise Invalid("files: no calibration file uploaded")
+    tmp = Path(tempfile.mkdtemp(prefix="calibration-", dir=services.blobs.tmp))
+    try:
+        names: dict[str, str] = {}  # stand-in -> the client's name, for messages
+        for k, upload in enumerate(uploads):
+            given = check_file_name(upload.filename, f"files[{k}]") or f"files[{k}]"
+            name = stand_in_name(given, k)
+            if name in names:
+                raise Invalid(f"files[{k}]: file name {given!r} is given twice")
+            names[name] = given
+            with open(tmp / name, "wb") as out:
+                shutil.copyfileobj(upload.file, out, 1 << 20)
+        target = tmp if len(names) > 1 else tmp / next(iter(names))
+        try:
+            return read_calibration(target, format=format, **options)
+        except CalibrationError as exc:
+            raise Invalid(_client_names(str(exc), tmp, names)) from None
+        except (CrossviewError, ValueError, KeyError, TypeError, IndexError, UnicodeDecodeError) as exc:
+            raise Invalid(f"calibration: {_client_names(str(exc), tmp, names)}") from None
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _client_names(message: str, tmp: Path, names: dict[str, str]) -> str:
+    """A reader's message with our temporary paths put back as the client's file names."""
+    for stand_in, given in names.items():
+        message = message.replace(f"{tmp}{os.sep}{stand_in}", given)
+    return message.replace(str(tmp), "<upload>")
+
+
+@retrying_races
+def replace_calibration(services: Services, rig, uploads: Sequence[Upload], format: str,
+                        options: dict) -> Manifest:
+    calibration = read_uploaded_calibration(services, uploads, format, options)
+    base = services.rigs.manifest(rig)
+    new_names = {c.name for c in calibration.cameras}
+    for cam in base.cameras:
+        count = sum(1 for i in base.images if i.camera == cam.name)
+        if cam.name not in new_names and count:
+            raise Invalid(f"calibration: camera {cam.name!r} has {count} image(s) in the rig and is not in the "
+                          f"new calibration; delete its frames first")
+    for cam in calibration.cameras:
+        sizes = {(i.width, i.height) for i in base.images if i.camera == cam.name}
+        if sizes and sizes != {(cam.width, cam.height)}:
+            (w, h), = sizes
+            raise Invalid(f"calibration: camera {cam.name!r} is {cam.width}x{cam.height} in the new calibration, "
+                          f"its images in the rig are {w}x{h}")
+    roi = calibration.roi if calibration.roi is not None else KEEP
+    change = ManifestChange(f"calibration: {len(calibration.cameras)} camera(s)", cameras=calibration.cameras,
+                            roi=roi)
+    return services.rigs.commit(rig, base.version, change)
+
+
+# ------------------------------------------------------------------------------ frames
+def _image_entry(services: Services, camera: Camera, frame: int, rgb: np.ndarray, original: bytes | None,
+                 media_type: str, staged: list[StagedBlob]) -> ImageEntry:
+    blob = services.blobs.stage_bytes(original, media_type) if original is not None else \
+        services.blobs.stage_bytes(encode_png(rgb[:, :, ::-1]), "image/png")
+    thumb = services.blobs.stage_bytes(thumbnail_jpeg(rgb, services.settings.thumbnail_px), "image/jpeg")
+    staged += [blob, thumb]
+    return ImageEntry(camera.name, frame, blob.sha256, thumb.sha256, camera.width, camera.height)
+
+
+def _camera_for(manifest: Manifest, name: str, what: str) -> Camera:
+    camera = manifest.camera(name)
+    if camera is None:
+        known = ", ".join(c.name for c in manifest.cameras[:8]) or "none: upload a calibration first"
+        raise Invalid(f"{what}: the rig has no camera {name!r} (cameras: {known})")
+    return camera
+
+
+def _check_pairs(uploads: Sequence, cameras: Sequence[str], frames: Sequence[int]) -> None:
+    if len(cameras) != len(uploads) or len(frames) != len(uploads):
+        raise Invalid(f"camera, frame: give one camera and one frame per file ({len(uploads)} file(s), "
+                      f"{len(cameras)} camera(s), {len(frames)} frame(s))")
+    seen = set()
+    for k, key in enumerate(zip(cameras, frames)):
+        if key in seen:
+            raise Invalid(f"files[{k}]: camera {key[0]!r} frame {key[1]} is given twice")
+        seen.add(key)
+        if key[1] < 0:
+            raise Invalid(f"frame[{k}]: a frame index is >= 0, got {key[1]}")
+
+
+@retrying_races
+def add_frames(services: Services, rig, uploads: Sequence[Upload], cameras: Sequence[str],
+               frames: Sequence[int]) -> Manifest:
+    """Images, each for a camera and frame (replacing the image there, if any)."""
+    if not uploads:
+        raise Invalid("files: no image uploaded")
+    _check_pairs(uploads, cameras, frames)
+    base = services.rigs.manifest(rig)
+    limit = services.settings.max_image_pixels
+    staged: list[StagedBlob] = []
+    try:
+        entries = []
+        for k, (upload, name, frame) in enumerate(zip(uploads, cameras, frames)):
+            what = f"files[{k}] ({check_file_name(upload.filename, f'files[{k}]') or 'unnamed'})"
+            camera = _camera_for(base, name, f"camera[{k}]")
+            data = upload.file.read()
+            header, rgb = decode_image(data, limit, what)
+            if (header.width, header.height) != (camera.width, camera.height):
+                raise Invalid(f"{what}: image is {header.width}x{header.height}, camera {name!r} is calibrated at "
+                              f"{camera.width}x{camera.height}")
+            entries.append(_image_entry(services, camera, frame, rgb, data, header.media_type, staged))
+        change = ManifestChange(f"frames: {len(entries)} image(s)", set_images=entries)
+        return services.rigs.commit(rig, base.version, change, staged)
+    finally:
+        _discard(staged)
+
+
+@retrying_races
+def add_videos(services: Services, rig, uploads: Sequence[Upload], cameras: Sequence[str],
+               offsets: Sequence[int], stride: int, first_frame: int, max_frames: int | None) -> Manifest:
+    """One video per camera, decoded with OpenCV frame by frame (never whole in memory).
+
+    Rig frame ``first_frame + k`` of camera c is the video's frame ``offset_c + k * stride``.
+    """
+    import cv2
+
+    if not uploads:
+        raise Invalid("files: no video uploaded")
+    if len(cameras) != len(uploads):
+        raise Invalid(f"camera: give one camera per video ({len(uploads)} video(s), {len(cameras)} camera(s))")
+    if len(set(cameras)) != len(cameras):
+        raise Invalid("camera: a camera is given twice")
+    offsets = list(offsets) or [0] * len(uploads)
+    if len(offsets) != len(uploads) or any(o < 0 for o in offsets):
+        raise Invalid("offset: give one offset >= 0 per video, or none")
+    base = services.rigs.manifest(rig)
+    limit = services.settings.max_image_pixels
+    staged: list[StagedBlob] = []
+    entries = []
+    work = Path(tempfile.mkdtemp(prefix="video-", dir=services.blobs.tmp))
+    try:
+        for k, (upload, name, offset) in enumerate(zip(uploads, cameras, offsets)):
+            what = f"files[{k}] ({check_file_name(upload.filename, f'files[{k}]') or 'unnamed'})"
+            camera = _camera_for(base, name, f"camera[{k}]")
+            path = work / f"video-{k}"
+            with open(path, "wb") as out:
+                shutil.copyfileobj(upload.file, out, 1 << 20)
+            capture = cv2.VideoCapture(str(path))
+            try:
+                if not capture.isOpened():
+                    raise Invalid(f"{what}: OpenCV cannot decode this video")
+                w = int(capture.get(cv2.CAP_PROP_FRAME_WIDTH))
+                h = int(capture.get(cv2.CAP_PROP_FRAME_HEIGHT))
+                if w * h > limit:
+                    raise Invalid(f"{what}: video frames are {w}x{h}, over the limit of {limit} pixels")
+                if (w, h) != (camera.width, camera.height):
+                    raise Invalid(f"{what}: video is {w}x{h}, camera {name!r} is calibrated at "
+                                  f"{camera.width}x{camera.height}")
+                index = kept = 0
+                while max_frames is None or kept < max_frames:
+                    ok, bgr = capture.read()
+                    if not ok:
+                        break
+                    if index >= offset and (index - offset) % stride == 0:
+                        entries.append(_image_entry(services, camera, first_frame + kept, bgr[:, :, ::-1], None,
+                                                    "image/png", staged))
+                        kept += 1
+                    index += 1
+                if kept == 0:
+                    raise Invalid(f"{what}: no frame decoded at offset {offset}")
+            finally:
+                capture.release()
+                path.unlink(missing_ok=True)
+        change = ManifestChange(f"videos: {len(entries)} image(s) from {len(uploads)} video(s)", set_images=entries)
+        return services.rigs.commit(rig, base.version, change, staged)
+    finally:
+        _discard(staged)
+        shutil.rmtree(work, ignore_errors=True)
+
+
+@retrying_races
+def delete_frame(services: Services, rig, frame: int) -> Manifest:
+    base = services.rigs.manifest(rig)
+    images = [(i.camera, i.frame) for i in base.images if i.frame == frame]
+    if not images:
+        raise NotFound(f"frame: the rig has no frame {frame}")
+    masks = [(m.camera, m.frame) for m in base.masks if m.frame == frame]
+    return services.rigs.commit(rig, base.version, ManifestChange(f"frames: deleted frame {frame}",
+                                                                  drop_images=images, drop_masks=masks))
+
+
+# ------------------------------------------------------------------------------ masks
+def _mask_entry(services: Services, base: Manifest, camera: str, frame: int, mask: np.ndarray, source: str,
+                what: str, staged: list[StagedBlob]) -> MaskEntry:
+    _camera_for(base, camera, what)
+    image = base.image(camera, frame)
+    if image is None:
+        raise Invalid(f"{what}: the rig has no image of camera {camera!r} at frame {frame}; upload the frame first")
+    if mask.shape != (image.height, image.width):
+        raise Invalid(f"{what}: mask is {mask.shape[1]}x{mask.shape[0]}, the image of camera {camera!r} frame "
+                      f"{frame} is {image.width}x{image.height}")
+    blob = services.blobs.stage_bytes(encode_mask_png(mask), "image/png")
+    staged.append(blob)
+    return MaskEntry(camera, frame, blob.sha256, int(mask.sum()), source)
+
+
+@retrying_races
+def add_masks(services: Services, rig, uploads: Sequence[Upload], cameras: Sequence[str],
+              frames: Sequence[int]) -> Manifest:
+    """PNG masks (one camera and frame per file) or COCO JSON files (mapped by file_name)."""
+    if not uploads:
+        raise Invalid("files: no mask uploaded")
+    base = services.rigs.manifest(rig)
+    limit = services.settings.max_image_pixels
+    pngs = []
+    staged: list[StagedBlob] = []
+    entries: dict[tuple[str, int], MaskEntry] = {}
+    try:
+        for k, upload in enumerate(uploads):
+            what = f"files[{k}] ({check_file_name(upload.filename, f'files[{k}]') or 'unnamed'})"
+            data = upload.file.read()
+            if data.lstrip()[:1] in (b"{", b"["):
+                for item in parse_coco(data, what, limit):
+                    where = f"{what}: {item.file_name}"
+                    if (item.camera, item.frame) in entries:
+                        raise Invalid(f"{where}: camera {item.camera!r} frame {item.frame} is given twice")
+                    entries[(item.camera, item.frame)] = _mask_entry(services, base, item.camera, item.frame,
+                                                                     item.mask, "coco", where, staged)
+            else:
+                pngs.append((k, what, decode_mask(data, limit, what)))
+        if len(cameras) != len(pngs) or len(frames) != len(pngs):
+            raise Invalid(f"camera, frame: give one camera and one frame per PNG mask ({len(pngs)} PNG(s), "
+                          f"{len(cameras)} camera(s), {len(frames)} frame(s)); COCO files name theirs")
+        for (k, what, mask), camera, frame in zip(pngs, cameras, frames):
+            if frame < 0:
+                raise Invalid(f"frame[{k}]: a frame index is >= 0, got {frame}")
+            if (camera, frame) in entries:
+                raise Invalid(f"{what}: camera {camera!r} frame {frame} is given twice")
+            entries[(camera, frame)] = _mask_entry(services, base, camera, frame, mask, "png", what, staged)
+        change = ManifestChange(f"masks: {len(entries)} mask(s)", set_masks=list(entries.values()))
+        return services.rigs.commit(rig, base.version, change, staged)
+    finally:
+        _discard(staged)
+
+
+@retrying_races
+def delete_mask(services: Services, rig, camera: str, frame: int) -> Manifest:
+    base = services.rigs.manifest(rig)
+    if base.mask(camera, frame) is None:
+        raise NotFound(f"camera, frame: the rig has no mask of camera {camera!r} at frame {frame}")
+    return services.rigs.commit(rig, base.version, ManifestChange(f"masks: deleted {camera} frame {frame}",
+                                                                  drop_masks=[(camera, frame)]))
+
+
+@retrying_races
+def set_roi(services: Services, rig, roi: ROI | None) -> Manifest:
+    base = services.rigs.manifest(rig)
+    return services.rigs.commit(rig, base.version, ManifestChange("roi", roi=roi))
+

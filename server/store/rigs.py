@@ -1,0 +1,251 @@
+"""Rigs and their manifests. Every change writes a new manifest (copy on write, one transaction)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Iterable, Sequence
+
+from sqlalchemy import delete, func, select, update
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session
+
+from crossview.geometry import Camera, ROI
+
+from server.store.blobs import BlobStore, StagedBlob
+from server.store.db import Database
+from server.core.domain import Conflict, ImageEntry, Manifest, MaskEntry, NotFound, RigSummary, RunRef
+from server.core.manifest import manifest_hash
+from server.store.models import Camera as CameraRow
+from server.store.models import Image as ImageRow
+from server.store.models import Mask as MaskRow
+from server.store.models import Rig as RigRow
+from server.store.models import Blob, RigManifest, Run, utcnow
+from server.store.common import record_blobs
+
+KEEP = object()  # "leave as it is" for optional changes
+
+
+class ManifestRace(Conflict):
+    """Another change landed between the caller's read of the manifest and its commit."""
+
+
+@dataclass
+class ManifestChange:
+    """What one request changes; ``None`` fields keep the base manifest's."""
+
+    description: str
+    cameras: Sequence[Camera] | None = None
+    roi: ROI | None | object = KEEP
+    set_images: Sequence[ImageEntry] = ()
+    drop_images: Iterable[tuple[str, int]] = ()
+    set_masks: Sequence[MaskEntry] = ()
+    drop_masks: Iterable[tuple[str, int]] = ()
+
+
+def _roi_from_json(data) -> ROI | None:
+    return ROI(data["min"], data["max"]) if data else None
+
+
+def _camera_from_row(row: CameraRow) -> Camera:
+    return Camera(name=row.name, K=row.K, R=row.R, t=row.t, width=row.width, height=row.height, dist=row.dist)
+
+
+class RigStore:
+    def __init__(self, db: Database, blobs: BlobStore):
+        self.db = db
+        self.blobs = blobs
+
+    # ---------------------------------------------------------------- lookups
+    @staticmethod
+    def _rig_row(session: Session, rig: int | str) -> RigRow:
+        if isinstance(rig, int) or (isinstance(rig, str) and rig.isdigit()):
+            # An id past the column's range names no rig (SQLite would overflow, Postgres refuse).
+            row = session.get(RigRow, int(rig)) if 0 <= int(rig) <= 2**31 - 1 else None
+        else:
+            row = session.scalars(select(RigRow).where(RigRow.name == rig)).one_or_none()
+        if row is None:
+            raise NotFound(f"rig {rig!r} not found")
+        return row
+
+    @staticmethod
+    def _head(session: Session, rig_id: int) -> RigManifest:
+        return session.scalars(select(RigManifest).where(RigManifest.rig_id == rig_id)
+                               .order_by(RigManifest.version.desc()).limit(1)).one()
+
+    def _summary(self, session: Session, row: RigRow) -> RigSummary:
+        head = self._head(session, row.id)
+        cameras = session.scalar(select(func.count()).select_from(CameraRow).where(CameraRow.manifest_id == head.id))
+        images, frames = session.execute(
+            select(func.count(), func.count(ImageRow.frame.distinct())).where(ImageRow.manifest_id == head.id)).one()
+        masks = session.scalar(select(func.count()).select_from(MaskRow).where(MaskRow.manifest_id == head.id))
+        return RigSummary(row.id, row.name, row.created_at, row.updated_at, head.version, head.hash,
+                          _roi_from_json(head.roi), cameras, frames, images, masks)
+
+    @staticmethod
+    def _load_manifest(session: Session, head: RigManifest) -> Manifest:
+        cameras = session.scalars(select(CameraRow).where(CameraRow.manifest_id == head.id)
+                                  .order_by(CameraRow.position)).all()
+        images = session.scalars(select(ImageRow).where(ImageRow.manifest_id == head.id)
+                                 .order_by(ImageRow.frame, ImageRow.camera)).all()
+        masks = session.scalars(select(MaskRow).where(MaskRow.manifest_id == head.id)
+                                .order_by(MaskRow.frame, MaskRow.camera)).all()
+        return Manifest(
+            head.id, head.rig_id, head.version, head.hash, _roi_from_json(head.roi),
+            tuple(_camera_from_row(c) for c in cameras),
+            tuple(ImageEntry(i.camera, i.frame, i.blob_sha256, i.thumbnail_sha256, i.width, i.height) for i in images),
+            tuple(MaskEntry(m.camera, m.frame, m.blob_sha256, m.pixels, m.source) for m in masks),
+            head.change, head.created_at)
+
+    def list(self) -> list[RigSummary]:
+        with self.db.read() as s:
+            return [self._summary(s, row) for row in s.scalars(select(RigRow).order_by(RigRow.id)).all()]
+
+    def get(self, rig: int | str) -> RigSummary:
+        with self.db.read() as s:
+            return self._summary(s, self._rig_row(s, rig))
+
+    def manifest(self, rig: int | str, version: int | None = None) -> Manifest:
+        """The rig's latest manifest, or the given version."""
+        with self.db.read() as s:
+            row = self._rig_row(s, rig)
+            if version is None:
+                head = self._head(s, row.id)
+            else:
+                head = s.scalars(select(RigManifest).where(RigManifest.rig_id == row.id,
+                                                           RigManifest.version == version)).one_or_none()
+                if head is None:
+                    raise NotFound(f"rig {rig!r} has no manifest version {version}")
+            return self._load_manifest(s, head)
+
+    def versions(self, rig: int | str) -> list[tuple[int, str, str, object]]:
+        """Every manifest of the rig, oldest first: (version, hash, change, created_at)."""
+        with self.db.read() as s:
+            row = self._rig_row(s, rig)
+            return [tuple(r) for r in s.execute(
+                select(RigManifest.version, RigManifest.hash, RigManifest.change, RigManifest.created_at)
+                .where(RigManifest.rig_id == row.id).order_by(RigManifest.version))]
+
+    def manifest_by_hash(self, digest: str) -> Manifest:
+        with self.db.read() as s:
+            head = s.scalars(select(RigManifest).where(RigManifest.hash == digest)
+                             .order_by(RigManifest.id.desc()).limit(1)).one_or_none()
+            if head is None:
+                raise NotFound(f"manifest {digest!r} not found")
+            return self._load_manifest(s, head)
+
+    def blob_media_type(self, sha256: str) -> str | None:
+        """The media type of a stored blob, or None when no row names it."""
+        with self.db.read() as s:
+            return s.scalar(select(Blob.media_type).where(Blob.sha256 == sha256))
+
+    def runs_using(self, rig_id: int) -> list[RunRef]:
+        with self.db.read() as s:
+            return self._runs_using(s, rig_id)
+
+    @staticmethod
+    def _runs_using(s: Session, rig_id: int) -> list[RunRef]:
+        rows = s.execute(select(Run.id, Run.state, Run.comparison_id).where(Run.rig_id == rig_id)
+                         .order_by(Run.id)).all()
+        return [RunRef(*r) for r in rows]
+
+    # ---------------------------------------------------------------- writes
+    def create(self, name: str, roi: ROI | None = None) -> RigSummary:
+        try:
+            with self.db.write() as s:
+                now = utcnow()
+                row = RigRow(name=name, created_at=now, updated_at=now)
+                s.add(row)
+                s.flush()
+                s.add(RigManifest(rig_id=row.id, version=1, hash=manifest_hash((), roi, (), ()),
+                                  roi=roi.to_dict() if roi else None, change="created", created_at=now))
+                s.flush()
+                return self._summary(s, row)
+        except IntegrityError:
+            raise Conflict(f"name: a rig named {name!r} exists") from None
+
+    def rename(self, rig: int | str, name: str) -> RigSummary:
+        try:
+            with self.db.write() as s:
+                row = self._rig_row(s, rig)
+                row.name, row.updated_at = name, utcnow()
+                s.flush()
+                return self._summary(s, row)
+        except IntegrityError:
+            raise Conflict(f"name: a rig named {name!r} exists") from None
+
+    def delete(self, rig: int | str) -> None:
+        with self.db.write() as s:
+            row = self._rig_row(s, rig)
+            runs = self._runs_using(s, row.id)
+            if runs:
+                raise Conflict({"message": f"rig {row.name!r} is used by {len(runs)} run(s); delete is refused",
+                                "runs": [r.id for r in runs]})
+            # Children first: SQLite enforces the composite foreign keys, and Postgres would too.
+            manifests = select(RigManifest.id).where(RigManifest.rig_id == row.id)
+            s.execute(delete(MaskRow).where(MaskRow.manifest_id.in_(manifests)))
+            s.execute(delete(ImageRow).where(ImageRow.manifest_id.in_(manifests)))
+            s.delete(row)
+
+    def commit(self, rig: int | str, base_version: int, change: ManifestChange,
+               staged: Sequence[StagedBlob] = ()) -> Manifest:
+        """Write the manifest ``base_version`` + ``change`` as the rig's next version.
+
+        ``base_version`` is the version the caller validated against; if another change landed
+        since, this raises Conflict and writes nothing. ``staged`` blobs are published with the
+        transaction (and removed again if it fails). A change that leaves the content as it was
+        returns the base manifest and writes no version.
+        """
+        with self.blobs.publishing(staged):
+            try:
+                with self.db.write() as s:
+                    return self._commit(s, rig, base_version, change, staged)
+            except IntegrityError as exc:
+                raise ManifestRace(f"rig {rig!r} changed while this request was handled; retry ({exc.orig})") from None
+
+    def _commit(self, s: Session, rig, base_version: int, change: ManifestChange, staged) -> Manifest:
+        row = self._rig_row(s, rig)
+        head = self._head(s, row.id)
+        if head.version != base_version:
+            raise ManifestRace(f"rig {row.name!r} changed while this request was handled (version {head.version}, "
+                               f"expected {base_version}); retry")
+        base = self._load_manifest(s, head)
+        cameras = tuple(change.cameras) if change.cameras is not None else base.cameras
+        roi = base.roi if change.roi is KEEP else change.roi
+        names = {c.name for c in cameras}
+        images = {(i.camera, i.frame): i for i in base.images}
+        for key in change.drop_images:
+            images.pop(tuple(key), None)
+        images.update({(i.camera, i.frame): i for i in change.set_images})
+        masks = {(m.camera, m.frame): m for m in base.masks}
+        for key in change.drop_masks:
+            masks.pop(tuple(key), None)
+        masks.update({(m.camera, m.frame): m for m in change.set_masks})
+        # Rows of cameras that left the calibration cannot stay (their camera row is gone).
+        images = {k: v for k, v in images.items() if k[0] in names}
+        masks = {k: v for k, v in masks.items() if k[0] in names}
+        digest = manifest_hash(cameras, roi, images.values(), masks.values())
+        if digest == base.hash:
+            return base
+        now = utcnow()
+        record_blobs(s, staged)
+        new = RigManifest(rig_id=row.id, version=head.version + 1, hash=digest,
+                          roi=roi.to_dict() if roi is not None else None, change=change.description[:255],
+                          created_at=now)
+        s.add(new)
+        s.flush()
+        if cameras:
+            s.execute(CameraRow.__table__.insert(), [
+                {"manifest_id": new.id, "position": k, "name": c.name, "width": c.width, "height": c.height,
+                 "K": c.K.tolist(), "dist": c.dist.tolist(), "R": c.R.tolist(), "t": c.t.tolist()}
+                for k, c in enumerate(cameras)])
+        if images:
+            s.execute(ImageRow.__table__.insert(), [
+                {"manifest_id": new.id, "camera": i.camera, "frame": i.frame, "blob_sha256": i.sha256,
+                 "thumbnail_sha256": i.thumbnail_sha256, "width": i.width, "height": i.height}
+                for i in images.values()])
+        if masks:
+            s.execute(MaskRow.__table__.insert(), [
+                {"manifest_id": new.id, "camera": m.camera, "frame": m.frame, "blob_sha256": m.sha256,
+                 "pixels": m.pixels, "source": m.source} for m in masks.values()])
+        s.execute(update(RigRow).where(RigRow.id == row.id).values(updated_at=now))
+        return self._load_manifest(s, new)
+

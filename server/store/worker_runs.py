@@ -1,0 +1,241 @@
+"""What a worker writes about the run it holds: metrics, recording chunks, checkpoints, the log
+tail, its release and its result. Every write checks the lease in the same transaction
+(``state = 'running' AND lease_owner = worker AND attempt = attempt``), so a worker whose lease
+was taken over, lapsed or cancelled changes nothing, and the Conflict it gets names why.
+
+Recording chunks: a run's ``.rrd`` is written by one attempt after another. Each attempt's file
+is a *segment* (segment number = attempt), uploaded in chunks at byte offsets; a chunk re-sent
+at an offset already stored with the same bytes is accepted (idempotent), one with other bytes,
+or one that would leave a gap, is refused. server/services/recordings.py joins the segments into one
+recording for download.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from datetime import datetime
+
+from sqlalchemy import func, select, update
+from sqlalchemy.orm import Session
+
+from server.store.blobs import BlobStore
+from server.store.db import Database
+from server.core.domain import Conflict, Invalid, NotFound
+from server.store.models import Checkpoint, MetricPoint, RecordingChunk, Run, RunClaim, Worker, utcnow
+from server.store.common import insert_ignoring_duplicates, record_blobs
+
+LOG_TAIL_CHARS = 64 * 1024
+
+
+@dataclass(frozen=True)
+class WorkerInfo:
+    id: int
+    name: str
+    host: str
+    device: str
+    torch_version: str
+    token_id: int | None
+
+
+@dataclass(frozen=True)
+class CheckpointRef:
+    run_id: int
+    iteration: int
+    sha256: str
+    size: int
+
+
+@dataclass(frozen=True)
+class ChunkRef:
+    segment: int
+    offset: int
+    size: int
+    sha256: str
+
+
+def lease_problem(s: Session, run_id: int, worker_id: int, attempt: int) -> str | None:
+    """Why ``worker_id`` may not write to ``run_id`` as ``attempt`` (None: it may)."""
+    row = s.get(Run, run_id)
+    if row is None:
+        raise NotFound(f"run {run_id} not found")
+    if row.state == "running" and row.lease_owner == worker_id and row.attempt == attempt:
+        return None
+    if row.state == "cancelled":
+        return f"run {run_id} was cancelled"
+    if row.state in ("succeeded", "failed"):
+        return f"run {run_id} is already {row.state}"
+    if row.state == "queued":
+        return f"run {run_id}: the lease of attempt {attempt} lapsed and the run went back to the queue"
+    return (f"run {run_id}: lease taken over: attempt {row.attempt} is held by worker {row.lease_owner}; "
+            f"worker {worker_id} holds attempt {attempt} no longer")
+
+
+def _require_lease(s: Session, run_id: int, worker_id: int, attempt: int) -> Run:
+    """Lock the run's row for this transaction (Postgres FOR UPDATE; SQLite's BEGIN IMMEDIATE
+    already holds the write lock) and check the lease."""
+    query = select(Run).where(Run.id == run_id)
+    if s.get_bind().dialect.name == "postgresql":
+        query = query.with_for_update()
+    row = s.scalars(query).one_or_none()
+    if row is None:
+        raise NotFound(f"run {run_id} not found")
+    problem = lease_problem(s, run_id, worker_id, attempt)
+    if problem is not None:
+        raise Conflict(problem)
+    return row
+
+
+class WorkerRunStore:
+    def __init__(self, db: Database, blobs: BlobStore):
+        self.db = db
+        self.blobs = blobs
+
+    # ---------------------------------------------------------------- workers
+    def worker(self, worker_id: int) -> WorkerInfo:
+        with self.db.read() as s:
+            row = s.get(Worker, worker_id)
+            if row is None:
+                raise NotFound(f"worker {worker_id} not found (register first)")
+            return WorkerInfo(row.id, row.name, row.host, row.device, row.torch_version, row.token_id)
+
+    # ---------------------------------------------------------------- metrics and log
+    def add_metrics(self, run_id: int, worker_id: int, attempt: int,
+                    points: list[tuple[str, int, float]]) -> int:
+        """Store points, keeping any (run, name, iteration) already stored; returns how many were new."""
+        rows = [{"run_id": run_id, "name": n, "iteration": int(i), "value": float(v)} for n, i, v in points]
+        with self.db.write() as s:
+            _require_lease(s, run_id, worker_id, attempt)
+            return insert_ignoring_duplicates(s, MetricPoint, rows)
+
+    def set_log_tail(self, run_id: int, worker_id: int, attempt: int, text: str) -> None:
+        with self.db.write() as s:
+            row = _require_lease(s, run_id, worker_id, attempt)
+            row.log_tail = text[-LOG_TAIL_CHARS:]
+            row.updated_at = utcnow()
+
+    def log_tail(self, run_id: int) -> str:
+        with self.db.read() as s:
+            row = s.get(Run, run_id)
+            if row is None:
+                raise NotFound(f"run {run_id} not found")
+            return row.log_tail or ""
+
+    # ---------------------------------------------------------------- recording chunks
+    def add_chunk(self, run_id: int, worker_id: int, attempt: int, segment: int, offset: int,
+                  data: bytes) -> tuple[ChunkRef, bool]:
+        """Store ``data`` at ``offset`` of the run's segment; returns the chunk and whether it was new."""
+        if segment != attempt:
+            raise Invalid(f"segment: attempt {attempt} writes segment {attempt}, not {segment}")
+        if offset < 0:
+            raise Invalid(f"offset: must be >= 0, got {offset}")
+        if not data:
+            raise Invalid("body: an empty chunk")
+        staged = self.blobs.stage_bytes(data, "application/octet-stream")
+        with self.blobs.publishing([staged]), self.db.write() as s:
+            _require_lease(s, run_id, worker_id, attempt)
+            same = s.get(RecordingChunk, (run_id, segment, offset))
+            if same is not None:
+                if same.blob_sha256 == staged.sha256:
+                    return ChunkRef(segment, offset, same.size, same.blob_sha256), False
+                raise Conflict(f"offset: run {run_id} segment {segment} holds other bytes at offset {offset}")
+            end = s.scalar(select(func.max(RecordingChunk.offset + RecordingChunk.size))
+                           .where(RecordingChunk.run_id == run_id, RecordingChunk.segment == segment)) or 0
+            if offset != end:
+                raise Conflict(f"offset: run {run_id} segment {segment} holds {end} bytes; the next chunk "
+                               f"starts at {end}, not {offset}")
+            record_blobs(s, [staged])
+            s.add(RecordingChunk(run_id=run_id, segment=segment, offset=offset, size=len(data),
+                                 blob_sha256=staged.sha256, created_at=utcnow()))
+            return ChunkRef(segment, offset, len(data), staged.sha256), True
+
+    def chunks(self, run_id: int) -> list[ChunkRef]:
+        """Every chunk of the run, by segment then offset."""
+        with self.db.read() as s:
+            if s.get(Run, run_id) is None:
+                raise NotFound(f"run {run_id} not found")
+            rows = s.execute(select(RecordingChunk).where(RecordingChunk.run_id == run_id)
+                             .order_by(RecordingChunk.segment, RecordingChunk.offset)).scalars()
+            return [ChunkRef(r.segment, r.offset, r.size, r.blob_sha256) for r in rows]
+
+    # ---------------------------------------------------------------- checkpoints
+    def add_checkpoint(self, run_id: int, worker_id: int, attempt: int, iteration: int,
+                       data: bytes) -> tuple[CheckpointRef, bool]:
+        """Keep a checkpoint; one already stored for this iteration (a replay) stays as it was."""
+        if iteration < 1:
+            raise Invalid(f"iteration: must be >= 1, got {iteration}")
+        if not data:
+            raise Invalid("body: an empty checkpoint")
+        staged = self.blobs.stage_bytes(data, "application/octet-stream")
+        with self.blobs.publishing([staged]), self.db.write() as s:
+            _require_lease(s, run_id, worker_id, attempt)
+            same = s.scalars(select(Checkpoint).where(Checkpoint.run_id == run_id,
+                                                      Checkpoint.iteration == iteration)).one_or_none()
+            if same is not None:
+                return self._ref(s, same), False
+            record_blobs(s, [staged])
+            row = Checkpoint(run_id=run_id, iteration=iteration, blob_sha256=staged.sha256, created_at=utcnow())
+            s.add(row)
+            s.flush()
+            return CheckpointRef(run_id, iteration, staged.sha256, len(data)), True
+
+    def latest_checkpoint(self, run_id: int, session: Session | None = None) -> CheckpointRef | None:
+        if session is None:
+            with self.db.read() as s:
+                return self.latest_checkpoint(run_id, s)
+        row = session.scalars(select(Checkpoint).where(Checkpoint.run_id == run_id)
+                              .order_by(Checkpoint.iteration.desc()).limit(1)).one_or_none()
+        return self._ref(session, row) if row is not None else None
+
+    @staticmethod
+    def _ref(s: Session, row: Checkpoint) -> CheckpointRef:
+        from server.store.models import Blob
+
+        blob = s.get(Blob, row.blob_sha256)
+        return CheckpointRef(row.run_id, row.iteration, row.blob_sha256, blob.size if blob else 0)
+
+    # ---------------------------------------------------------------- predictions
+    def add_predictions(self, run_id: int, worker_id: int, attempt: int, data: bytes) -> str:
+        """Keep the run's predictions zip (server/store/predictions.py); returns the sha256 the
+        worker's result then names under ``predictions_sha256``."""
+        import io
+        import zipfile
+
+        try:
+            with zipfile.ZipFile(io.BytesIO(data)) as archive:
+                if "predictions.json" not in archive.namelist():
+                    raise Invalid("body: the predictions zip holds no predictions.json")
+        except zipfile.BadZipFile:
+            raise Invalid("body: not a zip file") from None
+        staged = self.blobs.stage_bytes(data, "application/zip")
+        with self.blobs.publishing([staged]), self.db.write() as s:
+            _require_lease(s, run_id, worker_id, attempt)
+            record_blobs(s, [staged])
+        return staged.sha256
+
+    # ---------------------------------------------------------------- giving a run back
+    def release(self, run_id: int, worker_id: int, attempt: int, now: datetime | None = None) -> None:
+        """running -> queued at once (a worker stopping on SIGTERM): the next claim resumes it
+        from its last checkpoint, without waiting for the lease to lapse."""
+        now = now or utcnow()
+        with self.db.write() as s:
+            _require_lease(s, run_id, worker_id, attempt)
+            done = s.execute(update(Run).where(Run.id == run_id, Run.state == "running",
+                                               Run.lease_owner == worker_id, Run.attempt == attempt)
+                             .values(state="queued", lease_owner=None, lease_expires_at=None, updated_at=now))
+            if done.rowcount != 1:  # pragma: no cover - the row is locked and was just checked
+                raise Conflict(f"run {run_id}: changed while being released")
+            s.execute(update(RunClaim).where(RunClaim.run_id == run_id, RunClaim.attempt == attempt,
+                                             RunClaim.ended_at.is_(None)).values(ended_at=now, outcome="released"))
+
+    def explain(self, run_id: int, worker_id: int, attempt: int) -> str | None:
+        """Why the worker does not hold the run (None if it does): for refusals of other stores."""
+        with self.db.read() as s:
+            return lease_problem(s, run_id, worker_id, attempt)
+
+    def claim_log(self, run_id: int | None = None) -> list[tuple[int, int, int | None, str | None]]:
+        """(run, attempt, worker, outcome) rows of the claim log, in order."""
+        query = select(RunClaim.run_id, RunClaim.attempt, RunClaim.worker_id, RunClaim.outcome) \
+            .order_by(RunClaim.run_id, RunClaim.attempt)
+        if run_id is not None:
+            query = query.where(RunClaim.run_id == run_id)
+        with self.db.read() as s:
+            return [tuple(r) for r in s.execute(query)]

@@ -1,1 +1,0 @@
-"""Stores: every write is one transaction; they return server.domain objects, never ORM rows."""
