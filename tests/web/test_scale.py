@@ -17,6 +17,17 @@ ITERATIONS = 100
 METHODS = ["no_aug", "prior", "cross"]
 
 
+
+# The comparison page's User Timing measures of its last update: fetch, render, page (from
+# entering the page) in ms, and at_ms from the document's navigation start to all of it drawn.
+RENDER_TIMES = """() => {
+  const last = (name) => performance.getEntriesByName(name).at(-1);
+  const page = last('crossview:page');
+  return { runs: page.detail.runs, fetch_ms: last('crossview:fetch').duration,
+           render_ms: last('crossview:render').duration, page_ms: page.duration,
+           at_ms: page.startTime + page.duration };
+}"""
+
 def upload_rig(api, folder: Path) -> dict:
     rig = api.post("/api/rigs", json={"name": "scale"}).json()
     base = f"/api/rigs/{rig['id']}"
@@ -76,11 +87,11 @@ def test_200_runs_table_and_charts_render(service, page, tmp_path):
     first = page.locator("#runs-table tbody tr").first
     assert first.locator("td").nth(7).inner_text() == f"{1.0 / (1 + 0.02 * ITERATIONS):.3f}"
     assert first.locator("td").nth(9).inner_text() == "scale-test"
-    measured = page.evaluate("window.__crossviewRender")
+    measured = page.evaluate(RENDER_TIMES)
     # The poll after the first: every finished run's curve is cached, as while a user watches.
-    page.evaluate("window.__crossviewRender = null")
-    page.wait_for_function("() => window.__crossviewRender", timeout=60_000)
-    again = page.evaluate("window.__crossviewRender")
+    page.evaluate("performance.clearMeasures()")
+    page.wait_for_function("() => performance.getEntriesByName('crossview:page').length", timeout=60_000)
+    again = page.evaluate(RENDER_TIMES)
     api_calls = page.evaluate("""() => performance.getEntriesByType('resource').filter((e) => e.name.includes('/api/'))
       .map((e) => [e.name.replace(location.origin, ''), Math.round(e.startTime), Math.round(e.duration)])""")
     print(f"\n200-run comparison in the browser: first load {wall:.2f} s wall in the test "

@@ -206,11 +206,13 @@ export async function comparisonPage(main, id) {
         lastResultsKey = key;
       }
       clear(curveBox, curves(runs, metrics, iterations));
-      // For the browser test: how long fetching and drawing (table, Table 1, charts) took; page_ms
-      // from entering the page, at_ms from the document's navigation start, to all of it drawn.
+      // User Timing entries (the browser's own performance timeline, read by the developer tools
+      // and by tests/web/test_scale.py): fetching, drawing (table, Table 1, charts), and the page
+      // from entering it to all of it drawn.
       const done = performance.now();
-      window.__crossviewRender = { runs: runs.length, fetch_ms: fetched - began, render_ms: done - fetched,
-        page_ms: done - started, at_ms: done };
+      performance.measure("crossview:fetch", { start: began, end: fetched });
+      performance.measure("crossview:render", { start: fetched, end: done });
+      performance.measure("crossview:page", { start: started, end: done, detail: { runs: runs.length } });
       main.dataset.loaded = "true";
       if (!stopped && runs.some((r) => !FINISHED.has(r.state))) timer = setTimeout(tick, POLL_MS);
     } catch (err) {

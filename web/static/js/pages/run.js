@@ -107,6 +107,8 @@ export async function runPage(main, id) {
     } catch (err) {
       head.dataset.shows = "";  // redrawn (without this message) once an update works again
       head.append(errorBox(`Could not update: ${err.message}`));
+      // As the comparison page does: a failed update (a restarting server) is tried again, slower.
+      if (!stopped) timer = setTimeout(tick, POLL_MS * 2);
     }
   }
   function poke() { clearTimeout(timer); tick(); }
