@@ -22,7 +22,7 @@ from crossview.geometry.transfer.tolerance import dilate_maps
 
 METHODS = ("rectified", "direct")
 # The default here is the paper's method (Eq. maxpool1). The trainer's is "direct"
-# (crossview/train/spec.py, transfer_method): both compute the same transfer (docs/transfer.md),
+# (crossview/train/spec/model.py, transfer_method): both compute the same transfer (docs/transfer.md),
 # but a direct plan is composed from cached per-(target, source) pieces while a rectified plan
 # depends on the whole ordered camera set, which random triplets rarely repeat, so training with
 # "rectified" builds a plan almost every step (docs/spec.md has the measured cost).

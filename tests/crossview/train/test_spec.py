@@ -1,35 +1,16 @@
-"""ExperimentSpec validation, file round-trips, labeled-camera draws, device, and how L_S is formed
-(CrossSupervision), old spec files included."""
+"""ExperimentSpec validation, its JSON Schema, device resolution, and how L_S is formed
+(CrossSupervision). Old spec files: test_spec_migration.py; files: test_spec_files.py; the
+labeled-camera draw: test_spec_labels.py."""
 from __future__ import annotations
 
-import json
 import re
-from pathlib import Path
 
 import pydantic
 import pytest
 import torch
 
-from crossview.train.spec import (
-    CrossSupervision,
-    ExperimentSpec,
-    SpecError,
-    load_spec,
-    resolve_device,
-    resolve_labeled_cameras,
-    save_spec,
-    spec_from_dict,
-)
-
-CAMERAS = [f"cam{i:02d}" for i in range(10)]
-DATA = Path(__file__).parent / "data"
-
-
-def make(**fields) -> ExperimentSpec:
-    fields.setdefault("rig", "rigs/dome")
-    if "labeled_cameras" not in fields:
-        fields.setdefault("labeled_count", 2)
-    return ExperimentSpec(**fields)
+from crossview.train.spec import CrossSupervision, ExperimentSpec, SpecError, resolve_device, spec_json_schema
+from tests.crossview.train.specs import make
 
 
 def test_defaults_follow_the_paper_where_it_gives_values():
@@ -121,71 +102,23 @@ def test_assignment_is_validated():
     with pytest.raises(SpecError, match="'device'"):
         spec.device = "tpu"
 
-
-@pytest.mark.parametrize("suffix", [".json", ".yaml", ".yml"])
-def test_file_round_trip(tmp_path, suffix):
-    spec = make(name="monkey-2", frames=[0, 3, 5], labeled_cameras=["cam01", "cam04"], lr=3e-4,
-                method="prior", lambda_p=0.25, device="cpu")
-    path = tmp_path / f"spec{suffix}"
-    save_spec(spec, path)
-    assert load_spec(path) == spec
-
-
-def test_load_reports_file_and_field(tmp_path):
-    path = tmp_path / "bad.json"
-    path.write_text(json.dumps({"rig": "r", "labeled_count": 2, "lr": -1}))
-    with pytest.raises(SpecError, match=r"bad\.json.*'lr'"):
-        load_spec(path)
-    (tmp_path / "s.toml").write_text("")
-    with pytest.raises(SpecError, match="suffix"):
-        load_spec(tmp_path / "s.toml")
-    (tmp_path / "list.yaml").write_text("- 1\n- 2\n")
-    with pytest.raises(SpecError, match="mapping"):
-        load_spec(tmp_path / "list.yaml")
-    (tmp_path / "broken.yaml").write_text("rig: [unclosed\n")
-    with pytest.raises(SpecError, match="parse"):
-        load_spec(tmp_path / "broken.yaml")
-    with pytest.raises(FileNotFoundError):
-        load_spec(tmp_path / "missing.json")
-    with pytest.raises(SpecError):
-        spec_from_dict(["not", "a", "dict"])
-
-
-# --- resolve_labeled_cameras ---------------------------------------------------------------
-
-
-def test_named_cameras_resolve_in_rig_order():
-    spec = make(labeled_cameras=["cam07", "cam02"])
-    assert resolve_labeled_cameras(spec, CAMERAS) == ["cam02", "cam07"]
-
-
-def test_draw_is_deterministic_by_seed_and_respects_pool():
-    pool = CAMERAS[:5]
-    a = resolve_labeled_cameras(make(labeled_count=3, label_pool=pool, seed=4), CAMERAS)
-    b = resolve_labeled_cameras(make(labeled_count=3, label_pool=list(reversed(pool)), seed=4), CAMERAS)
-    assert a == b  # same seed, same pool (whatever its order): same draw
-    assert len(a) == 3 and set(a) <= set(pool)
-    draws = {tuple(resolve_labeled_cameras(make(labeled_count=3, seed=s), CAMERAS)) for s in range(20)}
-    assert len(draws) > 5  # the seed matters
-    all_cameras = resolve_labeled_cameras(make(labeled_count=len(CAMERAS)), CAMERAS)
-    assert all_cameras == CAMERAS
-
-
-def test_draws_for_growing_counts_are_nested():
-    previous: set[str] = set()
-    for count in range(1, 6):
-        drawn = set(resolve_labeled_cameras(make(labeled_count=count, label_pool=CAMERAS[:5], seed=9), CAMERAS))
-        assert len(drawn) == count and previous <= drawn
-        previous = drawn
-
-
-def test_resolve_errors_name_the_field():
-    with pytest.raises(SpecError, match="'labeled_cameras'.*cam99"):
-        resolve_labeled_cameras(make(labeled_cameras=["cam00", "cam99"]), CAMERAS)
-    with pytest.raises(SpecError, match="'label_pool'.*cam42"):
-        resolve_labeled_cameras(make(labeled_count=1, label_pool=["cam00", "cam42"]), CAMERAS)
-    with pytest.raises(SpecError, match="'labeled_count'"):
-        resolve_labeled_cameras(make(labeled_count=4), CAMERAS[:3])
+def test_the_json_schema_carries_every_default_bound_and_choice_of_the_model():
+    schema = spec_json_schema()
+    properties = schema["properties"]
+    assert list(properties) == list(ExperimentSpec.model_fields)
+    assert schema["required"] == ["rig"]
+    defaults = {name: field.get_default(call_default_factory=True)
+                for name, field in ExperimentSpec.model_fields.items() if not field.is_required()}
+    assert {name: properties[name]["default"] for name in defaults} == \
+        pydantic.TypeAdapter(dict).dump_python(defaults, mode="json")
+    # cross_supervision's default comes from a factory, which pydantic's own schema leaves out.
+    assert "default" not in ExperimentSpec.model_json_schema()["properties"]["cross_supervision"]
+    assert properties["cross_supervision"]["default"] == CrossSupervision().model_dump()
+    assert properties["preset"]["enum"] == ["tiny", "small", "paper"]
+    assert (properties["input_size"]["minimum"], properties["iterations"]["exclusiveMinimum"]) == (32, 0)
+    # Fed back, the served defaults (JSON) make the default spec.
+    served = {name: properties[name]["default"] for name in defaults}
+    assert ExperimentSpec(**{**served, "rig": "rigs/dome", "labeled_count": 2}) == make()
 
 
 # --- resolve_device ------------------------------------------------------------------------
@@ -204,11 +137,6 @@ def test_resolve_device():
 
 
 # --- cross_supervision: how L_S is formed ----------------------------------------------------
-
-OLD_DEFAULTS = dict(triplet_min_labeled=1, triplet_labeled_belief="mask", source_push="labeled",
-                    unlabeled_bound="soft", unlabeled_target_weight="uniform")
-OLD_PAPER = dict(triplet_min_labeled=0, triplet_labeled_belief="prediction", source_push="all",
-                 unlabeled_bound="soft", unlabeled_target_weight="uniform")
 
 
 def test_cross_supervision_defaults_to_the_tuned_choices_and_names_the_papers():
@@ -247,78 +175,3 @@ def test_cross_supervision_is_frozen_and_its_assignment_validated():
         spec.cross_supervision = {"labeled_belief": "guess"}
 
 
-@pytest.mark.parametrize("old, new", [
-    ({}, CrossSupervision()),
-    # The old defaults' bound is "soft", the default until 2026-12-19: an old spec keeps it.
-    (OLD_DEFAULTS, CrossSupervision(unlabeled_bound="soft")),
-    (OLD_PAPER, CrossSupervision.named("paper")),
-    ({"unlabeled_bound": "binary"}, CrossSupervision(unlabeled_bound="binary")),
-    ({"unlabeled_bound": "binary", "source_push": "labeled"}, CrossSupervision(unlabeled_bound="binary")),
-    ({"source_push": "all"}, CrossSupervision(unlabeled_bound="soft_raises_sources")),
-    ({"triplet_min_labeled": 2}, CrossSupervision(labeled_per_triplet=2, unlabeled_bound="soft")),
-    ({"triplet_labeled_belief": "prediction", "unlabeled_target_weight": "uniform"},
-     CrossSupervision(labeled_belief="prediction", unlabeled_bound="soft")),
-])
-def test_old_cross_fields_load_with_their_old_meaning(old, new):
-    """A spec written with the five fields of before cross_supervision means what it meant: each
-    old field its value, one left out its old default (the new default too)."""
-    spec = make(**old)
-    assert spec.cross_supervision == new
-    assert set(OLD_DEFAULTS).isdisjoint(spec.model_dump())
-    assert ExperimentSpec(**spec.model_dump()) == spec  # and it saves in the new form
-
-
-@pytest.mark.parametrize("old, fields, named", [
-    ({"unlabeled_target_weight": "labeled_sources"}, ["unlabeled_target_weight"], "remove the field"),
-    ({"unlabeled_bound": "binary", "source_push": "all"}, ["unlabeled_bound", "source_push"],
-     "cross_supervision.unlabeled_bound"),
-    ({"triplet_min_labeled": 4}, ["triplet_min_labeled"], "cross_supervision.labeled_per_triplet"),
-    ({"triplet_labeled_belief": "label"}, ["triplet_labeled_belief"], "cross_supervision.labeled_belief"),
-    ({"source_push": "some"}, ["source_push"], "cross_supervision.unlabeled_bound"),
-    ({"source_push": "all", "cross_supervision": "paper"}, ["source_push", "cross_supervision"],
-     "give only cross_supervision"),
-])
-def test_old_cross_fields_that_cannot_load_fail_naming_the_field_and_its_replacement(old, fields, named):
-    with pytest.raises(SpecError) as info:
-        make(**old)
-    assert info.value.fields == fields
-    assert all(f"'{field}'" in str(info.value) for field in fields) and named in str(info.value)
-
-
-def test_binary_unlabeled_bound_needs_source_push_labeled():
-    """A binary bound has no gradient: with source_push "all" it would silently act as
-    "labeled", so the old combination is rejected, naming both fields; the new choices cannot
-    express it."""
-    with pytest.raises(SpecError) as caught:
-        make(unlabeled_bound="binary", source_push="all")
-    assert "unlabeled_bound" in str(caught.value) and "source_push" in str(caught.value)
-
-
-def test_an_existing_spec_takes_no_old_cross_field():
-    """Assignment and model_copy (which does not validate) would keep an old name as a stray
-    attribute that nothing reads: both raise, naming the replacement."""
-    spec = make()
-    with pytest.raises(SpecError, match="'source_push'.*cross_supervision.unlabeled_bound") as info:
-        spec.source_push = "all"
-    assert info.value.fields == ["source_push"]
-    for name in OLD_DEFAULTS:
-        with pytest.raises(SpecError, match=f"'{name}'"):
-            spec.model_copy(update={name: OLD_DEFAULTS[name]})
-    assert spec.cross_supervision == CrossSupervision()
-
-
-@pytest.mark.parametrize("name, expected", [
-    ("spec-before-cross-supervision.json", {"cross_supervision": {"unlabeled_bound": "soft"}}),
-    ("spec-before-cross-supervision-binary.yaml", {"lambda_s": 0.6, "cross_supervision": {"unlabeled_bound": "binary"}}),
-    ("spec-before-cross-supervision-paper.yaml", {"lambda_s": 1.0, "cross_supervision": "paper"}),
-])
-def test_spec_files_written_before_cross_supervision_load_unchanged(tmp_path, name, expected):
-    """Files saved by crossview before cross_supervision (tests/crossview/train/data/, written by
-    its save_spec, every field included) load into the spec they described."""
-    path = DATA / name
-    assert "source_push" in path.read_text() and "unlabeled_target_weight" in path.read_text()
-    spec = load_spec(path)
-    assert spec == make(**expected)
-    save_spec(spec, tmp_path / name)
-    assert "source_push" not in (tmp_path / name).read_text()
-    assert load_spec(tmp_path / name) == spec
