@@ -14,6 +14,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     from server.api.middleware import RecordingCors, UploadLimit
     from server.api.routes import blobs, checks, frames, health, masks, rigs
     from server.api.routes import comparisons, runs
+    from server.api.routes import spec as spec_routes
     from server.api.routes import worker as worker_routes
     from server.api.routes import web
     from server.services.container import Services
@@ -36,7 +37,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app = FastAPI(title="crossview", version="0.1.0", lifespan=lifespan,
                   description="The lab's store and REST API for rigs, frames, masks, comparisons and runs "
                               "(docs/service.md).")
-    for module in (health, rigs, frames, masks, checks, blobs, comparisons, runs, worker_routes):
+    for module in (health, rigs, frames, masks, checks, blobs, comparisons, runs, worker_routes, spec_routes):
         app.include_router(module.router)
     web.mount(app)  # the browser UI and the rerun web viewer (web/, server/api/routes/web.py)
     # Metric series of recently read runs, so a plot that polls reads only new points (server/store/metrics.py).
