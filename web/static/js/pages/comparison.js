@@ -3,6 +3,7 @@
 // every run overlaid, a colour per method.
 import { allPages, get, post } from "../api.js";
 import { clear, duration, errorBox, fmt, h, keepFocus } from "../dom.js";
+import { specDefault, specSchema } from "../spec.js";
 import { colorFor, lineChart } from "../svg.js";
 
 const POLL_MS = 1500;
@@ -128,8 +129,10 @@ export async function comparisonPage(main, id) {
   // curves and Table 1 (none needs another's answer); later polls ask only for what moved.
   let first = [listing(id), get(curvesUrl(id)), get(`/api/comparisons/${id}/results`)];
   for (const p of first) p.catch(() => {}); // a failure is reported by the first tick, which awaits them
-  const comparison = await get(`/api/comparisons/${id}`);
-  const iterations = comparison.base_spec.iterations ?? 2000;
+  const [comparison, schema] = await Promise.all([get(`/api/comparisons/${id}`), specSchema()]);
+  // A field the base spec leaves out is the spec's default, read from its schema.
+  const specValue = (name) => comparison.base_spec[name] ?? specDefault(schema, name);
+  const iterations = specValue("iterations");
   const head = h("div", {}), tbody = h("tbody", {}), status = h("p", { role: "status", id: "runs-status" });
   const results = h("section", { "aria-labelledby": "results-title" }, h("h2", { id: "results-title" }, "Results"));
   const resultsBody = h("div", {});
@@ -139,7 +142,7 @@ export async function comparisonPage(main, id) {
   clear(head, h("h1", {}, comparison.name || `Comparison ${id}`),
     h("p", { class: "facts" }, `rig `, h("a", { href: `#/rigs/${comparison.rig_id}` }, `#${comparison.rig_id}`),
       ` (manifest v${comparison.manifest_version}) · methods ${comparison.methods.join(", ")} · labeled ${comparison.labeled.join(", ")} · `
-      + `${comparison.base_spec.preset ?? "small"} preset, ${iterations} iterations`));
+      + `${specValue("preset")} preset, ${iterations} iterations`));
   main.append(head,
     h("section", { "aria-labelledby": "runs-title" }, h("h2", { id: "runs-title" }, "Runs"), status,
       h("div", { class: "grid-scroll" }, h("table", { class: "table runs", id: "runs-table" },

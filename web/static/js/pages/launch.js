@@ -2,7 +2,12 @@
 // the field it names; problems the page cannot place go to the top of the form.
 import { ApiError, fieldErrors, get, post } from "../api.js";
 import { clear, field, h } from "../dom.js";
+import { specInput, specSchema } from "../spec.js";
 
+// The spec fields the form sets for every cell, with their labels; each input's default, bounds
+// and choices come from the spec's schema (GET /api/spec/schema), never typed here.
+const SPEC_FIELDS = [["lambda_s", "λ_S (cross-view weight)"], ["lambda_p", "λ_P (prior weight)"], ["preset", "Model preset"],
+  ["input_size", "Input size (px)"], ["iterations", "Iterations"], ["seed", "Seed"]];
 const METHODS = [["no_aug", "no_aug (labeled views only)"], ["prior", "prior (hull prior)"], ["cross", "cross (cross-view supervision)"]];
 
 // Where an API error's location lands: base_spec.lambda_s -> the lambda_s field, cells.* -> the camera grid.
@@ -10,15 +15,15 @@ function targetOf(key) {
   const parts = key.split(".");
   if (parts[0] === "base_spec") {
     const name = parts[1];
-    return { lambda_s: "lambda_s", lambda_p: "lambda_p", preset: "preset", input_size: "input_size",
-      iterations: "iterations", seed: "seed", frames: "frames", labeled_count: "labeled" }[name] || "form";
+    if (SPEC_FIELDS.some(([n]) => n === name)) return name;
+    return { frames: "frames", labeled_count: "labeled" }[name] || "form";
   }
   if (parts[0] === "cells" || parts.includes("labeled_cameras")) return "cameras";
   return { rig: "rig", name: "name", methods: "methods", labeled: "labeled", label_pool: "cameras" }[parts[0]] || "form";
 }
 
 export async function launchPage(main, rigId) {
-  const rigs = await get("/api/rigs");
+  const [rigs, schema] = await Promise.all([get("/api/rigs"), specSchema()]);
   const rigSelect = h("select", { name: "rig" }, rigs.map((r) => h("option", { value: r.id, selected: r.id === rigId }, r.name)));
   const name = h("input", { type: "text", name: "name", autocomplete: "off" });
   const frames = h("input", { type: "text", name: "frames", placeholder: "all", autocomplete: "off" });
@@ -32,10 +37,7 @@ export async function launchPage(main, rigId) {
   const cameraGrid = h("fieldset", { class: "camera-grid", id: "cameras", "aria-describedby": "cameras-error", disabled: true },
     h("legend", {}, "Labeled cameras (one cell per method)"), h("div", { class: "cams" }),
     h("p", { class: "field-error", id: "cameras-error", role: "alert" }));
-  const num = (n, v, step = "any") => h("input", { type: "number", name: n, value: v, step });
-  const lambdaS = num("lambda_s", "0.3"), lambdaP = num("lambda_p", "0.1");
-  const preset = h("select", { name: "preset" }, ["tiny", "small", "paper"].map((p) => h("option", { value: p, selected: p === "small" }, p)));
-  const inputSize = num("input_size", "200", "1"), iterations = num("iterations", "2000", "1"), seed = num("seed", "0", "1");
+  const specInputs = SPEC_FIELDS.map(([n, label]) => [n, label, specInput(schema, n)]);
   const formError = h("div", { class: "error", id: "form-error", role: "alert", tabindex: "-1" });
   const submit = h("button", { type: "submit" }, "Launch comparison");
 
@@ -64,10 +66,7 @@ export async function launchPage(main, rigId) {
       field("labeled", "Labeled counts", labeled, "comma-separated, e.g. 2,4"),
       h("label", { class: "check" }, modeCameras, " explicit cameras, picked below"),
       cameraGrid),
-    h("div", { class: "row" },
-      field("lambda_s", "λ_S (cross-view weight)", lambdaS), field("lambda_p", "λ_P (prior weight)", lambdaP),
-      field("preset", "Model preset", preset), field("input_size", "Input size (px)", inputSize),
-      field("iterations", "Iterations", iterations), field("seed", "Seed", seed)),
+    h("div", { class: "row" }, specInputs.map(([n, label, input]) => field(n, label, input))),
     submit);
 
   form.addEventListener("submit", async (e) => {
@@ -76,8 +75,7 @@ export async function launchPage(main, rigId) {
     for (const el of form.querySelectorAll("[aria-invalid]")) el.removeAttribute("aria-invalid");
     clear(formError);
     const numberOr = (input) => (input.value.trim() === "" ? input.value : Number(input.value));
-    const baseSpec = { lambda_s: numberOr(lambdaS), lambda_p: numberOr(lambdaP), preset: preset.value,
-      input_size: numberOr(inputSize), iterations: numberOr(iterations), seed: numberOr(seed) };
+    const baseSpec = Object.fromEntries(specInputs.map(([n, , input]) => [n, input.type === "number" ? numberOr(input) : input.value]));
     if (frames.value.trim()) baseSpec.frames = frames.value.split(",").map((v) => (/^\s*\d+\s*$/.test(v) ? Number(v) : v.trim()));
     const chosen = [...methods.querySelectorAll("input:checked")].map((i) => i.value);
     const body = { rig: rigSelect.value, name: name.value, base_spec: baseSpec };
