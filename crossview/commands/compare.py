@@ -19,7 +19,7 @@ import sys
 from pathlib import Path
 
 from crossview.commands.compare_server import add_server_options
-from crossview.commands.train import add_overrides, overrides
+from crossview.commands.train import add_overrides, add_spec_flag, overrides
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -31,8 +31,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "per run, so the base need not give them")
     parser.add_argument("--cameras", help="use only these cameras: a count N (spread evenly in rig order) or a "
                         "comma list of names; the runs train on OUT/rig, a rig folder of those cameras")
-    parser.add_argument("--tolerance", type=float, default=None, metavar="PX",
-                        help="spec field tolerance_px (calibration slack of the transfer and the prior)")
+    add_spec_flag(parser, "--tolerance", "tolerance_px", "spec field tolerance_px (calibration slack of the transfer "
+                  "and the prior)", type=float, metavar="PX")
     parser.add_argument("--out", help="folder for the runs and the results (required without --server)")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
     add_overrides(parser)

@@ -58,3 +58,45 @@ def test_python_dash_m_reports_errors_like_the_console_script(tmp_path):
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 2
     assert proc.stderr.strip().splitlines()[-1].startswith("crossview check: error: ")
+
+
+def help_text(capsys, *args: str) -> str:
+    """A subcommand's ``--help``, built in this process, its lines joined (argparse wraps them)."""
+    from crossview.cli import main
+
+    with pytest.raises(SystemExit) as exit_:
+        main([*args, "--help"])
+    assert exit_.value.code == 0
+    return " ".join(capsys.readouterr().out.split())
+
+
+def help_defaults(text: str, flags) -> dict[str, str]:
+    """Each flag's ``(default X)`` in a help text's list of options (the usage line left out)."""
+    options = text.split(" options: ", 1)[1]
+    return {flag: re.search(re.escape(flag) + r" \S+ .*?\(default (\S+?)\)", options).group(1) for flag in flags}
+
+
+@pytest.mark.parametrize("command", ["train", "compare"])
+def test_the_override_flags_show_the_spec_defaults_read_from_experiment_spec(command, capsys, monkeypatch):
+    from crossview.commands.train import OVERRIDES
+    from crossview.train.spec import ExperimentSpec
+
+    flags = {flag: field for flag, field, _, _ in OVERRIDES}
+    if command == "compare":
+        flags["--tolerance"] = "tolerance_px"
+    text = help_text(capsys, command)
+    assert help_defaults(text, flags) == {flag: str(ExperimentSpec.model_fields[f].default) for flag, f in flags.items()}
+    assert "--preset PRESET model preset (tiny, small, paper)" in text
+    # Read when the help is printed, not typed in the command: another default shows at once.
+    monkeypatch.setattr(ExperimentSpec.model_fields["iterations"], "default", 1234)
+    assert help_defaults(help_text(capsys, command), ["--iterations"]) == {"--iterations": "1234"}
+
+
+def test_a_preset_outside_the_specs_choices_is_refused_by_the_parser(tmp_path, capsys):
+    from crossview.cli import main
+
+    with pytest.raises(SystemExit) as exit_:
+        main(["train", str(tmp_path / "spec.yaml"), "--out", str(tmp_path / "run"), "--preset", "huge"])
+    assert exit_.value.code == 2
+    assert capsys.readouterr().err.strip().splitlines()[-1] == (
+        "crossview train: error: argument --preset: invalid choice: 'huge' (choose from 'tiny', 'small', 'paper')")
