@@ -3,7 +3,9 @@
 labeled-camera draw: test_spec_labels.py."""
 from __future__ import annotations
 
+import json
 import re
+from pathlib import Path
 
 import pydantic
 import pytest
@@ -175,3 +177,22 @@ def test_cross_supervision_is_frozen_and_its_assignment_validated():
         spec.cross_supervision = {"labeled_belief": "guess"}
 
 
+
+
+def test_docs_spec_md_lists_every_field_with_the_models_default():
+    """docs/spec.md's tables retype the defaults for readers: each must be the model's, so a
+    changed default that the page does not follow fails here."""
+    text = (Path(__file__).parents[3] / "docs" / "spec.md").read_text()
+    rows = dict(re.findall(r"^\| `(\w+)` \| (\*required\*|`[^`]*`)", text, flags=re.MULTILINE))
+
+    def documented(cell: str):
+        if cell in ("*required*", "`tuned`"):  # cross_supervision's default is written as its preset's name
+            return cell.strip("`")
+        return json.loads(cell.strip("`"))
+
+    for model in (ExperimentSpec, CrossSupervision):
+        for name, field in model.model_fields.items():
+            expected = "*required*" if field.is_required() else field.get_default(call_default_factory=True)
+            if isinstance(expected, CrossSupervision):
+                expected = expected.preset_name
+            assert documented(rows[name]) == expected, name
