@@ -25,6 +25,17 @@ from crossview.train.spec.migration import reject_old_cross_fields, upgrade_old_
 DEVICE_PATTERN = re.compile(r"^(auto|cpu|cuda|cuda:\d+)$")
 
 
+def _none_or_distinct(values: list | None, what: str, *, empty: str = "must not be empty") -> list | None:
+    """A list field's rule: None (its default), or a non-empty list of distinct ``what``."""
+    if values is None:
+        return None
+    if not values:
+        raise ValueError(empty)
+    if len(set(values)) != len(values):
+        raise ValueError(f"{what} must be distinct")
+    return values
+
+
 class ExperimentSpec(BaseModel):
     """One training run. See docs/spec.md for every field; paper values are noted inline."""
 
@@ -140,26 +151,14 @@ class ExperimentSpec(BaseModel):
     @field_validator("frames")
     @classmethod
     def _frames_are_distinct_and_non_negative(cls, frames: list[int] | None) -> list[int] | None:
-        if frames is None:
-            return None
-        if not frames:
-            raise ValueError("must not be empty (use null for all frames)")
-        if any(f < 0 for f in frames):
+        if frames is not None and any(f < 0 for f in frames):
             raise ValueError("frame indices must be >= 0")
-        if len(set(frames)) != len(frames):
-            raise ValueError("frame indices must be distinct")
-        return frames
+        return _none_or_distinct(frames, "frame indices", empty="must not be empty (use null for all frames)")
 
     @field_validator("labeled_cameras", "label_pool")
     @classmethod
     def _camera_lists_are_distinct(cls, names: list[str] | None) -> list[str] | None:
-        if names is None:
-            return None
-        if not names:
-            raise ValueError("must not be empty")
-        if len(set(names)) != len(names):
-            raise ValueError("camera names must be distinct")
-        return names
+        return _none_or_distinct(names, "camera names")
 
     @field_validator("device")
     @classmethod
