@@ -21,6 +21,11 @@ from schemathesis.checks import not_a_server_error  # noqa: E402
 from schemathesis.specs.openapi.checks import (content_type_conformance, response_schema_conformance,  # noqa: E402
                                                status_code_conformance)
 
+# The worker's predictions upload takes a zip body (server/api/routes/worker.py, its schema left
+# open): sent as bytes, as schemathesis sends application/octet-stream. Without a serializer a draw
+# that reaches it fails before any request (first seen when GET /api/spec/schema moved the draws).
+schemathesis.serializer.alias("application/zip", "application/octet-stream")
+
 EXAMPLES = int(os.environ.get("CROSSVIEW_FUZZ_EXAMPLES", "60"))
 CHECKS = [not_a_server_error, status_code_conformance, content_type_conformance, response_schema_conformance]
 
