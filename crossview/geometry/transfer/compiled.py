@@ -36,6 +36,90 @@ if "NUMBA_THREADING_LAYER" not in os.environ:
 _KERNEL_LOCK = threading.Lock()
 
 
+@numba.njit(inline="always", error_model="numpy")
+def _layout(table, counts, consts, H, W):
+    """A kernel's scalars: B, R, maps per batch item, chunks of CHUNK rays, and consts by name
+    (min_depth, lo, u_hi, v_hi, row_step, no_evidence)."""
+    maps_per_item = (table.shape[1] - 1) // ((H + 1) * (W + 1))  # the last entry is the sentinel
+    chunks = (counts.shape[0] + CHUNK - 1) // CHUNK
+    return (table.shape[0], counts.shape[0], maps_per_item, chunks,
+            consts[0], consts[1], consts[2], consts[3], consts[4], consts[5])
+
+
+@numba.njit(inline="always", error_model="numpy")
+def _first_max(values, c):
+    """The index of the first largest of ``values[:c]`` (0 when c is 0)."""
+    # The largest product, over 8 interleaved running maxima: one running maximum is a
+    # chain of dependent compares that the compiler does not vectorise (a float max
+    # reduction needs fast-math), and it cost ~25% of the kernel (docs/benchmarks.md).
+    # The maximum of non-negative, non-NaN values does not depend on the order.
+    m0 = values[0]
+    m1, m2, m3, m4, m5, m6, m7 = m0, m0, m0, m0, m0, m0, m0
+    k = 0
+    while k + 8 <= c:
+        m0, m1 = max(m0, values[k]), max(m1, values[k + 1])
+        m2, m3 = max(m2, values[k + 2]), max(m3, values[k + 3])
+        m4, m5 = max(m4, values[k + 4]), max(m5, values[k + 5])
+        m6, m7 = max(m6, values[k + 6]), max(m7, values[k + 7])
+        k += 8
+    while k < c:
+        m0 = max(m0, values[k])
+        k += 1
+    best = max(max(max(m0, m1), max(m2, m3)), max(max(m4, m5), max(m6, m7)))
+    at = 0
+    for k in range(c):
+        if values[k] == best:
+            at = k
+            break
+    return at
+
+
+@numba.njit(inline="always", error_model="numpy")
+def _winner_corners(a, b, t_win, start, end, n, bi, job, maps_per_item, H, W, consts, corners, inside_at):
+    """Writes corners and inside_at of the winners ``t_win`` of rays start..end-1 of item bi."""
+    min_depth, lo, u_hi, v_hi = consts[0], consts[1], consts[2], consts[3]
+    # The winners' corners, with search.winners_value's arithmetic and clamping; a
+    # loop over the chunk's rays per source, which the compiler vectorises (stores in
+    # ray order: corners is (4, n, B, R)).
+    for i in range(n):
+        for r in range(start, end):
+            t = t_win[r - start]
+            x = a[i, r, 0] + t * b[i, r, 0]
+            y = a[i, r, 1] + t * b[i, r, 1]
+            z = a[i, r, 2] + t * b[i, r, 2]
+            u = x / z
+            v = y / z
+            inside = (z > min_depth) & (u >= lo) & (u <= u_hi) & (v >= lo) & (v <= v_hi)
+            u0 = np.int64(np.floor(u)) if inside else 0
+            v0 = np.int64(np.floor(v)) if inside else 0
+            base = (bi * maps_per_item + job[r] * n + i) * (H * W)
+            u_a, u_b = min(max(u0, 0), W - 1), min(max(u0 + 1, 0), W - 1)
+            v_a, v_b = min(max(v0, 0), H - 1) * W, min(max(v0 + 1, 0), H - 1) * W
+            corners[0, i, bi, r] = base + v_a + u_a
+            corners[1, i, bi, r] = base + v_b + u_a
+            corners[2, i, bi, r] = base + v_a + u_b
+            corners[3, i, bi, r] = base + v_b + u_b
+            inside_at[i, bi, r] = inside
+
+
+@numba.njit(inline="always", error_model="numpy")
+def _read(row, ax, ay, az, bx, by, bz, base, t, min_depth, lo, u_hi, v_hi, row_step, no_evidence):
+    """The conservative table entry of a source at the ray point of parameter t (1 outside the
+    map or behind the source): the read of both kernels."""
+    # Table indices in the table's float type: exact below 2**24 entries (float32; the caller
+    # checks), and 8 float lanes per vector instead of 4 int64 ones (~8% faster than int64
+    # index arithmetic in an ad-hoc comparison of kernel variants; docs/benchmarks.md).
+    x = ax + t * bx
+    y = ay + t * by
+    z = az + t * bz
+    u = x / z
+    v = y / z
+    inside = (z > min_depth) & (u >= lo) & (u <= u_hi) & (v >= lo) & (v <= v_hi)
+    index = base + np.floor(v) * row_step + np.floor(u)
+    # An unsigned index skips numba's negative-index wraparound (measured ~3% faster).
+    return row[np.uint64(index if inside else no_evidence)]
+
+
 @numba.njit(parallel=True, cache=True, nogil=True, error_model="numpy")
 def _first_max_kernel(table, n, H, W, a, b, first, step, counts, job, consts, bases, ks, best_k, corners,
                       inside_at):
@@ -58,17 +142,7 @@ def _first_max_kernel(table, n, H, W, a, b, first, step, counts, job, consts, ba
     measured 2.5x slower (numba's parallel lowering marks the body's arrays as not aliasing,
     which we take to be what lets the compiler vectorise it).
     """
-    B = table.shape[0]
-    R = counts.shape[0]
-    block = (H + 1) * (W + 1)
-    sentinel = table.shape[1] - 1
-    maps_per_item = sentinel // block
-    min_depth, lo, u_hi, v_hi = consts[0], consts[1], consts[2], consts[3]
-    # Table indices in the table's float type: exact below 2**24 entries (float32; the caller
-    # checks), and 8 float lanes per vector instead of 4 int64 ones (~8% faster than int64
-    # index arithmetic in an ad-hoc comparison of kernel variants; docs/benchmarks.md).
-    row_step, no_evidence = consts[4], consts[5]
-    chunks = (R + CHUNK - 1) // CHUNK
+    B, R, maps_per_item, chunks, min_depth, lo, u_hi, v_hi, row_step, no_evidence = _layout(table, counts, consts, H, W)
     for bi in range(B):
         row = table[bi]
         for chunk in numba.prange(chunks):
@@ -76,8 +150,7 @@ def _first_max_kernel(table, n, H, W, a, b, first, step, counts, job, consts, ba
             t_win = np.empty(CHUNK, dtype=table.dtype)
             start, end = chunk * CHUNK, min(R, chunk * CHUNK + CHUNK)
             for r in range(start, end):
-                c = counts[r]
-                first_r, step_r = first[r], step[r]
+                c, first_r, step_r = counts[r], first[r], step[r]
                 for k in range(c):
                     values[k] = 1.0
                 for i in range(n):
@@ -86,77 +159,13 @@ def _first_max_kernel(table, n, H, W, a, b, first, step, counts, job, consts, ba
                     # Entry [floor(v) + 1, floor(u) + 1] of source i's table (of ray r's job).
                     base = bases[job[r] * n + i]
                     for k in range(c):
-                        t = first_r + step_r * ks[k]
-                        x = ax + t * bx
-                        y = ay + t * by
-                        z = az + t * bz
-                        u = x / z
-                        v = y / z
-                        inside = (z > min_depth) & (u >= lo) & (u <= u_hi) & (v >= lo) & (v <= v_hi)
-                        index = base + np.floor(v) * row_step + np.floor(u)
-                        # 1 * f == f: the product in source order, as the reference's. An unsigned
-                        # index skips numba's negative-index wraparound (measured ~3% faster).
-                        values[k] = values[k] * row[np.uint64(index if inside else no_evidence)]
-                # The largest product, over 8 interleaved running maxima: one running maximum is a
-                # chain of dependent compares that the compiler does not vectorise (a float max
-                # reduction needs fast-math), and it cost ~25% of the kernel (docs/benchmarks.md).
-                # The maximum of non-negative, non-NaN values does not depend on the order.
-                m0 = values[0]
-                m1, m2, m3, m4, m5, m6, m7 = m0, m0, m0, m0, m0, m0, m0
-                k = 0
-                while k + 8 <= c:
-                    m0, m1 = max(m0, values[k]), max(m1, values[k + 1])
-                    m2, m3 = max(m2, values[k + 2]), max(m3, values[k + 3])
-                    m4, m5 = max(m4, values[k + 4]), max(m5, values[k + 5])
-                    m6, m7 = max(m6, values[k + 6]), max(m7, values[k + 7])
-                    k += 8
-                while k < c:
-                    m0 = max(m0, values[k])
-                    k += 1
-                best = max(max(max(m0, m1), max(m2, m3)), max(max(m4, m5), max(m6, m7)))
-                at = 0
-                for k in range(c):
-                    if values[k] == best:
-                        at = k
-                        break
+                        # 1 * f == f: the product in source order, as the reference's.
+                        values[k] = values[k] * _read(row, ax, ay, az, bx, by, bz, base, first_r + step_r * ks[k],
+                                                      min_depth, lo, u_hi, v_hi, row_step, no_evidence)
+                at = _first_max(values, c)
                 best_k[bi, r] = at
                 t_win[r - start] = first_r + step_r * ks[at]
-            # The winners' corners, with search.winners_value's arithmetic and clamping; a
-            # loop over the chunk's rays per source, which the compiler vectorises (stores in
-            # ray order: corners is (4, n, B, R)).
-            for i in range(n):
-                for r in range(start, end):
-                    t = t_win[r - start]
-                    x = a[i, r, 0] + t * b[i, r, 0]
-                    y = a[i, r, 1] + t * b[i, r, 1]
-                    z = a[i, r, 2] + t * b[i, r, 2]
-                    u = x / z
-                    v = y / z
-                    inside = (z > min_depth) & (u >= lo) & (u <= u_hi) & (v >= lo) & (v <= v_hi)
-                    u0 = np.int64(np.floor(u)) if inside else 0
-                    v0 = np.int64(np.floor(v)) if inside else 0
-                    base = (bi * maps_per_item + job[r] * n + i) * (H * W)
-                    u_a, u_b = min(max(u0, 0), W - 1), min(max(u0 + 1, 0), W - 1)
-                    v_a, v_b = min(max(v0, 0), H - 1) * W, min(max(v0 + 1, 0), H - 1) * W
-                    corners[0, i, bi, r] = base + v_a + u_a
-                    corners[1, i, bi, r] = base + v_b + u_a
-                    corners[2, i, bi, r] = base + v_a + u_b
-                    corners[3, i, bi, r] = base + v_b + u_b
-                    inside_at[i, bi, r] = inside
-
-
-@numba.njit(inline="always", error_model="numpy")
-def _read(row, ax, ay, az, bx, by, bz, base, t, min_depth, lo, u_hi, v_hi, row_step, no_evidence):
-    """The conservative table entry of a source at the ray point of parameter t (1 outside the
-    map or behind the source): :func:`_first_max_kernel`'s read, for the robust kernel."""
-    x = ax + t * bx
-    y = ay + t * by
-    z = az + t * bz
-    u = x / z
-    v = y / z
-    inside = (z > min_depth) & (u >= lo) & (u <= u_hi) & (v >= lo) & (v <= v_hi)
-    index = base + np.floor(v) * row_step + np.floor(u)
-    return row[np.uint64(index if inside else no_evidence)]
+            _winner_corners(a, b, t_win, start, end, n, bi, job, maps_per_item, H, W, consts, corners, inside_at)
 
 
 @numba.njit(parallel=True, cache=True, nogil=True, error_model="numpy")
@@ -172,29 +181,18 @@ def _first_max_robust_kernel(table, n, H, W, a, b, first, step, counts, job, con
     A separate kernel, not a branch in :func:`_first_max_kernel`: with the robust loops beside it
     the plain product's loop measured 3-4x slower (the compiler stopped vectorising it).
     """
-    B = table.shape[0]
-    R = counts.shape[0]
-    block = (H + 1) * (W + 1)
-    sentinel = table.shape[1] - 1
-    maps_per_item = sentinel // block
-    min_depth, lo, u_hi, v_hi = consts[0], consts[1], consts[2], consts[3]
-    # Table indices in the table's float type: exact below 2**24 entries (float32; the caller
-    # checks), and 8 float lanes per vector instead of 4 int64 ones (~8% faster than int64
-    # index arithmetic in an ad-hoc comparison of kernel variants; docs/benchmarks.md).
-    row_step, no_evidence = consts[4], consts[5]
-    chunks = (R + CHUNK - 1) // CHUNK
+    B, R, maps_per_item, chunks, min_depth, lo, u_hi, v_hi, row_step, no_evidence = _layout(table, counts, consts, H, W)
     for bi in range(B):
         row = table[bi]
         for chunk in numba.prange(chunks):
+            t_win = np.empty(CHUNK, dtype=table.dtype)
             values = np.empty(ks.shape[0], dtype=table.dtype)
             low0 = np.empty(ks.shape[0], dtype=table.dtype)  # the list's first place, per sample
             smallest = np.empty((robust - 1, ks.shape[0]), dtype=table.dtype)  # its other places
             carry = np.empty(ks.shape[0], dtype=table.dtype)  # what falls out of it
-            t_win = np.empty(CHUNK, dtype=table.dtype)
             start, end = chunk * CHUNK, min(R, chunk * CHUNK + CHUNK)
             for r in range(start, end):
-                c = counts[r]
-                first_r, step_r = first[r], step[r]
+                c, first_r, step_r = counts[r], first[r], step[r]
                 for k in range(c):
                     values[k] = 1.0
                     low0[k] = 1.0
@@ -223,52 +221,10 @@ def _first_max_robust_kernel(table, n, H, W, a, b, first, step, counts, job, con
                             carry[k] = max(m, f)
                     for k in range(c):
                         values[k] = values[k] * carry[k]
-                # The largest product, over 8 interleaved running maxima: one running maximum is a
-                # chain of dependent compares that the compiler does not vectorise (a float max
-                # reduction needs fast-math), and it cost ~25% of the kernel (docs/benchmarks.md).
-                # The maximum of non-negative, non-NaN values does not depend on the order.
-                m0 = values[0]
-                m1, m2, m3, m4, m5, m6, m7 = m0, m0, m0, m0, m0, m0, m0
-                k = 0
-                while k + 8 <= c:
-                    m0, m1 = max(m0, values[k]), max(m1, values[k + 1])
-                    m2, m3 = max(m2, values[k + 2]), max(m3, values[k + 3])
-                    m4, m5 = max(m4, values[k + 4]), max(m5, values[k + 5])
-                    m6, m7 = max(m6, values[k + 6]), max(m7, values[k + 7])
-                    k += 8
-                while k < c:
-                    m0 = max(m0, values[k])
-                    k += 1
-                best = max(max(max(m0, m1), max(m2, m3)), max(max(m4, m5), max(m6, m7)))
-                at = 0
-                for k in range(c):
-                    if values[k] == best:
-                        at = k
-                        break
+                at = _first_max(values, c)
                 best_k[bi, r] = at
                 t_win[r - start] = first_r + step_r * ks[at]
-            # The winners' corners, with search.winners_value's arithmetic and clamping; a
-            # loop over the chunk's rays per source, which the compiler vectorises (stores in
-            # ray order: corners is (4, n, B, R)).
-            for i in range(n):
-                for r in range(start, end):
-                    t = t_win[r - start]
-                    x = a[i, r, 0] + t * b[i, r, 0]
-                    y = a[i, r, 1] + t * b[i, r, 1]
-                    z = a[i, r, 2] + t * b[i, r, 2]
-                    u = x / z
-                    v = y / z
-                    inside = (z > min_depth) & (u >= lo) & (u <= u_hi) & (v >= lo) & (v <= v_hi)
-                    u0 = np.int64(np.floor(u)) if inside else 0
-                    v0 = np.int64(np.floor(v)) if inside else 0
-                    base = (bi * maps_per_item + job[r] * n + i) * (H * W)
-                    u_a, u_b = min(max(u0, 0), W - 1), min(max(u0 + 1, 0), W - 1)
-                    v_a, v_b = min(max(v0, 0), H - 1) * W, min(max(v0 + 1, 0), H - 1) * W
-                    corners[0, i, bi, r] = base + v_a + u_a
-                    corners[1, i, bi, r] = base + v_b + u_a
-                    corners[2, i, bi, r] = base + v_a + u_b
-                    corners[3, i, bi, r] = base + v_b + u_b
-                    inside_at[i, bi, r] = inside
+            _winner_corners(a, b, t_win, start, end, n, bi, job, maps_per_item, H, W, consts, corners, inside_at)
 
 
 def conservative_table(maps: Tensor) -> Tensor:
