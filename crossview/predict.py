@@ -15,58 +15,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from crossview.formats import coco_rle
 from crossview.formats.rig_folder import RigFolder, frame_name, staged_folder, write_mask
 from crossview.geometry import ROI, crop_image
 from crossview.geometry.roi import crop_box
-
-
-def rle_encode(mask: np.ndarray) -> dict:
-    """COCO compressed RLE of a bool (H, W) mask (column-major run lengths, LEB128-like text)."""
-    flat = np.asarray(mask, dtype=bool).flatten(order="F")
-    change = np.flatnonzero(np.diff(flat.astype(np.int8))) + 1
-    bounds = np.concatenate([[0], change, [flat.size]])
-    counts = np.diff(bounds).tolist()
-    if flat.size and flat[0]:
-        counts = [0] + counts  # runs start with background
-    chars = []
-    for i, value in enumerate(counts):
-        x = int(value) - (int(counts[i - 2]) if i > 2 else 0)
-        more = True
-        while more:
-            c = x & 0x1F
-            x >>= 5
-            more = (x != -1) if (c & 0x10) else (x != 0)
-            if more:
-                c |= 0x20
-            chars.append(chr(c + 48))
-    return {"size": [int(mask.shape[0]), int(mask.shape[1])], "counts": "".join(chars)}
-
-
-def rle_decode(rle: dict) -> np.ndarray:
-    """Inverse of :func:`rle_encode`."""
-    h, w = rle["size"]
-    s = rle["counts"]
-    counts, p = [], 0
-    while p < len(s):
-        x, k, more = 0, 0, True
-        while more:
-            c = ord(s[p]) - 48
-            x |= (c & 0x1F) << (5 * k)
-            more = bool(c & 0x20)
-            p += 1
-            k += 1
-            if not more and (c & 0x10):
-                x |= -1 << (5 * k)
-        if len(counts) > 2:
-            x += counts[-2]
-        counts.append(x)
-    flat = np.zeros(h * w, dtype=bool)
-    pos, value = 0, False
-    for n in counts:
-        flat[pos:pos + n] = value
-        pos += n
-        value = not value
-    return flat.reshape((h, w), order="F")
 
 
 def predict_rig(checkpoint: dict, rig_dir: str | Path, out: str | Path, *, device: str = "cpu",
@@ -111,7 +63,7 @@ def predict_rig(checkpoint: dict, rig_dir: str | Path, out: str | Path, *, devic
                 ys, xs = np.nonzero(mask)
                 bbox = [int(xs.min()), int(ys.min()), int(xs.max() - xs.min() + 1), int(ys.max() - ys.min() + 1)] if len(xs) else [0, 0, 0, 0]
                 coco["annotations"].append({"id": image_id, "image_id": image_id, "category_id": 1, "iscrowd": 0,
-                                            "area": int(mask.sum()), "bbox": bbox, "segmentation": rle_encode(mask)})
+                                            "area": int(mask.sum()), "bbox": bbox, "segmentation": coco_rle.encode(mask)})
                 done += 1
                 if progress:
                     print(f"\rpredict: {done}/{total} views", end="", file=sys.stderr, flush=True)

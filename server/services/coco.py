@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from crossview.formats.coco_rle import counts_to_mask, string_to_counts
 from server.core.domain import Invalid
 
 FILE_NAME = re.compile(r"(?:^|.*/)([^/]+)/(\d+)\.[A-Za-z0-9]+$")
@@ -26,49 +27,18 @@ class CocoMask:
     mask: np.ndarray  # bool (H, W)
 
 
-def _decode_rle_string(counts: str) -> list[int]:
-    """pycocotools' compressed RLE: 5-bit groups, a continuation bit, deltas from 2 counts back."""
-    values: list[int] = []
-    i = 0
-    while i < len(counts):
-        x, k, more = 0, 0, True
-        while more:
-            c = ord(counts[i]) - 48
-            if c < 0 or c > 63:
-                raise ValueError(f"bad RLE character {counts[i]!r}")
-            x |= (c & 0x1F) << (5 * k)
-            more = bool(c & 0x20)
-            i += 1
-            k += 1
-            if not more and (c & 0x10):
-                x |= -1 << (5 * k)
-            if more and i >= len(counts):
-                raise ValueError("truncated RLE string")
-        if len(values) > 2:
-            x += values[-2]
-        values.append(x)
-    return values
-
-
 def rle_to_mask(rle: dict, height: int, width: int, what: str) -> np.ndarray:
     size = rle.get("size")
     if not (isinstance(size, list) and len(size) == 2 and size == [height, width]):
         raise Invalid(f"{what}: RLE size {size!r} is not the image's [height, width] = [{height}, {width}]")
     counts = rle.get("counts")
     try:
-        runs = _decode_rle_string(counts) if isinstance(counts, str) else [int(c) for c in counts]
+        runs = string_to_counts(counts) if isinstance(counts, str) else [int(c) for c in counts]
     except (TypeError, ValueError) as exc:
         raise Invalid(f"{what}: bad RLE counts ({exc})") from None
     if any(r < 0 for r in runs) or sum(runs) != height * width:
         raise Invalid(f"{what}: RLE counts cover {sum(runs)} pixels, the image has {height * width}")
-    flat = np.zeros(height * width, dtype=bool)
-    position, value = 0, False
-    for run in runs:
-        if value:
-            flat[position:position + run] = True
-        position += run
-        value = not value
-    return flat.reshape(width, height).T  # column-major
+    return counts_to_mask(runs, height, width)
 
 
 def polygons_to_mask(polygons: list, height: int, width: int, what: str) -> np.ndarray:

@@ -6,8 +6,6 @@ import zlib
 import struct
 from pathlib import Path
 
-import numpy as np
-
 
 def write_synth_rig(out: Path, cameras: int = 4, frames: int = 2, size=(64, 48)) -> Path:
     from crossview.synth.make import make_scene
@@ -43,20 +41,21 @@ def mask_path(folder: Path, camera: str, frame: int) -> Path:
     return folder / "masks" / camera / f"{frame:06d}.png"
 
 
-def upload_frames(api, rig, folder: Path, cameras: list[str], frames: list[int]) -> dict:
+def _upload_views(api, rig, kind: str, path_of, folder: Path, cameras: list[str], frames: list[int]) -> dict:
+    """POST /api/rigs/{rig}/{kind} of the folder's files ``path_of(folder, camera, frame)``."""
     pairs = [(c, f) for f in frames for c in cameras]
-    reply = api.post(f"/api/rigs/{rig}/frames", files=files_of([image_path(folder, c, f) for c, f in pairs]),
+    reply = api.post(f"/api/rigs/{rig}/{kind}", files=files_of([path_of(folder, c, f) for c, f in pairs]),
                      data={"camera": [c for c, _ in pairs], "frame": [str(f) for _, f in pairs]})
     assert reply.status_code == 200, reply.text
     return reply.json()
+
+
+def upload_frames(api, rig, folder: Path, cameras: list[str], frames: list[int]) -> dict:
+    return _upload_views(api, rig, "frames", image_path, folder, cameras, frames)
 
 
 def upload_masks(api, rig, folder: Path, cameras: list[str], frames: list[int]) -> dict:
-    pairs = [(c, f) for f in frames for c in cameras]
-    reply = api.post(f"/api/rigs/{rig}/masks", files=files_of([mask_path(folder, c, f) for c, f in pairs]),
-                     data={"camera": [c for c, _ in pairs], "frame": [str(f) for _, f in pairs]})
-    assert reply.status_code == 200, reply.text
-    return reply.json()
+    return _upload_views(api, rig, "masks", mask_path, folder, cameras, frames)
 
 
 def loaded_rig(api, folder: Path, name: str = "dome", masks: bool = True) -> dict:
@@ -83,33 +82,3 @@ def png_bomb(width: int, height: int) -> bytes:
 
     header = struct.pack(">IIBBBBB", width, height, 8, 0, 0, 0, 0)
     return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header) + chunk(b"IDAT", raw) + chunk(b"IEND", b"")
-
-
-def encode_rle_string(counts: list[int]) -> str:
-    """pycocotools' rleToString, to make compressed RLE test input."""
-    out = []
-    for i, x in enumerate(counts):
-        if i > 2:
-            x -= counts[i - 2]
-        more = True
-        while more:
-            c = x & 0x1F
-            x >>= 5
-            more = (x != -1) if (c & 0x10) else (x != 0)
-            if more:
-                c |= 0x20
-            out.append(chr(c + 48))
-    return "".join(out)
-
-
-def mask_to_rle_counts(mask: np.ndarray) -> list[int]:
-    flat = mask.T.reshape(-1).astype(bool)  # column-major
-    counts, value, run = [], False, 0
-    for v in flat:
-        if v == value:
-            run += 1
-        else:
-            counts.append(run)
-            value, run = v, 1
-    counts.append(run)
-    return counts

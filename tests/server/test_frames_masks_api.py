@@ -7,8 +7,9 @@ import cv2
 import numpy as np
 import pytest
 
-from tests.server.rigdata import (create_rig, encode_rle_string, files_of, image_path, loaded_rig, mask_path,
-                                  mask_to_rle_counts, png_bomb, upload_calibration, upload_frames, upload_masks)
+from crossview.formats.coco_rle import counts_to_string, mask_to_counts
+from tests.server.rigdata import (create_rig, files_of, image_path, loaded_rig, mask_path, png_bomb,
+                                  upload_calibration, upload_frames, upload_masks)
 from tests.server.snapshot import unchanged
 
 CAMS = ["cam00", "cam01", "cam02", "cam03"]
@@ -204,8 +205,8 @@ def _coco(synth_folder, style: str) -> bytes:
             contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
             seg = [c.reshape(-1).astype(float).tolist() for c in contours if len(c) >= 3]
         else:
-            counts = mask_to_rle_counts(mask)
-            seg = {"size": [48, 64], "counts": encode_rle_string(counts) if style == "rle-string" else counts}
+            counts = mask_to_counts(mask)
+            seg = {"size": [48, 64], "counts": counts_to_string(counts) if style == "rle-string" else counts}
         annotations.append({"id": k + 1, "image_id": k + 1, "category_id": 1, "segmentation": seg,
                             "iscrowd": int(style != "polygons")})
     return json.dumps({"images": images, "annotations": annotations,

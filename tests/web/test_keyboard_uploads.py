@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 import pytest
 
-from tests.server.rigdata import mask_to_rle_counts
+from crossview.formats.coco_rle import mask_to_counts
 from tests.web.conftest import crossview, open_chooser_by_key, shot, tab_to, unlabelled_controls
 
 CAMERAS, FRAMES = 4, 3
@@ -48,7 +48,7 @@ def media(tmp_path_factory):
             mask = cv2.imread(str(rig / "masks" / cam / f"{f:06d}.png"), cv2.IMREAD_GRAYSCALE) > 0
             images.append({"id": len(images) + 1, "file_name": f"cvat/{cam}/{f:06d}.png", "width": 96, "height": 72})
             annotations.append({"id": len(images), "image_id": len(images), "category_id": 1, "iscrowd": 1,
-                                "segmentation": {"size": [72, 96], "counts": mask_to_rle_counts(mask)}})
+                                "segmentation": {"size": [72, 96], "counts": mask_to_counts(mask)}})
     coco = root / "annotations.json"
     coco.write_text(json.dumps({"images": images, "annotations": annotations,
                                 "categories": [{"id": 1, "name": "subject"}]}))
