@@ -31,8 +31,8 @@ from pathlib import Path, PurePosixPath
 
 import numpy as np
 
-from crossview.errors import CalibrationError, RigFormatError
-from crossview.formats.projection import build_camera, build_rig, read_text
+from crossview.errors import CalibrationError
+from crossview.formats.projection import build_camera, build_rig, read_json_object
 from crossview.geometry.camera import Camera
 from crossview.geometry.rig import Rig
 
@@ -141,12 +141,7 @@ def read_nerfstudio(path: str | Path, original_world: bool = False) -> Rig:
     if path.is_dir():
         path = path / "transforms.json"
     source = str(path)
-    try:
-        data = json.loads(read_text(path))
-    except json.JSONDecodeError as exc:
-        raise RigFormatError(f"{path}: not valid JSON ({exc})") from None
-    if not isinstance(data, dict) or not isinstance(data.get("frames"), list):
-        raise RigFormatError(f"{path}: expected an object with a 'frames' list")
+    data = read_json_object(path, "frames")
     cameras = [_camera(frame, data, i, source, original_world) for i, frame in enumerate(data["frames"])]
     return build_rig(path.parent.name or path.stem, cameras, source)
 

@@ -21,8 +21,8 @@ from typing import Sequence
 
 import numpy as np
 
-from crossview.errors import CalibrationError, RigFormatError
-from crossview.formats.projection import build_camera, build_rig, read_text
+from crossview.errors import CalibrationError
+from crossview.formats.projection import build_camera, build_rig, read_json_object
 from crossview.geometry.camera import Camera
 from crossview.geometry.rig import Rig
 
@@ -55,12 +55,7 @@ def read_panoptic(path: str | Path, types: str | Sequence[str] | None = None) ->
     """Read a Panoptic calibration file; ``types`` (e.g. ``"hd"``) keeps only those cameras."""
     path = Path(path)
     source = str(path)
-    try:
-        data = json.loads(read_text(path))
-    except json.JSONDecodeError as exc:
-        raise RigFormatError(f"{path}: not valid JSON ({exc})") from None
-    if not isinstance(data, dict) or not isinstance(data.get("cameras"), list):
-        raise RigFormatError(f"{path}: expected an object with a 'cameras' list")
+    data = read_json_object(path, "cameras")
     wanted = {types} if isinstance(types, str) else set(types) if types is not None else None
     entries = [(i, e) for i, e in enumerate(data["cameras"])
                if wanted is None or (isinstance(e, dict) and e.get("type") in wanted)]

@@ -18,9 +18,11 @@ Shared helpers (used by every reader in this package):
   :data:`PRINTED_ROTATION_TOLERANCE` (1e-5) and whose determinant is positive is replaced by
   the nearest rotation (SVD); anything further off reaches Camera unchanged and is rejected.
 - :func:`build_rig` does the same for a :class:`Rig` (duplicate camera names).
+- :func:`read_text` and :func:`read_json_object` read a calibration file, or say why it cannot be read.
 """
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Iterable
 
@@ -87,6 +89,17 @@ def read_text(path: str | Path) -> str:
         return path.read_text()
     except UnicodeDecodeError as exc:
         raise RigFormatError(f"{path}: not a text file ({exc})") from None
+
+
+def read_json_object(path: str | Path, list_field: str) -> dict:
+    """The file's JSON, an object with a list ``list_field``; else :class:`RigFormatError` saying which."""
+    try:
+        data = json.loads(read_text(path))
+    except json.JSONDecodeError as exc:
+        raise RigFormatError(f"{path}: not valid JSON ({exc})") from None
+    if not isinstance(data, dict) or not isinstance(data.get(list_field), list):
+        raise RigFormatError(f"{path}: expected an object with a {list_field!r} list")
+    return data
 
 
 # --------------------------------------------------------------------------- decomposition
