@@ -10,21 +10,23 @@ from pathlib import Path
 from crossview.synth.limits import MAX_CALIB_NOISE, MAX_SIDE, MAX_ZOOM, MIN_SIDE, MIN_ZOOM, RIG_KINDS
 
 
-def _positive_int(text: str) -> int:
+def _number(text: str, kind: type, expected: str):
+    """``kind(text)``, or the argparse error "expected <expected>, got <text>"."""
     try:
-        value = int(text)
+        return kind(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+        raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}") from None
+
+
+def _positive_int(text: str) -> int:
+    value = _number(text, int, "a positive integer")
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
     return value
 
 
 def _seed(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}") from None
+    value = _number(text, int, "a non-negative integer")
     if value < 0:
         raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
     return value
@@ -40,24 +42,20 @@ def _size(text: str) -> tuple[int, int]:
     return width, height
 
 
-def _calib_noise(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not math.isfinite(value) or not 0 <= value <= MAX_CALIB_NOISE:
-        raise argparse.ArgumentTypeError(f"must be in [0, {MAX_CALIB_NOISE:g}], got {text!r}")
+def _finite_in(text: str, low: float, high: float) -> float:
+    """A finite number in [low, high], or the argparse error saying which."""
+    value = _number(text, float, "a number")
+    if not math.isfinite(value) or not low <= value <= high:
+        raise argparse.ArgumentTypeError(f"must be in [{low:g}, {high:g}], got {text!r}")
     return value
+
+
+def _calib_noise(text: str) -> float:
+    return _finite_in(text, 0, MAX_CALIB_NOISE)
 
 
 def _zoom(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not math.isfinite(value) or not MIN_ZOOM <= value <= MAX_ZOOM:
-        raise argparse.ArgumentTypeError(f"must be in [{MIN_ZOOM:g}, {MAX_ZOOM:g}], got {text!r}")
-    return value
+    return _finite_in(text, MIN_ZOOM, MAX_ZOOM)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
