@@ -58,25 +58,22 @@ def test_opencv_reads_a_cameras_map(tmp_path):
     assert_same_cameras([cam], read_opencv(path))
 
 
-def test_opencv_missing_fields(tmp_path):
-    path = tmp_path / "nor.yaml"
-    path.write_text("%YAML:1.0\n---\nK: [[500, 0, 320], [0, 500, 240], [0, 0, 1]]\nt: [0, 0, 1]\n"
-                    "image_width: 640\nimage_height: 480\n")
+K_YAML = "K: [[500, 0, 320], [0, 500, 240], [0, 0, 1]]\n"
+SIZE_YAML = "image_width: 640\nimage_height: 480\n"
+
+
+# (file stem, its YAML after the header, the camera and the field the error names)
+@pytest.mark.parametrize("stem, body, camera, field", [
+    ("nor", K_YAML + "t: [0, 0, 1]\n" + SIZE_YAML, "nor", "R"),
+    ("nosize", "name: left\n" + K_YAML + "R: [[1, 0, 0], [0, 1, 0], [0, 0, 1]]\nt: [0, 0, 1]\n", "left", "width"),
+    ("badrvec", "name: left\n" + K_YAML + "rvec: [0.1, .Nan, 0]\nt: [0, 0, 1]\n" + SIZE_YAML, "left", "rvec"),
+])
+def test_opencv_missing_fields(tmp_path, stem, body, camera, field):
+    path = tmp_path / f"{stem}.yaml"
+    path.write_text("%YAML:1.0\n---\n" + body)
     with pytest.raises(CalibrationError) as info:
         read_opencv(path)
-    assert_names(info.value, "nor", "R", path)
-    path = tmp_path / "nosize.yaml"
-    path.write_text("%YAML:1.0\n---\nname: left\nK: [[500, 0, 320], [0, 500, 240], [0, 0, 1]]\n"
-                    "R: [[1, 0, 0], [0, 1, 0], [0, 0, 1]]\nt: [0, 0, 1]\n")
-    with pytest.raises(CalibrationError) as info:
-        read_opencv(path)
-    assert_names(info.value, "left", "width", path)
-    path = tmp_path / "badrvec.yaml"
-    path.write_text("%YAML:1.0\n---\nname: left\nK: [[500, 0, 320], [0, 500, 240], [0, 0, 1]]\n"
-                    "rvec: [0.1, .Nan, 0]\nt: [0, 0, 1]\nimage_width: 640\nimage_height: 480\n")
-    with pytest.raises(CalibrationError) as info:
-        read_opencv(path)
-    assert_names(info.value, "left", "rvec", path)
+    assert_names(info.value, camera, field, path)
 
 
 @pytest.mark.parametrize("suffix", [".yaml", ".xml"])
