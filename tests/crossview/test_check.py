@@ -6,9 +6,7 @@ erased makes the views it carves fail and is named as their culprit.
 """
 from __future__ import annotations
 
-import functools
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,27 +14,7 @@ import pytest
 from crossview.check import ViewCheck, check_rig, cover_and_excess, format_table
 from crossview.cli import main
 from crossview.datasets.middlebury import load_ring, write_rig_folder
-
-SIZE = (80, 60)
-
-
-@functools.lru_cache(maxsize=1)
-def small_dino(folder: Path):
-    return load_ring(folder / "dinoSparseRing").resized(SIZE)
-
-
-def turned(camera, degrees: float):
-    """The camera panned by ``degrees`` about its own center (its y axis)."""
-    a = np.radians(degrees)
-    Rd = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
-    return camera.replace(R=Rd @ camera.R, t=Rd @ camera.t)
-
-
-def top_half_erased(mask: np.ndarray) -> np.ndarray:
-    rows = np.flatnonzero(mask.any(axis=1))
-    out = mask.copy()
-    out[: int(rows.mean())] = False
-    return out
+from tests.crossview.dino import VIEWS, damaged_rig_folder, small_dino, top_half_erased, turned
 
 
 def test_cover_and_excess_definitions():
@@ -117,16 +95,11 @@ def test_cli_on_a_written_dino_rig_folder_prints_every_view_and_passes(middlebur
 
 
 def test_cli_exits_1_on_a_damaged_mask_and_2_on_bad_arguments(middlebury_dir, tmp_path, capsys):
-    dino = small_dino(middlebury_dir)
-    views = ["dinoSR0007", "dinoSR0008", "dinoSR0009", "dinoSR0010"]
-    damaged = dino.__class__(dino.name, dino.folder, dino.rig, dino.images,
-                             dict(dino.masks, dinoSR0008=top_half_erased(dino.masks["dinoSR0008"])),
-                             dino.good)
-    folder = write_rig_folder(damaged, tmp_path / "damaged", cameras=views)
+    folder = damaged_rig_folder(middlebury_dir, tmp_path / "damaged")
     assert main(["check", str(folder), "--method", "direct"]) == 1
     printed = capsys.readouterr().out
     assert "LOW COVER" in printed and "carved away by dinoSR0008" in printed
-    assert all(name in printed for name in views) and "dinoSR0001" not in printed
+    assert all(name in printed for name in VIEWS) and "dinoSR0001" not in printed
     assert main(["check", str(tmp_path / "missing")]) == 2
     assert main(["check", str(folder), "--threshold", "1.5"]) == 2
     assert main(["check", str(folder), "--frame", "7"]) == 2

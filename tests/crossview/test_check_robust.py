@@ -7,37 +7,13 @@ say which hull was used.
 """
 from __future__ import annotations
 
-import functools
 import json
-from pathlib import Path
 
-import numpy as np
 import pytest
 
 from crossview.check import check_rig, flag_views, format_table
 from crossview.cli import main
-from crossview.datasets.middlebury import load_ring, write_rig_folder
-
-SIZE = (80, 60)
-
-
-@functools.lru_cache(maxsize=1)
-def small_dino(folder: Path):
-    return load_ring(folder / "dinoSparseRing").resized(SIZE)
-
-
-def top_half_erased(mask: np.ndarray) -> np.ndarray:
-    rows = np.flatnonzero(mask.any(axis=1))
-    out = mask.copy()
-    out[: int(rows.mean())] = False
-    return out
-
-
-def turned(camera, degrees: float):
-    """The camera panned by ``degrees`` about its own center (its y axis)."""
-    a = np.radians(degrees)
-    Rd = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
-    return camera.replace(R=Rd @ camera.R, t=Rd @ camera.t)
+from tests.crossview.dino import damaged_rig_folder, small_dino, top_half_erased, turned
 
 
 def test_robust_check_tolerates_one_damaged_mask(middlebury_dir):
@@ -61,12 +37,7 @@ def test_robust_check_tolerates_one_turned_camera(middlebury_dir):
 
 
 def test_cli_robust_option_passes_the_damaged_rig_and_says_so(middlebury_dir, tmp_path, capsys):
-    dino = small_dino(middlebury_dir)
-    views = ["dinoSR0007", "dinoSR0008", "dinoSR0009", "dinoSR0010"]
-    damaged = dino.__class__(dino.name, dino.folder, dino.rig, dino.images,
-                             dict(dino.masks, dinoSR0008=top_half_erased(dino.masks["dinoSR0008"])),
-                             dino.good)
-    folder = write_rig_folder(damaged, tmp_path / "damaged", cameras=views)
+    folder = damaged_rig_folder(middlebury_dir, tmp_path / "damaged")
     assert main(["check", str(folder), "--method", "direct"]) == 1
     plain = capsys.readouterr().out
     assert "robust" not in plain
@@ -91,12 +62,7 @@ def test_per_view_rule_leaves_out_the_damaged_mask_only(middlebury_dir):
 
 
 def test_cli_per_view_rule_names_the_views_it_leaves_out(middlebury_dir, tmp_path, capsys):
-    dino = small_dino(middlebury_dir)
-    views = ["dinoSR0007", "dinoSR0008", "dinoSR0009", "dinoSR0010"]
-    damaged = dino.__class__(dino.name, dino.folder, dino.rig, dino.images,
-                             dict(dino.masks, dinoSR0008=top_half_erased(dino.masks["dinoSR0008"])),
-                             dino.good)
-    folder = write_rig_folder(damaged, tmp_path / "damaged", cameras=views)
+    folder = damaged_rig_folder(middlebury_dir, tmp_path / "damaged")
     out = tmp_path / "check.json"
     assert main(["check", str(folder), "--method", "direct", "--robust", "views", "--json", str(out)]) == 0
     printed = capsys.readouterr()
