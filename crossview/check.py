@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Callable, Mapping, Sequence
+from typing import TYPE_CHECKING, Callable, Iterable, Mapping, Sequence
 
 # numpy, torch and the geometry are imported in the functions that use them: `crossview check`'s
 # parser (crossview/commands/check.py) reads this module's constants and must stay light.
@@ -54,6 +54,21 @@ MIN_BLAMERS = 2
 # as fine as the transfer stays quick on a CPU (160x120 for 640x480 cameras).
 DEFAULT_LONG_SIDE = 160
 METHODS = ("rectified", "direct")
+
+
+def first_frame_with_two_masks(mask_frames: Iterable[int], what: str) -> int:
+    """The frame to check when none is named: the first frame with masks of two or more cameras.
+
+    ``mask_frames`` holds the frame of every mask (one entry per camera and frame); ValueError
+    naming ``what`` when no frame has two. ``crossview check`` and the service's check use it.
+    """
+    counts: dict[int, int] = {}
+    for frame in mask_frames:
+        counts[frame] = counts.get(frame, 0) + 1
+    frames = sorted(f for f, n in counts.items() if n >= 2)
+    if not frames:
+        raise ValueError(f"{what}: no frame has masks of two or more cameras")
+    return frames[0]
 
 
 @dataclass(frozen=True)

@@ -94,7 +94,7 @@ def working_size(cameras: Sequence[Camera], size: tuple[int, int] | None) -> tup
 
 
 def run(args: argparse.Namespace) -> int:
-    from crossview.check import working_views
+    from crossview.check import first_frame_with_two_masks, working_views
     from crossview.formats.rig_folder import RigFolder
 
     if not 0.0 <= args.threshold <= 1.0:
@@ -110,7 +110,8 @@ def run(args: argparse.Namespace) -> int:
     rig = folder.rig
     if rig.roi is None:
         raise ValueError(f"{args.rigdir}: rig.json has no roi; the transfer needs the subject's box")
-    frame = args.frame if args.frame is not None else default_frame(folder)
+    mask_frames = (f for c in rig.cameras for f in folder.mask_paths(c.name))
+    frame = args.frame if args.frame is not None else first_frame_with_two_masks(mask_frames, str(folder.root))
     full = {c.name: folder.read_mask(c.name, frame) for c in rig.cameras}
     masked = [c for c in rig.cameras if full[c.name] is not None]
     if len(masked) < 2:
@@ -166,14 +167,3 @@ def _report(args, rig, frame, size, cameras, masks, in_image, where: str) -> int
             "views": [dict(asdict(r), cover=None if math.isnan(r.cover) else r.cover, verdict=r.verdict)
                       for r in results]}, indent=1))
     return 0 if passed else 1
-
-
-def default_frame(folder) -> int:
-    counts: dict[int, int] = {}
-    for cam in folder.rig.cameras:
-        for frame in folder.mask_paths(cam.name):
-            counts[frame] = counts.get(frame, 0) + 1
-    frames = sorted(f for f, n in counts.items() if n >= 2)
-    if not frames:
-        raise ValueError(f"{folder.root}: no frame has masks of two or more cameras")
-    return frames[0]

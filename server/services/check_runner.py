@@ -14,7 +14,7 @@ from dataclasses import asdict
 
 import numpy as np
 
-from crossview.check import DEFAULT_LONG_SIDE, DEFAULT_THRESHOLD, check_rig, working_views
+from crossview.check import DEFAULT_LONG_SIDE, DEFAULT_THRESHOLD, check_rig, first_frame_with_two_masks, working_views
 from crossview.geometry import Camera, ROI
 
 from server.core.domain import CheckRecord, Invalid, Manifest
@@ -32,10 +32,10 @@ def masked_frames(manifest: Manifest) -> dict[int, list[str]]:
 
 
 def default_frame(manifest: Manifest, what: str) -> int:
-    frames = sorted(f for f, cams in masked_frames(manifest).items() if len(cams) >= 2)
-    if not frames:
-        raise Invalid(f"{what}: no frame has masks of two or more cameras")
-    return frames[0]
+    try:
+        return first_frame_with_two_masks((m.frame for m in manifest.masks), what)
+    except ValueError as exc:
+        raise Invalid(str(exc)) from None
 
 
 def common_size(cameras: list[Camera], long_side: int) -> tuple[int, int]:
