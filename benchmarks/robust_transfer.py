@@ -291,56 +291,59 @@ def measure_time(args) -> list[dict]:
 
 
 # ------------------------------------------------------------------------------ tables
+def markdown_table(header: str, rows, gap: bool = True) -> None:
+    """Print a Markdown table: its header row, the rule under it, its rows and (``gap``) a blank line."""
+    print(header)
+    print("|" + "---|" * (header.count("|") - 1))
+    for row in rows:
+        print(row)
+    if gap:
+        print()
+
+
 def print_tables(result: dict) -> None:
     def cell(s):
         return f"{s['min']:.4f} / {s['median']:.4f} ({s['pass']}/{s['views']})" if s else "-"
 
     if result.get("cover"):
-        print("| calibration wrong | cameras | seed | good views | good: k=0 | k=1 | k=2 | views | flagged (good among them) "
-              "| bad views: k=0 | k=2 | views | median excess k=0 / views | views s |")
-        print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
-        for r in result["cover"]:
-            print(f"| {r['calibration']} | {r['cameras']} | {r['seed']} | {r['good_views']} | {cell(r['k0'])} | "
-                  f"{cell(r['k1'])} | {cell(r['k2'])} | **{cell(r['views'])}** | {len(r['flagged'])} "
-                  f"({len(r['flagged_good'])}) | {cell(r['k0_bad'])} | {cell(r['k2_bad'])} | {cell(r['views_bad'])} | "
-                  f"{r['k0_excess']:.3f} / {r['views_excess']:.3f} | {r['views_seconds']:.0f} |")
-        print()
+        markdown_table(
+            "| calibration wrong | cameras | seed | good views | good: k=0 | k=1 | k=2 | views | flagged (good among them) "
+            "| bad views: k=0 | k=2 | views | median excess k=0 / views | views s |",
+            [f"| {r['calibration']} | {r['cameras']} | {r['seed']} | {r['good_views']} | {cell(r['k0'])} | "
+             f"{cell(r['k1'])} | {cell(r['k2'])} | **{cell(r['views'])}** | {len(r['flagged'])} "
+             f"({len(r['flagged_good'])}) | {cell(r['k0_bad'])} | {cell(r['k2_bad'])} | {cell(r['views_bad'])} | "
+             f"{r['k0_excess']:.3f} / {r['views_excess']:.3f} | {r['views_seconds']:.0f} |" for r in result["cover"]])
     if result.get("middlebury"):
-        print("| ring | good views | cover k=0 | k=1 | k=2 | views | flagged | median excess k=0 / 1 / 2 / views "
-              "| other views k=0 | k=2 | views |")
-        print("|---|---|---|---|---|---|---|---|---|---|---|")
+        rows = []
         for r in result["middlebury"]:
             other = [cell(r[f"{key(k)}_bad"]) if r[f"{key(k)}_bad"] else "-" for k in (0, 2, "views")]
-            print(f"| {r['ring']} | {r['good_views']} | {cell(r['k0'])} | {cell(r['k1'])} | {cell(r['k2'])} | "
-                  f"{cell(r['views'])} | {', '.join(r['flagged']) or 'none'} | {r['k0_excess']:.3f} / "
-                  f"{r['k1_excess']:.3f} / {r['k2_excess']:.3f} / {r['views_excess']:.3f} | {other[0]} | {other[1]} | "
-                  f"{other[2]} |")
-        print()
+            rows.append(f"| {r['ring']} | {r['good_views']} | {cell(r['k0'])} | {cell(r['k1'])} | {cell(r['k2'])} | "
+                        f"{cell(r['views'])} | {', '.join(r['flagged']) or 'none'} | {r['k0_excess']:.3f} / "
+                        f"{r['k1_excess']:.3f} / {r['k2_excess']:.3f} / {r['views_excess']:.3f} | {other[0]} | "
+                        f"{other[1]} | {other[2]} |")
+        markdown_table("| ring | good views | cover k=0 | k=1 | k=2 | views | flagged | median excess k=0 / 1 / 2 / views "
+                       "| other views k=0 | k=2 | views |", rows)
     if result.get("iou"):
-        print("| rig | setting | IoU k=1 vs k=0 mean (min) | k=2 vs k=0 | views vs k=0 | views flagged |")
-        print("|---|---|---|---|---|---|")
-        for r in result["iou"]:
-            flagged = len(r["flagged"]) if "flagged" in r else r["flagged_count"]
-            print(f"| {r['rig']} | {r['setting']} | {r['k1']['mean']:.4f} ({r['k1']['min']:.4f}) | "
-                  f"{r['k2']['mean']:.4f} ({r['k2']['min']:.4f}) | {r['views']['mean']:.4f} ({r['views']['min']:.4f}) "
-                  f"| {flagged} |")
-        print()
+        markdown_table(
+            "| rig | setting | IoU k=1 vs k=0 mean (min) | k=2 vs k=0 | views vs k=0 | views flagged |",
+            [f"| {r['rig']} | {r['setting']} | {r['k1']['mean']:.4f} ({r['k1']['min']:.4f}) | "
+             f"{r['k2']['mean']:.4f} ({r['k2']['min']:.4f}) | {r['views']['mean']:.4f} ({r['views']['min']:.4f}) "
+             f"| {len(r['flagged']) if 'flagged' in r else r['flagged_count']} |" for r in result["iou"]])
     if result.get("exact_flags"):
-        print("| rig | cameras | seeds | views flagged by flag_views | seconds (max) |")
-        print("|---|---|---|---|---|")
         groups: dict = {}
         for r in result["exact_flags"]:
             groups.setdefault((r["rig"], r["cameras"]), []).append(r)
-        for (rig, cameras), rows in groups.items():
-            print(f"| {rig} | {cameras} | {','.join(str(r['seed']) for r in rows)} | "
-                  f"{sum(len(r['flagged']) for r in rows)} | {max(r['seconds'] for r in rows):.1f} |")
-        print()
+        markdown_table(
+            "| rig | cameras | seeds | views flagged by flag_views | seconds (max) |",
+            [f"| {rig} | {cameras} | {','.join(str(r['seed']) for r in rows)} | "
+             f"{sum(len(r['flagged']) for r in rows)} | {max(r['seconds'] for r in rows):.1f} |"
+             for (rig, cameras), rows in groups.items()])
     if result.get("time"):
-        print("| case | k=0 ms | k=1 ms | k=2 ms | wall k=0 / 1 / 2 ms |")
-        print("|---|---|---|---|---|")
-        for r in result["time"]:
-            print(f"| {r['case']} | {r['k0_ms']:.1f} | {r['k1_ms']:.1f} | {r['k2_ms']:.1f} | "
-                  f"{r['k0_wall_ms']:.0f} / {r['k1_wall_ms']:.0f} / {r['k2_wall_ms']:.0f} |")
+        markdown_table(
+            "| case | k=0 ms | k=1 ms | k=2 ms | wall k=0 / 1 / 2 ms |",
+            [f"| {r['case']} | {r['k0_ms']:.1f} | {r['k1_ms']:.1f} | {r['k2_ms']:.1f} | "
+             f"{r['k0_wall_ms']:.0f} / {r['k1_wall_ms']:.0f} / {r['k2_wall_ms']:.0f} |" for r in result["time"]],
+            gap=False)
 
 
 def main(argv=None) -> int:

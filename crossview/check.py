@@ -1,14 +1,10 @@
 """Check a rig's calibration against its masks: is every view's mask inside the others' hull?
 
-For each camera with a mask in the frame, the other cameras' masks are transferred into it
-(shape transfer of binary masks: the visual hull seen from that view, paper Eq. sfs). With a
-right calibration and right masks, the hull contains the view's own mask; so
-
-* cover  = share of the view's mask, eroded by one pixel (edge pixels are resampling noise),
-  that falls inside the others' hull. Low cover means this view, or a view that carves it,
-  has a bad mask or a bad calibration.
-* excess = share of the hull outside the view's mask: how loose the bound is (few views, or
-  views that see the subject alike, leave a fat hull).
+:func:`check_rig` transfers the other cameras' masks into each camera with a mask in the frame
+(shape transfer of binary masks: the visual hull seen from that view, paper Eq. sfs) and scores
+the view with :func:`cover_and_excess`. A right calibration with right masks gives a hull that
+contains the view's own mask, cover 1; what low cover and high excess tell a user is said by
+``crossview check --help`` (crossview/commands/check.py).
 
 With ``--robust K`` the hull is the robust one (a point is carved only where more than K of the
 other views say background, :func:`crossview.geometry.shape_transfer`'s ``robust``): one bad
@@ -131,6 +127,9 @@ def cover_and_excess(mask: np.ndarray, hull: np.ndarray,
                      in_image: np.ndarray | None = None) -> tuple[float, float]:
     """(cover, excess) of a view's bool ``mask`` (H, W) against the others' bool ``hull`` (H, W).
 
+    cover: the share of the mask's core (the mask eroded by one pixel, as its edge pixels are
+    resampling noise) inside the hull, NaN for an empty core; excess: the share of the hull
+    outside the mask (0 for an empty hull).
     ``in_image`` (H, W) bool: the pixels that are image (a crop's padding is not); only they
     count, in the mask's core and in the hull (default: every pixel).
     """

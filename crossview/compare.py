@@ -1,16 +1,10 @@
-"""Train the methods x labeled-views grid and print the paper's Table 1.
+"""The methods x labeled-views grid and the paper's Table 1: the library side of ``crossview compare``.
 
-``crossview compare --rig DIR --methods no_aug,prior,cross --labeled 2,5,8 --out DIR``
-
-Each run gets its own folder ``OUT/<method>-L<k>/`` (spec, metrics, run.rrd, checkpoint). The
-labeled cameras for k views are the first k of one seeded shuffle of the label pool, so the sets
-are nested (2 of 5 of 8) and every method at k sees the same labels. The pool defaults to half
-of the cameras (every other one), as the paper annotated half of its sampled cameras.
-``--cameras N`` (N cameras spread evenly over the rig's order) or ``--cameras a,b,c`` limits
-the runs to those cameras: they train on ``OUT/rig/``, a rig folder of only those cameras whose
-images and masks link to the original's. Finished runs (result.json present) are kept, so an interrupted comparison picks up where it
-stopped. Writes OUT/results.csv, OUT/results.json and OUT/results.png (IoU and pixel accuracy
-against labeled views per method, like the paper's Fig. acc).
+:func:`run_grid` trains the grid's runs (keeping finished ones), :func:`write_outputs` writes the
+results table and plot; :func:`label_pool`, :func:`select_cameras` and :func:`subset_rig` choose
+the labeled cameras and the cameras the runs train on. Where each run goes, how the nested
+labeled sets are drawn and what is written are said once, in the command's help: the docstring
+of crossview/commands/compare.py.
 """
 from __future__ import annotations
 

@@ -1,19 +1,9 @@
-"""Make a rig folder from a calibration file and image folders: ``crossview import``.
+"""Make a rig folder from a calibration file and image folders: the library side of ``crossview import``.
 
-    crossview import CALIBRATION --images DIR [--masks DIR] --out RIG [--format auto]
-                     [--roi=x0,y0,z0,x1,y1,z1]
-
-CALIBRATION is any format of docs/calibration-formats.md (detected from its name and content
-unless --format says). Images (and masks) are read from ``DIR/<camera>/<frame>.png|jpg`` where
-<camera> is a camera name of the calibration and <frame> an integer, or, for a photo collection
-as COLMAP lays it out (one image per camera, the camera named by its image's name), from
-``DIR/<camera>.png|jpg`` as frame 0, with masks ``MASKS/<camera>.png|jpg`` or, COLMAP's own
-convention, ``MASKS/<image file name>.png``. JPEG masks are thresholded at mid-grey
-(``crossview.formats.rig_folder.mask_from_gray``). Every image and mask is
-undistorted once, here (DESIGN.md), so the written rig.json is pinhole. The ROI is --roi when
-given, else the bounding box of the visual hull of the masks of the first frame that has masks
-in at least two cameras. Output is written to a temporary folder and renamed at the end, so a
-failed import leaves nothing half-written.
+:func:`import_rig` does the whole import and :func:`parse_roi` reads ``--roi``. What an import
+reads (the calibration formats, the image and mask layouts, JPEG masks), the undistortion, the
+ROI it picks and the staged output are said once, in the command's help: the docstring of
+crossview/commands/import_rig.py.
 """
 from __future__ import annotations
 

@@ -1,10 +1,8 @@
-"""Export a trained model's masks: ``crossview predict CHECKPOINT --rig DIR --out DIR``.
+"""A trained model's masks for every frame of every camera: the library side of ``crossview predict``.
 
-Writes ``OUT/masks/<camera>/<frame>.png`` (full image resolution, 0/255) for every frame of every
-camera, and ``OUT/predictions.json`` in COCO format (images, one category "subject", one
-annotation per image with a compressed RLE segmentation). The crop of each camera is the one the
-model was trained with (the checkpoint stores the ROI, input size and crop margin). Output goes
-to a temporary folder first, so an interrupted export leaves no half-written OUT.
+:func:`predict_rig` writes the PNG masks and the COCO file (its RLE from
+:mod:`crossview.formats.coco_rle`). What is written, and the crop each camera is read through,
+are said once, in the command's help: the docstring of crossview/commands/predict.py.
 """
 from __future__ import annotations
 
