@@ -78,12 +78,8 @@ def labeled_loss(
     return _reduce(per_pixel, valid, reduction, "labeled_loss")
 
 
-def cross_view_loss(
-    p_target: torch.Tensor,
-    p_transferred: torch.Tensor,
-    valid: torch.Tensor | None = None,
-    reduction: Reduction = "mean",
-) -> torch.Tensor:
+def cross_view_loss(p_target: torch.Tensor, p_transferred: torch.Tensor, valid: torch.Tensor | None = None,
+                    reduction: Reduction = "mean") -> torch.Tensor:
     """L_S = D_S(P_t || P_hat_t) = sum_x (1 - P_hat_t(x)) P_t(x)  (paper Eq. entropy).
 
     The one-way relative cross-entropy: the transferred belief ``P_hat_t`` is an upper bound of
@@ -100,16 +96,11 @@ def cross_view_loss(
     """
     _check_reduction(reduction)
     _check_pair("cross_view_loss", "p_target", p_target, "p_transferred", p_transferred)
-    per_pixel = (1.0 - p_transferred) * p_target
-    return _reduce(per_pixel, valid, reduction, "cross_view_loss")
+    return _outside_bound(p_target, p_transferred, valid, reduction, "cross_view_loss")
 
 
-def prior_loss(
-    p: torch.Tensor,
-    z_hat: torch.Tensor,
-    valid: torch.Tensor | None = None,
-    reduction: Reduction = "mean",
-) -> torch.Tensor:
+def prior_loss(p: torch.Tensor, z_hat: torch.Tensor, valid: torch.Tensor | None = None,
+               reduction: Reduction = "mean") -> torch.Tensor:
     """L_P = sum_x (1 - z_hat(x)) P(x)  (paper Eq. prior), per unlabeled view.
 
     ``z_hat`` is the binary visual-hull prior (a superset of the true mask, paper Eq. sfs built
@@ -127,9 +118,7 @@ def prior_loss(
     _check_float("p", p)
     if tuple(z_hat.shape) != tuple(p.shape):
         raise ValueError(f"prior_loss: 'z_hat' must have the shape of 'p' {tuple(p.shape)}, got {tuple(z_hat.shape)}")
-    outside = 1.0 - z_hat.detach().to(p.dtype)
-    per_pixel = outside * p
-    return _reduce(per_pixel, valid, reduction, "prior_loss")
+    return _outside_bound(p, z_hat.detach().to(p.dtype), valid, reduction, "prior_loss")
 
 
 # --- helpers -------------------------------------------------------------------------------
@@ -154,6 +143,12 @@ def _check_pair(fn: str, name_a: str, a: torch.Tensor, name_b: str, b: torch.Ten
     _check_float(name_b, b)
     if a.shape != b.shape:
         raise ValueError(f"{fn}: {name_b!r} must have the shape of {name_a!r} {tuple(a.shape)}, got {tuple(b.shape)}")
+
+
+def _outside_bound(p: torch.Tensor, bound: torch.Tensor, valid, reduction: str, fn: str) -> torch.Tensor:
+    """``(1 - bound) p`` per pixel, reduced: foreground of ``p`` where its upper bound says "no",
+    the one form of L_S and L_P."""
+    return _reduce((1.0 - bound) * p, valid, reduction, fn)
 
 
 def _reduce(per_pixel: torch.Tensor, valid: torch.Tensor | None, reduction: str, fn: str) -> torch.Tensor:
