@@ -21,7 +21,6 @@ import argparse
 import json
 import os
 import platform
-import subprocess
 import sys
 import tempfile
 import time
@@ -54,39 +53,13 @@ def postgres_database():
         yield stack.enter_context(postgres.fresh_database(admin))
 
 
-@contextmanager
 def served(data_dir: Path, database_url: str):
-    """``crossview serve`` as a process; yields its base URL once /api/health answers."""
-    import httpx
+    """``crossview serve`` as a process: a context manager that yields its base URL once /api/health answers."""
+    from tests.support.servers import serve_process
 
-    from tests.server.postgres import free_port
-
-    port = free_port()
-    env = {**os.environ, "CROSSVIEW_DATA_DIR": str(data_dir), "CROSSVIEW_DATABASE_URL": database_url,
-           "OMP_NUM_THREADS": "1"}
-    log = open(data_dir.parent / "serve.log", "wb")
     # --workers 0: a local worker would claim the benchmark's queued runs and load the machine.
-    proc = subprocess.Popen([sys.executable, "-m", "crossview.cli", "serve", "--port", str(port), "--log-level",
-                             "warning", "--workers", "0"], env=env, stdout=log, stderr=subprocess.STDOUT, cwd=REPO)
-    url = f"http://127.0.0.1:{port}"
-    try:
-        deadline = time.monotonic() + 120
-        while True:
-            if proc.poll() is not None:
-                raise RuntimeError(f"crossview serve exited {proc.returncode}")
-            try:
-                if httpx.get(f"{url}/api/health", timeout=2).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            if time.monotonic() > deadline:
-                raise RuntimeError("crossview serve did not start")
-            time.sleep(0.2)
-        yield url
-    finally:
-        proc.terminate()
-        proc.wait(timeout=30)
-        log.close()
+    return serve_process(data_dir, database_url, "--log-level", "warning", "--workers", "0",
+                         env={"OMP_NUM_THREADS": "1"}, cwd=REPO, timeout=120, interval=0.2, stop_timeout=30)
 
 
 def timed_gets(http, path: str, params: dict, n: int) -> list[float]:

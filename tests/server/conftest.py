@@ -5,17 +5,15 @@ from __future__ import annotations
 
 import os
 import socket
-import subprocess
-import sys
 import threading
 import time
 from contextlib import contextmanager
-from pathlib import Path
 
 import httpx
 import pytest
 
 from tests.server import postgres
+from tests.support import servers
 
 BACKENDS = ["sqlite", "postgres"]
 
@@ -118,11 +116,12 @@ class Api:
 
 
 @contextmanager
-def serving(settings):
-    """The app for ``settings`` on a loopback port (a thread); yields an :class:`Api`."""
+def serving(settings, **updates):
+    """The app for ``settings``, with ``updates`` to its fields (e.g. a short lease), on a loopback
+    port (a thread); yields an :class:`Api`."""
     from server.api.app import create_app
 
-    app = create_app(settings)
+    app = create_app(settings.model_copy(update=updates) if updates else settings)
     with ThreadedServer(app) as server:
         client = Api(server, app)
         try:
@@ -145,35 +144,7 @@ def synth_folder(tmp_path_factory):
     return write_synth_rig(tmp_path_factory.mktemp("synth") / "rig")
 
 
-@contextmanager
 def serve_process(settings, *args: str, env: dict | None = None, timeout: float = 60):
-    """``crossview serve`` as a real process on a free loopback port; yields its base URL."""
-    port = postgres.free_port()
-    environment = {**os.environ, "CROSSVIEW_DATA_DIR": str(settings.data_dir),
-                   "CROSSVIEW_DATABASE_URL": settings.resolved_database_url, **(env or {})}
-    log = Path(settings.data_dir).parent / f"serve-{port}.log"
-    with open(log, "wb") as out:
-        proc = subprocess.Popen([sys.executable, "-m", "crossview.cli", "serve", "--port", str(port), *args],
-                                env=environment, stdout=out, stderr=subprocess.STDOUT)
-    url = f"http://127.0.0.1:{port}"
-    try:
-        deadline = time.monotonic() + timeout
-        while True:
-            if proc.poll() is not None:
-                raise RuntimeError(f"crossview serve exited {proc.returncode}: {log.read_text()[-2000:]}")
-            try:
-                if httpx.get(f"{url}/api/health", timeout=2).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            if time.monotonic() > deadline:
-                raise RuntimeError(f"crossview serve did not answer in {timeout} s: {log.read_text()[-2000:]}")
-            time.sleep(0.1)
-        yield url
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+    """``crossview serve`` on ``settings`` as a real process on a free loopback port: a context
+    manager that yields its base URL (tests/support/servers.py)."""
+    return servers.serve_process(settings.data_dir, settings.resolved_database_url, *args, env=env, timeout=timeout)

@@ -10,7 +10,6 @@ from __future__ import annotations
 import os
 import pwd
 import shutil
-import socket
 import subprocess
 import tempfile
 import uuid
@@ -18,18 +17,14 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
 
+from tests.support.servers import free_port
+
 BINDIR_CANDIDATES = [os.environ.get("CROSSVIEW_PG_BINDIR", ""), "/usr/lib/postgresql/15/bin",
                      "/usr/lib/postgresql/16/bin", "/usr/lib/postgresql/17/bin"]
 
 
 class PostgresUnavailable(Exception):
     """Why no Postgres can be had here (the tests skip with this reason)."""
-
-
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
 
 
 def _bindir() -> Path:

@@ -14,14 +14,9 @@ from tests.server.snapshot import unchanged
 
 
 @pytest.fixture
-def short_lease(settings):
-    return settings.model_copy(update={"lease_seconds": 2.0, "lease_sweep_seconds": 0.1})
-
-
-@pytest.fixture
-def lapsing(short_lease):
+def lapsing(settings):
     """A server whose leases lapse after 2 s (swept every 0.1 s): for the tests of lapsing."""
-    with serving(short_lease) as client:
+    with serving(settings, lease_seconds=2.0, lease_sweep_seconds=0.1) as client:
         yield client
 
 

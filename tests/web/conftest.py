@@ -6,14 +6,14 @@ Screenshots of every page go to ``runs/test-artifacts/web/`` (git-ignored), to b
 from __future__ import annotations
 
 import os
-import socket
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import httpx
 import pytest
+
+from tests.support.servers import free_port, stop_processes, wait_until_healthy
 
 CHROMIUM = Path(os.environ.get("CROSSVIEW_CHROMIUM", "/usr/bin/chromium"))
 REPO = Path(__file__).resolve().parents[2]
@@ -21,12 +21,6 @@ ARTIFACTS = Path(os.environ.get("CROSSVIEW_TEST_ARTIFACTS", REPO / "runs" / "tes
 # Playwright's own browser download cannot reach its host here: Debian's chromium, headless.
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
                  "--disable-component-update", "--disable-sync"]
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def crossview(*args: str) -> list[str]:
@@ -52,15 +46,7 @@ class Processes:
         return "\n".join(f"--- {log.name}\n{log.read_text(errors='replace')[-3000:]}" for _, log in self.procs)
 
     def stop_all(self) -> None:
-        for proc, _ in reversed(self.procs):
-            if proc.poll() is None:
-                proc.terminate()
-        for proc, _ in self.procs:
-            try:
-                proc.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+        stop_processes([proc for proc, _ in reversed(self.procs)], timeout=20)
 
 
 class Service:
@@ -69,23 +55,14 @@ class Service:
     def __init__(self, root: Path, processes: Processes, workers: int = 0, serve_args: tuple[str, ...] = ()):
         self.root = root
         self.processes = processes
-        self.port = _free_port()
+        self.port = free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.data = root / "data"
         # --workers N: the server's own local worker processes (crossview serve --workers).
-        processes.start("serve", crossview("serve", "--port", str(self.port), "--data-dir", str(self.data),
-                                           "--workers", str(workers), "--worker-threads", "1",
-                                           "--log-level", "warning", *serve_args))
-        deadline = time.monotonic() + 90
-        while True:
-            try:
-                if httpx.get(f"{self.url}/api/health", timeout=2).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            if time.monotonic() > deadline:
-                raise RuntimeError(f"crossview serve did not start:\n{processes.logs()}")
-            time.sleep(0.2)
+        serve = processes.start("serve", crossview("serve", "--port", str(self.port), "--data-dir", str(self.data),
+                                                   "--workers", str(workers), "--worker-threads", "1",
+                                                   "--log-level", "warning", *serve_args))
+        wait_until_healthy(self.url, serve, 90, logs=lambda: "\n" + processes.logs(), interval=0.2)
         self.api = httpx.Client(base_url=self.url, timeout=60)
 
     def start_worker(self, name: str = "worker") -> subprocess.Popen:

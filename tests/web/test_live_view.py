@@ -10,13 +10,14 @@ from urllib.parse import parse_qs, urlparse
 
 import pytest
 
-from tests.web.conftest import Service, _free_port, crossview, protobuf_strings, shot
+from tests.support.servers import free_port
+from tests.web.conftest import Service, crossview, protobuf_strings, shot
 from tests.web.test_scale import upload_rig
 
 
 @pytest.fixture(scope="module")
 def service(tmp_path_factory, processes) -> Service:
-    live_port = _free_port()
+    live_port = free_port()
     started = Service(tmp_path_factory.mktemp("service"), processes, serve_args=("--live", "--live-port", str(live_port)))
     started.live_url = f"rerun+http://127.0.0.1:{live_port}/proxy"
     return started

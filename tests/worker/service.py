@@ -3,7 +3,6 @@ processes, waiting for runs to end, and reading what the server stored."""
 from __future__ import annotations
 
 import os
-import signal
 import subprocess
 import sys
 import time
@@ -11,6 +10,7 @@ from pathlib import Path
 
 from server.store.runs import NewRun
 from server.store.worker_runs import WorkerRunStore
+from tests.support.servers import stop_processes
 
 # A tiny run: 32 px input, 10 iterations (the loss scalars reach the recording every 10th), a
 # checkpoint every 2, evaluation and recorded views every 5.
@@ -85,15 +85,7 @@ class WorkerProcesses:
         return "\n".join(f"--- {log.name}\n{log.read_text()[-3000:]}" for _, log in self.procs)
 
     def stop_all(self) -> None:
-        for proc, _ in self.procs:
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGTERM)
-        for proc, _ in self.procs:
-            try:
-                proc.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+        stop_processes([proc for proc, _ in self.procs], timeout=30)
 
 
 def read_recording(services, run_id: int):

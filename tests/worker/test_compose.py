@@ -16,6 +16,7 @@ import pytest
 import yaml
 
 from tests.server import postgres
+from tests.support.servers import free_port, stop_processes, wait_until_healthy
 from tests.worker.service import TINY, wait_for
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -45,7 +46,7 @@ class Stack:
 
     def __init__(self, root: Path, pg_port: int, database: str):
         self.root = root
-        self.port = postgres.free_port()
+        self.port = free_port()
         self.replace = {"postgres:5432/crossview": f"127.0.0.1:{pg_port}/{database}",
                         "server:8000": f"127.0.0.1:{self.port}", "--port 8000": f"--port {self.port}"}
         self.procs: list[subprocess.Popen] = []
@@ -86,15 +87,7 @@ class Stack:
         return "\n".join(f"--- {log.name}\n{log.read_text()[-2000:]}" for log in self.logs)
 
     def stop(self) -> None:
-        for proc in reversed(self.procs):
-            if proc.poll() is None:
-                proc.terminate()
-        for proc in self.procs:
-            try:
-                proc.wait(timeout=60)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+        stop_processes(reversed(self.procs), timeout=60)
 
 
 def test_the_compose_stack_trains_a_comparison(postgres_admin_url, synth_folder, tmp_path):
@@ -108,14 +101,7 @@ def test_the_compose_stack_trains_a_comparison(postgres_admin_url, synth_folder,
     try:
         server = stack.start("server", services["server"])
         url = f"http://127.0.0.1:{stack.port}"
-
-        def up():
-            assert server.poll() is None, stack.text()
-            try:
-                return httpx.get(f"{url}/api/health", timeout=2).status_code == 200
-            except httpx.HTTPError:
-                return False
-        wait_for(up, 90, "the compose server to answer")
+        wait_until_healthy(url, server, 90, what="the compose server", logs=stack.text)
         health = httpx.get(f"{url}/api/health").json()
         assert health["database"] == "postgresql"
         for _ in range(services["worker"]["deploy"]["replicas"]):

@@ -17,19 +17,12 @@ from tests.worker.service import (TINY, assert_series_complete, open_recording, 
                                   store_of, view_kinds, wait_until_final)
 
 
-
-
 @pytest.fixture
-def short_lease(settings):
-    # No lease may lapse here (each run is claimed once): generous on a loaded machine.
-    return settings.model_copy(update={"lease_seconds": 60.0, "lease_sweep_seconds": 0.5})
-
-
-@pytest.fixture
-def wapi(short_lease):
+def wapi(settings):
     from tests.server.conftest import serving
 
-    with serving(short_lease) as client:
+    # No lease may lapse here (each run is claimed once): generous on a loaded machine.
+    with serving(settings, lease_seconds=60.0, lease_sweep_seconds=0.5) as client:
         yield client
 
 

@@ -4,20 +4,15 @@ paused past its lease), and SIGTERM. Each asserts the metric series is complete 
 duplicates; the resumed runs' final metrics equal an uninterrupted run's to the last digit."""
 from __future__ import annotations
 
-import os
 import signal
-import subprocess
-import sys
 import time
-from contextlib import contextmanager
-from pathlib import Path
 
 import httpx
 import pytest
 
-from tests.server import postgres
 from tests.server.conftest import serving
 from tests.server.rigdata import loaded_rig
+from tests.support.servers import free_port, serve_process
 from tests.worker.service import (assert_series_complete, metric_series, queue_runs, read_recording, store_of,
                                   wait_for, wait_until_final)
 
@@ -26,13 +21,8 @@ LONG = {"iterations": 30, "checkpoint_interval": 4, "eval_interval": 10, "log_in
 
 
 @pytest.fixture
-def lease_settings(settings):
-    return settings.model_copy(update={"lease_seconds": 3.0, "lease_sweep_seconds": 0.2})
-
-
-@pytest.fixture
-def wapi(lease_settings):
-    with serving(lease_settings) as client:
+def wapi(settings):
+    with serving(settings, lease_seconds=3.0, lease_sweep_seconds=0.2) as client:
         yield client
 
 
@@ -41,12 +31,27 @@ def checkpoint_at_least(services, run: int, iteration: int):
     return latest is not None and latest.iteration >= iteration
 
 
-def test_sigkilled_worker_run_resumes_elsewhere_with_equal_metrics(wapi, synth_folder, workers):
+def train_until_checkpoint(wapi, synth_folder, workers, method: str, iteration: int, *worker_args: str):
+    """Two identical LONG runs of ``method`` on the loaded rig, the run and its uninterrupted
+    reference, and a worker that has trained the run to a checkpoint at ``iteration``:
+    (run, reference, the worker's process)."""
     rig = loaded_rig(wapi, synth_folder)
+    run, reference = queue_runs(wapi.services, rig, [(method, LABELED)] * 2, spec=LONG)
+    worker = workers.start(wapi.server.url, *worker_args)
+    wait_for(lambda: checkpoint_at_least(wapi.services, run, iteration), 120, f"a checkpoint at iteration {iteration}")
+    return run, reference, worker
+
+
+def assert_equals_reference(services, run: int, reference: int) -> None:
+    """The interrupted run's final metrics (to the last digit) and its complete metric series are the
+    uninterrupted reference's."""
+    assert services.runs.get(run).result["metrics"] == services.runs.get(reference).result["metrics"]
+    assert assert_series_complete(services, run, 30) == assert_series_complete(services, reference, 30)
+
+
+def test_sigkilled_worker_run_resumes_elsewhere_with_equal_metrics(wapi, synth_folder, workers):
     # Two identical runs: the first is killed mid-way and resumed, the second runs uninterrupted.
-    killed, reference = queue_runs(wapi.services, rig, [("cross", LABELED)] * 2, spec=LONG)
-    first = workers.start(wapi.server.url)
-    wait_for(lambda: checkpoint_at_least(wapi.services, killed, 8), 120, "a checkpoint at iteration 8")
+    killed, reference, first = train_until_checkpoint(wapi, synth_folder, workers, "cross", 8)
     first.send_signal(signal.SIGKILL)
     first.wait()
     stored_before = {name: len(points) for name, points in metric_series(wapi.services, killed).items()}
@@ -57,10 +62,9 @@ def test_sigkilled_worker_run_resumes_elsewhere_with_equal_metrics(wapi, synth_f
     log = store_of(wapi.services).claim_log(killed)
     assert [(a, o) for _, a, _, o in log] == [(1, "lease lapsed"), (2, "succeeded")]
     assert log[0][2] != log[1][2]  # another worker resumed it
+    assert_equals_reference(wapi.services, killed, reference)
     resumed, uninterrupted = wapi.services.runs.get(killed), wapi.services.runs.get(reference)
-    assert resumed.result["metrics"] == uninterrupted.result["metrics"]  # to the last digit
     assert resumed.result["final_losses"] == uninterrupted.result["final_losses"]
-    assert assert_series_complete(wapi.services, killed, 30) == assert_series_complete(wapi.services, reference, 30)
     ids, entities, segments = read_recording(wapi.services, killed)
     assert ids == [str(killed)] and segments == 2 and {"rig/cam02/prediction", "loss/total"} <= entities
 
@@ -88,10 +92,7 @@ def test_cancelled_run_stops_within_one_heartbeat(wapi, synth_folder, workers):
 
 
 def test_worker_whose_lease_was_taken_over_gives_the_run_up(wapi, synth_folder, workers):
-    rig = loaded_rig(wapi, synth_folder)
-    run, reference = queue_runs(wapi.services, rig, [("prior", LABELED)] * 2, spec=LONG)
-    paused = workers.start(wapi.server.url, "--exit-when-idle", "5")
-    wait_for(lambda: checkpoint_at_least(wapi.services, run, 4), 120, "a checkpoint at iteration 4")
+    run, reference, paused = train_until_checkpoint(wapi, synth_folder, workers, "prior", 4, "--exit-when-idle", "5")
     paused.send_signal(signal.SIGSTOP)  # past its lease: the server requeues the run
     try:
         wait_for(lambda: wapi.services.runs.get(run).state == "queued", 30, "the lease to lapse")
@@ -108,16 +109,12 @@ def test_worker_whose_lease_was_taken_over_gives_the_run_up(wapi, synth_folder, 
     assert states == {run: "succeeded", reference: "succeeded"}, workers.logs()
     assert [(a, w, o) for _, a, w, o in store_of(wapi.services).claim_log(run)] == [
         (1, first_worker, "lease lapsed"), (2, second_worker, "succeeded")]
-    assert wapi.services.runs.get(run).result["metrics"] == wapi.services.runs.get(reference).result["metrics"]
-    assert assert_series_complete(wapi.services, run, 30) == assert_series_complete(wapi.services, reference, 30)
+    assert_equals_reference(wapi.services, run, reference)
     assert other.poll() is None or other.returncode == 0
 
 
 def test_sigterm_checkpoints_the_current_iteration_and_releases(wapi, synth_folder, workers):
-    rig = loaded_rig(wapi, synth_folder)
-    run, reference = queue_runs(wapi.services, rig, [("no_aug", LABELED)] * 2, spec=LONG)
-    first = workers.start(wapi.server.url)
-    wait_for(lambda: checkpoint_at_least(wapi.services, run, 4), 120, "a checkpoint at iteration 4")
+    run, reference, first = train_until_checkpoint(wapi, synth_folder, workers, "no_aug", 4)
     first.send_signal(signal.SIGTERM)
     assert first.wait(timeout=60) == 0
     assert wapi.services.runs.get(run).state == "queued"  # released at once, no lease to wait for
@@ -127,43 +124,20 @@ def test_sigterm_checkpoints_the_current_iteration_and_releases(wapi, synth_fold
     workers.start(wapi.server.url, "--exit-when-idle", "5")
     assert wait_until_final(wapi.services, [run, reference]) == {run: "succeeded", reference: "succeeded"}
     assert [o for *_, o in store_of(wapi.services).claim_log(run)] == ["released", "succeeded"]
-    assert wapi.services.runs.get(run).result["metrics"] == wapi.services.runs.get(reference).result["metrics"]
-    assert assert_series_complete(wapi.services, run, 30) == assert_series_complete(wapi.services, reference, 30)
+    assert_equals_reference(wapi.services, run, reference)
 
 
 # ------------------------------------------------------------------------------ server restart
-@contextmanager
 def serve_on(settings, port: int, env: dict):
-    environment = {**os.environ, "CROSSVIEW_DATA_DIR": str(settings.data_dir),
-                   "CROSSVIEW_DATABASE_URL": settings.resolved_database_url, **env}
-    log = Path(settings.data_dir).parent / f"serve-{port}-{time.monotonic_ns()}.log"
-    with open(log, "wb") as out:
-        # --workers 0: the server's own local worker would race the test's worker for the run.
-        proc = subprocess.Popen([sys.executable, "-m", "crossview.cli", "serve", "--port", str(port), "--workers", "0"],
-                                env=environment, stdout=out, stderr=subprocess.STDOUT)
-    url = f"http://127.0.0.1:{port}"
-    try:
-        def up():
-            assert proc.poll() is None, log.read_text()[-2000:]
-            try:
-                return httpx.get(f"{url}/api/health", timeout=2).status_code == 200
-            except httpx.HTTPError:
-                return False
-        wait_for(up, 60, "crossview serve to answer")
-        yield url
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+    """``crossview serve`` on ``port`` (the same one again after a restart), as a context manager."""
+    # --workers 0: the server's own local worker would race the test's worker for the run.
+    return serve_process(settings.data_dir, settings.resolved_database_url, "--workers", "0", env=env, port=port)
 
 
 def test_server_restart_mid_run_worker_retries_and_the_run_finishes(settings, synth_folder, workers):
     from server.services.container import Services
 
-    port = postgres.free_port()
+    port = free_port()
     env = {"CROSSVIEW_LEASE_SECONDS": "30", "CROSSVIEW_LEASE_SWEEP_SECONDS": "0.5"}
     services = Services.open(settings)
     try:

@@ -17,9 +17,9 @@ import pytest
 from crossview.geometry.camera import Camera
 from crossview.recording import RunRecorder, ViewLog
 from server.services.live_proxy import LiveProxy, rerun_binary
-from tests.server import postgres
 from tests.server.conftest import serve_process, serving
 from tests.server.rigdata import loaded_rig
+from tests.support.servers import free_port
 from tests.worker.test_serve_workers import alive
 from tests.worker.service import (expected_entities, open_recording, queue_runs, read_recording, wait_for,
                                   wait_until_final)
@@ -73,7 +73,7 @@ class Download:
 
 @pytest.fixture
 def proxy(tmp_path):
-    started = LiveProxy("127.0.0.1", postgres.free_port(), log_path=tmp_path / "proxy.log").start()
+    started = LiveProxy("127.0.0.1", free_port(), log_path=tmp_path / "proxy.log").start()
     try:
         yield started
     finally:
@@ -133,7 +133,7 @@ def test_the_proxy_lets_a_browser_viewer_of_any_origin_connect(proxy):
 
 
 def test_an_unreachable_proxy_is_warned_about_once_and_the_run_records_to_its_file(tmp_path, caplog):
-    url = f"rerun+http://127.0.0.1:{postgres.free_port()}/proxy"  # nothing listens there
+    url = f"rerun+http://127.0.0.1:{free_port()}/proxy"  # nothing listens there
     live = WorkerLive()
     with caplog.at_level(logging.INFO, logger="crossview.worker"):
         assert live.url_for(url, run=1) is None
@@ -150,7 +150,7 @@ def test_an_unreachable_proxy_is_warned_about_once_and_the_run_records_to_its_fi
 def test_a_proxy_that_goes_away_mid_run_costs_the_file_nothing(tmp_path, dropped):
     import time
 
-    proxy = LiveProxy("127.0.0.1", postgres.free_port(), log_path=tmp_path / "proxy.log").start()
+    proxy = LiveProxy("127.0.0.1", free_port(), log_path=tmp_path / "proxy.log").start()
     started = time.perf_counter()
     with RunRecorder(tmp_path / "teed.rrd", "run-3", live_url=proxy.url) as recorder:
         recorder.log_rig([camera("cam00")], None)
@@ -182,7 +182,7 @@ def test_claims_name_the_live_proxy_only_when_the_server_has_one(settings):
 @pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
 def test_serve_live_streams_iterations_to_a_viewer_while_the_run_trains(settings, synth_folder, services, workers,
                                                                         tmp_path):
-    live_port = postgres.free_port()
+    live_port = free_port()
     proxy_url = f"rerun+http://127.0.0.1:{live_port}/proxy"
     with serve_process(settings, "--workers", "0", "--live", "--live-port", str(live_port)) as url:
         download = Download(proxy_url, tmp_path / "viewer")  # connected before the run starts
