@@ -1,14 +1,10 @@
 """Check a rig's calibration against its masks: is every view's mask inside the others' hull?
 
-For each camera with a mask in the frame, the other cameras' masks are transferred into it
-(shape transfer of binary masks: the visual hull seen from that view, paper Eq. sfs). With a
-right calibration and right masks, the hull contains the view's own mask; so
-
-* cover  = share of the view's mask, eroded by one pixel (edge pixels are resampling noise),
-  that falls inside the others' hull. Low cover means this view, or a view that carves it,
-  has a bad mask or a bad calibration.
-* excess = share of the hull outside the view's mask: how loose the bound is (few views, or
-  views that see the subject alike, leave a fat hull).
+:func:`check_rig` transfers the other cameras' masks into each camera with a mask in the frame
+(shape transfer of binary masks: the visual hull seen from that view, paper Eq. sfs) and scores
+the view with :func:`cover_and_excess`. A right calibration with right masks gives a hull that
+contains the view's own mask, cover 1; what low cover and high excess tell a user is said by
+``crossview check --help`` (crossview/commands/check.py).
 
 With ``--robust K`` the hull is the robust one (a point is carved only where more than K of the
 other views say background, :func:`crossview.geometry.shape_transfer`'s ``robust``): one bad
@@ -32,7 +28,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Callable, Mapping, Sequence
+from typing import TYPE_CHECKING, Callable, Iterable, Mapping, Sequence
 
 # numpy, torch and the geometry are imported in the functions that use them: `crossview check`'s
 # parser (crossview/commands/check.py) reads this module's constants and must stay light.
@@ -54,6 +50,21 @@ MIN_BLAMERS = 2
 # as fine as the transfer stays quick on a CPU (160x120 for 640x480 cameras).
 DEFAULT_LONG_SIDE = 160
 METHODS = ("rectified", "direct")
+
+
+def first_frame_with_two_masks(mask_frames: Iterable[int], what: str) -> int:
+    """The frame to check when none is named: the first frame with masks of two or more cameras.
+
+    ``mask_frames`` holds the frame of every mask (one entry per camera and frame); ValueError
+    naming ``what`` when no frame has two. ``crossview check`` and the service's check use it.
+    """
+    counts: dict[int, int] = {}
+    for frame in mask_frames:
+        counts[frame] = counts.get(frame, 0) + 1
+    frames = sorted(f for f, n in counts.items() if n >= 2)
+    if not frames:
+        raise ValueError(f"{what}: no frame has masks of two or more cameras")
+    return frames[0]
 
 
 @dataclass(frozen=True)
@@ -116,6 +127,9 @@ def cover_and_excess(mask: np.ndarray, hull: np.ndarray,
                      in_image: np.ndarray | None = None) -> tuple[float, float]:
     """(cover, excess) of a view's bool ``mask`` (H, W) against the others' bool ``hull`` (H, W).
 
+    cover: the share of the mask's core (the mask eroded by one pixel, as its edge pixels are
+    resampling noise) inside the hull, NaN for an empty core; excess: the share of the hull
+    outside the mask (0 for an empty hull).
     ``in_image`` (H, W) bool: the pixels that are image (a crop's padding is not); only they
     count, in the mask's core and in the hull (default: every pixel).
     """
