@@ -4,15 +4,14 @@ proxy (another origin: the proxy must answer CORS) and shows the run's recording
 streams it. Real server, proxy, worker and Chromium; the viewer's own state is read back."""
 from __future__ import annotations
 
-import subprocess
 import time
 from urllib.parse import parse_qs, urlparse
 
 import pytest
 
 from tests.support.servers import free_port
-from tests.web.conftest import Service, crossview, protobuf_strings, shot
-from tests.web.test_scale import upload_rig
+from tests.web.conftest import Service, protobuf_strings, shot
+from tests.web.test_scale import synth_and_upload
 
 
 @pytest.fixture(scope="module")
@@ -25,9 +24,7 @@ def service(tmp_path_factory, processes) -> Service:
 
 def test_a_running_run_links_its_live_stream_and_the_viewer_receives_it(service, page, tmp_path):
     folder = tmp_path / "rig"
-    subprocess.run(crossview("synth", "--rig", "dome", "--cameras", "4", "--frames", "2", "--size", "64x48",
-                             "--out", str(folder)), check=True, capture_output=True)
-    rig = upload_rig(service.api, folder)
+    rig = synth_and_upload(service.api, folder, "dome", cameras=4, frames=2, size="64x48")
     # Long enough to still be running while the page and the viewer load; cancelled at the end.
     response = service.api.post("/api/comparisons", json={
         "rig": str(rig["id"]), "name": "live", "cells": [{"method": "cross", "labeled_cameras": ["cam00", "cam01"]}],

@@ -4,17 +4,14 @@ comparison page does."""
 from __future__ import annotations
 
 import re
-import subprocess
 
-from tests.web.conftest import crossview, shot
-from tests.web.test_scale import upload_rig
+from tests.web.conftest import shot
+from tests.web.test_scale import synth_and_upload
 
 
 def test_run_page_retries_after_a_failed_update(service, page, tmp_path):
     folder = tmp_path / "rig"
-    subprocess.run(crossview("synth", "--rig", "ring", "--cameras", "4", "--frames", "1", "--size", "32x24",
-                             "--out", str(folder)), check=True, capture_output=True)
-    rig = upload_rig(service.api, folder)
+    rig = synth_and_upload(service.api, folder, "ring", cameras=4, frames=1, size="32x24")
     response = service.api.post("/api/comparisons", json={
         "rig": str(rig["id"]), "name": "retry", "methods": ["no_aug"], "labeled": [1],
         "base_spec": {"preset": "tiny", "iterations": 10, "input_size": 32}})

@@ -28,6 +28,7 @@ RENDER_TIMES = """() => {
            at_ms: page.startTime + page.duration };
 }"""
 
+
 def upload_rig(api, folder: Path) -> dict:
     rig = api.post("/api/rigs", json={"name": "scale"}).json()
     base = f"/api/rigs/{rig['id']}"
@@ -38,6 +39,13 @@ def upload_rig(api, folder: Path) -> dict:
                             data={"camera": [p.parent.name for p in paths], "frame": [str(int(p.stem)) for p in paths]})
         assert response.status_code == 200, response.text
     return rig
+
+
+def synth_and_upload(api, folder: Path, rig: str, cameras: int, frames: int, size: str) -> dict:
+    """A synthetic rig written by `crossview synth` into ``folder`` and uploaded; the rig's row."""
+    subprocess.run(crossview("synth", "--rig", rig, "--cameras", str(cameras), "--frames", str(frames),
+                             "--size", size, "--out", str(folder)), check=True, capture_output=True)
+    return upload_rig(api, folder)
 
 
 def fill_runs(api, comparison: dict) -> None:
@@ -63,9 +71,7 @@ def fill_runs(api, comparison: dict) -> None:
 def test_200_runs_table_and_charts_render(service, page, tmp_path):
     folder = tmp_path / "rig"
     # Table 1 has one cell per method and labeled count: 200 cells need 67 counts, so 70 cameras.
-    subprocess.run(crossview("synth", "--rig", "dome", "--cameras", "70", "--frames", "1", "--size", "32x24",
-                             "--out", str(folder)), check=True, capture_output=True)
-    rig = upload_rig(service.api, folder)
+    rig = synth_and_upload(service.api, folder, "dome", cameras=70, frames=1, size="32x24")
     cameras = [c["name"] for c in service.api.get(f"/api/rigs/{rig['id']}/cameras").json()]
     grid = itertools.product(range(1, 68), METHODS)
     cells = [{"method": m, "labeled_cameras": cameras[:k]} for k, m in itertools.islice(grid, RUNS)]
