@@ -65,7 +65,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import logging
 
-    from worker.threads import apply_threads, available_cores
+    from crossview.threads import apply_threads, available_cores
 
     threads = args.threads or int(os.environ.get("CROSSVIEW_WORKER_THREADS", 0)) or available_cores()
     apply_threads(threads)  # before the trainer's modules load their thread pools

@@ -13,20 +13,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMBA_NUM_THREADS")
-
-
-def available_cores() -> int:
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # pragma: no cover - not Linux
-        return os.cpu_count() or 1
-
-
-def threads_per_worker(workers: int, cores: int | None = None) -> int:
-    """Threads for each of ``workers`` so that together they never exceed the cores (at least 1)."""
-    cores = available_cores() if cores is None else cores
-    return max(1, cores // max(1, workers))
+from crossview.threads import thread_environment, threads_per_worker
 
 
 def client_host(host: str) -> str:
@@ -49,7 +36,7 @@ class LocalWorkers:
         self.token_name: str | None = None  # the token made for them, revoked when they stop
 
     def start(self) -> list[int]:
-        env = {**os.environ, **{name: str(self.threads) for name in THREAD_VARIABLES}}
+        env = {**os.environ, **thread_environment(self.threads)}
         if self.token:
             env["CROSSVIEW_WORKER_TOKEN"] = self.token
         for i in range(self.count):

@@ -1,5 +1,9 @@
 """Threads per worker: workers on one machine share its cores, so each takes its share.
 
+One helper for both sides: ``crossview serve --workers N`` gives each local worker its share
+(server/local_workers.py), and ``crossview worker --threads`` sets its count (worker/cli.py)
+before the trainer's modules start their thread pools.
+
 Measured on the 2-core development machine (issue "Workers"): a training that shares the cores
 with another 2-thread training ran 6 times slower per iteration than with one thread each.
 The counts are set in the environment for the libraries that have not loaded yet (their thread
@@ -21,17 +25,19 @@ def available_cores() -> int:
         return os.cpu_count() or 1
 
 
-def share_of_cores(workers: int, cores: int | None = None) -> int:
-    """Threads for each of ``workers`` workers so that together they never exceed the cores."""
+def threads_per_worker(workers: int, cores: int | None = None) -> int:
+    """Threads for each of ``workers`` so that together they never exceed the cores (at least 1)."""
     cores = available_cores() if cores is None else cores
     return max(1, cores // max(1, workers))
 
 
 def thread_environment(threads: int) -> dict[str, str]:
+    """The environment that sets ``threads`` for the libraries that have not loaded yet."""
     return {name: str(threads) for name in THREAD_VARIABLES}
 
 
 def apply_threads(threads: int) -> None:
+    """``threads`` for torch and numba in this process, loaded or not."""
     environment = thread_environment(threads)
     if "numba" in sys.modules:
         # numba read NUMBA_NUM_THREADS at import (its pool's size) and refuses a changed value
