@@ -15,9 +15,10 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from crossview.wire import Claim
 from worker.cache import BlobCache
 from worker.client import ApiError, ServerClient, ServerUnreachable
-from worker.job import Claim, RunJob
+from worker.job import RunJob
 from worker.live import LiveProxy
 
 log = logging.getLogger("crossview.worker")
@@ -100,7 +101,7 @@ class Worker:
 
     def claim(self) -> Claim | None:
         reply = self.client.json("POST", "/api/worker/claim", json={"worker": self.id})
-        return None if reply is None else Claim.of(reply)
+        return None if reply is None else Claim.model_validate(reply)
 
     def run_forever(self) -> int:
         """Claim and train until told to stop; returns the process exit status."""

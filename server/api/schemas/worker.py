@@ -1,10 +1,11 @@
 """Bodies of the worker-side API (server/api/routes/worker.py), separate Create / Read models."""
 from __future__ import annotations
 
-from datetime import datetime
 from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
+
+from crossview.wire import CheckpointRef, Claim
 
 Text100 = Annotated[str, Field(max_length=100)]
 
@@ -33,32 +34,16 @@ class ClaimRequest(BaseModel):
     worker: int
 
 
-class CheckpointRefRead(BaseModel):
-    iteration: int
-    sha256: str
-    size: int
-    url: str
+# The claim's shape is crossview/wire.py's, the one the worker parses the reply with; these two
+# keep only their names (and the description) in the OpenAPI schema.
+class CheckpointRefRead(CheckpointRef):
+    pass
 
 
-class ClaimRead(BaseModel):
+class ClaimRead(Claim):
     """A claimed run: what to train (spec, manifest) and where to resume (checkpoint)."""
 
-    run: int
-    attempt: int
-    recording_id: str
-    segment: int
-    spec: dict
-    method: str
-    labeled_cameras: list[str]
-    manifest_hash: str
-    manifest_url: str
     resume: CheckpointRefRead | None
-    lease_expires_at: datetime | None
-    lease_seconds: float
-    heartbeat_seconds: float
-    # crossview serve --live: the rerun gRPC proxy to tee the run's recording to (the file
-    # recording and its chunks stay as they are); null when the server has no live view.
-    live_url: str | None = None
 
 
 class LeaseBody(BaseModel):
