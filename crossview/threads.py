@@ -1,7 +1,7 @@
 """Threads per worker: workers on one machine share its cores, so each takes its share.
 
 One helper for both sides: ``crossview serve --workers N`` gives each local worker its share
-(server/local_workers.py), and ``crossview worker --threads`` sets its count (worker/cli.py)
+(server/cli/local_workers.py), and ``crossview worker --threads`` sets its count (worker/cli.py)
 before the trainer's modules start their thread pools.
 
 Measured on the 2-core development machine (issue "Workers"): a training that shares the cores

@@ -1,11 +1,11 @@
 """The worker protocol's shared shapes: the bodies that the server writes and the worker reads,
 defined once.
 
-The server and the worker never import each other (DESIGN.md, "The pieces"), so a shape both
-sides must agree on lives here, in the library both may import: the server's response models
-derive from these (``server/schemas_worker.py``, which keeps their ``...Read`` names for its
-OpenAPI schema), and the worker parses the server's replies with them (``worker/agent.py``).
-pydantic only: no FastAPI, nothing of the server.
+The server and the worker never import each other (docs/architecture.md, "The pieces"), so a
+shape both sides must agree on lives here, in the library both may import: the server's
+response models derive from these (``server/api/schemas/worker.py``, which keeps their
+``...Read`` names for its OpenAPI schema), and the worker parses the server's replies with them
+(``worker/agent.py``). pydantic only: no FastAPI, nothing of the server.
 
 Parsing ignores the fields a model does not declare (pydantic's default: a newer server may
 send more), and ``Claim.live_url``, added later, has a default: a worker still reads the reply

@@ -11,12 +11,9 @@ from __future__ import annotations
 import logging
 import threading
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import Callable
 
 from worker.client import LeaseLost, ServerClient, ServerUnreachable
-
-if TYPE_CHECKING:
-    from worker.session import RunSession
 
 log = logging.getLogger("crossview.worker")
 
@@ -46,16 +43,22 @@ class StopFlags:
 
 
 class Heartbeat:
-    """The thread that renews the lease of ``session``'s run until :meth:`stop`."""
+    """The thread that renews the lease of ``run`` every ``every`` seconds until :meth:`stop`.
+    ``beat(client)`` posts one heartbeat (worker/session.py ``RunSession.heartbeat``); the thread
+    posts on a clone of ``client``, its own."""
 
-    def __init__(self, session: RunSession):
-        self.session = session
-        self.every = session.claim.heartbeat_seconds
+    def __init__(self, beat: Callable[[ServerClient], dict], client: ServerClient, flags: StopFlags, run: int,
+                 every: float):
+        self.beat = beat
+        self.client = client
+        self.flags = flags
+        self.run = run
+        self.every = every
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
     def start(self) -> None:
-        self._thread = threading.Thread(target=self._beat, name=f"heartbeat-{self.session.claim.run}", daemon=True)
+        self._thread = threading.Thread(target=self._beat, name=f"heartbeat-{self.run}", daemon=True)
         self._thread.start()
 
     def stop(self) -> None:
@@ -65,23 +68,22 @@ class Heartbeat:
             self._thread.join(timeout=self.every + 65)
 
     def _beat(self) -> None:
-        client = self.session.client.clone()  # its own connections: the training thread uses the other client
+        client = self.client.clone()  # its own connections: the training thread uses the other client
         try:
             self._beat_until_stopped(client)
         finally:
             client.close()
 
     def _beat_until_stopped(self, client: ServerClient) -> None:
-        session, flags = self.session, self.session.flags
         while not self._stop.wait(self.every):
             try:
-                reply = session.heartbeat(client)
+                reply = self.beat(client)
             except LeaseLost as exc:
                 if not self._stop.is_set():
-                    flags.lose(session.claim.run, str(exc.detail))
+                    self.flags.lose(self.run, str(exc.detail))
                 return
             except ServerUnreachable as exc:
-                log.warning("run %s: heartbeat: %s", session.claim.run, exc)
+                log.warning("run %s: heartbeat: %s", self.run, exc)
                 continue
             if reply["state"] == "cancelled":
-                flags.cancel(session.claim.run)
+                self.flags.cancel(self.run)

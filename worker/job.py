@@ -1,5 +1,5 @@
 """One claimed run, start to end: fetch its data, train it with the library's loop, and end the
-lease with a result or a release (DESIGN.md, "Runs"). The pieces it puts together:
+lease with a result or a release (docs/architecture.md, "Runs"). The pieces it puts together:
 
     worker/session.py    the run's writes to the server under its lease (metrics, log tail,
                          result, release); a 409 on any write means the lease was lost
@@ -47,7 +47,7 @@ class RunJob:
         self.flags = StopFlags(shutdown=shutdown)
         self.live = live or LiveProxy()
         self.session = RunSession(client, claim, worker_id, self.flags, metric_seconds=metric_seconds)
-        self.heartbeat = Heartbeat(self.session)
+        self.heartbeat = Heartbeat(self.session.heartbeat, client, self.flags, claim.run, claim.heartbeat_seconds)
         self.recording = RecordingUpload(self.session, self.dir / f"segment-{claim.segment}.rrd", self.live,
                                          every=upload_seconds)
         self.callbacks: RunCallbacks | None = None  # while and after the loop trains

@@ -19,14 +19,13 @@ from __future__ import annotations
 import collections
 import logging
 import time
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Callable
 
 from worker.client import LeaseLost, ServerClient, ServerUnreachable
 from worker.heartbeat import StopFlags
 
 if TYPE_CHECKING:
     from crossview.wire import Claim
-    from worker.uploads import Uploads
 
 METRIC_BATCH = 1000
 LOG_LINES = 200
@@ -107,10 +106,11 @@ class RunSession:
         self._send_points(points, self.log.text())
         self._last_metrics_sent = time.monotonic()
 
-    def queue_metrics(self, uploads: Uploads) -> None:
-        """The same, handed to the run's upload thread (worker/uploads.py): training goes on."""
+    def queue_metrics(self, submit: Callable) -> None:
+        """The same, handed to ``submit``: the run's upload thread's (worker/uploads.py), while
+        training; training goes on."""
         points, self._points = self._points, []
-        uploads.submit(self._send_points, points, self.log.text())
+        submit(self._send_points, points, self.log.text())
         self._last_metrics_sent = time.monotonic()
 
     def _send_points(self, points: list[dict], log_text: str) -> None:

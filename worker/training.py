@@ -1,9 +1,9 @@
 """The library's training loop wired to one claimed run: the loop's callbacks, and the summary a
 succeeded run posts as its result.
 
-The loop knows nothing of HTTP (DESIGN.md, "The pieces"): it calls hooks, and ``RunCallbacks``
-wires them to the run's session, recording and upload thread, as ``crossview train`` wires them
-to files (crossview/train/offline.py):
+The loop knows nothing of HTTP (docs/architecture.md, "The pieces"): it calls hooks, and
+``RunCallbacks`` wires them to the run's session, recording and upload thread, as ``crossview
+train`` wires them to files (crossview/train/offline.py):
 
     on_metrics     buffered in the session; into the recording every 10th iteration and at each
                    evaluation; the buffered points and the recording's new bytes handed to the
@@ -65,7 +65,7 @@ class RunCallbacks:
             self.recorder.log_scalars(iteration, values)
         now = time.monotonic()
         if self.session.metrics_due(now):
-            self.session.queue_metrics(self.uploads)
+            self.session.queue_metrics(self.uploads.submit)
         if self.recording.due(now):
             self.recording.queue(self.uploads, self.recorder)
 
@@ -80,7 +80,7 @@ class RunCallbacks:
         # Metrics and recording first (the upload thread keeps the order): a run resumed from
         # this checkpoint replays only the iterations after it, so everything up to it must be
         # on the server.
-        self.session.queue_metrics(self.uploads)
+        self.session.queue_metrics(self.uploads.submit)
         self.recording.queue(self.uploads, self.recorder)
         self.uploads.submit(upload_checkpoint, self.session, self.checkpoint_path, iteration,
                             self.checkpoint_path.read_bytes())
