@@ -25,6 +25,15 @@ class Settings(BaseSettings):
     # Limits on what one request may carry (413 past max_upload_bytes; 422 past max_image_pixels).
     max_upload_bytes: int = Field(default=2 * 1024**3, gt=0)
     max_image_pixels: int = Field(default=40_000_000, gt=0, description="width x height of one image or mask")
+    # What one request may make the server hold or store beyond its body (docs/security/memory.md).
+    max_video_frames: int = Field(default=300, gt=0, description="frames one uploaded video may add")
+    max_coco_parse_bytes: int = Field(default=1024**3, gt=0,
+                                      description="memory parsing one COCO JSON file may take, estimated from "
+                                                  "its objects, arrays and values before it is parsed")
+    max_zip_bytes: int = Field(default=8 * 1024**3, gt=0, description="total uncompressed size of an uploaded zip")
+    max_zip_entries: int = Field(default=200_000, gt=0, description="entries of an uploaded zip")
+    max_zip_ratio: int = Field(default=100, gt=0, description="uncompressed / compressed size of one zip entry "
+                                                              "over 1 MiB")
     thumbnail_px: int = Field(default=128, gt=0, description="longer side of listing thumbnails")
     sqlite_busy_timeout_ms: int = Field(default=30_000, ge=0)
     # Origins allowed to read recordings (rerun's web viewer); every other route sends no CORS header.

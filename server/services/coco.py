@@ -4,6 +4,11 @@ Each COCO image is mapped to a camera and frame by its ``file_name``: its last t
 ``<camera>/<frame>.<ext>`` (the rig folder's layout). Every annotation of an image is added to
 its mask: RLE (compressed string or uncompressed counts, column-major as in pycocotools) or
 polygons (filled).
+
+Parsing matches every image to a camera and frame and checks its annotations' shapes, but
+allocates no mask: the caller matches the images to the rig first, then decodes them one at a
+time with :func:`coco_mask` (docs/security/memory.md). Before the JSON is parsed at all, what
+parsing it would cost is estimated from its count of objects, arrays and values and bounded.
 """
 from __future__ import annotations
 
@@ -18,12 +23,22 @@ from server.core.domain import Invalid
 FILE_NAME = re.compile(r"(?:^|.*/)([^/]+)/(\d+)\.[A-Za-z0-9]+$")
 
 
+# At most what json.loads makes of one token (CPython, 64-bit): an object with its keys table, a
+# list, any other value (a float, or a str's header) with its slot in its container; and the
+# document decoded to str, with the strings' contents copied out of it.
+OBJECT_BYTES, ARRAY_BYTES, VALUE_BYTES, TEXT_COPIES = 232, 64, 48, 2
+
+
 @dataclass(frozen=True)
-class CocoMask:
+class CocoImage:
+    """A COCO image mapped to its camera and frame, with its annotations, not decoded yet."""
+
     file_name: str
     camera: str
     frame: int
-    mask: np.ndarray  # bool (H, W)
+    height: int
+    width: int
+    annotations: tuple  # (where, segmentation) per annotation, in file order
 
 
 def _decode_rle_string(counts: str) -> list[int]:
@@ -86,7 +101,21 @@ def polygons_to_mask(polygons: list, height: int, width: int, what: str) -> np.n
     return canvas > 0
 
 
-def parse_coco(data: bytes, what: str, max_pixels: int) -> list[CocoMask]:
+def check_parse_cost(data: bytes, what: str, limit: int) -> None:
+    """Refuse JSON whose parsed form could take more than ``limit`` bytes, before parsing it:
+    10 million ``{}`` (28 MiB) parse into 750 MB of dicts."""
+    objects, arrays = data.count(b"{"), data.count(b"[")
+    values = data.count(b",") + data.count(b":")
+    cost = objects * OBJECT_BYTES + arrays * ARRAY_BYTES + values * VALUE_BYTES + TEXT_COPIES * len(data)
+    if cost > limit:
+        raise Invalid(f"{what}: parsing this JSON would take about {cost // 2**20} MiB ({objects} objects, "
+                      f"{arrays} arrays, {values} values), over the limit of {limit} bytes "
+                      f"(CROSSVIEW_MAX_COCO_PARSE_BYTES)")
+
+
+def parse_coco(data: bytes, what: str, max_pixels: int, max_parse_bytes: int) -> list[CocoImage]:
+    """The file's images with their annotations, checked but not decoded (no mask is allocated)."""
+    check_parse_cost(data, what, max_parse_bytes)
     try:
         doc = json.loads(data)
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
@@ -109,19 +138,26 @@ def parse_coco(data: bytes, what: str, max_pixels: int) -> list[CocoMask]:
         if width * height > max_pixels:
             raise Invalid(f"{where}: {width}x{height} is over the limit of {max_pixels} pixels "
                           f"(CROSSVIEW_MAX_IMAGE_PIXELS)")
-        images[image["id"]] = (name, match.group(1), int(match.group(2)), height, width,
-                               np.zeros((height, width), dtype=bool))
+        images[image["id"]] = (name, match.group(1), int(match.group(2)), height, width, [])
     for k, ann in enumerate(doc["annotations"]):
         where = f"{what}: annotations[{k}]"
         if not isinstance(ann, dict) or ann.get("image_id") not in images:
             raise Invalid(f"{where}: image_id {ann.get('image_id') if isinstance(ann, dict) else None!r} "
                           f"names no image of the file")
-        name, _, _, height, width, mask = images[ann["image_id"]]
         seg = ann.get("segmentation")
-        if isinstance(seg, dict):
-            mask |= rle_to_mask(seg, height, width, where)
-        elif isinstance(seg, list):
-            mask |= polygons_to_mask(seg, height, width, where)
-        else:
+        if not isinstance(seg, (dict, list)):
             raise Invalid(f"{where}: segmentation must be RLE (an object) or polygons (a list)")
-    return [CocoMask(name, camera, frame, mask) for name, camera, frame, _, _, mask in images.values()]
+        images[ann["image_id"]][5].append((where, seg))
+    return [CocoImage(name, camera, frame, height, width, tuple(annotations))
+            for name, camera, frame, height, width, annotations in images.values()]
+
+
+def coco_mask(image: CocoImage) -> np.ndarray:
+    """bool (H, W): every annotation of the image added, decoded now (one image at a time)."""
+    mask = np.zeros((image.height, image.width), dtype=bool)
+    for where, seg in image.annotations:
+        if isinstance(seg, dict):
+            mask |= rle_to_mask(seg, image.height, image.width, where)
+        else:
+            mask |= polygons_to_mask(seg, image.height, image.width, where)
+    return mask

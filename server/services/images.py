@@ -73,26 +73,36 @@ def check_pixels(header: ImageHeader, limit: int, what: str) -> None:
                       f"over the limit of {limit} (CROSSVIEW_MAX_IMAGE_PIXELS)")
 
 
-def decode_image(data: bytes, limit: int, what: str) -> tuple[ImageHeader, np.ndarray]:
-    """(header, RGB uint8 (H, W, 3)) of a PNG or JPEG, after the content and pixel checks."""
+def decode_image(data: bytes, limit: int, what: str, fits=None) -> tuple[ImageHeader, np.ndarray]:
+    """(header, RGB uint8 (H, W, 3)) of a PNG or JPEG, after the content and pixel checks and
+    ``fits(header)`` (the caller's size check: it raises Invalid), all before any pixel is decoded."""
     import cv2
 
     header = sniff(data, what)
     check_pixels(header, limit, what)
+    if fits is not None:
+        fits(header)
     bgr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
     if bgr is None or bgr.shape[:2] != (header.height, header.width):
         raise Invalid(f"{what}: unreadable {header.media_type} image")
     return header, bgr[:, :, ::-1]
 
 
+def mask_header(data: bytes, limit: int, what: str) -> ImageHeader:
+    """A PNG mask's size from its IHDR chunk (the file's first 24 bytes), checked against the
+    pixel limit; nothing is decoded."""
+    if data.startswith(JPEG_SIGNATURE):
+        raise Invalid(f"{what}: a mask must be a PNG (JPEG compression changes its edges)")
+    header = sniff(data, what)
+    check_pixels(header, limit, what)
+    return header
+
+
 def decode_mask(data: bytes, limit: int, what: str) -> np.ndarray:
     """bool (H, W) of a PNG mask: nonzero in any channel is foreground."""
     import cv2
 
-    header = sniff(data, what)
-    if header.media_type != "image/png":
-        raise Invalid(f"{what}: a mask must be a PNG (JPEG compression changes its edges)")
-    check_pixels(header, limit, what)
+    header = mask_header(data, limit, what)
     image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     if image is None or image.shape[:2] != (header.height, header.width):
         raise Invalid(f"{what}: unreadable PNG")

@@ -4,12 +4,13 @@ commit is one transaction with its blobs (server/store/rigs.py), so a refused re
 the store as it was."""
 from __future__ import annotations
 
+import functools
 import os
 import shutil
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import BinaryIO, Sequence
+from typing import BinaryIO, Callable, Sequence
 
 import numpy as np
 
@@ -17,16 +18,18 @@ from crossview.errors import CalibrationError, CrossviewError
 from crossview.geometry import Camera, ROI
 
 from server.store.blobs import StagedBlob
-from server.services.coco import parse_coco
+from server.services.coco import coco_mask, parse_coco
 from server.core.domain import ImageEntry, Invalid, Manifest, MaskEntry, NotFound
 from server.services.images import (check_file_name, decode_image, decode_mask, encode_mask_png, encode_png,
-                           thumbnail_jpeg)
+                                    mask_header, thumbnail_jpeg)
 from server.services.container import Services
 from server.store.rigs import KEEP, ManifestChange, ManifestRace
 
 # A change validated against version n and refused because n+1 landed meanwhile is validated
 # and committed again on the new version, this many times before the 409 reaches the client.
 RACE_RETRIES = 5
+# Enough of a file to tell COCO JSON from a PNG and to read a PNG's IHDR chunk.
+HEAD_BYTES = 1024
 
 
 @dataclass
@@ -39,8 +42,6 @@ class Upload:
 
 def retrying_races(fn):
     """Run ``fn(services, rig, uploads, ...)`` again from the top when another change won the race."""
-    import functools
-
     @functools.wraps(fn)
     def wrapper(services, rig, *args, **kwargs):
         uploads = args[0] if args and isinstance(args[0], (list, tuple)) else ()
@@ -54,6 +55,14 @@ def retrying_races(fn):
                     if isinstance(upload, Upload):
                         upload.file.seek(0)
     return wrapper
+
+
+def read_whole(file: BinaryIO) -> bytes:
+    """A whole uploaded file as one allocation (``read()`` after a peek joins two copies)."""
+    file.seek(0, os.SEEK_END)
+    size = file.tell()
+    file.seek(0)
+    return file.read(size)
 
 
 def _discard(staged: Sequence[StagedBlob]) -> None:
@@ -155,6 +164,15 @@ def _camera_for(manifest: Manifest, name: str, what: str) -> Camera:
     return camera
 
 
+def _fits_camera(camera: Camera, what: str):
+    """The size check ``decode_image`` runs on an image's header, before decoding it."""
+    def fits(header) -> None:
+        if (header.width, header.height) != (camera.width, camera.height):
+            raise Invalid(f"{what}: image is {header.width}x{header.height}, camera {camera.name!r} is calibrated at "
+                          f"{camera.width}x{camera.height}")
+    return fits
+
+
 def _check_pairs(uploads: Sequence, cameras: Sequence[str], frames: Sequence[int]) -> None:
     if len(cameras) != len(uploads) or len(frames) != len(uploads):
         raise Invalid(f"camera, frame: give one camera and one frame per file ({len(uploads)} file(s), "
@@ -184,10 +202,7 @@ def add_frames(services: Services, rig, uploads: Sequence[Upload], cameras: Sequ
             what = f"files[{k}] ({check_file_name(upload.filename, f'files[{k}]') or 'unnamed'})"
             camera = _camera_for(base, name, f"camera[{k}]")
             data = upload.file.read()
-            header, rgb = decode_image(data, limit, what)
-            if (header.width, header.height) != (camera.width, camera.height):
-                raise Invalid(f"{what}: image is {header.width}x{header.height}, camera {name!r} is calibrated at "
-                              f"{camera.width}x{camera.height}")
+            header, rgb = decode_image(data, limit, what, _fits_camera(camera, what))
             entries.append(_image_entry(services, camera, frame, rgb, data, header.media_type, staged))
         change = ManifestChange(f"frames: {len(entries)} image(s)", set_images=entries)
         return services.rigs.commit(rig, base.version, change, staged)
@@ -200,10 +215,15 @@ def add_videos(services: Services, rig, uploads: Sequence[Upload], cameras: Sequ
                offsets: Sequence[int], stride: int, first_frame: int, max_frames: int | None) -> Manifest:
     """One video per camera, decoded with OpenCV frame by frame (never whole in memory).
 
-    Rig frame ``first_frame + k`` of camera c is the video's frame ``offset_c + k * stride``.
+    Rig frame ``first_frame + k`` of camera c is the video's frame ``offset_c + k * stride``. A
+    video adds at most ``max_video_frames`` frames (``max_frames`` chooses fewer; a video with
+    more to keep is refused), and every decoded frame must be the size its header said.
     """
     import cv2
 
+    cap = services.settings.max_video_frames
+    if max_frames is not None and max_frames > cap:
+        raise Invalid(f"max_frames: at most {cap} frames per video (CROSSVIEW_MAX_VIDEO_FRAMES), got {max_frames}")
     if not uploads:
         raise Invalid("files: no video uploaded")
     if len(cameras) != len(uploads):
@@ -237,11 +257,23 @@ def add_videos(services: Services, rig, uploads: Sequence[Upload], cameras: Sequ
                     raise Invalid(f"{what}: video is {w}x{h}, camera {name!r} is calibrated at "
                                   f"{camera.width}x{camera.height}")
                 index = kept = 0
-                while max_frames is None or kept < max_frames:
-                    ok, bgr = capture.read()
-                    if not ok:
+                while True:
+                    if index < offset or (index - offset) % stride:  # a frame to skip
+                        if not capture.grab():
+                            break
+                    elif kept == (max_frames or cap):
+                        if max_frames is None and capture.grab():
+                            raise Invalid(f"{what}: the video has more than {cap} frames to keep "
+                                          f"(CROSSVIEW_MAX_VIDEO_FRAMES); choose them with max_frames, stride "
+                                          f"and offset")
                         break
-                    if index >= offset and (index - offset) % stride == 0:
+                    else:
+                        ok, bgr = capture.read()
+                        if not ok:
+                            break
+                        if bgr.shape[:2] != (h, w):
+                            raise Invalid(f"{what}: video frame {index} is {bgr.shape[1]}x{bgr.shape[0]}, its "
+                                          f"header says {w}x{h}")
                         entries.append(_image_entry(services, camera, first_frame + kept, bgr[:, :, ::-1], None,
                                                     "image/png", staged))
                         kept += 1
@@ -270,54 +302,84 @@ def delete_frame(services: Services, rig, frame: int) -> Manifest:
 
 
 # ------------------------------------------------------------------------------ masks
-def _mask_entry(services: Services, base: Manifest, camera: str, frame: int, mask: np.ndarray, source: str,
-                what: str, staged: list[StagedBlob]) -> MaskEntry:
-    _camera_for(base, camera, what)
-    image = base.image(camera, frame)
+@dataclass(frozen=True)
+class _PlannedMask:
+    """A mask matched to the rig from its PNG header or COCO image; ``decode`` makes its pixels."""
+
+    camera: str
+    frame: int
+    where: str
+    source: str  # png | coco
+    height: int
+    width: int
+    decode: Callable[[], np.ndarray]
+
+
+def _match_mask(base: Manifest, mask: _PlannedMask) -> None:
+    """The mask needs the rig's image of its camera and frame, and that image's size."""
+    _camera_for(base, mask.camera, mask.where)
+    image = base.image(mask.camera, mask.frame)
     if image is None:
-        raise Invalid(f"{what}: the rig has no image of camera {camera!r} at frame {frame}; upload the frame first")
-    if mask.shape != (image.height, image.width):
-        raise Invalid(f"{what}: mask is {mask.shape[1]}x{mask.shape[0]}, the image of camera {camera!r} frame "
-                      f"{frame} is {image.width}x{image.height}")
-    blob = services.blobs.stage_bytes(encode_mask_png(mask), "image/png")
-    staged.append(blob)
-    return MaskEntry(camera, frame, blob.sha256, int(mask.sum()), source)
+        raise Invalid(f"{mask.where}: the rig has no image of camera {mask.camera!r} at frame {mask.frame}; upload "
+                      f"the frame first")
+    if (mask.height, mask.width) != (image.height, image.width):
+        raise Invalid(f"{mask.where}: mask is {mask.width}x{mask.height}, the image of camera {mask.camera!r} frame "
+                      f"{mask.frame} is {image.width}x{image.height}")
+
+
+def _read_mask(upload: Upload, limit: int, what: str) -> np.ndarray:
+    return decode_mask(read_whole(upload.file), limit, what)
 
 
 @retrying_races
 def add_masks(services: Services, rig, uploads: Sequence[Upload], cameras: Sequence[str],
               frames: Sequence[int]) -> Manifest:
-    """PNG masks (one camera and frame per file) or COCO JSON files (mapped by file_name)."""
+    """PNG masks (one camera and frame per file) or COCO JSON files (mapped by file_name).
+
+    Every mask is matched to its camera, image and size (from its PNG header or its COCO image)
+    before any is decoded; then they are decoded one at a time, each staged as a PNG and
+    dropped, so a request holds one decoded mask whatever it claims (docs/security/memory.md).
+    """
     if not uploads:
         raise Invalid("files: no mask uploaded")
     base = services.rigs.manifest(rig)
     limit = services.settings.max_image_pixels
+    planned: list[_PlannedMask] = []
     pngs = []
+    for k, upload in enumerate(uploads):
+        what = f"files[{k}] ({check_file_name(upload.filename, f'files[{k}]') or 'unnamed'})"
+        head = upload.file.read(HEAD_BYTES)
+        upload.file.seek(0)
+        if head.lstrip()[:1] in (b"{", b"["):
+            for image in parse_coco(read_whole(upload.file), what, limit, services.settings.max_coco_parse_bytes):
+                planned.append(_PlannedMask(image.camera, image.frame, f"{what}: {image.file_name}", "coco",
+                                            image.height, image.width, functools.partial(coco_mask, image)))
+        else:
+            pngs.append((k, what, mask_header(head, limit, what), upload))
+    if len(cameras) != len(pngs) or len(frames) != len(pngs):
+        raise Invalid(f"camera, frame: give one camera and one frame per PNG mask ({len(pngs)} PNG(s), "
+                      f"{len(cameras)} camera(s), {len(frames)} frame(s)); COCO files name theirs")
+    for (k, what, header, upload), camera, frame in zip(pngs, cameras, frames):
+        if frame < 0:
+            raise Invalid(f"frame[{k}]: a frame index is >= 0, got {frame}")
+        planned.append(_PlannedMask(camera, frame, what, "png", header.height, header.width,
+                                    functools.partial(_read_mask, upload, limit, what)))
+    seen = set()
+    for mask in planned:
+        if (mask.camera, mask.frame) in seen:
+            raise Invalid(f"{mask.where}: camera {mask.camera!r} frame {mask.frame} is given twice")
+        seen.add((mask.camera, mask.frame))
+        _match_mask(base, mask)
     staged: list[StagedBlob] = []
-    entries: dict[tuple[str, int], MaskEntry] = {}
     try:
-        for k, upload in enumerate(uploads):
-            what = f"files[{k}] ({check_file_name(upload.filename, f'files[{k}]') or 'unnamed'})"
-            data = upload.file.read()
-            if data.lstrip()[:1] in (b"{", b"["):
-                for item in parse_coco(data, what, limit):
-                    where = f"{what}: {item.file_name}"
-                    if (item.camera, item.frame) in entries:
-                        raise Invalid(f"{where}: camera {item.camera!r} frame {item.frame} is given twice")
-                    entries[(item.camera, item.frame)] = _mask_entry(services, base, item.camera, item.frame,
-                                                                     item.mask, "coco", where, staged)
-            else:
-                pngs.append((k, what, decode_mask(data, limit, what)))
-        if len(cameras) != len(pngs) or len(frames) != len(pngs):
-            raise Invalid(f"camera, frame: give one camera and one frame per PNG mask ({len(pngs)} PNG(s), "
-                          f"{len(cameras)} camera(s), {len(frames)} frame(s)); COCO files name theirs")
-        for (k, what, mask), camera, frame in zip(pngs, cameras, frames):
-            if frame < 0:
-                raise Invalid(f"frame[{k}]: a frame index is >= 0, got {frame}")
-            if (camera, frame) in entries:
-                raise Invalid(f"{what}: camera {camera!r} frame {frame} is given twice")
-            entries[(camera, frame)] = _mask_entry(services, base, camera, frame, mask, "png", what, staged)
-        change = ManifestChange(f"masks: {len(entries)} mask(s)", set_masks=list(entries.values()))
+        entries = []
+        for mask in planned:
+            pixels = mask.decode()
+            blob = services.blobs.stage_bytes(encode_mask_png(pixels), "image/png")
+            staged.append(blob)
+            entries.append(MaskEntry(mask.camera, mask.frame, blob.sha256, int(pixels.sum()), mask.source))
+            del pixels
+        change = ManifestChange(f"masks: {len(entries)} mask(s)", set_masks=entries)
         return services.rigs.commit(rig, base.version, change, staged)
     finally:
         _discard(staged)

@@ -1,8 +1,8 @@
 """Content-addressed files under ``<data dir>/blobs/``: ``ab/cdef...`` named by their sha256.
 
-A blob is written to a temporary file in ``blobs/.tmp`` while it is hashed, fsynced, and only
-renamed into place by :meth:`BlobStore.publishing`, around the database transaction that
-records it: if that transaction fails, the files it brought in are removed again, so a failed
+A blob is written to a temporary file in ``blobs/.tmp`` while it is hashed (a request body as
+it arrives: :class:`Spool`), fsynced, and only renamed into place by :meth:`BlobStore.publishing`,
+around the database transaction that records it: if that transaction fails, the files it brought in are removed again, so a failed
 request leaves neither a row nor a file. No file name ever comes from user input.
 """
 from __future__ import annotations
@@ -42,6 +42,37 @@ class StagedBlob:
             self.tmp_path = None
 
 
+class Spool:
+    """A blob being written: :meth:`write` its pieces as they come (hashed on the way, refused past
+    ``max_bytes``), then :meth:`finish` (fsync; the StagedBlob to publish) or :meth:`abort`."""
+
+    def __init__(self, tmp: Path, media_type: str, max_bytes: int | None = None):
+        fd, path = tempfile.mkstemp(dir=tmp, prefix="blob-")
+        self._file = os.fdopen(fd, "wb")
+        self.path = Path(path)
+        self.media_type = media_type
+        self.max_bytes = max_bytes
+        self.size = 0
+        self._digest = hashlib.sha256()
+
+    def write(self, chunk: bytes) -> None:
+        self.size += len(chunk)
+        if self.max_bytes is not None and self.size > self.max_bytes:
+            raise BlobTooLarge(self.max_bytes)
+        self._digest.update(chunk)
+        self._file.write(chunk)
+
+    def finish(self) -> StagedBlob:
+        self._file.flush()
+        os.fsync(self._file.fileno())
+        self._file.close()
+        return StagedBlob(self._digest.hexdigest(), self.size, self.media_type, self.path)
+
+    def abort(self) -> None:
+        self._file.close()
+        self.path.unlink(missing_ok=True)
+
+
 def _fsync_dir(path: Path) -> None:
     fd = os.open(path, os.O_RDONLY)
     try:
@@ -68,26 +99,22 @@ class BlobStore:
     def exists(self, sha256: str) -> bool:
         return self.path(sha256).is_file()
 
+    def spool(self, media_type: str, *, max_bytes: int | None = None) -> "Spool":
+        """A temporary file in ``blobs/.tmp`` to write a blob into as it arrives (a request body)."""
+        return Spool(self.tmp, media_type, max_bytes)
+
     def stage_stream(self, stream: BinaryIO | Iterable[bytes], media_type: str, *,
                      max_bytes: int | None = None) -> StagedBlob:
         """Copy ``stream`` (a file object or an iterable of bytes) to a temporary file, hashing it."""
         chunks = iter(lambda: stream.read(CHUNK), b"") if hasattr(stream, "read") else stream
-        fd, tmp = tempfile.mkstemp(dir=self.tmp, prefix="blob-")
-        digest, size = hashlib.sha256(), 0
+        spool = self.spool(media_type, max_bytes=max_bytes)
         try:
-            with os.fdopen(fd, "wb") as fh:
-                for chunk in chunks:
-                    size += len(chunk)
-                    if max_bytes is not None and size > max_bytes:
-                        raise BlobTooLarge(max_bytes)
-                    digest.update(chunk)
-                    fh.write(chunk)
-                fh.flush()
-                os.fsync(fh.fileno())
+            for chunk in chunks:
+                spool.write(chunk)
+            return spool.finish()
         except BaseException:
-            Path(tmp).unlink(missing_ok=True)
+            spool.abort()
             raise
-        return StagedBlob(digest.hexdigest(), size, media_type, Path(tmp))
 
     def stage_bytes(self, data: bytes, media_type: str) -> StagedBlob:
         return self.stage_stream([data], media_type)

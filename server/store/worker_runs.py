@@ -17,7 +17,8 @@ from datetime import datetime
 from sqlalchemy import func, select, update
 from sqlalchemy.orm import Session
 
-from server.store.blobs import BlobStore
+from server.store.archives import ZipLimits, check_zip
+from server.store.blobs import BlobStore, StagedBlob
 from server.store.db import Database
 from server.core.domain import Conflict, Invalid, NotFound
 from server.store.models import Checkpoint, MetricPoint, RecordingChunk, Run, RunClaim, Worker, utcnow
@@ -84,6 +85,10 @@ def _require_lease(s: Session, run_id: int, worker_id: int, attempt: int) -> Run
     return row
 
 
+def _size(data: bytes | StagedBlob) -> int:
+    return data.size if isinstance(data, StagedBlob) else len(data)
+
+
 class WorkerRunStore:
     def __init__(self, db: Database, blobs: BlobStore):
         self.db = db
@@ -120,16 +125,21 @@ class WorkerRunStore:
             return row.log_tail or ""
 
     # ---------------------------------------------------------------- recording chunks
+    def _staged(self, data: bytes | StagedBlob, media_type: str) -> StagedBlob:
+        """An upload as a staged blob: bytes are staged here; a request body comes spooled already
+        (server/api/routes/worker.py), and whoever spooled it discards it if this store refuses it."""
+        return data if isinstance(data, StagedBlob) else self.blobs.stage_bytes(data, media_type)
+
     def add_chunk(self, run_id: int, worker_id: int, attempt: int, segment: int, offset: int,
-                  data: bytes) -> tuple[ChunkRef, bool]:
+                  data: bytes | StagedBlob) -> tuple[ChunkRef, bool]:
         """Store ``data`` at ``offset`` of the run's segment; returns the chunk and whether it was new."""
         if segment != attempt:
             raise Invalid(f"segment: attempt {attempt} writes segment {attempt}, not {segment}")
         if offset < 0:
             raise Invalid(f"offset: must be >= 0, got {offset}")
-        if not data:
+        if not _size(data):
             raise Invalid("body: an empty chunk")
-        staged = self.blobs.stage_bytes(data, "application/octet-stream")
+        staged = self._staged(data, "application/octet-stream")
         with self.blobs.publishing([staged]), self.db.write() as s:
             _require_lease(s, run_id, worker_id, attempt)
             same = s.get(RecordingChunk, (run_id, segment, offset))
@@ -143,9 +153,9 @@ class WorkerRunStore:
                 raise Conflict(f"offset: run {run_id} segment {segment} holds {end} bytes; the next chunk "
                                f"starts at {end}, not {offset}")
             record_blobs(s, [staged])
-            s.add(RecordingChunk(run_id=run_id, segment=segment, offset=offset, size=len(data),
+            s.add(RecordingChunk(run_id=run_id, segment=segment, offset=offset, size=staged.size,
                                  blob_sha256=staged.sha256, created_at=utcnow()))
-            return ChunkRef(segment, offset, len(data), staged.sha256), True
+            return ChunkRef(segment, offset, staged.size, staged.sha256), True
 
     def chunks(self, run_id: int) -> list[ChunkRef]:
         """Every chunk of the run, by segment then offset."""
@@ -158,13 +168,13 @@ class WorkerRunStore:
 
     # ---------------------------------------------------------------- checkpoints
     def add_checkpoint(self, run_id: int, worker_id: int, attempt: int, iteration: int,
-                       data: bytes) -> tuple[CheckpointRef, bool]:
+                       data: bytes | StagedBlob) -> tuple[CheckpointRef, bool]:
         """Keep a checkpoint; one already stored for this iteration (a replay) stays as it was."""
         if iteration < 1:
             raise Invalid(f"iteration: must be >= 1, got {iteration}")
-        if not data:
+        if not _size(data):
             raise Invalid("body: an empty checkpoint")
-        staged = self.blobs.stage_bytes(data, "application/octet-stream")
+        staged = self._staged(data, "application/octet-stream")
         with self.blobs.publishing([staged]), self.db.write() as s:
             _require_lease(s, run_id, worker_id, attempt)
             same = s.scalars(select(Checkpoint).where(Checkpoint.run_id == run_id,
@@ -175,7 +185,7 @@ class WorkerRunStore:
             row = Checkpoint(run_id=run_id, iteration=iteration, blob_sha256=staged.sha256, created_at=utcnow())
             s.add(row)
             s.flush()
-            return CheckpointRef(run_id, iteration, staged.sha256, len(data)), True
+            return CheckpointRef(run_id, iteration, staged.sha256, staged.size), True
 
     def latest_checkpoint(self, run_id: int, session: Session | None = None) -> CheckpointRef | None:
         if session is None:
@@ -193,19 +203,19 @@ class WorkerRunStore:
         return CheckpointRef(row.run_id, row.iteration, row.blob_sha256, blob.size if blob else 0)
 
     # ---------------------------------------------------------------- predictions
-    def add_predictions(self, run_id: int, worker_id: int, attempt: int, data: bytes) -> str:
-        """Keep the run's predictions zip (server/store/predictions.py); returns the sha256 the
-        worker's result then names under ``predictions_sha256``."""
-        import io
-        import zipfile
-
+    def add_predictions(self, run_id: int, worker_id: int, attempt: int, data: bytes | StagedBlob, *,
+                        limits: ZipLimits) -> str:
+        """Keep the run's predictions zip (server/store/predictions.py), once it is within ``limits``
+        (server/store/archives.py); returns the sha256 the worker's result then names under
+        ``predictions_sha256``."""
+        staged = self._staged(data, "application/zip")
         try:
-            with zipfile.ZipFile(io.BytesIO(data)) as archive:
-                if "predictions.json" not in archive.namelist():
-                    raise Invalid("body: the predictions zip holds no predictions.json")
-        except zipfile.BadZipFile:
-            raise Invalid("body: not a zip file") from None
-        staged = self.blobs.stage_bytes(data, "application/zip")
+            if "predictions.json" not in check_zip(staged.tmp_path, limits):
+                raise Invalid("body: the predictions zip holds no predictions.json")
+        except Invalid:
+            if not isinstance(data, StagedBlob):
+                staged.discard()
+            raise
         with self.blobs.publishing([staged]), self.db.write() as s:
             _require_lease(s, run_id, worker_id, attempt)
             record_blobs(s, [staged])

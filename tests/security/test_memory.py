@@ -1,16 +1,18 @@
 """Issue 20, point 3: memory grows with what a request carries, never with what it claims
 (docs/security/memory.md).
 
-Each test starts a real ``crossview serve`` process (``--workers 0``) with a per-request limit of
-32 MiB (``CROSSVIEW_MAX_UPLOAD_BYTES``), warms it up with a benign request on the same path (so
-that the modules the payload needs are imported already), then sends the hostile payload and
-reads how much the process's peak resident memory grew: ``VmHWM`` of ``/proc/<pid>/status``
-after the request, minus ``VmHWM`` just before it, when writing ``5`` to
-``/proc/<pid>/clear_refs`` has reset the peak to the current RSS (Linux >= 4.0). One server
-process per test, so memory a payload freed cannot be reused, unseen, by the next one.
+A real ``crossview serve`` process per backend serves the module (``--workers 0``, a per-request
+limit of 32 MiB: ``CROSSVIEW_MAX_UPLOAD_BYTES``). Each test warms the payload's path with a
+benign request (so the modules it needs are imported already), then sends the hostile payload
+and reads how much the process's peak resident memory grew over that one request: ``VmHWM`` of
+``/proc/<pid>/status`` after it, minus ``VmHWM`` just before it, once writing ``5`` to
+``/proc/<pid>/clear_refs`` has reset the peak to the current RSS (Linux >= 4.0). Memory an earlier
+request freed and the allocator kept can be reused unseen; what the fixed paths leave is a few
+MiB, far below what the bound catches (the numbers before the fix were measured one payload per
+fresh process: docs/security/memory.md).
 
 The bound is issue 20's: less than 2x the per-request limit. A body that is streamed to a
-spool file (worker uploads) or answered before it is read must also stay under a quarter of
+spool file (worker uploads), or answered before it is read, must also stay under a quarter of
 the limit: it is never held whole. Every refused request is asserted by its exact status and
 detail, and leaves the store (every row, every blob file, blobs/.tmp included) as it was.
 
@@ -23,6 +25,7 @@ from __future__ import annotations
 
 import hashlib
 import io
+import itertools
 import json
 import os
 import zipfile
@@ -47,10 +50,13 @@ BOUND = 2 * LIMIT                      # issue 20: peak RSS grows by less than t
 SPOOLED = LIMIT // 4                   # a streamed body: never held whole
 ZIP_BYTES = 4 * LIMIT                  # CROSSVIEW_MAX_ZIP_BYTES of the servers under test
 ZIP_ENTRIES = 1000                     # CROSSVIEW_MAX_ZIP_ENTRIES of the servers under test
-SERVER_ENV = {"CROSSVIEW_MAX_UPLOAD_BYTES": str(LIMIT), "CROSSVIEW_MAX_ZIP_BYTES": str(ZIP_BYTES),
+SERVER_ENV = {"CROSSVIEW_LEASE_SECONDS": "3600",  # no lease of a test lapses while the module runs
+              "CROSSVIEW_MAX_UPLOAD_BYTES": str(LIMIT), "CROSSVIEW_MAX_ZIP_BYTES": str(ZIP_BYTES),
               "CROSSVIEW_MAX_ZIP_ENTRIES": str(ZIP_ENTRIES), "CROSSVIEW_MAX_COCO_PARSE_BYTES": str(LIMIT)}
-SQLITE_ONLY = pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
 CAMS = ["cam00", "cam01", "cam02", "cam03"]
+# The ingest tests run on SQLite only (the module's docstring says why).
+SQLITE_ONLY = pytest.mark.parametrize("server", ["sqlite"], indirect=True)
+RIGS = itertools.count()  # rig names, unique on the module's servers
 
 
 def _status_bytes(pid: int, key: str) -> int:
@@ -112,10 +118,12 @@ def _server_pid(url: str) -> int:
     raise AssertionError(f"no crossview serve child on port {port}")
 
 
-@pytest.fixture
-def server(settings):
+@contextmanager
+def _served(data_dir: Path, database_url: str):
+    from server.core.settings import Settings
     from server.services.container import Services
 
+    settings = Settings(data_dir=data_dir, database_url=database_url)
     with serve_process(settings, "--workers", "0", "--log-level", "warning", env=SERVER_ENV) as url:
         services = Services.open(settings)
         client = httpx.Client(base_url=url, timeout=300)
@@ -124,6 +132,28 @@ def server(settings):
         finally:
             client.close()
             services.close()
+
+
+@pytest.fixture(scope="module")
+def sqlite_server(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("memory-sqlite")
+    with _served(folder / "data", f"sqlite:///{folder / 'crossview.db'}") as served:
+        yield served
+
+
+@pytest.fixture(scope="module")
+def postgres_server(tmp_path_factory, postgres_admin_url):
+    from tests.server import postgres
+
+    with postgres.fresh_database(postgres_admin_url) as url:
+        with _served(tmp_path_factory.mktemp("memory-postgres") / "data", url) as served:
+            yield served
+
+
+@pytest.fixture(params=["sqlite", "postgres"])
+def server(request):
+    """One server per backend for the whole module (each payload's peak is reset before it)."""
+    return request.getfixturevalue(f"{request.param}_server")
 
 
 # ------------------------------------------------------------------------------ payloads
@@ -152,7 +182,7 @@ def mask_parts(png: bytes, pairs: list[tuple[str, int]]):
 @pytest.fixture
 def small_rig(server, synth_folder):
     """The synthetic 4-camera 64x48 rig with its frames and masks: the upload paths are warm."""
-    rig = loaded_rig(server, synth_folder)
+    rig = loaded_rig(server, synth_folder, name=f"small{next(RIGS)}")
     warm = server.post(f"/api/rigs/{rig['id']}/masks", files=[("files", (
         "warm.json", coco_full_cover([("cam00", 0)], 64, 48), "application/json"))])
     assert warm.status_code == 200, warm.text
@@ -170,7 +200,7 @@ def big_rig(server, synth_folder, tmp_path):
         cam["width"], cam["height"] = cam["width"] * BIG, cam["height"] * BIG
         cam["K"] = [[v * BIG for v in row] for row in cam["K"][:2]] + [cam["K"][2]]
     (tmp_path / "rig.json").write_text(json.dumps(doc))
-    rig = server.post("/api/rigs", json={"name": "big"}).json()["id"]
+    rig = server.post("/api/rigs", json={"name": f"big{next(RIGS)}"}).json()["id"]
     assert server.post(f"/api/rigs/{rig}/calibration", files=files_of([tmp_path / "rig.json"])).status_code == 200
     gray = cv2.imencode(".png", np.full((48 * BIG, 64 * BIG, 3), 90, np.uint8))[1].tobytes()
     pairs = [(c, f) for f in range(8) for c in CAMS]
@@ -213,7 +243,8 @@ def test_coco_masks_are_decoded_one_at_a_time(server, big_rig):
 
 @SQLITE_ONLY
 def test_coco_json_that_would_parse_into_more_than_the_limit_is_refused_before_parsing(server, small_rig):
-    """28 MiB of empty JSON objects parse into ~750 MB of Python dicts: counted, never parsed."""
+    """29 MiB of empty JSON objects parse into ~750 MB of Python dicts: counted, never parsed
+    (10,000,001 objects x 232 + 2 arrays x 64 + 10,000,002 values x 48 + 2 x 30,000,032 bytes)."""
     payload = b'{"images": [' + b",".join([b"{}"] * 10_000_000) + b'], "annotations": []}'
     assert len(payload) < LIMIT
     with server.refused("COCO, 10 million empty objects") as growth:
@@ -221,8 +252,8 @@ def test_coco_json_that_would_parse_into_more_than_the_limit_is_refused_before_p
                             files=[("files", ("coco.json", payload, "application/json"))])
     assert reply.status_code == 422
     assert reply.json()["detail"] == (
-        f"files[0] (coco.json): parsing this JSON would take about 2320 MiB (10000002 objects, 2 arrays, "
-        f"9999999 values), over the limit of {LIMIT} bytes (CROSSVIEW_MAX_COCO_PARSE_BYTES)")
+        f"files[0] (coco.json): parsing this JSON would take about 2727 MiB (10000001 objects, 2 arrays, "
+        f"10000002 values), over the limit of {LIMIT} bytes (CROSSVIEW_MAX_COCO_PARSE_BYTES)")
     assert growth.bytes < BOUND
 
 
@@ -304,15 +335,20 @@ def test_videos_are_capped_in_frames(server, small_rig, tmp_path):
 # ------------------------------------------------------------------------------ worker uploads
 @pytest.fixture
 def held(server):
-    """A worker holding a queued run (attempt 1), its upload paths warm."""
-    run = queue_runs(server.services, 1)[0]
+    """A worker holding a run (attempt 1), its upload paths warm; cancelled after the test, so that
+    no later test of the module's server claims it."""
+    queue_runs(server.services, 1)
     worker = register(server)
-    lease = {"worker": worker, "attempt": claim(server, worker)["attempt"]}
+    claimed = claim(server, worker)
+    run, lease = claimed["run"], {"worker": worker, "attempt": claimed["attempt"]}
+    assert lease["attempt"] == 1
     assert server.put(f"/api/worker/runs/{run}/checkpoint", content=b"warm",
                       params={**lease, "iteration": 1}).status_code == 200
     assert server.put(f"/api/worker/runs/{run}/recording/1", content=b"warm",
                       params={**lease, "offset": 0}).status_code == 200
-    return run, lease
+    yield run, lease
+    if server.services.runs.get(run).state == "running":
+        server.services.runs.cancel(run)
 
 
 def test_worker_uploads_refused_by_the_lease_are_answered_before_their_body_is_read(server, held):
@@ -398,7 +434,6 @@ def test_predictions_zips_over_their_caps_are_refused(server, held):
         assert growth.bytes < SPOOLED
 
 
-@SQLITE_ONLY
 def test_predictions_coco_is_streamed_from_the_zip(server, held):
     """A predictions zip stored before the caps (a 96 MiB predictions.json) read with
     ``?format=coco`` by a user: streamed out of the zip, never read whole."""

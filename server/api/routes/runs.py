@@ -1,13 +1,12 @@
 """Runs as users see them: list, read, cancel, retry; metrics, recording, checkpoint, log, predictions."""
 from __future__ import annotations
 
-import json
 import math
 import zipfile
-from typing import Annotated, Literal
+from typing import Annotated, Iterator, Literal
 
 from fastapi import APIRouter, Depends, HTTPException, Path, Query, Request, Response, status
-from fastapi.responses import FileResponse, JSONResponse, PlainTextResponse, StreamingResponse
+from fastapi.responses import FileResponse, PlainTextResponse, StreamingResponse
 from fastapi.security import HTTPAuthorizationCredentials
 
 from server.api.deps import ServicesDep, UserDep, bearer_scheme, require_user
@@ -225,9 +224,20 @@ def run_predictions(run: RunId, services: ServicesDep, _: UserDep,
     if format == "zip":
         return FileResponse(services.blobs.path(sha), media_type="application/zip",
                             filename=f"run-{run}-predictions.zip", headers={"ETag": f'"{sha}"'})
-    with zipfile.ZipFile(services.blobs.path(sha)) as archive:
-        try:
-            coco = json.loads(archive.read("predictions.json"))
-        except KeyError:
-            raise HTTPException(status.HTTP_404_NOT_FOUND, f"run {run}'s predictions hold no predictions.json") from None
-    return JSONResponse(coco, headers={"ETag": f'"{sha}-coco"'})
+    archive = zipfile.ZipFile(services.blobs.path(sha))
+    try:
+        entry = archive.open("predictions.json")
+    except KeyError:
+        archive.close()
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"run {run}'s predictions hold no predictions.json") from None
+    return StreamingResponse(_streamed(archive, entry), media_type="application/json",
+                             headers={"ETag": f'"{sha}-coco"'})
+
+
+def _streamed(archive: zipfile.ZipFile, entry) -> Iterator[bytes]:
+    """A zip entry in blocks as it inflates, never whole in memory (docs/security/memory.md)."""
+    try:
+        yield from iter(lambda: entry.read(1 << 20), b"")
+    finally:
+        entry.close()
+        archive.close()

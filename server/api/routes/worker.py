@@ -8,7 +8,8 @@ lapsed, run cancelled or finished).
 """
 from __future__ import annotations
 
-from typing import Annotated
+from contextlib import asynccontextmanager
+from typing import Annotated, AsyncIterator
 
 from fastapi import APIRouter, Depends, HTTPException, Query, Request, Response, status
 from starlette.concurrency import run_in_threadpool
@@ -17,10 +18,13 @@ from server.api.deps import ServicesDep, WorkerDep
 from server.core.domain import NotFound, TokenInfo
 from server.services.live_proxy import live_url
 from server.api.errors import ERRORS, ErrorRead, http_errors
+from server.api.middleware import DRAIN_BYTES
 from server.api.schemas.worker import (CheckpointRefRead, CheckpointStored, ChunkRead, ClaimRead, ClaimRequest,
                                    HeartbeatRead, LeaseBody, LogTail, MetricBatch, MetricBatchRead, PredictionsStored, RunResult,
                                    RunStateRead, WorkerRead, WorkerRegister)
 from server.services.container import Services
+from server.store.archives import ZipLimits
+from server.store.blobs import BlobTooLarge, StagedBlob
 from server.store.worker_runs import WorkerRunStore
 
 # ERRORS first: a body that cannot be parsed answers 400 and a missing token 401 here too
@@ -56,13 +60,54 @@ def _own_worker(store: WorkerRunStore, token: TokenInfo, worker_id: int) -> None
         raise HTTPException(status.HTTP_403_FORBIDDEN, f"worker {worker_id} was registered with another token")
 
 
-async def _body(request: Request, limit: int) -> bytes:
-    data = bytearray()
+def _lease_refusal(store: WorkerRunStore, run: int, worker: int, attempt: int) -> HTTPException | None:
+    """The answer to a worker that does not hold ``attempt`` of ``run`` (None: it does)."""
+    try:
+        why = store.explain(run, worker, attempt)
+    except NotFound as exc:
+        return HTTPException(status.HTTP_404_NOT_FOUND, exc.detail)
+    return None if why is None else HTTPException(status.HTTP_409_CONFLICT, why)
+
+
+async def _drain(request: Request) -> None:
+    """Read a refused body and drop it (up to the middleware's budget), so the client gets the answer."""
+    budget = DRAIN_BYTES
     async for block in request.stream():
-        data += block
-        if len(data) > limit:
-            raise HTTPException(status.HTTP_413_CONTENT_TOO_LARGE, f"body: larger than {limit} bytes")
-    return bytes(data)
+        budget -= len(block)
+        if budget <= 0:
+            return
+
+
+@asynccontextmanager
+async def leased_body(request: Request, services: Services, store: WorkerRunStore, token: TokenInfo, run: int,
+                      worker: int, attempt: int, media_type: str, limit: int) -> AsyncIterator[StagedBlob]:
+    """A worker upload's body, spooled to a file in blobs/.tmp as it arrives (written, then renamed
+    into place by the store, as every blob is), read only once the worker is known to hold the
+    run's attempt: a refused upload is answered before its body is stored (docs/security/memory.md).
+    The store checks the lease again in the transaction that records the blob."""
+    try:
+        await run_in_threadpool(_own_worker, store, token, worker)
+        refusal = await run_in_threadpool(_lease_refusal, store, run, worker, attempt)
+        if refusal is not None:
+            raise refusal
+    except HTTPException:
+        await _drain(request)
+        raise
+    spool = services.blobs.spool(media_type, max_bytes=limit)
+    try:
+        async for block in request.stream():
+            spool.write(block)
+        staged = await run_in_threadpool(spool.finish)
+    except BlobTooLarge:
+        spool.abort()
+        raise HTTPException(status.HTTP_413_CONTENT_TOO_LARGE, f"body: larger than {limit} bytes") from None
+    except BaseException:
+        spool.abort()
+        raise
+    try:
+        yield staged
+    finally:
+        staged.discard()
 
 
 @router.post("/register", response_model=WorkerRead, status_code=status.HTTP_201_CREATED)
@@ -94,11 +139,8 @@ def claim(body: ClaimRequest, request: Request, services: ServicesDep, store: St
 
 
 def _refused(store: WorkerRunStore, run: int, lease: LeaseBody) -> HTTPException:
-    try:
-        why = store.explain(run, lease.worker, lease.attempt)
-    except NotFound as exc:
-        return HTTPException(status.HTTP_404_NOT_FOUND, exc.detail)
-    return HTTPException(status.HTTP_409_CONFLICT, why or f"run {run}: changed while writing; retry")
+    return (_lease_refusal(store, run, lease.worker, lease.attempt)
+            or HTTPException(status.HTTP_409_CONFLICT, f"run {run}: changed while writing; retry"))
 
 
 @router.post("/runs/{run}/heartbeat", response_model=HeartbeatRead)
@@ -128,15 +170,15 @@ def add_metrics(run: int, body: MetricBatch, store: StoreDep, token: WorkerDep) 
 
 @router.put("/runs/{run}/recording/{segment}", response_model=ChunkRead,
             openapi_extra={"requestBody": {"content": {"application/octet-stream": {}}, "required": True}})
-async def put_recording_chunk(run: int, segment: int, request: Request, store: StoreDep, token: WorkerDep,
-                              worker: Annotated[int, Query()], attempt: Annotated[int, Query()],
+async def put_recording_chunk(run: int, segment: int, request: Request, services: ServicesDep, store: StoreDep,
+                              token: WorkerDep, worker: Annotated[int, Query()], attempt: Annotated[int, Query()],
                               offset: Annotated[int, Query(ge=0)]) -> ChunkRead:
     """Bytes ``offset`` .. of the attempt's ``.rrd`` (segment = attempt). Re-sending a stored chunk is
     accepted; other bytes at a stored offset, or a gap, answer 409 with the segment's length."""
-    await run_in_threadpool(_own_worker, store, token, worker)
-    data = await _body(request, MAX_CHUNK_BYTES)
-    with http_errors():
-        chunk, new = await run_in_threadpool(store.add_chunk, run, worker, attempt, segment, offset, data)
+    async with leased_body(request, services, store, token, run, worker, attempt, "application/octet-stream",
+                           MAX_CHUNK_BYTES) as data:
+        with http_errors():
+            chunk, new = await run_in_threadpool(store.add_chunk, run, worker, attempt, segment, offset, data)
     return ChunkRead(segment=chunk.segment, offset=chunk.offset, size=chunk.size, sha256=chunk.sha256, new=new)
 
 
@@ -146,10 +188,10 @@ async def put_checkpoint(run: int, request: Request, services: ServicesDep, stor
                          worker: Annotated[int, Query()], attempt: Annotated[int, Query()],
                          iteration: Annotated[int, Query(ge=1)]) -> CheckpointStored:
     """A checkpoint file (crossview.train.checkpoint) after ``iteration``; the latest resumes the run."""
-    await run_in_threadpool(_own_worker, store, token, worker)
-    data = await _body(request, services.settings.max_upload_bytes)
-    with http_errors():
-        ref, new = await run_in_threadpool(store.add_checkpoint, run, worker, attempt, iteration, data)
+    async with leased_body(request, services, store, token, run, worker, attempt, "application/octet-stream",
+                           services.settings.max_upload_bytes) as data:
+        with http_errors():
+            ref, new = await run_in_threadpool(store.add_checkpoint, run, worker, attempt, iteration, data)
     return CheckpointStored(iteration=ref.iteration, sha256=ref.sha256, size=ref.size, new=new)
 
 
@@ -158,11 +200,12 @@ async def put_checkpoint(run: int, request: Request, services: ServicesDep, stor
 async def put_predictions(run: int, request: Request, services: ServicesDep, store: StoreDep, token: WorkerDep,
                           worker: Annotated[int, Query()], attempt: Annotated[int, Query()]) -> PredictionsStored:
     """The run's predicted masks (``crossview predict``'s folder as a zip); the result names its sha256."""
-    await run_in_threadpool(_own_worker, store, token, worker)
-    data = await _body(request, services.settings.max_upload_bytes)
-    with http_errors():
-        sha = await run_in_threadpool(store.add_predictions, run, worker, attempt, data)
-    return PredictionsStored(sha256=sha, size=len(data))
+    async with leased_body(request, services, store, token, run, worker, attempt, "application/zip",
+                           services.settings.max_upload_bytes) as data:
+        with http_errors():
+            sha = await run_in_threadpool(store.add_predictions, run, worker, attempt, data,
+                                          limits=ZipLimits.of(services.settings))
+    return PredictionsStored(sha256=sha, size=data.size)
 
 
 @router.put("/runs/{run}/log", status_code=status.HTTP_204_NO_CONTENT)
