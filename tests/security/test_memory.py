@@ -405,11 +405,11 @@ def test_worker_uploads_stream_to_a_spool_file(server, held):
     assert growth.bytes < SPOOLED
 
 
-JSON_BOMB = b'{"images": [], "annotations": []}' + b" " * (96 * MiB)  # 96 MiB, deflates to ~95 KB
+JSON_BOMB = b'{"images": [], "annotations": []}' + b" " * (96 * MiB)  # 96 MiB, deflates to 96 KiB
 
 
 def test_predictions_zips_over_their_caps_are_refused(server, held):
-    """A zip bomb (a 96 MiB predictions.json in 95 KB), a zip of small entries that expand past
+    """A zip bomb (a 96 MiB predictions.json in 96 KiB), a zip of small entries that expand past
     the total cap, and one of more entries than the cap: refused on upload, before any is read."""
     run, lease = held
     small = _zip({"predictions.json": b"{}"})
