@@ -103,7 +103,7 @@ def polygons_to_mask(polygons: list, height: int, width: int, what: str) -> np.n
 
 def check_parse_cost(data: bytes, what: str, limit: int) -> None:
     """Refuse JSON whose parsed form could take more than ``limit`` bytes, before parsing it:
-    10 million ``{}`` (28 MiB) parse into 750 MB of dicts."""
+    10 million ``{}`` (29 MiB) parse into 750 MiB of dicts."""
     objects, arrays = data.count(b"{"), data.count(b"[")
     values = data.count(b",") + data.count(b":")
     cost = objects * OBJECT_BYTES + arrays * ARRAY_BYTES + values * VALUE_BYTES + TEXT_COPIES * len(data)
