@@ -12,6 +12,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     """The app for ``settings`` (default: from the environment). Its start-up migrates the
     database to head and opens the stores; it answers only after that."""
     from server.api.middleware import RecordingCors, UploadLimit
+    from server.api.origins import BrowserGuard
     from server.api.routes import blobs, checks, frames, health, masks, rigs
     from server.api.routes import comparisons, runs
     from server.api.routes import spec as spec_routes
@@ -44,6 +45,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     from server.store.metrics import MetricCache
 
     app.state.metric_cache = MetricCache()
-    app.add_middleware(RecordingCors, origins=settings.recording_cors_origins)
+    app.add_middleware(RecordingCors, settings=settings)
     app.add_middleware(UploadLimit, max_bytes=settings.max_upload_bytes)
+    # Outermost: the Host and Origin rules answer before anything reads the request (docs/security/origins.md).
+    app.add_middleware(BrowserGuard, settings=settings)
     return app

@@ -84,24 +84,25 @@ class UploadLimit:
 
 
 class RecordingCors:
-    """CORS headers for GET/HEAD of ``/api/runs/{run}/recording.rrd`` only (rerun's web viewer
-    fetches recordings from another origin); every other route stays same-origin."""
+    """CORS headers for GET/HEAD of ``/api/runs/{run}/recording.rrd`` only: to the server's own
+    origin (the bundled viewer, /viewer/) and the configured ``recording_cors_origins`` (e.g. rerun's
+    web viewer elsewhere); every other route stays same-origin (docs/security/origins.md)."""
 
-    def __init__(self, app, origins: list[str]):
+    def __init__(self, app, settings):
+        from server.core.origins import OriginRules
+
         self.app = app
-        self.origins = origins
+        self.rules = OriginRules(settings)
 
-    def _allowed(self, origin: str) -> str | None:
-        if "*" in self.origins:
-            return "*"
-        return origin if origin in self.origins else None
+    def _allowed(self, origin: str, host: str) -> str | None:
+        return origin if self.rules.recording_origin_allowed(origin, host) else None
 
     async def __call__(self, scope, receive, send):
         if scope["type"] != "http" or not RECORDING_PATH.match(scope["path"]):
             return await self.app(scope, receive, send)
         headers = dict(scope["headers"])
         origin = headers.get(b"origin", b"").decode("latin-1")
-        allowed = self._allowed(origin) if origin else None
+        allowed = self._allowed(origin, headers.get(b"host", b"").decode("latin-1")) if origin else None
         cors = [(b"access-control-allow-origin", allowed.encode()),
                 (b"access-control-expose-headers", b"Content-Length, Content-Range, ETag, Accept-Ranges"),
                 (b"vary", b"Origin")] if allowed else []

@@ -29,6 +29,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "live (default CROSSVIEW_LIVE)")
     parser.add_argument("--live-port", type=int, default=None, help="the proxy's port (default 9876, or "
                         "CROSSVIEW_LIVE_PORT)")
+    parser.add_argument("--live-host", default=None, help="the address the proxy binds (default 127.0.0.1 whatever "
+                        "--host says, or CROSSVIEW_LIVE_HOST): the proxy has no token")
+    parser.add_argument("--allowed-host", action="append", default=[], metavar="NAME[:PORT]",
+                        help="a Host name besides 127.0.0.1, localhost and [::1] that clients and browsers may reach "
+                             "the server by (repeat; added to CROSSVIEW_ALLOWED_HOSTS)")
+    parser.add_argument("--allowed-origin", action="append", default=[], metavar="SCHEME://NAME[:PORT]",
+                        help="a page origin besides the server's own that may send writes, e.g. a TLS proxy's "
+                             "(repeat; added to CROSSVIEW_ALLOWED_ORIGINS)")
 
 
 def is_loopback(host: str) -> bool:
@@ -44,8 +52,15 @@ def settings_from_args(args: argparse.Namespace):
     from server.core.settings import Settings
 
     overrides = {"host": args.host, "port": args.port, "data_dir": args.data_dir, "database_url": args.database_url,
-                 "live": getattr(args, "live", None), "live_port": getattr(args, "live_port", None)}
-    return Settings(**{k: v for k, v in overrides.items() if v is not None})
+                 "live": getattr(args, "live", None), "live_port": getattr(args, "live_port", None),
+                 "live_host": getattr(args, "live_host", None)}
+    settings = Settings(**{k: v for k, v in overrides.items() if v is not None})
+    from server.core.origins import check_allowed_host, normal_origin
+
+    hosts = [check_allowed_host(h) for h in getattr(args, "allowed_host", [])]  # ValueError names a bad one
+    origins = [normal_origin(o) for o in getattr(args, "allowed_origin", [])]
+    return settings.model_copy(update={"allowed_hosts": settings.allowed_hosts + hosts,
+                                       "allowed_origins": settings.allowed_origins + origins})
 
 
 def run(args: argparse.Namespace) -> int:
@@ -54,7 +69,11 @@ def run(args: argparse.Namespace) -> int:
     from server.api.app import create_app
     from server.services.container import Services
 
-    settings = settings_from_args(args)
+    try:
+        settings = settings_from_args(args)
+    except ValueError as exc:  # a bad --allowed-host or --allowed-origin, or setting (pydantic's ValidationError)
+        print(f"crossview serve: error: {exc}", file=sys.stderr)
+        return 2
     services = Services.open(settings)  # migrates; the app's start-up then finds head
     try:
         tokens = services.tokens.count_active()
@@ -98,9 +117,14 @@ def start_live_proxy(settings):
         return None
     from server.services.live_proxy import LiveProxy
 
+    from server.core.origins import OriginRules
+
     settings.data_dir.mkdir(parents=True, exist_ok=True)
-    proxy = LiveProxy(settings.host, settings.live_port, memory_limit=settings.live_memory_limit,
-                      log_path=settings.data_dir / "live-proxy.log").start()
+    # Loopback unless asked (--live-host): the proxy has no token. Pages of the server's own names
+    # (its /viewer/ among them) may read it in a browser, no other (docs/security/origins.md).
+    proxy = LiveProxy(settings.live_host or "127.0.0.1", settings.live_port, memory_limit=settings.live_memory_limit,
+                      log_path=settings.data_dir / "live-proxy.log",
+                      cors_origins=OriginRules(settings).viewer_origin_patterns(settings.port)).start()
     print(f"crossview serve: live view at {settings.live_url or proxy.url} (rerun's gRPC proxy, pid "
           f"{proxy.proc.pid}; connect a viewer with: rerun {settings.live_url or proxy.url})", file=sys.stderr, flush=True)
     return proxy

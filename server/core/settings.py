@@ -8,7 +8,7 @@ from __future__ import annotations
 from functools import lru_cache
 from pathlib import Path
 
-from pydantic import Field
+from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 
@@ -27,8 +27,18 @@ class Settings(BaseSettings):
     max_image_pixels: int = Field(default=40_000_000, gt=0, description="width x height of one image or mask")
     thumbnail_px: int = Field(default=128, gt=0, description="longer side of listing thumbnails")
     sqlite_busy_timeout_ms: int = Field(default=30_000, ge=0)
-    # Origins allowed to read recordings (rerun's web viewer); every other route sends no CORS header.
-    recording_cors_origins: list[str] = ["*"]
+    # Browser origins (docs/security/origins.md). A request's Host must be a loopback name or one of
+    # allowed_hosts ("name" on any port, "name:port" on that port; "*" turns the check off); an
+    # unsafe method sent by a page must come from the server's own origin or one of allowed_origins.
+    allowed_hosts: list[str] = Field(default=[], description="Host names besides 127.0.0.1, localhost, [::1]")
+    allowed_origins: list[str] = Field(default=[], description="page origins besides the server's own that "
+                                                               "may write (e.g. a TLS proxy's https://...)")
+    # Other origins allowed to read recordings (e.g. https://app.rerun.io; "*" for any). The bundled
+    # viewer is served by this server (/viewer/), so its own origin always may; no other route sends CORS.
+    recording_cors_origins: list[str] = []
+    # Recording links (GET /api/runs/{run} -> recording_url) are signed with a key in the data folder
+    # and valid this long: what the viewer and `rerun <url>` open without a token header.
+    recording_link_seconds: int = Field(default=900, gt=0, le=7 * 24 * 3600)
     # Workers (docs/service.md, "Workers"): a run whose lease is not renewed for lease_seconds goes
     # back to the queue; the sweeper looks for lapsed leases every lease_sweep_seconds. Tests
     # shorten both.
@@ -39,8 +49,25 @@ class Settings(BaseSettings):
     # (default: rerun+http://<the host the worker reached this server at>:<live_port>/proxy).
     live: bool = Field(default=False, description="run rerun's gRPC proxy and have workers stream to it")
     live_port: int = Field(default=9876, gt=0, lt=65536, description="the proxy's port")
+    live_host: str | None = Field(default=None, description="the address the proxy binds (it has no token): "
+                                                            "default 127.0.0.1 whatever the server's host")
     live_url: str | None = Field(default=None, description="the proxy's URL as workers and viewers reach it")
     live_memory_limit: str = Field(default="1GiB", description="what the proxy buffers for late viewers")
+
+    @field_validator("allowed_hosts")
+    @classmethod
+    def _hosts(cls, value: list[str]) -> list[str]:
+        from server.core.origins import check_allowed_host
+
+        return [check_allowed_host(v) for v in value]
+
+    @field_validator("allowed_origins", "recording_cors_origins")
+    @classmethod
+    def _origins(cls, value: list[str], info) -> list[str]:
+        from server.core.origins import normal_origin
+
+        star = info.field_name == "recording_cors_origins"
+        return [v.strip() if star and v.strip() == "*" else normal_origin(v) for v in value]
 
     @property
     def resolved_database_url(self) -> str:

@@ -43,11 +43,16 @@ def bind_address(host: str) -> str:
 
 
 class LiveProxy:
-    def __init__(self, host: str, port: int, *, memory_limit: str = "1GiB", log_path: Path | None = None):
+    """``cors_origins``: the origins (rerun's glob patterns) of pages that may read the stream in a
+    browser, besides rerun's own default (http and https on 127.0.0.1 and localhost, any port)."""
+
+    def __init__(self, host: str, port: int, *, memory_limit: str = "1GiB", log_path: Path | None = None,
+                 cors_origins: list[str] = ()):
         self.host = bind_address(host)
         self.port = port
         self.memory_limit = memory_limit
         self.log_path = Path(log_path) if log_path else None
+        self.cors_origins = list(cors_origins)
         self.proc: subprocess.Popen | None = None
 
     @property
@@ -61,12 +66,14 @@ class LiveProxy:
         if not binary.is_file():
             raise RuntimeError(f"no rerun CLI at {binary} (the rerun-sdk wheel installs it; or set RERUN_CLI_PATH)")
         self._check_port_free()  # else the wait below would take another program's port for the proxy
-        # The web viewer crossview serves is another origin than the proxy's port: without a CORS
-        # pattern rerun allows localhost origins only, so a browser on a lab's network could not
-        # watch. The proxy has no authentication of its own (anyone who reaches its port can read
-        # it), so allowing every origin opens nothing a direct client could not already do.
+        # The web viewer crossview serves is another origin than the proxy's port: rerun answers
+        # CORS to loopback origins only unless told, so the server's other names are passed (a
+        # browser on a lab's network watches through them). Never every origin: the proxy has no
+        # token, and any page in a user's browser could then read every live run.
         command = [str(binary), "--serve-grpc", "--bind", self.host, "--port", str(self.port),
-                   "--server-memory-limit", self.memory_limit, "--cors-allow-origin", "*"]
+                   "--server-memory-limit", self.memory_limit]
+        for origin in self.cors_origins:
+            command += ["--cors-allow-origin", origin]
         out = open(self.log_path, "ab") if self.log_path else subprocess.DEVNULL
         try:
             self.proc = subprocess.Popen(command, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,

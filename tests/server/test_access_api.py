@@ -79,13 +79,16 @@ def test_uploads_over_the_limit_answer_413(settings, synth_folder):
 
 @pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
 def test_cors_is_closed_except_for_reads_of_recordings(api):
-    origin = {"Origin": "https://app.rerun.io"}
+    # By default only the server's own origin (its bundled viewer) is answered; configured origins
+    # and refusals of others: tests/security/test_origins.py.
+    own = f"http://127.0.0.1:{api.server.port}"
+    origin = {"Origin": own}
     preflight = {**origin, "Access-Control-Request-Method": "POST"}
     assert "access-control-allow-origin" not in api.get("/api/rigs", headers=origin).headers
     assert "access-control-allow-origin" not in api.options("/api/rigs", headers=preflight).headers
     viewer = api.options("/api/runs/1/recording.rrd", headers={**origin, "Access-Control-Request-Method": "GET"})
     assert viewer.status_code == 204
-    assert viewer.headers["access-control-allow-origin"] == "*"
+    assert viewer.headers["access-control-allow-origin"] == own
     assert viewer.headers["access-control-allow-methods"] == "GET, HEAD"
     refused = api.options("/api/runs/1/recording.rrd", headers={**origin, "Access-Control-Request-Method": "PUT"})
     assert refused.status_code == 403 and "access-control-allow-origin" in refused.headers

@@ -215,9 +215,13 @@ def test_the_recording_serves_every_chunk_so_far_with_ranges_and_etags(api, runs
     assert (stale.status_code, len(stale.content)) == (200, 180)  # the client's copy is outdated: all of it
     head = api.head(f"/api/runs/{run}/recording.rrd")
     assert (head.status_code, head.headers["content-length"], head.content) == (200, "180", b"")
-    # rerun's web viewer reads it from another origin; nothing else is CORS-open.
-    cors = api.get(f"/api/runs/{run}/recording.rrd", headers={"Origin": "https://app.rerun.io"})
-    assert cors.headers["access-control-allow-origin"] == "*"
+    # The bundled viewer's origin (the server's own) gets a CORS answer; nothing else is CORS-open
+    # (other origins: tests/security/test_origins.py).
+    own = f"http://127.0.0.1:{api.server.port}"
+    cors = api.get(f"/api/runs/{run}/recording.rrd", headers={"Origin": own})
+    assert cors.headers["access-control-allow-origin"] == own
+    assert "access-control-allow-origin" not in api.get(f"/api/runs/{run}/recording.rrd",
+                                                        headers={"Origin": "https://app.rerun.io"}).headers
     assert "access-control-allow-origin" not in api.get(f"/api/runs/{run}", headers={"Origin": "https://x"}).headers
 
 
@@ -305,16 +309,18 @@ def test_predictions_download_as_png_zip_and_coco_json(api, runs):
     assert bad.status_code == 422 and bad.json()["detail"][0]["loc"] == ["query", "format"]
 
 
-def test_with_tokens_the_recording_also_takes_a_token_in_the_query(api, runs):
+def test_with_tokens_the_recording_takes_a_bearer_header_or_the_run_s_signed_link(api, runs):
     Holder(api).chunk(0, b"rrd")
     _, user = api.services.tokens.create("alice", "user")
     _, worker = api.services.tokens.create("gpu", "worker")
     path = f"/api/runs/{runs[0]}/recording.rrd"
     assert api.get(path).status_code == 401
-    assert api.get(path, params={"token": user}).content == b"rrd"
     assert api.get(path, headers={"Authorization": f"Bearer {user}"}).content == b"rrd"
-    assert api.get(path, params={"token": worker}).status_code == 403
-    assert api.get(path, params={"token": "cv_wrong"}).status_code == 401
+    assert api.get(path, headers={"Authorization": f"Bearer {worker}"}).status_code == 403
+    link = api.get(f"/api/runs/{runs[0]}", headers={"Authorization": f"Bearer {user}"}).json()["recording_url"]
+    assert api.get(link).content == b"rrd"  # no header: what the viewer sends
+    # A token in the query is no longer taken (tests/security/test_origins.py has the details).
+    assert api.get(path, params={"token": user}).status_code == 401
     assert api.get(f"/api/runs/{runs[0]}", headers={"Authorization": f"Bearer {worker}"}).status_code == 403
 
 

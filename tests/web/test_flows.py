@@ -9,6 +9,7 @@ import json
 import re
 import subprocess
 import time
+from urllib.parse import parse_qs, urlparse
 
 import pytest
 
@@ -176,10 +177,12 @@ def test_rig_upload_check_launch_runs_results_viewer(service, page, rig_folder, 
           .filter((t) => { const b = t.getBBox(); return b.x + b.width > svg.viewBox.baseVal.width; })
           .map((t) => t.dataset.key))""")
     assert past_edge == []
+    # The viewer gets the run's recording as a short-lived signed link (run.recording_url), never a token.
     href = page.get_attribute("#open-viewer", "href")
+    [linked] = parse_qs(urlparse(href).query)["url"]
     rrd_url = f"{service.url}/api/runs/{run_id}/recording.rrd"
-    assert href == f"/viewer/?url={rrd_url.replace(':', '%3A').replace('/', '%2F')}"
-    assert page.input_value("#desktop-command") == f"rerun {rrd_url}"
+    assert urlparse(href).path == "/viewer/" and re.fullmatch(re.escape(rrd_url) + r"\?exp=\d+&sig=[\w-]{43}", linked)
+    assert page.input_value("#desktop-command") == f"rerun {linked}"
     with page.expect_download() as download:
         page.click("a[download^='run-']:has-text('recording')")
     assert download.value.path().stat().st_size > 0

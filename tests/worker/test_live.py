@@ -121,15 +121,23 @@ def test_the_file_is_the_same_with_or_without_the_live_tee_and_the_proxy_gets_it
     assert iterations_of(received, "loss/total") == iterations_of(teed_rows, "loss/total") == [1, 10, 20]
 
 
-def test_the_proxy_lets_a_browser_viewer_of_any_origin_connect(proxy):
+def test_the_proxy_lets_browser_viewers_of_the_origins_it_is_given_connect_and_no_others(tmp_path):
     """The web viewer crossview serves is another origin than the proxy; rerun allows loopback
-    origins only unless told, so a browser on a lab's network needs the proxy's CORS answer."""
-    grpc_web = f"http://127.0.0.1:{proxy.port}/rerun.sdk_comms.v1alpha1.MessageProxyService/ReadMessages"
-    for origin in ("http://10.20.30.40:8000", "https://lab.example.org"):
-        answer = httpx.options(grpc_web, headers={"Origin": origin, "Access-Control-Request-Method": "POST",
-                                                  "Access-Control-Request-Headers": "content-type,x-grpc-web"})
-        assert answer.status_code == 200
-        assert answer.headers.get("access-control-allow-origin") == origin, dict(answer.headers)
+    origins only unless told, so a browser on a lab's network needs the proxy's CORS answer, and
+    only for the server's own names (``crossview serve`` passes them; tests/security/test_origins.py)."""
+    started = LiveProxy("127.0.0.1", postgres.free_port(), log_path=tmp_path / "proxy.log",
+                        cors_origins=["http://10.20.30.40:8000", "https://lab.example.org"]).start()
+    try:
+        grpc_web = f"http://127.0.0.1:{started.port}/rerun.sdk_comms.v1alpha1.MessageProxyService/ReadMessages"
+        for origin, allowed in (("http://10.20.30.40:8000", True), ("https://lab.example.org", True),
+                                ("http://127.0.0.1:8000", True), ("https://attacker.example", False),
+                                ("http://10.20.30.40:8001", False)):
+            answer = httpx.options(grpc_web, headers={"Origin": origin, "Access-Control-Request-Method": "POST",
+                                                      "Access-Control-Request-Headers": "content-type,x-grpc-web"})
+            assert answer.status_code == 200
+            assert answer.headers.get("access-control-allow-origin") == (origin if allowed else None), origin
+    finally:
+        started.stop()
 
 
 def test_an_unreachable_proxy_is_warned_about_once_and_the_run_records_to_its_file(tmp_path, caplog):

@@ -13,6 +13,7 @@ from fastapi.security import HTTPAuthorizationCredentials
 from server.api.deps import ServicesDep, UserDep, bearer_scheme, require_user
 from server.core.domain import TokenInfo
 from server.services.live_proxy import live_url
+from server.services.recording_links import recording_link
 from server.api.errors import ERRORS, ErrorRead, http_errors
 from server.api.schemas.runs import MetricSeriesRead, MetricsRead, RunListedRead, RunPage, RunRead, RunState
 
@@ -52,6 +53,7 @@ def read_run(run: RunId, request: Request, services: ServicesDep, _: UserDep) ->
         read = RunRead.of(services.runs.get(run))
     if read.state == "running":  # its worker tees to the proxy (serve --live) only while it runs
         read.live_url = live_url(services.settings, request.url.hostname)
+    read.recording_url = recording_link(services.settings.data_dir, run, services.settings.recording_link_seconds)
     return read
 
 
@@ -105,15 +107,30 @@ def metric_names(names: list[str] | None) -> list[str] | None:
     return [n for item in names or [] for n in item.split(",") if n] or None
 
 
-def recording_reader(services: ServicesDep,
-                     credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer_scheme)],
-                     token: Annotated[str | None, Query(description="a user token, for viewers that cannot send "
-                                                        "an Authorization header (rerun's web viewer)")] = None
-                     ) -> TokenInfo:
-    from server.api.deps import current_token
+# Who reads a recording through a signed link (recording_url): that link's holder, for that run only.
+RECORDING_LINK = TokenInfo(id=-1, name="recording link", role="link", created_at=None)  # type: ignore[arg-type]
 
-    if credentials is None and token:
-        credentials = HTTPAuthorizationCredentials(scheme="Bearer", credentials=token)
+
+def recording_reader(run: RunId, services: ServicesDep,
+                     credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer_scheme)],
+                     exp: Annotated[str | None, Query(description="with sig: a signed link's expiry (recording_url "
+                                                      "of GET /api/runs/{run})")] = None,
+                     sig: Annotated[str | None, Query(description="with exp: a signed link's signature")] = None,
+                     token: Annotated[str | None, Query(description="not accepted (401): a token in a URL reaches "
+                                                        "logs; use recording_url")] = None) -> TokenInfo:
+    """A bearer token, or a signed link (what the viewer and ``rerun <url>`` send: no header)."""
+    from server.api.deps import current_token
+    from server.services.recording_links import verify
+
+    if token is not None:
+        raise HTTPException(status.HTTP_401_UNAUTHORIZED, "?token= is not accepted (a token in a URL reaches logs "
+                            "and histories): send Authorization: Bearer, or use the run's recording_url, a signed "
+                            f"link (GET /api/runs/{run})")
+    if exp is not None or sig is not None:
+        if not verify(services.settings.data_dir, run, exp, sig):
+            raise HTTPException(status.HTTP_401_UNAUTHORIZED, f"recording link: invalid or expired signature "
+                                f"(GET /api/runs/{run} gives a fresh recording_url)")
+        return RECORDING_LINK
     return require_user(current_token(services, credentials))
 
 

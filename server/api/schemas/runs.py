@@ -120,6 +120,9 @@ class RunRead(RunSummaryRead):
     result: dict[str, Any] | None
     live_url: str | None = Field(default=None, description="while the run is running on a server started with "
                                  "--live: the rerun gRPC proxy its worker streams to (open it in a rerun viewer)")
+    recording_url: str | None = Field(default=None, description="on GET /api/runs/{run}: its recording as a "
+                                      "short-lived signed link (CROSSVIEW_RECORDING_LINK_SECONDS), opened without a "
+                                      "token header (the web viewer, `rerun <url>`)")
 
     @classmethod
     def of(cls, run: RunRecord) -> "RunRead":

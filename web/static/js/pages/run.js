@@ -1,6 +1,6 @@
 // #/runs/:id: one run: state, loss and metric curves (other runs of its comparison can be overlaid),
 // the log tail, downloads, and its recording in the rerun web viewer bundled with the rerun-sdk.
-import { get, token } from "../api.js";
+import { get } from "../api.js";
 import { clear, errorBox, fmt, h, keepFocus } from "../dom.js";
 import { PALETTE, lineChart } from "../svg.js";
 import { runActions } from "./comparison.js";
@@ -8,9 +8,17 @@ import { runActions } from "./comparison.js";
 const POLL_MS = 2000;
 const FINISHED = new Set(["succeeded", "failed", "cancelled"]);
 
-function recordingUrl(id) {
-  const t = token();
-  return `${location.origin}/api/runs/${id}/recording.rrd${t ? `?token=${encodeURIComponent(t)}` : ""}`;
+// The run's recording as a short-lived signed link (run.recording_url: no token in it), made
+// absolute for the viewer and the desktop command; refreshed before it expires.
+const LINK_REFRESH_MS = { min: 30_000, max: 600_000 };
+
+function recordingUrl(run) {
+  return `${location.origin}${run.recording_url}`;
+}
+
+function refreshDelay(run) {
+  const expires = Number(new URL(run.recording_url, location.origin).searchParams.get("exp")) * 1000;
+  return Math.min(LINK_REFRESH_MS.max, Math.max(LINK_REFRESH_MS.min, (expires - Date.now()) / 2));
 }
 
 // Curves of one group of metrics (loss/* or metric/*) for the run and the runs overlaid on it.
@@ -41,16 +49,23 @@ export async function runPage(main, id) {
   // Filled while the run runs on a server started with --live (run.live_url): the viewer connects
   // to rerun's gRPC proxy and receives each iteration as the worker logs it.
   const live = h("div", { id: "live-view" });
-  const rrd = recordingUrl(id);
-  const viewer = `/viewer/?url=${encodeURIComponent(rrd)}`;
+  const openViewer = h("a", { class: "button-like", id: "open-viewer", target: "_blank" }, "Open in viewer");
+  const desktop = h("input", { id: "desktop-command", class: "command", readonly: true, size: 60 });
+  const recordingDownload = h("a", { download: `run-${id}.rrd` }, "recording (.rrd)");
+  function showLinks(r) {
+    const rrd = recordingUrl(r);
+    openViewer.href = `/viewer/?url=${encodeURIComponent(rrd)}`;
+    desktop.value = `rerun ${rrd}`;
+    recordingDownload.href = r.recording_url;
+  }
+  showLinks(run);
   const downloads = h("section", { "aria-labelledby": "downloads-title" }, h("h2", { id: "downloads-title" }, "Recording and downloads"),
-    h("p", {}, h("a", { class: "button-like", id: "open-viewer", href: viewer, target: "_blank" }, "Open in viewer"),
-      " the rerun web viewer shipped with the installed rerun-sdk (also while the run goes)."),
+    h("p", {}, openViewer, " the rerun web viewer shipped with the installed rerun-sdk (also while the run goes)."),
     live,
-    h("p", {}, h("label", { for: "desktop-command" }, "Desktop viewer: "),
-      h("input", { id: "desktop-command", class: "command", readonly: true, value: `rerun ${rrd}`, size: 60 })),
+    h("p", {}, h("label", { for: "desktop-command" }, "Desktop viewer: "), desktop,
+      h("span", { class: "hint" }, " (the link is valid for a while; this page renews it)")),
     h("ul", { class: "downloads" },
-      h("li", {}, h("a", { href: `/api/runs/${id}/recording.rrd`, download: `run-${id}.rrd` }, "recording (.rrd)")),
+      h("li", {}, recordingDownload),
       h("li", {}, h("a", { href: `/api/runs/${id}/checkpoint`, download: "" }, "checkpoint (.pt)")),
       h("li", {}, h("a", { href: `/api/runs/${id}/predictions`, download: "" }, "predicted masks (PNG in a zip)")),
       h("li", {}, h("a", { href: `/api/runs/${id}/predictions?format=coco`, download: `run-${id}-predictions.json` }, "predicted masks (COCO RLE JSON)"))));
@@ -62,7 +77,16 @@ export async function runPage(main, id) {
     downloads);
 
   const cache = new Map();
-  let timer = null, stopped = false;
+  let timer = null, linkTimer = null, stopped = false;
+  async function renewLinks() {
+    let fresh = run;
+    try {
+      fresh = await get(`/api/runs/${id}`);
+      showLinks(fresh);
+    } catch (_) { /* the links stay; the next renewal tries again */ }
+    if (!stopped) linkTimer = setTimeout(renewLinks, refreshDelay(fresh));
+  }
+  linkTimer = setTimeout(renewLinks, refreshDelay(run));
   async function metricsOf(r, force) {
     if (!force && cache.has(r.id)) return cache.get(r.id);
     const m = await get(`/api/runs/${r.id}/metrics?max_points=500`);
@@ -114,5 +138,5 @@ export async function runPage(main, id) {
   function poke() { clearTimeout(timer); tick(); }
   overlay.addEventListener("change", poke);
   await tick();
-  return () => { stopped = true; clearTimeout(timer); };
+  return () => { stopped = true; clearTimeout(timer); clearTimeout(linkTimer); };
 }
