@@ -33,7 +33,7 @@ services:
       - >-
         test -s /shared/worker-token ||
         crossview token create compose-workers --role worker > /shared/worker-token;
-        exec crossview serve --host 0.0.0.0 --port 8000 --workers 0
+        exec crossview serve --host 0.0.0.0 --port 8000 --workers 0 --allowed-host server
     environment:
       CROSSVIEW_DATABASE_URL: postgresql+psycopg://crossview:crossview@postgres:5432/crossview
       CROSSVIEW_DATA_DIR: /data

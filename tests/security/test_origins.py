@@ -126,6 +126,24 @@ def test_hosts_given_to_crossview_serve_and_in_the_setting_pass(settings):
                 assert answer.json() == host_refused(host)
 
 
+@pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)  # refused before any database is opened
+def test_a_malformed_allowed_host_stops_crossview_serve(settings):
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "CROSSVIEW_DATA_DIR": str(settings.data_dir),
+           "CROSSVIEW_DATABASE_URL": settings.resolved_database_url}
+    for args, extra, message in (
+            (["--allowed-host", "lab/server"], {}, "'lab/server' is not a host name"),
+            (["--allowed-origin", "lab.example.org"], {}, "'lab.example.org' is not an origin"),
+            ([], {"CROSSVIEW_ALLOWED_HOSTS": '["lab server"]'}, "'lab server' is not a host name")):
+        done = subprocess.run([sys.executable, "-m", "crossview.cli", "serve", "--workers", "0", "--port",
+                               str(postgres.free_port()), *args], env={**env, **extra}, capture_output=True,
+                              text=True, timeout=300)
+        assert done.returncode == 2 and message in done.stderr, (args, extra, done.stderr[-2000:])
+
+
 # ---------------------------------------------------------------------------------------- Origin
 
 
@@ -386,6 +404,14 @@ def test_the_live_proxy_binds_loopback_and_answers_cors_to_the_servers_origins_o
                        f"http://127.0.0.1:{port}"):
             answer = proxy_preflight(live, origin)
             assert answer.headers.get("access-control-allow-origin") == origin, (origin, dict(answer.headers))
+        # What stays open (docs/security/origins.md, "What a page can still do"): rerun answers CORS
+        # to every loopback origin, and checks no Host, so a page on another local port, or a page
+        # rebound to 127.0.0.1 on the proxy's port, can still read the live stream.
+        assert proxy_preflight(live, "http://localhost:1").headers.get("access-control-allow-origin") == \
+            "http://localhost:1"
+        rebound = httpx.options(f"http://127.0.0.1:{live}/rerun.sdk_comms.v1alpha1.MessageProxyService/ReadMessages",
+                                headers={"Host": f"attacker.example:{live}"}, timeout=30)
+        assert rebound.status_code == 200
 
 
 def test_the_live_proxy_binds_another_address_only_when_asked(settings):

@@ -89,6 +89,14 @@ def test_a_page_of_another_loopback_origin_cannot_drive_the_server(service, page
         img.onerror = () => resolve("refused");
         img.src = `${server}/api/rigs/${rig}/frames/0/hull?target=cam01`;
       });
+      // The classic cross-site request forgery: an HTML form posted into a hidden frame.
+      const sink = document.createElement("iframe");
+      sink.name = "sink"; sink.hidden = true;
+      document.body.append(sink);
+      const csrf = document.createElement("form");
+      csrf.method = "post"; csrf.action = `${server}/api/runs/${run}/cancel`; csrf.target = "sink";
+      document.body.append(csrf);
+      await new Promise((resolve) => { sink.onload = resolve; csrf.submit(); setTimeout(resolve, 10000); });
       // The UI in a frame of this page (clickjacking): the browser refuses to show it.
       const frame = document.createElement("iframe");
       frame.src = `${server}/`;
@@ -100,7 +108,7 @@ def test_a_page_of_another_loopback_origin_cannot_drive_the_server(service, page
     }""", {"server": service.url, "run": run, "rig": rig,
            "calibration": (queued["folder"] / "rig.json").read_text()})
     shot(page, "17-other-origin-refused")
-    [framed] = [f for f in page.frames if f != page.main_frame]
+    [framed] = [f for f in page.frames if f != page.main_frame and f.name != "sink"]
     assert framed.url.startswith("chrome-error://"), framed.url  # blocked by frame-ancestors 'self'
 
     # Nothing the page sent worked: opaque or failed answers in the page, 403 on the network.
@@ -109,7 +117,8 @@ def test_a_page_of_another_loopback_origin_cannot_drive_the_server(service, page
     assert results["delete"] == "error: TypeError" and results["read"] == "error: TypeError", results
     assert results["image"] == "refused", results
     statuses = {(method, url.split(service.url, 1)[1]): status for method, url, status in seen}
-    assert statuses[("POST", f"/api/runs/{run}/cancel")] == 403, seen
+    cancels = [status for method, url, status in seen if (method, url) == ("POST", f"{service.url}/api/runs/{run}/cancel")]
+    assert len(cancels) >= 2 and set(cancels) == {403}, seen  # the fetches and the form
     assert statuses[("POST", f"/api/rigs/{rig}/calibration")] == 403, seen
     assert statuses[("POST", "/api/rigs")] == 403, seen
     # (The image's 403 is JSON, which Chromium's ORB keeps from the page and from Playwright: on main
