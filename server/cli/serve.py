@@ -115,9 +115,8 @@ def start_live_proxy(settings):
     """``--live``: rerun's gRPC proxy on the server's address (server/services/live_proxy.py); None without it."""
     if not settings.live:
         return None
-    from server.services.live_proxy import LiveProxy
-
     from server.core.origins import OriginRules
+    from server.services.live_proxy import LiveProxy
 
     settings.data_dir.mkdir(parents=True, exist_ok=True)
     # Loopback unless asked (--live-host): the proxy has no token. Pages of the server's own names

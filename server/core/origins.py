@@ -16,6 +16,20 @@ ORIGIN = re.compile(r"(https?)://(\[[0-9a-f:.]+\]|[a-z0-9](?:[a-z0-9._-]*[a-z0-9
 DEFAULT_PORTS = {"http": 80, "https": 443}
 
 
+def is_loopback(host: str | None) -> bool:
+    """``localhost`` or a loopback address (``127.0.0.1``, ``::1``, ``[::1]``)."""
+    import ipaddress
+
+    if not host:
+        return False
+    if host.lower() == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False
+
+
 def split_host(value: str) -> tuple[str, int | None] | None:
     """``"Name:8000"`` -> ``("name", 8000)``, ``"[::1]"`` -> ``("[::1]", None)``; None when it is
     not a host name with an optional port."""

@@ -121,10 +121,15 @@ class LiveProxy:
 def live_url(settings, host: str | None) -> str | None:
     """The live proxy's URL as a client that reached this server at ``host`` reaches it (a worker
     in its claim, a browser on a run's page): CROSSVIEW_LIVE_URL when set, else that host on the
-    proxy's port; None when the server has no live view."""
+    proxy's port; None when the server has no live view, or when its proxy listens on loopback
+    only and the client came by another name."""
+    from server.core.origins import is_loopback
+
     if not settings.live:
         return None
     if settings.live_url:
         return settings.live_url
+    if (settings.live_host is None or is_loopback(settings.live_host)) and not is_loopback(host or "127.0.0.1"):
+        return None  # the proxy listens on loopback only (no --live-host): unreachable from that client
     host = host or "127.0.0.1"
     return f"rerun+http://{f'[{host}]' if ':' in host else host}:{settings.live_port}/proxy"

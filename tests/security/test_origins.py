@@ -434,3 +434,17 @@ def test_the_live_url_is_given_only_to_authenticated_users(settings):
         # The URL is built from the Host the client used, so only an allowed name can shape it.
         refused = api.get(f"/api/runs/{run}", headers={"Authorization": f"Bearer {user}", "Host": "attacker.example"})
         assert (refused.status_code, refused.json()) == (400, host_refused("attacker.example"))
+
+
+def test_the_live_url_names_a_loopback_proxy_only_to_loopback_clients(settings):
+    """Without --live-host the proxy listens on 127.0.0.1: a client that came by a lab name (a
+    browser, a remote worker's claim) gets no URL it could not reach; with --live-host it does."""
+    lab = settings.model_copy(update={"live": True, "live_port": 9876, "allowed_hosts": ["lab-server"]})
+    with serving(lab) as api:
+        run = running_run_with_recording(api.services)
+        assert api.get(f"/api/runs/{run}").json()["live_url"] == "rerun+http://127.0.0.1:9876/proxy"
+        assert api.get(f"/api/runs/{run}", headers={"Host": "lab-server:8000"}).json()["live_url"] is None
+    with serving(lab.model_copy(update={"live_host": "0.0.0.0"})) as api:
+        run = api.services.runs.list(state="running")[0].id
+        assert api.get(f"/api/runs/{run}", headers={"Host": "lab-server:8000"}).json()["live_url"] == \
+            "rerun+http://lab-server:9876/proxy"
