@@ -43,11 +43,16 @@ def bind_address(host: str) -> str:
 
 
 class LiveProxy:
-    def __init__(self, host: str, port: int, *, memory_limit: str = "1GiB", log_path: Path | None = None):
+    """``cors_origins``: the origins (rerun's glob patterns) of pages that may read the stream in a
+    browser, besides rerun's own default (http and https on 127.0.0.1 and localhost, any port)."""
+
+    def __init__(self, host: str, port: int, *, memory_limit: str = "1GiB", log_path: Path | None = None,
+                 cors_origins: list[str] = ()):
         self.host = bind_address(host)
         self.port = port
         self.memory_limit = memory_limit
         self.log_path = Path(log_path) if log_path else None
+        self.cors_origins = list(cors_origins)
         self.proc: subprocess.Popen | None = None
 
     @property
@@ -61,12 +66,14 @@ class LiveProxy:
         if not binary.is_file():
             raise RuntimeError(f"no rerun CLI at {binary} (the rerun-sdk wheel installs it; or set RERUN_CLI_PATH)")
         self._check_port_free()  # else the wait below would take another program's port for the proxy
-        # The web viewer crossview serves is another origin than the proxy's port: without a CORS
-        # pattern rerun allows localhost origins only, so a browser on a lab's network could not
-        # watch. The proxy has no authentication of its own (anyone who reaches its port can read
-        # it), so allowing every origin opens nothing a direct client could not already do.
+        # The web viewer crossview serves is another origin than the proxy's port: rerun answers
+        # CORS to loopback origins only unless told, so the server's other names are passed (a
+        # browser on a lab's network watches through them). Never every origin: the proxy has no
+        # token, and any page in a user's browser could then read every live run.
         command = [str(binary), "--serve-grpc", "--bind", self.host, "--port", str(self.port),
-                   "--server-memory-limit", self.memory_limit, "--cors-allow-origin", "*"]
+                   "--server-memory-limit", self.memory_limit]
+        for origin in self.cors_origins:
+            command += ["--cors-allow-origin", origin]
         out = open(self.log_path, "ab") if self.log_path else subprocess.DEVNULL
         try:
             self.proc = subprocess.Popen(command, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
@@ -114,10 +121,15 @@ class LiveProxy:
 def live_url(settings, host: str | None) -> str | None:
     """The live proxy's URL as a client that reached this server at ``host`` reaches it (a worker
     in its claim, a browser on a run's page): CROSSVIEW_LIVE_URL when set, else that host on the
-    proxy's port; None when the server has no live view."""
+    proxy's port; None when the server has no live view, or when its proxy listens on loopback
+    only and the client came by another name."""
+    from server.core.origins import is_loopback
+
     if not settings.live:
         return None
     if settings.live_url:
         return settings.live_url
+    if (settings.live_host is None or is_loopback(settings.live_host)) and not is_loopback(host or "127.0.0.1"):
+        return None  # the proxy listens on loopback only (no --live-host): unreachable from that client
     host = host or "127.0.0.1"
     return f"rerun+http://{f'[{host}]' if ':' in host else host}:{settings.live_port}/proxy"
