@@ -4,6 +4,7 @@ service opened on it; a real uvicorn on loopback in a thread (``api``) or as a p
 from __future__ import annotations
 
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -146,14 +147,17 @@ def synth_folder(tmp_path_factory):
 
 
 @contextmanager
-def serve_process(settings, *args: str, env: dict | None = None, timeout: float = 60):
-    """``crossview serve`` as a real process on a free loopback port; yields its base URL."""
+def serve_process(settings, *args: str, env: dict | None = None, timeout: float = 60, prefix: tuple[str, ...] = (),
+                  stop: int = signal.SIGTERM):
+    """``crossview serve`` as a real process on a free loopback port; yields its base URL. ``prefix``
+    runs it under another command (``unshare``, tests/security/test_local_worker_tokens.py), which
+    is sent ``stop`` at the end."""
     port = postgres.free_port()
     environment = {**os.environ, "CROSSVIEW_DATA_DIR": str(settings.data_dir),
                    "CROSSVIEW_DATABASE_URL": settings.resolved_database_url, **(env or {})}
     log = Path(settings.data_dir).parent / f"serve-{port}.log"
     with open(log, "wb") as out:
-        proc = subprocess.Popen([sys.executable, "-m", "crossview.cli", "serve", "--port", str(port), *args],
+        proc = subprocess.Popen([*prefix, sys.executable, "-m", "crossview.cli", "serve", "--port", str(port), *args],
                                 env=environment, stdout=out, stderr=subprocess.STDOUT)
     url = f"http://127.0.0.1:{port}"
     try:
@@ -171,7 +175,7 @@ def serve_process(settings, *args: str, env: dict | None = None, timeout: float 
             time.sleep(0.1)
         yield url
     finally:
-        proc.terminate()
+        proc.send_signal(stop)
         try:
             proc.wait(timeout=20)
         except subprocess.TimeoutExpired:

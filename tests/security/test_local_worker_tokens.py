@@ -1,0 +1,77 @@
+"""Issue 20, point 8 (tokens): the worker token ``crossview serve --workers N`` makes for its local
+workers has a name no other start can take, and the tokens left behind by a server that did not
+stop cleanly are revoked at the next start on that host. Real ``crossview serve`` processes, on
+SQLite and Postgres."""
+from __future__ import annotations
+
+import re
+import signal
+import socket
+import subprocess
+
+import pytest
+
+from tests.server.conftest import serve_process
+from tests.worker.service import wait_for
+
+HOST = socket.gethostname()
+
+
+def local_tokens(services) -> set[str]:
+    return {t.name for t in services.tokens.list() if t.name.startswith("local-workers-")}
+
+
+def pid_namespaces_work() -> bool:
+    try:
+        return subprocess.run(["unshare", "--pid", "--fork", "--mount-proc", "true"], capture_output=True,
+                              timeout=30).returncode == 0
+    except (OSError, subprocess.TimeoutExpired):
+        return False
+
+
+def in_a_pid_namespace(on_exit: str) -> tuple[str, ...]:
+    """``crossview serve`` as pid 1 of a new pid namespace, as in a container; when ``unshare`` is
+    killed (it ignores SIGTERM) the server gets ``on_exit``."""
+    return ("unshare", "--pid", "--fork", "--mount-proc", f"--kill-child={on_exit}")
+
+
+@pytest.mark.skipif(not pid_namespaces_work(), reason="needs unshare --pid (root or user namespaces)")
+def test_a_restart_with_the_same_pid_after_an_unclean_stop_starts_and_revokes_the_stale_token(settings, services):
+    from server.store.models import Worker
+
+    services.tokens.create("alice", "user")  # the server requires tokens: local workers get one
+    with serve_process(settings, "--workers", "1", prefix=in_a_pid_namespace("SIGKILL"), stop=signal.SIGKILL):
+        [first] = local_tokens(services)
+    assert local_tokens(services) == {first}  # killed: nobody revoked it
+    with serve_process(settings, "--workers", "1", prefix=in_a_pid_namespace("SIGTERM"), stop=signal.SIGKILL) as url:
+        [second] = local_tokens(services)
+        assert second != first
+        assert re.fullmatch(rf"local-workers-{re.escape(HOST)}-1-[0-9a-f]{{8}}", second), second
+        [second_id] = [t.id for t in services.tokens.list() if t.name == second]
+
+        def registered():
+            with services.db.read() as s:
+                return s.query(Worker.token_id).filter(Worker.token_id == second_id).count()
+        wait_for(registered, 120, "the local worker to register with the new token")
+        log = (settings.data_dir.parent / f"serve-{url.rsplit(':', 1)[1]}.log").read_text()
+        assert "Traceback" not in log
+        assert f"crossview serve: revoked 1 stale local-worker token(s) of this host: {first}" in log
+    wait_for(lambda: not local_tokens(services), 60, "the server to stop and revoke its workers' token")
+
+
+def test_stale_local_worker_tokens_are_revoked_at_start_and_a_running_servers_are_kept(settings, services):
+    assert re.fullmatch(r"[A-Za-z0-9.-]{1,40}", HOST), HOST
+    services.tokens.create("alice", "user")
+    dead = subprocess.Popen(["true"])  # a pid no process has now
+    dead.wait()
+    stale = {f"local-workers-{HOST}-{dead.pid}-0123abcd", f"local-workers-{dead.pid}"}
+    for name in stale:
+        services.tokens.create(name, "worker")
+    with serve_process(settings, "--workers", "1"):
+        [first] = local_tokens(services)
+        assert first not in stale
+        with serve_process(settings, "--workers", "0"):  # another server on the same database
+            assert local_tokens(services) == {first}
+        assert local_tokens(services) == {first}
+    assert local_tokens(services) == set()
+    assert {t.name for t in services.tokens.list()} == {"alice"}
