@@ -17,6 +17,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     from server.api.routes import spec as spec_routes
     from server.api.routes import worker as worker_routes
     from server.api.routes import web
+    from server.services import access
     from server.services.container import Services
     from server.services.sweeper import LeaseSweeper
 
@@ -25,6 +26,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app: FastAPI):
         services = Services.open(settings)
+        services.access = access.decide(settings, services.tokens)  # fixed now, for the app's life
         services.start_background()
         app.state.services = services
         sweeper = LeaseSweeper(services.runs, settings.lease_sweep_seconds).start()

@@ -18,7 +18,9 @@ def get_services(request: Request) -> Services:
 
 ServicesDep = Annotated[Services, Depends(get_services)]
 
-# Who asks when the server has no token at all (it then binds loopback only).
+# Who asks without a token on a server whose access mode is open-on-loopback (server/services/
+# access.py). It is no wildcard: it speaks only for the workers registered without a token
+# (server/api/routes/worker.py), and those only for the runs they hold (the store's lease checks).
 LOCAL = TokenInfo(id=0, name="local", role="local", created_at=None)  # type: ignore[arg-type]
 
 
@@ -30,7 +32,7 @@ def current_token(services: ServicesDep,
             raise HTTPException(status.HTTP_401_UNAUTHORIZED, "unknown or revoked token",
                                 headers={"WWW-Authenticate": "Bearer"})
         return token
-    if services.tokens.count_active() == 0:
+    if services.access is not None and services.access.is_open():
         return LOCAL
     raise HTTPException(status.HTTP_401_UNAUTHORIZED, "missing bearer token (Authorization: Bearer <token>)",
                         headers={"WWW-Authenticate": "Bearer"})

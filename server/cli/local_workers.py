@@ -3,17 +3,67 @@
 They are separate processes that speak HTTP to the server like any remote worker (the server
 never imports the worker). Each gets its share of the machine's cores for torch and numba, so
 that together they never exceed them; each exits when the server's process is gone. When the
-server has tokens, the local workers get a worker token of their own for as long as they run.
+server requires tokens, the local workers get a worker token of their own for as long as they run:
+``local-workers-<host>-<pid>-<random>`` (a name no other start takes, even one that gets the same
+pid, the rule in containers). A server that did not stop cleanly leaves its token active; the next
+start on that host revokes it (:func:`stale_tokens`).
 """
 from __future__ import annotations
 
 import os
+import re
+import secrets
 import signal
+import socket
 import subprocess
 import sys
 from pathlib import Path
 
 THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMBA_NUM_THREADS")
+TOKEN_PREFIX = "local-workers-"
+# local-workers-<host>-<pid>-<8 hex>, and the name before issue 20: local-workers-<pid>.
+_TOKEN_NAME = re.compile(rf"{TOKEN_PREFIX}(?:(?P<host>[A-Za-z0-9.-]+)-(?P<pid>\d+)-[0-9a-f]{{8}}|(?P<old>\d+))")
+
+
+def this_host() -> str:
+    """The host part of the token names: the host name in letters, digits, ``.`` and ``-``, at most 40."""
+    return re.sub(r"[^A-Za-z0-9.-]", "-", socket.gethostname())[:40] or "host"
+
+
+def token_name(pid: int | None = None) -> str:
+    return f"{TOKEN_PREFIX}{this_host()}-{os.getpid() if pid is None else pid}-{secrets.token_hex(4)}"
+
+
+def serving(pid: int) -> bool:
+    """Whether ``pid`` is another ``crossview serve`` process of this host (alive, not this one)."""
+    if pid == os.getpid():
+        return False  # the server that had this pid is gone: this process has it now
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        pass
+    try:
+        argv = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+    except FileNotFoundError:
+        return not Path("/proc/self").exists()  # no /proc to tell (not Linux): alive counts as serving
+    except OSError:
+        return True
+    return b"serve" in argv and any(b"crossview" in a for a in argv)
+
+
+def stale_tokens(names: list[str]) -> list[str]:
+    """The local-worker tokens among ``names`` whose server is gone: made on this host (or named
+    the old way, without a host) by a process that is no ``crossview serve`` any more."""
+    stale = []
+    for name in names:
+        match = _TOKEN_NAME.fullmatch(name)
+        if match is None or match["host"] not in (None, this_host()):
+            continue
+        if not serving(int(match["pid"] or match["old"])):
+            stale.append(name)
+    return stale
 
 
 def available_cores() -> int:

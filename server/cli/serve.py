@@ -1,13 +1,16 @@
 """Run the crossview service: ``crossview serve [--host H] [--port P] [--data-dir D] [--workers N] [--live]``.
 
 SQLite at ``<data dir>/crossview.db`` unless CROSSVIEW_DATABASE_URL (or --database-url) names
-another database; the database is migrated to head before the server answers. Without any
-token (``crossview token create``) the server binds only a loopback address.
+another database; the database is migrated to head before the server answers. Its access mode
+is fixed here and printed (server/services/access.py): open on loopback only while the database
+never required tokens and ``--require-tokens`` is not given. Without any token (``crossview token
+create``) the server binds only a loopback address. The access log goes through
+server/core/redaction.py: no token reaches it.
 """
 from __future__ import annotations
 
 import argparse
-import ipaddress
+import copy
 import signal
 import sys
 
@@ -18,6 +21,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--data-dir", default=None, help="data folder (default CROSSVIEW_DATA_DIR or ./crossview-data)")
     parser.add_argument("--database-url", default=None, help="SQLAlchemy URL (default CROSSVIEW_DATABASE_URL or "
                         "SQLite in the data folder)")
+    parser.add_argument("--require-tokens", action="store_true", default=None,
+                        help="require a token even on loopback; the database remembers it for every later "
+                             "start (default CROSSVIEW_REQUIRE_TOKENS; a non-loopback --host always requires them)")
     parser.add_argument("--log-level", default="info", help="uvicorn log level")
     parser.add_argument("--workers", type=int, default=1, help="local worker processes to start beside the "
                         "server (default 1; 0 for none); each takes its share of the cores")
@@ -31,42 +37,52 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "CROSSVIEW_LIVE_PORT)")
 
 
-def is_loopback(host: str) -> bool:
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host.strip("[]")).is_loopback
-    except ValueError:
-        return False
-
-
 def settings_from_args(args: argparse.Namespace):
     from server.core.settings import Settings
 
     overrides = {"host": args.host, "port": args.port, "data_dir": args.data_dir, "database_url": args.database_url,
-                 "live": getattr(args, "live", None), "live_port": getattr(args, "live_port", None)}
+                 "live": getattr(args, "live", None), "live_port": getattr(args, "live_port", None),
+                 "require_tokens": getattr(args, "require_tokens", None)}
     return Settings(**{k: v for k, v in overrides.items() if v is not None})
+
+
+def log_config() -> dict:
+    """uvicorn's logging with every line through server/core/redaction.py (no token in the access log)."""
+    from uvicorn.config import LOGGING_CONFIG
+
+    config = copy.deepcopy(LOGGING_CONFIG)
+    config.setdefault("filters", {})["redact"] = {"()": "server.core.redaction.RedactSecrets"}
+    for handler in config["handlers"].values():
+        handler.setdefault("filters", []).append("redact")
+    return config
 
 
 def run(args: argparse.Namespace) -> int:
     import uvicorn
 
     from server.api.app import create_app
+    from server.cli.local_workers import TOKEN_PREFIX
+    from server.services import access
     from server.services.container import Services
 
     settings = settings_from_args(args)
     services = Services.open(settings)  # migrates; the app's start-up then finds head
     try:
-        tokens = services.tokens.count_active()
+        revoke_stale_local_tokens(services.tokens)
+        tokens = sum(1 for t in services.tokens.list() if not t.name.startswith(TOKEN_PREFIX))
+        if tokens == 0 and not access.is_loopback(settings.host):
+            print(f"crossview serve: error: refusing to bind {settings.host}: the server has no token, so nobody "
+                  f"could use it. Create one first (crossview token create NAME --role user), or bind "
+                  f"127.0.0.1.", file=sys.stderr)
+            return 2
+        mode = access.decide(settings, services.tokens)  # a tokens-required start is remembered now
     finally:
         services.close()
-    if tokens == 0 and not is_loopback(settings.host):
-        print(f"crossview serve: error: refusing to bind {settings.host}: the server has no token, so anyone who "
-              f"reaches it could use it. Create one first (crossview token create NAME --role user), or bind "
-              f"127.0.0.1.", file=sys.stderr)
-        return 2
     print(f"crossview serve: http://{settings.host}:{settings.port} (database {services.db.backend}, "
           f"data {settings.data_dir})", file=sys.stderr, flush=True)
+    none_left = "" if tokens or mode.mode == access.OPEN else \
+        "; no active token: every request answers 401 until `crossview token create` makes one"
+    print(f"crossview serve: access: {mode.mode} ({mode.reason}){none_left}", file=sys.stderr, flush=True)
     try:
         proxy = start_live_proxy(settings)
     except RuntimeError as exc:
@@ -77,9 +93,10 @@ def run(args: argparse.Namespace) -> int:
     # proxy are stopped with the server.
     signal.signal(signal.SIGTERM, _exit_on_sigterm)
     try:
-        workers = start_local_workers(args, settings, tokens)
+        workers = start_local_workers(args, settings, mode.mode == access.TOKENS)
         try:
-            uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level=args.log_level)
+            uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level=args.log_level,
+                        log_config=log_config())
         finally:
             stop_local_workers(workers, settings)
     finally:
@@ -106,21 +123,30 @@ def start_live_proxy(settings):
     return proxy
 
 
-def start_local_workers(args: argparse.Namespace, settings, tokens: int):
+def revoke_stale_local_tokens(tokens) -> None:
+    """Revoke the local workers' tokens of servers of this host that are gone (an unclean stop)."""
+    from server.cli.local_workers import TOKEN_PREFIX, stale_tokens
+
+    stale = [n for n in stale_tokens([t.name for t in tokens.list() if t.name.startswith(TOKEN_PREFIX)])
+             if tokens.revoke(n)]
+    if stale:
+        print(f"crossview serve: revoked {len(stale)} stale local-worker token(s) of this host: {', '.join(stale)}",
+              file=sys.stderr, flush=True)
+
+
+def start_local_workers(args: argparse.Namespace, settings, tokens_required: bool):
     """``--workers N``: N ``crossview worker`` processes on this server (server/cli/local_workers.py)."""
     if args.workers <= 0:
         return None
-    from server.cli.local_workers import LocalWorkers, client_host
+    from server.cli.local_workers import LocalWorkers, client_host, token_name as new_token_name
 
     token = token_name = None
-    if tokens:  # the server checks tokens: the local workers get a worker token of their own
-        import os
-
+    if tokens_required:  # the local workers get a worker token of their own
         from server.services.container import Services
 
         services = Services.open(settings)
         try:
-            token_name = f"local-workers-{os.getpid()}"
+            token_name = new_token_name()
             token = services.tokens.create(token_name, "worker")[1]
         finally:
             services.close()

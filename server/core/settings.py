@@ -22,6 +22,10 @@ class Settings(BaseSettings):
                                                  "postgresql+psycopg://user@host/db for Postgres")
     host: str = "127.0.0.1"
     port: int = 8000
+    # Access (server/services/access.py): tokens are required on a non-loopback host, with this
+    # set, or once the database has required them; only otherwise is the server open.
+    require_tokens: bool = Field(default=False, description="require a token even on loopback (remembered by the "
+                                                            "database for every later start)")
     # Limits on what one request may carry (413 past max_upload_bytes; 422 past max_image_pixels).
     max_upload_bytes: int = Field(default=2 * 1024**3, gt=0)
     max_image_pixels: int = Field(default=40_000_000, gt=0, description="width x height of one image or mask")

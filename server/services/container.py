@@ -12,6 +12,7 @@ from server.store.runs import RunStore
 from server.store.tokens import TokenStore
 
 if TYPE_CHECKING:
+    from server.services.access import AccessGate
     from server.services.check_runner import CheckRunner
 
 
@@ -24,6 +25,7 @@ class Services:
     runs: RunStore
     tokens: TokenStore
     checks: "CheckRunner | None" = None
+    access: "AccessGate | None" = None  # set by the app's start-up; None answers every tokenless request 401
 
     @classmethod
     def open(cls, settings: Settings) -> "Services":

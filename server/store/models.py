@@ -86,6 +86,17 @@ class Token(Base):
     __table_args__ = (CheckConstraint(_in("role", TOKEN_ROLES), name="role"),)
 
 
+class ServerFlag(Base):
+    """A fact about this database that outlives every server process: ``tokens_required`` (set when
+    a token is first created, or a server first started with --require-tokens or on a non-loopback
+    address; never unset) makes every later start require tokens (server/services/access.py)."""
+
+    __tablename__ = "server_flags"
+    name: Mapped[str] = mapped_column(String(64), primary_key=True)
+    value: Mapped[str] = mapped_column(String(255))
+    set_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
+
+
 class Worker(Base):
     """A worker process as it registered (issue "Workers")."""
 

@@ -1,17 +1,24 @@
-"""Bearer tokens: only the sha256 of a token is stored; the token itself is shown once."""
+"""Bearer tokens: only the sha256 of a token is stored; the token itself is shown once.
+
+Creating a token also sets the database's ``tokens_required`` flag (``server_flags``), which is
+never unset: revoking every token leaves a server that requires tokens (server/services/access.py).
+"""
 from __future__ import annotations
 
 import hashlib
 import secrets
+from datetime import datetime
 
 from sqlalchemy import func, select, update
 from sqlalchemy.exc import IntegrityError
 
+from server.store.common import insert_ignoring_duplicates
 from server.store.db import Database
 from server.core.domain import Conflict, Invalid, TokenInfo
-from server.store.models import TOKEN_ROLES, Token, utcnow
+from server.store.models import TOKEN_ROLES, ServerFlag, Token, utcnow
 
 PREFIX = "cv_"
+TOKENS_REQUIRED = "tokens_required"
 
 
 def hash_token(token: str) -> str:
@@ -36,9 +43,21 @@ class TokenStore:
                 row = Token(name=name, role=role, token_hash=hash_token(token), created_at=utcnow())
                 s.add(row)
                 s.flush()
+                _require(s, f"token {name!r} created")
                 return _info(row), token
         except IntegrityError:
             raise Conflict(f"name: a token named {name!r} exists") from None
+
+    def require_tokens(self, why: str) -> None:
+        """From now on this database requires tokens, for good (the first ``why`` is kept)."""
+        with self.db.write() as s:
+            _require(s, why)
+
+    def tokens_required(self) -> tuple[datetime, str] | None:
+        """Since when, and why, this database requires tokens; None while it never did."""
+        with self.db.read() as s:
+            row = s.get(ServerFlag, TOKENS_REQUIRED)
+            return None if row is None else (row.set_at, row.value)
 
     def authenticate(self, token: str) -> TokenInfo | None:
         with self.db.read() as s:
@@ -58,3 +77,7 @@ class TokenStore:
     def list(self) -> list[TokenInfo]:
         with self.db.read() as s:
             return [_info(r) for r in s.scalars(select(Token).where(Token.revoked_at.is_(None)).order_by(Token.id))]
+
+
+def _require(session, why: str) -> None:
+    insert_ignoring_duplicates(session, ServerFlag, [{"name": TOKENS_REQUIRED, "value": why[:255], "set_at": utcnow()}])

@@ -56,7 +56,8 @@ def test_a_restart_with_the_same_pid_after_an_unclean_stop_starts_and_revokes_th
         log = (settings.data_dir.parent / f"serve-{url.rsplit(':', 1)[1]}.log").read_text()
         assert "Traceback" not in log
         assert f"crossview serve: revoked 1 stale local-worker token(s) of this host: {first}" in log
-    wait_for(lambda: not local_tokens(services), 60, "the server to stop and revoke its workers' token")
+    wait_for(lambda: not local_tokens(services), 180, "the server to stop (its worker first ends its warm-up) and revoke "
+                                                       "its workers' token")
 
 
 def test_stale_local_worker_tokens_are_revoked_at_start_and_a_running_servers_are_kept(settings, services):

@@ -49,10 +49,11 @@ StoreDep = Annotated[WorkerRunStore, Depends(worker_store)]
 
 
 def _own_worker(store: WorkerRunStore, token: TokenInfo, worker_id: int) -> None:
-    """A worker token speaks only for the workers it registered (the local token for any)."""
+    """A worker token speaks only for the workers it registered; the anonymous principal of an open
+    server (id 0) only for the workers registered without a token."""
     with http_errors():
         worker = store.worker(worker_id)
-    if token.id and worker.token_id != token.id:
+    if worker.token_id != (token.id or None):
         raise HTTPException(status.HTTP_403_FORBIDDEN, f"worker {worker_id} was registered with another token")
 
 
