@@ -166,3 +166,36 @@ def test_the_anonymous_principal_speaks_only_for_workers_registered_without_a_to
     assert foreign.status_code == 409, foreign.text
     assert foreign.json()["detail"] == (f"run {runs[1].id}: lease taken over: attempt 1 is held by worker {a}; "
                                         f"worker {b} holds attempt 1 no longer")
+
+
+def test_a_database_that_had_tokens_before_the_access_flag_keeps_requiring_them(database_url):
+    """Migration 0002 sets the flag from any token row, revoked ones included (the rule of the code
+    before it: a server that had a token required one)."""
+    from server.store.db import Database, upgrade
+    from server.store.models import Token, utcnow
+    from server.store.tokens import TokenStore
+
+    upgrade(database_url, "0001")
+    db = Database(database_url)
+    try:
+        created = utcnow().replace(microsecond=0)
+        with db.write() as s:
+            s.execute(insert(Token).values(name="alice", role="user", token_hash="0" * 64, created_at=created,
+                                           revoked_at=created))
+        upgrade(database_url)
+        assert TokenStore(db).tokens_required() == (created, "a token existed before migration 0002")
+    finally:
+        db.dispose()
+
+
+def test_a_database_without_tokens_before_the_access_flag_stays_open(database_url):
+    from server.store.db import Database, upgrade
+    from server.store.tokens import TokenStore
+
+    upgrade(database_url, "0001")
+    upgrade(database_url)
+    db = Database(database_url)
+    try:
+        assert TokenStore(db).tokens_required() is None
+    finally:
+        db.dispose()

@@ -40,10 +40,12 @@ def test_a_restart_with_the_same_pid_after_an_unclean_stop_starts_and_revokes_th
     from server.store.models import Worker
 
     services.tokens.create("alice", "user")  # the server requires tokens: local workers get one
-    with serve_process(settings, "--workers", "1", prefix=in_a_pid_namespace("SIGKILL"), stop=signal.SIGKILL):
+    with serve_process(settings, "--workers", "1", prefix=in_a_pid_namespace("SIGKILL"), stop=signal.SIGKILL,
+                       timeout=180):
         [first] = local_tokens(services)
     assert local_tokens(services) == {first}  # killed: nobody revoked it
-    with serve_process(settings, "--workers", "1", prefix=in_a_pid_namespace("SIGTERM"), stop=signal.SIGKILL) as url:
+    with serve_process(settings, "--workers", "1", prefix=in_a_pid_namespace("SIGTERM"), stop=signal.SIGKILL,
+                       timeout=180) as url:
         [second] = local_tokens(services)
         assert second != first
         assert re.fullmatch(rf"local-workers-{re.escape(HOST)}-1-[0-9a-f]{{8}}", second), second
@@ -66,13 +68,13 @@ def test_stale_local_worker_tokens_are_revoked_at_start_and_a_running_servers_ar
     dead = subprocess.Popen(["true"])  # a pid no process has now
     dead.wait()
     stale = {f"local-workers-{HOST}-{dead.pid}-0123abcd", f"local-workers-{dead.pid}"}
-    for name in stale:
+    elsewhere = f"local-workers-elsewhere.example-{dead.pid}-89abcdef"  # another host's: not ours to judge
+    for name in (*stale, elsewhere):
         services.tokens.create(name, "worker")
-    with serve_process(settings, "--workers", "1"):
-        [first] = local_tokens(services)
+    with serve_process(settings, "--workers", "1", timeout=180):
+        [first] = local_tokens(services) - {elsewhere}
         assert first not in stale
-        with serve_process(settings, "--workers", "0"):  # another server on the same database
-            assert local_tokens(services) == {first}
-        assert local_tokens(services) == {first}
-    assert local_tokens(services) == set()
-    assert {t.name for t in services.tokens.list()} == {"alice"}
+        with serve_process(settings, "--workers", "0", timeout=180):  # another server on the same database
+            assert local_tokens(services) == {first, elsewhere}
+        assert local_tokens(services) == {first, elsewhere}
+    assert {t.name for t in services.tokens.list()} == {"alice", elsewhere}

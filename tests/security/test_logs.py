@@ -39,6 +39,7 @@ def test_redaction_of_query_strings_and_headers():
     assert redact("/a?to%6Ben=abc") == "/a?to%6Ben=<redacted>"
     assert redact("/a?b=cv%5Fsecret-value_1-secret-value_2") == "/a?b=<redacted>"
     assert redact("/api/rigs/my_cv_rig?name=cv_dome") == "/api/rigs/my_cv_rig?name=cv_dome"
+    assert redact("/api/blobs/cv_" + "a1_-" * 11) == "/api/blobs/<redacted>"
     assert redact("/a?token") == "/a?token"
     assert redact("Authorization: Bearer cv_abc.def") == "Authorization: <redacted>"
     assert redact("authorization=Bearer abc") == "authorization=<redacted>"
