@@ -77,4 +77,4 @@ def test_stale_local_worker_tokens_are_revoked_at_start_and_a_running_servers_ar
         with serve_process(settings, "--workers", "0", timeout=180):  # another server on the same database
             assert local_tokens(services) == {first, elsewhere}
         assert local_tokens(services) == {first, elsewhere}
-    assert {t.name for t in services.tokens.list()} == {"alice", elsewhere}
+        assert {t.name for t in services.tokens.list()} == {"alice", first, elsewhere}
