@@ -9,7 +9,7 @@ import hashlib
 import secrets
 from datetime import datetime
 
-from sqlalchemy import func, select, update
+from sqlalchemy import select, update
 from sqlalchemy.exc import IntegrityError
 
 from server.store.common import insert_ignoring_duplicates
@@ -69,10 +69,6 @@ class TokenStore:
         with self.db.write() as s:
             return s.execute(update(Token).where(Token.name == name, Token.revoked_at.is_(None))
                              .values(revoked_at=utcnow())).rowcount == 1
-
-    def count_active(self) -> int:
-        with self.db.read() as s:
-            return s.scalar(select(func.count()).select_from(Token).where(Token.revoked_at.is_(None)))
 
     def list(self) -> list[TokenInfo]:
         with self.db.read() as s:
