@@ -4,6 +4,7 @@ service opened on it; a real uvicorn on loopback in a thread (``api``) or as a p
 from __future__ import annotations
 
 import os
+import signal
 import socket
 import threading
 import time
@@ -144,7 +145,10 @@ def synth_folder(tmp_path_factory):
     return write_synth_rig(tmp_path_factory.mktemp("synth") / "rig")
 
 
-def serve_process(settings, *args: str, env: dict | None = None, timeout: float = 60):
+def serve_process(settings, *args: str, env: dict | None = None, timeout: float = 60, prefix: tuple[str, ...] = (),
+                  stop: int = signal.SIGTERM):
     """``crossview serve`` on ``settings`` as a real process on a free loopback port: a context
-    manager that yields its base URL (tests/support/servers.py)."""
-    return servers.serve_process(settings.data_dir, settings.resolved_database_url, *args, env=env, timeout=timeout)
+    manager that yields its base URL (tests/support/servers.py). ``prefix`` runs it under another
+    command (``unshare``, tests/security/test_local_worker_tokens.py), which is sent ``stop`` at the end."""
+    return servers.serve_process(settings.data_dir, settings.resolved_database_url, *args, env=env, timeout=timeout,
+                                 prefix=prefix, stop=stop)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 import socket
+import signal
 import subprocess
 import sys
 import time
@@ -44,13 +45,13 @@ def wait_until_healthy(url: str, proc: subprocess.Popen | None, timeout: float, 
         time.sleep(interval)
 
 
-def stop_processes(procs: Iterable[subprocess.Popen], timeout: float = 20) -> None:
-    """SIGTERM every process still running (in the order given), then wait for each; one that
-    has not exited after ``timeout`` seconds is killed."""
+def stop_processes(procs: Iterable[subprocess.Popen], timeout: float = 20, stop: int = signal.SIGTERM) -> None:
+    """Send ``stop`` (SIGTERM) to every process still running (in the order given), then wait for
+    each; one that has not exited after ``timeout`` seconds is killed."""
     procs = list(procs)
     for proc in procs:
         if proc.poll() is None:
-            proc.terminate()
+            proc.send_signal(stop)
     for proc in procs:
         try:
             proc.wait(timeout=timeout)
@@ -62,18 +63,21 @@ def stop_processes(procs: Iterable[subprocess.Popen], timeout: float = 20) -> No
 @contextmanager
 def serve_process(data_dir: str | Path, database_url: str, *args: str, env: dict | None = None,
                   port: int | None = None, cwd: str | Path | None = None, timeout: float = 60,
-                  interval: float = 0.1, stop_timeout: float = 20) -> Iterator[str]:
+                  interval: float = 0.1, stop_timeout: float = 20, prefix: tuple[str, ...] = (),
+                  stop: int = signal.SIGTERM) -> Iterator[str]:
     """``crossview serve --port PORT ARGS`` as a process on ``data_dir`` and ``database_url`` (the
     environment's, plus ``env``), on a free loopback port unless ``port`` is given; yields its base
     URL once ``/api/health`` answers, and stops it at the end. Its output goes to
-    ``serve-<port>-<ns>.log`` beside ``data_dir`` (one file per start)."""
+    ``serve-<port>-<ns>.log`` beside ``data_dir`` (one file per start). ``prefix`` runs it under
+    another command (``unshare``, tests/security/test_local_worker_tokens.py), which is sent
+    ``stop`` at the end."""
     port = free_port() if port is None else port
     environment = {**os.environ, "CROSSVIEW_DATA_DIR": str(data_dir), "CROSSVIEW_DATABASE_URL": database_url,
                    **(env or {})}
     log = Path(data_dir).parent / f"serve-{port}-{time.monotonic_ns()}.log"
     log.parent.mkdir(parents=True, exist_ok=True)
     with open(log, "wb") as out:
-        proc = subprocess.Popen([sys.executable, "-m", "crossview.cli", "serve", "--port", str(port), *args],
+        proc = subprocess.Popen([*prefix, sys.executable, "-m", "crossview.cli", "serve", "--port", str(port), *args],
                                 env=environment, stdout=out, stderr=subprocess.STDOUT, cwd=cwd)
     url = f"http://127.0.0.1:{port}"
     try:
@@ -81,4 +85,4 @@ def serve_process(data_dir: str | Path, database_url: str, *args: str, env: dict
                            interval=interval)
         yield url
     finally:
-        stop_processes([proc], stop_timeout)
+        stop_processes([proc], stop_timeout, stop)
