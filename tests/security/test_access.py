@@ -3,13 +3,13 @@ request (docs/security/access.md). Real ``crossview serve`` processes and the re
 token`` command, on SQLite and Postgres; every refusal leaves the store as it was."""
 from __future__ import annotations
 
-from pathlib import Path
 
 import httpx
 import pytest
 from sqlalchemy import insert
 
 from tests.server.conftest import serve_process
+from tests.support.servers import serve_log
 from tests.server.snapshot import unchanged
 from tests.server.test_serve import crossview
 
@@ -34,9 +34,9 @@ def bearer(token: str) -> dict:
 
 def access_line(settings, url: str) -> str:
     """The line ``crossview serve`` printed about its access mode (its log is tests/server/conftest.py's)."""
-    log = Path(settings.data_dir).parent / f"serve-{url.rsplit(':', 1)[1]}.log"
-    lines = [line for line in log.read_text().splitlines() if line.startswith("crossview serve: access: ")]
-    assert len(lines) == 1, log.read_text()[-3000:]
+    log = serve_log(settings.data_dir, url)
+    lines = [line for line in log.splitlines() if line.startswith("crossview serve: access: ")]
+    assert len(lines) == 1, log[-3000:]
     return lines[0]
 
 

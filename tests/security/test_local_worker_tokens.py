@@ -12,6 +12,7 @@ import subprocess
 import pytest
 
 from tests.server.conftest import serve_process
+from tests.support.servers import serve_log
 from tests.worker.service import wait_for
 
 HOST = socket.gethostname()
@@ -55,7 +56,7 @@ def test_a_restart_with_the_same_pid_after_an_unclean_stop_starts_and_revokes_th
             with services.db.read() as s:
                 return s.query(Worker.token_id).filter(Worker.token_id == second_id).count()
         wait_for(registered, 120, "the local worker to register with the new token")
-        log = (settings.data_dir.parent / f"serve-{url.rsplit(':', 1)[1]}.log").read_text()
+        log = serve_log(settings.data_dir, url)
         assert "Traceback" not in log
         assert f"crossview serve: revoked 1 stale local-worker token(s) of this host: {first}" in log
     wait_for(lambda: not local_tokens(services), 180, "the server to stop (its worker first ends its warm-up) and revoke "

@@ -2,11 +2,11 @@
 stdout and stderr are the log file of tests/server/conftest.py's ``serve_process``)."""
 from __future__ import annotations
 
-from pathlib import Path
 
 import httpx
 
 from tests.server.conftest import serve_process
+from tests.support.servers import serve_log
 
 
 def test_tokens_never_reach_the_access_log(settings, services):
@@ -14,19 +14,20 @@ def test_tokens_never_reach_the_access_log(settings, services):
     _, worker = services.tokens.create("gpu-1", "worker")
     wrong = "cv_" + "x" * 43
     with serve_process(settings, "--workers", "0") as url:
-        port = url.rsplit(":", 1)[1]
         asked = [httpx.get(f"{url}/api/runs/1/recording.rrd?token={token}"),
                  httpx.get(f"{url}/api/runs/1/recording.rrd?segment=1&token={wrong}&x=1"),
                  httpx.get(f"{url}/api/runs/1/recording.rrd?%74oken={token}"),  # a name Starlette decodes
                  httpx.get(f"{url}/api/rigs?note={worker}"),
                  httpx.get(f"{url}/api/rigs", headers={"Authorization": f"Bearer {token}"})]
-    assert [a.status_code for a in asked] == [404, 401, 404, 401, 200]
-    log = (Path(settings.data_dir).parent / f"serve-{port}.log").read_text()
+    # A token in the URL is refused (401: recordings take signed links, docs/security/origins.md),
+    # and still must not reach the log.
+    assert [a.status_code for a in asked] == [401, 401, 401, 401, 200]
+    log = serve_log(settings.data_dir, url)
     for secret in (token, wrong, worker, token[3:]):
         assert secret not in log
-    assert '"GET /api/runs/1/recording.rrd?token=<redacted> HTTP/1.1" 404' in log
+    assert '"GET /api/runs/1/recording.rrd?token=<redacted> HTTP/1.1" 401' in log
     assert '"GET /api/runs/1/recording.rrd?segment=1&token=<redacted>&x=1 HTTP/1.1" 401' in log
-    assert '"GET /api/runs/1/recording.rrd?%74oken=<redacted> HTTP/1.1" 404' in log
+    assert '"GET /api/runs/1/recording.rrd?%74oken=<redacted> HTTP/1.1" 401' in log
     assert '"GET /api/rigs?note=<redacted> HTTP/1.1" 401' in log
     assert '"GET /api/rigs HTTP/1.1" 200' in log
 

@@ -60,6 +60,14 @@ def stop_processes(procs: Iterable[subprocess.Popen], timeout: float = 20, stop:
             proc.wait()
 
 
+def serve_log(data_dir: str | Path, url: str) -> str:
+    """What the ``crossview serve`` processes of :func:`serve_process` on ``url``'s port beside
+    ``data_dir`` printed, oldest start first."""
+    port = url.rsplit(":", 1)[1]
+    logs = sorted(Path(data_dir).parent.glob(f"serve-{port}-*.log"), key=lambda f: int(f.stem.rsplit("-", 1)[1]))
+    return "".join(f.read_text(errors="replace") for f in logs)
+
+
 @contextmanager
 def serve_process(data_dir: str | Path, database_url: str, *args: str, env: dict | None = None,
                   port: int | None = None, cwd: str | Path | None = None, timeout: float = 60,
