@@ -23,26 +23,25 @@ import numpy as np
 
 from crossview.errors import CrossviewError, RigFormatError
 from crossview.formats.readers import read_calibration
-from crossview.formats.rig_folder import (IMAGE_SUFFIXES, frame_name, mask_from_gray, staged_folder,
+from crossview.formats.rig_folder import (IMAGE_SUFFIXES, mask_from_gray, staged_folder, view_path,
                                           write_image, write_mask, write_rig_json)
 from crossview.geometry import ROI, Rig
+from crossview.names import parse_frame_name
 
 
 def _frames_of(folder: Path) -> dict[int, Path]:
     if not folder.is_dir():
         return {}
-    return {int(p.stem): p for p in sorted(folder.iterdir())
-            if p.suffix.lower() in IMAGE_SUFFIXES and p.stem.isdigit()}
+    frames = ((parse_frame_name(p.stem), p) for p in sorted(folder.iterdir()) if p.suffix.lower() in IMAGE_SUFFIXES)
+    return {frame: p for frame, p in frames if frame is not None}
 
 
 def _single_file(folder: Path, name: str, extra: tuple[str, ...] = ()) -> Path | None:
     """``folder/<name><suffix>`` for an image suffix (any case), else ``folder/<name><extra>``."""
-    parent = (folder / name).parent
-    if not parent.is_dir():
+    if not folder.is_dir():  # a camera name is a name (crossview.names): never a path below folder
         return None
-    stem = Path(name).name
-    wanted = {stem + suffix for suffix in IMAGE_SUFFIXES} | {stem + e for e in extra}
-    matches = sorted(p for p in parent.iterdir() if p.is_file()
+    wanted = {name + suffix for suffix in IMAGE_SUFFIXES} | {name + e for e in extra}
+    matches = sorted(p for p in folder.iterdir() if p.is_file()
                      and (p.name in wanted or p.name.lower() in {w.lower() for w in wanted}))
     return matches[0] if matches else None
 
@@ -108,7 +107,7 @@ def import_rig(calibration: str | Path, images: str | Path, out: str | Path, *, 
                     raise CrossviewError(f"{path}: image is {bgr.shape[1]}x{bgr.shape[0]}, camera {cam.name!r} "
                                          f"is calibrated at {cam.width}x{cam.height}")
                 rgb, _ = cam.undistort_image(bgr[:, :, ::-1].copy())
-                write_image(tmp / "images" / cam.name / f"{frame_name(frame)}.png", rgb)
+                write_image(view_path(tmp, "images", cam.name, frame, ".png"), rgb)
             for frame, path in mask_files.get(cam.name, {}).items():
                 m = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
                 if m is None:
@@ -117,7 +116,7 @@ def import_rig(calibration: str | Path, images: str | Path, out: str | Path, *, 
                     raise CrossviewError(f"{path}: mask is {m.shape[1]}x{m.shape[0]}, camera {cam.name!r} "
                                          f"is calibrated at {cam.width}x{cam.height}")
                 mask = cam.undistort_mask(mask_from_gray(m, path).astype(np.uint8))[0] > 0
-                write_mask(tmp / "masks" / cam.name / f"{frame_name(frame)}.png", mask)
+                write_mask(view_path(tmp, "masks", cam.name, frame, ".png"), mask)
                 hull_views.setdefault(frame, []).append((undistorted, mask))
             if progress is not None:
                 progress(i + 1, len(rig))

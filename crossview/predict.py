@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from crossview.formats.rig_folder import RigFolder, frame_name, staged_folder, write_mask
+from crossview.formats.rig_folder import RigFolder, frame_name, staged_folder, view_path, write_mask
 from crossview.geometry import ROI, crop_image
 from crossview.geometry.roi import crop_box
 
@@ -104,7 +104,7 @@ def predict_rig(checkpoint: dict, rig_dir: str | Path, out: str | Path, *, devic
                 with torch.no_grad():
                     prob = torch.softmax(model(x), dim=1)[0, 1].float().cpu().numpy()
                 mask = uncrop_probability(prob, box, (cam.width, cam.height)) > threshold
-                write_mask(tmp / "masks" / cam.name / f"{frame_name(frame)}.png", mask)
+                write_mask(view_path(tmp, "masks", cam.name, frame, ".png"), mask)
                 image_id = len(coco["images"]) + 1
                 coco["images"].append({"id": image_id, "file_name": f"{cam.name}/{frame_name(frame)}.png",
                                        "camera": cam.name, "frame": frame, "width": cam.width, "height": cam.height})

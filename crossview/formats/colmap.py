@@ -21,8 +21,10 @@ images.txt, two lines per image: ``IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME`
 points line (ignored, may be empty). ``(QW, QX, QY, QZ)`` is the world-to-camera rotation as a
 Hamilton quaternion and ``T`` the translation. A quaternion must have norm 1 within
 :data:`QUATERNION_TOLERANCE` (it is then normalised), else CalibrationError field ``"qvec"``.
-Each image becomes one camera, named by NAME without its extension (``cam0/0001.jpg`` ->
-``cam0/0001``). An unknown CAMERA_ID raises field ``"camera_id"``.
+Each image becomes one camera, named by NAME without its extension (``IMG_0001.JPG`` ->
+``IMG_0001``); that must be a name (crossview.names), so an image in a subfolder
+(``cam0/0001.jpg`` -> ``cam0/0001``) raises field ``"name"``: flatten such names
+(``cam0_0001.jpg``) before importing. An unknown CAMERA_ID raises field ``"camera_id"``.
 
 Lines starting with ``#`` are comments. Unparsable lines raise RigFormatError.
 """

@@ -29,6 +29,7 @@ import numpy as np
 from crossview.errors import CalibrationError, RigFormatError
 from crossview.geometry.camera import Camera
 from crossview.geometry.rig import Rig
+from crossview.names import name_from
 
 # Readers snap a rotation to the nearest one when it is this close (max |R R^T - I|): decimal
 # text loses precision, and 1e-5 is still ten times tighter than any real calibration error.
@@ -71,9 +72,14 @@ def build_camera(name: str, *, K, R, t, width, height, dist=(), source: str | Pa
 
 
 def build_rig(name: str, cameras: Iterable[Camera], source: str | Path | None = None) -> Rig:
-    """A :class:`Rig` of ``cameras``; duplicate or missing cameras raise naming ``source``."""
+    """A :class:`Rig` of ``cameras``; duplicate or missing cameras raise naming ``source``.
+
+    ``name`` is what the reader calls the rig, most often its file's or folder's name: it is made
+    a name (:func:`crossview.names.name_from`, ``My Scan`` -> ``My-Scan``), as the rig's name is
+    only a label of the file. Camera names are never changed: one that is not a name is refused.
+    """
     try:
-        return Rig(name, tuple(cameras))
+        return Rig(name_from(name), tuple(cameras))
     except CalibrationError as exc:
         raise CalibrationError(exc.camera, exc.field, exc.problem, str(source) if source else None) from None
 

@@ -1,6 +1,8 @@
 """The rig folder (DESIGN.md "Data on disk"): rig.json, images/<camera>/<frame>, masks/<camera>/<frame>.
 
 Written by ``crossview synth``, read by ``crossview import``, the offline trainer and the tests.
+Camera and rig names are names and frames are frame indices (crossview.names): rig.json is
+refused otherwise, and files are written only through :func:`view_path`, under the folder.
 """
 from __future__ import annotations
 
@@ -18,13 +20,17 @@ import numpy as np
 from crossview.errors import CalibrationError, RigFormatError
 from crossview.geometry.camera import Camera
 from crossview.geometry.rig import ROI, Rig
+# frame_name and FRAME_DIGITS are the rule's (crossview.names), importable from here as before.
+from crossview.names import FRAME_DIGITS, check_name, frame_name, parse_frame_name, path_under  # noqa: F401
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
-FRAME_DIGITS = 6
 
 
-def frame_name(frame: int) -> str:
-    return f"{int(frame):0{FRAME_DIGITS}d}"
+def view_path(root: str | Path, kind: str, camera: str, frame: int, suffix: str) -> Path:
+    """``root/<kind>/<camera>/<frame><suffix>`` (kind ``images`` or ``masks``), refused
+    (:class:`crossview.names.InvalidName`) unless the camera is a name, the frame a frame index and
+    the path stays under ``root``."""
+    return path_under(root, kind, check_name(camera, "camera"), frame_name(frame) + suffix)
 
 
 def rig_from_dict(data: dict, source: str | None = None) -> Rig:
@@ -47,7 +53,10 @@ def rig_from_dict(data: dict, source: str | None = None) -> Rig:
         if not isinstance(r, dict) or "min" not in r or "max" not in r:
             raise CalibrationError(None, "roi", "expected {\"min\": [x,y,z], \"max\": [x,y,z]}", source)
         roi = ROI(r["min"], r["max"])
-    return Rig(str(data.get("name", "rig")), tuple(cameras), roi)
+    try:
+        return Rig(data.get("name", "rig"), tuple(cameras), roi)
+    except CalibrationError as exc:
+        raise CalibrationError(exc.camera, exc.field, exc.problem, source) from None
 
 
 def rig_to_dict(rig: Rig) -> dict:
@@ -118,8 +127,9 @@ class RigFolder:
             return {}
         out = {}
         for p in folder.iterdir():
-            if p.suffix.lower() in IMAGE_SUFFIXES and p.stem.isdigit():
-                out[int(p.stem)] = p
+            frame = parse_frame_name(p.stem)
+            if p.suffix.lower() in IMAGE_SUFFIXES and frame is not None:
+                out[frame] = p
         return dict(sorted(out.items()))
 
     def image_paths(self, camera: str) -> dict[int, Path]:

@@ -16,6 +16,7 @@ import numpy as np
 import torch
 
 from crossview.errors import CalibrationError
+from crossview.names import name_problem, NAME_RULE, shown
 
 # Distortion models that OpenCV understands, by coefficient count (k1 k2 p1 p2 [k3 [k4 k5 k6
 # [s1 s2 s3 s4 [tx ty]]]]). Any other count is an unknown model.
@@ -54,8 +55,9 @@ class Camera:
     """A calibrated view. Arrays are float64 numpy; see the module docstring for conventions.
 
     Construction validates every field and raises :class:`CalibrationError` naming the camera
-    and the field: K must be 3x3 upper-triangular-ish with positive focal lengths, R a rotation,
-    t a 3-vector, dist an OpenCV coefficient vector, width and height positive integers.
+    and the field: the name must be a name (:mod:`crossview.names`: it becomes a folder of the rig
+    folder), K 3x3 upper-triangular-ish with positive focal lengths, R a rotation, t a 3-vector,
+    dist an OpenCV coefficient vector, width and height positive integers.
     """
 
     name: str
@@ -68,8 +70,10 @@ class Camera:
 
     def __post_init__(self) -> None:
         name = self.name
-        if not isinstance(name, str) or not name:
-            raise CalibrationError(str(name), "name", "must be a non-empty string")
+        problem = name_problem(name)
+        if problem is not None:
+            raise CalibrationError(shown(name) if isinstance(name, str) else str(name), "name",
+                                   f"not a name ({problem}); {NAME_RULE}")
         K = _as_matrix(self.K, (3, 3), name, "K")
         if K[0, 0] <= 0 or K[1, 1] <= 0:
             raise CalibrationError(name, "K", f"non-positive focal length (fx={K[0, 0]:g}, fy={K[1, 1]:g})")

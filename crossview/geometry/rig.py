@@ -8,6 +8,7 @@ import numpy as np
 
 from crossview.errors import CalibrationError
 from crossview.geometry.camera import Camera
+from crossview.names import NAME_RULE, name_problem
 
 
 @dataclass(frozen=True)
@@ -48,11 +49,16 @@ class ROI:
 
 @dataclass(frozen=True)
 class Rig:
+    """Named cameras (distinct names) and the ROI. The rig's name is a name too (crossview.names)."""
+
     name: str
     cameras: tuple[Camera, ...]
     roi: ROI | None = None
 
     def __post_init__(self) -> None:
+        problem = name_problem(self.name)
+        if problem is not None:
+            raise CalibrationError(None, "name", f"not a name ({problem}); {NAME_RULE}")
         cameras = tuple(self.cameras)
         seen: set[str] = set()
         for cam in cameras:
