@@ -4,7 +4,10 @@ Blobs are fetched by sha256 into ``<cache>/blobs/ab/cdef...``, verified against 
 before they are renamed into place, and kept for later runs (the frames of one rig are shared
 by every run of a comparison). A run's rig folder (DESIGN.md, "Data on disk") is made of hard
 links into the cache where the file system allows, copies otherwise, written into a temporary
-folder renamed into place, so a half-made folder is never used.
+folder renamed into place, so a half-made folder is never used. A manifest's camera names and
+frames are checked by the library's rule (crossview.names) and every file is placed with
+``view_path`` (resolved under the folder or refused) before anything is written: a server that
+let a path in as a camera name cannot make the worker write outside its cache.
 """
 from __future__ import annotations
 
@@ -15,6 +18,9 @@ import re
 import shutil
 import tempfile
 from pathlib import Path
+
+from crossview.formats.rig_folder import view_path
+from crossview.names import check_frame, check_name
 
 from worker.client import ServerClient
 
@@ -73,6 +79,7 @@ class BlobCache:
         if (out / "rig.json").is_file():
             return out
         out.parent.mkdir(parents=True, exist_ok=True)
+        _check_names(manifest)
         staging = Path(tempfile.mkdtemp(prefix=".rig-", dir=out.parent))
         try:
             rig = {"name": f"manifest-{manifest['hash'][:12]}", "roi": manifest.get("roi"),
@@ -81,10 +88,10 @@ class BlobCache:
                 cached = self.fetch(client, image["sha256"])
                 with open(cached, "rb") as fh:
                     ext = image_extension(fh.read(8))
-                _place(cached, staging / "images" / image["camera"] / f"{int(image['frame']):06d}{ext}")
+                _place(cached, view_path(staging, "images", image["camera"], image["frame"], ext))
             for mask in manifest["masks"]:
                 cached = self.fetch(client, mask["sha256"])
-                _place(cached, staging / "masks" / mask["camera"] / f"{int(mask['frame']):06d}.png")
+                _place(cached, view_path(staging, "masks", mask["camera"], mask["frame"], ".png"))
             (staging / "rig.json").write_text(json.dumps(rig, indent=1))
             try:
                 os.replace(staging, out)
@@ -98,16 +105,21 @@ class BlobCache:
         return out
 
 
+def _check_names(manifest: dict) -> None:
+    """Every camera name and frame of the manifest by the library's rule, before anything is
+    fetched or written (crossview.names.InvalidName, a ValueError, naming the entry)."""
+    where = f"manifest {str(manifest.get('hash'))[:12]}"
+    for k, camera in enumerate(manifest["cameras"]):
+        check_name(camera.get("name") if isinstance(camera, dict) else None, f"{where}: cameras[{k}].name")
+    for kind in ("images", "masks"):
+        for k, entry in enumerate(manifest[kind]):
+            check_name(entry["camera"], f"{where}: {kind}[{k}].camera")
+            check_frame(entry["frame"], f"{where}: {kind}[{k}].frame")
+
+
 def _place(cached: Path, target: Path) -> None:
-    _check_name(target.parent.name)
     target.parent.mkdir(parents=True, exist_ok=True)
     try:
         os.link(cached, target)
     except OSError:
         shutil.copyfile(cached, target)
-
-
-def _check_name(name: str) -> None:
-    """A camera name from the server becomes a folder name: refuse anything that could leave the folder."""
-    if not name or name in (".", "..") or "/" in name or "\\" in name or "\x00" in name:
-        raise ValueError(f"camera name {name!r} cannot be a folder name")

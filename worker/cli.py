@@ -40,7 +40,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--token-file", default=os.environ.get("CROSSVIEW_WORKER_TOKEN_FILE"),
                         help="read the token from this file, waiting for it to appear (docker-compose.yml: the "
                              "server writes it to a shared volume)")
-    parser.add_argument("--name", default=None, help="the worker's name (default host:pid)")
+    parser.add_argument("--name", default=None, help="the worker's name, a name (crossview.names: letters, digits, "
+                        "'.', '_', '-'; default <host>-<pid>)")
     parser.add_argument("--cache-dir", default=os.environ.get("CROSSVIEW_WORKER_CACHE"),
                         help="blob cache and work folder (default CROSSVIEW_WORKER_CACHE or "
                              "~/.cache/crossview-worker); workers of one machine may share it")
@@ -62,6 +63,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--log-level", default="INFO")
 
 
+def default_worker_name() -> str:
+    """``<host>-<pid>``, the host name made a name (the server refuses a worker name that is not one)."""
+    from crossview.names import name_from
+
+    return f"{name_from(socket.gethostname(), 'worker')[:80]}-{os.getpid()}"
+
+
 def run(args: argparse.Namespace) -> int:
     import logging
 
@@ -75,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
     logging.getLogger("httpx").setLevel(logging.WARNING)  # one line per request would drown the run's log
     options = WorkerOptions(server=args.server, token=args.token,
-                            name=args.name or f"{socket.gethostname()}:{os.getpid()}",
+                            name=args.name or default_worker_name(),
                             cache_dir=Path(args.cache_dir) if args.cache_dir else default_cache_dir(),
                             device=args.device, poll_seconds=args.poll_seconds, upload_seconds=args.upload_seconds,
                             max_runs=args.max_runs, exit_when_idle=args.exit_when_idle, warm_up=args.warm_up)

@@ -13,6 +13,10 @@ renamed), in the offline run folder's layout where there is one:
     predictions/      masks/<camera>/<frame>.png and predictions.json (COCO RLE), when uploaded
 
 What the run does not have yet (a queued run has no recording) is named on stderr and skipped.
+The predictions zip comes from a worker: each of its members must be ``predictions.json`` or
+``masks/<camera>/<frame>.png`` with a camera name and a frame name (crossview.names), and is
+written through ``path_under`` (under the folder or refused); anything else refuses the whole zip
+before a file of it is written.
 """
 from __future__ import annotations
 
@@ -24,6 +28,9 @@ import tempfile
 from pathlib import Path
 
 from crossview.commands.remote import add_server_arguments, call, client
+from crossview.names import InvalidName, name_error, parse_frame_name, path_under
+
+PREDICTIONS_LAYOUT = "predictions.json nor masks/<camera>/<frame>.png"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -73,9 +80,45 @@ def _download(http, url: str, path: Path, what: str, params=None) -> bool:
     return True
 
 
-def run(args: argparse.Namespace) -> int:
+def check_predictions_member(member: str) -> None:
+    """Refuse (InvalidName) a zip member that is not predictions.json, masks/, masks/<camera>/ or
+    masks/<camera>/<frame>.png."""
+    parts = member.split("/")
+    if member in ("predictions.json", "masks/"):
+        return
+    if len(parts) in (3, 4) and parts[0] == "masks" and (len(parts) == 3 or parts[3] == ""):
+        camera, file = parts[1], parts[2]
+        error = name_error(camera)
+        if error is not None:
+            raise InvalidName(f"predictions.zip: {member!r}: camera {error}")
+        if len(parts) == 4 and file == "":  # masks/<camera>/ (a folder entry)
+            return
+        if len(parts) == 3 and file.endswith(".png") and parse_frame_name(file[:-4]) is not None:
+            return
+    raise InvalidName(f"predictions.zip: {member!r} is not {PREDICTIONS_LAYOUT}")
+
+
+def _unpack_predictions(archive: Path, folder: Path) -> None:
+    """The zip's members into ``folder``, each checked (all of them first) and placed under it."""
     import shutil
     import zipfile
+
+    with zipfile.ZipFile(archive) as zipped:
+        members = zipped.infolist()
+        for member in members:
+            check_predictions_member(member.filename)
+        for member in members:
+            target = path_under(folder, member.filename)
+            if member.is_dir():
+                target.mkdir(parents=True, exist_ok=True)
+                continue
+            target.parent.mkdir(parents=True, exist_ok=True)
+            with zipped.open(member) as source, open(target, "wb") as out:
+                shutil.copyfileobj(source, out, 1 << 20)
+
+
+def run(args: argparse.Namespace) -> int:
+    import shutil
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -95,16 +138,11 @@ def run(args: argparse.Namespace) -> int:
         if _download(http, f"/api/runs/{args.run}/predictions", archive, "predictions"):
             staged = Path(tempfile.mkdtemp(dir=out, prefix=".predictions-"))
             try:
-                with zipfile.ZipFile(archive) as zipped:
-                    for member in zipped.namelist():  # names from the server stay inside the folder
-                        target = (staged / member).resolve()
-                        if not target.is_relative_to(staged.resolve()):
-                            raise ValueError(f"predictions.zip: {member!r} points outside the folder")
-                    zipped.extractall(staged)
+                _unpack_predictions(archive, staged)
                 shutil.rmtree(out / "predictions", ignore_errors=True)
                 os.replace(staged, out / "predictions")
             finally:
                 shutil.rmtree(staged, ignore_errors=True)
-            archive.unlink()
+                archive.unlink(missing_ok=True)
     print(out)
     return 0

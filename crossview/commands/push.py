@@ -3,20 +3,21 @@
 Creates the rig (named after rig.json's name, or --name), uploads its calibration (rig.json,
 with its ROI), every image and every mask through the REST API, a batch of files per request,
 with a progress bar on stderr, and prints the rig's id on stdout. Each request is one new
-manifest on the server; a refused file stops the push and names it.
+manifest on the server; a refused file stops the push and names it. rig.json is read by the
+library first (camera names are names, crossview.names), so files are only ever read from the
+folder's ``images/<camera>/`` and ``masks/<camera>/``.
 """
 from __future__ import annotations
 
 import argparse
 import json
-import re
 import sys
 from pathlib import Path
 
 from crossview.commands.remote import ServerError, add_server_arguments, call, client
+from crossview.names import name_from, parse_frame_name
 
-FRAME_FILE = re.compile(r"^(\d+)\.(png|jpg|jpeg)$", re.IGNORECASE)
-RIG_NAME = re.compile(r"[^A-Za-z0-9._-]+")
+FRAME_SUFFIXES = (".png", ".jpg", ".jpeg")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -32,17 +33,17 @@ def folder_files(root: Path, kind: str, cameras: list[str]) -> list[tuple[str, i
     found = []
     for camera in cameras:
         for path in sorted((root / kind / camera).glob("*")):
-            match = FRAME_FILE.match(path.name)
-            if match and path.is_file():
-                found.append((camera, int(match.group(1)), path))
+            frame = parse_frame_name(path.stem)
+            if frame is not None and path.suffix.lower() in FRAME_SUFFIXES and path.is_file():
+                found.append((camera, frame, path))
     return sorted(found, key=lambda item: (item[1], cameras.index(item[0])))
 
 
 def rig_name(folder: Path, rig: dict, given: str | None) -> str:
     if given:
         return given
-    name = RIG_NAME.sub("-", str(rig.get("name") or folder.resolve().name)).strip("-.")[:100] or "rig"
-    return name if not name.isdigit() else f"rig-{name}"
+    name = name_from(str(rig.get("name") or folder.resolve().name))
+    return name if not name.isdigit() else f"rig-{name}"[:100]
 
 
 def upload(http, path: str, what: str, files: list[tuple[str, int, Path]], batch: int, bar) -> None:
@@ -68,8 +69,10 @@ def run(args: argparse.Namespace) -> int:
         raise FileNotFoundError(f"{folder} has no rig.json")
     if args.batch < 1:
         raise ValueError(f"--batch: must be >= 1, got {args.batch}")
+    from crossview.formats.rig_folder import read_rig_json
+
+    cameras = read_rig_json(rig_json).names  # refuses camera names that are not names, before any request
     rig = json.loads(rig_json.read_text())
-    cameras = [c["name"] for c in rig.get("cameras", [])]
     images = folder_files(folder, "images", cameras)
     masks = folder_files(folder, "masks", cameras)
     name = rig_name(folder, rig, args.name)

@@ -8,14 +8,15 @@ polygons (filled).
 from __future__ import annotations
 
 import json
-import re
 from dataclasses import dataclass
 
 import numpy as np
 
+from crossview.names import FRAME_NAME_RULE, name_error, parse_frame_name, shown
+
 from server.core.domain import Invalid
 
-FILE_NAME = re.compile(r"(?:^|.*/)([^/]+)/(\d+)\.[A-Za-z0-9]+$")
+MAX_FILE_NAME = 65536  # characters; past it a file_name is refused unread
 
 
 @dataclass(frozen=True)
@@ -86,6 +87,27 @@ def polygons_to_mask(polygons: list, height: int, width: int, what: str) -> np.n
     return canvas > 0
 
 
+def camera_frame_of(file_name: object, where: str) -> tuple[str, int]:
+    """The camera and frame a COCO image's ``file_name`` names: its last two parts,
+    ``<camera>/<frame>.<ext>``, a camera name and a frame name by the library's rule
+    (crossview.names); Invalid naming the file_name otherwise."""
+    if not isinstance(file_name, str) or len(file_name) > MAX_FILE_NAME:
+        raise Invalid(f"{where}: file_name {shown(str(file_name))!r} is not <camera>/<frame>.<ext>")
+    layout = Invalid(f"{where}: file_name {shown(file_name)!r} is not <camera>/<frame>.<ext>")
+    parts = file_name.replace("\\", "/").split("/")
+    stem, dot, extension = parts[-1].rpartition(".")
+    if len(parts) < 2 or ".." in parts or not dot or not (extension.isascii() and extension.isalnum()):
+        raise layout
+    camera_error = name_error(parts[-2])
+    if camera_error is not None:
+        raise Invalid(f"{where}: file_name {shown(file_name)!r}: camera {camera_error}")
+    frame = parse_frame_name(stem)
+    if frame is None:
+        raise Invalid(f"{where}: file_name {shown(file_name)!r}: frame {shown(stem)!r} is not a frame name "
+                      f"({FRAME_NAME_RULE})")
+    return parts[-2], frame
+
+
 def parse_coco(data: bytes, what: str, max_pixels: int) -> list[CocoMask]:
     try:
         doc = json.loads(data)
@@ -99,17 +121,15 @@ def parse_coco(data: bytes, what: str, max_pixels: int) -> list[CocoMask]:
         where = f"{what}: images[{k}]"
         if not isinstance(image, dict) or not {"id", "file_name", "width", "height"} <= set(image):
             raise Invalid(f"{where}: needs id, file_name, width and height")
-        name = str(image["file_name"])
-        match = FILE_NAME.match(name.replace("\\", "/"))
-        if match is None or ".." in name.split("/"):
-            raise Invalid(f"{where}: file_name {name!r} is not <camera>/<frame>.<ext>")
+        name = image["file_name"]
+        camera, frame = camera_frame_of(name, where)
         width, height = image["width"], image["height"]
         if not (isinstance(width, int) and isinstance(height, int) and width > 0 and height > 0):
             raise Invalid(f"{where}: width and height must be positive integers")
         if width * height > max_pixels:
             raise Invalid(f"{where}: {width}x{height} is over the limit of {max_pixels} pixels "
                           f"(CROSSVIEW_MAX_IMAGE_PIXELS)")
-        images[image["id"]] = (name, match.group(1), int(match.group(2)), height, width,
+        images[image["id"]] = (name, camera, frame, height, width,
                                np.zeros((height, width), dtype=bool))
     for k, ann in enumerate(doc["annotations"]):
         where = f"{what}: annotations[{k}]"

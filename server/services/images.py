@@ -3,6 +3,13 @@
 The type comes from the bytes (PNG or JPEG signature), never from the file name, and the size
 from the header, so a decompression bomb (a small PNG of a huge image) is refused before any
 pixel is allocated.
+
+What is stored is the image and nothing else (issue 20; docs/security/names.md,
+:func:`stored_image`): a PNG is re-encoded from its decoded pixels (lossless, so the pixels
+every reader gets are the upload's, while trailing bytes, text chunks and any other chunk the
+uploader chose are gone); a JPEG is kept as uploaded, since re-encoding it would change its
+pixels, but only up to the end-of-image marker its segments lead to (:func:`jpeg_end`), and one
+that never reaches that marker (truncated) is refused.
 """
 from __future__ import annotations
 
@@ -65,6 +72,56 @@ def sniff(data: bytes, what: str) -> ImageHeader:
     raise Invalid(f"{what}: not a PNG or JPEG image (checked by content, not by name)")
 
 
+def jpeg_end(data: bytes, what: str) -> int:
+    """Where the JPEG in ``data`` ends: just past the end-of-image marker (FFD9) that its
+    segments lead to (each segment skipped by its length, each scan's entropy-coded data up to
+    the next marker that is not a restart or a stuffed 0xFF). Invalid when there is none."""
+    truncated = Invalid(f"{what}: truncated JPEG (no end-of-image marker)")
+    n, i = len(data), 2  # past SOI
+    while True:
+        if i >= n:
+            raise truncated
+        if data[i] != 0xFF:
+            raise Invalid(f"{what}: corrupt JPEG (no marker at byte {i})")
+        while i < n and data[i] == 0xFF:  # fill bytes before a marker
+            i += 1
+        if i >= n:
+            raise truncated
+        marker = data[i]
+        i += 1
+        if marker == 0xD9:  # EOI
+            return i
+        if marker == 0x01 or 0xD0 <= marker <= 0xD7:  # TEM, RSTn: no length
+            continue
+        if i + 2 > n:
+            raise truncated
+        length = struct.unpack(">H", data[i:i + 2])[0]
+        if length < 2:
+            raise Invalid(f"{what}: corrupt JPEG (segment of length {length} at byte {i})")
+        i += length
+        if marker == 0xDA:  # SOS: entropy-coded data follows, up to the next real marker
+            while True:
+                j = data.find(b"\xff", i)
+                if j < 0 or j + 1 >= n:
+                    raise truncated
+                following = data[j + 1]
+                if following == 0x00 or 0xD0 <= following <= 0xD7:
+                    i = j + 2
+                elif following == 0xFF:
+                    i = j + 1
+                else:
+                    i = j
+                    break
+
+
+def stored_image(data: bytes, header: ImageHeader, rgb: np.ndarray, what: str) -> bytes:
+    """The bytes the server keeps for an uploaded image (``decode_image``'s header and pixels):
+    a PNG re-encoded from its pixels, a JPEG up to its end-of-image marker."""
+    if header.media_type == "image/png":
+        return encode_png(np.ascontiguousarray(rgb[:, :, ::-1]))
+    return data[:jpeg_end(data, what)]
+
+
 def check_pixels(header: ImageHeader, limit: int, what: str) -> None:
     if header.width <= 0 or header.height <= 0:
         raise Invalid(f"{what}: image has no pixels ({header.width}x{header.height})")
@@ -79,6 +136,8 @@ def decode_image(data: bytes, limit: int, what: str) -> tuple[ImageHeader, np.nd
 
     header = sniff(data, what)
     check_pixels(header, limit, what)
+    if header.media_type == "image/jpeg":
+        data = data[:jpeg_end(data, what)]  # a truncated JPEG is refused, not decoded grey
     bgr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
     if bgr is None or bgr.shape[:2] != (header.height, header.width):
         raise Invalid(f"{what}: unreadable {header.media_type} image")

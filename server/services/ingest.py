@@ -15,12 +15,13 @@ import numpy as np
 
 from crossview.errors import CalibrationError, CrossviewError
 from crossview.geometry import Camera, ROI
+from crossview.names import frame_error, name_error
 
 from server.store.blobs import StagedBlob
 from server.services.coco import parse_coco
 from server.core.domain import ImageEntry, Invalid, Manifest, MaskEntry, NotFound
 from server.services.images import (check_file_name, decode_image, decode_mask, encode_mask_png, encode_png,
-                           thumbnail_jpeg)
+                           stored_image, thumbnail_jpeg)
 from server.services.container import Services
 from server.store.rigs import KEEP, ManifestChange, ManifestRace
 
@@ -155,17 +156,29 @@ def _camera_for(manifest: Manifest, name: str, what: str) -> Camera:
     return camera
 
 
+def check_views(cameras: Sequence[str], frames: Sequence[int] = ()) -> None:
+    """Each ``camera`` field a name and each ``frame`` field a frame index (crossview.names), before
+    any file of the request is read: 422 naming the field (``camera[2]: '../x' is not a name ...``)."""
+    for k, camera in enumerate(cameras):
+        error = name_error(camera)
+        if error is not None:
+            raise Invalid(f"camera[{k}]: {error}")
+    for k, frame in enumerate(frames):
+        error = frame_error(frame)
+        if error is not None:
+            raise Invalid(f"frame[{k}]: {error}")
+
+
 def _check_pairs(uploads: Sequence, cameras: Sequence[str], frames: Sequence[int]) -> None:
     if len(cameras) != len(uploads) or len(frames) != len(uploads):
         raise Invalid(f"camera, frame: give one camera and one frame per file ({len(uploads)} file(s), "
                       f"{len(cameras)} camera(s), {len(frames)} frame(s))")
+    check_views(cameras, frames)
     seen = set()
     for k, key in enumerate(zip(cameras, frames)):
         if key in seen:
             raise Invalid(f"files[{k}]: camera {key[0]!r} frame {key[1]} is given twice")
         seen.add(key)
-        if key[1] < 0:
-            raise Invalid(f"frame[{k}]: a frame index is >= 0, got {key[1]}")
 
 
 @retrying_races
@@ -188,7 +201,8 @@ def add_frames(services: Services, rig, uploads: Sequence[Upload], cameras: Sequ
             if (header.width, header.height) != (camera.width, camera.height):
                 raise Invalid(f"{what}: image is {header.width}x{header.height}, camera {name!r} is calibrated at "
                               f"{camera.width}x{camera.height}")
-            entries.append(_image_entry(services, camera, frame, rgb, data, header.media_type, staged))
+            entries.append(_image_entry(services, camera, frame, rgb, stored_image(data, header, rgb, what),
+                                        header.media_type, staged))
         change = ManifestChange(f"frames: {len(entries)} image(s)", set_images=entries)
         return services.rigs.commit(rig, base.version, change, staged)
     finally:
@@ -208,6 +222,7 @@ def add_videos(services: Services, rig, uploads: Sequence[Upload], cameras: Sequ
         raise Invalid("files: no video uploaded")
     if len(cameras) != len(uploads):
         raise Invalid(f"camera: give one camera per video ({len(uploads)} video(s), {len(cameras)} camera(s))")
+    check_views(cameras)
     if len(set(cameras)) != len(cameras):
         raise Invalid("camera: a camera is given twice")
     offsets = list(offsets) or [0] * len(uploads)
@@ -290,6 +305,7 @@ def add_masks(services: Services, rig, uploads: Sequence[Upload], cameras: Seque
     """PNG masks (one camera and frame per file) or COCO JSON files (mapped by file_name)."""
     if not uploads:
         raise Invalid("files: no mask uploaded")
+    check_views(cameras, frames)
     base = services.rigs.manifest(rig)
     limit = services.settings.max_image_pixels
     pngs = []
@@ -312,8 +328,6 @@ def add_masks(services: Services, rig, uploads: Sequence[Upload], cameras: Seque
             raise Invalid(f"camera, frame: give one camera and one frame per PNG mask ({len(pngs)} PNG(s), "
                           f"{len(cameras)} camera(s), {len(frames)} frame(s)); COCO files name theirs")
         for (k, what, mask), camera, frame in zip(pngs, cameras, frames):
-            if frame < 0:
-                raise Invalid(f"frame[{k}]: a frame index is >= 0, got {frame}")
             if (camera, frame) in entries:
                 raise Invalid(f"{what}: camera {camera!r} frame {frame} is given twice")
             entries[(camera, frame)] = _mask_entry(services, base, camera, frame, mask, "png", what, staged)

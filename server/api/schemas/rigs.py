@@ -9,18 +9,10 @@ from pydantic import AfterValidator, BaseModel, ConfigDict, Field
 
 from crossview.geometry import ROI
 
+from server.api.schemas.names import RigName
 from server.core.domain import ImageEntry, Manifest, MaskEntry, RigSummary
 
 
-def _not_only_digits(name: str) -> str:
-    if name.isdigit():
-        raise ValueError("a rig name cannot be all digits (a number in a path is a rig id)")
-    return name
-
-
-RigName = Annotated[str, Field(min_length=1, max_length=100, pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]*$",
-                               description="letters, digits, '.', '_', '-'; not all digits"),
-                    AfterValidator(_not_only_digits)]
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 
 

@@ -6,12 +6,14 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from server.api.schemas.names import MetricName, Name
+
 Text100 = Annotated[str, Field(max_length=100)]
 
 
 class WorkerRegister(BaseModel):
     model_config = ConfigDict(extra="forbid")
-    name: Annotated[str, Field(min_length=1, max_length=100)]
+    name: Name
     host: Annotated[str, Field(max_length=255)] = ""
     device: Text100 = ""
     torch_version: Text100 = ""
@@ -76,7 +78,7 @@ class HeartbeatRead(BaseModel):
 
 class MetricPointIn(BaseModel):
     model_config = ConfigDict(extra="forbid")
-    name: Annotated[str, Field(min_length=1, max_length=100)]
+    name: MetricName
     iteration: Annotated[int, Field(ge=0)]
     value: Annotated[float, Field(allow_inf_nan=True)]
 
