@@ -8,6 +8,7 @@ from sqlalchemy import delete, func, select, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
+from crossview.errors import CalibrationError
 from crossview.geometry import Camera, ROI
 
 from server.store.blobs import BlobStore, StagedBlob
@@ -46,7 +47,11 @@ def _roi_from_json(data) -> ROI | None:
 
 
 def _camera_from_row(row: CameraRow) -> Camera:
-    return Camera(name=row.name, K=row.K, R=row.R, t=row.t, width=row.width, height=row.height, dist=row.dist)
+    try:
+        return Camera(name=row.name, K=row.K, R=row.R, t=row.t, width=row.width, height=row.height, dist=row.dist)
+    except CalibrationError as exc:  # a row from before the names rule (docs/security/names.md)
+        raise Conflict(f"camera {exc.camera!r} of this manifest was stored before camera names were checked and "
+                       f"is refused now: field {exc.field!r}: {exc.problem}") from None
 
 
 class RigStore:

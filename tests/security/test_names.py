@@ -165,6 +165,26 @@ def test_a_rig_json_whose_rig_name_is_not_a_name_is_refused(api, synth_folder):
         422, f"calibration in rig.json: field 'name': not a name (it contains '/'); {RULE}")
 
 
+def test_a_camera_stored_before_names_were_checked_answers_409_naming_it(api, synth_folder):
+    """A database written by an older server may hold such a name: its manifest is refused (409, the
+    camera named), never served to a worker, and the rest of the API goes on answering."""
+    from sqlalchemy import update
+
+    from server.store.models import Camera as CameraRow
+
+    rig = create_rig(api, "dome")
+    upload_calibration(api, rig["id"], synth_folder)
+    with api.services.db.write() as session:
+        session.execute(update(CameraRow).where(CameraRow.name == "cam00").values(name=ESCAPE))
+    manifest = api.get("/api/rigs/dome/manifest")
+    digest = api.get("/api/rigs/dome").json()["manifest"]["hash"]
+    assert (manifest.status_code, manifest.json()["detail"]) == (
+        409, f"camera {ESCAPE!r} of this manifest was stored before camera names were checked and is refused "
+             f"now: field 'name': not a name (it contains '/'); {RULE}")
+    assert api.get(f"/api/manifests/{digest}").status_code == 409
+    assert api.get("/api/rigs").status_code == 200 and api.get("/api/health").status_code == 200
+
+
 # ------------------------------------------------------------------------------ rig, worker, metric names
 @pytest.mark.parametrize("name, problem", [("a..b", "it contains '..'"), ("dome\n", "it contains '\\n'")])
 def test_a_rig_name_that_is_not_a_name_is_refused(api, name, problem):
