@@ -12,6 +12,7 @@ from __future__ import annotations
 import copy
 import io
 import json
+import os
 import subprocess
 import sys
 import zipfile
@@ -250,6 +251,15 @@ def test_frames_for_a_name_that_is_not_a_name_are_refused(api, synth_folder, cal
     assert (reply.status_code, reply.json()["detail"]) == (422, detail)
 
 
+def test_videos_for_a_camera_that_is_not_a_name_are_refused_before_the_file_is_read(api, calibrated):
+    with unchanged(api.services):
+        reply = api.post(f"/api/rigs/{calibrated}/videos", data={"camera": ["cam00", "cam00/../../x"]},
+                         files=[("files", ("a.avi", b"not a video", "video/x-msvideo")),
+                                ("files", ("b.avi", b"not a video", "video/x-msvideo"))])
+    assert (reply.status_code, reply.json()["detail"]) == (
+        422, f"camera[1]: {not_a_name('cam00/../../x', 'it contains ' + repr('/'))}")
+
+
 @pytest.mark.parametrize("camera, frame, detail", [
     ("../cam00", 0, f"camera[0]: {not_a_name('../cam00', 'it contains ' + repr('/'))}"),
     ("cam00", 2**40, "frame[0]: a frame index is <= 2147483647, got 1099511627776"),
@@ -367,6 +377,47 @@ def test_the_worker_cache_refuses_a_manifest_whose_names_are_paths(api, synth_fo
     assert problem in str(refused.value)
     assert not (tmp_path / "escaped").exists()  # where "../../../../escaped" leads from the folder's images/
     assert not out.exists() and list((tmp_path / "cache" / "rigs").iterdir()) == []
+
+
+@pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
+def test_the_worker_cache_places_files_only_under_its_folder_even_past_the_manifest_check(api, synth_folder,
+                                                                                       tmp_path, monkeypatch):
+    """Defence in depth: with the manifest check switched off, the write itself (view_path: the
+    rule, then the path resolved under the folder) still refuses."""
+    import worker.cache
+    from crossview.names import InvalidName
+    from worker.cache import BlobCache
+    from worker.client import ServerClient
+
+    monkeypatch.setattr(worker.cache, "_check_names", lambda manifest: None)
+    loaded_rig(api, synth_folder)
+    manifest = copy.deepcopy(api.get("/api/rigs/dome/manifest").json())
+    manifest["images"][0]["camera"] = "../../../../escaped"
+    cache = BlobCache(tmp_path / "cache")
+    with pytest.raises(InvalidName, match=r"^camera: '../../../../escaped' is not a name \(it contains '/'\)"):
+        cache.materialize(ServerClient(api.server.url), manifest, tmp_path / "cache" / "rigs" / manifest["hash"])
+    assert not (tmp_path / "escaped").exists() and list((tmp_path / "cache" / "rigs").iterdir()) == []
+
+
+@pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
+def test_a_workers_default_name_is_a_name_the_server_takes(api):
+    from crossview.names import is_name
+    from worker.cli import default_worker_name
+
+    name = default_worker_name()
+    assert is_name(name) and name.endswith(f"-{os.getpid()}")
+    assert api.post("/api/worker/register", json={"name": name}).status_code == 201
+
+
+def test_crossview_push_refuses_a_rig_folder_whose_camera_is_a_path_before_any_request(synth_folder, tmp_path):
+    """push reads images/<camera>/: a camera '../../escaped' would upload files from beside the folder."""
+    rig = _hostile_rig_folder(synth_folder, tmp_path, "../../escaped")
+    done = subprocess.run([sys.executable, "-m", "crossview.cli", "push", str(rig), "--server", "http://127.0.0.1:9"],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 2
+    assert done.stderr.strip().splitlines()[-1] == (
+        f"crossview push: error: camera '../../escaped' in {rig / 'rig.json'}: field 'name': not a name "
+        f"(it contains '/'); {RULE}")  # not "cannot reach": no request was made
 
 
 def _hostile_rig_folder(synth_folder: Path, root: Path, camera: str) -> Path:
