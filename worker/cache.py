@@ -75,11 +75,11 @@ class BlobCache:
 
     def materialize(self, client: ServerClient, manifest: dict, out: str | Path) -> Path:
         """Write the manifest's rig folder to ``out`` (kept if it exists: a manifest never changes)."""
+        _check_names(manifest)
         out = Path(out)
         if (out / "rig.json").is_file():
             return out
         out.parent.mkdir(parents=True, exist_ok=True)
-        _check_names(manifest)
         staging = Path(tempfile.mkdtemp(prefix=".rig-", dir=out.parent))
         try:
             rig = {"name": f"manifest-{manifest['hash'][:12]}", "roi": manifest.get("roi"),
@@ -108,7 +108,10 @@ class BlobCache:
 def _check_names(manifest: dict) -> None:
     """Every camera name and frame of the manifest by the library's rule, before anything is
     fetched or written (crossview.names.InvalidName, a ValueError, naming the entry)."""
-    where = f"manifest {str(manifest.get('hash'))[:12]}"
+    digest = manifest.get("hash")
+    if not isinstance(digest, str) or not SHA256_RE.match(digest):  # it names the folder: rigs/<hash>
+        raise ValueError(f"manifest: hash {str(digest)[:80]!r} is not a sha256")
+    where = f"manifest {digest[:12]}"
     for k, camera in enumerate(manifest["cameras"]):
         check_name(camera.get("name") if isinstance(camera, dict) else None, f"{where}: cameras[{k}].name")
     for kind in ("images", "masks"):

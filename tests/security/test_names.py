@@ -354,6 +354,7 @@ def _png_chunk(kind: bytes, data: bytes) -> bytes:
     ("camera", "..", "'..' is not a name (it starts with '.')"),
     ("frame", -1, "a frame index is >= 0, got -1"),
     ("frame", 10**12, "a frame index is <= 2147483647, got 1000000000000"),
+    ("hash", "../../../../escaped", "manifest: hash '../../../../escaped' is not a sha256"),
 ])
 def test_the_worker_cache_refuses_a_manifest_whose_names_are_paths(api, synth_folder, tmp_path, field, value,
                                                                   problem):
@@ -368,15 +369,17 @@ def test_the_worker_cache_refuses_a_manifest_whose_names_are_paths(api, synth_fo
         for entry in [manifest["cameras"][0]] + [i for i in manifest["images"] + manifest["masks"]
                                                  if i["camera"] == "cam00"]:
             entry["name" if "K" in entry else "camera"] = value
-    else:
+    elif field == "frame":
         manifest["images"][0]["frame"] = value
+    else:
+        manifest["hash"] = value  # the worker names the folder after it: rigs/<hash>
     cache = BlobCache(tmp_path / "cache")
     out = tmp_path / "cache" / "rigs" / manifest["hash"]
     with pytest.raises(ValueError) as refused:
         cache.materialize(ServerClient(api.server.url), manifest, out)
     assert problem in str(refused.value)
     assert not (tmp_path / "escaped").exists()  # where "../../../../escaped" leads from the folder's images/
-    assert not out.exists() and list((tmp_path / "cache" / "rigs").iterdir()) == []
+    assert not out.exists() and not (tmp_path / "cache" / "rigs").exists()
 
 
 @pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
