@@ -186,10 +186,10 @@ def test_the_walk_finds_cycles_hidden_in_functions_relative_imports_and_re_expor
 SERVER_LAYERS = ("server.core", "server.store", "server.services", "server.api", "server.cli")
 
 # What of the library the server may use: geometry, file formats and the data-only modules (specs,
-# the check, the comparison's label draw). Never the training loop, the model or the losses: the
-# server process stays light and never trains.
-SERVER_MAY_USE = ("crossview.geometry", "crossview.formats", "crossview.errors", "crossview.check",
-                  "crossview.compare", "crossview.train.spec")
+# the check, the comparison's label draw, the names rule). Never the training loop, the model or the
+# losses: the server process stays light and never trains.
+SERVER_MAY_USE = ("crossview.geometry", "crossview.formats", "crossview.errors", "crossview.names",
+                  "crossview.check", "crossview.compare", "crossview.train.spec")
 
 # The one door from the library to the service and the worker: the `crossview` command line, which
 # hands `serve`, `token` and `worker` to their process entry points.
