@@ -187,10 +187,11 @@ SERVER_LAYERS = ("server.core", "server.store", "server.services", "server.api",
 
 # What of the library the server may use: geometry, file formats and the data-only modules (specs,
 # the check, the comparison's label draw, the worker protocol's shapes, the threads per local
-# worker). Never the training loop, the model or the losses: the server process stays light and
-# never trains.
-SERVER_MAY_USE = ("crossview.geometry", "crossview.formats", "crossview.errors", "crossview.check",
-                  "crossview.compare", "crossview.train.spec", "crossview.wire", "crossview.threads")
+# worker, the names rule). Never the training loop, the model or the losses: the server process
+# stays light and never trains.
+SERVER_MAY_USE = ("crossview.geometry", "crossview.formats", "crossview.errors", "crossview.names",
+                  "crossview.check", "crossview.compare", "crossview.train.spec", "crossview.wire",
+                  "crossview.threads")
 
 # The one door from the library to the service and the worker: the `crossview` command line, which
 # hands `serve`, `token` and `worker` to their process entry points.

@@ -16,12 +16,13 @@ import numpy as np
 
 from crossview.errors import CalibrationError, CrossviewError
 from crossview.geometry import Camera, ROI
+from crossview.names import frame_error, name_error
 
 from server.store.blobs import StagedBlob
 from server.services.coco import coco_mask, parse_coco
 from server.core.domain import ImageEntry, Invalid, Manifest, MaskEntry, NotFound
 from server.services.images import (check_file_name, decode_image, decode_mask, encode_mask_png, encode_png,
-                                    mask_header, thumbnail_jpeg)
+                                    mask_header, stored_image, thumbnail_jpeg)
 from server.services.container import Services
 from server.store.rigs import KEEP, ManifestChange, ManifestRace
 
@@ -173,17 +174,29 @@ def _fits_camera(camera: Camera, what: str):
     return fits
 
 
+def check_views(cameras: Sequence[str], frames: Sequence[int] = ()) -> None:
+    """Each ``camera`` field a name and each ``frame`` field a frame index (crossview.names), before
+    any file of the request is read: 422 naming the field (``camera[2]: '../x' is not a name ...``)."""
+    for k, camera in enumerate(cameras):
+        error = name_error(camera)
+        if error is not None:
+            raise Invalid(f"camera[{k}]: {error}")
+    for k, frame in enumerate(frames):
+        error = frame_error(frame)
+        if error is not None:
+            raise Invalid(f"frame[{k}]: {error}")
+
+
 def _check_pairs(uploads: Sequence, cameras: Sequence[str], frames: Sequence[int]) -> None:
     if len(cameras) != len(uploads) or len(frames) != len(uploads):
         raise Invalid(f"camera, frame: give one camera and one frame per file ({len(uploads)} file(s), "
                       f"{len(cameras)} camera(s), {len(frames)} frame(s))")
+    check_views(cameras, frames)
     seen = set()
     for k, key in enumerate(zip(cameras, frames)):
         if key in seen:
             raise Invalid(f"files[{k}]: camera {key[0]!r} frame {key[1]} is given twice")
         seen.add(key)
-        if key[1] < 0:
-            raise Invalid(f"frame[{k}]: a frame index is >= 0, got {key[1]}")
 
 
 @retrying_races
@@ -203,7 +216,8 @@ def add_frames(services: Services, rig, uploads: Sequence[Upload], cameras: Sequ
             camera = _camera_for(base, name, f"camera[{k}]")
             data = upload.file.read()
             header, rgb = decode_image(data, limit, what, _fits_camera(camera, what))
-            entries.append(_image_entry(services, camera, frame, rgb, data, header.media_type, staged))
+            entries.append(_image_entry(services, camera, frame, rgb, stored_image(data, header, rgb, what),
+                                        header.media_type, staged))
         change = ManifestChange(f"frames: {len(entries)} image(s)", set_images=entries)
         return services.rigs.commit(rig, base.version, change, staged)
     finally:
@@ -228,6 +242,7 @@ def add_videos(services: Services, rig, uploads: Sequence[Upload], cameras: Sequ
         raise Invalid("files: no video uploaded")
     if len(cameras) != len(uploads):
         raise Invalid(f"camera: give one camera per video ({len(uploads)} video(s), {len(cameras)} camera(s))")
+    check_views(cameras)
     if len(set(cameras)) != len(cameras):
         raise Invalid("camera: a camera is given twice")
     offsets = list(offsets) or [0] * len(uploads)
@@ -342,6 +357,7 @@ def add_masks(services: Services, rig, uploads: Sequence[Upload], cameras: Seque
     """
     if not uploads:
         raise Invalid("files: no mask uploaded")
+    check_views(cameras, frames)
     base = services.rigs.manifest(rig)
     limit = services.settings.max_image_pixels
     planned: list[_PlannedMask] = []
