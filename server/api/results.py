@@ -6,6 +6,7 @@ import io
 import threading
 
 from server.api.schemas.runs import CameraScores, ResultCell, ResultRow, ResultsRead, finite
+from server.core.run_states import RunState
 from server.store.comparisons import ComparisonRecord
 
 SCORES = ("iou", "pixel_acc", "iou_full", "pixel_acc_full", "views")
@@ -16,7 +17,7 @@ def result_rows(comparison: ComparisonRecord) -> list[dict]:
     """The rows ``crossview compare`` keeps per run (method, labeled, scores), succeeded runs only."""
     rows = []
     for run in comparison.runs:
-        if run.state != "succeeded" or not run.result:
+        if run.state != RunState.SUCCEEDED or not run.result:
             continue
         overall = finite(run.result.get("metrics") or {})
         rows.append({"method": run.method, "labeled": len(run.labeled_cameras), "run": run.id,
@@ -31,7 +32,7 @@ def results(comparison: ComparisonRecord) -> ResultsRead:
     done = {(r["method"], r["labeled"]): r for r in rows}
     cells = []
     for run in comparison.runs:
-        result = finite(run.result or {}) if run.state == "succeeded" else {}
+        result = finite(run.result or {}) if run.state == RunState.SUCCEEDED else {}
         overall = result.get("metrics") or {}
         per_camera = {name: CameraScores(**{k: v.get(k) for k in SCORES})
                       for name, v in (result.get("per_camera") or {}).items()}
@@ -42,7 +43,7 @@ def results(comparison: ComparisonRecord) -> ResultsRead:
                             pixel_acc=[(done.get((m, k)) or {}).get("pixel_acc") for k in comparison.labeled])
                   for m in comparison.methods]
     return ResultsRead(comparison=comparison.id, methods=comparison.methods, labeled=comparison.labeled,
-                       complete=bool(cells) and all(c.state == "succeeded" for c in cells), rows=table_rows,
+                       complete=bool(cells) and all(c.state == RunState.SUCCEEDED for c in cells), rows=table_rows,
                        cells=cells, table=format_table(rows, comparison.methods, comparison.labeled))
 
 

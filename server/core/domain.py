@@ -115,15 +115,24 @@ class RunRef:
 
 
 @dataclass(frozen=True)
-class RunRecord:
-    id: int
-    comparison_id: int | None
+class NewRun:
+    """What queueing a run takes (server/store/runs.py, RunStore.create)."""
+
     rig_id: int
     manifest_id: int
     manifest_hash: str
     spec: dict
     method: str
     labeled_cameras: list[str]
+    comparison_id: int | None = None
+
+
+@dataclass(frozen=True, kw_only=True)
+class RunRecord(NewRun):
+    """A run as the store keeps it: what it was queued with, and where its life stands
+    (server/core/run_states.py)."""
+
+    id: int
     state: str
     attempt: int
     lease_owner: int | None

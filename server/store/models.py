@@ -15,6 +15,8 @@ from sqlalchemy import (JSON, BigInteger, CheckConstraint, DateTime, Float, Fore
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 from sqlalchemy.types import TypeDecorator
 
+from server.core.run_states import INITIAL, STATES
+
 NAMING = {
     "ix": "ix_%(table_name)s_%(column_0_N_name)s",
     "uq": "uq_%(table_name)s_%(column_0_N_name)s",
@@ -23,7 +25,6 @@ NAMING = {
     "pk": "pk_%(table_name)s",
 }
 
-RUN_STATES = ("queued", "running", "succeeded", "failed", "cancelled")
 CHECK_STATES = ("queued", "running", "done", "failed")
 TOKEN_ROLES = ("user", "worker")
 SHA256 = String(64)
@@ -212,7 +213,8 @@ class Comparison(Base):
 
 
 class Run(Base):
-    """One training job. ``state`` moves only by conditional updates (server/store/runs.py)."""
+    """One training job. ``state`` moves only by conditional updates (server/store/runs.py, move_run),
+    along the moves of server/core/run_states.py."""
 
     __tablename__ = "runs"
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
@@ -223,7 +225,7 @@ class Run(Base):
     spec: Mapped[dict] = mapped_column(JSON)
     method: Mapped[str] = mapped_column(String(16))
     labeled_cameras: Mapped[list] = mapped_column(JSON)
-    state: Mapped[str] = mapped_column(String(16), default="queued")
+    state: Mapped[str] = mapped_column(String(16), default=INITIAL.value)
     attempt: Mapped[int] = mapped_column(Integer, default=0)
     lease_owner: Mapped[int | None] = mapped_column(ForeignKey("workers.id", ondelete="SET NULL"), index=True)
     lease_expires_at: Mapped[datetime | None] = mapped_column(UTCDateTime)
@@ -235,7 +237,8 @@ class Run(Base):
     result: Mapped[dict | None] = mapped_column(JSON)
     log_tail: Mapped[str] = mapped_column(Text, default="")
     __table_args__ = (
-        CheckConstraint(_in("state", RUN_STATES), name="state"),
+        # The states of server/core/run_states.py; a new state needs a migration of ck_runs_state too.
+        CheckConstraint(_in("state", STATES), name="state"),
         CheckConstraint("attempt >= 0", name="attempt"),
         # The queue: the oldest queued run first; also lapsed leases of running runs.
         Index("ix_runs_state_id", "state", "id"),

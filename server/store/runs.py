@@ -1,50 +1,103 @@
 """Runs, their claims and their metric points.
 
-A run's ``state`` moves only by a conditional ``UPDATE ... WHERE state = ...`` (and, for a
-worker's writes, ``AND lease_owner = ... AND attempt = ...``), checked by its row count, so two
-workers can never both hold a run and a worker that lost its lease cannot write:
-
-    queued --claim--> running --finish--> succeeded | failed
-       |                 |--lease lapses--> queued (attempt n+1 resumes from the last checkpoint)
-       +--cancel--> cancelled <--cancel--+          failed | cancelled --retry--> queued
+A run's life is defined in server/core/run_states.py (states, moves, the lease rule); here every
+move is made by :func:`move_run`, a conditional ``UPDATE ... WHERE id = ? AND state IN (the move's
+sources)`` (and, for a worker's moves, ``AND lease_owner = ? AND attempt = ?``), so two workers can
+never both hold a run and a worker that lost its lease cannot write; when it matches nothing, the
+one read of the row that follows says why.
 
 Claims: on SQLite the write transaction (BEGIN IMMEDIATE) already serializes writers, and the
-UPDATE re-checks ``state = 'queued'``; on Postgres the candidate row is picked with
-``FOR UPDATE SKIP LOCKED``, so concurrent claimers take different runs without waiting.
+UPDATE re-checks the state; on Postgres the candidate row is picked with ``FOR UPDATE SKIP
+LOCKED``, so concurrent claimers take different runs without waiting.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
 from datetime import datetime, timedelta
-from typing import Iterable, Sequence
+from typing import Sequence
 
 from sqlalchemy import select, update
 from sqlalchemy.orm import Session
 
 from server.store.db import Database
-from server.core.domain import Conflict, NotFound, RunRecord
+from server.core.domain import NewRun, NotFound, RunRecord
+from server.core.run_states import (FINAL, HOLD, INITIAL, LEASED, TRANSITIONS, WORKER_ENDS, Refused, RunState,
+                                    Transition)
 from server.store.models import MetricPoint, Run, RunClaim, Worker, utcnow
-from server.store.common import insert_ignoring_duplicates
 
-FINAL_STATES = ("succeeded", "failed", "cancelled")
+__all__ = ["NewRun", "RunStore", "move_run", "run_record", "run_filters"]
 
-
-@dataclass(frozen=True)
-class NewRun:
-    rig_id: int
-    manifest_id: int
-    manifest_hash: str
-    spec: dict
-    method: str
-    labeled_cameras: list[str]
-    comparison_id: int | None = None
+CLAIM, CANCEL, RETRY, REQUEUE = (TRANSITIONS[n] for n in ("claim", "cancel", "retry", "requeue"))
 
 
 def run_record(row: Run) -> RunRecord:
-    return RunRecord(row.id, row.comparison_id, row.rig_id, row.manifest_id, row.manifest_hash, row.spec,
-                     row.method, list(row.labeled_cameras), row.state, row.attempt, row.lease_owner,
-                     row.lease_expires_at, row.created_at, row.updated_at, row.started_at, row.finished_at,
-                     row.error, row.result)
+    return RunRecord(id=row.id, comparison_id=row.comparison_id, rig_id=row.rig_id, manifest_id=row.manifest_id,
+                     manifest_hash=row.manifest_hash, spec=row.spec, method=row.method,
+                     labeled_cameras=list(row.labeled_cameras), state=row.state, attempt=row.attempt,
+                     lease_owner=row.lease_owner, lease_expires_at=row.lease_expires_at, created_at=row.created_at,
+                     updated_at=row.updated_at, started_at=row.started_at, finished_at=row.finished_at,
+                     error=row.error, result=row.result)
+
+
+def move_run(s: Session, run_id: int, move: Transition, values: dict | None = None, *,
+             lease: tuple[int, int] | None = None, where: Sequence = (), now: datetime | None = None) -> Run:
+    """Make ``move`` on the run in the caller's transaction and return its row:
+
+        UPDATE runs SET state = <target>, ... WHERE id = <run_id> AND state IN (<sources>)
+            [AND lease_owner = <worker> AND attempt = <attempt>]   (a leased move; lease = (worker, attempt))
+            [AND <where>] RETURNING *
+
+    When it matched nothing, one read of the row says why: NotFound, or Refused with the move's
+    reason (wrong state, or the lease rule's: cancelled, finished, lapsed, taken over).
+
+    Beside ``values``, a move writes what follows from it: ``updated_at``; ``finished_at`` when it
+    enters a final state (cleared when it leaves one); no lease once it leaves the leased state; the
+    end of the attempt in the claim log (``move.outcome``). Without ``values`` (``HOLD``: a write
+    beside the run, a metric batch or a chunk) nothing is written; the row is only locked (SELECT
+    ... FOR UPDATE on Postgres; SQLite's BEGIN IMMEDIATE already holds the write lock)."""
+    worker, attempt = lease if lease is not None else (None, None)
+    match = [Run.id == run_id, Run.state.in_(move.from_states), *where]
+    if move.lease:
+        match += [Run.lease_owner == worker, Run.attempt == attempt]
+    now = now or utcnow()
+    if values is None:
+        row = s.scalars(select(Run).where(*match).with_for_update()).one_or_none()
+    else:
+        row = s.scalars(update(Run).where(*match).values({**_follows(move, now), **values}).returning(Run),
+                        execution_options={"populate_existing": True}).one_or_none()
+    if row is not None:
+        if move.outcome is not None:
+            s.execute(update(RunClaim).where(RunClaim.run_id == run_id, RunClaim.attempt == row.attempt,
+                                             RunClaim.ended_at.is_(None)).values(ended_at=now, outcome=move.outcome))
+        return row
+    row = s.get(Run, run_id, populate_existing=True)
+    if row is None:
+        raise NotFound(f"run {run_id} not found")
+    why = move.refusal(run_id, row.state, row.attempt, row.lease_owner, worker, attempt)
+    raise Refused(why or f"run {run_id}: changed while being {move.verb}; retry", row.state, row.attempt)
+
+
+def _follows(move: Transition, now: datetime) -> dict:
+    """The columns a move sets beside its own values (see move_run)."""
+    values = {"state": move.target.value, "updated_at": now}
+    if move.target in FINAL:
+        values["finished_at"] = now
+    elif any(state in FINAL for state in move.sources):
+        values["finished_at"] = None
+    if LEASED in move.sources and move.target != LEASED:
+        values.update(lease_owner=None, lease_expires_at=None)
+    return values
+
+
+def run_filters(query, *, comparison_id: int | None = None, state: str | None = None, after: int | None = None):
+    """A listing's filters: the comparison, the state, and the cursor ``after`` (the last id of the
+    previous page)."""
+    if comparison_id is not None:
+        query = query.where(Run.comparison_id == comparison_id)
+    if state is not None:
+        query = query.where(Run.state == state)
+    if after is not None:
+        query = query.where(Run.id > after)
+    return query
 
 
 class RunStore:
@@ -60,7 +113,7 @@ class RunStore:
         now = utcnow()
         rows = [Run(rig_id=r.rig_id, manifest_id=r.manifest_id, manifest_hash=r.manifest_hash, spec=r.spec,
                     method=r.method, labeled_cameras=list(r.labeled_cameras), comparison_id=r.comparison_id,
-                    state="queued", attempt=0, created_at=now, updated_at=now) for r in runs]
+                    state=INITIAL.value, attempt=0, created_at=now, updated_at=now) for r in runs]
         session.add_all(rows)
         session.flush()
         return [run_record(r) for r in rows]
@@ -75,13 +128,8 @@ class RunStore:
     def list(self, *, comparison_id: int | None = None, state: str | None = None, after: int | None = None,
              limit: int = 100) -> list[RunRecord]:
         """Runs in id order; ``after`` is the cursor (the last id of the previous page)."""
-        query = select(Run).order_by(Run.id).limit(limit)
-        if comparison_id is not None:
-            query = query.where(Run.comparison_id == comparison_id)
-        if state is not None:
-            query = query.where(Run.state == state)
-        if after is not None:
-            query = query.where(Run.id > after)
+        query = run_filters(select(Run).order_by(Run.id).limit(limit), comparison_id=comparison_id, state=state,
+                            after=after)
         with self.db.read() as s:
             return [run_record(r) for r in s.scalars(query)]
 
@@ -100,19 +148,19 @@ class RunStore:
         """Give the oldest queued run to ``worker_id`` for ``lease_seconds``; None when none is queued."""
         now = now or utcnow()
         with self.db.write() as s:
-            pick = select(Run.id).where(Run.state == "queued").order_by(Run.id).limit(1)
+            pick = select(Run.id).where(Run.state.in_(CLAIM.from_states)) \
+                .order_by(Run.id).limit(1)
             if s.get_bind().dialect.name == "postgresql":
                 pick = pick.with_for_update(skip_locked=True)
             run_id = s.scalar(pick)
             if run_id is None:
                 return None
-            done = s.execute(update(Run).where(Run.id == run_id, Run.state == "queued").values(
-                state="running", attempt=Run.attempt + 1, lease_owner=worker_id,
-                lease_expires_at=now + timedelta(seconds=lease_seconds), started_at=now, updated_at=now,
-                error=None))
-            if done.rowcount != 1:
+            try:
+                row = move_run(s, run_id, CLAIM, {"attempt": Run.attempt + 1, "lease_owner": worker_id,
+                                                  "lease_expires_at": now + timedelta(seconds=lease_seconds),
+                                                  "started_at": now, "error": None}, now=now)
+            except (NotFound, Refused):
                 return None
-            row = s.get(Run, run_id, populate_existing=True)
             s.add(RunClaim(run_id=run_id, worker_id=worker_id, attempt=row.attempt, claimed_at=now))
             s.execute(update(Worker).where(Worker.id == worker_id).values(last_seen_at=now))
             return run_record(row)
@@ -121,89 +169,54 @@ class RunStore:
                   now: datetime | None = None) -> str:
         """Renew the lease; returns the run's state. ``cancelled`` tells the worker to stop.
 
-        Raises Conflict when the worker no longer holds the run (its lease was taken over).
+        Raises Refused (a Conflict) naming why when the worker no longer holds the run.
         """
         now = now or utcnow()
         with self.db.write() as s:
-            done = s.execute(update(Run).where(Run.id == run_id, Run.state == "running", Run.lease_owner == worker_id,
-                                               Run.attempt == attempt)
-                             .values(lease_expires_at=now + timedelta(seconds=lease_seconds), updated_at=now))
-            if done.rowcount == 1:
-                s.execute(update(Worker).where(Worker.id == worker_id).values(last_seen_at=now))
-                return "running"
-            row = s.get(Run, run_id)
-            if row is None:
-                raise NotFound(f"run {run_id} not found")
-            if row.state == "cancelled" and row.attempt == attempt:
-                return "cancelled"
-            raise Conflict(f"run {run_id}: worker {worker_id} does not hold attempt {attempt} "
-                           f"(state {row.state}, attempt {row.attempt})")
+            try:
+                move_run(s, run_id, HOLD, {"lease_expires_at": now + timedelta(seconds=lease_seconds)},
+                         lease=(worker_id, attempt), now=now)
+            except Refused as refused:
+                if refused.state == RunState.CANCELLED and refused.attempt == attempt:
+                    return RunState.CANCELLED.value
+                raise
+            s.execute(update(Worker).where(Worker.id == worker_id).values(last_seen_at=now))
+            return LEASED.value
 
     def finish(self, run_id: int, worker_id: int, attempt: int, state: str, *, result: dict | None = None,
                error: str | None = None, now: datetime | None = None) -> RunRecord:
-        """running -> succeeded | failed | cancelled, by the worker that holds the lease."""
-        if state not in FINAL_STATES:
-            raise ValueError(f"state: expected one of {FINAL_STATES}, got {state!r}")
-        now = now or utcnow()
+        """running -> succeeded | failed, by the worker that holds the lease."""
+        if state not in WORKER_ENDS:
+            raise ValueError(f"state: expected one of {tuple(WORKER_ENDS)}, got {state!r}")
         with self.db.write() as s:
-            done = s.execute(update(Run).where(Run.id == run_id, Run.state == "running",
-                                               Run.lease_owner == worker_id, Run.attempt == attempt)
-                             .values(state=state, result=result, error=error, finished_at=now, updated_at=now,
-                                     lease_owner=None, lease_expires_at=None))
-            if done.rowcount != 1:
-                raise Conflict(f"run {run_id}: worker {worker_id} does not hold attempt {attempt}")
-            self._end_claim(s, run_id, attempt, state, now)
-            return run_record(s.get(Run, run_id, populate_existing=True))
+            return run_record(move_run(s, run_id, WORKER_ENDS[state], {"result": result, "error": error},
+                                       lease=(worker_id, attempt), now=now))
 
     def cancel(self, run_id: int, now: datetime | None = None) -> RunRecord:
         """queued | running -> cancelled. A running worker learns it from its next heartbeat."""
-        now = now or utcnow()
         with self.db.write() as s:
-            row = s.get(Run, run_id)
-            if row is None:
-                raise NotFound(f"run {run_id} not found")
-            done = s.execute(update(Run).where(Run.id == run_id, Run.state.in_(("queued", "running")))
-                             .values(state="cancelled", finished_at=now, updated_at=now, lease_owner=None,
-                                     lease_expires_at=None))
-            if done.rowcount != 1:
-                raise Conflict(f"run {run_id} is {row.state}; only a queued or running run can be cancelled")
-            if row.attempt:
-                self._end_claim(s, run_id, row.attempt, "cancelled", now)
-            return run_record(s.get(Run, run_id, populate_existing=True))
+            return run_record(move_run(s, run_id, CANCEL, {}, now=now))
 
     def retry(self, run_id: int, now: datetime | None = None) -> RunRecord:
         """failed | cancelled -> queued (a user's decision; a failure is never retried on its own)."""
-        now = now or utcnow()
         with self.db.write() as s:
-            row = s.get(Run, run_id)
-            if row is None:
-                raise NotFound(f"run {run_id} not found")
-            done = s.execute(update(Run).where(Run.id == run_id, Run.state.in_(("failed", "cancelled")))
-                             .values(state="queued", finished_at=None, updated_at=now, error=None))
-            if done.rowcount != 1:
-                raise Conflict(f"run {run_id} is {row.state}; only a failed or cancelled run can be retried")
-            return run_record(s.get(Run, run_id, populate_existing=True))
+            return run_record(move_run(s, run_id, RETRY, {"error": None}, now=now))
 
     def requeue_lapsed(self, now: datetime | None = None) -> list[int]:
         """running runs whose lease expired go back to the queue; returns their ids."""
         now = now or utcnow()
         with self.db.write() as s:
-            lapsed = s.execute(select(Run.id, Run.attempt).where(Run.state == "running",
+            lapsed = s.execute(select(Run.id, Run.attempt).where(Run.state.in_(REQUEUE.from_states),
                                                                  Run.lease_expires_at < now)).all()
             requeued = []
             for run_id, attempt in lapsed:
-                done = s.execute(update(Run).where(Run.id == run_id, Run.state == "running", Run.attempt == attempt,
-                                                   Run.lease_expires_at < now)
-                                 .values(state="queued", lease_owner=None, lease_expires_at=None, updated_at=now))
-                if done.rowcount == 1:
-                    self._end_claim(s, run_id, attempt, "lease lapsed", now)
-                    requeued.append(run_id)
+                try:
+                    move_run(s, run_id, REQUEUE, {}, where=(Run.attempt == attempt, Run.lease_expires_at < now),
+                             now=now)
+                except (NotFound, Refused):
+                    continue  # renewed, or moved on, since the select
+                requeued.append(run_id)
             return requeued
-
-    @staticmethod
-    def _end_claim(s: Session, run_id: int, attempt: int, outcome: str, now: datetime) -> None:
-        s.execute(update(RunClaim).where(RunClaim.run_id == run_id, RunClaim.attempt == attempt,
-                                         RunClaim.ended_at.is_(None)).values(ended_at=now, outcome=outcome))
 
     def claims(self, run_id: int) -> list[tuple[int, int | None, str | None]]:
         """The claim log of a run: (attempt, worker id, outcome) in order."""
@@ -212,19 +225,8 @@ class RunStore:
                                                  .where(RunClaim.run_id == run_id).order_by(RunClaim.attempt))]
 
     # ---------------------------------------------------------------- metrics
-    def add_metrics(self, run_id: int, points: Iterable[tuple[str, int, float]], *, worker_id: int | None = None,
-                    attempt: int | None = None) -> None:
-        """Store points; a (run, name, iteration) already stored is kept as it was (idempotent)."""
-        rows = [{"run_id": run_id, "name": n, "iteration": int(i), "value": float(v)} for n, i, v in points]
-        with self.db.write() as s:
-            if worker_id is not None:
-                holds = s.scalar(select(Run.id).where(Run.id == run_id, Run.state == "running",
-                                                      Run.lease_owner == worker_id, Run.attempt == attempt))
-                if holds is None:
-                    raise Conflict(f"run {run_id}: worker {worker_id} does not hold attempt {attempt}")
-            insert_ignoring_duplicates(s, MetricPoint, rows)
-
     def metrics(self, run_id: int, names: Sequence[str] | None = None) -> dict[str, list[tuple[int, float]]]:
+        """Every stored point by name; a worker writes them (server/store/worker_runs.py, add_metrics)."""
         query = select(MetricPoint.name, MetricPoint.iteration, MetricPoint.value).where(MetricPoint.run_id == run_id)
         if names:
             query = query.where(MetricPoint.name.in_(list(names)))

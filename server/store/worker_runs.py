@@ -1,7 +1,8 @@
 """What a worker writes about the run it holds: metrics, recording chunks, checkpoints, the log
-tail, its release and its result. Every write checks the lease in the same transaction
-(``state = 'running' AND lease_owner = worker AND attempt = attempt``), so a worker whose lease
-was taken over, lapsed or cancelled changes nothing, and the Conflict it gets names why.
+tail, its release. Every write checks the lease in its own transaction, through the store's one
+guard (``move_run`` of server/store/runs.py with ``HOLD``: the lease rule of
+server/core/run_states.py), so a worker whose lease was taken over, lapsed or cancelled changes
+nothing, and the Conflict it gets names why.
 
 Recording chunks: a run's ``.rrd`` is written by one attempt after another. Each attempt's file
 is a *segment* (segment number = attempt), uploaded in chunks at byte offsets; a chunk re-sent
@@ -11,17 +12,21 @@ recording for download.
 """
 from __future__ import annotations
 
+from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import datetime
+from typing import Iterator
 
-from sqlalchemy import func, select, update
+from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
-from server.store.blobs import BlobStore
+from server.store.blobs import BlobStore, StagedBlob
 from server.store.db import Database
 from server.core.domain import Conflict, Invalid, NotFound
+from server.core.run_states import HOLD, TRANSITIONS
 from server.store.models import Checkpoint, MetricPoint, RecordingChunk, Run, RunClaim, Worker, utcnow
 from server.store.common import insert_ignoring_duplicates, record_blobs
+from server.store.runs import move_run
 
 LOG_TAIL_CHARS = 64 * 1024
 
@@ -52,42 +57,19 @@ class ChunkRef:
     sha256: str
 
 
-def lease_problem(s: Session, run_id: int, worker_id: int, attempt: int) -> str | None:
-    """Why ``worker_id`` may not write to ``run_id`` as ``attempt`` (None: it may)."""
-    row = s.get(Run, run_id)
-    if row is None:
-        raise NotFound(f"run {run_id} not found")
-    if row.state == "running" and row.lease_owner == worker_id and row.attempt == attempt:
-        return None
-    if row.state == "cancelled":
-        return f"run {run_id} was cancelled"
-    if row.state in ("succeeded", "failed"):
-        return f"run {run_id} is already {row.state}"
-    if row.state == "queued":
-        return f"run {run_id}: the lease of attempt {attempt} lapsed and the run went back to the queue"
-    return (f"run {run_id}: lease taken over: attempt {row.attempt} is held by worker {row.lease_owner}; "
-            f"worker {worker_id} holds attempt {attempt} no longer")
-
-
-def _require_lease(s: Session, run_id: int, worker_id: int, attempt: int) -> Run:
-    """Lock the run's row for this transaction (Postgres FOR UPDATE; SQLite's BEGIN IMMEDIATE
-    already holds the write lock) and check the lease."""
-    query = select(Run).where(Run.id == run_id)
-    if s.get_bind().dialect.name == "postgresql":
-        query = query.with_for_update()
-    row = s.scalars(query).one_or_none()
-    if row is None:
-        raise NotFound(f"run {run_id} not found")
-    problem = lease_problem(s, run_id, worker_id, attempt)
-    if problem is not None:
-        raise Conflict(problem)
-    return row
-
-
 class WorkerRunStore:
     def __init__(self, db: Database, blobs: BlobStore):
         self.db = db
         self.blobs = blobs
+
+    @contextmanager
+    def _holding(self, run_id: int, worker_id: int, attempt: int,
+                 staged: tuple[StagedBlob, ...] = ()) -> Iterator[Session]:
+        """A write transaction in which ``worker_id`` holds the run as ``attempt`` (its row locked;
+        Refused naming why otherwise), after publishing ``staged`` (removed again if it fails)."""
+        with self.blobs.publishing(staged), self.db.write() as s:
+            move_run(s, run_id, HOLD, lease=(worker_id, attempt))
+            yield s
 
     # ---------------------------------------------------------------- workers
     def worker(self, worker_id: int) -> WorkerInfo:
@@ -102,15 +84,12 @@ class WorkerRunStore:
                     points: list[tuple[str, int, float]]) -> int:
         """Store points, keeping any (run, name, iteration) already stored; returns how many were new."""
         rows = [{"run_id": run_id, "name": n, "iteration": int(i), "value": float(v)} for n, i, v in points]
-        with self.db.write() as s:
-            _require_lease(s, run_id, worker_id, attempt)
+        with self._holding(run_id, worker_id, attempt) as s:
             return insert_ignoring_duplicates(s, MetricPoint, rows)
 
     def set_log_tail(self, run_id: int, worker_id: int, attempt: int, text: str) -> None:
         with self.db.write() as s:
-            row = _require_lease(s, run_id, worker_id, attempt)
-            row.log_tail = text[-LOG_TAIL_CHARS:]
-            row.updated_at = utcnow()
+            move_run(s, run_id, HOLD, {"log_tail": text[-LOG_TAIL_CHARS:]}, lease=(worker_id, attempt))
 
     def log_tail(self, run_id: int) -> str:
         with self.db.read() as s:
@@ -130,8 +109,7 @@ class WorkerRunStore:
         if not data:
             raise Invalid("body: an empty chunk")
         staged = self.blobs.stage_bytes(data, "application/octet-stream")
-        with self.blobs.publishing([staged]), self.db.write() as s:
-            _require_lease(s, run_id, worker_id, attempt)
+        with self._holding(run_id, worker_id, attempt, (staged,)) as s:
             same = s.get(RecordingChunk, (run_id, segment, offset))
             if same is not None:
                 if same.blob_sha256 == staged.sha256:
@@ -165,8 +143,7 @@ class WorkerRunStore:
         if not data:
             raise Invalid("body: an empty checkpoint")
         staged = self.blobs.stage_bytes(data, "application/octet-stream")
-        with self.blobs.publishing([staged]), self.db.write() as s:
-            _require_lease(s, run_id, worker_id, attempt)
+        with self._holding(run_id, worker_id, attempt, (staged,)) as s:
             same = s.scalars(select(Checkpoint).where(Checkpoint.run_id == run_id,
                                                       Checkpoint.iteration == iteration)).one_or_none()
             if same is not None:
@@ -206,30 +183,16 @@ class WorkerRunStore:
         except zipfile.BadZipFile:
             raise Invalid("body: not a zip file") from None
         staged = self.blobs.stage_bytes(data, "application/zip")
-        with self.blobs.publishing([staged]), self.db.write() as s:
-            _require_lease(s, run_id, worker_id, attempt)
+        with self._holding(run_id, worker_id, attempt, (staged,)) as s:
             record_blobs(s, [staged])
         return staged.sha256
 
     # ---------------------------------------------------------------- giving a run back
-    def release(self, run_id: int, worker_id: int, attempt: int, now: datetime | None = None) -> None:
+    def release(self, run_id: int, worker_id: int, attempt: int, now: datetime | None = None) -> str:
         """running -> queued at once (a worker stopping on SIGTERM): the next claim resumes it
-        from its last checkpoint, without waiting for the lease to lapse."""
-        now = now or utcnow()
+        from its last checkpoint, without waiting for the lease to lapse. Returns the new state."""
         with self.db.write() as s:
-            _require_lease(s, run_id, worker_id, attempt)
-            done = s.execute(update(Run).where(Run.id == run_id, Run.state == "running",
-                                               Run.lease_owner == worker_id, Run.attempt == attempt)
-                             .values(state="queued", lease_owner=None, lease_expires_at=None, updated_at=now))
-            if done.rowcount != 1:  # pragma: no cover - the row is locked and was just checked
-                raise Conflict(f"run {run_id}: changed while being released")
-            s.execute(update(RunClaim).where(RunClaim.run_id == run_id, RunClaim.attempt == attempt,
-                                             RunClaim.ended_at.is_(None)).values(ended_at=now, outcome="released"))
-
-    def explain(self, run_id: int, worker_id: int, attempt: int) -> str | None:
-        """Why the worker does not hold the run (None if it does): for refusals of other stores."""
-        with self.db.read() as s:
-            return lease_problem(s, run_id, worker_id, attempt)
+            return move_run(s, run_id, TRANSITIONS["release"], {}, lease=(worker_id, attempt), now=now).state
 
     def claim_log(self, run_id: int | None = None) -> list[tuple[int, int, int | None, str | None]]:
         """(run, attempt, worker, outcome) rows of the claim log, in order."""

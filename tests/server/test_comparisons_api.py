@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 
+from tests.server.holder import Holder
 from tests.server.rigdata import create_rig, loaded_rig, rig_json, upload_calibration, upload_frames, upload_masks
 from tests.server.snapshot import unchanged
 
@@ -231,10 +232,11 @@ def test_two_bad_spec_fields_answer_one_entry_each_at_its_field(api, rig):
 def test_the_metrics_of_every_run_of_a_comparison_in_one_request(api, rig):
     comparison = post(api, methods=["no_aug", "cross"], labeled=[1, 2]).json()
     ids = [r["id"] for r in comparison["runs"]]
-    runs = api.services.runs
-    runs.add_metrics(ids[0], [("loss/total", i, 1.0 / (1 + i)) for i in range(1000)]
-                     + [("metric/iou", i, 0.1 * i / 200) for i in range(0, 1000, 200)] + [("lr", 0, 0.001)])
-    runs.add_metrics(ids[2], [("loss/total", i, 2.0) for i in range(5)])
+    holders = [Holder(api.services, f"w{k}") for k in range(3)]  # claim ids[0], ids[1], ids[2]: writers
+    assert [h.run for h in holders] == ids[:3]
+    holders[0].metrics([("loss/total", i, 1.0 / (1 + i)) for i in range(1000)]
+                       + [("metric/iou", i, 0.1 * i / 200) for i in range(0, 1000, 200)] + [("lr", 0, 0.001)])
+    holders[2].metrics([("loss/total", i, 2.0) for i in range(5)])
     path = f"/api/comparisons/{comparison['id']}/metrics"
     reply = api.get(path, params={"names": "loss/total,metric/iou", "max_points": 50})
     assert reply.status_code == 200

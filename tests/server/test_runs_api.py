@@ -14,6 +14,7 @@ import pytest
 from server.store.predictions import PREDICTIONS_KEY, store_predictions
 from server.store.runs import NewRun
 from server.store.worker_runs import WorkerRunStore
+from tests.server.holder import Holder
 from tests.server.snapshot import unchanged
 
 
@@ -26,39 +27,6 @@ def runs(api):
     made = services.runs.create([NewRun(rig.id, manifest.id, manifest.hash, {"method": m}, m, ["cam00"])
                                  for m in ("no_aug", "prior", "cross", "cross", "cross")])
     return [r.id for r in made]
-
-
-class Holder:
-    """A worker holding the oldest queued run, writing through the worker store as its endpoints do."""
-
-    def __init__(self, api, name: str = "w"):
-        self.services = api.services
-        self.store = WorkerRunStore(api.services.db, api.services.blobs)
-        self.worker = api.services.runs.register_worker(name)
-        self.claim()
-
-    def claim(self):
-        claimed = self.services.runs.claim(self.worker, lease_seconds=60)
-        self.run, self.attempt = claimed.id, claimed.attempt
-        return self
-
-    def lapse_and_reclaim(self):
-        """The lease lapses (the worker was killed); the run is claimed again, as attempt n+1."""
-        from datetime import timedelta
-
-        from server.store.models import utcnow
-
-        assert self.services.runs.requeue_lapsed(now=utcnow() + timedelta(seconds=61)) == [self.run]
-        return self.claim()
-
-    def chunk(self, offset: int, data: bytes):
-        return self.store.add_chunk(self.run, self.worker, self.attempt, self.attempt, offset, data)
-
-    def checkpoint(self, iteration: int, data: bytes):
-        return self.store.add_checkpoint(self.run, self.worker, self.attempt, iteration, data)
-
-    def log(self, text: str):
-        return self.store.set_log_tail(self.run, self.worker, self.attempt, text)
 
 
 def test_runs_page_by_cursor_and_filter_by_state(api, runs):
@@ -84,8 +52,9 @@ def test_the_listing_carries_each_run_s_last_loss_iteration_iou_and_worker(api, 
     assert (blank["iteration"], blank["loss"], blank["eval_iou"], blank["worker"]) == (None, None, None, None)
     gpu = services.runs.register_worker("gpu-a")
     claimed = services.runs.claim(gpu, lease_seconds=60)
-    services.runs.add_metrics(claimed.id, [("loss/total", i, 1.0 / (1 + i)) for i in range(1, 41)]
-                              + [("metric/iou", 20, 0.25), ("metric/iou", 40, 0.5), ("loss/labeled", 45, 9.0)])
+    WorkerRunStore(services.db, services.blobs).add_metrics(
+        claimed.id, gpu, claimed.attempt, [("loss/total", i, 1.0 / (1 + i)) for i in range(1, 41)]
+        + [("metric/iou", 20, 0.25), ("metric/iou", 40, 0.5), ("loss/labeled", 45, 9.0)])
     going = api.get("/api/runs", params={"state": "running"}).json()["runs"]
     assert [(r["id"], r["iteration"], r["loss"], r["eval_iou"], r["worker"], r["iou"]) for r in going] == [
         (claimed.id, 40, 1.0 / 41, 0.5, "gpu-a", None)]
@@ -144,12 +113,13 @@ def test_cancel_and_retry_answer_409_naming_the_state(api, runs):
 
 
 def test_metrics_downsample_in_buckets_that_keep_every_spike(api, runs):
-    run = runs[0]
+    held = Holder(api.services)
+    run = held.run
     values = [1.0 / (1 + i) for i in range(10_000)]
     values[4321] = 50.0  # a one-iteration divergence
     values[7777] = -3.0
-    api.services.runs.add_metrics(run, [("loss/total", i, v) for i, v in enumerate(values)]
-                                  + [("metric/iou", i, 0.1 * k) for k, i in enumerate(range(0, 10_000, 2000))])
+    held.metrics([("loss/total", i, v) for i, v in enumerate(values)]
+                 + [("metric/iou", i, 0.1 * k) for k, i in enumerate(range(0, 10_000, 2000))])
     reply = api.get(f"/api/runs/{run}/metrics", params={"max_points": 100})
     assert reply.status_code == 200
     body = reply.json()
@@ -176,14 +146,14 @@ def test_metrics_downsample_in_buckets_that_keep_every_spike(api, runs):
 
 def test_a_diverged_metric_goes_out_as_null(api, runs):
     # (NaN is not tried: SQLite stores it as NULL, which the NOT NULL value column refuses.)
-    api.services.runs.add_metrics(runs[0], [("loss/total", 0, 1.0), ("loss/total", 1, math.inf),
-                                            ("loss/total", 2, -math.inf)])
-    series = api.get(f"/api/runs/{runs[0]}/metrics").json()["series"][0]
+    held = Holder(api.services)
+    held.metrics([("loss/total", 0, 1.0), ("loss/total", 1, math.inf), ("loss/total", 2, -math.inf)])
+    series = api.get(f"/api/runs/{held.run}/metrics").json()["series"][0]
     assert series["value"] == [1.0, None, None]
 
 
 def test_the_recording_serves_every_chunk_so_far_with_ranges_and_etags(api, runs):
-    held = Holder(api)
+    held = Holder(api.services)
     run = held.run
     assert api.get(f"/api/runs/{run}/recording.rrd").json() == {"detail": f"run {run} has no recording yet"}
     first, second, later = b"A" * 100, b"B" * 50, b"C" * 30
@@ -233,7 +203,7 @@ def _scalar_iterations(path, recording_id: str) -> list[int]:
 def test_a_real_recording_uploaded_in_pieces_opens_with_rerun_s_reader(api, runs, tmp_path):
     from crossview.recording import RunRecorder
 
-    held = Holder(api)
+    held = Holder(api.services)
     segments = []
     for attempt, iterations in ((1, range(0, 3)), (2, range(3, 6))):  # a run resumed on a second worker
         rrd = tmp_path / f"attempt-{attempt}.rrd"
@@ -259,7 +229,7 @@ def test_a_real_recording_uploaded_in_pieces_opens_with_rerun_s_reader(api, runs
 
 
 def test_the_latest_checkpoint_and_the_log(api, runs):
-    held = Holder(api)
+    held = Holder(api.services)
     run = held.run
     assert api.get(f"/api/runs/{run}/checkpoint").json() == {"detail": f"run {run} has no checkpoint yet"}
     assert api.get(f"/api/runs/{run}/log").text == ""
@@ -306,7 +276,7 @@ def test_predictions_download_as_png_zip_and_coco_json(api, runs):
 
 
 def test_with_tokens_the_recording_also_takes_a_token_in_the_query(api, runs):
-    Holder(api).chunk(0, b"rrd")
+    Holder(api.services).chunk(0, b"rrd")
     _, user = api.services.tokens.create("alice", "user")
     _, worker = api.services.tokens.create("gpu", "worker")
     path = f"/api/runs/{runs[0]}/recording.rrd"
@@ -319,13 +289,13 @@ def test_with_tokens_the_recording_also_takes_a_token_in_the_query(api, runs):
 
 
 def test_metrics_read_while_the_run_goes_include_every_new_point(api, runs):
-    run = runs[0]
-    api.services.runs.add_metrics(run, [("loss/total", i, 1.0) for i in range(3000)])
+    held = Holder(api.services)
+    run = held.run
+    held.metrics([("loss/total", i, 1.0) for i in range(3000)])
     before = api.get(f"/api/runs/{run}/metrics", params={"max_points": 10}).json()["series"]
     assert [(s["name"], s["count"], max(s["max"])) for s in before] == [("loss/total", 3000, 1.0)]
     # New points (a spike among them), a replayed old one, and a new series arrive after that read.
-    api.services.runs.add_metrics(run, [("loss/total", i, 9.0 if i == 3500 else 0.5) for i in range(2990, 4000)]
-                                  + [("lr", 0, 0.001)])
+    held.metrics([("loss/total", i, 9.0 if i == 3500 else 0.5) for i in range(2990, 4000)] + [("lr", 0, 0.001)])
     after = api.get(f"/api/runs/{run}/metrics", params={"max_points": 10}).json()["series"]
     total, lr = after
     assert (total["name"], total["count"], max(total["max"]), total["value"][-1]) == ("loss/total", 4000, 9.0, 0.5)

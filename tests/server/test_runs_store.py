@@ -9,6 +9,8 @@ import pytest
 from server.core.domain import Conflict
 from server.store.models import utcnow
 from server.store.runs import NewRun
+from server.store.worker_runs import WorkerRunStore
+from tests.server.holder import Holder
 
 
 @pytest.fixture
@@ -55,11 +57,12 @@ def test_concurrent_claimers_never_share_a_run(services, queued):
 def test_only_the_holder_of_the_current_attempt_may_write(services, queued):
     w1, w2 = services.runs.register_worker("w1"), services.runs.register_worker("w2")
     run = services.runs.claim(w1, lease_seconds=30)
-    with pytest.raises(Conflict, match="does not hold"):
+    other = f"run {run.id}: lease taken over: attempt 1 is held by worker {w1}; worker {w2} holds attempt 1 no longer"
+    with pytest.raises(Conflict, match=other):
         services.runs.heartbeat(run.id, w2, run.attempt, 30)
-    with pytest.raises(Conflict, match="does not hold"):
-        services.runs.add_metrics(run.id, [("loss", 0, 1.0)], worker_id=w2, attempt=run.attempt)
-    with pytest.raises(Conflict, match="does not hold"):
+    with pytest.raises(Conflict, match=other):
+        WorkerRunStore(services.db, services.blobs).add_metrics(run.id, w2, run.attempt, [("loss", 0, 1.0)])
+    with pytest.raises(Conflict, match=f"worker {w1} holds attempt 2 no longer"):
         services.runs.finish(run.id, w1, run.attempt + 1, "succeeded")
     assert services.runs.heartbeat(run.id, w1, run.attempt, 30) == "running"
     done = services.runs.finish(run.id, w1, run.attempt, "succeeded", result={"iou": 0.5})
@@ -96,7 +99,9 @@ def test_cancel_and_retry_move_only_from_their_states(services, queued):
 
 
 def test_metric_points_are_idempotent_by_run_name_and_iteration(services, queued):
-    services.runs.add_metrics(queued[0], [("loss", 0, 1.0), ("loss", 1, 0.5)])
-    services.runs.add_metrics(queued[0], [("loss", 1, 9.0), ("loss", 2, 0.25), ("iou", 2, 0.7)])
+    held = Holder(services)
+    assert held.run == queued[0]
+    assert held.metrics([("loss", 0, 1.0), ("loss", 1, 0.5)]) == 2
+    assert held.metrics([("loss", 1, 9.0), ("loss", 2, 0.25), ("iou", 2, 0.7)]) == 2
     assert services.runs.metrics(queued[0]) == {"iou": [(2, 0.7)], "loss": [(0, 1.0), (1, 0.5), (2, 0.25)]}
     assert services.runs.metrics(queued[0], ["iou"]) == {"iou": [(2, 0.7)]}

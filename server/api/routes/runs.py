@@ -14,7 +14,9 @@ from server.api.deps import ServicesDep, UserDep, bearer_scheme, require_user
 from server.core.domain import TokenInfo
 from server.services.live_proxy import live_url
 from server.api.errors import ERRORS, ErrorRead, http_errors
-from server.api.schemas.runs import MetricSeriesRead, MetricsRead, RunListedRead, RunPage, RunRead, RunState
+from server.api.schemas.runs import (MetricSeriesRead, MetricsRead, RunListedRead, RunPage, RunRead, RunState,
+                                    RunStatesRead)
+from server.core.run_states import LEASED
 
 router = APIRouter(prefix="/api/runs", tags=["runs"], responses=ERRORS)
 RunId = Annotated[int, Path(ge=1, le=2**31 - 1)]
@@ -46,11 +48,17 @@ def list_runs(services: ServicesDep, _: UserDep,
     return RunPage(runs=[RunListedRead.of_summary(r) for r in page], next_cursor=page[-1].id if more else None)
 
 
+@router.get("/states", response_model=RunStatesRead)
+def run_states(_: UserDep) -> RunStatesRead:
+    """A run's states, which are final, and the moves between them (server/core/run_states.py)."""
+    return RunStatesRead.of_module()
+
+
 @router.get("/{run}", response_model=RunRead, responses=NOT_FOUND)
 def read_run(run: RunId, request: Request, services: ServicesDep, _: UserDep) -> RunRead:
     with http_errors():
         read = RunRead.of(services.runs.get(run))
-    if read.state == "running":  # its worker tees to the proxy (serve --live) only while it runs
+    if read.state == LEASED:  # its worker tees to the proxy (serve --live) only while it runs
         read.live_url = live_url(services.settings, request.url.hostname)
     return read
 

@@ -14,7 +14,7 @@ from fastapi import APIRouter, Depends, HTTPException, Query, Request, Response,
 from starlette.concurrency import run_in_threadpool
 
 from server.api.deps import ServicesDep, WorkerDep
-from server.core.domain import NotFound, TokenInfo
+from server.core.domain import TokenInfo
 from server.services.live_proxy import live_url
 from server.api.errors import ERRORS, ErrorRead, http_errors
 from server.api.schemas.worker import (CheckpointRefRead, CheckpointStored, ChunkRead, ClaimRead, ClaimRequest,
@@ -93,26 +93,12 @@ def claim(body: ClaimRequest, request: Request, services: ServicesDep, store: St
                      live_url=live_url(services.settings, request.url.hostname))
 
 
-def _refused(store: WorkerRunStore, run: int, lease: LeaseBody) -> HTTPException:
-    try:
-        why = store.explain(run, lease.worker, lease.attempt)
-    except NotFound as exc:
-        return HTTPException(status.HTTP_404_NOT_FOUND, exc.detail)
-    return HTTPException(status.HTTP_409_CONFLICT, why or f"run {run}: changed while writing; retry")
-
-
 @router.post("/runs/{run}/heartbeat", response_model=HeartbeatRead)
 def heartbeat(run: int, body: LeaseBody, services: ServicesDep, store: StoreDep, token: WorkerDep) -> HeartbeatRead:
     """Renew the lease. ``state: cancelled`` tells the worker to stop (it then writes nothing more)."""
-    from server.core.domain import Conflict
-
     _own_worker(store, token, body.worker)
-    try:
+    with http_errors():
         state = services.runs.heartbeat(run, body.worker, body.attempt, services.settings.lease_seconds)
-    except NotFound as exc:
-        raise HTTPException(status.HTTP_404_NOT_FOUND, exc.detail) from None
-    except Conflict:
-        raise _refused(store, run, body) from None
     return HeartbeatRead(state=state, lease_seconds=services.settings.lease_seconds)
 
 
@@ -179,21 +165,15 @@ def release(run: int, body: LeaseBody, store: StoreDep, token: WorkerDep) -> Run
     """Give the run back to the queue now (a worker shutting down); it resumes from its last checkpoint."""
     _own_worker(store, token, body.worker)
     with http_errors():
-        store.release(run, body.worker, body.attempt)
-    return RunStateRead(run=run, state="queued")
+        state = store.release(run, body.worker, body.attempt)
+    return RunStateRead(run=run, state=state)
 
 
 @router.post("/runs/{run}/result", response_model=RunStateRead)
 def finish(run: int, body: RunResult, services: ServicesDep, store: StoreDep, token: WorkerDep) -> RunStateRead:
     """The run's end: ``succeeded`` with its result, or ``failed`` with the traceback's tail."""
-    from server.core.domain import Conflict
-
     _own_worker(store, token, body.worker)
-    try:
+    with http_errors():
         record = services.runs.finish(run, body.worker, body.attempt, body.state, result=body.result,
                                       error=body.error)
-    except NotFound as exc:
-        raise HTTPException(status.HTTP_404_NOT_FOUND, exc.detail) from None
-    except Conflict:
-        raise _refused(store, run, body) from None
     return RunStateRead(run=run, state=record.state)

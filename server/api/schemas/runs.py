@@ -8,9 +8,10 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from server.core.domain import RunRecord
+from server.core.run_states import FINAL, INITIAL, LEASED, STATES, TRANSITIONS
 
 Method = Literal["no_aug", "prior", "cross"]
-RunState = Literal["queued", "running", "succeeded", "failed", "cancelled"]
+RunState = Literal[STATES]  # server/core/run_states.py: the OpenAPI document's enum of a run's states
 CameraName = Annotated[str, Field(min_length=1, max_length=100)]
 
 
@@ -155,8 +156,33 @@ class ComparisonRead(BaseModel):
         return cls(id=c.id, name=c.name, rig_id=c.rig_id, manifest_version=c.manifest_version,
                    manifest_hash=c.manifest_hash, base_spec=finite(c.base_spec), methods=c.methods,
                    labeled=c.labeled, created_at=c.created_at, states=states,
-                   finished=all(r.state in ("succeeded", "failed", "cancelled") for r in c.runs),
+                   finished=all(r.state in FINAL for r in c.runs),
                    runs=[RunSummaryRead.of(r) for r in c.runs])
+
+
+class TransitionRead(BaseModel):
+    name: str
+    sources: list[RunState] = Field(description="the states it moves from")
+    target: RunState = Field(description="the state it moves to")
+    by: Literal["worker", "user", "server"] = Field(description="who makes it (server: the lease sweeper)")
+    lease: bool = Field(description="only the worker holding the run's current attempt may make it")
+
+
+class RunStatesRead(BaseModel):
+    """A run's states and moves as server/core/run_states.py defines them (the web pages read them
+    here rather than spelling them)."""
+
+    states: list[RunState]
+    initial: RunState = Field(description="a new run's state")
+    leased: RunState = Field(description="the state in which a worker holds the run")
+    final: list[RunState] = Field(description="the states a run stays in until a user moves it")
+    transitions: list[TransitionRead]
+
+    @classmethod
+    def of_module(cls) -> "RunStatesRead":
+        return cls(states=list(STATES), initial=INITIAL, leased=LEASED, final=list(FINAL),
+                   transitions=[TransitionRead(name=t.name, sources=t.from_states, target=t.target.value, by=t.by,
+                                               lease=t.lease) for t in TRANSITIONS.values()])
 
 
 class ComparisonPage(BaseModel):

@@ -6,6 +6,8 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from server.core.run_states import WORKER_ENDS, RunState
+
 Text100 = Annotated[str, Field(max_length=100)]
 
 
@@ -70,7 +72,7 @@ class LeaseBody(BaseModel):
 
 
 class HeartbeatRead(BaseModel):
-    state: Literal["running", "cancelled"]
+    state: Literal[RunState.RUNNING.value, RunState.CANCELLED.value]
     lease_seconds: float
 
 
@@ -110,7 +112,7 @@ class LogTail(LeaseBody):
 
 
 class RunResult(LeaseBody):
-    state: Literal["succeeded", "failed"]
+    state: Literal[tuple(WORKER_ENDS)]
     result: dict | None = None
     error: Annotated[str | None, Field(max_length=100_000)] = None
 
