@@ -66,7 +66,7 @@ class Transition:
         return None
 
 
-Q, R, S, F, C = RunState
+Q, R, S, F, C = (RunState.QUEUED, RunState.RUNNING, RunState.SUCCEEDED, RunState.FAILED, RunState.CANCELLED)
 TRANSITIONS: dict[str, Transition] = {t.name: t for t in (
     Transition("claim", (Q,), R, by="worker", verb="claimed"),
     Transition("succeed", (R,), S, by="worker", verb="finished", lease=True, outcome="succeeded"),

@@ -13,6 +13,7 @@ from sqlalchemy import select
 
 from server.store.db import Database
 from server.store.models import MetricPoint, Run, RunClaim, Worker
+from server.store.runs import run_filters
 
 LOSS, IOU = "loss/total", "metric/iou"
 
@@ -69,11 +70,6 @@ def run_summaries(db: Database, *, comparison_id: int | None = None, state: str 
     query = select(*SUMMARY_COLUMNS, _last(LOSS, MetricPoint.iteration).label("iteration"),
                    _last(LOSS, MetricPoint.value).label("loss"), _last(IOU, MetricPoint.value).label("eval_iou"),
                    _worker_name().label("worker")).order_by(Run.id).limit(limit)
-    if comparison_id is not None:
-        query = query.where(Run.comparison_id == comparison_id)
-    if state is not None:
-        query = query.where(Run.state == state)
-    if after is not None:
-        query = query.where(Run.id > after)
+    query = run_filters(query, comparison_id=comparison_id, state=state, after=after)
     with db.read() as s:
         return [RunSummary(**{**row._mapping, "labeled_cameras": list(row.labeled_cameras)}) for row in s.execute(query)]

@@ -71,6 +71,12 @@ class WorkerRunStore:
             move_run(s, run_id, HOLD, lease=(worker_id, attempt))
             yield s
 
+    def _stage(self, data: bytes, what: str) -> StagedBlob:
+        """A worker's upload staged as a blob (published by _holding); an empty one is refused."""
+        if not data:
+            raise Invalid(f"body: an empty {what}")
+        return self.blobs.stage_bytes(data, "application/octet-stream")
+
     # ---------------------------------------------------------------- workers
     def worker(self, worker_id: int) -> WorkerInfo:
         with self.db.read() as s:
@@ -106,9 +112,7 @@ class WorkerRunStore:
             raise Invalid(f"segment: attempt {attempt} writes segment {attempt}, not {segment}")
         if offset < 0:
             raise Invalid(f"offset: must be >= 0, got {offset}")
-        if not data:
-            raise Invalid("body: an empty chunk")
-        staged = self.blobs.stage_bytes(data, "application/octet-stream")
+        staged = self._stage(data, "chunk")
         with self._holding(run_id, worker_id, attempt, (staged,)) as s:
             same = s.get(RecordingChunk, (run_id, segment, offset))
             if same is not None:
@@ -140,9 +144,7 @@ class WorkerRunStore:
         """Keep a checkpoint; one already stored for this iteration (a replay) stays as it was."""
         if iteration < 1:
             raise Invalid(f"iteration: must be >= 1, got {iteration}")
-        if not data:
-            raise Invalid("body: an empty checkpoint")
-        staged = self.blobs.stage_bytes(data, "application/octet-stream")
+        staged = self._stage(data, "checkpoint")
         with self._holding(run_id, worker_id, attempt, (staged,)) as s:
             same = s.scalars(select(Checkpoint).where(Checkpoint.run_id == run_id,
                                                       Checkpoint.iteration == iteration)).one_or_none()

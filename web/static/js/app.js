@@ -2,6 +2,7 @@
 // <main> and returns a function that stops its polling when the page is left.
 import { setToken, token } from "./api.js";
 import { clear, errorBox } from "./dom.js";
+import { loadRunStates } from "./states.js";
 import { rigsPage } from "./pages/rigs.js";
 import { rigPage } from "./pages/rig.js";
 import { launchPage } from "./pages/launch.js";
@@ -34,6 +35,7 @@ async function route() {
     if (!m) continue;
     clear(main);
     try {
+      await loadRunStates();
       leave = (await make(m)(main)) || null;
     } catch (err) {
       main.append(errorBox(`This page could not load: ${err.message}`));

@@ -4,10 +4,10 @@
 import { allPages, get, post } from "../api.js";
 import { clear, duration, errorBox, fmt, h, keepFocus } from "../dom.js";
 import { specDefault, specSchema } from "../spec.js";
+import { after, can, isFinal, isLeased, isWaiting } from "../states.js";
 import { colorFor, lineChart } from "../svg.js";
 
 const POLL_MS = 1500;
-const FINISHED = new Set(["succeeded", "failed", "cancelled"]);
 
 // The curves' last loss iteration and last IoU are the listing's (the run's last points).
 function curvesEndAt(m, run) {
@@ -32,11 +32,11 @@ export async function comparisonsPage(main) {
 
 export function runActions(run, onChange) {
   const out = [];
-  if (run.state === "queued" || run.state === "running") {
+  if (can("cancel", run.state)) {
     out.push(h("button", { type: "button", class: "small", "aria-label": `Cancel run ${run.id}`,
       onclick: async (e) => { e.target.disabled = true; try { await post(`/api/runs/${run.id}/cancel`); } catch (err) { alert(err.message); } onChange(); } }, "Cancel"));
   }
-  if (run.state === "failed" || run.state === "cancelled") {
+  if (can("retry", run.state)) {
     out.push(h("button", { type: "button", class: "small", "aria-label": `Retry run ${run.id}`,
       onclick: async (e) => { e.target.disabled = true; try { await post(`/api/runs/${run.id}/retry`); } catch (err) { alert(err.message); } onChange(); } }, "Retry"));
   }
@@ -45,10 +45,10 @@ export function runActions(run, onChange) {
 
 // The listing carries what a row shows (last loss point, evaluation IoU, worker): no request per run.
 function runRow(run, iterations) {
-  const it = run.state === "succeeded" ? iterations : run.iteration ?? 0;
+  const it = run.state === after("succeed") ? iterations : run.iteration ?? 0;
   const fraction = iterations ? Math.min(1, it / iterations) : 0;
   let eta = null;
-  if (run.state === "running" && run.started_at && it > 0) {
+  if (isLeased(run.state) && run.started_at && it > 0) {
     const elapsed = (Date.now() - new Date(run.started_at).getTime()) / 1000;
     eta = (elapsed / it) * (iterations - it);
   }
@@ -58,7 +58,7 @@ function runRow(run, iterations) {
     h("td", {}, h("span", { class: `state ${run.state}` }, run.state), run.attempt > 1 ? h("span", { class: "muted" }, ` (attempt ${run.attempt})`) : null),
     h("td", {}, h("progress", { max: 1, value: fraction, "aria-label": `run ${run.id} progress` }), ` ${Math.round(fraction * 100)}%`),
     h("td", { class: "num" }, `${it} / ${iterations}`),
-    h("td", { class: "num" }, run.state === "running" ? duration(eta) : "–"),
+    h("td", { class: "num" }, isLeased(run.state) ? duration(eta) : "–"),
     h("td", { class: "num" }, fmt(run.loss)),
     h("td", { class: "num" }, fmt(run.iou ?? run.eval_iou)),
     h("td", {}, run.worker ?? "–"),
@@ -167,7 +167,7 @@ export async function comparisonPage(main, id) {
         // Every run's curves in one request: only those not finished when last read (a finished
         // run's curves no longer change); Table 1 beside it when a state moved.
         runs = await listing(id);
-        const wanted = runs.filter((r) => r.state !== "queued" && !finishedMetrics.has(r.id));
+        const wanted = runs.filter((r) => !isWaiting(r.state) && !finishedMetrics.has(r.id));
         key = runs.map((r) => `${r.id}:${r.state}`).join(",");
         [batch, table] = await Promise.all([
           wanted.length ? get(curvesUrl(id, wanted.map((r) => r.id))) : null,
@@ -180,7 +180,7 @@ export async function comparisonPage(main, id) {
         // Kept for good once finished, and only if the curves end where the listing says (the first
         // load reads both at once, so a run may have finished between the two reads).
         const run = byId.get(m.run);
-        if (run && FINISHED.has(run.state) && curvesEndAt(m, run)) finishedMetrics.set(m.run, m);
+        if (run && isFinal(run.state) && curvesEndAt(m, run)) finishedMetrics.set(m.run, m);
       }
       const fetched = performance.now();
       keepFocus(tbody, () => {
@@ -190,7 +190,7 @@ export async function comparisonPage(main, id) {
           if (!tr) { tr = h("tr", { dataset: { run: run.id } }); rows.set(run.id, tr); }
           // A row is redrawn only when what it shows moved (a queued row stays as it is).
           const shows = JSON.stringify([run.state, run.attempt, run.iteration, run.loss, run.iou, run.eval_iou, run.worker]);
-          if (tr.dataset.shows !== shows || run.state === "running") {
+          if (tr.dataset.shows !== shows || isLeased(run.state)) {
             tr.dataset.state = run.state;
             tr.dataset.shows = shows;
             const cells = runRow(run, iterations);
@@ -217,7 +217,7 @@ export async function comparisonPage(main, id) {
       performance.measure("crossview:render", { start: fetched, end: done });
       performance.measure("crossview:page", { start: started, end: done, detail: { runs: runs.length } });
       main.dataset.loaded = "true";
-      if (!stopped && runs.some((r) => !FINISHED.has(r.state))) timer = setTimeout(tick, POLL_MS);
+      if (!stopped && runs.some((r) => !isFinal(r.state))) timer = setTimeout(tick, POLL_MS);
     } catch (err) {
       status.replaceChildren(errorBox(`Could not update: ${err.message}`));
       if (!stopped) timer = setTimeout(tick, POLL_MS * 2);

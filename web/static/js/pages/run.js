@@ -4,9 +4,9 @@ import { get, token } from "../api.js";
 import { clear, errorBox, fmt, h, keepFocus } from "../dom.js";
 import { PALETTE, lineChart } from "../svg.js";
 import { runActions } from "./comparison.js";
+import { isFinal } from "../states.js";
 
 const POLL_MS = 2000;
-const FINISHED = new Set(["succeeded", "failed", "cancelled"]);
 
 function recordingUrl(id) {
   const t = token();
@@ -74,7 +74,7 @@ export async function runPage(main, id) {
       run = await get(`/api/runs/${id}`);
       const picked = [...overlay.selectedOptions].map((o) => others.find((r) => r.id === Number(o.value)));
       const shown = [run, ...picked];
-      const metrics = new Map(await Promise.all(shown.map(async (r) => [r.id, await metricsOf(r, r.id === id && !FINISHED.has(run.state) || !cache.has(r.id))])));
+      const metrics = new Map(await Promise.all(shown.map(async (r) => [r.id, await metricsOf(r, r.id === id && !isFinal(run.state) || !cache.has(r.id))])));
       const overall = (run.result && run.result.metrics) || {};
       // The head is redrawn only when the run moved (a keyboard user's focus stays on its buttons).
       const shows = JSON.stringify([run.state, run.attempt, run.lease_owner, run.error, overall]);
@@ -103,7 +103,7 @@ export async function runPage(main, id) {
       log.textContent = (await get(`/api/runs/${id}/log`)) || "(no log yet)";
       log.scrollTop = log.scrollHeight;
       main.dataset.loaded = "true";
-      if (!stopped && !FINISHED.has(run.state)) timer = setTimeout(tick, POLL_MS);
+      if (!stopped && !isFinal(run.state)) timer = setTimeout(tick, POLL_MS);
     } catch (err) {
       head.dataset.shows = "";  // redrawn (without this message) once an update works again
       head.append(errorBox(`Could not update: ${err.message}`));
