@@ -4,11 +4,15 @@ CHECK constraint (server/store/models.py), the API's state enum and ``GET /api/r
 (server/api/schemas/runs.py), the store's conditional updates (server/store/runs.py, ``move_run``)
 and, through that endpoint, the web pages (web/static/js/states.js).
 
-    queued --claim--> running --succeed--> succeeded
-      ^  |             |  |  --fail-----> failed ------+
-      |  |             |  +--requeue (lease lapsed) / release--> queued
-      |  +--cancel--> cancelled <--cancel--+               |
-      +----------------retry--- failed | cancelled <--------+
+              claim                 succeed
+    queued -----------> running -------------> succeeded
+     |  ^  <-----------   |  |      fail
+     |  |    requeue,     |  +-----------------> failed ----+
+     |  |    release      | cancel                          |
+     |  |                 v                                 |
+     +--|-- cancel --> cancelled                            |
+        |                 |                                 |
+        +---- retry ------+---------------------------------+
 
 Adding a state is one edit here (a member of RunState, the moves that enter and leave it) plus an
 Alembic migration that rewrites the ``ck_runs_state`` constraint; tests/server/test_run_states.py

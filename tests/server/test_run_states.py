@@ -17,7 +17,7 @@ from sqlalchemy import text, update
 from sqlalchemy.exc import IntegrityError
 
 from server.core.domain import Conflict
-from server.core.run_states import FINAL, INITIAL, LEASED, STATES, TRANSITIONS, RunState
+from server.core.run_states import FINAL, INITIAL, LEASED, STATES, TRANSITIONS, WORKER_ENDS, RunState
 from server.store.models import Run, utcnow
 from server.store.runs import NewRun
 from server.store.worker_runs import WorkerRunStore
@@ -51,6 +51,14 @@ def constraint_states(services) -> list[str]:
             table = s.scalar(text("SELECT sql FROM sqlite_master WHERE type = 'table' AND name = 'runs'"))
             definition = re.search(r"CONSTRAINT ck_runs_state CHECK \(([^)]*)\)", table).group(1)
     return re.findall(r"'([^']+)'", definition)
+
+
+def test_final_states_are_left_only_by_a_user_s_move_and_workers_end_in_them():
+    for state in STATES:
+        leaving = {t.by for t in TRANSITIONS.values() if state in t.sources}
+        assert (state in FINAL) == (leaving <= {"user"}), state
+    assert set(WORKER_ENDS) <= set(FINAL) and all(t.lease for t in WORKER_ENDS.values())
+    assert INITIAL in STATES and LEASED in STATES
 
 
 def test_the_migration_head_s_constraint_takes_every_state_and_refuses_others(services):
