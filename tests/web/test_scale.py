@@ -4,6 +4,7 @@ timing). The runs' metrics and results are posted through the worker API, as a w
 from __future__ import annotations
 
 import itertools
+import re
 import subprocess
 import time
 from pathlib import Path
@@ -101,8 +102,9 @@ def test_200_runs_table_and_charts_render(service, page, tmp_path):
           f"render {again['render_ms']:.0f} ms")
     print("API requests of the first load (path, start ms, duration ms):",
           *[f"  {path[:90]} {start} {took}" for path, start, took in api_calls[:8]], sep="\n")
-    # One request for the listing, one for every run's curves: no request per run any more.
-    assert not [path for path, _, _ in api_calls if "/api/runs/" in path], api_calls
+    # One request for the listing, one for every run's curves: no request per run any more (the
+    # run states, /api/runs/states, are read once per page load).
+    assert not [path for path, _, _ in api_calls if re.match(r"/api/runs/\d", path)], api_calls
     shot(page, "08-comparison-200-runs")
 
     # Cancel a running run and retry it, by keyboard; the table follows without a reload.
