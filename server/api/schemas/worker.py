@@ -7,6 +7,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from crossview.wire import CheckpointRef, Claim
 from server.api.schemas.names import MetricName, Name
+from server.core.run_states import WORKER_ENDS, RunState
 
 Text100 = Annotated[str, Field(max_length=100)]
 
@@ -56,7 +57,7 @@ class LeaseBody(BaseModel):
 
 
 class HeartbeatRead(BaseModel):
-    state: Literal["running", "cancelled"]
+    state: Literal[RunState.RUNNING.value, RunState.CANCELLED.value]
     lease_seconds: float
 
 
@@ -96,7 +97,7 @@ class LogTail(LeaseBody):
 
 
 class RunResult(LeaseBody):
-    state: Literal["succeeded", "failed"]
+    state: Literal[tuple(WORKER_ENDS)]
     result: dict | None = None
     error: Annotated[str | None, Field(max_length=100_000)] = None
 
