@@ -125,7 +125,7 @@ def test_the_proxy_lets_browser_viewers_of_the_origins_it_is_given_connect_and_n
     """The web viewer crossview serves is another origin than the proxy; rerun allows loopback
     origins only unless told, so a browser on a lab's network needs the proxy's CORS answer, and
     only for the server's own names (``crossview serve`` passes them; tests/security/test_origins.py)."""
-    started = LiveProxy("127.0.0.1", postgres.free_port(), log_path=tmp_path / "proxy.log",
+    started = LiveProxy("127.0.0.1", free_port(), log_path=tmp_path / "proxy.log",
                         cors_origins=["http://10.20.30.40:8000", "https://lab.example.org"]).start()
     try:
         grpc_web = f"http://127.0.0.1:{started.port}/rerun.sdk_comms.v1alpha1.MessageProxyService/ReadMessages"

@@ -15,7 +15,7 @@ from fastapi import APIRouter, Depends, HTTPException, Query, Request, Response,
 from starlette.concurrency import run_in_threadpool
 
 from server.api.deps import ServicesDep, WorkerDep
-from server.core.domain import TokenInfo
+from server.core.domain import NotFound, TokenInfo
 from server.services.live_proxy import live_url
 from server.api.errors import ERRORS, ErrorRead, http_errors
 from server.api.middleware import DRAIN_BYTES
