@@ -16,7 +16,7 @@ the calibration themselves and left out as sources (they are still checked, agai
 on an exact rig nothing is flagged and the hull is the exact one.
 
 Pixels that are no image (a training crop's padding beyond its image, ``--crops``; the corners an
-undistorted view read from outside its original) are no evidence (DESIGN.md): given as
+undistorted view read from outside its original) are no evidence (docs/architecture.md): given as
 ``in_image``, they carve nothing as a source and are not counted in a target.
 
 For a view with low cover the check also names its culprit: the source whose removal (its map
@@ -95,7 +95,7 @@ def working_views(cameras: Sequence[Camera], masks: Mapping[str, np.ndarray], si
     own size, for the cameras to use. Returns (pinhole cameras at ``size``, name -> bool mask,
     name -> bool in_image for each distorted view). Masks are undistorted as training undistorts
     at load (crossview.train.data), and where undistortion read from outside the original image
-    there is no evidence (DESIGN.md): ``in_image`` is False there, so as a source it carves
+    there is no evidence (docs/architecture.md): ``in_image`` is False there, so as a source it carves
     nothing. One rule for every check: ``crossview check`` and the service's rig check both
     call this.
     """
@@ -169,7 +169,7 @@ def check_rig(cameras: Sequence[Camera], masks: Mapping[str, np.ndarray], roi, *
         the exact hull. Flagged views are still checked; their results say ``left_out``.
     in_image: camera name -> (H, W) bool, the pixels that are image, for views that are crops
         reaching past their image (``crossview.geometry.roi.crop_in_image``). Padding is no
-        evidence (DESIGN.md): as a source it carves nothing, as a target it is not counted.
+        evidence (docs/architecture.md): as a source it carves nothing, as a target it is not counted.
         Default: every pixel is image.
     Returns one :class:`ViewCheck` per checked camera, in ``cameras`` order.
     """

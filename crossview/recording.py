@@ -1,6 +1,6 @@
 """Rerun recordings of training runs: one ``.rrd`` file per run, recording id = run id.
 
-The training loop knows nothing of rerun; it calls a :class:`RunRecorder` (DESIGN.md, "Rerun
+The training loop knows nothing of rerun; it calls a :class:`RunRecorder` (docs/architecture.md, "Rerun
 recordings"). The entity layout, documented in ``docs/recordings.md``:
 
 ========================== ===================================== ===========================

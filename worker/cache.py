@@ -2,7 +2,7 @@
 
 Blobs are fetched by sha256 into ``<cache>/blobs/ab/cdef...``, verified against their hash
 before they are renamed into place, and kept for later runs (the frames of one rig are shared
-by every run of a comparison). A run's rig folder (DESIGN.md, "Data on disk") is made of hard
+by every run of a comparison). A run's rig folder (docs/architecture.md, "Data on disk") is made of hard
 links into the cache where the file system allows, copies otherwise, written into a temporary
 folder renamed into place, so a half-made folder is never used. A manifest's camera names and
 frames are checked by the library's rule (crossview.names) and every file is placed with

@@ -10,7 +10,7 @@ as COLMAP lays it out (one image per camera, the camera named by its image's nam
 ``DIR/<camera>.png|jpg`` as frame 0, with masks ``MASKS/<camera>.png|jpg`` or, COLMAP's own
 convention, ``MASKS/<image file name>.png``. JPEG masks are thresholded at mid-grey
 (``crossview.formats.rig_folder.mask_from_gray``). Every image and mask is
-undistorted once, here (DESIGN.md), so the written rig.json is pinhole. The ROI is --roi when
+undistorted once, here (docs/architecture.md), so the written rig.json is pinhole. The ROI is --roi when
 given, else the bounding box of the visual hull of the masks of the first frame that has masks
 in at least two cameras. Output is written to a temporary folder and renamed at the end, so a
 failed import leaves nothing half-written.

@@ -189,7 +189,7 @@ def load_ring(folder: str | Path, *, roi_pad: float = ROI_PAD_FRACTION) -> Middl
 
 def write_rig_folder(ring: MiddleburyRing, out: str | Path, *, frame: int = 0,
                      cameras: Sequence[str] | None = None) -> Path:
-    """Export ``ring`` as a rig folder (DESIGN.md): rig.json, images/<cam>/<frame>.png, masks/...
+    """Export ``ring`` as a rig folder (docs/architecture.md): rig.json, images/<cam>/<frame>.png, masks/...
 
     ``cameras`` limits the masks written (every camera keeps its image), e.g. to the good views.
     Returns the folder.

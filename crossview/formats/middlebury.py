@@ -2,7 +2,7 @@
 
 Format (Seitz et al., Middlebury multi-view evaluation): the first line is the number of
 images; then one line per image, ``imgname k11 k12 k13 k21 ... k33 r11 ... r33 t1 t2 t3``, with
-projection ``K [R | t]`` world-to-camera, pixel origin top-left (taken as the DESIGN.md
+projection ``K [R | t]`` world-to-camera, pixel origin top-left (taken as the docs/architecture.md
 convention, no offset). Camera names are the image file stems (``dinoSR0001``).
 
 The files hold no image size: it is read from the image next to the par file (the PNG header

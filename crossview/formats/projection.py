@@ -1,6 +1,6 @@
 """3x4 projection matrices, and the validated construction every calibration reader shares.
 
-A projection matrix ``P ~ K [R | t]`` (DESIGN.md convention, ``x ~ P X``) is defined up to a
+A projection matrix ``P ~ K [R | t]`` (docs/architecture.md convention, ``x ~ P X``) is defined up to a
 non-zero scale, possibly negative. :func:`decompose_projection` recovers ``K`` (upper
 triangular, positive focal lengths, ``K[2,2] = 1``), a proper rotation ``R`` and ``t`` by an RQ
 decomposition of the left 3x3 block (Hartley and Zisserman, Sec. 6.2.4).

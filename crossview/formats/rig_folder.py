@@ -1,4 +1,4 @@
-"""The rig folder (DESIGN.md "Data on disk"): rig.json, images/<camera>/<frame>, masks/<camera>/<frame>.
+"""The rig folder (docs/architecture.md "Data on disk"): rig.json, images/<camera>/<frame>, masks/<camera>/<frame>.
 
 Written by ``crossview synth``, read by ``crossview import``, the offline trainer and the tests.
 Camera and rig names are names and frames are frame indices (crossview.names): rig.json is

@@ -1,6 +1,6 @@
 """Pinhole cameras with OpenCV distortion, world-to-camera extrinsics and crops.
 
-Convention (DESIGN.md): ``x ~ K (R X + t)``, pixel centers at integer coordinates, origin at the
+Convention (docs/architecture.md): ``x ~ K (R X + t)``, pixel centers at integer coordinates, origin at the
 top-left pixel's center. ``R`` and ``t`` map world points into the camera frame, whose +z axis
 looks forward, +x right, +y down (OpenCV).
 
@@ -218,7 +218,7 @@ class Camera:
 
         Undistortion with the same K moves pixels; where it reads from outside the original
         image (the corners, under pincushion distortion) it pads with 0, which is no evidence
-        of background (DESIGN.md). All True for a pinhole camera.
+        of background (docs/architecture.md). All True for a pinhole camera.
         """
         if self.is_pinhole:
             return np.ones((self.height, self.width), dtype=bool)

@@ -12,7 +12,7 @@ crop in ``K`` (:meth:`Camera.cropped`), so the whole composition is the single h
 ``H = K_rect R_rect R^T K^{-1}`` of :func:`rectify_pair`; a rectified crop is just
 ``rect.target_rect.cropped(box, size)``.
 
-Conventions (DESIGN.md): ``x ~ K (R X + t)``, pixel centers at integer coordinates, origin
+Conventions (docs/architecture.md): ``x ~ K (R X + t)``, pixel centers at integer coordinates, origin
 top-left, camera +x right, +y down, +z forward.
 
 Rectified frame: its x axis is the baseline direction, from the target's center to the

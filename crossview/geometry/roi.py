@@ -1,6 +1,6 @@
 """The rig's region of interest (ROI) and the square crop boxes it projects to.
 
-The ROI is an axis-aligned world box holding the subject (DESIGN.md). Either the rig gives it,
+The ROI is an axis-aligned world box holding the subject (docs/architecture.md). Either the rig gives it,
 or :func:`estimate_roi` estimates it as the bounding box of the binary visual hull of the
 available masks. Each view is then cropped to the square box around the ROI's projection
 (:func:`crop_box`; in training cut to the image), resized to the network's input (200 pixels by default, paper Appendix A,
@@ -129,7 +129,7 @@ def estimate_roi(cameras: Sequence[Camera], masks: Sequence[np.ndarray], *, sear
 
     A point belongs to the hull iff it projects onto foreground in every camera whose image it
     projects into, and at least ``min_views`` cameras see it (no evidence is not evidence of
-    background, DESIGN.md). With narrow fields of view, points near the cameras are seen by
+    background, docs/architecture.md). With narrow fields of view, points near the cameras are seen by
     few views, and two views that both look through the subject keep a "phantom" cone there:
     raise ``min_views`` for such rigs (on the Middlebury dino ring of 15 views, 2 gives a box
     about ten times too large, 3 or 4 two to four times, 8 one within 1.5 times the tight box;
@@ -207,7 +207,7 @@ def crop_box(camera: Camera, roi, *, margin: float = 0.1,
        box may still extend past the image (the crop is then zero-padded); sliding only
        trades needless padding for image content.
     4. ``mode="clipped"`` (what training uses): cut that square to the image. Nothing of the
-       network's input is then spent on padding, which holds no evidence (DESIGN.md); a box cut
+       network's input is then spent on padding, which holds no evidence (docs/architecture.md); a box cut
        on one axis is no longer square, and its crop, resized to a square input, scales the two
        axes differently (``K' = H_crop K`` is anisotropic; the transfer is exact for any K).
        The cut box still holds all of the ROI's projection that lies in the image. When none
@@ -241,7 +241,7 @@ def crop_box(camera: Camera, roi, *, margin: float = 0.1,
 def crop_in_image(box, size: int | tuple[int, int], width: int, height: int) -> np.ndarray:
     """(out_h, out_w) bool: the crop pixels whose center lies inside the original image.
 
-    Every other pixel of a crop is padding: no evidence of anything (DESIGN.md), so a map read
+    Every other pixel of a crop is padding: no evidence of anything (docs/architecture.md), so a map read
     as a shape-transfer source must hold 1 there (``crossview.train.data.no_evidence_outside``).
     ``box`` as :func:`crop_box` returns it, ``width`` x ``height`` the original image.
     """

@@ -1,7 +1,7 @@
 """What the shape transfer and its voxel-carving reference share: the ROI's bounds, the target's
 rays and their interval in the ROI, projections, and how a source map is read at a point.
 
-Both follow the same rules (DESIGN.md): a point that projects outside a source's map, or behind
+Both follow the same rules (docs/architecture.md): a point that projects outside a source's map, or behind
 the source, is not carved by it (:func:`sample_maps` gives 1), and maps are read conservatively
 (the largest of the four pixel centers around the point). Keeping these here, below both, lets
 :mod:`crossview.geometry.carving` check the transfer without importing the transfer's search.

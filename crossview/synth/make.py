@@ -95,7 +95,7 @@ class SynthScene:
 
     def write(self, out_dir: str | Path, *, force: bool = False,
               progress: Callable[[str], None] | None = None) -> Path:
-        """Write the rig folder (DESIGN.md): rig.json, images/<camera>/<frame>.png, masks/... .
+        """Write the rig folder (docs/architecture.md): rig.json, images/<camera>/<frame>.png, masks/... .
 
         Refuses a non-empty ``out_dir`` unless ``force``. Everything is written to a temporary
         sibling folder that is renamed at the end, so a failed run leaves nothing half-written.

@@ -1,6 +1,6 @@
 """Checkpoints: one self-describing dict per file, written atomically, loaded with weights_only.
 
-Layout (DESIGN.md, house style "a checkpoint that is one self-describing dict")::
+Layout (docs/architecture.md, "House style" "a checkpoint that is one self-describing dict")::
 
     {"format": "crossview-checkpoint", "version": 1,
      "model": {"config": model.config, "state": model.state_dict()},

@@ -1,6 +1,6 @@
 """Training data: every frame x camera of a rig folder, cropped to the network input.
 
-Each camera's crop box comes from projecting the rig's ROI (DESIGN.md): the ROI is static, so the
+Each camera's crop box comes from projecting the rig's ROI (docs/architecture.md): the ROI is static, so the
 crop, and hence the cropped camera, is one per camera for the whole stream.
 
 Three disjoint roles, fixed by the experiment, never by the masks themselves:
@@ -46,7 +46,7 @@ class MultiviewData:
     ``labeled[f, c]``; cameras: the cropped cameras (network resolution), one per camera;
     full_cameras: the original (undistorted) cameras; boxes: crop boxes in original pixels;
     in_image: (C, S, S) bool, the crop pixels whose center lies inside the original image and,
-    for a camera with distortion, that its undistorted image holds (None: all of them). The rest is padding, which is no evidence (DESIGN.md): a source map
+    for a camera with distortion, that its undistorted image holds (None: all of them). The rest is padding, which is no evidence (docs/architecture.md): a source map
     holds 1 there (:meth:`source_evidence`) and no metric counts it.
     """
 

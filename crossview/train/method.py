@@ -166,7 +166,7 @@ def transfer_triplets(data: MultiviewData, triplets: list[Triplet], probs: torch
         for t in range(3):
             src = [s for s in range(3) if s != t]
             cams = [triplet[s][1] for s in src]
-            # The sources' padding beyond their images is no evidence (DESIGN.md): 1 there.
+            # The sources' padding beyond their images is no evidence (docs/architecture.md): 1 there.
             jobs.append((data.cameras[triplet[t][1]], [data.cameras[s] for s in cams],
                          transfer.evidence(data, cams, probs[k, src])))
     upper = shape_transfer_many(jobs, data.roi.as_tuple(), method=transfer.method,

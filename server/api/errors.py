@@ -1,4 +1,4 @@
-"""Domain errors to HTTP answers, in the routes only (DESIGN.md: HTTPException only in routes)."""
+"""Domain errors to HTTP answers, in the routes only (docs/architecture.md "The store's rules": HTTPException only in the API layer)."""
 from __future__ import annotations
 
 from contextlib import contextmanager

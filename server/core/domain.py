@@ -1,4 +1,4 @@
-"""What the stores return: plain frozen dataclasses, never ORM rows (DESIGN.md, house style).
+"""What the stores return: plain frozen dataclasses, never ORM rows (docs/architecture.md, "House style").
 
 Cameras come back as the library's :class:`crossview.geometry.Camera`, validated on the way in.
 """

@@ -1,7 +1,7 @@
 """A run's predicted masks: one zip blob, ``crossview predict``'s output folder (``masks/<camera>/
 <frame>.png``, 0/255, and ``predictions.json``, COCO with compressed RLE), computed by the worker
 at the end of a run, where the model is, and named by the run's result under
-``predictions_sha256``. The server never loads a model (DESIGN.md: no training in server/)."""
+``predictions_sha256``. The server never loads a model (docs/architecture.md "The pieces": no training in server/)."""
 from __future__ import annotations
 
 from server.store.blobs import BlobStore, StagedBlob

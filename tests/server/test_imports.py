@@ -1,4 +1,4 @@
-"""DESIGN.md's import rules for server/: never crossview's training; CLI modules stay light."""
+"""docs/architecture.md's import rules ("The pieces") for server/: never crossview's training; CLI modules stay light."""
 from __future__ import annotations
 
 import json

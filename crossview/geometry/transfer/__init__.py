@@ -30,7 +30,7 @@ The package, in the order a call runs through it (imports run the same way, top 
 Below the package, :mod:`crossview.geometry.sampling` holds what the transfer shares with its
 voxel-carving reference (:mod:`crossview.geometry.carving`): rays, projections, reading a map.
 
-Rules shared by both methods (DESIGN.md):
+Rules shared by both methods (docs/architecture.md):
 
 * A point whose projection falls outside a source's map (``u`` outside ``[-0.5, W - 0.5]``,
   ``v`` outside ``[-0.5, H - 0.5]``) or behind the source camera is *not carved* by that source:

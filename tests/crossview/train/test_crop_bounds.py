@@ -4,7 +4,7 @@ A synthetic dome framed tight (``zoom`` 3: the ROI's projection reaches far past
 the subject touches the border of most views), exact calibration, one frame. With the true
 masks, the binary hull of the labeled views (the prior), the cross bounds of triplets and the
 check, all computed on the training crops, must cover every unlabeled view's mask: a crop's
-padding beyond its image is no evidence (DESIGN.md), in every one of these code paths.
+padding beyond its image is no evidence (docs/architecture.md), in every one of these code paths.
 Before 2026-12-15 the padding carved like background: minimum prior cover 0.14-0.55 here.
 """
 from __future__ import annotations
