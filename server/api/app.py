@@ -42,6 +42,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                               "(docs/service.md).")
     for module in (health, rigs, frames, masks, checks, blobs, comparisons, runs, worker_routes, spec_routes):
         app.include_router(module.router)
+    from server.api import errors
+
+    errors.install(app)  # domain errors (NotFound, Conflict, Invalid, TooLarge) to their status codes
     web.mount(app)  # the browser UI and the rerun web viewer (web/, server/api/routes/web.py)
     # Metric series of recently read runs, so a plot that polls reads only new points (server/store/metrics.py).
     from server.store.metrics import MetricCache

@@ -1,12 +1,11 @@
-"""Domain errors to HTTP answers, in the routes only (docs/architecture.md "The store's rules": HTTPException only in the API layer)."""
+"""Domain errors to HTTP answers: the app's exception handlers (docs/architecture.md "The store's rules":
+stores and services raise domain errors, HTTPException is raised in the API layer only)."""
 from __future__ import annotations
-
-from contextlib import contextmanager
-from typing import Iterator
 
 from typing import Any
 
-from fastapi import HTTPException, status
+from fastapi import FastAPI, Request, status
+from fastapi.responses import JSONResponse
 from pydantic import BaseModel
 
 from server.store.blobs import BlobTooLarge
@@ -32,13 +31,21 @@ ERRORS = {400: {"model": ErrorRead, "description": "the body could not be parsed
           422: {"model": ErrorRead, "description": "bad field or file; detail names it"}}
 
 
-@contextmanager
-def http_errors() -> Iterator[None]:
-    try:
-        yield
-    except (NotFound, Conflict, Invalid, TooLarge) as exc:
-        # By class or base class: a subclass (rig store's ManifestRace, a Conflict) is its base's answer.
+def _answer(code: int, detail) -> JSONResponse:
+    return JSONResponse({"detail": detail}, status_code=code)
+
+
+def install(app: FastAPI) -> None:
+    """Answer every domain error a route lets through with its status (by class or base class: a
+    subclass such as the rig store's ManifestRace, a Conflict, is its base's answer) and its
+    ``detail``, so routes never translate errors themselves."""
+    async def domain_error(request: Request, exc: Exception) -> JSONResponse:
         code = next(code for kind, code in STATUS.items() if isinstance(exc, kind))
-        raise HTTPException(code, exc.detail) from None
-    except BlobTooLarge as exc:
-        raise HTTPException(status.HTTP_413_CONTENT_TOO_LARGE, f"upload {exc}") from None
+        return _answer(code, exc.detail)
+
+    async def blob_too_large(request: Request, exc: Exception) -> JSONResponse:
+        return _answer(status.HTTP_413_CONTENT_TOO_LARGE, f"upload {exc}")
+
+    for kind in STATUS:
+        app.add_exception_handler(kind, domain_error)
+    app.add_exception_handler(BlobTooLarge, blob_too_large)

@@ -1,21 +1,38 @@
-"""Domain errors to HTTP answers (server/api/errors.py), subclasses included."""
+"""Domain errors to HTTP answers (server/api/errors.py, the app's exception handlers), subclasses
+included, through a real route of a served app."""
 from __future__ import annotations
 
+import httpx
 import pytest
-from fastapi import HTTPException
+from fastapi import FastAPI
 
+from server.api import errors
 from server.core.domain import Conflict, Invalid, NotFound, TooLarge
-from server.api.errors import http_errors
+from server.store.blobs import BlobTooLarge
 from server.store.rigs import ManifestRace
+from tests.server.conftest import ThreadedServer
 
 
-@pytest.mark.parametrize("error, code", [(NotFound("x"), 404), (Conflict("x"), 409), (Invalid("x"), 422),
-                                         (TooLarge("x"), 413),
-                                         # A rig edit that lost its race every retry (two uploads at once,
-                                         # a loaded machine): 409, which the page retries; it answered 500.
-                                         (ManifestRace("rig 'dome' changed while this request was handled"), 409)])
-def test_each_domain_error_and_its_subclasses_answer_their_status(error, code):
-    with pytest.raises(HTTPException) as raised:
-        with http_errors():
-            raise error
-    assert (raised.value.status_code, raised.value.detail) == (code, error.detail)
+@pytest.mark.parametrize("error, code, detail", [
+    (NotFound("x"), 404, "x"), (Conflict("x"), 409, "x"), (Invalid("x"), 422, "x"), (TooLarge("x"), 413, "x"),
+    # A rig edit that lost its race every retry (two uploads at once, a loaded machine): 409, which
+    # the page retries; it answered 500.
+    (ManifestRace("rig 'dome' changed while this request was handled"), 409,
+     "rig 'dome' changed while this request was handled"),
+    (BlobTooLarge(10), 413, "upload larger than the limit of 10 bytes")])
+def test_each_domain_error_and_its_subclasses_answer_their_status(error, code, detail):
+    app = FastAPI()
+    errors.install(app)
+
+    @app.get("/sync")
+    def sync_route():
+        raise error
+
+    @app.get("/async")
+    async def async_route():
+        raise error
+
+    with ThreadedServer(app) as server:
+        for path in ("/sync", "/async"):
+            answer = httpx.get(server.url + path, timeout=30)
+            assert (answer.status_code, answer.json()) == (code, {"detail": detail}), path

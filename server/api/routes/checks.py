@@ -7,7 +7,7 @@ from fastapi import APIRouter, Query, Response, status
 from fastapi.responses import JSONResponse
 
 from server.api.deps import ServicesDep, UserDep
-from server.api.errors import ERRORS, http_errors
+from server.api.errors import ERRORS
 from server.api.schemas.rigs import CheckRead, ManifestRef
 
 router = APIRouter(prefix="/api/rigs/{rig}", tags=["check"], responses=ERRORS)
@@ -23,9 +23,8 @@ def check(rig: str, services: ServicesDep, _: UserDep,
 
     Computed once per manifest and frame, in the background: 202 with progress until the table is ready.
     """
-    with http_errors():
-        manifest = services.rigs.manifest(rig, version)
-        record = services.checks.request(manifest, frame)
+    manifest = services.rigs.manifest(rig, version)
+    record = services.checks.request(manifest, frame)
     table = record.result if record.state == "done" and record.result else {}
     body = CheckRead(manifest=ManifestRef(version=manifest.version, hash=manifest.hash), frame=record.frame,
                      state=record.state, done=record.done, total=record.total, error=record.error,
@@ -43,6 +42,5 @@ def hull(rig: str, frame: int, services: ServicesDep, _: UserDep,
          size: Annotated[int, Query(ge=16, le=2048, description="longer side of the picture")] = 320) -> Response:
     from server.services.check_runner import hull_png
 
-    with http_errors():
-        manifest = services.rigs.manifest(rig)
-        return Response(hull_png(services, manifest, frame, target, size), media_type="image/png")
+    manifest = services.rigs.manifest(rig)
+    return Response(hull_png(services, manifest, frame, target, size), media_type="image/png")

@@ -6,7 +6,7 @@ from typing import Annotated
 from fastapi import APIRouter, HTTPException, Path, Query, Response, status
 
 from server.api.deps import ServicesDep, UserDep
-from server.api.errors import ERRORS, ErrorRead, http_errors
+from server.api.errors import ERRORS, ErrorRead
 from server.api.schemas.runs import (ComparisonCreate, ComparisonMetricsRead, ComparisonPage, ComparisonRead, MetricsRead,
                                 ResultsRead)
 
@@ -31,13 +31,12 @@ def create_comparison(body: ComparisonCreate, services: ServicesDep, _: UserDep)
     cell is validated first; one bad cell and nothing is created."""
     from server.services.comparison_grid import plan_grid
 
-    with http_errors():
-        rig = services.rigs.get(body.rig)
-        manifest = services.rigs.manifest(rig.id, rig.manifest_version)
-        cells = plan_grid(manifest, rig.name, body.base_spec, methods=body.methods, labeled=body.labeled,
-                          label_pool=body.label_pool,
-                          cells=[c.model_dump() for c in body.cells] if body.cells is not None else None)
-        return ComparisonRead.of(_store(services).create(manifest, body.name, body.base_spec, cells))
+    rig = services.rigs.get(body.rig)
+    manifest = services.rigs.manifest(rig.id, rig.manifest_version)
+    cells = plan_grid(manifest, rig.name, body.base_spec, methods=body.methods, labeled=body.labeled,
+                      label_pool=body.label_pool,
+                      cells=[c.model_dump() for c in body.cells] if body.cells is not None else None)
+    return ComparisonRead.of(_store(services).create(manifest, body.name, body.base_spec, cells))
 
 
 @router.get("", response_model=ComparisonPage)
@@ -55,8 +54,7 @@ def list_comparisons(services: ServicesDep, _: UserDep,
 
 @router.get("/{comparison}", response_model=ComparisonRead, responses=NOT_FOUND)
 def read_comparison(comparison: ComparisonId, services: ServicesDep, _: UserDep) -> ComparisonRead:
-    with http_errors():
-        return ComparisonRead.of(_store(services).get(comparison))
+    return ComparisonRead.of(_store(services).get(comparison))
 
 
 @router.get("/{comparison}/results", response_model=ResultsRead, responses=NOT_FOUND)
@@ -65,8 +63,7 @@ def comparison_results(comparison: ComparisonId, services: ServicesDep, _: UserD
     filled in as runs succeed."""
     from server.api.results import results
 
-    with http_errors():
-        return results(_store(services).get(comparison))
+    return results(_store(services).get(comparison))
 
 
 @router.get("/{comparison}/results.png", response_class=Response,
@@ -75,10 +72,9 @@ def comparison_results(comparison: ComparisonId, services: ServicesDep, _: UserD
 def comparison_plot(comparison: ComparisonId, services: ServicesDep, _: UserDep) -> Response:
     from server.api.results import results_png
 
-    with http_errors():
-        record = _store(services).get(comparison)
-        title = record.name or f"comparison {record.id}"
-        return Response(results_png(record, title), media_type="image/png", headers={"Cache-Control": "no-cache"})
+    record = _store(services).get(comparison)
+    title = record.name or f"comparison {record.id}"
+    return Response(results_png(record, title), media_type="image/png", headers={"Cache-Control": "no-cache"})
 
 
 @router.get("/{comparison}/metrics", response_model=ComparisonMetricsRead,
@@ -108,8 +104,7 @@ def comparison_metrics(comparison: ComparisonId, services: ServicesDep, _: UserD
         if any(not 1 <= r <= 2**31 - 1 for r in wanted_runs):
             raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, [{
                 "loc": ["query", "runs"], "type": "value_error", "msg": "runs: run ids are 1 to 2147483647"}])
-    with http_errors():
-        by_run = comparison_series(services.db, comparison, metric_names(names), max_points, wanted_runs)
+    by_run = comparison_series(services.db, comparison, metric_names(names), max_points, wanted_runs)
     body = ComparisonMetricsRead.model_construct(comparison=comparison, max_points=max_points, runs=[
         MetricsRead.model_construct(run=run, max_points=max_points, series=series_read(series))
         for run, series in by_run.items()])

@@ -7,7 +7,7 @@ from fastapi import APIRouter, File, Form, Query, Response, UploadFile, status
 
 from server.api.deps import ServicesDep, UserDep
 from server.services.ingest import Upload, add_frames, add_videos, delete_frame
-from server.api.errors import ERRORS, http_errors
+from server.api.errors import ERRORS
 from server.api.schemas.rigs import FrameRead, ImageRead, ManifestChangeRead
 
 router = APIRouter(prefix="/api/rigs/{rig}", tags=["frames"], responses=ERRORS)
@@ -20,9 +20,8 @@ def upload_frames(rig: str, services: ServicesDep, _: UserDep,
                   frame: Annotated[list[int], Form(description="the frame index of each file, in order")]
                   ) -> ManifestChangeRead:
     """Add images (or replace those at the same camera and frame); one new manifest for all."""
-    with http_errors():
-        uploads = [Upload(f.filename, f.file) for f in files]
-        return ManifestChangeRead.of(add_frames(services, rig, uploads, camera, frame))
+    uploads = [Upload(f.filename, f.file) for f in files]
+    return ManifestChangeRead.of(add_frames(services, rig, uploads, camera, frame))
 
 
 @router.post("/videos", response_model=ManifestChangeRead)
@@ -36,10 +35,9 @@ def upload_videos(rig: str, services: ServicesDep, _: UserDep,
                   first_frame: Annotated[int, Form(ge=0, le=10_000_000)] = 0,
                   max_frames: Annotated[int | None, Form(ge=1, le=1_000_000)] = None) -> ManifestChangeRead:
     """Decode videos into frames: rig frame ``first_frame + k`` is video frame ``offset + k * stride``."""
-    with http_errors():
-        uploads = [Upload(f.filename, f.file) for f in files]
-        return ManifestChangeRead.of(add_videos(services, rig, uploads, camera, offset, stride, first_frame,
-                                                max_frames))
+    uploads = [Upload(f.filename, f.file) for f in files]
+    return ManifestChangeRead.of(add_videos(services, rig, uploads, camera, offset, stride, first_frame,
+                                            max_frames))
 
 
 @router.get("/frames", response_model=list[FrameRead])
@@ -47,8 +45,7 @@ def list_frames(rig: str, services: ServicesDep, _: UserDep,
                 offset: Annotated[int, Query(ge=0)] = 0,
                 limit: Annotated[int, Query(ge=1, le=1000)] = 100) -> list[FrameRead]:
     """Frames in order, each with its images (full size and thumbnail URLs)."""
-    with http_errors():
-        manifest = services.rigs.manifest(rig)
+    manifest = services.rigs.manifest(rig)
     frames = manifest.frames[offset:offset + limit]
     by_frame: dict[int, list[ImageRead]] = {f: [] for f in frames}
     for image in manifest.images:
@@ -60,5 +57,4 @@ def list_frames(rig: str, services: ServicesDep, _: UserDep,
 @router.delete("/frames/{frame}", response_model=ManifestChangeRead)
 def remove_frame(rig: str, frame: int, services: ServicesDep, _: UserDep) -> ManifestChangeRead:
     """Delete a frame's images and masks (a new manifest; older ones keep them)."""
-    with http_errors():
-        return ManifestChangeRead.of(delete_frame(services, rig, frame))
+    return ManifestChangeRead.of(delete_frame(services, rig, frame))

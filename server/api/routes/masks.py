@@ -8,7 +8,7 @@ from fastapi import APIRouter, File, Form, UploadFile
 
 from server.api.deps import ServicesDep, UserDep
 from server.services.ingest import Upload, add_masks, delete_mask
-from server.api.errors import ERRORS, http_errors
+from server.api.errors import ERRORS
 from server.api.schemas.rigs import ManifestChangeRead, MaskRead
 
 router = APIRouter(prefix="/api/rigs/{rig}", tags=["masks"], responses=ERRORS)
@@ -21,18 +21,15 @@ def upload_masks(rig: str, services: ServicesDep, _: UserDep,
                  camera: Annotated[list[str], Form(description="the camera of each PNG, in order")] = [],
                  frame: Annotated[list[int], Form(description="the frame of each PNG, in order")] = [],
                  ) -> ManifestChangeRead:
-    with http_errors():
-        uploads = [Upload(f.filename, f.file) for f in files]
-        return ManifestChangeRead.of(add_masks(services, rig, uploads, camera, frame))
+    uploads = [Upload(f.filename, f.file) for f in files]
+    return ManifestChangeRead.of(add_masks(services, rig, uploads, camera, frame))
 
 
 @router.get("/masks", response_model=list[MaskRead])
 def list_masks(rig: str, services: ServicesDep, _: UserDep) -> list[MaskRead]:
-    with http_errors():
-        return [MaskRead.of(m) for m in services.rigs.manifest(rig).masks]
+    return [MaskRead.of(m) for m in services.rigs.manifest(rig).masks]
 
 
 @router.delete("/masks/{camera}/{frame}", response_model=ManifestChangeRead)
 def remove_mask(rig: str, camera: str, frame: int, services: ServicesDep, _: UserDep) -> ManifestChangeRead:
-    with http_errors():
-        return ManifestChangeRead.of(delete_mask(services, rig, camera, frame))
+    return ManifestChangeRead.of(delete_mask(services, rig, camera, frame))

@@ -9,7 +9,7 @@ from crossview.formats.readers import FORMATS
 
 from server.api.deps import ServicesDep, TokenDep, UserDep
 from server.services.ingest import Upload, replace_calibration, set_roi
-from server.api.errors import ERRORS, http_errors
+from server.api.errors import ERRORS
 from server.api.schemas.rigs import (CameraRead, ManifestChangeRead, ManifestRead, ManifestRef, ManifestVersionRead,
                             RigCreate, RigRead, RigUpdate, RoiEstimateRead, RoiModel)
 
@@ -20,8 +20,7 @@ CalibrationFormat = Literal[("auto",) + FORMATS]
 
 @router.post("/rigs", response_model=RigRead, status_code=status.HTTP_201_CREATED)
 def create_rig(body: RigCreate, services: ServicesDep, _: UserDep) -> RigRead:
-    with http_errors():
-        return RigRead.of(services.rigs.create(body.name, body.roi.to_roi() if body.roi else None))
+    return RigRead.of(services.rigs.create(body.name, body.roi.to_roi() if body.roi else None))
 
 
 @router.get("/rigs", response_model=list[RigRead])
@@ -31,26 +30,23 @@ def list_rigs(services: ServicesDep, _: UserDep) -> list[RigRead]:
 
 @router.get("/rigs/{rig}", response_model=RigRead)
 def read_rig(rig: RigKey, services: ServicesDep, _: UserDep) -> RigRead:
-    with http_errors():
-        return RigRead.of(services.rigs.get(rig))
+    return RigRead.of(services.rigs.get(rig))
 
 
 @router.patch("/rigs/{rig}", response_model=RigRead)
 def update_rig(rig: RigKey, body: RigUpdate, services: ServicesDep, _: UserDep) -> RigRead:
-    with http_errors():
-        current = services.rigs.get(rig)
-        if "roi" in body.model_fields_set:
-            set_roi(services, current.id, body.roi.to_roi() if body.roi else None)
-        if body.name is not None and body.name != current.name:
-            services.rigs.rename(current.id, body.name)
-        return RigRead.of(services.rigs.get(current.id))
+    current = services.rigs.get(rig)
+    if "roi" in body.model_fields_set:
+        set_roi(services, current.id, body.roi.to_roi() if body.roi else None)
+    if body.name is not None and body.name != current.name:
+        services.rigs.rename(current.id, body.name)
+    return RigRead.of(services.rigs.get(current.id))
 
 
 @router.delete("/rigs/{rig}", status_code=status.HTTP_204_NO_CONTENT,
                responses={409: {"description": "runs use the rig: detail lists them"}})
 def delete_rig(rig: RigKey, services: ServicesDep, _: UserDep) -> Response:
-    with http_errors():
-        services.rigs.delete(rig)
+    services.rigs.delete(rig)
     return Response(status_code=status.HTTP_204_NO_CONTENT)
 
 
@@ -64,15 +60,13 @@ def upload_calibration(rig: RigKey, services: ServicesDep, _: UserDep,
                        height: Annotated[int | None, Query(gt=0, le=100_000)] = None) -> ManifestChangeRead:
     """Replace the rig's cameras with those of one calibration (any format of docs/calibration-formats.md)."""
     options = {k: v for k, v in {"width": width, "height": height}.items() if v is not None}
-    with http_errors():
-        manifest = replace_calibration(services, rig, [Upload(f.filename, f.file) for f in files], format, options)
-        return ManifestChangeRead.of(manifest)
+    manifest = replace_calibration(services, rig, [Upload(f.filename, f.file) for f in files], format, options)
+    return ManifestChangeRead.of(manifest)
 
 
 @router.get("/rigs/{rig}/cameras", response_model=list[CameraRead])
 def list_cameras(rig: RigKey, services: ServicesDep, _: UserDep) -> list[CameraRead]:
-    with http_errors():
-        return [CameraRead(**c.to_dict()) for c in services.rigs.manifest(rig).cameras]
+    return [CameraRead(**c.to_dict()) for c in services.rigs.manifest(rig).cameras]
 
 
 @router.post("/rigs/{rig}/roi/estimate", response_model=RoiEstimateRead)
@@ -83,34 +77,30 @@ def estimate_roi(rig: RigKey, services: ServicesDep, _: UserDep,
     """The bounding box of the masks' visual hull (as ``crossview import`` estimates it)."""
     from server.services.check_runner import default_frame, estimate_manifest_roi
 
-    with http_errors():
-        manifest = services.rigs.manifest(rig)
-        frame = default_frame(manifest, "frame") if frame is None else frame
-        roi = estimate_manifest_roi(services, manifest, frame)
-        if apply:
-            manifest = set_roi(services, manifest.rig_id, roi)
-        return RoiEstimateRead(roi=RoiModel.of(roi), frame=frame, applied=apply,
-                               manifest=ManifestRef(version=manifest.version, hash=manifest.hash))
+    manifest = services.rigs.manifest(rig)
+    frame = default_frame(manifest, "frame") if frame is None else frame
+    roi = estimate_manifest_roi(services, manifest, frame)
+    if apply:
+        manifest = set_roi(services, manifest.rig_id, roi)
+    return RoiEstimateRead(roi=RoiModel.of(roi), frame=frame, applied=apply,
+                           manifest=ManifestRef(version=manifest.version, hash=manifest.hash))
 
 
 @router.get("/rigs/{rig}/manifest", response_model=ManifestRead)
 def read_manifest(rig: RigKey, services: ServicesDep, _: TokenDep,
                   version: Annotated[int | None, Query(ge=1, description="default: the latest")] = None
                   ) -> ManifestRead:
-    with http_errors():
-        return ManifestRead.of(services.rigs.manifest(rig, version))
+    return ManifestRead.of(services.rigs.manifest(rig, version))
 
 
 @router.get("/rigs/{rig}/manifests", response_model=list[ManifestVersionRead])
 def list_manifests(rig: RigKey, services: ServicesDep, _: UserDep) -> list[ManifestVersionRead]:
     """The rig's history: every version, oldest first, with what changed."""
-    with http_errors():
-        return [ManifestVersionRead(version=v, hash=h, change=c, created_at=t) for v, h, c, t in
-                services.rigs.versions(rig)]
+    return [ManifestVersionRead(version=v, hash=h, change=c, created_at=t) for v, h, c, t in
+            services.rigs.versions(rig)]
 
 
 @router.get("/manifests/{digest}", response_model=ManifestRead)
 def read_manifest_by_hash(digest: str, services: ServicesDep, _: TokenDep) -> ManifestRead:
     """A manifest by its hash (what a run names); workers read it too."""
-    with http_errors():
-        return ManifestRead.of(services.rigs.manifest_by_hash(digest))
+    return ManifestRead.of(services.rigs.manifest_by_hash(digest))

@@ -13,7 +13,7 @@ from server.api.deps import ServicesDep, UserDep, bearer_scheme, require_user
 from server.core.domain import TokenInfo
 from server.services.live_proxy import live_url
 from server.services.recording_links import recording_link
-from server.api.errors import ERRORS, ErrorRead, http_errors
+from server.api.errors import ERRORS, ErrorRead
 from server.api.schemas.runs import (MetricSeriesRead, MetricsRead, RunListedRead, RunPage, RunRead, RunState,
                                     RunStatesRead)
 from server.core.run_states import LEASED
@@ -56,8 +56,7 @@ def run_states(_: UserDep) -> RunStatesRead:
 
 @router.get("/{run}", response_model=RunRead, responses=NOT_FOUND)
 def read_run(run: RunId, request: Request, services: ServicesDep, _: UserDep) -> RunRead:
-    with http_errors():
-        read = RunRead.of(services.runs.get(run))
+    read = RunRead.of(services.runs.get(run))
     if read.state == LEASED:  # its worker tees to the proxy (serve --live) only while it runs
         read.live_url = live_url(services.settings, request.url.hostname)
     read.recording_url = recording_link(services.settings.data_dir, run, services.settings.recording_link_seconds)
@@ -67,15 +66,13 @@ def read_run(run: RunId, request: Request, services: ServicesDep, _: UserDep) ->
 @router.post("/{run}/cancel", response_model=RunRead, responses={**NOT_FOUND, **WRONG_STATE})
 def cancel_run(run: RunId, services: ServicesDep, _: UserDep) -> RunRead:
     """queued or running -> cancelled; a running worker stops at its next heartbeat."""
-    with http_errors():
-        return RunRead.of(services.runs.cancel(run))
+    return RunRead.of(services.runs.cancel(run))
 
 
 @router.post("/{run}/retry", response_model=RunRead, responses={**NOT_FOUND, **WRONG_STATE})
 def retry_run(run: RunId, services: ServicesDep, _: UserDep) -> RunRead:
     """failed or cancelled -> queued (resumes from its last checkpoint when it has one)."""
-    with http_errors():
-        return RunRead.of(services.runs.retry(run))
+    return RunRead.of(services.runs.retry(run))
 
 
 @router.get("/{run}/metrics", response_model=MetricsRead, responses=NOT_FOUND)
@@ -85,8 +82,7 @@ def run_metrics(run: RunId, request: Request, services: ServicesDep, _: UserDep,
                 max_points: Annotated[int, Query(ge=1, le=100_000, description="buckets per series at most; "
                                                  "each keeps its min, max and last value")] = 1000) -> MetricsRead:
     wanted = metric_names(names)
-    with http_errors():
-        services.runs.get(run)
+    services.runs.get(run)
     series = request.app.state.metric_cache.series(services.db, run, wanted, max_points)
     body = MetricsRead.model_construct(run=run, max_points=max_points, series=series_read(series))
     # Built from typed arrays, so validating 4 x 1,000 numbers per series again would only cost time
@@ -168,8 +164,7 @@ def _recording(run: int, request: Request, services, segment: int | None) -> Res
     from server.api.byte_ranges import RangeNotSatisfiable, parse_range, read_file_range
     from server.services.recordings import assemble
 
-    with http_errors():
-        chunks = _files(services).chunks(run)
+    chunks = _files(services).chunks(run)
     if segment is not None:
         chunks = [c for c in chunks if c.segment == segment]
     recording = assemble(services.blobs, services.settings.data_dir / "recordings", run, chunks)
@@ -211,9 +206,8 @@ def _recording(run: int, request: Request, services, segment: int | None) -> Res
             responses={200: {"content": {"application/octet-stream": {}}, "description": "the latest checkpoint "
                              "(torch.load-able dict; X-Checkpoint-Iteration names its iteration)"}, **NOT_FOUND})
 def run_checkpoint(run: RunId, services: ServicesDep, _: UserDep) -> Response:
-    with http_errors():
-        services.runs.get(run)
-        latest = _files(services).latest_checkpoint(run)
+    services.runs.get(run)
+    latest = _files(services).latest_checkpoint(run)
     if latest is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"run {run} has no checkpoint yet")
     return FileResponse(services.blobs.path(latest.sha256), media_type="application/octet-stream",
@@ -225,8 +219,7 @@ def run_checkpoint(run: RunId, services: ServicesDep, _: UserDep) -> Response:
             responses={200: {"content": {"text/plain": {}}, "description": "the tail of the run's log"},
                        **NOT_FOUND})
 def run_log(run: RunId, services: ServicesDep, _: UserDep) -> Response:
-    with http_errors():
-        return PlainTextResponse(_files(services).log_tail(run))
+    return PlainTextResponse(_files(services).log_tail(run))
 
 
 @router.get("/{run}/predictions", response_class=Response,
@@ -240,8 +233,7 @@ def run_predictions(run: RunId, services: ServicesDep, _: UserDep,
     when the run succeeds)."""
     from server.store.predictions import predictions_blob
 
-    with http_errors():
-        record = services.runs.get(run)
+    record = services.runs.get(run)
     sha = predictions_blob(record.result)
     if not sha or not services.blobs.exists(sha):
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"run {run} has no predictions (state {record.state}; a "

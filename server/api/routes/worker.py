@@ -17,7 +17,7 @@ from starlette.concurrency import run_in_threadpool
 from server.api.deps import ServicesDep, WorkerDep
 from server.core.domain import NotFound, TokenInfo
 from server.services.live_proxy import live_url
-from server.api.errors import ERRORS, ErrorRead, http_errors
+from server.api.errors import ERRORS, ErrorRead
 from server.api.middleware import DRAIN_BYTES
 from server.api.schemas.worker import (CheckpointRefRead, CheckpointStored, ChunkRead, ClaimRead, ClaimRequest,
                                    HeartbeatRead, LeaseBody, LogTail, MetricBatch, MetricBatchRead, PredictionsStored, RunResult,
@@ -55,8 +55,7 @@ StoreDep = Annotated[WorkerRunStore, Depends(worker_store)]
 def _own_worker(store: WorkerRunStore, token: TokenInfo, worker_id: int) -> None:
     """A worker token speaks only for the workers it registered; the anonymous principal of an open
     server (id 0) only for the workers registered without a token."""
-    with http_errors():
-        worker = store.worker(worker_id)
+    worker = store.worker(worker_id)
     if worker.token_id != (token.id or None):
         raise HTTPException(status.HTTP_403_FORBIDDEN, f"worker {worker_id} was registered with another token")
 
@@ -143,8 +142,7 @@ def claim(body: ClaimRequest, request: Request, services: ServicesDep, store: St
 def heartbeat(run: int, body: LeaseBody, services: ServicesDep, store: StoreDep, token: WorkerDep) -> HeartbeatRead:
     """Renew the lease. ``state: cancelled`` tells the worker to stop (it then writes nothing more)."""
     _own_worker(store, token, body.worker)
-    with http_errors():
-        state = services.runs.heartbeat(run, body.worker, body.attempt, services.settings.lease_seconds)
+    state = services.runs.heartbeat(run, body.worker, body.attempt, services.settings.lease_seconds)
     return HeartbeatRead(state=state, lease_seconds=services.settings.lease_seconds)
 
 
@@ -152,9 +150,8 @@ def heartbeat(run: int, body: LeaseBody, services: ServicesDep, store: StoreDep,
 def add_metrics(run: int, body: MetricBatch, store: StoreDep, token: WorkerDep) -> MetricBatchRead:
     """A batch of points; a (name, iteration) already stored is kept as it was (a replay after resume)."""
     _own_worker(store, token, body.worker)
-    with http_errors():
-        stored = store.add_metrics(run, body.worker, body.attempt,
-                                   [(p.name, p.iteration, p.value) for p in body.points])
+    stored = store.add_metrics(run, body.worker, body.attempt,
+                               [(p.name, p.iteration, p.value) for p in body.points])
     return MetricBatchRead(received=len(body.points), stored=stored)
 
 
@@ -167,8 +164,7 @@ async def put_recording_chunk(run: int, segment: int, request: Request, services
     accepted; other bytes at a stored offset, or a gap, answer 409 with the segment's length."""
     async with leased_body(request, services, store, token, run, worker, attempt, "application/octet-stream",
                            MAX_CHUNK_BYTES) as data:
-        with http_errors():
-            chunk, new = await run_in_threadpool(store.add_chunk, run, worker, attempt, segment, offset, data)
+        chunk, new = await run_in_threadpool(store.add_chunk, run, worker, attempt, segment, offset, data)
     return ChunkRead(segment=chunk.segment, offset=chunk.offset, size=chunk.size, sha256=chunk.sha256, new=new)
 
 
@@ -180,8 +176,7 @@ async def put_checkpoint(run: int, request: Request, services: ServicesDep, stor
     """A checkpoint file (crossview.train.checkpoint) after ``iteration``; the latest resumes the run."""
     async with leased_body(request, services, store, token, run, worker, attempt, "application/octet-stream",
                            services.settings.max_upload_bytes) as data:
-        with http_errors():
-            ref, new = await run_in_threadpool(store.add_checkpoint, run, worker, attempt, iteration, data)
+        ref, new = await run_in_threadpool(store.add_checkpoint, run, worker, attempt, iteration, data)
     return CheckpointStored(iteration=ref.iteration, sha256=ref.sha256, size=ref.size, new=new)
 
 
@@ -192,9 +187,8 @@ async def put_predictions(run: int, request: Request, services: ServicesDep, sto
     """The run's predicted masks (``crossview predict``'s folder as a zip); the result names its sha256."""
     async with leased_body(request, services, store, token, run, worker, attempt, "application/zip",
                            services.settings.max_upload_bytes) as data:
-        with http_errors():
-            sha = await run_in_threadpool(store.add_predictions, run, worker, attempt, data,
-                                          limits=ZipLimits.of(services.settings))
+        sha = await run_in_threadpool(store.add_predictions, run, worker, attempt, data,
+                                      limits=ZipLimits.of(services.settings))
     return PredictionsStored(sha256=sha, size=data.size)
 
 
@@ -202,8 +196,7 @@ async def put_predictions(run: int, request: Request, services: ServicesDep, sto
 def put_log(run: int, body: LogTail, store: StoreDep, token: WorkerDep) -> Response:
     """The tail of the worker's log of this run (the server keeps the last 64 KiB)."""
     _own_worker(store, token, body.worker)
-    with http_errors():
-        store.set_log_tail(run, body.worker, body.attempt, body.text)
+    store.set_log_tail(run, body.worker, body.attempt, body.text)
     return Response(status_code=status.HTTP_204_NO_CONTENT)
 
 
@@ -211,8 +204,7 @@ def put_log(run: int, body: LogTail, store: StoreDep, token: WorkerDep) -> Respo
 def release(run: int, body: LeaseBody, store: StoreDep, token: WorkerDep) -> RunStateRead:
     """Give the run back to the queue now (a worker shutting down); it resumes from its last checkpoint."""
     _own_worker(store, token, body.worker)
-    with http_errors():
-        state = store.release(run, body.worker, body.attempt)
+    state = store.release(run, body.worker, body.attempt)
     return RunStateRead(run=run, state=state)
 
 
@@ -220,7 +212,6 @@ def release(run: int, body: LeaseBody, store: StoreDep, token: WorkerDep) -> Run
 def finish(run: int, body: RunResult, services: ServicesDep, store: StoreDep, token: WorkerDep) -> RunStateRead:
     """The run's end: ``succeeded`` with its result, or ``failed`` with the traceback's tail."""
     _own_worker(store, token, body.worker)
-    with http_errors():
-        record = services.runs.finish(run, body.worker, body.attempt, body.state, result=body.result,
-                                      error=body.error)
+    record = services.runs.finish(run, body.worker, body.attempt, body.state, result=body.result,
+                                  error=body.error)
     return RunStateRead(run=run, state=record.state)
