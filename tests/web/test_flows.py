@@ -58,7 +58,8 @@ def test_rig_upload_check_launch_runs_results_viewer(service, page, rig_folder, 
     page.keyboard.type("bad name!")
     page.keyboard.press("Enter")
     page.wait_for_selector("#rig-name-error:not(:empty)")  # the API's 422, at its field
-    assert "pattern" in page.inner_text("#rig-name-error")
+    # The names rule's message (crossview/names.py), naming the bad name and why.
+    assert "'bad name!' is not a name (it contains ' ')" in page.inner_text("#rig-name-error")
     page.fill("#rig-name", "")
     page.keyboard.type("dome")
     page.keyboard.press("Enter")
