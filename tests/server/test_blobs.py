@@ -47,3 +47,30 @@ def test_staging_stops_at_the_size_limit_and_leaves_no_temporary_file(tmp_path):
 def test_paths_come_only_from_hex_digests(tmp_path, bad):
     with pytest.raises(ValueError, match="not a sha256"):
         BlobStore(tmp_path / "blobs").path(bad)
+
+
+def test_a_failed_transaction_leaves_a_file_another_process_put_in_place_meanwhile(tmp_path):
+    """Two stores on one folder, as two server processes: A creates the file, B (which A's
+    bookkeeping cannot see) puts its own copy in place and commits; A's failure leaves B's file."""
+    a, b = BlobStore(tmp_path / "blobs"), BlobStore(tmp_path / "blobs")
+    with pytest.raises(RuntimeError):
+        with a.publishing([a.stage_bytes(b"shared", "text/plain")]) as [staged]:
+            with b.publishing([b.stage_bytes(b"shared", "text/plain")]):
+                pass  # B's transaction commits a row naming the blob
+            raise RuntimeError("A's database said no")
+    assert a.read_bytes(staged.sha256) == b"shared"
+    assert files(a) == {f"{staged.sha256[:2]}/{staged.sha256[2:]}"}
+
+
+def test_a_file_already_there_is_replaced_by_a_fresh_copy_and_kept_when_the_transaction_fails(tmp_path):
+    import os
+
+    store = BlobStore(tmp_path / "blobs")
+    with store.publishing([store.stage_bytes(b"old", "text/plain")]) as [old]:
+        pass
+    os.utime(store.path(old.sha256), (0, 0))  # an old file: the collector could take it
+    with pytest.raises(RuntimeError):
+        with store.publishing([store.stage_bytes(b"old", "text/plain")]):
+            assert store.path(old.sha256).stat().st_mtime > 0  # ours now, fresh: the collector leaves it
+            raise RuntimeError("the database said no")
+    assert store.read_bytes(old.sha256) == b"old"
