@@ -4,6 +4,16 @@ A blob is written to a temporary file in ``blobs/.tmp`` while it is hashed (a re
 it arrives: :class:`Spool`), fsynced, and only renamed into place by :meth:`BlobStore.publishing`,
 around the database transaction that records it: if that transaction fails, the files it brought in are removed again, so a failed
 request leaves neither a row nor a file. No file name ever comes from user input.
+
+Several server processes may share one blob folder (docs/service.md, "Postgres"), so no process
+may remove a file another one relies on. A file is placed by a hard link that fails where a file
+already is (then this call created it) or, where one is, replaced by this call's own copy (the
+same bytes, a fresh inode and modification time): a call that relies on a file has always put
+its own inode there. Only two things ever remove a published file, both by first renaming it into
+``blobs/.trash`` and looking at what they took: a failed :meth:`BlobStore.publishing` takes back a
+file it created only while it is still its own inode (anyone who came since replaced it), and the
+garbage collector (server/store/blob_gc.py) takes what no committed row names and is older than the
+grace period. Whatever either took by mistake it links back.
 """
 from __future__ import annotations
 
@@ -11,7 +21,7 @@ import hashlib
 import os
 import re
 import tempfile
-import threading
+import uuid
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -86,10 +96,9 @@ class BlobStore:
         self.root = Path(root)
         self.tmp = self.root / ".tmp"
         self.tmp.mkdir(parents=True, exist_ok=True)
-        # sha -> number of open publishing() blocks that brought it in: a failed block removes a
-        # file only when no other block is about to record it.
-        self._inflight: dict[str, int] = {}
-        self._lock = threading.Lock()
+        # Where a file goes for the moment its remover looks at what it took (module docstring).
+        self.trash = self.root / ".trash"
+        self.trash.mkdir(exist_ok=True)
 
     def path(self, sha256: str) -> Path:
         if not SHA256_RE.match(sha256):
@@ -121,61 +130,85 @@ class BlobStore:
 
     @contextmanager
     def publishing(self, staged: Iterable[StagedBlob]) -> Iterator[list[StagedBlob]]:
-        """Rename the staged files into place, then run the block (the transaction recording them).
+        """Put the staged files in place, then run the block (the transaction recording them).
 
-        If the block raises, every file this call created (not one that was already there) is
-        removed again, and the error propagates. Temporary files are gone either way.
+        If the block raises, every file this call created (none was there) is taken back while it
+        is still this call's own, and the error propagates; a file that was there, or that another
+        call placed since, stays. Temporary files are gone either way.
         """
         staged = list(staged)
-        created: list[str] = []
-        with self._lock:
-            for blob in staged:
-                self._inflight[blob.sha256] = self._inflight.get(blob.sha256, 0) + 1
+        created: list[tuple[str, int]] = []  # (sha256, inode) of the files this call created
         try:
+            placed: set[str] = set()
             for blob in staged:
-                if blob.tmp_path is None:
+                if blob.tmp_path is None or blob.sha256 in placed:
                     continue
+                placed.add(blob.sha256)
                 final = self.path(blob.sha256)
-                if final.is_file():
-                    blob.discard()
-                    continue
                 final.parent.mkdir(exist_ok=True)
-                os.replace(blob.tmp_path, final)
-                blob.tmp_path = None
+                inode = blob.tmp_path.stat().st_ino
+                try:
+                    os.link(blob.tmp_path, final)
+                    created.append((blob.sha256, inode))
+                except FileExistsError:
+                    # Ours instead, fresh: the collector leaves a file younger than its grace period.
+                    os.replace(blob.tmp_path, final)
+                    blob.tmp_path = None
                 _fsync_dir(final.parent)
-                created.append(blob.sha256)
+                blob.discard()
             yield staged
         except BaseException:
-            with self._lock:
-                for sha in created:
-                    if self._inflight.get(sha, 0) <= 1:
-                        self.path(sha).unlink(missing_ok=True)
-                        self._remove_empty_parent(sha)
+            for sha, inode in created:
+                self._take_back(sha, inode)
             raise
         finally:
             for blob in staged:
                 blob.discard()
-            with self._lock:
-                for blob in staged:
-                    left = self._inflight.get(blob.sha256, 1) - 1
-                    if left:
-                        self._inflight[blob.sha256] = left
-                    else:
-                        self._inflight.pop(blob.sha256, None)
 
-    def _remove_empty_parent(self, sha256: str) -> None:
+    def _take_back(self, sha256: str, inode: int) -> None:
+        """Remove the file of ``sha256`` if it is still the inode this process created."""
+        taken = self.take(sha256)
+        if taken is None:
+            return
+        if taken.stat().st_ino == inode:
+            taken.unlink()
+        else:
+            self.put_back(taken, sha256)
+
+    def take(self, sha256: str) -> Path | None:
+        """Rename the file of ``sha256`` into the trash folder; its new path, or None when it is gone."""
+        taken = self.trash / f"{sha256}.{uuid.uuid4().hex}"
         try:
-            self.path(sha256).parent.rmdir()
-        except OSError:
+            os.rename(self.path(sha256), taken)
+        except FileNotFoundError:
+            return None
+        return taken
+
+    def put_back(self, taken: Path, sha256: str) -> None:
+        """Link a taken file back as ``sha256`` unless another copy is in place now; the trash entry goes."""
+        final = self.path(sha256)
+        final.parent.mkdir(exist_ok=True)
+        try:
+            os.link(taken, final)
+        except FileExistsError:
             pass
+        taken.unlink()
+
+    def files(self) -> Iterator[tuple[str, os.stat_result]]:
+        """Every published file: (sha256, its stat), one folder at a time."""
+        for folder in sorted(self.root.iterdir()):
+            if len(folder.name) != 2 or not folder.is_dir():
+                continue
+            for entry in os.scandir(folder):
+                sha = folder.name + entry.name
+                if SHA256_RE.match(sha):
+                    try:
+                        yield sha, entry.stat(follow_symlinks=False)
+                    except FileNotFoundError:
+                        continue
 
     def open(self, sha256: str) -> BinaryIO:
         return self.path(sha256).open("rb")
 
     def read_bytes(self, sha256: str) -> bytes:
         return self.path(sha256).read_bytes()
-
-    def delete(self, sha256: str) -> None:
-        """Remove a blob whose row is gone (garbage collection)."""
-        self.path(sha256).unlink(missing_ok=True)
-        self._remove_empty_parent(sha256)

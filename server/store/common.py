@@ -43,7 +43,21 @@ def _insert_unnested(session: Session, table, rows: list[dict]) -> int:
 
 
 def record_blobs(session: Session, staged: Iterable[StagedBlob]) -> None:
+    """The ``blobs`` rows of what this transaction publishes: inserted, or their ``recorded_at``
+    refreshed, so the garbage collector leaves them for its grace period (server/store/blob_gc.py).
+    On Postgres the update also locks each row until the commit, so a collector deleting it waits
+    and then finds it recorded; rows in sha256 order, so two writers lock them in one order."""
     now = utcnow()
-    rows = {b.sha256: {"sha256": b.sha256, "size": b.size, "media_type": b.media_type, "created_at": now}
-            for b in staged}
-    insert_ignoring_duplicates(session, Blob, list(rows.values()))
+    rows = {b.sha256: {"sha256": b.sha256, "size": b.size, "media_type": b.media_type, "created_at": now,
+                       "recorded_at": now} for b in staged}
+    if not rows:
+        return
+    dialect = session.get_bind().dialect.name
+    if dialect == "postgresql":
+        from sqlalchemy.dialects.postgresql import insert as upsert
+    else:
+        from sqlalchemy.dialects.sqlite import insert as upsert
+    statement = upsert(Blob)
+    session.execute(statement.on_conflict_do_update(index_elements=[Blob.sha256],
+                                                    set_={"recorded_at": statement.excluded.recorded_at}),
+                    [rows[sha] for sha in sorted(rows)])

@@ -1,9 +1,12 @@
 """SQLAlchemy models: every table of the service and of the workers (docs/service.md, "Tables").
 
-A rig is versioned: each change writes a new ``rig_manifests`` row (version n+1, content hash)
-with its own copies of the ``cameras``, ``images`` and ``masks`` rows, so a manifest never
-changes once written and a run that names one trains on exactly it. Blobs (images, masks,
-checkpoints, recording chunks) live on disk by sha256; ``blobs`` holds one row per file.
+A rig is versioned: each change writes a new ``rig_manifests`` row (version n+1, content hash).
+Its ``cameras``, ``images`` and ``masks`` rows are shared by the versions they belong to: each row
+holds one entry of the rig for the versions ``from_version <= v < to_version`` (``to_version``
+null while it is in the latest), so a change inserts rows for what it adds or alters and closes
+the rows it drops or alters; a manifest never changes once written and a run that names one
+trains on exactly it. Blobs (images, masks, checkpoints, recording chunks) live on disk by
+sha256; ``blobs`` holds one row per file.
 Constraint names follow ``NAMING`` so that migrations can address them on every backend.
 """
 from __future__ import annotations
@@ -11,7 +14,7 @@ from __future__ import annotations
 from datetime import datetime, timezone
 
 from sqlalchemy import (JSON, BigInteger, CheckConstraint, DateTime, Float, ForeignKey,
-                        ForeignKeyConstraint, Index, Integer, MetaData, String, Text, UniqueConstraint)
+                        Index, Integer, MetaData, String, Text, UniqueConstraint)
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 from sqlalchemy.types import TypeDecorator
 
@@ -70,6 +73,9 @@ class Blob(Base):
     size: Mapped[int] = mapped_column(BigInteger)
     media_type: Mapped[str] = mapped_column(String(100))
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
+    # The last time a write recorded it (server/store/common.py): the garbage collector
+    # (server/store/blob_gc.py) leaves a blob recorded within its grace period.
+    recorded_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
     __table_args__ = (CheckConstraint("size >= 0", name="size"),)
 
 
@@ -137,12 +143,22 @@ class RigManifest(Base):
     __table_args__ = (UniqueConstraint("rig_id", "version"), CheckConstraint("version >= 1", name="version"))
 
 
+def _versions(table: str) -> tuple:
+    """The version range of an entry row: from_version <= v < to_version (null: still in the latest)."""
+    return (CheckConstraint("from_version >= 1", name="from_version"),
+            CheckConstraint("to_version IS NULL OR to_version > from_version", name="to_version"),
+            Index(f"ix_{table}_rig_id_to_version", "rig_id", "to_version"))
+
+
 class Camera(Base):
-    """A camera of one manifest, as calibrated (distortion kept: images are undistorted on use)."""
+    """A camera of a rig, as calibrated (distortion kept: images are undistorted on use), for the
+    rig's versions from_version <= v < to_version."""
 
     __tablename__ = "cameras"
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
-    manifest_id: Mapped[int] = mapped_column(ForeignKey("rig_manifests.id", ondelete="CASCADE"))
+    rig_id: Mapped[int] = mapped_column(ForeignKey("rigs.id", ondelete="CASCADE"))
+    from_version: Mapped[int] = mapped_column(Integer)
+    to_version: Mapped[int | None] = mapped_column(Integer)
     position: Mapped[int] = mapped_column(Integer)
     name: Mapped[str] = mapped_column(NAME)
     width: Mapped[int] = mapped_column(Integer)
@@ -151,15 +167,17 @@ class Camera(Base):
     dist: Mapped[list] = mapped_column(JSON)
     R: Mapped[list] = mapped_column(JSON)
     t: Mapped[list] = mapped_column(JSON)
-    __table_args__ = (UniqueConstraint("manifest_id", "name"), UniqueConstraint("manifest_id", "position"))
+    __table_args__ = (UniqueConstraint("rig_id", "name", "from_version"), *_versions("cameras"))
 
 
 class Image(Base):
-    """The image of one camera at one frame index, in one manifest."""
+    """The image of one camera at one frame index, for the rig's versions from_version <= v < to_version."""
 
     __tablename__ = "images"
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
-    manifest_id: Mapped[int] = mapped_column(Integer)
+    rig_id: Mapped[int] = mapped_column(ForeignKey("rigs.id", ondelete="CASCADE"))
+    from_version: Mapped[int] = mapped_column(Integer)
+    to_version: Mapped[int | None] = mapped_column(Integer)
     camera: Mapped[str] = mapped_column(NAME)
     frame: Mapped[int] = mapped_column(Integer)
     blob_sha256: Mapped[str] = mapped_column(ForeignKey("blobs.sha256", ondelete="RESTRICT"), index=True)
@@ -167,28 +185,31 @@ class Image(Base):
     width: Mapped[int] = mapped_column(Integer)
     height: Mapped[int] = mapped_column(Integer)
     __table_args__ = (
-        UniqueConstraint("manifest_id", "camera", "frame"),
-        ForeignKeyConstraint(["manifest_id", "camera"], ["cameras.manifest_id", "cameras.name"], ondelete="CASCADE"),
+        UniqueConstraint("rig_id", "camera", "frame", "from_version"),
         CheckConstraint("frame >= 0", name="frame"),
+        *_versions("images"),
     )
 
 
 class Mask(Base):
-    """The mask of one camera at one frame index (stored as a 0/255 PNG), in one manifest."""
+    """The mask of one camera at one frame index (stored as a 0/255 PNG), for the rig's versions
+    from_version <= v < to_version."""
 
     __tablename__ = "masks"
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
-    manifest_id: Mapped[int] = mapped_column(Integer)
+    rig_id: Mapped[int] = mapped_column(ForeignKey("rigs.id", ondelete="CASCADE"))
+    from_version: Mapped[int] = mapped_column(Integer)
+    to_version: Mapped[int | None] = mapped_column(Integer)
     camera: Mapped[str] = mapped_column(NAME)
     frame: Mapped[int] = mapped_column(Integer)
     blob_sha256: Mapped[str] = mapped_column(ForeignKey("blobs.sha256", ondelete="RESTRICT"), index=True)
     pixels: Mapped[int] = mapped_column(Integer)
     source: Mapped[str] = mapped_column(String(16))
     __table_args__ = (
-        UniqueConstraint("manifest_id", "camera", "frame"),
-        ForeignKeyConstraint(["manifest_id", "camera"], ["cameras.manifest_id", "cameras.name"], ondelete="CASCADE"),
+        UniqueConstraint("rig_id", "camera", "frame", "from_version"),
         CheckConstraint("frame >= 0", name="frame"),
         CheckConstraint(_in("source", ("png", "coco")), name="source"),
+        *_versions("masks"),
     )
 
 

@@ -1,10 +1,13 @@
-"""Rigs and their manifests. Every change writes a new manifest (copy on write, one transaction)."""
+"""Rigs and their manifests. Every change writes a new manifest version in one transaction; the
+versions share their camera, image and mask rows (server/store/models.py): a change inserts rows
+for the entries it adds or alters and closes (``to_version``) those it drops or alters, so what a
+change stores is proportional to what it changes, not to the rig."""
 from __future__ import annotations
 
 from dataclasses import dataclass
 from typing import Iterable, Sequence
 
-from sqlalchemy import delete, func, select, update
+from sqlalchemy import delete, func, or_, select, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
@@ -54,6 +57,38 @@ def _camera_from_row(row: CameraRow) -> Camera:
                        f"is refused now: field {exc.field!r}: {exc.problem}") from None
 
 
+def _camera_columns(position: int, c: Camera) -> dict:
+    return {"position": position, "name": c.name, "width": c.width, "height": c.height,
+            "K": c.K.tolist(), "dist": c.dist.tolist(), "R": c.R.tolist(), "t": c.t.tolist()}
+
+
+def _image_columns(i: ImageEntry) -> dict:
+    return {"camera": i.camera, "frame": i.frame, "blob_sha256": i.sha256, "thumbnail_sha256": i.thumbnail_sha256,
+            "width": i.width, "height": i.height}
+
+
+def _mask_columns(m: MaskEntry) -> dict:
+    return {"camera": m.camera, "frame": m.frame, "blob_sha256": m.sha256, "pixels": m.pixels, "source": m.source}
+
+
+def in_version(model, rig_id: int, version: int):
+    """The rows of ``model`` (cameras, images, masks) that belong to the rig's ``version``."""
+    return (model.rig_id == rig_id, model.from_version <= version,
+            or_(model.to_version.is_(None), model.to_version > version))
+
+
+@dataclass
+class _Rows:
+    """A version's entry rows, for a change to tell what it keeps, closes and inserts."""
+
+    cameras: list[CameraRow]
+    images: list[ImageRow]
+    masks: list[MaskRow]
+
+
+ID_BATCH = 500
+
+
 class RigStore:
     def __init__(self, db: Database, blobs: BlobStore):
         self.db = db
@@ -78,26 +113,34 @@ class RigStore:
 
     def _summary(self, session: Session, row: RigRow) -> RigSummary:
         head = self._head(session, row.id)
-        cameras = session.scalar(select(func.count()).select_from(CameraRow).where(CameraRow.manifest_id == head.id))
-        images, frames = session.execute(
-            select(func.count(), func.count(ImageRow.frame.distinct())).where(ImageRow.manifest_id == head.id)).one()
-        masks = session.scalar(select(func.count()).select_from(MaskRow).where(MaskRow.manifest_id == head.id))
+        cameras = session.scalar(select(func.count()).select_from(CameraRow)
+                                 .where(*in_version(CameraRow, row.id, head.version)))
+        images, frames = session.execute(select(func.count(), func.count(ImageRow.frame.distinct()))
+                                         .where(*in_version(ImageRow, row.id, head.version))).one()
+        masks = session.scalar(select(func.count()).select_from(MaskRow)
+                               .where(*in_version(MaskRow, row.id, head.version)))
         return RigSummary(row.id, row.name, row.created_at, row.updated_at, head.version, head.hash,
                           _roi_from_json(head.roi), cameras, frames, images, masks)
 
     @staticmethod
-    def _load_manifest(session: Session, head: RigManifest) -> Manifest:
-        cameras = session.scalars(select(CameraRow).where(CameraRow.manifest_id == head.id)
-                                  .order_by(CameraRow.position)).all()
-        images = session.scalars(select(ImageRow).where(ImageRow.manifest_id == head.id)
-                                 .order_by(ImageRow.frame, ImageRow.camera)).all()
-        masks = session.scalars(select(MaskRow).where(MaskRow.manifest_id == head.id)
-                                .order_by(MaskRow.frame, MaskRow.camera)).all()
+    def _rows(session: Session, head: RigManifest) -> _Rows:
+        return _Rows(
+            session.scalars(select(CameraRow).where(*in_version(CameraRow, head.rig_id, head.version))
+                            .order_by(CameraRow.position)).all(),
+            session.scalars(select(ImageRow).where(*in_version(ImageRow, head.rig_id, head.version))
+                            .order_by(ImageRow.frame, ImageRow.camera)).all(),
+            session.scalars(select(MaskRow).where(*in_version(MaskRow, head.rig_id, head.version))
+                            .order_by(MaskRow.frame, MaskRow.camera)).all())
+
+    @classmethod
+    def _load_manifest(cls, session: Session, head: RigManifest, rows: _Rows | None = None) -> Manifest:
+        rows = rows or cls._rows(session, head)
         return Manifest(
             head.id, head.rig_id, head.version, head.hash, _roi_from_json(head.roi),
-            tuple(_camera_from_row(c) for c in cameras),
-            tuple(ImageEntry(i.camera, i.frame, i.blob_sha256, i.thumbnail_sha256, i.width, i.height) for i in images),
-            tuple(MaskEntry(m.camera, m.frame, m.blob_sha256, m.pixels, m.source) for m in masks),
+            tuple(_camera_from_row(c) for c in rows.cameras),
+            tuple(ImageEntry(i.camera, i.frame, i.blob_sha256, i.thumbnail_sha256, i.width, i.height)
+                  for i in rows.images),
+            tuple(MaskEntry(m.camera, m.frame, m.blob_sha256, m.pixels, m.source) for m in rows.masks),
             head.change, head.created_at)
 
     def list(self) -> list[RigSummary]:
@@ -184,10 +227,10 @@ class RigStore:
             if runs:
                 raise Conflict({"message": f"rig {row.name!r} is used by {len(runs)} run(s); delete is refused",
                                 "runs": [r.id for r in runs]})
-            # Children first: SQLite enforces the composite foreign keys, and Postgres would too.
-            manifests = select(RigManifest.id).where(RigManifest.rig_id == row.id)
-            s.execute(delete(MaskRow).where(MaskRow.manifest_id.in_(manifests)))
-            s.execute(delete(ImageRow).where(ImageRow.manifest_id.in_(manifests)))
+            # Every version's entries; their blobs stay until the collector finds nothing naming them
+            # (server/store/blob_gc.py).
+            for model in (MaskRow, ImageRow, CameraRow):
+                s.execute(delete(model).where(model.rig_id == row.id))
             s.delete(row)
 
     def commit(self, rig: int | str, base_version: int, change: ManifestChange,
@@ -212,7 +255,8 @@ class RigStore:
         if head.version != base_version:
             raise ManifestRace(f"rig {row.name!r} changed while this request was handled (version {head.version}, "
                                f"expected {base_version}); retry")
-        base = self._load_manifest(s, head)
+        rows = self._rows(s, head)
+        base = self._load_manifest(s, head, rows)
         cameras = tuple(change.cameras) if change.cameras is not None else base.cameras
         roi = base.roi if change.roi is KEEP else change.roi
         names = {c.name for c in cameras}
@@ -232,25 +276,36 @@ class RigStore:
             return base
         now = utcnow()
         record_blobs(s, staged)
-        new = RigManifest(rig_id=row.id, version=head.version + 1, hash=digest,
+        version = head.version + 1
+        # The new version's row first: a concurrent change of the same version collides here,
+        # before it touches any entry.
+        new = RigManifest(rig_id=row.id, version=version, hash=digest,
                           roi=roi.to_dict() if roi is not None else None, change=change.description[:255],
                           created_at=now)
         s.add(new)
         s.flush()
-        if cameras:
-            s.execute(CameraRow.__table__.insert(), [
-                {"manifest_id": new.id, "position": k, "name": c.name, "width": c.width, "height": c.height,
-                 "K": c.K.tolist(), "dist": c.dist.tolist(), "R": c.R.tolist(), "t": c.t.tolist()}
-                for k, c in enumerate(cameras)])
-        if images:
-            s.execute(ImageRow.__table__.insert(), [
-                {"manifest_id": new.id, "camera": i.camera, "frame": i.frame, "blob_sha256": i.sha256,
-                 "thumbnail_sha256": i.thumbnail_sha256, "width": i.width, "height": i.height}
-                for i in images.values()])
-        if masks:
-            s.execute(MaskRow.__table__.insert(), [
-                {"manifest_id": new.id, "camera": m.camera, "frame": m.frame, "blob_sha256": m.sha256,
-                 "pixels": m.pixels, "source": m.source} for m in masks.values()])
+        wanted_cameras = {c.name: _camera_columns(k, c) for k, c in enumerate(cameras)}
+        self._carry(s, CameraRow, row.id, version, {r.name: r for r in rows.cameras}, wanted_cameras)
+        self._carry(s, ImageRow, row.id, version, {(r.camera, r.frame): r for r in rows.images},
+                    {k: _image_columns(v) for k, v in images.items()})
+        self._carry(s, MaskRow, row.id, version, {(r.camera, r.frame): r for r in rows.masks},
+                    {k: _mask_columns(v) for k, v in masks.items()})
         s.execute(update(RigRow).where(RigRow.id == row.id).values(updated_at=now))
         return self._load_manifest(s, new)
 
+    @staticmethod
+    def _carry(s: Session, model, rig_id: int, version: int, current: dict, wanted: dict) -> None:
+        """Version ``version``'s rows of ``model``: a current row whose columns are wanted as they
+        are stays (shared); the others are closed at ``version``; wanted entries no current row
+        holds are inserted from ``version`` on."""
+        def same(row, columns: dict) -> bool:
+            return all(getattr(row, name) == value for name, value in columns.items())
+
+        closed = [r.id for key, r in current.items() if key not in wanted or not same(r, wanted[key])]
+        inserted = [{"rig_id": rig_id, "from_version": version, "to_version": None, **columns}
+                    for key, columns in wanted.items() if key not in current or not same(current[key], columns)]
+        for start in range(0, len(closed), ID_BATCH):
+            s.execute(update(model).where(model.id.in_(closed[start:start + ID_BATCH])).values(to_version=version)
+                      .execution_options(synchronize_session=False))
+        if inserted:
+            s.execute(model.__table__.insert(), inserted)
