@@ -20,7 +20,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     from server.api.routes import web
     from server.services import access
     from server.services.container import Services
-    from server.services.sweeper import LeaseSweeper
+    from server.services.sweeper import BlobSweeper, LeaseSweeper
+    from server.store.blob_gc import BlobCollector
 
     settings = settings or get_settings()
 
@@ -30,11 +31,15 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         services.access = access.decide(settings, services.tokens)  # fixed now, for the app's life
         services.start_background()
         app.state.services = services
-        sweeper = LeaseSweeper(services.runs, settings.lease_sweep_seconds).start()
+        collector = BlobCollector(services.db, services.blobs, settings.blob_grace_seconds)
+        collector.sweep_temporary()  # before the first request: what is that old was left by a stop
+        sweepers = [LeaseSweeper(services.runs, settings.lease_sweep_seconds).start(),
+                    BlobSweeper(collector, settings.blob_gc_seconds).start()]
         try:
             yield
         finally:
-            sweeper.close()
+            for sweeper in sweepers:
+                sweeper.close()
             services.close()
 
     app = FastAPI(title="crossview", version="0.1.0", lifespan=lifespan,

@@ -1,12 +1,11 @@
-"""HTTP byte ranges of a file (a run's recording): one range per request; RFC 9110 lets a
-server answer a multi-range request, or a malformed one, with the whole body."""
+"""HTTP byte ranges of a body (a run's recording, read by server/services/recordings.py): one
+range per request; RFC 9110 lets a server answer a multi-range request, or a malformed one, with
+the whole body."""
 from __future__ import annotations
 
 import re
-from typing import BinaryIO, Iterator
 
 RANGE = re.compile(r"^bytes=(\d*)-(\d*)$")
-READ = 1 << 20
 
 
 class RangeNotSatisfiable(Exception):
@@ -37,18 +36,3 @@ def parse_range(header: str | None, total: int) -> tuple[int, int] | None:
     if start >= total:
         raise RangeNotSatisfiable()
     return start, end
-
-
-def read_file_range(fh: BinaryIO, start: int, end: int) -> Iterator[bytes]:
-    """Bytes ``start..end`` (inclusive) of an open file, a block at a time; closes it at the end."""
-    try:
-        fh.seek(start)
-        left = end - start + 1
-        while left > 0:
-            data = fh.read(min(READ, left))
-            if not data:
-                raise IOError("the file is shorter than its size was")
-            left -= len(data)
-            yield data
-    finally:
-        fh.close()

@@ -57,6 +57,13 @@ class Settings(BaseSettings):
     # shorten both.
     lease_seconds: float = Field(default=60.0, gt=0, description="a worker's lease on a run, renewed by heartbeats")
     lease_sweep_seconds: float = Field(default=5.0, gt=0, description="how often lapsed leases are requeued")
+    # Blob files (server/store/blob_gc.py, docs/service.md "Backups"): one no committed row names
+    # goes once it is older than blob_grace_seconds, which must exceed the longest time from an
+    # upload's files to its commit (in any server process on the data folder); the collector runs
+    # at start and every blob_gc_seconds, and the start also sweeps blobs/.tmp of older files.
+    blob_grace_seconds: float = Field(default=3600.0, gt=0, description="a blob or temporary file younger "
+                                      "than this is never removed")
+    blob_gc_seconds: float = Field(default=900.0, gt=0, description="how often blobs nothing names are collected")
     # The live view (crossview serve --live): rerun's gRPC proxy on live_port, named to workers
     # in each claim so they tee their recordings to it. live_url overrides the URL they are told
     # (default: rerun+http://<the host the worker reached this server at>:<live_port>/proxy).

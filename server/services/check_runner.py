@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import logging
 import math
-import traceback
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict
 
@@ -50,19 +49,24 @@ def scaled(camera: Camera, size: tuple[int, int]) -> Camera:
 
 
 def load_views(services, manifest: Manifest, frame: int, size: tuple[int, int] | None = None,
-               long_side: int = DEFAULT_LONG_SIDE
+               long_side: int = DEFAULT_LONG_SIDE, on_view=None
                ) -> tuple[list[Camera], dict[str, np.ndarray], dict[str, np.ndarray]]:
     """The masked views of ``frame`` as the library's check takes them (crossview.check.working_views):
     undistorted, scaled to one size, and for each distorted view where it is image (undistortion
-    fill is no evidence). Returns (cameras, name -> bool mask, name -> bool in_image)."""
+    fill is no evidence). Returns (cameras, name -> bool mask, name -> bool in_image).
+    ``on_view(name)`` is called before each view's mask is read."""
     limit = services.settings.max_image_pixels
     names = {m.camera for m in manifest.masks if m.frame == frame}
     cams = [c for c in manifest.cameras if c.name in names]  # camera order
     if not cams:
         return [], {}, {}
     size = size or common_size(cams, long_side)
-    masks = {cam.name: decode_mask(services.blobs.read_bytes(manifest.mask(cam.name, frame).sha256), limit,
-                                   f"mask {cam.name}/{frame}") for cam in cams}
+    masks = {}
+    for cam in cams:
+        if on_view is not None:
+            on_view(cam.name)
+        masks[cam.name] = decode_mask(services.blobs.read_bytes(manifest.mask(cam.name, frame).sha256), limit,
+                                      f"mask {cam.name}/{frame}")
     return working_views(cams, masks, size)
 
 
@@ -82,6 +86,15 @@ def estimate_manifest_roi(services, manifest: Manifest, frame: int | None) -> RO
 
 
 # ------------------------------------------------------------------------------ check
+def check_error(frame: int, view: str | None, exc: Exception) -> str:
+    """What a client reads of a failed check: the frame, the view, and what went wrong in one
+    short line (a domain error's own message; of anything else only its kind, since its text may
+    hold the server's paths); the traceback is in the server's log."""
+    what = exc.detail if isinstance(exc, Invalid) and isinstance(exc.detail, str) else type(exc).__name__
+    where = f"frame {frame}" + (f", view {view}" if view else "")
+    return " ".join(f"the check failed at {where}: {what} (the server's log has the details)".split())[:300]
+
+
 def check_table(results, frame: int, size, threshold: float) -> dict:
     return {"frame": frame, "size": list(size), "threshold": threshold,
             "passed": all(r.passed for r in results),
@@ -111,24 +124,30 @@ class CheckRunner:
         return record
 
     def _run(self, manifest: Manifest, frame: int) -> None:
+        view: list[str | None] = [None]  # the view being read or checked, for the error message
+
+        def reading(name: str) -> None:
+            view[0] = name
+
         try:
-            cameras, masks, in_image = load_views(self.services, manifest, frame)
+            cameras, masks, in_image = load_views(self.services, manifest, frame, on_view=reading)
             total = len(cameras)
             self.store.progress(manifest.id, frame, 0, total)
             done = [0]
+            view[0] = cameras[0].name if cameras else None
 
-            def progress(_message: str) -> None:
+            def progress(_message: str) -> None:  # once per view checked, in camera order
                 done[0] += 1
+                view[0] = cameras[done[0]].name if done[0] < total else None
                 self.store.progress(manifest.id, frame, done[0], total)
 
             results = check_rig(cameras, masks, manifest.roi, threshold=DEFAULT_THRESHOLD, progress=progress,
                                 in_image=in_image or None)
             size = (cameras[0].width, cameras[0].height)
             self.store.finish(manifest.id, frame, check_table(results, frame, size, DEFAULT_THRESHOLD), None)
-        except Exception as exc:  # noqa: BLE001 - recorded for the client, and logged
-            log.exception("check of manifest %s frame %s failed", manifest.id, frame)
-            self.store.finish(manifest.id, frame, None, f"{type(exc).__name__}: {exc}\n"
-                              + "".join(traceback.format_exc(limit=3))[-2000:])
+        except Exception as exc:  # noqa: BLE001 - the traceback to the log, a short message to the client
+            log.exception("check of manifest %s frame %s failed (view %s)", manifest.id, frame, view[0])
+            self.store.finish(manifest.id, frame, None, check_error(frame, view[0], exc))
 
     def close(self) -> None:
         self.pool.shutdown(wait=True, cancel_futures=True)

@@ -27,7 +27,9 @@ def check(rig: str, services: ServicesDep, _: UserDep,
     record = services.checks.request(manifest, frame)
     table = record.result if record.state == "done" and record.result else {}
     body = CheckRead(manifest=ManifestRef(version=manifest.version, hash=manifest.hash), frame=record.frame,
-                     state=record.state, done=record.done, total=record.total, error=record.error,
+                     state=record.state, done=record.done, total=record.total,
+                     # One line (a row from before check_error kept its traceback after the first).
+                     error=record.error.splitlines()[0][:300] if record.error else record.error,
                      passed=table.get("passed"), size=table.get("size"), threshold=table.get("threshold"),
                      views=table.get("views"))
     if record.state in ("queued", "running"):

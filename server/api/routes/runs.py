@@ -161,23 +161,21 @@ def run_recording_head(run: RunId, request: Request, services: ServicesDep,
 
 
 def _recording(run: int, request: Request, services, segment: int | None) -> Response:
-    from server.api.byte_ranges import RangeNotSatisfiable, parse_range, read_file_range
-    from server.services.recordings import assemble
+    from server.api.byte_ranges import RangeNotSatisfiable, parse_range
+    from server.services.recordings import served
 
     chunks = _files(services).chunks(run)
     if segment is not None:
         chunks = [c for c in chunks if c.segment == segment]
-    recording = assemble(services.blobs, services.settings.data_dir / "recordings", run, chunks)
+    # Served from the chunks as they are; only what never grows again is written (server/services/recordings.py).
+    recording = served(services.blobs, services.settings.data_dir / "recordings", run, chunks)
     if recording is None:
         which = f"segment {segment} of its recording" if segment is not None else "recording"
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"run {run} has no {which} yet")
-    # Opened at once: a newer chunk makes a newer file and removes this one, and an open file survives that.
-    fh = open(recording.path, "rb")
     total, tag = recording.size, f'"{recording.etag}"'
     headers = {"ETag": tag, "Accept-Ranges": "bytes", "Cache-Control": "no-cache",
                "Content-Disposition": f'inline; filename="run-{run}.rrd"'}
     if tag in [t.strip() for t in request.headers.get("if-none-match", "").split(",")]:
-        fh.close()
         return Response(status_code=status.HTTP_304_NOT_MODIFIED, headers=headers)
     wanted = request.headers.get("range")
     if_range = request.headers.get("if-range")
@@ -186,7 +184,6 @@ def _recording(run: int, request: Request, services, segment: int | None) -> Res
     try:
         span = parse_range(wanted, total)
     except RangeNotSatisfiable:
-        fh.close()
         return Response(status_code=status.HTTP_416_RANGE_NOT_SATISFIABLE,
                         headers={**headers, "Content-Range": f"bytes */{total}"})
     start, end = span if span is not None else (0, total - 1)
@@ -196,9 +193,8 @@ def _recording(run: int, request: Request, services, segment: int | None) -> Res
         code = status.HTTP_206_PARTIAL_CONTENT
         headers["Content-Range"] = f"bytes {start}-{end}/{total}"
     if request.method == "HEAD":
-        fh.close()
         return Response(status_code=code, headers=headers, media_type="application/octet-stream")
-    return StreamingResponse(read_file_range(fh, start, end), status_code=code, headers=headers,
+    return StreamingResponse(recording.read(start, end), status_code=code, headers=headers,
                              media_type="application/octet-stream")
 
 
