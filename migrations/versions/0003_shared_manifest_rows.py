@@ -32,11 +32,8 @@ branch_labels = None
 depends_on = None
 
 ENTRY_TABLES = ("cameras", "images", "masks")
-# Per table: the key of an entry within a version, and what makes two versions' rows the same.
+# Per table: the key of an entry within a version; the other columns make two versions' rows the same.
 KEYS = {"cameras": ("name",), "images": ("camera", "frame"), "masks": ("camera", "frame")}
-CONTENT = {"cameras": ("position", "width", "height", "K", "dist", "R", "t"),
-           "images": ("blob_sha256", "thumbnail_sha256", "width", "height"),
-           "masks": ("blob_sha256", "pixels", "source")}
 BATCH = 1000
 
 
@@ -52,133 +49,63 @@ def _hold(table: str, suffix: str, index_column: str) -> str:
     return held
 
 
-def _create_shared_tables() -> None:
-    op.create_table('cameras',
-    sa.Column('id', sa.Integer(), nullable=False),
-    sa.Column('rig_id', sa.Integer(), nullable=False),
-    sa.Column('from_version', sa.Integer(), nullable=False),
-    sa.Column('to_version', sa.Integer(), nullable=True),
-    sa.Column('position', sa.Integer(), nullable=False),
-    sa.Column('name', sa.String(length=100), nullable=False),
-    sa.Column('width', sa.Integer(), nullable=False),
-    sa.Column('height', sa.Integer(), nullable=False),
-    sa.Column('K', sa.JSON(), nullable=False),
-    sa.Column('dist', sa.JSON(), nullable=False),
-    sa.Column('R', sa.JSON(), nullable=False),
-    sa.Column('t', sa.JSON(), nullable=False),
-    sa.CheckConstraint('from_version >= 1', name=op.f('ck_cameras_from_version')),
-    sa.CheckConstraint('to_version IS NULL OR to_version > from_version', name=op.f('ck_cameras_to_version')),
-    sa.ForeignKeyConstraint(['rig_id'], ['rigs.id'], name=op.f('fk_cameras_rig_id_rigs'), ondelete='CASCADE'),
-    sa.PrimaryKeyConstraint('id', name=op.f('pk_cameras')),
-    sa.UniqueConstraint('rig_id', 'name', 'from_version', name=op.f('uq_cameras_rig_id_name_from_version'))
-    )
-    with op.batch_alter_table('cameras', schema=None) as batch_op:
-        batch_op.create_index('ix_cameras_rig_id_to_version', ['rig_id', 'to_version'], unique=False)
-
-    op.create_table('images',
-    sa.Column('id', sa.Integer(), nullable=False),
-    sa.Column('rig_id', sa.Integer(), nullable=False),
-    sa.Column('from_version', sa.Integer(), nullable=False),
-    sa.Column('to_version', sa.Integer(), nullable=True),
-    sa.Column('camera', sa.String(length=100), nullable=False),
-    sa.Column('frame', sa.Integer(), nullable=False),
-    sa.Column('blob_sha256', sa.String(length=64), nullable=False),
-    sa.Column('thumbnail_sha256', sa.String(length=64), nullable=False),
-    sa.Column('width', sa.Integer(), nullable=False),
-    sa.Column('height', sa.Integer(), nullable=False),
-    sa.CheckConstraint('frame >= 0', name=op.f('ck_images_frame')),
-    sa.CheckConstraint('from_version >= 1', name=op.f('ck_images_from_version')),
-    sa.CheckConstraint('to_version IS NULL OR to_version > from_version', name=op.f('ck_images_to_version')),
-    sa.ForeignKeyConstraint(['blob_sha256'], ['blobs.sha256'], name=op.f('fk_images_blob_sha256_blobs'), ondelete='RESTRICT'),
-    sa.ForeignKeyConstraint(['rig_id'], ['rigs.id'], name=op.f('fk_images_rig_id_rigs'), ondelete='CASCADE'),
-    sa.ForeignKeyConstraint(['thumbnail_sha256'], ['blobs.sha256'], name=op.f('fk_images_thumbnail_sha256_blobs'), ondelete='RESTRICT'),
-    sa.PrimaryKeyConstraint('id', name=op.f('pk_images')),
-    sa.UniqueConstraint('rig_id', 'camera', 'frame', 'from_version', name=op.f('uq_images_rig_id_camera_frame_from_version'))
-    )
-    with op.batch_alter_table('images', schema=None) as batch_op:
-        batch_op.create_index(batch_op.f('ix_images_blob_sha256'), ['blob_sha256'], unique=False)
-        batch_op.create_index('ix_images_rig_id_to_version', ['rig_id', 'to_version'], unique=False)
-        batch_op.create_index(batch_op.f('ix_images_thumbnail_sha256'), ['thumbnail_sha256'], unique=False)
-
-    op.create_table('masks',
-    sa.Column('id', sa.Integer(), nullable=False),
-    sa.Column('rig_id', sa.Integer(), nullable=False),
-    sa.Column('from_version', sa.Integer(), nullable=False),
-    sa.Column('to_version', sa.Integer(), nullable=True),
-    sa.Column('camera', sa.String(length=100), nullable=False),
-    sa.Column('frame', sa.Integer(), nullable=False),
-    sa.Column('blob_sha256', sa.String(length=64), nullable=False),
-    sa.Column('pixels', sa.Integer(), nullable=False),
-    sa.Column('source', sa.String(length=16), nullable=False),
-    sa.CheckConstraint("source IN ('png', 'coco')", name=op.f('ck_masks_source')),
-    sa.CheckConstraint('frame >= 0', name=op.f('ck_masks_frame')),
-    sa.CheckConstraint('from_version >= 1', name=op.f('ck_masks_from_version')),
-    sa.CheckConstraint('to_version IS NULL OR to_version > from_version', name=op.f('ck_masks_to_version')),
-    sa.ForeignKeyConstraint(['blob_sha256'], ['blobs.sha256'], name=op.f('fk_masks_blob_sha256_blobs'), ondelete='RESTRICT'),
-    sa.ForeignKeyConstraint(['rig_id'], ['rigs.id'], name=op.f('fk_masks_rig_id_rigs'), ondelete='CASCADE'),
-    sa.PrimaryKeyConstraint('id', name=op.f('pk_masks')),
-    sa.UniqueConstraint('rig_id', 'camera', 'frame', 'from_version', name=op.f('uq_masks_rig_id_camera_frame_from_version'))
-    )
-    with op.batch_alter_table('masks', schema=None) as batch_op:
-        batch_op.create_index(batch_op.f('ix_masks_blob_sha256'), ['blob_sha256'], unique=False)
-        batch_op.create_index('ix_masks_rig_id_to_version', ['rig_id', 'to_version'], unique=False)
+def _text(length: int):
+    return lambda: sa.String(length=length)
 
 
-def _create_copied_tables() -> None:
-    """The tables of revision 0001: one copy of every row per manifest."""
-    op.create_table('cameras',
-    sa.Column('id', sa.Integer(), nullable=False),
-    sa.Column('manifest_id', sa.Integer(), nullable=False),
-    sa.Column('position', sa.Integer(), nullable=False),
-    sa.Column('name', sa.String(length=100), nullable=False),
-    sa.Column('width', sa.Integer(), nullable=False),
-    sa.Column('height', sa.Integer(), nullable=False),
-    sa.Column('K', sa.JSON(), nullable=False),
-    sa.Column('dist', sa.JSON(), nullable=False),
-    sa.Column('R', sa.JSON(), nullable=False),
-    sa.Column('t', sa.JSON(), nullable=False),
-    sa.ForeignKeyConstraint(['manifest_id'], ['rig_manifests.id'], name=op.f('fk_cameras_manifest_id_rig_manifests'), ondelete='CASCADE'),
-    sa.PrimaryKeyConstraint('id', name=op.f('pk_cameras')),
-    sa.UniqueConstraint('manifest_id', 'name', name=op.f('uq_cameras_manifest_id_name')),
-    sa.UniqueConstraint('manifest_id', 'position', name=op.f('uq_cameras_manifest_id_position'))
-    )
-    op.create_table('images',
-    sa.Column('id', sa.Integer(), nullable=False),
-    sa.Column('manifest_id', sa.Integer(), nullable=False),
-    sa.Column('camera', sa.String(length=100), nullable=False),
-    sa.Column('frame', sa.Integer(), nullable=False),
-    sa.Column('blob_sha256', sa.String(length=64), nullable=False),
-    sa.Column('thumbnail_sha256', sa.String(length=64), nullable=False),
-    sa.Column('width', sa.Integer(), nullable=False),
-    sa.Column('height', sa.Integer(), nullable=False),
-    sa.CheckConstraint('frame >= 0', name=op.f('ck_images_frame')),
-    sa.ForeignKeyConstraint(['blob_sha256'], ['blobs.sha256'], name=op.f('fk_images_blob_sha256_blobs'), ondelete='RESTRICT'),
-    sa.ForeignKeyConstraint(['manifest_id', 'camera'], ['cameras.manifest_id', 'cameras.name'], name=op.f('fk_images_manifest_id_camera_cameras'), ondelete='CASCADE'),
-    sa.ForeignKeyConstraint(['thumbnail_sha256'], ['blobs.sha256'], name=op.f('fk_images_thumbnail_sha256_blobs'), ondelete='RESTRICT'),
-    sa.PrimaryKeyConstraint('id', name=op.f('pk_images')),
-    sa.UniqueConstraint('manifest_id', 'camera', 'frame', name=op.f('uq_images_manifest_id_camera_frame'))
-    )
-    with op.batch_alter_table('images', schema=None) as batch_op:
-        batch_op.create_index(batch_op.f('ix_images_blob_sha256'), ['blob_sha256'], unique=False)
-        batch_op.create_index(batch_op.f('ix_images_thumbnail_sha256'), ['thumbnail_sha256'], unique=False)
+# The columns both schemas give each table after its id and its scope (manifest_id, or rig_id
+# and the version range), in order, and the constraints both give it.
+COLUMNS = {
+    "cameras": [("position", sa.Integer), ("name", _text(100)), ("width", sa.Integer), ("height", sa.Integer),
+                ("K", sa.JSON), ("dist", sa.JSON), ("R", sa.JSON), ("t", sa.JSON)],
+    "images": [("camera", _text(100)), ("frame", sa.Integer), ("blob_sha256", _text(64)),
+               ("thumbnail_sha256", _text(64)), ("width", sa.Integer), ("height", sa.Integer)],
+    "masks": [("camera", _text(100)), ("frame", sa.Integer), ("blob_sha256", _text(64)), ("pixels", sa.Integer),
+              ("source", _text(16))],
+}
+CHECKS = {"cameras": [], "images": [("frame", "frame >= 0")],
+          "masks": [("source", "source IN ('png', 'coco')"), ("frame", "frame >= 0")]}
+BLOB_COLUMNS = {"cameras": [], "images": ["blob_sha256", "thumbnail_sha256"], "masks": ["blob_sha256"]}
+CONTENT = {t: tuple(name for name, _ in COLUMNS[t] if name not in KEYS[t]) for t in COLUMNS}
 
-    op.create_table('masks',
-    sa.Column('id', sa.Integer(), nullable=False),
-    sa.Column('manifest_id', sa.Integer(), nullable=False),
-    sa.Column('camera', sa.String(length=100), nullable=False),
-    sa.Column('frame', sa.Integer(), nullable=False),
-    sa.Column('blob_sha256', sa.String(length=64), nullable=False),
-    sa.Column('pixels', sa.Integer(), nullable=False),
-    sa.Column('source', sa.String(length=16), nullable=False),
-    sa.CheckConstraint("source IN ('png', 'coco')", name=op.f('ck_masks_source')),
-    sa.CheckConstraint('frame >= 0', name=op.f('ck_masks_frame')),
-    sa.ForeignKeyConstraint(['blob_sha256'], ['blobs.sha256'], name=op.f('fk_masks_blob_sha256_blobs'), ondelete='RESTRICT'),
-    sa.ForeignKeyConstraint(['manifest_id', 'camera'], ['cameras.manifest_id', 'cameras.name'], name=op.f('fk_masks_manifest_id_camera_cameras'), ondelete='CASCADE'),
-    sa.PrimaryKeyConstraint('id', name=op.f('pk_masks')),
-    sa.UniqueConstraint('manifest_id', 'camera', 'frame', name=op.f('uq_masks_manifest_id_camera_frame'))
-    )
-    with op.batch_alter_table('masks', schema=None) as batch_op:
-        batch_op.create_index(batch_op.f('ix_masks_blob_sha256'), ['blob_sha256'], unique=False)
+
+def _create(table: str, shared: bool) -> None:
+    """``table`` as this revision has it (``shared``) or as revision 0001 had it."""
+    if shared:
+        scope = [sa.Column("rig_id", sa.Integer(), nullable=False),
+                 sa.Column("from_version", sa.Integer(), nullable=False),
+                 sa.Column("to_version", sa.Integer(), nullable=True)]
+        key = ("rig_id", *KEYS[table], "from_version")
+        checks = [*CHECKS[table], ("from_version", "from_version >= 1"),
+                  ("to_version", "to_version IS NULL OR to_version > from_version")]
+        parents = [sa.ForeignKeyConstraint(["rig_id"], ["rigs.id"], name=op.f(f"fk_{table}_rig_id_rigs"),
+                                           ondelete="CASCADE")]
+        uniques = [key]
+    else:
+        scope = [sa.Column("manifest_id", sa.Integer(), nullable=False)]
+        checks = CHECKS[table]
+        if table == "cameras":
+            parents = [sa.ForeignKeyConstraint(["manifest_id"], ["rig_manifests.id"],
+                                               name=op.f("fk_cameras_manifest_id_rig_manifests"), ondelete="CASCADE")]
+            uniques = [("manifest_id", "name"), ("manifest_id", "position")]
+        else:
+            parents = [sa.ForeignKeyConstraint(["manifest_id", "camera"], ["cameras.manifest_id", "cameras.name"],
+                                               name=op.f(f"fk_{table}_manifest_id_camera_cameras"), ondelete="CASCADE")]
+            uniques = [("manifest_id", "camera", "frame")]
+    op.create_table(
+        table, sa.Column("id", sa.Integer(), nullable=False), *scope,
+        *[sa.Column(name, kind(), nullable=False) for name, kind in COLUMNS[table]],
+        *[sa.CheckConstraint(rule, name=op.f(f"ck_{table}_{name}")) for name, rule in checks],
+        *[sa.ForeignKeyConstraint([c], ["blobs.sha256"], name=op.f(f"fk_{table}_{c}_blobs"), ondelete="RESTRICT")
+          for c in BLOB_COLUMNS[table]],
+        *parents,
+        sa.PrimaryKeyConstraint("id", name=op.f(f"pk_{table}")),
+        *[sa.UniqueConstraint(*u, name=op.f(f"uq_{table}_{'_'.join(u)}")) for u in uniques])
+    with op.batch_alter_table(table, schema=None) as batch_op:
+        for column in BLOB_COLUMNS[table]:
+            batch_op.create_index(batch_op.f(f"ix_{table}_{column}"), [column], unique=False)
+        if shared:
+            batch_op.create_index(f"ix_{table}_rig_id_to_version", ["rig_id", "to_version"], unique=False)
 
 
 def _drop_entry_tables() -> None:
@@ -240,7 +167,8 @@ def _copy_back(table: str, held: str) -> None:
 def upgrade() -> None:
     held = {t: _hold(t, "0001", "manifest_id") for t in ENTRY_TABLES}
     _drop_entry_tables()
-    _create_shared_tables()
+    for table in ENTRY_TABLES:
+        _create(table, shared=True)
     for table in ENTRY_TABLES:
         _share(table, held[table])
         op.drop_table(held[table])
@@ -256,7 +184,8 @@ def downgrade() -> None:
         batch_op.drop_column('recorded_at')
     held = {t: _hold(t, "0003", "rig_id") for t in ENTRY_TABLES}
     _drop_entry_tables()
-    _create_copied_tables()
+    for table in ENTRY_TABLES:  # cameras first: the old images and masks name them
+        _create(table, shared=False)
     for table in ENTRY_TABLES:
         _copy_back(table, held[table])
         op.drop_table(held[table])
