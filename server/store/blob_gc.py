@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import logging
 import os
+import shutil
 import time
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
@@ -65,6 +66,18 @@ def referenced(session: Session, shas: Iterable[str]) -> set[str]:
     return named
 
 
+def _newest(folder: str) -> float:
+    """The latest modification time of ``folder`` and everything in it."""
+    newest = os.stat(folder).st_mtime
+    for root, dirs, files in os.walk(folder):
+        for name in dirs + files:
+            try:
+                newest = max(newest, os.stat(os.path.join(root, name), follow_symlinks=False).st_mtime)
+            except FileNotFoundError:
+                continue
+    return newest
+
+
 @dataclass
 class Collected:
     removed: list[str] = field(default_factory=list)  # files (and rows) removed
@@ -78,18 +91,24 @@ class BlobCollector:
         self.grace = grace_seconds
 
     def sweep_temporary(self) -> int:
-        """Remove the files of ``blobs/.tmp`` older than the grace period; returns how many."""
+        """Remove what ``blobs/.tmp`` holds that is older than the grace period (a file, or a
+        folder of an upload's work, e.g. a video being decoded, none of whose files is younger);
+        returns how many entries went."""
         cutoff = time.time() - self.grace
         removed = 0
         for entry in os.scandir(self.blobs.tmp):
             try:
-                if entry.is_file(follow_symlinks=False) and entry.stat(follow_symlinks=False).st_mtime < cutoff:
+                if entry.is_dir(follow_symlinks=False):
+                    if _newest(entry.path) < cutoff:
+                        shutil.rmtree(entry.path)
+                        removed += 1
+                elif entry.stat(follow_symlinks=False).st_mtime < cutoff:
                     os.unlink(entry.path)
                     removed += 1
             except FileNotFoundError:
                 continue
         if removed:
-            log.info("removed %d stale temporary file(s) from %s", removed, self.blobs.tmp)
+            log.info("removed %d stale temporary file(s) and folder(s) from %s", removed, self.blobs.tmp)
         return removed
 
     @property

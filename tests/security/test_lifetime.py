@@ -356,8 +356,18 @@ def test_stale_temporary_files_are_swept_at_start_and_young_ones_kept(settings, 
     old = time.time() - 2 * 3600
     os.utime(tmp / "blob-old", (old, old))
     os.utime(tmp / "spool-old", (old, old))
+    for folder, age in (("video-old", old), ("video-young", None)):  # an upload's work folder
+        (tmp / folder).mkdir()
+        (tmp / folder / "upload.mp4").write_bytes(b"x" * 100)
+        (tmp / folder / "frame.png").write_bytes(b"x" * 10)
+        os.utime(tmp / folder / "upload.mp4", (old, old))
+        if age is not None:
+            os.utime(tmp / folder / "frame.png", (age, age))
+            os.utime(tmp / folder, (age, age))
+        else:
+            os.utime(tmp / folder, (old, old))  # the folder is old, a file in it was written just now
     with serve_process(settings, *NO_WORKERS, env={"CROSSVIEW_BLOB_GRACE_SECONDS": "3600"}):
-        assert temporary_files(settings) == {"blob-young"}
+        assert temporary_files(settings) == {"blob-young", "video-young"}
 
 
 # ------------------------------------------------------------------------------ recordings
