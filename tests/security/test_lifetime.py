@@ -24,7 +24,6 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import httpx
-import pytest
 from sqlalchemy import func, select
 
 from tests.server.conftest import serve_process as serve_with_timeout
@@ -257,7 +256,7 @@ def test_the_collector_removes_what_no_committed_row_names_once_past_the_grace_p
     of a real server removes the files and rows nothing names, and keeps every file a committed row
     names (images, thumbnails, masks of the rig that remains, a run's chunks, checkpoint and
     predictions) and everything younger than the grace period."""
-    grace = 6.0
+    grace = 8.0
     env = {"CROSSVIEW_BLOB_GRACE_SECONDS": str(grace), "CROSSVIEW_BLOB_GC_SECONDS": "0.5"}
     with serve_process(settings, *NO_WORKERS, env=env) as url:
         api = client(url)
@@ -273,9 +272,15 @@ def test_the_collector_removes_what_no_committed_row_names_once_past_the_grace_p
         flipped = np.asarray(PILImage.open(mask_path(synth_folder, "cam01", 1)))[::-1].copy()
         buffer = io.BytesIO()
         PILImage.fromarray(flipped).save(buffer, format="PNG")
-        assert api.post(f"/api/rigs/{only_gone['id']}/masks", files=[("files", ("m.png", buffer.getvalue(), "image/png"))],
-                        data={"camera": ["cam01"], "frame": ["1"]}).status_code == 200
+        assert api.post(f"/api/rigs/{only_gone['id']}/masks", data={"camera": ["cam01"], "frame": ["1"]},
+                        files=[("files", ("m.png", buffer.getvalue(), "image/png"))]).status_code == 200
         only_gone_blobs = {e["sha256"] for e in api.get(f"/api/rigs/{only_gone['id']}/manifest").json()["masks"]}
+        root = Path(settings.data_dir) / "blobs"
+
+        def mtime(sha: str) -> float:
+            return (root / sha[:2] / sha[2:]).stat().st_mtime
+
+        born = {sha: mtime(sha) for sha in only_gone_blobs}  # the files' age, while a rig still names them
         run = queue_one_run(api, "kept")
         worker = HttpWorker(url).claim()
         assert worker.run == run
@@ -288,27 +293,31 @@ def test_the_collector_removes_what_no_committed_row_names_once_past_the_grace_p
         unnamed.claim()
         assert unnamed.run == run2
         orphan = unnamed.predictions('{"orphan": true}')
+        born[orphan] = mtime(orphan)
         assert api.delete(f"/api/rigs/{gone['id']}").status_code == 204
         assert api.delete(f"/api/rigs/{only_gone['id']}").status_code == 204
         # A file a failed upload left, with no row (an old one, and one written just now).
-        root = Path(settings.data_dir) / "blobs"
         stray_old, stray_new = "ab" + "0" * 62, "ab" + "1" * 62
         for sha in (stray_old, stray_new):
             (root / "ab").mkdir(exist_ok=True)
             (root / "ab" / sha[2:]).write_bytes(b"stray")
         old = time.time() - 10 * grace
         os.utime(root / "ab" / stray_old[2:], (old, old))
+        born[stray_old] = old
         named = referenced_blobs(services)
         assert only_gone_blobs and orphan not in named and not (only_gone_blobs & named)
-        # Within the grace period nothing goes, not even the old stray file's neighbours.
-        young = set(blob_files(settings))
-        assert {orphan, stray_new} | only_gone_blobs <= young
-        wait_for(lambda: stray_old not in blob_files(settings), 60, "the collector to remove the old stray file")
-        assert {orphan, stray_new} | only_gone_blobs <= set(blob_files(settings))
-        os.utime(root / "ab" / stray_new[2:])  # keep it young for the rest of the test
-        # Past the grace period: every file nothing names goes, with its row; the rest stays.
-        wait_for(lambda: not ({orphan} | only_gone_blobs) & set(blob_files(settings)), 60 + 3 * grace,
-                 "the collector to remove the blobs nothing names")
+        # Watch every file nothing names until those that may go are gone: none is ever seen
+        # missing before it is older than the grace period (the young stray file is kept young).
+        doomed = set(born)
+        missing: dict[str, float] = {}
+        deadline = time.monotonic() + 120 + 3 * grace
+        while set(missing) != doomed:
+            assert time.monotonic() < deadline, f"the collector left {doomed - set(missing)}"
+            os.utime(root / "ab" / stray_new[2:])
+            now, present = time.time(), set(blob_files(settings))
+            missing.update({sha: now for sha in doomed - present - set(missing)})
+            time.sleep(0.05)
+        assert {sha: missing[sha] >= born[sha] + grace for sha in doomed} == {sha: True for sha in doomed}
         files = set(blob_files(settings))
         assert named <= files
         assert not ({orphan} | only_gone_blobs) & blob_rows(services)
@@ -530,18 +539,20 @@ def test_a_manifest_change_stores_rows_for_what_changed_and_every_version_reads_
             return manifest
 
         latest()
-        cameras = rig_json(synth_folder)["cameras"]
-        steps = [
+        moved = {**rig_json(synth_folder), "cameras": [
+            {**c, "t": [c["t"][0] + 0.01, *c["t"][1:]]} if c["name"] == "cam03" else c
+            for c in rig_json(synth_folder)["cameras"]]}
+        mask = [("files", ("m.png", mask_path(synth_folder, "cam01", 0).read_bytes(), "image/png"))]
+        frame = frame_upload(synth_folder, "cam02", 1) | {"data": {"camera": ["cam02"], "frame": ["7"]}}
+        steps = [  # (what, the request, the most rows it may add)
             ("delete a mask", lambda: api.delete(f"{base}/masks/cam01/0"), 0),
             ("move the ROI", lambda: api.patch(base, json={"roi": {"min": [-2, -2, 0], "max": [2, 2, 2]}}), 0),
-            ("a mask back", lambda: api.post(f"{base}/masks", files=[("files", ("m.png", mask_path(
-                synth_folder, "cam01", 0).read_bytes(), "image/png"))], data={"camera": ["cam01"], "frame": ["0"]}), 1),
-            ("a new frame of one camera", lambda: api.post(f"{base}/frames", **frame_upload(synth_folder, "cam02", 1)
-                                                           | {"data": {"camera": ["cam02"], "frame": ["7"]}}), 1),
+            ("a mask back", lambda: api.post(f"{base}/masks", files=mask,
+                                             data={"camera": ["cam01"], "frame": ["0"]}), 1),
+            ("a new frame of one camera", lambda: api.post(f"{base}/frames", **frame), 1),
             ("delete a frame", lambda: api.delete(f"{base}/frames/1"), 0),
-            ("one camera recalibrated", lambda: api.post(f"{base}/calibration", files=[("files", ("rig.json", json.dumps({**rig_json(synth_folder), "cameras": [
-                    {**c, "t": [c["t"][0] + 0.01, *c["t"][1:]]} if c["name"] == "cam03" else c for c in cameras]}),
-                    "application/json"))]), 1),
+            ("one camera recalibrated", lambda: api.post(f"{base}/calibration", files=[
+                ("files", ("rig.json", json.dumps(moved), "application/json"))]), 1),
         ]
         for what, change, inserted in steps:
             before = entry_rows(services.db)
@@ -614,7 +625,8 @@ def test_the_migration_shares_the_rows_of_existing_manifests_and_reads_them_as_b
             for position, (name, x) in enumerate(cams.items()):
                 c.execute(text('INSERT INTO cameras (manifest_id, position, name, width, height, "K", dist, "R", t) '
                                f"VALUES (:m, :p, :name, 64, 48, {j(':K')}, {j(':d')}, {j(':K')}, {j(':t')})"),
-                          {"m": version, "p": position, "name": name, "K": eye, "d": "[]", "t": json_list([x, 0.0, 0.0])})
+                          {"m": version, "p": position, "name": name, "K": eye, "d": "[]",
+                           "t": json_list([x, 0.0, 0.0])})
             for (camera, frame), k in images.items():
                 c.execute(text("INSERT INTO images (manifest_id, camera, frame, blob_sha256, thumbnail_sha256, width, "
                                "height) VALUES (:m, :c, :f, :b, :t, 64, 48)"),

@@ -6,7 +6,7 @@ from __future__ import annotations
 import os
 import time
 
-from server.store.blob_gc import BlobCollector, blob_columns, referenced
+from server.store.blob_gc import BlobCollector, blob_columns
 from server.store.common import record_blobs
 
 
