@@ -15,7 +15,7 @@ Rows are moved by INSERT ... SELECT from a plain copy of the old table, so no va
 through Python (JSON columns stay exactly as stored).
 
 Revision ID: 0003
-Revises: 0001
+Revises: 0002
 Create Date: 2026-12-20 16:00:00.000000
 """
 from __future__ import annotations
@@ -27,7 +27,7 @@ import sqlalchemy as sa
 
 
 revision = '0003'
-down_revision = '0001'
+down_revision = '0002'
 branch_labels = None
 depends_on = None
 

@@ -29,6 +29,7 @@ from sqlalchemy import func, select
 from tests.server.conftest import serve_process as serve_with_timeout
 from tests.server.rigdata import (create_rig, image_path, loaded_rig, mask_path, rig_json, upload_calibration,
                                   upload_frames)
+from tests.support.servers import serve_log
 from tests.worker.service import wait_for
 
 TINY = {"preset": "tiny", "iterations": 5, "input_size": 32}
@@ -693,5 +694,5 @@ def test_a_failed_check_names_its_frame_and_view_and_keeps_the_traceback_in_the_
         assert "Traceback" not in error and "File \"" not in error and str(settings.data_dir) not in error, error
         assert "\n" not in error and len(error) <= 300, error
         assert "frame 0" in error and "cam02" in error, error
-        log = (settings.data_dir.parent / f"serve-{url.rsplit(':', 1)[1]}.log").read_text()
+        log = serve_log(settings.data_dir, url)
         assert "Traceback" in log and "FileNotFoundError" in log
