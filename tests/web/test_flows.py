@@ -198,7 +198,10 @@ def test_rig_upload_check_launch_runs_results_viewer(service, page, rig_folder, 
     assert len(rrd.value.body()) == expected_size
     # The viewer says when the recording has been read (its own log line), and did not crash.
     page.wait_for_function("() => window._handle", timeout=120_000)  # index.html sets it once started
-    deadline = time.monotonic() + 90
+    # The viewer decodes on the CPU (software WebGL): on a loaded CI machine reading the recording
+    # took over 90 s once (CI of 2026-12-20, the viewer still logging video resets), so the wait is
+    # the same as the runs' own; a viewer that never finishes still fails here.
+    deadline = time.monotonic() + 240
     while not any("has finished" in line and "recording.rrd" in line for line in page.console_lines):
         assert time.monotonic() < deadline, "the viewer never finished reading the recording:\n" + "\n".join(page.console_lines[-20:])
         page.wait_for_timeout(250)
