@@ -118,6 +118,7 @@ class Worker:
         idle_since = time.monotonic()
         while not self.shutdown.is_set():
             if self.options.max_runs is not None and len(self.outcomes) >= self.options.max_runs:
+                log.info("worker %s: %s runs done (--max-runs): stopping", self.id, len(self.outcomes))
                 break
             try:
                 claim = self.claim()
@@ -127,7 +128,8 @@ class Worker:
                 log.error("worker %s: server unreachable: %s", self.id, exc)
                 return 1
             if claim is None:
-                if self.options.exit_when_idle is not None and time.monotonic() - idle_since > self.options.exit_when_idle:
+                if self.options.exit_when_idle is not None and time.monotonic() - idle_since >= self.options.exit_when_idle:
+                    log.info("worker %s: the queue stayed empty for %g s: stopping", self.id, self.options.exit_when_idle)
                     break
                 self.shutdown.wait(self.options.poll_seconds)
                 continue

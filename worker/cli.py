@@ -8,9 +8,13 @@ checkpointed and released to the queue.
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import socket
 from pathlib import Path
+
+MAX_RUNS = 1_000_000           # --max-runs: a bound, not a budget anyone reaches
+MAX_IDLE_SECONDS = 7 * 86400   # --idle-exit: a week; a longer wait is a worker that never ends
 
 
 def default_cache_dir() -> Path:
@@ -29,6 +33,30 @@ def read_token_file(path: Path, timeout: float = 300.0) -> str:
         if time.monotonic() > deadline:
             raise FileNotFoundError(f"--token-file {path}: no token appeared in {timeout:.0f} s")
         time.sleep(0.5)
+
+
+def run_count(text: str) -> int:
+    """--max-runs: a whole number in [1, MAX_RUNS] (argparse names the flag in its usage error)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    if value > MAX_RUNS:
+        raise argparse.ArgumentTypeError(f"must be at most {MAX_RUNS}, got {value}")
+    return value
+
+
+def idle_seconds(text: str) -> float:
+    """--idle-exit: seconds in [0, MAX_IDLE_SECONDS]; 0 exits at the first empty poll."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of seconds, got {text!r}") from None
+    if not math.isfinite(value) or not 0 <= value <= MAX_IDLE_SECONDS:
+        raise argparse.ArgumentTypeError(f"must be in [0, {MAX_IDLE_SECONDS}] seconds, got {text!r}")
+    return value
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -52,9 +80,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="an idle worker asks for a run this often (a queued run starts within it)")
     parser.add_argument("--upload-seconds", type=float, default=3.0,
                         help="send the recording at least this often while training")
-    parser.add_argument("--max-runs", type=int, default=None, help="exit after this many runs")
-    parser.add_argument("--exit-when-idle", type=float, default=None, metavar="SECONDS",
-                        help="exit once the queue stayed empty this long")
+    # A batch job's worker (deploy/slurm/worker.sbatch) ends by itself with these two.
+    parser.add_argument("--max-runs", type=run_count, default=None, metavar="N",
+                        help=f"exit (status 0) after N runs, 1 to {MAX_RUNS}")
+    parser.add_argument("--idle-exit", "--exit-when-idle", dest="exit_when_idle", type=idle_seconds, default=None,
+                        metavar="SECONDS", help="exit (status 0) once the queue stayed empty this long, "
+                                                f"0 to {MAX_IDLE_SECONDS} (0: at the first empty poll)")
     parser.add_argument("--no-warm-up", dest="warm_up", action="store_false",
                         help="claim at once, without first training a tiny run of its own (which pays the "
                              "process's one-off imports and numba kernels before any lease is held)")

@@ -1,0 +1,112 @@
+"""``crossview worker``'s batch-scheduler flags as real processes: ``--max-runs`` and
+``--idle-exit`` bounded (a usage error, exit 2, naming the flag, before anything is contacted;
+parsed in this process),
+``--token-file`` read, an idle worker ending by itself, and SIGTERM on an idle worker."""
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from tests.server.conftest import serve_process
+from tests.server.rigdata import loaded_rig
+from tests.support.servers import free_port
+from tests.worker.service import queue_runs, wait_for
+
+
+def worker_cli(*args: str, timeout: float = 60) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "crossview.cli", "worker", *args], capture_output=True, text=True,
+                          timeout=timeout)
+
+
+@pytest.mark.parametrize("flag,value,why", [
+    ("--max-runs", "0", "must be at least 1, got 0"),
+    ("--max-runs", "-3", "must be at least 1, got -3"),
+    ("--max-runs", "1000001", "must be at most 1000000, got 1000001"),
+    ("--max-runs", "two", "expected a whole number, got 'two'"),
+    ("--idle-exit", "-1", "must be in [0, 604800] seconds, got '-1'"),
+    ("--idle-exit", "nan", "must be in [0, 604800] seconds, got 'nan'"),
+    ("--idle-exit", "inf", "must be in [0, 604800] seconds, got 'inf'"),
+    ("--idle-exit", "604801", "must be in [0, 604800] seconds, got '604801'"),
+    ("--idle-exit", "soon", "expected a number of seconds, got 'soon'"),
+    ("--exit-when-idle", "-1", "must be in [0, 604800] seconds, got '-1'"),
+])
+def test_bad_batch_flags_are_usage_errors_naming_the_flag(flag, value, why, capsys):
+    from crossview.cli import main
+
+    # A dead port: the usage error comes before any request (the worker would retry for an hour).
+    with pytest.raises(SystemExit) as stopped:
+        main(["worker", "--server", f"http://127.0.0.1:{free_port()}", flag, value])
+    assert stopped.value.code == 2
+    shown = "--idle-exit/--exit-when-idle" if flag != "--max-runs" else flag
+    assert f"argument {shown}: {why}" in capsys.readouterr().err
+
+
+@pytest.fixture
+def tokens(settings):
+    """(a user token, a worker token) in the settings' database."""
+    from server.services.container import Services
+
+    services = Services.open(settings)
+    try:
+        yield services.tokens.create("tester", "user")[1], services.tokens.create("batch", "worker")[1]
+    finally:
+        services.close()
+
+
+@pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
+def test_idle_exit_ends_the_worker_and_max_runs_stops_after_n(settings, synth_folder, tokens, tmp_path):
+    import httpx
+
+    from server.services.container import Services
+
+    user, worker_token = tokens
+    token_file = tmp_path / "worker-token"
+    token_file.write_text(worker_token + "\n")
+    with serve_process(settings, "--workers", "0", "--require-tokens") as url:
+        with httpx.Client(base_url=url, headers={"Authorization": f"Bearer {user}"}, timeout=60) as api:
+            services = Services.open(settings)
+            try:
+                rig = loaded_rig(api, synth_folder)
+                spec = {"iterations": 2, "eval_interval": 2, "log_interval": 2, "checkpoint_interval": 2}
+                first, second = queue_runs(services, rig, [("no_aug", ["cam00", "cam01"])] * 2, spec=spec)
+                common = ("--server", url, "--token-file", str(token_file), "--threads", "1", "--no-warm-up",
+                          "--poll-seconds", "0.2", "--cache-dir", str(tmp_path / "cache"))
+                # --max-runs 1: one run trained, then exit 0 with the other still queued.
+                done = worker_cli(*common, "--max-runs", "1", timeout=180)
+                assert done.returncode == 0, done.stderr[-3000:]
+                assert services.runs.get(first).state == "succeeded"
+                assert services.runs.get(second).state == "queued"
+                # --idle-exit 1: the second run, then an empty queue for 1 s, then exit 0.
+                started = time.monotonic()
+                done = worker_cli(*common, "--idle-exit", "1", timeout=180)
+                assert done.returncode == 0, done.stderr[-3000:]
+                assert services.runs.get(second).state == "succeeded"
+                assert "the queue stayed empty for 1 s: stopping" in done.stderr, done.stderr[-3000:]
+                assert time.monotonic() - started < 120
+            finally:
+                services.close()
+
+
+@pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
+def test_sigterm_on_an_idle_worker_exits_0_at_once(settings, tokens, tmp_path):
+    _, worker_token = tokens
+    with serve_process(settings, "--workers", "0", "--require-tokens") as url:
+        log = tmp_path / "worker.log"
+        with open(log, "wb") as out:
+            proc = subprocess.Popen([sys.executable, "-m", "crossview.cli", "worker", "--server", url,
+                                     "--token", worker_token, "--threads", "1", "--no-warm-up",
+                                     "--poll-seconds", "0.2", "--cache-dir", str(tmp_path / "cache")],
+                                    stdout=out, stderr=subprocess.STDOUT)
+        try:
+            wait_for(lambda: "registered as" in log.read_text(), 60, "the worker to register")
+            proc.send_signal(signal.SIGTERM)
+            assert proc.wait(timeout=10) == 0, log.read_text()[-3000:]
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+        assert "SIGTERM: stopping" in log.read_text()
