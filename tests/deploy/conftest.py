@@ -1,0 +1,4 @@
+"""Fixtures of the deployment tests: the service tests' database, settings and synthetic rig."""
+from __future__ import annotations
+
+from tests.server.conftest import database_url, postgres_admin_url, settings, synth_folder  # noqa: F401
