@@ -128,8 +128,9 @@ class Worker:
                 log.error("worker %s: server unreachable: %s", self.id, exc)
                 return 1
             if claim is None:
-                if self.options.exit_when_idle is not None and time.monotonic() - idle_since >= self.options.exit_when_idle:
-                    log.info("worker %s: the queue stayed empty for %g s: stopping", self.id, self.options.exit_when_idle)
+                idle_exit = self.options.exit_when_idle
+                if idle_exit is not None and time.monotonic() - idle_since >= idle_exit:
+                    log.info("worker %s: the queue stayed empty for %g s: stopping", self.id, idle_exit)
                     break
                 self.shutdown.wait(self.options.poll_seconds)
                 continue

@@ -151,8 +151,8 @@ def test_the_script_refuses_to_start_without_a_readable_token_file(tmp_path):
     env = {k: v for k, v in os.environ.items() if not k.startswith(("CROSSVIEW", "SLURM"))}
     missing = tmp_path / "no-such-token"
     done = subprocess.run(["bash", str(SCRIPT)], capture_output=True, text=True, timeout=30,
-                          env={**env, "CROSSVIEW_SERVER": "http://127.0.0.1:1", "CROSSVIEW_WORKER_TOKEN_FILE": str(missing),
-                               "CROSSVIEW": "/bin/false"})
+                          env={**env, "CROSSVIEW_SERVER": "http://127.0.0.1:1",
+                               "CROSSVIEW_WORKER_TOKEN_FILE": str(missing), "CROSSVIEW": "/bin/false"})
     assert done.returncode == 2, done.stderr
     assert f"worker.sbatch: no readable token file {missing}" in done.stderr
     done = subprocess.run(["bash", str(SCRIPT)], capture_output=True, text=True, timeout=30, env=env)
