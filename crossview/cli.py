@@ -1,7 +1,15 @@
-"""The ``crossview`` command line. Each subcommand lives in its own module and registers here."""
+"""The ``crossview`` command line. Each subcommand lives in its own module and registers here.
+
+Exit status (docs/service.md "Command-line conventions"): 0 done; 2 a usage error (argparse's,
+or a flag's value a command refuses: UsageError); 1 a failure (a server that does not answer or
+refuses, a missing or unreadable file, bad data), one line ``crossview CMD: error: ...`` on
+stderr and no traceback; 130 interrupted (Ctrl-C). ``check`` keeps 1 for its verdict, so its
+failures exit 2 (its module's FAILURE_STATUS).
+"""
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 
 # Each module defines add_arguments(parser) and run(args) -> int and imports its heavy modules
@@ -9,7 +17,9 @@ import sys
 # imports, not names in strings, so the import-graph test sees every subcommand's edges; the
 # service's and the worker's entry points are the only modules of server/ and worker/ the
 # library's command line may import (docs/architecture.md "Layers").
-from crossview.commands import check, compare, import_rig, predict, pull, push, synth, train
+from crossview.client.errors import ClientError
+from crossview.commands import check, compare, import_rig, predict, pull, push, runs, synth, train
+from crossview.errors import UsageError
 from server.cli import serve, token
 from worker import cli as worker_cli
 
@@ -25,27 +35,66 @@ SUBCOMMANDS = [
     ("token", token, "create, list or revoke the service's bearer tokens"),
     ("push", push, "upload a rig folder to a crossview server and print the rig's id"),
     ("pull", pull, "download a run's results (spec, metrics, recording, checkpoint, masks) from a server"),
+    ("runs", runs, "list a server's runs (of a comparison, in a state)"),
     ("worker", worker_cli, "claim runs from a crossview server, train them and send back their results"),
 ]
 
+USAGE, FAILURE, INTERRUPTED = 2, 1, 128 + signal.SIGINT
+
+
+def version() -> str:
+    """The installed distribution's version; the source's when crossview runs from a checkout
+    that is not installed."""
+    from importlib.metadata import PackageNotFoundError
+    from importlib.metadata import version as installed
+
+    try:
+        return installed("crossview")
+    except PackageNotFoundError:
+        from crossview import __version__
+
+        return __version__
+
+
+class _Version(argparse.Action):
+    """``--version``: read only when asked, so building the parser reads no package metadata."""
+
+    def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS, help=None):
+        super().__init__(option_strings, dest=dest, default=default, nargs=0, help=help)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        print(f"crossview {version()}")
+        parser.exit()
+
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="crossview", description=__doc__)
+    parser = argparse.ArgumentParser(prog="crossview", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--version", action=_Version, help="print crossview's version and exit")
     sub = parser.add_subparsers(dest="command", required=True)
     for name, mod, help_text in SUBCOMMANDS:
         p = sub.add_parser(name, help=help_text, description=mod.__doc__)
         mod.add_arguments(p)
-        p.set_defaults(_run=mod.run)
+        p.set_defaults(_run=mod.run, _failure=getattr(mod, "FAILURE_STATUS", FAILURE))
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
     try:
-        return int(args._run(args) or 0)
-    except (ValueError, FileNotFoundError) as exc:
-        print(f"crossview {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+        args = build_parser().parse_args(argv)  # SystemExit(2) on a usage error, (0) on --help
+        try:
+            return int(args._run(args) or 0)
+        except UsageError as exc:
+            print(f"crossview {args.command}: error: {exc}", file=sys.stderr)
+            return USAGE
+        except (ClientError, OSError, ValueError) as exc:
+            # A failure, not a bug: one line, no traceback. An OSError without a message (rare)
+            # still says what it was.
+            print(f"crossview {args.command}: error: {exc or type(exc).__name__}", file=sys.stderr)
+            return args._failure
+    except KeyboardInterrupt:
+        # Ctrl-C is the user's, not a failure to explain: no traceback, the shell's 128 + SIGINT.
+        print("\ncrossview: interrupted", file=sys.stderr)
+        return INTERRUPTED
 
 
 if __name__ == "__main__":

@@ -26,3 +26,9 @@ class CalibrationError(CrossviewError):
 
 class RigFormatError(CrossviewError):
     """A rig folder or calibration file is malformed (missing file, unparsable text, ...)."""
+
+
+class UsageError(ValueError):
+    """The command line itself is wrong: a flag's value out of range, flags that do not go
+    together. ``crossview`` prints it as ``crossview CMD: error: ...`` and exits 2, as argparse
+    does for what it checks (docs/service.md "Command-line conventions")."""

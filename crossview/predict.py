@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
 from crossview.formats import coco_rle
 from crossview.formats.rig_folder import RigFolder, frame_name, staged_folder, view_path, write_mask
@@ -41,8 +42,10 @@ def predict_rig(checkpoint: dict, rig_dir: str | Path, out: str | Path, *, devic
     coco = {"images": [], "annotations": [], "categories": [{"id": 1, "name": "subject"}]}
     frames = folder.frames()
     cameras = folder.rig.cameras
-    total, done = len(frames) * len(cameras), 0
-    with staged_folder(out) as tmp:
+    total = len(frames) * len(cameras)
+    # disable=None: no bar when stderr is not a terminal (a log, a pipe); progress=False: never.
+    with staged_folder(out) as tmp, tqdm(total=total, unit="view", desc="predict", file=sys.stderr,
+                                         disable=None if progress else True) as bar:
         for cam in cameras:
             # Checkpoints from before crop_mode existed were trained on uncut square crops.
             box = crop_box(cam, roi, margin=float(spec.get("crop_margin", 0.1)),
@@ -62,10 +65,6 @@ def predict_rig(checkpoint: dict, rig_dir: str | Path, out: str | Path, *, devic
                 bbox = [int(xs.min()), int(ys.min()), int(xs.max() - xs.min() + 1), int(ys.max() - ys.min() + 1)] if len(xs) else [0, 0, 0, 0]
                 coco["annotations"].append({"id": image_id, "image_id": image_id, "category_id": 1, "iscrowd": 0,
                                             "area": int(mask.sum()), "bbox": bbox, "segmentation": coco_rle.encode(mask)})
-                done += 1
-                if progress:
-                    print(f"\rpredict: {done}/{total} views", end="", file=sys.stderr, flush=True)
-        if progress:
-            print(file=sys.stderr)
+                bar.update(1)
         (tmp / "predictions.json").write_text(json.dumps(coco))
     return out

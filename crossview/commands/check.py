@@ -18,7 +18,8 @@ carve the others' masks are flagged and left out as sources; the table marks the
 names them, the JSON lists them as ``left_out``.
 
 Exit status: 0 when every checked view has cover >= --threshold, 1 when some view does not,
-2 on bad arguments or an unreadable rig folder. The table goes to stdout, progress to stderr.
+2 on bad arguments or an unreadable rig folder (a verdict's 0/1, trouble 2, as grep and diff:
+``FAILURE_STATUS``). The table goes to stdout, progress to stderr.
 """
 from __future__ import annotations
 
@@ -32,6 +33,11 @@ from typing import TYPE_CHECKING, Sequence
 
 # Light at import: crossview.check defers numpy and torch to the functions that use them.
 from crossview.check import DEFAULT_LONG_SIDE, DEFAULT_THRESHOLD, METHODS, VIEWS_RULE
+from crossview.errors import UsageError
+
+# 1 is the check's verdict (some view fails), so a check that could not run exits 2, not the
+# command line's failure status 1 (crossview/cli.py main).
+FAILURE_STATUS = 2
 
 if TYPE_CHECKING:
     from crossview.geometry.camera import Camera
@@ -62,7 +68,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--crops", type=int, default=None, metavar="SIZE",
                         help="check in the training crops (the ROI's crop box at SIZE px, crop_mode clipped, "
                              "as crossview train makes them) instead of whole images at --size")
-    parser.add_argument("--json", type=Path, default=None, help="also write the results as JSON here")
+    parser.add_argument("--json", type=Path, nargs="?", const=Path("-"), default=None, metavar="PATH",
+                        help="also write the results as JSON to PATH; --json alone (or --json -) prints them on "
+                             "stdout instead of the table, as one JSON document")
     parser.add_argument("--robust", type=parse_robust, default=0, metavar="K|views",
                         help="robust hull: K, a point is carved only where more than K of the other views say "
                              "background, so K bad views are tolerated; 'views', the per-view rule: the views "
@@ -98,14 +106,14 @@ def run(args: argparse.Namespace) -> int:
     from crossview.formats.rig_folder import RigFolder
 
     if not 0.0 <= args.threshold <= 1.0:
-        raise ValueError(f"--threshold: expected a share in [0, 1], got {args.threshold}")
+        raise UsageError(f"--threshold: expected a share in [0, 1], got {args.threshold}")
     robust = args.robust
     if robust != VIEWS_RULE and robust < 0:
-        raise ValueError(f"--robust: expected a number of views >= 0 or {VIEWS_RULE!r}, got {robust}")
+        raise UsageError(f"--robust: expected a number of views >= 0 or {VIEWS_RULE!r}, got {robust}")
     if args.budget is not None and (robust != VIEWS_RULE or args.budget < 0):
-        raise ValueError(f"--budget: expected a number of views >= 0, with --robust {VIEWS_RULE}")
+        raise UsageError(f"--budget: expected a number of views >= 0, with --robust {VIEWS_RULE}")
     if not (math.isfinite(args.tolerance) and args.tolerance >= 0):
-        raise ValueError(f"--tolerance: expected a number >= 0, got {args.tolerance}")
+        raise UsageError(f"--tolerance: expected a number >= 0, got {args.tolerance}")
     folder = RigFolder.open(args.rigdir)
     rig = folder.rig
     if rig.roi is None:
@@ -156,14 +164,20 @@ def _report(args, rig, frame, size, cameras, masks, in_image, where: str) -> int
     results = check_rig(cameras, masks, rig.roi, method=args.method, tolerance_px=args.tolerance,
                         threshold=args.threshold, robust=robust, in_image=in_image or None, budget=args.budget,
                         progress=lambda msg: print(msg, file=sys.stderr, flush=True))
-    print(format_table(results, args.threshold, robust))
+    to_stdout = args.json is not None and str(args.json) == "-"
+    # Under --json alone stdout holds the JSON document only; the table goes to stderr.
+    print(format_table(results, args.threshold, robust), file=sys.stderr if to_stdout else sys.stdout)
     passed = all(r.passed for r in results)
     if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps({
+        document = json.dumps({
             "rig": rig.name, "frame": frame, "size": list(size), "method": args.method,
             "tolerance_px": args.tolerance, "robust": robust, "threshold": args.threshold, "passed": passed,
             "left_out": [r.camera for r in results if r.left_out],
             "views": [dict(asdict(r), cover=None if math.isnan(r.cover) else r.cover, verdict=r.verdict)
-                      for r in results]}, indent=1))
+                      for r in results]}, indent=1)
+        if to_stdout:
+            print(document)
+        else:
+            args.json.parent.mkdir(parents=True, exist_ok=True)
+            args.json.write_text(document)
     return 0 if passed else 1

@@ -19,6 +19,7 @@ import sys
 from pathlib import Path
 
 from crossview.commands.compare_server import add_server_options
+from crossview.commands.remote import print_json
 from crossview.commands.train import add_overrides, add_spec_flag, overrides
 
 
@@ -87,6 +88,13 @@ def run(args: argparse.Namespace) -> int:
         base = base.model_copy(update={"rig": str(rig_dir)})
     rows = run_grid(base, methods, counts, out, pool=args.label_pool, progress=not args.quiet,
                     log=lambda s: print(s, file=sys.stderr))
+    wrote = f"wrote {out / 'results.csv'}, {out / 'results.json'}, {out / 'results.png'}"
+    if args.json:  # the document run_grid wrote, and nothing else on stdout
+        import json
+
+        print(wrote, file=sys.stderr)
+        print_json({"comparison": None, "results": json.loads((out / "results.json").read_text())})
+        return 0
     print(format_table(rows, methods, counts))
-    print(f"\nwrote {out / 'results.csv'}, {out / 'results.json'}, {out / 'results.png'}")
+    print(f"\n{wrote}")
     return 0

@@ -13,7 +13,8 @@ import sys
 import time
 from pathlib import Path
 
-from crossview.commands.remote import add_server_arguments, call, client
+from crossview.commands.remote import add_json_flag, add_server_arguments, client, print_json
+from crossview.errors import UsageError
 
 GRID_FIELDS = ("name", "rig", "method", "labeled_cameras", "labeled_count", "label_pool")
 
@@ -24,6 +25,8 @@ def add_server_options(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--wait", action="store_true", help="follow the comparison to the end and print Table 1")
     group.add_argument("--poll", type=float, default=2.0, help="seconds between looks while waiting (default 2)")
     group.add_argument("--name", default="", help="the comparison's name on the server")
+    add_json_flag(group, "{comparison, results}: the comparison as submitted (or, with --wait, finished) and "
+                  "Table 1 (null without --wait)")
 
 
 def _overrides(args: argparse.Namespace) -> dict:
@@ -42,11 +45,11 @@ def comparison_body(args: argparse.Namespace) -> dict:
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     bad = [m for m in methods if m not in METHODS]
     if bad or not methods:
-        raise ValueError(f"--methods: unknown {bad or 'empty list'} (choose from {', '.join(METHODS)})")
+        raise UsageError(f"--methods: unknown {bad or 'empty list'} (choose from {', '.join(METHODS)})")
     try:
         counts = sorted({int(k) for k in args.labeled.split(",") if k.strip()})
     except ValueError:
-        raise ValueError(f"--labeled: expected a comma list of integers, got {args.labeled!r}") from None
+        raise UsageError(f"--labeled: expected a comma list of integers, got {args.labeled!r}") from None
     base = load_spec(args.spec).model_dump(mode="json") if args.spec else {}
     base = {k: v for k, v in {**base, **_overrides(args)}.items() if k not in GRID_FIELDS}
     if getattr(args, "tolerance", None) is not None:
@@ -59,32 +62,37 @@ def comparison_body(args: argparse.Namespace) -> dict:
 
 def run_on_server(args: argparse.Namespace) -> int:
     body = comparison_body(args)
-    with client(args) as http:
-        comparison = call(http, "POST", "/api/comparisons", f"submit the comparison on rig {args.rig!r}",
-                          json=body).json()
-        cid = comparison["id"]
-        print(f"comparison {cid}: {len(comparison['runs'])} runs queued on rig {comparison['rig_id']} "
-              f"(manifest {comparison['manifest_version']} {comparison['manifest_hash'][:12]})", file=sys.stderr)
-        print(cid)
+    with client(args) as cv:
+        comparison = cv.compare(body["rig"], name=body["name"], base_spec=body["base_spec"], methods=body["methods"],
+                                labeled=body["labeled"], label_pool=body["label_pool"])
+        cid = comparison.id
+        print(f"comparison {cid}: {len(comparison.runs)} runs queued on rig {comparison.rig_id} "
+              f"(manifest {comparison.manifest_version} {comparison.manifest_hash[:12]})", file=sys.stderr)
         if not args.wait:
+            if args.json:
+                print_json({"comparison": comparison.raw, "results": None})
+            else:
+                print(cid)
             return 0
-        last = None
-        while not comparison["finished"]:
-            states = ", ".join(f"{n} {s}" for s, n in sorted(comparison["states"].items()))
-            if states != last:
-                print(f"comparison {cid}: {states}", file=sys.stderr)
-                last = states
-            time.sleep(args.poll)
-            comparison = call(http, "GET", f"/api/comparisons/{cid}", f"follow comparison {cid}").json()
-        results = call(http, "GET", f"/api/comparisons/{cid}/results", f"results of comparison {cid}").json()
+        if not args.json:
+            print(cid, flush=True)  # at once: a script may follow it elsewhere while this waits
+
+        def show(current) -> None:
+            states = ", ".join(f"{n} {s}" for s, n in sorted(current.states.items()))
+            print(f"comparison {cid}: {states}", file=sys.stderr)
+
+        comparison = cv.wait(cid, poll=args.poll, on_change=show)
+        results = cv.results(cid)
         if args.out:
             out = Path(args.out)
             out.mkdir(parents=True, exist_ok=True)
-            (out / "results.json").write_text(json.dumps(results, indent=2) + "\n")
-            png = call(http, "GET", f"/api/comparisons/{cid}/results.png", f"plot of comparison {cid}")
-            (out / "results.png").write_bytes(png.content)
-    failed = [c for c in results["cells"] if c["state"] != "succeeded"]
-    print(results["table"])
+            (out / "results.json").write_text(json.dumps(results.raw, indent=2) + "\n")
+            (out / "results.png").write_bytes(cv.results_png(cid))
+    failed = [c for c in results.cells if c.state != "succeeded"]
+    if args.json:
+        print_json({"comparison": comparison.raw, "results": results.raw})
+    else:
+        print(results.table)
     for cell in failed:
-        print(f"run {cell['run']} ({cell['method']} L{cell['labeled']}) {cell['state']}", file=sys.stderr)
+        print(f"run {cell.run} ({cell.method} L{cell.labeled}) {cell.state}", file=sys.stderr)
     return 1 if failed else 0

@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from crossview.errors import UsageError
 from crossview.formats import FORMATS
 
 
@@ -37,15 +38,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from crossview.errors import CrossviewError
+    from tqdm import tqdm
+
     from crossview.importer import import_rig, parse_roi
 
     try:
         roi = parse_roi(args.roi) if args.roi else None
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    # disable=None: no bar when stderr is not a terminal (a log, a pipe).
+    with tqdm(unit="camera", desc="import", file=sys.stderr, disable=None) as bar:
+        def progress(done: int, total: int) -> None:
+            bar.total = total
+            bar.update(done - bar.n)
+
         out = import_rig(args.calibration, args.images, args.out, masks=args.masks, format=args.format, roi=roi,
-                         progress=lambda i, n: print(f"\rimport: camera {i}/{n}", end="", file=sys.stderr))
-    except CrossviewError as exc:
-        print(f"\ncrossview import: error: {exc}", file=sys.stderr)
-        return 2
-    print(f"\nwrote {out}")
+                         progress=progress)
+    print(f"wrote {out}")
     return 0

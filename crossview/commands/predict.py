@@ -9,8 +9,9 @@ to a temporary folder first, so an interrupted export leaves no half-written OUT
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
+
+from crossview.errors import UsageError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -25,12 +26,12 @@ def run(args: argparse.Namespace) -> int:
     from crossview.predict import predict_rig
     from crossview.train.checkpoint import load_checkpoint
 
+    if not 0.0 <= args.threshold <= 1.0:
+        raise UsageError(f"--threshold: expected a probability in [0, 1], got {args.threshold}")
     if not Path(args.checkpoint).exists():
-        print(f"crossview predict: error: checkpoint {args.checkpoint} not found", file=sys.stderr)
-        return 2
+        raise FileNotFoundError(f"checkpoint {args.checkpoint} not found")
     if not Path(args.rig, "rig.json").exists():
-        print(f"crossview predict: error: --rig: {args.rig} has no rig.json", file=sys.stderr)
-        return 2
+        raise FileNotFoundError(f"--rig: {args.rig} has no rig.json")
     out = predict_rig(load_checkpoint(args.checkpoint), args.rig, args.out, device=args.device,
                       threshold=args.threshold)
     print(f"wrote {out / 'masks'} and {out / 'predictions.json'}")

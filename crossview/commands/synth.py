@@ -7,6 +7,7 @@ import math
 import time
 from pathlib import Path
 
+from crossview.errors import UsageError
 from crossview.synth.limits import MAX_CALIB_NOISE, MAX_SIDE, MAX_ZOOM, MIN_SIDE, MIN_ZOOM, RIG_KINDS
 
 
@@ -82,13 +83,13 @@ def run(args: argparse.Namespace) -> int:
     from crossview.synth.make import make_scene
 
     if args.cameras > 999:
-        raise ValueError(f"--cameras: at most 999, got {args.cameras}")
+        raise UsageError(f"--cameras: at most 999, got {args.cameras}")
     out = Path(args.out)
     # Checked here as well as in write() so that the message names the flag, before any rendering.
     if out.exists() and not out.is_dir():
-        raise ValueError(f"--out: {out} exists and is not a folder")
+        raise UsageError(f"--out: {out} exists and is not a folder")
     if out.is_dir() and any(out.iterdir()) and not args.force:
-        raise ValueError(f"--out: {out} is not empty (pass --force to replace it)")
+        raise UsageError(f"--out: {out} is not empty (pass --force to replace it)")
     start = time.perf_counter()
     scene = make_scene(rig=args.rig, cameras=args.cameras, frames=args.frames, size=args.size,
                        seed=args.seed, calib_noise=args.calib_noise, zoom=args.zoom,

@@ -417,7 +417,7 @@ def test_crossview_push_refuses_a_rig_folder_whose_camera_is_a_path_before_any_r
     rig = _hostile_rig_folder(synth_folder, tmp_path, "../../escaped")
     done = subprocess.run([sys.executable, "-m", "crossview.cli", "push", str(rig), "--server", "http://127.0.0.1:9"],
                           capture_output=True, text=True, timeout=300)
-    assert done.returncode == 2
+    assert done.returncode == 1  # bad data: a failure (2 is a usage error)
     assert done.stderr.strip().splitlines()[-1] == (
         f"crossview push: error: camera '../../escaped' in {rig / 'rig.json'}: field 'name': not a name "
         f"(it contains '/'); {RULE}")  # not "cannot reach": no request was made
@@ -450,7 +450,7 @@ def test_crossview_predict_refuses_a_rig_folder_whose_camera_is_a_path(synth_fol
     out = tmp_path / "outs" / "out"
     done = subprocess.run([sys.executable, "-m", "crossview.cli", "predict", str(checkpoint), "--rig", str(rig),
                            "--out", str(out)], capture_output=True, text=True, timeout=300)
-    assert done.returncode == 2, done.stderr
+    assert done.returncode == 1, done.stderr  # bad data: a failure (2 is a usage error)
     assert done.stderr.strip().splitlines()[-1] == (
         f"crossview predict: error: camera '../../escaped' in {rig / 'rig.json'}: field 'name': not a name "
         f"(it contains '/'); {RULE}")
@@ -486,7 +486,7 @@ def test_crossview_pull_refuses_predictions_whose_members_are_not_the_layout(api
     out = tmp_path / "pulled" / "run"
     done = subprocess.run([sys.executable, "-m", "crossview.cli", "pull", str(run), "--server", api.server.url,
                            "--out", str(out)], capture_output=True, text=True, timeout=300)
-    assert done.returncode == 2, done.stderr
+    assert done.returncode == 1, done.stderr  # bad data: a failure (2 is a usage error)
     assert done.stderr.strip().splitlines()[-1] == f"crossview pull: error: predictions.zip: {problem}"
     assert sorted(p.name for p in (tmp_path / "pulled").iterdir()) == ["run"]
     assert not (out / "predictions").exists() and not list(out.glob(".predictions-*"))

@@ -56,17 +56,17 @@ def test_push_compare_wait_and_pull_against_a_server(api, synth_folder, tmp_path
     rig = api.get(f"/api/rigs/{rig_id}").json()
     assert (rig["name"], rig["cameras"], rig["frames"], rig["images"], rig["masks"]) == ("dome", 4, 2, 8, 8)
     assert rig["roi"] == rig_json(synth_folder)["roi"]
-    assert "push dome" in pushed.stderr  # the progress bar
+    assert "\r" not in pushed.stderr and "push dome" not in pushed.stderr  # no bar: stderr is not a terminal
 
     again = crossview("push", str(synth_folder), "--server", url, "--name", "dome")
-    assert again.returncode == 2
+    assert again.returncode == 1  # a failure, not a usage error (docs/service.md "Command-line conventions")
     assert again.stderr.strip().splitlines()[-1] == ("crossview push: error: create rig 'dome': the server answered "
                                                      "409: name: a rig named 'dome' exists")
 
     submit = ["compare", "--server", url, "--rig", "dome", "--methods", "no_aug,cross", "--labeled", "1,2",
               "--preset", "tiny", "--iterations", "5", "--size", "32"]
     bad = crossview(*[("1,3" if a == "1,2" else a) for a in submit])
-    assert bad.returncode == 2
+    assert bad.returncode == 1
     assert bad.stderr.strip().splitlines()[-1] == (
         "crossview compare: error: submit the comparison on rig 'dome': the server answered 422: "
         "labeled.1: labeled: 3 labeled views requested but the label pool has 2 cameras")
@@ -117,7 +117,7 @@ def test_push_compare_wait_and_pull_against_a_server(api, synth_folder, tmp_path
     # A run with less produced: what it lacks is named and skipped.
     second = comparison["runs"][1]["id"]
     missing = crossview("pull", "999", "--server", url, "--out", str(tmp_path / "none"))
-    assert missing.returncode == 2
+    assert missing.returncode == 1
     assert missing.stderr.strip().splitlines()[-1] == ("crossview pull: error: read run 999: the server answered "
                                                        "404: run 999 not found")
     partial = crossview("pull", str(second), "--server", url, "--out", str(tmp_path / "second"))
@@ -127,5 +127,5 @@ def test_push_compare_wait_and_pull_against_a_server(api, synth_folder, tmp_path
 
 def test_push_refuses_a_folder_without_rig_json(tmp_path):
     done = crossview("push", str(tmp_path), "--server", "http://127.0.0.1:9")
-    assert done.returncode == 2
+    assert done.returncode == 1
     assert done.stderr.strip().splitlines()[-1] == f"crossview push: error: {tmp_path} has no rig.json"
