@@ -68,7 +68,7 @@ def test_import_errors_name_the_problem_and_leave_nothing(scene_folder, tmp_path
     cv2.imwrite(str(bad / "cam02" / "000001.png"), small)
     rc = main(["import", str(root / "calib.yaml"), "--images", str(bad), "--roi=-1,-1,0,1,1,1",
                "--out", str(tmp_path / "out")])
-    assert rc == 2
+    assert rc == 1  # bad data: a failure; a bad flag is a usage error, 2 (docs/service.md "Command-line conventions")
     err = capsys.readouterr().err
     assert "cam02" in err and "40x30" in err
     assert not (tmp_path / "out").exists()
@@ -78,5 +78,5 @@ def test_import_errors_name_the_problem_and_leave_nothing(scene_folder, tmp_path
                  "--roi=1,2,3", "--out", str(tmp_path / "x")]) == 2
     assert "--roi" in capsys.readouterr().err
     assert main(["import", str(root / "calib.yaml"), "--images", str(tmp_path / "nothing"),
-                 "--roi=-1,-1,0,1,1,1", "--out", str(tmp_path / "y")]) == 2
+                 "--roi=-1,-1,0,1,1,1", "--out", str(tmp_path / "y")]) == 1
     assert "--images" in capsys.readouterr().err

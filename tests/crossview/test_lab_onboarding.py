@@ -81,7 +81,7 @@ def test_import_names_both_layouts_when_it_finds_no_image(rig_dir, tmp_path, cap
 
     model = write_colmap_text(RigFolder.open(rig_dir).rig, tmp_path / "sparse" / "0")
     (tmp_path / "empty").mkdir()
-    assert main(["import", str(model), "--images", str(tmp_path / "empty"), "--out", str(tmp_path / "o")]) == 2
+    assert main(["import", str(model), "--images", str(tmp_path / "empty"), "--out", str(tmp_path / "o")]) == 1
     err = capsys.readouterr().err
     assert "<camera>/<frame>.png|jpg" in err and "<camera>.png|jpg" in err
 
