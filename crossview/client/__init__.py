@@ -17,8 +17,8 @@ ServerUnreachable; both are ClientError. It speaks HTTP: it imports neither serv
 """
 from crossview.client.api import Client
 from crossview.client.errors import ApiError, ClientError, NotFound, ServerUnreachable
-from crossview.client.models import (FINAL_STATES, Cell, Check, Comparison, Manifest, Metrics, Pulled, Results,
+from crossview.client.models import (FINAL_STATES, RUN_STATES, Cell, Check, Comparison, Manifest, Metrics, Pulled, Results,
                                      Rig, Run, Series)
 
-__all__ = ["Client", "ClientError", "ApiError", "NotFound", "ServerUnreachable", "FINAL_STATES", "Rig",
+__all__ = ["Client", "ClientError", "ApiError", "NotFound", "ServerUnreachable", "FINAL_STATES", "RUN_STATES", "Rig",
            "Manifest", "Run", "Comparison", "Results", "Cell", "Metrics", "Series", "Check", "Pulled"]

@@ -16,6 +16,7 @@ from typing import Any, ClassVar
 # A run stays in these states until a user moves it (server/core/run_states.py FINAL; the
 # client speaks HTTP only, so it names them rather than importing the server's module).
 FINAL_STATES = ("succeeded", "failed", "cancelled")
+RUN_STATES = ("queued", "running", *FINAL_STATES)
 
 
 def _time(value):
@@ -103,6 +104,9 @@ class Run(Model):
     worker: str | None = None
     # GET /api/runs/{run}
     spec: dict | None = None
+    manifest_id: int | None = None
+    lease_owner: int | None = None
+    lease_expires_at: datetime | None = None
     error: str | None = None
     result: dict | None = None
     recording_url: str | None = None

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 
+from crossview.client.models import RUN_STATES
 from crossview.commands.remote import add_json_flag, add_server_arguments, client, print_json
 from crossview.errors import UsageError
 
@@ -17,7 +18,7 @@ HEADER = ("run", "comparison", "method", "L", "state", "attempt", "iteration", "
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_server_arguments(parser)
     parser.add_argument("--comparison", type=int, help="only this comparison's runs")
-    parser.add_argument("--state", help="only runs in this state (queued, running, succeeded, failed, cancelled)")
+    parser.add_argument("--state", choices=RUN_STATES, help="only runs in this state")
     add_json_flag(parser, '{"runs": [...]}')
 
 

@@ -69,6 +69,7 @@ def test_version_prints_the_installed_version():
     (["compare", "--server", "http://127.0.0.1:9", "--rig", "r", "--methods", "bogus"], "--methods"),
     (["compare", "--server", "http://127.0.0.1:9", "--rig", "r", "--labeled", "one"], "--labeled"),
     (["runs", "--server", "http://127.0.0.1:9", "--comparison", "0"], "--comparison"),
+    (["runs", "--server", "http://127.0.0.1:9", "--state", "done"], "--state"),
     (["pull", "seven", "--server", "http://127.0.0.1:9", "--out", "o"], "run"),
 ], ids=lambda v: v if isinstance(v, str) else " ".join(v[:2]))
 def test_a_usage_error_exits_2_naming_the_flag(args, flag, tmp_path):

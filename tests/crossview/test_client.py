@@ -13,8 +13,10 @@ from datetime import datetime
 import httpx
 import pytest
 
-from crossview.client import (ApiError, Client, Comparison, Metrics, NotFound, Results, Rig, Run,
-                              ServerUnreachable)
+import dataclasses
+
+from crossview.client import (FINAL_STATES, RUN_STATES, ApiError, Cell, Check, Client, Comparison, Manifest, Metrics,
+                              NotFound, Results, Rig, Run, Series, ServerUnreachable)
 from tests.support import servers
 
 
@@ -181,3 +183,20 @@ def test_a_token_is_sent_and_defaults_to_crossview_token(tmp_path, monkeypatch, 
         monkeypatch.setenv("CROSSVIEW_TOKEN", token)
         with Client(url) as from_env:
             assert [r.name for r in from_env.rigs()] == ["tokened"]
+
+
+def test_the_models_name_every_field_the_api_documents_and_the_servers_states():
+    """The dataclasses mirror the API's response models (server/api/schemas/): a field the server
+    adds and the client does not name would only be in ``raw``; this says which, at once."""
+    from server.api.schemas import rigs, runs
+    from server.core import run_states
+
+    pairs = [(Rig, [rigs.RigRead]), (Manifest, [rigs.ManifestRef]), (Check, [rigs.CheckRead]),
+             (Run, [runs.RunRead, runs.RunListedRead]), (Comparison, [runs.ComparisonRead]),
+             (Results, [runs.ResultsRead]), (Cell, [runs.ResultCell]), (Metrics, [runs.MetricsRead]),
+             (Series, [runs.MetricSeriesRead])]
+    for model, schemas in pairs:
+        named = {f.name for f in dataclasses.fields(model)}
+        documented = {name for schema in schemas for name in schema.model_fields}
+        assert documented - named == set(), model.__name__
+    assert RUN_STATES == run_states.STATES and FINAL_STATES == run_states.FINAL
