@@ -29,14 +29,17 @@ def resolve_spec(spec: ExperimentSpec) -> ExperimentSpec:
 
 
 class _Progress:
-    """A tqdm bar with iteration, losses and ETA (stderr), or nothing when quiet."""
+    """A tqdm bar with iteration, losses and ETA (stderr), or nothing when quiet or when stderr is
+    not a terminal."""
 
     def __init__(self, total: int, desc: str, enabled: bool):
         self.bar = None
         if enabled:
             from tqdm import tqdm
 
-            self.bar = tqdm(total=total, desc=desc, unit="it", dynamic_ncols=True)
+            # disable=None: no bar when stderr is not a terminal (a log file, a pipe, a worker's log).
+            bar = tqdm(total=total, desc=desc, unit="it", dynamic_ncols=True, disable=None)
+            self.bar = None if bar.disable else bar
 
     def __call__(self, iteration: int, total: int, losses: dict) -> None:
         if self.bar is None:

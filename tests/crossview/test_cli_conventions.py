@@ -225,3 +225,17 @@ def test_predict_draws_no_bar_when_stderr_is_not_a_terminal(rig_folder, tmp_path
     predict_rig(load_checkpoint(path), rig_folder, tmp_path / "out")
     assert "\r" not in capfd.readouterr().err
     assert len(list((tmp_path / "out" / "masks").rglob("*.png"))) == 8
+
+
+def test_trainings_bar_is_drawn_on_a_terminal_only(capfd, monkeypatch):
+    from crossview.train.offline import _Progress
+
+    off = _Progress(10, "train", enabled=True)  # stderr is pytest's capture, not a terminal
+    off(5, 10, {"loss/total": 0.5})
+    off.close()
+    assert off.bar is None and capfd.readouterr().err == ""
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: True)
+    on = _Progress(10, "train", enabled=True)
+    on(5, 10, {"loss/total": 0.5})
+    on.close()
+    assert "train:  50%" in capfd.readouterr().err
