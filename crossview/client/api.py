@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Iterable, Sequence
 
-from crossview.client.errors import ApiError, NotFound, ServerUnreachable, error_of
+from crossview.client.errors import ClientError, NotFound, ServerUnreachable, error_of
 from crossview.client.files import (folder_files, replace_predictions, rig_name, write_atomic,
                                     write_json)
 from crossview.client.models import Check, Comparison, Metrics, Pulled, Results, Rig, Run
@@ -171,7 +171,7 @@ class Client:
                     done += len(part)
                     if progress is not None:
                         progress(done, total)
-        except ApiError as exc:
+        except ClientError as exc:  # refused, or the server went away: the rig stays, say so
             exc.args = (f"{exc} (rig {rig.id} {name!r} was created and holds what was uploaded before)",)
             raise
         return self.rig(rig.id)

@@ -200,3 +200,19 @@ def test_the_models_name_every_field_the_api_documents_and_the_servers_states():
         documented = {name for schema in schemas for name in schema.model_fields}
         assert documented - named == set(), model.__name__
     assert RUN_STATES == run_states.STATES and FINAL_STATES == run_states.FINAL
+
+
+def test_a_push_refused_midway_says_the_rig_was_made_and_what_it_holds(cv, rig_folder, tmp_path):
+    import shutil
+
+    folder = shutil.copytree(rig_folder, tmp_path / "rig")
+    broken = sorted((folder / "masks" / "cam01").glob("*.png"))[0]
+    broken.write_bytes(b"not a png")
+    with pytest.raises(ApiError) as refused:
+        cv.push(folder, "client-broken", batch=100)
+    rig = cv.rig("client-broken")
+    assert refused.value.status == 422 and refused.value.message  # the server names the file's problem
+    assert str(refused.value).startswith("masks ")
+    assert str(refused.value).endswith(f" (rig {rig.id} 'client-broken' was created and holds what was uploaded "
+                                       f"before)")
+    assert (rig.images, rig.masks) == (8, 0)  # the images' request went through, the masks' was refused whole
