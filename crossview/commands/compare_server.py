@@ -10,7 +10,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
 from pathlib import Path
 
 from crossview.commands.remote import add_json_flag, add_server_arguments, client, print_json
