@@ -14,8 +14,11 @@ of a server that sends none.
 from __future__ import annotations
 
 from datetime import datetime
+from typing import Annotated
 
-from pydantic import BaseModel
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field
+
+from crossview.names import metric_name_error, name_error
 
 
 class CheckpointRef(BaseModel):
@@ -47,3 +50,81 @@ class Claim(BaseModel):
     # recording and its chunks stay as they are); null when the server has no live view, and
     # absent from older servers' replies.
     live_url: str | None = None
+
+
+# ------------------------------------------------------------------------------ a run's result
+# What a worker sends as a succeeded (or failed) run's ``result`` and the server stores and serves
+# (issue 20, point 4; docs/security/results.md). Unlike the replies above, this shape is closed:
+# known keys only (``extra="forbid"``) and strict types (no "0.5" for 0.5, no 1 for true), every
+# number finite and bounded, hashes as sha256 hex, camera and metric names by the names rule
+# (crossview/names.py), lists and maps bounded. The server answers 422 naming the field on
+# anything else, and reads stored rows through the same model, so one row it cannot read
+# shows as unreadable instead of failing a listing. Every key may be left out (a result of
+# ``{}`` is one); the worker sends non-finite floats (a diverged loss) as null.
+MAX_CAMERAS = 1000
+MAX_LOSS_TERMS = 100
+MAX_COUNT = 2**63 - 1  # the store's integer columns
+MAX_SECONDS = 10.0**9  # about 30 years
+
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+Score = Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)]
+Seconds = Annotated[float, Field(ge=0.0, le=MAX_SECONDS, allow_inf_nan=False)]
+Count = Annotated[int, Field(ge=0, le=MAX_COUNT)]
+Sha256 = Annotated[str, Field(pattern=r"^[0-9a-f]{64}$")]
+
+
+def _name(value: str) -> str:
+    error = name_error(value)
+    if error is not None:
+        raise ValueError(error)
+    return value
+
+
+def _metric_name(value: str) -> str:
+    error = metric_name_error(value)
+    if error is not None:
+        raise ValueError(error)
+    return value
+
+
+CameraName = Annotated[str, AfterValidator(_name)]
+MetricName = Annotated[str, AfterValidator(_metric_name)]
+
+
+class Scores(BaseModel):
+    """Scores of evaluation views (crossview/train/evaluate.py): overall, or of one camera."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+    iou: Score | None = None
+    pixel_acc: Score | None = None
+    iou_full: Score | None = None
+    pixel_acc_full: Score | None = None
+    views: Count | None = None
+
+
+class RunOutcome(BaseModel):
+    """A run's ``result``: what worker/training.py's ``run_summary`` sends."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+    run_id: Count | None = None
+    method: CameraName | None = None  # a name (the spec's method: no_aug, prior, cross)
+    labeled_cameras: Annotated[list[CameraName], Field(max_length=MAX_CAMERAS)] | None = None
+    iterations: Count | None = None
+    cancelled: bool | None = None
+    metrics: Scores | None = None
+    per_camera: Annotated[dict[CameraName, Scores], Field(max_length=MAX_CAMERAS)] | None = None
+    seconds_per_iteration: Seconds | None = None
+    transfer_forward_share: Score | None = None
+    wall_seconds: Seconds | None = None
+    # The last iteration's loss terms by metric name ("loss/total", "lr", and "iteration" itself).
+    final_losses: Annotated[dict[MetricName, Finite | None], Field(max_length=MAX_LOSS_TERMS)] | None = None
+    attempt: Count | None = None
+    fetch_seconds: Seconds | None = None
+    finish_seconds: Seconds | None = None
+    server_write_seconds: Seconds | None = None
+    upload_wait_seconds: Seconds | None = None
+    predictions_sha256: Sha256 | None = None  # the run's predictions zip (PUT .../predictions)
+
+    def stored(self) -> dict:
+        """The result as the store keeps it: the keys that were given, as given."""
+        return self.model_dump(mode="json", exclude_unset=True)

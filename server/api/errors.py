@@ -2,9 +2,12 @@
 stores and services raise domain errors, HTTPException is raised in the API layer only)."""
 from __future__ import annotations
 
+import math
 from typing import Any
 
 from fastapi import FastAPI, Request, status
+from fastapi.encoders import jsonable_encoder
+from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel
 
@@ -35,6 +38,17 @@ def _answer(code: int, detail) -> JSONResponse:
     return JSONResponse({"detail": detail}, status_code=code)
 
 
+def _json_safe(value: Any) -> Any:
+    """JSON has no NaN or infinity: a refused non-finite number is echoed as its name ("nan", "inf")."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return str(value)
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_json_safe(v) for v in value]
+    return value
+
+
 def install(app: FastAPI) -> None:
     """Answer every domain error a route lets through with its status (by class or base class: a
     subclass such as the rig store's ManifestRace, a Conflict, is its base's answer) and its
@@ -46,6 +60,12 @@ def install(app: FastAPI) -> None:
     async def blob_too_large(request: Request, exc: Exception) -> JSONResponse:
         return _answer(status.HTTP_413_CONTENT_TOO_LARGE, f"upload {exc}")
 
+    async def invalid_request(request: Request, exc: RequestValidationError) -> JSONResponse:
+        # FastAPI's own answer, except that a refused NaN or Infinity (echoed in each error's
+        # "input") cannot make the 422 itself fail to render (a 500: issue 20, point 4).
+        return _answer(status.HTTP_422_UNPROCESSABLE_CONTENT, _json_safe(jsonable_encoder(exc.errors())))
+
     for kind in STATUS:
         app.add_exception_handler(kind, domain_error)
     app.add_exception_handler(BlobTooLarge, blob_too_large)
+    app.add_exception_handler(RequestValidationError, invalid_request)

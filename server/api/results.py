@@ -5,7 +5,7 @@ from __future__ import annotations
 import io
 import threading
 
-from server.api.schemas.runs import CameraScores, ResultCell, ResultRow, ResultsRead, finite
+from server.api.schemas.runs import CameraScores, ResultCell, ResultRow, ResultsRead, readable_result
 from server.core.run_states import RunState
 from server.store.comparisons import ComparisonRecord
 
@@ -17,9 +17,10 @@ def result_rows(comparison: ComparisonRecord) -> list[dict]:
     """The rows ``crossview compare`` keeps per run (method, labeled, scores), succeeded runs only."""
     rows = []
     for run in comparison.runs:
-        if run.state != RunState.SUCCEEDED or not run.result:
+        result, _ = readable_result(run.result)  # an unreadable one (an older server's row) is no result
+        if run.state != RunState.SUCCEEDED or not result:
             continue
-        overall = finite(run.result.get("metrics") or {})
+        overall = result.get("metrics") or {}
         rows.append({"method": run.method, "labeled": len(run.labeled_cameras), "run": run.id,
                      **{k: overall.get(k) for k in SCORES}})
     return rows
@@ -32,13 +33,14 @@ def results(comparison: ComparisonRecord) -> ResultsRead:
     done = {(r["method"], r["labeled"]): r for r in rows}
     cells = []
     for run in comparison.runs:
-        result = finite(run.result or {}) if run.state == RunState.SUCCEEDED else {}
+        stored, error = readable_result(run.result)
+        result = (stored or {}) if run.state == RunState.SUCCEEDED else {}
         overall = result.get("metrics") or {}
         per_camera = {name: CameraScores(**{k: v.get(k) for k in SCORES})
                       for name, v in (result.get("per_camera") or {}).items()}
         cells.append(ResultCell(method=run.method, labeled=len(run.labeled_cameras),
                                 labeled_cameras=run.labeled_cameras, run=run.id, state=run.state,
-                                per_camera=per_camera, **{k: overall.get(k) for k in SCORES}))
+                                per_camera=per_camera, result_error=error, **{k: overall.get(k) for k in SCORES}))
     table_rows = [ResultRow(method=m, iou=[(done.get((m, k)) or {}).get("iou") for k in comparison.labeled],
                             pixel_acc=[(done.get((m, k)) or {}).get("pixel_acc") for k in comparison.labeled])
                   for m in comparison.methods]

@@ -15,7 +15,7 @@ from server.services.live_proxy import live_url
 from server.services.recording_links import recording_link
 from server.api.errors import ERRORS, ErrorRead
 from server.api.schemas.runs import (MetricSeriesRead, MetricsRead, RunListedRead, RunPage, RunRead, RunState,
-                                    RunStatesRead)
+                                    RunStatesRead, readable_result)
 from server.core.run_states import LEASED
 
 router = APIRouter(prefix="/api/runs", tags=["runs"], responses=ERRORS)
@@ -230,7 +230,7 @@ def run_predictions(run: RunId, services: ServicesDep, _: UserDep,
     from server.store.predictions import predictions_blob
 
     record = services.runs.get(run)
-    sha = predictions_blob(record.result)
+    sha = predictions_blob(readable_result(record.result)[0])  # a sha256, or None: never a path
     if not sha or not services.blobs.exists(sha):
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"run {run} has no predictions (state {record.state}; a "
                                                        "worker uploads them when the run succeeds)")

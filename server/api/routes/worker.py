@@ -212,6 +212,6 @@ def release(run: int, body: LeaseBody, store: StoreDep, token: WorkerDep) -> Run
 def finish(run: int, body: RunResult, services: ServicesDep, store: StoreDep, token: WorkerDep) -> RunStateRead:
     """The run's end: ``succeeded`` with its result, or ``failed`` with the traceback's tail."""
     _own_worker(store, token, body.worker)
-    record = services.runs.finish(run, body.worker, body.attempt, body.state, result=body.result,
-                                  error=body.error)
+    result = None if body.result is None else body.result.stored()
+    record = services.runs.finish(run, body.worker, body.attempt, body.state, result=result, error=body.error)
     return RunStateRead(run=run, state=record.state)

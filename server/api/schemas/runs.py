@@ -5,8 +5,9 @@ import math
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from crossview.wire import RunOutcome
 from server.core.domain import RunRecord
 from server.core.run_states import FINAL, INITIAL, LEASED, STATES, TRANSITIONS
 
@@ -24,6 +25,34 @@ def finite(value: Any) -> Any:
     if isinstance(value, (list, tuple)):
         return [finite(v) for v in value]
     return value
+
+
+UNREADABLE = "the stored result is unreadable: "
+
+
+def readable_result(stored: Any) -> tuple[dict | None, str | None]:
+    """A stored result as the API serves it, and None; or None and why it cannot be read.
+
+    Results are typed when a worker sends them (crossview/wire.py ``RunOutcome``), but a row
+    stored by an older server may hold anything; such a row is served with ``result: null`` and
+    ``result_error`` naming the first bad fields, so no listing, run, comparison or Table 1 fails
+    on it (docs/security/results.md). Non-finite floats of old rows go out as null, as before."""
+    if stored is None:
+        return None, None
+    shown = finite(stored)
+    try:
+        RunOutcome.model_validate(shown)
+    except ValidationError as exc:
+        problems = [(".".join(map(str, e["loc"])) + ": " if e["loc"] else "") + e["msg"] for e in exc.errors()]
+        more = f" (and {len(problems) - 3} more)" if len(problems) > 3 else ""
+        return None, UNREADABLE + "; ".join(problems[:3]) + more
+    return shown, None
+
+
+def _scores(run) -> tuple[dict, str | None]:
+    """The run's overall scores (empty when none or unreadable) and why its result is unreadable."""
+    result, error = readable_result(run.result)
+    return (result or {}).get("metrics") or {}, error
 
 
 class CellCreate(BaseModel):
@@ -77,15 +106,17 @@ class RunSummaryRead(BaseModel):
     finished_at: datetime | None
     iou: float | None = None
     pixel_acc: float | None = None
+    result_error: str | None = Field(None, description="why the stored result cannot be read (a row of an older "
+                                     "server); the result then shows as null")
 
     @classmethod
     def of(cls, run: RunRecord) -> "RunSummaryRead":
-        overall = (run.result or {}).get("metrics") or {}
+        overall, error = _scores(run)
         return cls(id=run.id, comparison_id=run.comparison_id, rig_id=run.rig_id, manifest_hash=run.manifest_hash,
                    method=run.method, labeled=len(run.labeled_cameras), labeled_cameras=run.labeled_cameras,
                    state=run.state, attempt=run.attempt, created_at=run.created_at, updated_at=run.updated_at,
-                   started_at=run.started_at, finished_at=run.finished_at, iou=finite(overall.get("iou")),
-                   pixel_acc=finite(overall.get("pixel_acc")))
+                   started_at=run.started_at, finished_at=run.finished_at, iou=overall.get("iou"),
+                   pixel_acc=overall.get("pixel_acc"), result_error=error)
 
 
 class RunListedRead(RunSummaryRead):
@@ -101,13 +132,13 @@ class RunListedRead(RunSummaryRead):
     @classmethod
     def of_summary(cls, run) -> "RunListedRead":
         """From a :class:`server.store.run_listing.RunSummary`."""
-        overall = (run.result or {}).get("metrics") or {}
+        overall, error = _scores(run)
         return cls(id=run.id, comparison_id=run.comparison_id, rig_id=run.rig_id, manifest_hash=run.manifest_hash,
                    method=run.method, labeled=len(run.labeled_cameras), labeled_cameras=run.labeled_cameras,
                    state=run.state, attempt=run.attempt, created_at=run.created_at, updated_at=run.updated_at,
-                   started_at=run.started_at, finished_at=run.finished_at, iou=finite(overall.get("iou")),
-                   pixel_acc=finite(overall.get("pixel_acc")), iteration=run.iteration, loss=finite(run.loss),
-                   eval_iou=finite(run.eval_iou), worker=run.worker)
+                   started_at=run.started_at, finished_at=run.finished_at, iou=overall.get("iou"),
+                   pixel_acc=overall.get("pixel_acc"), result_error=error, iteration=run.iteration,
+                   loss=finite(run.loss), eval_iou=finite(run.eval_iou), worker=run.worker)
 
 
 class RunRead(RunSummaryRead):
@@ -118,7 +149,8 @@ class RunRead(RunSummaryRead):
     lease_owner: int | None
     lease_expires_at: datetime | None
     error: str | None
-    result: dict[str, Any] | None
+    result: dict[str, Any] | None = Field(description="the worker's summary (crossview/wire.py RunOutcome); null "
+                                          "before it ends, or when result_error says it cannot be read")
     live_url: str | None = Field(default=None, description="while the run is running on a server started with "
                                  "--live: the rerun gRPC proxy its worker streams to (open it in a rerun viewer)")
     recording_url: str | None = Field(default=None, description="on GET /api/runs/{run}: its recording as a "
@@ -129,7 +161,7 @@ class RunRead(RunSummaryRead):
     def of(cls, run: RunRecord) -> "RunRead":
         return cls(**RunSummaryRead.of(run).model_dump(), manifest_id=run.manifest_id, spec=finite(run.spec),
                    lease_owner=run.lease_owner, lease_expires_at=run.lease_expires_at, error=run.error,
-                   result=finite(run.result))
+                   result=readable_result(run.result)[0])
 
 
 class RunPage(BaseModel):
@@ -208,6 +240,8 @@ class ResultCell(CameraScores):
     run: int
     state: RunState
     per_camera: dict[str, CameraScores]
+    result_error: str | None = Field(None, description="why the run's stored result cannot be read; its scores "
+                                     "are then null")
 
 
 class ResultRow(BaseModel):

@@ -5,7 +5,7 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from crossview.wire import CheckpointRef, Claim
+from crossview.wire import CheckpointRef, Claim, RunOutcome
 from server.api.schemas.names import MetricName, Name
 from server.core.run_states import WORKER_ENDS, RunState
 
@@ -98,7 +98,9 @@ class LogTail(LeaseBody):
 
 class RunResult(LeaseBody):
     state: Literal[tuple(WORKER_ENDS)]
-    result: dict | None = None
+    # Typed (crossview/wire.py): a result the server could not read back is refused here with 422
+    # naming the field, never stored (docs/security/results.md).
+    result: RunOutcome | None = None
     error: Annotated[str | None, Field(max_length=100_000)] = None
 
 
