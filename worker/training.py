@@ -15,15 +15,20 @@ train`` wires them to files (crossview/train/offline.py):
 
 ``run_summary`` holds the loop's final metrics and the attempt's timings: ``wall_seconds`` is the
 span ``crossview train`` times, the rest is the worker's own (benchmarks/service_workers.py).
+It goes out in the typed shape the server accepts (crossview/wire.py ``RunOutcome``), checked
+here first: a non-finite float (a diverged loss) is sent as null, and a summary the server would
+refuse fails the run here, with its reason, rather than as a 422 (docs/security/results.md).
 """
 from __future__ import annotations
 
 import logging
+import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from crossview.wire import RunOutcome
 from worker.session import RunSession
 from worker.uploads import RecordingUpload, Uploads, upload_checkpoint
 
@@ -141,4 +146,15 @@ def run_summary(claim: Claim, spec, result, times: Timings, predictions: str | N
     }
     if predictions is not None:
         summary["predictions_sha256"] = predictions
-    return summary
+    return RunOutcome.model_validate(_finite(summary)).stored()
+
+
+def _finite(value):
+    """JSON has no NaN or infinity, and the server refuses them: they go out as null."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_finite(v) for v in value]
+    return value

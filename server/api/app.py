@@ -33,7 +33,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.services = services
         collector = BlobCollector(services.db, services.blobs, settings.blob_grace_seconds)
         collector.sweep_temporary()  # before the first request: what is that old was left by a stop
-        sweepers = [LeaseSweeper(services.runs, settings.lease_sweep_seconds).start(),
+        sweepers = [LeaseSweeper(services.runs, settings.lease_sweep_seconds, settings.max_attempts).start(),
                     BlobSweeper(collector, settings.blob_gc_seconds).start()]
         try:
             yield

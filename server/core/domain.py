@@ -143,6 +143,7 @@ class RunRecord(NewRun):
     finished_at: datetime | None
     error: str | None
     result: dict | None = field(default=None)
+    lost_attempts: int = 0  # attempts whose lease lapsed since it was queued or retried
 
 
 @dataclass(frozen=True)

@@ -6,13 +6,18 @@ and, through that endpoint, the web pages (web/static/js/states.js).
 
               claim                 succeed
     queued -----------> running -------------> succeeded
-     |  ^  <-----------   |  |      fail
+     |  ^  <-----------   |  |      fail, abandon
      |  |    requeue,     |  +-----------------> failed ----+
      |  |    release      | cancel                          |
      |  |                 v                                 |
      +--|-- cancel --> cancelled                            |
         |                 |                                 |
         +---- retry ------+---------------------------------+
+
+A lapsed lease (the worker was killed, lost its machine, or stopped renewing) is a lost attempt:
+the sweeper requeues the run, or, once ``max_attempts`` attempts were lost since it was queued or
+retried, abandons it (failed, with :func:`lost_error` as its error) instead of requeueing it
+forever (issue 20, point 8). A release (a worker stopping on SIGTERM) is no loss.
 
 Adding a state is one edit here (a member of RunState, the moves that enter and leave it) plus an
 Alembic migration that rewrites the ``ck_runs_state`` constraint; tests/server/test_run_states.py
@@ -21,6 +26,7 @@ checks that every place follows.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from datetime import datetime, timezone
 from enum import StrEnum
 
 from server.core.domain import Conflict
@@ -77,6 +83,7 @@ TRANSITIONS: dict[str, Transition] = {t.name: t for t in (
     Transition("fail", (R,), F, by="worker", verb="finished", lease=True, outcome="failed"),
     Transition("release", (R,), Q, by="worker", verb="released", lease=True, outcome="released"),
     Transition("requeue", (R,), Q, by="server", verb="requeued", outcome="lease lapsed"),
+    Transition("abandon", (R,), F, by="server", verb="abandoned", outcome="lease lapsed"),
     Transition("cancel", (Q, R), C, by="user", verb="cancelled", outcome="cancelled"),
     Transition("retry", (F, C), Q, by="user", verb="retried"),
 )}
@@ -89,6 +96,13 @@ HOLD = Transition("hold", (LEASED,), LEASED, by="worker", verb="written to", lea
 # The moves by which a worker ends its attempt, by the state its result names.
 WORKER_ENDS: dict[str, Transition] = {t.target.value: t for t in TRANSITIONS.values()
                                       if t.lease and t.target.value in FINAL}
+
+
+def lost_error(lost: int, max_attempts: int, attempt: int, worker: int | None, lapsed_at: datetime) -> str:
+    """The error of a run abandoned after its ``lost``-th lost attempt (a lease that lapsed)."""
+    at = lapsed_at.astimezone(timezone.utc).isoformat(timespec="seconds")
+    return (f"the run's worker was lost {lost} times (max_attempts {max_attempts}): the lease of attempt "
+            f"{attempt} (worker {worker}) lapsed at {at}; retry the run to try again")
 
 
 def lease_refusal(run_id: int, state: str, attempt: int, lease_owner: int | None, worker: int | None,

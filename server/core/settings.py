@@ -11,6 +11,10 @@ from pathlib import Path
 from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+# Lost attempts (lapsed leases) a run may have before the sweeper abandons it (max_attempts below).
+DEFAULT_MAX_ATTEMPTS = 3
+MAX_ATTEMPTS_LIMIT = 100
+
 
 class Settings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="CROSSVIEW_", extra="ignore")
@@ -57,6 +61,10 @@ class Settings(BaseSettings):
     # shorten both.
     lease_seconds: float = Field(default=60.0, gt=0, description="a worker's lease on a run, renewed by heartbeats")
     lease_sweep_seconds: float = Field(default=5.0, gt=0, description="how often lapsed leases are requeued")
+    # A lapsed lease is a lost attempt; a run that lost max_attempts attempts since it was queued or
+    # retried is failed (abandoned) instead of requeued (server/core/run_states.py), 1 to 100.
+    max_attempts: int = Field(default=DEFAULT_MAX_ATTEMPTS, ge=1, le=MAX_ATTEMPTS_LIMIT,
+                              description="lapsed leases a run may have before it fails")
     # Blob files (server/store/blob_gc.py, docs/service.md "Backups"): one no committed row names
     # goes once it is older than blob_grace_seconds, which must exceed the longest time from an
     # upload's files to its commit (in any server process on the data folder); the collector runs

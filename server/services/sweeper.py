@@ -2,7 +2,8 @@
 
 - the lease sweeper puts runs whose lease lapsed (their worker was killed, its machine lost, or
   it stopped renewing) back in the queue, every ``lease_sweep_seconds``; the next claim resumes
-  such a run from its last checkpoint;
+  such a run from its last checkpoint; a run that lost ``max_attempts`` attempts so is failed
+  instead (server/core/run_states.py, ``abandon``);
 - the blob sweeper collects the blob files no committed row names (server/store/blob_gc.py), at
   start and every ``blob_gc_seconds``.
 """
@@ -12,7 +13,8 @@ import logging
 import threading
 
 from server.store.blob_gc import BlobCollector
-from server.store.runs import RunStore
+from server.core.settings import DEFAULT_MAX_ATTEMPTS
+from server.store.runs import Lapsed, RunStore
 
 log = logging.getLogger("crossview.sweeper")
 
@@ -56,15 +58,19 @@ class Periodic:
 class LeaseSweeper(Periodic):
     what = "lease sweep"
 
-    def __init__(self, runs: RunStore, interval_seconds: float):
+    def __init__(self, runs: RunStore, interval_seconds: float, max_attempts: int = DEFAULT_MAX_ATTEMPTS):
         super().__init__(interval_seconds)
         self.runs = runs
+        self.max_attempts = max_attempts
 
-    def sweep(self) -> list[int]:
-        requeued = self.runs.requeue_lapsed()
-        if requeued:
-            log.warning("lease lapsed, requeued: runs %s", ", ".join(map(str, requeued)))
-        return requeued
+    def sweep(self) -> Lapsed:
+        lapsed = self.runs.sweep_lapsed(max_attempts=self.max_attempts)
+        if lapsed.requeued:
+            log.warning("lease lapsed, requeued: runs %s", ", ".join(map(str, lapsed.requeued)))
+        if lapsed.abandoned:
+            log.warning("lease lapsed %d times (max_attempts), failed: runs %s", self.max_attempts,
+                        ", ".join(map(str, lapsed.abandoned)))
+        return lapsed
 
 
 class BlobSweeper(Periodic):

@@ -259,6 +259,8 @@ class Run(Base):
     labeled_cameras: Mapped[list] = mapped_column(JSON)
     state: Mapped[str] = mapped_column(String(16), default=INITIAL.value)
     attempt: Mapped[int] = mapped_column(Integer, default=0)
+    # Attempts whose lease lapsed since the run was queued or retried (server/core/run_states.py).
+    lost_attempts: Mapped[int] = mapped_column(Integer, default=0, server_default="0")
     lease_owner: Mapped[int | None] = mapped_column(ForeignKey("workers.id", ondelete="SET NULL"), index=True)
     lease_expires_at: Mapped[datetime | None] = mapped_column(UTCDateTime)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
@@ -272,6 +274,7 @@ class Run(Base):
         # The states of server/core/run_states.py; a new state needs a migration of ck_runs_state too.
         CheckConstraint(_in("state", STATES), name="state"),
         CheckConstraint("attempt >= 0", name="attempt"),
+        CheckConstraint("lost_attempts >= 0", name="lost_attempts"),
         # The queue: the oldest queued run first; also lapsed leases of running runs.
         Index("ix_runs_state_id", "state", "id"),
     )

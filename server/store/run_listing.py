@@ -37,6 +37,7 @@ class RunSummary:
     started_at: datetime | None
     finished_at: datetime | None
     result: dict | None
+    lost_attempts: int
     iteration: int | None
     loss: float | None
     eval_iou: float | None
@@ -61,7 +62,7 @@ def _worker_name():
 
 SUMMARY_COLUMNS = (Run.id, Run.comparison_id, Run.rig_id, Run.manifest_hash, Run.method, Run.labeled_cameras,
                    Run.state, Run.attempt, Run.created_at, Run.updated_at, Run.started_at, Run.finished_at,
-                   Run.result)
+                   Run.result, Run.lost_attempts)
 
 
 def run_summaries(db: Database, *, comparison_id: int | None = None, state: str | None = None,

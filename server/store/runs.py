@@ -12,6 +12,7 @@ LOCKED``, so concurrent claimers take different runs without waiting.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 from datetime import datetime, timedelta
 from typing import Sequence
 
@@ -21,12 +22,22 @@ from sqlalchemy.orm import Session
 from server.store.db import Database
 from server.core.domain import NewRun, NotFound, RunRecord
 from server.core.run_states import (FINAL, HOLD, INITIAL, LEASED, TRANSITIONS, WORKER_ENDS, Refused, RunState,
-                                    Transition)
+                                    Transition, lost_error)
+from server.core.settings import DEFAULT_MAX_ATTEMPTS
 from server.store.models import MetricPoint, Run, RunClaim, Worker, utcnow
 
-__all__ = ["NewRun", "RunStore", "move_run", "run_record", "run_filters"]
+__all__ = ["Lapsed", "NewRun", "RunStore", "move_run", "run_record", "run_filters"]
 
-CLAIM, CANCEL, RETRY, REQUEUE = (TRANSITIONS[n] for n in ("claim", "cancel", "retry", "requeue"))
+CLAIM, CANCEL, RETRY, REQUEUE, ABANDON = (TRANSITIONS[n] for n in ("claim", "cancel", "retry", "requeue", "abandon"))
+
+
+@dataclass(frozen=True)
+class Lapsed:
+    """What one sweep of lapsed leases did: the runs it requeued, and those it abandoned (failed:
+    they had lost ``max_attempts`` attempts)."""
+
+    requeued: list[int]
+    abandoned: list[int]
 
 
 def run_record(row: Run) -> RunRecord:
@@ -35,7 +46,7 @@ def run_record(row: Run) -> RunRecord:
                      labeled_cameras=list(row.labeled_cameras), state=row.state, attempt=row.attempt,
                      lease_owner=row.lease_owner, lease_expires_at=row.lease_expires_at, created_at=row.created_at,
                      updated_at=row.updated_at, started_at=row.started_at, finished_at=row.finished_at,
-                     error=row.error, result=row.result)
+                     error=row.error, result=row.result, lost_attempts=row.lost_attempts)
 
 
 def move_run(s: Session, run_id: int, move: Transition, values: dict | None = None, *,
@@ -198,25 +209,38 @@ class RunStore:
             return run_record(move_run(s, run_id, CANCEL, {}, now=now))
 
     def retry(self, run_id: int, now: datetime | None = None) -> RunRecord:
-        """failed | cancelled -> queued (a user's decision; a failure is never retried on its own)."""
+        """failed | cancelled -> queued (a user's decision; a failure is never retried on its own).
+        The count of lost attempts starts again."""
         with self.db.write() as s:
-            return run_record(move_run(s, run_id, RETRY, {"error": None}, now=now))
+            return run_record(move_run(s, run_id, RETRY, {"error": None, "lost_attempts": 0}, now=now))
 
-    def requeue_lapsed(self, now: datetime | None = None) -> list[int]:
-        """running runs whose lease expired go back to the queue; returns their ids."""
+    def sweep_lapsed(self, now: datetime | None = None, max_attempts: int = DEFAULT_MAX_ATTEMPTS) -> Lapsed:
+        """Each running run whose lease expired lost an attempt: it goes back to the queue, or, at
+        its ``max_attempts``-th lost attempt, is abandoned (failed, the error naming why)."""
         now = now or utcnow()
+        requeued, abandoned = [], []
         with self.db.write() as s:
-            lapsed = s.execute(select(Run.id, Run.attempt).where(Run.state.in_(REQUEUE.from_states),
-                                                                 Run.lease_expires_at < now)).all()
-            requeued = []
-            for run_id, attempt in lapsed:
+            lapsed = s.execute(select(Run.id, Run.attempt, Run.lost_attempts, Run.lease_owner, Run.lease_expires_at)
+                               .where(Run.state.in_(REQUEUE.from_states), Run.lease_expires_at < now)).all()
+            for run_id, attempt, lost, owner, expired in lapsed:
+                # Conditional on what was read: a lease renewed, or a run moved on, since the select is left.
+                where = (Run.attempt == attempt, Run.lost_attempts == lost, Run.lease_expires_at < now)
+                values = {"lost_attempts": lost + 1}
+                if lost + 1 >= max_attempts:
+                    move, into = ABANDON, abandoned
+                    values["error"] = lost_error(lost + 1, max_attempts, attempt, owner, expired)
+                else:
+                    move, into = REQUEUE, requeued
                 try:
-                    move_run(s, run_id, REQUEUE, {}, where=(Run.attempt == attempt, Run.lease_expires_at < now),
-                             now=now)
+                    move_run(s, run_id, move, values, where=where, now=now)
                 except (NotFound, Refused):
-                    continue  # renewed, or moved on, since the select
-                requeued.append(run_id)
-            return requeued
+                    continue
+                into.append(run_id)
+        return Lapsed(requeued, abandoned)
+
+    def requeue_lapsed(self, now: datetime | None = None, max_attempts: int = DEFAULT_MAX_ATTEMPTS) -> list[int]:
+        """:meth:`sweep_lapsed`, answering the ids it requeued."""
+        return self.sweep_lapsed(now, max_attempts).requeued
 
     def claims(self, run_id: int) -> list[tuple[int, int | None, str | None]]:
         """The claim log of a run: (attempt, worker id, outcome) in order."""

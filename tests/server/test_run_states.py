@@ -87,7 +87,7 @@ def test_the_api_s_enum_and_the_states_endpoint_are_the_module_s(api):
 
 
 # How the store makes each move: a call that answers the moved run's id, or None when nothing moved
-# (claim and requeue answer nothing rather than raising: no run to claim, no lease lapsed).
+# (claim, requeue and abandon answer nothing rather than raising: no run to claim, no lease lapsed).
 def _claim(services, run_id, worker):
     run = services.runs.claim(worker, lease_seconds=60)
     return run and run.id
@@ -95,6 +95,11 @@ def _claim(services, run_id, worker):
 
 def _requeue(services, run_id, worker):
     return next(iter(services.runs.requeue_lapsed(now=utcnow() + timedelta(hours=1))), None)
+
+
+def _abandon(services, run_id, worker):
+    """The sweep at a run's last allowed lost attempt (max_attempts 1: its first)."""
+    return next(iter(services.runs.sweep_lapsed(now=utcnow() + timedelta(hours=1), max_attempts=1).abandoned), None)
 
 
 def _finish(state):
@@ -108,6 +113,7 @@ MOVES = {
     "release": lambda services, run_id, worker: WorkerRunStore(services.db, services.blobs).release(
         run_id, worker, 1) and run_id,
     "requeue": _requeue,
+    "abandon": _abandon,
     "cancel": lambda services, run_id, worker: services.runs.cancel(run_id).id,
     "retry": lambda services, run_id, worker: services.runs.retry(run_id).id,
 }
@@ -128,7 +134,7 @@ def test_the_store_makes_each_move_from_its_sources_once_and_refuses_it_elsewher
             before = services.runs.get(run_id)
             why = move.refusal(run_id, before.state, before.attempt, before.lease_owner, worker, 1)
             assert why is not None and before.state not in move.sources, where
-            if name in ("claim", "requeue"):
+            if name in ("claim", "requeue", "abandon"):
                 assert MOVES[name](services, run_id, worker) is None, where
             else:
                 with pytest.raises(Conflict) as refused:

@@ -36,7 +36,8 @@ def create_comparison(body: ComparisonCreate, services: ServicesDep, _: UserDep)
     cells = plan_grid(manifest, rig.name, body.base_spec, methods=body.methods, labeled=body.labeled,
                       label_pool=body.label_pool,
                       cells=[c.model_dump() for c in body.cells] if body.cells is not None else None)
-    return ComparisonRead.of(_store(services).create(manifest, body.name, body.base_spec, cells))
+    return ComparisonRead.of(_store(services).create(manifest, body.name, body.base_spec, cells),
+                             max_attempts=services.settings.max_attempts)
 
 
 @router.get("", response_model=ComparisonPage)
@@ -48,13 +49,13 @@ def list_comparisons(services: ServicesDep, _: UserDep,
     page = _store(services).list(rig_id=rig, after=cursor, limit=limit + 1)
     more = len(page) > limit
     page = page[:limit]
-    return ComparisonPage(comparisons=[ComparisonRead.of(c) for c in page],
+    return ComparisonPage(comparisons=[ComparisonRead.of(c, max_attempts=services.settings.max_attempts) for c in page],
                           next_cursor=page[-1].id if more else None)
 
 
 @router.get("/{comparison}", response_model=ComparisonRead, responses=NOT_FOUND)
 def read_comparison(comparison: ComparisonId, services: ServicesDep, _: UserDep) -> ComparisonRead:
-    return ComparisonRead.of(_store(services).get(comparison))
+    return ComparisonRead.of(_store(services).get(comparison), max_attempts=services.settings.max_attempts)
 
 
 @router.get("/{comparison}/results", response_model=ResultsRead, responses=NOT_FOUND)

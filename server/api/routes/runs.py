@@ -45,7 +45,9 @@ def list_runs(services: ServicesDep, _: UserDep,
     page = run_summaries(services.db, comparison_id=comparison, state=state, after=cursor, limit=limit + 1)
     more = len(page) > limit
     page = page[:limit]
-    return RunPage(runs=[RunListedRead.of_summary(r) for r in page], next_cursor=page[-1].id if more else None)
+    cap = services.settings.max_attempts
+    return RunPage(runs=[RunListedRead.of_summary(r, max_attempts=cap) for r in page],
+                   next_cursor=page[-1].id if more else None)
 
 
 @router.get("/states", response_model=RunStatesRead)
@@ -56,7 +58,7 @@ def run_states(_: UserDep) -> RunStatesRead:
 
 @router.get("/{run}", response_model=RunRead, responses=NOT_FOUND)
 def read_run(run: RunId, request: Request, services: ServicesDep, _: UserDep) -> RunRead:
-    read = RunRead.of(services.runs.get(run))
+    read = RunRead.of(services.runs.get(run), max_attempts=services.settings.max_attempts)
     if read.state == LEASED:  # its worker tees to the proxy (serve --live) only while it runs
         read.live_url = live_url(services.settings, request.url.hostname)
     read.recording_url = recording_link(services.settings.data_dir, run, services.settings.recording_link_seconds)
@@ -66,13 +68,13 @@ def read_run(run: RunId, request: Request, services: ServicesDep, _: UserDep) ->
 @router.post("/{run}/cancel", response_model=RunRead, responses={**NOT_FOUND, **WRONG_STATE})
 def cancel_run(run: RunId, services: ServicesDep, _: UserDep) -> RunRead:
     """queued or running -> cancelled; a running worker stops at its next heartbeat."""
-    return RunRead.of(services.runs.cancel(run))
+    return RunRead.of(services.runs.cancel(run), max_attempts=services.settings.max_attempts)
 
 
 @router.post("/{run}/retry", response_model=RunRead, responses={**NOT_FOUND, **WRONG_STATE})
 def retry_run(run: RunId, services: ServicesDep, _: UserDep) -> RunRead:
     """failed or cancelled -> queued (resumes from its last checkpoint when it has one)."""
-    return RunRead.of(services.runs.retry(run))
+    return RunRead.of(services.runs.retry(run), max_attempts=services.settings.max_attempts)
 
 
 @router.get("/{run}/metrics", response_model=MetricsRead, responses=NOT_FOUND)

@@ -108,15 +108,20 @@ class RunSummaryRead(BaseModel):
     pixel_acc: float | None = None
     result_error: str | None = Field(None, description="why the stored result cannot be read (a row of an older "
                                      "server); the result then shows as null")
+    lost_attempts: int = Field(description="attempts whose worker was lost (the lease lapsed) since the run was "
+                               "queued or retried")
+    max_attempts: int = Field(description="the server's CROSSVIEW_MAX_ATTEMPTS: at this many lost attempts the "
+                              "run fails instead of going back to the queue")
 
     @classmethod
-    def of(cls, run: RunRecord) -> "RunSummaryRead":
+    def of(cls, run: RunRecord, *, max_attempts: int) -> "RunSummaryRead":
         overall, error = _scores(run)
         return cls(id=run.id, comparison_id=run.comparison_id, rig_id=run.rig_id, manifest_hash=run.manifest_hash,
                    method=run.method, labeled=len(run.labeled_cameras), labeled_cameras=run.labeled_cameras,
                    state=run.state, attempt=run.attempt, created_at=run.created_at, updated_at=run.updated_at,
                    started_at=run.started_at, finished_at=run.finished_at, iou=overall.get("iou"),
-                   pixel_acc=overall.get("pixel_acc"), result_error=error)
+                   pixel_acc=overall.get("pixel_acc"), result_error=error, lost_attempts=run.lost_attempts,
+                   max_attempts=max_attempts)
 
 
 class RunListedRead(RunSummaryRead):
@@ -130,14 +135,15 @@ class RunListedRead(RunSummaryRead):
     worker: str | None = Field(None, description="name of the worker that took the current attempt")
 
     @classmethod
-    def of_summary(cls, run) -> "RunListedRead":
+    def of_summary(cls, run, *, max_attempts: int) -> "RunListedRead":
         """From a :class:`server.store.run_listing.RunSummary`."""
         overall, error = _scores(run)
         return cls(id=run.id, comparison_id=run.comparison_id, rig_id=run.rig_id, manifest_hash=run.manifest_hash,
                    method=run.method, labeled=len(run.labeled_cameras), labeled_cameras=run.labeled_cameras,
                    state=run.state, attempt=run.attempt, created_at=run.created_at, updated_at=run.updated_at,
                    started_at=run.started_at, finished_at=run.finished_at, iou=overall.get("iou"),
-                   pixel_acc=overall.get("pixel_acc"), result_error=error, iteration=run.iteration,
+                   pixel_acc=overall.get("pixel_acc"), result_error=error, lost_attempts=run.lost_attempts,
+                   max_attempts=max_attempts, iteration=run.iteration,
                    loss=finite(run.loss), eval_iou=finite(run.eval_iou), worker=run.worker)
 
 
@@ -158,8 +164,8 @@ class RunRead(RunSummaryRead):
                                       "token header (the web viewer, `rerun <url>`)")
 
     @classmethod
-    def of(cls, run: RunRecord) -> "RunRead":
-        return cls(**RunSummaryRead.of(run).model_dump(), manifest_id=run.manifest_id, spec=finite(run.spec),
+    def of(cls, run: RunRecord, *, max_attempts: int) -> "RunRead":
+        return cls(**RunSummaryRead.of(run, max_attempts=max_attempts).model_dump(), manifest_id=run.manifest_id, spec=finite(run.spec),
                    lease_owner=run.lease_owner, lease_expires_at=run.lease_expires_at, error=run.error,
                    result=readable_result(run.result)[0])
 
@@ -184,7 +190,7 @@ class ComparisonRead(BaseModel):
     runs: list[RunSummaryRead]
 
     @classmethod
-    def of(cls, c) -> "ComparisonRead":
+    def of(cls, c, *, max_attempts: int) -> "ComparisonRead":
         states: dict[str, int] = {}
         for r in c.runs:
             states[r.state] = states.get(r.state, 0) + 1
@@ -192,7 +198,7 @@ class ComparisonRead(BaseModel):
                    manifest_hash=c.manifest_hash, base_spec=finite(c.base_spec), methods=c.methods,
                    labeled=c.labeled, created_at=c.created_at, states=states,
                    finished=all(r.state in FINAL for r in c.runs),
-                   runs=[RunSummaryRead.of(r) for r in c.runs])
+                   runs=[RunSummaryRead.of(r, max_attempts=max_attempts) for r in c.runs])
 
 
 class TransitionRead(BaseModel):
