@@ -86,11 +86,12 @@ def test_a_run_whose_lease_lapses_on_every_attempt_fails_at_max_attempts(setting
         # A user's retry starts the count again.
         retried = api.post(f"/api/runs/{run}/retry")
         assert retried.status_code == 200, retried.text
-        assert (retried.json()["state"], retried.json()["lost_attempts"], retried.json()["error"]) == ("queued", 0, None)
+        again = retried.json()
+        assert (again["state"], again["lost_attempts"], again["error"]) == ("queued", 0, None)
         assert claim(api, worker)["attempt"] == 4
         wait_for(lambda: api.get(f"/api/runs/{run}").json()["state"] != "running", 30, "the lease to lapse")
-        assert (api.get(f"/api/runs/{run}").json()["state"], api.get(f"/api/runs/{run}").json()["lost_attempts"]) == (
-            "queued", 1)
+        again = api.get(f"/api/runs/{run}").json()
+        assert (again["state"], again["lost_attempts"]) == ("queued", 1)
 
 
 def test_the_cap_is_the_server_s_setting_and_a_heartbeating_worker_is_never_counted(settings):
@@ -144,20 +145,24 @@ def test_a_worker_sigkilled_on_every_attempt_fails_the_run_at_max_attempts(setti
                 httpx.Client(base_url=url, timeout=120) as client:
             rig = loaded_rig(client, synth_folder)
             run = queue_runs(services, rig, [("no_aug", ["cam00", "cam01"])], spec=forever)[0]
+            def trained() -> int:
+                """The last iteration the run's worker reported (0 before any)."""
+                return max((i for i, _ in services.runs.metrics(run, ["loss/total"]).get("loss/total", [])), default=0)
+
             for attempt in (1, 2):
                 proc = workers.start(url)
-                # Killed once it trains (a checkpoint of this attempt is stored), as an OOM kill would.
-                wait_for(lambda: services.runs.get(run).attempt == attempt and services.runs.get(run).state ==
-                         "running" and services.runs.metrics(run, ["loss/total"]), 240, f"attempt {attempt} training",
-                         interval=0.2)
+                # Killed once this attempt trains past where the last one was killed, as an OOM kill would.
+                before = trained()
+                wait_for(lambda: services.runs.get(run).attempt == attempt and trained() > before, 240,
+                         f"attempt {attempt} training", interval=0.2)
+                assert services.runs.get(run).state == "running"
                 proc.send_signal(signal.SIGKILL)
                 proc.wait()
                 wait_for(lambda: services.runs.get(run).state != "running", 60, "the lease to lapse", interval=0.2)
             shown = client.get(f"/api/runs/{run}").json()
             assert (shown["state"], shown["attempt"], shown["lost_attempts"], shown["max_attempts"]) == (
                 "failed", 2, 2, 2), workers.logs()
-            worker = shown["lease_owner"]
-            assert worker is None
+            assert shown["lease_owner"] is None
             from server.store.worker_runs import WorkerRunStore
             log = WorkerRunStore(services.db, services.blobs).claim_log(run)
             assert [(a, o) for _, a, _, o in log] == [(1, "lease lapsed"), (2, "lease lapsed")]

@@ -49,7 +49,8 @@ def list_comparisons(services: ServicesDep, _: UserDep,
     page = _store(services).list(rig_id=rig, after=cursor, limit=limit + 1)
     more = len(page) > limit
     page = page[:limit]
-    return ComparisonPage(comparisons=[ComparisonRead.of(c, max_attempts=services.settings.max_attempts) for c in page],
+    cap = services.settings.max_attempts
+    return ComparisonPage(comparisons=[ComparisonRead.of(c, max_attempts=cap) for c in page],
                           next_cursor=page[-1].id if more else None)
 
 

@@ -165,9 +165,9 @@ class RunRead(RunSummaryRead):
 
     @classmethod
     def of(cls, run: RunRecord, *, max_attempts: int) -> "RunRead":
-        return cls(**RunSummaryRead.of(run, max_attempts=max_attempts).model_dump(), manifest_id=run.manifest_id, spec=finite(run.spec),
-                   lease_owner=run.lease_owner, lease_expires_at=run.lease_expires_at, error=run.error,
-                   result=readable_result(run.result)[0])
+        return cls(**RunSummaryRead.of(run, max_attempts=max_attempts).model_dump(), manifest_id=run.manifest_id,
+                   spec=finite(run.spec), lease_owner=run.lease_owner, lease_expires_at=run.lease_expires_at,
+                   error=run.error, result=readable_result(run.result)[0])
 
 
 class RunPage(BaseModel):
