@@ -1,5 +1,5 @@
 """Issue 20, point 8: a run whose worker dies on every attempt is not requeued forever
-(docs/security/lifetime.md, "Attempts").
+(docs/security/attempts.md).
 
 Each time a run's lease lapses (its worker was killed, lost its machine, or stopped renewing)
 counts as a lost attempt; the sweeper requeues the run until ``CROSSVIEW_MAX_ATTEMPTS`` (default
