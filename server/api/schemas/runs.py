@@ -5,8 +5,9 @@ import math
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from crossview.wire import RunOutcome
 from server.core.domain import RunRecord
 from server.core.run_states import FINAL, INITIAL, LEASED, STATES, TRANSITIONS
 
@@ -24,6 +25,34 @@ def finite(value: Any) -> Any:
     if isinstance(value, (list, tuple)):
         return [finite(v) for v in value]
     return value
+
+
+UNREADABLE = "the stored result is unreadable: "
+
+
+def readable_result(stored: Any) -> tuple[dict | None, str | None]:
+    """A stored result as the API serves it, and None; or None and why it cannot be read.
+
+    Results are typed when a worker sends them (crossview/wire.py ``RunOutcome``), but a row
+    stored by an older server may hold anything; such a row is served with ``result: null`` and
+    ``result_error`` naming the first bad fields, so no listing, run, comparison or Table 1 fails
+    on it (docs/security/results.md). Non-finite floats of old rows go out as null, as before."""
+    if stored is None:
+        return None, None
+    shown = finite(stored)
+    try:
+        RunOutcome.model_validate(shown)
+    except ValidationError as exc:
+        problems = [(".".join(map(str, e["loc"])) + ": " if e["loc"] else "") + e["msg"] for e in exc.errors()]
+        more = f" (and {len(problems) - 3} more)" if len(problems) > 3 else ""
+        return None, UNREADABLE + "; ".join(problems[:3]) + more
+    return shown, None
+
+
+def _scores(run) -> tuple[dict, str | None]:
+    """The run's overall scores (empty when none or unreadable) and why its result is unreadable."""
+    result, error = readable_result(run.result)
+    return (result or {}).get("metrics") or {}, error
 
 
 class CellCreate(BaseModel):
@@ -77,15 +106,22 @@ class RunSummaryRead(BaseModel):
     finished_at: datetime | None
     iou: float | None = None
     pixel_acc: float | None = None
+    result_error: str | None = Field(None, description="why the stored result cannot be read (a row of an older "
+                                     "server); the result then shows as null")
+    lost_attempts: int = Field(description="attempts whose worker was lost (the lease lapsed) since the run was "
+                               "queued or retried")
+    max_attempts: int = Field(description="the server's CROSSVIEW_MAX_ATTEMPTS: at this many lost attempts the "
+                              "run fails instead of going back to the queue")
 
     @classmethod
-    def of(cls, run: RunRecord) -> "RunSummaryRead":
-        overall = (run.result or {}).get("metrics") or {}
+    def of(cls, run: RunRecord, *, max_attempts: int) -> "RunSummaryRead":
+        overall, error = _scores(run)
         return cls(id=run.id, comparison_id=run.comparison_id, rig_id=run.rig_id, manifest_hash=run.manifest_hash,
                    method=run.method, labeled=len(run.labeled_cameras), labeled_cameras=run.labeled_cameras,
                    state=run.state, attempt=run.attempt, created_at=run.created_at, updated_at=run.updated_at,
-                   started_at=run.started_at, finished_at=run.finished_at, iou=finite(overall.get("iou")),
-                   pixel_acc=finite(overall.get("pixel_acc")))
+                   started_at=run.started_at, finished_at=run.finished_at, iou=overall.get("iou"),
+                   pixel_acc=overall.get("pixel_acc"), result_error=error, lost_attempts=run.lost_attempts,
+                   max_attempts=max_attempts)
 
 
 class RunListedRead(RunSummaryRead):
@@ -99,15 +135,16 @@ class RunListedRead(RunSummaryRead):
     worker: str | None = Field(None, description="name of the worker that took the current attempt")
 
     @classmethod
-    def of_summary(cls, run) -> "RunListedRead":
+    def of_summary(cls, run, *, max_attempts: int) -> "RunListedRead":
         """From a :class:`server.store.run_listing.RunSummary`."""
-        overall = (run.result or {}).get("metrics") or {}
+        overall, error = _scores(run)
         return cls(id=run.id, comparison_id=run.comparison_id, rig_id=run.rig_id, manifest_hash=run.manifest_hash,
                    method=run.method, labeled=len(run.labeled_cameras), labeled_cameras=run.labeled_cameras,
                    state=run.state, attempt=run.attempt, created_at=run.created_at, updated_at=run.updated_at,
-                   started_at=run.started_at, finished_at=run.finished_at, iou=finite(overall.get("iou")),
-                   pixel_acc=finite(overall.get("pixel_acc")), iteration=run.iteration, loss=finite(run.loss),
-                   eval_iou=finite(run.eval_iou), worker=run.worker)
+                   started_at=run.started_at, finished_at=run.finished_at, iou=overall.get("iou"),
+                   pixel_acc=overall.get("pixel_acc"), result_error=error, lost_attempts=run.lost_attempts,
+                   max_attempts=max_attempts, iteration=run.iteration,
+                   loss=finite(run.loss), eval_iou=finite(run.eval_iou), worker=run.worker)
 
 
 class RunRead(RunSummaryRead):
@@ -118,7 +155,8 @@ class RunRead(RunSummaryRead):
     lease_owner: int | None
     lease_expires_at: datetime | None
     error: str | None
-    result: dict[str, Any] | None
+    result: dict[str, Any] | None = Field(description="the worker's summary (crossview/wire.py RunOutcome); null "
+                                          "before it ends, or when result_error says it cannot be read")
     live_url: str | None = Field(default=None, description="while the run is running on a server started with "
                                  "--live: the rerun gRPC proxy its worker streams to (open it in a rerun viewer)")
     recording_url: str | None = Field(default=None, description="on GET /api/runs/{run}: its recording as a "
@@ -126,10 +164,10 @@ class RunRead(RunSummaryRead):
                                       "token header (the web viewer, `rerun <url>`)")
 
     @classmethod
-    def of(cls, run: RunRecord) -> "RunRead":
-        return cls(**RunSummaryRead.of(run).model_dump(), manifest_id=run.manifest_id, spec=finite(run.spec),
-                   lease_owner=run.lease_owner, lease_expires_at=run.lease_expires_at, error=run.error,
-                   result=finite(run.result))
+    def of(cls, run: RunRecord, *, max_attempts: int) -> "RunRead":
+        return cls(**RunSummaryRead.of(run, max_attempts=max_attempts).model_dump(), manifest_id=run.manifest_id,
+                   spec=finite(run.spec), lease_owner=run.lease_owner, lease_expires_at=run.lease_expires_at,
+                   error=run.error, result=readable_result(run.result)[0])
 
 
 class RunPage(BaseModel):
@@ -152,7 +190,7 @@ class ComparisonRead(BaseModel):
     runs: list[RunSummaryRead]
 
     @classmethod
-    def of(cls, c) -> "ComparisonRead":
+    def of(cls, c, *, max_attempts: int) -> "ComparisonRead":
         states: dict[str, int] = {}
         for r in c.runs:
             states[r.state] = states.get(r.state, 0) + 1
@@ -160,7 +198,7 @@ class ComparisonRead(BaseModel):
                    manifest_hash=c.manifest_hash, base_spec=finite(c.base_spec), methods=c.methods,
                    labeled=c.labeled, created_at=c.created_at, states=states,
                    finished=all(r.state in FINAL for r in c.runs),
-                   runs=[RunSummaryRead.of(r) for r in c.runs])
+                   runs=[RunSummaryRead.of(r, max_attempts=max_attempts) for r in c.runs])
 
 
 class TransitionRead(BaseModel):
@@ -208,6 +246,8 @@ class ResultCell(CameraScores):
     run: int
     state: RunState
     per_camera: dict[str, CameraScores]
+    result_error: str | None = Field(None, description="why the run's stored result cannot be read; its scores "
+                                     "are then null")
 
 
 class ResultRow(BaseModel):
