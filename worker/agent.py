@@ -7,7 +7,6 @@ goes back to the queue and the next worker resumes it (worker/job.py).
 from __future__ import annotations
 
 import logging
-import platform
 import signal
 import socket
 import threading
@@ -30,7 +29,7 @@ class WorkerOptions:
     token: str | None
     name: str
     cache_dir: Path
-    device: str = "cpu"
+    device: str = "cpu"                  # resolved (worker/device.py): what runs of spec device auto train on
     poll_seconds: float = 0.5           # an idle worker claims this often: a queued run starts within it
     upload_seconds: float = 3.0
     metric_seconds: float = 2.0
@@ -38,14 +37,6 @@ class WorkerOptions:
     exit_when_idle: float | None = None  # exit after the queue stayed empty this long
     give_up_after: float = 3600.0        # seconds the server may stay unreachable
     warm_up: bool = True                 # a tiny run of its own before the first claim (worker/warmup.py)
-
-
-def describe_device(device: str) -> str:
-    import torch
-
-    if device.startswith("cuda") and torch.cuda.is_available():
-        return f"{device} ({torch.cuda.get_device_name(torch.device(device))})"
-    return f"cpu ({platform.processor() or platform.machine()}, {torch.get_num_threads()} threads)"
 
 
 class Worker:
@@ -82,11 +73,15 @@ class Worker:
     def register(self) -> int:
         import torch
 
+        from worker.device import describe
+
+        device = describe(self.options.device)
         reply = self.client.json("POST", "/api/worker/register", json={
-            "name": self.options.name, "host": socket.gethostname(),
-            "device": describe_device(self.options.device)[:100], "torch_version": torch.__version__})
+            "name": self.options.name, "host": socket.gethostname(), "device": device,
+            "torch_version": torch.__version__})
         self.id = reply["id"]
-        log.info("worker %s registered as %r at %s", self.id, self.options.name, self.options.server)
+        log.info("worker %s registered as %r at %s, training on %s", self.id, self.options.name, self.options.server,
+                 device)
         return self.id
 
     def warm_up(self) -> None:
@@ -133,7 +128,7 @@ class Worker:
                 continue
             job = RunJob(self.client, self.cache, self.options.cache_dir / "work", self.id, claim, self.shutdown,
                          upload_seconds=self.options.upload_seconds, metric_seconds=self.options.metric_seconds,
-                         live=self.live)
+                         live=self.live, device=self.options.device)
             outcome = job.run()
             self.outcomes.append((claim.run, outcome))
             log.info("worker %s: run %s %s", self.id, claim.run, outcome)

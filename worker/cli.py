@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import os
 import socket
+import sys
 from pathlib import Path
 
 
@@ -47,7 +48,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "~/.cache/crossview-worker); workers of one machine may share it")
     parser.add_argument("--threads", type=int, default=None,
                         help="torch and numba threads (default: the machine's cores, or CROSSVIEW_WORKER_THREADS)")
-    parser.add_argument("--device", default="cpu", help="the device this worker reports (runs use their spec's)")
+    parser.add_argument("--device", default=os.environ.get("CROSSVIEW_WORKER_DEVICE", "auto"),
+                        help="auto, cpu, cuda or cuda:N: where runs whose spec says device auto train (default "
+                             "CROSSVIEW_WORKER_DEVICE or auto: the first GPU this process sees, else the CPU)")
     parser.add_argument("--poll-seconds", type=float, default=0.5,
                         help="an idle worker asks for a run this often (a queued run starts within it)")
     parser.add_argument("--upload-seconds", type=float, default=3.0,
@@ -79,13 +82,20 @@ def run(args: argparse.Namespace) -> int:
     apply_threads(threads)  # before the trainer's modules load their thread pools
 
     from worker.agent import Worker, WorkerOptions
+    from worker.device import DeviceError, resolve
+
+    try:
+        device = resolve(args.device)
+    except DeviceError as exc:
+        print(f"crossview worker: error: {exc}", file=sys.stderr)
+        return 2
 
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
     logging.getLogger("httpx").setLevel(logging.WARNING)  # one line per request would drown the run's log
     options = WorkerOptions(server=args.server, token=args.token,
                             name=args.name or default_worker_name(),
                             cache_dir=Path(args.cache_dir) if args.cache_dir else default_cache_dir(),
-                            device=args.device, poll_seconds=args.poll_seconds, upload_seconds=args.upload_seconds,
+                            device=device, poll_seconds=args.poll_seconds, upload_seconds=args.upload_seconds,
                             max_runs=args.max_runs, exit_when_idle=args.exit_when_idle, warm_up=args.warm_up)
     if args.token_file and not args.token:
         options.token = read_token_file(Path(args.token_file))

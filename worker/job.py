@@ -37,8 +37,9 @@ log = logging.getLogger("crossview.worker")
 class RunJob:
     def __init__(self, client: ServerClient, cache: BlobCache, work_dir: Path, worker_id: int, claim: Claim,
                  shutdown: threading.Event, *, upload_seconds: float = 3.0, metric_seconds: float = 2.0,
-                 live: LiveProxy | None = None):
+                 live: LiveProxy | None = None, device: str = "auto"):
         self.client = client
+        self.device = device  # the worker's (worker/device.py): where a spec's device auto trains
         self.cache = cache
         self.worker_id = worker_id
         self.claim = claim
@@ -95,6 +96,8 @@ class RunJob:
         rig_dir = self.cache.materialize(self.client, manifest, self.cache.root / "rigs" / manifest["hash"])
         spec = spec_from_dict({**self.claim.spec, "rig": str(rig_dir), "method": self.claim.method,
                                "labeled_cameras": list(self.claim.labeled_cameras), "labeled_count": None})
+        if spec.device == "auto":  # follows the worker's device (--device, pinned by serve --gpus)
+            spec = spec.model_copy(update={"device": self.device})
         resume = None
         if self.claim.resume is not None:
             path = self.cache.fetch(self.client, self.claim.resume.sha256)
@@ -111,6 +114,8 @@ class RunJob:
         log.info("run %s: attempt %s on worker %s", self.claim.run, self.claim.attempt, self.worker_id)
         fetch_started = time.perf_counter()
         spec, resume = self._fetch()
+        log.info("run %s: training on %s (spec device %s)", self.claim.run, spec.device,
+                 self.claim.spec.get("device", "auto"))
         # From here to the recording's close is what ``crossview train`` times as its
         # ``wall_seconds`` (crossview/train/offline.py): data, priors, the loop, its recording and
         # checkpoints. The worker's uploads inside that span count; fetching before it and the

@@ -17,6 +17,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     from server.api.routes import comparisons, runs
     from server.api.routes import spec as spec_routes
     from server.api.routes import worker as worker_routes
+    from server.api.routes import workers as workers_routes
     from server.api.routes import web
     from server.services import access
     from server.services.container import Services
@@ -45,7 +46,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app = FastAPI(title="crossview", version="0.1.0", lifespan=lifespan,
                   description="The lab's store and REST API for rigs, frames, masks, comparisons and runs "
                               "(docs/service.md).")
-    for module in (health, rigs, frames, masks, checks, blobs, comparisons, runs, worker_routes, spec_routes):
+    for module in (health, rigs, frames, masks, checks, blobs, comparisons, runs, worker_routes, workers_routes,
+                   spec_routes):
         app.include_router(module.router)
     from server.api import errors
 

@@ -6,7 +6,9 @@ that together they never exceed them; each exits when the server's process is go
 server requires tokens, the local workers get a worker token of their own for as long as they run:
 ``local-workers-<host>-<pid>-<random>`` (a name no other start takes, even one that gets the same
 pid, the rule in containers). A server that did not stop cleanly leaves its token active; the next
-start on that host revokes it (:func:`stale_tokens`).
+start on that host revokes it (:func:`stale_tokens`). With ``--gpus 0,1`` worker i sees only GPU
+``gpus[i % len(gpus)]`` (``CUDA_VISIBLE_DEVICES``), its ``cuda:0``; its ``--device`` stays ``auto``
+(worker/device.py), so a worker whose torch sees no CUDA trains on the CPU and says so.
 """
 from __future__ import annotations
 
@@ -22,8 +24,30 @@ from pathlib import Path
 from crossview.threads import thread_environment, threads_per_worker
 
 TOKEN_PREFIX = "local-workers-"
+MAX_GPU_INDEX = 255  # --gpus: a GPU index is 0..255 (CUDA_VISIBLE_DEVICES' ordinals), at most 64 of them
 # local-workers-<host>-<pid>-<8 hex>, and the name before issue 20: local-workers-<pid>.
 _TOKEN_NAME = re.compile(rf"{TOKEN_PREFIX}(?:(?P<host>[A-Za-z0-9.-]+)-(?P<pid>\d+)-[0-9a-f]{{8}}|(?P<old>\d+))")
+
+
+def parse_gpus(text: str) -> list[int]:
+    """``--gpus 0,1``: distinct GPU indices; ValueError naming the bad value (argparse shows it as a usage error)."""
+    parts = text.split(",")
+    if len(parts) > 64:
+        raise ValueError(f"{len(parts)} GPUs given, at most 64")
+    gpus = []
+    for part in parts:
+        part = part.strip()
+        if not (part.isascii() and part.isdigit() and len(part) <= 3 and int(part) <= MAX_GPU_INDEX):
+            raise ValueError(f"{part[:20]!r} is not a GPU index (0 to {MAX_GPU_INDEX}); expected e.g. --gpus 0,1")
+        if int(part) in gpus:
+            raise ValueError(f"GPU {int(part)} is given twice")
+        gpus.append(int(part))
+    return gpus
+
+
+def gpu_of(worker: int, gpus: list[int]) -> int:
+    """The GPU local worker ``worker`` is pinned to: round robin, so N workers on len(gpus) GPUs share them evenly."""
+    return gpus[worker % len(gpus)]
 
 
 def this_host() -> str:
@@ -76,13 +100,14 @@ def client_host(host: str) -> str:
 
 class LocalWorkers:
     def __init__(self, server_url: str, count: int, cache_dir: Path, *, threads: int | None = None,
-                 token: str | None = None, log_dir: Path | None = None):
+                 token: str | None = None, log_dir: Path | None = None, gpus: list[int] | None = None):
         self.server_url = server_url
         self.count = count
         self.cache_dir = Path(cache_dir)
         self.threads = threads or threads_per_worker(count)
         self.token = token
         self.log_dir = Path(log_dir) if log_dir else None
+        self.gpus = list(gpus or [])  # each worker sees only its GPU (CUDA_VISIBLE_DEVICES), as cuda:0
         self.procs: list[subprocess.Popen] = []
         self.token_name: str | None = None  # the token made for them, revoked when they stop
 
@@ -94,11 +119,15 @@ class LocalWorkers:
             command = [sys.executable, "-m", "crossview.cli", "worker", "--server", self.server_url,
                        "--threads", str(self.threads), "--cache-dir", str(self.cache_dir),
                        "--name", f"local-{i}", "--parent-pid", str(os.getpid())]
+            worker_env = env
+            if self.gpus:
+                worker_env = {**env, "CUDA_VISIBLE_DEVICES": str(gpu_of(i, self.gpus))}
+                command += ["--device", "auto"]  # its one visible GPU, whatever CROSSVIEW_WORKER_DEVICE says
             out = None
             if self.log_dir is not None:
                 self.log_dir.mkdir(parents=True, exist_ok=True)
                 out = open(self.log_dir / f"worker-{i}.log", "ab")
-            self.procs.append(subprocess.Popen(command, env=env, stdout=out, stderr=subprocess.STDOUT if out else None))
+            self.procs.append(subprocess.Popen(command, env=worker_env, stdout=out, stderr=subprocess.STDOUT if out else None))
             if out is not None:
                 out.close()
         return [p.pid for p in self.procs]

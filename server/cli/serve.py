@@ -1,4 +1,4 @@
-"""Run the crossview service: ``crossview serve [--host H] [--port P] [--data-dir D] [--workers N] [--live]``.
+"""Run the crossview service: ``crossview serve [--host H] [--port P] [--data-dir D] [--workers N] [--gpus 0,1] [--live]``.
 
 SQLite at ``<data dir>/crossview.db`` unless CROSSVIEW_DATABASE_URL (or --database-url) names
 another database; the database is migrated to head before the server answers. Its access mode
@@ -25,8 +25,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="require a token even on loopback; the database remembers it for every later "
                              "start (default CROSSVIEW_REQUIRE_TOKENS; a non-loopback --host always requires them)")
     parser.add_argument("--log-level", default="info", help="uvicorn log level")
-    parser.add_argument("--workers", type=int, default=1, help="local worker processes to start beside the "
-                        "server (default 1; 0 for none); each takes its share of the cores")
+    parser.add_argument("--workers", type=int, default=None, help="local worker processes to start beside the "
+                        "server (default 1, or one per GPU of --gpus; 0 for none); each takes its share of the cores")
+    parser.add_argument("--gpus", type=_gpus, default=None, metavar="I,J,...",
+                        help="pin the local workers to these GPUs, round robin: worker k sees only GPU "
+                             "k mod len (CUDA_VISIBLE_DEVICES) and trains there")
     parser.add_argument("--worker-threads", type=int, default=None, help="torch threads per local worker "
                         "(default: cores / workers)")
     parser.add_argument("--live", action="store_true", default=None,
@@ -43,6 +46,29 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--allowed-origin", action="append", default=[], metavar="SCHEME://NAME[:PORT]",
                         help="a page origin besides the server's own that may send writes, e.g. a TLS proxy's "
                              "(repeat; added to CROSSVIEW_ALLOWED_ORIGINS)")
+
+
+def _gpus(text: str) -> list[int]:
+    from server.cli.local_workers import parse_gpus
+
+    try:
+        return parse_gpus(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def local_worker_count(args: argparse.Namespace) -> int:
+    """--workers, or one per GPU of --gpus; ValueError when the two disagree (a GPU left idle, or none to pin to)."""
+    gpus = getattr(args, "gpus", None)
+    count = args.workers if args.workers is not None else (len(gpus) if gpus else 1)
+    if count < 0 or count > 256:
+        raise ValueError(f"--workers {count}: expected 0 to 256")
+    if gpus and count == 0:
+        raise ValueError("--gpus needs local workers to pin (--workers is 0)")
+    if gpus and count < len(gpus):
+        raise ValueError(f"--workers {count} cannot use the {len(gpus)} GPUs of --gpus "
+                         f"{','.join(map(str, gpus))}: give --workers {len(gpus)} (or more, shared round robin)")
+    return count
 
 
 def settings_from_args(args: argparse.Namespace):
@@ -81,8 +107,9 @@ def run(args: argparse.Namespace) -> int:
     from server.services.container import Services
 
     try:
+        args.workers = local_worker_count(args)
         settings = settings_from_args(args)
-    except ValueError as exc:  # a bad --allowed-host or --allowed-origin, or setting (pydantic's ValidationError)
+    except ValueError as exc:  # bad --workers/--gpus, --allowed-host or --allowed-origin, or setting (pydantic's ValidationError)
         print(f"crossview serve: error: {exc}", file=sys.stderr)
         return 2
     services = Services.open(settings)  # migrates; the app's start-up then finds head
@@ -161,7 +188,7 @@ def start_local_workers(args: argparse.Namespace, settings, tokens_required: boo
     """``--workers N``: N ``crossview worker`` processes on this server (server/cli/local_workers.py)."""
     if args.workers <= 0:
         return None
-    from server.cli.local_workers import LocalWorkers, client_host, token_name as new_token_name
+    from server.cli.local_workers import LocalWorkers, client_host, gpu_of, token_name as new_token_name
 
     token = token_name = None
     if tokens_required:  # the local workers get a worker token of their own
@@ -174,10 +201,12 @@ def start_local_workers(args: argparse.Namespace, settings, tokens_required: boo
         finally:
             services.close()
     workers = LocalWorkers(f"http://{client_host(settings.host)}:{settings.port}", args.workers,
-                           settings.data_dir / "worker-cache", threads=args.worker_threads, token=token)
+                           settings.data_dir / "worker-cache", threads=args.worker_threads, token=token,
+                           gpus=getattr(args, "gpus", None))
     workers.token_name = token_name
     pids = workers.start()
-    print(f"crossview serve: {len(pids)} local worker(s), {workers.threads} thread(s) each "
+    pinned = "" if not workers.gpus else f", on GPUs {','.join(str(gpu_of(i, workers.gpus)) for i in range(len(pids)))}"
+    print(f"crossview serve: {len(pids)} local worker(s), {workers.threads} thread(s) each{pinned} "
           f"(pids {' '.join(map(str, pids))})", file=sys.stderr, flush=True)
     return workers
 

@@ -94,6 +94,16 @@ class WorkerRunStore:
                 raise NotFound(f"worker {worker_id} not found (register first)")
             return WorkerInfo(row.id, row.name, row.host, row.device, row.torch_version, row.token_id)
 
+    def workers(self, after: int | None = None, limit: int = 100) -> list[tuple[WorkerInfo, datetime, datetime]]:
+        """Registered workers in id order after ``after`` (the cursor), each with when it registered
+        and when it was last seen (its last claim or heartbeat)."""
+        query = select(Worker).order_by(Worker.id).limit(limit)
+        if after is not None:
+            query = query.where(Worker.id > after)
+        with self.db.read() as s:
+            return [(WorkerInfo(r.id, r.name, r.host, r.device, r.torch_version, r.token_id), r.registered_at,
+                     r.last_seen_at) for r in s.scalars(query)]
+
     # ---------------------------------------------------------------- metrics and log
     def add_metrics(self, run_id: int, worker_id: int, attempt: int,
                     points: list[tuple[str, int, float]]) -> int:

@@ -267,3 +267,26 @@ def test_predictions_upload_is_a_zip_under_the_lease(wapi):
     assert wapi.post(f"/api/worker/runs/{run}/result", json={**lease, "state": "succeeded",
                                                              "result": result}).status_code == 200
     assert wapi.get(f"/api/runs/{run}/predictions").content == buffer.getvalue()
+
+
+def test_users_list_the_workers_with_their_devices_a_page_at_a_time(wapi):
+    tokens = wapi.services.tokens
+    _, user = tokens.create("alice", "user")
+    _, worker = tokens.create("box", "worker")
+    auth = lambda t: {"Authorization": f"Bearer {t}"}  # noqa: E731
+    devices = ["cpu (x86_64, 2 threads)", "cuda:0 (NVIDIA H100 80GB HBM3, CUDA_VISIBLE_DEVICES=1)", "cuda:1 (A100)"]
+    ids = [wapi.post("/api/worker/register", headers=auth(worker), json={
+        "name": f"w{i}", "host": "gpu-box", "device": d, "torch_version": "2.5"}).json()["id"] for i, d in enumerate(devices)]
+    assert wapi.get("/api/workers").status_code == 401
+    refused = wapi.get("/api/workers", headers=auth(worker))
+    assert refused.status_code == 403  # a worker token reads no user route
+    first = wapi.get("/api/workers?limit=2", headers=auth(user)).json()
+    assert [(w["id"], w["name"], w["device"]) for w in first["workers"]] == list(zip(ids[:2], ["w0", "w1"], devices[:2]))
+    assert first["next_cursor"] == ids[1]
+    rest = wapi.get(f"/api/workers?limit=2&cursor={first['next_cursor']}", headers=auth(user)).json()
+    assert [w["device"] for w in rest["workers"]] == devices[2:] and rest["next_cursor"] is None
+    assert rest["workers"][0]["host"] == "gpu-box" and rest["workers"][0]["last_seen_at"]
+    for bad in ("limit=0", "limit=1001", "cursor=-1", f"cursor={2**31}", "limit=x"):
+        assert wapi.get(f"/api/workers?{bad}", headers=auth(user)).status_code == 422, bad
+    too_long = wapi.post("/api/worker/register", headers=auth(worker), json={"name": "w9", "device": "x" * 101})
+    assert too_long.status_code == 422
