@@ -1,19 +1,23 @@
 # The crossview service on Postgres with scalable workers (docs/service.md, "The compose stack").
 #
+#   cp .env.example .env && $EDITOR .env             # the Postgres password lives there, not here
 #   docker compose up -d --scale worker=4
-#   docker compose exec server crossview token create alice --role user   # a token for people
+#   docker compose logs server                       # the first start printed a user token: cv_...
 #
-# The server creates a worker token on its first start and writes it to the shared volume,
-# where the workers read it. A GPU worker: build with the CUDA wheels of torch
+# On its first start (a database that never had a token) the server creates a worker token,
+# written to the shared volume where the workers read it, and a user token, printed to its log;
+# later starts create and print nothing (server/cli/first_start.py). Workers start once the
+# server is healthy (GET /api/health). A GPU worker: build with the CUDA wheels of torch
 # (CROSSVIEW_TORCH_INDEX=https://download.pytorch.org/whl/cu121) and give the worker a GPU
-# (the commented `deploy` block); runs whose spec says device "auto" (the default) then use it.
-# tests/worker/test_compose.py starts each service below as a real process on loopback.
+# (the commented `deploy.resources` block); runs whose spec says device "auto" (the default)
+# then use it. tests/worker/test_compose.py starts each service below as a real process on loopback.
 services:
   postgres:
     image: postgres:15
+    restart: unless-stopped
     environment:
       POSTGRES_USER: crossview
-      POSTGRES_PASSWORD: crossview
+      POSTGRES_PASSWORD: ${POSTGRES_PASSWORD:?set POSTGRES_PASSWORD in .env (cp .env.example .env)}
       POSTGRES_DB: crossview
     volumes:
       - pgdata:/var/lib/postgresql/data
@@ -27,21 +31,30 @@ services:
       context: .
       args:
         TORCH_INDEX: ${CROSSVIEW_TORCH_INDEX:-https://download.pytorch.org/whl/cpu}
+    restart: unless-stopped
     command:
       - sh
       - -c
       - >-
-        test -s /shared/worker-token ||
-        crossview token create compose-workers --role worker > /shared/worker-token;
+        crossview token first-start --worker-token-file /shared/worker-token &&
         exec crossview serve --host 0.0.0.0 --port 8000 --workers 0 --allowed-host server
     environment:
-      CROSSVIEW_DATABASE_URL: postgresql+psycopg://crossview:crossview@postgres:5432/crossview
+      # No password in the URL: libpq reads PGPASSWORD (any characters, nothing to escape).
+      CROSSVIEW_DATABASE_URL: postgresql+psycopg://crossview@postgres:5432/crossview
+      PGPASSWORD: ${POSTGRES_PASSWORD:?set POSTGRES_PASSWORD in .env (cp .env.example .env)}
       CROSSVIEW_DATA_DIR: /data
     volumes:
-      - data:/data
-      - shared:/shared
+      - data:/data          # blobs (images, masks, recordings, checkpoints)
+      - shared:/shared      # the worker token, for the workers
     ports:
-      - "8000:8000"
+      - "${CROSSVIEW_PORT:-8000}:8000"
+    healthcheck:
+      test: ["CMD", "python", "-c",
+             "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8000/api/health', timeout=5)"]
+      interval: 5s
+      timeout: 6s
+      start_period: 120s    # migrations on a first start
+      retries: 5
     depends_on:
       postgres:
         condition: service_healthy
@@ -51,15 +64,17 @@ services:
       context: .
       args:
         TORCH_INDEX: ${CROSSVIEW_TORCH_INDEX:-https://download.pytorch.org/whl/cpu}
+    restart: unless-stopped
     command: ["crossview", "worker", "--server", "http://server:8000", "--token-file", "/shared/worker-token",
               "--cache-dir", "/cache"]
     environment:
       CROSSVIEW_WORKER_THREADS: ${CROSSVIEW_WORKER_THREADS:-1}
     volumes:
       - shared:/shared:ro
-      - cache:/cache
+      - cache:/cache        # blobs and rig folders, shared by the replicas
     depends_on:
-      - server
+      server:
+        condition: service_healthy
     deploy:
       replicas: 2
       # resources:

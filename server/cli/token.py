@@ -1,4 +1,5 @@
-"""Bearer tokens of the service: ``crossview token create NAME --role user|worker``, ``list``, ``revoke NAME``.
+"""Bearer tokens of the service: ``crossview token create NAME --role user|worker``, ``list``, ``revoke NAME``,
+``first-start`` (server/cli/first_start.py).
 
 The token is printed once, on create; the server keeps only its sha256. Clients send it as
 ``Authorization: Bearer <token>``. A worker token reaches only the worker endpoints.
@@ -17,6 +18,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub.add_parser("list", help="list the tokens (names and roles, never the tokens)")
     revoke = sub.add_parser("revoke", help="revoke a token by name")
     revoke.add_argument("name")
+    from server.cli import first_start
+
+    first_start.add_arguments(sub.add_parser(
+        "first-start", help="on a database that never had a token: create a user and a worker token and print "
+                            "them (once; docker-compose.yml, deploy/k8s/)"))
     for p in (create, *sub.choices.values()):
         if not any(a.dest == "data_dir" for a in p._actions):
             p.add_argument("--data-dir", default=None, help="data folder (default CROSSVIEW_DATA_DIR)")
@@ -31,6 +37,10 @@ def run(args: argparse.Namespace) -> int:
     overrides = {"data_dir": args.data_dir, "database_url": args.database_url}
     services = Services.open(Settings(**{k: v for k, v in overrides.items() if v is not None}))
     try:
+        if args.action == "first-start":
+            from server.cli import first_start
+
+            return first_start.run(args, services)
         if args.action == "create":
             try:
                 info, token = services.tokens.create(args.name, args.role)
