@@ -26,18 +26,28 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "instead of printing it")
 
 
-def write_secret(path: Path, text: str) -> None:
-    """``text`` into ``path`` all at once: a worker polling the file never reads half a token."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-    try:
-        with os.fdopen(fd, "w") as out:
+class SecretFile:
+    """The worker token's file, opened before any token is made (a path that cannot be written
+    fails first, leaving the database as it was) and put in place whole by :meth:`commit`: a
+    worker polling the file never reads half a token."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self.tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+        self.fd = os.open(self.tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+
+    def commit(self, text: str) -> None:
+        with os.fdopen(self.fd, "w") as out:
             out.write(text + "\n")
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+        os.replace(self.tmp, self.path)
+
+    def discard(self) -> None:
+        try:
+            os.close(self.fd)
+        except OSError:
+            pass
+        self.tmp.unlink(missing_ok=True)
 
 
 def run(args: argparse.Namespace, services) -> int:
@@ -55,25 +65,32 @@ def run(args: argparse.Namespace, services) -> int:
         return 2
     file = Path(args.worker_token_file) if args.worker_token_file else None
     tokens = services.tokens
-    if tokens.tokens_required() is None:
-        try:
-            _, worker = tokens.create(args.worker, "worker")
-        except Conflict:  # another first start won the race: it made and printed the tokens
-            return later_start(tokens, file)
-        if file is not None:
-            try:
-                write_secret(file, worker)
-            except OSError as exc:
-                tokens.revoke(args.worker)  # nothing half-made: no worker could read the token
-                print(f"crossview token: error: --worker-token-file {file}: {exc.strerror or exc}", file=sys.stderr)
-                return 1
-        _, user = tokens.create(args.user, "user")
-        print(f"crossview token: first start: created worker token {args.worker!r}"
-              + (f", written to {file}" if file else f": {worker}"), flush=True)
-        print(f"crossview token: first start: created user token {args.user!r} (shown only in this first "
-              f"start's log; revoke it once you made your own): {user}", flush=True)
-        return 0
-    return later_start(tokens, file)
+    if tokens.tokens_required() is not None:
+        return later_start(tokens, file)
+    try:
+        secret = SecretFile(file) if file is not None else None
+    except OSError as exc:
+        print(f"crossview token: error: --worker-token-file {file}: {exc.strerror or exc}; no token created",
+              file=sys.stderr)
+        return 1
+    try:
+        _, worker = tokens.create(args.worker, "worker")
+    except Conflict:  # another first start won the race: it made and printed the tokens
+        if secret is not None:
+            secret.discard()
+        return later_start(tokens, file)
+    except BaseException:
+        if secret is not None:
+            secret.discard()
+        raise
+    if secret is not None:
+        secret.commit(worker)
+    _, user = tokens.create(args.user, "user")
+    print(f"crossview token: first start: created worker token {args.worker!r}"
+          + (f", written to {file}" if file else f": {worker}"), flush=True)
+    print(f"crossview token: first start: created user token {args.user!r} (shown only in this first "
+          f"start's log; revoke it once you made your own): {user}", flush=True)
+    return 0
 
 
 def later_start(tokens, file: Path | None) -> int:
