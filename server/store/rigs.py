@@ -97,9 +97,17 @@ class RigStore:
     # ---------------------------------------------------------------- lookups
     @staticmethod
     def _rig_row(session: Session, rig: int | str) -> RigRow:
-        if isinstance(rig, int) or (isinstance(rig, str) and rig.isdigit()):
-            # An id past the column's range names no rig (SQLite would overflow, Postgres refuse).
-            row = session.get(RigRow, int(rig)) if 0 <= int(rig) <= 2**31 - 1 else None
+        # ASCII digits only ('²'.isdigit() is True and int('²') raises), and never int() of more
+        # digits than an id has (5,000 digits raise): the API refuses those first (422,
+        # server/api/schemas/bounds.py); here they name no rig. An id past the column's range
+        # names no rig either (SQLite would overflow, Postgres refuse).
+        if isinstance(rig, str) and rig.isascii() and rig.isdigit():
+            digits = rig.lstrip("0") or "0"
+            rig_id = int(digits) if len(digits) <= 10 else None
+        else:
+            rig_id = rig if isinstance(rig, int) else None
+        if rig_id is not None:
+            row = session.get(RigRow, rig_id) if 0 <= rig_id <= 2**31 - 1 else None
         else:
             row = session.scalars(select(RigRow).where(RigRow.name == rig)).one_or_none()
         if row is None:

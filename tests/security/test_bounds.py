@@ -332,8 +332,8 @@ COCO_CASES = [  # (id, document, detail after "files[0] (a.json): ")
     ("counts-float", _coco(annotations__0__segmentation__counts=[3072.5]),
      "annotations[0].segmentation.counts[0]: 3072.5 is not a run length (an integer from 0 to 3072, the image's "
      "pixels)"),
-    ("counts-negative", _coco(annotations__0__segmentation__counts=[4000, -928]),
-     "annotations[0].segmentation.counts[1]: -928 is not a run length (an integer from 0 to 3072, the image's "
+    ("counts-negative", _coco(annotations__0__segmentation__counts=[1000, -5, 2077]),
+     "annotations[0].segmentation.counts[1]: -5 is not a run length (an integer from 0 to 3072, the image's "
      "pixels)"),
     ("counts-huge", _coco(annotations__0__segmentation__counts=[10**30]),
      f"annotations[0].segmentation.counts[0]: {10**30} is not a run length (an integer from 0 to 3072, the image's "
@@ -424,3 +424,11 @@ def test_coco_at_the_bounds_is_taken(api, loaded):
     assert reply.status_code == 200, reply.text
     masks = {(m["camera"], m["frame"]): m for m in api.get(f"/api/rigs/{loaded}/masks").json()}
     assert masks[("cam00", 0)]["pixels"] == 3072
+
+
+def test_coco_nested_deeper_than_the_parser_goes_is_refused(api, loaded):
+    """100,000 nested lists: json.loads raises RecursionError (no JSONDecodeError)."""
+    text = '{"images": [], "annotations": ' + "[" * 100_000 + "]" * 100_000 + "}"
+    with unchanged(api.services):
+        reply = api.post(f"/api/rigs/{loaded}/masks", files=[("files", ("a.json", text.encode(), "application/json"))])
+    assert (reply.status_code, reply.json()["detail"]) == (422, "files[0] (a.json): not valid JSON (nested too deeply)")

@@ -2,9 +2,9 @@
 from __future__ import annotations
 
 from fastapi import APIRouter, HTTPException, Request, Response, status
-from fastapi.responses import FileResponse
 
 from server.store.blobs import SHA256_RE
+from server.api.byte_ranges import RangedFileResponse
 from server.api.deps import ServicesDep, TokenDep
 from server.api.errors import ERRORS
 
@@ -13,9 +13,11 @@ router = APIRouter(prefix="/api", tags=["blobs"])
 
 @router.get("/blobs/{sha256}", response_class=Response,
             responses={**ERRORS, 200: {"content": {"application/octet-stream": {}}},
-                       304: {"description": "not modified (If-None-Match matched the ETag)"}})
+                       206: {"content": {"application/octet-stream": {}}, "description": "the range asked"},
+                       304: {"description": "not modified (If-None-Match matched the ETag)"},
+                       416: {"description": "the range starts past the end"}})
 def read_blob(sha256: str, request: Request, services: ServicesDep, _: TokenDep) -> Response:
-    """A stored file; its hash is its ETag (it never changes)."""
+    """A stored file; its hash is its ETag (it never changes). HTTP Range (one range; server/api/byte_ranges.py)."""
     if not SHA256_RE.match(sha256):
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"blob {sha256!r} not found")
     media_type = services.rigs.blob_media_type(sha256)
@@ -24,5 +26,5 @@ def read_blob(sha256: str, request: Request, services: ServicesDep, _: TokenDep)
     etag = f'"{sha256}"'
     if request.headers.get("if-none-match") == etag:
         return Response(status_code=status.HTTP_304_NOT_MODIFIED, headers={"ETag": etag})
-    return FileResponse(services.blobs.path(sha256), media_type=media_type,
+    return RangedFileResponse(services.blobs.path(sha256), media_type=media_type,
                         headers={"ETag": etag, "Cache-Control": "private, max-age=31536000, immutable"})

@@ -8,6 +8,7 @@ from fastapi.responses import JSONResponse
 
 from server.api.deps import ServicesDep, UserDep
 from server.api.errors import ERRORS
+from server.api.schemas.bounds import Frame, RigKey, Version
 from server.api.schemas.rigs import CheckRead, ManifestRef
 
 router = APIRouter(prefix="/api/rigs/{rig}", tags=["check"], responses=ERRORS)
@@ -15,10 +16,10 @@ router = APIRouter(prefix="/api/rigs/{rig}", tags=["check"], responses=ERRORS)
 
 @router.get("/check", response_model=CheckRead, responses={202: {"model": CheckRead,
                                                                 "description": "computing; progress in done/total"}})
-def check(rig: str, services: ServicesDep, _: UserDep,
-          frame: Annotated[int | None, Query(ge=0, description="default: the first frame with masks of two or "
+def check(rig: RigKey, services: ServicesDep, _: UserDep,
+          frame: Annotated[Frame | None, Query(description="default: the first frame with masks of two or "
                                              "more cameras")] = None,
-          version: Annotated[int | None, Query(ge=1, description="manifest version; default the latest")] = None):
+          version: Annotated[Version | None, Query(description="manifest version; default the latest")] = None):
     """Per view: cover, excess, verdict and the source that carves most (``crossview check``).
 
     Computed once per manifest and frame, in the background: 202 with progress until the table is ready.
@@ -39,7 +40,7 @@ def check(rig: str, services: ServicesDep, _: UserDep,
 
 @router.get("/frames/{frame}/hull", response_class=Response,
             responses={200: {"content": {"image/png": {}}, "description": "the hull, red, over the target's image"}})
-def hull(rig: str, frame: int, services: ServicesDep, _: UserDep,
+def hull(rig: RigKey, frame: Frame, services: ServicesDep, _: UserDep,
          target: Annotated[str, Query(description="camera to see the hull from")],
          size: Annotated[int, Query(ge=16, le=2048, description="longer side of the picture")] = 320) -> Response:
     from server.services.check_runner import hull_png

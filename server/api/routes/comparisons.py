@@ -3,15 +3,16 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, HTTPException, Path, Query, Response, status
+from fastapi import APIRouter, HTTPException, Query, Response, status
 
 from server.api.deps import ServicesDep, UserDep
 from server.api.errors import ERRORS, ErrorRead
+from server.api.schemas.bounds import MAX_INT, Count, Id
 from server.api.schemas.runs import (ComparisonCreate, ComparisonMetricsRead, ComparisonPage, ComparisonRead, MetricsRead,
                                 ResultsRead)
 
 router = APIRouter(prefix="/api/comparisons", tags=["comparisons"], responses=ERRORS)
-ComparisonId = Annotated[int, Path(ge=1, le=2**31 - 1)]
+ComparisonId = Id
 NOT_FOUND = {404: {"model": ErrorRead, "description": "no such comparison"}}
 
 
@@ -41,8 +42,8 @@ def create_comparison(body: ComparisonCreate, services: ServicesDep, _: UserDep)
 
 @router.get("", response_model=ComparisonPage)
 def list_comparisons(services: ServicesDep, _: UserDep,
-                     rig: Annotated[int | None, Query(ge=1, le=2**31 - 1, description="only this rig's")] = None,
-                     cursor: Annotated[int | None, Query(ge=0, le=2**31 - 1, description="next_cursor of the "
+                     rig: Annotated[Id | None, Query(description="only this rig's")] = None,
+                     cursor: Annotated[Count | None, Query(description="next_cursor of the "
                                                          "previous page")] = None,
                      limit: Annotated[int, Query(ge=1, le=200)] = 50) -> ComparisonPage:
     page = _store(services).list(rig_id=rig, after=cursor, limit=limit + 1)
@@ -101,9 +102,9 @@ def comparison_metrics(comparison: ComparisonId, services: ServicesDep, _: UserD
             raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, [{
                 "loc": ["query", "runs"], "type": "int_parsing",
                 "msg": "runs: run ids, comma separated (e.g. runs=3,4,7)"}]) from None
-        if any(not 1 <= r <= 2**31 - 1 for r in wanted_runs):
+        if any(not 1 <= r <= MAX_INT for r in wanted_runs):
             raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, [{
-                "loc": ["query", "runs"], "type": "value_error", "msg": "runs: run ids are 1 to 2147483647"}])
+                "loc": ["query", "runs"], "type": "value_error", "msg": f"runs: run ids are 1 to {MAX_INT}"}])
     by_run = comparison_series(services.db, comparison, metric_names(names), max_points, wanted_runs)
     body = ComparisonMetricsRead.model_construct(comparison=comparison, max_points=max_points, runs=[
         MetricsRead.model_construct(run=run, max_points=max_points, series=series_read(series))

@@ -8,13 +8,14 @@ from fastapi import APIRouter, File, Form, Query, Response, UploadFile, status
 from server.api.deps import ServicesDep, UserDep
 from server.services.ingest import Upload, add_frames, add_videos, delete_frame
 from server.api.errors import ERRORS
+from server.api.schemas.bounds import Count, Frame, RigKey
 from server.api.schemas.rigs import FrameRead, ImageRead, ManifestChangeRead
 
 router = APIRouter(prefix="/api/rigs/{rig}", tags=["frames"], responses=ERRORS)
 
 
 @router.post("/frames", response_model=ManifestChangeRead)
-def upload_frames(rig: str, services: ServicesDep, _: UserDep,
+def upload_frames(rig: RigKey, services: ServicesDep, _: UserDep,
                   files: Annotated[list[UploadFile], File(description="PNG or JPEG images (checked by content)")],
                   camera: Annotated[list[str], Form(description="the camera of each file, in order")],
                   frame: Annotated[list[int], Form(description="the frame index of each file, in order")]
@@ -25,11 +26,11 @@ def upload_frames(rig: str, services: ServicesDep, _: UserDep,
 
 
 @router.post("/videos", response_model=ManifestChangeRead)
-def upload_videos(rig: str, services: ServicesDep, _: UserDep,
+def upload_videos(rig: RigKey, services: ServicesDep, _: UserDep,
                   files: Annotated[list[UploadFile], File(description="one video per camera (any container "
                                                           "OpenCV decodes)")],
                   camera: Annotated[list[str], Form(description="the camera of each video, in order")],
-                  offset: Annotated[list[int], Form(description="per video: the video frame that is rig frame "
+                  offset: Annotated[list[Frame], Form(description="per video: the video frame that is rig frame "
                                                     "first_frame (synchronization); default 0")] = [],
                   stride: Annotated[int, Form(ge=1, le=10_000, description="keep every stride-th frame")] = 1,
                   first_frame: Annotated[int, Form(ge=0, le=10_000_000)] = 0,
@@ -41,8 +42,8 @@ def upload_videos(rig: str, services: ServicesDep, _: UserDep,
 
 
 @router.get("/frames", response_model=list[FrameRead])
-def list_frames(rig: str, services: ServicesDep, _: UserDep,
-                offset: Annotated[int, Query(ge=0)] = 0,
+def list_frames(rig: RigKey, services: ServicesDep, _: UserDep,
+                offset: Count = 0,
                 limit: Annotated[int, Query(ge=1, le=1000)] = 100) -> list[FrameRead]:
     """Frames in order, each with its images (full size and thumbnail URLs)."""
     manifest = services.rigs.manifest(rig)
@@ -55,6 +56,6 @@ def list_frames(rig: str, services: ServicesDep, _: UserDep,
 
 
 @router.delete("/frames/{frame}", response_model=ManifestChangeRead)
-def remove_frame(rig: str, frame: int, services: ServicesDep, _: UserDep) -> ManifestChangeRead:
+def remove_frame(rig: RigKey, frame: Frame, services: ServicesDep, _: UserDep) -> ManifestChangeRead:
     """Delete a frame's images and masks (a new manifest; older ones keep them)."""
     return ManifestChangeRead.of(delete_frame(services, rig, frame))

@@ -9,13 +9,15 @@ from fastapi import APIRouter, File, Form, UploadFile
 from server.api.deps import ServicesDep, UserDep
 from server.services.ingest import Upload, add_masks, delete_mask
 from server.api.errors import ERRORS
+from server.api.schemas.bounds import Frame, RigKey
+from server.api.schemas.names import Name
 from server.api.schemas.rigs import ManifestChangeRead, MaskRead
 
 router = APIRouter(prefix="/api/rigs/{rig}", tags=["masks"], responses=ERRORS)
 
 
 @router.post("/masks", response_model=ManifestChangeRead)
-def upload_masks(rig: str, services: ServicesDep, _: UserDep,
+def upload_masks(rig: RigKey, services: ServicesDep, _: UserDep,
                  files: Annotated[list[UploadFile], File(description="PNG masks (nonzero = subject) and/or COCO "
                                                          "JSON files whose images are named <camera>/<frame>.<ext>")],
                  camera: Annotated[list[str], Form(description="the camera of each PNG, in order")] = [],
@@ -26,10 +28,10 @@ def upload_masks(rig: str, services: ServicesDep, _: UserDep,
 
 
 @router.get("/masks", response_model=list[MaskRead])
-def list_masks(rig: str, services: ServicesDep, _: UserDep) -> list[MaskRead]:
+def list_masks(rig: RigKey, services: ServicesDep, _: UserDep) -> list[MaskRead]:
     return [MaskRead.of(m) for m in services.rigs.manifest(rig).masks]
 
 
 @router.delete("/masks/{camera}/{frame}", response_model=ManifestChangeRead)
-def remove_mask(rig: str, camera: str, frame: int, services: ServicesDep, _: UserDep) -> ManifestChangeRead:
+def remove_mask(rig: RigKey, camera: Name, frame: Frame, services: ServicesDep, _: UserDep) -> ManifestChangeRead:
     return ManifestChangeRead.of(delete_mask(services, rig, camera, frame))

@@ -10,11 +10,11 @@ from crossview.formats.readers import FORMATS
 from server.api.deps import ServicesDep, TokenDep, UserDep
 from server.services.ingest import Upload, replace_calibration, set_roi
 from server.api.errors import ERRORS
+from server.api.schemas.bounds import Frame, RigKey, Version
 from server.api.schemas.rigs import (CameraRead, ManifestChangeRead, ManifestRead, ManifestRef, ManifestVersionRead,
                             RigCreate, RigRead, RigUpdate, RoiEstimateRead, RoiModel)
 
 router = APIRouter(prefix="/api", tags=["rigs"], responses=ERRORS)
-RigKey = Annotated[str, "rig id, or its name"]
 CalibrationFormat = Literal[("auto",) + FORMATS]
 
 
@@ -71,7 +71,7 @@ def list_cameras(rig: RigKey, services: ServicesDep, _: UserDep) -> list[CameraR
 
 @router.post("/rigs/{rig}/roi/estimate", response_model=RoiEstimateRead)
 def estimate_roi(rig: RigKey, services: ServicesDep, _: UserDep,
-                 frame: Annotated[int | None, Query(ge=0, description="default: the first frame with masks "
+                 frame: Annotated[Frame | None, Query(description="default: the first frame with masks "
                                                     "of two or more cameras")] = None,
                  apply: Annotated[bool, Query(description="also set it as the rig's ROI")] = True) -> RoiEstimateRead:
     """The bounding box of the masks' visual hull (as ``crossview import`` estimates it)."""
@@ -88,7 +88,7 @@ def estimate_roi(rig: RigKey, services: ServicesDep, _: UserDep,
 
 @router.get("/rigs/{rig}/manifest", response_model=ManifestRead)
 def read_manifest(rig: RigKey, services: ServicesDep, _: TokenDep,
-                  version: Annotated[int | None, Query(ge=1, description="default: the latest")] = None
+                  version: Annotated[Version | None, Query(description="default: the latest")] = None
                   ) -> ManifestRead:
     return ManifestRead.of(services.rigs.manifest(rig, version))
 

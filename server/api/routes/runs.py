@@ -5,23 +5,31 @@ import math
 import zipfile
 from typing import Annotated, Iterator, Literal
 
-from fastapi import APIRouter, Depends, HTTPException, Path, Query, Request, Response, status
-from fastapi.responses import FileResponse, PlainTextResponse, StreamingResponse
+from fastapi import APIRouter, Depends, HTTPException, Query, Request, Response, status
+from fastapi.responses import PlainTextResponse, StreamingResponse
 from fastapi.security import HTTPAuthorizationCredentials
 
 from server.api.deps import ServicesDep, UserDep, bearer_scheme, require_user
 from server.core.domain import TokenInfo
 from server.services.live_proxy import live_url
 from server.services.recording_links import recording_link
+from server.api.byte_ranges import RangedFileResponse
 from server.api.errors import ERRORS, ErrorRead
+from server.api.schemas.bounds import Count, Id
 from server.api.schemas.runs import (MetricSeriesRead, MetricsRead, RunListedRead, RunPage, RunRead, RunState,
                                     RunStatesRead)
 from server.core.run_states import LEASED
 
 router = APIRouter(prefix="/api/runs", tags=["runs"], responses=ERRORS)
-RunId = Annotated[int, Path(ge=1, le=2**31 - 1)]
+RunId = Id
 NOT_FOUND = {404: {"model": ErrorRead, "description": "no such run, or it has not produced this yet"}}
 WRONG_STATE = {409: {"model": ErrorRead, "description": "the run is in a state this move does not start from"}}
+
+
+def ranges(media_type: str) -> dict:
+    """A stored file's answers to a Range header (server/api/byte_ranges.py), for the OpenAPI document."""
+    return {206: {"content": {media_type: {}}, "description": "the range asked (HTTP Range)"},
+            416: {"description": "the range starts past the end"}}
 
 
 def _files(services):
@@ -33,9 +41,9 @@ def _files(services):
 
 @router.get("", response_model=RunPage)
 def list_runs(services: ServicesDep, _: UserDep,
-              comparison: Annotated[int | None, Query(ge=1, le=2**31 - 1)] = None,
+              comparison: Id | None = None,
               state: Annotated[RunState | None, Query(description="only runs in this state")] = None,
-              cursor: Annotated[int | None, Query(ge=0, le=2**31 - 1, description="next_cursor of the previous "
+              cursor: Annotated[Count | None, Query(description="next_cursor of the previous "
                                                   "page")] = None,
               limit: Annotated[int, Query(ge=1, le=1000)] = 100) -> RunPage:
     """Runs in id order, a page at a time, each with its last loss, iteration and evaluation IoU and
@@ -137,7 +145,7 @@ def recording_reader(run: RunId, services: ServicesDep,
     return require_user(current_token(services, credentials))
 
 
-Segment = Annotated[int | None, Query(ge=0, le=2**31 - 1, description="one attempt's segment alone (a "
+Segment = Annotated[Count | None, Query(description="one attempt's segment alone (a "
                                       "complete .rrd with its own footer); default all, concatenated")]
 RECORDING_ANSWERS = {200: {"content": {"application/octet-stream": {}}, "description": "the whole .rrd"},
                      206: {"content": {"application/octet-stream": {}}, "description": "the range asked"},
@@ -200,13 +208,15 @@ def _recording(run: int, request: Request, services, segment: int | None) -> Res
 
 @router.get("/{run}/checkpoint", response_class=Response,
             responses={200: {"content": {"application/octet-stream": {}}, "description": "the latest checkpoint "
-                             "(torch.load-able dict; X-Checkpoint-Iteration names its iteration)"}, **NOT_FOUND})
+                             "(torch.load-able dict; X-Checkpoint-Iteration names its iteration)"},
+                       **ranges("application/octet-stream"),
+                       **NOT_FOUND})
 def run_checkpoint(run: RunId, services: ServicesDep, _: UserDep) -> Response:
     services.runs.get(run)
     latest = _files(services).latest_checkpoint(run)
     if latest is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"run {run} has no checkpoint yet")
-    return FileResponse(services.blobs.path(latest.sha256), media_type="application/octet-stream",
+    return RangedFileResponse(services.blobs.path(latest.sha256), media_type="application/octet-stream",
                         filename=f"run-{run}-checkpoint-{latest.iteration}.pt",
                         headers={"ETag": f'"{latest.sha256}"', "X-Checkpoint-Iteration": str(latest.iteration)})
 
@@ -221,7 +231,8 @@ def run_log(run: RunId, services: ServicesDep, _: UserDep) -> Response:
 @router.get("/{run}/predictions", response_class=Response,
             responses={200: {"content": {"application/zip": {}, "application/json": {}},
                              "description": "zip: masks/<camera>/<frame>.png (0/255) and predictions.json; "
-                                            "coco: the COCO JSON (compressed RLE) alone"}, **NOT_FOUND})
+                                            "coco: the COCO JSON (compressed RLE) alone"}, **ranges("application/zip"),
+                       **NOT_FOUND})
 def run_predictions(run: RunId, services: ServicesDep, _: UserDep,
                     format: Annotated[Literal["zip", "coco"], Query(description="zip of PNG masks, or COCO RLE "
                                                                     "JSON")] = "zip") -> Response:
@@ -235,7 +246,7 @@ def run_predictions(run: RunId, services: ServicesDep, _: UserDep,
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"run {run} has no predictions (state {record.state}; a "
                                                        "worker uploads them when the run succeeds)")
     if format == "zip":
-        return FileResponse(services.blobs.path(sha), media_type="application/zip",
+        return RangedFileResponse(services.blobs.path(sha), media_type="application/zip",
                             filename=f"run-{run}-predictions.zip", headers={"ETag": f'"{sha}"'})
     archive = zipfile.ZipFile(services.blobs.path(sha))
     try:

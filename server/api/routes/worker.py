@@ -19,6 +19,7 @@ from server.core.domain import NotFound, TokenInfo
 from server.services.live_proxy import live_url
 from server.api.errors import ERRORS, ErrorRead
 from server.api.middleware import DRAIN_BYTES
+from server.api.schemas.bounds import ByteOffset, Count, Id, Iteration
 from server.api.schemas.worker import (CheckpointRefRead, CheckpointStored, ChunkRead, ClaimRead, ClaimRequest,
                                    HeartbeatRead, LeaseBody, LogTail, MetricBatch, MetricBatchRead, PredictionsStored, RunResult,
                                    RunStateRead, WorkerRead, WorkerRegister)
@@ -139,7 +140,7 @@ def claim(body: ClaimRequest, request: Request, services: ServicesDep, store: St
 
 
 @router.post("/runs/{run}/heartbeat", response_model=HeartbeatRead)
-def heartbeat(run: int, body: LeaseBody, services: ServicesDep, store: StoreDep, token: WorkerDep) -> HeartbeatRead:
+def heartbeat(run: Id, body: LeaseBody, services: ServicesDep, store: StoreDep, token: WorkerDep) -> HeartbeatRead:
     """Renew the lease. ``state: cancelled`` tells the worker to stop (it then writes nothing more)."""
     _own_worker(store, token, body.worker)
     state = services.runs.heartbeat(run, body.worker, body.attempt, services.settings.lease_seconds)
@@ -147,7 +148,7 @@ def heartbeat(run: int, body: LeaseBody, services: ServicesDep, store: StoreDep,
 
 
 @router.post("/runs/{run}/metrics", response_model=MetricBatchRead)
-def add_metrics(run: int, body: MetricBatch, store: StoreDep, token: WorkerDep) -> MetricBatchRead:
+def add_metrics(run: Id, body: MetricBatch, store: StoreDep, token: WorkerDep) -> MetricBatchRead:
     """A batch of points; a (name, iteration) already stored is kept as it was (a replay after resume)."""
     _own_worker(store, token, body.worker)
     stored = store.add_metrics(run, body.worker, body.attempt,
@@ -157,9 +158,9 @@ def add_metrics(run: int, body: MetricBatch, store: StoreDep, token: WorkerDep) 
 
 @router.put("/runs/{run}/recording/{segment}", response_model=ChunkRead,
             openapi_extra={"requestBody": {"content": {"application/octet-stream": {}}, "required": True}})
-async def put_recording_chunk(run: int, segment: int, request: Request, services: ServicesDep, store: StoreDep,
-                              token: WorkerDep, worker: Annotated[int, Query()], attempt: Annotated[int, Query()],
-                              offset: Annotated[int, Query(ge=0)]) -> ChunkRead:
+async def put_recording_chunk(run: Id, segment: Count, request: Request, services: ServicesDep, store: StoreDep,
+                              token: WorkerDep, worker: Annotated[Id, Query()], attempt: Annotated[Count, Query()],
+                              offset: Annotated[ByteOffset, Query()]) -> ChunkRead:
     """Bytes ``offset`` .. of the attempt's ``.rrd`` (segment = attempt). Re-sending a stored chunk is
     accepted; other bytes at a stored offset, or a gap, answer 409 with the segment's length."""
     async with leased_body(request, services, store, token, run, worker, attempt, "application/octet-stream",
@@ -170,9 +171,9 @@ async def put_recording_chunk(run: int, segment: int, request: Request, services
 
 @router.put("/runs/{run}/checkpoint", response_model=CheckpointStored,
             openapi_extra={"requestBody": {"content": {"application/octet-stream": {}}, "required": True}})
-async def put_checkpoint(run: int, request: Request, services: ServicesDep, store: StoreDep, token: WorkerDep,
-                         worker: Annotated[int, Query()], attempt: Annotated[int, Query()],
-                         iteration: Annotated[int, Query(ge=1)]) -> CheckpointStored:
+async def put_checkpoint(run: Id, request: Request, services: ServicesDep, store: StoreDep, token: WorkerDep,
+                         worker: Annotated[Id, Query()], attempt: Annotated[Count, Query()],
+                         iteration: Annotated[Iteration, Query()]) -> CheckpointStored:
     """A checkpoint file (crossview.train.checkpoint) after ``iteration``; the latest resumes the run."""
     async with leased_body(request, services, store, token, run, worker, attempt, "application/octet-stream",
                            services.settings.max_upload_bytes) as data:
@@ -182,8 +183,8 @@ async def put_checkpoint(run: int, request: Request, services: ServicesDep, stor
 
 @router.put("/runs/{run}/predictions", response_model=PredictionsStored,
             openapi_extra={"requestBody": {"content": {"application/zip": {}}, "required": True}})
-async def put_predictions(run: int, request: Request, services: ServicesDep, store: StoreDep, token: WorkerDep,
-                          worker: Annotated[int, Query()], attempt: Annotated[int, Query()]) -> PredictionsStored:
+async def put_predictions(run: Id, request: Request, services: ServicesDep, store: StoreDep, token: WorkerDep,
+                          worker: Annotated[Id, Query()], attempt: Annotated[Count, Query()]) -> PredictionsStored:
     """The run's predicted masks (``crossview predict``'s folder as a zip); the result names its sha256."""
     async with leased_body(request, services, store, token, run, worker, attempt, "application/zip",
                            services.settings.max_upload_bytes) as data:
@@ -193,7 +194,7 @@ async def put_predictions(run: int, request: Request, services: ServicesDep, sto
 
 
 @router.put("/runs/{run}/log", status_code=status.HTTP_204_NO_CONTENT)
-def put_log(run: int, body: LogTail, store: StoreDep, token: WorkerDep) -> Response:
+def put_log(run: Id, body: LogTail, store: StoreDep, token: WorkerDep) -> Response:
     """The tail of the worker's log of this run (the server keeps the last 64 KiB)."""
     _own_worker(store, token, body.worker)
     store.set_log_tail(run, body.worker, body.attempt, body.text)
@@ -201,7 +202,7 @@ def put_log(run: int, body: LogTail, store: StoreDep, token: WorkerDep) -> Respo
 
 
 @router.post("/runs/{run}/release", response_model=RunStateRead)
-def release(run: int, body: LeaseBody, store: StoreDep, token: WorkerDep) -> RunStateRead:
+def release(run: Id, body: LeaseBody, store: StoreDep, token: WorkerDep) -> RunStateRead:
     """Give the run back to the queue now (a worker shutting down); it resumes from its last checkpoint."""
     _own_worker(store, token, body.worker)
     state = store.release(run, body.worker, body.attempt)
@@ -209,7 +210,7 @@ def release(run: int, body: LeaseBody, store: StoreDep, token: WorkerDep) -> Run
 
 
 @router.post("/runs/{run}/result", response_model=RunStateRead)
-def finish(run: int, body: RunResult, services: ServicesDep, store: StoreDep, token: WorkerDep) -> RunStateRead:
+def finish(run: Id, body: RunResult, services: ServicesDep, store: StoreDep, token: WorkerDep) -> RunStateRead:
     """The run's end: ``succeeded`` with its result, or ``failed`` with the traceback's tail."""
     _own_worker(store, token, body.worker)
     record = services.runs.finish(run, body.worker, body.attempt, body.state, result=body.result,

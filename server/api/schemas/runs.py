@@ -7,6 +7,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from server.api.schemas.bounds import RigKey
 from server.core.domain import RunRecord
 from server.core.run_states import FINAL, INITIAL, LEASED, STATES, TRANSITIONS
 
@@ -39,7 +40,7 @@ class ComparisonCreate(BaseModel):
     draws them, from ``label_pool``) or explicit ``cells``."""
 
     model_config = ConfigDict(extra="forbid")
-    rig: Annotated[str, Field(min_length=1, max_length=100, description="rig id or name; its latest manifest")]
+    rig: Annotated[RigKey, Field(description="rig id or name; its latest manifest")]
     name: Annotated[str, Field(max_length=255)] = ""
     base_spec: dict[str, Any] = Field(default_factory=dict, description="ExperimentSpec fields (docs/spec.md) "
                                       "shared by every cell; not name, rig, method or the labels")

@@ -6,6 +6,7 @@ from typing import Annotated, Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 from crossview.wire import CheckpointRef, Claim
+from server.api.schemas.bounds import Count, Id, MAX_INT
 from server.api.schemas.names import MetricName, Name
 from server.core.run_states import WORKER_ENDS, RunState
 
@@ -33,7 +34,7 @@ class WorkerRead(BaseModel):
 
 class ClaimRequest(BaseModel):
     model_config = ConfigDict(extra="forbid")
-    worker: int
+    worker: Id
 
 
 # The claim's shape is crossview/wire.py's, the one the worker parses the reply with; these two
@@ -52,8 +53,8 @@ class LeaseBody(BaseModel):
     """Who writes: the worker and the attempt it holds."""
 
     model_config = ConfigDict(extra="forbid")
-    worker: int
-    attempt: int
+    worker: Id
+    attempt: Count
 
 
 class HeartbeatRead(BaseModel):
@@ -64,7 +65,7 @@ class HeartbeatRead(BaseModel):
 class MetricPointIn(BaseModel):
     model_config = ConfigDict(extra="forbid")
     name: MetricName
-    iteration: Annotated[int, Field(ge=0)]
+    iteration: Annotated[int, Field(ge=0, le=MAX_INT)]
     value: Annotated[float, Field(allow_inf_nan=True)]
 
 
