@@ -210,10 +210,15 @@ def test_a_worker_token_cannot_create_or_read_comparisons(api, rig):
     assert api.get("/api/comparisons", headers=headers).status_code == 403
 
 
-def test_a_rig_id_past_the_integer_range_is_not_found(api):
+def test_a_rig_id_past_the_integer_range_is_refused(api):
+    """422 naming the field, as every id out of range (issue 20 point 7, docs/security/bounds.md; it
+    was 404 before ids were bounded where they are parsed, and a SQLite overflow before that)."""
     huge = "9" * 30
-    for reply in (api.post("/api/comparisons", json={"rig": huge, "labeled": [1]}), api.get(f"/api/rigs/{huge}")):
-        assert (reply.status_code, reply.json()) == (404, {"detail": f"rig '{huge}' not found"})
+    msg = f"Value error, a rig id is 1 to 2147483647, got '{huge}'"
+    for reply, loc in ((api.post("/api/comparisons", json={"rig": huge, "labeled": [1]}), ["body", "rig"]),
+                       (api.get(f"/api/rigs/{huge}"), ["path", "rig"])):
+        assert reply.status_code == 422
+        assert [(e["loc"], e["msg"]) for e in reply.json()["detail"]] == [(loc, msg)]
 
 
 def test_two_bad_spec_fields_answer_one_entry_each_at_its_field(api, rig):
