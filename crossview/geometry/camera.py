@@ -22,12 +22,13 @@ from crossview.names import name_problem, NAME_RULE, shown
 # [s1 s2 s3 s4 [tx ty]]]]). Any other count is an unknown model.
 OPENCV_DIST_LENGTHS = (0, 4, 5, 8, 12, 14)
 ROTATION_TOLERANCE = 1e-6
+MAX_SIDE = 2**31 - 1  # an image's width or height: the store's integer columns (docs/security/bounds.md)
 
 
 def _as_matrix(value, shape: tuple[int, ...], camera: str, name: str) -> np.ndarray:
     try:
         array = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, OverflowError) as exc:  # OverflowError: an int past a float's range
         raise CalibrationError(camera, name, f"not numeric ({exc})") from None
     if array.shape != shape:
         # Accept a flat list of the right size (many formats store matrices row-major flat).
@@ -83,7 +84,10 @@ class Camera:
         R = _as_matrix(self.R, (3, 3), name, "R")
         check_rotation(R, name)
         t = _as_matrix(self.t, (3,), name, "t")
-        dist = np.asarray(self.dist if self.dist is not None else [], dtype=np.float64).reshape(-1)
+        try:
+            dist = np.asarray(self.dist if self.dist is not None else [], dtype=np.float64).reshape(-1)
+        except (TypeError, ValueError, OverflowError) as exc:
+            raise CalibrationError(name, "dist", f"not numeric ({exc})") from None
         if dist.size not in OPENCV_DIST_LENGTHS:
             raise CalibrationError(
                 name, "dist", f"unknown distortion model: {dist.size} coefficients "
@@ -92,9 +96,13 @@ class Camera:
             raise CalibrationError(name, "dist", "contains NaN or infinite values")
         for axis in ("width", "height"):
             value = getattr(self, axis)
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer, float)) \
-                    or not float(value).is_integer() or value <= 0:
-                raise CalibrationError(name, axis, f"image size must be a positive integer, got {value!r}")
+            # Compared before float(): float() of an int past a float's range raises OverflowError.
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer, float)) or not 0 < value <= MAX_SIDE \
+                    or not float(value).is_integer():
+                shown_value = (f"a {value.bit_length()}-bit integer" if isinstance(value, int) and
+                               value.bit_length() > 256 else repr(value))
+                raise CalibrationError(name, axis, f"image size must be a positive integer up to {MAX_SIDE}, got "
+                                                   f"{shown_value}")
             object.__setattr__(self, axis, int(value))
         if np.all(dist == 0):
             dist = np.zeros(0)

@@ -19,8 +19,11 @@ class ROI:
     max: np.ndarray
 
     def __post_init__(self) -> None:
-        lo = np.asarray(self.min, dtype=np.float64).reshape(-1)
-        hi = np.asarray(self.max, dtype=np.float64).reshape(-1)
+        try:
+            lo = np.asarray(self.min, dtype=np.float64).reshape(-1)
+            hi = np.asarray(self.max, dtype=np.float64).reshape(-1)
+        except (TypeError, ValueError, OverflowError) as exc:  # OverflowError: an int past a float's range
+            raise CalibrationError(None, "roi", f"not numeric ({exc})") from None
         if lo.shape != (3,) or hi.shape != (3,):
             raise CalibrationError(None, "roi", f"min and max must be 3-vectors, got {lo.shape} and {hi.shape}")
         if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):

@@ -2,9 +2,13 @@
 stores and services raise domain errors, HTTPException is raised in the API layer only)."""
 from __future__ import annotations
 
+import json
+import math
 from typing import Any
 
 from fastapi import FastAPI, Request, status
+from fastapi.encoders import jsonable_encoder
+from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel
 
@@ -35,6 +39,19 @@ def _answer(code: int, detail) -> JSONResponse:
     return JSONResponse({"detail": detail}, status_code=code)
 
 
+def _json_safe(value: Any) -> Any:
+    """``value`` with every non-finite float as its JSON text (``"Infinity"``, ``"NaN"``): a 422
+    echoes the input, and JSON has no Infinity (JSON's ``1e999`` parses to inf, and the answer
+    that echoed it raised ValueError: a 500; docs/security/bounds.md)."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return json.dumps(value)
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    return value
+
+
 def install(app: FastAPI) -> None:
     """Answer every domain error a route lets through with its status (by class or base class: a
     subclass such as the rig store's ManifestRace, a Conflict, is its base's answer) and its
@@ -46,6 +63,11 @@ def install(app: FastAPI) -> None:
     async def blob_too_large(request: Request, exc: Exception) -> JSONResponse:
         return _answer(status.HTTP_413_CONTENT_TOO_LARGE, f"upload {exc}")
 
+    async def validation_error(request: Request, exc: Exception) -> JSONResponse:
+        # FastAPI's own answer (422, the errors with their location), made JSON-safe.
+        return _answer(status.HTTP_422_UNPROCESSABLE_CONTENT, _json_safe(jsonable_encoder(exc.errors())))
+
     for kind in STATUS:
         app.add_exception_handler(kind, domain_error)
+    app.add_exception_handler(RequestValidationError, validation_error)
     app.add_exception_handler(BlobTooLarge, blob_too_large)

@@ -111,8 +111,11 @@ def read_uploaded_calibration(services: Services, uploads: Sequence[Upload], for
             return read_calibration(target, format=format, **options)
         except CalibrationError as exc:
             raise Invalid(_client_names(str(exc), tmp, names)) from None
-        except (CrossviewError, ValueError, KeyError, TypeError, IndexError, UnicodeDecodeError) as exc:
+        except (CrossviewError, ValueError, KeyError, TypeError, IndexError, UnicodeDecodeError,
+                OverflowError) as exc:
             raise Invalid(f"calibration: {_client_names(str(exc), tmp, names)}") from None
+        except RecursionError:  # JSON nested deeper than the parser goes (no JSONDecodeError)
+            raise Invalid(f"calibration: {', '.join(names.values())}: nested too deeply") from None
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 

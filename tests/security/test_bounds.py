@@ -99,6 +99,58 @@ def test_the_rig_key_is_refused_by_a_crossview_serve_process(settings):
                                                                        ["body", "rig"]]
 
 
+# ------------------------------------------------------------------------------ numbers in rig.json and rig bodies
+def _rig_json_with(synth_folder, change) -> bytes:
+    data = json.loads((synth_folder / "rig.json").read_text())
+    change(data)
+    return json.dumps(data).encode()
+
+
+@pytest.mark.parametrize("change, detail", [
+    (lambda d: d["cameras"][0].update(width=2**70),
+     f"camera 'cam00' in rig.json: field 'width': image size must be a positive integer up to {MAX_ID}, got {2**70}"),
+    (lambda d: d["cameras"][0].update(height=10**400),
+     f"camera 'cam00' in rig.json: field 'height': image size must be a positive integer up to {MAX_ID}, got a "
+     f"1329-bit integer"),
+    (lambda d: d["cameras"][0].update(dist=[10**400, 0, 0, 0]),
+     "camera 'cam00' in rig.json: field 'dist': not numeric (int too large to convert to float)"),
+    (lambda d: d["cameras"][0]["t"].__setitem__(0, 10**400),
+     "camera 'cam00' in rig.json: field 't': not numeric (int too large to convert to float)"),
+    (lambda d: d["roi"]["min"].__setitem__(0, 10**400),
+     "calibration: field 'roi': not numeric (int too large to convert to float)"),
+], ids=["width-2**70", "height-10**400", "dist-10**400", "t-10**400", "roi-10**400"])
+def test_numbers_out_of_range_in_rig_json_are_refused(api, synth_folder, change, detail):
+    rig = create_rig(api, "dome")
+    with unchanged(api.services):
+        reply = api.post(f"/api/rigs/{rig['id']}/calibration",
+                         files=[("files", ("rig.json", _rig_json_with(synth_folder, change), "application/json"))])
+    assert (reply.status_code, reply.json()["detail"]) == (422, detail)
+
+
+def test_rig_json_nested_deeper_than_the_parser_goes_is_refused(api):
+    rig = create_rig(api, "dome")
+    text = '{"cameras": ' + "[" * 100_000 + "]" * 100_000 + "}"
+    with unchanged(api.services):
+        reply = api.post(f"/api/rigs/{rig['id']}/calibration",
+                         files=[("files", ("rig.json", text.encode(), "application/json"))])
+    assert (reply.status_code, reply.json()["detail"]) == (422, "calibration: rig.json: nested too deeply")
+
+
+@pytest.mark.parametrize("number, shown", [("1e999", "Infinity"), ("-1e999", "-Infinity")])
+def test_an_infinite_roi_in_a_rig_body_is_refused_and_its_input_shown(api, number, shown):
+    """JSON's 1e999 is Python's inf: the 422 echoing it was itself a 500 (JSON has no Infinity)."""
+    create_rig(api, "dome")
+    body = '{"roi": {"min": [%s, 0, 0], "max": [1, 1, 1]}}' % number
+    with unchanged(api.services):
+        replies = [api.patch("/api/rigs/dome", content=body, headers={"Content-Type": "application/json"}),
+                   api.post("/api/rigs", content=body.replace('{"roi"', '{"name": "d2", "roi"'),
+                            headers={"Content-Type": "application/json"})]
+    for reply in replies:
+        assert reply.status_code == 422, reply.text
+        assert [(e["loc"], e["msg"], e["input"]) for e in reply.json()["detail"]] == [
+            (["body", "roi", "min", 0], "Input should be a finite number", shown)]
+
+
 # ------------------------------------------------------------------------------ frames, versions
 @pytest.fixture
 def loaded(api, synth_folder):
