@@ -2,6 +2,7 @@
 stores and services raise domain errors, HTTPException is raised in the API layer only)."""
 from __future__ import annotations
 
+import json
 import math
 from typing import Any
 
@@ -39,12 +40,14 @@ def _answer(code: int, detail) -> JSONResponse:
 
 
 def _json_safe(value: Any) -> Any:
-    """JSON has no NaN or infinity: a refused non-finite number is echoed as its name ("nan", "inf")."""
+    """``value`` with every non-finite float as its JSON text (``"Infinity"``, ``"NaN"``): a 422
+    echoes the input, and JSON has no Infinity (JSON's ``1e999`` parses to inf, and the answer
+    that echoed it raised ValueError: a 500; docs/security/bounds.md)."""
     if isinstance(value, float) and not math.isfinite(value):
-        return str(value)
+        return json.dumps(value)
     if isinstance(value, dict):
         return {k: _json_safe(v) for k, v in value.items()}
-    if isinstance(value, list):
+    if isinstance(value, (list, tuple)):
         return [_json_safe(v) for v in value]
     return value
 
@@ -60,12 +63,12 @@ def install(app: FastAPI) -> None:
     async def blob_too_large(request: Request, exc: Exception) -> JSONResponse:
         return _answer(status.HTTP_413_CONTENT_TOO_LARGE, f"upload {exc}")
 
-    async def invalid_request(request: Request, exc: RequestValidationError) -> JSONResponse:
-        # FastAPI's own answer, except that a refused NaN or Infinity (echoed in each error's
-        # "input") cannot make the 422 itself fail to render (a 500: issue 20, point 4).
+    async def validation_error(request: Request, exc: Exception) -> JSONResponse:
+        # FastAPI's own answer (422, the errors with their location), made JSON-safe: a refused NaN
+        # or Infinity echoed in an error's "input" cannot make the 422 itself a 500 (issue 20, points 4, 7).
         return _answer(status.HTTP_422_UNPROCESSABLE_CONTENT, _json_safe(jsonable_encoder(exc.errors())))
 
     for kind in STATUS:
         app.add_exception_handler(kind, domain_error)
+    app.add_exception_handler(RequestValidationError, validation_error)
     app.add_exception_handler(BlobTooLarge, blob_too_large)
-    app.add_exception_handler(RequestValidationError, invalid_request)
