@@ -29,6 +29,12 @@ SUBCOMMANDS = [
 ]
 
 
+# The optional dependencies' top-level modules -> the extra that installs them (pyproject.toml):
+# `crossview serve` on a worker-only install names the missing extra instead of a bare traceback.
+EXTRA_OF_MODULE = {"fastapi": "server", "starlette": "server", "uvicorn": "server", "sqlalchemy": "server",
+                   "alembic": "server", "multipart": "server", "python_multipart": "server", "psycopg": "postgres"}
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="crossview", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -45,6 +51,13 @@ def main(argv: list[str] | None = None) -> int:
         return int(args._run(args) or 0)
     except (ValueError, FileNotFoundError) as exc:
         print(f"crossview {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except ModuleNotFoundError as exc:
+        extra = EXTRA_OF_MODULE.get((exc.name or "").partition(".")[0])
+        if extra is None:
+            raise
+        print(f"crossview {args.command}: error: {exc.name} is not installed; it comes with crossview's "
+              f"{extra} extra: pip install 'crossview[{extra}]'", file=sys.stderr)
         return 2
 
 

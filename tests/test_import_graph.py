@@ -135,11 +135,18 @@ class ImportGraph:
         return [start, *reversed(path[1:]), start]
 
 
-PACKAGES = ("crossview", "server", "worker")
+# Each top-level folder and the package it is imported as (pyproject.toml's package-dir; the
+# checkout maps the same names, crossview/__init__.py).
+PACKAGES = {"crossview": "crossview", "server": "server", "worker": "worker"}
+LIBRARY, SERVER, WORKER = PACKAGES["crossview"], PACKAGES["server"], PACKAGES["worker"]
+
+
+def graph_of(root: Path) -> ImportGraph:
+    return ImportGraph(*((root / folder, package) for folder, package in PACKAGES.items()))
 
 
 def project_graph() -> ImportGraph:
-    return ImportGraph(*((REPO / name, name) for name in PACKAGES))
+    return graph_of(REPO)
 
 
 def test_the_project_has_no_import_cycle():
@@ -210,25 +217,31 @@ def layer_of(module: str) -> int | None:
     return None
 
 
+def package_of(module: str) -> str:
+    """SERVER, WORKER or LIBRARY: the server and the worker may live inside the library's package."""
+    return next(p for p in (SERVER, WORKER, LIBRARY) if under(module, p))
+
+
 def forbidden_edges(graph: ImportGraph) -> list[str]:
     """Every import that runs against the arrows, as 'importer -> imported: why'."""
     found = []
     for module, targets in graph.edges.items():
         for target in targets:
             why = None
-            if under(module, "server") and under(target, "server"):
-                mine, theirs = layer_of(module), layer_of(target)
-                if mine is None or theirs is None:
+            mine, theirs = package_of(module), package_of(target)
+            if mine == theirs == SERVER:
+                low, high = layer_of(module), layer_of(target)
+                if low is None or high is None:
                     why = "every server module lives in a layer's folder"
-                elif theirs > mine:
-                    why = f"{SERVER_LAYERS[mine]} imports the layer above it, {SERVER_LAYERS[theirs]}"
-            elif under(module, "server") and under(target, "worker"):
+                elif high > low:
+                    why = f"{SERVER_LAYERS[low]} imports the layer above it, {SERVER_LAYERS[high]}"
+            elif (mine, theirs) == (SERVER, WORKER):
                 why = "the server never imports the worker"
-            elif under(module, "server") and under(target, "crossview") and not under(target, SERVER_MAY_USE):
+            elif (mine, theirs) == (SERVER, LIBRARY) and not under(target, SERVER_MAY_USE):
                 why = "the server uses the library's geometry, formats and specs only, never its training"
-            elif under(module, "worker") and under(target, "server"):
+            elif (mine, theirs) == (WORKER, SERVER):
                 why = "the worker talks to the server over HTTP only"
-            elif under(module, "crossview") and under(target, ("server", "worker")):
+            elif mine == LIBRARY and theirs in (SERVER, WORKER):
                 if module != COMMAND_LINE or not under(target, ENTRY_POINTS):
                     why = "the library imports neither server nor worker (but its command line their entry points)"
             if why:
@@ -257,7 +270,7 @@ def test_the_layer_rule_finds_upward_and_cross_package_edges(tmp_path):
         "server/core/uses.py": "from crossview.train import loop\nimport server.loose\n",
     }
     write_package(tmp_path, files)
-    graph = ImportGraph(*((tmp_path / name, name) for name in PACKAGES))
+    graph = graph_of(tmp_path)
     assert forbidden_edges(graph) == [
         "crossview.cli -> server.api.app: the library imports neither server nor worker (but its command line their entry points)",
         "server.api.app -> worker.job: the server never imports the worker",

@@ -16,6 +16,8 @@ from sqlalchemy import Engine, create_engine, event
 from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session, sessionmaker
 
+# Beside the server package, as web/ is: the repository's migrations/ in a checkout,
+# crossview/migrations (env.py, versions, the template as package data) when installed.
 MIGRATIONS = Path(__file__).resolve().parents[2] / "migrations"
 
 

@@ -15,6 +15,8 @@ from fastapi.staticfiles import StaticFiles
 
 from server.api.deps import ServicesDep
 
+# Beside the server package, in both layouts (docs/architecture.md "Packaging"): the repository's
+# top-level web/ in a checkout, crossview/web (package data) in an installed crossview.
 WEB_DIR = Path(__file__).resolve().parents[3] / "web"
 mimetypes.add_type("application/wasm", ".wasm")
 mimetypes.add_type("text/javascript", ".js")
