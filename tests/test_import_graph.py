@@ -271,11 +271,11 @@ def test_the_layer_rule_finds_upward_and_cross_package_edges(tmp_path):
     }
     write_package(tmp_path, files)
     graph = graph_of(tmp_path)
-    assert forbidden_edges(graph) == [
+    assert forbidden_edges(graph) == sorted([
         "crossview.cli -> server.api.app: the library imports neither server nor worker (but its command line their entry points)",
         "server.api.app -> worker.job: the server never imports the worker",
         "server.core.uses -> crossview.train.loop: the server uses the library's geometry, formats and specs only, never its training",
         "server.core.uses -> server.loose: every server module lives in a layer's folder",
         "server.store.runs -> server.api.app: server.store imports the layer above it, server.api",
         "worker.job -> server.store.runs: the worker talks to the server over HTTP only",
-    ]
+    ])
