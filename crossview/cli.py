@@ -67,6 +67,12 @@ class _Version(argparse.Action):
         parser.exit()
 
 
+# The optional dependencies' top-level modules -> the extra that installs them (pyproject.toml):
+# `crossview serve` on a worker-only install names the missing extra instead of a bare traceback.
+EXTRA_OF_MODULE = {"fastapi": "server", "starlette": "server", "uvicorn": "server", "sqlalchemy": "server",
+                   "alembic": "server", "multipart": "server", "python_multipart": "server", "psycopg": "postgres"}
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="crossview", description=__doc__.split("\n\n")[0])
     parser.add_argument("--version", action=_Version, help="print crossview's version and exit")
@@ -91,6 +97,15 @@ def main(argv: list[str] | None = None) -> int:
             # still says what it was.
             print(f"crossview {args.command}: error: {exc or type(exc).__name__}", file=sys.stderr)
             return args._failure
+        except ModuleNotFoundError as exc:
+            # A worker-only install running `crossview serve`: name the extra, not a traceback.
+            # A usage error (2): the command needs an install this one is not.
+            extra = EXTRA_OF_MODULE.get((exc.name or "").partition(".")[0])
+            if extra is None:
+                raise
+            print(f"crossview {args.command}: error: {exc.name} is not installed; it comes with crossview's "
+                  f"{extra} extra: pip install 'crossview[{extra}]'", file=sys.stderr)
+            return USAGE
     except KeyboardInterrupt:
         # Ctrl-C is the user's, not a failure to explain: no traceback, the shell's 128 + SIGINT.
         print("\ncrossview: interrupted", file=sys.stderr)
