@@ -58,9 +58,9 @@ def recording_pieces(folder: Path, run: str, iterations) -> tuple[object, list[b
 
 
 def bench_recording(chunks: int, resumed: bool) -> dict:
-    from server.services.recordings import served
-    from server.store.blobs import BlobStore
-    from server.store.worker_runs import ChunkRef
+    from crossview.server.services.recordings import served
+    from crossview.server.store.blobs import BlobStore
+    from crossview.server.store.worker_runs import ChunkRef
 
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
@@ -102,8 +102,8 @@ def bench_recording(chunks: int, resumed: bool) -> dict:
 
 
 def fake_blobs(services, count: int, tag: str) -> list[str]:
-    from server.store.blobs import StagedBlob
-    from server.store.common import record_blobs
+    from crossview.server.store.blobs import StagedBlob
+    from crossview.server.store.common import record_blobs
 
     shas = [f"{tag}{k:0{64 - len(tag)}x}" for k in range(count)]
     with services.db.write() as s:
@@ -116,11 +116,11 @@ def bench_manifest(cameras: int, frames: int) -> dict:
     from sqlalchemy import func, select
 
     from crossview.geometry import Camera
-    from server.core.domain import ImageEntry, MaskEntry
-    from server.core.settings import Settings
-    from server.services.container import Services
-    from server.store.models import Camera as CameraRow, Image, Mask
-    from server.store.rigs import ManifestChange
+    from crossview.server.core.domain import ImageEntry, MaskEntry
+    from crossview.server.core.settings import Settings
+    from crossview.server.services.container import Services
+    from crossview.server.store.models import Camera as CameraRow, Image, Mask
+    from crossview.server.store.rigs import ManifestChange
 
     with tempfile.TemporaryDirectory() as tmp:
         services = Services.open(Settings(data_dir=Path(tmp) / "data"))
@@ -155,11 +155,11 @@ def bench_collector(count: int) -> dict:
     import numpy as np
 
     from crossview.geometry import Camera
-    from server.core.domain import ImageEntry
-    from server.core.settings import Settings
-    from server.services.container import Services
-    from server.store.blob_gc import BlobCollector
-    from server.store.rigs import ManifestChange
+    from crossview.server.core.domain import ImageEntry
+    from crossview.server.core.settings import Settings
+    from crossview.server.services.container import Services
+    from crossview.server.store.blob_gc import BlobCollector
+    from crossview.server.store.rigs import ManifestChange
 
     with tempfile.TemporaryDirectory() as tmp:
         services = Services.open(Settings(data_dir=Path(tmp) / "data"))
@@ -167,7 +167,7 @@ def bench_collector(count: int) -> dict:
             staged = [services.blobs.stage_bytes(f"blob {k}".encode(), "image/png") for k in range(count)]
             with services.blobs.publishing(staged):
                 pass
-            from server.store.common import record_blobs
+            from crossview.server.store.common import record_blobs
 
             with services.db.write() as s:
                 record_blobs(s, staged)

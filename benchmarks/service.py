@@ -78,9 +78,9 @@ def bench_backend(backend: str, database_url: str, work: Path, requests: int) ->
     import httpx
 
     from crossview.train.spec import ExperimentSpec
-    from server.services.container import Services
-    from server.core.settings import Settings
-    from server.store.runs import NewRun
+    from crossview.server.services.container import Services
+    from crossview.server.core.settings import Settings
+    from crossview.server.store.runs import NewRun
 
     data_dir = work / "data"
     rows = []

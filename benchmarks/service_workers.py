@@ -65,7 +65,7 @@ class Server:
     def __init__(self, settings):
         import uvicorn
 
-        from server.api.app import create_app
+        from crossview.server.api.app import create_app
 
         self.app = create_app(settings)
         self.sock = socket.socket()
@@ -99,7 +99,7 @@ def wait(predicate, timeout: float = 600, interval: float = 0.01):
 
 
 def queue(services, rig_id: int, spec: dict, method: str = "cross") -> int:
-    from server.store.runs import NewRun
+    from crossview.server.store.runs import NewRun
 
     manifest = services.rigs.manifest(rig_id)
     return services.runs.create([NewRun(rig_id, manifest.id, manifest.hash,
@@ -207,7 +207,7 @@ def main() -> int:
     import httpx
 
     from crossview.synth.make import make_scene
-    from server.core.settings import Settings
+    from crossview.server.core.settings import Settings
 
     load_before = load_average()
     tmp = Path(tempfile.mkdtemp(prefix="bench-workers-"))

@@ -20,8 +20,8 @@ import sys
 from crossview.client.errors import ClientError
 from crossview.commands import check, compare, import_rig, predict, pull, push, runs, synth, train
 from crossview.errors import UsageError
-from server.cli import serve, token
-from worker import cli as worker_cli
+from crossview.server.cli import serve, token
+from crossview.worker import cli as worker_cli
 
 # (name, module, help)
 SUBCOMMANDS = [

@@ -3,8 +3,8 @@ from __future__ import annotations
 
 from alembic import context
 
-from server.store.db import make_engine
-from server.store.models import Base, UTCDateTime
+from crossview.server.store.db import make_engine
+from crossview.server.store.models import Base, UTCDateTime
 
 config = context.config
 target_metadata = Base.metadata

@@ -137,7 +137,7 @@ class ImportGraph:
 
 # Each top-level folder and the package it is imported as (pyproject.toml's package-dir; the
 # checkout maps the same names, crossview/__init__.py).
-PACKAGES = {"crossview": "crossview", "server": "server", "worker": "worker"}
+PACKAGES = {"crossview": "crossview", "server": "crossview.server", "worker": "crossview.worker"}
 LIBRARY, SERVER, WORKER = PACKAGES["crossview"], PACKAGES["server"], PACKAGES["worker"]
 
 
@@ -151,7 +151,7 @@ def project_graph() -> ImportGraph:
 
 def test_the_project_has_no_import_cycle():
     graph = project_graph()
-    for module in ("crossview.geometry.camera", "server.api.app", "worker.agent"):
+    for module in ("crossview.geometry.camera", "crossview.server.api.app", "crossview.worker.agent"):
         assert module in graph.edges  # the walk found each package
     cycles = graph.cycles()
     assert not cycles, "import cycles:\n" + "\n".join(
@@ -190,7 +190,7 @@ def test_the_walk_finds_cycles_hidden_in_functions_relative_imports_and_re_expor
 
 # The server's layers, lowest first: a module may import modules of its own layer and of the layers
 # below it, never above (docs/architecture.md "Layers"). Adding a layer is one entry here.
-SERVER_LAYERS = ("server.core", "server.store", "server.services", "server.api", "server.cli")
+SERVER_LAYERS = ("crossview.server.core", "crossview.server.store", "crossview.server.services", "crossview.server.api", "crossview.server.cli")
 
 # What of the library the server may use: geometry, file formats and the data-only modules (specs,
 # the check, the comparison's label draw, the worker protocol's shapes, the threads per local
@@ -203,7 +203,7 @@ SERVER_MAY_USE = ("crossview.geometry", "crossview.formats", "crossview.errors",
 # The one door from the library to the service and the worker: the `crossview` command line, which
 # hands `serve`, `token` and `worker` to their process entry points.
 COMMAND_LINE = "crossview.cli"
-ENTRY_POINTS = ("server.cli", "worker.cli")
+ENTRY_POINTS = ("crossview.server.cli", "crossview.worker.cli")
 
 
 def under(module: str, prefixes) -> bool:
@@ -252,7 +252,7 @@ def forbidden_edges(graph: ImportGraph) -> list[str]:
 def test_imports_run_one_way_between_packages_and_server_layers():
     graph = project_graph()
     # Every subcommand's module is a real import of the command line, so its edges are seen.
-    assert {"server.cli.serve", "server.cli.token", "worker.cli"} <= set(graph.edges[COMMAND_LINE])
+    assert {"crossview.server.cli.serve", "crossview.server.cli.token", "crossview.worker.cli"} <= set(graph.edges[COMMAND_LINE])
     assert not forbidden_edges(graph), "imports against the arrows:\n" + "\n".join(forbidden_edges(graph))
 
 
@@ -262,20 +262,20 @@ def test_the_layer_rule_finds_upward_and_cross_package_edges(tmp_path):
         "server/api/__init__.py": "", "server/loose.py": "",
         "server/core/domain.py": "",
         # a store that imports the API layer above it (the kind of edge the layers forbid)
-        "server/store/runs.py": "from server.api.app import make\nfrom server.core.domain import x\n",
-        "server/api/app.py": "from server.store.runs import RunStore\nimport worker.job\n\ndef make():\n    pass\n",
-        "worker/__init__.py": "", "worker/job.py": "from server.store import runs\n",
-        "crossview/__init__.py": "", "crossview/cli.py": "import server.api.app\n",
+        "server/store/runs.py": "from crossview.server.api.app import make\nfrom crossview.server.core.domain import x\n",
+        "server/api/app.py": "from crossview.server.store.runs import RunStore\nimport crossview.worker.job\n\ndef make():\n    pass\n",
+        "worker/__init__.py": "", "worker/job.py": "from crossview.server.store import runs\n",
+        "crossview/__init__.py": "", "crossview/cli.py": "import crossview.server.api.app\n",
         "crossview/train/__init__.py": "", "crossview/train/loop.py": "",
-        "server/core/uses.py": "from crossview.train import loop\nimport server.loose\n",
+        "server/core/uses.py": "from crossview.train import loop\nimport crossview.server.loose\n",
     }
     write_package(tmp_path, files)
     graph = graph_of(tmp_path)
     assert forbidden_edges(graph) == sorted([
-        "crossview.cli -> server.api.app: the library imports neither server nor worker (but its command line their entry points)",
-        "server.api.app -> worker.job: the server never imports the worker",
-        "server.core.uses -> crossview.train.loop: the server uses the library's geometry, formats and specs only, never its training",
-        "server.core.uses -> server.loose: every server module lives in a layer's folder",
-        "server.store.runs -> server.api.app: server.store imports the layer above it, server.api",
-        "worker.job -> server.store.runs: the worker talks to the server over HTTP only",
+        "crossview.cli -> crossview.server.api.app: the library imports neither server nor worker (but its command line their entry points)",
+        "crossview.server.api.app -> crossview.worker.job: the server never imports the worker",
+        "crossview.server.core.uses -> crossview.train.loop: the server uses the library's geometry, formats and specs only, never its training",
+        "crossview.server.core.uses -> crossview.server.loose: every server module lives in a layer's folder",
+        "crossview.server.store.runs -> crossview.server.api.app: crossview.server.store imports the layer above it, crossview.server.api",
+        "crossview.worker.job -> crossview.server.store.runs: the worker talks to the server over HTTP only",
     ])

@@ -15,10 +15,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from crossview.wire import Claim
-from worker.cache import BlobCache
-from worker.client import ApiError, ServerClient, ServerUnreachable
-from worker.job import RunJob
-from worker.live import LiveProxy
+from crossview.worker.cache import BlobCache
+from crossview.worker.client import ApiError, ServerClient, ServerUnreachable
+from crossview.worker.job import RunJob
+from crossview.worker.live import LiveProxy
 
 log = logging.getLogger("crossview.worker")
 
@@ -73,7 +73,7 @@ class Worker:
     def register(self) -> int:
         import torch
 
-        from worker.device import describe
+        from crossview.worker.device import describe
 
         device = describe(self.options.device)
         reply = self.client.json("POST", "/api/worker/register", json={
@@ -86,7 +86,7 @@ class Worker:
 
     def warm_up(self) -> None:
         """Pay the process's one-off costs before holding any lease (worker/warmup.py)."""
-        from worker.warmup import warm_up
+        from crossview.worker.warmup import warm_up
 
         try:
             warm_up()

@@ -22,7 +22,7 @@ from pathlib import Path
 from crossview.formats.rig_folder import view_path
 from crossview.names import check_frame, check_name
 
-from worker.client import ServerClient
+from crossview.worker.client import ServerClient
 
 SHA256_RE = re.compile(r"^[0-9a-f]{64}$")
 

@@ -112,8 +112,8 @@ def run(args: argparse.Namespace) -> int:
     threads = args.threads or int(os.environ.get("CROSSVIEW_WORKER_THREADS", 0)) or available_cores()
     apply_threads(threads)  # before the trainer's modules load their thread pools
 
-    from worker.agent import Worker, WorkerOptions
-    from worker.device import DeviceError, resolve
+    from crossview.worker.agent import Worker, WorkerOptions
+    from crossview.worker.device import DeviceError, resolve
 
     try:
         device = resolve(args.device)

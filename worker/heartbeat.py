@@ -13,7 +13,7 @@ import threading
 from dataclasses import dataclass, field
 from typing import Callable
 
-from worker.client import LeaseLost, ServerClient, ServerUnreachable
+from crossview.worker.client import LeaseLost, ServerClient, ServerUnreachable
 
 log = logging.getLogger("crossview.worker")
 

@@ -23,13 +23,13 @@ import traceback
 from pathlib import Path
 
 from crossview.wire import Claim
-from worker.cache import BlobCache
-from worker.client import LeaseLost, ServerClient, ServerUnreachable
-from worker.heartbeat import Heartbeat, StopFlags
-from worker.live import LiveProxy
-from worker.session import RunSession
-from worker.training import RunCallbacks, Timings, run_summary
-from worker.uploads import RecordingUpload, Uploads, upload_checkpoint, upload_predictions
+from crossview.worker.cache import BlobCache
+from crossview.worker.client import LeaseLost, ServerClient, ServerUnreachable
+from crossview.worker.heartbeat import Heartbeat, StopFlags
+from crossview.worker.live import LiveProxy
+from crossview.worker.session import RunSession
+from crossview.worker.training import RunCallbacks, Timings, run_summary
+from crossview.worker.uploads import RecordingUpload, Uploads, upload_checkpoint, upload_predictions
 
 log = logging.getLogger("crossview.worker")
 

@@ -21,8 +21,8 @@ import logging
 import time
 from typing import TYPE_CHECKING, Callable
 
-from worker.client import LeaseLost, ServerClient, ServerUnreachable
-from worker.heartbeat import StopFlags
+from crossview.worker.client import LeaseLost, ServerClient, ServerUnreachable
+from crossview.worker.heartbeat import StopFlags
 
 if TYPE_CHECKING:
     from crossview.wire import Claim

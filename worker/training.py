@@ -29,8 +29,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from crossview.wire import RunOutcome
-from worker.session import RunSession
-from worker.uploads import RecordingUpload, Uploads, upload_checkpoint
+from crossview.worker.session import RunSession
+from crossview.worker.uploads import RecordingUpload, Uploads, upload_checkpoint
 
 if TYPE_CHECKING:
     from crossview.wire import Claim

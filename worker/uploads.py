@@ -27,8 +27,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Callable
 
 if TYPE_CHECKING:
-    from worker.live import LiveProxy
-    from worker.session import RunSession
+    from crossview.worker.live import LiveProxy
+    from crossview.worker.session import RunSession
 
 
 class Uploads:

@@ -5,24 +5,24 @@ from contextlib import asynccontextmanager
 
 from fastapi import FastAPI
 
-from server.core.settings import Settings, get_settings
+from crossview.server.core.settings import Settings, get_settings
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
     """The app for ``settings`` (default: from the environment). Its start-up migrates the
     database to head and opens the stores; it answers only after that."""
-    from server.api.middleware import RecordingCors, UploadLimit
-    from server.api.origins import BrowserGuard
-    from server.api.routes import blobs, checks, frames, health, masks, rigs
-    from server.api.routes import comparisons, runs
-    from server.api.routes import spec as spec_routes
-    from server.api.routes import worker as worker_routes
-    from server.api.routes import workers as workers_routes
-    from server.api.routes import web
-    from server.services import access
-    from server.services.container import Services
-    from server.services.sweeper import BlobSweeper, LeaseSweeper
-    from server.store.blob_gc import BlobCollector
+    from crossview.server.api.middleware import RecordingCors, UploadLimit
+    from crossview.server.api.origins import BrowserGuard
+    from crossview.server.api.routes import blobs, checks, frames, health, masks, rigs
+    from crossview.server.api.routes import comparisons, runs
+    from crossview.server.api.routes import spec as spec_routes
+    from crossview.server.api.routes import worker as worker_routes
+    from crossview.server.api.routes import workers as workers_routes
+    from crossview.server.api.routes import web
+    from crossview.server.services import access
+    from crossview.server.services.container import Services
+    from crossview.server.services.sweeper import BlobSweeper, LeaseSweeper
+    from crossview.server.store.blob_gc import BlobCollector
 
     settings = settings or get_settings()
 
@@ -49,12 +49,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     for module in (health, rigs, frames, masks, checks, blobs, comparisons, runs, worker_routes, workers_routes,
                    spec_routes):
         app.include_router(module.router)
-    from server.api import errors
+    from crossview.server.api import errors
 
     errors.install(app)  # domain errors (NotFound, Conflict, Invalid, TooLarge) to their status codes
     web.mount(app)  # the browser UI and the rerun web viewer (web/, server/api/routes/web.py)
     # Metric series of recently read runs, so a plot that polls reads only new points (server/store/metrics.py).
-    from server.store.metrics import MetricCache
+    from crossview.server.store.metrics import MetricCache
 
     app.state.metric_cache = MetricCache()
     app.add_middleware(RecordingCors, settings=settings)

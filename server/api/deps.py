@@ -6,8 +6,8 @@ from typing import Annotated
 from fastapi import Depends, HTTPException, Request, status
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
-from server.core.domain import TokenInfo
-from server.services.container import Services
+from crossview.server.core.domain import TokenInfo
+from crossview.server.services.container import Services
 
 bearer_scheme = HTTPBearer(auto_error=False, description="a token from `crossview token create`")
 

@@ -12,8 +12,8 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel
 
-from server.store.blobs import BlobTooLarge
-from server.core.domain import Conflict, Invalid, NotFound, TooLarge
+from crossview.server.store.blobs import BlobTooLarge
+from crossview.server.core.domain import Conflict, Invalid, NotFound, TooLarge
 
 STATUS = {NotFound: status.HTTP_404_NOT_FOUND, Conflict: status.HTTP_409_CONFLICT,
           Invalid: status.HTTP_422_UNPROCESSABLE_CONTENT, TooLarge: status.HTTP_413_CONTENT_TOO_LARGE}

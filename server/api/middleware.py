@@ -89,7 +89,7 @@ class RecordingCors:
     web viewer elsewhere); every other route stays same-origin (docs/security/origins.md)."""
 
     def __init__(self, app, settings):
-        from server.core.origins import OriginRules
+        from crossview.server.core.origins import OriginRules
 
         self.app = app
         self.rules = OriginRules(settings)

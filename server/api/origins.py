@@ -17,8 +17,8 @@ from __future__ import annotations
 
 import json
 
-from server.api.middleware import RECORDING_PATH
-from server.core.origins import OriginRules
+from crossview.server.api.middleware import RECORDING_PATH
+from crossview.server.core.origins import OriginRules
 
 UNSAFE = {"POST", "PUT", "PATCH", "DELETE"}
 OTHER_SITES = {"cross-site", "same-site"}

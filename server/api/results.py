@@ -5,9 +5,9 @@ from __future__ import annotations
 import io
 import threading
 
-from server.api.schemas.runs import CameraScores, ResultCell, ResultRow, ResultsRead, readable_result
-from server.core.run_states import RunState
-from server.store.comparisons import ComparisonRecord
+from crossview.server.api.schemas.runs import CameraScores, ResultCell, ResultRow, ResultsRead, readable_result
+from crossview.server.core.run_states import RunState
+from crossview.server.store.comparisons import ComparisonRecord
 
 SCORES = ("iou", "pixel_acc", "iou_full", "pixel_acc_full", "views")
 _pyplot = threading.Lock()  # pyplot keeps global state; requests are served from a thread pool

@@ -52,7 +52,7 @@ class SecretFile:
 
 def run(args: argparse.Namespace, services) -> int:
     from crossview.names import InvalidName, check_name
-    from server.core.domain import Conflict
+    from crossview.server.core.domain import Conflict
 
     try:
         check_name(args.user, "--user")
@@ -94,7 +94,7 @@ def run(args: argparse.Namespace, services) -> int:
 
 
 def later_start(tokens, file: Path | None) -> int:
-    from server.cli.local_workers import TOKEN_PREFIX
+    from crossview.server.cli.local_workers import TOKEN_PREFIX
 
     names = [t.name for t in tokens.list() if not t.name.startswith(TOKEN_PREFIX)]
     print(f"crossview token: first start: done before (the database requires tokens; {len(names)} active): "

@@ -49,7 +49,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _gpus(text: str) -> list[int]:
-    from server.cli.local_workers import parse_gpus
+    from crossview.server.cli.local_workers import parse_gpus
 
     try:
         return parse_gpus(text)
@@ -72,14 +72,14 @@ def local_worker_count(args: argparse.Namespace) -> int:
 
 
 def settings_from_args(args: argparse.Namespace):
-    from server.core.settings import Settings
+    from crossview.server.core.settings import Settings
 
     overrides = {"host": args.host, "port": args.port, "data_dir": args.data_dir, "database_url": args.database_url,
                  "live": getattr(args, "live", None), "live_port": getattr(args, "live_port", None),
                  "live_host": getattr(args, "live_host", None),
                  "require_tokens": getattr(args, "require_tokens", None)}
     settings = Settings(**{k: v for k, v in overrides.items() if v is not None})
-    from server.core.origins import check_allowed_host, normal_origin
+    from crossview.server.core.origins import check_allowed_host, normal_origin
 
     hosts = [check_allowed_host(h) for h in getattr(args, "allowed_host", [])]  # ValueError names a bad one
     origins = [normal_origin(o) for o in getattr(args, "allowed_origin", [])]
@@ -92,7 +92,7 @@ def log_config() -> dict:
     from uvicorn.config import LOGGING_CONFIG
 
     config = copy.deepcopy(LOGGING_CONFIG)
-    config.setdefault("filters", {})["redact"] = {"()": "server.core.redaction.RedactSecrets"}
+    config.setdefault("filters", {})["redact"] = {"()": "crossview.server.core.redaction.RedactSecrets"}
     for handler in config["handlers"].values():
         handler.setdefault("filters", []).append("redact")
     return config
@@ -101,10 +101,10 @@ def log_config() -> dict:
 def run(args: argparse.Namespace) -> int:
     import uvicorn
 
-    from server.api.app import create_app
-    from server.cli.local_workers import TOKEN_PREFIX
-    from server.services import access
-    from server.services.container import Services
+    from crossview.server.api.app import create_app
+    from crossview.server.cli.local_workers import TOKEN_PREFIX
+    from crossview.server.services import access
+    from crossview.server.services.container import Services
 
     try:
         args.workers = local_worker_count(args)
@@ -159,8 +159,8 @@ def start_live_proxy(settings):
     """``--live``: rerun's gRPC proxy on the server's address (server/services/live_proxy.py); None without it."""
     if not settings.live:
         return None
-    from server.core.origins import OriginRules
-    from server.services.live_proxy import LiveProxy
+    from crossview.server.core.origins import OriginRules
+    from crossview.server.services.live_proxy import LiveProxy
 
     settings.data_dir.mkdir(parents=True, exist_ok=True)
     # Loopback unless asked (--live-host): the proxy has no token. Pages of the server's own names
@@ -175,7 +175,7 @@ def start_live_proxy(settings):
 
 def revoke_stale_local_tokens(tokens) -> None:
     """Revoke the local workers' tokens of servers of this host that are gone (an unclean stop)."""
-    from server.cli.local_workers import TOKEN_PREFIX, stale_tokens
+    from crossview.server.cli.local_workers import TOKEN_PREFIX, stale_tokens
 
     stale = [n for n in stale_tokens([t.name for t in tokens.list() if t.name.startswith(TOKEN_PREFIX)])
              if tokens.revoke(n)]
@@ -188,11 +188,11 @@ def start_local_workers(args: argparse.Namespace, settings, tokens_required: boo
     """``--workers N``: N ``crossview worker`` processes on this server (server/cli/local_workers.py)."""
     if args.workers <= 0:
         return None
-    from server.cli.local_workers import LocalWorkers, client_host, gpu_of, token_name as new_token_name
+    from crossview.server.cli.local_workers import LocalWorkers, client_host, gpu_of, token_name as new_token_name
 
     token = token_name = None
     if tokens_required:  # the local workers get a worker token of their own
-        from server.services.container import Services
+        from crossview.server.services.container import Services
 
         services = Services.open(settings)
         try:
@@ -217,7 +217,7 @@ def stop_local_workers(workers, settings) -> None:
         return
     workers.stop()
     if workers.token_name:
-        from server.services.container import Services
+        from crossview.server.services.container import Services
 
         services = Services.open(settings)
         try:

@@ -18,7 +18,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub.add_parser("list", help="list the tokens (names and roles, never the tokens)")
     revoke = sub.add_parser("revoke", help="revoke a token by name")
     revoke.add_argument("name")
-    from server.cli import first_start
+    from crossview.server.cli import first_start
 
     first_start.add_arguments(sub.add_parser(
         "first-start", help="on a database that never had a token: create a user and a worker token and print "
@@ -30,15 +30,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from server.core.domain import DomainError
-    from server.services.container import Services
-    from server.core.settings import Settings
+    from crossview.server.core.domain import DomainError
+    from crossview.server.services.container import Services
+    from crossview.server.core.settings import Settings
 
     overrides = {"data_dir": args.data_dir, "database_url": args.database_url}
     services = Services.open(Settings(**{k: v for k, v in overrides.items() if v is not None}))
     try:
         if args.action == "first-start":
-            from server.cli import first_start
+            from crossview.server.cli import first_start
 
             return first_start.run(args, services)
         if args.action == "create":

@@ -8,7 +8,7 @@ from typing import Iterable
 
 from crossview.geometry import Camera, ROI
 
-from server.core.domain import ImageEntry, MaskEntry
+from crossview.server.core.domain import ImageEntry, MaskEntry
 
 
 def canonical_manifest(cameras: Iterable[Camera], roi: ROI | None, images: Iterable[ImageEntry],

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 from datetime import datetime, timezone
 from enum import StrEnum
 
-from server.core.domain import Conflict
+from crossview.server.core.domain import Conflict
 
 
 class RunState(StrEnum):

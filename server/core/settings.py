@@ -85,14 +85,14 @@ class Settings(BaseSettings):
     @field_validator("allowed_hosts")
     @classmethod
     def _hosts(cls, value: list[str]) -> list[str]:
-        from server.core.origins import check_allowed_host
+        from crossview.server.core.origins import check_allowed_host
 
         return [check_allowed_host(v) for v in value]
 
     @field_validator("allowed_origins", "recording_cors_origins")
     @classmethod
     def _origins(cls, value: list[str], info) -> list[str]:
-        from server.core.origins import normal_origin
+        from crossview.server.core.origins import normal_origin
 
         star = info.field_name == "recording_cors_origins"
         return [v.strip() if star and v.strip() == "*" else normal_origin(v) for v in value]

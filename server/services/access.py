@@ -15,8 +15,8 @@ from __future__ import annotations
 
 import ipaddress
 
-from server.core.settings import Settings
-from server.store.tokens import TokenStore
+from crossview.server.core.settings import Settings
+from crossview.server.store.tokens import TokenStore
 
 OPEN = "open-on-loopback"
 TOKENS = "tokens-required"

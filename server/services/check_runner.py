@@ -16,9 +16,9 @@ import numpy as np
 from crossview.check import DEFAULT_LONG_SIDE, DEFAULT_THRESHOLD, check_rig, first_frame_with_two_masks, working_views
 from crossview.geometry import Camera, ROI
 
-from server.core.domain import CheckRecord, Invalid, Manifest
-from server.services.images import decode_image, decode_mask, encode_png
-from server.store.check_results import CheckStore
+from crossview.server.core.domain import CheckRecord, Invalid, Manifest
+from crossview.server.services.images import decode_image, decode_mask, encode_png
+from crossview.server.store.check_results import CheckStore
 
 log = logging.getLogger("crossview.server.checks")
 

@@ -29,7 +29,7 @@ import numpy as np
 from crossview.formats.coco_rle import counts_to_mask, string_to_counts
 from crossview.names import FRAME_NAME_RULE, name_error, parse_frame_name, shown
 
-from server.core.domain import Invalid
+from crossview.server.core.domain import Invalid
 
 MAX_FILE_NAME = 65536  # characters; past it a file_name is refused unread
 MAX_COCO_ID = 2**63 - 1  # ids are matched, never stored: int64, as pycocotools and the exporters have them

@@ -16,7 +16,7 @@ from crossview.compare import METHODS
 from crossview.compare import label_pool as cli_label_pool
 from crossview.train.spec import ExperimentSpec, resolve_labeled_cameras
 
-from server.core.domain import Cell, Invalid, Manifest
+from crossview.server.core.domain import Cell, Invalid, Manifest
 
 # Fields the comparison sets per cell; a base spec giving them would be silently overridden.
 GRID_FIELDS = ("name", "rig", "method", "labeled_cameras", "labeled_count", "label_pool")

@@ -4,16 +4,16 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
-from server.store.blobs import BlobStore
-from server.store.db import Database
-from server.core.settings import Settings
-from server.store.rigs import RigStore
-from server.store.runs import RunStore
-from server.store.tokens import TokenStore
+from crossview.server.store.blobs import BlobStore
+from crossview.server.store.db import Database
+from crossview.server.core.settings import Settings
+from crossview.server.store.rigs import RigStore
+from crossview.server.store.runs import RunStore
+from crossview.server.store.tokens import TokenStore
 
 if TYPE_CHECKING:
-    from server.services.access import AccessGate
-    from server.services.check_runner import CheckRunner
+    from crossview.server.services.access import AccessGate
+    from crossview.server.services.check_runner import CheckRunner
 
 
 @dataclass
@@ -30,7 +30,7 @@ class Services:
     @classmethod
     def open(cls, settings: Settings) -> "Services":
         """Create the data folder, migrate the database to head, open the stores."""
-        from server.store.db import upgrade
+        from crossview.server.store.db import upgrade
 
         settings.data_dir.mkdir(parents=True, exist_ok=True)
         upgrade(settings.resolved_database_url)
@@ -40,7 +40,7 @@ class Services:
 
     def start_background(self) -> None:
         """The app's background work (checks); commands that only touch the store skip it."""
-        from server.services.check_runner import CheckRunner
+        from crossview.server.services.check_runner import CheckRunner
 
         self.checks = CheckRunner(self)
 

@@ -18,13 +18,13 @@ from crossview.errors import CalibrationError, CrossviewError
 from crossview.geometry import Camera, ROI
 from crossview.names import frame_error, name_error
 
-from server.store.blobs import StagedBlob
-from server.services.coco import coco_mask, parse_coco
-from server.core.domain import ImageEntry, Invalid, Manifest, MaskEntry, NotFound
-from server.services.images import (check_file_name, decode_image, decode_mask, encode_mask_png, encode_png,
+from crossview.server.store.blobs import StagedBlob
+from crossview.server.services.coco import coco_mask, parse_coco
+from crossview.server.core.domain import ImageEntry, Invalid, Manifest, MaskEntry, NotFound
+from crossview.server.services.images import (check_file_name, decode_image, decode_mask, encode_mask_png, encode_png,
                                     mask_header, stored_image, thumbnail_jpeg)
-from server.services.container import Services
-from server.store.rigs import KEEP, ManifestChange, ManifestRace
+from crossview.server.services.container import Services
+from crossview.server.store.rigs import KEEP, ManifestChange, ManifestRace
 
 # A change validated against version n and refused because n+1 landed meanwhile is validated
 # and committed again on the new version, this many times before the 409 reaches the client.

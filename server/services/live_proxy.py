@@ -123,7 +123,7 @@ def live_url(settings, host: str | None) -> str | None:
     in its claim, a browser on a run's page): CROSSVIEW_LIVE_URL when set, else that host on the
     proxy's port; None when the server has no live view, or when its proxy listens on loopback
     only and the client came by another name."""
-    from server.core.origins import is_loopback
+    from crossview.server.core.origins import is_loopback
 
     if not settings.live:
         return None

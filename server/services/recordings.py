@@ -28,8 +28,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import BinaryIO, Iterator
 
-from server.store.blobs import BlobStore
-from server.store.worker_runs import ChunkRef
+from crossview.server.store.blobs import BlobStore
+from crossview.server.store.worker_runs import ChunkRef
 
 APPLICATION_ID = "crossview"
 # How the stream a rerun file sink closes ends (rerun 0.41: its stream footer's identifier and

@@ -12,9 +12,9 @@ from __future__ import annotations
 import logging
 import threading
 
-from server.store.blob_gc import BlobCollector
-from server.core.settings import DEFAULT_MAX_ATTEMPTS
-from server.store.runs import Lapsed, RunStore
+from crossview.server.store.blob_gc import BlobCollector
+from crossview.server.core.settings import DEFAULT_MAX_ATTEMPTS
+from crossview.server.store.runs import Lapsed, RunStore
 
 log = logging.getLogger("crossview.sweeper")
 

@@ -13,7 +13,7 @@ import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
-from server.core.domain import Invalid
+from crossview.server.core.domain import Invalid
 
 CENTRAL_ENTRY = b"PK\x01\x02"
 BLOCK = 1 << 20

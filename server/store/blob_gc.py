@@ -37,10 +37,10 @@ from typing import Iterable
 from sqlalchemy import Column, delete, select
 from sqlalchemy.orm import Session
 
-from server.store.blobs import SHA256_RE, BlobStore
-from server.store.db import Database
-from server.store.models import Base, Blob, Run
-from server.store.predictions import PREDICTIONS_KEY
+from crossview.server.store.blobs import SHA256_RE, BlobStore
+from crossview.server.store.db import Database
+from crossview.server.store.models import Base, Blob, Run
+from crossview.server.store.predictions import PREDICTIONS_KEY
 
 log = logging.getLogger("crossview.blobs")
 BATCH = 500

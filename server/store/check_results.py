@@ -4,9 +4,9 @@ from __future__ import annotations
 from sqlalchemy import delete, select, update
 from sqlalchemy.exc import IntegrityError
 
-from server.store.db import Database
-from server.core.domain import CheckRecord
-from server.store.models import CheckResult, utcnow
+from crossview.server.store.db import Database
+from crossview.server.core.domain import CheckRecord
+from crossview.server.store.models import CheckResult, utcnow
 
 
 def _record(row: CheckResult) -> CheckRecord:

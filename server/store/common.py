@@ -6,8 +6,8 @@ from typing import Iterable
 from sqlalchemy import ARRAY, bindparam, cast, func, insert, select
 from sqlalchemy.orm import Session
 
-from server.store.blobs import StagedBlob
-from server.store.models import Blob, utcnow
+from crossview.server.store.blobs import StagedBlob
+from crossview.server.store.models import Blob, utcnow
 
 
 def insert_ignoring_duplicates(session: Session, model, rows: list[dict]) -> int:

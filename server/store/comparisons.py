@@ -8,10 +8,10 @@ from typing import Sequence
 from sqlalchemy import select
 from sqlalchemy.exc import IntegrityError
 
-from server.store.db import Database
-from server.core.domain import Cell, Conflict, Manifest, NotFound, RunRecord
-from server.store.models import Comparison, RigManifest, Run, utcnow
-from server.store.runs import NewRun, RunStore, run_record
+from crossview.server.store.db import Database
+from crossview.server.core.domain import Cell, Conflict, Manifest, NotFound, RunRecord
+from crossview.server.store.models import Comparison, RigManifest, Run, utcnow
+from crossview.server.store.runs import NewRun, RunStore, run_record
 
 
 @dataclass(frozen=True)

@@ -21,8 +21,8 @@ from typing import Sequence
 import numpy as np
 from sqlalchemy import select
 
-from server.store.db import Database
-from server.store.models import MetricPoint
+from crossview.server.store.db import Database
+from crossview.server.store.models import MetricPoint
 
 
 @dataclass(frozen=True)
@@ -131,8 +131,8 @@ def comparison_series(db: Database, comparison_id: int, names: Sequence[str] | N
     comparison and read in the (run, name, iteration) key's order (a range of the primary key per
     run and name, on SQLite and Postgres). Not through :class:`MetricCache`: a comparison's page
     asks once for all its runs, then only for the runs still going."""
-    from server.core.domain import Invalid, NotFound
-    from server.store.models import Comparison, Run
+    from crossview.server.core.domain import Invalid, NotFound
+    from crossview.server.store.models import Comparison, Run
 
     mp = MetricPoint
     runs = select(Run.id).where(Run.comparison_id == comparison_id).order_by(Run.id)

@@ -1,4 +1,4 @@
-"""Developer helper: ``python -m server.store.migrate revision "message"`` autogenerates a migration
+"""Developer helper: ``python -m crossview.server.store.migrate revision "message"`` autogenerates a migration
 against a fresh SQLite database upgraded to head (so only the new difference is written)."""
 from __future__ import annotations
 
@@ -8,12 +8,12 @@ from pathlib import Path
 
 from alembic import command
 
-from server.store.db import alembic_config, upgrade
+from crossview.server.store.db import alembic_config, upgrade
 
 
 def main(argv: list[str]) -> int:
     if len(argv) not in (2, 3) or argv[0] != "revision":
-        print('usage: python -m server.store.migrate revision "message" [REV_ID]', file=sys.stderr)
+        print('usage: python -m crossview.server.store.migrate revision "message" [REV_ID]', file=sys.stderr)
         return 2
     with tempfile.TemporaryDirectory() as tmp:
         url = f"sqlite:///{Path(tmp) / 'db.sqlite'}"

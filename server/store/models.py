@@ -18,7 +18,7 @@ from sqlalchemy import (JSON, BigInteger, CheckConstraint, DateTime, Float, Fore
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 from sqlalchemy.types import TypeDecorator
 
-from server.core.run_states import INITIAL, STATES
+from crossview.server.core.run_states import INITIAL, STATES
 
 NAMING = {
     "ix": "ix_%(table_name)s_%(column_0_N_name)s",

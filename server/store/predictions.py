@@ -4,9 +4,9 @@ at the end of a run, where the model is, and named by the run's result under
 ``predictions_sha256``. The server never loads a model (docs/architecture.md "The pieces": no training in server/)."""
 from __future__ import annotations
 
-from server.store.blobs import BlobStore, StagedBlob
-from server.store.db import Database
-from server.store.common import record_blobs
+from crossview.server.store.blobs import BlobStore, StagedBlob
+from crossview.server.store.db import Database
+from crossview.server.store.common import record_blobs
 
 PREDICTIONS_KEY = "predictions_sha256"
 

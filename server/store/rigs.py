@@ -14,16 +14,16 @@ from sqlalchemy.orm import Session
 from crossview.errors import CalibrationError
 from crossview.geometry import Camera, ROI
 
-from server.store.blobs import BlobStore, StagedBlob
-from server.store.db import Database
-from server.core.domain import Conflict, ImageEntry, Manifest, MaskEntry, NotFound, RigSummary, RunRef
-from server.core.manifest import manifest_hash
-from server.store.models import Camera as CameraRow
-from server.store.models import Image as ImageRow
-from server.store.models import Mask as MaskRow
-from server.store.models import Rig as RigRow
-from server.store.models import Blob, RigManifest, Run, utcnow
-from server.store.common import record_blobs
+from crossview.server.store.blobs import BlobStore, StagedBlob
+from crossview.server.store.db import Database
+from crossview.server.core.domain import Conflict, ImageEntry, Manifest, MaskEntry, NotFound, RigSummary, RunRef
+from crossview.server.core.manifest import manifest_hash
+from crossview.server.store.models import Camera as CameraRow
+from crossview.server.store.models import Image as ImageRow
+from crossview.server.store.models import Mask as MaskRow
+from crossview.server.store.models import Rig as RigRow
+from crossview.server.store.models import Blob, RigManifest, Run, utcnow
+from crossview.server.store.common import record_blobs
 
 KEEP = object()  # "leave as it is" for optional changes
 

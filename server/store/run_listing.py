@@ -11,9 +11,9 @@ from datetime import datetime
 
 from sqlalchemy import select
 
-from server.store.db import Database
-from server.store.models import MetricPoint, Run, RunClaim, Worker
-from server.store.runs import run_filters
+from crossview.server.store.db import Database
+from crossview.server.store.models import MetricPoint, Run, RunClaim, Worker
+from crossview.server.store.runs import run_filters
 
 LOSS, IOU = "loss/total", "metric/iou"
 

@@ -19,12 +19,12 @@ from typing import Sequence
 from sqlalchemy import select, update
 from sqlalchemy.orm import Session
 
-from server.store.db import Database
-from server.core.domain import NewRun, NotFound, RunRecord
-from server.core.run_states import (FINAL, HOLD, INITIAL, LEASED, TRANSITIONS, WORKER_ENDS, Refused, RunState,
+from crossview.server.store.db import Database
+from crossview.server.core.domain import NewRun, NotFound, RunRecord
+from crossview.server.core.run_states import (FINAL, HOLD, INITIAL, LEASED, TRANSITIONS, WORKER_ENDS, Refused, RunState,
                                     Transition, lost_error)
-from server.core.settings import DEFAULT_MAX_ATTEMPTS
-from server.store.models import MetricPoint, Run, RunClaim, Worker, utcnow
+from crossview.server.core.settings import DEFAULT_MAX_ATTEMPTS
+from crossview.server.store.models import MetricPoint, Run, RunClaim, Worker, utcnow
 
 __all__ = ["Lapsed", "NewRun", "RunStore", "move_run", "run_record", "run_filters"]
 

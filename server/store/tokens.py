@@ -12,10 +12,10 @@ from datetime import datetime
 from sqlalchemy import select, update
 from sqlalchemy.exc import IntegrityError
 
-from server.store.common import insert_ignoring_duplicates
-from server.store.db import Database
-from server.core.domain import Conflict, Invalid, TokenInfo
-from server.store.models import TOKEN_ROLES, ServerFlag, Token, utcnow
+from crossview.server.store.common import insert_ignoring_duplicates
+from crossview.server.store.db import Database
+from crossview.server.core.domain import Conflict, Invalid, TokenInfo
+from crossview.server.store.models import TOKEN_ROLES, ServerFlag, Token, utcnow
 
 PREFIX = "cv_"
 TOKENS_REQUIRED = "tokens_required"

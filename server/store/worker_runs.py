@@ -20,14 +20,14 @@ from typing import Iterator
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
-from server.store.archives import ZipLimits, check_zip
-from server.store.blobs import BlobStore, StagedBlob
-from server.store.db import Database
-from server.core.domain import Conflict, Invalid, NotFound
-from server.core.run_states import HOLD, TRANSITIONS, lease_refusal
-from server.store.models import Checkpoint, MetricPoint, RecordingChunk, Run, RunClaim, Worker, utcnow
-from server.store.common import insert_ignoring_duplicates, record_blobs
-from server.store.runs import move_run
+from crossview.server.store.archives import ZipLimits, check_zip
+from crossview.server.store.blobs import BlobStore, StagedBlob
+from crossview.server.store.db import Database
+from crossview.server.core.domain import Conflict, Invalid, NotFound
+from crossview.server.core.run_states import HOLD, TRANSITIONS, lease_refusal
+from crossview.server.store.models import Checkpoint, MetricPoint, RecordingChunk, Run, RunClaim, Worker, utcnow
+from crossview.server.store.common import insert_ignoring_duplicates, record_blobs
+from crossview.server.store.runs import move_run
 
 LOG_TAIL_CHARS = 64 * 1024
 
@@ -194,7 +194,7 @@ class WorkerRunStore:
 
     @staticmethod
     def _ref(s: Session, row: Checkpoint) -> CheckpointRef:
-        from server.store.models import Blob
+        from crossview.server.store.models import Blob
 
         blob = s.get(Blob, row.blob_sha256)
         return CheckpointRef(row.run_id, row.iteration, row.blob_sha256, blob.size if blob else 0)

@@ -188,8 +188,8 @@ def test_a_token_is_sent_and_defaults_to_crossview_token(tmp_path, monkeypatch, 
 def test_the_models_name_every_field_the_api_documents_and_the_servers_states():
     """The dataclasses mirror the API's response models (server/api/schemas/): a field the server
     adds and the client does not name would only be in ``raw``; this says which, at once."""
-    from server.api.schemas import rigs, runs
-    from server.core import run_states
+    from crossview.server.api.schemas import rigs, runs
+    from crossview.server.core import run_states
 
     pairs = [(Rig, [rigs.RigRead]), (Manifest, [rigs.ManifestRef]), (Check, [rigs.CheckRead]),
              (Run, [runs.RunRead, runs.RunListedRead]), (Comparison, [runs.ComparisonRead]),

@@ -68,7 +68,7 @@ def holder(services, task_names: dict[int, str]) -> tuple[int, str, int] | None:
 
 @pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
 def test_two_array_tasks_drain_a_comparison_and_scancel_releases_the_run(cluster, settings, synth_folder, tmp_path):
-    from server.services.container import Services
+    from crossview.server.services.container import Services
 
     services = Services.open(settings)
     try:

@@ -110,7 +110,7 @@ def test_a_server_on_all_addresses_stays_closed_when_its_last_token_is_revoked(s
 def test_revoking_every_token_lets_nobody_write_for_a_workers_run(settings, services, cli):
     """The issue's case: once the tokens were revoked, a request without any token posted a result
     for a run that a token's worker held."""
-    from server.store.runs import NewRun
+    from crossview.server.store.runs import NewRun
 
     token = cli("token", "create", "gpu-1", "--role", "worker").stdout.strip()
     rig = services.rigs.create("dome")
@@ -136,8 +136,8 @@ def test_the_anonymous_principal_speaks_only_for_workers_registered_without_a_to
     A worker registered with a token since revoked (the row written past TokenStore.create,
     which would close the server) is not reachable without a token, and an anonymous worker
     writes only to the runs it holds (the store's lease check)."""
-    from server.store.models import Token, utcnow
-    from server.store.runs import NewRun
+    from crossview.server.store.models import Token, utcnow
+    from crossview.server.store.runs import NewRun
 
     services = api.services
     with services.db.write() as s:
@@ -171,9 +171,9 @@ def test_the_anonymous_principal_speaks_only_for_workers_registered_without_a_to
 def test_a_database_that_had_tokens_before_the_access_flag_keeps_requiring_them(database_url):
     """Migration 0002 sets the flag from any token row, revoked ones included (the rule of the code
     before it: a server that had a token required one)."""
-    from server.store.db import Database, upgrade
-    from server.store.models import Token, utcnow
-    from server.store.tokens import TokenStore
+    from crossview.server.store.db import Database, upgrade
+    from crossview.server.store.models import Token, utcnow
+    from crossview.server.store.tokens import TokenStore
 
     upgrade(database_url, "0001")
     db = Database(database_url)
@@ -189,8 +189,8 @@ def test_a_database_that_had_tokens_before_the_access_flag_keeps_requiring_them(
 
 
 def test_a_database_without_tokens_before_the_access_flag_stays_open(database_url):
-    from server.store.db import Database, upgrade
-    from server.store.tokens import TokenStore
+    from crossview.server.store.db import Database, upgrade
+    from crossview.server.store.tokens import TokenStore
 
     upgrade(database_url, "0001")
     upgrade(database_url)

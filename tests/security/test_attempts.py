@@ -74,7 +74,7 @@ def test_a_run_whose_lease_lapses_on_every_attempt_fails_at_max_attempts(setting
         assert shown["lease_owner"] is None and shown["finished_at"] is not None
         listed = {r["id"]: r for r in api.get("/api/runs").json()["runs"]}[run]
         assert (listed["state"], listed["lost_attempts"], listed["max_attempts"]) == ("failed", 3, 3)
-        from server.store.worker_runs import WorkerRunStore
+        from crossview.server.store.worker_runs import WorkerRunStore
         log = WorkerRunStore(api.services.db, api.services.blobs).claim_log(run)
         assert log == [(run, 1, worker, "lease lapsed"), (run, 2, worker, "lease lapsed"),
                        (run, 3, worker, "lease lapsed")]
@@ -129,7 +129,7 @@ def test_a_release_is_no_lost_attempt(settings):
 
 @pytest.mark.parametrize("value", [0, -1, 101])
 def test_max_attempts_is_bounded(value):
-    from server.core.settings import Settings
+    from crossview.server.core.settings import Settings
 
     with pytest.raises(ValidationError, match="max_attempts"):
         Settings(max_attempts=value)
@@ -163,7 +163,7 @@ def test_a_worker_sigkilled_on_every_attempt_fails_the_run_at_max_attempts(setti
             assert (shown["state"], shown["attempt"], shown["lost_attempts"], shown["max_attempts"]) == (
                 "failed", 2, 2, 2), workers.logs()
             assert shown["lease_owner"] is None
-            from server.store.worker_runs import WorkerRunStore
+            from crossview.server.store.worker_runs import WorkerRunStore
             log = WorkerRunStore(services.db, services.blobs).claim_log(run)
             assert [(a, o) for _, a, _, o in log] == [(1, "lease lapsed"), (2, "lease lapsed")]
             assert shown["error"] == lost_error(2, 2, 2, log[-1][2], lapsed_at(shown["error"]))

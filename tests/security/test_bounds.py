@@ -81,7 +81,7 @@ def test_a_rig_id_in_range_that_names_no_rig_is_404_and_a_name_still_finds_its_r
 def test_the_rig_key_is_refused_by_a_crossview_serve_process(settings):
     import httpx
 
-    from server.services.container import Services
+    from crossview.server.services.container import Services
     from tests.server.conftest import serve_process
 
     with serve_process(settings) as url, httpx.Client(base_url=url, timeout=60) as http:

@@ -65,7 +65,7 @@ def temporary_files(settings) -> set[str]:
 def referenced_blobs(services) -> set[str]:
     """Every sha256 a committed row names: images, thumbnails, masks, recording chunks,
     checkpoints and the predictions a run's result names."""
-    from server.store.models import Checkpoint, Image, Mask, RecordingChunk, Run
+    from crossview.server.store.models import Checkpoint, Image, Mask, RecordingChunk, Run
 
     with services.db.read() as s:
         named = set(s.scalars(select(Image.blob_sha256))) | set(s.scalars(select(Image.thumbnail_sha256)))
@@ -76,7 +76,7 @@ def referenced_blobs(services) -> set[str]:
 
 
 def blob_rows(services) -> set[str]:
-    from server.store.models import Blob
+    from crossview.server.store.models import Blob
 
     with services.db.read() as s:
         return set(s.scalars(select(Blob.sha256)))
@@ -517,7 +517,7 @@ def test_following_a_resumed_run_s_recording_writes_bytes_linear_in_its_size(set
 
 # ------------------------------------------------------------------------------ manifests
 def entry_rows(db) -> dict[str, int]:
-    from server.store.models import Camera, Image, Mask
+    from crossview.server.store.models import Camera, Image, Mask
 
     with db.read() as s:
         return {m.__tablename__: s.scalar(select(func.count()).select_from(m)) for m in (Camera, Image, Mask)}
@@ -592,7 +592,7 @@ def test_the_migration_shares_the_rows_of_existing_manifests_and_reads_them_as_b
     downgrade gives every manifest its copies back."""
     from sqlalchemy import text
 
-    from server.store.db import downgrade, make_engine, upgrade
+    from crossview.server.store.db import downgrade, make_engine, upgrade
 
     upgrade(database_url, "0001")
     engine = make_engine(database_url)
@@ -641,9 +641,9 @@ def test_the_migration_shares_the_rows_of_existing_manifests_and_reads_them_as_b
     engine.dispose()
 
     upgrade(database_url)
-    from server.store.blobs import BlobStore
-    from server.store.db import Database
-    from server.store.rigs import RigStore
+    from crossview.server.store.blobs import BlobStore
+    from crossview.server.store.db import Database
+    from crossview.server.store.rigs import RigStore
 
     db = Database(database_url)
     try:

@@ -38,7 +38,7 @@ def in_a_pid_namespace(on_exit: str) -> tuple[str, ...]:
 
 @pytest.mark.skipif(not pid_namespaces_work(), reason="needs unshare --pid (root or user namespaces)")
 def test_a_restart_with_the_same_pid_after_an_unclean_stop_starts_and_revokes_the_stale_token(settings, services):
-    from server.store.models import Worker
+    from crossview.server.store.models import Worker
 
     services.tokens.create("alice", "user")  # the server requires tokens: local workers get one
     with serve_process(settings, "--workers", "1", prefix=in_a_pid_namespace("SIGKILL"), stop=signal.SIGKILL,

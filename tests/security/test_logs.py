@@ -33,7 +33,7 @@ def test_tokens_never_reach_the_access_log(settings, services):
 
 
 def test_redaction_of_query_strings_and_headers():
-    from server.core.redaction import redact
+    from crossview.server.core.redaction import redact
 
     assert redact("/a?token=abc&b=2") == "/a?token=<redacted>&b=2"
     assert redact("/a?b=2&Access_Token=abc") == "/a?b=2&Access_Token=<redacted>"

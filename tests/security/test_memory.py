@@ -120,8 +120,8 @@ def _server_pid(url: str) -> int:
 
 @contextmanager
 def _served(data_dir: Path, database_url: str):
-    from server.core.settings import Settings
-    from server.services.container import Services
+    from crossview.server.core.settings import Settings
+    from crossview.server.services.container import Services
 
     settings = Settings(data_dir=data_dir, database_url=database_url)
     with serve_process(settings, "--workers", "0", "--log-level", "warning", env=SERVER_ENV) as url:
@@ -437,7 +437,7 @@ def test_predictions_zips_over_their_caps_are_refused(server, held):
 def test_predictions_coco_is_streamed_from_the_zip(server, held):
     """A predictions zip stored before the caps (a 96 MiB predictions.json) read with
     ``?format=coco`` by a user: streamed out of the zip, never read whole."""
-    from server.store.predictions import PREDICTIONS_KEY, store_predictions
+    from crossview.server.store.predictions import PREDICTIONS_KEY, store_predictions
 
     run, lease = held
     services = server.services

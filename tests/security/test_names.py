@@ -86,7 +86,7 @@ def test_the_issues_escaping_camera_is_refused_by_a_crossview_serve_process(sett
     then frames for it. Both refused; the store (read by a second process) is as it was."""
     import httpx
 
-    from server.services.container import Services
+    from crossview.server.services.container import Services
     from tests.server.conftest import serve_process
 
     with serve_process(settings) as url:
@@ -171,7 +171,7 @@ def test_a_camera_stored_before_names_were_checked_answers_409_naming_it(api, sy
     camera named), never served to a worker, and the rest of the API goes on answering."""
     from sqlalchemy import update
 
-    from server.store.models import Camera as CameraRow
+    from crossview.server.store.models import Camera as CameraRow
 
     rig = create_rig(api, "dome")
     upload_calibration(api, rig["id"], synth_folder)
@@ -360,8 +360,8 @@ def test_the_worker_cache_refuses_a_manifest_whose_names_are_paths(api, synth_fo
                                                                   problem):
     """A manifest as a server that let such a name in would send it (a real server's manifest and
     blobs, one name changed): nothing is written outside the cache, no half-made folder is left."""
-    from worker.cache import BlobCache
-    from worker.client import ServerClient
+    from crossview.worker.cache import BlobCache
+    from crossview.worker.client import ServerClient
 
     loaded_rig(api, synth_folder)
     manifest = copy.deepcopy(api.get("/api/rigs/dome/manifest").json())
@@ -387,12 +387,12 @@ def test_the_worker_cache_places_files_only_under_its_folder_even_past_the_manif
                                                                                        tmp_path, monkeypatch):
     """Defence in depth: with the manifest check switched off, the write itself (view_path: the
     rule, then the path resolved under the folder) still refuses."""
-    import worker.cache
+    import crossview.worker.cache
     from crossview.names import InvalidName
-    from worker.cache import BlobCache
-    from worker.client import ServerClient
+    from crossview.worker.cache import BlobCache
+    from crossview.worker.client import ServerClient
 
-    monkeypatch.setattr(worker.cache, "_check_names", lambda manifest: None)
+    monkeypatch.setattr(crossview.worker.cache, "_check_names", lambda manifest: None)
     loaded_rig(api, synth_folder)
     manifest = copy.deepcopy(api.get("/api/rigs/dome/manifest").json())
     manifest["images"][0]["camera"] = "../../../../escaped"
@@ -405,7 +405,7 @@ def test_the_worker_cache_places_files_only_under_its_folder_even_past_the_manif
 @pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
 def test_a_workers_default_name_is_a_name_the_server_takes(api):
     from crossview.names import is_name
-    from worker.cli import default_worker_name
+    from crossview.worker.cli import default_worker_name
 
     name = default_worker_name()
     assert is_name(name) and name.endswith(f"-{os.getpid()}")

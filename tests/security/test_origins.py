@@ -16,7 +16,7 @@ from urllib.parse import parse_qs, urlparse
 import httpx
 import pytest
 
-from server.store.runs import NewRun
+from crossview.server.store.runs import NewRun
 from tests.server import postgres
 from tests.server.conftest import serve_process, serving
 from tests.server.snapshot import unchanged
@@ -42,7 +42,7 @@ def site_refused(site: str) -> dict:
 
 def queued_run(services) -> int:
     """A queued run on the rig "dome" (made on first use); nothing claims it (no worker runs)."""
-    from server.core.domain import NotFound
+    from crossview.server.core.domain import NotFound
 
     try:
         rig = services.rigs.get("dome")
@@ -55,7 +55,7 @@ def queued_run(services) -> int:
 
 
 def running_run_with_recording(services, data: bytes = b"rrd-bytes") -> int:
-    from server.store.worker_runs import WorkerRunStore
+    from crossview.server.store.worker_runs import WorkerRunStore
 
     run = queued_run(services)
     worker = services.runs.register_worker("w")
@@ -287,7 +287,7 @@ def test_recording_cors_origins_are_configurable(settings):
 
 def tokens_before_start(settings):
     """A user and a worker token, made before the server starts (a server with tokens)."""
-    from server.services.container import Services
+    from crossview.server.services.container import Services
 
     services = Services.open(settings)
     try:
@@ -327,7 +327,7 @@ def test_viewer_links_are_short_lived_signed_urls_and_the_token_stays_out_of_the
             refused = api.get(f"/api/runs/{run}/recording.rrd", params=params)
             assert (refused.status_code, refused.json()) == (401, bad), params
         assert api.get(f"/api/runs/{other}/recording.rrd", params={"exp": exp, "sig": sig}).status_code == 401
-        from server.services.recording_links import sign
+        from crossview.server.services.recording_links import sign
 
         past = int(time.time()) - 1
         expired = api.get(f"/api/runs/{run}/recording.rrd",

@@ -18,7 +18,7 @@ import json
 import pytest
 from sqlalchemy import update
 
-from server.store.models import Run
+from crossview.server.store.models import Run
 from tests.server.rigdata import loaded_rig
 from tests.server.snapshot import unchanged
 

@@ -56,14 +56,14 @@ def database_url(request, tmp_path):
 
 @pytest.fixture
 def settings(database_url, tmp_path):
-    from server.core.settings import Settings
+    from crossview.server.core.settings import Settings
 
     return Settings(data_dir=tmp_path / "data", database_url=database_url)
 
 
 @pytest.fixture
 def services(settings):
-    from server.services.container import Services
+    from crossview.server.services.container import Services
 
     opened = Services.open(settings)
     try:
@@ -120,7 +120,7 @@ class Api:
 def serving(settings, **updates):
     """The app for ``settings``, with ``updates`` to its fields (e.g. a short lease), on a loopback
     port (a thread); yields an :class:`Api`."""
-    from server.api.app import create_app
+    from crossview.server.api.app import create_app
 
     app = create_app(settings.model_copy(update=updates) if updates else settings)
     with ThreadedServer(app) as server:

@@ -2,7 +2,7 @@
 tests that need a run's files or metric points without a worker process)."""
 from __future__ import annotations
 
-from server.store.worker_runs import WorkerRunStore
+from crossview.server.store.worker_runs import WorkerRunStore
 
 
 class Holder:
@@ -23,7 +23,7 @@ class Holder:
         """The lease lapses (the worker was killed); the run is claimed again, as attempt n+1."""
         from datetime import timedelta
 
-        from server.store.models import utcnow
+        from crossview.server.store.models import utcnow
 
         assert self.services.runs.requeue_lapsed(now=utcnow() + timedelta(seconds=61)) == [self.run]
         return self.claim()

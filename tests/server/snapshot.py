@@ -10,7 +10,7 @@ from sqlalchemy import select
 
 def store_snapshot(services) -> dict:
     """Every row of every table (sorted), and every file under the data folder's blobs/ with its hash."""
-    from server.store.models import Base
+    from crossview.server.store.models import Base
 
     tables = {}
     with services.db.read() as s:

@@ -6,8 +6,8 @@ from __future__ import annotations
 import os
 import time
 
-from server.store.blob_gc import BlobCollector, blob_columns
-from server.store.common import record_blobs
+from crossview.server.store.blob_gc import BlobCollector, blob_columns
+from crossview.server.store.common import record_blobs
 
 
 def publish(services, data: bytes, *, age: float = 0.0) -> str:
@@ -26,7 +26,7 @@ def backdate_rows(services, seconds: float) -> None:
 
     from sqlalchemy import update
 
-    from server.store.models import Blob, utcnow
+    from crossview.server.store.models import Blob, utcnow
 
     with services.db.write() as s:
         s.execute(update(Blob).values(recorded_at=utcnow() - timedelta(seconds=seconds)))
@@ -64,8 +64,8 @@ def name_in_a_rig(services, image: str, thumbnail: str) -> None:
     import numpy as np
 
     from crossview.geometry import Camera
-    from server.core.domain import ImageEntry
-    from server.store.rigs import ManifestChange
+    from crossview.server.core.domain import ImageEntry
+    from crossview.server.store.rigs import ManifestChange
 
     rig = services.rigs.create("r")
     camera = Camera(name="cam00", K=np.array([[10.0, 0, 2], [0, 10.0, 1.5], [0, 0, 1]]), R=np.eye(3),

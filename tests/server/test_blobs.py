@@ -5,7 +5,7 @@ import hashlib
 
 import pytest
 
-from server.store.blobs import BlobStore, BlobTooLarge
+from crossview.server.store.blobs import BlobStore, BlobTooLarge
 
 
 def files(store: BlobStore) -> set[str]:

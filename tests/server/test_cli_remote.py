@@ -12,8 +12,8 @@ import zipfile
 
 import pytest
 
-from server.store.predictions import PREDICTIONS_KEY, store_predictions
-from server.store.worker_runs import WorkerRunStore
+from crossview.server.store.predictions import PREDICTIONS_KEY, store_predictions
+from crossview.server.store.worker_runs import WorkerRunStore
 from tests.server.rigdata import rig_json
 
 

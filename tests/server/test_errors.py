@@ -6,10 +6,10 @@ import httpx
 import pytest
 from fastapi import FastAPI
 
-from server.api import errors
-from server.core.domain import Conflict, Invalid, NotFound, TooLarge
-from server.store.blobs import BlobTooLarge
-from server.store.rigs import ManifestRace
+from crossview.server.api import errors
+from crossview.server.core.domain import Conflict, Invalid, NotFound, TooLarge
+from crossview.server.store.blobs import BlobTooLarge
+from crossview.server.store.rigs import ManifestRace
 from tests.server.conftest import ThreadedServer
 
 

@@ -20,8 +20,8 @@ def first_start(data, *args: str) -> subprocess.CompletedProcess:
 
 
 def store(data):
-    from server.core.settings import Settings
-    from server.services.container import Services
+    from crossview.server.core.settings import Settings
+    from crossview.server.services.container import Services
 
     return Services.open(Settings(data_dir=data))
 

@@ -13,10 +13,10 @@ def modules_after(code: str) -> set[str]:
 
 
 def test_the_server_never_imports_the_training_loop_or_rerun():
-    loaded = modules_after("import server.api.app, server.services.check_runner, server.services.ingest; server.api.app.create_app()")
+    loaded = modules_after("import crossview.server.api.app, crossview.server.services.check_runner, crossview.server.services.ingest; crossview.server.api.app.create_app()")
     assert not {m for m in loaded if m.startswith(("crossview.train", "crossview.model", "rerun"))}
 
 
 def test_the_subcommand_modules_import_no_web_or_database_stack():
-    loaded = modules_after("import server.cli.serve, server.cli.token")
+    loaded = modules_after("import crossview.server.cli.serve, crossview.server.cli.token")
     assert not {m for m in loaded if m.split(".")[0] in ("fastapi", "uvicorn", "sqlalchemy", "alembic", "starlette")}

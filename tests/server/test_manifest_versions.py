@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import threading
 
-from server.store.runs import NewRun
+from crossview.server.store.runs import NewRun
 from tests.server.rigdata import files_of, loaded_rig, mask_path
 
 

@@ -5,8 +5,8 @@ from alembic.autogenerate import compare_metadata
 from alembic.migration import MigrationContext
 from sqlalchemy import inspect
 
-from server.store.db import downgrade, make_engine, upgrade
-from server.store.models import Base
+from crossview.server.store.db import downgrade, make_engine, upgrade
+from crossview.server.store.models import Base
 
 
 def differences(url: str) -> list:

@@ -15,8 +15,8 @@ import zipfile
 import pytest
 import requests
 
-from server.store.predictions import PREDICTIONS_KEY, store_predictions
-from server.store.worker_runs import WorkerRunStore
+from crossview.server.store.predictions import PREDICTIONS_KEY, store_predictions
+from crossview.server.store.worker_runs import WorkerRunStore
 from tests.server.rigdata import loaded_rig
 
 schemathesis = pytest.importorskip("schemathesis")

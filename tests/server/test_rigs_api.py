@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from server.store.runs import NewRun
+from crossview.server.store.runs import NewRun
 from tests.server.rigdata import create_rig, files_of, rig_json, upload_calibration
 from tests.server.snapshot import unchanged
 
@@ -177,7 +177,7 @@ def test_renaming_onto_a_taken_name_answers_409(api):
 def test_deleting_a_loaded_rig_removes_its_manifests_and_their_rows(api, synth_folder):
     from sqlalchemy import func, select
 
-    from server.store.models import Camera, Image, Mask, RigManifest
+    from crossview.server.store.models import Camera, Image, Mask, RigManifest
     from tests.server.rigdata import loaded_rig
 
     rig = loaded_rig(api, synth_folder)

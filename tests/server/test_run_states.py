@@ -16,11 +16,11 @@ import pytest
 from sqlalchemy import text, update
 from sqlalchemy.exc import IntegrityError
 
-from server.core.domain import Conflict
-from server.core.run_states import FINAL, INITIAL, LEASED, STATES, TRANSITIONS, WORKER_ENDS, RunState
-from server.store.models import Run, utcnow
-from server.store.runs import NewRun
-from server.store.worker_runs import WorkerRunStore
+from crossview.server.core.domain import Conflict
+from crossview.server.core.run_states import FINAL, INITIAL, LEASED, STATES, TRANSITIONS, WORKER_ENDS, RunState
+from crossview.server.store.models import Run, utcnow
+from crossview.server.store.runs import NewRun
+from crossview.server.store.worker_runs import WorkerRunStore
 
 REPO = Path(__file__).resolve().parents[2]
 

@@ -11,9 +11,9 @@ import zipfile
 
 import pytest
 
-from server.store.predictions import PREDICTIONS_KEY, store_predictions
-from server.store.runs import NewRun
-from server.store.worker_runs import WorkerRunStore
+from crossview.server.store.predictions import PREDICTIONS_KEY, store_predictions
+from crossview.server.store.runs import NewRun
+from crossview.server.store.worker_runs import WorkerRunStore
 from tests.server.holder import Holder
 from tests.server.snapshot import unchanged
 
@@ -307,7 +307,7 @@ def test_metrics_read_while_the_run_goes_include_every_new_point(api, runs):
     assert (total["name"], total["count"], max(total["max"]), total["value"][-1]) == ("loss/total", 4000, 9.0, 0.5)
     assert total["value"][0] == 1.0 and min(total["min"]) == 0.5  # the replay of 2990..2999 kept the stored 1.0
     assert (lr["name"], lr["value"]) == ("lr", [0.001])
-    from server.store.metrics import metric_series
+    from crossview.server.store.metrics import metric_series
 
     fresh = metric_series(api.services.db, run, None, 10)  # no cache: the same answer
     assert [s.max for s in fresh] == [total["max"], lr["max"]] and [s.value for s in fresh] == [total["value"],

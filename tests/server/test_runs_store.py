@@ -6,10 +6,10 @@ from datetime import timedelta
 
 import pytest
 
-from server.core.domain import Conflict
-from server.store.models import utcnow
-from server.store.runs import NewRun
-from server.store.worker_runs import WorkerRunStore
+from crossview.server.core.domain import Conflict
+from crossview.server.store.models import utcnow
+from crossview.server.store.runs import NewRun
+from crossview.server.store.worker_runs import WorkerRunStore
 from tests.server.holder import Holder
 
 

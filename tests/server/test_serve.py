@@ -41,7 +41,7 @@ def test_serve_refuses_a_non_loopback_bind_without_a_token(settings, capsys, mon
 
 @pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
 def test_token_create_prints_the_token_once_and_stores_only_its_hash(settings, services, capsys, monkeypatch):
-    from server.store.models import Token
+    from crossview.server.store.models import Token
 
     cli = {"capsys": capsys, "monkeypatch": monkeypatch}
     done = crossview(settings, "token", "create", "lab-gpu-1", "--role", "worker", **cli)

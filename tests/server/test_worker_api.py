@@ -7,8 +7,8 @@ import time
 
 import pytest
 
-from server.store.runs import NewRun
-from server.store.worker_runs import WorkerRunStore
+from crossview.server.store.runs import NewRun
+from crossview.server.store.worker_runs import WorkerRunStore
 from tests.server.conftest import serving
 from tests.server.snapshot import unchanged
 
@@ -187,7 +187,7 @@ def test_the_sweeper_requeues_a_lapsed_lease(lapsing):
 def test_a_lease_taken_over_refuses_the_late_writer(wapi):
     from datetime import timedelta
 
-    from server.store.models import utcnow
+    from crossview.server.store.models import utcnow
 
     run = queue_runs(wapi.services, 1)[0]
     w1, w2 = register(wapi, "w1"), register(wapi, "w2")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from server.core.settings import Settings
+from crossview.server.core.settings import Settings
 from tests.server.conftest import serving
 
 

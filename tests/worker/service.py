@@ -8,8 +8,8 @@ import sys
 import time
 from pathlib import Path
 
-from server.store.runs import NewRun
-from server.store.worker_runs import WorkerRunStore
+from crossview.server.store.runs import NewRun
+from crossview.server.store.worker_runs import WorkerRunStore
 from tests.support.servers import stop_processes
 
 # A tiny run: 32 px input, 10 iterations (the loss scalars reach the recording every 10th), a
@@ -91,7 +91,7 @@ class WorkerProcesses:
 def read_recording(services, run_id: int):
     """The run's recording as the server assembles it, opened with rerun's own reader:
     (recording ids, entity paths, segments)."""
-    from server.services.recordings import assemble
+    from crossview.server.services.recordings import assemble
 
     assembled = assemble(services.blobs, services.settings.data_dir / "recordings", run_id,
                          store_of(services).chunks(run_id))

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from tests.server.rigdata import loaded_rig
-from worker.cache import BlobCache, HashMismatch
-from worker.client import ServerClient
+from crossview.worker.cache import BlobCache, HashMismatch
+from crossview.worker.client import ServerClient
 
 
 @pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)

@@ -135,7 +135,7 @@ def serve_on(settings, port: int, env: dict):
 
 
 def test_server_restart_mid_run_worker_retries_and_the_run_finishes(settings, synth_folder, workers):
-    from server.services.container import Services
+    from crossview.server.services.container import Services
 
     port = free_port()
     env = {"CROSSVIEW_LEASE_SECONDS": "30", "CROSSVIEW_LEASE_SWEEP_SECONDS": "0.5"}

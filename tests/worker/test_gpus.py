@@ -14,7 +14,7 @@ import sys
 import httpx
 import pytest
 
-from server.cli.local_workers import gpu_of, parse_gpus, threads_per_worker
+from crossview.server.cli.local_workers import gpu_of, parse_gpus, threads_per_worker
 from tests.server.conftest import serve_process
 from tests.worker.service import wait_for
 

@@ -16,15 +16,15 @@ import pytest
 
 from crossview.geometry.camera import Camera
 from crossview.recording import RunRecorder, ViewLog
-from server.services.live_proxy import LiveProxy, rerun_binary
+from crossview.server.services.live_proxy import LiveProxy, rerun_binary
 from tests.server.conftest import serve_process, serving
 from tests.server.rigdata import loaded_rig
 from tests.support.servers import free_port
 from tests.worker.test_serve_workers import alive
 from tests.worker.service import (expected_entities, open_recording, queue_runs, read_recording, wait_for,
                                   wait_until_final)
-from worker.live import LiveProxy as WorkerLive
-from worker.live import proxy_address
+from crossview.worker.live import LiveProxy as WorkerLive
+from crossview.worker.live import proxy_address
 
 
 def chunks_of(path: Path) -> dict[str, list]:

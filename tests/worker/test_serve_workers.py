@@ -8,7 +8,7 @@ import time
 import httpx
 import pytest
 
-from server.cli.local_workers import client_host, threads_per_worker
+from crossview.server.cli.local_workers import client_host, threads_per_worker
 from tests.server.conftest import serve_process
 from tests.server.rigdata import loaded_rig
 from tests.worker.service import queue_runs, store_of, wait_for, wait_until_final
@@ -33,7 +33,7 @@ def alive(pid: int) -> bool:
 
 @pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
 def test_serve_with_two_workers_trains_and_stops_them(settings, synth_folder, services):
-    from server.store.models import Worker
+    from crossview.server.store.models import Worker
 
     with serve_process(settings, "--workers", "2") as url:
         with httpx.Client(base_url=url, timeout=60) as client:

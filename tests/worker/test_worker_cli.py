@@ -48,7 +48,7 @@ def test_bad_batch_flags_are_usage_errors_naming_the_flag(flag, value, why, caps
 @pytest.fixture
 def tokens(settings):
     """(a user token, a worker token) in the settings' database."""
-    from server.services.container import Services
+    from crossview.server.services.container import Services
 
     services = Services.open(settings)
     try:
@@ -61,7 +61,7 @@ def tokens(settings):
 def test_idle_exit_ends_the_worker_and_max_runs_stops_after_n(settings, synth_folder, tokens, tmp_path):
     import httpx
 
-    from server.services.container import Services
+    from crossview.server.services.container import Services
 
     user, worker_token = tokens
     token_file = tmp_path / "worker-token"

@@ -3,10 +3,10 @@ from __future__ import annotations
 
 from fastapi import APIRouter, HTTPException, Request, Response, status
 
-from server.store.blobs import SHA256_RE
-from server.api.byte_ranges import RangedFileResponse
-from server.api.deps import ServicesDep, TokenDep
-from server.api.errors import ERRORS
+from crossview.server.store.blobs import SHA256_RE
+from crossview.server.api.byte_ranges import RangedFileResponse
+from crossview.server.api.deps import ServicesDep, TokenDep
+from crossview.server.api.errors import ERRORS
 
 router = APIRouter(prefix="/api", tags=["blobs"])
 

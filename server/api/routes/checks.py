@@ -6,10 +6,10 @@ from typing import Annotated
 from fastapi import APIRouter, Query, Response, status
 from fastapi.responses import JSONResponse
 
-from server.api.deps import ServicesDep, UserDep
-from server.api.errors import ERRORS
-from server.api.schemas.bounds import Frame, RigKey, Version
-from server.api.schemas.rigs import CheckRead, ManifestRef
+from crossview.server.api.deps import ServicesDep, UserDep
+from crossview.server.api.errors import ERRORS
+from crossview.server.api.schemas.bounds import Frame, RigKey, Version
+from crossview.server.api.schemas.rigs import CheckRead, ManifestRef
 
 router = APIRouter(prefix="/api/rigs/{rig}", tags=["check"], responses=ERRORS)
 
@@ -43,7 +43,7 @@ def check(rig: RigKey, services: ServicesDep, _: UserDep,
 def hull(rig: RigKey, frame: Frame, services: ServicesDep, _: UserDep,
          target: Annotated[str, Query(description="camera to see the hull from")],
          size: Annotated[int, Query(ge=16, le=2048, description="longer side of the picture")] = 320) -> Response:
-    from server.services.check_runner import hull_png
+    from crossview.server.services.check_runner import hull_png
 
     manifest = services.rigs.manifest(rig)
     return Response(hull_png(services, manifest, frame, target, size), media_type="image/png")

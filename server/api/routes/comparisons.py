@@ -5,10 +5,10 @@ from typing import Annotated
 
 from fastapi import APIRouter, HTTPException, Query, Response, status
 
-from server.api.deps import ServicesDep, UserDep
-from server.api.errors import ERRORS, ErrorRead
-from server.api.schemas.bounds import MAX_INT, Count, Id
-from server.api.schemas.runs import (ComparisonCreate, ComparisonMetricsRead, ComparisonPage, ComparisonRead, MetricsRead,
+from crossview.server.api.deps import ServicesDep, UserDep
+from crossview.server.api.errors import ERRORS, ErrorRead
+from crossview.server.api.schemas.bounds import MAX_INT, Count, Id
+from crossview.server.api.schemas.runs import (ComparisonCreate, ComparisonMetricsRead, ComparisonPage, ComparisonRead, MetricsRead,
                                 ResultsRead)
 
 router = APIRouter(prefix="/api/comparisons", tags=["comparisons"], responses=ERRORS)
@@ -17,7 +17,7 @@ NOT_FOUND = {404: {"model": ErrorRead, "description": "no such comparison"}}
 
 
 def _store(services):
-    from server.store.comparisons import ComparisonStore
+    from crossview.server.store.comparisons import ComparisonStore
 
     return ComparisonStore(services.db, services.runs)
 
@@ -30,7 +30,7 @@ def _store(services):
 def create_comparison(body: ComparisonCreate, services: ServicesDep, _: UserDep) -> ComparisonRead:
     """One queued run per cell, on the rig's current manifest (the runs record its hash). Every
     cell is validated first; one bad cell and nothing is created."""
-    from server.services.comparison_grid import plan_grid
+    from crossview.server.services.comparison_grid import plan_grid
 
     rig = services.rigs.get(body.rig)
     manifest = services.rigs.manifest(rig.id, rig.manifest_version)
@@ -64,7 +64,7 @@ def read_comparison(comparison: ComparisonId, services: ServicesDep, _: UserDep)
 def comparison_results(comparison: ComparisonId, services: ServicesDep, _: UserDep) -> ResultsRead:
     """The paper's Table 1 (methods x labeled counts, IoU and pixel accuracy, per-camera detail),
     filled in as runs succeed."""
-    from server.api.results import results
+    from crossview.server.api.results import results
 
     return results(_store(services).get(comparison))
 
@@ -73,7 +73,7 @@ def comparison_results(comparison: ComparisonId, services: ServicesDep, _: UserD
             responses={200: {"content": {"image/png": {}}, "description": "IoU and pixel accuracy per method"},
                        **NOT_FOUND})
 def comparison_plot(comparison: ComparisonId, services: ServicesDep, _: UserDep) -> Response:
-    from server.api.results import results_png
+    from crossview.server.api.results import results_png
 
     record = _store(services).get(comparison)
     title = record.name or f"comparison {record.id}"
@@ -93,8 +93,8 @@ def comparison_metrics(comparison: ComparisonId, services: ServicesDep, _: UserD
                        = None) -> Response:
     """Every run's series in one answer, downsampled as ``/api/runs/{run}/metrics`` does: what the
     comparison page draws, without a request per run."""
-    from server.api.routes.runs import metric_names, series_read
-    from server.store.metrics import comparison_series
+    from crossview.server.api.routes.runs import metric_names, series_read
+    from crossview.server.store.metrics import comparison_series
 
     wanted_runs = None
     if runs is not None:

@@ -5,11 +5,11 @@ from typing import Annotated
 
 from fastapi import APIRouter, File, Form, Query, Response, UploadFile, status
 
-from server.api.deps import ServicesDep, UserDep
-from server.services.ingest import Upload, add_frames, add_videos, delete_frame
-from server.api.errors import ERRORS
-from server.api.schemas.bounds import Count, Frame, RigKey
-from server.api.schemas.rigs import FrameRead, ImageRead, ManifestChangeRead
+from crossview.server.api.deps import ServicesDep, UserDep
+from crossview.server.services.ingest import Upload, add_frames, add_videos, delete_frame
+from crossview.server.api.errors import ERRORS
+from crossview.server.api.schemas.bounds import Count, Frame, RigKey
+from crossview.server.api.schemas.rigs import FrameRead, ImageRead, ManifestChangeRead
 
 router = APIRouter(prefix="/api/rigs/{rig}", tags=["frames"], responses=ERRORS)
 

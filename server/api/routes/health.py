@@ -4,8 +4,8 @@ from __future__ import annotations
 from fastapi import APIRouter
 from pydantic import BaseModel
 
-from server.store.db import current_revision
-from server.api.deps import ServicesDep
+from crossview.server.store.db import current_revision
+from crossview.server.api.deps import ServicesDep
 
 router = APIRouter(tags=["health"])
 

@@ -6,12 +6,12 @@ from typing import Annotated
 
 from fastapi import APIRouter, File, Form, UploadFile
 
-from server.api.deps import ServicesDep, UserDep
-from server.services.ingest import Upload, add_masks, delete_mask
-from server.api.errors import ERRORS
-from server.api.schemas.bounds import Frame, RigKey
-from server.api.schemas.names import Name
-from server.api.schemas.rigs import ManifestChangeRead, MaskRead
+from crossview.server.api.deps import ServicesDep, UserDep
+from crossview.server.services.ingest import Upload, add_masks, delete_mask
+from crossview.server.api.errors import ERRORS
+from crossview.server.api.schemas.bounds import Frame, RigKey
+from crossview.server.api.schemas.names import Name
+from crossview.server.api.schemas.rigs import ManifestChangeRead, MaskRead
 
 router = APIRouter(prefix="/api/rigs/{rig}", tags=["masks"], responses=ERRORS)
 

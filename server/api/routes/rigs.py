@@ -7,11 +7,11 @@ from fastapi import APIRouter, File, Query, Response, UploadFile, status
 
 from crossview.formats.readers import FORMATS
 
-from server.api.deps import ServicesDep, TokenDep, UserDep
-from server.services.ingest import Upload, replace_calibration, set_roi
-from server.api.errors import ERRORS
-from server.api.schemas.bounds import Frame, RigKey, Version
-from server.api.schemas.rigs import (CameraRead, ManifestChangeRead, ManifestRead, ManifestRef, ManifestVersionRead,
+from crossview.server.api.deps import ServicesDep, TokenDep, UserDep
+from crossview.server.services.ingest import Upload, replace_calibration, set_roi
+from crossview.server.api.errors import ERRORS
+from crossview.server.api.schemas.bounds import Frame, RigKey, Version
+from crossview.server.api.schemas.rigs import (CameraRead, ManifestChangeRead, ManifestRead, ManifestRef, ManifestVersionRead,
                             RigCreate, RigRead, RigUpdate, RoiEstimateRead, RoiModel)
 
 router = APIRouter(prefix="/api", tags=["rigs"], responses=ERRORS)
@@ -75,7 +75,7 @@ def estimate_roi(rig: RigKey, services: ServicesDep, _: UserDep,
                                                     "of two or more cameras")] = None,
                  apply: Annotated[bool, Query(description="also set it as the rig's ROI")] = True) -> RoiEstimateRead:
     """The bounding box of the masks' visual hull (as ``crossview import`` estimates it)."""
-    from server.services.check_runner import default_frame, estimate_manifest_roi
+    from crossview.server.services.check_runner import default_frame, estimate_manifest_roi
 
     manifest = services.rigs.manifest(rig)
     frame = default_frame(manifest, "frame") if frame is None else frame

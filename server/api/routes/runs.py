@@ -9,16 +9,16 @@ from fastapi import APIRouter, Depends, HTTPException, Query, Request, Response,
 from fastapi.responses import PlainTextResponse, StreamingResponse
 from fastapi.security import HTTPAuthorizationCredentials
 
-from server.api.deps import ServicesDep, UserDep, bearer_scheme, require_user
-from server.core.domain import TokenInfo
-from server.services.live_proxy import live_url
-from server.services.recording_links import recording_link
-from server.api.byte_ranges import RangedFileResponse
-from server.api.errors import ERRORS, ErrorRead
-from server.api.schemas.bounds import Count, Id
-from server.api.schemas.runs import (MetricSeriesRead, MetricsRead, RunListedRead, RunPage, RunRead, RunState,
+from crossview.server.api.deps import ServicesDep, UserDep, bearer_scheme, require_user
+from crossview.server.core.domain import TokenInfo
+from crossview.server.services.live_proxy import live_url
+from crossview.server.services.recording_links import recording_link
+from crossview.server.api.byte_ranges import RangedFileResponse
+from crossview.server.api.errors import ERRORS, ErrorRead
+from crossview.server.api.schemas.bounds import Count, Id
+from crossview.server.api.schemas.runs import (MetricSeriesRead, MetricsRead, RunListedRead, RunPage, RunRead, RunState,
                                     RunStatesRead, readable_result)
-from server.core.run_states import LEASED
+from crossview.server.core.run_states import LEASED
 
 router = APIRouter(prefix="/api/runs", tags=["runs"], responses=ERRORS)
 RunId = Id
@@ -34,7 +34,7 @@ def ranges(media_type: str) -> dict:
 
 def _files(services):
     """What workers wrote about their runs (server/store/worker_runs.py)."""
-    from server.store.worker_runs import WorkerRunStore
+    from crossview.server.store.worker_runs import WorkerRunStore
 
     return WorkerRunStore(services.db, services.blobs)
 
@@ -48,7 +48,7 @@ def list_runs(services: ServicesDep, _: UserDep,
               limit: Annotated[int, Query(ge=1, le=1000)] = 100) -> RunPage:
     """Runs in id order, a page at a time, each with its last loss, iteration and evaluation IoU and
     its worker's name (what a live runs table shows, without a request per run)."""
-    from server.store.run_listing import run_summaries
+    from crossview.server.store.run_listing import run_summaries
 
     page = run_summaries(services.db, comparison_id=comparison, state=state, after=cursor, limit=limit + 1)
     more = len(page) > limit
@@ -103,7 +103,7 @@ def run_metrics(run: RunId, request: Request, services: ServicesDep, _: UserDep,
 def _finite(values: list[float]) -> list[float | None]:
     """finite() of a list of floats, the common all-finite case checked in C (a comparison's page
     sends 200 runs x 2 series x 3 lists: finite()'s call per number took half the answer's time)."""
-    from server.api.schemas.runs import finite
+    from crossview.server.api.schemas.runs import finite
 
     return values if all(map(math.isfinite, values)) else finite(values)
 
@@ -132,8 +132,8 @@ def recording_reader(run: RunId, services: ServicesDep,
                      token: Annotated[str | None, Query(description="not accepted (401): a token in a URL reaches "
                                                         "logs; use recording_url")] = None) -> TokenInfo:
     """A bearer token, or a signed link (what the viewer and ``rerun <url>`` send: no header)."""
-    from server.api.deps import current_token
-    from server.services.recording_links import verify
+    from crossview.server.api.deps import current_token
+    from crossview.server.services.recording_links import verify
 
     if token is not None:
         raise HTTPException(status.HTTP_401_UNAUTHORIZED, "?token= is not accepted (a token in a URL reaches logs "
@@ -171,8 +171,8 @@ def run_recording_head(run: RunId, request: Request, services: ServicesDep,
 
 
 def _recording(run: int, request: Request, services, segment: int | None) -> Response:
-    from server.api.byte_ranges import RangeNotSatisfiable, parse_range
-    from server.services.recordings import served
+    from crossview.server.api.byte_ranges import RangeNotSatisfiable, parse_range
+    from crossview.server.services.recordings import served
 
     chunks = _files(services).chunks(run)
     if segment is not None:
@@ -240,7 +240,7 @@ def run_predictions(run: RunId, services: ServicesDep, _: UserDep,
                                                                     "JSON")] = "zip") -> Response:
     """Masks for every frame x camera, predicted by the run's final model (the worker uploads them
     when the run succeeds)."""
-    from server.store.predictions import predictions_blob
+    from crossview.server.store.predictions import predictions_blob
 
     record = services.runs.get(run)
     sha = predictions_blob(readable_result(record.result)[0])  # a sha256, or None: never a path

@@ -9,8 +9,8 @@ from typing import Any
 
 from fastapi import APIRouter
 
-from server.api.deps import UserDep
-from server.api.errors import ERRORS
+from crossview.server.api.deps import UserDep
+from crossview.server.api.errors import ERRORS
 
 router = APIRouter(prefix="/api", tags=["spec"], responses={code: ERRORS[code] for code in (401, 403)})
 

@@ -13,7 +13,7 @@ from fastapi import APIRouter, FastAPI, HTTPException, Request, status
 from fastapi.responses import FileResponse, HTMLResponse, RedirectResponse
 from fastapi.staticfiles import StaticFiles
 
-from server.api.deps import ServicesDep
+from crossview.server.api.deps import ServicesDep
 
 # Beside the server package, in both layouts (docs/architecture.md "Packaging"): the repository's
 # top-level web/ in a checkout, crossview/web (package data) in an installed crossview.
@@ -39,7 +39,7 @@ def viewer_root(request: Request) -> RedirectResponse:
 @router.get("/viewer/{name:path}")
 def viewer_file(name: str, services: ServicesDep) -> FileResponse:
     """The viewer's files; ``/viewer/?url=/api/runs/7/recording.rrd`` opens a run's recording."""
-    from server.api.viewer import REQUIRED, OPTIONAL, ViewerUnavailable, viewer_dir
+    from crossview.server.api.viewer import REQUIRED, OPTIONAL, ViewerUnavailable, viewer_dir
 
     name = name or "index.html"
     if name not in REQUIRED + OPTIONAL:  # a fixed list: no user-given name reaches a path

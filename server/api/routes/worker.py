@@ -14,19 +14,19 @@ from typing import Annotated, AsyncIterator
 from fastapi import APIRouter, Depends, HTTPException, Query, Request, Response, status
 from starlette.concurrency import run_in_threadpool
 
-from server.api.deps import ServicesDep, WorkerDep
-from server.core.domain import NotFound, TokenInfo
-from server.services.live_proxy import live_url
-from server.api.errors import ERRORS, ErrorRead
-from server.api.middleware import DRAIN_BYTES
-from server.api.schemas.bounds import ByteOffset, Count, Id, Iteration
-from server.api.schemas.worker import (CheckpointRefRead, CheckpointStored, ChunkRead, ClaimRead, ClaimRequest,
+from crossview.server.api.deps import ServicesDep, WorkerDep
+from crossview.server.core.domain import NotFound, TokenInfo
+from crossview.server.services.live_proxy import live_url
+from crossview.server.api.errors import ERRORS, ErrorRead
+from crossview.server.api.middleware import DRAIN_BYTES
+from crossview.server.api.schemas.bounds import ByteOffset, Count, Id, Iteration
+from crossview.server.api.schemas.worker import (CheckpointRefRead, CheckpointStored, ChunkRead, ClaimRead, ClaimRequest,
                                    HeartbeatRead, LeaseBody, LogTail, MetricBatch, MetricBatchRead, PredictionsStored, RunResult,
                                    RunStateRead, WorkerRead, WorkerRegister)
-from server.services.container import Services
-from server.store.archives import ZipLimits
-from server.store.blobs import BlobTooLarge, StagedBlob
-from server.store.worker_runs import WorkerRunStore
+from crossview.server.services.container import Services
+from crossview.server.store.archives import ZipLimits
+from crossview.server.store.blobs import BlobTooLarge, StagedBlob
+from crossview.server.store.worker_runs import WorkerRunStore
 
 # ERRORS first: a body that cannot be parsed answers 400 and a missing token 401 here too
 # (found by schemathesis: POST /api/worker/runs/{run}/release with a non-JSON body).

@@ -5,9 +5,9 @@ from typing import Annotated
 
 from fastapi import APIRouter, Query
 
-from server.api.deps import ServicesDep, UserDep
-from server.api.errors import ERRORS
-from server.api.schemas.workers import WorkerListedRead, WorkerPage
+from crossview.server.api.deps import ServicesDep, UserDep
+from crossview.server.api.errors import ERRORS
+from crossview.server.api.schemas.workers import WorkerListedRead, WorkerPage
 
 router = APIRouter(prefix="/api/workers", tags=["workers"], responses=ERRORS)
 
@@ -18,7 +18,7 @@ def list_workers(services: ServicesDep, _: UserDep,
                                                      "page")] = None,
                  limit: Annotated[int, Query(ge=1, le=1000)] = 100) -> WorkerPage:
     """Registered workers in id order, a page at a time: name, host, the device each trains on, torch."""
-    from server.store.worker_runs import WorkerRunStore
+    from crossview.server.store.worker_runs import WorkerRunStore
 
     rows = WorkerRunStore(services.db, services.blobs).workers(after=cursor, limit=limit + 1)
     more = len(rows) > limit

@@ -9,8 +9,8 @@ from pydantic import AfterValidator, BaseModel, ConfigDict, Field
 
 from crossview.geometry import ROI
 
-from server.api.schemas.names import RigName
-from server.core.domain import ImageEntry, Manifest, MaskEntry, RigSummary
+from crossview.server.api.schemas.names import RigName
+from crossview.server.core.domain import ImageEntry, Manifest, MaskEntry, RigSummary
 
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]

@@ -8,9 +8,9 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from crossview.wire import RunOutcome
-from server.api.schemas.bounds import RigKey
-from server.core.domain import RunRecord
-from server.core.run_states import FINAL, INITIAL, LEASED, STATES, TRANSITIONS
+from crossview.server.api.schemas.bounds import RigKey
+from crossview.server.core.domain import RunRecord
+from crossview.server.core.run_states import FINAL, INITIAL, LEASED, STATES, TRANSITIONS
 
 Method = Literal["no_aug", "prior", "cross"]
 RunState = Literal[STATES]  # server/core/run_states.py: the OpenAPI document's enum of a run's states
@@ -137,7 +137,7 @@ class RunListedRead(RunSummaryRead):
 
     @classmethod
     def of_summary(cls, run, *, max_attempts: int) -> "RunListedRead":
-        """From a :class:`server.store.run_listing.RunSummary`."""
+        """From a :class:`crossview.server.store.run_listing.RunSummary`."""
         overall, error = _scores(run)
         return cls(id=run.id, comparison_id=run.comparison_id, rig_id=run.rig_id, manifest_hash=run.manifest_hash,
                    method=run.method, labeled=len(run.labeled_cameras), labeled_cameras=run.labeled_cameras,

@@ -6,9 +6,9 @@ from typing import Annotated, Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 from crossview.wire import CheckpointRef, Claim, RunOutcome
-from server.api.schemas.bounds import Count, Id, MAX_INT
-from server.api.schemas.names import MetricName, Name
-from server.core.run_states import WORKER_ENDS, RunState
+from crossview.server.api.schemas.bounds import Count, Id, MAX_INT
+from crossview.server.api.schemas.names import MetricName, Name
+from crossview.server.core.run_states import WORKER_ENDS, RunState
 
 Text100 = Annotated[str, Field(max_length=100)]
 
