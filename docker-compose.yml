@@ -8,7 +8,8 @@
 # written to the shared volume where the workers read it, and a user token, printed to its log;
 # later starts create and print nothing (server/cli/first_start.py). Workers start once the
 # server is healthy (GET /api/health). A GPU worker: build with the CUDA wheels of torch
-# (CROSSVIEW_TORCH_INDEX=https://download.pytorch.org/whl/cu121) and give the worker a GPU
+# (CROSSVIEW_TORCH_INDEX=https://pypi.org/simple: PyPI's torch 2.13.0 for Linux x86_64 is the CUDA
+# 13.0 build; the Dockerfile says more) and give the worker a GPU
 # (the commented `deploy.resources` block); runs whose spec says device "auto" (the default)
 # then use it. tests/worker/test_compose.py starts each service below as a real process on loopback.
 services:
@@ -29,6 +30,7 @@ services:
   server:
     build:
       context: .
+      target: server
       args:
         TORCH_INDEX: ${CROSSVIEW_TORCH_INDEX:-https://download.pytorch.org/whl/cpu}
     restart: unless-stopped
@@ -62,6 +64,7 @@ services:
   worker:
     build:
       context: .
+      target: worker  # the image without the server's port and health check
       args:
         TORCH_INDEX: ${CROSSVIEW_TORCH_INDEX:-https://download.pytorch.org/whl/cpu}
     restart: unless-stopped

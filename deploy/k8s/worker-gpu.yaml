@@ -1,6 +1,6 @@
 # crossview workers with one GPU each (the NVIDIA device plugin's nvidia.com/gpu), from an image
 # built with the CUDA wheels of torch (docker build --build-arg
-# TORCH_INDEX=https://download.pytorch.org/whl/cu121 -t crossview:cuda .). Zero replicas until
+# TORCH_INDEX=https://pypi.org/simple -t crossview:cuda .). Zero replicas until
 # scaled: `kubectl scale deploy/crossview-worker-gpu --replicas=N`. Each trains runs of spec
 # device auto on its GPU (CROSSVIEW_WORKER_DEVICE=cuda: it exits naming the problem if the pod
 # sees none).
