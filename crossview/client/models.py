@@ -91,6 +91,10 @@ class Run(Model):
     labeled_cameras: tuple[str, ...] = ()
     state: str = ""
     attempt: int = 0
+    # How many attempts lost their worker (a lapsed lease) and the server's cap, after which the
+    # run fails (docs/security/attempts.md).
+    lost_attempts: int = 0
+    max_attempts: int = 0
     created_at: datetime | None = None
     updated_at: datetime | None = None
     started_at: datetime | None = None
@@ -109,6 +113,8 @@ class Run(Model):
     lease_expires_at: datetime | None = None
     error: str | None = None
     result: dict | None = None
+    # Set when a stored result cannot be read (result is then None; docs/security/results.md).
+    result_error: str | None = None
     recording_url: str | None = None
     live_url: str | None = None
     raw: dict = field(default_factory=dict, repr=False, compare=False)
@@ -153,6 +159,8 @@ class Cell(Model):
     pixel_acc_full: float | None = None
     views: int | None = None
     per_camera: dict = field(default_factory=dict)
+    # Set when the run's stored result cannot be read (its scores are then None).
+    result_error: str | None = None
 
 
 @dataclass(frozen=True)
