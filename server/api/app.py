@@ -59,4 +59,20 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.add_middleware(UploadLimit, max_bytes=settings.max_upload_bytes)
     # Outermost: the Host and Origin rules answer before anything reads the request (docs/security/origins.md).
     app.add_middleware(BrowserGuard, settings=settings)
+    _serve_links(app)
     return app
+
+
+def _serve_links(app: FastAPI) -> None:
+    """``/openapi.json`` with the links between operations (server/api/links.py) added once to
+    FastAPI's generated, cached schema."""
+    from server.api.links import add_links
+
+    generate = app.openapi
+
+    def openapi() -> dict:
+        if app.openapi_schema is None:
+            add_links(generate())  # generate() caches its result in app.openapi_schema
+        return app.openapi_schema
+
+    app.openapi = openapi

@@ -10,9 +10,14 @@ from server.api.errors import ERRORS
 
 router = APIRouter(prefix="/api", tags=["blobs"])
 
+# What the store keeps (server/services/ingest.py, server/store/worker_runs.py): images and
+# masks as PNG, images and thumbnails as JPEG, checkpoints and recordings as bytes, predictions
+# as zips. A blob is served with its stored type, so each of them is documented.
+BLOB_MEDIA_TYPES = ("image/png", "image/jpeg", "application/octet-stream", "application/zip")
+
 
 @router.get("/blobs/{sha256}", response_class=Response,
-            responses={**ERRORS, 200: {"content": {"application/octet-stream": {}}},
+            responses={**ERRORS, 200: {"content": {media_type: {} for media_type in BLOB_MEDIA_TYPES}},
                        304: {"description": "not modified (If-None-Match matched the ETag)"}})
 def read_blob(sha256: str, request: Request, services: ServicesDep, _: TokenDep) -> Response:
     """A stored file; its hash is its ETag (it never changes)."""
