@@ -2,9 +2,12 @@
 stores and services raise domain errors, HTTPException is raised in the API layer only)."""
 from __future__ import annotations
 
+import json
 from typing import Any
 
 from fastapi import FastAPI, Request, status
+from fastapi.encoders import jsonable_encoder
+from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel
 
@@ -31,8 +34,17 @@ ERRORS = {400: {"model": ErrorRead, "description": "the body could not be parsed
           422: {"model": ErrorRead, "description": "bad field or file; detail names it"}}
 
 
+class AsciiJSONResponse(JSONResponse):
+    """JSON with \\u escapes: an error that quotes the request (a validation error's ``input``)
+    may hold a lone surrogate, which has no UTF-8 form; starlette's JSONResponse then failed with
+    a 500 (benchmarks/fuzz_api.py found it)."""
+
+    def render(self, content: Any) -> bytes:
+        return json.dumps(content, ensure_ascii=True, allow_nan=False, separators=(",", ":")).encode("ascii")
+
+
 def _answer(code: int, detail) -> JSONResponse:
-    return JSONResponse({"detail": detail}, status_code=code)
+    return AsciiJSONResponse({"detail": detail}, status_code=code)
 
 
 def install(app: FastAPI) -> None:
@@ -46,6 +58,11 @@ def install(app: FastAPI) -> None:
     async def blob_too_large(request: Request, exc: Exception) -> JSONResponse:
         return _answer(status.HTTP_413_CONTENT_TOO_LARGE, f"upload {exc}")
 
+    async def invalid_request(request: Request, exc: Exception) -> JSONResponse:
+        # FastAPI's own answer (the list of errors, each with its loc), rendered ASCII-safe.
+        return _answer(status.HTTP_422_UNPROCESSABLE_CONTENT, jsonable_encoder(exc.errors()))
+
     for kind in STATUS:
         app.add_exception_handler(kind, domain_error)
+    app.add_exception_handler(RequestValidationError, invalid_request)
     app.add_exception_handler(BlobTooLarge, blob_too_large)

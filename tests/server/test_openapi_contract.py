@@ -6,6 +6,7 @@ answer outside the schema.
 """
 from __future__ import annotations
 
+import json
 import os
 
 import pytest
@@ -124,3 +125,66 @@ def test_a_short_stateful_run_over_the_links_finds_no_server_error_and_no_schema
     assert not failures, "\n\n".join(failures)
     # The links were followed: operations only a link feeds real ids to were reached.
     assert len(steps) >= 5, steps
+
+
+# --- NUL characters and lone surrogates in text (found on Postgres: 500s) ---------------------
+# PostgreSQL cannot store U+0000 in text, and no database can store a lone surrogate (it has no
+# UTF-8 form): a text field with either answers 422 naming the field, on both backends, and
+# nothing is written.
+
+BAD_TEXT = ["a\x00b", "a\udc00b"]
+
+
+def _send(api, method: str, url: str, body: dict):
+    """``body`` as JSON with \\u escapes (httpx's json= cannot encode a lone surrogate as UTF-8)."""
+    return api.request(method, url, content=json.dumps(body), headers={"Content-Type": "application/json"})
+
+
+def _locations(reply) -> list[list]:
+    assert reply.status_code == 422, reply.text
+    return [error["loc"] for error in reply.json()["detail"]]
+
+
+@pytest.mark.parametrize("text", BAD_TEXT, ids=["nul", "surrogate"])
+@pytest.mark.parametrize("field", ["host", "device", "torch_version"])
+def test_a_worker_registered_with_unstorable_text_is_refused_naming_the_field(api, field, text):
+    reply = _send(api, "POST", "/api/worker/register", {"name": "w", field: text})
+    assert _locations(reply) == [["body", field]]
+    assert "NUL character" in reply.text or "unicode string" in reply.text
+    with api.services.db.read() as s:
+        from server.store.models import Worker
+
+        assert s.scalar(select(Worker.id)) is None
+
+
+@pytest.mark.parametrize("text", BAD_TEXT, ids=["nul", "surrogate"])
+def test_a_log_tail_with_unstorable_text_is_refused_and_the_tail_kept(api, synth_folder, text):
+    _, ids = runs_in_every_state(api, synth_folder)
+    run = ids[1]  # running, held by worker "w" (attempt 1), its tail "log\n"
+    worker = api.services.runs.get(run).lease_owner
+    reply = _send(api, "PUT", f"/api/worker/runs/{run}/log", {"worker": worker, "attempt": 1, "text": text})
+    assert _locations(reply) == [["body", "text"]]
+    assert api.get(f"/api/runs/{run}/log").text == "log\n"
+
+
+@pytest.mark.parametrize("text", BAD_TEXT, ids=["nul", "surrogate"])
+def test_a_comparison_with_unstorable_text_is_refused_and_nothing_is_created(api, synth_folder, text):
+    loaded_rig(api, synth_folder)
+    body = {"rig": "dome", "methods": ["no_aug"], "labeled": [1], "base_spec": {"preset": "tiny"}}
+    for field, value in [("name", text), ("rig", text)]:
+        reply = _send(api, "POST", "/api/comparisons", {**body, field: value})
+        assert _locations(reply) == [["body", field]], field
+    reply = _send(api, "POST", "/api/comparisons", {**body, "label_pool": ["cam00", text]})
+    assert {tuple(loc[:2]) for loc in _locations(reply)} == {("body", "label_pool")}  # each branch of its union
+    assert api.get("/api/comparisons").json()["comparisons"] == []
+
+
+@pytest.mark.parametrize("text", ["a\x00b", "../x", "a" * 300], ids=["nul", "path", "long"])
+def test_metric_names_that_cannot_exist_are_refused_naming_names(api, synth_folder, text):
+    comparison, ids = runs_in_every_state(api, synth_folder)
+    for url in (f"/api/runs/{ids[0]}/metrics", f"/api/comparisons/{comparison}/metrics"):
+        reply = api.get(url, params={"names": f"loss/total,{text}"})
+        assert reply.status_code == 422, (url, reply.text)
+        assert reply.json()["detail"].startswith("names: "), reply.text
+    # A real name still reads.
+    assert api.get(f"/api/runs/{ids[0]}/metrics", params={"names": "loss/total"}).status_code == 200

@@ -106,8 +106,17 @@ def series_read(series) -> list[MetricSeriesRead]:
 
 
 def metric_names(names: list[str] | None) -> list[str] | None:
-    """?names=a,b&names=c -> [a, b, c]; none -> None (all)."""
-    return [n for item in names or [] for n in item.split(",") if n] or None
+    """?names=a,b&names=c -> [a, b, c]; none -> None (all). A name that is not a metric name
+    (crossview/names.py) names no stored series: 422 ``names: ...`` (before it reaches a query,
+    where a NUL character failed on Postgres)."""
+    from crossview.names import metric_name_error
+
+    wanted = [n for item in names or [] for n in item.split(",") if n]
+    for name in wanted:
+        error = metric_name_error(name)
+        if error is not None:
+            raise HTTPException(status.HTTP_422_UNPROCESSABLE_ENTITY, f"names: {error}")
+    return wanted or None
 
 
 # Who reads a recording through a signed link (recording_url): that link's holder, for that run only.

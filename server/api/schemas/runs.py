@@ -8,11 +8,12 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from server.core.domain import RunRecord
+from server.api.schemas.text import Storable
 from server.core.run_states import FINAL, INITIAL, LEASED, STATES, TRANSITIONS
 
 Method = Literal["no_aug", "prior", "cross"]
 RunState = Literal[STATES]  # server/core/run_states.py: the OpenAPI document's enum of a run's states
-CameraName = Annotated[str, Field(min_length=1, max_length=100)]
+CameraName = Annotated[str, Field(min_length=1, max_length=100), Storable]
 
 
 def finite(value: Any) -> Any:
@@ -39,8 +40,9 @@ class ComparisonCreate(BaseModel):
     draws them, from ``label_pool``) or explicit ``cells``."""
 
     model_config = ConfigDict(extra="forbid")
-    rig: Annotated[str, Field(min_length=1, max_length=100, description="rig id or name; its latest manifest")]
-    name: Annotated[str, Field(max_length=255)] = ""
+    rig: Annotated[str, Field(min_length=1, max_length=100, description="rig id or name; its latest manifest"),
+                   Storable]
+    name: Annotated[str, Field(max_length=255), Storable] = ""
     base_spec: dict[str, Any] = Field(default_factory=dict, description="ExperimentSpec fields (docs/spec.md) "
                                       "shared by every cell; not name, rig, method or the labels")
     methods: Annotated[list[Method] | None, Field(min_length=1, max_length=3)] = None

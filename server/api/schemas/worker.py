@@ -7,15 +7,16 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from crossview.wire import CheckpointRef, Claim
 from server.api.schemas.names import MetricName, Name
+from server.api.schemas.text import Storable
 from server.core.run_states import WORKER_ENDS, RunState
 
-Text100 = Annotated[str, Field(max_length=100)]
+Text100 = Annotated[str, Field(max_length=100), Storable]
 
 
 class WorkerRegister(BaseModel):
     model_config = ConfigDict(extra="forbid")
     name: Name
-    host: Annotated[str, Field(max_length=255)] = ""
+    host: Annotated[str, Field(max_length=255), Storable] = ""
     device: Text100 = ""
     torch_version: Text100 = ""
 
@@ -93,7 +94,7 @@ class CheckpointStored(BaseModel):
 
 
 class LogTail(LeaseBody):
-    text: Annotated[str, Field(max_length=1_000_000)]
+    text: Annotated[str, Field(max_length=1_000_000), Storable]
 
 
 class RunResult(LeaseBody):
