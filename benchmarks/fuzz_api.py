@@ -48,9 +48,10 @@ import httpx  # noqa: E402
 import requests  # noqa: E402
 import schemathesis  # noqa: E402
 from hypothesis import HealthCheck, Phase, given, settings, strategies as st  # noqa: E402
-from hypothesis.errors import Unsatisfiable  # noqa: E402
+from hypothesis.errors import Flaky, Unsatisfiable  # noqa: E402
 from schemathesis import GenerationMode  # noqa: E402
 from schemathesis.checks import not_a_server_error  # noqa: E402
+from schemathesis.core.errors import NoLinksFound  # noqa: E402
 from schemathesis.core.failures import Failure, FailureGroup  # noqa: E402
 from schemathesis.specs.openapi.checks import (content_type_conformance, response_schema_conformance,  # noqa: E402
                                                status_code_conformance)
@@ -263,8 +264,13 @@ def fuzz_operations(schema, url: str, user: str, worker: str, objects: dict, exa
 
 
 def fuzz_stateful(schema, url: str, user: str, worker: str, scenarios: int, steps: int,
-                  recorder: Recorder) -> None:
+                  recorder: Recorder) -> str:
+    """Run ``scenarios`` scenarios; returns a note on how it went. The server's state moves under
+    hypothesis (a rig created in one scenario makes the same draw a 409 in the next), which it
+    may report as an inconsistent replay (Flaky): as schemathesis's own runner does, that counts
+    as no failure, and the remaining scenarios run again from a fresh draw (at most 5 times)."""
     session = requests.Session()
+    completed = [0]
 
     class Workflow(schema.as_state_machine()):
         def get_call_kwargs(self, case):
@@ -276,9 +282,30 @@ def fuzz_stateful(schema, url: str, user: str, worker: str, scenarios: int, step
             recorder.validate(label, case, response, kwargs.get("headers") or {}, transport_kwargs=kwargs,
                               recorder=self.recorder)
 
-    Workflow.run(settings=settings(max_examples=scenarios, stateful_step_count=steps, deadline=None,
-                                   derandomize=True, database=None, phases=[Phase.generate],
-                                   suppress_health_check=list(HealthCheck)))
+        def teardown(self):
+            completed[0] += 1
+            super().teardown()
+
+    try:
+        Workflow()  # builds the rules: NoLinksFound when --operations / --exclude leave no link
+    except NoLinksFound:
+        return "no links among the selected operations"
+    completed[0] = 0
+    restarts = 0
+    while True:
+        try:
+            # Not derandomized: a restart after a Flaky report must not replay the same draws.
+            Workflow.run(settings=settings(max_examples=max(1, scenarios - completed[0]), stateful_step_count=steps,
+                                           deadline=None, database=None, phases=[Phase.generate],
+                                           suppress_health_check=list(HealthCheck)))
+            break
+        except Flaky as exc:
+            restarts += 1
+            print(f"  stateful: hypothesis reported an inconsistent replay ({type(exc).__name__}) after "
+                  f"{completed[0]} scenarios; restart {restarts}", flush=True)
+            if restarts >= 5 or completed[0] >= scenarios:
+                break
+    return f"{completed[0]} scenarios run, {restarts} restart(s) after an inconsistent replay"
 
 
 def report(backend: str, recorder: Recorder) -> dict:
@@ -325,16 +352,18 @@ def run_backend(backend: str, args, synth: Path, stack: ExitStack) -> dict:
     started = time.monotonic()
     fuzz_operations(schema, url, user, worker, objects, args.examples, recorder)
     per_operation_s = time.monotonic() - started
-    stateful_s = 0.0
+    report(f"{backend} (per-operation phase)", recorder)  # printed now too: the stateful phase may take long
+    stateful_s, note = 0.0, "not run"
     if args.stateful_scenarios > 0:
         print(f"== {backend}: stateful, {args.stateful_scenarios} scenarios of <= {args.stateful_steps} steps ==",
               flush=True)
         started = time.monotonic()
-        fuzz_stateful(schema, url, user, worker, args.stateful_scenarios, args.stateful_steps, recorder)
+        note = fuzz_stateful(schema, url, user, worker, args.stateful_scenarios, args.stateful_steps, recorder)
         stateful_s = time.monotonic() - started
     result = report(backend, recorder)
-    result.update(seconds_per_operation_phase=round(per_operation_s, 1), seconds_stateful=round(stateful_s, 1))
-    print(f"{backend}: {per_operation_s:.0f} s per-operation phase, {stateful_s:.0f} s stateful phase")
+    result.update(seconds_per_operation_phase=round(per_operation_s, 1), seconds_stateful=round(stateful_s, 1),
+                  stateful=note)
+    print(f"{backend}: {per_operation_s:.0f} s per-operation phase, {stateful_s:.0f} s stateful phase ({note})")
     return result
 
 
