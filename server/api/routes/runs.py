@@ -115,7 +115,7 @@ def metric_names(names: list[str] | None) -> list[str] | None:
     for name in wanted:
         error = metric_name_error(name)
         if error is not None:
-            raise HTTPException(status.HTTP_422_UNPROCESSABLE_ENTITY, f"names: {error}")
+            raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, f"names: {error}")
     return wanted or None
 
 
