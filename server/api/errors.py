@@ -35,8 +35,17 @@ ERRORS = {400: {"model": ErrorRead, "description": "the body could not be parsed
           422: {"model": ErrorRead, "description": "bad field or file; detail names it"}}
 
 
+class AsciiJSONResponse(JSONResponse):
+    """JSON with \\u escapes: an error that quotes the request (a validation error's ``input``)
+    may hold a lone surrogate, which has no UTF-8 form; starlette's JSONResponse then failed with
+    a 500 (benchmarks/fuzz_api.py found it)."""
+
+    def render(self, content: Any) -> bytes:
+        return json.dumps(content, ensure_ascii=True, allow_nan=False, separators=(",", ":")).encode("ascii")
+
+
 def _answer(code: int, detail) -> JSONResponse:
-    return JSONResponse({"detail": detail}, status_code=code)
+    return AsciiJSONResponse({"detail": detail}, status_code=code)
 
 
 def _json_safe(value: Any) -> Any:

@@ -10,10 +10,16 @@ from crossview.server.api.errors import ERRORS
 
 router = APIRouter(prefix="/api", tags=["blobs"])
 
+# What the store keeps (server/services/ingest.py, server/store/worker_runs.py): images and
+# masks as PNG, images and thumbnails as JPEG, checkpoints and recordings as bytes, predictions
+# as zips. A blob is served with its stored type, so each of them is documented.
+BLOB_MEDIA_TYPES = ("image/png", "image/jpeg", "application/octet-stream", "application/zip")
+
 
 @router.get("/blobs/{sha256}", response_class=Response,
-            responses={**ERRORS, 200: {"content": {"application/octet-stream": {}}},
-                       206: {"content": {"application/octet-stream": {}}, "description": "the range asked"},
+            responses={**ERRORS, 200: {"content": {media_type: {} for media_type in BLOB_MEDIA_TYPES}},
+                       206: {"content": {media_type: {} for media_type in BLOB_MEDIA_TYPES},
+                             "description": "the range asked"},
                        304: {"description": "not modified (If-None-Match matched the ETag)"},
                        416: {"description": "the range starts past the end"}})
 def read_blob(sha256: str, request: Request, services: ServicesDep, _: TokenDep) -> Response:

@@ -9,12 +9,13 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from crossview.wire import RunOutcome
 from crossview.server.api.schemas.bounds import RigKey
+from crossview.server.api.schemas.text import Storable
 from crossview.server.core.domain import RunRecord
 from crossview.server.core.run_states import FINAL, INITIAL, LEASED, STATES, TRANSITIONS
 
 Method = Literal["no_aug", "prior", "cross"]
 RunState = Literal[STATES]  # server/core/run_states.py: the OpenAPI document's enum of a run's states
-CameraName = Annotated[str, Field(min_length=1, max_length=100)]
+CameraName = Annotated[str, Field(min_length=1, max_length=100), Storable]
 
 
 def finite(value: Any) -> Any:
@@ -70,7 +71,7 @@ class ComparisonCreate(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
     rig: Annotated[RigKey, Field(description="rig id or name; its latest manifest")]
-    name: Annotated[str, Field(max_length=255)] = ""
+    name: Annotated[str, Field(max_length=255), Storable] = ""
     base_spec: dict[str, Any] = Field(default_factory=dict, description="ExperimentSpec fields (docs/spec.md) "
                                       "shared by every cell; not name, rig, method or the labels")
     methods: Annotated[list[Method] | None, Field(min_length=1, max_length=3)] = None
