@@ -68,7 +68,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 def _serve_links(app: FastAPI) -> None:
     """``/openapi.json`` with the links between operations (server/api/links.py) added once to
     FastAPI's generated, cached schema."""
-    from server.api.links import add_links
+    from crossview.server.api.links import add_links
 
     generate = app.openapi
 

@@ -13,8 +13,8 @@ import pytest
 import requests
 from sqlalchemy import select
 
-from server.api.links import LINKS
-from server.store.models import Blob
+from crossview.server.api.links import LINKS
+from crossview.server.store.models import Blob
 from tests.server.rigdata import loaded_rig
 from tests.server.test_openapi_fuzz_runs import runs_in_every_state
 
@@ -161,7 +161,7 @@ def test_a_worker_registered_with_unstorable_text_is_refused_naming_the_field(ap
     assert _locations(reply) == [["body", field]]
     assert "NUL character" in reply.text or "unicode string" in reply.text
     with api.services.db.read() as s:
-        from server.store.models import Worker
+        from crossview.server.store.models import Worker
 
         assert s.scalar(select(Worker.id)) is None
 
