@@ -108,6 +108,13 @@ def test_an_api_refusal_exits_1_with_the_apis_detail(server, rig_folder):
                               "named 'taken' exists"
 
 
+def default_sigint() -> None:
+    """In the child before exec: SIGINT back to its default. A shell that starts the suite in the
+    background (`./dev test &`, nohup) hands its children SIGINT ignored, and a Python started with
+    SIGINT ignored keeps ignoring it (no KeyboardInterrupt): the Ctrl-C under test would never arrive."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def interrupted(proc: subprocess.Popen, started) -> tuple[str, str]:
     """SIGINT to ``proc`` once ``started()`` holds (it running the long part); its output."""
     deadline = time.monotonic() + 240
@@ -122,7 +129,7 @@ def test_ctrl_c_exits_130_without_a_traceback_and_leaves_nothing_half_written(tm
     out = tmp_path / "big"
     proc = subprocess.Popen([sys.executable, "-m", "crossview", "synth", "--cameras", "8", "--frames", "5000",
                              "--size", "64x48", "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, env=ENV)
+                            text=True, env=ENV, preexec_fn=default_sigint)
     lines = []
     stdout, stderr = interrupted(proc, lambda: lines.append(proc.stdout.readline()) or "frame 2/" in lines[-1])
     assert proc.returncode == 130, stderr
@@ -136,7 +143,8 @@ def test_ctrl_c_while_following_a_comparison_exits_130(server, rig_folder):
         rig = cv.push(rig_folder, "interrupted")
     proc = subprocess.Popen([sys.executable, "-m", "crossview", "compare", "--server", server, "--rig", str(rig.id),
                              "--methods", "no_aug", "--labeled", "1", "--iterations", "5", "--wait", "--poll", "0.2"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV,
+                            preexec_fn=default_sigint)
     first = []
     stdout, stderr = interrupted(proc, lambda: first.append(proc.stdout.readline()) or first[-1].strip().isdigit())
     assert proc.returncode == 130, stderr

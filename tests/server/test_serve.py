@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import hashlib
 import subprocess
+from pathlib import Path
 
 import httpx
 import pytest
@@ -23,11 +24,15 @@ def crossview(settings, *args, capsys, monkeypatch):
     return subprocess.CompletedProcess(args, code, out, err)
 
 
+# The newest migration's revision (its file name's number): a server migrates to head at start.
+HEAD = max(p.name[:4] for p in (Path(__file__).parents[2] / "migrations" / "versions").glob("[0-9][0-9][0-9][0-9]_*.py"))
+
+
 def test_serve_migrates_and_answers_health(settings):
     with serve_process(settings) as url:
         reply = httpx.get(f"{url}/api/health")
         assert reply.status_code == 200
-        assert reply.json()["revision"] == "0003"
+        assert reply.json()["revision"] == HEAD == "0004"
         assert httpx.get(f"{url}/docs").status_code == 200
         assert "/api/health" in httpx.get(f"{url}/openapi.json").json()["paths"]
 
