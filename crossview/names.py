@@ -193,3 +193,20 @@ def path_under(root: str | Path, *parts: str) -> Path:
     if resolved == base or not resolved.is_relative_to(base):
         raise InvalidName(f"path {relative.as_posix()!r} under {root}: resolves to {resolved}, outside the folder")
     return target
+
+
+def checked_name(value: str) -> str:
+    """``value`` if it is a name, else ValueError with the rule's message: the validator of the
+    pydantic types that carry names (crossview.wire, the server's request schemas)."""
+    error = name_error(value)
+    if error is not None:
+        raise ValueError(error)
+    return value
+
+
+def checked_metric_name(value: str) -> str:
+    """``value`` if it is a metric name, else ValueError with the rule's message."""
+    error = metric_name_error(value)
+    if error is not None:
+        raise ValueError(error)
+    return value

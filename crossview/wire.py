@@ -18,7 +18,7 @@ from typing import Annotated
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field
 
-from crossview.names import metric_name_error, name_error
+from crossview.names import checked_metric_name, checked_name
 
 
 class CheckpointRef(BaseModel):
@@ -73,18 +73,7 @@ Count = Annotated[int, Field(ge=0, le=MAX_COUNT)]
 Sha256 = Annotated[str, Field(pattern=r"^[0-9a-f]{64}$")]
 
 
-def _name(value: str) -> str:
-    error = name_error(value)
-    if error is not None:
-        raise ValueError(error)
-    return value
-
-
-def _metric_name(value: str) -> str:
-    error = metric_name_error(value)
-    if error is not None:
-        raise ValueError(error)
-    return value
+_name, _metric_name = checked_name, checked_metric_name  # crossview.names: one validator each
 
 
 CameraName = Annotated[str, AfterValidator(_name)]

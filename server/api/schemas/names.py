@@ -13,21 +13,10 @@ from typing import Annotated
 from pydantic import AfterValidator, Field
 
 from crossview.names import (MAX_METRIC_NAME_LENGTH, MAX_NAME_LENGTH, NAME_PATTERN, NAME_RULE, METRIC_RULE,
-                             metric_name_error, name_error)
+                             checked_metric_name, checked_name)
 
 
-def _name(value: str) -> str:
-    error = name_error(value)
-    if error is not None:
-        raise ValueError(error)
-    return value
-
-
-def _metric_name(value: str) -> str:
-    error = metric_name_error(value)
-    if error is not None:
-        raise ValueError(error)
-    return value
+_name, _metric_name = checked_name, checked_metric_name  # crossview.names: one validator each
 
 
 def _not_only_digits(name: str) -> str:
