@@ -24,6 +24,8 @@ defence in depth behind the rule.
 """
 from __future__ import annotations
 
+import functools
+
 import re
 from pathlib import Path, PurePosixPath
 
@@ -195,10 +197,24 @@ def path_under(root: str | Path, *parts: str) -> Path:
     return target
 
 
+# The validators below run once per name in a request body: a worker's metrics batch carries
+# 1,000 points that name the same five series, and the check cost ~3 us a point (a third of the
+# batch's parsing; benchmarks/service.py). The verdicts of the last 4,096 distinct strings are
+# kept (bounded: a body of new names only evicts older ones).
+@functools.lru_cache(maxsize=4096)
+def _name_verdict(value: str) -> str | None:
+    return name_error(value)
+
+
+@functools.lru_cache(maxsize=4096)
+def _metric_name_verdict(value: str) -> str | None:
+    return metric_name_error(value)
+
+
 def checked_name(value: str) -> str:
     """``value`` if it is a name, else ValueError with the rule's message: the validator of the
     pydantic types that carry names (crossview.wire, the server's request schemas)."""
-    error = name_error(value)
+    error = _name_verdict(value)
     if error is not None:
         raise ValueError(error)
     return value
@@ -206,7 +222,7 @@ def checked_name(value: str) -> str:
 
 def checked_metric_name(value: str) -> str:
     """``value`` if it is a metric name, else ValueError with the rule's message."""
-    error = metric_name_error(value)
+    error = _metric_name_verdict(value)
     if error is not None:
         raise ValueError(error)
     return value
