@@ -30,7 +30,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from crossview.server.core.domain import DomainError
+    from crossview.server.core.domain import Conflict, DomainError
     from crossview.server.services.container import Services
     from crossview.server.core.settings import Settings
 
@@ -46,7 +46,9 @@ def run(args: argparse.Namespace) -> int:
                 info, token = services.tokens.create(args.name, args.role)
             except DomainError as exc:
                 print(f"crossview token: error: {exc.detail}", file=sys.stderr)
-                return 2
+                # The CLI's convention (docs/cli.md): 2 is a usage error (a bad name or role), 1 a
+                # request that cannot be done now (the name is taken).
+                return 1 if isinstance(exc, Conflict) else 2
             print(f"created {info.role} token {info.name!r}; it is shown only now:", file=sys.stderr)
             print(token)
         elif args.action == "list":
@@ -55,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
         else:
             if not services.tokens.revoke(args.name):
                 print(f"crossview token: error: no active token named {args.name!r}", file=sys.stderr)
-                return 2
+                return 1
             print(f"revoked {args.name!r}", file=sys.stderr)
     finally:
         services.close()

@@ -12,6 +12,7 @@ from datetime import datetime
 from sqlalchemy import select, update
 from sqlalchemy.exc import IntegrityError
 
+from crossview.names import name_error
 from crossview.server.store.common import insert_ignoring_duplicates
 from crossview.server.store.db import Database
 from crossview.server.core.domain import Conflict, Invalid, TokenInfo
@@ -35,6 +36,9 @@ class TokenStore:
 
     def create(self, name: str, role: str) -> tuple[TokenInfo, str]:
         """A new token: its record and the token itself (printed once, never stored)."""
+        error = name_error(name)  # a token's name is shown in logs and revoked by: one rule for names
+        if error is not None:
+            raise Invalid(f"name: {error}")
         if role not in TOKEN_ROLES:
             raise Invalid(f"role: expected one of {', '.join(TOKEN_ROLES)}, got {role!r}")
         token = PREFIX + secrets.token_urlsafe(32)

@@ -59,4 +59,8 @@ def test_token_create_prints_the_token_once_and_stores_only_its_hash(settings, s
     listed = crossview(settings, "token", "list", **cli)
     assert "lab-gpu-1\tworker" in listed.stdout and token not in listed.stdout
     again = crossview(settings, "token", "create", "lab-gpu-1", **cli)
-    assert again.returncode == 2 and "a token named 'lab-gpu-1' exists" in again.stderr
+    assert again.returncode == 1 and "a token named 'lab-gpu-1' exists" in again.stderr  # not a usage error
+    bad = crossview(settings, "token", "create", "../gpu", **cli)
+    assert bad.returncode == 2 and "is not a name" in bad.stderr
+    gone = crossview(settings, "token", "revoke", "nobody", **cli)
+    assert gone.returncode == 1 and "no active token named 'nobody'" in gone.stderr
