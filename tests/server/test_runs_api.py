@@ -279,6 +279,38 @@ def test_predictions_download_as_png_zip_and_coco_json(api, runs):
     assert bad.status_code == 422 and bad.json()["detail"][0]["loc"] == ["query", "format"]
 
 
+def test_one_view_s_predicted_mask_is_served_as_png(api, runs):
+    """GET /api/runs/{id}/predictions/{camera}/{frame}.png: the zip's entry of that view, byte for
+    byte (the mask editor starts from it); 404 naming what is missing; 422 on a bad name or frame."""
+    worker = api.services.runs.register_worker("w")
+    claimed = api.services.runs.claim(worker, lease_seconds=60)
+    path = f"/api/runs/{claimed.id}/predictions/cam00/0.png"
+    with unchanged(api.services):
+        missing = api.get(path)
+    assert (missing.status_code, missing.json()) == (404, {"detail": f"run {claimed.id} has no predictions (state "
+                                                                     "running; a worker uploads them when the run "
+                                                                     "succeeds)"})
+    data, _ = _predictions_zip()
+    sha = store_predictions(api.services.db, api.services.blobs, api.services.blobs.stage_bytes(data, "application/zip"))
+    api.services.runs.finish(claimed.id, worker, claimed.attempt, "succeeded", result={PREDICTIONS_KEY: sha})
+    entry = zipfile.ZipFile(io.BytesIO(data)).read("masks/cam00/000000.png")
+    for frame in ("0", "000000"):
+        reply = api.get(f"/api/runs/{claimed.id}/predictions/cam00/{frame}.png")
+        assert (reply.status_code, reply.headers["content-type"], reply.content) == (200, "image/png", entry)
+    assert reply.headers["etag"] == f'"{sha}-cam00-0"'
+    for camera, frame in (("cam01", 0), ("cam00", 1)):
+        with unchanged(api.services):
+            reply = api.get(f"/api/runs/{claimed.id}/predictions/{camera}/{frame}.png")
+        assert (reply.status_code, reply.json()) == (404, {"detail": f"camera, frame: run {claimed.id}'s predictions "
+                                                                     f"hold no mask of camera {camera!r} at frame "
+                                                                     f"{frame}"})
+    for bad, loc in (("bad%20name/0.png", "camera"), ("cam00/-1.png", "frame"), ("cam00/x.png", "frame"),
+                     (f"cam00/{2**31}.png", "frame")):
+        reply = api.get(f"/api/runs/{claimed.id}/predictions/{bad}")
+        assert reply.status_code == 422 and reply.json()["detail"][0]["loc"] == ["path", loc], (bad, reply.text)
+    assert api.get("/api/runs/99/predictions/cam00/0.png").json() == {"detail": "run 99 not found"}
+
+
 def test_with_tokens_the_recording_takes_a_bearer_header_or_the_run_s_signed_link(api, runs):
     Holder(api.services).chunk(0, b"rrd")
     _, user = api.services.tokens.create("alice", "user")

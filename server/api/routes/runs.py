@@ -9,13 +9,15 @@ from fastapi import APIRouter, Depends, HTTPException, Query, Request, Response,
 from fastapi.responses import PlainTextResponse, StreamingResponse
 from fastapi.security import HTTPAuthorizationCredentials
 
+from crossview.names import frame_name
 from crossview.server.api.deps import ServicesDep, UserDep, bearer_scheme, require_user
 from crossview.server.core.domain import TokenInfo
 from crossview.server.services.live_proxy import live_url
 from crossview.server.services.recording_links import recording_link
 from crossview.server.api.byte_ranges import RangedFileResponse
 from crossview.server.api.errors import ERRORS, ErrorRead
-from crossview.server.api.schemas.bounds import Count, Id
+from crossview.server.api.schemas.bounds import Count, Frame, Id
+from crossview.server.api.schemas.names import Name
 from crossview.server.api.schemas.runs import (MetricSeriesRead, MetricsRead, RunListedRead, RunPage, RunRead, RunState,
                                     RunStatesRead, readable_result)
 from crossview.server.core.run_states import LEASED
@@ -239,6 +241,18 @@ def run_log(run: RunId, services: ServicesDep, _: UserDep) -> Response:
     return PlainTextResponse(_files(services).log_tail(run))
 
 
+def _predictions_sha(services, run: int) -> str:
+    """The sha256 of the run's predictions zip (named by its result, never a path), or a 404."""
+    from crossview.server.store.predictions import predictions_blob
+
+    record = services.runs.get(run)
+    sha = predictions_blob(readable_result(record.result)[0])
+    if not sha or not services.blobs.exists(sha):
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"run {run} has no predictions (state {record.state}; a "
+                                                       "worker uploads them when the run succeeds)")
+    return sha
+
+
 @router.get("/{run}/predictions", response_class=Response,
             responses={200: {"content": {"application/zip": {}, "application/json": {}},
                              "description": "zip: masks/<camera>/<frame>.png (0/255) and predictions.json; "
@@ -249,13 +263,7 @@ def run_predictions(run: RunId, services: ServicesDep, _: UserDep,
                                                                     "JSON")] = "zip") -> Response:
     """Masks for every frame x camera, predicted by the run's final model (the worker uploads them
     when the run succeeds)."""
-    from crossview.server.store.predictions import predictions_blob
-
-    record = services.runs.get(run)
-    sha = predictions_blob(readable_result(record.result)[0])  # a sha256, or None: never a path
-    if not sha or not services.blobs.exists(sha):
-        raise HTTPException(status.HTTP_404_NOT_FOUND, f"run {run} has no predictions (state {record.state}; a "
-                                                       "worker uploads them when the run succeeds)")
+    sha = _predictions_sha(services, run)
     if format == "zip":
         return RangedFileResponse(services.blobs.path(sha), media_type="application/zip",
                             filename=f"run-{run}-predictions.zip", headers={"ETag": f'"{sha}"'})
@@ -267,6 +275,25 @@ def run_predictions(run: RunId, services: ServicesDep, _: UserDep,
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"run {run}'s predictions hold no predictions.json") from None
     return StreamingResponse(_streamed(archive, entry), media_type="application/json",
                              headers={"ETag": f'"{sha}-coco"'})
+
+
+@router.get("/{run}/predictions/{camera}/{frame}.png", response_class=Response,
+            responses={200: {"content": {"image/png": {}}, "description": "the run's predicted mask of one view "
+                                                                        "(0/255, the image's size)"},
+                       **NOT_FOUND})
+def run_prediction_view(run: RunId, camera: Name, frame: Frame, services: ServicesDep, _: UserDep) -> Response:
+    """One view's predicted mask out of the run's predictions zip, streamed from its entry (the mask
+    editor starts from it: web/static/js/editor/), so a page never fetches every view's mask."""
+    sha = _predictions_sha(services, run)
+    archive = zipfile.ZipFile(services.blobs.path(sha))
+    try:
+        entry = archive.open(f"masks/{camera}/{frame_name(frame)}.png")
+    except KeyError:
+        archive.close()
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"camera, frame: run {run}'s predictions hold no mask of "
+                                                       f"camera {camera!r} at frame {frame}") from None
+    return StreamingResponse(_streamed(archive, entry), media_type="image/png",
+                             headers={"ETag": f'"{sha}-{camera}-{frame}"'})
 
 
 def _streamed(archive: zipfile.ZipFile, entry) -> Iterator[bytes]:
