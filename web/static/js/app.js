@@ -8,10 +8,13 @@ import { rigPage } from "./pages/rig.js";
 import { launchPage } from "./pages/launch.js";
 import { comparisonsPage, comparisonPage } from "./pages/comparison.js";
 import { runPage } from "./pages/run.js";
+import { editorPage } from "./pages/editor.js";
 
 const ROUTES = [
   [/^#\/rigs$/, () => rigsPage],
   [/^#\/rigs\/(\d+)$/, (m) => (main) => rigPage(main, Number(m[1]))],
+  [/^#\/rigs\/(\d+)\/edit(?:\/([A-Za-z0-9._-]+)\/(\d+))?(?:\?run=(\d+))?$/,
+    (m) => (main) => editorPage(main, Number(m[1]), m[2] ?? null, m[3] != null ? Number(m[3]) : null, m[4] ? Number(m[4]) : null)],
   [/^#\/compare\/new(?:\?rig=(\d+))?$/, (m) => (main) => launchPage(main, m[1] ? Number(m[1]) : null)],
   [/^#\/comparisons$/, () => comparisonsPage],
   [/^#\/comparisons\/(\d+)$/, (m) => (main) => comparisonPage(main, Number(m[1]))],

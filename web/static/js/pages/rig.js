@@ -3,6 +3,7 @@ import { get, request, setImage } from "../api.js";
 import { clear, errorBox, field, fmt, h } from "../dom.js";
 import { cameraLayout } from "../svg.js";
 import { uploadPanel } from "../upload.js";
+import { editLink } from "../editor/links.js";
 
 async function allFrames(rigId) {
   const out = [];
@@ -30,7 +31,7 @@ async function overlay(canvas, img, maskUrl) {
   ctx.putImageData(data, 0, 0);
 }
 
-function frameGrid(frames, masks, cameras, showMasks) {
+function frameGrid(frames, masks, cameras, showMasks, rigId) {
   if (!frames.length) return h("p", { class: "muted" }, "No frames yet: upload images or videos.");
   const names = cameras.length ? cameras.map((c) => c.name)
     : [...new Set(frames.flatMap((f) => f.images.map((i) => i.camera)))];
@@ -44,7 +45,8 @@ function frameGrid(frames, masks, cameras, showMasks) {
       const img = h("img", { alt: `${name} frame ${f.frame}${mask ? ", has a mask" : ""}`, loading: "lazy", width: 96 });
       const cell = h("td", { class: mask ? "view masked" : "view", dataset: { camera: name, frame: f.frame } },
         h("a", { href: image.url, target: "_blank", class: "thumb", "aria-label": `open the ${name} image of frame ${f.frame}` }, img),
-        mask ? h("span", { class: "badge", title: `${mask.pixels} mask pixels (${mask.source})` }, "mask") : null);
+        mask ? h("span", { class: "badge", title: `${mask.pixels} mask pixels (${mask.source})` }, "mask") : null,
+        editLink(rigId, name, f.frame, mask));
       setImage(img, image.thumbnail_url);
       if (mask && showMasks) {
         const canvas = h("canvas", { class: "overlay", "aria-hidden": "true" });
@@ -135,7 +137,7 @@ export async function rigPage(main, rigId) {
       rig.roi ? ` · ROI [${rig.roi.min.map((v) => fmt(v, 2))}] – [${rig.roi.max.map((v) => fmt(v, 2))}]` : " · no ROI yet"),
       h("p", {}, h("a", { class: "button-like", href: `#/compare/new?rig=${rig.id}` }, "Launch a comparison on this rig")));
     clear(layout, cameraLayout(cams, rig.roi));
-    clear(grid, frameGrid(frames, masks, cams, maskToggle.checked));
+    clear(grid, frameGrid(frames, masks, cams, maskToggle.checked, rigId));
     return rig;
   }
   maskToggle.addEventListener("change", () => refresh());

@@ -5,6 +5,7 @@ import { clear, errorBox, fmt, h, keepFocus } from "../dom.js";
 import { PALETTE, lineChart } from "../svg.js";
 import { runActions } from "./comparison.js";
 import { isFinal } from "../states.js";
+import { fixFromRunLink } from "../editor/links.js";
 
 const POLL_MS = 2000;
 
@@ -68,7 +69,8 @@ export async function runPage(main, id) {
       h("li", {}, recordingDownload),
       h("li", {}, h("a", { href: `/api/runs/${id}/checkpoint`, download: "" }, "checkpoint (.pt)")),
       h("li", {}, h("a", { href: `/api/runs/${id}/predictions`, download: "" }, "predicted masks (PNG in a zip)")),
-      h("li", {}, h("a", { href: `/api/runs/${id}/predictions?format=coco`, download: `run-${id}-predictions.json` }, "predicted masks (COCO RLE JSON)"))));
+      h("li", {}, h("a", { href: `/api/runs/${id}/predictions?format=coco`, download: `run-${id}-predictions.json` }, "predicted masks (COCO RLE JSON)")),
+      h("li", {}, fixFromRunLink(run))));
   main.append(head,
     h("section", { "aria-labelledby": "curves-title" }, h("h2", { id: "curves-title" }, "Curves"),
       others.length ? h("p", { class: "overlay-pick" }, h("label", { for: "overlay-runs" }, "Overlay runs (dashed): "), overlay) : null,

@@ -1,0 +1,310 @@
+"""The mask editor (issue 23, item 3) in the browser against a real ``crossview serve``: a
+polygon (vertices clicked, one dragged, one deleted), a brush stroke and an eraser stroke over a
+run's prediction of the view, undo and redo by keyboard, saved through the mask API; the stored
+mask read back through the API holds exactly the pixels computed here from the coordinates the
+test drove (raster.js's rules, written again below in numpy), in a new manifest version, and the
+run launched before keeps its own. Then a 1920x1080 frame zoomed by the wheel and panned with
+Space+drag and the middle button: what is drawn lands at the image coordinates this test computes
+from the view's formula (web/static/js/editor/editor.js), not from the page's own numbers."""
+from __future__ import annotations
+
+import io
+import json
+import math
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests.web.conftest import REPO, shot
+from tests.web.test_scale import synth_and_upload
+
+cv2 = pytest.importorskip("cv2")
+
+W, H = 320, 240
+PREDICTED = (slice(150, 200), slice(230, 300))  # rows, columns of the run's predicted mask of cam01
+ZOOM_PER_DELTA = 0.002  # editor.js: scale *= exp(-deltaY * 0.002)
+
+
+# --- raster.js's rules, independently in numpy ------------------------------------------------
+def polygon_pixels(points, w, h) -> np.ndarray:
+    """PNPOLY per pixel center: inside when an odd number of edges cross its row at an x beyond it."""
+    ys, xs = np.mgrid[0:h, 0:w].astype(np.float64)
+    inside = np.zeros((h, w), bool)
+    n = len(points)
+    for i in range(n):
+        (xi, yi), (xj, yj) = points[i], points[i - 1]
+        if yi == yj:
+            continue
+        crosses = (yi > ys) != (yj > ys)
+        xc = (xj - xi) * (ys - yi) / (yj - yi) + xi
+        inside ^= crosses & (xs < xc)
+    return inside
+
+
+def capsule_pixels(a, b, r, w, h) -> np.ndarray:
+    """Pixel centers within r of the segment a-b."""
+    ys, xs = np.mgrid[0:h, 0:w].astype(np.float64)
+    dx, dy = b[0] - a[0], b[1] - a[1]
+    px, py = xs - a[0], ys - a[1]
+    length2 = dx * dx + dy * dy
+    t = np.clip((px * dx + py * dy) / length2, 0, 1) if length2 else np.zeros_like(xs)
+    return (px - t * dx) ** 2 + (py - t * dy) ** 2 <= r * r
+
+
+# --- driving the page -----------------------------------------------------------------------
+def view_of(page) -> dict:
+    """The canvas's box on the page and the editor's view (scale, offset) as the page reports it."""
+    return page.evaluate("""() => { const c = document.getElementById('editor-canvas'), r = c.getBoundingClientRect();
+      return { left: r.left, top: r.top, width: c.width, height: c.height, scale: Number(c.dataset.scale),
+               ox: Number(c.dataset.ox), oy: Number(c.dataset.oy), radius: Number(c.dataset.radius) }; }""")
+
+
+def screen(view: dict, u: float, v: float) -> tuple[int, int]:
+    """Image point (pixel centers at integers) -> page point: s = offset + scale * (u + 0.5), to the
+    nearest whole page pixel (Chromium hands mouse events whole pixels: the rounding is done here,
+    so it is at most half a page pixel, under half an image pixel at the scales used)."""
+    return (round(view["left"] + view["ox"] + view["scale"] * (u + 0.5)),
+            round(view["top"] + view["oy"] + view["scale"] * (v + 0.5)))
+
+
+def click(page, view, u, v, button="left"):
+    page.mouse.click(*screen(view, u, v), button=button)
+
+
+def stroke(page, view, a, b, steps=12, button="left"):
+    page.mouse.move(*screen(view, *a))
+    page.mouse.down(button=button)
+    page.mouse.move(*screen(view, *b), steps=steps)
+    page.mouse.up(button=button)
+
+
+def wait_state(page, **expected):
+    """Wait until the canvas's data-* attributes say what is expected (state, not sleeps)."""
+    try:
+        page.wait_for_function("""(e) => { const d = document.getElementById('editor-canvas').dataset;
+          return Object.entries(e).every(([k, v]) => d[k] === String(v)); }""", arg=expected, timeout=15_000)
+    except Exception as exc:
+        state = page.evaluate("() => ({ ...document.getElementById('editor-canvas').dataset })")
+        raise AssertionError(f"expected {expected}, the editor says {state}; console {page.console_lines[-8:]} focus {page.evaluate('() => document.activeElement.outerHTML.slice(0, 200)')}") from exc
+
+
+def stored_mask(api, rig: int, camera: str, frame: int) -> tuple[np.ndarray, dict]:
+    entry = next(m for m in api.get(f"/api/rigs/{rig}/masks").json() if (m["camera"], m["frame"]) == (camera, frame))
+    data = api.get(entry["url"]).content
+    return cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED) > 0, entry
+
+
+def run_with_prediction(api, rig: int) -> dict:
+    """A comparison's run, finished through the worker API as a worker would (claim, predictions
+    zip, result), its predicted mask of cam01 frame 0 the rectangle PREDICTED."""
+    comparison = api.post("/api/comparisons", json={"rig": str(rig), "name": "before-edit", "methods": ["no_aug"],
+                                                    "labeled": [1], "base_spec": {"preset": "tiny", "iterations": 5}})
+    assert comparison.status_code == 201, comparison.text[:500]
+    worker = api.post("/api/worker/register", json={"name": "editor-test"}).json()["id"]
+    claim = api.post("/api/worker/claim", json={"worker": worker}).json()
+    lease = {"worker": worker, "attempt": claim["attempt"]}
+    predicted = np.zeros((H, W), np.uint8)
+    predicted[PREDICTED] = 255
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w") as archive:
+        archive.writestr("masks/cam01/000000.png", cv2.imencode(".png", predicted)[1].tobytes())
+        archive.writestr("predictions.json", json.dumps({"images": [], "annotations": []}))
+    stored = api.put(f"/api/worker/runs/{claim['run']}/predictions", content=buffer.getvalue(), params=lease)
+    assert stored.status_code == 200, stored.text
+    done = api.post(f"/api/worker/runs/{claim['run']}/result", json={
+        **lease, "state": "succeeded", "result": {"metrics": {}, "predictions_sha256": stored.json()["sha256"]}})
+    assert done.status_code == 200, done.text
+    return api.get(f"/api/runs/{claim['run']}").json()
+
+
+def test_polygon_brush_eraser_undo_redo_save_from_a_prediction(service, page, tmp_path):
+    page.on("pageerror", lambda exc: page.console_lines.append(f"pageerror: {exc}"))
+    rig = synth_and_upload(service.api, tmp_path / "rig", "dome", cameras=2, frames=1, size=f"{W}x{H}")["id"]
+    run = run_with_prediction(service.api, rig)
+    before = service.api.get(f"/api/rigs/{rig}/manifest").json()
+    old_mask, old_entry = stored_mask(service.api, rig, "cam01", 0)
+
+    # From the run page's link: the editor on the rig's first view, starting from the prediction.
+    page.goto(f"{service.url}/#/runs/{run['id']}")
+    page.click("#fix-from-prediction")
+    page.wait_for_selector("main[data-loaded]")
+    page.select_option("#editor-camera", "cam01")
+    page.wait_for_url(f"**/#/rigs/{rig}/edit/cam01/0?run={run['id']}")
+    page.wait_for_function("() => document.getElementById('editor-canvas')?.dataset.source === 'run:%d'" % run["id"])
+    view = view_of(page)
+    assert view["scale"] > 2  # 320x240 fitted to the canvas: a screen pixel is well under an image pixel
+
+    # --- polygon: four vertices, a fifth deleted (right-click), one dragged, Enter closes ------------
+    page.keyboard.press("p")
+    for u, v in [(30, 30), (140, 40), (120, 160), (25, 120), (70, 200)]:
+        click(page, view, u, v)
+    wait_state(page, vertices=json.dumps([[30, 30], [140, 40], [120, 160], [25, 120], [70, 200]], separators=(",", ":")))
+    click(page, view, 70, 200, button="right")
+    stroke(page, view, (120, 160), (130, 170), steps=5)  # drag the third vertex
+    polygon = [(30, 30), (140, 40), (130, 170), (25, 120)]
+    wait_state(page, vertices=json.dumps([list(p) for p in polygon], separators=(",", ":")))
+    page.keyboard.press("Enter")
+    wait_state(page, vertices="[]", undo=1)
+
+    # --- brush (radius 8 -> 5 by "[") and eraser (radius 5 -> 3) --------------------------------
+    page.keyboard.press("b")
+    for _ in range(3):
+        page.keyboard.press("[")
+    wait_state(page, tool="brush", radius=5)
+    brush = ((160, 60), (290, 60), 5)
+    stroke(page, view, brush[0], brush[1])
+    wait_state(page, undo=2)
+    page.keyboard.press("e")
+    page.keyboard.press("[")
+    page.keyboard.press("[")
+    wait_state(page, tool="eraser", radius=3)
+    eraser = ((80, 10), (80, 230), 3)  # through the polygon
+    stroke(page, view, eraser[0], eraser[1], steps=20)
+    wait_state(page, undo=3)
+    page.keyboard.press("b")
+    click(page, view, 10, 220)  # a blob to be undone
+    wait_state(page, undo=4)
+
+    # --- undo and redo by keyboard: the blob and the eraser gone, the eraser back --------------------
+    page.keyboard.press("Control+z")
+    page.keyboard.press("Control+z")
+    wait_state(page, undo=2, redo=2)
+    page.keyboard.press("Control+Shift+z")
+    wait_state(page, undo=3, redo=1)
+    page.keyboard.press("Control+z")
+    page.keyboard.press("Control+y")
+    wait_state(page, undo=3, redo=1, dirty="true")
+    shot(page, "editor-before-save")
+
+    # --- save (S): a new manifest version holding exactly these pixels ------------------------------
+    page.keyboard.press("s")
+    page.wait_for_selector("#editor-saved")
+    version = int(page.get_attribute("#editor-saved", "data-version"))
+    wait_state(page, dirty="false")
+    assert version == before["version"] + 1
+    expected = np.zeros((H, W), bool)
+    expected[PREDICTED] = True
+    expected |= polygon_pixels(polygon, W, H)
+    expected |= capsule_pixels(*brush, W, H)
+    expected &= ~capsule_pixels(*eraser, W, H)
+    mask, entry = stored_mask(service.api, rig, "cam01", 0)
+    assert mask.shape == (H, W)
+    wrong = np.argwhere(mask != expected)
+    assert not len(wrong), f"{len(wrong)} pixels differ, e.g. (row, col) {wrong[:5].tolist()}"
+    assert entry["pixels"] == int(expected.sum())
+    # Spot checks that are not the formulas: inside the polygon, on the stroke, erased, the blob undone.
+    assert mask[100, 60] and mask[60, 225] and mask[175, 265] and not mask[100, 80] and not mask[220, 10]
+
+    # --- the run launched before keeps its manifest, the old mask in it ----------------------------
+    current = service.api.get(f"/api/rigs/{rig}/manifest").json()
+    assert current["version"] == version and current["hash"] != before["hash"]
+    kept = service.api.get(f"/api/runs/{run['id']}").json()
+    assert kept["manifest_hash"] == run["manifest_hash"] == before["hash"]
+    old = service.api.get(f"/api/manifests/{before['hash']}").json()
+    assert old["version"] == before["version"]
+    assert next(m["sha256"] for m in old["masks"] if (m["camera"], m["frame"]) == ("cam01", 0)) == old_entry["sha256"]
+    assert old_entry["sha256"] != entry["sha256"] and not np.array_equal(old_mask, mask)
+
+    # --- opened again from the rig page: it starts from the saved mask --------------------------------
+    page.goto(f"{service.url}/#/rigs/{rig}")
+    page.click("table.frames td[data-camera=cam01] a.edit-mask")
+    page.wait_for_function("() => document.getElementById('editor-canvas')?.dataset.source === 'current'")
+    page.wait_for_selector("main[data-loaded]")
+    page.click("#editor-help-button")
+    assert page.locator("#editor-help kbd").count() >= 15
+    page.keyboard.press("Escape")
+    page.wait_for_function("() => !document.getElementById('editor-help').open")
+    shot(page, "editor-corrected-mask")
+
+
+def big_rig(api, folder: Path) -> int:
+    """A 1920x1080 two-camera rig: a small synthetic rig's calibration scaled up, and a drawn image."""
+    from tests.web.conftest import crossview
+    import subprocess
+
+    subprocess.run(crossview("synth", "--rig", "dome", "--cameras", "2", "--frames", "1", "--size", "48x27",
+                             "--out", str(folder)), check=True, capture_output=True)
+    rig = json.loads((folder / "rig.json").read_text())
+    for cam in rig["cameras"]:
+        k = 1920 / cam["width"]
+        cam["K"] = [[cam["K"][0][0] * k, 0, 959.5], [0, cam["K"][1][1] * k, 539.5], [0, 0, 1]]
+        cam["width"], cam["height"] = 1920, 1080
+    (folder / "rig.json").write_text(json.dumps(rig))
+    ys, xs = np.mgrid[0:1080, 0:1920]
+    image = np.stack([(xs * 255 // 1919), (ys * 255 // 1079), ((xs // 60 + ys // 60) % 2) * 200], -1).astype(np.uint8)
+    created = api.post("/api/rigs", json={"name": "fullhd"}).json()
+    base = f"/api/rigs/{created['id']}"
+    assert api.post(f"{base}/calibration", files=[("files", ("rig.json", (folder / "rig.json").read_bytes()))]).status_code == 200
+    png = cv2.imencode(".png", image)[1].tobytes()
+    reply = api.post(f"{base}/frames", files=[("files", ("a.png", png)), ("files", ("b.png", png))],
+                     data={"camera": ["cam00", "cam01"], "frame": ["0", "0"]})
+    assert reply.status_code == 200, reply.text
+    return created["id"]
+
+
+def test_zoom_and_pan_on_a_1920x1080_frame_draw_at_the_right_pixels(service, page, tmp_path):
+    rig = big_rig(service.api, tmp_path / "big")
+    version = service.api.get(f"/api/rigs/{rig}/manifest").json()["version"]
+    page.goto(f"{service.url}/#/rigs/{rig}/edit/cam00/0")
+    page.wait_for_function("() => document.getElementById('editor-canvas')?.dataset.source === 'empty'")
+    page.wait_for_selector("main[data-loaded]")
+    first = view_of(page)
+    # The fitted view, computed here: the whole frame in the canvas, centered.
+    cw, ch = first["width"], first["height"]
+    scale = min(cw / 1920, ch / 1080)
+    ox, oy = (cw - 1920 * scale) / 2, (ch - 1080 * scale) / 2
+    assert (first["scale"], first["ox"], first["oy"]) == pytest.approx((scale, ox, oy))
+
+    # Four wheel notches in, at a page point: the image point under it stays there.
+    at = (round(first["left"] + 0.7 * cw), round(first["top"] + 0.6 * ch))
+    page.mouse.move(*at)
+    for _ in range(4):
+        page.mouse.wheel(0, -100)
+        factor = math.exp(100 * ZOOM_PER_DELTA)
+        sx, sy = at[0] - first["left"], at[1] - first["top"]
+        ox, oy, scale = sx - (sx - ox) * factor, sy - (sy - oy) * factor, scale * factor
+    page.wait_for_function("(s) => Math.abs(Number(document.getElementById('editor-canvas').dataset.scale) - s) < 1e-9", arg=scale)
+    # Pan: Space+drag by (-250, -120), then the middle button by (+60, +45).
+    page.keyboard.down(" ")
+    page.mouse.move(*at)
+    page.mouse.down()
+    page.mouse.move(at[0] - 250, at[1] - 120, steps=6)
+    page.mouse.up()
+    page.keyboard.up(" ")
+    page.mouse.down(button="middle")
+    page.mouse.move(at[0] - 190, at[1] - 75, steps=6)
+    page.mouse.up(button="middle")
+    ox, oy = ox - 250 + 60, oy - 120 + 45
+    now = view_of(page)
+    assert (now["scale"], now["ox"], now["oy"]) == pytest.approx((scale, ox, oy)), (now, scale, ox, oy)
+    assert scale > 1.2  # zoomed in: a screen pixel is under an image pixel
+
+    # Draw with the view computed here: image point -> page point.
+    mine = {**first, "scale": scale, "ox": ox, "oy": oy}
+    centre = ((first["width"] / 2 - ox) / scale - 0.5, (first["height"] / 2 - oy) / scale - 0.5)
+    cu, cv = round(centre[0]), round(centre[1])
+    polygon = [(cu - 120, cv - 80), (cu + 40, cv - 90), (cu + 20, cv + 60), (cu - 100, cv + 40)]
+    page.keyboard.press("p")
+    for u, v in polygon:
+        click(page, mine, u, v)
+    page.keyboard.press("Enter")
+    wait_state(page, undo=1, vertices="[]")
+    page.keyboard.press("b")
+    page.keyboard.press("]")
+    page.keyboard.press("]")
+    wait_state(page, radius=10)
+    brush = ((cu + 60, cv - 100), (cu + 60, cv + 100), 10)
+    stroke(page, mine, brush[0], brush[1], steps=25)
+    wait_state(page, undo=2)
+    page.keyboard.press("Control+s")
+    page.wait_for_selector("#editor-saved")
+    assert int(page.get_attribute("#editor-saved", "data-version")) == version + 1
+
+    mask, _ = stored_mask(service.api, rig, "cam00", 0)
+    expected = polygon_pixels(polygon, 1920, 1080) | capsule_pixels(*brush, 1920, 1080)
+    wrong = np.argwhere(mask != expected)
+    assert not len(wrong), f"{len(wrong)} pixels differ, e.g. (row, col) {wrong[:5].tolist()}; centre {centre}"
+    assert 1000 < cu < 1920 and 300 < cv < 1080  # the drawing is away from the frame's top-left: the pan counted
+    shot(page, "editor-1920x1080-zoomed")

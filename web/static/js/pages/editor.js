@@ -1,0 +1,286 @@
+// #/rigs/:id/edit/:camera/:frame[?run=N]: draw or fix one view's mask over its full-resolution image,
+// starting from the view's current mask, a run's predicted mask of it, or nothing; saved through
+// POST /api/rigs/{rig}/masks as a new manifest version (runs launched before keep theirs).
+// #/rigs/:id/edit?run=N opens the rig's first view (the run page links there).
+import { ApiError, get, request, token } from "../api.js";
+import { clear, errorBox, field, h } from "../dom.js";
+import { MaskEditor, RADIUS, TOOLS } from "../editor/editor.js";
+
+// What the help overlay lists, and what the key handler below does: one table for both.
+const SHORTCUTS = [
+  ["P", "polygon tool: click to add a vertex, drag a vertex to move it, right-click it to delete it"],
+  ["B", "brush: paint the subject"],
+  ["E", "eraser: paint background"],
+  ["[  ]", "brush and eraser radius down / up (with Shift: by 10)"],
+  ["Enter", "close the polygon: its pixels become subject (click its first vertex does the same)"],
+  ["Shift+Enter", "close the polygon as background (cut it out)"],
+  ["Delete, Backspace", "delete the polygon's vertex under the pointer (else its last)"],
+  ["Esc", "cancel the polygon being drawn; close this help"],
+  ["Ctrl+Z", "undo (while drawing a polygon: its last vertex)"],
+  ["Ctrl+Shift+Z, Ctrl+Y", "redo"],
+  ["S, Ctrl+S", "save the mask (a new manifest version)"],
+  ["wheel", "zoom at the pointer"],
+  ["Space+drag, middle drag", "pan"],
+  ["0 or F, 1", "fit the image; one image pixel per screen pixel"],
+  ["+  −", "zoom in / out at the view's center"],
+  ["M", "hide or show the mask"],
+  ["?", "this help"],
+];
+
+async function fetchBitmap(url, what) {
+  const t = token();
+  const response = await fetch(url, { headers: t ? { Authorization: `Bearer ${t}` } : {} });
+  if (!response.ok) {
+    let detail = `HTTP ${response.status}`;
+    try { detail = (await response.json()).detail ?? detail; } catch (_) { /* not JSON */ }
+    throw new ApiError(response.status, `${what}: ${typeof detail === "string" ? detail : JSON.stringify(detail)}`);
+  }
+  // No color management, no premultiplying: a mask's 0 stays 0 (server rule: nonzero is subject).
+  return createImageBitmap(await response.blob(), { colorSpaceConversion: "none", premultiplyAlpha: "none" });
+}
+
+// A mask PNG as 0/1 of the image's size: nonzero in red, green or blue is subject. The server stores
+// every mask as a gray 0/255 PNG and predictions are the same; a canvas gives each pixel an alpha
+// of 255, which is not the mask's (read as "any channel", it would make every pixel subject).
+function maskOf(bitmap, w, h, what) {
+  if (bitmap.width !== w || bitmap.height !== h) {
+    throw new Error(`${what} is ${bitmap.width}x${bitmap.height}, the image is ${w}x${h}`);
+  }
+  const c = document.createElement("canvas");
+  c.width = w; c.height = h;
+  const ctx = c.getContext("2d", { willReadFrequently: true });
+  ctx.drawImage(bitmap, 0, 0);
+  const px = new Uint32Array(ctx.getImageData(0, 0, w, h).data.buffer);
+  const mask = new Uint8Array(w * h);
+  for (let i = 0; i < mask.length; i++) mask[i] = (px[i] & 0x00ffffff) !== 0 ? 1 : 0;  // bytes R G B A, little-endian
+  return mask;
+}
+
+async function framesOf(rigId) {
+  const out = [];
+  for (let offset = 0; ; offset += 1000) {
+    const page = await get(`/api/rigs/${rigId}/frames?offset=${offset}&limit=1000`);
+    out.push(...page);
+    if (page.length < 1000) return out;
+  }
+}
+
+// Succeeded runs of this rig (the ones that can have predictions), newest first, at most 200.
+async function finishedRuns(rigId) {
+  const page = await get("/api/runs?state=succeeded&limit=1000");
+  return page.runs.filter((r) => r.rig_id === rigId).reverse().slice(0, 200);
+}
+
+function editHash(rigId, camera, frame, run) {
+  return `#/rigs/${rigId}/edit/${encodeURIComponent(camera)}/${frame}${run ? `?run=${run}` : ""}`;
+}
+
+export async function editorPage(main, rigId, camera, frame, runId) {
+  const [rig, frames, masks, runs] = await Promise.all([get(`/api/rigs/${rigId}`), framesOf(rigId),
+    get(`/api/rigs/${rigId}/masks`), finishedRuns(rigId)]);
+  if (!frames.length) { main.append(errorBox("This rig has no frames yet: upload images first.")); return null; }
+  if (camera == null) {  // the rig's first view
+    camera = frames[0].images[0].camera;
+    frame = frames[0].frame;
+  }
+  const image = frames.find((f) => f.frame === frame)?.images.find((i) => i.camera === camera);
+  if (!image) {
+    main.append(errorBox(`The rig has no image of camera ${camera} at frame ${frame}.`),
+      h("p", {}, h("a", { href: `#/rigs/${rigId}` }, `Back to rig ${rig.name}`)));
+    return null;
+  }
+  const current = masks.find((m) => m.camera === camera && m.frame === frame);
+  document.title = `${camera} frame ${frame} · ${rig.name} · crossview`;
+
+  // --- controls ---------------------------------------------------------------------------------
+  const cameraSelect = h("select", {}, [...new Set(frames.flatMap((f) => f.images.map((i) => i.camera)))]
+    .map((c) => h("option", { value: c, selected: c === camera }, c)));
+  const frameSelect = h("select", {}, frames.map((f) => h("option", { value: f.frame, selected: f.frame === frame },
+    String(f.frame).padStart(6, "0"))));
+  const sources = [["empty", "an empty mask"]];
+  if (current) sources.unshift(["current", `the current mask (${current.pixels} px, ${current.source})`]);
+  const runIds = new Set(runs.map((r) => r.id));
+  if (runId && !runIds.has(runId)) sources.push([`run:${runId}`, `run #${runId}'s prediction`]);
+  for (const r of runs) sources.push([`run:${r.id}`, `run #${r.id}'s prediction (${r.method}, ${r.labeled} labeled)`]);
+  const initial = runId ? `run:${runId}` : current ? "current" : "empty";
+  const sourceSelect = h("select", {}, sources.map(([v, t]) => h("option", { value: v, selected: v === initial }, t)));
+  const toolButtons = TOOLS.map((t) => h("button", { type: "button", class: "small tool", dataset: { tool: t },
+    "aria-pressed": "false", title: `${t} (${t[0].toUpperCase()})` }, `${t[0].toUpperCase()}${t.slice(1)} (${t[0].toUpperCase()})`));
+  const radius = h("input", { type: "number", min: RADIUS.min, max: RADIUS.max, step: 1, value: 8, size: 4 });
+  const undo = h("button", { type: "button", class: "small", id: "editor-undo" }, "Undo");
+  const redo = h("button", { type: "button", class: "small", id: "editor-redo" }, "Redo");
+  const fit = h("button", { type: "button", class: "small", id: "editor-fit" }, "Fit");
+  const actual = h("button", { type: "button", class: "small", id: "editor-actual" }, "1:1");
+  const showMask = h("input", { type: "checkbox", id: "editor-show-mask", checked: true });
+  const helpButton = h("button", { type: "button", class: "small", id: "editor-help-button", "aria-haspopup": "dialog" }, "Shortcuts (?)");
+  const save = h("button", { type: "button", id: "editor-save" }, "Save mask (S)");
+  const status = h("p", { class: "editor-status", id: "editor-status", role: "status" });
+  const message = h("p", { id: "editor-message", "aria-live": "polite" });
+  const canvas = h("canvas", { class: "editor-canvas", id: "editor-canvas", tabindex: "0",
+    "aria-label": `mask of ${camera} frame ${frame} over its image; tools by keyboard: press ? for the shortcuts` });
+  const help = h("dialog", { id: "editor-help", "aria-labelledby": "editor-help-title" },
+    h("h2", { id: "editor-help-title" }, "Mask editor shortcuts"),
+    h("table", { class: "table" }, h("tbody", {}, SHORTCUTS.map(([k, what]) => h("tr", {}, h("th", { scope: "row" }, h("kbd", {}, k)), h("td", {}, what))))),
+    h("p", { class: "hint" }, "Vertices and brush points sit on pixel centers; a polygon takes the pixels whose centers it holds."),
+    h("form", { method: "dialog" }, h("button", { type: "submit" }, "Close")));
+
+  main.append(
+    h("h1", {}, `Mask of ${camera}, frame ${frame}`),
+    h("p", { class: "facts" }, `Rig `, h("a", { href: `#/rigs/${rigId}` }, rig.name),
+      ` · image ${image.width}x${image.height} · manifest v${rig.manifest.version}`),
+    h("div", { class: "editor-bar" },
+      field("editor-camera", "Camera", cameraSelect), field("editor-frame", "Frame", frameSelect),
+      field("editor-source", "Start from", sourceSelect)),
+    h("div", { class: "editor-bar", role: "toolbar", "aria-label": "mask tools" },
+      h("span", { class: "tools" }, toolButtons),
+      h("label", { class: "radius" }, "Radius (px) ", radius),
+      undo, redo, fit, actual,
+      h("span", {}, showMask, h("label", { for: "editor-show-mask" }, " mask")),
+      helpButton, save),
+    canvas, status, message, help);
+
+  // --- the editor -------------------------------------------------------------------------------
+  let saving = false;
+  const editor = new MaskEditor(canvas, { onChange: () => show() });
+  function show() {
+    for (const b of toolButtons) b.setAttribute("aria-pressed", String(b.dataset.tool === editor.tool));
+    if (document.activeElement !== radius) radius.value = editor.radius;
+    undo.disabled = !editor.vertices.length && !editor.history.done.length;
+    redo.disabled = !editor.history.undone.length;
+    showMask.checked = editor.showMask;
+    if (!editor.image) return;
+    const at = editor.pointer ? editor.pixelAt(...editor.pointer) : null;
+    const inside = at && at[0] >= 0 && at[1] >= 0 && at[0] < editor.w && at[1] < editor.h;
+    status.textContent = [inside ? `x ${at[0]}, y ${at[1]}` : null, `zoom ${Math.round(editor.scale * 100)}%`,
+      editor.vertices.length ? `polygon: ${editor.vertices.length} vertices (Enter closes)` : null,
+      editor.dirty ? "unsaved changes" : "saved"].filter(Boolean).join(" · ");
+    // The state a test (and a curious user) reads: the view's transform and the edit history.
+    Object.assign(canvas.dataset, { tool: editor.tool, radius: editor.radius, scale: editor.scale, ox: editor.ox,
+      oy: editor.oy, width: editor.w, height: editor.h, vertices: JSON.stringify(editor.vertices),
+      undo: editor.history.done.length, redo: editor.history.undone.length, dirty: String(editor.dirty) });
+  }
+
+  async function load(source) {
+    clear(message, h("span", { class: "muted" }, "Loading…"));
+    delete main.dataset.loaded;
+    try {
+      const photo = await fetchBitmap(image.url, "the image");
+      let mask = null;
+      if (source === "current") {
+        mask = maskOf(await fetchBitmap(current.url, "the current mask"), photo.width, photo.height, "the current mask");
+      } else if (source.startsWith("run:")) {
+        const run = source.slice(4);
+        const what = `run #${run}'s prediction`;
+        mask = maskOf(await fetchBitmap(`/api/runs/${run}/predictions/${encodeURIComponent(camera)}/${frame}.png`, what),
+          photo.width, photo.height, what);
+      }
+      editor.load(photo, mask);
+      if (source !== "current") editor.saved = -1;  // a prediction or an empty mask is not saved yet
+      clear(message);
+      canvas.dataset.source = source;
+      main.dataset.loaded = "true";
+      show();
+    } catch (err) {
+      clear(message, errorBox(err.message));
+      main.dataset.loaded = "true";
+    }
+  }
+
+  async function doSave() {
+    if (saving || !editor.image) return;
+    if (editor.vertices.length >= 3) editor.closePolygon();  // a drawn polygon is part of what is saved
+    saving = true;
+    save.disabled = true;
+    clear(message, h("span", { class: "muted" }, "Saving…"));
+    try {
+      const form = new FormData();
+      form.append("files", await editor.png(), `${camera}-${String(frame).padStart(6, "0")}.png`);
+      form.append("camera", camera);
+      form.append("frame", String(frame));
+      const { data } = await request(`/api/rigs/${rigId}/masks`, { method: "POST", body: form });
+      editor.markSaved();
+      clear(message, h("span", { class: "ok-text", id: "editor-saved", dataset: { version: data.version } },
+        `Saved: ${editor.pixels} mask pixels, manifest v${data.version}. Runs launched before keep the version they were launched on.`));
+    } catch (err) {
+      clear(message, errorBox(`Not saved: ${err.message}`));
+    } finally {
+      saving = false;
+      save.disabled = false;
+      show();
+    }
+  }
+
+  function leaveFor(hash) {
+    if (editor.dirty && !confirm("Leave this view? Its unsaved changes are lost.")) return false;
+    editor.saved = editor.history.done.length;  // asked once
+    editor.vertices = [];
+    location.hash = hash;
+    return true;
+  }
+
+  // --- wiring ---------------------------------------------------------------------------------
+  toolButtons.forEach((b) => b.addEventListener("click", () => { editor.setTool(b.dataset.tool); canvas.focus(); }));
+  radius.addEventListener("change", () => editor.setRadius(Number(radius.value) || editor.radius));
+  undo.addEventListener("click", () => editor.undo());
+  redo.addEventListener("click", () => editor.redo());
+  fit.addEventListener("click", () => editor.fit());
+  actual.addEventListener("click", () => editor.actualSize());
+  showMask.addEventListener("change", () => editor.toggleMask());
+  helpButton.addEventListener("click", () => help.showModal());
+  save.addEventListener("click", doSave);
+  const here = () => editHash(rigId, cameraSelect.value, Number(frameSelect.value), runId);
+  cameraSelect.addEventListener("change", () => { if (!leaveFor(here())) cameraSelect.value = camera; });
+  frameSelect.addEventListener("change", () => { if (!leaveFor(here())) frameSelect.value = frame; });
+  sourceSelect.addEventListener("change", () => {
+    if (editor.dirty && !confirm("Start over from this mask? Unsaved changes are lost.")) return;
+    load(sourceSelect.value);
+  });
+
+  const typing = (el) => el && (el.tagName === "INPUT" || el.tagName === "SELECT" || el.tagName === "TEXTAREA");
+  function keydown(e) {
+    if (help.open) return;  // the dialog has the keyboard (Esc closes it)
+    const ctrl = e.ctrlKey || e.metaKey, key = e.key;
+    if (ctrl && (key === "s" || key === "S")) { e.preventDefault(); doSave(); return; }
+    if (typing(e.target)) return;
+    let done = true;
+    if (ctrl && (key === "z" || key === "Z")) (e.shiftKey ? editor.redo() : editor.undo());
+    else if (ctrl && (key === "y" || key === "Y")) editor.redo();
+    else if (ctrl || e.altKey) done = false;
+    else if (key === " " && e.target.tagName !== "BUTTON") { editor.space = true; canvas.classList.add("pan-ready"); }
+    else if (key === "p" || key === "P") editor.setTool("polygon");
+    else if (key === "b" || key === "B") editor.setTool("brush");
+    else if (key === "e" || key === "E") editor.setTool("eraser");
+    else if (key === "[" || key === "{") editor.setRadius(editor.radius - (e.shiftKey ? 10 : 1));
+    else if (key === "]" || key === "}") editor.setRadius(editor.radius + (e.shiftKey ? 10 : 1));
+    else if (key === "Enter" && editor.vertices.length >= 3 && e.target.tagName !== "BUTTON" && e.target.tagName !== "A") editor.closePolygon(e.shiftKey);
+    else if (key === "Escape") editor.cancel();
+    else if (key === "Delete" || key === "Backspace") done = editor.deleteVertex();
+    else if (key === "s" || key === "S") doSave();
+    else if (key === "0" || key === "f" || key === "F") editor.fit();
+    else if (key === "1") editor.actualSize();
+    else if (key === "+" || key === "=") editor.zoomAt(canvas.width / 2, canvas.height / 2, 1.25);
+    else if (key === "-" || key === "_") editor.zoomAt(canvas.width / 2, canvas.height / 2, 0.8);
+    else if (key === "m" || key === "M") editor.toggleMask();
+    else if (key === "?") help.showModal();
+    else done = false;
+    if (done) e.preventDefault();
+  }
+  function keyup(e) {
+    if (e.key === " ") { editor.space = false; canvas.classList.remove("pan-ready"); }
+  }
+  function beforeunload(e) { if (editor.dirty) { e.preventDefault(); e.returnValue = ""; } }
+  document.addEventListener("keydown", keydown);
+  document.addEventListener("keyup", keyup);
+  window.addEventListener("beforeunload", beforeunload);
+
+  await load(initial);
+  canvas.focus();
+  return () => {
+    editor.destroy();
+    document.removeEventListener("keydown", keydown);
+    document.removeEventListener("keyup", keyup);
+    window.removeEventListener("beforeunload", beforeunload);
+  };
+}
+
+export { editHash };
