@@ -12,13 +12,11 @@ import io
 import json
 import math
 import zipfile
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from tests.web.conftest import REPO, shot
-from tests.web.test_scale import synth_and_upload
 
 cv2 = pytest.importorskip("cv2")
 
@@ -96,6 +94,30 @@ def stored_mask(api, rig: int, camera: str, frame: int) -> tuple[np.ndarray, dic
     return cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED) > 0, entry
 
 
+def drawn_rig(api, name: str, w: int, h: int, masks: bool = False) -> int:
+    """A two-camera rig of w x h views, through the API: a written calibration (no synthetic scene:
+    the editor needs an image, not a subject), a drawn image (gradients and 60-px checks) per
+    camera, and optionally a mask (a disc) of each."""
+    cameras = [{"name": f"cam0{i}", "width": w, "height": h, "K": [[w, 0, (w - 1) / 2], [0, w, (h - 1) / 2], [0, 0, 1]],
+                "dist": [], "R": [[1, 0, 0], [0, 1, 0], [0, 0, 1]], "t": [0.2 * i, 0, 3]} for i in range(2)]
+    rig_json = json.dumps({"name": name, "roi": {"min": [-0.5, -0.5, -0.5], "max": [0.5, 0.5, 0.5]}, "cameras": cameras})
+    created = api.post("/api/rigs", json={"name": name}).json()
+    base = f"/api/rigs/{created['id']}"
+    assert api.post(f"{base}/calibration", files=[("files", ("rig.json", rig_json.encode()))]).status_code == 200
+    ys, xs = np.mgrid[0:h, 0:w]
+    image = np.stack([xs * 255 // (w - 1), ys * 255 // (h - 1), ((xs // 60 + ys // 60) % 2) * 160 + 40], -1)
+    png = cv2.imencode(".png", image.astype(np.uint8))[1].tobytes()
+    reply = api.post(f"{base}/frames", files=[("files", ("a.png", png)), ("files", ("b.png", png))],
+                     data={"camera": ["cam00", "cam01"], "frame": ["0", "0"]})
+    assert reply.status_code == 200, reply.text
+    if masks:
+        disc = cv2.imencode(".png", (((xs - w / 2) ** 2 + (ys - h / 2) ** 2) < (h / 4) ** 2).astype(np.uint8) * 255)[1]
+        reply = api.post(f"{base}/masks", files=[("files", ("m0.png", disc.tobytes())), ("files", ("m1.png", disc.tobytes()))],
+                         data={"camera": ["cam00", "cam01"], "frame": ["0", "0"]})
+        assert reply.status_code == 200, reply.text
+    return created["id"]
+
+
 def run_with_prediction(api, rig: int) -> dict:
     """A comparison's run, finished through the worker API as a worker would (claim, predictions
     zip, result), its predicted mask of cam01 frame 0 the rectangle PREDICTED."""
@@ -121,7 +143,7 @@ def run_with_prediction(api, rig: int) -> dict:
 
 def test_polygon_brush_eraser_undo_redo_save_from_a_prediction(service, page, tmp_path):
     page.on("pageerror", lambda exc: page.console_lines.append(f"pageerror: {exc}"))
-    rig = synth_and_upload(service.api, tmp_path / "rig", "dome", cameras=2, frames=1, size=f"{W}x{H}")["id"]
+    rig = drawn_rig(service.api, "small", W, H, masks=True)
     run = run_with_prediction(service.api, rig)
     before = service.api.get(f"/api/rigs/{rig}/manifest").json()
     old_mask, old_entry = stored_mask(service.api, rig, "cam01", 0)
@@ -219,33 +241,8 @@ def test_polygon_brush_eraser_undo_redo_save_from_a_prediction(service, page, tm
     shot(page, "editor-corrected-mask")
 
 
-def big_rig(api, folder: Path) -> int:
-    """A 1920x1080 two-camera rig: a small synthetic rig's calibration scaled up, and a drawn image."""
-    from tests.web.conftest import crossview
-    import subprocess
-
-    subprocess.run(crossview("synth", "--rig", "dome", "--cameras", "2", "--frames", "1", "--size", "48x27",
-                             "--out", str(folder)), check=True, capture_output=True)
-    rig = json.loads((folder / "rig.json").read_text())
-    for cam in rig["cameras"]:
-        k = 1920 / cam["width"]
-        cam["K"] = [[cam["K"][0][0] * k, 0, 959.5], [0, cam["K"][1][1] * k, 539.5], [0, 0, 1]]
-        cam["width"], cam["height"] = 1920, 1080
-    (folder / "rig.json").write_text(json.dumps(rig))
-    ys, xs = np.mgrid[0:1080, 0:1920]
-    image = np.stack([(xs * 255 // 1919), (ys * 255 // 1079), ((xs // 60 + ys // 60) % 2) * 200], -1).astype(np.uint8)
-    created = api.post("/api/rigs", json={"name": "fullhd"}).json()
-    base = f"/api/rigs/{created['id']}"
-    assert api.post(f"{base}/calibration", files=[("files", ("rig.json", (folder / "rig.json").read_bytes()))]).status_code == 200
-    png = cv2.imencode(".png", image)[1].tobytes()
-    reply = api.post(f"{base}/frames", files=[("files", ("a.png", png)), ("files", ("b.png", png))],
-                     data={"camera": ["cam00", "cam01"], "frame": ["0", "0"]})
-    assert reply.status_code == 200, reply.text
-    return created["id"]
-
-
 def test_zoom_and_pan_on_a_1920x1080_frame_draw_at_the_right_pixels(service, page, tmp_path):
-    rig = big_rig(service.api, tmp_path / "big")
+    rig = drawn_rig(service.api, "fullhd", 1920, 1080)
     version = service.api.get(f"/api/rigs/{rig}/manifest").json()["version"]
     page.goto(f"{service.url}/#/rigs/{rig}/edit/cam00/0")
     page.wait_for_function("() => document.getElementById('editor-canvas')?.dataset.source === 'empty'")

@@ -89,7 +89,7 @@ export async function editorPage(main, rigId, camera, frame, runId) {
       h("p", {}, h("a", { href: `#/rigs/${rigId}` }, `Back to rig ${rig.name}`)));
     return null;
   }
-  const current = masks.find((m) => m.camera === camera && m.frame === frame);
+  let current = masks.find((m) => m.camera === camera && m.frame === frame);
   document.title = `${camera} frame ${frame} · ${rig.name} · crossview`;
 
   // --- controls ---------------------------------------------------------------------------------
@@ -115,6 +115,7 @@ export async function editorPage(main, rigId, camera, frame, runId) {
   const helpButton = h("button", { type: "button", class: "small", id: "editor-help-button", "aria-haspopup": "dialog" }, "Shortcuts (?)");
   const save = h("button", { type: "button", id: "editor-save" }, "Save mask (S)");
   const status = h("p", { class: "editor-status", id: "editor-status", role: "status" });
+  const version = h("span", { id: "editor-version" }, `manifest v${rig.manifest.version}`);
   const message = h("p", { id: "editor-message", "aria-live": "polite" });
   const canvas = h("canvas", { class: "editor-canvas", id: "editor-canvas", tabindex: "0",
     "aria-label": `mask of ${camera} frame ${frame} over its image; tools by keyboard: press ? for the shortcuts` });
@@ -127,7 +128,7 @@ export async function editorPage(main, rigId, camera, frame, runId) {
   main.append(
     h("h1", {}, `Mask of ${camera}, frame ${frame}`),
     h("p", { class: "facts" }, `Rig `, h("a", { href: `#/rigs/${rigId}` }, rig.name),
-      ` · image ${image.width}x${image.height} · manifest v${rig.manifest.version}`),
+      ` · image ${image.width}x${image.height} · `, version),
     h("div", { class: "editor-bar" },
       field("editor-camera", "Camera", cameraSelect), field("editor-frame", "Frame", frameSelect),
       field("editor-source", "Start from", sourceSelect)),
@@ -199,8 +200,15 @@ export async function editorPage(main, rigId, camera, frame, runId) {
       form.append("frame", String(frame));
       const { data } = await request(`/api/rigs/${rigId}/masks`, { method: "POST", body: form });
       editor.markSaved();
+      // What is stored now is the view's current mask: "Start from" says so (a reload starts there).
+      if (![...sourceSelect.options].some((o) => o.value === "current")) sourceSelect.prepend(h("option", { value: "current" }));
+      Object.assign(sourceSelect.options[0], { text: `the current mask (${editor.pixels} px, saved here)`, selected: true });
       clear(message, h("span", { class: "ok-text", id: "editor-saved", dataset: { version: data.version } },
         `Saved: ${editor.pixels} mask pixels, manifest v${data.version}. Runs launched before keep the version they were launched on.`));
+      version.textContent = `manifest v${data.version}`;
+      // The stored mask's URL, for a later "start from the current mask" (a failure here is no failed save).
+      get(`/api/rigs/${rigId}/masks`).then((all) => { current = all.find((m) => m.camera === camera && m.frame === frame) || current; },
+        () => {});
     } catch (err) {
       clear(message, errorBox(`Not saved: ${err.message}`));
     } finally {
