@@ -16,7 +16,7 @@ import zipfile
 import numpy as np
 import pytest
 
-from tests.web.conftest import REPO, shot
+from tests.web.conftest import shot, unlabelled_controls
 
 cv2 = pytest.importorskip("cv2")
 
@@ -155,6 +155,7 @@ def test_polygon_brush_eraser_undo_redo_save_from_a_prediction(service, page, tm
     page.select_option("#editor-camera", "cam01")
     page.wait_for_url(f"**/#/rigs/{rig}/edit/cam01/0?run={run['id']}")
     page.wait_for_function("() => document.getElementById('editor-canvas')?.dataset.source === 'run:%d'" % run["id"])
+    assert not unlabelled_controls(page), unlabelled_controls(page)
     view = view_of(page)
     assert view["scale"] > 2  # 320x240 fitted to the canvas: a screen pixel is well under an image pixel
 
@@ -199,6 +200,11 @@ def test_polygon_brush_eraser_undo_redo_save_from_a_prediction(service, page, tm
     page.keyboard.press("Control+y")
     wait_state(page, undo=3, redo=1, dirty="true")
     shot(page, "editor-before-save")
+    # A link away while unsaved asks first; dismissed, the page and its edits stay.
+    page.once("dialog", lambda dialog: dialog.dismiss())
+    page.click("nav a[href='#/rigs']")
+    wait_state(page, undo=3, redo=1, dirty="true")
+    assert "/edit/cam01/0" in page.url
 
     # --- save (S): a new manifest version holding exactly these pixels ------------------------------
     page.keyboard.press("s")

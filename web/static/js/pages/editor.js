@@ -277,6 +277,12 @@ export async function editorPage(main, rigId, camera, frame, runId) {
     if (e.key === " ") { editor.space = false; canvas.classList.remove("pan-ready"); }
   }
   function beforeunload(e) { if (editor.dirty) { e.preventDefault(); e.returnValue = ""; } }
+  // A link to another page of the UI (the nav, the rig's name) asks too; the router cannot wait.
+  function linkClick(e) {
+    const a = e.target.closest && e.target.closest("a[href^='#']");
+    if (a && editor.dirty && !confirm("Leave this view? Its unsaved changes are lost.")) e.preventDefault();
+  }
+  document.addEventListener("click", linkClick, true);
   document.addEventListener("keydown", keydown);
   document.addEventListener("keyup", keyup);
   window.addEventListener("beforeunload", beforeunload);
@@ -288,6 +294,7 @@ export async function editorPage(main, rigId, camera, frame, runId) {
     document.removeEventListener("keydown", keydown);
     document.removeEventListener("keyup", keyup);
     window.removeEventListener("beforeunload", beforeunload);
+    document.removeEventListener("click", linkClick, true);
   };
 }
 
