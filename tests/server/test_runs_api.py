@@ -309,6 +309,13 @@ def test_one_view_s_predicted_mask_is_served_as_png(api, runs):
         reply = api.get(f"/api/runs/{claimed.id}/predictions/{bad}")
         assert reply.status_code == 422 and reply.json()["detail"][0]["loc"] == ["path", loc], (bad, reply.text)
     assert api.get("/api/runs/99/predictions/cam00/0.png").json() == {"detail": "run 99 not found"}
+    # With tokens, a user's token reads it (as the pages send it: a bearer header); a worker's does not.
+    _, user = api.services.tokens.create("alice", "user")
+    _, worker_token = api.services.tokens.create("gpu", "worker")
+    path = f"/api/runs/{claimed.id}/predictions/cam00/0.png"
+    assert api.get(path).status_code == 401
+    assert api.get(path, headers={"Authorization": f"Bearer {worker_token}"}).status_code == 403
+    assert api.get(path, headers={"Authorization": f"Bearer {user}"}).content == entry
 
 
 def test_with_tokens_the_recording_takes_a_bearer_header_or_the_run_s_signed_link(api, runs):

@@ -240,6 +240,7 @@ def test_polygon_brush_eraser_undo_redo_save_from_a_prediction(service, page, tm
     page.click("table.frames td[data-camera=cam01] a.edit-mask")
     page.wait_for_function("() => document.getElementById('editor-canvas')?.dataset.source === 'current'")
     page.wait_for_selector("main[data-loaded]")
+    wait_state(page, pixels=int(expected.sum()), undo=0, dirty="false")
     page.click("#editor-help-button")
     assert page.locator("#editor-help kbd").count() >= 15
     page.keyboard.press("Escape")

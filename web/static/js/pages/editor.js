@@ -142,8 +142,8 @@ export async function editorPage(main, rigId, camera, frame, runId) {
 
   // --- the editor -------------------------------------------------------------------------------
   let saving = false;
-  const editor = new MaskEditor(canvas, { onChange: () => show() });
-  function show() {
+  const editor = new MaskEditor(canvas, { onChange: (_, kind) => show(kind) });
+  function show(kind = "state") {
     for (const b of toolButtons) b.setAttribute("aria-pressed", String(b.dataset.tool === editor.tool));
     if (document.activeElement !== radius) radius.value = editor.radius;
     undo.disabled = !editor.vertices.length && !editor.history.done.length;
@@ -159,6 +159,7 @@ export async function editorPage(main, rigId, camera, frame, runId) {
     Object.assign(canvas.dataset, { tool: editor.tool, radius: editor.radius, scale: editor.scale, ox: editor.ox,
       oy: editor.oy, width: editor.w, height: editor.h, vertices: JSON.stringify(editor.vertices),
       undo: editor.history.done.length, redo: editor.history.undone.length, dirty: String(editor.dirty) });
+    if (kind === "state") canvas.dataset.pixels = editor.pixels;  // a pass over the mask: not on every pointer move
   }
 
   async function load(source) {
