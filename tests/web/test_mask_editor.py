@@ -121,8 +121,8 @@ def drawn_rig(api, name: str, w: int, h: int, masks: bool = False) -> int:
 def run_with_prediction(api, rig: int) -> dict:
     """A comparison's run, finished through the worker API as a worker would (claim, predictions
     zip, result), its predicted mask of cam01 frame 0 the rectangle PREDICTED."""
-    comparison = api.post("/api/comparisons", json={"rig": str(rig), "name": "before-edit", "methods": ["no_aug"],
-                                                    "labeled": [1], "base_spec": {"preset": "tiny", "iterations": 5}})
+    comparison = api.post("/api/comparisons", json={"rig": str(rig), "name": "before-edit", "base_spec": {
+        "preset": "tiny", "iterations": 5}, "cells": [{"method": "no_aug", "labeled_cameras": ["cam00"]}]})
     assert comparison.status_code == 201, comparison.text[:500]
     worker = api.post("/api/worker/register", json={"name": "editor-test"}).json()["id"]
     claim = api.post("/api/worker/claim", json={"worker": worker}).json()
@@ -148,13 +148,14 @@ def test_polygon_brush_eraser_undo_redo_save_from_a_prediction(service, page, tm
     before = service.api.get(f"/api/rigs/{rig}/manifest").json()
     old_mask, old_entry = stored_mask(service.api, rig, "cam01", 0)
 
-    # From the run page's link: the editor on the rig's first view, starting from the prediction.
+    # From the run page's link: the editor on the first view the run did not train on (cam01),
+    # starting from the run's prediction of it.
     page.goto(f"{service.url}/#/runs/{run['id']}")
     page.click("#fix-from-prediction")
-    page.wait_for_selector("main[data-loaded]")
-    page.select_option("#editor-camera", "cam01")
-    page.wait_for_url(f"**/#/rigs/{rig}/edit/cam01/0?run={run['id']}")
+    page.wait_for_url(f"**/#/rigs/{rig}/edit?run={run['id']}")
     page.wait_for_function("() => document.getElementById('editor-canvas')?.dataset.source === 'run:%d'" % run["id"])
+    assert page.inner_text("main h1") == "Mask of cam01, frame 0"
+    assert page.url.endswith(f"#/rigs/{rig}/edit/cam01/0?run={run['id']}")  # the view named, for a reload
     assert not unlabelled_controls(page), unlabelled_controls(page)
     view = view_of(page)
     assert view["scale"] > 2  # 320x240 fitted to the canvas: a screen pixel is well under an image pixel
@@ -204,7 +205,7 @@ def test_polygon_brush_eraser_undo_redo_save_from_a_prediction(service, page, tm
     page.once("dialog", lambda dialog: dialog.dismiss())
     page.click("nav a[href='#/rigs']")
     wait_state(page, undo=3, redo=1, dirty="true")
-    assert "/edit/cam01/0" in page.url
+    assert page.url.endswith(f"/edit/cam01/0?run={run['id']}")
 
     # --- save (S): a new manifest version holding exactly these pixels ------------------------------
     page.keyboard.press("s")
@@ -237,7 +238,11 @@ def test_polygon_brush_eraser_undo_redo_save_from_a_prediction(service, page, tm
 
     # --- opened again from the rig page: it starts from the saved mask --------------------------------
     page.goto(f"{service.url}/#/rigs/{rig}")
-    page.click("table.frames td[data-camera=cam01] a.edit-mask")
+    page.click("table.frames td[data-camera=cam00] a.edit-mask")
+    page.wait_for_url(f"**/#/rigs/{rig}/edit/cam00/0")
+    page.wait_for_selector("main[data-loaded]")
+    page.select_option("#editor-camera", "cam01")  # the view selector moves to the other camera
+    page.wait_for_url(f"**/#/rigs/{rig}/edit/cam01/0")
     page.wait_for_function("() => document.getElementById('editor-canvas')?.dataset.source === 'current'")
     page.wait_for_selector("main[data-loaded]")
     wait_state(page, pixels=int(expected.sum()), undo=0, dirty="false")

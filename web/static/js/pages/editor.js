@@ -79,9 +79,11 @@ export async function editorPage(main, rigId, camera, frame, runId) {
   const [rig, frames, masks, runs] = await Promise.all([get(`/api/rigs/${rigId}`), framesOf(rigId),
     get(`/api/rigs/${rigId}/masks`), finishedRuns(rigId)]);
   if (!frames.length) { main.append(errorBox("This rig has no frames yet: upload images first.")); return null; }
-  if (camera == null) {  // the rig's first view
-    camera = frames[0].images[0].camera;
-    frame = frames[0].frame;
+  if (camera == null) {  // the rig's first view; from a run, its first view the run did not train on
+    const labeled = runId ? (await get(`/api/runs/${runId}`)).labeled_cameras : [];
+    const views = frames.flatMap((f) => f.images.map((i) => [i.camera, f.frame]));
+    [camera, frame] = views.find(([c]) => !labeled.includes(c)) || views[0];
+    history.replaceState(null, "", editHash(rigId, camera, frame, runId));  // a reload comes back here (no hashchange)
   }
   const image = frames.find((f) => f.frame === frame)?.images.find((i) => i.camera === camera);
   if (!image) {
@@ -190,6 +192,7 @@ export async function editorPage(main, rigId, camera, frame, runId) {
 
   async function doSave() {
     if (saving || !editor.image) return;
+    if (!editor.dirty) { clear(message, h("span", { class: "muted" }, "Nothing to save: the stored mask is this one.")); return; }
     if (editor.vertices.length >= 3) editor.closePolygon();  // a drawn polygon is part of what is saved
     saving = true;
     save.disabled = true;
