@@ -300,19 +300,25 @@ def test_zoom_and_pan_on_a_1920x1080_frame_draw_at_the_right_pixels(service, pag
         click(page, mine, u, v)
     page.keyboard.press("Enter")
     wait_state(page, undo=1, vertices="[]")
+    cut = [(cu - 60, cv - 40), (cu - 10, cv - 40), (cu - 40, cv + 20)]  # cut out of it: Shift+Enter
+    for u, v in cut:
+        click(page, mine, u, v)
+    page.keyboard.press("Shift+Enter")
+    wait_state(page, undo=2, vertices="[]")
     page.keyboard.press("b")
     page.keyboard.press("]")
     page.keyboard.press("]")
     wait_state(page, radius=10)
     brush = ((cu + 60, cv - 100), (cu + 60, cv + 100), 10)
     stroke(page, mine, brush[0], brush[1], steps=25)
-    wait_state(page, undo=2)
+    wait_state(page, undo=3)
     page.keyboard.press("Control+s")
     page.wait_for_selector("#editor-saved")
     assert int(page.get_attribute("#editor-saved", "data-version")) == version + 1
 
     mask, _ = stored_mask(service.api, rig, "cam00", 0)
-    expected = polygon_pixels(polygon, 1920, 1080) | capsule_pixels(*brush, 1920, 1080)
+    expected = (polygon_pixels(polygon, 1920, 1080) & ~polygon_pixels(cut, 1920, 1080)) | capsule_pixels(*brush, 1920, 1080)
+    assert polygon_pixels(cut, 1920, 1080).sum() > 1000 and not mask[cv - 20, cu - 40]
     wrong = np.argwhere(mask != expected)
     assert not len(wrong), f"{len(wrong)} pixels differ, e.g. (row, col) {wrong[:5].tolist()}; centre {centre}"
     assert 1000 < cu < 1920 and 300 < cv < 1080  # the drawing is away from the frame's top-left: the pan counted

@@ -28,6 +28,7 @@ export class MaskEditor {
     this.vertices = [];          // the polygon being drawn, image coordinates
     this.history = new History();
     this.scale = 1; this.ox = 0; this.oy = 0;
+    this.fitted = false;         // the view is the fitted one (a resize refits it)
     this.pointer = null;         // last pointer position on the canvas (screen px)
     this.drag = null;            // {kind: pan | vertex | stroke, ...} while a button is down
     this.space = false;
@@ -72,6 +73,7 @@ export class MaskEditor {
     this.overlay.width = this.w;
     this.overlay.height = this.h;
     this.refresh({ x0: 0, y0: 0, x1: this.w, y1: this.h });
+    this.resize();
     this.fit();
   }
 
@@ -107,9 +109,8 @@ export class MaskEditor {
     const r = this.canvas.getBoundingClientRect();
     const w = Math.max(1, Math.round(r.width)), h = Math.max(1, Math.round(r.height));
     if (this.canvas.width !== w || this.canvas.height !== h) {
-      const first = this.canvas.width <= 1;
       this.canvas.width = w; this.canvas.height = h;
-      if (first && this.image) this.fit();
+      if (this.fitted && this.image) this.fit();  // a fitted view stays fitted; a zoomed one stays put
     }
     this.draw();
   }
@@ -121,6 +122,7 @@ export class MaskEditor {
     this.scale = Math.min(cw / this.w, ch / this.h);
     this.ox = (cw - this.w * this.scale) / 2;
     this.oy = (ch - this.h * this.scale) / 2;
+    this.fitted = true;
     this.changed();
   }
 
@@ -133,6 +135,7 @@ export class MaskEditor {
     this.ox = sx - (sx - this.ox) * (scale / this.scale);
     this.oy = sy - (sy - this.oy) * (scale / this.scale);
     this.scale = scale;
+    this.fitted = false;
     this.changed();
   }
 
@@ -194,12 +197,14 @@ export class MaskEditor {
 
   // Undo: while a polygon is drawn, its last vertex; else the last edit.
   undo() {
+    if (this.drag) return;  // not in the middle of a stroke or a drag
     if (this.vertices.length) { this.vertices.pop(); this.changed(); return; }
     const box = this.history.undo(this.mask, this.w);
     if (box) { this.refresh(box); this.changed(); }
   }
 
   redo() {
+    if (this.drag) return;
     const box = this.history.redo(this.mask, this.w);
     if (box) { this.refresh(box); this.changed(); }
   }
@@ -245,6 +250,7 @@ export class MaskEditor {
     if (d && d.kind === "pan") {
       this.ox = d.ox + p[0] - d.from[0];
       this.oy = d.oy + p[1] - d.from[1];
+      this.fitted = false;
       this.changed();
     } else if (d && d.kind === "vertex") {
       if (Math.hypot(p[0] - d.from[0], p[1] - d.from[1]) >= 3) d.moved = true;
@@ -268,7 +274,7 @@ export class MaskEditor {
     this.drag = null;
     this.canvas.classList.remove("panning");
     if (!d) return;
-    if (d.kind === "vertex" && !d.moved && d.index === 0 && this.vertices.length >= 3) this.closePolygon(e.altKey);
+    if (d.kind === "vertex" && !d.moved && d.index === 0 && this.vertices.length >= 3) this.closePolygon(e.shiftKey);
     if (d.kind === "stroke") this.endStroke(d);
     this.changed();
   }
