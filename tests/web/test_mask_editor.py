@@ -238,6 +238,10 @@ def test_polygon_brush_eraser_undo_redo_save_from_a_prediction(service, page, tm
 
     # --- opened again from the rig page: it starts from the saved mask --------------------------------
     page.goto(f"{service.url}/#/rigs/{rig}")
+    page.wait_for_selector("table.frames td[data-camera=cam00] a.edit-mask")
+    assert page.get_attribute("table.frames td[data-camera=cam01] a.edit-mask", "aria-label") == "fix the cam01 mask of frame 0"
+    page.wait_for_function("() => [...document.querySelectorAll('table.frames img')].every((i) => i.complete && i.naturalWidth > 0)")
+    shot(page, "editor-links-on-the-rig-page")
     page.click("table.frames td[data-camera=cam00] a.edit-mask")
     page.wait_for_url(f"**/#/rigs/{rig}/edit/cam00/0")
     page.wait_for_selector("main[data-loaded]")
