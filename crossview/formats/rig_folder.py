@@ -1,5 +1,10 @@
 """The rig folder (docs/architecture.md "Data on disk"): rig.json, images/<camera>/<frame>, masks/<camera>/<frame>.
 
+A view's ignored pixels (pixels no loss or metric counts: a palette PNG's void border, a "void"
+category) live beside its mask, never inside it: ``masks/<camera>/<frame>.ignore.png``, 0 / 255
+(255 = ignored). A stored mask stays 0 / 255 subject, so an old folder and an old reader stay
+valid; the frame listing never takes ``000012.ignore.png`` for a frame (its stem is no frame name).
+
 Written by ``crossview synth``, read by ``crossview import``, the offline trainer and the tests.
 Camera and rig names are names and frames are frame indices (crossview.names): rig.json is
 refused otherwise, and files are written only through :func:`view_path`, under the folder.
@@ -24,6 +29,8 @@ from crossview.geometry.rig import ROI, Rig
 from crossview.names import FRAME_DIGITS, check_name, frame_name, parse_frame_name, path_under  # noqa: F401
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
+# A view's ignore mask: beside its mask, lossless only (a JPEG's noise would ignore pixels at random).
+IGNORE_SUFFIX = ".ignore.png"
 
 
 def view_path(root: str | Path, kind: str, camera: str, frame: int, suffix: str) -> Path:
@@ -138,6 +145,19 @@ class RigFolder:
     def mask_paths(self, camera: str) -> dict[int, Path]:
         return self._files("masks", camera)
 
+    def ignore_paths(self, camera: str) -> dict[int, Path]:
+        """frame -> ``masks/<camera>/<frame>.ignore.png``, the views of ``camera`` with ignored pixels."""
+        folder = self.root / "masks" / camera
+        if not folder.is_dir():
+            return {}
+        out = {}
+        for p in folder.iterdir():
+            if p.name.lower().endswith(IGNORE_SUFFIX):
+                frame = parse_frame_name(p.name[:-len(IGNORE_SUFFIX)])
+                if frame is not None:
+                    out[frame] = p
+        return dict(sorted(out.items()))
+
     def frames(self) -> list[int]:
         """Frames that every camera has an image for."""
         sets = [set(self.image_paths(c.name)) for c in self.rig.cameras]
@@ -166,6 +186,34 @@ class RigFolder:
         if m is None:
             raise RigFormatError(f"{path}: unreadable mask")
         return mask_from_gray(m, path)
+
+    def read_ignore(self, camera: str, frame: int, shape: tuple[int, int] | None = None) -> np.ndarray | None:
+        """bool (H, W), True where the view's pixels are ignored; None when it has no ignore file.
+
+        ``shape``: the mask's (H, W), which an ignore mask must have (RigFormatError otherwise).
+        """
+        import cv2
+
+        path = self.ignore_paths(camera).get(int(frame))
+        if path is None:
+            return None
+        m = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+        if m is None:
+            raise RigFormatError(f"{path}: unreadable ignore mask")
+        if shape is not None and m.shape != tuple(shape):
+            raise RigFormatError(f"{path}: ignore mask is {m.shape[1]}x{m.shape[0]}, its mask is "
+                                 f"{shape[1]}x{shape[0]}")
+        return m > 0
+
+    def read_view_mask(self, camera: str, frame: int):
+        """The view's :class:`crossview.masks.types.ViewMask` (subject and ignored pixels), or
+        None when the camera has no mask for that frame (an ignore file alone labels nothing)."""
+        from crossview.masks.types import ViewMask
+
+        subject = self.read_mask(camera, frame)
+        if subject is None:
+            return None
+        return ViewMask(subject, self.read_ignore(camera, frame, subject.shape))
 
 
 # A JPEG's compression rings around every edge and speckles flat areas with small nonzero
@@ -200,3 +248,51 @@ def write_mask(path: Path, mask: np.ndarray) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     if not cv2.imwrite(str(path), (np.asarray(mask) > 0).astype(np.uint8) * 255):
         raise RigFormatError(f"{path}: could not write mask")
+
+
+def ignore_path(root: str | Path, camera: str, frame: int) -> Path:
+    """``root/masks/<camera>/<frame>.ignore.png``, refused as :func:`view_path` refuses."""
+    return view_path(root, "masks", camera, frame, IGNORE_SUFFIX)
+
+
+def _write_png_atomic(path: Path, gray: np.ndarray, what: str) -> None:
+    """A 0/255 PNG through a temporary name in its folder: a reader never sees half of it."""
+    import cv2
+
+    ok, data = cv2.imencode(".png", gray)
+    if not ok:
+        raise RigFormatError(f"{path}: could not encode {what}")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data.tobytes())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_view_mask(root: str | Path, camera: str, frame: int, view) -> Path:
+    """Write a :class:`crossview.masks.types.ViewMask` into the rig folder ``root``: its subject as
+    ``masks/<camera>/<frame>.png`` (0/255) and, when it has ignored pixels, ``<frame>.ignore.png``
+    (0/255, 255 = ignored) beside it; a stale ignore file of that view is removed otherwise. Each
+    file whole or not at all (temporary name, then renamed). Returns the mask's path.
+
+    This is the one function a mask reader's output goes through on its way into a rig folder
+    (``crossview import``, the worker's cache writes the blobs as they are).
+    """
+    subject = np.asarray(view.subject)
+    if subject.ndim != 2:
+        raise ValueError(f"subject: expected an (H, W) mask, got shape {subject.shape}")
+    mask_path = view_path(root, "masks", camera, frame, ".png")
+    ignore_file = ignore_path(root, camera, frame)
+    ignore = None if view.ignore is None else np.asarray(view.ignore, dtype=bool)
+    if ignore is not None and ignore.shape != subject.shape:
+        raise ValueError(f"ignore: mask {ignore.shape} is not the subject mask's {subject.shape}")
+    _write_png_atomic(mask_path, (subject > 0).astype(np.uint8) * 255, "mask")
+    if ignore is not None and ignore.any():
+        _write_png_atomic(ignore_file, ignore.astype(np.uint8) * 255, "ignore mask")
+    else:
+        ignore_file.unlink(missing_ok=True)
+    return mask_path

@@ -21,6 +21,7 @@ import torch
 
 from crossview.formats.rig_folder import RigFolder
 from crossview.geometry import ROI, Camera, crop_image
+from crossview.geometry.hull import may_be_subject
 from crossview.geometry.roi import crop_box, crop_in_image, estimate_roi
 
 
@@ -31,6 +32,16 @@ class EvalSet:
     views: list[tuple[int, int]]                 # (frame index, camera index)
     crop_masks: torch.Tensor                     # (V, S, S) bool
     full_masks: list[np.ndarray] = field(default_factory=list)  # each (H, W) bool
+    # Ignored pixels (no metric counts them), per view: None for a view without, and both None
+    # when no view has any (every metric then runs exactly as before ignore masks existed).
+    crop_ignore: list[np.ndarray | None] | None = None   # each (S, S) bool or None
+    full_ignore: list[np.ndarray | None] | None = None   # each (H, W) bool or None
+
+    def ignored(self, k: int) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """(crop, full) ignored pixels of evaluation view ``k``, None where it has none."""
+        if self.crop_ignore is None:
+            return None, None
+        return self.crop_ignore[k], self.full_ignore[k]
 
     @classmethod
     def empty(cls, size: int) -> "EvalSet":
@@ -48,6 +59,10 @@ class MultiviewData:
     in_image: (C, S, S) bool, the crop pixels whose center lies inside the original image and,
     for a camera with distortion, that its undistorted image holds (None: all of them). The rest is padding, which is no evidence (docs/architecture.md): a source map
     holds 1 there (:meth:`source_evidence`) and no metric counts it.
+    label_ignore: (F, C, S, S) bool, the labeled views' ignored pixels (a void border, a "void"
+    category: docs/training.md "Ignored pixels"), or None when no labeled view has any (then
+    every loss runs exactly as before ignore masks existed). An ignored pixel is unknown: no
+    loss counts it, and as a transfer or hull source it may be subject (:meth:`label_beliefs`).
     """
 
     frames: list[int]
@@ -61,6 +76,7 @@ class MultiviewData:
     labeled: torch.Tensor                        # (F, C) bool
     labeled_cameras: list[str]
     in_image: torch.Tensor | None = None
+    label_ignore: torch.Tensor | None = None
 
     @property
     def size(self) -> int:
@@ -80,6 +96,20 @@ class MultiviewData:
         0 it was padded with, it would carve the subject away in every view that it sees.
         """
         return no_evidence_outside(maps, self.in_image_of(cameras))
+
+    def label_counted(self, frames, cameras) -> torch.Tensor | None:
+        """(..., S, S) bool: the pixels of views (``frames``, ``cameras``: index tensors) that a
+        labeled loss counts (not ignored); None when no view has ignored pixels (all count)."""
+        if self.label_ignore is None:
+            return None
+        return ~self.label_ignore[frames, cameras]
+
+    def label_beliefs(self, frames, cameras) -> torch.Tensor:
+        """(..., S, S) bool labels of views as shape-transfer or hull sources: subject, and
+        ignored pixels too (an unknown pixel may be subject, so the hull stays an upper bound of
+        the truth and never carves where the label is unknown)."""
+        masks = self.label_masks[frames, cameras]
+        return may_be_subject(masks, None if self.label_ignore is None else self.label_ignore[frames, cameras])
 
     def labeled_views(self) -> list[tuple[int, int]]:
         return [tuple(v) for v in torch.nonzero(self.labeled).tolist()]
@@ -136,8 +166,10 @@ def load_rig_data(rig_dir: str | Path, labeled_cameras: Sequence[str], *, size: 
         for f in frames:
             for cam in rig.cameras:
                 if cam.name in labeled_cameras:
-                    m = folder.read_mask(cam.name, f)
-                    if m is not None:
+                    view = folder.read_view_mask(cam.name, f)
+                    if view is not None:
+                        # Ignored pixels may be subject: the ROI holds them (an upper bound).
+                        m = view.subject if view.ignore is None else view.subject | view.ignore
                         m, pin = cam.undistort_mask(m.astype(np.uint8))
                         cams.append(pin)
                         masks.append(m > 0)
@@ -160,29 +192,45 @@ def load_rig_data(rig_dir: str | Path, labeled_cameras: Sequence[str], *, size: 
     label_masks = torch.zeros((F, C, size, size), dtype=torch.bool)
     labeled = torch.zeros((F, C), dtype=torch.bool)
     eval_views, eval_crop, eval_full = [], [], []
+    eval_crop_ignore, eval_full_ignore = [], []
+    label_ignore = None  # allocated at the first labeled view with ignored pixels
     labeled_set = set(labeled_cameras)
     for fi, frame in enumerate(frames):
         for ci, cam in enumerate(rig.cameras):
             image, _ = cam.undistort_image(folder.read_image(cam.name, frame))
             images[fi, ci] = torch.from_numpy(np.ascontiguousarray(crop_image(image, boxes[ci], size).transpose(2, 0, 1)))
-            mask = folder.read_mask(cam.name, frame)
-            if mask is None:
+            view = folder.read_view_mask(cam.name, frame)
+            if view is None:
                 continue
-            mask = cam.undistort_mask(mask.astype(np.uint8))[0] > 0
+            mask = cam.undistort_mask(view.subject.astype(np.uint8))[0] > 0
             crop_mask = torch.from_numpy(crop_image(mask.astype(np.uint8), boxes[ci], size, mask=True) > 0)
+            ignore = crop_ignore = None
+            if view.ignore is not None and view.ignore.any():
+                # Nearest-neighbour like the mask, so subject | ignore maps exactly as the union
+                # of the two maps: a pixel that is both stays both.
+                ignore = cam.undistort_mask(view.ignore.astype(np.uint8))[0] > 0
+                crop_ignore = crop_image(ignore.astype(np.uint8), boxes[ci], size, mask=True) > 0
             if cam.name in labeled_set:
                 label_masks[fi, ci] = crop_mask
                 labeled[fi, ci] = True
+                if crop_ignore is not None:
+                    if label_ignore is None:
+                        label_ignore = torch.zeros((F, C, size, size), dtype=torch.bool)
+                    label_ignore[fi, ci] = torch.from_numpy(crop_ignore)
             else:
                 eval_views.append((fi, ci))
                 eval_crop.append(crop_mask)
                 eval_full.append(mask)
+                eval_crop_ignore.append(crop_ignore)
+                eval_full_ignore.append(ignore)
         if progress is not None:
             progress(fi + 1, F)
     data = MultiviewData(list(frames), names, cameras, full_cameras, boxes, roi, images,
-                         label_masks, labeled, list(labeled_cameras), in_image)
+                         label_masks, labeled, list(labeled_cameras), in_image, label_ignore)
     crop_stack = torch.stack(eval_crop) if eval_crop else torch.zeros((0, size, size), dtype=torch.bool)
-    return data, EvalSet(eval_views, crop_stack, eval_full)
+    any_ignore = any(i is not None for i in eval_crop_ignore)
+    return data, EvalSet(eval_views, crop_stack, eval_full, eval_crop_ignore if any_ignore else None,
+                         eval_full_ignore if any_ignore else None)
 
 
 def color_augment(images: torch.Tensor, generator: torch.Generator) -> torch.Tensor:

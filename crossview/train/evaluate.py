@@ -9,7 +9,9 @@ counts as background). Which pixels count:
 - ``iou``, ``pixel_acc``: the crop's pixels whose center lies inside the original image
   (``MultiviewData.in_image``); a crop's padding beyond the image is neither prediction nor
   truth (it would count as right background wherever the ROI's projection leaves the image);
-- ``iou_full``, ``pixel_acc_full``: every pixel of the original (undistorted) image.
+- ``iou_full``, ``pixel_acc_full``: every pixel of the original (undistorted) image;
+- neither counts a view's ignored pixels (its ``<frame>.ignore.png``, docs/training.md
+  "Ignored pixels"): there the truth is unknown, so no prediction there is right or wrong.
 """
 from __future__ import annotations
 
@@ -77,11 +79,15 @@ def evaluate(model: torch.nn.Module, data: MultiviewData, eval_set: EvalSet, dev
     rows = []
     for k, (f, c) in enumerate(eval_set.views):
         prob = probs[k].numpy()
-        crop_iou, crop_acc = mask_scores(prob > threshold, eval_set.crop_masks[k].numpy(),
-                                         data.in_image_of(c).numpy())
+        crop_ignored, full_ignored = eval_set.ignored(k)
+        counted = data.in_image_of(c).numpy()
+        if crop_ignored is not None:
+            counted = counted & ~crop_ignored
+        crop_iou, crop_acc = mask_scores(prob > threshold, eval_set.crop_masks[k].numpy(), counted)
         full_cam = data.full_cameras[c]
         full = uncrop_probability(prob, data.boxes[c], (full_cam.width, full_cam.height))
-        full_iou, full_acc = mask_scores(full > threshold, eval_set.full_masks[k])
+        full_iou, full_acc = mask_scores(full > threshold, eval_set.full_masks[k],
+                                         None if full_ignored is None else ~full_ignored)
         row = (crop_iou, crop_acc, full_iou, full_acc)
         rows.append(row)
         per_camera[data.camera_names[c]].append(row)

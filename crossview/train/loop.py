@@ -201,7 +201,10 @@ def train(spec: ExperimentSpec, data: MultiviewData, eval_set: EvalSet, callback
 
         # ---- L_L: labeled cross-entropy ------------------------------------------------------------
         labels = data.label_masks[idx_f[:n_sup], idx_c[:n_sup]].to(device).long()
-        loss_labeled = labeled_loss(logits[:n_sup], labels, foreground_weight=spec.foreground_weight)
+        # Ignored pixels (docs/training.md) count nowhere; None (no view has any) is today's mean.
+        counted = data.label_counted(idx_f[:n_sup], idx_c[:n_sup])
+        loss_labeled = labeled_loss(logits[:n_sup], labels, None if counted is None else counted.to(device),
+                                    foreground_weight=spec.foreground_weight)
         total = loss_labeled
         terms = {"loss/labeled": float(loss_labeled.detach())}
 

@@ -80,6 +80,11 @@ def flagged_cameras(data: MultiviewData, transfer: Transfer) -> frozenset[int]:
         masks = {data.cameras[c].name: data.label_masks[f, c].numpy() for c in labeled}
         in_image = None if data.in_image is None else {data.cameras[c].name: data.in_image[c].numpy()
                                                        for c in labeled}
+        if data.label_ignore is not None:
+            # The check's in_image means "carves as a source, counts in a target": an ignored pixel
+            # does neither, exactly as padding (docs/training.md "Ignored pixels").
+            in_image = {data.cameras[c].name: ~data.label_ignore[f, c].numpy()
+                        & (True if in_image is None else in_image[data.cameras[c].name]) for c in labeled}
         flagged = flag_views([data.cameras[c] for c in labeled], masks, data.roi.as_tuple(),
                              method=transfer.method, tolerance_px=transfer.tolerance_px, in_image=in_image)
         out.update(names[name] for name in flagged)
@@ -192,7 +197,8 @@ def triplet_bounds(data: MultiviewData, triplets: list[Triplet], probs: torch.Te
     views_c = torch.tensor([c for t in triplets for _, c in t])
     in_label = labeled_in_triplets(data, triplets).reshape(len(triplets), 3, 1, 1).to(probs.device)
     if choice.labeled_belief == "mask":
-        masks = data.label_masks[views_f, views_c].to(device=probs.device, dtype=probs.dtype)
+        # As a source, an ignored pixel of a label may be subject (1): the bound stays an upper bound.
+        masks = data.label_beliefs(views_f, views_c).to(device=probs.device, dtype=probs.dtype)
         probs = torch.where(in_label, masks.reshape(probs.shape), probs)
     started = time.perf_counter()
     upper = transfer_triplets(data, triplets, probs, transfer)
@@ -213,4 +219,20 @@ def triplet_cross_loss(data: MultiviewData, triplets: list[Triplet], probs: torc
     """L_S = mean (1 - P_hat) P of a batch of triplets (see triplet_bounds), and the seconds
     its transfer's forward took."""
     beliefs, upper, seconds = triplet_bounds(data, triplets, probs, choice, threshold=threshold, transfer=transfer)
-    return cross_view_loss(beliefs, upper), seconds
+    return cross_view_loss(beliefs, upper, triplet_counted(data, triplets, choice, beliefs.device)), seconds
+
+
+def triplet_counted(data: MultiviewData, triplets: list[Triplet], choice: CrossSupervision,
+                    device) -> torch.Tensor | None:
+    """(T, 3, S, S) bool: the pixels L_S counts, or None (all of them: no label has ignored pixels).
+
+    A labeled target whose belief is its mask holds 1 at its ignored pixels (label_beliefs):
+    counted, L_S would push its sources up where nobody knows the subject. Those pixels are left
+    out; a target whose belief is a prediction is counted everywhere, as any unlabeled view."""
+    if data.label_ignore is None or choice.labeled_belief != "mask":
+        return None
+    views_f = torch.tensor([f for t in triplets for f, _ in t])
+    views_c = torch.tensor([c for t in triplets for _, c in t])
+    in_label = labeled_in_triplets(data, triplets).reshape(-1, 1, 1)
+    ignored = data.label_ignore[views_f, views_c] & in_label
+    return (~ignored).reshape(len(triplets), 3, data.size, data.size).to(device)

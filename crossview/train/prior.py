@@ -53,7 +53,8 @@ def hull_priors(data: MultiviewData, predicted: dict[View, torch.Tensor] | None,
     model's thresholded predictions, thresholded_predictions); without ``predicted`` their prior
     stays all-ones (no evidence, no constraint). ``transfer.tolerance_px`` widens the hull as it
     widens L_S's transfer: both absorb the same calibration error. A source's crop padding
-    beyond its image is no evidence (MultiviewData.source_evidence): it carves nothing. Labeled
+    beyond its image is no evidence (MultiviewData.source_evidence): it carves nothing, nor does
+    a labeled source's ignored pixel (MultiviewData.label_beliefs: it may be subject). Labeled
     views keep all-ones (they take L_L, never L_P).
     """
     F, C = data.labeled.shape
@@ -66,10 +67,10 @@ def hull_priors(data: MultiviewData, predicted: dict[View, torch.Tensor] | None,
                 continue
             if len(labeled) >= 2:
                 sources = labeled
-                maps = data.label_masks[f, sources]
+                maps = data.label_beliefs(f, sources)  # an ignored pixel may be subject: not carved
             elif predicted is not None:
                 sources = [s for s in range(C) if s != c]
-                maps = torch.stack([data.label_masks[f, s] if data.labeled[f, s] else predicted[(f, s)]
+                maps = torch.stack([data.label_beliefs(f, s) if data.labeled[f, s] else predicted[(f, s)]
                                     for s in sources])
             else:
                 continue  # no evidence: the prior stays all-ones (no constraint)

@@ -40,3 +40,30 @@ def test_hull_rejects_non_tensor_masks():
     cams = make_rig("ring", 3, size=(16, 12))
     with pytest.raises(ValueError, match="source_masks"):
         binary_hull(cams[0], cams[1:], [[0]], ROI_BOX)
+
+
+@pytest.mark.parametrize(("kind", "method"), [("dome", "direct"), ("ring", "rectified")])
+def test_ignored_pixels_never_carve_the_hull_stays_an_upper_bound_of_the_truth(kind, method):
+    """Ignored pixels (issue 22: a void border, a "void" category) are unknown: a source whose
+    label is erased and ignored there carves nothing there, so the hull from masks with ignore
+    contains the true hull; the same erasure without ignore carves true subject away."""
+    scene = synth_scene(kind)
+    cameras, masks = cropped_views(scene, frame=1, size=48)
+    chosen = spread_sources(scene, 4, 4)
+    sources, truth = [cameras[i] for i in chosen], masks[chosen].bool()
+    true_hull = binary_hull(cameras[4], sources, truth, scene.rig.roi, method=method)
+    # A void band across every source's subject, its pixels unknown: erased from the labels.
+    ignore = torch.zeros_like(truth)
+    ignore[:, 18:30, :] = True
+    erased = truth & ~ignore
+    assert bool((truth & ignore).any())
+    with_ignore = binary_hull(cameras[4], sources, erased, scene.rig.roi, method=method, ignore=ignore)
+    assert bool((true_hull & ~with_ignore).sum() == 0)  # contains the true hull
+    assert coverage(with_ignore.double(), masks[4].bool()) >= 0.995
+    without = binary_hull(cameras[4], sources, erased, scene.rig.roi, method=method)
+    assert bool((true_hull & ~without).any())  # the test can fail: erasure alone carves
+    # Float maps: ignored pixels become 1 (never carve) as bool ones become True.
+    soft = binary_hull(cameras[4], sources, erased.double(), scene.rig.roi, method=method, ignore=ignore)
+    assert torch.equal(soft, with_ignore)
+    # No ignore mask is today's path, bit for bit.
+    assert torch.equal(binary_hull(cameras[4], sources, truth, scene.rig.roi, method=method, ignore=None), true_hull)
