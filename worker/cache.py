@@ -19,7 +19,7 @@ import shutil
 import tempfile
 from pathlib import Path
 
-from crossview.formats.rig_folder import view_path
+from crossview.formats.rig_folder import ignore_path, view_path
 from crossview.names import check_frame, check_name
 
 from crossview.worker.client import ServerClient
@@ -92,6 +92,9 @@ class BlobCache:
             for mask in manifest["masks"]:
                 cached = self.fetch(client, mask["sha256"])
                 _place(cached, view_path(staging, "masks", mask["camera"], mask["frame"], ".png"))
+                if mask.get("ignore_sha256"):  # its ignored pixels, beside it (docs/training.md)
+                    _place(self.fetch(client, mask["ignore_sha256"]),
+                           ignore_path(staging, mask["camera"], mask["frame"]))
             (staging / "rig.json").write_text(json.dumps(rig, indent=1))
             try:
                 os.replace(staging, out)

@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any, Callable, Iterable, Sequence
 
 from crossview.client.errors import ClientError, NotFound, ServerUnreachable, error_of
-from crossview.client.files import (folder_files, replace_predictions, rig_name, write_atomic,
+from crossview.client.files import (folder_files, ignore_files, replace_predictions, rig_name, write_atomic,
                                     write_json)
 from crossview.client.models import Check, Comparison, Metrics, Pulled, Results, Rig, Run
 
@@ -127,16 +127,20 @@ class Client:
                               files=[("files", (path.name, fh, "application/octet-stream"))])
 
     def upload(self, rig: int | str, kind: str, files: Sequence[tuple[str, int, Path]]) -> dict:
-        """Images (``kind="frames"``) or masks (``"masks"``) of (camera, frame, path) in one request."""
-        if kind not in ("frames", "masks"):
-            raise ValueError(f"kind: expected 'frames' or 'masks', got {kind!r}")
-        what = f"{'images' if kind == 'frames' else 'masks'} {files[0][2]}..{files[-1][2].name}"
+        """Images (``kind="frames"``), masks (``"masks"``) or ignore masks (``"ignore"``: PNGs of
+        views' ignored pixels, beside masks the rig has) of (camera, frame, path) in one request."""
+        if kind not in ("frames", "masks", "ignore"):
+            raise ValueError(f"kind: expected 'frames', 'masks' or 'ignore', got {kind!r}")
+        noun = {"frames": "images", "masks": "masks", "ignore": "ignore masks"}[kind]
+        what = f"{noun} {files[0][2]}..{files[-1][2].name}"
         handles = [open(p, "rb") for _, _, p in files]
+        data = {"camera": [c for c, _, _ in files], "frame": [str(f) for _, f, _ in files]}
+        if kind == "ignore":
+            data["kind"] = ["ignore"] * len(files)
         try:
-            return self._json("POST", f"/api/rigs/{rig}/{kind}", what,
+            return self._json("POST", f"/api/rigs/{rig}/{'frames' if kind == 'frames' else 'masks'}", what,
                               files=[("files", (p.name, fh, "application/octet-stream"))
-                                     for (_, _, p), fh in zip(files, handles)],
-                              data={"camera": [c for c, _, _ in files], "frame": [str(f) for _, f, _ in files]})
+                                     for (_, _, p), fh in zip(files, handles)], data=data)
         finally:
             for fh in handles:
                 fh.close()
@@ -159,12 +163,14 @@ class Client:
         cameras = read_rig_json(rig_json).names  # camera names are names: refused before any request
         images = folder_files(folder, "images", cameras)
         masks = folder_files(folder, "masks", cameras)
+        ignores = ignore_files(folder, cameras, masks)
         name = rig_name(folder, json.loads(rig_json.read_text()), name)
         rig = self.create_rig(name)
-        total, done = len(images) + len(masks), 0
+        total, done = len(images) + len(masks) + len(ignores), 0
         try:
             self.upload_calibration(rig.id, rig_json)
-            for kind, files in (("frames", images), ("masks", masks)):
+            # Ignore masks last: each goes beside a mask the rig then has.
+            for kind, files in (("frames", images), ("masks", masks), ("ignore", ignores)):
                 for start in range(0, len(files), batch):
                     part = files[start:start + batch]
                     self.upload(rig.id, kind, part)

@@ -28,6 +28,18 @@ def folder_files(root: Path, kind: str, cameras: list[str]) -> list[tuple[str, i
     return sorted(found, key=lambda item: (item[1], cameras.index(item[0])))
 
 
+def ignore_files(root: Path, cameras: list[str], masks: list[tuple[str, int, Path]]) -> list[tuple[str, int, Path]]:
+    """(camera, frame, path) of ``root/masks/<camera>/<frame>.ignore.png`` beside the ``masks``
+    (folder_files' listing), in its order: a view's ignored pixels (an ignore file without its
+    mask labels nothing and is left out, as the library reads the folder)."""
+    found = []
+    for camera, frame, path in masks:
+        ignore = path.with_name(path.name[:-len(path.suffix)] + ".ignore.png")
+        if ignore.is_file():
+            found.append((camera, frame, ignore))
+    return found
+
+
 def rig_name(folder: Path, rig: dict, given: str | None) -> str:
     """The rig's name on the server: ``given``, else rig.json's name, else the folder's (a name,
     crossview.names; all digits would read as an id, so it gets a ``rig-`` prefix)."""

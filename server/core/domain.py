@@ -51,6 +51,10 @@ class MaskEntry:
     sha256: str
     pixels: int
     source: str
+    # The view's ignored pixels (a 0/255 PNG blob, 255 = counted by no loss or metric) and how
+    # many; None where every pixel counts (docs/service.md "Ignored pixels").
+    ignore_sha256: str | None = None
+    ignore_pixels: int | None = None
 
 
 @dataclass(frozen=True)

@@ -1,5 +1,8 @@
 """A manifest's identity: the sha256 of its canonical JSON (cameras in order, ROI, sorted images
-and masks by blob hash). The rig's name is a label, not content: renaming keeps the hash."""
+and masks by blob hash). The rig's name is a label, not content: renaming keeps the hash.
+
+A mask with ignored pixels adds its ignore blob's hash to its entry; a mask without keeps the
+entry it always had, so every manifest written before ignore masks keeps its hash."""
 from __future__ import annotations
 
 import hashlib
@@ -17,7 +20,8 @@ def canonical_manifest(cameras: Iterable[Camera], roi: ROI | None, images: Itera
         "cameras": [c.to_dict() for c in cameras],
         "roi": roi.to_dict() if roi is not None else None,
         "images": sorted([i.camera, i.frame, i.sha256] for i in images),
-        "masks": sorted([m.camera, m.frame, m.sha256] for m in masks),
+        "masks": sorted([m.camera, m.frame, m.sha256] + ([m.ignore_sha256] if m.ignore_sha256 else [])
+                        for m in masks),
     }
 
 

@@ -4,6 +4,7 @@ commit is one transaction with its blobs (server/store/rigs.py), so a refused re
 the store as it was."""
 from __future__ import annotations
 
+import dataclasses
 import functools
 import os
 import shutil
@@ -349,18 +350,38 @@ def _read_mask(upload: Upload, limit: int, what: str) -> np.ndarray:
     return decode_mask(read_whole(upload.file), limit, what)
 
 
+MASK_KINDS = ("mask", "ignore")
+
+
+def check_mask_kinds(kinds: Sequence[str], count: int) -> list[str]:
+    """Each file's ``kind`` field: none (every file a mask) or one per file, ``mask`` or ``ignore``."""
+    if not kinds:
+        return ["mask"] * count
+    if len(kinds) != count:
+        raise Invalid(f"kind: give one kind per file or none ({count} file(s), {len(kinds)} kind(s))")
+    for k, kind in enumerate(kinds):
+        if kind not in MASK_KINDS:
+            raise Invalid(f"kind[{k}]: expected one of {', '.join(MASK_KINDS)}, got {str(kind)[:40]!r}")
+    return list(kinds)
+
+
 @retrying_races
 def add_masks(services: Services, rig, uploads: Sequence[Upload], cameras: Sequence[str],
-              frames: Sequence[int]) -> Manifest:
-    """PNG masks (one camera and frame per file) or COCO JSON files (mapped by file_name).
+              frames: Sequence[int], kinds: Sequence[str] = ()) -> Manifest:
+    """PNG masks (one camera and frame per file) or COCO JSON files (mapped by file_name), and
+    PNG ignore masks (``kind`` ``ignore``: nonzero = ignored, docs/service.md "Ignored pixels").
 
-    Every mask is matched to its camera, image and size (from its PNG header or its COCO image)
-    before any is decoded; then they are decoded one at a time, each staged as a PNG and
-    dropped, so a request holds one decoded mask whatever it claims (docs/security/memory.md).
+    A mask replaces the view's mask with its ignore mask (the one of this request, or none); an
+    ignore mask without its mask in the request replaces the ignore mask of the view's stored
+    mask (one that ignores nothing removes it), and needs that mask. Every file is matched to its
+    camera, image and size (from its PNG header or its COCO image) before any is decoded; then
+    they are decoded one at a time, each staged as a PNG and dropped, so a request holds one
+    decoded mask whatever it claims (docs/security/memory.md).
     """
     if not uploads:
         raise Invalid("files: no mask uploaded")
     check_views(cameras, frames)
+    kinds = check_mask_kinds(kinds, len(uploads))
     base = services.rigs.manifest(rig)
     limit = services.settings.max_image_pixels
     planned: list[_PlannedMask] = []
@@ -370,6 +391,8 @@ def add_masks(services: Services, rig, uploads: Sequence[Upload], cameras: Seque
         head = upload.file.read(HEAD_BYTES)
         upload.file.seek(0)
         if head.lstrip()[:1] in (b"{", b"["):
+            if kinds[k] != "mask":
+                raise Invalid(f"kind[{k}]: {what} is COCO JSON; an ignore mask is a PNG of one camera and frame")
             for image in parse_coco(read_whole(upload.file), what, limit, services.settings.max_coco_parse_bytes):
                 planned.append(_PlannedMask(image.camera, image.frame, f"{what}: {image.file_name}", "coco",
                                             image.height, image.width, functools.partial(coco_mask, image)))
@@ -378,27 +401,56 @@ def add_masks(services: Services, rig, uploads: Sequence[Upload], cameras: Seque
     if len(cameras) != len(pngs) or len(frames) != len(pngs):
         raise Invalid(f"camera, frame: give one camera and one frame per PNG mask ({len(pngs)} PNG(s), "
                       f"{len(cameras)} camera(s), {len(frames)} frame(s)); COCO files name theirs")
+    ignores: list[_PlannedMask] = []
     for (k, what, header, upload), camera, frame in zip(pngs, cameras, frames):
         if frame < 0:
             raise Invalid(f"frame[{k}]: a frame index is >= 0, got {frame}")
-        planned.append(_PlannedMask(camera, frame, what, "png", header.height, header.width,
-                                    functools.partial(_read_mask, upload, limit, what)))
+        (ignores if kinds[k] == "ignore" else planned).append(
+            _PlannedMask(camera, frame, what, "png", header.height, header.width,
+                         functools.partial(_read_mask, upload, limit, what)))
     seen = set()
     for mask in planned:
         if (mask.camera, mask.frame) in seen:
             raise Invalid(f"{mask.where}: camera {mask.camera!r} frame {mask.frame} is given twice")
         seen.add((mask.camera, mask.frame))
         _match_mask(base, mask)
+    ignored = set()
+    for ignore in ignores:
+        key = (ignore.camera, ignore.frame)
+        if key in ignored:
+            raise Invalid(f"{ignore.where}: an ignore mask of camera {ignore.camera!r} frame {ignore.frame} is given "
+                          f"twice")
+        ignored.add(key)
+        _match_mask(base, ignore)
+        if key not in seen and base.mask(*key) is None:
+            raise Invalid(f"{ignore.where}: an ignore mask needs its view's mask: the rig has no mask of camera "
+                          f"{ignore.camera!r} at frame {ignore.frame} and this request gives none")
     staged: list[StagedBlob] = []
     try:
+        ignore_of: dict[tuple[str, int], tuple[str | None, int | None]] = {}
+        for ignore in ignores:
+            pixels = ignore.decode()
+            count = int(pixels.sum())
+            if count:  # one that ignores nothing: every pixel counts, no blob
+                blob = services.blobs.stage_bytes(encode_mask_png(pixels), "image/png")
+                staged.append(blob)
+                ignore_of[(ignore.camera, ignore.frame)] = (blob.sha256, count)
+            else:
+                ignore_of[(ignore.camera, ignore.frame)] = (None, None)
+            del pixels
         entries = []
         for mask in planned:
             pixels = mask.decode()
             blob = services.blobs.stage_bytes(encode_mask_png(pixels), "image/png")
             staged.append(blob)
-            entries.append(MaskEntry(mask.camera, mask.frame, blob.sha256, int(pixels.sum()), mask.source))
+            entries.append(MaskEntry(mask.camera, mask.frame, blob.sha256, int(pixels.sum()), mask.source,
+                                     *ignore_of.get((mask.camera, mask.frame), (None, None))))
             del pixels
-        change = ManifestChange(f"masks: {len(entries)} mask(s)", set_masks=entries)
+        for key in sorted(ignored - seen):  # ignore masks of stored masks
+            sha256, count = ignore_of[key]
+            entries.append(dataclasses.replace(base.mask(*key), ignore_sha256=sha256, ignore_pixels=count))
+        description = f"masks: {len(planned)} mask(s)" + (f", {len(ignores)} ignore mask(s)" if ignores else "")
+        change = ManifestChange(description, set_masks=entries)
         return services.rigs.commit(rig, base.version, change, staged)
     finally:
         _discard(staged)

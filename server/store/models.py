@@ -143,6 +143,11 @@ class RigManifest(Base):
     __table_args__ = (UniqueConstraint("rig_id", "version"), CheckConstraint("version >= 1", name="version"))
 
 
+# A mask's ignore blob and its pixel count come together: both null, or a blob and a count > 0.
+IGNORE_CHECK = ("(ignore_sha256 IS NULL AND ignore_pixels IS NULL) OR "
+                "(ignore_sha256 IS NOT NULL AND ignore_pixels > 0)")
+
+
 def _versions(table: str) -> tuple:
     """The version range of an entry row: from_version <= v < to_version (null: still in the latest)."""
     return (CheckConstraint("from_version >= 1", name="from_version"),
@@ -193,7 +198,9 @@ class Image(Base):
 
 class Mask(Base):
     """The mask of one camera at one frame index (stored as a 0/255 PNG), for the rig's versions
-    from_version <= v < to_version."""
+    from_version <= v < to_version. ``ignore_sha256``: the view's ignored pixels (a 0/255 PNG
+    beside the mask, 255 = no loss or metric counts the pixel; docs/service.md "Ignored
+    pixels"), null when every pixel counts; ``ignore_pixels`` their count."""
 
     __tablename__ = "masks"
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
@@ -205,10 +212,13 @@ class Mask(Base):
     blob_sha256: Mapped[str] = mapped_column(ForeignKey("blobs.sha256", ondelete="RESTRICT"), index=True)
     pixels: Mapped[int] = mapped_column(Integer)
     source: Mapped[str] = mapped_column(String(16))
+    ignore_sha256: Mapped[str | None] = mapped_column(ForeignKey("blobs.sha256", ondelete="RESTRICT"), index=True)
+    ignore_pixels: Mapped[int | None] = mapped_column(Integer)
     __table_args__ = (
         UniqueConstraint("rig_id", "camera", "frame", "from_version"),
         CheckConstraint("frame >= 0", name="frame"),
         CheckConstraint(_in("source", ("png", "coco")), name="source"),
+        CheckConstraint(IGNORE_CHECK, name="ignore"),
         *_versions("masks"),
     )
 

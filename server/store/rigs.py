@@ -68,7 +68,8 @@ def _image_columns(i: ImageEntry) -> dict:
 
 
 def _mask_columns(m: MaskEntry) -> dict:
-    return {"camera": m.camera, "frame": m.frame, "blob_sha256": m.sha256, "pixels": m.pixels, "source": m.source}
+    return {"camera": m.camera, "frame": m.frame, "blob_sha256": m.sha256, "pixels": m.pixels, "source": m.source,
+            "ignore_sha256": m.ignore_sha256, "ignore_pixels": m.ignore_pixels}
 
 
 def in_version(model, rig_id: int, version: int):
@@ -148,7 +149,8 @@ class RigStore:
             tuple(_camera_from_row(c) for c in rows.cameras),
             tuple(ImageEntry(i.camera, i.frame, i.blob_sha256, i.thumbnail_sha256, i.width, i.height)
                   for i in rows.images),
-            tuple(MaskEntry(m.camera, m.frame, m.blob_sha256, m.pixels, m.source) for m in rows.masks),
+            tuple(MaskEntry(m.camera, m.frame, m.blob_sha256, m.pixels, m.source, m.ignore_sha256, m.ignore_pixels)
+                  for m in rows.masks),
             head.change, head.created_at)
 
     def list(self) -> list[RigSummary]:

@@ -1,5 +1,6 @@
 """Masks: PNG (one camera and frame per file) or COCO JSON (RLE or polygons, as CVAT and Label
-Studio export), each mapped to a camera and frame; a mask's size must be its image's."""
+Studio export), each mapped to a camera and frame; a mask's size must be its image's. A PNG with
+``kind`` ``ignore`` is the view's ignored pixels (docs/service.md "Ignored pixels")."""
 from __future__ import annotations
 
 from typing import Annotated
@@ -22,9 +23,12 @@ def upload_masks(rig: RigKey, services: ServicesDep, _: UserDep,
                                                          "JSON files whose images are named <camera>/<frame>.<ext>")],
                  camera: Annotated[list[str], Form(description="the camera of each PNG, in order")] = [],
                  frame: Annotated[list[int], Form(description="the frame of each PNG, in order")] = [],
+                 kind: Annotated[list[str], Form(description="none (every file a mask) or one per file: 'mask', "
+                                                 "or 'ignore' for a PNG of the view's ignored pixels (nonzero = "
+                                                 "counted by no loss or metric), beside its mask")] = [],
                  ) -> ManifestChangeRead:
     uploads = [Upload(f.filename, f.file) for f in files]
-    return ManifestChangeRead.of(add_masks(services, rig, uploads, camera, frame))
+    return ManifestChangeRead.of(add_masks(services, rig, uploads, camera, frame, kind))
 
 
 @router.get("/masks", response_model=list[MaskRead])

@@ -117,11 +117,18 @@ class MaskRead(BaseModel):
     source: str
     sha256: str
     url: str
+    # The view's ignored pixels (0/255 PNG, 255 = no loss or metric counts the pixel): their
+    # count, blob and URL, or null where every pixel counts (docs/service.md "Ignored pixels").
+    ignore_pixels: int | None = None
+    ignore_sha256: str | None = None
+    ignore_url: str | None = None
 
     @classmethod
     def of(cls, mask: MaskEntry) -> "MaskRead":
+        ignore = mask.ignore_sha256
         return cls(camera=mask.camera, frame=mask.frame, pixels=mask.pixels, source=mask.source,
-                   sha256=mask.sha256, url=f"/api/blobs/{mask.sha256}")
+                   sha256=mask.sha256, url=f"/api/blobs/{mask.sha256}", ignore_pixels=mask.ignore_pixels,
+                   ignore_sha256=ignore, ignore_url=f"/api/blobs/{ignore}" if ignore else None)
 
 
 class ManifestVersionRead(BaseModel):
