@@ -87,7 +87,8 @@ class ViewCheck:
         return "OK" if self.passed else "LOW COVER"
 
 
-def working_views(cameras: Sequence[Camera], masks: Mapping[str, np.ndarray], size: tuple[int, int]
+def working_views(cameras: Sequence[Camera], masks: Mapping[str, np.ndarray], size: tuple[int, int],
+                  ignore: Mapping[str, np.ndarray | None] | None = None,
                   ) -> tuple[list[Camera], dict[str, np.ndarray], dict[str, np.ndarray]]:
     """The views as the check takes them: undistorted, scaled to ``size``, and where they are image.
 
@@ -97,7 +98,9 @@ def working_views(cameras: Sequence[Camera], masks: Mapping[str, np.ndarray], si
     at load (crossview.train.data), and where undistortion read from outside the original image
     there is no evidence (docs/architecture.md): ``in_image`` is False there, so as a source it carves
     nothing. One rule for every check: ``crossview check`` and the service's rig check both
-    call this.
+    call this. ``ignore``: name -> (H, W) bool, a view's ignored pixels (docs/training.md
+    "Ignored pixels"): like undistortion fill they are not ``in_image``, so they neither carve
+    as a source nor count in a checked view.
     """
     import numpy as np
 
@@ -111,6 +114,11 @@ def working_views(cameras: Sequence[Camera], masks: Mapping[str, np.ndarray], si
         small, out_masks[cam.name] = resize_view(pinhole, mask > 0, size, mask=True)
         if not cam.is_pinhole:
             in_image[cam.name] = resize_view(pinhole, cam.undistorted_in_image(), size, mask=True)[1]
+        ignored = None if ignore is None else ignore.get(cam.name)
+        if ignored is not None and np.asarray(ignored).any():
+            ignored = cam.undistort_mask(np.asarray(ignored).astype(np.uint8))[0] > 0
+            known = ~resize_view(pinhole, ignored, size, mask=True)[1]
+            in_image[cam.name] = known if cam.name not in in_image else in_image[cam.name] & known
         views.append(small)
     return views, out_masks, in_image
 

@@ -122,6 +122,7 @@ def run(args: argparse.Namespace) -> int:
     frame = args.frame if args.frame is not None else first_frame_with_two_masks(mask_frames, str(folder.root))
     full = {c.name: folder.read_mask(c.name, frame) for c in rig.cameras}
     masked = [c for c in rig.cameras if full[c.name] is not None]
+    ignore = {c.name: folder.read_ignore(c.name, frame, full[c.name].shape) for c in masked}
     if len(masked) < 2:
         raise ValueError(f"--frame: frame {frame} has masks for {len(masked)} camera(s); need two or more")
     if getattr(args, "crops", None) is not None:
@@ -132,7 +133,7 @@ def run(args: argparse.Namespace) -> int:
     size = working_size(masked, args.size)
     # Undistorted as the trainer undistorts at load, undistortion fill no evidence: one rule for
     # this command, training and the service's check (crossview.check.working_views).
-    cameras, masks, in_image = working_views(masked, full, size)
+    cameras, masks, in_image = working_views(masked, full, size, ignore)
     return _report(args, rig, frame, size, cameras, masks, in_image, f"at {size[0]}x{size[1]}")
 
 

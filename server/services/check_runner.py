@@ -61,13 +61,16 @@ def load_views(services, manifest: Manifest, frame: int, size: tuple[int, int] |
     if not cams:
         return [], {}, {}
     size = size or common_size(cams, long_side)
-    masks = {}
+    masks, ignore = {}, {}
     for cam in cams:
         if on_view is not None:
             on_view(cam.name)
-        masks[cam.name] = decode_mask(services.blobs.read_bytes(manifest.mask(cam.name, frame).sha256), limit,
-                                      f"mask {cam.name}/{frame}")
-    return working_views(cams, masks, size)
+        entry = manifest.mask(cam.name, frame)
+        masks[cam.name] = decode_mask(services.blobs.read_bytes(entry.sha256), limit, f"mask {cam.name}/{frame}")
+        if entry.ignore_sha256:  # its ignored pixels neither carve nor count (crossview.check.working_views)
+            ignore[cam.name] = decode_mask(services.blobs.read_bytes(entry.ignore_sha256), limit,
+                                           f"ignore mask {cam.name}/{frame}")
+    return working_views(cams, masks, size, ignore)
 
 
 # ------------------------------------------------------------------------------ ROI

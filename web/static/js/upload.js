@@ -9,7 +9,9 @@ const CALIBRATION = /\.(json|txt|ya?ml|xml|npz|csv)$/i;
 // <camera>/<frame>.png (a folder) or <camera>_<frame>.png / <camera>-<frame>.png (flat names).
 const IN_FOLDER = /(?:^|\/)([^/]+)\/(\d+)\.[a-z0-9]+$/i;
 const FLAT = /^(.+)[_-](\d+)\.[a-z0-9]+$/i;
-const ORDER = { calibration: 0, image: 1, video: 1, mask: 2 };
+const ORDER = { calibration: 0, image: 1, video: 1, mask: 2, ignore: 3 };
+// masks/<camera>/<frame>.ignore.png: a view's ignored pixels, sent after its mask with kind=ignore.
+const IGNORE = /(?:^|\/)([^/]+)\/(\d+)\.ignore\.png$/i;
 
 export function pathOf(file) {
   return file.relativePath || file.webkitRelativePath || file.name;
@@ -30,7 +32,10 @@ export function classify(file, forced = "auto") {
     else kind = "unknown";
   }
   const entry = { file, path, kind, camera: null, frame: null, problem: null };
-  if (kind === "image" || (kind === "mask" && IMAGE.test(path))) {
+  const ignore = kind === "mask" ? path.match(IGNORE) : null;
+  if (ignore) {
+    Object.assign(entry, { kind: "ignore", camera: ignore[1], frame: Number(ignore[2]) });
+  } else if (kind === "image" || (kind === "mask" && IMAGE.test(path))) {
     const m = path.match(IN_FOLDER) || file.name.match(FLAT);
     if (m) { entry.camera = m[1]; entry.frame = Number(m[2]); }
     else entry.problem = "cannot tell camera and frame: name it <camera>/<frame>.png or <camera>_<frame>.png";
@@ -59,7 +64,8 @@ function requestFor(rigId, entry) {
   if (entry.camera != null) form.append("camera", entry.camera);
   if (entry.kind === "video") return [`/api/rigs/${rigId}/videos`, form];
   if (entry.frame != null) form.append("frame", String(entry.frame));
-  return [`/api/rigs/${rigId}/${entry.kind === "mask" ? "masks" : "frames"}`, form];
+  if (entry.kind === "ignore") form.append("kind", "ignore");
+  return [`/api/rigs/${rigId}/${entry.kind === "mask" || entry.kind === "ignore" ? "masks" : "frames"}`, form];
 }
 
 // Files of a drop, folders walked (DataTransferItem.webkitGetAsEntry).

@@ -13,19 +13,32 @@ async function allFrames(rigId) {
   }
 }
 
-// Mask over thumbnail: the mask's nonzero pixels in translucent red, drawn on a canvas.
-async function overlay(canvas, img, maskUrl) {
+// A mask image's nonzero pixels at the canvas' size, one bool per pixel.
+async function maskPixels(ctx, url) {
   const mask = new Image();
-  await setImage(mask, maskUrl);
+  await setImage(mask, url);
   await mask.decode();
+  ctx.clearRect(0, 0, ctx.canvas.width, ctx.canvas.height);
+  ctx.drawImage(mask, 0, 0, ctx.canvas.width, ctx.canvas.height);
+  const rgba = ctx.getImageData(0, 0, ctx.canvas.width, ctx.canvas.height).data;
+  const on = new Uint8Array(rgba.length / 4);
+  for (let i = 0; i < on.length; i += 1) on[i] = rgba[4 * i] + rgba[4 * i + 1] + rgba[4 * i + 2] > 0 ? 1 : 0;
+  return on;
+}
+
+// Mask over thumbnail: the mask's nonzero pixels in translucent red; its ignored pixels (no loss
+// or metric counts them: docs/service.md "Ignored pixels") hatched in grey over everything.
+async function overlay(canvas, img, maskUrl, ignoreUrl) {
   canvas.width = img.naturalWidth;
   canvas.height = img.naturalHeight;
   const ctx = canvas.getContext("2d");
-  ctx.drawImage(mask, 0, 0, canvas.width, canvas.height);
-  const data = ctx.getImageData(0, 0, canvas.width, canvas.height);
-  for (let i = 0; i < data.data.length; i += 4) {
-    const on = data.data[i] + data.data[i + 1] + data.data[i + 2] > 0;
-    data.data.set(on ? [255, 40, 20, 120] : [0, 0, 0, 0], i);
+  const subject = await maskPixels(ctx, maskUrl);
+  const ignored = ignoreUrl ? await maskPixels(ctx, ignoreUrl) : null;
+  const data = ctx.createImageData(canvas.width, canvas.height);
+  for (let i = 0; i < subject.length; i += 1) {
+    const x = i % canvas.width, y = Math.floor(i / canvas.width);
+    if (ignored && ignored[i]) data.data.set((x + y) % 6 < 3 ? [200, 200, 200, 200] : [70, 70, 70, 120], 4 * i);
+    else if (subject[i]) data.data.set([255, 40, 20, 120], 4 * i);
   }
   ctx.putImageData(data, 0, 0);
 }
@@ -44,12 +57,15 @@ function frameGrid(frames, masks, cameras, showMasks) {
       const img = h("img", { alt: `${name} frame ${f.frame}${mask ? ", has a mask" : ""}`, loading: "lazy", width: 96 });
       const cell = h("td", { class: mask ? "view masked" : "view", dataset: { camera: name, frame: f.frame } },
         h("a", { href: image.url, target: "_blank", class: "thumb", "aria-label": `open the ${name} image of frame ${f.frame}` }, img),
-        mask ? h("span", { class: "badge", title: `${mask.pixels} mask pixels (${mask.source})` }, "mask") : null);
+        mask ? h("span", { class: "badge", title: `${mask.pixels} mask pixels (${mask.source})`
+          + (mask.ignore_pixels ? `, ${mask.ignore_pixels} ignored pixels (hatched grey)` : "") },
+          mask.ignore_pixels ? "mask + ignored" : "mask") : null);
       setImage(img, image.thumbnail_url);
       if (mask && showMasks) {
         const canvas = h("canvas", { class: "overlay", "aria-hidden": "true" });
         cell.querySelector(".thumb").append(canvas);
-        img.addEventListener("load", () => overlay(canvas, img, mask.url).catch(() => canvas.remove()), { once: true });
+        img.addEventListener("load", () => overlay(canvas, img, mask.url, mask.ignore_url).catch(() => canvas.remove()),
+          { once: true });
       }
       return cell;
     }));
