@@ -13,34 +13,36 @@ async function allFrames(rigId) {
   }
 }
 
-// A mask image's nonzero pixels at the canvas' size, one bool per pixel.
-async function maskPixels(ctx, url) {
+// A mask image's nonzero pixels at width x height, one 0/1 per pixel (drawn off screen).
+async function maskPixels(url, width, height) {
   const mask = new Image();
   await setImage(mask, url);
   await mask.decode();
-  ctx.clearRect(0, 0, ctx.canvas.width, ctx.canvas.height);
-  ctx.drawImage(mask, 0, 0, ctx.canvas.width, ctx.canvas.height);
-  const rgba = ctx.getImageData(0, 0, ctx.canvas.width, ctx.canvas.height).data;
-  const on = new Uint8Array(rgba.length / 4);
+  const ctx = Object.assign(document.createElement("canvas"), { width, height }).getContext("2d");
+  ctx.drawImage(mask, 0, 0, width, height);
+  const rgba = ctx.getImageData(0, 0, width, height).data;
+  const on = new Uint8Array(width * height);
   for (let i = 0; i < on.length; i += 1) on[i] = rgba[4 * i] + rgba[4 * i + 1] + rgba[4 * i + 2] > 0 ? 1 : 0;
   return on;
 }
 
 // Mask over thumbnail: the mask's nonzero pixels in translucent red; its ignored pixels (no loss
 // or metric counts them: docs/service.md "Ignored pixels") hatched in grey over everything.
+// data-drawn is set once the overlay is complete.
 async function overlay(canvas, img, maskUrl, ignoreUrl) {
-  canvas.width = img.naturalWidth;
-  canvas.height = img.naturalHeight;
+  const [width, height] = [img.naturalWidth, img.naturalHeight];
+  const subject = await maskPixels(maskUrl, width, height);
+  const ignored = ignoreUrl ? await maskPixels(ignoreUrl, width, height) : null;
+  Object.assign(canvas, { width, height });
   const ctx = canvas.getContext("2d");
-  const subject = await maskPixels(ctx, maskUrl);
-  const ignored = ignoreUrl ? await maskPixels(ctx, ignoreUrl) : null;
-  const data = ctx.createImageData(canvas.width, canvas.height);
+  const data = ctx.createImageData(width, height);
   for (let i = 0; i < subject.length; i += 1) {
-    const x = i % canvas.width, y = Math.floor(i / canvas.width);
+    const x = i % width, y = Math.floor(i / width);
     if (ignored && ignored[i]) data.data.set((x + y) % 6 < 3 ? [200, 200, 200, 200] : [70, 70, 70, 120], 4 * i);
     else if (subject[i]) data.data.set([255, 40, 20, 120], 4 * i);
   }
   ctx.putImageData(data, 0, 0);
+  canvas.dataset.drawn = "1";
 }
 
 function frameGrid(frames, masks, cameras, showMasks) {
