@@ -35,7 +35,7 @@ def backdate_rows(services, seconds: float) -> None:
 def test_every_column_that_names_a_blob_is_checked():
     assert sorted(f"{c.table.name}.{c.name}" for c in blob_columns()) == [
         "checkpoints.blob_sha256", "images.blob_sha256", "images.thumbnail_sha256", "masks.blob_sha256",
-        "recording_chunks.blob_sha256"]
+        "masks.ignore_sha256", "recording_chunks.blob_sha256"]
 
 
 def test_only_old_blobs_nothing_names_go(services):
