@@ -194,11 +194,11 @@ SERVER_LAYERS = ("crossview.server.core", "crossview.server.store", "crossview.s
 
 # What of the library the server may use: geometry, file formats and the data-only modules (specs,
 # the check, the comparison's label draw, the worker protocol's shapes, the threads per local
-# worker, the names rule). Never the training loop, the model or the losses: the server process
+# worker, the names rule, the mask formats of crossview.masks). Never the training loop, the model or the losses: the server process
 # stays light and never trains.
 SERVER_MAY_USE = ("crossview.geometry", "crossview.formats", "crossview.errors", "crossview.names",
                   "crossview.check", "crossview.compare", "crossview.train.spec", "crossview.wire",
-                  "crossview.threads")
+                  "crossview.threads", "crossview.masks")
 
 # The one door from the library to the service and the worker: the `crossview` command line, which
 # hands `serve`, `token` and `worker` to their process entry points.

@@ -17,6 +17,7 @@ import numpy as np
 
 from crossview.errors import CalibrationError, CrossviewError
 from crossview.geometry import Camera, ROI
+from crossview.masks.types import ViewMask
 from crossview.names import frame_error, name_error
 
 from crossview.server.store.blobs import StagedBlob
@@ -350,6 +351,26 @@ def _read_mask(upload: Upload, limit: int, what: str) -> np.ndarray:
     return decode_mask(read_whole(upload.file), limit, what)
 
 
+def stage_mask_pixels(services: Services, pixels: np.ndarray, staged: list[StagedBlob]) -> tuple[str, int]:
+    """One bool (H, W) map staged as the store's 0/255 PNG: (its sha256, its nonzero pixels)."""
+    blob = services.blobs.stage_bytes(encode_mask_png(pixels), "image/png")
+    staged.append(blob)
+    return blob.sha256, int(np.count_nonzero(pixels))
+
+
+def stage_view_mask(services: Services, camera: str, frame: int, source: str, view: ViewMask,
+                    staged: list[StagedBlob]) -> MaskEntry:
+    """The manifest entry of one decoded view: its subject staged as a 0/255 PNG and, when it has
+    ignored pixels, its ignore mask staged beside it (never inside it: docs/service.md "Ignored
+    pixels"). Every mask reader's output reaches the store through here; the caller commits
+    ``staged`` with the manifest (all or nothing) and has matched the view's size to its image."""
+    sha256, pixels = stage_mask_pixels(services, view.subject, staged)
+    ignore_sha256 = ignore_pixels = None
+    if view.ignore is not None and view.ignore.any():
+        ignore_sha256, ignore_pixels = stage_mask_pixels(services, view.ignore, staged)
+    return MaskEntry(camera, frame, sha256, pixels, source, ignore_sha256, ignore_pixels)
+
+
 MASK_KINDS = ("mask", "ignore")
 
 
@@ -430,22 +451,22 @@ def add_masks(services: Services, rig, uploads: Sequence[Upload], cameras: Seque
         ignore_of: dict[tuple[str, int], tuple[str | None, int | None]] = {}
         for ignore in ignores:
             pixels = ignore.decode()
-            count = int(pixels.sum())
-            if count:  # one that ignores nothing: every pixel counts, no blob
-                blob = services.blobs.stage_bytes(encode_mask_png(pixels), "image/png")
-                staged.append(blob)
-                ignore_of[(ignore.camera, ignore.frame)] = (blob.sha256, count)
-            else:
-                ignore_of[(ignore.camera, ignore.frame)] = (None, None)
+            # One that ignores nothing: every pixel counts, no blob.
+            ignore_of[(ignore.camera, ignore.frame)] = stage_mask_pixels(services, pixels, staged) \
+                if pixels.any() else (None, None)
             del pixels
         entries = []
         for mask in planned:
-            pixels = mask.decode()
-            blob = services.blobs.stage_bytes(encode_mask_png(pixels), "image/png")
-            staged.append(blob)
-            entries.append(MaskEntry(mask.camera, mask.frame, blob.sha256, int(pixels.sum()), mask.source,
-                                     *ignore_of.get((mask.camera, mask.frame), (None, None))))
-            del pixels
+            decoded = mask.decode()  # a subject map, or a reader's ViewMask with its own ignored pixels
+            view = decoded if isinstance(decoded, ViewMask) else ViewMask(decoded)
+            key = (mask.camera, mask.frame)
+            if key in ignore_of:  # this request's ignore mask of the view is the one it keeps
+                entry = stage_view_mask(services, mask.camera, mask.frame, mask.source, ViewMask(view.subject), staged)
+                entry = dataclasses.replace(entry, ignore_sha256=ignore_of[key][0], ignore_pixels=ignore_of[key][1])
+            else:
+                entry = stage_view_mask(services, mask.camera, mask.frame, mask.source, view, staged)
+            entries.append(entry)
+            del decoded, view
         for key in sorted(ignored - seen):  # ignore masks of stored masks
             sha256, count = ignore_of[key]
             entries.append(dataclasses.replace(base.mask(*key), ignore_sha256=sha256, ignore_pixels=count))
