@@ -161,3 +161,27 @@ def test_the_worker_materializes_and_push_uploads_ignore_masks(api, synth_folder
     np.testing.assert_array_equal(view.subject, subject)
     np.testing.assert_array_equal(view.ignore, _band(slice(0, 9)))
     assert copy.read_view_mask("cam00", 1).ignore is None and copy.frames() == original.frames()
+
+
+def test_a_readers_view_mask_is_staged_with_its_ignore_blob_and_committed_whole(api, synth_folder, framed):
+    """ingest.stage_view_mask: the one way a decoded ViewMask (subject, ignore) reaches the store."""
+    from crossview.masks.types import ViewMask
+    from crossview.server.services.ingest import stage_view_mask
+    from crossview.server.store.rigs import ManifestChange
+
+    services = api.services
+    base = services.rigs.manifest(framed)
+    subject = cv2.imread(str(mask_path(synth_folder, "cam01", 0)), cv2.IMREAD_GRAYSCALE) > 0
+    staged = []
+    try:
+        entry = stage_view_mask(services, "cam01", 0, "coco", ViewMask(subject, _band()), staged)
+        plain = stage_view_mask(services, "cam02", 0, "coco", ViewMask(subject, np.zeros_like(subject)), staged)
+        assert len(staged) == 3 and plain.ignore_sha256 is None and plain.ignore_pixels is None
+        assert (entry.pixels, entry.ignore_pixels) == (subject.sum(), _band().sum())
+        services.rigs.commit(framed, base.version, ManifestChange("masks: staged", set_masks=[entry, plain]), staged)
+    finally:
+        for blob in staged:
+            blob.discard()
+    listed = {m["camera"]: m for m in api.get(f"/api/rigs/{framed}/masks").json()}
+    np.testing.assert_array_equal(_decoded(api, listed["cam01"]["ignore_url"]) > 0, _band())
+    assert listed["cam02"]["ignore_url"] is None
