@@ -49,12 +49,14 @@ def scaled(camera: Camera, size: tuple[int, int]) -> Camera:
 
 
 def load_views(services, manifest: Manifest, frame: int, size: tuple[int, int] | None = None,
-               long_side: int = DEFAULT_LONG_SIDE, on_view=None
+               long_side: int = DEFAULT_LONG_SIDE, on_view=None, ignored_as_subject: bool = False
                ) -> tuple[list[Camera], dict[str, np.ndarray], dict[str, np.ndarray]]:
     """The masked views of ``frame`` as the library's check takes them (crossview.check.working_views):
     undistorted, scaled to one size, and for each distorted view where it is image (undistortion
     fill is no evidence). Returns (cameras, name -> bool mask, name -> bool in_image).
-    ``on_view(name)`` is called before each view's mask is read."""
+    ``on_view(name)`` is called before each view's mask is read. A view's ignored pixels are no
+    evidence (not in_image) or, with ``ignored_as_subject`` (the ROI estimate), part of its mask:
+    both keep them from carving."""
     limit = services.settings.max_image_pixels
     names = {m.camera for m in manifest.masks if m.frame == frame}
     cams = [c for c in manifest.cameras if c.name in names]  # camera order
@@ -68,8 +70,12 @@ def load_views(services, manifest: Manifest, frame: int, size: tuple[int, int] |
         entry = manifest.mask(cam.name, frame)
         masks[cam.name] = decode_mask(services.blobs.read_bytes(entry.sha256), limit, f"mask {cam.name}/{frame}")
         if entry.ignore_sha256:  # its ignored pixels neither carve nor count (crossview.check.working_views)
-            ignore[cam.name] = decode_mask(services.blobs.read_bytes(entry.ignore_sha256), limit,
-                                           f"ignore mask {cam.name}/{frame}")
+            ignored = decode_mask(services.blobs.read_bytes(entry.ignore_sha256), limit,
+                                  f"ignore mask {cam.name}/{frame}")
+            if ignored_as_subject:
+                masks[cam.name] = masks[cam.name] | ignored
+            else:
+                ignore[cam.name] = ignored
     return working_views(cams, masks, size, ignore)
 
 
@@ -78,7 +84,7 @@ def estimate_manifest_roi(services, manifest: Manifest, frame: int | None) -> RO
     from crossview.geometry.roi import estimate_roi
 
     frame = default_frame(manifest, "frame") if frame is None else frame
-    cameras, masks, _ = load_views(services, manifest, frame, long_side=320)
+    cameras, masks, _ = load_views(services, manifest, frame, long_side=320, ignored_as_subject=True)
     if len(cameras) < 2:
         raise Invalid(f"frame: frame {frame} has masks of {len(cameras)} camera(s); the estimate needs two or more")
     # As crossview import: a voxel must be seen by most masked views (a phantom cone survives "two").

@@ -185,3 +185,40 @@ def test_a_readers_view_mask_is_staged_with_its_ignore_blob_and_committed_whole(
     listed = {m["camera"]: m for m in api.get(f"/api/rigs/{framed}/masks").json()}
     np.testing.assert_array_equal(_decoded(api, listed["cam01"]["ignore_url"]) > 0, _band())
     assert listed["cam02"]["ignore_url"] is None
+
+
+@pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)  # reads only: the store's part is above
+def test_the_services_check_and_roi_estimate_never_carve_ignored_pixels(api, synth_folder):
+    """A view whose label is erased where it is ignored carves nothing there: the other views'
+    covers are at least the clean rig's (erased and not ignored, it carves them), and the ROI
+    estimate takes ignored pixels as subject (the estimate of mask | ignore as a plain mask)."""
+    from tests.server.rigdata import loaded_rig
+    from tests.server.test_check_api import wait_for_check
+
+    rig = loaded_rig(api, synth_folder)["id"]
+
+    def covers():
+        table = wait_for_check(api, rig)[0].json()
+        return {v["camera"]: v["cover"] for v in table["views"]}
+
+    def roi():
+        body = api.post(f"/api/rigs/{rig}/roi/estimate", params={"apply": False, "frame": 0}).json()
+        return np.array(body["roi"]["min"]), np.array(body["roi"]["max"])
+
+    clean = covers()
+    subject = cv2.imread(str(mask_path(synth_folder, "cam01", 0)), cv2.IMREAD_GRAYSCALE) > 0
+    rows = np.flatnonzero(subject.any(axis=1))
+    top = _band(slice(0, int(rows.mean())))
+    erased = subject & ~top
+    assert _post(api, rig, [("m.png", _png(erased))], ["cam01"], [0]).status_code == 200
+    carved = covers()
+    assert any(carved[c] < clean[c] for c in clean if c != "cam01")
+    assert _post(api, rig, [("m.png", _png(erased | top))], ["cam01"], [0]).status_code == 200
+    as_subject = roi()
+    assert _post(api, rig, [("m.png", _png(erased)), ("void.png", _png(top))], ["cam01", "cam01"], [0, 0],
+                 ["mask", "ignore"]).status_code == 200
+    kept = covers()
+    assert all(kept[c] >= clean[c] - 1e-12 for c in clean if c != "cam01"), (clean, kept)
+    lo, hi = roi()
+    np.testing.assert_array_equal(lo, as_subject[0])
+    np.testing.assert_array_equal(hi, as_subject[1])
