@@ -14,21 +14,36 @@ async function allFrames(rigId) {
   }
 }
 
-// Mask over thumbnail: the mask's nonzero pixels in translucent red, drawn on a canvas.
-async function overlay(canvas, img, maskUrl) {
+// A mask image's nonzero pixels at width x height, one 0/1 per pixel (drawn off screen).
+async function maskPixels(url, width, height) {
   const mask = new Image();
-  await setImage(mask, maskUrl);
+  await setImage(mask, url);
   await mask.decode();
-  canvas.width = img.naturalWidth;
-  canvas.height = img.naturalHeight;
+  const ctx = Object.assign(document.createElement("canvas"), { width, height }).getContext("2d");
+  ctx.drawImage(mask, 0, 0, width, height);
+  const rgba = ctx.getImageData(0, 0, width, height).data;
+  const on = new Uint8Array(width * height);
+  for (let i = 0; i < on.length; i += 1) on[i] = rgba[4 * i] + rgba[4 * i + 1] + rgba[4 * i + 2] > 0 ? 1 : 0;
+  return on;
+}
+
+// Mask over thumbnail: the mask's nonzero pixels in translucent red; its ignored pixels (no loss
+// or metric counts them: docs/service.md "Ignored pixels") hatched in grey over everything.
+// data-drawn is set once the overlay is complete.
+async function overlay(canvas, img, maskUrl, ignoreUrl) {
+  const [width, height] = [img.naturalWidth, img.naturalHeight];
+  const subject = await maskPixels(maskUrl, width, height);
+  const ignored = ignoreUrl ? await maskPixels(ignoreUrl, width, height) : null;
+  Object.assign(canvas, { width, height });
   const ctx = canvas.getContext("2d");
-  ctx.drawImage(mask, 0, 0, canvas.width, canvas.height);
-  const data = ctx.getImageData(0, 0, canvas.width, canvas.height);
-  for (let i = 0; i < data.data.length; i += 4) {
-    const on = data.data[i] + data.data[i + 1] + data.data[i + 2] > 0;
-    data.data.set(on ? [255, 40, 20, 120] : [0, 0, 0, 0], i);
+  const data = ctx.createImageData(width, height);
+  for (let i = 0; i < subject.length; i += 1) {
+    const x = i % width, y = Math.floor(i / width);
+    if (ignored && ignored[i]) data.data.set((x + y) % 6 < 3 ? [200, 200, 200, 200] : [70, 70, 70, 120], 4 * i);
+    else if (subject[i]) data.data.set([255, 40, 20, 120], 4 * i);
   }
   ctx.putImageData(data, 0, 0);
+  canvas.dataset.drawn = "1";
 }
 
 function frameGrid(frames, masks, cameras, showMasks, rigId) {
@@ -45,13 +60,16 @@ function frameGrid(frames, masks, cameras, showMasks, rigId) {
       const img = h("img", { alt: `${name} frame ${f.frame}${mask ? ", has a mask" : ""}`, loading: "lazy", width: 96 });
       const cell = h("td", { class: mask ? "view masked" : "view", dataset: { camera: name, frame: f.frame } },
         h("a", { href: image.url, target: "_blank", class: "thumb", "aria-label": `open the ${name} image of frame ${f.frame}` }, img),
-        mask ? h("span", { class: "badge", title: `${mask.pixels} mask pixels (${mask.source})` }, "mask") : null,
+        mask ? h("span", { class: "badge", title: `${mask.pixels} mask pixels (${mask.source})`
+          + (mask.ignore_pixels ? `, ${mask.ignore_pixels} ignored pixels (hatched grey)` : "") },
+          mask.ignore_pixels ? "mask + ignored" : "mask") : null,
         editLink(rigId, name, f.frame, mask));
       setImage(img, image.thumbnail_url);
       if (mask && showMasks) {
         const canvas = h("canvas", { class: "overlay", "aria-hidden": "true" });
         cell.querySelector(".thumb").append(canvas);
-        img.addEventListener("load", () => overlay(canvas, img, mask.url).catch(() => canvas.remove()), { once: true });
+        img.addEventListener("load", () => overlay(canvas, img, mask.url, mask.ignore_url).catch(() => canvas.remove()),
+          { once: true });
       }
       return cell;
     }));
