@@ -327,3 +327,31 @@ def test_zoom_and_pan_on_a_1920x1080_frame_draw_at_the_right_pixels(service, pag
     assert not len(wrong), f"{len(wrong)} pixels differ, e.g. (row, col) {wrong[:5].tolist()}; centre {centre}"
     assert 1000 < cu < 1920 and 300 < cv < 1080  # the drawing is away from the frame's top-left: the pan counted
     shot(page, "editor-1920x1080-zoomed")
+
+
+def test_an_edit_keeps_the_view_s_ignored_pixels(service, page, tmp_path):
+    """A mask uploaded alone replaces its view's ignored pixels too (docs/service.md "Ignored
+    pixels"); the editor sends the view's stored ignore mask with the edited mask, so an edit of a
+    mask never drops what a labeling tool marked void."""
+    rig = drawn_rig(service.api, "with-void", W, H, masks=True)
+    void = np.zeros((H, W), np.uint8)
+    void[:8, :] = 255  # a void border along the top
+    reply = service.api.post(f"/api/rigs/{rig}/masks", files=[("files", ("v.ignore.png", cv2.imencode(".png", void)[1].tobytes()))],
+                             data={"camera": ["cam00"], "frame": ["0"], "kind": ["ignore"]})
+    assert reply.status_code == 200, reply.text
+    before_mask, before = stored_mask(service.api, rig, "cam00", 0)
+    assert before["ignore_pixels"] == 8 * W
+    page.goto(f"{service.url}/#/rigs/{rig}/edit/cam00/0")
+    page.wait_for_function("() => document.getElementById('editor-canvas')?.dataset.source === 'current'")
+    page.wait_for_selector("main[data-loaded]")
+    view = view_of(page)
+    page.keyboard.press("b")
+    stroke(page, view, (20, 200), (60, 200), steps=8)
+    wait_state(page, undo=1)
+    page.keyboard.press("s")
+    page.wait_for_selector("#editor-saved")
+    after_mask, after = stored_mask(service.api, rig, "cam00", 0)
+    assert int(page.get_attribute("#editor-saved", "data-version")) == service.api.get(
+        f"/api/rigs/{rig}/manifest").json()["version"]
+    assert after_mask.sum() > before_mask.sum() and after_mask[200, 40]  # the stroke was saved
+    assert (after["ignore_sha256"], after["ignore_pixels"]) == (before["ignore_sha256"], 8 * W)

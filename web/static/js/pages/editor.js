@@ -198,10 +198,27 @@ export async function editorPage(main, rigId, camera, frame, runId) {
     save.disabled = true;
     clear(message, h("span", { class: "muted" }, "Saving…"));
     try {
+      // A mask uploaded alone replaces its view's ignored pixels too (docs/service.md "Ignored
+      // pixels"): the view's stored ignore mask goes with the edited mask, so an edit keeps it.
+      const ignoreUrl = current && current.ignore_url;
+      let ignore = null;
+      if (ignoreUrl) {
+        const reply = await fetch(ignoreUrl, { headers: token() ? { Authorization: `Bearer ${token()}` } : {} });
+        if (!reply.ok) throw new Error(`the view's ignored pixels could not be read (HTTP ${reply.status}); nothing was saved`);
+        ignore = await reply.blob();
+      }
       const form = new FormData();
-      form.append("files", await editor.png(), `${camera}-${String(frame).padStart(6, "0")}.png`);
+      const name = `${camera}-${String(frame).padStart(6, "0")}`;
+      form.append("files", await editor.png(), `${name}.png`);
       form.append("camera", camera);
       form.append("frame", String(frame));
+      if (ignore) {
+        form.append("kind", "mask");
+        form.append("files", ignore, `${name}.ignore.png`);
+        form.append("camera", camera);
+        form.append("frame", String(frame));
+        form.append("kind", "ignore");
+      }
       const { data } = await request(`/api/rigs/${rigId}/masks`, { method: "POST", body: form });
       editor.markSaved();
       // What is stored now is the view's current mask: "Start from" says so (a reload starts there).
