@@ -20,12 +20,14 @@ class Budget:
     def __init__(self, what: str, max_pixels: int, max_decoded_pixels: int | None):
         self.what = what
         self.max_pixels = int(max_pixels)
-        self.left = int(max_decoded_pixels if max_decoded_pixels is not None else 64 * max_pixels)
+        self.total = int(max_decoded_pixels if max_decoded_pixels is not None else 64 * max_pixels)
+        self.left = self.total
 
     def take(self, pixels: int, where: str) -> None:
+        """Count ``pixels`` about to be decoded at ``where`` (which names the file), or refuse."""
         if pixels > self.left:
-            raise ValueError(f"{self.what}: {where}: the file's masks decode to more than the "
-                             f"{self.left + pixels} pixels a file may hold; split the export")
+            raise ValueError(f"{where}: the file's masks decode to more than the {self.total} pixels a file may "
+                             "hold; split the export")
         self.left -= pixels
 
 

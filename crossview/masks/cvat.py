@@ -172,7 +172,8 @@ def read_cvat(data: bytes, what: str, *, max_pixels: int, max_parse_bytes: int,
                     shapes.append(Shape(label, "polygon", _points(_attr(child, "points", at), at, height, width)))
                 else:
                     bitmap, left, top = _mask(child, at, height, width, budget)
-                    shapes.append(Shape(label, "bitmap", bitmap, left=left, top=top))
+                    if bitmap.any():  # an all-background mask is no shape
+                        shapes.append(Shape(label, "bitmap", bitmap, left=left, top=top))
             elif child.tag not in OTHER_SHAPES:
                 raise ValueError(f"{what}: {where} <{child.tag[:40]}>: not an element of CVAT for images 1.1")
         images.append(LabeledImage(source=name, height=height, width=width, shapes=tuple(shapes),
