@@ -27,14 +27,15 @@ SIZES = (3, 4, 8, 16)  # the run-length field widths Label Studio writes
 class _Bits:
     """A bounded MSB-first bit reader over bytes."""
 
-    def __init__(self, data: bytes):
+    def __init__(self, data: bytes, where: str):
+        self.where = where
         self.data = data + bytes(8)  # so a 32-bit read near the end reads whole bytes
         self.size = len(data) * 8
         self.pos = 0
 
     def read(self, width: int) -> int:
         if self.pos + width > self.size:
-            raise ValueError(f"the stream ends inside a record (bit {self.pos} of {self.size})")
+            raise ValueError(f"{self.where}: rle: the stream ends inside a record (bit {self.pos} of {self.size})")
         start = self.pos >> 3
         chunk = int.from_bytes(self.data[start:start + 5], "big")  # 40 bits hold any 32-bit field
         value = (chunk >> (40 - (self.pos & 7) - width)) & ((1 << width) - 1)
@@ -60,7 +61,7 @@ def rle_bytes(rle: object, where: str, *, max_bytes: int) -> bytes:
 def decode_alpha(data: bytes, height: int, width: int, where: str) -> np.ndarray:
     """The bool (H, W) mask of a brush RLE (alpha nonzero); ValueError naming ``where`` unless the
     stream covers exactly H * W * 4 values."""
-    bits = _Bits(data)
+    bits = _Bits(data, where)
     count = bits.read(32)
     if count != height * width * 4:
         raise ValueError(f"{where}: rle: holds {count} values, the image's {width}x{height} RGBA pixels are "

@@ -1,0 +1,219 @@
+"""Label Studio JSON (crossview/masks/labelstudio.py, brush_rle.py): a project export as Label
+Studio writes it, its brush RLE made and read by label-studio-converter; unannotated, cancelled
+and empty tasks stay unlabeled; hostile JSON refused naming the task and item; pre-annotations
+read back bit for bit."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from label_studio_converter import brush
+
+from crossview.masks import brush_rle
+from crossview.masks.labelstudio import image_name, read_labelstudio, write_predictions
+from tests.crossview.masks.shapes import rendered
+
+LIMITS = dict(max_pixels=10_000, max_parse_bytes=1 << 22)
+H, W = 12, 16
+
+
+def monkey_mask() -> np.ndarray:
+    m = np.zeros((H, W), bool)
+    m[2:9, 3:11] = True
+    m[4:6, 5:7] = False  # a hole
+    return m
+
+
+def brush_result(mask: np.ndarray, label: str, rid: str = "b1") -> dict:
+    """A brushlabels result as Label Studio exports it, its RLE made by label-studio-converter."""
+    return {"id": rid, "type": "brushlabels", "from_name": "tag", "to_name": "image", "origin": "manual",
+            "original_width": mask.shape[1], "original_height": mask.shape[0], "image_rotation": 0,
+            "value": {"format": "rle", "rle": brush.mask2rle(mask.astype(np.uint8) * 255), "brushlabels": [label]}}
+
+
+def polygon_result(points_px, label: str) -> dict:
+    return {"id": "p1", "type": "polygonlabels", "from_name": "poly", "to_name": "image", "origin": "manual",
+            "original_width": W, "original_height": H, "image_rotation": 0,
+            "value": {"points": [[100.0 * x / W, 100.0 * y / H] for x, y in points_px], "closed": True,
+                      "polygonlabels": [label]}}
+
+
+def task(tid: int, name: str, annotations: list, **extra) -> dict:
+    return {"id": tid, "data": {"image": f"/data/upload/3/{tid:08x}-{name}"}, "annotations": annotations,
+            "predictions": extra.pop("predictions", []), "file_upload": f"{tid:08x}-{name}", "drafts": [],
+            "meta": {}, "project": 3, **extra}
+
+
+def annotation(aid: int, result: list, **extra) -> dict:
+    return {"id": aid, "completed_by": 1, "result": result, "was_cancelled": False, "ground_truth": False,
+            "lead_time": 12.5, "task": 1, **extra}
+
+
+SQUARE = [(1, 1), (5, 1), (5, 4), (1, 4)]
+EXPORT = [
+    task(1, "frame_000000.png", [annotation(1, [brush_result(monkey_mask(), "monkey"),
+                                                polygon_result(SQUARE, "cage bar")])]),
+    task(2, "frame_000001.png", []),  # nobody opened it
+    task(3, "frame_000002.png", [annotation(2, [brush_result(monkey_mask(), "monkey")], was_cancelled=True)]),
+    task(4, "frame_000003.png", [annotation(3, [])]),  # submitted with nothing drawn
+    task(5, "frame_000004.png", [annotation(4, [brush_result(monkey_mask(), "monkey")], was_cancelled=True),
+                                 annotation(5, [polygon_result(SQUARE, "monkey")])]),
+    task(6, "frame_000005.png", [annotation(6, [{"id": "r", "type": "rectanglelabels", "original_width": W,
+                                                 "original_height": H, "value": {"x": 1, "y": 1, "width": 5,
+                                                                                 "height": 5,
+                                                                                 "rectanglelabels": ["monkey"]}}])]),
+    task(7, "frame_000006.png", [], predictions=[{"model_version": "m", "result": [brush_result(monkey_mask(),
+                                                                                                "monkey")]}]),
+]
+
+
+def read(document, **limits) -> list:
+    return read_labelstudio(json.dumps(document).encode(), "export.json", **{**LIMITS, **limits})
+
+
+def test_a_project_export_reads_to_the_expected_tasks_shapes_and_pixels():
+    images = read(EXPORT)
+    assert [(i.source, i.annotated, i.where) for i in images] == [
+        ("frame_000000.png", True, "tasks[0] (id 1)"), ("frame_000001.png", False, "tasks[1] (id 2)"),
+        ("frame_000002.png", False, "tasks[2] (id 3)"), ("frame_000003.png", False, "tasks[3] (id 4)"),
+        ("frame_000004.png", True, "tasks[4] (id 5)"), ("frame_000005.png", False, "tasks[5] (id 6)"),
+        ("frame_000006.png", False, "tasks[6] (id 7)")]  # a model's predictions in an export are no label
+    first = images[0]
+    assert (first.height, first.width) == (H, W)
+    assert [(s.category, s.kind) for s in first.shapes] == [("monkey", "bitmap"), ("cage bar", "polygon")]
+    assert (rendered(first, "monkey") == monkey_mask()).all()
+    square = np.zeros((H, W), bool)
+    square[1:4, 1:5] = True
+    assert (rendered(first, "cage bar") == square).all()
+    assert (rendered(images[4], "monkey") == square).all()  # the annotation not cancelled
+
+
+def test_unannotated_cancelled_and_empty_tasks_never_become_labeled_empty_masks():
+    for image in read(EXPORT)[1:4]:
+        assert image.annotated is False and image.shapes == () and (image.height, image.width) == (0, 0)
+
+
+def test_the_ground_truth_annotation_is_read_when_several_are():
+    both = [task(1, "a.png", [annotation(1, [polygon_result(SQUARE, "monkey")], ground_truth=True),
+                              annotation(2, [brush_result(monkey_mask(), "monkey")])])]
+    (image,) = read(both)
+    assert [s.kind for s in image.shapes] == ["polygon"]
+
+
+@pytest.mark.parametrize("url, name", [
+    ("/data/upload/3/0badf00d-frame_000012.png", "frame_000012.png"),
+    ("/data/local-files/?d=rig/cam00/frame_000012.png", "rig/cam00/frame_000012.png"),
+    ("https://bucket.example/labs/cam%2000/000012.png?X-Amz=1", "labs/cam 00/000012.png"),
+    ("s3://bucket/cam00/000012.png", "cam00/000012.png"),
+])
+def test_image_urls_name_the_file_given_to_label_studio(url, name):
+    assert image_name(url) == name
+
+
+def test_brush_rle_equals_label_studio_converters_both_ways():
+    rng = np.random.default_rng(5)
+    for shape in ((1, 1), (12, 16), (37, 53), (300, 300)):
+        for density in (0.0, 0.02, 0.5, 1.0):
+            mask = rng.random(shape) < density
+            mask[: shape[0] // 2, : shape[1] // 3] = density > 0
+            theirs = brush.mask2rle(mask.astype(np.uint8) * 255)
+            assert (brush_rle.decode_alpha(bytes(theirs), *shape, "x") == mask).all()
+            mine = brush_rle.encode_mask(mask)
+            assert ((brush.decode_rle(mine).reshape(*shape, 4)[:, :, 3] > 0) == mask).all()
+            assert len(mine) <= len(theirs)
+
+
+def test_long_runs_past_a_16_bit_field_equal_the_converters():
+    mask = np.zeros((300, 400), bool)
+    mask[150:, :] = True  # runs of 4 x 60,000 values
+    theirs = brush.mask2rle(mask.astype(np.uint8) * 255)
+    assert (brush_rle.decode_alpha(bytes(theirs), 300, 400, "x") == mask).all()
+    assert ((brush.decode_rle(brush_rle.encode_mask(mask)).reshape(300, 400, 4)[:, :, 3] > 0) == mask).all()
+
+
+def one(result_item=None, **task_extra) -> list:
+    item = result_item if result_item is not None else brush_result(monkey_mask(), "monkey")
+    return [task(9, "a.png", [annotation(1, [polygon_result(SQUARE, "m"), item])], **task_extra)]
+
+
+def with_value(**value) -> dict:
+    item = brush_result(monkey_mask(), "monkey")
+    item["value"].update(value)
+    return item
+
+
+def header(count: int, records: str = "") -> list[int]:
+    """A brush RLE stream: its header (word size 8, Label Studio's field sizes) and record bits."""
+    bits = f"{count:032b}{7:05b}" + "".join(f"{s - 1:04b}" for s in (3, 4, 8, 16)) + records
+    bits += "0" * (-len(bits) % 8)
+    return list(int(bits, 2).to_bytes(len(bits) // 8, "big"))
+
+
+AT = "export.json: tasks[0] (id 9) annotations[0] result[1] (brushlabels)"
+
+
+def deep(n: int) -> bytes:
+    return b"[" * n + b"]" * n
+
+
+@pytest.mark.parametrize("document, message", [
+    (deep(100_000), "export.json: nests deeper than json reads"),
+    (b"[" + b"1" * 5000 + b"]", "export.json: not JSON"),
+    (b'{"not": "tasks"}', "export.json: expected a list of tasks"),
+    (one(with_value(rle=header(4 * 10_000 * 10_000))),
+     f"{AT}: rle: holds 400000000 values, the image's 16x12 RGBA pixels are 768"),
+    (one(with_value(rle=header(H * W * 4, "1" + "11" + "1" * 16 + "1" * 8))),  # 2**16 values of 255
+     f"{AT}: rle: a run of 65536 at value 0 runs past the image's 768 values"),
+    (one(with_value(rle=header(H * W * 4)[:6])), f"{AT}: rle: the stream ends inside a record"),
+    (one(with_value(rle=[1, 2, 300])), f"{AT}: rle: expected a list of integers 0..255"),
+    (one(with_value(rle=[1.5, 2])), f"{AT}: rle: expected a list of integers 0..255"),
+    (one({**brush_result(monkey_mask(), "monkey"), "original_width": 10 ** 30}),
+     f"{AT}: original_width: {10 ** 30} is outside [1, 65536]"),
+    (one({**brush_result(monkey_mask(), "monkey"), "original_width": 200, "original_height": 200}),
+     f"{AT}: 200x200 is 40000 pixels, at most 10000"),
+    (one({**polygon_result(SQUARE, "m"), "value": {"points": [[1, 1], [2, 1e309], [3, 3]],
+                                                   "polygonlabels": ["m"]}}),
+     "export.json: tasks[0] (id 9) annotations[0] result[1] (polygonlabels): value.points[1][1]: inf is outside"),
+    (one({**polygon_result(SQUARE, "m"), "value": {"points": [[1, 1], [2, 2]], "polygonlabels": ["m"]}}),
+     "export.json: tasks[0] (id 9) annotations[0] result[1] (polygonlabels): value.points: expected a list of 3"),
+    (one(with_value(brushlabels=[])), f"{AT}: value.brushlabels: expected a list of 1 to 100 label names"),
+    (one({**brush_result(monkey_mask(), "monkey"), "image_rotation": 90}), f"{AT}: image_rotation: 90"),
+    (one({**brush_result(monkey_mask()[:6], "monkey")}),
+     f"{AT}: original size 16x6, an earlier result says 16x12"),
+    ([{"id": 1, "data": {"image": "a.png"}}, {"id": 2, "data": {"image": "/data/upload/1/00000000-a.png"}}],
+     "export.json: tasks[1] (id 2): image 'a.png' is also tasks[0] (id 1)"),
+    ([{"id": 1, "data": {"a": "x.png", "b": "y.png"}}], "export.json: tasks[0] (id 1): data: no 'image' key"),
+], ids=lambda v: str(v)[:50] if isinstance(v, (bytes, str)) else None)
+def test_hostile_json_is_refused_naming_the_task_and_item(document, message):
+    data = document if isinstance(document, bytes) else json.dumps(document).encode()
+    with pytest.raises(ValueError) as caught:
+        read_labelstudio(data, "export.json", **LIMITS)
+    assert str(caught.value).startswith(message), str(caught.value)
+
+
+def test_brushes_decoding_past_the_files_pixel_budget_are_refused():
+    whole = brush_result(np.ones((100, 100), bool), "monkey")
+    tasks = [{"id": k, "data": {"image": f"f{k}.png"}, "annotations": [annotation(k, [whole])]} for k in range(70)]
+    with pytest.raises(ValueError, match=r"^export.json: tasks\[64\] \(id 64\) annotations\[0\] result\[0\] "
+                                         r"\(brushlabels\): the file's masks decode to more than the 640000"):
+        read(tasks)
+
+
+def test_pre_annotations_read_back_bit_for_bit():
+    rng = np.random.default_rng(6)
+    views = [(f"cam{c:02d}/frame_{f:06d}.png", rng.random((20, 30)) < 0.4) for c in range(2) for f in range(2)]
+    views.append(("cam02/frame_000000.png", np.zeros((20, 30), bool)))
+    data = write_predictions(views, "monkey", image_root="/data/local-files/?d=rig/")
+    tasks = json.loads(data)
+    assert tasks[0]["data"]["image"] == "/data/local-files/?d=rig/cam00/frame_000000.png"
+    assert tasks[0]["predictions"][0]["result"][0]["value"]["brushlabels"] == ["monkey"]
+    images = read_labelstudio(data, "tasks.json", **LIMITS)
+    assert [i.source for i in images] == ["rig/" + name for name, _ in views]
+    for image, (_, mask) in zip(images, views):
+        assert image.annotated is bool(mask.any())
+        if mask.any():
+            assert (rendered(image, "monkey") == mask).all()
+    # and label-studio-converter reads what was written
+    rle = tasks[1]["predictions"][0]["result"][0]["value"]["rle"]
+    assert ((brush.decode_rle(rle).reshape(20, 30, 4)[:, :, 3] > 0) == views[1][1]).all()
