@@ -49,7 +49,7 @@ def test_top_help_lists_every_subcommand():
     listed = re.findall(r"^    (\w+)\s", proc.stdout, flags=re.MULTILINE)
     assert listed == [name for name, _, _ in SUBCOMMANDS]
     assert [name for name, _, _ in SUBCOMMANDS] == ["synth", "import", "check", "train", "compare", "predict",
-                                                    "serve", "token", "push", "pull", "runs", "worker"]
+                                                    "export", "serve", "token", "push", "pull", "runs", "worker"]
 
 
 def test_python_dash_m_reports_errors_like_the_console_script(tmp_path):

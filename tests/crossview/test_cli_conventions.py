@@ -71,6 +71,9 @@ def test_version_prints_the_installed_version():
     (["runs", "--server", "http://127.0.0.1:9", "--comparison", "0"], "--comparison"),
     (["runs", "--server", "http://127.0.0.1:9", "--state", "done"], "--state"),
     (["pull", "seven", "--server", "http://127.0.0.1:9", "--out", "o"], "run"),
+    (["export", "p", "--format", "cvat", "--out", "o.xml", "--name-pattern", "{camera}.png"], "--name-pattern"),
+    (["export", "p", "--format", "tiff", "--out", "o"], "--format"),
+    (["export", "p", "--format", "cvat", "--out", "o.xml", "--run", "3", "--server", "http://127.0.0.1:9"], "--run"),
 ], ids=lambda v: v if isinstance(v, str) else " ".join(v[:2]))
 def test_a_usage_error_exits_2_naming_the_flag(args, flag, tmp_path):
     done = subprocess.run([sys.executable, "-m", "crossview", *args], capture_output=True, text=True, timeout=300,
@@ -92,7 +95,13 @@ def test_a_failure_exits_1_in_one_line(rig_folder, tmp_path):
                                                                              f"cannot reach {down}: "),
             (["push", str(tmp_path), "--server", down], f"crossview push: error: {tmp_path} has no rig.json"),
             (["predict", str(tmp_path / "none.pt"), "--rig", str(rig_folder), "--out", str(tmp_path / "p")],
-             f"crossview predict: error: checkpoint {tmp_path / 'none.pt'} not found")):
+             f"crossview predict: error: checkpoint {tmp_path / 'none.pt'} not found"),
+            (["export", str(tmp_path / "none"), "--format", "cvat", "--out", str(tmp_path / "o.xml")],
+             f"crossview export: error: {tmp_path / 'none'}: no such folder or zip"),
+            (["export", str(tmp_path), "--format", "cvat", "--out", str(tmp_path / "o.xml")],
+             f"crossview export: error: {tmp_path} has no masks/ folder"),
+            (["export", "--run", "1", "--server", down, "--format", "cvat", "--out", str(tmp_path / "o.xml")],
+             f"crossview export: error: export run 1's predictions: cannot reach {down}: ")):
         done = crossview(*args)
         assert done.returncode == 1, (args, done.stderr)
         assert last_line(done).startswith(expected), (args, done.stderr)
@@ -186,6 +195,20 @@ def test_json_prints_one_document_and_nothing_else_on_stdout(server, rig_folder,
     report = json.loads(checked.stdout)
     assert report["passed"] is (checked.returncode == 0) and len(report["views"]) == 4
     assert "cover" in checked.stderr  # the table went to stderr
+
+
+def test_export_json_names_the_file_and_its_views(rig_folder, tmp_path):
+    from crossview.masks.cvat import read_cvat
+
+    done = crossview("export", str(rig_folder), "--format", "cvat", "--out", str(tmp_path / "masks.xml"),
+                     "--category", "monkey", "--name-pattern", "{camera}/frame_{frame}.PNG", "--json")
+    assert done.returncode == 0, done.stderr
+    assert json.loads(done.stdout) == {"format": "cvat", "out": str(tmp_path / "masks.xml"),
+                                       "bytes": (tmp_path / "masks.xml").stat().st_size, "views": 8, "annotated": 8}
+    images = read_cvat((tmp_path / "masks.xml").read_bytes(), "masks.xml", max_pixels=1 << 20,
+                       max_parse_bytes=1 << 24)
+    assert [i.source for i in images][:2] == ["cam00/frame_000000.PNG", "cam00/frame_000001.PNG"]
+    assert list(tmp_path.iterdir()) == [tmp_path / "masks.xml"]  # no temporary left beside it
 
 
 def run_on_a_terminal(args: list[str], cwd: Path) -> tuple[int, bytes]:
