@@ -196,7 +196,7 @@ SERVER_LAYERS = ("crossview.server.core", "crossview.server.store", "crossview.s
 # the check, the comparison's label draw, the worker protocol's shapes, the threads per local
 # worker, the names rule). Never the training loop, the model or the losses: the server process
 # stays light and never trains.
-SERVER_MAY_USE = ("crossview.geometry", "crossview.formats", "crossview.errors", "crossview.names",
+SERVER_MAY_USE = ("crossview.geometry", "crossview.formats", "crossview.masks", "crossview.errors", "crossview.names",
                   "crossview.check", "crossview.compare", "crossview.train.spec", "crossview.wire",
                   "crossview.threads")
 

@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import json
 import re
-import uuid
 from typing import Iterable
 from urllib.parse import parse_qs, unquote, urlsplit
 
@@ -215,12 +214,13 @@ def write_predictions(views: Iterable[tuple[str, np.ndarray]], category: str, *,
     empty prediction has an empty result, so it reads back as unlabeled."""
     bounds.category(category, "category")
     tasks = []
-    for name, mask in views:
+    for index, (name, mask) in enumerate(views):
         mask = np.asarray(mask, dtype=bool)
         height, width = mask.shape
         result = []
         if mask.any():
-            result.append({"id": uuid.uuid4().hex[:10], "type": "brushlabels", "from_name": from_name,
+            # The id from the view's place, not random: the same masks make the same file.
+            result.append({"id": f"cv{index:06d}", "type": "brushlabels", "from_name": from_name,
                            "to_name": to_name, "original_width": int(width), "original_height": int(height),
                            "image_rotation": 0,
                            "value": {"format": "rle", "rle": brush_rle.encode_mask(mask), "brushlabels": [category]}})

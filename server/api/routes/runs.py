@@ -239,26 +239,50 @@ def run_log(run: RunId, services: ServicesDep, _: UserDep) -> Response:
     return PlainTextResponse(_files(services).log_tail(run))
 
 
+PREDICTION_FORMATS = Literal["zip", "png", "coco", "coco-rle", "coco-polygons", "cvat", "labelstudio"]
+PREDICTION_TYPES = {"coco-rle": ("application/json", "coco-rle.json"), "coco-polygons": ("application/json",
+                                                                                          "coco-polygons.json"),
+                    "cvat": ("application/xml", "cvat.xml"), "labelstudio": ("application/json", "labelstudio.json")}
+
+
 @router.get("/{run}/predictions", response_class=Response,
-            responses={200: {"content": {"application/zip": {}, "application/json": {}},
-                             "description": "zip: masks/<camera>/<frame>.png (0/255) and predictions.json; "
-                                            "coco: the COCO JSON (compressed RLE) alone"}, **ranges("application/zip"),
-                       **NOT_FOUND})
+            responses={200: {"content": {"application/zip": {}, "application/json": {}, "application/xml": {}},
+                             "description": "zip (or png, the same): masks/<camera>/<frame>.png (0/255) and "
+                                            "predictions.json; coco: that COCO JSON alone (compressed RLE, as the "
+                                            "worker wrote it); coco-rle, coco-polygons: COCO for a labeling tool; "
+                                            "cvat: CVAT for images 1.1 XML; labelstudio: Label Studio tasks with "
+                                            "brush pre-annotations (docs/labeling.md)"},
+                       **ranges("application/zip"), **NOT_FOUND})
 def run_predictions(run: RunId, services: ServicesDep, _: UserDep,
-                    format: Annotated[Literal["zip", "coco"], Query(description="zip of PNG masks, or COCO RLE "
-                                                                    "JSON")] = "zip") -> Response:
+                    format: Annotated[PREDICTION_FORMATS, Query(description="zip / png of PNG masks, coco (the "
+                                                                "worker's COCO RLE), or a labeling tool's file")] = "zip",
+                    category: Annotated[str, Query(min_length=1, max_length=200, description="the label's name in "
+                                                   "the tool (coco-rle, coco-polygons, cvat, labelstudio)")] = "subject",
+                    name_pattern: Annotated[str, Query(min_length=1, max_length=200, description="each view's image "
+                                                       "name in the tool: {camera} and {frame} (six digits) or "
+                                                       "{frame:04d}")] = "{camera}/{frame}.png",
+                    image_root: Annotated[str, Query(max_length=1000, description="labelstudio: put before each "
+                                                     "name in data.image")] = "") -> Response:
     """Masks for every frame x camera, predicted by the run's final model (the worker uploads them
-    when the run succeeds)."""
+    when the run succeeds), as they are stored or in a labeling tool's format."""
+    from crossview.server.services.prediction_exports import checked_options, export_predictions
     from crossview.server.store.predictions import predictions_blob
 
+    checked_options(category, name_pattern, image_root)  # a bad option is 422 before the run is looked at
     record = services.runs.get(run)
     sha = predictions_blob(readable_result(record.result)[0])  # a sha256, or None: never a path
     if not sha or not services.blobs.exists(sha):
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"run {run} has no predictions (state {record.state}; a "
                                                        "worker uploads them when the run succeeds)")
-    if format == "zip":
+    if format in ("zip", "png"):
         return RangedFileResponse(services.blobs.path(sha), media_type="application/zip",
                             filename=f"run-{run}-predictions.zip", headers={"ETag": f'"{sha}"'})
+    if format in PREDICTION_TYPES:
+        media_type, suffix = PREDICTION_TYPES[format]
+        data = export_predictions(services.blobs.path(sha), format, max_pixels=services.settings.max_image_pixels,
+                                  category=category, name_pattern=name_pattern, image_root=image_root, run=run)
+        return Response(data, media_type=media_type,
+                        headers={"Content-Disposition": f'attachment; filename="run-{run}-predictions-{suffix}"'})
     archive = zipfile.ZipFile(services.blobs.path(sha))
     try:
         entry = archive.open("predictions.json")
