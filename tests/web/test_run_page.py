@@ -31,3 +31,52 @@ def test_run_page_retries_after_a_failed_update(service, page, tmp_path):
     page.unroute(run_url)
     page.wait_for_function("() => !document.querySelector('main .error')", timeout=30_000)
     shot(page, "run-page-after-a-failed-update")
+
+
+def finished_with_predictions(api, folder) -> tuple[int, dict]:
+    """A run finished through the worker API with a predictions zip of the rig's own masks."""
+    import io
+    import zipfile
+
+    rig = synth_and_upload(api, folder, "ring", cameras=2, frames=1, size="32x24")
+    response = api.post("/api/comparisons", json={
+        "rig": str(rig["id"]), "name": "exports", "methods": ["no_aug"], "labeled": [1],
+        "base_spec": {"preset": "tiny", "iterations": 10, "input_size": 32}})
+    assert response.status_code == 201, response.text[:1000]
+    worker = api.post("/api/worker/register", json={"name": "exports"}).json()["id"]
+    claim = api.post("/api/worker/claim", json={"worker": worker}).json()
+    lease = {"worker": worker, "attempt": claim["attempt"]}
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w") as archive:
+        for path in sorted((folder / "masks").rglob("*.png")):
+            archive.writestr(f"masks/{path.parent.name}/{path.name}", path.read_bytes())
+        archive.writestr("predictions.json", "{}")
+    stored = api.put(f"/api/worker/runs/{claim['run']}/predictions", content=buffer.getvalue(), params=lease,
+                     headers={"content-type": "application/zip"})
+    assert stored.status_code == 200, stored.text
+    done = api.post(f"/api/worker/runs/{claim['run']}/result", json={
+        **lease, "state": "succeeded", "result": {"metrics": {"iou": 0.5}, "predictions_sha256": stored.json()["sha256"]}})
+    assert done.status_code == 200, done.text
+    return claim["run"], rig
+
+
+def test_run_page_offers_the_predictions_for_each_labeling_tool(service, page, tmp_path):
+    from crossview.masks.cvat import read_cvat
+
+    run, _ = finished_with_predictions(service.api, tmp_path / "rig")
+    page.goto(f"{service.url}/#/runs/{run}")
+    page.wait_for_selector("main[data-loaded]", timeout=60_000)
+    for fmt in ("cvat", "labelstudio", "coco-rle", "coco-polygons"):
+        href = page.locator(f"#export-{fmt}").get_attribute("href")
+        assert href == (f"/api/runs/{run}/predictions?format={fmt}&category=subject"
+                        f"&name_pattern=%7Bcamera%7D%2F%7Bframe%7D.png"), href
+    page.fill("#export-category", "monkey")
+    page.fill("#export-pattern", "{camera}/frame_{frame}.PNG")
+    with page.expect_download() as info:
+        page.click("#export-cvat")
+    download = info.value
+    assert download.suggested_filename == f"run-{run}-predictions-cvat.xml"
+    images = read_cvat(open(download.path(), "rb").read(), "cvat.xml", max_pixels=1 << 20, max_parse_bytes=1 << 22)
+    assert [i.source for i in images] == ["cam00/frame_000000.PNG", "cam01/frame_000000.PNG"]
+    assert all(s.category == "monkey" for i in images for s in i.shapes) and any(i.annotated for i in images)
+    shot(page, "run-page-labeling-tool-downloads")

@@ -38,6 +38,14 @@ function chartOf(prefix, title, yLabel, runs, metricsById, mainId, iterations) {
   return lineChart(series, { title, xLabel: "iteration", yLabel, width: 560, height: 280, xMin: 0, xMax: iterations });
 }
 
+// The labeling tools' formats of GET /api/runs/{id}/predictions (server/api/routes/runs.py).
+const EXPORTS = [
+  ["cvat", "CVAT (CVAT for images 1.1 XML, masks)", ".xml"],
+  ["labelstudio", "Label Studio (tasks with brush pre-annotations)", ".json"],
+  ["coco-rle", "COCO (RLE)", ".json"],
+  ["coco-polygons", "COCO (polygons)", ".json"],
+];
+
 export async function runPage(main, id) {
   let run = await get(`/api/runs/${id}`);
   const others = run.comparison_id
@@ -59,6 +67,27 @@ export async function runPage(main, id) {
     recordingDownload.href = r.recording_url;
   }
   showLinks(run);
+  // Predictions for a labeling tool's correction round (docs/labeling.md): the label's name and
+  // each image's name as the tool knows them go into the query; the server checks both (422).
+  const toolCategory = h("input", { id: "export-category", value: "subject", size: 16 });
+  const toolPattern = h("input", { id: "export-pattern", value: "{camera}/{frame}.png", size: 32 });
+  const toolLinks = EXPORTS.map(([format, label, suffix]) =>
+    [format, h("a", { id: `export-${format}`, download: `run-${id}-predictions-${format}${suffix}` }, label)]);
+  function showToolLinks() {
+    for (const [format, link] of toolLinks) {
+      const query = new URLSearchParams({ format, category: toolCategory.value, name_pattern: toolPattern.value });
+      link.href = `/api/runs/${id}/predictions?${query}`;
+    }
+  }
+  toolCategory.addEventListener("input", showToolLinks);
+  toolPattern.addEventListener("input", showToolLinks);
+  showToolLinks();
+  const toolExports = h("div", { class: "tool-exports" },
+    h("h3", {}, "Predictions for a labeling tool (pre-annotations)"),
+    h("p", {}, h("label", { for: "export-category" }, "Label: "), toolCategory, " ",
+      h("label", { for: "export-pattern" }, "Image names: "), toolPattern,
+      h("span", { class: "hint" }, " ({camera}, {frame} six digits or {frame:04d}; as the tool names the images)")),
+    h("ul", { class: "downloads" }, toolLinks.map(([, link]) => h("li", {}, link))));
   const downloads = h("section", { "aria-labelledby": "downloads-title" }, h("h2", { id: "downloads-title" }, "Recording and downloads"),
     h("p", {}, openViewer, " the rerun web viewer shipped with the installed rerun-sdk (also while the run goes)."),
     live,
@@ -68,7 +97,8 @@ export async function runPage(main, id) {
       h("li", {}, recordingDownload),
       h("li", {}, h("a", { href: `/api/runs/${id}/checkpoint`, download: "" }, "checkpoint (.pt)")),
       h("li", {}, h("a", { href: `/api/runs/${id}/predictions`, download: "" }, "predicted masks (PNG in a zip)")),
-      h("li", {}, h("a", { href: `/api/runs/${id}/predictions?format=coco`, download: `run-${id}-predictions.json` }, "predicted masks (COCO RLE JSON)"))));
+      h("li", {}, h("a", { href: `/api/runs/${id}/predictions?format=coco`, download: `run-${id}-predictions.json` }, "predicted masks (COCO RLE JSON)"))),
+    toolExports);
   main.append(head,
     h("section", { "aria-labelledby": "curves-title" }, h("h2", { id: "curves-title" }, "Curves"),
       others.length ? h("p", { class: "overlay-pick" }, h("label", { for: "overlay-runs" }, "Overlay runs (dashed): "), overlay) : null,
