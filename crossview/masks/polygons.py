@@ -1,8 +1,10 @@
 """A bool mask as polygons that rasterize back to it (issue 22; the COCO and CVAT writers).
 
 COCO and CVAT polygons have no holes, and the usual conversion (``cv2.findContours`` on the mask,
-its points the boundary pixels' centers) loses about half of every boundary pixel: measured 5%
-of the pixels on blob masks. So the polygons here follow the pixels' *edges* and keep holes:
+its points the boundary pixels' centers) gets boundary pixels wrong: measured through
+pycocotools, 2,167 of the 18,534 pixels (11.7%) of 24 synthetic dome masks, and 0 with the
+polygons here (``.venv/bin/python benchmarks/formats/polygon_tolerance.py``). They follow the
+pixels' *edges* and keep holes:
 
 - the mask is doubled (each pixel a 2 x 2 block) and traced by ``cv2.findContours``
   (``RETR_CCOMP``: outer boundaries and their holes, ``CHAIN_APPROX_NONE``); a doubled boundary
