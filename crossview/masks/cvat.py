@@ -9,6 +9,9 @@ What is read, per ``<image id= name= width= height=>``:
   lengths separated by commas, row-major inside the ``width`` x ``height`` box at
   (``left``, ``top``), the first run background; they must cover the box exactly and the box
   must lie inside the image (CVAT writes ``width = right - left + 1``);
+- in a *project's* export (images with a ``task_id``), the image's name is prefixed with its
+  task's name from ``<meta>``: ``cam00/frame_000012.PNG`` when the task of camera cam00 is named
+  ``cam00`` (a video task per camera names every camera's frames alike);
 - every other shape (``box``, ``polyline``, ``points``, ``ellipse``, ``cuboid``, ``skeleton``,
   ``tag``) carries no mask and is skipped: an image whose only shapes are those is *not*
   annotated (``annotated=False``), as is an image with no shapes at all. CVAT lists every image
@@ -78,7 +81,7 @@ def _parse(data: bytes, what: str):
                     if (elem.text or "").strip() != "1.1":
                         raise ValueError(f"{what}: <version>: {(elem.text or '').strip()[:20]!r}, this reader "
                                          "reads CVAT for images 1.1")
-                elif depth == 1 and elem.tag == "image":
+                elif depth == 1 and elem.tag in ("image", "meta"):
                     yield elem
                     root.remove(elem)
                 elif depth == 1:
@@ -90,6 +93,18 @@ def _parse(data: bytes, what: str):
         raise ValueError(f"{what}: no <annotations> element")
     if not version_seen:
         raise ValueError(f"{what}: no <version>; CVAT for images 1.1 writes <version>1.1</version>")
+
+
+def _task_names(meta, what: str) -> dict[str, str]:
+    """Task id -> task name of a project export's ``<meta><project><tasks><task>`` (or a task's)."""
+    names = {}
+    for task in meta.iter("task"):
+        ident, name = (task.findtext("id") or "").strip(), (task.findtext("name") or "").strip()
+        if ident and name:
+            if not (len(name) <= 200 and name.isprintable()):
+                raise ValueError(f"{what}: <meta> <task id={ident[:20]}>: name: expected 1 to 200 printable characters")
+            names[ident] = name
+    return names
 
 
 def _attr(elem, name: str, where: str) -> str:
@@ -149,12 +164,23 @@ def read_cvat(data: bytes, what: str, *, max_pixels: int, max_parse_bytes: int,
     budget = bounds.Budget(what, max_pixels, max_decoded_pixels)
     images: list[LabeledImage] = []
     seen: dict[str, str] = {}
+    tasks: dict[str, str] = {}
     for elem in _parse(bytes(data), what):
+        if elem.tag == "meta":
+            tasks = _task_names(elem, what)
+            continue
         ident = (elem.get("id") or "")[:20]
         where = f'<image id="{ident}">' if ident else f"<image #{len(images) + 1}>"
         name = _attr(elem, "name", f"{what}: {where}")
         if not name or len(name) > 1000 or not name.isprintable():
             raise ValueError(f"{what}: {where}: name: expected 1 to 1000 printable characters")
+        task = elem.get("task_id")
+        if task is not None:
+            # A project's export: frames of several tasks (one per camera, often) share names
+            # such as frame_000000.PNG; the task's name tells them apart, as a folder would.
+            if task not in tasks:
+                raise ValueError(f"{what}: {where}: task_id {task[:20]!r} is no task of <meta>")
+            name = f"{tasks[task]}/{name}"
         if name in seen:
             raise ValueError(f"{what}: {where}: name {name!r} is listed twice (also {seen[name]})")
         seen[name] = where

@@ -193,3 +193,33 @@ def test_a_large_task_reads_in_bounded_time():
     images = read_cvat(hostile(body), "annotations.xml", max_pixels=640 * 480, max_parse_bytes=1 << 22)
     assert len(images) == 5000 and not any(i.annotated for i in images)
     assert time.perf_counter() - started < 5
+
+
+PROJECT = b"""<?xml version="1.0" encoding="utf-8"?>
+<annotations>
+  <version>1.1</version>
+  <meta>
+    <project>
+      <id>2</id><name>monkeys</name>
+      <tasks>
+        <task><id>11</id><name>cam00</name><size>2</size><mode>interpolation</mode></task>
+        <task><id>12</id><name>cam01</name><size>2</size><mode>interpolation</mode></task>
+      </tasks>
+      <labels><label><name>monkey</name><type>any</type><attributes></attributes></label></labels>
+    </project>
+  </meta>
+  <image id="0" name="frame_000000.PNG" subset="default" task_id="11" width="8" height="6">
+    <polygon label="monkey" source="manual" occluded="0" points="1.00,1.00;5.00,1.00;5.00,4.00" z_order="0"/>
+  </image>
+  <image id="1" name="frame_000001.PNG" subset="default" task_id="11" width="8" height="6"></image>
+  <image id="2" name="frame_000000.PNG" subset="default" task_id="12" width="8" height="6"></image>
+</annotations>
+"""
+
+
+def test_a_project_export_names_each_frame_by_its_task():
+    images = read_cvat(PROJECT, "annotations.xml", **LIMITS)
+    assert [(i.source, i.annotated) for i in images] == [
+        ("cam00/frame_000000.PNG", True), ("cam00/frame_000001.PNG", False), ("cam01/frame_000000.PNG", False)]
+    with pytest.raises(ValueError, match=r"^annotations.xml: <image id=\"2\">: task_id '13' is no task of <meta>$"):
+        read_cvat(PROJECT.replace(b'task_id="12"', b'task_id="13"'), "annotations.xml", **LIMITS)
