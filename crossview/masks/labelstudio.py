@@ -61,7 +61,8 @@ def image_name(url: str) -> str:
 def _image(task: dict, where: str) -> str:
     data = task.get("data")
     if not isinstance(data, dict):
-        raise ValueError(f"{where}: data: expected an object holding the image's URL")
+        raise ValueError(f"{where}: data: expected an object holding the image's URL (Label Studio's 'JSON' "
+                         "export; 'JSON-MIN' and 'CSV' drop it)")
     url = data.get("image")
     if url is None:
         texts = [v for v in data.values() if isinstance(v, str)]

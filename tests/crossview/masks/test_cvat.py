@@ -21,13 +21,13 @@ TASK = b"""<?xml version="1.0" encoding="utf-8"?>
 <annotations>
   <version>1.1</version>
   <meta>
-    <job>
+    <task>
       <id>7</id><size>4</size><mode>interpolation</mode>
       <labels>
         <label><name>monkey</name><color>#fa3253</color><type>any</type><attributes></attributes></label>
         <label><name>cage bar</name><color>#33ddff</color><type>any</type><attributes></attributes></label>
       </labels>
-    </job>
+    </task>
     <dumped>2026-12-20 10:00:00.000000+00:00</dumped>
   </meta>
   <image id="0" name="frame_000000.PNG" width="8" height="6">
