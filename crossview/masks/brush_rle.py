@@ -71,21 +71,39 @@ def decode_alpha(data: bytes, height: int, width: int, where: str) -> np.ndarray
         raise ValueError(f"{where}: rle: word size {word} bits, at most 16")
     sizes = [bits.read(4) + 1 for _ in range(4)]
     out = np.zeros(count, dtype=np.uint8 if word <= 8 else np.uint16)
-    i = 0
+    padded, size, mask = bits.data, bits.size, (1 << word) - 1
+    pos, i = bits.pos, 0
+    # One 48-bit window per record holds its whole head and a repeat's value (at most 1 + 2 + 16 +
+    # 16 bits from any bit offset): a read per record, not per field, as records run to millions.
     while i < count:
-        repeat = bits.read(1)
-        n = bits.read(sizes[bits.read(2)]) + 1
+        start = pos >> 3
+        window = int.from_bytes(padded[start:start + 6], "big")
+        left = 48 - (pos & 7)
+        width_n = sizes[(window >> (left - 3)) & 3]
+        head = 3 + width_n
+        n = ((window >> (left - head)) & ((1 << width_n) - 1)) + 1
+        repeat = (window >> (left - 1)) & 1
+        if pos + head + (word if repeat else n * word) > size:
+            raise ValueError(f"{where}: rle: the stream ends inside a record (bit {pos} of {size})")
         if i + n > count:
             raise ValueError(f"{where}: rle: a run of {n} at value {i} runs past the image's {count} values")
-        if repeat:
-            out[i:i + n] = bits.read(word)
+        if repeat or n == 1:  # a run, or a literal of one word (label-studio-converter's single values)
+            out[i:i + n] = (window >> (left - head - word)) & mask
+            pos += head + word
         else:
-            if bits.pos + n * word > bits.size:
-                raise ValueError(f"{where}: rle: the stream ends inside a record (bit {bits.pos} of {bits.size})")
-            for k in range(n):
-                out[i + k] = bits.read(word)
+            out[i:i + n] = _words(padded, pos + head, n, word)
+            pos += head + n * word
         i += n
     return out[3::4].reshape(height, width) > 0
+
+
+def _words(padded: bytes, pos: int, n: int, word: int) -> np.ndarray:
+    """``n`` words of ``word`` bits from bit ``pos`` (a literal record), at once."""
+    first, last = pos >> 3, (pos + n * word + 7) >> 3
+    stream = np.unpackbits(np.frombuffer(padded[first:last], dtype=np.uint8))
+    offset = pos & 7
+    chunk = stream[offset:offset + n * word].reshape(n, word).astype(np.uint32)
+    return chunk @ (1 << np.arange(word - 1, -1, -1, dtype=np.uint32))
 
 
 def encode_mask(mask: np.ndarray) -> list[int]:

@@ -217,3 +217,18 @@ def test_pre_annotations_read_back_bit_for_bit():
     # and label-studio-converter reads what was written
     rle = tasks[1]["predictions"][0]["result"][0]["value"]["rle"]
     assert ((brush.decode_rle(rle).reshape(20, 30, 4)[:, :, 3] > 0) == views[1][1]).all()
+
+
+def test_literal_records_of_coloured_pixels_decode_as_the_converter_does():
+    # Painted pixels in the label's colour (R, G, B differ, alpha 255): no runs inside a pixel, so
+    # the stream holds literal records, one value each (label-studio-converter's encode_rle) or
+    # many (rle-pack's), both decoded by the converter to the same values.
+    image = np.zeros((30, 40, 4), np.uint8)
+    image[5:25, 8:30] = [10, 200, 30, 255]
+    singles = brush.encode_rle(image.reshape(-1))
+    grouped = header(image.size, "".join(
+        "0" + "11" + f"{len(chunk) - 1:016b}" + "".join(f"{v:08b}" for v in chunk)
+        for chunk in np.array_split(image.reshape(-1), 3)))
+    for stream in (singles, grouped):
+        assert (brush.decode_rle(stream) == image.reshape(-1)).all()
+        assert (brush_rle.decode_alpha(bytes(stream), 30, 40, "x") == (image[:, :, 3] > 0)).all()
