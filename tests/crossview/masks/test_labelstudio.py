@@ -232,3 +232,19 @@ def test_literal_records_of_coloured_pixels_decode_as_the_converter_does():
     for stream in (singles, grouped):
         assert (brush.decode_rle(stream) == image.reshape(-1)).all()
         assert (brush_rle.decode_alpha(bytes(stream), 30, 40, "x") == (image[:, :, 3] > 0)).all()
+
+
+def test_a_brush_claiming_a_huge_image_allocates_nothing_before_it_is_refused():
+    import tracemalloc
+
+    # 60000 x 60000 RGBA is past the header's 32-bit count: whatever it claims, the image's own
+    # count is checked first, and nothing of the claimed size is allocated.
+    brush_item = {**with_value(rle=header(0xFFFFFFFF)), "original_width": 60_000, "original_height": 60_000}
+    claim = [task(9, "a.png", [annotation(1, [brush_item])])]
+    data = json.dumps(claim).encode()
+    tracemalloc.start()
+    with pytest.raises(ValueError, match=r"rle: holds 4294967295 values, the image's 60000x60000 RGBA pixels"):
+        read_labelstudio(data, "export.json", max_pixels=4_000_000_000, max_parse_bytes=1 << 22)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert peak < 4 << 20, peak  # no buffer of the claimed image
