@@ -2,8 +2,8 @@
 
 PREDICTIONS is a predictions folder (``crossview predict --out``, or ``crossview pull``'s
 ``predictions/``: ``masks/<camera>/<frame>.png``) or a predictions zip; with ``--run N --server
-URL`` the server makes the file instead (``GET /api/runs/N/predictions?format=F``, the same
-bytes). Formats (docs/labeling.md "Labeling with CVAT or Label Studio"):
+URL`` the server makes the file instead (``GET /api/runs/N/predictions?format=F``: the same
+bytes as from the run's zip, but Label Studio's ``model_version`` names the run). Formats (docs/labeling.md "Labeling with CVAT or Label Studio"):
 
     png             a zip of masks/<name>.png, 0/255
     coco-rle        COCO, compressed RLE (pycocotools' own)
@@ -31,7 +31,8 @@ MAX_PIXELS = 40_000_000  # one mask, as the server's CROSSVIEW_MAX_IMAGE_PIXELS 
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("predictions", nargs="?", help="predictions folder (masks/<camera>/<frame>.png) or zip; "
+    parser.formatter_class = argparse.RawDescriptionHelpFormatter  # the formats' table stays a table
+    parser.add_argument("predictions", nargs="?", metavar="PREDICTIONS", help="predictions folder (masks/<camera>/<frame>.png) or zip; "
                                                        "leave out with --run")
     parser.add_argument("--format", required=True, choices=FORMAT_NAMES, help="the file to write (above)")
     parser.add_argument("--out", required=True, help="the file to write (replaced when it exists)")
