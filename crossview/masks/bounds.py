@@ -1,9 +1,11 @@
 """What the CVAT and Label Studio readers share: sizes checked before anything is parsed or
 allocated, and the budget of decoded bitmap pixels (issue 22).
 
-A brush or CVAT mask RLE of a few bytes can describe a whole image, so the readers count what
-they decode: each image at most ``max_pixels``, all bitmaps of one file together at most
-``max_decoded_pixels`` (default 64 images' worth). Every number is checked where it is parsed.
+A brush or CVAT mask RLE of a few bytes can describe a whole image, so the readers count the
+bitmaps they keep: each image at most ``max_pixels``, all bitmaps of one file together at most
+``max_decoded_pixels`` (default: ``max_parse_bytes``, a byte per kept pixel, as much memory as
+the file itself may take; at least one image). A bitmap is kept to its shape's box. Every number
+is checked where it is parsed.
 """
 from __future__ import annotations
 
@@ -17,10 +19,11 @@ MAX_POINTS = 100_000  # vertices of one polygon
 class Budget:
     """Decoded pixels left for one file's bitmaps."""
 
-    def __init__(self, what: str, max_pixels: int, max_decoded_pixels: int | None):
+    def __init__(self, what: str, max_pixels: int, max_parse_bytes: int, max_decoded_pixels: int | None):
         self.what = what
         self.max_pixels = int(max_pixels)
-        self.total = int(max_decoded_pixels if max_decoded_pixels is not None else 64 * max_pixels)
+        default = max(int(max_parse_bytes), int(max_pixels))
+        self.total = int(max_decoded_pixels if max_decoded_pixels is not None else default)
         self.left = self.total
 
     def take(self, pixels: int, where: str) -> None:

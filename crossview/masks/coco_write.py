@@ -43,8 +43,10 @@ def write_coco(views: Iterable[tuple[str, np.ndarray]], category: str, *, polygo
             continue
         bbox = [int(xs.min()), int(ys.min()), int(xs.max() - xs.min() + 1), int(ys.max() - ys.min() + 1)]
         segmentation = mask_polygons(mask) if polygons else coco_rle.encode(mask)
-        annotations.append({"id": len(annotations) + 1, "image_id": image_id, "category_id": 1, "iscrowd": 0,
-                            "area": int(len(xs)), "bbox": bbox, "segmentation": segmentation})
-    coco = {"info": {"description": "crossview predictions"}, "images": images, "annotations": annotations,
-            "categories": [{"id": 1, "name": category, "supercategory": ""}]}
-    return json.dumps(coco, separators=(",", ":")).encode("utf-8")
+        # As text at once: all views' polygons or RLE are never held as Python objects.
+        annotations.append(json.dumps({"id": len(annotations) + 1, "image_id": image_id, "category_id": 1,
+                                       "iscrowd": 0, "area": int(len(xs)), "bbox": bbox,
+                                       "segmentation": segmentation}, separators=(",", ":")))
+    head = json.dumps({"info": {"description": "crossview predictions"}, "images": images}, separators=(",", ":"))
+    tail = json.dumps([{"id": 1, "name": category, "supercategory": ""}], separators=(",", ":"))
+    return (head[:-1] + ',"annotations":[' + ",".join(annotations) + '],"categories":' + tail + "}").encode("utf-8")

@@ -161,7 +161,7 @@ def read_cvat(data: bytes, what: str, *, max_pixels: int, max_parse_bytes: int,
     """Every ``<image>`` of a CVAT for images 1.1 XML export, in file order; ValueError naming the
     file (``what``) and the element on anything malformed or out of bounds."""
     bounds.check_size(data, what, max_parse_bytes)
-    budget = bounds.Budget(what, max_pixels, max_decoded_pixels)
+    budget = bounds.Budget(what, max_pixels, max_parse_bytes, max_decoded_pixels)
     images: list[LabeledImage] = []
     seen: dict[str, str] = {}
     tasks: dict[str, str] = {}

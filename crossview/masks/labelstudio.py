@@ -116,13 +116,13 @@ def _brush(value: dict, at: str, height: int, width: int, budget: bounds.Budget,
     if value.get("format", "rle") != "rle":
         raise ValueError(f"{at}: value.format: {str(value.get('format'))[:20]!r}, only 'rle' is read")
     data = brush_rle.rle_bytes(value.get("rle"), at, max_bytes=max_bytes)
-    budget.take(height * width, at)
-    mask = brush_rle.decode_alpha(data, height, width, at)
+    mask = brush_rle.decode_alpha(data, height, width, at)  # one image's RGBA at a time, then its box
     ys, xs = np.nonzero(mask)
     if not len(xs):
         return None, 0, 0  # painted and erased: no shape
-    top, left = int(ys.min()), int(xs.min())
-    return mask[top:int(ys.max()) + 1, left:int(xs.max()) + 1].copy(), left, top  # kept small: its box
+    top, left, bottom, right = int(ys.min()), int(xs.min()), int(ys.max()) + 1, int(xs.max()) + 1
+    budget.take((bottom - top) * (right - left), at)
+    return mask[top:bottom, left:right].copy(), left, top
 
 
 def _polygon(value: dict, at: str, height: int, width: int) -> tuple[float, ...]:
@@ -154,7 +154,7 @@ def read_labelstudio(data: bytes, what: str, *, max_pixels: int, max_parse_bytes
         tasks = [tasks]  # one task exported alone
     if not isinstance(tasks, list):
         raise ValueError(f"{what}: expected a list of tasks (Label Studio's JSON export)")
-    budget = bounds.Budget(what, max_pixels, max_decoded_pixels)
+    budget = bounds.Budget(what, max_pixels, max_parse_bytes, max_decoded_pixels)
     images: list[LabeledImage] = []
     seen: dict[str, str] = {}
     for t, task in enumerate(tasks):
@@ -214,7 +214,7 @@ def write_predictions(views: Iterable[tuple[str, np.ndarray]], category: str, *,
     ``<Image name>`` (Label Studio's semantic segmentation template: ``tag`` and ``image``). An
     empty prediction has an empty result, so it reads back as unlabeled."""
     bounds.category(category, "category")
-    tasks = []
+    tasks = []  # each task as JSON text once made: all views' RLE lists are never held as objects
     for index, (name, mask) in enumerate(views):
         mask = np.asarray(mask, dtype=bool)
         height, width = mask.shape
@@ -225,6 +225,7 @@ def write_predictions(views: Iterable[tuple[str, np.ndarray]], category: str, *,
                            "to_name": to_name, "original_width": int(width), "original_height": int(height),
                            "image_rotation": 0,
                            "value": {"format": "rle", "rle": brush_rle.encode_mask(mask), "brushlabels": [category]}})
-        tasks.append({"data": {data_key: image_root + name},
-                      "predictions": [{"model_version": model_version, "result": result}]})
-    return json.dumps(tasks, separators=(",", ":")).encode("utf-8")
+        tasks.append(json.dumps({"data": {data_key: image_root + name},
+                                 "predictions": [{"model_version": model_version, "result": result}]},
+                                separators=(",", ":")))
+    return ("[" + ",".join(tasks) + "]").encode("utf-8")

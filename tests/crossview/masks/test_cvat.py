@@ -143,6 +143,10 @@ def test_masks_decoding_past_the_files_pixel_budget_are_refused_before_allocatio
                     f'left="0" top="0" width="100" height="100"/></image>' for k in range(300))
     tracemalloc.start()
     with pytest.raises(ValueError, match=r"^annotations.xml: <image id=\"64\"> <mask #1>: the file's masks decode to more than the 640000 pixels"):
+        read_cvat(hostile(masks), "annotations.xml", max_pixels=10_000, max_parse_bytes=1 << 20,
+                  max_decoded_pixels=640_000)
+    with pytest.raises(ValueError, match=r"^annotations.xml: <image id=\"104\"> <mask #1>: the file's masks decode "
+                                         r"to more than the 1048576 pixels"):  # the default: max_parse_bytes
         read_cvat(hostile(masks), "annotations.xml", max_pixels=10_000, max_parse_bytes=1 << 20)
     peak = tracemalloc.get_traced_memory()[1]
     tracemalloc.stop()

@@ -197,7 +197,10 @@ def test_brushes_decoding_past_the_files_pixel_budget_are_refused():
     tasks = [{"id": k, "data": {"image": f"f{k}.png"}, "annotations": [annotation(k, [whole])]} for k in range(70)]
     with pytest.raises(ValueError, match=r"^export.json: tasks\[64\] \(id 64\) annotations\[0\] result\[0\] "
                                          r"\(brushlabels\): the file's masks decode to more than the 640000"):
-        read(tasks)
+        read(tasks, max_decoded_pixels=640_000)
+    small = [{**t, "annotations": [annotation(1, [brush_result(np.pad(np.ones((2, 2), bool), 49), "m")])]}
+             for t in tasks]
+    assert len(read(small, max_decoded_pixels=640_000)) == 70  # a bitmap is kept to its box: 4 pixels each
 
 
 def test_pre_annotations_read_back_bit_for_bit():
