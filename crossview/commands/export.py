@@ -32,8 +32,8 @@ MAX_PIXELS = 40_000_000  # one mask, as the server's CROSSVIEW_MAX_IMAGE_PIXELS 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.formatter_class = argparse.RawDescriptionHelpFormatter  # the formats' table stays a table
-    parser.add_argument("predictions", nargs="?", metavar="PREDICTIONS", help="predictions folder (masks/<camera>/<frame>.png) or zip; "
-                                                       "leave out with --run")
+    parser.add_argument("predictions", nargs="?", metavar="PREDICTIONS",
+                        help="predictions folder (masks/<camera>/<frame>.png) or zip; leave out with --run")
     parser.add_argument("--format", required=True, choices=FORMAT_NAMES, help="the file to write (above)")
     parser.add_argument("--out", required=True, help="the file to write (replaced when it exists)")
     parser.add_argument("--category", default="subject", help="the label's name in the tool (default: subject)")

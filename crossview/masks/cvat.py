@@ -46,13 +46,27 @@ MAX_DEPTH = 16
 MASK_SHAPES = ("polygon", "mask")
 OTHER_SHAPES = ("box", "polyline", "points", "ellipse", "cuboid", "skeleton", "tag")
 _DECLARATION = re.compile(rb"<!\s*(DOCTYPE|ENTITY|ELEMENT|ATTLIST)", re.IGNORECASE)
+_ENCODING = re.compile(rb"^\s*<\?xml[^>]*encoding\s*=\s*[\"']([^\"']{0,40})[\"']", re.IGNORECASE)
+
+
+def _refuse_declarations(data: bytes, what: str) -> None:
+    """No DOCTYPE (so no entity can expand), in a file that is UTF-8, so that the search for one
+    sees what expat will (a UTF-16 file would hide it from a byte search)."""
+    declared = _ENCODING.match(data)
+    if b"\x00" in data or (declared and declared.group(1).lower() not in (b"utf-8", b"utf8", b"us-ascii", b"ascii")):
+        raise ValueError(f"{what}: not UTF-8; CVAT writes UTF-8 (<?xml version=\"1.0\" encoding=\"utf-8\"?>)")
+    try:
+        data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{what}: not UTF-8 (byte {exc.start}); CVAT writes UTF-8") from None
+    if _DECLARATION.search(data):
+        raise ValueError(f"{what}: a DOCTYPE or entity declaration; CVAT writes none, and none is read "
+                         "(entities can expand without bound)")
 
 
 def _parse(data: bytes, what: str):
     """Yield each ``<image>`` element, whole, then free it; the root's version checked."""
-    if _DECLARATION.search(data):
-        raise ValueError(f"{what}: a DOCTYPE or entity declaration; CVAT writes none, and none is read "
-                         "(entities can expand without bound)")
+    _refuse_declarations(data, what)
     parser = ET.XMLPullParser(events=("start", "end"))
     depth = 0
     root = None
@@ -65,11 +79,11 @@ def _parse(data: bytes, what: str):
                 if event == "start":
                     depth += 1
                     if depth > MAX_DEPTH:
-                        raise ValueError(f"{what}: <{elem.tag}>: elements nest deeper than {MAX_DEPTH}")
+                        raise ValueError(f"{what}: <{elem.tag[:40]}>: elements nest deeper than {MAX_DEPTH}")
                     if depth == 1:
                         root = elem
                         if elem.tag != "annotations":
-                            raise ValueError(f"{what}: the root is <{elem.tag}>, CVAT for images 1.1 writes "
+                            raise ValueError(f"{what}: the root is <{elem.tag[:40]}>, CVAT for images 1.1 writes "
                                              "<annotations>")
                     elif depth == 2 and elem.tag == "track":
                         raise ValueError(f"{what}: <track>: a CVAT for video export; export the task as "
@@ -82,10 +96,10 @@ def _parse(data: bytes, what: str):
                         raise ValueError(f"{what}: <version>: {(elem.text or '').strip()[:20]!r}, this reader "
                                          "reads CVAT for images 1.1")
                 elif depth == 1 and elem.tag in ("image", "meta"):
-                    yield elem
+                    yield elem  # whole: its end seen
                     root.remove(elem)
                 elif depth == 1:
-                    root.remove(elem)  # <meta> and the like: not needed, not kept
+                    root.remove(elem)  # <version> checked above; anything else is not needed, not kept
         parser.close()
     except ET.ParseError as exc:
         raise ValueError(f"{what}: not well-formed XML: {exc}") from None

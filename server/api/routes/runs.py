@@ -254,10 +254,13 @@ PREDICTION_TYPES = {"coco-rle": ("application/json", "coco-rle.json"), "coco-pol
                                             "brush pre-annotations (docs/labeling.md)"},
                        **ranges("application/zip"), **NOT_FOUND})
 def run_predictions(run: RunId, services: ServicesDep, _: UserDep,
-                    format: Annotated[PREDICTION_FORMATS, Query(description="zip / png of PNG masks, coco (the "
-                                                                "worker's COCO RLE), or a labeling tool's file")] = "zip",
-                    category: Annotated[str, Query(min_length=1, max_length=200, description="the label's name in "
-                                                   "the tool (coco-rle, coco-polygons, cvat, labelstudio)")] = "subject",
+                    format: Annotated[PREDICTION_FORMATS, Query(
+                        description="zip / png of PNG masks, coco (the worker's COCO RLE), or a labeling tool's "
+                                    "file")] = "zip",
+                    category: Annotated[str, Query(
+                        min_length=1, max_length=200,
+                        description="the label's name in the tool (coco-rle, coco-polygons, cvat, labelstudio)")
+                    ] = "subject",
                     name_pattern: Annotated[str, Query(min_length=1, max_length=200, description="each view's image "
                                                        "name in the tool: {camera} and {frame} (six digits) or "
                                                        "{frame:04d}")] = "{camera}/{frame}.png",

@@ -93,6 +93,10 @@ EXTERNAL = b"""<?xml version="1.0"?><!doctype a [<!entity x SYSTEM "file:///etc/
 @pytest.mark.parametrize("data, message", [
     (LAUGHS, "annotations.xml: a DOCTYPE or entity declaration"),
     (EXTERNAL, "annotations.xml: a DOCTYPE or entity declaration"),
+    ('<?xml version="1.0" encoding="utf-16"?><!DOCTYPE a [<!ENTITY x "y">]><annotations/>'.encode("utf-16"),
+     "annotations.xml: not UTF-8"),
+    (b'<?xml version="1.0" encoding="latin-1"?><annotations/>', "annotations.xml: not UTF-8"),
+    (b'<annotations>\xff</annotations>', "annotations.xml: not UTF-8 (byte 13)"),
     (b"<annotations><version>1.1</version>" + b"<a>" * 40 + b"</a>" * 40 + b"</annotations>",
      "annotations.xml: <a>: elements nest deeper than 16"),
     (hostile('<image id="4" name="a.png" width="99999999999999999999" height="6"/>'),
