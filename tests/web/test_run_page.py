@@ -38,13 +38,32 @@ def finished_with_predictions(api, folder) -> tuple[int, dict]:
     import io
     import zipfile
 
-    rig = synth_and_upload(api, folder, "ring", cameras=2, frames=1, size="32x24")
+    import subprocess
+
+    from tests.web.conftest import crossview
+
+    subprocess.run(crossview("synth", "--rig", "ring", "--cameras", "2", "--frames", "1", "--size", "32x24",
+                             "--out", str(folder)), check=True, capture_output=True)
+    rig = api.post("/api/rigs", json={"name": "exports"}).json()  # its own name: the module shares one server
+    base = f"/api/rigs/{rig['id']}"
+    assert api.post(f"{base}/calibration", files=[("files", ("rig.json", (folder / "rig.json").read_bytes()))]
+                    ).status_code == 200
+    for kind, route in (("images", "frames"), ("masks", "masks")):
+        paths = sorted((folder / kind).glob("*/*.png"))
+        response = api.post(f"{base}/{route}", files=[("files", (p.name, p.read_bytes())) for p in paths],
+                            data={"camera": [p.parent.name for p in paths], "frame": [str(int(p.stem)) for p in paths]})
+        assert response.status_code == 200, response.text
     response = api.post("/api/comparisons", json={
         "rig": str(rig["id"]), "name": "exports", "methods": ["no_aug"], "labeled": [1],
         "base_spec": {"preset": "tiny", "iterations": 10, "input_size": 32}})
     assert response.status_code == 201, response.text[:1000]
+    mine = response.json()["runs"][0]["id"]
     worker = api.post("/api/worker/register", json={"name": "exports"}).json()["id"]
-    claim = api.post("/api/worker/claim", json={"worker": worker}).json()
+    claim = {"run": None}
+    while claim["run"] != mine:  # the oldest queued run first: other tests' runs of this server before ours
+        reply = api.post("/api/worker/claim", json={"worker": worker})
+        assert reply.status_code == 200, (reply.status_code, reply.text[:300])
+        claim = reply.json()
     lease = {"worker": worker, "attempt": claim["attempt"]}
     buffer = io.BytesIO()
     with zipfile.ZipFile(buffer, "w") as archive:
