@@ -1,7 +1,7 @@
 """A trained model's masks for every frame of every camera: the library side of ``crossview predict``.
 
 :func:`predict_rig` writes the PNG masks and the COCO file (its RLE from
-:mod:`crossview.formats.coco_rle`). What is written, and the crop each camera is read through,
+:mod:`crossview.masks.rle`). What is written, and the crop each camera is read through,
 are said once, in the command's help: the docstring of crossview/commands/predict.py.
 """
 from __future__ import annotations
@@ -14,7 +14,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from crossview.formats import coco_rle
+from crossview.masks import rle
 from crossview.formats.rig_folder import RigFolder, frame_name, staged_folder, view_path, write_mask
 from crossview.geometry import ROI, crop_image
 from crossview.geometry.roi import crop_box
@@ -64,7 +64,7 @@ def predict_rig(checkpoint: dict, rig_dir: str | Path, out: str | Path, *, devic
                 ys, xs = np.nonzero(mask)
                 bbox = [int(xs.min()), int(ys.min()), int(xs.max() - xs.min() + 1), int(ys.max() - ys.min() + 1)] if len(xs) else [0, 0, 0, 0]
                 coco["annotations"].append({"id": image_id, "image_id": image_id, "category_id": 1, "iscrowd": 0,
-                                            "area": int(mask.sum()), "bbox": bbox, "segmentation": coco_rle.encode(mask)})
+                                            "area": int(mask.sum()), "bbox": bbox, "segmentation": rle.encode(mask)})
                 bar.update(1)
         (tmp / "predictions.json").write_text(json.dumps(coco))
     return out

@@ -7,7 +7,7 @@ import cv2
 import numpy as np
 import pytest
 
-from crossview.formats.coco_rle import counts_to_string, mask_to_counts
+from crossview.masks.rle import counts_to_string, mask_to_counts
 from tests.server.rigdata import (create_rig, files_of, image_path, loaded_rig, mask_path, png_bomb,
                                   upload_calibration, upload_frames, upload_masks)
 from tests.server.snapshot import unchanged

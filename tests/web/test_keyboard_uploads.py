@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 import pytest
 
-from crossview.formats.coco_rle import mask_to_counts
+from crossview.masks.rle import mask_to_counts
 from tests.web.conftest import crossview, open_chooser_by_key, shot, tab_to, unlabelled_controls
 
 CAMERAS, FRAMES = 4, 3

@@ -11,7 +11,7 @@ from tests.crossview.train.runs import tiny_spec
 def test_offline_run_writes_a_readable_recording_and_exports_masks(rig_dir, tmp_path):
     import rerun as rr
 
-    from crossview.formats.coco_rle import decode as rle_decode
+    from crossview.masks.rle import decode as rle_decode
     from crossview.predict import predict_rig
     from crossview.train.checkpoint import load_checkpoint
     from crossview.train.offline import run_offline
