@@ -32,3 +32,9 @@ class UsageError(ValueError):
     """The command line itself is wrong: a flag's value out of range, flags that do not go
     together. ``crossview`` prints it as ``crossview CMD: error: ...`` and exits 2, as argparse
     does for what it checks (docs/service.md "Command-line conventions")."""
+
+
+class MaskFormatError(CrossviewError):
+    """A mask export (COCO, CVAT, Label Studio, a PNG folder) is malformed or cannot be mapped to
+    the rig; the message names the file and the field (``annotations[3].image_id: ...``). The
+    server answers it 422 as it is."""

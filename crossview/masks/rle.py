@@ -187,3 +187,8 @@ def polygon_counts(xy, height: int, width: int) -> list[int]:
 def polygon_mask(xy, height: int, width: int) -> np.ndarray:
     """bool (H, W) of one polygon, filled as pycocotools fills it (:func:`polygon_counts`)."""
     return counts_to_mask(polygon_counts(xy, height, width), height, width)
+
+
+def rle_counts(counts: list[int] | str) -> list[int]:
+    """Uncompressed counts of either kind of COCO ``counts`` (a list, or compressed text)."""
+    return string_to_counts(counts) if isinstance(counts, str) else list(counts)

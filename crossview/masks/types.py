@@ -30,9 +30,11 @@ class Shape:
     """One annotation of an image, not decoded.
 
     ``kind`` says what ``data`` holds:
-    - ``"rle"``: uncompressed COCO run lengths (list[int], column-major, first run background)
-      covering exactly height * width pixels;
-    - ``"polygon"``: one polygon, a flat tuple of x, y floats in pixel coordinates (COCO's
+    - ``"rle"``: COCO run lengths (column-major, first run background) covering exactly
+      height * width pixels: uncompressed (list[int]) or compressed (the str pycocotools
+      writes, kept as text until decoded: its counts take ten times the memory);
+      ``crossview.masks.rle.rle_counts`` reads either;
+    - ``"polygon"``: one polygon, a flat sequence of x, y floats in pixel coordinates (COCO's
       convention: (0, 0) is the top-left corner of the top-left pixel);
     - ``"bitmap"``: a bool (h, w) array placed at (``left``, ``top``) in the image (CVAT's and
       Label Studio's brush masks once their own RLE is decoded; small, bounded by the image).
@@ -55,6 +57,9 @@ class LabeledImage:
     shapes: tuple[Shape, ...]
     annotated: bool  # the tool says someone labeled it (a shape, or marked done)
     where: str = ""  # where in the export, for errors: "images[3]", "<image id=4>", "tasks[2]"
+    # Every category the export declares (COCO's "categories", CVAT's labels), in its order, used
+    # or not: the category choice lists them (crossview.masks.render.choose_category).
+    categories: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)

@@ -14,14 +14,18 @@ from typing import BinaryIO, Callable, Sequence
 
 import numpy as np
 
-from crossview.errors import CalibrationError, CrossviewError
+from crossview.errors import CalibrationError, CrossviewError, MaskFormatError
 from crossview.geometry import Camera, ROI
+from crossview.masks.mapping import MASK, Planned, duplicates, plan_export, skip
+from crossview.masks.naming import NamePattern, view_of
+from crossview.masks.png import LABELMAP, decode_mask as decode_mask_file, read_labelmap
+from crossview.masks.readers import detect_format, is_export, read_export
+from crossview.masks.types import ViewMask
 from crossview.names import frame_error, name_error
 
 from crossview.server.store.blobs import StagedBlob
-from crossview.server.services.coco import coco_mask, parse_coco
 from crossview.server.core.domain import ImageEntry, Invalid, Manifest, MaskEntry, NotFound
-from crossview.server.services.images import (check_file_name, decode_image, decode_mask, encode_mask_png, encode_png,
+from crossview.server.services.images import (check_file_name, decode_image, encode_mask_png, encode_png,
                                     mask_header, stored_image, thumbnail_jpeg)
 from crossview.server.services.container import Services
 from crossview.server.store.rigs import KEEP, ManifestChange, ManifestRace
@@ -320,88 +324,123 @@ def delete_frame(services: Services, rig, frame: int) -> Manifest:
 
 
 # ------------------------------------------------------------------------------ masks
-@dataclass(frozen=True)
-class _PlannedMask:
-    """A mask matched to the rig from its PNG header or COCO image; ``decode`` makes its pixels."""
-
-    camera: str
-    frame: int
-    where: str
-    source: str  # png | coco
-    height: int
-    width: int
-    decode: Callable[[], np.ndarray]
-
-
-def _match_mask(base: Manifest, mask: _PlannedMask) -> None:
-    """The mask needs the rig's image of its camera and frame, and that image's size."""
-    _camera_for(base, mask.camera, mask.where)
-    image = base.image(mask.camera, mask.frame)
+def _rig_refusal(base: Manifest, plan: Planned) -> str | None:
+    """Why a planned mask does not fit the rig (it needs the image of its camera and frame, and
+    that image's size), or None."""
+    if base.camera(plan.camera) is None:
+        known = ", ".join(c.name for c in base.cameras[:8]) or "none: upload a calibration first"
+        return f"the rig has no camera {plan.camera!r} (cameras: {known})"
+    image = base.image(plan.camera, plan.frame)
     if image is None:
-        raise Invalid(f"{mask.where}: the rig has no image of camera {mask.camera!r} at frame {mask.frame}; upload "
-                      f"the frame first")
-    if (mask.height, mask.width) != (image.height, image.width):
-        raise Invalid(f"{mask.where}: mask is {mask.width}x{mask.height}, the image of camera {mask.camera!r} frame "
-                      f"{mask.frame} is {image.width}x{image.height}")
+        return f"the rig has no image of camera {plan.camera!r} at frame {plan.frame}; upload the frame first"
+    if (plan.height, plan.width) != (image.height, image.width):
+        return (f"mask is {plan.width}x{plan.height}, the image of camera {plan.camera!r} frame {plan.frame} is "
+                f"{image.width}x{image.height}")
+    return None
 
 
-def _read_mask(upload: Upload, limit: int, what: str) -> np.ndarray:
-    return decode_mask(read_whole(upload.file), limit, what)
+def _png_view(upload: Upload, limit: int, what: str, category: str | None, labels: list) -> ViewMask:
+    data = read_whole(upload.file)
+    mask_header(data, limit, what)
+    return decode_mask_file(data, what, category=category, labels=labels or None)
+
+
+def plan_masks(services: Services, base: Manifest, uploads: Sequence[Upload], cameras: Sequence[str],
+               frames: Sequence[int], options: MaskOptions, strict: bool) -> list[Planned]:
+    """Every mask of the request planned (crossview.masks.mapping) and matched to the rig, from
+    PNG headers and export records alone: nothing is decoded. ``strict``: a record that maps to
+    no view of the rig is refused (a real upload); otherwise it is listed as skipped (a dry run)."""
+    limit = services.settings.max_image_pixels
+    pattern = NamePattern.compile(options.name_pattern, "name_pattern") if options.name_pattern else None
+    plans: list[Planned] = []
+    pngs = []
+    labels: list = []  # a labelmap.txt among the files names the palette PNGs' indices
+    for k, upload in enumerate(uploads):
+        file_name = check_file_name(upload.filename, f"files[{k}]")
+        what = f"files[{k}] ({file_name or 'unnamed'})"
+        head = upload.file.read(HEAD_BYTES)
+        upload.file.seek(0)
+        if file_name.lower() == LABELMAP:
+            labels[:] = read_labelmap(read_whole(upload.file).decode("utf-8", "replace"), what)
+        elif is_export(head):
+            images = read_export(read_whole(upload.file), what, max_pixels=limit,
+                                 max_parse_bytes=services.settings.max_coco_parse_bytes)
+            plans += plan_export(images, what, detect_format(head) or "coco", category=options.category,
+                                 empty_means_no_subject=options.empty_means_no_subject, pattern=pattern,
+                                 strict=strict)
+        else:
+            pngs.append((k, what, file_name, mask_header(head, limit, what), upload))
+    if pngs and pattern is not None and not cameras and not frames:
+        views = [view_of(file_name, what, pattern, field="file name") for _, what, file_name, _, _ in pngs]
+    elif len(cameras) != len(pngs) or len(frames) != len(pngs):
+        raise Invalid(f"camera, frame: give one camera and one frame per PNG mask ({len(pngs)} PNG(s), "
+                      f"{len(cameras)} camera(s), {len(frames)} frame(s)), or a name_pattern that maps their file "
+                      f"names; COCO files name theirs")
+    else:
+        views = list(zip(cameras, frames))
+    for (k, what, _, header, upload), (camera, frame) in zip(pngs, views):
+        plans.append(Planned(what, MASK, camera, frame, header.height, header.width, source="png",
+                             decode=functools.partial(_png_view, upload, limit, what, options.category, labels)))
+    plans = duplicates(plans, strict)
+    for i, plan in enumerate(plans):
+        if plan.verdict == MASK:
+            refusal = _rig_refusal(base, plan)
+            if refusal is not None:
+                plans[i] = skip(plan, refusal, strict)
+    return plans
+
+
+@dataclass(frozen=True)
+class MaskOptions:
+    """How a mask upload is read (docs/service.md "Masks"): the subject's category, whether an
+    image listed without annotations is an empty mask, how file names map to views."""
+
+    category: str | None = None
+    empty_means_no_subject: bool = False
+    name_pattern: str | None = None
 
 
 @retrying_races
 def add_masks(services: Services, rig, uploads: Sequence[Upload], cameras: Sequence[str],
-              frames: Sequence[int]) -> Manifest:
-    """PNG masks (one camera and frame per file) or COCO JSON files (mapped by file_name).
+              frames: Sequence[int], options: MaskOptions = MaskOptions(),
+              dry_run: bool = False) -> Manifest | list[Planned]:
+    """PNG masks (one camera and frame per file) or exports (COCO: mapped by file_name).
 
-    Every mask is matched to its camera, image and size (from its PNG header or its COCO image)
-    before any is decoded; then they are decoded one at a time, each staged as a PNG and
+    Every mask is matched to its camera, image and size (from its PNG header or its export's
+    image) before any is decoded; then they are decoded one at a time, each staged as a PNG and
     dropped, so a request holds one decoded mask whatever it claims (docs/security/memory.md).
+    A dry run answers the plan of every record (its view, or why it is skipped) and stores nothing.
     """
     if not uploads:
         raise Invalid("files: no mask uploaded")
     check_views(cameras, frames)
     base = services.rigs.manifest(rig)
-    limit = services.settings.max_image_pixels
-    planned: list[_PlannedMask] = []
-    pngs = []
-    for k, upload in enumerate(uploads):
-        what = f"files[{k}] ({check_file_name(upload.filename, f'files[{k}]') or 'unnamed'})"
-        head = upload.file.read(HEAD_BYTES)
-        upload.file.seek(0)
-        if head.lstrip()[:1] in (b"{", b"["):
-            for image in parse_coco(read_whole(upload.file), what, limit, services.settings.max_coco_parse_bytes):
-                planned.append(_PlannedMask(image.camera, image.frame, f"{what}: {image.file_name}", "coco",
-                                            image.height, image.width, functools.partial(coco_mask, image)))
-        else:
-            pngs.append((k, what, mask_header(head, limit, what), upload))
-    if len(cameras) != len(pngs) or len(frames) != len(pngs):
-        raise Invalid(f"camera, frame: give one camera and one frame per PNG mask ({len(pngs)} PNG(s), "
-                      f"{len(cameras)} camera(s), {len(frames)} frame(s)); COCO files name theirs")
-    for (k, what, header, upload), camera, frame in zip(pngs, cameras, frames):
-        if frame < 0:
-            raise Invalid(f"frame[{k}]: a frame index is >= 0, got {frame}")
-        planned.append(_PlannedMask(camera, frame, what, "png", header.height, header.width,
-                                    functools.partial(_read_mask, upload, limit, what)))
-    seen = set()
-    for mask in planned:
-        if (mask.camera, mask.frame) in seen:
-            raise Invalid(f"{mask.where}: camera {mask.camera!r} frame {mask.frame} is given twice")
-        seen.add((mask.camera, mask.frame))
-        _match_mask(base, mask)
-    staged: list[StagedBlob] = []
     try:
-        entries = []
-        for mask in planned:
-            pixels = mask.decode()
-            blob = services.blobs.stage_bytes(encode_mask_png(pixels), "image/png")
-            staged.append(blob)
-            entries.append(MaskEntry(mask.camera, mask.frame, blob.sha256, int(pixels.sum()), mask.source))
-            del pixels
-        change = ManifestChange(f"masks: {len(entries)} mask(s)", set_masks=entries)
-        return services.rigs.commit(rig, base.version, change, staged)
-    finally:
-        _discard(staged)
+        plans = plan_masks(services, base, uploads, cameras, frames, options, strict=not dry_run)
+        if dry_run:
+            return plans
+        staged: list[StagedBlob] = []
+        try:
+            entries = []
+            for plan in plans:
+                if plan.verdict != MASK:
+                    continue
+                view = plan.decode()
+                # Ignored pixels are stored as background, never subject, until they are stored.
+                # masks-ignore: store view.ignore here
+                blob = services.blobs.stage_bytes(encode_mask_png(view.subject), "image/png")
+                staged.append(blob)
+                entries.append(MaskEntry(plan.camera, plan.frame, blob.sha256, int(view.subject.sum()), plan.source))
+                del view
+            if not entries:
+                raise Invalid("files: no mask to store (every image is unlabeled; empty_means_no_subject=true "
+                              "stores them as empty masks)")
+            change = ManifestChange(f"masks: {len(entries)} mask(s)", set_masks=entries)
+            return services.rigs.commit(rig, base.version, change, staged)
+        finally:
+            _discard(staged)
+    except MaskFormatError as exc:
+        raise Invalid(str(exc)) from None
 
 
 @retrying_races

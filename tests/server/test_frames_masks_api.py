@@ -221,11 +221,18 @@ def test_coco_masks_map_to_camera_and_frame_by_file_name(api, synth_folder, cali
     assert reply.status_code == 200, reply.text
     masks = api.get(f"/api/rigs/{calibrated}/masks").json()
     assert [(m["camera"], m["frame"], m["source"]) for m in masks] == [(c, 0, "coco") for c in CAMS[:3]]
+    doc = json.loads(_coco(synth_folder, style))
+    polygons = {image["file_name"].split("/")[1]: ann["segmentation"]
+                for image, ann in zip(doc["images"], doc["annotations"])}
     for m in masks:
         expected, stored = _mask(synth_folder, m["camera"], 0), _stored_mask(api, m)
-        if style == "polygons":  # a polygon through the boundary pixels' centers: the same mask, +- its outline
-            assert (stored != expected).sum() <= 0.1 * expected.sum() + 2 * np.sqrt(expected.sum()) * 4
-            assert (stored & expected).sum() >= 0.9 * expected.sum()
+        if style == "polygons":
+            # The contours run through the boundary pixels' indices, which COCO reads as their top-left
+            # corners: the fill is pycocotools' (the reference), pixel for pixel, not the mask traced.
+            from pycocotools import mask as coco_mask
+
+            expected = coco_mask.decode(coco_mask.merge(coco_mask.frPyObjects(polygons[m["camera"]], 48, 64)))
+            np.testing.assert_array_equal(stored, expected.astype(bool))
         else:
             np.testing.assert_array_equal(stored, expected)
 

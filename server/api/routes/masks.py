@@ -1,5 +1,7 @@
-"""Masks: PNG (one camera and frame per file) or COCO JSON (RLE or polygons, as CVAT and Label
-Studio export), each mapped to a camera and frame; a mask's size must be its image's."""
+"""Masks: PNG (one camera and frame per file, or mapped by name_pattern) or COCO JSON (RLE or
+polygons, as cocodataset.org documents it), each mapped to a camera and frame through
+crossview.masks, the library's one mask-format module; a mask's size must be its image's. A dry
+run answers what each file maps to, or why it is skipped, and stores nothing."""
 from __future__ import annotations
 
 from typing import Annotated
@@ -7,24 +9,42 @@ from typing import Annotated
 from fastapi import APIRouter, File, Form, UploadFile
 
 from crossview.server.api.deps import ServicesDep, UserDep
-from crossview.server.services.ingest import Upload, add_masks, delete_mask
+from crossview.server.services.ingest import MaskOptions, Upload, add_masks, delete_mask
 from crossview.server.api.errors import ERRORS
 from crossview.server.api.schemas.bounds import Frame, RigKey
 from crossview.server.api.schemas.names import Name
-from crossview.server.api.schemas.rigs import ManifestChangeRead, MaskRead
+from crossview.server.api.schemas.rigs import ManifestChangeRead, MaskPlanRead, MaskRead
 
 router = APIRouter(prefix="/api/rigs/{rig}", tags=["masks"], responses=ERRORS)
 
 
-@router.post("/masks", response_model=ManifestChangeRead)
+@router.post("/masks", response_model=ManifestChangeRead | list[MaskPlanRead])
 def upload_masks(rig: RigKey, services: ServicesDep, _: UserDep,
-                 files: Annotated[list[UploadFile], File(description="PNG masks (nonzero = subject) and/or COCO "
-                                                         "JSON files whose images are named <camera>/<frame>.<ext>")],
+                 files: Annotated[list[UploadFile], File(description="PNG masks (nonzero = subject; palette PNGs: "
+                                                         "255 is void, the category's index the subject), COCO "
+                                                         "JSON files whose images are named <camera>/<frame>.<ext> "
+                                                         "or <camera>/frame_<frame>.<ext>, and a labelmap.txt "
+                                                         "naming palette indices")],
                  camera: Annotated[list[str], Form(description="the camera of each PNG, in order")] = [],
                  frame: Annotated[list[int], Form(description="the frame of each PNG, in order")] = [],
-                 ) -> ManifestChangeRead:
+                 category: Annotated[str | None, Form(max_length=256, description="the subject's category (COCO "
+                                                      "category name, palette index or label map name); default: "
+                                                      "the only one")] = None,
+                 empty_means_no_subject: Annotated[bool, Form(description="an image listed without annotations "
+                                                              "is an empty mask (default: unlabeled, no mask)")]
+                 = False,
+                 name_pattern: Annotated[str | None, Form(max_length=200, description="maps file names to views, "
+                                                          "e.g. '{camera}/frame_{frame}.png' (everything but the "
+                                                          "placeholders literal)")] = None,
+                 dry_run: Annotated[bool, Form(description="answer what each file maps to, or why it is "
+                                               "skipped; store nothing")] = False,
+                 ) -> ManifestChangeRead | list[MaskPlanRead]:
     uploads = [Upload(f.filename, f.file) for f in files]
-    return ManifestChangeRead.of(add_masks(services, rig, uploads, camera, frame))
+    options = MaskOptions(category, empty_means_no_subject, name_pattern)
+    result = add_masks(services, rig, uploads, camera, frame, options, dry_run=dry_run)
+    if dry_run:
+        return [MaskPlanRead(**plan.report()) for plan in result]
+    return ManifestChangeRead.of(result)
 
 
 @router.get("/masks", response_model=list[MaskRead])

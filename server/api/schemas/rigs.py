@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import math
 from datetime import datetime
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field
 
@@ -122,6 +122,16 @@ class MaskRead(BaseModel):
     def of(cls, mask: MaskEntry) -> "MaskRead":
         return cls(camera=mask.camera, frame=mask.frame, pixels=mask.pixels, source=mask.source,
                    sha256=mask.sha256, url=f"/api/blobs/{mask.sha256}")
+
+
+class MaskPlanRead(BaseModel):
+    """A mask upload's dry run: one file (or one image of an export) and what it maps to."""
+
+    file: str
+    verdict: Literal["mask", "unlabeled", "skipped"]
+    camera: str | None
+    frame: int | None
+    reason: str
 
 
 class ManifestVersionRead(BaseModel):

@@ -1,0 +1,99 @@
+"""Which view of the rig each record of a mask upload is, or why it is skipped.
+
+``crossview import --masks`` and the server's ``POST /api/rigs/{rig}/masks`` plan an upload the
+same way, before anything is decoded or stored: each export's images (crossview.masks.readers)
+and each mask image file get a :class:`Planned` verdict, ``mask`` (its camera and frame, and how
+to decode it), ``unlabeled`` (listed by the export with no annotation: no mask is made, see
+crossview.masks.render) or ``skipped`` (the reason). A dry run lists the plans; a real upload
+refuses any ``skipped`` one, naming it, so nothing is lost silently (``strict``).
+"""
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass, field, replace
+from typing import Callable, Iterable
+
+from crossview.errors import MaskFormatError
+from crossview.masks.naming import NamePattern, view_of
+from crossview.masks.render import choose_category, render
+from crossview.masks.types import LabeledImage, ViewMask
+
+MASK, UNLABELED, SKIPPED = "mask", "unlabeled", "skipped"
+UNLABELED_REASON = "listed with no annotation: unlabeled, no mask made (empty_means_no_subject makes it empty)"
+
+
+@dataclass(frozen=True)
+class Planned:
+    """One record of an upload and what becomes of it."""
+
+    file: str  # as errors and the dry run show it: "files[0] (a.json): cam00/000000.png"
+    verdict: str  # mask | unlabeled | skipped
+    camera: str | None = None
+    frame: int | None = None
+    height: int | None = None
+    width: int | None = None
+    reason: str = ""
+    source: str = ""  # the format it came from: png, coco, ...
+    decode: Callable[[], ViewMask] | None = field(default=None, compare=False, repr=False)
+
+    def report(self) -> dict:
+        """What a dry run shows of it."""
+        return {"file": self.file, "verdict": self.verdict, "camera": self.camera, "frame": self.frame,
+                "reason": self.reason}
+
+
+def skip(plan: Planned, reason: str, strict: bool) -> Planned:
+    """``plan`` skipped for ``reason``; in a real upload (strict) a MaskFormatError instead."""
+    if strict:
+        raise MaskFormatError(f"{plan.file}: {reason}")
+    return replace(plan, verdict=SKIPPED, reason=reason, decode=None)
+
+
+def _decoder(image: LabeledImage, category: str | None, empty: bool) -> ViewMask:
+    view = render(image, category, empty_means_no_subject=empty)
+    assert view is not None  # planned as a mask: labeled, or empty means no subject
+    return view
+
+
+def plan_export(images: list[LabeledImage], what: str, source: str, *, category: str | None = None,
+                empty_means_no_subject: bool = False, pattern: NamePattern | None = None,
+                prefix: str = "", strict: bool = True) -> list[Planned]:
+    """The plans of one export's images. ``prefix`` is put before a file name of one part (an
+    export inside a camera folder names its images ``frame_000012.PNG``)."""
+    chosen = choose_category(images, category, what)
+    plans = []
+    for image in images:
+        shown_as = f"{what}: {image.source}"
+        if not image.annotated and not image.shapes and not empty_means_no_subject:
+            plans.append(Planned(shown_as, UNLABELED, height=image.height, width=image.width,
+                                 reason=UNLABELED_REASON, source=source))
+            continue
+        name = image.source
+        if prefix and "/" not in name.replace("\\", "/"):
+            name = f"{prefix}/{name}"
+        try:
+            camera, frame = view_of(name, f"{what}: {image.where}", pattern)
+        except MaskFormatError as exc:
+            if strict:
+                raise
+            plans.append(Planned(shown_as, SKIPPED, height=image.height, width=image.width,
+                                 reason=str(exc).removeprefix(f"{what}: {image.where}: "), source=source))
+            continue
+        plans.append(Planned(shown_as, MASK, camera, frame, image.height, image.width, source=source,
+                             decode=functools.partial(_decoder, image, chosen, empty_means_no_subject)))
+    return plans
+
+
+def duplicates(plans: Iterable[Planned], strict: bool) -> list[Planned]:
+    """The plans with every second mask of one camera and frame skipped (refused when strict)."""
+    seen: dict[tuple[str, int], str] = {}
+    out = []
+    for plan in plans:
+        if plan.verdict == MASK:
+            key = (plan.camera, plan.frame)
+            if key in seen:
+                plan = skip(plan, f"camera {plan.camera!r} frame {plan.frame} is given twice", strict)
+            else:
+                seen[key] = plan.file
+        out.append(plan)
+    return out
