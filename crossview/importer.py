@@ -1,22 +1,33 @@
 """Make a rig folder from a calibration file and image folders: the library side of ``crossview import``.
 
-:func:`import_rig` does the whole import and :func:`parse_roi` reads ``--roi``. What an import
-reads (the calibration formats, the image and mask layouts, JPEG masks), the undistortion, the
-ROI it picks and the staged output are said once, in the command's help: the docstring of
-crossview/commands/import_rig.py.
+:func:`import_rig` does the whole import, :func:`plan_masks` says what each file of the masks
+folder becomes (the dry run's listing) and :func:`parse_roi` reads ``--roi``. What an import
+reads (the calibration formats, the image and mask layouts, exports, JPEG and palette masks), the
+undistortion, the ROI it picks and the staged output are said once, in the command's help: the
+docstring of crossview/commands/import_rig.py.
 """
 from __future__ import annotations
 
+import functools
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
-from crossview.errors import CrossviewError, RigFormatError
+from crossview.errors import CrossviewError, MaskFormatError, RigFormatError
 from crossview.formats.readers import read_calibration
-from crossview.formats.rig_folder import (IMAGE_SUFFIXES, mask_from_gray, staged_folder, view_path,
-                                          write_image, write_mask, write_rig_json)
+from crossview.formats.rig_folder import IMAGE_SUFFIXES, staged_folder, view_path, write_image, write_mask, write_rig_json
 from crossview.geometry import ROI, Rig
+from crossview.masks.mapping import MASK, SKIPPED, Planned, duplicates, plan_export, skip
+from crossview.masks.naming import NamePattern, view_of
+from crossview.masks.png import LABELMAP, Label, decode_mask, read_labelmap
+from crossview.masks.readers import EXPORT_SUFFIXES, detect_format, read_export
+from crossview.masks.types import ViewMask
 from crossview.names import parse_frame_name
+
+# What parsing one export may take on this machine (the server bounds it by
+# CROSSVIEW_MAX_COCO_PARSE_BYTES; here the file is the user's own).
+LOCAL_MAX_PARSE_BYTES = 8 << 30
 
 
 def _frames_of(folder: Path) -> dict[int, Path]:
@@ -46,13 +57,90 @@ def _image_files(images: Path, camera: str) -> tuple[dict[int, Path], bool]:
     return ({0: photo}, True) if photo is not None else ({}, False)
 
 
-def _mask_files(masks: Path, camera: str, photo: Path | None) -> dict[int, Path]:
-    """``masks/<camera>/<frame>.*``; beside a photo, ``masks/<camera>.*`` or COLMAP's
-    ``masks/<image file name>.png`` as frame 0."""
-    if photo is None:
-        return _frames_of(masks / camera)
-    mask = _single_file(masks, camera, extra=(f"{photo.suffix}.png",))
-    return {0: mask} if mask is not None else {}
+@dataclass(frozen=True)
+class MaskOptions:
+    """How the masks folder is read: the subject's category (a COCO category name, a palette
+    index or a label map name; default the only one), whether an image an export lists without
+    annotations is an empty mask (default: unlabeled, no mask), and a file name pattern."""
+
+    category: str | None = None
+    empty_means_no_subject: bool = False
+    name_pattern: str | None = None
+
+
+def _photo_mask(masks: Path, camera: str, photo: Path) -> Path | None:
+    """Beside a photo, ``masks/<camera>.*`` or COLMAP's ``masks/<image file name>.png``."""
+    return _single_file(masks, camera, extra=(f"{photo.suffix}.png",))
+
+
+def _read_view(path: Path, category: str | None, labels: list[Label] | None) -> ViewMask:
+    return decode_mask(path.read_bytes(), str(path), category=category, labels=labels)
+
+
+def _mask_folder_files(masks: Path) -> list[Path]:
+    """Every file under the masks folder, sorted, hidden files and folders left out."""
+    return sorted(p for p in masks.rglob("*") if p.is_file()
+                  and not any(part.startswith(".") for part in p.relative_to(masks).parts))
+
+
+def plan_masks(masks: str | Path, rig: Rig, photos: dict[str, Path | None], options: MaskOptions = MaskOptions(),
+               strict: bool = True) -> list[Planned]:
+    """What each file of the masks folder becomes, before anything is decoded: a camera's mask
+    at a frame, an export's images (each a mask, or unlabeled), or skipped with the reason.
+    ``strict`` (a real import): a mask file or labeled image that maps to no camera of the
+    calibration is refused, naming it; otherwise it is listed as skipped (the dry run)."""
+    masks = Path(masks)
+    if not masks.is_dir():
+        raise CrossviewError(f"--masks: {masks} is not a folder")
+    pattern = NamePattern.compile(options.name_pattern) if options.name_pattern else None
+    labelmap = next((p for p in masks.iterdir() if p.is_file() and p.name.lower() == LABELMAP), None)
+    labels = read_labelmap(labelmap.read_text(errors="replace"), str(labelmap)) if labelmap else None
+    max_pixels = max(cam.width * cam.height for cam in rig.cameras)
+    # Photo collections (one image per camera) name their masks after the camera or the photo.
+    taken = {}
+    for name, photo in photos.items():
+        path = _photo_mask(masks, name, photo) if photo is not None else None
+        if path is not None:
+            taken[path] = name
+    decode = functools.partial(_read_view, category=options.category, labels=labels)
+    plans: list[Planned] = []
+    for path in _mask_folder_files(masks):
+        rel = path.relative_to(masks).as_posix()
+        suffix = path.suffix.lower()
+        if path == labelmap:
+            continue
+        if path in taken:
+            plans.append(Planned(rel, MASK, taken[path], 0, source="png", decode=functools.partial(decode, path)))
+        elif suffix in EXPORT_SUFFIXES:
+            data = path.read_bytes()
+            images = read_export(data, rel, max_pixels=max_pixels, max_parse_bytes=LOCAL_MAX_PARSE_BYTES)
+            folder = Path(rel).parent.as_posix()
+            plans += plan_export(images, rel, detect_format(data) or "coco", category=options.category,
+                                 empty_means_no_subject=options.empty_means_no_subject, pattern=pattern,
+                                 prefix="" if folder == "." else folder, strict=strict)
+        elif suffix in IMAGE_SUFFIXES:
+            plan = Planned(rel, MASK, source=suffix.lstrip("."), decode=functools.partial(decode, path))
+            try:
+                camera, frame = view_of(rel, rel, pattern, field="file")
+            except MaskFormatError as exc:
+                plans.append(skip(plan, str(exc).removeprefix(f"{rel}: "), strict))
+                continue
+            plans.append(replace(plan, camera=camera, frame=frame))
+        else:
+            plans.append(Planned(rel, SKIPPED, reason=f"not a mask image ({', '.join(IMAGE_SUFFIXES)}) nor an "
+                                                      f"export ({', '.join(EXPORT_SUFFIXES)})"))
+    known = {cam.name: cam for cam in rig.cameras}
+    for i, plan in enumerate(plans):
+        if plan.verdict != MASK:
+            continue
+        cam = known.get(plan.camera)
+        if cam is None:
+            plans[i] = skip(plan, f"camera {plan.camera!r} is not in the calibration (cameras: "
+                                  f"{', '.join(rig.names[:8])}{', ...' if len(rig) > 8 else ''})", strict)
+        elif plan.height is not None and (plan.height, plan.width) != (cam.height, cam.width):
+            plans[i] = skip(plan, f"mask is {plan.width}x{plan.height}, camera {cam.name!r} is calibrated at "
+                                  f"{cam.width}x{cam.height}", strict)
+    return duplicates(plans, strict)
 
 
 def parse_roi(text: str) -> ROI:
@@ -65,14 +153,8 @@ def parse_roi(text: str) -> ROI:
     return ROI(values[:3], values[3:])
 
 
-def import_rig(calibration: str | Path, images: str | Path, out: str | Path, *, masks: str | Path | None = None,
-               format: str = "auto", roi: ROI | None = None, progress=None) -> Path:
-    """Write the rig folder ``out``; returns it. Raises CrossviewError naming what is wrong."""
-    import cv2
-
-    rig = read_calibration(calibration, format=format)
-    images, out = Path(images), Path(out)
-    if out.exists() and any(out.iterdir()):
+def _check_images(rig: Rig, images: Path, out: Path | None) -> tuple[dict[str, dict[int, Path]], dict]:
+    if out is not None and out.exists() and any(out.iterdir()):
         raise CrossviewError(f"--out: {out} exists and is not empty")
     found = {cam.name: _image_files(images, cam.name) for cam in rig.cameras}
     image_files = {name: frames for name, (frames, _) in found.items()}
@@ -82,7 +164,31 @@ def import_rig(calibration: str | Path, images: str | Path, out: str | Path, *, 
         raise RigFormatError(f"--images: no <camera>/<frame>.png|jpg nor <camera>.png|jpg under {images} for "
                              f"any camera of the calibration ({', '.join(rig.names[:5])}"
                              f"{', ...' if len(rig) > 5 else ''})")
-    mask_files = {cam.name: _mask_files(Path(masks), cam.name, photos[cam.name]) for cam in rig.cameras} if masks else {}
+    return image_files, photos
+
+
+def dry_run(calibration: str | Path, images: str | Path, masks: str | Path, *, format: str = "auto",
+            options: MaskOptions = MaskOptions()) -> list[Planned]:
+    """What an import would make of each file of the masks folder; nothing is written."""
+    rig = read_calibration(calibration, format=format)
+    _, photos = _check_images(rig, Path(images), None)
+    return plan_masks(masks, rig, photos, options, strict=False)
+
+
+def import_rig(calibration: str | Path, images: str | Path, out: str | Path, *, masks: str | Path | None = None,
+               format: str = "auto", roi: ROI | None = None, progress=None,
+               options: MaskOptions = MaskOptions()) -> Path:
+    """Write the rig folder ``out``; returns it. Raises CrossviewError naming what is wrong."""
+    import cv2
+
+    rig = read_calibration(calibration, format=format)
+    images, out = Path(images), Path(out)
+    image_files, photos = _check_images(rig, images, out)
+    mask_plans: dict[str, list[Planned]] = {}
+    if masks:
+        for plan in plan_masks(masks, rig, photos, options, strict=True):
+            if plan.verdict == MASK:
+                mask_plans.setdefault(plan.camera, []).append(plan)
 
     with staged_folder(out) as tmp:
         pinhole, hull_views = [], {}
@@ -98,16 +204,17 @@ def import_rig(calibration: str | Path, images: str | Path, out: str | Path, *, 
                                          f"is calibrated at {cam.width}x{cam.height}")
                 rgb, _ = cam.undistort_image(bgr[:, :, ::-1].copy())
                 write_image(view_path(tmp, "images", cam.name, frame, ".png"), rgb)
-            for frame, path in mask_files.get(cam.name, {}).items():
-                m = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-                if m is None:
-                    raise RigFormatError(f"{path}: unreadable mask")
-                if m.shape != (cam.height, cam.width):
-                    raise CrossviewError(f"{path}: mask is {m.shape[1]}x{m.shape[0]}, camera {cam.name!r} "
-                                         f"is calibrated at {cam.width}x{cam.height}")
-                mask = cam.undistort_mask(mask_from_gray(m, path).astype(np.uint8))[0] > 0
-                write_mask(view_path(tmp, "masks", cam.name, frame, ".png"), mask)
-                hull_views.setdefault(frame, []).append((undistorted, mask))
+            for plan in mask_plans.get(cam.name, []):
+                view = plan.decode()
+                if view.subject.shape != (cam.height, cam.width):
+                    raise CrossviewError(f"{Path(masks) / plan.file}: mask is {view.subject.shape[1]}x"
+                                         f"{view.subject.shape[0]}, camera {cam.name!r} is calibrated at "
+                                         f"{cam.width}x{cam.height}")
+                # Ignored pixels are written as background, never subject, until the rig folder keeps them.
+                # masks-ignore: store view.ignore here
+                mask = cam.undistort_mask(view.subject.astype(np.uint8))[0] > 0
+                write_mask(view_path(tmp, "masks", cam.name, plan.frame, ".png"), mask)
+                hull_views.setdefault(plan.frame, []).append((undistorted, mask))
             if progress is not None:
                 progress(i + 1, len(rig))
         if roi is None:

@@ -192,11 +192,12 @@ def test_the_walk_finds_cycles_hidden_in_functions_relative_imports_and_re_expor
 # below it, never above (docs/architecture.md "Layers"). Adding a layer is one entry here.
 SERVER_LAYERS = ("crossview.server.core", "crossview.server.store", "crossview.server.services", "crossview.server.api", "crossview.server.cli")
 
-# What of the library the server may use: geometry, file formats and the data-only modules (specs,
+# What of the library the server may use: geometry, file formats (crossview.masks: the mask
+# formats, issue 22) and the data-only modules (specs,
 # the check, the comparison's label draw, the worker protocol's shapes, the threads per local
 # worker, the names rule). Never the training loop, the model or the losses: the server process
 # stays light and never trains.
-SERVER_MAY_USE = ("crossview.geometry", "crossview.formats", "crossview.errors", "crossview.names",
+SERVER_MAY_USE = ("crossview.geometry", "crossview.formats", "crossview.masks", "crossview.errors", "crossview.names",
                   "crossview.check", "crossview.compare", "crossview.train.spec", "crossview.wire",
                   "crossview.threads")
 

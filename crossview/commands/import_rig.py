@@ -1,16 +1,35 @@
 """Make a rig folder from a calibration file and image folders: ``crossview import``.
 
     crossview import CALIBRATION --images DIR [--masks DIR] --out RIG [--format auto]
-                     [--roi=x0,y0,z0,x1,y1,z1]
+                     [--roi=x0,y0,z0,x1,y1,z1] [--category NAME] [--empty-means-no-subject]
+                     [--name-pattern PATTERN] [--dry-run]
 
 CALIBRATION is any format of docs/calibration-formats.md (detected from its name and content
-unless --format says). Images (and masks) are read from ``DIR/<camera>/<frame>.png|jpg`` where
-<camera> is a camera name of the calibration and <frame> an integer, or, for a photo collection
-as COLMAP lays it out (one image per camera, the camera named by its image's name), from
-``DIR/<camera>.png|jpg`` as frame 0, with masks ``MASKS/<camera>.png|jpg`` or, COLMAP's own
-convention, ``MASKS/<image file name>.png``. JPEG masks are thresholded at mid-grey
-(``crossview.formats.rig_folder.mask_from_gray``). Every image and mask is
-undistorted once, here (docs/architecture.md), so the written rig.json is pinhole. The ROI is --roi when
+unless --format says). Images are read from ``DIR/<camera>/<frame>.png|jpg`` where <camera> is a
+camera name of the calibration and <frame> an integer, or, for a photo collection as COLMAP lays
+it out (one image per camera, the camera named by its image's name), from ``DIR/<camera>.png|jpg``
+as frame 0.
+
+The masks folder (crossview/masks: the one reader the server uses too) may hold, at any depth:
+- mask images ``<camera>/<frame>.png|jpg``, ``<camera>/frame_<frame>.png`` (CVAT's video frame
+  names, any case) under any folders (a task folder: ``task_1/cam00/frame_000012.png``), or named
+  by ``--name-pattern '{camera}/frame_{frame}.png'`` ({camera} a camera name, {frame} digits,
+  everything else literal); beside a photo collection ``<camera>.png|jpg`` or, COLMAP's own
+  convention, ``<image file name>.png``. PNG: nonzero is subject; JPEG: above mid-grey
+  (``crossview.formats.rig_folder.mask_from_gray``); palette PNGs (VOC): 0 background, 255 void
+  (never subject), the subject the class --category names (an index, or a name of the
+  ``labelmap.txt`` beside them; default the only class);
+- COCO JSON exports (cocodataset.org's format: RLE or polygons, filled as pycocotools fills them;
+  CVAT's and Label Studio's "COCO" exports), their images named as the mask images are (an export
+  inside a camera folder may name them ``frame_000012.PNG``). The subject is the category
+  --category names (default the only one; with several, an error lists them); a category named
+  void or ignore is never subject. An image the export lists without annotations is unlabeled
+  (no mask) unless --empty-means-no-subject says such frames are truly empty.
+A mask file or labeled image that maps to no camera of the calibration is refused, naming it;
+--dry-run lists what each file maps to, or why it is skipped, and writes nothing.
+
+Every image and mask is undistorted once, here (docs/architecture.md), so the written rig.json is
+pinhole. The ROI is --roi when
 given, else the bounding box of the visual hull of the masks of the first frame that has masks
 in at least two cameras. Output is written to a temporary folder and renamed at the end, so a
 failed import leaves nothing half-written.
@@ -28,11 +47,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("calibration", help="calibration file or folder (docs/calibration-formats.md)")
     parser.add_argument("--images", required=True,
                         help="folder with <camera>/<frame>.png|jpg, or a photo collection: <camera>.png|jpg")
-    parser.add_argument("--masks", help="folder with <camera>/<frame>.png|jpg masks, or <camera>.png|jpg / "
-                        "<image file name>.png beside a photo collection (PNG: nonzero = subject; "
-                        "JPEG: above 127 = subject)")
+    parser.add_argument("--masks", help="folder with <camera>/<frame>.png|jpg (or frame_<frame>.png) masks under "
+                        "any folders, palette PNGs, COCO JSON exports, or <camera>.png|jpg / <image file name>.png "
+                        "beside a photo collection (PNG: nonzero = subject; JPEG: above 127 = subject)")
     parser.add_argument("--out", required=True, help="rig folder to write (must not exist or be empty)")
     parser.add_argument("--format", default="auto", choices=("auto",) + FORMATS, help="calibration format")
+    parser.add_argument("--category", help="the subject's category: a COCO category name, or a palette PNG's "
+                        "index or labelmap.txt name (default: the only one)")
+    parser.add_argument("--empty-means-no-subject", action="store_true",
+                        help="an image an export lists without annotations is an empty mask (default: unlabeled, "
+                        "no mask made)")
+    parser.add_argument("--name-pattern", help="how mask file names map to views, e.g. '{camera}/frame_{frame}.png' "
+                        "(default: <camera>/<frame>.<ext> or <camera>/frame_<frame>.<ext>)")
+    parser.add_argument("--dry-run", action="store_true",
+                        help="list what each mask file maps to (camera/frame) or why it is skipped; write nothing")
     parser.add_argument("--roi", help="world box x0,y0,z0,x1,y1,z1, written --roi=... when it starts with a minus "
                         "sign (default: estimated from the masks)")
 
@@ -40,12 +68,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from crossview.importer import import_rig, parse_roi
+    from crossview.importer import MaskOptions, dry_run, import_rig, parse_roi
 
     try:
         roi = parse_roi(args.roi) if args.roi else None
     except ValueError as exc:
         raise UsageError(str(exc)) from None
+    options = MaskOptions(args.category, args.empty_means_no_subject, args.name_pattern)
+    if args.dry_run:
+        if not args.masks:
+            raise UsageError("--dry-run: lists what the --masks folder maps to; give --masks")
+        for plan in dry_run(args.calibration, args.images, args.masks, format=args.format, options=options):
+            view = f"{plan.camera}/{plan.frame}" if plan.verdict == "mask" else plan.verdict
+            print(f"{plan.file} -> {view}" + (f" ({plan.reason})" if plan.reason else ""))
+        print("dry run: nothing written")
+        return 0
     # disable=None: no bar when stderr is not a terminal (a log, a pipe).
     with tqdm(unit="camera", desc="import", file=sys.stderr, disable=None) as bar:
         def progress(done: int, total: int) -> None:
@@ -53,6 +90,6 @@ def run(args: argparse.Namespace) -> int:
             bar.update(done - bar.n)
 
         out = import_rig(args.calibration, args.images, args.out, masks=args.masks, format=args.format, roi=roi,
-                         progress=progress)
+                         progress=progress, options=options)
     print(f"wrote {out}")
     return 0
