@@ -10,27 +10,26 @@ camera name of the calibration and <frame> an integer, or, for a photo collectio
 it out (one image per camera, the camera named by its image's name), from ``DIR/<camera>.png|jpg``
 as frame 0.
 
-The masks folder (crossview/masks: the one reader the server uses too) may hold, at any depth:
-- mask images ``<camera>/<frame>.png|jpg``, ``<camera>/frame_<frame>.png`` (CVAT's video frame
-  names, any case) under any folders (a task folder: ``task_1/cam00/frame_000012.png``), or named
-  by ``--name-pattern '{camera}/frame_{frame}.png'`` ({camera} a camera name, {frame} digits,
-  everything else literal); beside a photo collection ``<camera>.png|jpg`` or, COLMAP's own
-  convention, ``<image file name>.png``. PNG: nonzero is subject; JPEG: above mid-grey
-  (``crossview.formats.rig_folder.mask_from_gray``); palette PNGs (VOC): 0 background, 255 void
-  (never subject), the subject the class --category names (an index, or a name of the
-  ``labelmap.txt`` beside them; default the only class);
-- COCO JSON exports (cocodataset.org's format: RLE or polygons, filled as pycocotools fills them;
-  CVAT's and Label Studio's "COCO" exports), their images named as the mask images are (an export
-  inside a camera folder may name them ``frame_000012.PNG``). The subject is the category
-  --category names (default the only one; with several, an error lists them); a category named
-  void or ignore is never subject. An image the export lists without annotations is unlabeled
-  (no mask) unless --empty-means-no-subject says such frames are truly empty.
-A mask file or labeled image that maps to no camera of the calibration is refused, naming it;
---dry-run lists what each file maps to, or why it is skipped, and writes nothing.
+The masks folder (crossview/masks: the one reader the server uses too) may hold, at any depth,
+mask images ``<camera>/<frame>.png|jpg`` or ``<camera>/frame_<frame>.png`` (CVAT's video frame
+names, any case) under any folders (a task folder: ``task_1/cam00/frame_000012.png``), or named
+by ``--name-pattern '{camera}/frame_{frame}.png'`` ({camera} a camera name, {frame} digits,
+everything else literal); beside a photo collection ``<camera>.png|jpg`` or, COLMAP's own
+convention, ``<image file name>.png``. PNG: nonzero is subject; JPEG: above mid-grey
+(``crossview.formats.rig_folder.mask_from_gray``); palette PNGs (VOC): 0 background, 255 void
+(never subject), the subject the class --category names (an index, or a name of the
+``labelmap.txt`` beside them; default the only class). It may hold COCO JSON exports
+(cocodataset.org's format: RLE or polygons, filled as pycocotools fills them; CVAT's and Label
+Studio's "COCO" exports), their images named as the mask images are (an export inside a camera
+folder may name them ``frame_000012.PNG``). The subject is the category --category names
+(default the only one; with several, an error lists them); a category named void or ignore is
+never subject. An image the export lists without annotations is unlabeled (no mask) unless
+--empty-means-no-subject says such frames are truly empty. A mask file or labeled image that
+maps to no camera of the calibration is refused, naming it; --dry-run lists what each file maps
+to, or why it is skipped, and writes nothing.
 
 Every image and mask is undistorted once, here (docs/architecture.md), so the written rig.json is
-pinhole. The ROI is --roi when
-given, else the bounding box of the visual hull of the masks of the first frame that has masks
+pinhole. The ROI is --roi when given, else the bounding box of the visual hull of the masks of the first frame that has masks
 in at least two cameras. Output is written to a temporary folder and renamed at the end, so a
 failed import leaves nothing half-written.
 """

@@ -426,6 +426,9 @@ def add_masks(services: Services, rig, uploads: Sequence[Upload], cameras: Seque
                 if plan.verdict != MASK:
                     continue
                 view = plan.decode()
+                if view.subject.shape != (plan.height, plan.width):  # a decoder that disagrees with the header
+                    raise Invalid(f"{plan.file}: unreadable mask (decoded {view.subject.shape[1]}x"
+                                  f"{view.subject.shape[0]}, its header says {plan.width}x{plan.height})")
                 # Ignored pixels are stored as background, never subject, until they are stored.
                 # masks-ignore: store view.ignore here
                 blob = services.blobs.stage_bytes(encode_mask_png(view.subject), "image/png")
