@@ -8,7 +8,7 @@ import functools
 import os
 import shutil
 import tempfile
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import BinaryIO, Callable, Sequence
 
@@ -370,17 +370,23 @@ def plan_masks(services: Services, base: Manifest, uploads: Sequence[Upload], ca
                                  strict=strict)
         else:
             pngs.append((k, what, file_name, mask_header(head, limit, what), upload))
-    if pngs and pattern is not None and not cameras and not frames:
-        views = [view_of(file_name, what, pattern, field="file name") for _, what, file_name, _, _ in pngs]
-    elif len(cameras) != len(pngs) or len(frames) != len(pngs):
+    by_name = bool(pngs) and pattern is not None and not cameras and not frames
+    if not by_name and (len(cameras) != len(pngs) or len(frames) != len(pngs)):
         raise Invalid(f"camera, frame: give one camera and one frame per PNG mask ({len(pngs)} PNG(s), "
                       f"{len(cameras)} camera(s), {len(frames)} frame(s)), or a name_pattern that maps their file "
                       f"names; COCO files name theirs")
-    else:
-        views = list(zip(cameras, frames))
-    for (k, what, _, header, upload), (camera, frame) in zip(pngs, views):
-        plans.append(Planned(what, MASK, camera, frame, header.height, header.width, source="png",
-                             decode=functools.partial(_png_view, upload, limit, what, options.category, labels)))
+    for i, (k, what, file_name, header, upload) in enumerate(pngs):
+        plan = Planned(what, MASK, height=header.height, width=header.width, source="png",
+                       decode=functools.partial(_png_view, upload, limit, what, options.category, labels))
+        if not by_name:
+            plans.append(replace(plan, camera=cameras[i], frame=frames[i]))
+            continue
+        try:
+            camera, frame = view_of(file_name, what, pattern, field="file name")
+        except MaskFormatError as exc:
+            plans.append(skip(plan, str(exc).removeprefix(f"{what}: "), strict))
+            continue
+        plans.append(replace(plan, camera=camera, frame=frame))
     plans = duplicates(plans, strict)
     for i, plan in enumerate(plans):
         if plan.verdict == MASK:

@@ -99,6 +99,14 @@ def test_palette_pngs_void_border_is_never_subject(api, synth_folder, framed):
 def test_png_file_names_map_by_a_name_pattern(api, synth_folder, framed):
     files = [("files", (f"{c}_frame_{f:06d}.PNG", mask_path(synth_folder, c, f).read_bytes(), "image/png"))
              for c in CAMS for f in (0, 1)]
+    odd = files + [("files", ("cam00-7.png", mask_path(synth_folder, "cam00", 0).read_bytes(), "image/png"))]
+    with unchanged(api.services):
+        dry = _post(api, framed, odd, name_pattern="{camera}_frame_{frame}.png", dry_run="true")
+    assert dry.status_code == 200, dry.text
+    assert [(p["camera"], p["frame"]) for p in dry.json()[:2]] == [("cam00", 0), ("cam00", 1)]
+    assert dry.json()[-1] == {"file": "files[8] (cam00-7.png)", "verdict": "skipped", "camera": None, "frame": None,
+                              "reason": "file name 'cam00-7.png' does not match the name pattern "
+                                        "'{camera}_frame_{frame}.png'"}
     reply = _post(api, framed, files, name_pattern="{camera}_frame_{frame}.png")
     assert reply.status_code == 200, reply.text
     stored = _stored(api, framed)
