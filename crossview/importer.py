@@ -9,17 +9,17 @@ docstring of crossview/commands/import_rig.py.
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from crossview.errors import CrossviewError, MaskFormatError, RigFormatError
+from crossview.errors import CrossviewError, RigFormatError
 from crossview.formats.readers import read_calibration
 from crossview.formats.rig_folder import IMAGE_SUFFIXES, staged_folder, view_path, write_image, write_mask, write_rig_json
 from crossview.geometry import ROI, Rig
-from crossview.masks.mapping import MASK, SKIPPED, Planned, duplicates, plan_export, skip
-from crossview.masks.naming import NamePattern, view_of
+from crossview.masks.mapping import MASK, SKIPPED, Planned, duplicates, plan_export, plan_named, skip
+from crossview.masks.naming import NamePattern
 from crossview.masks.png import LABELMAP, Label, decode_mask, read_labelmap
 from crossview.masks.readers import EXPORT_SUFFIXES, detect_format, read_export
 from crossview.masks.types import ViewMask
@@ -120,12 +120,7 @@ def plan_masks(masks: str | Path, rig: Rig, photos: dict[str, Path | None], opti
                                  prefix="" if folder == "." else folder, strict=strict)
         elif suffix in IMAGE_SUFFIXES:
             plan = Planned(rel, MASK, source=suffix.lstrip("."), decode=functools.partial(decode, path))
-            try:
-                camera, frame = view_of(rel, rel, pattern, field="file")
-            except MaskFormatError as exc:
-                plans.append(skip(plan, str(exc).removeprefix(f"{rel}: "), strict))
-                continue
-            plans.append(replace(plan, camera=camera, frame=frame))
+            plans.append(plan_named(plan, rel, pattern, strict, field="file"))
         else:
             plans.append(Planned(rel, SKIPPED, reason=f"not a mask image ({', '.join(IMAGE_SUFFIXES)}) nor an "
                                                       f"export ({', '.join(EXPORT_SUFFIXES)})"))

@@ -49,6 +49,20 @@ def skip(plan: Planned, reason: str, strict: bool) -> Planned:
     return replace(plan, verdict=SKIPPED, reason=reason, decode=None)
 
 
+def plan_named(plan: Planned, name: str, pattern: NamePattern | None, strict: bool, *, where: str | None = None,
+               field: str = "file_name") -> Planned:
+    """``plan`` at the view its file ``name`` names (crossview.masks.naming), or skipped with why
+    (refused when strict: ``"<where>: <field> '...' ..."``, ``where`` the plan's file by default)."""
+    where = plan.file if where is None else where
+    try:
+        camera, frame = view_of(name, where, pattern, field=field)
+    except MaskFormatError as exc:
+        if strict:
+            raise
+        return replace(plan, verdict=SKIPPED, reason=str(exc).removeprefix(f"{where}: "), decode=None)
+    return replace(plan, camera=camera, frame=frame)
+
+
 def _decoder(image: LabeledImage, category: str | None, empty: bool) -> ViewMask:
     view = render(image, category, empty_means_no_subject=empty)
     assert view is not None  # planned as a mask: labeled, or empty means no subject
@@ -71,16 +85,9 @@ def plan_export(images: list[LabeledImage], what: str, source: str, *, category:
         name = image.source
         if prefix and "/" not in name.replace("\\", "/"):
             name = f"{prefix}/{name}"
-        try:
-            camera, frame = view_of(name, f"{what}: {image.where}", pattern)
-        except MaskFormatError as exc:
-            if strict:
-                raise
-            plans.append(Planned(shown_as, SKIPPED, height=image.height, width=image.width,
-                                 reason=str(exc).removeprefix(f"{what}: {image.where}: "), source=source))
-            continue
-        plans.append(Planned(shown_as, MASK, camera, frame, image.height, image.width, source=source,
-                             decode=functools.partial(_decoder, image, chosen, empty_means_no_subject)))
+        plan = Planned(shown_as, MASK, height=image.height, width=image.width, source=source,
+                       decode=functools.partial(_decoder, image, chosen, empty_means_no_subject))
+        plans.append(plan_named(plan, name, pattern, strict, where=f"{what}: {image.where}"))
     return plans
 
 

@@ -10,14 +10,14 @@ import shutil
 import tempfile
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import BinaryIO, Callable, Sequence
+from typing import BinaryIO, Sequence
 
 import numpy as np
 
 from crossview.errors import CalibrationError, CrossviewError, MaskFormatError
 from crossview.geometry import Camera, ROI
-from crossview.masks.mapping import MASK, Planned, duplicates, plan_export, skip
-from crossview.masks.naming import NamePattern, view_of
+from crossview.masks.mapping import MASK, Planned, duplicates, plan_export, plan_named, skip
+from crossview.masks.naming import NamePattern
 from crossview.masks.png import LABELMAP, decode_mask as decode_mask_file, read_labelmap
 from crossview.masks.readers import detect_format, is_export, read_export
 from crossview.masks.types import ViewMask
@@ -378,15 +378,8 @@ def plan_masks(services: Services, base: Manifest, uploads: Sequence[Upload], ca
     for i, (k, what, file_name, header, upload) in enumerate(pngs):
         plan = Planned(what, MASK, height=header.height, width=header.width, source="png",
                        decode=functools.partial(_png_view, upload, limit, what, options.category, labels))
-        if not by_name:
-            plans.append(replace(plan, camera=cameras[i], frame=frames[i]))
-            continue
-        try:
-            camera, frame = view_of(file_name, what, pattern, field="file name")
-        except MaskFormatError as exc:
-            plans.append(skip(plan, str(exc).removeprefix(f"{what}: "), strict))
-            continue
-        plans.append(replace(plan, camera=camera, frame=frame))
+        plans.append(plan_named(plan, file_name, pattern, strict, field="file name") if by_name
+                     else replace(plan, camera=cameras[i], frame=frames[i]))
     plans = duplicates(plans, strict)
     for i, plan in enumerate(plans):
         if plan.verdict == MASK:
