@@ -6,7 +6,7 @@ Every view is an image (``id``, ``file_name`` as the labeling tool knows it, ``w
 annotation (``iscrowd`` 0, ``area`` its pixel count, ``bbox`` its pixel box):
 
 - ``rle``: the compressed RLE pycocotools writes (``{"size": [H, W], "counts": str}``,
-  crossview.formats.coco_rle: tests hold it equal to pycocotools' ``encode``), so it decodes
+  crossview.masks.rle: tests hold it equal to pycocotools' ``encode``), so it decodes
   back bit for bit;
 - ``polygons``: the mask's pixel-edge polygons, holes kept by zero-width cuts
   (:mod:`crossview.masks.polygons`, its measured tolerance: 0 pixels through pycocotools).
@@ -23,7 +23,7 @@ from typing import Iterable
 
 import numpy as np
 
-from crossview.formats import coco_rle
+from crossview.masks import rle as coco_rle
 from crossview.masks import bounds
 
 

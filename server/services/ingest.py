@@ -9,19 +9,22 @@ import functools
 import os
 import shutil
 import tempfile
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import BinaryIO, Callable, Sequence
+from typing import BinaryIO, Sequence
 
 import numpy as np
 
-from crossview.errors import CalibrationError, CrossviewError
+from crossview.errors import CalibrationError, CrossviewError, MaskFormatError
 from crossview.geometry import Camera, ROI
+from crossview.masks.mapping import MASK, Planned, duplicates, plan_export, plan_named, skip
+from crossview.masks.naming import NamePattern
+from crossview.masks.png import LABELMAP, decode_mask as decode_mask_file, read_labelmap
+from crossview.masks.readers import detect_format, is_export, read_export
 from crossview.masks.types import ViewMask
 from crossview.names import frame_error, name_error
 
 from crossview.server.store.blobs import StagedBlob
-from crossview.server.services.coco import coco_mask, parse_coco
 from crossview.server.core.domain import ImageEntry, Invalid, Manifest, MaskEntry, NotFound
 from crossview.server.services.images import (check_file_name, decode_image, decode_mask, encode_mask_png, encode_png,
                                     mask_header, stored_image, thumbnail_jpeg)
@@ -322,33 +325,79 @@ def delete_frame(services: Services, rig, frame: int) -> Manifest:
 
 
 # ------------------------------------------------------------------------------ masks
-@dataclass(frozen=True)
-class _PlannedMask:
-    """A mask matched to the rig from its PNG header or COCO image; ``decode`` makes its pixels."""
-
-    camera: str
-    frame: int
-    where: str
-    source: str  # png | coco
-    height: int
-    width: int
-    decode: Callable[[], np.ndarray]
-
-
-def _match_mask(base: Manifest, mask: _PlannedMask) -> None:
-    """The mask needs the rig's image of its camera and frame, and that image's size."""
-    _camera_for(base, mask.camera, mask.where)
-    image = base.image(mask.camera, mask.frame)
+def _rig_refusal(base: Manifest, plan: Planned) -> str | None:
+    """Why a planned mask does not fit the rig (it needs the image of its camera and frame, and
+    that image's size), or None."""
+    if base.camera(plan.camera) is None:
+        known = ", ".join(c.name for c in base.cameras[:8]) or "none: upload a calibration first"
+        return f"the rig has no camera {plan.camera!r} (cameras: {known})"
+    image = base.image(plan.camera, plan.frame)
     if image is None:
-        raise Invalid(f"{mask.where}: the rig has no image of camera {mask.camera!r} at frame {mask.frame}; upload "
-                      f"the frame first")
-    if (mask.height, mask.width) != (image.height, image.width):
-        raise Invalid(f"{mask.where}: mask is {mask.width}x{mask.height}, the image of camera {mask.camera!r} frame "
-                      f"{mask.frame} is {image.width}x{image.height}")
+        return f"the rig has no image of camera {plan.camera!r} at frame {plan.frame}; upload the frame first"
+    if (plan.height, plan.width) != (image.height, image.width):
+        return (f"mask is {plan.width}x{plan.height}, the image of camera {plan.camera!r} frame {plan.frame} is "
+                f"{image.width}x{image.height}")
+    return None
 
 
-def _read_mask(upload: Upload, limit: int, what: str) -> np.ndarray:
-    return decode_mask(read_whole(upload.file), limit, what)
+def _png_view(upload: Upload, limit: int, what: str, category: str | None, labels: list) -> ViewMask:
+    data = read_whole(upload.file)
+    mask_header(data, limit, what)
+    return decode_mask_file(data, what, category=category, labels=labels or None)
+
+
+def plan_masks(services: Services, base: Manifest, uploads: Sequence[Upload], cameras: Sequence[str],
+               frames: Sequence[int], options: MaskOptions, strict: bool) -> list[Planned]:
+    """Every mask of the request planned (crossview.masks.mapping) and matched to the rig, from
+    PNG headers and export records alone: nothing is decoded. ``strict``: a record that maps to
+    no view of the rig is refused (a real upload); otherwise it is listed as skipped (a dry run)."""
+    limit = services.settings.max_image_pixels
+    pattern = NamePattern.compile(options.name_pattern, "name_pattern") if options.name_pattern else None
+    plans: list[Planned] = []
+    pngs = []
+    labels: list = []  # a labelmap.txt among the files names the palette PNGs' indices
+    for k, upload in enumerate(uploads):
+        file_name = check_file_name(upload.filename, f"files[{k}]")
+        what = f"files[{k}] ({file_name or 'unnamed'})"
+        head = upload.file.read(HEAD_BYTES)
+        upload.file.seek(0)
+        if file_name.lower() == LABELMAP:
+            labels[:] = read_labelmap(read_whole(upload.file).decode("utf-8", "replace"), what)
+        elif is_export(head):
+            images = read_export(read_whole(upload.file), what, max_pixels=limit,
+                                 max_parse_bytes=services.settings.max_coco_parse_bytes)
+            plans += plan_export(images, what, detect_format(head) or "coco", category=options.category,
+                                 empty_means_no_subject=options.empty_means_no_subject, pattern=pattern,
+                                 strict=strict)
+        else:
+            pngs.append((k, what, file_name, mask_header(head, limit, what), upload))
+    by_name = bool(pngs) and pattern is not None and not cameras and not frames
+    if not by_name and (len(cameras) != len(pngs) or len(frames) != len(pngs)):
+        raise Invalid(f"camera, frame: give one camera and one frame per PNG mask ({len(pngs)} PNG(s), "
+                      f"{len(cameras)} camera(s), {len(frames)} frame(s)), or a name_pattern that maps their file "
+                      f"names; COCO files name theirs")
+    for i, (k, what, file_name, header, upload) in enumerate(pngs):
+        plan = Planned(what, MASK, height=header.height, width=header.width, source="png",
+                       decode=functools.partial(_png_view, upload, limit, what, options.category, labels))
+        plans.append(plan_named(plan, file_name, pattern, strict, field="file name") if by_name
+                     else replace(plan, camera=cameras[i], frame=frames[i]))
+    plans = duplicates(plans, strict)
+    for i, plan in enumerate(plans):
+        if plan.verdict == MASK:
+            refusal = _rig_refusal(base, plan)
+            if refusal is not None:
+                plans[i] = skip(plan, refusal, strict)
+    return plans
+
+
+@dataclass(frozen=True)
+class MaskOptions:
+    """How a mask upload is read (docs/service.md "Masks"): the subject's category, whether an
+    image listed without annotations is an empty mask, how file names map to views."""
+
+    category: str | None = None
+    empty_means_no_subject: bool = False
+    name_pattern: str | None = None
 
 
 def stage_mask_pixels(services: Services, pixels: np.ndarray, staged: list[StagedBlob]) -> tuple[str, int]:
@@ -388,93 +437,116 @@ def check_mask_kinds(kinds: Sequence[str], count: int) -> list[str]:
 
 @retrying_races
 def add_masks(services: Services, rig, uploads: Sequence[Upload], cameras: Sequence[str],
-              frames: Sequence[int], kinds: Sequence[str] = ()) -> Manifest:
-    """PNG masks (one camera and frame per file) or COCO JSON files (mapped by file_name), and
-    PNG ignore masks (``kind`` ``ignore``: nonzero = ignored, docs/service.md "Ignored pixels").
+              frames: Sequence[int], kinds: Sequence[str] = (), options: MaskOptions = MaskOptions(),
+              dry_run: bool = False) -> Manifest | list[Planned]:
+    """PNG masks (one camera and frame per file, or mapped by ``name_pattern``), exports (COCO:
+    mapped by file_name), and PNG ignore masks (``kind`` ``ignore``: nonzero = ignored,
+    docs/service.md "Ignored pixels").
 
-    A mask replaces the view's mask with its ignore mask (the one of this request, or none); an
-    ignore mask without its mask in the request replaces the ignore mask of the view's stored
-    mask (one that ignores nothing removes it), and needs that mask. Every file is matched to its
-    camera, image and size (from its PNG header or its COCO image) before any is decoded; then
-    they are decoded one at a time, each staged as a PNG and dropped, so a request holds one
-    decoded mask whatever it claims (docs/security/memory.md).
+    Every mask is matched to its camera, image and size (from its PNG header or its export's
+    image) before any is decoded; then they are decoded one at a time, each staged as a PNG and
+    dropped, so a request holds one decoded mask whatever it claims (docs/security/memory.md).
+    A dry run answers the plan of every record (its view, or why it is skipped) and stores nothing.
+
+    A mask replaces the view's mask with its ignore mask (the one of this request, the void of
+    its own file, or none); an ignore mask without its mask in the request replaces the ignore
+    mask of the view's stored mask (one that ignores nothing removes it), and needs that mask.
     """
     if not uploads:
         raise Invalid("files: no mask uploaded")
     check_views(cameras, frames)
     kinds = check_mask_kinds(kinds, len(uploads))
     base = services.rigs.manifest(rig)
-    limit = services.settings.max_image_pixels
-    planned: list[_PlannedMask] = []
-    pngs = []
-    for k, upload in enumerate(uploads):
+    try:
+        mask_uploads, mask_cameras, mask_frames, ignores = _split_ignores(uploads, cameras, frames, kinds,
+                                                                          services.settings.max_image_pixels)
+        plans = plan_masks(services, base, mask_uploads, mask_cameras, mask_frames, options, strict=not dry_run)
+        if dry_run:
+            return plans
+        seen = {(plan.camera, plan.frame) for plan in plans if plan.verdict == MASK}
+        limit = services.settings.max_image_pixels
+        ignored = set()
+        for what, camera, frame, header, _ in ignores:
+            if (camera, frame) in ignored:
+                raise Invalid(f"{what}: an ignore mask of camera {camera!r} frame {frame} is given twice")
+            ignored.add((camera, frame))
+            refusal = _rig_refusal(base, Planned(what, MASK, camera=camera, frame=frame, height=header.height,
+                                                 width=header.width, source="png"))
+            if refusal is not None:
+                raise Invalid(f"{what}: {refusal}")
+            if (camera, frame) not in seen and base.mask(camera, frame) is None:
+                raise Invalid(f"{what}: an ignore mask needs its view's mask: the rig has no mask of camera "
+                              f"{camera!r} at frame {frame} and this request gives none")
+        staged: list[StagedBlob] = []
+        try:
+            ignore_of: dict[tuple[str, int], tuple[str | None, int | None]] = {}
+            for what, camera, frame, _, upload in ignores:
+                pixels = decode_mask(read_whole(upload.file), limit, what)
+                # One that ignores nothing: every pixel counts, no blob.
+                ignore_of[(camera, frame)] = stage_mask_pixels(services, pixels, staged) if pixels.any() \
+                    else (None, None)
+                del pixels
+            entries = []
+            for plan in plans:
+                if plan.verdict != MASK:
+                    continue
+                view = plan.decode()
+                if view.subject.shape != (plan.height, plan.width):  # a decoder that disagrees with the header
+                    raise Invalid(f"{plan.file}: unreadable mask (decoded {view.subject.shape[1]}x"
+                                  f"{view.subject.shape[0]}, its header says {plan.width}x{plan.height})")
+                key = (plan.camera, plan.frame)
+                if key in ignore_of:  # this request's ignore mask of the view is the one it keeps
+                    entry = stage_view_mask(services, plan.camera, plan.frame, plan.source, ViewMask(view.subject),
+                                            staged)
+                    entry = dataclasses.replace(entry, ignore_sha256=ignore_of[key][0], ignore_pixels=ignore_of[key][1])
+                else:  # the void of its own file (a palette PNG's 255, a void category), or none
+                    entry = stage_view_mask(services, plan.camera, plan.frame, plan.source, view, staged)
+                entries.append(entry)
+                del view
+            for key in sorted(set(ignore_of) - seen):  # ignore masks of stored masks
+                sha256, count = ignore_of[key]
+                entries.append(dataclasses.replace(base.mask(*key), ignore_sha256=sha256, ignore_pixels=count))
+            if not entries:
+                raise Invalid("files: no mask to store (every image is unlabeled; empty_means_no_subject=true "
+                              "stores them as empty masks)")
+            masks = sum(plan.verdict == MASK for plan in plans)
+            description = f"masks: {masks} mask(s)" + (f", {len(ignores)} ignore mask(s)" if ignores else "")
+            change = ManifestChange(description, set_masks=entries)
+            return services.rigs.commit(rig, base.version, change, staged)
+        finally:
+            _discard(staged)
+    except MaskFormatError as exc:
+        raise Invalid(str(exc)) from None
+
+
+def _split_ignores(uploads: Sequence[Upload], cameras: Sequence[str], frames: Sequence[int],
+                   kinds: Sequence[str], limit: int) -> tuple[list[Upload], list[str], list[int], list[tuple]]:
+    """The request's masks (uploads with the cameras and frames of their PNGs, in order) apart from
+    its ignore PNGs ((what, camera, frame, header, upload) each). ``camera``/``frame`` are given
+    per PNG, ignore PNGs included, in file order."""
+    if "ignore" not in kinds:
+        return list(uploads), list(cameras), list(frames), []
+    masks, mask_cameras, mask_frames, ignores, png = [], [], [], [], 0
+    for k, (upload, kind) in enumerate(zip(uploads, kinds)):
         what = f"files[{k}] ({check_file_name(upload.filename, f'files[{k}]') or 'unnamed'})"
         head = upload.file.read(HEAD_BYTES)
         upload.file.seek(0)
-        if head.lstrip()[:1] in (b"{", b"["):
-            if kinds[k] != "mask":
-                raise Invalid(f"kind[{k}]: {what} is COCO JSON; an ignore mask is a PNG of one camera and frame")
-            for image in parse_coco(read_whole(upload.file), what, limit, services.settings.max_coco_parse_bytes):
-                planned.append(_PlannedMask(image.camera, image.frame, f"{what}: {image.file_name}", "coco",
-                                            image.height, image.width, functools.partial(coco_mask, image)))
+        export = is_export(head)
+        if not export and png >= min(len(cameras), len(frames)):
+            raise Invalid(f"camera, frame: give one camera and one frame per PNG (ignore masks included) when a "
+                          f"kind is 'ignore' ({what} has none)")
+        if kind == "ignore":
+            if export:
+                raise Invalid(f"kind[{k}]: {what} is a labeling tool's export; an ignore mask is a PNG of one "
+                              f"camera and frame")
+            ignores.append((what, cameras[png], frames[png], mask_header(head, limit, what), upload))
         else:
-            pngs.append((k, what, mask_header(head, limit, what), upload))
-    if len(cameras) != len(pngs) or len(frames) != len(pngs):
-        raise Invalid(f"camera, frame: give one camera and one frame per PNG mask ({len(pngs)} PNG(s), "
-                      f"{len(cameras)} camera(s), {len(frames)} frame(s)); COCO files name theirs")
-    ignores: list[_PlannedMask] = []
-    for (k, what, header, upload), camera, frame in zip(pngs, cameras, frames):
-        if frame < 0:
-            raise Invalid(f"frame[{k}]: a frame index is >= 0, got {frame}")
-        (ignores if kinds[k] == "ignore" else planned).append(
-            _PlannedMask(camera, frame, what, "png", header.height, header.width,
-                         functools.partial(_read_mask, upload, limit, what)))
-    seen = set()
-    for mask in planned:
-        if (mask.camera, mask.frame) in seen:
-            raise Invalid(f"{mask.where}: camera {mask.camera!r} frame {mask.frame} is given twice")
-        seen.add((mask.camera, mask.frame))
-        _match_mask(base, mask)
-    ignored = set()
-    for ignore in ignores:
-        key = (ignore.camera, ignore.frame)
-        if key in ignored:
-            raise Invalid(f"{ignore.where}: an ignore mask of camera {ignore.camera!r} frame {ignore.frame} is given "
-                          f"twice")
-        ignored.add(key)
-        _match_mask(base, ignore)
-        if key not in seen and base.mask(*key) is None:
-            raise Invalid(f"{ignore.where}: an ignore mask needs its view's mask: the rig has no mask of camera "
-                          f"{ignore.camera!r} at frame {ignore.frame} and this request gives none")
-    staged: list[StagedBlob] = []
-    try:
-        ignore_of: dict[tuple[str, int], tuple[str | None, int | None]] = {}
-        for ignore in ignores:
-            pixels = ignore.decode()
-            # One that ignores nothing: every pixel counts, no blob.
-            ignore_of[(ignore.camera, ignore.frame)] = stage_mask_pixels(services, pixels, staged) \
-                if pixels.any() else (None, None)
-            del pixels
-        entries = []
-        for mask in planned:
-            decoded = mask.decode()  # a subject map, or a reader's ViewMask with its own ignored pixels
-            view = decoded if isinstance(decoded, ViewMask) else ViewMask(decoded)
-            key = (mask.camera, mask.frame)
-            if key in ignore_of:  # this request's ignore mask of the view is the one it keeps
-                entry = stage_view_mask(services, mask.camera, mask.frame, mask.source, ViewMask(view.subject), staged)
-                entry = dataclasses.replace(entry, ignore_sha256=ignore_of[key][0], ignore_pixels=ignore_of[key][1])
-            else:
-                entry = stage_view_mask(services, mask.camera, mask.frame, mask.source, view, staged)
-            entries.append(entry)
-            del decoded, view
-        for key in sorted(ignored - seen):  # ignore masks of stored masks
-            sha256, count = ignore_of[key]
-            entries.append(dataclasses.replace(base.mask(*key), ignore_sha256=sha256, ignore_pixels=count))
-        description = f"masks: {len(planned)} mask(s)" + (f", {len(ignores)} ignore mask(s)" if ignores else "")
-        change = ManifestChange(description, set_masks=entries)
-        return services.rigs.commit(rig, base.version, change, staged)
-    finally:
-        _discard(staged)
+            masks.append(upload)
+            if not export:
+                mask_cameras.append(cameras[png])
+                mask_frames.append(frames[png])
+        png += 0 if export else 1
+    return masks, mask_cameras, mask_frames, ignores
 
 
 @retrying_races
