@@ -16,7 +16,8 @@ import numpy as np
 
 from crossview.errors import CrossviewError, RigFormatError
 from crossview.formats.readers import read_calibration
-from crossview.formats.rig_folder import IMAGE_SUFFIXES, staged_folder, view_path, write_image, write_mask, write_rig_json
+from crossview.formats.rig_folder import (IMAGE_SUFFIXES, staged_folder, view_path, write_image, write_rig_json,
+                                          write_view_mask)
 from crossview.geometry import ROI, Rig
 from crossview.masks.mapping import MASK, SKIPPED, Planned, duplicates, plan_export, plan_named, skip
 from crossview.masks.naming import NamePattern
@@ -205,11 +206,13 @@ def import_rig(calibration: str | Path, images: str | Path, out: str | Path, *, 
                     raise CrossviewError(f"{Path(masks) / plan.file}: mask is {view.subject.shape[1]}x"
                                          f"{view.subject.shape[0]}, camera {cam.name!r} is calibrated at "
                                          f"{cam.width}x{cam.height}")
-                # Ignored pixels are written as background, never subject, until the rig folder keeps them.
-                # masks-ignore: store view.ignore here
                 mask = cam.undistort_mask(view.subject.astype(np.uint8))[0] > 0
-                write_mask(view_path(tmp, "masks", cam.name, plan.frame, ".png"), mask)
-                hull_views.setdefault(plan.frame, []).append((undistorted, mask))
+                ignore = None if view.ignore is None else cam.undistort_mask(view.ignore.astype(np.uint8))[0] > 0
+                # The subject as masks/<camera>/<frame>.png, its void (a palette PNG's 255, a void
+                # category) as <frame>.ignore.png beside it (docs/training.md "Ignored pixels").
+                write_view_mask(tmp, cam.name, plan.frame, ViewMask(mask, ignore))
+                # An ignored pixel may be subject: the ROI's hull keeps it (as load_rig_data's does).
+                hull_views.setdefault(plan.frame, []).append((undistorted, mask if ignore is None else mask | ignore))
             if progress is not None:
                 progress(i + 1, len(rig))
         if roi is None:
