@@ -2,7 +2,8 @@
 to the end and uploads its predictions; ``GET /api/runs/{id}/predictions?format=`` in every
 format reads back through crossview's readers to the stored masks (bit for bit, polygons within
 crossview/masks/polygons.py's tolerance: 0 pixels through pycocotools), the same bytes as
-``crossview export`` of the downloaded zip; today's default and ``coco`` answers are unchanged;
+``crossview export`` of the downloaded zip, and each uploaded back to the rig
+(``POST /api/rigs/{rig}/masks``) stores exactly the predicted masks; today's default and ``coco`` answers are unchanged;
 a bad ``format`` or option is a 422 naming it."""
 from __future__ import annotations
 
@@ -21,6 +22,18 @@ from tests.crossview.masks.shapes import rendered
 from tests.crossview.masks.test_export import coco_masks
 from tests.server.rigdata import loaded_rig
 from tests.worker.service import queue_runs, wait_until_final
+
+def stored_masks(api, rig) -> dict:
+    """(camera, frame) -> the rig's stored mask, read back through the API."""
+    import cv2
+    import numpy as np
+
+    out = {}
+    for entry in api.get(f"/api/rigs/{rig}/masks").json():
+        png = api.get(entry["url"]).content
+        out[(entry["camera"], entry["frame"])] = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_GRAYSCALE) > 0
+    return out
+
 
 LIMITS = dict(max_pixels=1 << 20, max_parse_bytes=1 << 24)
 SPEC = {"iterations": 2, "eval_interval": 2, "log_interval": 2, "checkpoint_interval": 2, "record_views": 1}
@@ -63,6 +76,18 @@ def test_a_finished_runs_predictions_go_out_in_every_format_and_read_back(api, s
             for image in images:
                 assert image.annotated is bool(names[image.source].any())
                 assert not image.annotated or (rendered(image, "monkey") == names[image.source]).all()
+        # and back in: the file uploaded to the rig as its labeling tool would send it after a
+        # correction round stores exactly the predicted masks (a view predicted empty stays unlabeled)
+        before = stored_masks(api, rig["id"])
+        name = {"cvat": "annotations.xml", "labelstudio": "project.json"}.get(fmt, "instances_default.json")
+        back = api.post(f"/api/rigs/{rig['id']}/masks", files=[("files", (name, reply.content))],
+                        data={"category": "monkey", "name_pattern": pattern})
+        assert back.status_code == 200, (fmt, back.text)
+        after = stored_masks(api, rig["id"])
+        for view, mask in truth.items():
+            expected = mask if mask.any() else before.get(view)
+            assert (after.get(view) is None) is (expected is None), (fmt, view)
+            assert expected is None or (after[view] == expected).all(), (fmt, view, int((after[view] != expected).sum()))
         # the same bytes offline, from the downloaded zip
         out = tmp_path / f"offline.{fmt}"
         done = subprocess.run([sys.executable, "-m", "crossview", "export", str(tmp_path / "predictions.zip"),
