@@ -153,7 +153,7 @@ def check_rig(cameras: Sequence[Camera], masks: Mapping[str, np.ndarray], roi, *
               threshold: float = DEFAULT_THRESHOLD, find_culprits: bool = True,
               views: Sequence[str] | None = None, progress: Callable[[str], None] | None = None,
               robust: int | str = 0, in_image: Mapping[str, np.ndarray] | None = None,
-              budget: int | None = None) -> list[ViewCheck]:
+              budget: int | None = None, threads: int | None = None) -> list[ViewCheck]:
     """Check every camera that has a mask against the hull of all the other masked cameras.
 
     cameras: pinhole cameras, all of one size W x H (resize first, e.g. with
@@ -171,54 +171,117 @@ def check_rig(cameras: Sequence[Camera], masks: Mapping[str, np.ndarray], roi, *
         reaching past their image (``crossview.geometry.roi.crop_in_image``). Padding is no
         evidence (docs/architecture.md): as a source it carves nothing, as a target it is not counted.
         Default: every pixel is image.
+    threads: targets checked at once (default ``torch.get_num_threads()``, the cores unless
+        OMP_NUM_THREADS says otherwise); the results and the progress messages do not depend on it.
     Returns one :class:`ViewCheck` per checked camera, in ``cameras`` order.
+
+    How (crossview/check_search.py): each view's table is built once; per target one search of
+    the hull's plan gives the hull and every source's "leave it out" pixels (the culprit), where
+    the culprit once cost a transfer per source.
     """
-    import numpy as np
-    import torch
-
-    from crossview.geometry.hull import binary_hull
-    from crossview.geometry.transfer import leave_out_sources
-
     check_robust_rule(robust)
     if method not in METHODS:
         raise ValueError(f"method: expected one of {METHODS}, got {method!r}")
     if not 0.0 <= threshold <= 1.0:
         raise ValueError(f"threshold: expected a share in [0, 1], got {threshold}")
-    masked, maps = source_maps(cameras, masks, in_image)
+    views_ = _Views(cameras, masks, in_image, roi, method, tolerance_px)
     say = progress or (lambda _msg: None)
     if views is not None:
-        unknown = sorted(set(views) - set(maps))
+        unknown = sorted(set(views) - set(views_.maps))
         if unknown:
             raise ValueError(f"views: no masked camera named {unknown}")
     flagged: tuple[str, ...] = ()
     if robust == VIEWS_RULE:
-        flagged = flag_views(masked, masks, roi, method=method, tolerance_px=tolerance_px, threshold=threshold,
-                             budget=budget, in_image=in_image, progress=say)
+        flagged = _flag_rounds(views_, threshold, budget, say, threads)
         say(f"per-view rule: left out as sources: {', '.join(flagged) or 'none'}")
         robust = 0
-    targets = [c for c in masked if views is None or c.name in views]
-    results = []
-    for k, target in enumerate(targets):
-        sources = [c for c in masked if c.name != target.name]
-        stack = leave_out_sources(torch.from_numpy(np.stack([maps[c.name] for c in sources])),
-                                  [c.name in flagged for c in sources])
-        hull = binary_hull(target, sources, stack, roi, method=method, tolerance_px=tolerance_px,
-                           robust=robust).numpy()
-        valid = None if in_image is None else in_image.get(target.name)
-        mask = np.asarray(masks[target.name]).astype(bool)
-        cover, excess = cover_and_excess(mask, hull, valid)
-        if valid is not None:
-            mask = mask & np.asarray(valid, dtype=bool)
+    targets = [c for c in views_.masked if views is None or c.name in views]
+
+    def check_one(target: Camera) -> ViewCheck:
+        import torch
+
+        from crossview.check_search import hull_and_sole, plan_of
+
+        sources = [c for c in views_.masked if c.name != target.name]
+        core = views_.core[target.name]
+        plan = plan_of(method, target, sources, roi, torch.float32)  # binary_hull's: bool maps as float32
+        hull, sole = hull_and_sole(views_.tables, plan, target, sources, left_out=[c.name in flagged for c in sources],
+                                   robust=robust, sole_pixels=core if find_culprits else None)
+        valid = views_.valid[target.name]
+        cover, excess = cover_and_excess(views_.mask[target.name], hull, valid)
         passed = not math.isnan(cover) and cover >= threshold
         culprit = best_cover = None
         if find_culprits and not passed and not math.isnan(cover):
-            culprit, best_cover = find_culprit(target, sources, stack, mask, roi, method, tolerance_px, robust,
-                                               valid)
-        results.append(ViewCheck(target.name, int(mask.sum()), cover, excess, passed, culprit, best_cover,
-                                 target.name in flagged))
-        say(f"[{k + 1}/{len(targets)}] {target.name}: cover {cover:.4f}"
-            + (f", culprit {culprit}" if culprit else ""))
+            culprit, best_cover = _culprit(sources, hull, sole, views_.mask_in_image[target.name], valid)
+        return ViewCheck(target.name, int(views_.mask_in_image[target.name].sum()), cover, excess, passed, culprit,
+                         best_cover, target.name in flagged)
+
+    results = []
+    for k, result in enumerate(in_order(check_one, targets, threads)):
+        results.append(result)
+        say(f"[{k + 1}/{len(targets)}] {result.camera}: cover {result.cover:.4f}"
+            + (f", culprit {result.culprit}" if result.culprit else ""))
     return results
+
+
+def in_order(work: Callable, items: Sequence, threads: int | None) -> Iterable:
+    """``work(item)`` for each item, yielded in order, ``threads`` at a time (default: torch's).
+
+    The check's searches (numba, nogil) and plans (torch) release the GIL, so two targets run on
+    two cores; each result is the same as in one thread (targets share only read-only tables).
+    """
+    import torch
+
+    threads = torch.get_num_threads() if threads is None else threads
+    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+        raise ValueError(f"threads: expected a number >= 1, got {threads!r}")
+    if threads == 1 or len(items) < 2:
+        for item in items:
+            yield work(item)
+        return
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=min(threads, len(items)), thread_name_prefix="crossview-check") as pool:
+        yield from pool.map(work, items)
+
+
+class _Views:
+    """What the check reads of each masked view, computed once for all targets and rounds: its
+    source map and table (:class:`crossview.check_search.CarveTables`), its mask, where it is
+    image, and its core (the mask inside the image eroded by one pixel: what the cover reads)."""
+
+    def __init__(self, cameras, masks, in_image, roi, method, tolerance_px):
+        import numpy as np
+
+        from crossview.check_search import CarveTables
+
+        self.masked, self.maps = source_maps(cameras, masks, in_image)
+        self.roi, self.method, self.tolerance_px = roi, method, tolerance_px
+        self.tables = CarveTables(self.maps, tolerance_px)
+        self.mask, self.valid, self.mask_in_image, self.core = {}, {}, {}, {}
+        for cam in self.masked:
+            mask = np.asarray(masks[cam.name]).astype(bool)
+            valid = None if in_image is None else in_image.get(cam.name)
+            valid = None if valid is None else np.asarray(valid, dtype=bool)
+            inside = mask if valid is None else mask & valid
+            core = erode_one_pixel(inside)
+            if valid is not None:
+                core &= valid
+            self.mask[cam.name], self.valid[cam.name] = mask, valid
+            self.mask_in_image[cam.name], self.core[cam.name] = inside, core
+
+
+def _culprit(sources: Sequence[Camera], hull: np.ndarray, sole: np.ndarray, mask: np.ndarray,
+             in_image: np.ndarray | None) -> tuple[str, float]:
+    """The source whose removal raises the cover the most, and that cover (as :func:`find_culprit`).
+
+    Without source j the hull is ``hull | sole[j]`` on the core (the cover reads nothing else).
+    """
+    import numpy as np
+
+    covers = [cover_and_excess(mask, hull | sole[j], in_image)[0] for j in range(len(sources))]
+    best = int(np.argmax(covers))
+    return sources[best].name, float(covers[best])
 
 
 def check_robust_rule(robust) -> None:
@@ -253,7 +316,7 @@ def source_maps(cameras: Sequence[Camera], masks: Mapping[str, np.ndarray],
 def flag_views(cameras: Sequence[Camera], masks: Mapping[str, np.ndarray], roi, *,
                method: str = "rectified", tolerance_px: float = 0.0, threshold: float = DEFAULT_THRESHOLD,
                budget: int | None = None, in_image: Mapping[str, np.ndarray] | None = None,
-               progress: Callable[[str], None] | None = None) -> tuple[str, ...]:
+               progress: Callable[[str], None] | None = None, threads: int | None = None) -> tuple[str, ...]:
     """The views whose masks or calibration carve the other views' masks: the per-view rule.
 
     Rounds, each on the views not flagged yet (at least three): check every one of them against
@@ -274,39 +337,56 @@ def flag_views(cameras: Sequence[Camera], masks: Mapping[str, np.ndarray], roi, 
     the other views let be.
 
     On an exact rig every view passes in the first round: nothing is flagged, and the transfer
-    with no source left out is the exact one. Cost: two transfers per view and round (no
-    leave-one-out hulls). Arguments as :func:`check_rig`. Returns the flagged views' names in
-    the order they were flagged.
+    with no source left out is the exact one. Cost: one search per view and round, of the rays
+    of its mask's core only (the cover and the blame read nothing else), against tables built
+    once (crossview/check_search.py; the first version ran two weighted transfers of every ray).
+    Arguments as :func:`check_rig`. Returns the flagged views' names in the order they were flagged.
     """
-    import numpy as np
-
     if method not in METHODS:
         raise ValueError(f"method: expected one of {METHODS}, got {method!r}")
-    masked, maps = source_maps(cameras, masks, in_image)
+    views_ = _Views(cameras, masks, in_image, roi, method, tolerance_px)
+    return _flag_rounds(views_, threshold, budget, progress or (lambda _msg: None), threads)
+
+
+def _flag_rounds(views_: _Views, threshold: float, budget: int | None, say: Callable[[str], None],
+                 threads: int | None) -> tuple[str, ...]:
+    """:func:`flag_views`' rounds on views whose tables are built."""
+    import numpy as np
+    import torch
+
+    from crossview.check_search import hull_and_sole, plan_of
+
+    masked = views_.masked
     if budget is None:
         budget = len(masked) // 3
     if isinstance(budget, bool) or not isinstance(budget, int) or budget < 0:
         raise ValueError(f"budget: expected a number of views >= 0, got {budget!r}")
-    say = progress or (lambda _msg: None)
     flagged: list[str] = []
     while len(flagged) < budget:
         active = [c for c in masked if c.name not in flagged]
         if len(active) < 3:
             break
-        explained: dict[str, dict[str, float]] = {}
-        for target in active:
+
+        def blame(target: Camera) -> dict[str, float] | None:
+            """The shares of target's missed pixels each source carves alone; None if it passes."""
+            core = views_.core[target.name]
+            if not core.any():
+                return None  # cover NaN: an empty mask blames no one
             sources = [c for c in active if c.name != target.name]
-            valid = None if in_image is None else in_image.get(target.name)
-            mask = np.asarray(masks[target.name]).astype(bool)
-            hull, carvers = sole_carvers(target, sources, [maps[c.name] for c in sources], roi, method, tolerance_px)
-            cover, _ = cover_and_excess(mask, hull, valid)
+            # float64: the plan of sole_carvers' weighted transfers, the rule's first version.
+            plan = plan_of(views_.method, target, sources, views_.roi, torch.float64)
+            hull, sole = hull_and_sole(views_.tables, plan, target, sources, pixels=core, sole_pixels=core)
+            cover, _ = cover_and_excess(views_.mask[target.name], hull, views_.valid[target.name])
             if math.isnan(cover) or cover >= threshold:
-                continue
-            if valid is not None:
-                mask = mask & np.asarray(valid, dtype=bool)
-            core = erode_one_pixel(mask) & (True if valid is None else np.asarray(valid, dtype=bool))
+                return None
+            carvers = credited(sole)
             missed = core & ~hull
-            explained[target.name] = {c.name: float(carvers[j][missed].mean()) for j, c in enumerate(sources)}
+            return {c.name: float(carvers[j][missed].mean()) for j, c in enumerate(sources)}
+
+        explained: dict[str, dict[str, float]] = {}
+        for target, shares in zip(active, in_order(blame, active, threads)):
+            if shares is not None:
+                explained[target.name] = shares
         if not explained:
             break
         score = {c.name: sum(e.get(c.name, 0.0) for e in explained.values()) for c in active}
@@ -322,41 +402,50 @@ def flag_views(cameras: Sequence[Camera], masks: Mapping[str, np.ndarray], roi, 
     return tuple(flagged)
 
 
+def credited(sole: np.ndarray) -> np.ndarray:
+    """Of each pixel's sole carvers (``sole`` (n, H, W) bool), the first and the last in source order.
+
+    The rule's blame credits at most two sole carvers per pixel: its first version found them as
+    the winners of two transfers of weighted maps (:func:`sole_carvers`), whose winners are the
+    sole carvers of largest and of smallest weight, the last and the first. Kept, so that the
+    rule flags exactly what it flagged.
+    """
+    import numpy as np
+
+    n = sole.shape[0]
+    first = sole.argmax(0)
+    last = n - 1 - sole[::-1].argmax(0)
+    index = np.arange(n)[:, None, None]
+    return sole & ((index == first) | (index == last))
+
+
 def sole_carvers(target: Camera, sources: Sequence[Camera], source_masks: Sequence[np.ndarray], roi,
                  method: str, tolerance_px: float) -> tuple[np.ndarray, list[np.ndarray]]:
     """The binary hull in ``target`` (H, W) bool, and per source the pixels it carves alone.
 
     ``carvers[j][x]``: some point of x's ray is carved by source j and by no other source, so
-    that leaving j out would put x in the hull (only for x outside the hull). Found with two
-    transfers instead of one per source: each source's background is given a weight w_j in
-    [0.6, 0.7) instead of 0, so a point's product is 1 (in the hull), w_j (carved by j alone) or
-    below 0.49 (by two or more); the ray's max is then 1, or the w_j of one sole carver. The
-    transfer's max names one sole carver per ray, the one of largest weight, so the weights
-    are given in both orders and both winners count: the credit goes to at most two of a
-    pixel's sole carvers (leave-one-out hulls would find them all, at a transfer per source).
-    The hull is exactly :func:`binary_hull`'s (the same plan; a sample's product is 1 iff all
-    its factors are).
+    that leaving j out would put x in the hull (only for x outside the hull). The first version
+    found them with two transfers: each source's background given a weight w_j in [0.6, 0.7)
+    instead of 0, so a point's product is 1 (in the hull), w_j (carved by j alone) or below 0.49
+    (by two or more); the ray's max then names one sole carver, the one of largest weight, and
+    the weights given in both orders name the last and the first in source order: the credit
+    goes to at most two of a pixel's sole carvers. That is what this returns (:func:`credited`),
+    from one search that counts carvers (crossview/check_search.py), on the plan of those float64
+    transfers. The hull is that plan's binary hull.
     """
     import numpy as np
     import torch
 
-    from crossview.geometry.transfer import shape_transfer
+    from crossview.check_search import CarveTables, hull_and_sole, plan_of
 
-    n = len(sources)
-    stack = torch.from_numpy(np.stack([np.asarray(m, dtype=bool) for m in source_masks]))
-    weights = 0.6 + 0.1 * torch.arange(n, dtype=torch.float64) / n  # distinct, every pair below 0.6
-    hull, carvers = None, [np.zeros((target.height, target.width), dtype=bool) for _ in range(n)]
-    for order in (weights, weights.flip(0)):
-        maps = torch.where(stack, torch.ones((), dtype=torch.float64), order[:, None, None])
-        with torch.no_grad():
-            value = shape_transfer(target, sources, maps, roi, method=method, tolerance_px=tolerance_px).numpy()
-        hull = value >= 1.0
-        alone = (value >= 0.6) & ~hull
-        # The winner's value is exactly one w_j (a product of ones and one weight).
-        which = np.abs(value[..., None] - order.numpy()).argmin(-1)
-        for j in range(n):
-            carvers[j] |= alone & (which == j)
-    return hull, carvers
+    names = [f"s{j}" for j in range(len(sources))]  # source names need not be unique here
+    tables = CarveTables({name: np.asarray(m, dtype=bool) for name, m in zip(names, source_masks)}, tolerance_px)
+    renamed = [c.replace(name=name) for c, name in zip(sources, names)]
+    plan = plan_of(method, target, sources, roi, torch.float64)
+    everywhere = np.ones((target.height, target.width), bool)
+    hull, sole = hull_and_sole(tables, plan, target, renamed, sole_pixels=everywhere)
+    carvers = credited(sole)
+    return hull, [carvers[j] for j in range(len(sources))]
 
 
 def find_culprit(target: Camera, sources: Sequence[Camera], stack: torch.Tensor, mask: np.ndarray,
@@ -365,22 +454,27 @@ def find_culprit(target: Camera, sources: Sequence[Camera], stack: torch.Tensor,
     """The source whose removal raises ``target``'s cover the most, and that cover.
 
     Removing source j is setting its map to all foreground: the transfer's factor for j is then
-    1 everywhere, exactly as if j were not a source. All n leave-one-out hulls go through one
-    batched transfer, (n, n, H, W).
+    1 everywhere, exactly as if j were not a source. The first version ran all n leave-one-out
+    hulls as one batched transfer, (n, n, H, W); one search that counts carvers gives the same
+    hulls on the mask's core (crossview/check_search.py), all the cover reads.
     """
     import numpy as np
     import torch
 
-    from crossview.geometry.hull import binary_hull
+    from crossview.check_search import CarveTables, hull_and_sole, plan_of
 
-    n = len(sources)
-    batch = stack.unsqueeze(0).repeat(n, 1, 1, 1)
-    batch[torch.arange(n), torch.arange(n)] = True
-    hulls = binary_hull(target, sources, batch, roi, method=method, tolerance_px=tolerance_px,
-                        robust=robust).numpy()
-    covers = [cover_and_excess(mask, h, in_image)[0] for h in hulls]
-    best = int(np.argmax(covers))
-    return sources[best].name, float(covers[best])
+    names = [f"s{j}" for j in range(len(sources))]
+    maps = torch.as_tensor(stack).numpy().astype(bool)
+    tables = CarveTables(dict(zip(names, maps)), tolerance_px)
+    renamed = [c.replace(name=name) for c, name in zip(sources, names)]
+    mask = np.asarray(mask, dtype=bool)
+    valid = None if in_image is None else np.asarray(in_image, dtype=bool)
+    inside = mask if valid is None else mask & valid
+    core = erode_one_pixel(inside) & (True if valid is None else valid)
+    plan = plan_of(method, target, sources, roi, torch.float32)
+    hull, sole = hull_and_sole(tables, plan, target, renamed, robust=robust, sole_pixels=core)
+    name, cover = _culprit(renamed, hull, sole, mask, valid)
+    return sources[names.index(name)].name, cover
 
 
 def format_table(results: Sequence[ViewCheck], threshold: float, robust: int | str = 0) -> str:
