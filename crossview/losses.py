@@ -13,8 +13,10 @@ pixels where it is false contribute nothing and are not counted by the mean. A m
 valid pixels is 0 (with a gradient of 0), never NaN: a batch whose target views all fell
 outside the ROI must not poison the optimiser.
 
-Inputs are checked for shape and dtype on entry, with errors naming the argument. Values are
-not scanned (a finiteness check costs a device synchronisation per call); probabilities in
+Inputs are checked for shape and dtype on entry, with errors naming the argument. Half-precision
+inputs (a network under autocast, crossview/precision.py) are computed in float32 with autocast
+off: the bound's ``1 - P_hat`` and a mean over tens of thousands of pixels lose what a float16
+mantissa cannot hold. Values are not scanned (a finiteness check costs a device synchronisation per call); probabilities in
 [0, 1] are the caller's business.
 """
 from __future__ import annotations
@@ -25,6 +27,8 @@ from typing import Literal
 
 import torch
 import torch.nn.functional as F
+
+from crossview.precision import as_float32, full_precision
 
 Reduction = Literal["mean", "sum", "none"]
 REDUCTIONS = ("mean", "sum", "none")
@@ -72,10 +76,11 @@ def labeled_loss(
         labels = labels.long()
     elif labels.dtype != torch.long:
         raise ValueError(f"labeled_loss: 'labels' must be long or bool, got {labels.dtype}")
-    per_pixel = F.cross_entropy(logits, labels, reduction="none")
-    if foreground_weight != 1.0:
-        per_pixel = per_pixel * torch.where(labels == 1, foreground_weight, 1.0).to(per_pixel.dtype)
-    return _reduce(per_pixel, valid, reduction, "labeled_loss")
+    with full_precision(logits):
+        per_pixel = F.cross_entropy(as_float32(logits), labels, reduction="none")
+        if foreground_weight != 1.0:
+            per_pixel = per_pixel * torch.where(labels == 1, foreground_weight, 1.0).to(per_pixel.dtype)
+        return _reduce(per_pixel, valid, reduction, "labeled_loss")
 
 
 def cross_view_loss(p_target: torch.Tensor, p_transferred: torch.Tensor, valid: torch.Tensor | None = None,
@@ -118,7 +123,7 @@ def prior_loss(p: torch.Tensor, z_hat: torch.Tensor, valid: torch.Tensor | None 
     _check_float("p", p)
     if tuple(z_hat.shape) != tuple(p.shape):
         raise ValueError(f"prior_loss: 'z_hat' must have the shape of 'p' {tuple(p.shape)}, got {tuple(z_hat.shape)}")
-    return _outside_bound(p, z_hat.detach().to(p.dtype), valid, reduction, "prior_loss")
+    return _outside_bound(p, z_hat.detach().to(as_float32(p).dtype), valid, reduction, "prior_loss")
 
 
 # --- helpers -------------------------------------------------------------------------------
@@ -147,8 +152,10 @@ def _check_pair(fn: str, name_a: str, a: torch.Tensor, name_b: str, b: torch.Ten
 
 def _outside_bound(p: torch.Tensor, bound: torch.Tensor, valid, reduction: str, fn: str) -> torch.Tensor:
     """``(1 - bound) p`` per pixel, reduced: foreground of ``p`` where its upper bound says "no",
-    the one form of L_S and L_P."""
-    return _reduce((1.0 - bound) * p, valid, reduction, fn)
+    the one form of L_S and L_P; float32 at least (half inputs are upcast, autocast is off)."""
+    with full_precision(p, bound):
+        p, bound = as_float32(p), as_float32(bound)
+        return _reduce((1.0 - bound) * p, valid, reduction, fn)
 
 
 def _reduce(per_pixel: torch.Tensor, valid: torch.Tensor | None, reduction: str, fn: str) -> torch.Tensor:

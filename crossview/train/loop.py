@@ -22,6 +22,7 @@ import torch
 
 from crossview.geometry import shape_transfer
 from crossview.losses import labeled_loss
+from crossview.precision import grad_scaler, network_autocast
 from crossview.model import build_model
 from crossview.train.data import EvalSet, MultiviewData, color_augment
 from crossview.train.evaluate import evaluate
@@ -151,6 +152,7 @@ def train(spec: ExperimentSpec, data: MultiviewData, eval_set: EvalSet, callback
     torch.manual_seed(spec.seed)
     model = build_model(spec.model, preset=spec.preset).to(device)
     optimizer = torch.optim.Adam(model.parameters(), lr=lr_at(spec, 0), weight_decay=spec.weight_decay)
+    scaler = grad_scaler(device, spec.autocast)  # float16 autocast on CUDA only; else a no-op
     rng = np.random.default_rng(spec.seed)                       # which views each iteration uses
     aug = torch.Generator().manual_seed(spec.seed + 1)           # color augmentation
     generators = {"sampler": rng, "augment": aug}
@@ -196,7 +198,9 @@ def train(spec: ExperimentSpec, data: MultiviewData, eval_set: EvalSet, callback
         # own batch. One joint batch of labeled and unlabeled views trained measurably worse
         # (docs/benchmarks.md).
         n_sup = len(sup)
-        logits = torch.cat([model(images[:n_sup])] + ([model(images[n_sup:])] if extra else []))
+        with network_autocast(device, spec.autocast):  # the network only (crossview/precision.py)
+            logits = torch.cat([model(images[:n_sup])] + ([model(images[n_sup:])] if extra else []))
+        logits = logits.float()  # the transfer, the bounds and the losses run in float32
         probs = torch.softmax(logits, dim=1)[:, 1]
 
         # ---- L_L: labeled cross-entropy ------------------------------------------------------------
@@ -222,8 +226,9 @@ def train(spec: ExperimentSpec, data: MultiviewData, eval_set: EvalSet, callback
 
         # ---- step ----------------------------------------------------------------------------------
         optimizer.zero_grad(set_to_none=True)
-        total.backward()
-        optimizer.step()
+        scaler.scale(total).backward()
+        scaler.step(optimizer)
+        scaler.update()
         step_times.append(time.perf_counter() - step_started)
         terms["loss/total"] = float(total.detach())
         terms["lr"] = lr

@@ -102,6 +102,9 @@ class ExperimentSpec(BaseModel):
     checkpoint_interval: int = Field(500, gt=0)
     seed: int = 0
     device: str = "auto"
+    # Mixed precision for the network's forward pass (crossview/precision.py); the transfer, the
+    # bounds and the losses stay float32. Off by default: on a CPU bfloat16 is slower, not faster.
+    autocast: bool = False
 
     def __init__(self, **data: Any):
         # Construction raises SpecError (naming fields), never a bare pydantic ValidationError.
