@@ -1,8 +1,11 @@
 """The library's geometry on a manifest: ROI estimate, calibration-and-mask check, hull picture.
 
 Views are undistorted (masks and images are stored as uploaded) and scaled to one working size,
-as ``crossview check`` does: the check takes minutes at full size on a big rig, so it runs in
-the background, one at a time, and its table is kept per manifest and frame.
+as ``crossview check`` does. The check runs in the background, one at a time, and its table is
+kept per manifest and frame: since issue 24 it takes seconds on a 40-view rig at the default
+working size (docs/benchmarks.md, "The calibration check"), on the threads torch is given (its
+targets in parallel; the table does not depend on them), and it reports progress per view in
+camera order as before.
 """
 from __future__ import annotations
 
