@@ -40,7 +40,8 @@ def run_check(tree: Path, rig: Path, extra: list[str], threads: int) -> dict:
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     load_before = os.getloadavg()
     started = time.perf_counter()
-    done = subprocess.run([sys.executable, "-m", "crossview", "check", str(rig), *extra], env=env,
+    # cwd: `python -m` puts it first on sys.path, ahead of PYTHONPATH; the tree's own root is the one.
+    done = subprocess.run([sys.executable, "-m", "crossview", "check", str(rig), *extra], env=env, cwd=tree,
                           capture_output=True, text=True)
     wall = time.perf_counter() - started
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -71,7 +72,7 @@ def main(argv=None) -> int:
         parser.error(f"--threads: expected 1 to 64, got {args.threads}")
     if not (args.rig / "rig.json").exists():
         subprocess.run([sys.executable, "-m", "crossview", "synth", *args.synth_args.split(), "--out", str(args.rig)],
-                       env=dict(os.environ, PYTHONPATH=str(REPO)), check=True)
+                       env=dict(os.environ, PYTHONPATH=str(REPO)), cwd=REPO, check=True)
     trees = ([] if args.skip_base else [("base", args.base, 1)]) + [("this", REPO, args.threads)]
     for _, tree, threads in trees:  # warm numba's cache (a first run compiles the kernels)
         for mode in modes:
