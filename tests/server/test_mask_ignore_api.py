@@ -105,7 +105,7 @@ def test_a_manifest_without_ignore_masks_keeps_its_hash():
     ("kind", "kind[0]: expected one of mask, ignore, got 'void'"),
     ("kinds", "kind: give one kind per file or none (1 file(s), 2 kind(s))"),
     ("twice", "files[1] (void.png): an ignore mask of camera 'cam00' frame 0 is given twice"),
-    ("coco", "kind[0]: files[0] (a.json) is COCO JSON; an ignore mask is a PNG of one camera and frame"),
+    ("coco", "kind[0]: files[0] (a.json) is a labeling tool's export; an ignore mask is a PNG of one camera and frame"),
 ])
 def test_refused_ignore_masks_change_nothing(api, synth_folder, framed, case, detail):
     upload_masks(api, framed, synth_folder, ["cam00"], [0])

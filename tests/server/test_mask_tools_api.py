@@ -58,23 +58,24 @@ def cvat_xml() -> bytes:
     shapes, cam01 frame 0 only a box (no mask), cam02 frame 0 a monkey mask (CVAT's RLE: run
     lengths over its box, row-major, background first)."""
     image = '    <image id="{id}" name="{name}" width="64" height="48">\n{shapes}    </image>\n'
-    return f"""<?xml version="1.0" encoding="utf-8"?>
+    two_polygons = (f'      <polygon label="monkey" source="manual" occluded="0" points="{points(MONKEY)}" z_order="0">'
+                    f'</polygon>\n'
+                    f'      <polygon label="person" source="manual" occluded="0" points="{points(PERSON)}" z_order="0">'
+                    f'</polygon>\n')
+    box = '      <box label="monkey" source="manual" occluded="0" xtl="5" ytl="5" xbr="20" ybr="20" z_order="0"></box>\n'
+    mask = ('      <mask label="monkey" source="manual" occluded="0" rle="3, 5, 16" left="10" top="12" width="6" '
+            'height="4" z_order="0"></mask>\n')
+    images = (image.format(id=0, name="cam00/frame_000000.PNG", shapes=two_polygons)
+              + image.format(id=1, name="cam00/frame_000001.PNG", shapes="")
+              + image.format(id=2, name="cam01/frame_000000.PNG", shapes=box)
+              + image.format(id=3, name="cam02/frame_000000.PNG", shapes=mask))
+    return ("""<?xml version="1.0" encoding="utf-8"?>
 <annotations>
   <version>1.1</version>
   <meta><task><name>dome</name><labels>
     <label><name>monkey</name><type>any</type></label><label><name>person</name><type>any</type></label>
   </labels></task></meta>
-{image.format(id=0, name="cam00/frame_000000.PNG", shapes=
-        f'      <polygon label="monkey" source="manual" occluded="0" points="{points(MONKEY)}" z_order="0"></polygon>\n'
-        f'      <polygon label="person" source="manual" occluded="0" points="{points(PERSON)}" z_order="0"></polygon>\n')}\
-{image.format(id=1, name="cam00/frame_000001.PNG", shapes="")}\
-{image.format(id=2, name="cam01/frame_000000.PNG", shapes=
-        '      <box label="monkey" source="manual" occluded="0" xtl="5" ytl="5" xbr="20" ybr="20" z_order="0"></box>\n')}\
-{image.format(id=3, name="cam02/frame_000000.PNG", shapes=
-        '      <mask label="monkey" source="manual" occluded="0" rle="3, 5, 16" left="10" top="12" width="6" '
-        'height="4" z_order="0"></mask>\n')}\
-</annotations>
-""".encode()
+""" + images + "</annotations>\n").encode()
 
 
 def cvat_mask_of_cam02() -> np.ndarray:
