@@ -120,9 +120,109 @@ def _read(row, ax, ay, az, bx, by, bz, base, t, min_depth, lo, u_hi, v_hi, row_s
     return row[np.uint64(index if inside else no_evidence)]
 
 
+# Rays of fewer samples are searched whole (the early exit's test would cost more than it saves).
+EXIT_MIN_SAMPLES = 64
+# Unit of the error bound of one projection in the plan's dtype (:func:`_sample_range`): 8 times
+# float32's (float64's) unit roundoff, a generous margin over the few roundings it bounds.
+RANGE_EPS = {torch.float32: 2.0**-21, torch.float64: 2.0**-50}
+
+
+@numba.njit(inline="always", error_model="numpy")
+def _clip(t_lo, t_hi, alpha, beta):
+    """[t_lo, t_hi] cut to where alpha + beta t >= 0 (empty: t_lo > t_hi)."""
+    if beta > 0.0:
+        t_lo = max(t_lo, -alpha / beta)
+    elif beta < 0.0:
+        t_hi = min(t_hi, -alpha / beta)
+    elif alpha < 0.0:
+        t_hi = -np.inf
+    return t_lo, t_hi
+
+
+@numba.njit(inline="always", error_model="numpy")
+def _sample_range(ax, ay, az, bx, by, bz, first, step, c, W, H, eps):
+    """Samples ``klo..khi`` of a ray outside of which the read of a source is surely 1.
+
+    Sample k is read at t = first + step k, its point ``a + t b`` (homogeneous pixels): it is
+    inside the source's map when the depth z > MIN_DEPTH and u = x / z, v = y / z lie in
+    [-0.5, W - 0.5] x [-0.5, H - 0.5], each tested in the plan's dtype. Here, in float64 and
+    exactly up to float64 rounding, the t where the point lies within the map grown by 1 pixel
+    are an interval (z > 0 on the whole ray, so each bound is linear in t); its samples, 2 more
+    on each side, are the range. Outside it the exact point is more than a pixel off the map, and
+    the plan dtype's error on u or v, bounded from the ray's magnitudes (``eps`` A below), is
+    under a quarter pixel, so its test says outside: the read is the no-evidence 1, bitwise.
+    Where that bound does not hold (a ray near the source's focal plane, huge coordinates, a
+    step below the rounding of t) the range is every sample: exact, only slower.
+    Returns (klo, khi) with 0 <= klo, khi <= c - 1, or klo > khi when no sample can be inside.
+    """
+    if c <= 1 or not step > 0.0:
+        return 0, c - 1
+    t_end = first + step * (c - 1)
+    T = max(abs(first), abs(t_end))
+    A = max(max(abs(ax), abs(ay)), abs(az)) + T * max(max(abs(bx), abs(by)), abs(bz))
+    ea = eps * A
+    z_min = min(az + first * bz, az + t_end * bz)
+    # The rounding of t itself: the range's margin of 2 samples must exceed it.
+    if not (step > 8.0 * eps * (abs(first) + step * c)) or not (z_min > 4.0 * ea):
+        return 0, c - 1
+    U = max(W, H) + 2.0
+    if not (ea * (1.0 + U) / (z_min - ea) + eps * U <= 0.25):
+        return 0, c - 1
+    t_lo, t_hi = -np.inf, np.inf
+    lo, u_hi, v_hi = -1.5, W + 0.5, H + 0.5  # the map's bounds grown by one pixel
+    t_lo, t_hi = _clip(t_lo, t_hi, ax - lo * az, bx - lo * bz)
+    t_lo, t_hi = _clip(t_lo, t_hi, u_hi * az - ax, u_hi * bz - bx)
+    t_lo, t_hi = _clip(t_lo, t_hi, ay - lo * az, by - lo * bz)
+    t_lo, t_hi = _clip(t_lo, t_hi, v_hi * az - ay, v_hi * bz - by)
+    if not (t_lo <= t_hi):
+        return c, c - 1
+    k_lo = (t_lo - first) / step - 2.0
+    k_hi = (t_hi - first) / step + 2.0
+    klo = 0 if not (k_lo > 0.0) else (c if k_lo >= c else np.int64(np.floor(k_lo)))
+    khi = c - 1 if not (k_hi < c - 1) else (-1 if k_hi < 0.0 else np.int64(np.ceil(k_hi)))
+    return klo, khi
+
+
+@numba.njit(error_model="numpy", nogil=True, cache=True)
+def _ray_ranges(a, b, r, first_r, step_r, c, n, W, H, eps, ranges):
+    """Ray r's :func:`_sample_range` per source, into ranges (n, 2); returns how many samples
+    the search needs when no product exceeds 1: up to the first sample that no range holds.
+
+    A function call of its own, not inlined: inlined, the kernel measured 2-3x slower (the
+    compiler stopped vectorising its loops over samples)."""
+    for i in range(n):
+        klo, khi = _sample_range(np.float64(a[i, r, 0]), np.float64(a[i, r, 1]), np.float64(a[i, r, 2]),
+                                 np.float64(b[i, r, 0]), np.float64(b[i, r, 1]), np.float64(b[i, r, 2]),
+                                 np.float64(first_r), np.float64(step_r), c, W, H, eps)
+        ranges[i, 0], ranges[i, 1] = klo, khi
+    # The first sample outside every range (c: none), found by jumping over ranges.
+    k0, moved = 0, True
+    while moved and k0 < c:
+        moved = False
+        for i in range(n):
+            if ranges[i, 0] <= k0 and k0 <= ranges[i, 1]:
+                k0, moved = ranges[i, 1] + 1, True
+    return min(c, k0 + 1)
+
+
 @numba.njit(parallel=True, cache=True, nogil=True, error_model="numpy")
-def _first_max_kernel(table, n, H, W, a, b, first, step, counts, job, consts, bases, ks, best_k, corners,
-                      inside_at):
+def sample_ranges(a, b, first, step, counts, W, H, eps):
+    """(n, R, 2) int64: :func:`_sample_range` of every ray and source (tests check it)."""
+    n, R = a.shape[0], counts.shape[0]
+    out = np.empty((n, R, 2), dtype=np.int64)
+    for r in numba.prange(R):
+        for i in range(n):
+            klo, khi = _sample_range(np.float64(a[i, r, 0]), np.float64(a[i, r, 1]), np.float64(a[i, r, 2]),
+                                     np.float64(b[i, r, 0]), np.float64(b[i, r, 1]), np.float64(b[i, r, 2]),
+                                     np.float64(first[r]), np.float64(step[r]), counts[r], W, H, eps)
+            out[i, r, 0] = klo
+            out[i, r, 1] = khi
+    return out
+
+
+@numba.njit(parallel=True, cache=True, nogil=True, error_model="numpy")
+def _first_max_kernel(table, n, H, W, a, b, first, step, counts, job, consts, bases, ks, capped, eps, best_k,
+                      corners, inside_at):
     """The search of every ray of every batch item; rays in parallel chunks of CHUNK.
 
     table (B, T) from :func:`conservative_table`; a, b (n, R, 3); first, step (R,); counts (R,)
@@ -141,6 +241,12 @@ def _first_max_kernel(table, n, H, W, a, b, first, step, counts, job, consts, ba
     Compiled with parallel=True even for one thread: the same loop in a plain njit function
     measured 2.5x slower (numba's parallel lowering marks the body's arrays as not aliasing,
     which we take to be what lets the compiler vectorise it).
+
+    Early exit, exact: with ``capped`` (every table entry in [0, 1], so no product exceeds 1), a
+    sample that no source can see (outside every source's :func:`_sample_range`, where each read
+    is the no-evidence 1) has the value 1, the largest there is, so the first maximum is at or
+    before the first such sample and the ray is searched up to it only. In the cut crops of
+    zoomed rigs most rays have one: the ROI overflows the sources' maps (docs/benchmarks.md).
     """
     B, R, maps_per_item, chunks, min_depth, lo, u_hi, v_hi, row_step, no_evidence = _layout(table, counts, consts, H, W)
     for bi in range(B):
@@ -148,21 +254,26 @@ def _first_max_kernel(table, n, H, W, a, b, first, step, counts, job, consts, ba
         for chunk in numba.prange(chunks):
             values = np.empty(ks.shape[0], dtype=table.dtype)
             t_win = np.empty(CHUNK, dtype=table.dtype)
+            ranges = np.empty((n, 2), dtype=np.int64)
             start, end = chunk * CHUNK, min(R, chunk * CHUNK + CHUNK)
             for r in range(start, end):
                 c, first_r, step_r = counts[r], first[r], step[r]
-                for k in range(c):
+                # The early exit's test costs about as much as a few dozen samples: short rays skip it.
+                c_used = _ray_ranges(a, b, r, first_r, step_r, c, n, W, H, eps, ranges) if capped and c >= EXIT_MIN_SAMPLES else c
+                for k in range(c_used):
                     values[k] = 1.0
                 for i in range(n):
                     ax, ay, az = a[i, r, 0], a[i, r, 1], a[i, r, 2]
                     bx, by, bz = b[i, r, 0], b[i, r, 1], b[i, r, 2]
                     # Entry [floor(v) + 1, floor(u) + 1] of source i's table (of ray r's job).
                     base = bases[job[r] * n + i]
-                    for k in range(c):
+                    # From 0, not from the source's range: a loop with a start the compiler does not
+                    # know measured 2-3x slower (it stopped vectorising), more than the skip saves.
+                    for k in range(c_used):
                         # 1 * f == f: the product in source order, as the reference's.
                         values[k] = values[k] * _read(row, ax, ay, az, bx, by, bz, base, first_r + step_r * ks[k],
                                                       min_depth, lo, u_hi, v_hi, row_step, no_evidence)
-                at = _first_max(values, c)
+                at = _first_max(values, c_used)
                 best_k[bi, r] = at
                 t_win[r - start] = first_r + step_r * ks[at]
             _winner_corners(a, b, t_win, start, end, n, bi, job, maps_per_item, H, W, consts, corners, inside_at)
@@ -272,5 +383,8 @@ def best_samples_compiled(maps: Tensor, plan, robust: int = 0) -> tuple[Tensor, 
             if robust:
                 _first_max_robust_kernel(*args[:13], int(robust), *args[13:])
             else:
-                _first_max_kernel(*args)
+                # Every entry in [0, 1] (NaN fails both tests): no product exceeds 1.
+                low, high = torch.aminmax(table)
+                capped = bool(low >= 0) and bool(high <= 1)
+                _first_max_kernel(*args[:13], capped, RANGE_EPS[dtype], *args[13:])
     return torch.from_numpy(best_k), torch.from_numpy(corners), torch.from_numpy(inside)
