@@ -3,7 +3,7 @@
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/training/profile_step.py \
         [--families dome48,ring48,...] [--seed 100] [--labeled 2] [--iterations 40] [--warmup 5] \
         [--loop-iterations 40] [--threads 1] [--size 96] [--preset small] [--rigs /tmp/profile-rigs] \
-        [--out benchmarks/results/profile_step.json]
+        [--clock wall|process] [--out benchmarks/results/profile_step.json]
 
 Per family (its rig as benchmarks/reproduction/regime.py writes it, at seed ``--seed``; the
 labeled views drawn as ``crossview compare`` draws them at that seed from half of the cameras):
@@ -26,7 +26,10 @@ labeled views drawn as ``crossview compare`` draws them at that seed from half o
    taken into a detached copy of the branch's probabilities and passed on to the network, which
    is the same chain rule split in two.
 
-Medians over ``--iterations`` after ``--warmup`` steps. Prints one table per family and a
+Medians over ``--iterations`` after ``--warmup`` steps. ``--clock process`` times with the
+process's CPU time instead of the wall clock, the loop's own figures included (its clock is
+swapped for the run): on a machine shared with other jobs, with one thread, CPU time is what
+the step costs and the wall clock mostly measures the other jobs. Prints one table per family and a
 summary, writes ``--out`` (JSON). Which code is measured is whatever ``crossview`` imports: run
 it with ``PYTHONPATH`` at another checkout to measure that tree with this script.
 """
@@ -48,6 +51,7 @@ FAMILIES = ("dome48", "ring48", "dome16", "handheld32", "dome64", "ring32", "din
 STAGES = ("data", "net forward", "losses", "transfer forward", "L_S", "transfer backward", "net backward",
           "optimizer", "metrics callback", "recording (amortised)")
 TRANSFER_PARTS = ("plan", "search", "bound", "other")
+CLOCKS = {"wall": time.perf_counter, "process": time.process_time}
 
 
 def family_spec(family: str, seed: int, labeled: int, args):
@@ -70,8 +74,8 @@ def family_spec(family: str, seed: int, labeled: int, args):
 class Timers:
     """Named wall-clock timers; ``sync`` is called at each boundary (CUDA: synchronise)."""
 
-    def __init__(self, sync):
-        self.sync = sync
+    def __init__(self, sync, clock):
+        self.sync, self.clock = sync, clock
         self.values: dict[str, list[float]] = {}
         self.current: dict[str, float] = {}
 
@@ -84,11 +88,11 @@ class Timers:
         class _Stage:
             def __enter__(self):
                 timers.sync()
-                self.started = time.perf_counter()
+                self.started = timers.clock()
 
             def __exit__(self, *exc):
                 timers.sync()
-                timers.add(name, time.perf_counter() - self.started)
+                timers.add(name, timers.clock() - self.started)
 
         return _Stage()
 
@@ -109,10 +113,10 @@ def wrap_transfer_parts(timers: Timers):
     def timed(name, fn):
         def wrapper(*a, **k):
             timers.sync()
-            started = time.perf_counter()
+            started = timers.clock()
             out = fn(*a, **k)
             timers.sync()
-            timers.add(name, time.perf_counter() - started)
+            timers.add(name, timers.clock() - started)
             return out
         return wrapper
 
@@ -149,7 +153,8 @@ def profile_cross(spec, data, eval_set, priors, args) -> dict:
 
     device = torch.device(args.device)
     sync = (lambda: torch.cuda.synchronize(device)) if device.type == "cuda" else (lambda: None)
-    timers = Timers(sync)
+    clock = CLOCKS[args.clock]
+    timers = Timers(sync, clock)
     restore = wrap_transfer_parts(timers)
     choice, transfer = spec.cross_supervision, Transfer.of(spec, data)
     torch.manual_seed(spec.seed)
@@ -165,7 +170,7 @@ def profile_cross(spec, data, eval_set, priors, args) -> dict:
     try:
         for iteration in range(1, args.warmup + args.iterations + 1):
             keep = iteration > args.warmup
-            step_started = time.perf_counter()
+            step_started = clock()
             with timers.stage("data"):
                 lr = lr_at(spec, iteration)
                 for group in optimizer.param_groups:
@@ -210,16 +215,16 @@ def profile_cross(spec, data, eval_set, priors, args) -> dict:
             with timers.stage("metrics callback"):
                 terms = {"loss/labeled": float(rest.detach()), "loss/cross": float(loss_cross.detach()), "lr": lr}
                 metrics_file.write(json.dumps({"iteration": iteration, **terms}) + "\n")
-            timers.add("step", time.perf_counter() - step_started)
+            timers.add("step", clock() - step_started)
             timers.end_step(keep)
             if keep and len(record_seconds) < 3 and record_views:
                 sync()
-                started = time.perf_counter()
+                started = clock()
                 model.eval()
                 loop._record(model, data, eval_set, transfer, device, record_views, priors)
                 model.train()
                 sync()
-                record_seconds.append(time.perf_counter() - started)
+                record_seconds.append(clock() - started)
                 timers.current = {}  # the recorder's own transfers are not the step's
     finally:
         restore()
@@ -230,13 +235,21 @@ def profile_cross(spec, data, eval_set, priors, args) -> dict:
     return medians
 
 
-def loop_figures(spec, data, eval_set, iterations: int) -> dict:
+def loop_figures(spec, data, eval_set, iterations: int, clock: str) -> dict:
     """The loop's own median s/step and transfer forward share, over ``iterations`` steps."""
-    from crossview.train import loop
+    import types
+
+    from crossview.train import loop, method
 
     spec = spec.model_copy(update={"iterations": iterations})
     priors = loop.prepare_priors(spec, data)
-    result = loop.train(spec, data, eval_set, priors=priors)
+    saved = loop.time, method.time
+    # The loop and L_S read time.perf_counter; with --clock process they read the CPU time.
+    loop.time = method.time = types.SimpleNamespace(perf_counter=CLOCKS[clock])
+    try:
+        result = loop.train(spec, data, eval_set, priors=priors)
+    finally:
+        loop.time, method.time = saved
     return {"seconds_per_step": result.seconds_per_iteration, "transfer_forward_share": result.transfer_forward_share}
 
 
@@ -252,6 +265,7 @@ def main(argv=None) -> int:
     p.add_argument("--size", type=int, default=96)
     p.add_argument("--preset", default="small")
     p.add_argument("--device", default="cpu")
+    p.add_argument("--clock", default="wall", choices=sorted(CLOCKS))
     p.add_argument("--rigs", default=os.path.join(tempfile.gettempdir(), "crossview-profile-rigs"))
     p.add_argument("--out", default=str(REPO / "benchmarks" / "results" / "profile_step.json"))
     args = p.parse_args(argv)
@@ -270,8 +284,9 @@ def main(argv=None) -> int:
     from crossview.train.data import load_rig_data
 
     report = {"command": " ".join(sys.argv), "crossview": str(Path(crossview.__file__).resolve().parent),
-              "threads": args.threads, "load_average": os.getloadavg(), "families": {}}
-    print(f"crossview from {report['crossview']}, {args.threads} torch thread(s), load {os.getloadavg()}")
+              "threads": args.threads, "clock": args.clock, "load_average": os.getloadavg(), "families": {}}
+    print(f"crossview from {report['crossview']}, {args.threads} torch thread(s), {args.clock} clock, "
+          f"load {os.getloadavg()}")
     for family in families:
         specs = family_spec(family, args.seed, args.labeled, args)
         spec = specs["cross"]
@@ -279,7 +294,7 @@ def main(argv=None) -> int:
                                        crop_margin=spec.crop_margin, crop_mode=spec.crop_mode)
         entry: dict = {"labeled": spec.labeled_cameras, "cameras": len(data.cameras)}
         if args.loop_iterations:
-            entry["loop"] = {m: loop_figures(specs[m], data, eval_set, args.loop_iterations) for m in ("no_aug", "cross")}
+            entry["loop"] = {m: loop_figures(specs[m], data, eval_set, args.loop_iterations, args.clock) for m in ("no_aug", "cross")}
         priors = loop.prepare_priors(spec, data)
         medians = profile_cross(spec, data, eval_set, priors, args)
         entry["stages_ms"] = {k: 1e3 * medians.get(k, 0.0) for k in (*STAGES, *TRANSFER_PARTS, "step")}

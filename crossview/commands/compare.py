@@ -36,6 +36,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                   "and the prior)", type=float, metavar="PX")
     parser.add_argument("--out", help="folder for the runs and the results (required without --server)")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
+    parser.add_argument("--threads", type=int, default=None,
+                        help="torch and numba threads of the training (default: OMP_NUM_THREADS if set, "
+                             "else every core this process may use)")
     add_overrides(parser)
     add_server_options(parser)
 
@@ -53,6 +56,19 @@ def run(args: argparse.Namespace) -> int:
     if not args.out:
         print("crossview compare: error: --out is required (unless the grid goes to a --server)", file=sys.stderr)
         return 2
+    from crossview.threads import threads_applied, threads_for_run
+
+    try:
+        threads = threads_for_run(args.threads)
+    except ValueError as exc:
+        print(f"crossview compare: error: {exc}", file=sys.stderr)
+        return 2
+    # Each run's intra-op threads (torch and the compiled search), for this grid only (issue 24).
+    with threads_applied(threads):
+        return _run_local(args)
+
+
+def _run_local(args: argparse.Namespace) -> int:
     from crossview.compare import METHODS, format_table, read_base_fields, run_grid, select_cameras, subset_rig
     from crossview.formats.rig_folder import RigFolder
     from crossview.train.spec import ExperimentSpec, SpecError

@@ -73,9 +73,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     add_overrides(parser)
+    parser.add_argument("--threads", type=int, default=None,
+                        help="torch and numba threads of the training (default: OMP_NUM_THREADS if set, "
+                             "else every core this process may use)")
 
 
 def run(args: argparse.Namespace) -> int:
+    from crossview.threads import threads_applied, threads_for_run
+
+    try:
+        threads = threads_for_run(args.threads)
+    except ValueError as exc:
+        print(f"crossview train: error: {exc}", file=sys.stderr)
+        return 2
+    # Intra-op threads of torch and of the compiled search, for this run only (issue 24).
+    with threads_applied(threads):
+        return _run(args)
+
+
+def _run(args: argparse.Namespace) -> int:
     from crossview.train.offline import run_offline
     from crossview.train.spec import SpecError, load_spec
 
