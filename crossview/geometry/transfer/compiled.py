@@ -120,8 +120,6 @@ def _read(row, ax, ay, az, bx, by, bz, base, t, min_depth, lo, u_hi, v_hi, row_s
     return row[np.uint64(index if inside else no_evidence)]
 
 
-# Rays of fewer samples are searched whole (the early exit's test would cost more than it saves).
-EXIT_MIN_SAMPLES = 64
 # Unit of the error bound of one projection in the plan's dtype (:func:`_sample_range`): 8 times
 # float32's (float64's) unit roundoff, a generous margin over the few roundings it bounds.
 RANGE_EPS = {torch.float32: 2.0**-21, torch.float64: 2.0**-50}
@@ -184,9 +182,10 @@ def _sample_range(ax, ay, az, bx, by, bz, first, step, c, W, H, eps):
 
 
 @numba.njit(error_model="numpy", nogil=True, cache=True)
-def _ray_ranges(a, b, r, first_r, step_r, c, n, W, H, eps, ranges):
+def _ray_ranges(a, b, r, first_r, step_r, c, n, W, H, eps, capped, ranges):
     """Ray r's :func:`_sample_range` per source, into ranges (n, 2); returns how many samples
-    the search needs when no product exceeds 1: up to the first sample that no range holds.
+    the search needs: c, or with ``capped`` (no product exceeds 1) up to the first sample that
+    no range holds.
 
     A function call of its own, not inlined: inlined, the kernel measured 2-3x slower (the
     compiler stopped vectorising its loops over samples)."""
@@ -195,6 +194,8 @@ def _ray_ranges(a, b, r, first_r, step_r, c, n, W, H, eps, ranges):
                                  np.float64(b[i, r, 0]), np.float64(b[i, r, 1]), np.float64(b[i, r, 2]),
                                  np.float64(first_r), np.float64(step_r), c, W, H, eps)
         ranges[i, 0], ranges[i, 1] = klo, khi
+    if not capped:
+        return c
     # The first sample outside every range (c: none), found by jumping over ranges.
     k0, moved = 0, True
     while moved and k0 < c:
@@ -242,11 +243,13 @@ def _first_max_kernel(table, n, H, W, a, b, first, step, counts, job, consts, ba
     measured 2.5x slower (numba's parallel lowering marks the body's arrays as not aliasing,
     which we take to be what lets the compiler vectorise it).
 
-    Early exit, exact: with ``capped`` (every table entry in [0, 1], so no product exceeds 1), a
-    sample that no source can see (outside every source's :func:`_sample_range`, where each read
-    is the no-evidence 1) has the value 1, the largest there is, so the first maximum is at or
-    before the first such sample and the ray is searched up to it only. In the cut crops of
-    zoomed rigs most rays have one: the ROI overflows the sources' maps (docs/benchmarks.md).
+    Two exact skips (issue 24). A source is read only on the samples of its
+    :func:`_sample_range`: outside it every read is the no-evidence 1 and ``values * 1`` is
+    ``values``, bitwise. With ``capped`` (every table entry in [0, 1], so no product exceeds 1),
+    a sample outside every source's range has the value 1, the largest there is, so the first
+    maximum is at or before the first such sample and the ray is searched up to it only. In the
+    cut crops of zoomed rigs the ROI overflows the sources' maps and most rays have such
+    samples (docs/benchmarks.md).
     """
     B, R, maps_per_item, chunks, min_depth, lo, u_hi, v_hi, row_step, no_evidence = _layout(table, counts, consts, H, W)
     for bi in range(B):
@@ -258,8 +261,7 @@ def _first_max_kernel(table, n, H, W, a, b, first, step, counts, job, consts, ba
             start, end = chunk * CHUNK, min(R, chunk * CHUNK + CHUNK)
             for r in range(start, end):
                 c, first_r, step_r = counts[r], first[r], step[r]
-                # The early exit's test costs about as much as a few dozen samples: short rays skip it.
-                c_used = _ray_ranges(a, b, r, first_r, step_r, c, n, W, H, eps, ranges) if capped and c >= EXIT_MIN_SAMPLES else c
+                c_used = _ray_ranges(a, b, r, first_r, step_r, c, n, W, H, eps, capped, ranges)
                 for k in range(c_used):
                     values[k] = 1.0
                 for i in range(n):
@@ -267,9 +269,12 @@ def _first_max_kernel(table, n, H, W, a, b, first, step, counts, job, consts, ba
                     bx, by, bz = b[i, r, 0], b[i, r, 1], b[i, r, 2]
                     # Entry [floor(v) + 1, floor(u) + 1] of source i's table (of ray r's job).
                     base = bases[job[r] * n + i]
-                    # From 0, not from the source's range: a loop with a start the compiler does not
-                    # know measured 2-3x slower (it stopped vectorising), more than the skip saves.
-                    for k in range(c_used):
+                    # Only the samples of the source's range: outside it every read is 1. Unsigned
+                    # bounds: with signed ones numba's negative-index wraparound stopped the compiler
+                    # from vectorising the loop (measured 2-3x slower).
+                    k_start = np.uint64(ranges[i, 0])
+                    k_stop = np.uint64(max(ranges[i, 0], min(ranges[i, 1] + 1, c_used)))
+                    for k in range(k_start, k_stop):
                         # 1 * f == f: the product in source order, as the reference's.
                         values[k] = values[k] * _read(row, ax, ay, az, bx, by, bz, base, first_r + step_r * ks[k],
                                                       min_depth, lo, u_hi, v_hi, row_step, no_evidence)

@@ -1,6 +1,7 @@
-"""The compiled search's early exit (issue 24) picks the reference's winners, bitwise.
+"""The compiled search's skips (issue 24) pick the reference's winners, bitwise.
 
-With every map value in [0, 1] no product of factors exceeds 1, so a sample that no source sees
+A source is read only on the samples it can see (elsewhere its read is the no-evidence 1), and
+with every map value in [0, 1] no product of factors exceeds 1, so a sample that no source sees
 (its value is exactly 1) ends the search of its ray. Which samples a source can see comes from
 :func:`sample_ranges` (float64 interval arithmetic with a margin for the plan dtype's rounding);
 these tests check that outside a source's range the plan dtype's own test says "outside" on
@@ -17,7 +18,7 @@ import torch.nn.functional as F
 
 from crossview.geometry.sampling import DEFAULT_MAX_MEMORY_BYTES, MIN_DEPTH
 from crossview.geometry.transfer import search_mode
-from crossview.geometry.transfer.compiled import EXIT_MIN_SAMPLES, RANGE_EPS, best_samples_compiled, sample_ranges
+from crossview.geometry.transfer.compiled import RANGE_EPS, best_samples_compiled, sample_ranges
 from crossview.geometry.transfer.direct import direct_plan
 from crossview.geometry.transfer.plans import combine_plans
 from crossview.geometry.transfer.rectified import rectified_plan
@@ -96,8 +97,6 @@ def test_search_with_the_exit_finds_the_reference_winners(method, dtype, kind):
     target, sources = zoomed_rig(f=110.0)
     build = direct_plan if method == "direct" else rectified_plan
     plan = build(target, sources, ROI_LO, ROI_HI, dtype, "cpu")
-    long_rays = int((plan.counts >= EXIT_MIN_SAMPLES).sum())
-    assert long_rays > 0.5 * plan.counts.numel()  # the exit is tried on most rays
     for seed in range(2):
         maps = maps_of(kind, 3, seed, dtype)
         expected = best_samples_exhaustive(maps, plan, DEFAULT_MAX_MEMORY_BYTES)
