@@ -24,6 +24,7 @@ CAMS = ["cam00", "cam01", "cam02", "cam03"]
 W, H = 64, 48  # tests/server/conftest.py synth_folder
 MONKEY = [(10.0, 8.0), (40.5, 10.0), (35.0, 30.5), (12.0, 28.0)]
 PERSON = [(44.0, 20.0), (60.0, 22.0), (52.0, 40.0)]
+VOID = [(0.0, 0.0), (64.0, 0.0), (64.0, 4.0), (0.0, 4.0)]  # a void border along the top: ignored, never subject
 
 
 def coco_fill(points) -> np.ndarray:
@@ -38,6 +39,16 @@ def framed(api, synth_folder):
     upload_calibration(api, rig["id"], synth_folder)
     upload_frames(api, rig["id"], synth_folder, CAMS, [0, 1])
     return rig["id"]
+
+
+def ignored(api, rig) -> dict:
+    """(camera, frame) -> the stored ignore mask of each view that has one."""
+    out = {}
+    for entry in api.get(f"/api/rigs/{rig}/masks").json():
+        if entry["ignore_url"]:
+            png = api.get(entry["ignore_url"]).content
+            out[(entry["camera"], entry["frame"])] = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_GRAYSCALE) > 0
+    return out
 
 
 def stored(api, rig) -> dict:
@@ -61,6 +72,8 @@ def cvat_xml() -> bytes:
     two_polygons = (f'      <polygon label="monkey" source="manual" occluded="0" points="{points(MONKEY)}" z_order="0">'
                     f'</polygon>\n'
                     f'      <polygon label="person" source="manual" occluded="0" points="{points(PERSON)}" z_order="0">'
+                    f'</polygon>\n'
+                    f'      <polygon label="void" source="manual" occluded="0" points="{points(VOID)}" z_order="0">'
                     f'</polygon>\n')
     box = '      <box label="monkey" source="manual" occluded="0" xtl="5" ytl="5" xbr="20" ybr="20" z_order="0"></box>\n'
     mask = ('      <mask label="monkey" source="manual" occluded="0" rle="3, 5, 16" left="10" top="12" width="6" '
@@ -74,6 +87,7 @@ def cvat_xml() -> bytes:
   <version>1.1</version>
   <meta><task><name>dome</name><labels>
     <label><name>monkey</name><type>any</type></label><label><name>person</name><type>any</type></label>
+    <label><name>void</name><type>any</type></label>
   </labels></task></meta>
 """ + images + "</annotations>\n").encode()
 
@@ -97,6 +111,8 @@ def test_a_cvat_xml_export_imports_only_its_labeled_views_pixel_for_pixel(api, f
     assert sorted(masks) == [("cam00", 0), ("cam02", 0)]
     np.testing.assert_array_equal(masks[("cam00", 0)], coco_fill(MONKEY))
     np.testing.assert_array_equal(masks[("cam02", 0)], cvat_mask_of_cam02())
+    assert sorted(ignored(api, framed)) == [("cam00", 0)]  # the void polygon: ignored pixels, beside the mask
+    np.testing.assert_array_equal(ignored(api, framed)[("cam00", 0)], coco_fill(VOID))
     person = api.post(f"/api/rigs/{framed}/masks", files=files, data={"category": "person"})
     assert person.status_code == 200, person.text
     masks = stored(api, framed)
@@ -118,6 +134,12 @@ def test_a_cvat_dry_run_lists_each_image_and_stores_nothing(api, framed):
 # --- Label Studio JSON --------------------------------------------------------------------------
 def percent(polygon) -> list[list[float]]:
     return [[100 * x / W, 100 * y / H] for x, y in polygon]
+
+
+def from_percent(polygon) -> list[tuple[float, float]]:
+    """Label Studio's documented conversion back to pixels (percent of original_width / _height),
+    as a reader must do it: the reference fill is made from these, not from the drawn floats."""
+    return [(x * W / 100, y * H / 100) for x, y in percent(polygon)]
 
 
 def result(kind: str, value: dict) -> dict:
@@ -148,7 +170,9 @@ def labelstudio_json() -> bytes:
                            "result": [polygon, brushed(coco_fill(PERSON), "person")]}]),
         task(2, "cam01", [{"id": 12, "was_cancelled": False, "ground_truth": False, "result": []}]),
         task(3, "cam02", [{"id": 13, "was_cancelled": True, "ground_truth": False, "result": [brushed(blob(), "monkey")]}]),
-        task(4, "cam03", [{"id": 14, "was_cancelled": False, "ground_truth": False, "result": [brushed(blob(), "monkey")]}]),
+        task(4, "cam03", [{"id": 14, "was_cancelled": False, "ground_truth": False, "result": [
+            brushed(blob(), "monkey"),
+            result("polygonlabels", {"points": percent(VOID), "closed": True, "polygonlabels": ["void"]})]}]),
     ]
     return json.dumps(tasks).encode()
 
@@ -163,8 +187,10 @@ def test_a_label_studio_export_imports_only_its_labeled_views_pixel_for_pixel(ap
     masks = stored(api, framed)
     # the empty result (cam01) and the cancelled annotation (cam02) are unlabeled
     assert sorted(masks) == [("cam00", 0), ("cam03", 0)]
-    np.testing.assert_array_equal(masks[("cam00", 0)], coco_fill([(x, y) for x, y in MONKEY]))
+    np.testing.assert_array_equal(masks[("cam00", 0)], coco_fill(from_percent(MONKEY)))
     np.testing.assert_array_equal(masks[("cam03", 0)], blob())
+    assert sorted(ignored(api, framed)) == [("cam03", 0)]
+    np.testing.assert_array_equal(ignored(api, framed)[("cam03", 0)], coco_fill(from_percent(VOID)))
 
 
 def test_the_same_exports_import_offline_to_the_same_masks(synth_folder, tmp_path):
@@ -174,7 +200,7 @@ def test_the_same_exports_import_offline_to_the_same_masks(synth_folder, tmp_pat
 
     for name, data, expected in (("annotations.xml", cvat_xml(), {("cam00", 0): coco_fill(MONKEY),
                                                                     ("cam02", 0): cvat_mask_of_cam02()}),
-                                 ("project.json", labelstudio_json(), {("cam00", 0): coco_fill(MONKEY),
+                                 ("project.json", labelstudio_json(), {("cam00", 0): coco_fill(from_percent(MONKEY)),
                                                                        ("cam03", 0): blob()})):
         masks = tmp_path / name.split(".")[0]
         masks.mkdir()
