@@ -91,21 +91,28 @@ def plan_masks(masks: str | Path, rig: Rig, photos: dict[str, Path | None], opti
     ``strict`` (a real import): a mask file or labeled image that maps to no camera of the
     calibration is refused, naming it; otherwise it is listed as skipped (the dry run)."""
     masks = Path(masks)
-    if not masks.is_dir():
-        raise CrossviewError(f"--masks: {masks} is not a folder")
+    # One export file (a labeling tool's annotations.xml, a COCO or Label Studio JSON) is read as
+    # the folder that holds only it.
+    single = masks.is_file() and masks.suffix.lower() in EXPORT_SUFFIXES
+    if not single and not masks.is_dir():
+        raise CrossviewError(f"--masks: {masks} is neither a folder nor an export file "
+                             f"({', '.join(EXPORT_SUFFIXES)})")
+    files = [masks] if single else None
+    masks = masks.parent if single else masks
     pattern = NamePattern.compile(options.name_pattern) if options.name_pattern else None
-    labelmap = next((p for p in masks.iterdir() if p.is_file() and p.name.lower() == LABELMAP), None)
+    labelmap = None if single else next((p for p in masks.iterdir() if p.is_file() and p.name.lower() == LABELMAP),
+                                        None)
     labels = read_labelmap(labelmap.read_text(errors="replace"), str(labelmap)) if labelmap else None
     max_pixels = max(cam.width * cam.height for cam in rig.cameras)
     # Photo collections (one image per camera) name their masks after the camera or the photo.
     taken = {}
     for name, photo in photos.items():
-        path = _photo_mask(masks, name, photo) if photo is not None else None
+        path = _photo_mask(masks, name, photo) if photo is not None and not single else None
         if path is not None:
             taken[path] = name
     decode = functools.partial(_read_view, category=options.category, labels=labels)
     plans: list[Planned] = []
-    for path in _mask_folder_files(masks):
+    for path in files if files is not None else _mask_folder_files(masks):
         rel = path.relative_to(masks).as_posix()
         suffix = path.suffix.lower()
         if path == labelmap:

@@ -194,7 +194,7 @@ def test_a_label_studio_export_imports_only_its_labeled_views_pixel_for_pixel(ap
 
 
 def test_the_same_exports_import_offline_to_the_same_masks(synth_folder, tmp_path):
-    """``crossview import --masks`` reads the files of a folder through the same module."""
+    """``crossview import --masks`` reads a folder's exports, or one export file, through the same module."""
     from crossview.formats.rig_folder import RigFolder
     from crossview.importer import MaskOptions, import_rig, parse_roi
 
@@ -206,7 +206,8 @@ def test_the_same_exports_import_offline_to_the_same_masks(synth_folder, tmp_pat
         masks.mkdir()
         (masks / name).write_bytes(data)
         out = tmp_path / f"rig-{name.split('.')[0]}"
-        import_rig(synth_folder / "rig.json", synth_folder / "images", out, masks=masks,
+        given = masks if name.endswith(".xml") else masks / name  # a folder of exports, or the one file
+        import_rig(synth_folder / "rig.json", synth_folder / "images", out, masks=given,
                    options=MaskOptions(category="monkey"), roi=parse_roi("-1,-1,-1,1,1,1"))
         folder = RigFolder(out)
         got = {(c, f): folder.read_mask(c, f) for c in CAMS for f in (0, 1) if folder.read_mask(c, f) is not None}
