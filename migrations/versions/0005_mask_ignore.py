@@ -5,6 +5,9 @@ counts) are a 0/255 PNG blob beside its mask, never inside it: a stored mask sta
 so every existing row, manifest hash and reader stays valid. Both columns are null on existing
 rows (every pixel counts); a row has both or neither (ck_masks_ignore).
 
+A mask's source may now also be a CVAT or Label Studio export (ck_masks_source: png, coco, cvat,
+labelstudio), the formats crossview.masks reads.
+
 Revision ID: 0005
 Revises: 0004
 Create Date: 2026-12-20 21:40:00.000000
@@ -24,8 +27,14 @@ IGNORE_CHECK = ("(ignore_sha256 IS NULL AND ignore_pixels IS NULL) OR "
                 "(ignore_sha256 IS NOT NULL AND ignore_pixels > 0)")
 
 
+OLD_SOURCES = "source IN ('png', 'coco')"
+NEW_SOURCES = "source IN ('png', 'coco', 'cvat', 'labelstudio')"
+
+
 def upgrade() -> None:
     with op.batch_alter_table('masks') as batch:
+        batch.drop_constraint(op.f('ck_masks_source'), type_='check')
+        batch.create_check_constraint(op.f('ck_masks_source'), NEW_SOURCES)
         batch.add_column(sa.Column('ignore_sha256', sa.String(length=64), nullable=True))
         batch.add_column(sa.Column('ignore_pixels', sa.Integer(), nullable=True))
         batch.create_foreign_key(op.f('fk_masks_ignore_sha256_blobs'), 'blobs', ['ignore_sha256'], ['sha256'],
@@ -41,3 +50,5 @@ def downgrade() -> None:
         batch.drop_constraint(op.f('fk_masks_ignore_sha256_blobs'), type_='foreignkey')
         batch.drop_column('ignore_pixels')
         batch.drop_column('ignore_sha256')
+        batch.drop_constraint(op.f('ck_masks_source'), type_='check')
+        batch.create_check_constraint(op.f('ck_masks_source'), OLD_SOURCES)

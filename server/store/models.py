@@ -196,6 +196,9 @@ class Image(Base):
     )
 
 
+MASK_SOURCES = ("png", "coco", "cvat", "labelstudio")  # migration 0005 widened it from png, coco
+
+
 class Mask(Base):
     """The mask of one camera at one frame index (stored as a 0/255 PNG), for the rig's versions
     from_version <= v < to_version. ``ignore_sha256``: the view's ignored pixels (a 0/255 PNG
@@ -203,6 +206,7 @@ class Mask(Base):
     pixels"), null when every pixel counts; ``ignore_pixels`` their count."""
 
     __tablename__ = "masks"
+    # Where a mask came from: a PNG, or a labeling tool's export (crossview.masks.readers).
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     rig_id: Mapped[int] = mapped_column(ForeignKey("rigs.id", ondelete="CASCADE"))
     from_version: Mapped[int] = mapped_column(Integer)
@@ -217,7 +221,7 @@ class Mask(Base):
     __table_args__ = (
         UniqueConstraint("rig_id", "camera", "frame", "from_version"),
         CheckConstraint("frame >= 0", name="frame"),
-        CheckConstraint(_in("source", ("png", "coco")), name="source"),
+        CheckConstraint(_in("source", MASK_SOURCES), name="source"),
         CheckConstraint(IGNORE_CHECK, name="ignore"),
         *_versions("masks"),
     )

@@ -90,6 +90,12 @@ class _Rows:
 ID_BATCH = 500
 
 
+def _unique_violation(exc: IntegrityError) -> bool:
+    """Whether the commit lost a race (another version took the row's unique key), on SQLite or
+    Postgres (SQLSTATE 23505), as opposed to breaking another rule of the schema."""
+    return getattr(exc.orig, "sqlstate", None) == "23505" or "UNIQUE constraint failed" in str(exc.orig)
+
+
 class RigStore:
     def __init__(self, db: Database, blobs: BlobStore):
         self.db = db
@@ -257,6 +263,8 @@ class RigStore:
                 with self.db.write() as s:
                     return self._commit(s, rig, base_version, change, staged)
             except IntegrityError as exc:
+                if not _unique_violation(exc):  # a broken rule (a check constraint) is a bug, never a race to retry
+                    raise
                 raise ManifestRace(f"rig {rig!r} changed while this request was handled; retry ({exc.orig})") from None
 
     def _commit(self, s: Session, rig, base_version: int, change: ManifestChange, staged) -> Manifest:

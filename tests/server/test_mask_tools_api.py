@@ -209,7 +209,7 @@ def test_the_same_exports_import_offline_to_the_same_masks(synth_folder, tmp_pat
         given = masks if name.endswith(".xml") else masks / name  # a folder of exports, or the one file
         import_rig(synth_folder / "rig.json", synth_folder / "images", out, masks=given,
                    options=MaskOptions(category="monkey"), roi=parse_roi("-1,-1,-1,1,1,1"))
-        folder = RigFolder(out)
+        folder = RigFolder.open(out)
         got = {(c, f): folder.read_mask(c, f) for c in CAMS for f in (0, 1) if folder.read_mask(c, f) is not None}
         assert sorted(got) == sorted(expected), name
         for view, mask in expected.items():
