@@ -18,7 +18,7 @@ import sys
 # service's and the worker's entry points are the only modules of server/ and worker/ the
 # library's command line may import (docs/architecture.md "Layers").
 from crossview.client.errors import ClientError
-from crossview.commands import check, compare, import_rig, predict, pull, push, runs, synth, train
+from crossview.commands import check, compare, import_rig, predict, pull, push, runs, suggest, synth, train
 from crossview.errors import UsageError
 from crossview.server.cli import serve, token
 from crossview.worker import cli as worker_cli
@@ -31,6 +31,7 @@ SUBCOMMANDS = [
     ("train", train, "train one run from a spec"),
     ("compare", compare, "train the methods x labeled-views grid and print the paper's Table 1"),
     ("predict", predict, "export a checkpoint's masks for every frame of every camera"),
+    ("suggest", suggest, "rank a trained run's unlabeled views by the expected gain of labeling them"),
     ("serve", serve, "run the service: REST API and store for rigs, masks, comparisons and runs"),
     ("token", token, "create, list or revoke the service's bearer tokens"),
     ("push", push, "upload a rig folder to a crossview server and print the rig's id"),

@@ -91,6 +91,25 @@ class Scores(BaseModel):
     views: Count | None = None
 
 
+MAX_SUGGESTIONS = 100  # crossview.suggest.MAX_COUNT: the most a run keeps (and the API's bound on count)
+Frame = Annotated[int, Field(ge=0, le=2**31 - 1)]
+
+
+class SuggestedView(BaseModel):
+    """One view to label next (crossview/suggest.py, docs/suggest.md): its score, the terms it is
+    made of, and the reason in words."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+    frame: Frame
+    camera: CameraName
+    score: Score
+    reason: Annotated[str, Field(max_length=500)]
+    excess: Score
+    loose: Score
+    unsure: Score
+    nearest_degrees: Annotated[float, Field(ge=0.0, le=180.0, allow_inf_nan=False)]
+
+
 class RunOutcome(BaseModel):
     """A run's ``result``: what worker/training.py's ``run_summary`` sends."""
 
@@ -113,6 +132,9 @@ class RunOutcome(BaseModel):
     server_write_seconds: Seconds | None = None
     upload_wait_seconds: Seconds | None = None
     predictions_sha256: Sha256 | None = None  # the run's predictions zip (PUT .../predictions)
+    # The views to label next, best first (docs/suggest.md "Where it runs"): the worker ranks them
+    # from the final checkpoint, where the model is; the server only reads them.
+    suggestions: Annotated[list[SuggestedView], Field(max_length=MAX_SUGGESTIONS)] | None = None
 
     def stored(self) -> dict:
         """The result as the store keeps it: the keys that were given, as given."""

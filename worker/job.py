@@ -28,7 +28,7 @@ from crossview.worker.client import LeaseLost, ServerClient, ServerUnreachable
 from crossview.worker.heartbeat import Heartbeat, StopFlags
 from crossview.worker.live import LiveProxy
 from crossview.worker.session import RunSession
-from crossview.worker.training import RunCallbacks, Timings, run_summary
+from crossview.worker.training import RunCallbacks, Timings, rank_suggestions, run_summary
 from crossview.worker.uploads import RecordingUpload, Uploads, upload_checkpoint, upload_predictions
 
 log = logging.getLogger("crossview.worker")
@@ -154,7 +154,8 @@ class RunJob:
         self.recording.send()
         self.session.send_metrics()
         predictions = upload_predictions(self.session, self.dir, self.checkpoint_path, spec)
-        summary = run_summary(self.claim, spec, result, times, predictions)
+        suggestions = rank_suggestions(self.checkpoint_path, spec)
+        summary = run_summary(self.claim, spec, result, times, predictions, suggestions)
         self.heartbeat.stop()  # the result ends the lease: a heartbeat after it would be refused
         self.session.result("succeeded", result=summary)
         log.info("run %s: succeeded", self.claim.run)

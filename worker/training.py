@@ -123,8 +123,30 @@ class Timings:
     upload_wait_seconds: float = 0.0   # the training thread's wait on them (a full queue)
 
 
-def run_summary(claim: Claim, spec, result, times: Timings, predictions: str | None) -> dict:
-    """The ``result`` of a succeeded run; ``predictions`` is the sha256 of its masks' zip."""
+def rank_suggestions(checkpoint_path: Path, spec) -> list[dict] | None:
+    """The views to label next (crossview/suggest.py), as many as a result keeps, from the final
+    checkpoint: the server never loads a model, so the worker ranks them where the model is
+    (docs/suggest.md "Where it runs"). None when there is no checkpoint, or when ranking fails
+    (logged): a run's result never fails for its suggestions."""
+    from crossview.suggest import MAX_COUNT, suggest_views
+    from crossview.train.checkpoint import load_checkpoint
+    from crossview.train.spec import resolve_device
+
+    if not checkpoint_path.is_file():
+        return None
+    try:
+        chosen = suggest_views(load_checkpoint(checkpoint_path), spec.rig, count=MAX_COUNT,
+                               device=str(resolve_device(spec)))
+    except Exception:  # noqa: BLE001  (the run succeeded; only its suggestions are lost, and said so)
+        log.exception("run: ranking the views to label next failed; the result goes without suggestions")
+        return None
+    return [s.as_dict() for s in chosen]
+
+
+def run_summary(claim: Claim, spec, result, times: Timings, predictions: str | None,
+                suggestions: list[dict] | None = None) -> dict:
+    """The ``result`` of a succeeded run; ``predictions`` is the sha256 of its masks' zip,
+    ``suggestions`` the views to label next (rank_suggestions)."""
     summary = {
         "run_id": claim.run, "method": spec.method, "labeled_cameras": spec.labeled_cameras,
         "iterations": result.iterations_done, "cancelled": result.cancelled,
@@ -146,6 +168,8 @@ def run_summary(claim: Claim, spec, result, times: Timings, predictions: str | N
     }
     if predictions is not None:
         summary["predictions_sha256"] = predictions
+    if suggestions is not None:
+        summary["suggestions"] = suggestions
     return RunOutcome.model_validate(_finite(summary)).stored()
 
 

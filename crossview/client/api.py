@@ -236,6 +236,18 @@ class Client:
     def run(self, run: int) -> Run:
         return Run.of(self._json("GET", f"/api/runs/{run}", f"read run {run}"))
 
+    def suggestions(self, run: int, count: int = 10) -> dict:
+        """The views of the run's rig to label next (GET /api/runs/{run}/suggestions; docs/suggest.md)."""
+        return self._json("GET", f"/api/runs/{run}/suggestions", f"read run {run}'s suggestions",
+                          params={"count": count})
+
+    def relaunch(self, comparison: int, add_labeled: Sequence[str] | None = None, name: str = "") -> Comparison:
+        """The same comparison on its rig's latest manifest with more labeled cameras (POST
+        /api/comparisons/{id}/relaunch; docs/suggest.md "Label, then launch")."""
+        body = {"name": name} | ({"add_labeled": list(add_labeled)} if add_labeled is not None else {})
+        return Comparison.of(self._json("POST", f"/api/comparisons/{comparison}/relaunch",
+                                        f"relaunch comparison {comparison}", json=body))
+
     def cancel(self, run: int) -> Run:
         return Run.of(self._json("POST", f"/api/runs/{run}/cancel", f"cancel run {run}"))
 

@@ -153,3 +153,24 @@ def plan_grid(manifest: Manifest, rig_name: str, base_spec: dict[str, Any], *, m
     if problems:
         raise Invalid(problems)
     return planned
+
+
+def cameras_with_new_masks(old: Manifest, new: Manifest) -> list[str]:
+    """The cameras (in ``new``'s order) with a mask in ``new`` that ``old`` lacks or holds other bytes of."""
+    before = {(m.camera, m.frame): m.sha256 for m in old.masks}
+    changed = {m.camera for m in new.masks if before.get((m.camera, m.frame)) != m.sha256}
+    return [c.name for c in new.cameras if c.name in changed]
+
+
+def relaunch_cells(runs, manifest: Manifest, add: list[str]) -> list[dict]:
+    """The cells of a comparison launched again: each run's method, its labeled cameras plus
+    ``add`` (in ``manifest``'s camera order). Invalid when ``add`` lists a camera twice; plan_grid
+    then checks the rest (a camera not in the rig, one without a mask in the run's frames)."""
+    if len(set(add)) != len(add):
+        raise Invalid([_problem(["add_labeled"], "add_labeled: lists a camera twice")])
+    order = {c.name: i for i, c in enumerate(manifest.cameras)}
+    cells = []
+    for run in runs:
+        cameras = sorted(set(run.labeled_cameras) | set(add), key=lambda c: (order.get(c, len(order)), c))
+        cells.append({"method": run.method, "labeled_cameras": cameras})
+    return cells

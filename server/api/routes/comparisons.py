@@ -8,7 +8,7 @@ from fastapi import APIRouter, HTTPException, Query, Response, status
 from crossview.server.api.deps import ServicesDep, UserDep
 from crossview.server.api.errors import ERRORS, ErrorRead
 from crossview.server.api.schemas.bounds import MAX_INT, Count, Id
-from crossview.server.api.schemas.runs import (ComparisonCreate, ComparisonMetricsRead, ComparisonPage, ComparisonRead, MetricsRead,
+from crossview.server.api.schemas.runs import (ComparisonCreate, ComparisonMetricsRead, ComparisonRelaunch, ComparisonPage, ComparisonRead, MetricsRead,
                                 ResultsRead)
 
 router = APIRouter(prefix="/api/comparisons", tags=["comparisons"], responses=ERRORS)
@@ -38,6 +38,39 @@ def create_comparison(body: ComparisonCreate, services: ServicesDep, _: UserDep)
                       label_pool=body.label_pool,
                       cells=[c.model_dump() for c in body.cells] if body.cells is not None else None)
     return ComparisonRead.of(_store(services).create(manifest, body.name, body.base_spec, cells),
+                             max_attempts=services.settings.max_attempts)
+
+
+@router.post("/{comparison}/relaunch", response_model=ComparisonRead, status_code=status.HTTP_201_CREATED,
+             responses={**NOT_FOUND,
+                        409: {"model": ErrorRead, "description": "nothing to add: no new masks since the "
+                                                                 "comparison's manifest, or every camera already labeled"},
+                        422: {"model": ErrorRead, "description": "a bad field, or an added camera without a mask "
+                                                                 "in the run's frames; nothing is created"}})
+def relaunch_comparison(comparison: ComparisonId, body: ComparisonRelaunch, services: ServicesDep,
+                        _: UserDep) -> ComparisonRead:
+    """A new comparison: the same methods, seeds and base spec as ``comparison``, on its rig's latest
+    manifest, each run's labeled cameras its old ones plus ``add_labeled`` (default: the cameras
+    whose masks were added since the comparison's manifest). docs/suggest.md "Label, then launch"."""
+    from crossview.server.services.comparison_grid import cameras_with_new_masks, plan_grid, relaunch_cells
+
+    old = _store(services).get(comparison)
+    rig = services.rigs.get(old.rig_id)
+    manifest = services.rigs.manifest(rig.id, rig.manifest_version)
+    add = body.add_labeled
+    if add is None:
+        add = cameras_with_new_masks(services.rigs.manifest(rig.id, old.manifest_version), manifest)
+        if not add:
+            raise HTTPException(status.HTTP_409_CONFLICT, f"comparison {comparison}: rig {rig.name!r} has no mask "
+                                f"added since manifest version {old.manifest_version} (upload the new masks "
+                                "first, or name add_labeled)")
+    if all(set(add) <= set(run.labeled_cameras) for run in old.runs):
+        raise HTTPException(status.HTTP_409_CONFLICT, f"comparison {comparison}: cameras {list(add)} are labeled "
+                            "in every run already; nothing to add")
+    cells = plan_grid(manifest, rig.name, old.base_spec, methods=None, labeled=None, label_pool="half",
+                      cells=relaunch_cells(old.runs, manifest, list(add)))
+    name = body.name or f"{old.name or f'comparison {comparison}'} + {', '.join(add)}"[:255]
+    return ComparisonRead.of(_store(services).create(manifest, name, old.base_spec, cells),
                              max_attempts=services.settings.max_attempts)
 
 

@@ -17,11 +17,14 @@ from crossview.server.api.byte_ranges import RangedFileResponse
 from crossview.server.api.errors import ERRORS, ErrorRead
 from crossview.server.api.schemas.bounds import Count, Id
 from crossview.server.api.schemas.runs import (MetricSeriesRead, MetricsRead, RunListedRead, RunPage, RunRead, RunState,
-                                    RunStatesRead, readable_result)
+                                    RunStatesRead, SuggestionRead, SuggestionsRead, readable_result)
 from crossview.server.core.run_states import LEASED
+from crossview.server.core.run_states import RunState as _States
+from crossview.wire import MAX_SUGGESTIONS
 
 router = APIRouter(prefix="/api/runs", tags=["runs"], responses=ERRORS)
 RunId = Id
+SUCCEEDED = _States.SUCCEEDED.value
 NOT_FOUND = {404: {"model": ErrorRead, "description": "no such run, or it has not produced this yet"}}
 WRONG_STATE = {409: {"model": ErrorRead, "description": "the run is in a state this move does not start from"}}
 
@@ -237,6 +240,35 @@ def run_checkpoint(run: RunId, services: ServicesDep, _: UserDep) -> Response:
                        **NOT_FOUND})
 def run_log(run: RunId, services: ServicesDep, _: UserDep) -> Response:
     return PlainTextResponse(_files(services).log_tail(run))
+
+
+@router.get("/{run}/suggestions", response_model=SuggestionsRead,
+            responses={404: {"model": ErrorRead, "description": "no such run, or its worker ranked no views"},
+                       409: {"model": ErrorRead, "description": "the run has not succeeded"}})
+def run_suggestions(run: RunId, services: ServicesDep, _: UserDep,
+                    count: Annotated[int, Query(ge=1, le=MAX_SUGGESTIONS, description="how many views, best first")]
+                    = 10) -> SuggestionsRead:
+    """The views of the run's rig to label next, best first, each with its score and reason
+    (docs/suggest.md). Ranked by the worker from the final checkpoint when the run succeeded (the
+    server loads no model), so this is one read."""
+    record = services.runs.get(run)
+    if record.state != SUCCEEDED:
+        raise HTTPException(status.HTTP_409_CONFLICT, f"run {run} is {record.state}: suggestions come from a "
+                                                      "succeeded run's final model")
+    stored = (readable_result(record.result)[0] or {}).get("suggestions")
+    if not stored:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"run {run} has no suggestions (its worker ranked none: a run "
+                                                       "trained before suggestions existed, or without a checkpoint; "
+                                                       "`crossview suggest` ranks a pulled run folder offline)")
+    manifest = services.rigs.manifest_by_hash(record.manifest_hash)
+    out = []
+    for item in stored[:count]:
+        image = manifest.image(item["camera"], item["frame"])
+        out.append(SuggestionRead(**item, image_url=f"/api/blobs/{image.sha256}" if image else None,
+                                  thumbnail_url=f"/api/blobs/{image.thumbnail_sha256}" if image else None))
+    return SuggestionsRead(run=run, comparison_id=record.comparison_id, rig_id=record.rig_id,
+                           manifest_hash=record.manifest_hash, labeled_cameras=list(record.labeled_cameras),
+                           count=len(out), suggestions=out)
 
 
 @router.get("/{run}/predictions", response_class=Response,

@@ -92,6 +92,17 @@ class ComparisonCreate(BaseModel):
         return self
 
 
+class ComparisonRelaunch(BaseModel):
+    """The same comparison again on its rig's latest manifest, with more labeled cameras
+    (docs/suggest.md "Label, then launch")."""
+
+    model_config = ConfigDict(extra="forbid")
+    add_labeled: Annotated[list[CameraName] | None, Field(min_length=1, max_length=1000, description="cameras "
+                           "to add to every run's labeled ones; default: the cameras whose masks were added "
+                           "or changed since the comparison's manifest")] = None
+    name: Annotated[str, Field(max_length=255), Storable] = ""
+
+
 class RunSummaryRead(BaseModel):
     id: int
     comparison_id: int | None
@@ -294,3 +305,28 @@ class ComparisonMetricsRead(BaseModel):
     max_points: int
     runs: list[MetricsRead] = Field(description="every run asked for, in id order; a run without points has no "
                                     "series")
+
+
+class SuggestionRead(BaseModel):
+    """A view to label next (docs/suggest.md), with its image in the run's manifest."""
+
+    frame: int
+    camera: str
+    score: float = Field(description="0.5 gain + 0.5 spread, in [0, 1] (docs/suggest.md)")
+    reason: str
+    excess: float = Field(description="share of the prediction outside the labeled views' hull")
+    loose: float = Field(description="share of the hull the prediction leaves out")
+    unsure: float = Field(description="mean 4 P (1 - P) where the subject can be")
+    nearest_degrees: float = Field(description="angle to the nearest labeled or earlier-suggested camera")
+    image_url: str | None = Field(description="the view's image in the run's manifest (null if it has none)")
+    thumbnail_url: str | None
+
+
+class SuggestionsRead(BaseModel):
+    run: int
+    comparison_id: int | None
+    rig_id: int
+    manifest_hash: str
+    labeled_cameras: list[str]
+    count: int = Field(description="how many suggestions follow (at most the count asked)")
+    suggestions: list[SuggestionRead]

@@ -3,6 +3,7 @@ import { get, request, setImage } from "../api.js";
 import { clear, errorBox, field, fmt, h } from "../dom.js";
 import { cameraLayout } from "../svg.js";
 import { uploadPanel } from "../upload.js";
+import { labelNextPanel, rigRuns } from "../suggest.js";
 
 async function allFrames(rigId) {
   const out = [];
@@ -124,6 +125,7 @@ export async function rigPage(main, rigId) {
   const maskToggle = h("input", { type: "checkbox", id: "show-masks", checked: true });
   let cameras = [];
   const check = checkSection(rigId, cameras);
+  const labelNext = labelNextPanel(() => rigRuns(rigId));  // suggest.js: refreshed with the rig
   async function refresh() {
     const [rig, cams, frames, masks] = await Promise.all([get(`/api/rigs/${rigId}`), get(`/api/rigs/${rigId}/cameras`),
       allFrames(rigId), get(`/api/rigs/${rigId}/masks`)]);
@@ -136,6 +138,7 @@ export async function rigPage(main, rigId) {
       h("p", {}, h("a", { class: "button-like", href: `#/compare/new?rig=${rig.id}` }, "Launch a comparison on this rig")));
     clear(layout, cameraLayout(cams, rig.roi));
     clear(grid, frameGrid(frames, masks, cams, maskToggle.checked));
+    labelNext.load();
     return rig;
   }
   maskToggle.addEventListener("change", () => refresh());
@@ -145,6 +148,7 @@ export async function rigPage(main, rigId) {
       uploadPanel(rigId, async () => { const rig = await refresh(); if (rig.masks > 0) check.start(); })),
     h("section", { "aria-labelledby": "frames-title" }, h("h2", { id: "frames-title" }, "Frames x cameras"),
       h("p", {}, maskToggle, h("label", { for: "show-masks" }, " show mask overlays")), grid),
+    labelNext.section,
     check.section);
   try {
     const rig = await refresh();

@@ -5,6 +5,7 @@ import { clear, errorBox, fmt, h, keepFocus } from "../dom.js";
 import { PALETTE, lineChart } from "../svg.js";
 import { runActions } from "./comparison.js";
 import { isFinal } from "../states.js";
+import { labelNextPanel } from "../suggest.js";
 
 const POLL_MS = 2000;
 
@@ -75,6 +76,10 @@ export async function runPage(main, id) {
       charts),
     h("section", { "aria-labelledby": "log-title" }, h("h2", { id: "log-title" }, "Log tail"), log),
     downloads);
+  // Label next (suggest.js): once the run is final, what its model suggests labeling.
+  const labelNext = labelNextPanel(async () => [run]);
+  let labelNextLoaded = false;
+  main.append(labelNext.section);
 
   const cache = new Map();
   let timer = null, linkTimer = null, stopped = false;
@@ -126,6 +131,7 @@ export async function runPage(main, id) {
         chartOf("metric/", "Metrics of the evaluation views", "value", shown, metrics, id, run.spec.iterations));
       log.textContent = (await get(`/api/runs/${id}/log`)) || "(no log yet)";
       log.scrollTop = log.scrollHeight;
+      if (isFinal(run.state) && !labelNextLoaded) { labelNextLoaded = true; labelNext.load(); }
       main.dataset.loaded = "true";
       if (!stopped && !isFinal(run.state)) timer = setTimeout(tick, POLL_MS);
     } catch (err) {
