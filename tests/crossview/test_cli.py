@@ -48,7 +48,7 @@ def test_top_help_lists_every_subcommand():
     proc, _ = imported_modules("--help")
     listed = re.findall(r"^    (\w+)\s", proc.stdout, flags=re.MULTILINE)
     assert listed == [name for name, _, _ in SUBCOMMANDS]
-    assert [name for name, _, _ in SUBCOMMANDS] == ["synth", "import", "check", "train", "compare", "predict",
+    assert [name for name, _, _ in SUBCOMMANDS] == ["synth", "import", "check", "train", "compare", "predict", "suggest",
                                                     "serve", "token", "push", "pull", "runs", "worker"]
 
 

@@ -80,7 +80,7 @@ def test_label_next_lists_the_suggestions_and_relaunches_with_the_uploaded_mask(
     assert len(listed) == 2
     again = max(listed, key=lambda c: c["id"])
     latest = service.api.get(f"/api/rigs/{rig['id']}").json()["manifest"]
-    assert text == f"Launched comparison #{again['id']} (1 runs on manifest v{latest['version']})"
+    assert text == f"Launched comparison #{again['id']} (1 run on manifest v{latest['version']})"
     assert [(r["method"], r["labeled_cameras"]) for r in again["runs"]] == [("no_aug", ["cam00", "cam01", "cam02"])]
     assert again["manifest_hash"] == latest["hash"] and launch.is_disabled()
 

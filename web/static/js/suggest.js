@@ -32,9 +32,11 @@ export function labelNextPanel(runs) {
       const img = h("img", { alt: `frame ${s.frame}, camera ${s.camera}`, width: 120, loading: "lazy" });
       if (s.thumbnail_url) setImage(img, s.thumbnail_url);
       const has = masked.has(`${s.camera}/${s.frame}`);
-      return h("li", { class: "label-next-item", dataset: { camera: s.camera, frame: String(s.frame) } },
+      // Inline layout (thumbnail beside its text): this panel's look stays in its own file.
+      return h("li", { class: "label-next-item", dataset: { camera: s.camera, frame: String(s.frame) },
+        style: "display:flex;gap:1em;align-items:flex-start;margin:0.5em 0" },
         img,
-        h("div", {},
+        h("div", { style: "margin:0" },
           h("p", {}, h("strong", {}, `${s.camera} · frame ${s.frame}`), ` score ${fmt(s.score)}`),
           h("p", { class: "label-next-reason" }, s.reason),
           h("p", { class: has ? "label-next-masked" : "hint" },
@@ -50,7 +52,7 @@ export function labelNextPanel(runs) {
         const made = await post(`/api/comparisons/${run.comparison_id}/relaunch`,
           { add_labeled: [...new Set(ready.map((s) => s.camera))] });
         clear(result, "Launched ", h("a", { href: `#/comparisons/${made.id}` }, `comparison #${made.id}`),
-          ` (${made.runs.length} runs on manifest v${made.manifest_version})`);
+          ` (${made.runs.length} run${made.runs.length === 1 ? "" : "s"} on manifest v${made.manifest_version})`);
       } catch (err) {
         clear(result, errorBox(err.message));
         button.disabled = false;
