@@ -157,3 +157,29 @@ def test_relaunch_refusals_change_nothing(api, rig, comparison):
     reply = api.post(f"/api/comparisons/{cid}/relaunch", json={"add_labeled": ["cam09"]})
     assert [d["msg"] for d in reply.json()["detail"]] == [
         "labeled_cameras: cameras ['cam09'] are not in the rig ['cam00', 'cam01', 'cam02', 'cam03']"] * 2
+
+
+def test_crossview_suggest_with_a_server_prints_the_runs_suggestions_or_the_refusal(api, comparison):
+    import json
+    import os
+    import subprocess
+    import sys
+
+    def crossview(*args):
+        return subprocess.run([sys.executable, "-m", "crossview", "suggest", *args, "--server", api.server.url],
+                              capture_output=True, text=True, timeout=300,
+                              env={**os.environ, "CROSSVIEW_TOKEN": "", "OMP_NUM_THREADS": "1"})
+
+    queued = comparison["runs"][1]["id"]
+    run = finish(api, {"suggestions": [suggestion("cam02", 1, 0.9), suggestion("cam03", 0, 0.8)]})
+    done = crossview(str(run), "--count", "1", "--json")
+    assert done.returncode == 0, done.stderr
+    want = api.get(f"/api/runs/{run}/suggestions", params={"count": 1}).json()["suggestions"]
+    assert json.loads(done.stdout) == {"suggestions": want} and len(want) == 1
+    table = crossview(str(run)).stdout.splitlines()
+    assert [line.split()[:3] for line in table] == [["frame", "camera", "score"], ["1", "cam02", "0.900"],
+                                                    ["0", "cam03", "0.800"]]
+    refused = crossview(str(queued))
+    assert (refused.returncode, refused.stderr.strip()) == (
+        1, f"crossview suggest: error: read run {queued}'s suggestions: the server answered 409: run {queued} is "
+           "queued: suggestions come from a succeeded run's final model")
