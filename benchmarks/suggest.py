@@ -105,6 +105,28 @@ def run_unit(family: str, seed: int, args) -> dict:
             "suggestions": [s.as_dict() for s in chosen], "seconds": time.perf_counter() - started}
 
 
+def collect(out: Path) -> list[dict]:
+    """Every unit folder under ``out`` as far as it trained (``--collect``: a partial measurement's
+    report, without training anything): the arms whose result.json exists."""
+    units = []
+    for unit in sorted(p for p in out.iterdir() if p.is_dir() and "-s" in p.name and p.name != "rigs"):
+        family, _, seed = unit.name.rpartition("-s")
+        rig = out / "rigs" / (family if "middlebury" in regime.FAMILIES.get(family, {}) or family == "smoke"
+                              else unit.name)
+        if not (rig / "rig.json").exists():
+            continue
+        _, evaluated = pools(family, rig)
+        rows = []
+        for arm_dir in sorted(unit.glob("*-*")):
+            arm, _, method = arm_dir.name.rpartition("-")
+            if (arm_dir / "result.json").exists():
+                result = json.loads((arm_dir / "result.json").read_text())
+                rows.append({"method": method, "arm": arm, "added": result["labeled_cameras"],
+                             "iou": eval_iou(result, evaluated)})
+        units.append({"family": family, "seed": int(seed), "evaluated": evaluated, "rows": rows})
+    return units
+
+
 def gains(unit: dict) -> dict[str, float]:
     """Per method: IoU(suggested) - mean over draws of IoU(random)."""
     out = {}
@@ -123,6 +145,8 @@ def report(units: list[dict]) -> list[str]:
         for method in g:
             by = {r["arm"]: r["iou"] for r in u["rows"] if r["method"] == method}
             draws = ", ".join(f"{v:.3f}" for k, v in sorted(by.items()) if k.startswith("random"))
+            if len([k for k in by if k.startswith("random")]) < DRAWS:
+                draws += " (1 of 2 draws)"
             lines.append(f"| {u['family']} | {u['seed']} | {method} | {by['suggested']:.3f} | {draws} | "
                          f"{g[method]:+.3f} |")
     lines += ["", "| family | method | units | gain mean ± sd |", "|---|---|---|---|"]
@@ -147,8 +171,13 @@ def main(argv=None) -> int:
     parser.add_argument("--lr", type=float, default=3e-3)
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--smoke", action="store_true", help="one tiny synthetic unit, a few iterations (seconds)")
+    parser.add_argument("--collect", action="store_true",
+                        help="train nothing: report the arms already trained under --out (a partial measurement)")
     parser.add_argument("--out", default="runs/suggest")
     args = parser.parse_args(argv)
+    if args.collect:
+        print("\n".join(report(collect(Path(args.out)))))
+        return 0
     args.methods = args.methods.split(",")
     if args.jobs > 2:
         parser.error("--jobs: at most 2 (the machine is shared)")

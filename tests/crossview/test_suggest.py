@@ -114,6 +114,11 @@ def test_the_benchmark_smoke_trains_every_arm_and_reports_the_gain(smoke):
     assert not suggested & set(unit["evaluated"])       # candidates come from the pool only
     assert all(0.0 <= r["iou"] <= 1.0 for r in unit["rows"])
     assert "| smoke | no_aug | 1 |" in stdout and "| smoke | cross | 1 |" in stdout
+    # --collect reports the same from the run folders alone (a partial measurement's report).
+    collected = subprocess.run([sys.executable, str(REPO / "benchmarks" / "suggest.py"), "--collect", "--out", str(out)],
+                               capture_output=True, text=True, timeout=300, env=ENV)
+    assert collected.returncode == 0, collected.stderr[-2000:]
+    assert collected.stdout.strip() == stdout.strip()
 
 
 def crossview(*args: str) -> subprocess.CompletedProcess:
