@@ -51,3 +51,15 @@ def test_suggest_upload_the_mask_and_relaunch_trains_with_it(api, synth_folder, 
     # Its own suggestions leave out the view just labeled.
     ranked_again = api.get(f"/api/runs/{again}/suggestions", params={"count": 100}).json()["suggestions"]
     assert (top["camera"], top["frame"]) not in {(s["camera"], s["frame"]) for s in ranked_again}
+
+
+def test_ranking_that_fails_loses_the_suggestions_and_never_the_run(tmp_path, caplog):
+    from crossview.train.spec import ExperimentSpec
+    from crossview.worker.training import rank_suggestions
+
+    spec = ExperimentSpec(rig=str(tmp_path), labeled_count=1, device="cpu")
+    assert rank_suggestions(tmp_path / "checkpoint.pt", spec) is None     # no checkpoint: none, silently
+    (tmp_path / "checkpoint.pt").write_bytes(b"not a checkpoint")
+    with caplog.at_level("ERROR", logger="crossview.worker"):
+        assert rank_suggestions(tmp_path / "checkpoint.pt", spec) is None
+    assert "ranking the views to label next failed" in caplog.text
