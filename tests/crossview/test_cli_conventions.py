@@ -71,6 +71,8 @@ def test_version_prints_the_installed_version():
     (["runs", "--server", "http://127.0.0.1:9", "--comparison", "0"], "--comparison"),
     (["runs", "--server", "http://127.0.0.1:9", "--state", "done"], "--state"),
     (["pull", "seven", "--server", "http://127.0.0.1:9", "--out", "o"], "run"),
+    (["suggest", "runs/x", "--count", "101"], "--count"),
+    (["suggest", "seven", "--server", "http://127.0.0.1:9"], "run"),
 ], ids=lambda v: v if isinstance(v, str) else " ".join(v[:2]))
 def test_a_usage_error_exits_2_naming_the_flag(args, flag, tmp_path):
     done = subprocess.run([sys.executable, "-m", "crossview", *args], capture_output=True, text=True, timeout=300,
