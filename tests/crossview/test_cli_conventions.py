@@ -74,6 +74,8 @@ def test_version_prints_the_installed_version():
     (["export", "p", "--format", "cvat", "--out", "o.xml", "--name-pattern", "{camera}.png"], "--name-pattern"),
     (["export", "p", "--format", "tiff", "--out", "o"], "--format"),
     (["export", "p", "--format", "cvat", "--out", "o.xml", "--run", "3", "--server", "http://127.0.0.1:9"], "--run"),
+    (["suggest", "runs/x", "--count", "101"], "--count"),
+    (["suggest", "seven", "--server", "http://127.0.0.1:9"], "run"),
 ], ids=lambda v: v if isinstance(v, str) else " ".join(v[:2]))
 def test_a_usage_error_exits_2_naming_the_flag(args, flag, tmp_path):
     done = subprocess.run([sys.executable, "-m", "crossview", *args], capture_output=True, text=True, timeout=300,
