@@ -353,6 +353,8 @@ def plan_masks(services: Services, base: Manifest, uploads: Sequence[Upload], ca
     no view of the rig is refused (a real upload); otherwise it is listed as skipped (a dry run)."""
     limit = services.settings.max_image_pixels
     pattern = NamePattern.compile(options.name_pattern, "name_pattern") if options.name_pattern else None
+    if options.export_camera is not None and name_error(options.export_camera) is not None:
+        raise Invalid(f"export_camera: {name_error(options.export_camera)}")
     plans: list[Planned] = []
     pngs = []
     labels: list = []  # a labelmap.txt among the files names the palette PNGs' indices
@@ -368,6 +370,7 @@ def plan_masks(services: Services, base: Manifest, uploads: Sequence[Upload], ca
                                  max_parse_bytes=services.settings.max_coco_parse_bytes)
             plans += plan_export(images, what, detect_format(head) or "coco", category=options.category,
                                  empty_means_no_subject=options.empty_means_no_subject, pattern=pattern,
+                                 prefix=options.export_camera or "",
                                  strict=strict)
         else:
             pngs.append((k, what, file_name, mask_header(head, limit, what), upload))
@@ -398,6 +401,9 @@ class MaskOptions:
     category: str | None = None
     empty_means_no_subject: bool = False
     name_pattern: str | None = None
+    # The camera of an export whose images are named by frame alone (a CVAT video task of one
+    # camera: frame_000012.PNG), as the CLI takes it from the camera folder the export is in.
+    export_camera: str | None = None
 
 
 def stage_mask_pixels(services: Services, pixels: np.ndarray, staged: list[StagedBlob]) -> tuple[str, int]:

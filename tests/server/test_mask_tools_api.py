@@ -214,3 +214,30 @@ def test_the_same_exports_import_offline_to_the_same_masks(synth_folder, tmp_pat
         assert sorted(got) == sorted(expected), name
         for view, mask in expected.items():
             np.testing.assert_array_equal(got[view], mask, err_msg=f"{name} {view}")
+
+
+def cvat_video_task_coco() -> bytes:
+    """A CVAT video task of one camera exported as COCO: images named by frame alone."""
+    doc = {"categories": [{"id": 1, "name": "monkey", "supercategory": ""}], "annotations": [], "images": [
+        {"id": 1, "width": W, "height": H, "file_name": "frame_000000.PNG"},
+        {"id": 2, "width": W, "height": H, "file_name": "frame_000001.PNG"}]}
+    flat = [c for p in MONKEY for c in p]
+    doc["annotations"].append({"id": 1, "image_id": 1, "category_id": 1, "segmentation": [flat], "iscrowd": 0,
+                               "area": 0, "bbox": [0, 0, 0, 0]})
+    return json.dumps(doc).encode()
+
+
+def test_a_one_camera_video_task_maps_to_the_camera_the_upload_names(api, framed):
+    files = [("files", ("instances_default.json", cvat_video_task_coco(), "application/json"))]
+    with unchanged(api.services):
+        unnamed = api.post(f"/api/rigs/{framed}/masks", files=files)
+        hostile = api.post(f"/api/rigs/{framed}/masks", files=files, data={"export_camera": "../cam01"})
+        unknown = api.post(f"/api/rigs/{framed}/masks", files=files, data={"export_camera": "cam09"})
+    assert unnamed.status_code == 422 and "frame_000000.PNG" in unnamed.json()["detail"]
+    assert hostile.status_code == 422 and hostile.json()["detail"].startswith("export_camera: '../cam01' is not a name")
+    assert unknown.status_code == 422 and "cam09" in unknown.json()["detail"]
+    reply = api.post(f"/api/rigs/{framed}/masks", files=files, data={"export_camera": "cam01"})
+    assert reply.status_code == 200, reply.text
+    masks = stored(api, framed)
+    assert sorted(masks) == [("cam01", 0)]  # frame 1 is listed without annotations: unlabeled
+    np.testing.assert_array_equal(masks[("cam01", 0)], coco_fill(MONKEY))

@@ -40,11 +40,14 @@ def upload_masks(rig: RigKey, services: ServicesDep, _: UserDep,
                  name_pattern: Annotated[str | None, Form(max_length=200, description="maps file names to views, "
                                                           "e.g. '{camera}/frame_{frame}.png' (everything but the "
                                                           "placeholders literal)")] = None,
+                 export_camera: Annotated[str | None, Form(max_length=100, description="the camera of an "
+                                                           "export whose images are named by frame alone (a CVAT "
+                                                           "video task of one camera: frame_000012.PNG)")] = None,
                  dry_run: Annotated[bool, Form(description="answer what each file maps to, or why it is "
                                                "skipped; store nothing")] = False,
                  ) -> ManifestChangeRead | list[MaskPlanRead]:
     uploads = [Upload(f.filename, f.file) for f in files]
-    options = MaskOptions(category, empty_means_no_subject, name_pattern)
+    options = MaskOptions(category, empty_means_no_subject, name_pattern, export_camera)
     result = add_masks(services, rig, uploads, camera, frame, kind, options, dry_run=dry_run)
     if dry_run:
         return [MaskPlanRead(**plan.report()) for plan in result]
