@@ -82,3 +82,26 @@ def png_bomb(width: int, height: int) -> bytes:
 
     header = struct.pack(">IIBBBBB", width, height, 8, 0, 0, 0, 0)
     return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header) + chunk(b"IDAT", raw) + chunk(b"IEND", b"")
+
+
+def framed_rig(api, folder: Path, cameras: list[str], frames=(0, 1), name: str = "dome") -> int:
+    """A rig with the synthetic folder's calibration and the images of ``frames``, no masks: its id."""
+    rig = create_rig(api, name)
+    upload_calibration(api, rig["id"], folder)
+    upload_frames(api, rig["id"], folder, cameras, list(frames))
+    return rig["id"]
+
+
+def stored_masks(api, rig: int, url: str = "url") -> dict:
+    """(camera, frame) -> the rig's stored masks read back through the API as bool arrays: the
+    subject (``url``), or with ``url="ignore_url"`` the ignored pixels of the views that have them."""
+    import cv2
+    import numpy as np
+
+    out = {}
+    for entry in api.get(f"/api/rigs/{rig}/masks").json():
+        if entry.get(url):
+            png = api.get(entry[url]).content
+            out[(entry["camera"], entry["frame"])] = cv2.imdecode(np.frombuffer(png, np.uint8),
+                                                                  cv2.IMREAD_GRAYSCALE) > 0
+    return out

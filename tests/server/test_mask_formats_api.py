@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
-from tests.server.rigdata import create_rig, mask_path, upload_calibration, upload_frames
+from tests.server.rigdata import framed_rig, mask_path, stored_masks
 from tests.server.snapshot import unchanged
 from tests.support.mask_exports import coco_bytes, cvat_coco, expected_monkey, palette_png, voc_indices, void_border
 
@@ -20,22 +20,14 @@ CAMS = ["cam00", "cam01", "cam02", "cam03"]
 @pytest.fixture
 def framed(api, synth_folder):
     """A rig with the synthetic calibration and both frames' images, no masks."""
-    rig = create_rig(api, "dome")
-    upload_calibration(api, rig["id"], synth_folder)
-    upload_frames(api, rig["id"], synth_folder, CAMS, [0, 1])
-    return rig["id"]
+    return framed_rig(api, synth_folder, CAMS)
 
 
 def _truth(folder, camera, frame=0) -> np.ndarray:
     return cv2.imread(str(mask_path(folder, camera, frame)), cv2.IMREAD_GRAYSCALE) > 0
 
 
-def _stored(api, rig) -> dict:
-    out = {}
-    for entry in api.get(f"/api/rigs/{rig}/masks").json():
-        png = api.get(entry["url"]).content
-        out[(entry["camera"], entry["frame"])] = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_GRAYSCALE) > 0
-    return out
+_stored = stored_masks
 
 
 def _post(api, rig, files, **data):

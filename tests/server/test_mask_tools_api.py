@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 import pytest
 
-from tests.server.rigdata import create_rig, upload_calibration, upload_frames
+from tests.server.rigdata import framed_rig, stored_masks
 from tests.server.snapshot import unchanged
 
 mask_utils = pytest.importorskip("pycocotools.mask")
@@ -35,28 +35,15 @@ def coco_fill(points) -> np.ndarray:
 
 @pytest.fixture
 def framed(api, synth_folder):
-    rig = create_rig(api, "dome")
-    upload_calibration(api, rig["id"], synth_folder)
-    upload_frames(api, rig["id"], synth_folder, CAMS, [0, 1])
-    return rig["id"]
+    return framed_rig(api, synth_folder, CAMS)
 
 
 def ignored(api, rig) -> dict:
     """(camera, frame) -> the stored ignore mask of each view that has one."""
-    out = {}
-    for entry in api.get(f"/api/rigs/{rig}/masks").json():
-        if entry["ignore_url"]:
-            png = api.get(entry["ignore_url"]).content
-            out[(entry["camera"], entry["frame"])] = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_GRAYSCALE) > 0
-    return out
+    return stored_masks(api, rig, url="ignore_url")
 
 
-def stored(api, rig) -> dict:
-    out = {}
-    for entry in api.get(f"/api/rigs/{rig}/masks").json():
-        png = api.get(entry["url"]).content
-        out[(entry["camera"], entry["frame"])] = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_GRAYSCALE) > 0
-    return out
+stored = stored_masks
 
 
 # --- CVAT for images 1.1 ------------------------------------------------------------------------

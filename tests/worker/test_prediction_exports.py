@@ -20,20 +20,8 @@ from crossview.masks.export import zip_views
 from crossview.masks.labelstudio import read_labelstudio
 from tests.crossview.masks.shapes import rendered
 from tests.crossview.masks.test_export import coco_masks
-from tests.server.rigdata import loaded_rig
+from tests.server.rigdata import loaded_rig, stored_masks
 from tests.worker.service import queue_runs, wait_until_final
-
-def stored_masks(api, rig) -> dict:
-    """(camera, frame) -> the rig's stored mask, read back through the API."""
-    import cv2
-    import numpy as np
-
-    out = {}
-    for entry in api.get(f"/api/rigs/{rig}/masks").json():
-        png = api.get(entry["url"]).content
-        out[(entry["camera"], entry["frame"])] = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_GRAYSCALE) > 0
-    return out
-
 
 LIMITS = dict(max_pixels=1 << 20, max_parse_bytes=1 << 24)
 SPEC = {"iterations": 2, "eval_interval": 2, "log_interval": 2, "checkpoint_interval": 2, "record_views": 1}
