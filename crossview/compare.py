@@ -56,7 +56,7 @@ def subset_rig(rig_dir: Path, cameras: list[str], out: Path) -> Path:
     from crossview.geometry import Rig
 
     rig = RigFolder.open(rig_dir).rig
-    subset = Rig(rig.name, tuple(c for c in rig.cameras if c.name in set(cameras)), rig.roi)
+    subset = Rig(rig.name, tuple(c for c in rig.cameras if c.name in set(cameras)), rig.roi, rig.classes)
     if (out / "rig.json").exists():
         try:
             if RigFolder.open(out).rig.names == subset.names and \

@@ -60,15 +60,21 @@ def rig_from_dict(data: dict, source: str | None = None) -> Rig:
         if not isinstance(r, dict) or "min" not in r or "max" not in r:
             raise CalibrationError(None, "roi", "expected {\"min\": [x,y,z], \"max\": [x,y,z]}", source)
         roi = ROI(r["min"], r["max"])
+    from crossview.classes import check_classes
+
+    classes = check_classes(data.get("classes"), source)
     try:
-        return Rig(data.get("name", "rig"), tuple(cameras), roi)
+        return Rig(data.get("name", "rig"), tuple(cameras), roi, classes)
     except CalibrationError as exc:
         raise CalibrationError(exc.camera, exc.field, exc.problem, source) from None
 
 
 def rig_to_dict(rig: Rig) -> dict:
-    return {"name": rig.name, "roi": rig.roi.to_dict() if rig.roi is not None else None,
-            "cameras": [c.to_dict() for c in rig.cameras]}
+    out = {"name": rig.name, "roi": rig.roi.to_dict() if rig.roi is not None else None,
+           "cameras": [c.to_dict() for c in rig.cameras]}
+    if rig.classes:  # a rig of one class writes the rig.json it wrote before classes existed
+        out["classes"] = list(rig.classes)
+    return out
 
 
 def write_json_atomic(path: Path, data) -> None:
@@ -187,6 +193,30 @@ class RigFolder:
             raise RigFormatError(f"{path}: unreadable mask")
         return mask_from_gray(m, path)
 
+    def read_class_map(self, camera: str, frame: int) -> np.ndarray | None:
+        """uint8 (H, W) class ids (0 background, 1..K: ``rig.classes``), or None when the camera
+        has no mask for that frame. A rig of one class: its subject mask as 0 / 1."""
+        if not self.rig.classes:
+            mask = self.read_mask(camera, frame)
+            return None if mask is None else mask.astype(np.uint8)
+        from crossview.classes import class_map_from_gray
+
+        path = self.mask_paths(camera).get(int(frame))
+        if path is None:
+            return None
+        if path.suffix.lower() in LOSSY_MASK_SUFFIXES:
+            raise RigFormatError(f"{path}: a class map must be lossless (PNG): a JPEG's noise changes class ids")
+        from PIL import Image
+
+        try:
+            with Image.open(path) as image:
+                if image.mode not in ("L", "P"):  # a palette PNG's indices are its class ids
+                    raise RigFormatError(f"{path}: a class map is a gray or palette PNG, got mode {image.mode}")
+                m = np.asarray(image)
+        except (OSError, ValueError, SyntaxError) as exc:
+            raise RigFormatError(f"{path}: unreadable mask ({exc})") from None
+        return class_map_from_gray(m, self.rig.classes, path)
+
     def read_ignore(self, camera: str, frame: int, shape: tuple[int, int] | None = None) -> np.ndarray | None:
         """bool (H, W), True where the view's pixels are ignored; None when it has no ignore file.
 
@@ -296,3 +326,17 @@ def write_view_mask(root: str | Path, camera: str, frame: int, view) -> Path:
     else:
         ignore_file.unlink(missing_ok=True)
     return mask_path
+
+
+def write_class_map(root: str | Path, camera: str, frame: int, labels: np.ndarray, classes: tuple[str, ...]) -> Path:
+    """Write a class map (uint8 (H, W), 0 background, 1..K) as ``masks/<camera>/<frame>.png``,
+    whole or not at all; refused (ValueError) when a value is not a class id of ``classes``.
+    The view's ignore file is left as it is (write_view_mask writes both for one class)."""
+    labels = np.asarray(labels)
+    if labels.ndim != 2 or labels.dtype != np.uint8:
+        raise ValueError(f"labels: expected uint8 (H, W) class ids, got {labels.dtype} {labels.shape}")
+    if int(labels.max(initial=0)) > len(classes):
+        raise ValueError(f"labels: value {int(labels.max())} is not a class id (1..{len(classes)})")
+    path = view_path(root, "masks", camera, frame, ".png")
+    _write_png_atomic(path, labels, "class map")
+    return path

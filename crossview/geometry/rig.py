@@ -57,6 +57,8 @@ class Rig:
     name: str
     cameras: tuple[Camera, ...]
     roi: ROI | None = None
+    # Subject class names, class id 1 first (crossview.classes); () is one class, as before classes.
+    classes: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         problem = name_problem(self.name)
@@ -89,7 +91,7 @@ class Rig:
         raise KeyError(f"rig {self.name!r} has no camera {name!r} (cameras: {', '.join(self.names)})")
 
     def subset(self, names: Sequence[str]) -> "Rig":
-        return Rig(self.name, tuple(self.camera(n) for n in names), self.roi)
+        return Rig(self.name, tuple(self.camera(n) for n in names), self.roi, self.classes)
 
     def with_roi(self, roi: ROI) -> "Rig":
-        return Rig(self.name, self.cameras, roi)
+        return Rig(self.name, self.cameras, roi, self.classes)
