@@ -91,7 +91,7 @@ def prepare_priors(spec: ExperimentSpec, data: MultiviewData, *, resume: dict | 
                           Callbacks(on_progress=progress, should_stop=should_stop)).model
         predicted = thresholded_predictions(bootstrap, data, frames, resolve_device(spec), spec.prior_threshold)
     return hull_priors(data, predicted, threshold=spec.prior_threshold, transfer=Transfer.of(spec, data),
-                       margin_px=spec.prior_margin_px)
+                       margin_px=spec.prior_margin_px, robust_rule=spec.prior_robust)
 
 
 def _pick_record_views(data: MultiviewData, eval_set: EvalSet, seed: int, count: int):

@@ -44,8 +44,19 @@ def thresholded_predictions(model: torch.nn.Module, data: MultiviewData, frames:
     return {v: (p > threshold) for v, p in zip(views, probs)}
 
 
+def prior_robust_k(rule, transfer_robust, sources: int) -> int:
+    """How many of a prior hull's ``sources`` sources to leave out at each point (spec
+    ``prior_robust``): "transfer" the transfer's count (0 for its per-view rule, whose left-out
+    cameras the transfer already carries), an int itself, "half" ``(sources - 1) // 2``."""
+    if rule == "transfer":
+        return transfer_robust if isinstance(transfer_robust, int) else 0
+    if rule == "half":
+        return max(0, (sources - 1) // 2)
+    return int(rule)
+
+
 def hull_priors(data: MultiviewData, predicted: dict[View, torch.Tensor] | None, *, threshold: float,
-                transfer: Transfer, margin_px: float = 0.0) -> torch.Tensor:
+                transfer: Transfer, margin_px: float = 0.0, robust_rule="transfer") -> torch.Tensor:
     """Binary-hull prior z_hat (Eq. sfs) for every unlabeled view, (F, C, S, S) bool.
 
     Frames with >= 2 labeled views: the hull of their labeled masks. Frames with fewer: the hull
@@ -77,7 +88,8 @@ def hull_priors(data: MultiviewData, predicted: dict[View, torch.Tensor] | None,
             maps = transfer.evidence(data, sources, maps)  # padding carves nothing, nor a view left out
             hull = binary_hull(data.cameras[c], [data.cameras[s] for s in sources], maps.to(torch.float32),
                                roi, threshold=threshold, method=transfer.method,
-                               tolerance_px=transfer.tolerance_px, robust=transfer.robust)
+                               tolerance_px=transfer.tolerance_px,
+                               robust=prior_robust_k(robust_rule, transfer.robust, len(sources)))
             priors[f, c] = hull.cpu() > 0.5
     if margin_px > 0:
         # Not penalised within the margin of the hull, in the view's own pixels: a smooth network
@@ -102,4 +114,4 @@ def compute_priors(data: MultiviewData, spec, device,
     if frames and bootstrap is not None:
         predicted = thresholded_predictions(bootstrap(), data, frames, device, spec.prior_threshold)
     return hull_priors(data, predicted, threshold=spec.prior_threshold, transfer=Transfer.of(spec, data),
-                       margin_px=spec.prior_margin_px)
+                       margin_px=spec.prior_margin_px, robust_rule=spec.prior_robust)

@@ -23,6 +23,9 @@ from crossview.train.spec.errors import CrossFieldError, SpecError
 from crossview.train.spec.migration import reject_old_cross_fields, upgrade_old_cross_fields
 
 DEVICE_PATTERN = re.compile(r"^(auto|cpu|cuda|cuda:\d+)$")
+# A bound where the number is parsed: more sources than any rig has cameras leaves nothing out
+# that a smaller number would not.
+MAX_SOURCES_LEFT_OUT = 1000
 
 
 def _none_or_distinct(values: list | None, what: str, *, empty: str = "must not be empty") -> list | None:
@@ -88,6 +91,11 @@ class ExperimentSpec(BaseModel):
     # training (crossview.train.method.flagged_cameras), and carve nothing as sources; every other
     # source carves exactly. Unlabeled views cannot be flagged (no mask to check).
     transfer_robust: int | Literal["views"] = 0
+    # The prior's hull (L_P's z_hat and the bootstrap's) on its own rule, for miscalibrated rigs
+    # (issue 25 item 2, docs/regimes.md): "transfer" is transfer_robust's (today's prior); k
+    # leaves out the k most carving sources at each point; "half" leaves out (n - 1) // 2 of a
+    # hull's n sources: exact with two labeled views, a vote where many masks each carve a little.
+    prior_robust: int | Literal["transfer", "half"] = "transfer"
     prior_margin_px: float = Field(0.0, ge=0)
     crop_margin: float = Field(0.1, ge=0)
     # "clipped": the square around the ROI's projection cut to the image, so no input is spent
@@ -149,6 +157,16 @@ class ExperimentSpec(BaseModel):
             return value
         if isinstance(value, bool) or not isinstance(value, int) or value < 0:
             raise ValueError(f"expected a number of sources >= 0 or 'views', got {value!r}")
+        return value
+
+    @field_validator("prior_robust", mode="before")
+    @classmethod
+    def _prior_robust_rule(cls, value: Any) -> Any:
+        if value in ("transfer", "half"):
+            return value
+        if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= MAX_SOURCES_LEFT_OUT:
+            raise ValueError(f"expected 'transfer', 'half' or a number of sources 0..{MAX_SOURCES_LEFT_OUT}, "
+                             f"got {value!r}")
         return value
 
     @field_validator("frames")
