@@ -223,12 +223,21 @@ class DeepLabV3(nn.Module):
         for m in self.modules():
             if isinstance(m, (BasicBlock, Bottleneck)):
                 nn.init.zeros_(m.last_bn.weight)
+        self.initialise_last_layer()
+
+    # The classifier's last layer (its shape follows the class count): what weights made for
+    # another class count may leave to be initialised here (crossview/model/weights.py).
+    last_layer_keys = ("head.3.weight", "head.3.bias")
+
+    def initialise_last_layer(self) -> None:
+        """The classifier near zero, and its bias at ``foreground_prior`` (module docstring)."""
         classifier = self.head[-1]
-        nn.init.normal_(classifier.weight, std=0.01)
-        nn.init.zeros_(classifier.bias)
-        if self.arch.num_classes == 2:
-            prior = self.arch.foreground_prior
-            classifier.bias.data[1] = math.log(prior / (1 - prior))
+        with torch.no_grad():
+            nn.init.normal_(classifier.weight, std=0.01)
+            nn.init.zeros_(classifier.bias)
+            if self.arch.num_classes == 2:
+                prior = self.arch.foreground_prior
+                classifier.bias[1] = math.log(prior / (1 - prior))
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         if images.dim() != 4 or images.shape[1] != 3:

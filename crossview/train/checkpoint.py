@@ -247,3 +247,31 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device | None = 
         if not isinstance(ckpt["rng"], dict) or key not in ckpt["rng"]:
             raise CheckpointError(path, f"rng.{key}", "missing")
     return ckpt
+
+
+# A weights file a user names (a torchvision backbone, a segmentation model): its size is checked
+# before anything is read. torchvision's largest DeepLab v3 (ResNet-101) is about 250 MB.
+MAX_WEIGHTS_BYTES = 2 * 1024**3
+
+
+def load_state_dict_file(path: str | Path, map_location: str | torch.device | None = "cpu") -> Any:
+    """What a weights file holds, read with ``torch.load(weights_only=True)``: tensors,
+    numbers, strings and containers only; a pickle that would build any other object (run
+    code) is refused, as is a file over MAX_WEIGHTS_BYTES. The caller checks the shape of what
+    comes back (crossview/model/weights.py).
+
+    Raises FileNotFoundError when ``path`` is not a file and CheckpointError (naming the file)
+    when it is too large or cannot be read that way.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"weights file {path} does not exist")
+    size = path.stat().st_size
+    if size > MAX_WEIGHTS_BYTES:
+        raise CheckpointError(path, None, f"{size} bytes, over the {MAX_WEIGHTS_BYTES} bytes a weights file may have")
+    try:
+        return torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as exc:  # UnpicklingError (a pickle with code), RuntimeError, EOFError on bad bytes
+        raise CheckpointError(path, None, "not a weights file torch.load(weights_only=True) reads: "
+                              f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}") from None
+
