@@ -54,13 +54,25 @@ def _checked_tensors(state: Mapping) -> dict[str, torch.Tensor]:
     return out
 
 
-def _fit(model: nn.Module, given: Mapping[str, torch.Tensor], *, only: str = "", what: str, log: Log) -> None:
-    """Copy ``given`` into the keys of ``model`` that start with ``only``, refusing what does not fit."""
+def _fit(model: nn.Module, given: Mapping[str, torch.Tensor], *, only: str = "", what: str, log: Log,
+         file_keys: Mapping[str, str] | None = None) -> None:
+    """Copy ``given`` into the keys of ``model`` that start with ``only``, refusing what does not fit.
+    ``file_keys`` maps a key of ``given`` to its name in the file, where the two differ."""
     expected = {k: v for k, v in model.state_dict().items() if k.startswith(only)}
+    names = dict(file_keys or {})
+
+    def named(key: str) -> str:
+        return f"{key!r} (the file's {names[key]!r})" if key in names and names[key] != key else repr(key)
+
     last_layer = set(getattr(model, "last_layer_keys", ()))
+    # Shapes first: a parameter of both whose shape differs says most about what does not fit.
+    for key in sorted(set(given) & set(expected)):
+        if given[key].shape != expected[key].shape and key not in last_layer:
+            raise WeightsError(f"{what}: key {named(key)} has shape {_shape(given[key])}, the model's is "
+                               f"{_shape(expected[key])}")
     unexpected = sorted(set(given) - set(expected))
     if unexpected:
-        raise WeightsError(f"{what}: key {unexpected[0]!r} is not in the model"
+        raise WeightsError(f"{what}: key {named(unexpected[0])} is not in the model"
                            + (f" (and {len(unexpected) - 1} more)" if len(unexpected) > 1 else ""))
     missing = sorted(k for k in set(expected) - set(given) if not k.endswith("num_batches_tracked"))
     if missing:
@@ -69,15 +81,13 @@ def _fit(model: nn.Module, given: Mapping[str, torch.Tensor], *, only: str = "",
     reinitialise = []
     for key, tensor in given.items():
         want = expected[key]
-        if tensor.shape != want.shape:
-            if key in last_layer:
-                reinitialise.append(f"{key} {_shape(tensor)} -> {_shape(want)}")
-                continue
-            raise WeightsError(f"{what}: key {key!r} has shape {_shape(tensor)}, the model's is {_shape(want)}")
+        if tensor.shape != want.shape:  # the last layer's (the others were refused above)
+            reinitialise.append(f"{key} {_shape(tensor)} -> {_shape(want)}")
+            continue
         if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
-            raise WeightsError(f"{what}: key {key!r} holds values that are not finite")
+            raise WeightsError(f"{what}: key {named(key)} holds values that are not finite")
         if tensor.is_floating_point() != want.is_floating_point():
-            raise WeightsError(f"{what}: key {key!r} is {tensor.dtype}, the model's is {want.dtype}")
+            raise WeightsError(f"{what}: key {named(key)} is {tensor.dtype}, the model's is {want.dtype}")
     if reinitialise and any(k in given and given[k].shape == expected[k].shape for k in last_layer):
         raise WeightsError(f"{what}: the classifier's last layer fits only in part ({', '.join(reinitialise)})")
     with torch.no_grad():
@@ -117,14 +127,16 @@ def load_backbone_weights(model: nn.Module, state: Mapping, name: str, *, log: L
     if any(k.startswith(("stages.", "stem.")) for k in given):
         raise WeightsError("a crossview model's weights, not a torchvision file: use the spec field 'init'")
     dropped = [k for k in layout["classifier_keys"] if k in given]
-    mapped = {}
+    mapped, file_keys = {}, {}
     for key, tensor in given.items():
         if key in dropped:
             continue
         if not key.startswith(layout["prefix"]):
             raise WeightsError(f"{name} backbone weights ({layout['backbone']}): key {key!r} is not in the model")
-        mapped["backbone." + key[len(layout["prefix"]):]] = tensor
-    _fit(model, mapped, only="backbone.", what=f"{name} backbone weights ({layout['backbone']})", log=log)
+        ours = "backbone." + key[len(layout["prefix"]):]
+        mapped[ours], file_keys[ours] = tensor, key
+    _fit(model, mapped, only="backbone.", what=f"{name} backbone weights ({layout['backbone']})", log=log,
+         file_keys=file_keys)
     log(f"{name}: backbone read from a {layout['backbone']} file ({len(mapped)} tensors); the segmentation head "
         "starts from scratch" + (f"; the file's own classifier ({', '.join(dropped)}) is not used: dropped"
                                  if dropped else ""))

@@ -23,13 +23,13 @@ import torch
 from crossview.geometry import shape_transfer
 from crossview.losses import labeled_loss
 from crossview.precision import grad_scaler, network_autocast
-from crossview.model import build_model
 from crossview.train.data import EvalSet, MultiviewData, color_augment
 from crossview.train.evaluate import evaluate
 from crossview.train.method import Transfer, prior_term, sample_branch_views, triplet_cross_loss, uses_prior
 from crossview.train.prior import bootstrap_spec, frames_to_bootstrap, hull_priors, thresholded_predictions
 from crossview.train.schedule import lr_at
 from crossview.train.spec import ExperimentSpec, resolve_device
+from crossview.train.warm_start import build_initial_model
 
 # Imported from here by benchmarks (train_step.py, prior_init.py, prior_diagnosis.py), from
 # before the method left the loop.
@@ -150,7 +150,8 @@ def train(spec: ExperimentSpec, data: MultiviewData, eval_set: EvalSet, callback
 
     # ---- model, optimizer and random streams (all seeded by the spec) ----------------------
     torch.manual_seed(spec.seed)
-    model = build_model(spec.model, preset=spec.preset).to(device)
+    # From scratch, or from the spec's init / backbone_weights (crossview/train/warm_start.py).
+    model = build_initial_model(spec, resuming=resume is not None).to(device)
     optimizer = torch.optim.Adam(model.parameters(), lr=lr_at(spec, 0), weight_decay=spec.weight_decay)
     scaler = grad_scaler(device, spec.autocast)  # float16 autocast on CUDA only; else a no-op
     rng = np.random.default_rng(spec.seed)                       # which views each iteration uses

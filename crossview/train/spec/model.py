@@ -20,6 +20,7 @@ from pydantic_core import to_jsonable_python
 
 from crossview.train.spec.cross_supervision import CROSS_SUPERVISION_PRESETS, CrossSupervision
 from crossview.train.spec.errors import CrossFieldError, SpecError
+from crossview.train.spec.init import TORCHVISION_MODELS, checked_path, parse_init
 from crossview.train.spec.migration import reject_old_cross_fields, upgrade_old_cross_fields
 
 DEVICE_PATTERN = re.compile(r"^(auto|cpu|cuda|cuda:\d+)$")
@@ -59,6 +60,12 @@ class ExperimentSpec(BaseModel):
     model: str = Field("deeplab", min_length=1)
     preset: Literal["tiny", "small", "paper"] = "small"
     input_size: int = Field(200, ge=32)
+    # Where the weights start (docs/training.md "Starting from weights"); null = from scratch.
+    init: str | None = Field(None, description="start from a crossview checkpoint's model weights: a file path "
+                                               "or 'run:ID' (a run of the service)")
+    backbone_weights: str | None = Field(None, description="a local torchvision weights file (a backbone's or a "
+                                                           "deeplabv3 model's) for the deeplabv3_* models; never "
+                                                           "downloaded")
 
     # --- optimisation -------------------------------------------------------------------------
     iterations: int = Field(2000, gt=0)
@@ -150,6 +157,32 @@ class ExperimentSpec(BaseModel):
         if isinstance(value, bool) or not isinstance(value, int) or value < 0:
             raise ValueError(f"expected a number of sources >= 0 or 'views', got {value!r}")
         return value
+
+    @field_validator("init")
+    @classmethod
+    def _init_source(cls, value: str | None) -> str | None:
+        if value is not None:
+            parse_init(value)
+        return value
+
+    @field_validator("backbone_weights")
+    @classmethod
+    def _backbone_file(cls, value: str | None) -> str | None:
+        return None if value is None else checked_path(value)
+
+    @model_validator(mode="after")
+    def _weights_fit_the_model(self) -> "ExperimentSpec":
+        torchvision = self.model in TORCHVISION_MODELS
+        if self.backbone_weights is not None and not torchvision:
+            raise CrossFieldError(["backbone_weights", "model"], f"torchvision weights fit the models "
+                                  f"{', '.join(TORCHVISION_MODELS)}, not {self.model!r}")
+        if self.backbone_weights is not None and self.init is not None:
+            raise CrossFieldError(["backbone_weights", "init"], "give one: init replaces every weight, the "
+                                  "backbone's included")
+        if torchvision and self.preset != ExperimentSpec.model_fields["preset"].default:
+            raise CrossFieldError(["preset", "model"], f"presets are the 'deeplab' model's; {self.model!r} has one "
+                                  "architecture (leave preset out)")
+        return self
 
     @field_validator("frames")
     @classmethod
