@@ -24,7 +24,7 @@ from pathlib import Path
 
 from crossview.wire import Claim
 from crossview.worker.cache import BlobCache
-from crossview.worker.client import LeaseLost, ServerClient, ServerUnreachable
+from crossview.worker.client import ApiError, LeaseLost, ServerClient, ServerUnreachable
 from crossview.worker.heartbeat import Heartbeat, StopFlags
 from crossview.worker.live import LiveProxy
 from crossview.worker.session import RunSession
@@ -90,7 +90,7 @@ class RunJob:
     def _fetch(self):
         """The run's spec on its materialized rig folder, and its resume state, from the server."""
         from crossview.train.checkpoint import load_checkpoint
-        from crossview.train.spec import spec_from_dict
+        from crossview.train.spec import parse_init, spec_from_dict
 
         manifest = self.client.json("GET", self.claim.manifest_url)
         rig_dir = self.cache.materialize(self.client, manifest, self.cache.root / "rigs" / manifest["hash"])
@@ -103,7 +103,28 @@ class RunJob:
             path = self.cache.fetch(self.client, self.claim.resume.sha256)
             resume = load_checkpoint(path)
             log.info("run %s: resuming from the checkpoint of iteration %s", self.claim.run, resume["iteration"])
+        elif spec.init is not None and parse_init(spec.init).run is not None:
+            spec = spec.model_copy(update={"init": str(self._init_checkpoint(spec.init))})
         return spec, resume
+
+    def _init_checkpoint(self, init: str) -> Path:
+        """``init: run:ID`` resolved through the API to that run's latest checkpoint, fetched into
+        the cache by its hash (server/services/init_source.py). A resumed run needs none: its own
+        checkpoint holds every weight."""
+        from crossview.train.spec import SpecError
+        from crossview.wire import CheckpointRef
+
+        try:
+            reply = self.session.write("POST", "init", json=self.session.lease)
+        except LeaseLost:
+            raise
+        except ApiError as exc:
+            raise SpecError(str(exc.detail), ["init"]) from None
+        ref = CheckpointRef.model_validate(reply)
+        path = self.cache.fetch(self.client, ref.sha256)
+        log.info("run %s: starts from %s: its checkpoint of iteration %s (sha256 %s)", self.claim.run, init,
+                 ref.iteration, ref.sha256)
+        return path
 
     def _train(self) -> str:
         from crossview.recording import RunRecorder

@@ -22,6 +22,14 @@ def _store(services):
     return ComparisonStore(services.db, services.runs)
 
 
+def _check_init(services, base_spec: dict) -> None:
+    """``init: run:ID`` names a run with a checkpoint (server/services/init_source.py), or 422."""
+    from crossview.server.services.init_source import check_init_source
+    from crossview.server.store.worker_runs import WorkerRunStore
+
+    check_init_source(base_spec, services.runs, WorkerRunStore(services.db, services.blobs))
+
+
 @router.post("", response_model=ComparisonRead, status_code=status.HTTP_201_CREATED,
              responses={404: {"model": ErrorRead, "description": "no such rig"},
                         409: {"model": ErrorRead, "description": "the rig changed while the comparison was created"},
@@ -37,6 +45,7 @@ def create_comparison(body: ComparisonCreate, services: ServicesDep, _: UserDep)
     cells = plan_grid(manifest, rig.name, body.base_spec, methods=body.methods, labeled=body.labeled,
                       label_pool=body.label_pool,
                       cells=[c.model_dump() for c in body.cells] if body.cells is not None else None)
+    _check_init(services, body.base_spec)
     return ComparisonRead.of(_store(services).create(manifest, body.name, body.base_spec, cells),
                              max_attempts=services.settings.max_attempts)
 
@@ -69,6 +78,7 @@ def relaunch_comparison(comparison: ComparisonId, body: ComparisonRelaunch, serv
                             "in every run already; nothing to add")
     cells = plan_grid(manifest, rig.name, old.base_spec, methods=None, labeled=None, label_pool="half",
                       cells=relaunch_cells(old.runs, manifest, list(add)))
+    _check_init(services, old.base_spec)
     name = body.name or f"{old.name or f'comparison {comparison}'} + {', '.join(add)}"[:255]
     return ComparisonRead.of(_store(services).create(manifest, name, old.base_spec, cells),
                              max_attempts=services.settings.max_attempts)

@@ -139,6 +139,23 @@ def claim(body: ClaimRequest, request: Request, services: ServicesDep, store: St
                      live_url=live_url(services.settings, request.url.hostname))
 
 
+@router.post("/runs/{run}/init", response_model=CheckpointRefRead)
+def init_checkpoint(run: Id, body: LeaseBody, services: ServicesDep, store: StoreDep,
+                    token: WorkerDep) -> CheckpointRefRead:
+    """The checkpoint the held run starts from when its spec's ``init`` is ``run:ID``: that run's
+    latest (its bytes at ``url``). 404 naming the field when the spec names no run, or the run
+    named is gone or has no checkpoint (server/services/init_source.py)."""
+    from crossview.server.services.init_source import resolve_init
+
+    _own_worker(store, token, body.worker)
+    refusal = _lease_refusal(store, run, body.worker, body.attempt)
+    if refusal is not None:
+        raise refusal
+    checkpoint = resolve_init(run, services.runs, store)
+    return CheckpointRefRead(iteration=checkpoint.iteration, sha256=checkpoint.sha256, size=checkpoint.size,
+                             url=f"/api/blobs/{checkpoint.sha256}")
+
+
 @router.post("/runs/{run}/heartbeat", response_model=HeartbeatRead)
 def heartbeat(run: Id, body: LeaseBody, services: ServicesDep, store: StoreDep, token: WorkerDep) -> HeartbeatRead:
     """Renew the lease. ``state: cancelled`` tells the worker to stop (it then writes nothing more)."""
