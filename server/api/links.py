@@ -69,6 +69,7 @@ LINKS: dict[tuple[str, str, str], list[tuple[str, str, str, dict, dict | None]]]
     ],
     ("post", "/api/worker/claim", "200"): [
         ("Heartbeat", "post", "/api/worker/runs/{run}/heartbeat", {"path.run": "$response.body#/run"}, LEASE),
+        ("InitCheckpoint", "post", "/api/worker/runs/{run}/init", {"path.run": "$response.body#/run"}, LEASE),
         ("SendMetrics", "post", "/api/worker/runs/{run}/metrics", {"path.run": "$response.body#/run"}, LEASE),
         ("SendRecording", "put", "/api/worker/runs/{run}/recording/{segment}",
          {**LEASE_QUERY, "path.segment": "$response.body#/segment"}, None),
