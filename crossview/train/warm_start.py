@@ -4,7 +4,7 @@
 The files are read with ``torch.load(weights_only=True)`` (crossview/train/checkpoint.py) and fitted
 strictly (crossview/model/weights.py); every problem is a SpecError naming the field. What was
 loaded, dropped or initialised here is logged (``crossview.train`` logger: the worker sends it as
-the run's log; ``crossview train`` prints it). Nothing is downloaded.
+the run's log; where no logging is set up, as in ``crossview train``, it is printed on stderr). Nothing is downloaded.
 
 Only the model's weights come from the file: the optimizer, the schedule, the random streams and
 the iteration count start afresh. A resumed run takes everything from its own checkpoint
@@ -13,6 +13,7 @@ instead, so these files are not read again.
 from __future__ import annotations
 
 import logging
+import sys
 from typing import Callable
 
 from torch import nn
@@ -26,6 +27,14 @@ from crossview.train.spec.init import parse_init
 log = logging.getLogger("crossview.train")
 
 
+def _say(line: str) -> None:
+    """A line of the run's log; on stderr too where no logging is set up (``crossview train``),
+    so that what was loaded, dropped or initialised is always said."""
+    log.info(line)
+    if not log.hasHandlers():
+        print(f"crossview: {line}", file=sys.stderr, flush=True)
+
+
 def build_initial_model(spec: ExperimentSpec, *, resuming: bool = False,
                         note: Callable[[str], None] | None = None) -> nn.Module:
     """``spec``'s model with the weights it starts from (on the CPU; the caller moves it).
@@ -33,7 +42,7 @@ def build_initial_model(spec: ExperimentSpec, *, resuming: bool = False,
     Call it where the model was built, after seeding: without ``init`` or ``backbone_weights``
     it draws exactly what ``build_model`` draws, so such a run is unchanged bit for bit.
     """
-    note = note or log.info
+    note = note or _say
     model = build_model(spec.model, preset=spec.preset)
     if resuming:
         return model  # the run's own checkpoint replaces every weight

@@ -74,6 +74,15 @@ def test_init_from_a_checkpoint_file_starts_from_its_weights(rig_dir, trained_ch
     assert any("iteration 6" in line and "start afresh" in line for line in notes)
 
 
+def test_what_was_loaded_is_said_on_stderr_where_no_logging_is_set_up(rig_dir, trained_checkpoint, capsys,
+                                                                      monkeypatch):
+    from crossview.train import warm_start
+
+    monkeypatch.setattr(warm_start.log, "hasHandlers", lambda: False)
+    build_initial_model(tiny_spec(rig_dir, init=str(trained_checkpoint)))
+    assert "crossview: init: model weights of" in capsys.readouterr().err
+
+
 def test_a_run_from_a_checkpoint_trains_from_it_and_starts_at_iteration_one(rig_dir, trained_checkpoint):
     spec = tiny_spec(rig_dir, method="no_aug", iterations=3, init=str(trained_checkpoint))
     data, eval_set = load(spec)
