@@ -8,6 +8,6 @@ The fixtures are the service tests' own (tests/server/conftest.py): ``database_u
 from __future__ import annotations
 
 from tests.server.conftest import (  # noqa: F401  (fixtures, found by pytest by name)
-    api, database_url, postgres_admin_url, services, settings, synth_folder,
+    api, database_url, migrated_postgres, migrated_sqlite, postgres_admin_url, services, settings, synth_folder,
 )
 from tests.server.conftest import serve_process  # noqa: F401

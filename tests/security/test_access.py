@@ -168,6 +168,7 @@ def test_the_anonymous_principal_speaks_only_for_workers_registered_without_a_to
                                         f"worker {b} holds attempt 1 no longer")
 
 
+@pytest.mark.empty_database
 def test_a_database_that_had_tokens_before_the_access_flag_keeps_requiring_them(database_url):
     """Migration 0002 sets the flag from any token row, revoked ones included (the rule of the code
     before it: a server that had a token required one)."""
@@ -188,6 +189,7 @@ def test_a_database_that_had_tokens_before_the_access_flag_keeps_requiring_them(
         db.dispose()
 
 
+@pytest.mark.empty_database
 def test_a_database_without_tokens_before_the_access_flag_stays_open(database_url):
     from crossview.server.store.db import Database, upgrade
     from crossview.server.store.tokens import TokenStore

@@ -14,6 +14,8 @@ Real ``crossview serve`` processes on SQLite and Postgres; counts, never timings
 """
 from __future__ import annotations
 
+import pytest
+
 import io
 import json
 import os
@@ -586,6 +588,7 @@ def old_schema_rows(connection, manifest_id: int) -> tuple[list, list, list]:
     return cams, [tuple(i) for i in images], [tuple(m) for m in masks]
 
 
+@pytest.mark.empty_database
 def test_the_migration_shares_the_rows_of_existing_manifests_and_reads_them_as_before(database_url, tmp_path):
     """A database of the first schema, whose rig has four versions each with its own copy of every
     row, is migrated: each version reads as before, the rows are stored once per change, and a

@@ -1,14 +1,16 @@
-"""Fixtures of the service tests: a fresh database per test, on SQLite and on Postgres; the
-service opened on it; a real uvicorn on loopback in a thread (``api``) or as a process
-(``serve_process``)."""
+"""Fixtures of the service tests: a fresh database per test (at head, or empty), on SQLite and on
+Postgres; the service opened on it; a real uvicorn on loopback in a thread (``api``) or as a
+process (``serve_process``)."""
 from __future__ import annotations
 
 import os
 import signal
 import socket
+import sqlite3
 import threading
 import time
-from contextlib import contextmanager
+from contextlib import closing, contextmanager
+from pathlib import Path
 
 import httpx
 import pytest
@@ -43,15 +45,46 @@ def postgres_admin_url():
         cluster.__exit__(None, None, None)
 
 
+@pytest.fixture(scope="session")
+def migrated_sqlite(tmp_path_factory) -> Path:
+    """A SQLite file migrated to head, once per test session (per xdist worker)."""
+    from crossview.server.store.db import upgrade
+
+    path = tmp_path_factory.mktemp("migrated") / "crossview.db"
+    upgrade(f"sqlite:///{path}")
+    return path
+
+
+@pytest.fixture(scope="session")
+def migrated_postgres(postgres_admin_url):
+    """The name of a database on the test Postgres migrated to head, once per test session."""
+    with postgres.migrated_template(postgres_admin_url) as name:
+        yield name
+
+
 @pytest.fixture(params=BACKENDS)
 def database_url(request, tmp_path):
-    """A fresh, empty database: a temporary SQLite file, or a new database on the test Postgres."""
+    """A fresh database of this test's own: a temporary SQLite file, or a new database on the test
+    Postgres. It holds the schema at head, copied from a database migrated once per session
+    (running every migration per test cost 0.2-1 s of each); a test marked ``empty_database``
+    (migrations, a server's first start) gets an empty one instead."""
+    empty = request.node.get_closest_marker("empty_database") is not None
     if request.param == "sqlite":
-        yield f"sqlite:///{tmp_path / 'crossview.db'}"
+        path = tmp_path / "crossview.db"
+        if not empty:
+            copy_sqlite(request.getfixturevalue("migrated_sqlite"), path)
+        yield f"sqlite:///{path}"
         return
     admin = request.getfixturevalue("postgres_admin_url")
-    with postgres.fresh_database(admin) as url:
+    template = None if empty else request.getfixturevalue("migrated_postgres")
+    with postgres.fresh_database(admin, template) as url:
         yield url
+
+
+def copy_sqlite(source: Path, target: Path) -> None:
+    """``source`` copied to ``target`` through SQLite's backup API (a consistent copy whatever its WAL holds)."""
+    with closing(sqlite3.connect(source)) as src, closing(sqlite3.connect(target)) as dst:
+        src.backup(dst)
 
 
 @pytest.fixture

@@ -99,16 +99,32 @@ def check_reachable(admin_url: str) -> None:
 
 
 @contextmanager
-def fresh_database(admin_url: str) -> Iterator[str]:
-    """A new, empty database on the server of ``admin_url``; dropped afterwards."""
+def fresh_database(admin_url: str, template: str | None = None) -> Iterator[str]:
+    """A new database on the server of ``admin_url``, dropped afterwards: empty, or a copy of the
+    database named ``template`` (which nothing may be connected to, see :func:`migrated_template`)."""
     from sqlalchemy.engine import make_url
 
     name = f"crossview_test_{uuid.uuid4().hex[:12]}"
     with _admin_connect(admin_url) as conn:
-        conn.execute(f'CREATE DATABASE "{name}"')
+        conn.execute(f'CREATE DATABASE "{name}"' + (f' TEMPLATE "{template}"' if template else ""))
     try:
         yield make_url(admin_url).set(drivername="postgresql+psycopg", database=name).render_as_string(
             hide_password=False)
     finally:
         with _admin_connect(admin_url) as conn:
             conn.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+
+
+@contextmanager
+def migrated_template(admin_url: str) -> Iterator[str]:
+    """A database migrated to head once, for :func:`fresh_database` to copy (``CREATE DATABASE ...
+    TEMPLATE`` copies its files: a few tens of ms, where running every migration costs 0.4-1 s);
+    yields its name, dropped at the end. Alembic's engine is disposed when the upgrade returns, so
+    no connection is left open on it (a template in use cannot be copied)."""
+    from sqlalchemy.engine import make_url
+
+    from crossview.server.store.db import upgrade
+
+    with fresh_database(admin_url) as url:
+        upgrade(url)
+        yield make_url(url).database

@@ -1,6 +1,7 @@
 """Migrations: head equals the models; down to base and up again works (SQLite and Postgres)."""
 from __future__ import annotations
 
+import pytest
 from alembic.autogenerate import compare_metadata
 from alembic.migration import MigrationContext
 from sqlalchemy import inspect
@@ -27,6 +28,7 @@ def table_names(url: str) -> set[str]:
         engine.dispose()
 
 
+@pytest.mark.empty_database
 def test_upgrade_head_on_an_empty_database_matches_the_models(database_url):
     assert table_names(database_url) == set()
     upgrade(database_url)
@@ -34,6 +36,7 @@ def test_upgrade_head_on_an_empty_database_matches_the_models(database_url):
     assert set(Base.metadata.tables) | {"alembic_version"} == table_names(database_url)
 
 
+@pytest.mark.empty_database
 def test_downgrade_to_base_then_upgrade_again(database_url):
     upgrade(database_url)
     downgrade(database_url, "base")

@@ -28,6 +28,7 @@ def crossview(settings, *args, capsys, monkeypatch):
 HEAD = max(p.name[:4] for p in (Path(__file__).parents[2] / "migrations" / "versions").glob("[0-9][0-9][0-9][0-9]_*.py"))
 
 
+@pytest.mark.empty_database
 def test_serve_migrates_and_answers_health(settings):
     with serve_process(settings) as url:
         reply = httpx.get(f"{url}/api/health")

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from tests.server.conftest import (api, database_url, postgres_admin_url, services, settings,  # noqa: F401
-                                   synth_folder)
+from tests.server.conftest import (api, database_url, migrated_postgres, migrated_sqlite,  # noqa: F401
+                                   postgres_admin_url, services, settings, synth_folder)
 from tests.worker.service import WorkerProcesses
 
 
