@@ -24,6 +24,23 @@ torch.set_num_threads(1)
 TEST_SEED = int(os.environ.get("CROSSVIEW_TEST_SEED", "0"))
 
 
+def pytest_collection_modifyitems(config, items):
+    """Order and group the tests for the two xdist workers (pyproject's ``--dist loadgroup``).
+
+    - The tests of a module that use a module-scoped fixture (a server with workers, a built wheel,
+      a trained model) form one ``xdist_group``, so one worker builds that fixture once; spread
+      over both, as ``--dist load`` spreads neighbours, each worker built its own copy.
+    - Tests marked ``slow`` go first (in their order), so the longest start while the other
+      worker still has short tests to fill in with, and no long one is left for the end.
+    """
+    for item in items:
+        info = getattr(item, "_fixtureinfo", None)
+        if info is not None and any(fixture.scope == "module" for definitions in info.name2fixturedefs.values()
+                                    for fixture in definitions):
+            item.add_marker(pytest.mark.xdist_group(item.nodeid.split("::")[0]))
+    items.sort(key=lambda item: item.get_closest_marker("slow") is None)
+
+
 @pytest.fixture(autouse=True)
 def _seed_random_state(request):
     seed = zlib.crc32(f"{TEST_SEED}:{request.node.nodeid}".encode())

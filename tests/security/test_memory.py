@@ -134,6 +134,11 @@ def _served(data_dir: Path, database_url: str):
             services.close()
 
 
+# The servers below are module-scoped but reached through getfixturevalue (``server``), which
+# tests/conftest.py cannot see: the module is one xdist group by hand, so one worker starts them.
+pytestmark = pytest.mark.xdist_group("tests/security/test_memory.py")
+
+
 @pytest.fixture(scope="module")
 def sqlite_server(tmp_path_factory):
     folder = tmp_path_factory.mktemp("memory-sqlite")
