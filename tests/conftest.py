@@ -30,15 +30,17 @@ def pytest_collection_modifyitems(config, items):
     - The tests of a module that use a module-scoped fixture (a server with workers, a built wheel,
       a trained model) form one ``xdist_group``, so one worker builds that fixture once; spread
       over both, as ``--dist load`` spreads neighbours, each worker built its own copy.
-    - Tests marked ``slow`` go first (in their order), so the longest start while the other
-      worker still has short tests to fill in with, and no long one is left for the end.
+    - The modules holding a test marked ``slow`` go first (whole, in their order, so no module is
+      split and none builds its module fixtures twice), so the longest tests start while the
+      other worker still has short ones to fill in with, and no long one is left for the end.
     """
     for item in items:
         info = getattr(item, "_fixtureinfo", None)
         if info is not None and any(fixture.scope == "module" for definitions in info.name2fixturedefs.values()
                                     for fixture in definitions):
             item.add_marker(pytest.mark.xdist_group(item.nodeid.split("::")[0]))
-    items.sort(key=lambda item: item.get_closest_marker("slow") is None)
+    slow_modules = {item.nodeid.split("::")[0] for item in items if item.get_closest_marker("slow")}
+    items.sort(key=lambda item: item.nodeid.split("::")[0] not in slow_modules)
 
 
 @pytest.fixture(autouse=True)
