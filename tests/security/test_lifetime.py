@@ -14,8 +14,6 @@ Real ``crossview serve`` processes on SQLite and Postgres; counts, never timings
 """
 from __future__ import annotations
 
-import pytest
-
 import io
 import json
 import os
@@ -26,6 +24,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import httpx
+import pytest
 from sqlalchemy import func, select
 
 from tests.server.conftest import serve_process as serve_with_timeout

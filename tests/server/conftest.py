@@ -66,7 +66,7 @@ def migrated_postgres(postgres_admin_url):
 def database_url(request, tmp_path):
     """A fresh database of this test's own: a temporary SQLite file, or a new database on the test
     Postgres. It holds the schema at head, copied from a database migrated once per session
-    (running every migration per test cost 0.2-1 s of each); a test marked ``empty_database``
+    (running every migration per test cost 0.2-1.2 s of each); a test marked ``empty_database``
     (migrations, a server's first start) gets an empty one instead."""
     empty = request.node.get_closest_marker("empty_database") is not None
     if request.param == "sqlite":

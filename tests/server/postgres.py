@@ -118,7 +118,7 @@ def fresh_database(admin_url: str, template: str | None = None) -> Iterator[str]
 @contextmanager
 def migrated_template(admin_url: str) -> Iterator[str]:
     """A database migrated to head once, for :func:`fresh_database` to copy (``CREATE DATABASE ...
-    TEMPLATE`` copies its files: a few tens of ms, where running every migration costs 0.4-1 s);
+    TEMPLATE`` copies its files in about 0.1 s, where running every migration cost 0.4-1.2 s);
     yields its name, dropped at the end. Alembic's engine is disposed when the upgrade returns, so
     no connection is left open on it (a template in use cannot be copied)."""
     from sqlalchemy.engine import make_url
