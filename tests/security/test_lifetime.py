@@ -24,6 +24,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import httpx
+import pytest
 from sqlalchemy import func, select
 
 from tests.server.conftest import serve_process as serve_with_timeout
@@ -586,6 +587,7 @@ def old_schema_rows(connection, manifest_id: int) -> tuple[list, list, list]:
     return cams, [tuple(i) for i in images], [tuple(m) for m in masks]
 
 
+@pytest.mark.empty_database
 def test_the_migration_shares_the_rows_of_existing_manifests_and_reads_them_as_before(database_url, tmp_path):
     """A database of the first schema, whose rig has four versions each with its own copy of every
     row, is migrated: each version reads as before, the rows are stored once per change, and a
