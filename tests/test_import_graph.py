@@ -279,3 +279,17 @@ def test_the_layer_rule_finds_upward_and_cross_package_edges(tmp_path):
         "crossview.server.store.runs -> crossview.server.api.app: crossview.server.store imports the layer above it, crossview.server.api",
         "crossview.worker.job -> crossview.server.store.runs: the worker talks to the server over HTTP only",
     ])
+
+
+def test_the_servers_calibration_checks_and_token_commands_load_without_torch(tmp_path):
+    """The server's domain and manifest validate cameras with crossview.geometry's Camera and ROI,
+    and `crossview token` refuses a bad name through them: neither may pay torch's import (about
+    3 s of CPU per process; ~100 test call sites start such a process)."""
+    import subprocess
+    import sys
+
+    code = ("import sys, crossview.server.core.domain, crossview.server.core.manifest, crossview.geometry; "
+            "from crossview.geometry import Camera, ROI, Rig; assert 'torch' not in sys.modules, 'torch loaded'; "
+            "crossview.geometry.shape_transfer; assert 'torch' in sys.modules")
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=tmp_path,
+                   env={**__import__("os").environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])})

@@ -12,8 +12,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 from typing import Sequence
 
+import sys
+
 import numpy as np
-import torch
 
 from crossview.errors import CalibrationError
 from crossview.names import name_problem, NAME_RULE, shown
@@ -142,7 +143,9 @@ class Camera:
         (negative behind the camera; uv is then meaningless). ``distort=True`` applies the
         camera's distortion (numpy only; the transfer never needs it).
         """
-        if isinstance(points, torch.Tensor):
+        # torch only when the caller has it loaded: the server's manifest checks cameras without it.
+        torch = sys.modules.get("torch")
+        if torch is not None and isinstance(points, torch.Tensor):
             R = torch.as_tensor(self.R, dtype=points.dtype, device=points.device)
             t = torch.as_tensor(self.t, dtype=points.dtype, device=points.device)
             K = torch.as_tensor(self.K, dtype=points.dtype, device=points.device)
