@@ -14,12 +14,13 @@ from pathlib import Path
 
 import numpy as np
 
-from crossview.errors import CrossviewError, RigFormatError
+from crossview.errors import CrossviewError, MaskFormatError, RigFormatError
 from crossview.formats.readers import read_calibration
-from crossview.formats.rig_folder import (IMAGE_SUFFIXES, staged_folder, view_path, write_image, write_rig_json,
-                                          write_view_mask)
+from crossview.formats.rig_folder import (IMAGE_SUFFIXES, staged_folder, view_path, write_class_map, write_image,
+                                          write_rig_json, write_view_mask)
 from crossview.geometry import ROI, Rig
-from crossview.masks.mapping import MASK, SKIPPED, Planned, duplicates, plan_export, plan_named, skip
+from crossview.masks.mapping import (MASK, SKIPPED, Planned, check_class_options, described, duplicates, plan_export,
+                                     plan_named, skip)
 from crossview.masks.naming import NamePattern
 from crossview.masks.png import LABELMAP, Label, decode_mask, read_labelmap
 from crossview.masks.readers import EXPORT_SUFFIXES, detect_format, read_export
@@ -67,6 +68,9 @@ class MaskOptions:
     category: str | None = None
     empty_means_no_subject: bool = False
     name_pattern: str | None = None
+    # A rig of several classes: export category or label map name -> the rig's class (or void),
+    # for names that are not a class themselves (crossview/masks/class_ids.py).
+    class_map: dict[str, str] | None = None
 
 
 def _photo_mask(masks: Path, camera: str, photo: Path) -> Path | None:
@@ -74,8 +78,10 @@ def _photo_mask(masks: Path, camera: str, photo: Path) -> Path | None:
     return _single_file(masks, camera, extra=(f"{photo.suffix}.png",))
 
 
-def _read_view(path: Path, category: str | None, labels: list[Label] | None) -> ViewMask:
-    return decode_mask(path.read_bytes(), str(path), category=category, labels=labels)
+def _read_view(path: Path, category: str | None, labels: list[Label] | None, classes: tuple[str, ...] = (),
+               class_map: dict[str, str] | None = None) -> ViewMask:
+    return decode_mask(path.read_bytes(), str(path), category=category, labels=labels, classes=classes,
+                       class_map=class_map)
 
 
 def _mask_folder_files(masks: Path) -> list[Path]:
@@ -91,6 +97,10 @@ def plan_masks(masks: str | Path, rig: Rig, photos: dict[str, Path | None], opti
     ``strict`` (a real import): a mask file or labeled image that maps to no camera of the
     calibration is refused, naming it; otherwise it is listed as skipped (the dry run)."""
     masks = Path(masks)
+    try:
+        check_class_options(rig.classes, options.category, options.class_map or {}, "--class-map")
+    except MaskFormatError as exc:
+        raise CrossviewError(str(exc).replace("category: ", "--category: ", 1)) from None
     # One export file (a labeling tool's annotations.xml, a COCO or Label Studio JSON) is read as
     # the folder that holds only it.
     single = masks.is_file() and masks.suffix.lower() in EXPORT_SUFFIXES
@@ -110,7 +120,8 @@ def plan_masks(masks: str | Path, rig: Rig, photos: dict[str, Path | None], opti
         path = _photo_mask(masks, name, photo) if photo is not None and not single else None
         if path is not None:
             taken[path] = name
-    decode = functools.partial(_read_view, category=options.category, labels=labels)
+    decode = functools.partial(_read_view, category=options.category, labels=labels, classes=rig.classes,
+                               class_map=options.class_map)
     plans: list[Planned] = []
     for path in files if files is not None else _mask_folder_files(masks):
         rel = path.relative_to(masks).as_posix()
@@ -125,7 +136,8 @@ def plan_masks(masks: str | Path, rig: Rig, photos: dict[str, Path | None], opti
             folder = Path(rel).parent.as_posix()
             plans += plan_export(images, rel, detect_format(data) or "coco", category=options.category,
                                  empty_means_no_subject=options.empty_means_no_subject, pattern=pattern,
-                                 prefix="" if folder == "." else folder, strict=strict)
+                                 prefix="" if folder == "." else folder, strict=strict, classes=rig.classes,
+                                 class_map=options.class_map)
         elif suffix in IMAGE_SUFFIXES:
             plan = Planned(rel, MASK, source=suffix.lstrip("."), decode=functools.partial(decode, path))
             plans.append(plan_named(plan, rel, pattern, strict, field="file"))
@@ -170,21 +182,38 @@ def _check_images(rig: Rig, images: Path, out: Path | None) -> tuple[dict[str, d
     return image_files, photos
 
 
-def dry_run(calibration: str | Path, images: str | Path, masks: str | Path, *, format: str = "auto",
-            options: MaskOptions = MaskOptions()) -> list[Planned]:
-    """What an import would make of each file of the masks folder; nothing is written."""
+def _calibrated_rig(calibration: str | Path, format: str, classes: tuple[str, ...] | None) -> Rig:
+    """The calibration's rig with its subject classes: ``classes`` (``--classes``) when given,
+    else the calibration's own (a rig.json's ``classes``); refused when both are given and differ."""
     rig = read_calibration(calibration, format=format)
+    if classes is None:
+        return rig
+    from crossview.classes import check_classes
+
+    classes = check_classes(list(classes), "--classes")
+    if rig.classes and rig.classes != classes:
+        raise CrossviewError(f"--classes: {', '.join(classes)}: the calibration names its classes "
+                             f"({', '.join(rig.classes)}); leave --classes out or give the same")
+    return Rig(rig.name, rig.cameras, rig.roi, classes)
+
+
+def dry_run(calibration: str | Path, images: str | Path, masks: str | Path, *, format: str = "auto",
+            options: MaskOptions = MaskOptions(), classes: tuple[str, ...] | None = None) -> list[Planned]:
+    """What an import would make of each file of the masks folder; nothing is written. A rig of
+    several classes: each mask is decoded to say its classes' pixels and overlaps."""
+    rig = _calibrated_rig(calibration, format, classes)
     _, photos = _check_images(rig, Path(images), None)
-    return plan_masks(masks, rig, photos, options, strict=False)
+    return described(plan_masks(masks, rig, photos, options, strict=False), rig.classes)
 
 
 def import_rig(calibration: str | Path, images: str | Path, out: str | Path, *, masks: str | Path | None = None,
                format: str = "auto", roi: ROI | None = None, progress=None,
-               options: MaskOptions = MaskOptions()) -> Path:
-    """Write the rig folder ``out``; returns it. Raises CrossviewError naming what is wrong."""
+               options: MaskOptions = MaskOptions(), classes: tuple[str, ...] | None = None) -> Path:
+    """Write the rig folder ``out``; returns it. Raises CrossviewError naming what is wrong.
+    ``classes``: the rig's subject classes (default the calibration's; none: one class)."""
     import cv2
 
-    rig = read_calibration(calibration, format=format)
+    rig = _calibrated_rig(calibration, format, classes)
     images, out = Path(images), Path(out)
     image_files, photos = _check_images(rig, images, out)
     mask_plans: dict[str, list[Planned]] = {}
@@ -213,11 +242,18 @@ def import_rig(calibration: str | Path, images: str | Path, out: str | Path, *, 
                     raise CrossviewError(f"{Path(masks) / plan.file}: mask is {view.subject.shape[1]}x"
                                          f"{view.subject.shape[0]}, camera {cam.name!r} is calibrated at "
                                          f"{cam.width}x{cam.height}")
-                mask = cam.undistort_mask(view.subject.astype(np.uint8))[0] > 0
                 ignore = None if view.ignore is None else cam.undistort_mask(view.ignore.astype(np.uint8))[0] > 0
-                # The subject as masks/<camera>/<frame>.png, its void (a palette PNG's 255, a void
-                # category) as <frame>.ignore.png beside it (docs/training.md "Ignored pixels").
-                write_view_mask(tmp, cam.name, plan.frame, ViewMask(mask, ignore))
+                if rig.classes:  # a class map: undistorted by nearest neighbour, so ids stay ids
+                    labels = cam.undistort_mask(view.labels)[0]
+                    mask = labels > 0
+                    # Its ignore file as for one class, then the mask itself as the class map.
+                    write_view_mask(tmp, cam.name, plan.frame, ViewMask(mask, ignore))
+                    write_class_map(tmp, cam.name, plan.frame, labels, rig.classes)
+                else:
+                    mask = cam.undistort_mask(view.subject.astype(np.uint8))[0] > 0
+                    # The subject as masks/<camera>/<frame>.png, its void (a palette PNG's 255, a
+                    # void category) as <frame>.ignore.png beside it (docs/training.md "Ignored pixels").
+                    write_view_mask(tmp, cam.name, plan.frame, ViewMask(mask, ignore))
                 # An ignored pixel may be subject: the ROI's hull keeps it (as load_rig_data's does).
                 hull_views.setdefault(plan.frame, []).append((undistorted, mask if ignore is None else mask | ignore))
             if progress is not None:
@@ -233,5 +269,5 @@ def import_rig(calibration: str | Path, images: str | Path, out: str | Path, *, 
             # cone near the cameras survives on rings (docs/geometry.md, Middlebury).
             roi = estimate_roi([c for c, _ in views], [m for _, m in views],
                                min_views=max(2, (len(views) + 1) // 2))
-        write_rig_json(Rig(rig.name, tuple(pinhole), roi), tmp)
+        write_rig_json(Rig(rig.name, tuple(pinhole), roi, rig.classes), tmp)
     return out

@@ -2,7 +2,7 @@
 
     crossview import CALIBRATION --images DIR [--masks DIR] --out RIG [--format auto]
                      [--roi=x0,y0,z0,x1,y1,z1] [--category NAME] [--empty-means-no-subject]
-                     [--name-pattern PATTERN] [--dry-run]
+                     [--name-pattern PATTERN] [--classes A,B] [--class-map CAT=CLASS] [--dry-run]
 
 CALIBRATION is any format of docs/calibration-formats.md (detected from its name and content
 unless --format says). Images are read from ``DIR/<camera>/<frame>.png|jpg`` where <camera> is a
@@ -27,6 +27,16 @@ never subject. An image the export lists without annotations is unlabeled (no ma
 --empty-means-no-subject says such frames are truly empty. A mask file or labeled image that
 maps to no camera of the calibration is refused, naming it; --dry-run lists what each file maps
 to, or why it is skipped, and writes nothing.
+
+A rig of several subject classes (``--classes monkey-a,monkey-b``, or a rig.json calibration
+that names its ``classes``; docs/labeling.md "Several classes") gets a class map per view (0
+background, k the k-th class): each export category and label map name is the class of its
+name, or of ``--class-map cat=monkey-a`` (repeatable; ``=void`` ignores its pixels); a category
+that is neither is refused, naming it. Where shapes of different classes overlap, the later
+shape in the file wins (as the tools draw them); --dry-run lists each view's pixels per class
+and the pixels so overlapped. A palette or gray PNG holds class ids (0, 1..K; a palette's 255
+void) or values its labelmap.txt names; a 0/255 mask or a JPEG does not say which class and is
+refused.
 
 Every image and mask is undistorted once, here (docs/architecture.md), so the written rig.json is
 pinhole. The ROI is --roi when given, else the bounding box of the visual hull of the masks of the first frame that has masks
@@ -58,6 +68,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "no mask made)")
     parser.add_argument("--name-pattern", help="how mask file names map to views, e.g. '{camera}/frame_{frame}.png' "
                         "(default: <camera>/<frame>.<ext> or <camera>/frame_<frame>.<ext>)")
+    parser.add_argument("--classes", help="the rig's subject classes, comma-separated (e.g. monkey-a,monkey-b): "
+                        "each mask becomes a class map (default: the calibration's rig.json classes, else one class)")
+    parser.add_argument("--class-map", action="append", default=[], metavar="CATEGORY=CLASS",
+                        help="a rig of classes: read the export category (or label map name) CATEGORY as class CLASS, "
+                        "or void to ignore its pixels; repeatable")
     parser.add_argument("--dry-run", action="store_true",
                         help="list what each mask file maps to (camera/frame) or why it is skipped; write nothing")
     parser.add_argument("--roi", help="world box x0,y0,z0,x1,y1,z1, written --roi=... when it starts with a minus "
@@ -73,12 +88,23 @@ def run(args: argparse.Namespace) -> int:
         roi = parse_roi(args.roi) if args.roi else None
     except ValueError as exc:
         raise UsageError(str(exc)) from None
-    options = MaskOptions(args.category, args.empty_means_no_subject, args.name_pattern)
+    from crossview.masks.class_ids import parse_class_map
+
+    try:
+        class_map = parse_class_map(args.class_map, "--class-map")
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    classes = None if args.classes is None else tuple(c.strip() for c in args.classes.split(","))
+    options = MaskOptions(args.category, args.empty_means_no_subject, args.name_pattern, class_map)
     if args.dry_run:
         if not args.masks:
             raise UsageError("--dry-run: lists what the --masks folder maps to; give --masks")
-        for plan in dry_run(args.calibration, args.images, args.masks, format=args.format, options=options):
+        for plan in dry_run(args.calibration, args.images, args.masks, format=args.format, options=options,
+                            classes=classes):
             view = f"{plan.camera}/{plan.frame}" if plan.verdict == "mask" else plan.verdict
+            if plan.class_pixels is not None:
+                view += " [" + ", ".join(f"{name} {n} px" for name, n in plan.class_pixels.items()) + \
+                    (f"; {plan.overlaps} px overlapped by a later shape" if plan.overlaps else "") + "]"
             print(f"{plan.file} -> {view}" + (f" ({plan.reason})" if plan.reason else ""))
         print("dry run: nothing written")
         return 0
@@ -89,6 +115,6 @@ def run(args: argparse.Namespace) -> int:
             bar.update(done - bar.n)
 
         out = import_rig(args.calibration, args.images, args.out, masks=args.masks, format=args.format, roi=roi,
-                         progress=progress, options=options)
+                         progress=progress, options=options, classes=classes)
     print(f"wrote {out}")
     return 0

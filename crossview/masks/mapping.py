@@ -15,8 +15,10 @@ from typing import Callable, Iterable
 
 from crossview.errors import MaskFormatError
 from crossview.masks.naming import NamePattern, view_of
+from crossview.masks.class_ids import category_ids, check_class_map, class_pixels, render_classes
 from crossview.masks.render import choose_category, render
 from crossview.masks.types import LabeledImage, ViewMask
+from crossview.names import shown
 
 MASK, UNLABELED, SKIPPED = "mask", "unlabeled", "skipped"
 UNLABELED_REASON = "listed with no annotation: unlabeled, no mask made (empty_means_no_subject makes it empty)"
@@ -35,11 +37,18 @@ class Planned:
     reason: str = ""
     source: str = ""  # the format it came from: png, coco, ...
     decode: Callable[[], ViewMask] | None = field(default=None, compare=False, repr=False)
+    # A dry run of a rig of several classes (:func:`described`): each class's pixels, and the
+    # pixels a later shape of another class painted over.
+    class_pixels: dict[str, int] | None = None
+    overlaps: int | None = None
 
     def report(self) -> dict:
-        """What a dry run shows of it."""
-        return {"file": self.file, "verdict": self.verdict, "camera": self.camera, "frame": self.frame,
-                "reason": self.reason}
+        """What a dry run shows of it (a class rig's masks: their classes' pixels and overlaps too)."""
+        out = {"file": self.file, "verdict": self.verdict, "camera": self.camera, "frame": self.frame,
+               "reason": self.reason}
+        if self.class_pixels is not None:
+            out.update(class_pixels=self.class_pixels, overlaps=self.overlaps)
+        return out
 
 
 def skip(plan: Planned, reason: str, strict: bool) -> Planned:
@@ -69,12 +78,39 @@ def _decoder(image: LabeledImage, category: str | None, empty: bool) -> ViewMask
     return view
 
 
+def _class_decoder(image: LabeledImage, ids: dict[str, int], empty: bool) -> ViewMask:
+    view = render_classes(image, ids, empty_means_no_subject=empty)
+    assert view is not None  # planned as a mask: labeled, or empty means no subject
+    return view
+
+
+def check_class_options(classes: tuple[str, ...], category: str | None, class_map: dict[str, str],
+                        field: str = "class_map") -> None:
+    """The options of an upload fit the rig: ``category`` chooses the one subject of a rig of one
+    class, ``class_map`` maps categories to the classes of a rig of several (MaskFormatError)."""
+    if classes and category is not None:
+        raise MaskFormatError(f"category: {shown(category)!r}: a rig of classes ({', '.join(classes)}) reads every "
+                              f"category as the class of its name; map other names with {field}")
+    if not classes and class_map:
+        raise MaskFormatError(f"{field}: the rig has one class (no classes in its rig.json); choose the subject's "
+                              f"category with category")
+    if classes:
+        check_class_map(class_map, classes, field)
+
+
 def plan_export(images: list[LabeledImage], what: str, source: str, *, category: str | None = None,
                 empty_means_no_subject: bool = False, pattern: NamePattern | None = None,
-                prefix: str = "", strict: bool = True) -> list[Planned]:
+                prefix: str = "", strict: bool = True, classes: tuple[str, ...] = (),
+                class_map: dict[str, str] | None = None) -> list[Planned]:
     """The plans of one export's images. ``prefix`` is put before a file name of one part (an
-    export inside a camera folder names its images ``frame_000012.PNG``)."""
-    chosen = choose_category(images, category, what)
+    export inside a camera folder names its images ``frame_000012.PNG``). A rig of ``classes``:
+    each category is the class of its name or of ``class_map`` (crossview/masks/class_ids.py)."""
+    if classes:
+        ids = category_ids(images, classes, class_map or {}, what)
+        decoder = functools.partial(_class_decoder, ids=ids, empty=empty_means_no_subject)
+    else:
+        chosen = choose_category(images, category, what)
+        decoder = functools.partial(_decoder, category=chosen, empty=empty_means_no_subject)
     plans = []
     for image in images:
         shown_as = f"{what}: {image.source}"
@@ -86,7 +122,7 @@ def plan_export(images: list[LabeledImage], what: str, source: str, *, category:
         if prefix and "/" not in name.replace("\\", "/"):
             name = f"{prefix}/{name}"
         plan = Planned(shown_as, MASK, height=image.height, width=image.width, source=source,
-                       decode=functools.partial(_decoder, image, chosen, empty_means_no_subject))
+                       decode=functools.partial(decoder, image))
         plans.append(plan_named(plan, name, pattern, strict, where=f"{what}: {image.where}"))
     return plans
 
@@ -102,5 +138,25 @@ def duplicates(plans: Iterable[Planned], strict: bool) -> list[Planned]:
                 plan = skip(plan, f"camera {plan.camera!r} frame {plan.frame} is given twice", strict)
             else:
                 seen[key] = plan.file
+        out.append(plan)
+    return out
+
+
+def described(plans: Iterable[Planned], classes: tuple[str, ...]) -> list[Planned]:
+    """A dry run's plans of a rig of several classes, each mask decoded (one at a time) to say
+    its classes' pixels and its overlaps; a rig of one class: the plans as they are (nothing
+    decoded, as before classes)."""
+    if not classes:
+        return list(plans)
+    out = []
+    for plan in plans:
+        if plan.verdict == MASK and plan.decode is not None:
+            try:
+                view = plan.decode()
+            except MaskFormatError as exc:  # what the real upload would refuse, said per file
+                plan = skip(plan, str(exc).removeprefix(f"{plan.file}: "), strict=False)
+            else:
+                plan = replace(plan, class_pixels=class_pixels(view.labels, classes), overlaps=view.overlaps)
+                del view
         out.append(plan)
     return out

@@ -154,9 +154,92 @@ def _color_mask(image: np.ndarray, category: str | None, labels: list[Label], wh
     return ViewMask(subject & ~void, void if void.any() else None)
 
 
+NOT_NAMED, NOT_A_CLASS = -2, -3  # a value no label names; a label that is not a class of the rig
+
+
+def _label_ids(labels: list[Label], classes: tuple[str, ...], class_map: dict[str, str],
+               what: str) -> tuple[dict[int, int], dict[int, str]]:
+    """({label index: class id, 0 background, VOID_ID or NOT_A_CLASS}, {index: why it is not a
+    class}) of a label map in a rig of classes: a label that is no class is refused only where a
+    pixel has it (a tool's label map lists every label of its task)."""
+    from crossview.masks.class_ids import VOID_ID, class_id
+
+    background = _background(labels)
+    ids, refusals = {}, {}
+    for label in labels:
+        if is_void(label.name):
+            ids[label.index] = VOID_ID
+        elif label.index in background:
+            ids[label.index] = 0
+        else:
+            try:
+                ids[label.index] = class_id(label.name, classes, class_map, f"{what}: {LABELMAP}")
+            except MaskFormatError as exc:
+                ids[label.index], refusals[label.index] = NOT_A_CLASS, str(exc)
+    return ids, refusals
+
+
+def _refuse_unnamed(mapped: np.ndarray, values: np.ndarray, refusals: dict[int, str], named: str, what: str) -> None:
+    if (mapped == NOT_A_CLASS).any():
+        raise MaskFormatError(refusals[int(values[mapped == NOT_A_CLASS][0])])
+    if (mapped == NOT_NAMED).any():
+        raise MaskFormatError(f"{what}: value {int(values[mapped == NOT_NAMED][0])} is not {named}; a 0/255 mask "
+                              f"does not say which class its subject is")
+
+
+def _class_map_of_indices(indices: np.ndarray, classes: tuple[str, ...], class_map: dict[str, str],
+                          labels: list[Label] | None, palette: bool, what: str) -> ViewMask:
+    """A class rig's palette or gray PNG: its values through the label map's names, or without
+    one the rig's class ids themselves (0 background, 1..K; 255 void in a palette PNG)."""
+    from crossview.masks.class_ids import VOID_ID, labels_view
+
+    lut = np.full(256, NOT_NAMED, np.int16)
+    refusals: dict[int, str] = {}
+    if labels:
+        ids, refusals = _label_ids(labels, classes, class_map, what)
+        for index, k in ids.items():
+            lut[index] = k
+    else:
+        lut[:len(classes) + 1] = np.arange(len(classes) + 1)
+    if palette and lut[VOID] == NOT_NAMED:
+        lut[VOID] = VOID_ID
+    mapped = lut[indices]
+    named = f"a label of the {LABELMAP}" if labels else f"a class id (0 background, 1..{len(classes)}: " \
+        f"{', '.join(classes)}{'; 255 void' if palette else ''})"
+    _refuse_unnamed(mapped, indices, refusals, named, what)
+    void = mapped == VOID_ID
+    return labels_view(np.where(void, 0, mapped).astype(np.uint8), void if void.any() else None)
+
+
+def _class_map_of_colors(image: np.ndarray, classes: tuple[str, ...], class_map: dict[str, str],
+                         labels: list[Label], what: str) -> ViewMask:
+    """A class rig's color PNG painted in the label map's colors: each label's color its class."""
+    from crossview.masks.class_ids import VOID_ID, labels_view
+
+    rgb = image[:, :, 2::-1] if image.shape[2] >= 3 else np.repeat(image[:, :, :1], 3, axis=2)
+    code = (rgb[:, :, 0].astype(np.int32) << 16) | (rgb[:, :, 1].astype(np.int32) << 8) | rgb[:, :, 2]
+    ids, refusals = _label_ids(labels, classes, class_map, what)
+    out = np.full(code.shape, NOT_NAMED, np.int16)
+    index_of = np.full(code.shape, -1, np.int16)
+    for label in labels:
+        if label.color is not None:
+            r, g, b = label.color
+            hit = code == (r << 16 | g << 8 | b)
+            out[hit], index_of[hit] = ids[label.index], label.index
+    if (out == NOT_NAMED).any():
+        y, x = (int(v[0]) for v in np.nonzero(out == NOT_NAMED))
+        raise MaskFormatError(f"{what}: color {tuple(int(c) for c in rgb[y, x])} at ({x}, {y}) is no label's color "
+                              f"in the {LABELMAP}")
+    _refuse_unnamed(out, index_of, refusals, "", what)
+    void = out == VOID_ID
+    return labels_view(np.where(void, 0, out).astype(np.uint8), void if void.any() else None)
+
+
 def decode_mask(data: bytes, what: str, *, category: str | None = None,
-                labels: list[Label] | None = None) -> ViewMask:
-    """The ViewMask of one mask file's bytes (a PNG or a JPEG; see the module's rules).
+                labels: list[Label] | None = None, classes: tuple[str, ...] = (),
+                class_map: dict[str, str] | None = None) -> ViewMask:
+    """The ViewMask of one mask file's bytes (a PNG or a JPEG; see the module's rules). A rig of
+    several ``classes``: its class map (crossview/masks/class_ids.py), ``labels`` named by class.
 
     The caller has checked the size (from the header) against the rig and its pixel limit."""
     import cv2
@@ -164,6 +247,8 @@ def decode_mask(data: bytes, what: str, *, category: str | None = None,
     kind = image_type(data)
     if kind is None:
         raise MaskFormatError(f"{what}: not a PNG or JPEG image (checked by content, not by name)")
+    if classes:
+        return _decode_class_map(data, kind, what, labels, classes, class_map or {})
     if kind == "png" and png_color_type(data) == PALETTE_COLOR_TYPE:
         from PIL import Image
 
@@ -191,3 +276,39 @@ def decode_mask(data: bytes, what: str, *, category: str | None = None,
     # A two-valued mask has one class, the subject: a category chosen for a COCO file beside it
     # does not apply here.
     return ViewMask((image > 0) if image.ndim == 2 else (image > 0).any(axis=2))
+
+
+def _palette_indices(data: bytes, what: str) -> np.ndarray:
+    from PIL import Image
+
+    try:
+        with Image.open(io.BytesIO(data)) as image:
+            image.load()
+            if image.mode != "P":  # pragma: no cover - Pillow keeps palette PNGs as P
+                raise MaskFormatError(f"{what}: unreadable palette PNG ({image.mode})")
+            return np.asarray(image)
+    except (OSError, ValueError, SyntaxError) as exc:
+        raise MaskFormatError(f"{what}: unreadable PNG ({exc})") from None
+
+
+def _decode_class_map(data: bytes, kind: str, what: str, labels: list[Label] | None, classes: tuple[str, ...],
+                      class_map: dict[str, str]) -> ViewMask:
+    import cv2
+
+    if kind == "jpeg":
+        raise MaskFormatError(f"{what}: a JPEG mask in a rig of classes ({', '.join(classes)}): its compression "
+                              f"noise changes class ids; give a palette or gray PNG of class ids")
+    if png_color_type(data) == PALETTE_COLOR_TYPE:
+        return _class_map_of_indices(_palette_indices(data, what), classes, class_map, labels, True, what)
+    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    if image is None:
+        raise MaskFormatError(f"{what}: unreadable PNG")
+    if image.dtype != np.uint8:
+        raise MaskFormatError(f"{what}: a {image.dtype} PNG in a rig of classes; a class map is 8-bit gray or "
+                              f"palette")
+    if image.ndim == 2:
+        return _class_map_of_indices(image, classes, class_map, labels, bool(labels), what)
+    if not labels:
+        raise MaskFormatError(f"{what}: a color PNG in a rig of classes ({', '.join(classes)}) needs a {LABELMAP} "
+                              f"naming its colors; or give a palette or gray PNG of class ids")
+    return _class_map_of_colors(image, classes, class_map, labels, what)

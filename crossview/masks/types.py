@@ -64,11 +64,17 @@ class LabeledImage:
 
 @dataclass(frozen=True)
 class ViewMask:
-    """A decoded mask of one view: subject pixels, and pixels no loss or metric counts."""
+    """A decoded mask of one view: subject pixels (and their classes), and pixels no loss or metric counts."""
 
-    subject: np.ndarray  # bool (H, W)
+    subject: np.ndarray  # bool (H, W): any class
     ignore: np.ndarray | None = None  # bool (H, W), or None where every pixel counts
+    # A rig of several classes (crossview/masks/class_ids.py): uint8 (H, W) class ids, 0
+    # background, ``subject`` their union; None for a rig of one class.
+    labels: np.ndarray | None = None
+    overlaps: int = 0  # pixels a later shape of another class painted over (class rigs)
 
     def __post_init__(self):
         if self.ignore is not None and self.ignore.shape != self.subject.shape:
             raise ValueError(f"ignore mask {self.ignore.shape} is not the subject mask's {self.subject.shape}")
+        if self.labels is not None and (self.labels.shape != self.subject.shape or self.labels.dtype != np.uint8):
+            raise ValueError(f"class map {self.labels.dtype} {self.labels.shape} is not uint8 {self.subject.shape}")
