@@ -73,3 +73,17 @@ def class_map_from_gray(gray: np.ndarray, classes: tuple[str, ...], path: str | 
         raise RigFormatError(f"{path}: value {bad} is not a class id (0 background, 1..{k}: "
                              f"{', '.join(classes)})")
     return gray
+
+
+# Each class's colour, class id 1 first, wherever classes are shown: the recording's annotation
+# context, the rig page's overlays and legend, the editor (the web receives them from the API,
+# never a copy of this list). Distinct on a photo and to most colour-blind readers (Sasha
+# Trubetskoy's list of 20 distinct colours, its first MAX_CLASSES); background (0) is none.
+CLASS_COLORS = ("#e6194b", "#3cb44b", "#4363d8", "#f58231", "#911eb4", "#42d4f4", "#f032e6", "#bfef45")
+assert len(CLASS_COLORS) >= MAX_CLASSES
+
+
+def class_color(class_id: int) -> tuple[int, int, int]:
+    """The (r, g, b) of class ``class_id`` (1..MAX_CLASSES)."""
+    text = CLASS_COLORS[class_id - 1]
+    return int(text[1:3], 16), int(text[3:5], 16), int(text[5:7], 16)

@@ -71,6 +71,9 @@ class Manifest:
     masks: tuple[MaskEntry, ...] = ()
     change: str = ""
     created_at: datetime | None = None
+    # The rig's subject classes, class id 1 first (crossview/classes.py); () is one class. A
+    # class rig's mask blobs are class maps (8-bit gray PNG, 0 background, k the k-th class).
+    classes: tuple[str, ...] = ()
 
     def camera(self, name: str) -> Camera | None:
         return next((c for c in self.cameras if c.name == name), None)
@@ -99,6 +102,7 @@ class RigSummary:
     frames: int
     images: int
     masks: int
+    classes: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)

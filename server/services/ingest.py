@@ -17,7 +17,8 @@ import numpy as np
 
 from crossview.errors import CalibrationError, CrossviewError, MaskFormatError
 from crossview.geometry import Camera, ROI
-from crossview.masks.mapping import MASK, Planned, duplicates, plan_export, plan_named, skip
+from crossview.masks.mapping import (MASK, Planned, check_class_options, described, duplicates, plan_export,
+                                     plan_named, skip)
 from crossview.masks.naming import NamePattern
 from crossview.masks.png import LABELMAP, decode_mask as decode_mask_file, read_labelmap
 from crossview.masks.readers import detect_format, is_export, read_export
@@ -150,9 +151,32 @@ def replace_calibration(services: Services, rig, uploads: Sequence[Upload], form
             raise Invalid(f"calibration: camera {cam.name!r} is {cam.width}x{cam.height} in the new calibration, "
                           f"its images in the rig are {w}x{h}")
     roi = calibration.roi if calibration.roi is not None else KEEP
+    # A rig.json that names its classes sets them; a calibration without (every other format)
+    # keeps the rig's.
+    classes = KEEP
+    if calibration.classes:
+        check_classes_change(base, calibration.classes, "calibration: classes")
+        classes = calibration.classes
     change = ManifestChange(f"calibration: {len(calibration.cameras)} camera(s)", cameras=calibration.cameras,
-                            roi=roi)
+                            roi=roi, classes=classes)
     return services.rigs.commit(rig, base.version, change)
+
+
+def check_classes_change(base: Manifest, classes: Sequence[str], field: str = "classes") -> None:
+    """Refuse (Invalid naming ``field``) new classes while the rig holds masks: a stored class map
+    means the classes it was made with (delete the masks, or keep the classes)."""
+    if tuple(classes) != base.classes and base.masks:
+        now = ", ".join(base.classes) or "one class"
+        raise Invalid(f"{field}: the rig has {len(base.masks)} mask(s) made for its classes ({now}); "
+                      f"delete them before changing the classes to {', '.join(classes) or 'one class'}")
+
+
+@retrying_races
+def set_classes(services: Services, rig, classes: Sequence[str]) -> Manifest:
+    """The rig's subject classes (() one class), refused while it holds masks of others."""
+    base = services.rigs.manifest(rig)
+    check_classes_change(base, classes)
+    return services.rigs.commit(rig, base.version, ManifestChange("classes", classes=tuple(classes)))
 
 
 # ------------------------------------------------------------------------------ frames
@@ -340,10 +364,12 @@ def _rig_refusal(base: Manifest, plan: Planned) -> str | None:
     return None
 
 
-def _png_view(upload: Upload, limit: int, what: str, category: str | None, labels: list) -> ViewMask:
+def _png_view(upload: Upload, limit: int, what: str, category: str | None, labels: list,
+              classes: tuple[str, ...] = (), class_map: dict | None = None) -> ViewMask:
     data = read_whole(upload.file)
     mask_header(data, limit, what)
-    return decode_mask_file(data, what, category=category, labels=labels or None)
+    return decode_mask_file(data, what, category=category, labels=labels or None, classes=classes,
+                            class_map=class_map)
 
 
 def plan_masks(services: Services, base: Manifest, uploads: Sequence[Upload], cameras: Sequence[str],
@@ -355,6 +381,7 @@ def plan_masks(services: Services, base: Manifest, uploads: Sequence[Upload], ca
     pattern = NamePattern.compile(options.name_pattern, "name_pattern") if options.name_pattern else None
     if options.export_camera is not None and name_error(options.export_camera) is not None:
         raise Invalid(f"export_camera: {name_error(options.export_camera)}")
+    check_class_options(base.classes, options.category, options.class_map or {})
     plans: list[Planned] = []
     pngs = []
     labels: list = []  # a labelmap.txt among the files names the palette PNGs' indices
@@ -371,7 +398,7 @@ def plan_masks(services: Services, base: Manifest, uploads: Sequence[Upload], ca
             plans += plan_export(images, what, detect_format(head) or "coco", category=options.category,
                                  empty_means_no_subject=options.empty_means_no_subject, pattern=pattern,
                                  prefix=options.export_camera or "",
-                                 strict=strict)
+                                 strict=strict, classes=base.classes, class_map=options.class_map)
         else:
             pngs.append((k, what, file_name, mask_header(head, limit, what), upload))
     by_name = bool(pngs) and pattern is not None and not cameras and not frames
@@ -381,7 +408,8 @@ def plan_masks(services: Services, base: Manifest, uploads: Sequence[Upload], ca
                       f"names; COCO files name theirs")
     for i, (k, what, file_name, header, upload) in enumerate(pngs):
         plan = Planned(what, MASK, height=header.height, width=header.width, source="png",
-                       decode=functools.partial(_png_view, upload, limit, what, options.category, labels))
+                       decode=functools.partial(_png_view, upload, limit, what, options.category, labels,
+                                                base.classes, options.class_map))
         plans.append(plan_named(plan, file_name, pattern, strict, field="file name") if by_name
                      else replace(plan, camera=cameras[i], frame=frames[i]))
     plans = duplicates(plans, strict)
@@ -404,6 +432,9 @@ class MaskOptions:
     # The camera of an export whose images are named by frame alone (a CVAT video task of one
     # camera: frame_000012.PNG), as the CLI takes it from the camera folder the export is in.
     export_camera: str | None = None
+    # A rig of several classes: category -> class (or void) for names that are not a class
+    # (crossview/masks/class_ids.py); the form field's items parsed.
+    class_map: dict[str, str] | None = None
 
 
 def stage_mask_pixels(services: Services, pixels: np.ndarray, staged: list[StagedBlob]) -> tuple[str, int]:
@@ -418,8 +449,14 @@ def stage_view_mask(services: Services, camera: str, frame: int, source: str, vi
     """The manifest entry of one decoded view: its subject staged as a 0/255 PNG and, when it has
     ignored pixels, its ignore mask staged beside it (never inside it: docs/service.md "Ignored
     pixels"). Every mask reader's output reaches the store through here; the caller commits
-    ``staged`` with the manifest (all or nothing) and has matched the view's size to its image."""
-    sha256, pixels = stage_mask_pixels(services, view.subject, staged)
+    ``staged`` with the manifest (all or nothing) and has matched the view's size to its image.
+    A view of a rig of several classes is staged as its class map (8-bit gray PNG of class ids)."""
+    if view.labels is not None:
+        blob = services.blobs.stage_bytes(encode_png(view.labels), "image/png")
+        staged.append(blob)
+        sha256, pixels = blob.sha256, int(np.count_nonzero(view.labels))
+    else:
+        sha256, pixels = stage_mask_pixels(services, view.subject, staged)
     ignore_sha256 = ignore_pixels = None
     if view.ignore is not None and view.ignore.any():
         ignore_sha256, ignore_pixels = stage_mask_pixels(services, view.ignore, staged)
@@ -467,8 +504,8 @@ def add_masks(services: Services, rig, uploads: Sequence[Upload], cameras: Seque
         mask_uploads, mask_cameras, mask_frames, ignores = _split_ignores(uploads, cameras, frames, kinds,
                                                                           services.settings.max_image_pixels)
         plans = plan_masks(services, base, mask_uploads, mask_cameras, mask_frames, options, strict=not dry_run)
-        if dry_run:
-            return plans
+        if dry_run:  # a rig of classes: each mask decoded, one at a time, for its classes' pixels
+            return described(plans, base.classes)
         seen = {(plan.camera, plan.frame) for plan in plans if plan.verdict == MASK}
         limit = services.settings.max_image_pixels
         ignored = set()
@@ -502,8 +539,8 @@ def add_masks(services: Services, rig, uploads: Sequence[Upload], cameras: Seque
                                   f"{view.subject.shape[0]}, its header says {plan.width}x{plan.height})")
                 key = (plan.camera, plan.frame)
                 if key in ignore_of:  # this request's ignore mask of the view is the one it keeps
-                    entry = stage_view_mask(services, plan.camera, plan.frame, plan.source, ViewMask(view.subject),
-                                            staged)
+                    entry = stage_view_mask(services, plan.camera, plan.frame, plan.source,
+                                            ViewMask(view.subject, labels=view.labels), staged)
                     entry = dataclasses.replace(entry, ignore_sha256=ignore_of[key][0], ignore_pixels=ignore_of[key][1])
                 else:  # the void of its own file (a palette PNG's 255, a void category), or none
                     entry = stage_view_mask(services, plan.camera, plan.frame, plan.source, view, staged)

@@ -138,6 +138,8 @@ class RigManifest(Base):
     # sha256 of the manifest's canonical JSON (server/core/manifest.py): same content, same hash.
     hash: Mapped[str] = mapped_column(SHA256, index=True)
     roi: Mapped[dict | None] = mapped_column(JSON)
+    # The rig's subject class names (issue 25), null for one class: its mask blobs are then class maps.
+    classes: Mapped[list | None] = mapped_column(JSON)
     change: Mapped[str] = mapped_column(String(255), default="")
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
     __table_args__ = (UniqueConstraint("rig_id", "version"), CheckConstraint("version >= 1", name="version"))

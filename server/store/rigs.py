@@ -39,6 +39,7 @@ class ManifestChange:
     description: str
     cameras: Sequence[Camera] | None = None
     roi: ROI | None | object = KEEP
+    classes: tuple[str, ...] | object = KEEP  # () is one class
     set_images: Sequence[ImageEntry] = ()
     drop_images: Iterable[tuple[str, int]] = ()
     set_masks: Sequence[MaskEntry] = ()
@@ -135,7 +136,7 @@ class RigStore:
         masks = session.scalar(select(func.count()).select_from(MaskRow)
                                .where(*in_version(MaskRow, row.id, head.version)))
         return RigSummary(row.id, row.name, row.created_at, row.updated_at, head.version, head.hash,
-                          _roi_from_json(head.roi), cameras, frames, images, masks)
+                          _roi_from_json(head.roi), cameras, frames, images, masks, tuple(head.classes or ()))
 
     @staticmethod
     def _rows(session: Session, head: RigManifest) -> _Rows:
@@ -157,7 +158,7 @@ class RigStore:
                   for i in rows.images),
             tuple(MaskEntry(m.camera, m.frame, m.blob_sha256, m.pixels, m.source, m.ignore_sha256, m.ignore_pixels)
                   for m in rows.masks),
-            head.change, head.created_at)
+            head.change, head.created_at, tuple(head.classes or ()))
 
     def list(self) -> list[RigSummary]:
         with self.db.read() as s:
@@ -212,15 +213,16 @@ class RigStore:
         return [RunRef(*r) for r in rows]
 
     # ---------------------------------------------------------------- writes
-    def create(self, name: str, roi: ROI | None = None) -> RigSummary:
+    def create(self, name: str, roi: ROI | None = None, classes: tuple[str, ...] = ()) -> RigSummary:
         try:
             with self.db.write() as s:
                 now = utcnow()
                 row = RigRow(name=name, created_at=now, updated_at=now)
                 s.add(row)
                 s.flush()
-                s.add(RigManifest(rig_id=row.id, version=1, hash=manifest_hash((), roi, (), ()),
-                                  roi=roi.to_dict() if roi else None, change="created", created_at=now))
+                s.add(RigManifest(rig_id=row.id, version=1, hash=manifest_hash((), roi, (), (), classes),
+                                  roi=roi.to_dict() if roi else None, change="created", created_at=now,
+                                  classes=list(classes) or None))
                 s.flush()
                 return self._summary(s, row)
         except IntegrityError:
@@ -277,6 +279,7 @@ class RigStore:
         base = self._load_manifest(s, head, rows)
         cameras = tuple(change.cameras) if change.cameras is not None else base.cameras
         roi = base.roi if change.roi is KEEP else change.roi
+        classes = base.classes if change.classes is KEEP else tuple(change.classes)
         names = {c.name for c in cameras}
         images = {(i.camera, i.frame): i for i in base.images}
         for key in change.drop_images:
@@ -289,7 +292,7 @@ class RigStore:
         # Rows of cameras that left the calibration cannot stay (their camera row is gone).
         images = {k: v for k, v in images.items() if k[0] in names}
         masks = {k: v for k, v in masks.items() if k[0] in names}
-        digest = manifest_hash(cameras, roi, images.values(), masks.values())
+        digest = manifest_hash(cameras, roi, images.values(), masks.values(), classes)
         if digest == base.hash:
             return base
         now = utcnow()
@@ -299,7 +302,7 @@ class RigStore:
         # before it touches any entry.
         new = RigManifest(rig_id=row.id, version=version, hash=digest,
                           roi=roi.to_dict() if roi is not None else None, change=change.description[:255],
-                          created_at=now)
+                          created_at=now, classes=list(classes) or None)
         s.add(new)
         s.flush()
         wanted_cameras = {c.name: _camera_columns(k, c) for k, c in enumerate(cameras)}

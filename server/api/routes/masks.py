@@ -43,14 +43,30 @@ def upload_masks(rig: RigKey, services: ServicesDep, _: UserDep,
                  export_camera: Annotated[str | None, Form(max_length=100, description="the camera of an "
                                                            "export whose images are named by frame alone (a CVAT "
                                                            "video task of one camera: frame_000012.PNG)")] = None,
+                 class_map: Annotated[list[str], Form(description="a rig of several classes: 'category=class' "
+                                                      "(or =void) for each export category or label map name "
+                                                      "that is not a class of the rig; a category that is "
+                                                      "neither is refused, naming it")] = [],
                  dry_run: Annotated[bool, Form(description="answer what each file maps to, or why it is "
-                                               "skipped; store nothing")] = False,
+                                               "skipped (a rig of classes: each class's pixels and the "
+                                               "overlapped ones); store nothing")] = False,
                  ) -> ManifestChangeRead | list[MaskPlanRead]:
+    from crossview.masks.class_ids import parse_class_map
+    from crossview.server.core.domain import Invalid
+
+    try:
+        parsed = parse_class_map(class_map, "class_map")
+    except ValueError as exc:
+        raise Invalid(str(exc)) from None
     uploads = [Upload(f.filename, f.file) for f in files]
-    options = MaskOptions(category, empty_means_no_subject, name_pattern, export_camera)
+    options = MaskOptions(category, empty_means_no_subject, name_pattern, export_camera, parsed)
     result = add_masks(services, rig, uploads, camera, frame, kind, options, dry_run=dry_run)
-    if dry_run:
-        return [MaskPlanRead(**plan.report()) for plan in result]
+    if dry_run:  # class_pixels and overlaps only for a rig of classes: a one-class answer is as it was
+        from fastapi.responses import JSONResponse
+
+        return JSONResponse([MaskPlanRead(**plan.report()).model_dump(
+            mode="json", exclude=None if plan.class_pixels is not None else {"class_pixels", "overlaps"})
+            for plan in result])
     return ManifestChangeRead.of(result)
 
 

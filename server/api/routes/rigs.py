@@ -8,7 +8,7 @@ from fastapi import APIRouter, File, Query, Response, UploadFile, status
 from crossview.formats.readers import FORMATS
 
 from crossview.server.api.deps import ServicesDep, TokenDep, UserDep
-from crossview.server.services.ingest import Upload, replace_calibration, set_roi
+from crossview.server.services.ingest import Upload, replace_calibration, set_classes, set_roi
 from crossview.server.api.errors import ERRORS
 from crossview.server.api.schemas.bounds import Frame, RigKey, Version
 from crossview.server.api.schemas.rigs import (CameraRead, ManifestChangeRead, ManifestRead, ManifestRef, ManifestVersionRead,
@@ -20,7 +20,8 @@ CalibrationFormat = Literal[("auto",) + FORMATS]
 
 @router.post("/rigs", response_model=RigRead, status_code=status.HTTP_201_CREATED)
 def create_rig(body: RigCreate, services: ServicesDep, _: UserDep) -> RigRead:
-    return RigRead.of(services.rigs.create(body.name, body.roi.to_roi() if body.roi else None))
+    return RigRead.of(services.rigs.create(body.name, body.roi.to_roi() if body.roi else None,
+                                           tuple(body.classes or ())))
 
 
 @router.get("/rigs", response_model=list[RigRead])
@@ -38,6 +39,8 @@ def update_rig(rig: RigKey, body: RigUpdate, services: ServicesDep, _: UserDep) 
     current = services.rigs.get(rig)
     if "roi" in body.model_fields_set:
         set_roi(services, current.id, body.roi.to_roi() if body.roi else None)
+    if "classes" in body.model_fields_set:
+        set_classes(services, current.id, tuple(body.classes or ()))
     if body.name is not None and body.name != current.name:
         services.rigs.rename(current.id, body.name)
     return RigRead.of(services.rigs.get(current.id))

@@ -40,18 +40,49 @@ def _roi_ordered(roi: RoiModel | None) -> RoiModel | None:
 CheckedRoi = Annotated[RoiModel | None, AfterValidator(_roi_ordered)]
 
 
+def _classes_checked(value: list[str] | None) -> list[str] | None:
+    """A rig's ``classes`` by the library's rule (crossview/classes.py: names, distinct, at most
+    MAX_CLASSES, none reserved); [] and null: one class."""
+    from crossview.classes import check_classes
+
+    return list(check_classes(value or None, "classes")) if value else value
+
+
+ClassNames = Annotated[list[Annotated[str, Field(max_length=100)]] | None,
+                       Field(max_length=8, description="the rig's subject classes, class id 1 first (each mask a "
+                                                       "class map); null or []: one class"),
+                       AfterValidator(_classes_checked)]
+
+
 class RigCreate(BaseModel):
     model_config = ConfigDict(extra="forbid")
     name: RigName
     roi: CheckedRoi = None
+    classes: ClassNames = None
 
 
 class RigUpdate(BaseModel):
-    """PATCH: the fields given change; ``roi: null`` clears the ROI."""
+    """PATCH: the fields given change; ``roi: null`` clears the ROI; ``classes`` changes only while
+    the rig has no masks (a stored class map means the classes it was made with)."""
 
     model_config = ConfigDict(extra="forbid")
     name: RigName | None = None
     roi: CheckedRoi = None
+    classes: ClassNames = None
+
+
+class ClassRead(BaseModel):
+    """One subject class of a rig: its id in the class maps, its name, its colour wherever it is shown."""
+
+    id: int
+    name: str
+    color: str
+
+    @staticmethod
+    def of(classes: tuple[str, ...]) -> "list[ClassRead]":
+        from crossview.classes import CLASS_COLORS
+
+        return [ClassRead(id=k + 1, name=name, color=CLASS_COLORS[k]) for k, name in enumerate(classes)]
 
 
 class ManifestRef(BaseModel):
@@ -70,13 +101,15 @@ class RigRead(BaseModel):
     frames: int
     images: int
     masks: int
+    # The subject classes (a rig of several: its masks are class maps); [] for one class.
+    classes: list[ClassRead] = []
 
     @classmethod
     def of(cls, rig: RigSummary) -> "RigRead":
         return cls(id=rig.id, name=rig.name, created_at=rig.created_at, updated_at=rig.updated_at,
                    manifest=ManifestRef(version=rig.manifest_version, hash=rig.manifest_hash),
                    roi=RoiModel.of(rig.roi), cameras=rig.cameras, frames=rig.frames, images=rig.images,
-                   masks=rig.masks)
+                   masks=rig.masks, classes=ClassRead.of(rig.classes))
 
 
 class CameraRead(BaseModel):
@@ -139,6 +172,10 @@ class MaskPlanRead(BaseModel):
     camera: str | None
     frame: int | None
     reason: str
+    # A rig of several classes: each class's pixels in the mask, and the pixels a later shape of
+    # another class painted over (docs/labeling.md "Several classes"); absent for one class.
+    class_pixels: dict[str, int] | None = None
+    overlaps: int | None = None
 
 
 class ManifestVersionRead(BaseModel):
@@ -160,12 +197,14 @@ class ManifestRead(BaseModel):
     cameras: list[CameraRead]
     images: list[ImageRead]
     masks: list[MaskRead]
+    classes: list[ClassRead] = []  # [] for one class; else each mask blob is a class map
 
     @classmethod
     def of(cls, m: Manifest) -> "ManifestRead":
         return cls(rig_id=m.rig_id, version=m.version, hash=m.hash, change=m.change, created_at=m.created_at,
                    roi=RoiModel.of(m.roi), cameras=[CameraRead(**c.to_dict()) for c in m.cameras],
-                   images=[ImageRead.of(i) for i in m.images], masks=[MaskRead.of(k) for k in m.masks])
+                   images=[ImageRead.of(i) for i in m.images], masks=[MaskRead.of(k) for k in m.masks],
+                   classes=ClassRead.of(m.classes))
 
 
 class ManifestChangeRead(BaseModel):
