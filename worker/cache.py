@@ -84,6 +84,8 @@ class BlobCache:
         try:
             rig = {"name": f"manifest-{manifest['hash'][:12]}", "roi": manifest.get("roi"),
                    "cameras": manifest["cameras"]}
+            if manifest.get("classes"):  # a rig of several classes: its mask blobs are class maps
+                rig["classes"] = [c["name"] if isinstance(c, dict) else c for c in manifest["classes"]]
             for image in manifest["images"]:
                 cached = self.fetch(client, image["sha256"])
                 with open(cached, "rb") as fh:

@@ -51,3 +51,28 @@ def test_a_blob_whose_bytes_do_not_match_its_hash_is_refused(api, synth_folder, 
     with pytest.raises(HashMismatch):
         cache.materialize(ServerClient(api.server.url), manifest, tmp_path / "rig")
     assert not (tmp_path / "rig").exists()
+
+
+@pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
+def test_a_class_rigs_folder_keeps_its_classes_and_class_maps(api, synth_folder, tmp_path):
+    """Issue 25: a rig of several classes materializes with rig.json ``classes`` and its class
+    maps as stored, which the library reads back as class ids; a one-class rig.json has none."""
+    from crossview.formats.rig_folder import RigFolder
+    from tests.support.mask_exports import palette_png
+
+    rig = loaded_rig(api, synth_folder, masks=False)
+    assert "classes" not in json.loads((BlobCache(tmp_path / "c1").materialize(
+        ServerClient(api.server.url), api.get("/api/rigs/dome/manifest").json(), tmp_path / "one") / "rig.json")
+        .read_text())
+    assert api.patch(f"/api/rigs/{rig['id']}", json={"classes": ["a", "b"]}).status_code == 200
+    labels = np.zeros((48, 64), np.uint8)
+    labels[4:20, 4:30] = 1
+    labels[22:40, 10:60] = 2
+    reply = api.post(f"/api/rigs/{rig['id']}/masks", files=[("files", ("m.png", palette_png(labels), "image/png"))],
+                     data={"camera": ["cam00"], "frame": ["0"]})
+    assert reply.status_code == 200, reply.text
+    manifest = api.get("/api/rigs/dome/manifest").json()
+    folder = BlobCache(tmp_path / "cache").materialize(ServerClient(api.server.url), manifest, tmp_path / "two")
+    copy = RigFolder.open(folder)
+    assert copy.rig.classes == ("a", "b")
+    assert np.array_equal(copy.read_class_map("cam00", 0), labels)
