@@ -17,6 +17,11 @@ number so formatted), its label ``--category`` (default ``subject``). A view pre
 gets no shape, so importing the file back reads it as unlabeled (``crossview import
 --empty-means-no-subject`` makes it "labeled, no subject"). The file is written whole or not at
 all. Prints the file, or with ``--json`` ``{format, out, bytes, views, annotated}``.
+
+A rig of several classes: the predictions are class maps and their folder or zip names the
+classes in ``classes.json`` (or ``--classes a,b`` says them); each class is then a category
+(label) of its own name in every format, ``png`` a zip of palette PNGs with their labelmap.txt
+(docs/labeling.md "Several classes").
 """
 from __future__ import annotations
 
@@ -41,6 +46,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="each view's image name in the tool (default: {camera}/{frame}.png)")
     parser.add_argument("--image-root", default="",
                         help="labelstudio: put before each name in data.image, e.g. '/data/local-files/?d=rig/'")
+    parser.add_argument("--classes", help="the predictions are class maps of these classes, comma-separated "
+                        "(default: the predictions' classes.json, else one class)")
     parser.add_argument("--run", type=int, help="export run N's predictions from --server instead of a folder")
     add_server_arguments(parser, required=False)
     add_json_flag(parser, "{format, out, bytes, views, annotated}")
@@ -63,15 +70,31 @@ def _checked(args: argparse.Namespace) -> None:
         raise UsageError("--run: needs --server URL and a run id >= 1")
 
 
-def _views(source: str):
-    """(camera, frame, mask) of a predictions folder or zip, one at a time."""
+def _classes(source: str, given: str | None) -> tuple[str, ...]:
+    """The classes of the predictions: ``--classes``, else their classes.json, else () (one class)."""
+    import zipfile
+
+    from crossview.classes import check_classes
+    from crossview.masks.export import read_classes
+
+    if given is not None:
+        return check_classes([c.strip() for c in given.split(",")], "--classes")
+    path = Path(source)
+    if path.is_file() and zipfile.is_zipfile(path):
+        with zipfile.ZipFile(path) as archive:
+            return read_classes(archive)
+    return read_classes(path) if path.is_dir() else ()
+
+
+def _views(source: str, classes: tuple[str, ...] = ()):
+    """(camera, frame, mask) of a predictions folder or zip, one at a time (class maps with ``classes``)."""
     import zipfile
 
     from crossview.masks.export import folder_views, zip_views
 
     path = Path(source)
     if path.is_dir():
-        yield from folder_views(path, MAX_PIXELS)
+        yield from folder_views(path, MAX_PIXELS, classes)
         return
     if not path.is_file():
         raise FileNotFoundError(f"{source}: no such folder or zip")
@@ -80,7 +103,7 @@ def _views(source: str):
     except zipfile.BadZipFile:
         raise ValueError(f"{source}: neither a folder nor a zip") from None
     with archive:
-        yield from zip_views(archive, MAX_PIXELS, what=str(source))
+        yield from zip_views(archive, MAX_PIXELS, what=str(source), classes=classes)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -101,15 +124,16 @@ def run(args: argparse.Namespace) -> int:
         from crossview.masks.export import export_bytes
 
         counted = {"views": 0, "annotated": 0}
+        classes = _classes(args.predictions, args.classes)
 
         def counting():
-            for camera, frame, mask in _views(args.predictions):
+            for camera, frame, mask in _views(args.predictions, classes):
                 counted["views"] += 1
                 counted["annotated"] += bool(mask.any())
                 yield camera, frame, mask
 
         data = export_bytes(counting(), args.format, category=args.category, pattern=args.name_pattern,
-                            image_root=args.image_root)
+                            image_root=args.image_root, classes=classes)
         views, annotated = counted["views"], counted["annotated"]
     size = write_atomic(out, [data])
     if args.json:

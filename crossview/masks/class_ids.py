@@ -132,3 +132,15 @@ def class_pixels(labels: np.ndarray, classes: Sequence[str]) -> dict[str, int]:
     """{class name: its pixel count} of a class map (the dry run's summary of a view)."""
     counts = np.bincount(labels.ravel(), minlength=len(classes) + 1)
     return {name: int(counts[k + 1]) for k, name in enumerate(classes)}
+
+
+def class_parts(labels: np.ndarray, classes: Sequence[str]) -> list[tuple[str, np.ndarray]]:
+    """[(class name, bool (H, W) its pixels)] of a class map, class id order, every class (an
+    exporter skips the empty ones). ValueError when a value is not a class id."""
+    labels = np.asarray(labels)
+    if labels.dtype != np.uint8 or labels.ndim != 2:
+        raise ValueError(f"a class map is uint8 (H, W), got {labels.dtype} {labels.shape}")
+    top = int(labels.max(initial=0))
+    if top > len(classes):
+        raise ValueError(f"class map: value {top} is not a class id (1..{len(classes)}: {', '.join(classes)})")
+    return [(name, labels == k + 1) for k, name in enumerate(classes)]

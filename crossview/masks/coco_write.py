@@ -27,26 +27,35 @@ from crossview.masks import rle as coco_rle
 from crossview.masks import bounds
 
 
-def write_coco(views: Iterable[tuple[str, np.ndarray]], category: str, *, polygons: bool = False) -> bytes:
-    """COCO JSON of (image name, bool (H, W) mask) views, one category ``category``."""
+def write_coco(views: Iterable[tuple[str, np.ndarray]], category: str, *, polygons: bool = False,
+               classes: tuple[str, ...] = ()) -> bytes:
+    """COCO JSON of (image name, bool (H, W) mask) views, one category ``category``. With
+    ``classes`` (a rig of several), each view is a uint8 class map: one category per class (id k
+    the class id), one annotation per class a view holds."""
+    from crossview.masks.class_ids import class_parts
     from crossview.masks.polygons import mask_polygons
 
-    bounds.category(category, "category")
+    names = classes or (category,)
+    for name in names:
+        bounds.category(name, "category")
     images, annotations = [], []
     for name, mask in views:
-        mask = np.asarray(mask, dtype=bool)
-        height, width = mask.shape
+        height, width = np.shape(mask)
         image_id = len(images) + 1
         images.append({"id": image_id, "file_name": name, "width": int(width), "height": int(height)})
-        ys, xs = np.nonzero(mask)
-        if not len(xs):
-            continue
-        bbox = [int(xs.min()), int(ys.min()), int(xs.max() - xs.min() + 1), int(ys.max() - ys.min() + 1)]
-        segmentation = mask_polygons(mask) if polygons else coco_rle.encode(mask)
-        # As text at once: all views' polygons or RLE are never held as Python objects.
-        annotations.append(json.dumps({"id": len(annotations) + 1, "image_id": image_id, "category_id": 1,
-                                       "iscrowd": 0, "area": int(len(xs)), "bbox": bbox,
-                                       "segmentation": segmentation}, separators=(",", ":")))
+        parts = class_parts(mask, classes) if classes else [(category, np.asarray(mask, dtype=bool))]
+        for class_name, part in parts:
+            ys, xs = np.nonzero(part)
+            if not len(xs):
+                continue
+            bbox = [int(xs.min()), int(ys.min()), int(xs.max() - xs.min() + 1), int(ys.max() - ys.min() + 1)]
+            segmentation = mask_polygons(part) if polygons else coco_rle.encode(part)
+            # As text at once: all views' polygons or RLE are never held as Python objects.
+            annotations.append(json.dumps({"id": len(annotations) + 1, "image_id": image_id,
+                                           "category_id": names.index(class_name) + 1, "iscrowd": 0,
+                                           "area": int(len(xs)), "bbox": bbox, "segmentation": segmentation},
+                                          separators=(",", ":")))
     head = json.dumps({"info": {"description": "crossview predictions"}, "images": images}, separators=(",", ":"))
-    tail = json.dumps([{"id": 1, "name": category, "supercategory": ""}], separators=(",", ":"))
+    tail = json.dumps([{"id": k + 1, "name": name, "supercategory": ""} for k, name in enumerate(names)],
+                      separators=(",", ":"))
     return (head[:-1] + ',"annotations":[' + ",".join(annotations) + '],"categories":' + tail + "}").encode("utf-8")

@@ -235,33 +235,41 @@ def mask_rle(mask: np.ndarray) -> tuple[str, int, int, int, int] | None:
     return ", ".join(str(r) for r in runs), left, top, right - left + 1, bottom - top + 1
 
 
-def write_cvat(views: Iterable[tuple[str, np.ndarray]], category: str, *, polygons: bool = False) -> bytes:
+def write_cvat(views: Iterable[tuple[str, np.ndarray]], category: str, *, polygons: bool = False,
+               classes: tuple[str, ...] = ()) -> bytes:
     """CVAT for images 1.1 XML of predicted masks: ``views`` are (image name as the task knows it,
-    bool (H, W) mask). One label, ``category``; masks as CVAT RLE, or polygons when asked."""
+    bool (H, W) mask). One label, ``category``; masks as CVAT RLE, or polygons when asked. With
+    ``classes`` (a rig of several), each view is a uint8 class map and each class is a label of its
+    name, one shape per class a view holds (the class maps do not overlap: the order is moot)."""
+    from crossview.masks.class_ids import class_parts
     from crossview.masks.polygons import mask_polygons
 
-    bounds.category(category, "category")
+    names = classes or (category,)
+    for name in names:
+        bounds.category(name, "category")
     out = ['<?xml version="1.0" encoding="utf-8"?>', "<annotations>", "  <version>1.1</version>",
-           "  <meta>", "    <task>", "      <labels>", "        <label>",
-           f"          <name>{_text(category)}</name>", "          <type>any</type>",
-           "          <attributes></attributes>", "        </label>", "      </labels>", "    </task>",
-           "  </meta>"]
-    label = quoteattr(category)
+           "  <meta>", "    <task>", "      <labels>"]
+    for name in names:
+        out += ["        <label>", f"          <name>{_text(name)}</name>", "          <type>any</type>",
+                "          <attributes></attributes>", "        </label>"]
+    out += ["      </labels>", "    </task>", "  </meta>"]
     for index, (name, mask) in enumerate(views):
-        mask = np.asarray(mask, dtype=bool)
-        height, width = mask.shape
+        height, width = np.shape(mask)
         out.append(f'  <image id="{index}" name={quoteattr(name)} width="{width}" height="{height}">')
-        if polygons:
-            for polygon in mask_polygons(mask):
-                points = ";".join(f"{x:.2f},{y:.2f}" for x, y in zip(polygon[0::2], polygon[1::2]))
-                out.append(f'    <polygon label={label} source="auto" occluded="0" points="{points}" '
-                           f'z_order="0"></polygon>')
-        else:
-            encoded = mask_rle(mask)
-            if encoded is not None:
-                rle, left, top, w, h = encoded
-                out.append(f'    <mask label={label} source="auto" occluded="0" rle="{rle}" left="{left}" '
-                           f'top="{top}" width="{w}" height="{h}" z_order="0"></mask>')
+        parts = class_parts(mask, classes) if classes else [(category, np.asarray(mask, dtype=bool))]
+        for class_name, part in parts:
+            label = quoteattr(class_name)
+            if polygons:
+                for polygon in mask_polygons(part):
+                    points = ";".join(f"{x:.2f},{y:.2f}" for x, y in zip(polygon[0::2], polygon[1::2]))
+                    out.append(f'    <polygon label={label} source="auto" occluded="0" points="{points}" '
+                               f'z_order="0"></polygon>')
+            else:
+                encoded = mask_rle(part)
+                if encoded is not None:
+                    rle, left, top, w, h = encoded
+                    out.append(f'    <mask label={label} source="auto" occluded="0" rle="{rle}" left="{left}" '
+                               f'top="{top}" width="{w}" height="{h}" z_order="0"></mask>')
         out.append("  </image>")
     out.append("</annotations>")
     return ("\n".join(out) + "\n").encode("utf-8")

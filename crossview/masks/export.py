@@ -14,6 +14,15 @@ written in one of :data:`FORMATS`:
 - ``labelstudio``: Label Studio tasks with brush-RLE pre-annotations
   (crossview/masks/labelstudio.py), each task's image ``image_root`` + the name.
 
+**A rig of several classes** (issue 25): its predictions are class maps (``masks/<camera>/<frame>.png``
+8-bit gray, 0 background, k the k-th class) and the folder or zip names its classes in
+``classes.json`` (a JSON list, class id 1 first: :data:`CLASSES_FILE`, :func:`read_classes`);
+the server takes them from the run's manifest. Each format then holds one category (label) per
+class, named as the class: COCO categories with id k, CVAT labels, Label Studio brush labels, and
+``png`` a zip of palette PNGs (the classes' colours, crossview/classes.py) with the
+``labelmap.txt`` that names their indices, so ``crossview import`` reads each back by name. A rig
+of one class writes the bytes it wrote before classes existed.
+
 Each reads back through crossview/masks' readers to the same masks: bit for bit for RLE, CVAT
 masks and brush RLE; within the polygon tolerance of crossview/masks/polygons.py for polygons
 (tests/crossview/masks/test_export.py, tests/server/test_prediction_exports.py).
@@ -83,8 +92,9 @@ def png_size(data: bytes, where: str) -> tuple[int, int]:
     return height, width
 
 
-def decode_png(data: bytes, where: str, max_pixels: int) -> np.ndarray:
-    """A PNG mask (nonzero = subject) as bool (H, W), its size bounded before it is decoded."""
+def decode_png(data: bytes, where: str, max_pixels: int, classes: tuple[str, ...] = ()) -> np.ndarray:
+    """A PNG mask (nonzero = subject) as bool (H, W), its size bounded before it is decoded; with
+    ``classes``, a class map: uint8 (H, W) class ids (ValueError naming a value that is none)."""
     import cv2
 
     height, width = png_size(data, where)
@@ -94,7 +104,48 @@ def decode_png(data: bytes, where: str, max_pixels: int) -> np.ndarray:
     image = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
     if image is None or image.shape[:2] != (height, width):
         raise ValueError(f"{where}: could not decode the PNG")
+    if classes:
+        if image.ndim != 2 or image.dtype != np.uint8:
+            raise ValueError(f"{where}: a class map is an 8-bit gray PNG, got {image.dtype} {image.shape}")
+        top = int(image.max(initial=0))
+        if top > len(classes):
+            raise ValueError(f"{where}: value {top} is not a class id (0 background, 1..{len(classes)}: "
+                             f"{', '.join(classes)})")
+        return image
     return (image > 0) if image.ndim == 2 else (image > 0).any(axis=2)
+
+
+CLASSES_FILE = "classes.json"
+MAX_CLASSES_FILE = 4096
+
+
+def parse_classes(data: bytes, where: str) -> tuple[str, ...]:
+    """The class names of a predictions ``classes.json`` (bounded, checked by crossview/classes.py)."""
+    import json
+
+    from crossview.classes import check_classes
+
+    if len(data) > MAX_CLASSES_FILE:
+        raise ValueError(f"{where}: {len(data)} bytes, at most {MAX_CLASSES_FILE}")
+    try:
+        value = json.loads(data)
+    except (ValueError, RecursionError):
+        raise ValueError(f"{where}: not JSON") from None
+    return check_classes(value, where)
+
+
+def read_classes(source: str | Path | zipfile.ZipFile) -> tuple[str, ...]:
+    """The classes a predictions folder or zip names (its ``classes.json``), () for one class."""
+    if isinstance(source, zipfile.ZipFile):
+        try:
+            info = source.getinfo(CLASSES_FILE)
+        except KeyError:
+            return ()
+        if info.file_size > MAX_CLASSES_FILE:
+            raise ValueError(f"{CLASSES_FILE}: {info.file_size} bytes, at most {MAX_CLASSES_FILE}")
+        return parse_classes(source.read(info), CLASSES_FILE)
+    path = Path(source) / CLASSES_FILE
+    return parse_classes(path.read_bytes(), str(path)) if path.is_file() else ()
 
 
 def _view_key(member: str) -> tuple[str, int] | None:
@@ -111,9 +162,10 @@ def _view_key(member: str) -> tuple[str, int] | None:
 Views = Iterable[tuple[str, int, np.ndarray]]
 
 
-def folder_views(folder: str | Path, max_pixels: int) -> Iterator[tuple[str, int, np.ndarray]]:
+def folder_views(folder: str | Path, max_pixels: int, classes: tuple[str, ...] = ()
+                 ) -> Iterator[tuple[str, int, np.ndarray]]:
     """(camera, frame, mask) of a predictions folder's ``masks/<camera>/<frame>.png``, by camera
-    then frame, one decoded at a time."""
+    then frame, one decoded at a time (with ``classes``: class maps)."""
     root = Path(folder)
     if not (root / "masks").is_dir():
         raise FileNotFoundError(f"{root} has no masks/ folder (crossview predict --out, or crossview pull's "
@@ -126,11 +178,11 @@ def folder_views(folder: str | Path, max_pixels: int) -> Iterator[tuple[str, int
     if not keys:
         raise FileNotFoundError(f"{root / 'masks'} holds no <camera>/<frame>.png")
     for (camera, frame), path in sorted(keys):
-        yield camera, frame, decode_png(path.read_bytes(), str(path), max_pixels)
+        yield camera, frame, decode_png(path.read_bytes(), str(path), max_pixels, classes)
 
 
-def zip_views(archive: zipfile.ZipFile, max_pixels: int, what: str = "predictions.zip"
-              ) -> Iterator[tuple[str, int, np.ndarray]]:
+def zip_views(archive: zipfile.ZipFile, max_pixels: int, what: str = "predictions.zip",
+              classes: tuple[str, ...] = ()) -> Iterator[tuple[str, int, np.ndarray]]:
     """(camera, frame, mask) of a predictions zip's ``masks/<camera>/<frame>.png``, by camera then
     frame, each member's size bounded before it is read."""
     keys = []
@@ -142,12 +194,13 @@ def zip_views(archive: zipfile.ZipFile, max_pixels: int, what: str = "prediction
         where = f"{what}: {info.filename}"
         if info.file_size > 64 + 8 * max_pixels:  # a PNG of max_pixels 8-bit pixels, uncompressed, is smaller
             raise ValueError(f"{where}: {info.file_size} bytes, more than a mask of {max_pixels} pixels needs")
-        yield camera, frame, decode_png(archive.read(info), where, max_pixels)
+        yield camera, frame, decode_png(archive.read(info), where, max_pixels, classes)
 
 
 def export_bytes(views: Views, fmt: str, *, category: str = DEFAULT_CATEGORY, pattern: str = DEFAULT_PATTERN,
-                 image_root: str = "", model_version: str = "crossview") -> bytes:
-    """The file of ``fmt`` (one of :data:`FORMATS`) holding ``views``, each named by ``pattern``."""
+                 image_root: str = "", model_version: str = "crossview", classes: tuple[str, ...] = ()) -> bytes:
+    """The file of ``fmt`` (one of :data:`FORMATS`) holding ``views``, each named by ``pattern``.
+    ``classes``: the views are class maps of a rig of several classes, one category per class."""
     if fmt not in FORMATS:
         raise ValueError(f"format: {fmt!r} is not one of {', '.join(FORMATS)}")
     check_pattern(pattern)
@@ -163,31 +216,67 @@ def export_bytes(views: Views, fmt: str, *, category: str = DEFAULT_CATEGORY, pa
             seen[name] = (camera, frame)
             yield name, mask
 
+    classes = tuple(classes)
     if fmt == "png":
-        return _png_zip(named())
+        return _png_zip(named(), classes)
     if fmt in ("coco-rle", "coco-polygons"):
         from crossview.masks.coco_write import write_coco
 
-        return write_coco(named(), category, polygons=fmt == "coco-polygons")
+        return write_coco(named(), category, polygons=fmt == "coco-polygons", classes=classes)
     if fmt == "cvat":
         from crossview.masks.cvat import write_cvat
 
-        return write_cvat(named(), category)
+        return write_cvat(named(), category, classes=classes)
     from crossview.masks.labelstudio import write_predictions
 
-    return write_predictions(named(), category, image_root=image_root, model_version=model_version)
+    return write_predictions(named(), category, image_root=image_root, model_version=model_version,
+                             classes=classes)
 
 
-def _png_zip(views: Iterable[tuple[str, np.ndarray]]) -> bytes:
+def _png_zip(views: Iterable[tuple[str, np.ndarray]], classes: tuple[str, ...] = ()) -> bytes:
     import cv2
 
     out = io.BytesIO()
     with zipfile.ZipFile(out, "w", zipfile.ZIP_STORED) as archive:
+        if classes:
+            archive.writestr("masks/labelmap.txt", labelmap_text(classes))
         for name, mask in views:
-            ok, png = cv2.imencode(".png", np.asarray(mask, dtype=np.uint8) * 255)
-            if not ok:
-                raise ValueError(f"{name}: could not encode a PNG")
-            archive.writestr("masks/" + str(Path(name).with_suffix(".png")), png.tobytes())
+            if classes:
+                png = palette_png(mask, classes)
+            else:
+                ok, encoded = cv2.imencode(".png", np.asarray(mask, dtype=np.uint8) * 255)
+                if not ok:
+                    raise ValueError(f"{name}: could not encode a PNG")
+                png = encoded.tobytes()
+            archive.writestr("masks/" + str(Path(name).with_suffix(".png")), png)
+    return out.getvalue()
+
+
+def labelmap_text(classes: tuple[str, ...]) -> str:
+    """Datumaro's / CVAT's ``labelmap.txt`` of a class map's palette: background, then each class
+    with its colour, each line's order its index (crossview/masks/png.py reads it back)."""
+    from crossview.classes import class_color
+
+    lines = ["# label:color_rgb:parts:actions", "background:0,0,0::"]
+    lines += [f"{name}:{','.join(map(str, class_color(k + 1)))}::" for k, name in enumerate(classes)]
+    return "\n".join(lines) + "\n"
+
+
+def palette_png(labels: np.ndarray, classes: tuple[str, ...]) -> bytes:
+    """A class map as an 8-bit palette PNG: index k the class id, coloured as the class."""
+    from PIL import Image
+
+    from crossview.classes import class_color
+    from crossview.masks.class_ids import class_parts
+
+    class_parts(labels, classes)  # every value a class id
+    image = Image.fromarray(np.asarray(labels, np.uint8), mode="P")
+    palette = [0, 0, 0]
+    for k in range(len(classes)):
+        palette += list(class_color(k + 1))
+    image.putpalette(palette + [0, 0, 0] * (256 - len(palette) // 3))
+    out = io.BytesIO()
+    image.save(out, format="PNG")
     return out.getvalue()
 
 

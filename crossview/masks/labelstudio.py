@@ -207,24 +207,31 @@ def read_labelstudio(data: bytes, what: str, *, max_pixels: int, max_parse_bytes
 
 def write_predictions(views: Iterable[tuple[str, np.ndarray]], category: str, *, model_version: str = "crossview",
                       image_root: str = "", from_name: str = "tag", to_name: str = "image",
-                      data_key: str = "image") -> bytes:
+                      data_key: str = "image", classes: tuple[str, ...] = ()) -> bytes:
     """Label Studio tasks with pre-annotations: one task per view (``data.<data_key>`` =
     ``image_root`` + its name), one prediction holding the mask as a brush RLE labeled
     ``category``. ``from_name`` / ``to_name`` must be the project's ``<BrushLabels name>`` and
     ``<Image name>`` (Label Studio's semantic segmentation template: ``tag`` and ``image``). An
-    empty prediction has an empty result, so it reads back as unlabeled."""
-    bounds.category(category, "category")
+    empty prediction has an empty result, so it reads back as unlabeled. With ``classes`` (a rig
+    of several), each view is a uint8 class map and each class a brush result of its label."""
+    from crossview.masks.class_ids import class_parts
+
+    for name in classes or (category,):
+        bounds.category(name, "category")
     tasks = []  # each task as JSON text once made: all views' RLE lists are never held as objects
     for index, (name, mask) in enumerate(views):
-        mask = np.asarray(mask, dtype=bool)
-        height, width = mask.shape
+        height, width = np.shape(mask)
         result = []
-        if mask.any():
+        parts = class_parts(mask, classes) if classes else [(category, np.asarray(mask, dtype=bool))]
+        for k, (label, part) in enumerate(parts):
+            if not part.any():
+                continue
             # The id from the view's place, not random: the same masks make the same file.
-            result.append({"id": f"cv{index:06d}", "type": "brushlabels", "from_name": from_name,
+            rid = f"cv{index:06d}" if not classes else f"cv{index:06d}-{label}"
+            result.append({"id": rid, "type": "brushlabels", "from_name": from_name,
                            "to_name": to_name, "original_width": int(width), "original_height": int(height),
                            "image_rotation": 0,
-                           "value": {"format": "rle", "rle": brush_rle.encode_mask(mask), "brushlabels": [category]}})
+                           "value": {"format": "rle", "rle": brush_rle.encode_mask(part), "brushlabels": [label]}})
         tasks.append(json.dumps({"data": {data_key: image_root + name},
                                  "predictions": [{"model_version": model_version, "result": result}]},
                                 separators=(",", ":")))

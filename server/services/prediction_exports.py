@@ -32,16 +32,18 @@ def checked_options(category: str, name_pattern: str, image_root: str) -> None:
 
 
 def export_predictions(archive_path: Path, fmt: str, *, max_pixels: int, category: str, name_pattern: str,
-                       image_root: str, run: int) -> bytes:
-    """The file of ``fmt`` holding the zip's masks."""
+                       image_root: str, run: int, classes: tuple[str, ...] = ()) -> bytes:
+    """The file of ``fmt`` holding the zip's masks; ``classes``: the run's rig's (its manifest's,
+    never the zip's word), the masks then class maps with a category per class."""
     if fmt not in EXPORTS:
         raise Invalid(f"format: {fmt!r} is not one of {', '.join(EXPORTS)}")
     checked_options(category, name_pattern, image_root)
     try:
         with zipfile.ZipFile(archive_path) as archive:
-            return export_bytes(zip_views(archive, max_pixels, what=f"run {run}'s predictions.zip"), fmt,
+            return export_bytes(zip_views(archive, max_pixels, what=f"run {run}'s predictions.zip",
+                                          classes=classes), fmt,
                                 category=category, pattern=name_pattern, image_root=image_root,
-                                model_version=f"crossview run {run}")
+                                model_version=f"crossview run {run}", classes=classes)
     except zipfile.BadZipFile:
         raise Invalid(f"run {run}'s predictions are not a zip") from None
     except ValueError as exc:

@@ -323,8 +323,11 @@ def run_predictions(run: RunId, services: ServicesDep, _: UserDep,
                             filename=f"run-{run}-predictions.zip", headers={"ETag": f'"{sha}"'})
     if format in PREDICTION_TYPES:
         media_type, suffix = PREDICTION_TYPES[format]
+        # A rig of several classes: its predictions are class maps, one category per class.
+        classes = services.rigs.manifest_by_hash(services.runs.get(run).manifest_hash).classes
         data = export_predictions(services.blobs.path(sha), format, max_pixels=services.settings.max_image_pixels,
-                                  category=category, name_pattern=name_pattern, image_root=image_root, run=run)
+                                  category=category, name_pattern=name_pattern, image_root=image_root, run=run,
+                                  classes=classes)
         return Response(data, media_type=media_type,
                         headers={"Content-Disposition": f'attachment; filename="run-{run}-predictions-{suffix}"'})
     archive = zipfile.ZipFile(services.blobs.path(sha))
