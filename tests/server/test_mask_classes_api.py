@@ -216,3 +216,85 @@ def test_the_classes_change_only_while_the_rig_has_no_masks(api, synth_folder, t
     reply = api.post(f"/api/rigs/{rig}/calibration", files=files_of([synth_folder / "rig.json"]))
     assert reply.status_code == 200
     assert [c["name"] for c in api.get(f"/api/rigs/{rig}").json()["classes"]] == ["monkey", "person", "cat"]
+
+
+def _finish_with_predictions(services, run_id: int, zip_bytes: bytes) -> None:
+    from crossview.server.store.predictions import PREDICTIONS_KEY, store_predictions
+
+    worker = services.runs.register_worker(f"w{run_id}")
+    assert services.runs.claim(worker, lease_seconds=60).id == run_id
+    result = {"metrics": {"iou": 0.5, "pixel_acc": 0.9, "iou_full": 0.5, "pixel_acc_full": 0.9, "views": 2},
+              "per_camera": {},
+              PREDICTIONS_KEY: store_predictions(services.db, services.blobs,
+                                                 services.blobs.stage_bytes(zip_bytes, "application/zip"))}
+    services.runs.finish(run_id, worker, 1, "succeeded", result=result)
+
+
+@pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)  # a blob read and bytes written
+def test_a_class_runs_predictions_export_a_category_per_class_and_upload_back(api, synth_folder, tmp_path):
+    import io
+    import zipfile
+
+    from crossview.masks.coco import read_coco
+    from crossview.masks.cvat import read_cvat
+    from crossview.masks.labelstudio import read_labelstudio
+    from tests.worker.service import queue_runs
+
+    rig = _class_rig(api, synth_folder, tmp_path)
+    indices = np.zeros((48, 64), np.uint8)
+    indices[5:20, 5:30] = 1
+    reply = api.post(f"/api/rigs/{rig}/masks", files=[("files", ("m.png", palette_png(indices), "image/png"))],
+                     data={"camera": ["cam00"], "frame": ["0"]})
+    assert reply.status_code == 200
+    (run,) = queue_runs(api.services, {"id": rig}, [("no_aug", ["cam00"])])
+    predicted = {}
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w") as archive:
+        for k, camera in enumerate(CAMS):
+            labels = np.zeros((48, 64), np.uint8)
+            labels[4 + k:20, 6:30] = 1
+            labels[22:40, 10 + k:50] = 2 if k != 3 else 0
+            predicted[camera] = labels
+            archive.writestr(f"masks/{camera}/000000.png", cv2.imencode(".png", labels)[1].tobytes())
+    _finish_with_predictions(api.services, run, buffer.getvalue())
+    readers = {"coco-rle": read_coco, "coco-polygons": read_coco, "cvat": read_cvat, "labelstudio": read_labelstudio}
+    for fmt, reader in readers.items():
+        reply = api.get(f"/api/runs/{run}/predictions", params={"format": fmt})
+        assert reply.status_code == 200, reply.text
+        images = reader(reply.content, fmt, max_pixels=10**6, max_parse_bytes=1 << 24)
+        names = {s.category for i in images for s in i.shapes}
+        assert names == set(CLASSES), fmt
+    # The COCO file uploaded back stores exactly the predicted class maps.
+    coco = api.get(f"/api/runs/{run}/predictions", params={"format": "coco-rle"}).content
+    reply = api.post(f"/api/rigs/{rig}/masks", files=[("files", ("p.json", coco, "application/json"))])
+    assert reply.status_code == 200, reply.text
+    stored = _class_maps(api, rig)
+    for camera, labels in predicted.items():
+        np.testing.assert_array_equal(stored[(camera, 0)], labels, err_msg=camera)
+
+
+@pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
+def test_crossview_push_of_a_class_rig_keeps_its_classes_and_class_maps(api, synth_folder, tmp_path):
+    import shutil
+    import subprocess
+    import sys
+
+    from crossview.formats.rig_folder import RigFolder, write_class_map
+
+    folder = tmp_path / "pair"
+    shutil.copytree(synth_folder, folder)
+    (folder / "rig.json").write_text(json.dumps({**rig_json(synth_folder), "classes": CLASSES}))
+    maps = {}
+    for k, camera in enumerate(CAMS):
+        labels = (RigFolder.open(synth_folder).read_mask(camera, 0).astype(np.uint8)) * (1 + k % 2)
+        write_class_map(folder, camera, 0, labels, tuple(CLASSES))
+        write_class_map(folder, camera, 1, labels, tuple(CLASSES))
+        maps[(camera, 0)] = labels
+    pushed = subprocess.run([sys.executable, "-m", "crossview.cli", "push", str(folder), "--server", api.server.url,
+                             "--name", "pair"], capture_output=True, text=True, timeout=300)
+    assert pushed.returncode == 0, pushed.stderr
+    rig = api.get("/api/rigs/pair").json()
+    assert [c["name"] for c in rig["classes"]] == CLASSES
+    stored = _class_maps(api, rig["id"])
+    for key, labels in maps.items():
+        np.testing.assert_array_equal(stored[key], labels, err_msg=str(key))
