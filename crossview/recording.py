@@ -16,9 +16,17 @@ entity                     archetype                             when
 ``rig/<camera>/upper_bound`` EncodedImage, 8-bit grayscale PNG   ``iteration`` (cross)
 ``rig/<camera>/prior``     SegmentationImage (0/1)               ``iteration`` (prior/cross)
 ``rig/<camera>/ground_truth`` SegmentationImage (0/1)            ``iteration`` (eval views)
+``rig/<camera>/classes``   SegmentationImage (class ids)         ``iteration`` (a rig of classes)
 ``rig/<camera>/frame``     Scalars: the frame number of the view ``iteration``
 ``<name>`` e.g. ``loss/total`` Scalars                           ``iteration``
 ========================== ===================================== ===========================
+
+**A rig of several classes** (``log_rig(..., classes=...)``, issue 25): the annotation context
+holds 0 background and each class k in its colour (crossview/classes.py CLASS_COLORS) under its
+name, and :data:`ANY_CLASS` for a map that says subject without a class (a bool prior or hull);
+``ground_truth`` and ``prior`` given as uint8 class maps keep their ids, and the predicted class
+map of each view (``ViewLog.classes``) is ``rig/<camera>/classes``. A rig of one class logs what
+it always did.
 
 The recording carries a blueprint (:func:`run_blueprint`, sent with the first logged views, when
 the recorded cameras are known), so it opens laid out for this work: per recorded camera one row
@@ -64,9 +72,14 @@ PRIOR = "prior"
 GROUND_TRUTH = "ground_truth"
 FRAME = "frame"
 
+CLASSES = "classes"
+
 BACKGROUND_CLASS = 0
 FOREGROUND_CLASS = 1
 CLASS_COLORS = {BACKGROUND_CLASS: (0, 0, 0), FOREGROUND_CLASS: (255, 64, 32)}
+# A rig of several classes: the id of "some class" (a bool map: the union of the classes), in the
+# one-class foreground colour; never a class id (at most MAX_CLASSES).
+ANY_CLASS = 255
 JPEG_QUALITY = 90
 
 log = logging.getLogger("crossview.recording")
@@ -102,6 +115,8 @@ class ViewLog:
     image: (H, W, 3) uint8 RGB. prediction: (H, W) float, predicted foreground probability in
     [0, 1]. upper_bound: (H, W) float in [0, 1], the transferred shape belief (cross only).
     prior: (H, W) binary hull prior (prior/cross). ground_truth: (H, W) bool, evaluation views.
+    A rig of several classes: ``ground_truth`` and ``prior`` may be uint8 class maps, and
+    ``classes`` the (H, W) uint8 predicted class ids (0 background, 1..K).
     """
 
     camera: str
@@ -111,6 +126,7 @@ class ViewLog:
     upper_bound: np.ndarray | None = None
     prior: np.ndarray | None = None
     ground_truth: np.ndarray | None = None
+    classes: np.ndarray | None = None
 
     def check(self) -> None:
         """Raise ValueError naming the first field whose shape or type is wrong."""
@@ -119,7 +135,7 @@ class ViewLog:
         if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
             raise ValueError(f"{where}: field 'image': expected (H, W, 3) uint8, got {image.shape} {image.dtype}")
         size = image.shape[:2]
-        for name in ("prediction", "upper_bound", "prior", "ground_truth"):
+        for name in ("prediction", "upper_bound", "prior", "ground_truth", "classes"):
             value = getattr(self, name)
             if value is None:
                 continue
@@ -149,18 +165,41 @@ def encoded_probability(probability: np.ndarray) -> rr.EncodedImage:
     return rr.EncodedImage(contents=_encode(gray, ".png"), media_type="image/png")
 
 
-def segmentation(mask: np.ndarray) -> rr.SegmentationImage:
-    """(H, W) mask as class ids (0 background, 1 foreground) colored by the annotation context."""
-    return rr.SegmentationImage(np.where(np.asarray(mask) != 0, FOREGROUND_CLASS, BACKGROUND_CLASS).astype(np.uint8))
+def segmentation(mask: np.ndarray, classes: Sequence[str] = (), what: str = "mask") -> rr.SegmentationImage:
+    """(H, W) mask as class ids colored by the annotation context: 0 background, 1 foreground;
+    in a rig of ``classes`` a uint8 class map keeps its ids (ValueError naming ``what`` for a
+    value that is none) and a bool map is :data:`ANY_CLASS` where set."""
+    mask = np.asarray(mask)
+    if not classes or mask.dtype == bool:
+        subject = ANY_CLASS if classes else FOREGROUND_CLASS
+        return rr.SegmentationImage(np.where(mask != 0, subject, BACKGROUND_CLASS).astype(np.uint8))
+    if mask.dtype != np.uint8 or int(mask.max(initial=0)) > len(classes):
+        raise ValueError(f"{what}: expected bool or uint8 class ids 0..{len(classes)}, got {mask.dtype} with "
+                         f"maximum {mask.max(initial=0)}")
+    return rr.SegmentationImage(mask)
 
 
-def run_blueprint(cameras: Sequence[str], *, upper_bound: bool = True, ground_truth: bool = True):
+def annotation_context(classes: Sequence[str] = ()) -> rr.AnnotationContext:
+    """The recording's class ids, names and colours (one class: background and foreground)."""
+    if not classes:
+        return rr.AnnotationContext([(BACKGROUND_CLASS, "background", CLASS_COLORS[BACKGROUND_CLASS]),
+                                     (FOREGROUND_CLASS, "foreground", CLASS_COLORS[FOREGROUND_CLASS])])
+    from crossview.classes import class_color
+
+    return rr.AnnotationContext([(BACKGROUND_CLASS, "background", CLASS_COLORS[BACKGROUND_CLASS])]
+                                + [(k + 1, name, class_color(k + 1)) for k, name in enumerate(classes)]
+                                + [(ANY_CLASS, "any class", CLASS_COLORS[FOREGROUND_CLASS])])
+
+
+def run_blueprint(cameras: Sequence[str], *, upper_bound: bool = True, ground_truth: bool = True,
+                  classes: bool = False):
     """The viewer layout of a run: a row per recorded camera (image, prediction, upper bound,
     ground truth, each a 2D view in that camera's image plane), beside the 3D rig with the ROI
     above the loss and metric curves."""
     import rerun.blueprint as rrb
 
-    kinds = [IMAGE, PREDICTION] + ([UPPER_BOUND] if upper_bound else []) + ([GROUND_TRUTH] if ground_truth else [])
+    kinds = [IMAGE, PREDICTION] + ([CLASSES] if classes else []) + ([UPPER_BOUND] if upper_bound else []) \
+        + ([GROUND_TRUTH] if ground_truth else [])
     rows = [rrb.Horizontal(*[rrb.Spatial2DView(origin=camera_entity(camera), contents=f"$origin/{kind}",
                                                name=f"{camera} {kind.replace('_', ' ')}") for kind in kinds],
                            name=camera)
@@ -196,6 +235,7 @@ class RunRecorder:
         self._stream.send_recording_name(run_id)
         self._stream.save(self.path)
         self._blueprint_sent = False
+        self.classes: tuple[str, ...] = ()  # set by log_rig
         # The live tee: a stream of its own (not a second sink of the file's stream), so the
         # file is written exactly as without it, and a proxy that goes away costs the file nothing.
         self.live_url = live_url
@@ -210,12 +250,12 @@ class RunRecorder:
                 log.warning("recording %s: cannot stream to %s: %s (the file is still written)", run_id, live_url, exc)
 
     # ----------------------------------------------------------------- logging
-    def log_rig(self, cameras: Sequence[Camera], roi: ROI | tuple | None) -> None:
-        """Static: each (cropped, network-resolution) camera, the ROI box, the annotation context."""
+    def log_rig(self, cameras: Sequence[Camera], roi: ROI | tuple | None, classes: Sequence[str] = ()) -> None:
+        """Static: each (cropped, network-resolution) camera, the ROI box, the annotation context
+        (a rig of several ``classes``: each in its colour, under its name)."""
         self._open_stream()
-        self._log(RIG_ENTITY, rr.AnnotationContext(
-            [(BACKGROUND_CLASS, "background", CLASS_COLORS[BACKGROUND_CLASS]),
-             (FOREGROUND_CLASS, "foreground", CLASS_COLORS[FOREGROUND_CLASS])]), static=True)
+        self.classes = tuple(classes)
+        self._log(RIG_ENTITY, annotation_context(self.classes), static=True)
         for camera in cameras:
             entity = camera_entity(camera.name)
             # Transform3D maps camera coordinates to world ones: X_world = R^T X_cam + center.
@@ -234,11 +274,13 @@ class RunRecorder:
         self._open_stream()
         for view in views:
             view.check()
+            self._check_class_maps(view)  # before anything of this call is logged
         if not self._blueprint_sent and views:
             # A camera recorded at two frames is one entity, so one row.
             blueprint = run_blueprint(list(dict.fromkeys(v.camera for v in views)),
                                       upper_bound=any(v.upper_bound is not None for v in views),
-                                      ground_truth=any(v.ground_truth is not None for v in views))
+                                      ground_truth=any(v.ground_truth is not None for v in views),
+                                      classes=any(v.classes is not None for v in views))
             self._each("send_blueprint", blueprint)
             self._blueprint_sent = True
         self._each("set_time", TIMELINE, sequence=int(iteration))
@@ -247,12 +289,27 @@ class RunRecorder:
             self._log(view_entity(view.camera, PREDICTION), encoded_probability(view.prediction))
             if view.upper_bound is not None:
                 self._log(view_entity(view.camera, UPPER_BOUND), encoded_probability(view.upper_bound))
+            where = f"view {view.camera!r} frame {view.frame}"
+            if view.classes is not None:
+                self._log(view_entity(view.camera, CLASSES), segmentation(view.classes, self.classes,
+                                                                         f"{where}: field 'classes'"))
             if view.prior is not None:
-                self._log(view_entity(view.camera, PRIOR), segmentation(view.prior))
+                self._log(view_entity(view.camera, PRIOR), segmentation(view.prior, self.classes,
+                                                                       f"{where}: field 'prior'"))
             if view.ground_truth is not None:
-                self._log(view_entity(view.camera, GROUND_TRUTH), segmentation(view.ground_truth))
+                self._log(view_entity(view.camera, GROUND_TRUTH),
+                          segmentation(view.ground_truth, self.classes, f"{where}: field 'ground_truth'"))
             self._log(view_entity(view.camera, FRAME), rr.Scalars(float(view.frame)))
         self.flush()
+
+    def _check_class_maps(self, view: ViewLog) -> None:
+        where = f"view {view.camera!r} frame {view.frame}"
+        if view.classes is not None and not self.classes:
+            raise ValueError(f"{where}: field 'classes': a class map needs log_rig(..., classes=...)")
+        for name in ("classes", "prior", "ground_truth"):
+            value = getattr(view, name)
+            if value is not None and self.classes:
+                segmentation(value, self.classes, f"{where}: field {name!r}")
 
     def log_scalars(self, iteration: int, values: Mapping[str, float]) -> None:
         """Each value at entity ``<name>`` (e.g. ``loss/total``) on the iteration timeline."""
