@@ -15,25 +15,41 @@ async function allFrames(rigId) {
   }
 }
 
-// A mask image's nonzero pixels at width x height, one 0/1 per pixel (drawn off screen).
-async function maskPixels(url, width, height) {
+// A mask image's nonzero pixels at width x height, one 0/1 per pixel (drawn off screen). A class
+// map (classMap: a rig of several classes, gray values 0..K) gives each pixel's class id instead,
+// scaled by nearest neighbour so that no id is blended into another.
+async function maskPixels(url, width, height, classMap = false) {
   const mask = new Image();
   await setImage(mask, url);
   await mask.decode();
   const ctx = Object.assign(document.createElement("canvas"), { width, height }).getContext("2d");
+  if (classMap) ctx.imageSmoothingEnabled = false;
   ctx.drawImage(mask, 0, 0, width, height);
   const rgba = ctx.getImageData(0, 0, width, height).data;
   const on = new Uint8Array(width * height);
-  for (let i = 0; i < on.length; i += 1) on[i] = rgba[4 * i] + rgba[4 * i + 1] + rgba[4 * i + 2] > 0 ? 1 : 0;
+  for (let i = 0; i < on.length; i += 1) {
+    on[i] = classMap ? rgba[4 * i] : (rgba[4 * i] + rgba[4 * i + 1] + rgba[4 * i + 2] > 0 ? 1 : 0);
+  }
   return on;
+}
+
+// "#rrggbb" -> [r, g, b] (the class colours come from the API: GET /api/rigs/{id} classes).
+const rgbOf = (hex) => [1, 3, 5].map((k) => parseInt(hex.slice(k, k + 2), 16));
+
+// The rig's classes, each in its colour: the legend of the overlays (none for one class).
+function classLegend(classes) {
+  if (!classes.length) return null;
+  return h("ul", { class: "class-legend", "aria-label": "mask classes" }, classes.map((c) =>
+    h("li", { dataset: { classId: c.id } }, h("span", { class: "swatch", style: `background:${c.color}` }), ` ${c.name}`)));
 }
 
 // Mask over thumbnail: the mask's nonzero pixels in translucent red; its ignored pixels (no loss
 // or metric counts them: docs/service.md "Ignored pixels") hatched in grey over everything.
 // data-drawn is set once the overlay is complete.
-async function overlay(canvas, img, maskUrl, ignoreUrl) {
+async function overlay(canvas, img, maskUrl, ignoreUrl, classes = []) {
   const [width, height] = [img.naturalWidth, img.naturalHeight];
-  const subject = await maskPixels(maskUrl, width, height);
+  const subject = await maskPixels(maskUrl, width, height, classes.length > 0);
+  const colours = classes.map((c) => [...rgbOf(c.color), 140]);
   const ignored = ignoreUrl ? await maskPixels(ignoreUrl, width, height) : null;
   Object.assign(canvas, { width, height });
   const ctx = canvas.getContext("2d");
@@ -41,13 +57,14 @@ async function overlay(canvas, img, maskUrl, ignoreUrl) {
   for (let i = 0; i < subject.length; i += 1) {
     const x = i % width, y = Math.floor(i / width);
     if (ignored && ignored[i]) data.data.set((x + y) % 6 < 3 ? [200, 200, 200, 200] : [70, 70, 70, 120], 4 * i);
+    else if (subject[i] && colours.length) data.data.set(colours[subject[i] - 1] || [255, 255, 255, 200], 4 * i);
     else if (subject[i]) data.data.set([255, 40, 20, 120], 4 * i);
   }
   ctx.putImageData(data, 0, 0);
   canvas.dataset.drawn = "1";
 }
 
-function frameGrid(frames, masks, cameras, showMasks, rigId) {
+function frameGrid(frames, masks, cameras, showMasks, rigId, classes = []) {
   if (!frames.length) return h("p", { class: "muted" }, "No frames yet: upload images or videos.");
   const names = cameras.length ? cameras.map((c) => c.name)
     : [...new Set(frames.flatMap((f) => f.images.map((i) => i.camera)))];
@@ -69,7 +86,8 @@ function frameGrid(frames, masks, cameras, showMasks, rigId) {
       if (mask && showMasks) {
         const canvas = h("canvas", { class: "overlay", "aria-hidden": "true" });
         cell.querySelector(".thumb").append(canvas);
-        img.addEventListener("load", () => overlay(canvas, img, mask.url, mask.ignore_url).catch(() => canvas.remove()),
+        img.addEventListener("load", () => overlay(canvas, img, mask.url, mask.ignore_url, classes)
+          .catch(() => canvas.remove()),
           { once: true });
       }
       return cell;
@@ -157,7 +175,8 @@ export async function rigPage(main, rigId) {
       rig.roi ? ` · ROI [${rig.roi.min.map((v) => fmt(v, 2))}] – [${rig.roi.max.map((v) => fmt(v, 2))}]` : " · no ROI yet"),
       h("p", {}, h("a", { class: "button-like", href: `#/compare/new?rig=${rig.id}` }, "Launch a comparison on this rig")));
     clear(layout, cameraLayout(cams, rig.roi));
-    clear(grid, frameGrid(frames, masks, cams, maskToggle.checked, rigId));
+    const classes = rig.classes || [];
+    clear(grid, classLegend(classes), frameGrid(frames, masks, cams, maskToggle.checked, rigId, classes));
     labelNext.load();
     return rig;
   }
