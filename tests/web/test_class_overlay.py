@@ -29,7 +29,7 @@ def test_each_class_is_overlaid_in_its_colour_with_a_legend(service, page, tmp_p
 
     page.goto(f"{service.url}/#/rigs/{rig['id']}")
     page.wait_for_selector("table.frames canvas.overlay[data-drawn]", state="attached")
-    assert page.locator(".class-legend li").all_inner_texts() == ["monkey-a", "monkey-b"]
+    assert [t.strip() for t in page.locator(".class-legend li").all_inner_texts()] == ["monkey-a", "monkey-b"]
     counts = page.evaluate("""(colours) => {
       const c = document.querySelector('table.frames canvas.overlay');
       const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
@@ -39,7 +39,9 @@ def test_each_class_is_overlaid_in_its_colour_with_a_legend(service, page, tmp_p
       for (let i = 0; i < d.length; i += 4) {
         if (!d[i + 3]) continue;
         const hit = Object.entries(colours).find(([, hex]) => {
-          const [r, g, b] = rgb(hex); return d[i] === r && d[i + 1] === g && d[i + 2] === b; });
+          // A translucent canvas stores premultiplied colour: read back within a few levels.
+          const [r, g, b] = rgb(hex);
+          return Math.abs(d[i] - r) <= 3 && Math.abs(d[i + 1] - g) <= 3 && Math.abs(d[i + 2] - b) <= 3; });
         if (hit) out[hit[0]] += 1; else out.other += 1;
       }
       return out;
