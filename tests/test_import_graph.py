@@ -198,7 +198,7 @@ SERVER_LAYERS = ("crossview.server.core", "crossview.server.store", "crossview.s
 # training loop, the model or the losses: the server process stays light and never trains.
 SERVER_MAY_USE = ("crossview.geometry", "crossview.formats", "crossview.masks", "crossview.errors",
                   "crossview.names", "crossview.check", "crossview.compare", "crossview.train.spec", "crossview.wire",
-                  "crossview.threads")
+                  "crossview.threads", "crossview.classes")  # classes: a rig's class names and colours (issue 25)
 
 # The one door from the library to the service and the worker: the `crossview` command line, which
 # hands `serve`, `token` and `worker` to their process entry points.
