@@ -5,7 +5,9 @@ become the rig's class ids, by name, and each view a *class map* (crossview/clas
   is the class of the rig of the same name. A category that is not a class and not void is
   refused, naming it and the rig's classes, unless the upload maps it (``--class-map
   cat=monkey-a``, the form field ``class_map``): a mapping's target is a class of the rig or a
-  void name (its pixels are then ignored). Nothing is merged or dropped silently.
+  void name (its pixels are then ignored). Nothing is merged or dropped silently; a category a
+  tool declares and nothing is drawn with (CVAT lists every label of its task) loses nothing and
+  is not refused.
 - **Void** categories (``void``/``ignore``, crossview.masks.render.is_void) are ignored pixels,
   as for one class: never a class, 0 in the class map and set in ``ViewMask.ignore``.
 - **Overlaps**: shapes are painted in the file's order and *the later shape wins* where shapes
@@ -26,7 +28,7 @@ from typing import Iterable, Mapping, Sequence
 import numpy as np
 
 from crossview.errors import MaskFormatError
-from crossview.masks.render import _shape_pixels, is_void
+from crossview.masks.render import is_void, shape_pixels
 from crossview.masks.types import LabeledImage, ViewMask
 from crossview.names import shown
 
@@ -109,7 +111,7 @@ def render_classes(image: LabeledImage, ids: Mapping[str, int], *,
     ignore = None
     overlaps = 0
     for shape in image.shapes:
-        pixels = _shape_pixels(shape, image.height, image.width, image.where)
+        pixels = shape_pixels(shape, image.height, image.width, image.where)
         k = ids[shape.category]
         if k == VOID_ID:
             ignore = pixels if ignore is None else ignore | pixels

@@ -86,6 +86,9 @@ def _shape_pixels(shape: Shape, height: int, width: int, where: str) -> np.ndarr
     raise MaskFormatError(f"{where}: unknown shape kind {shape.kind!r}")  # a reader's bug, said plainly
 
 
+shape_pixels = _shape_pixels  # one shape's bool (H, W) pixels, for the class maps (crossview/masks/class_ids.py)
+
+
 def render(image: LabeledImage, category: str | None, *, empty_means_no_subject: bool = False) -> ViewMask | None:
     """The image's mask for ``category`` (from :func:`choose_category`), decoded now; None when
     the image is unlabeled (no shapes, not annotated, and empty does not mean no subject)."""
