@@ -132,7 +132,10 @@ class RunJob:
         try:
             live_url = self.live.url_for(self.claim.live_url, self.claim.run)
             with RunRecorder(self.recording.path, self.claim.recording_id, live_url=live_url) as recorder:
-                recorder.log_rig(data.cameras, data.roi)
+                # A rig of several classes: its annotation context names each in its colour.
+                from crossview.formats.rig_folder import RigFolder
+
+                recorder.log_rig(data.cameras, data.roi, classes=RigFolder.open(spec.rig).rig.classes)
                 self.recording.queue(uploads, recorder)
                 self.callbacks = RunCallbacks(self.session, uploads, recorder, self.recording, self.checkpoint_path,
                                               done_iteration=int(resume["iteration"]) if resume else 0)
