@@ -155,3 +155,41 @@ def smooth_maps(n, H, W, seed, dtype=torch.float64) -> torch.Tensor:
     noise = torch.randn(n, 1, H // 8 + 2, W // 8 + 2, generator=g, dtype=dtype)
     up = torch.nn.functional.interpolate(noise, size=(H, W), mode="bicubic", align_corners=True)
     return torch.sigmoid(2 * up[:, 0])
+
+
+# ------------------------------------------------------------------------------ analytic scene, several subjects
+# Subjects of an analytic class scene (class k = index + 1), each a few ellipsoids inside
+# ROI_BOX, placed so that from most directions one stands partly in front of another.
+CLASS_SUBJECTS = [
+    [((0.0, 0.0, 0.0), (0.35, 0.3, 0.5)), ((0.05, 0.0, 0.62), (0.17, 0.17, 0.17))],
+    [((0.42, 0.25, -0.1), (0.22, 0.2, 0.55))],
+    [((-0.4, -0.35, 0.15), (0.25, 0.25, 0.3)), ((-0.2, -0.45, -0.4), (0.3, 0.08, 0.08))],
+]
+
+
+def _first_hits(origins: np.ndarray, dirs: np.ndarray, ellipsoids) -> np.ndarray:
+    """(N,) distance along each ray to its first hit of ``ellipsoids`` in front of it, inf on a miss."""
+    best = np.full(dirs.shape[0], np.inf)
+    for c, axes in ellipsoids:
+        oc = (origins - np.asarray(c)) / np.asarray(axes)
+        dd = dirs / np.asarray(axes)
+        a, b, q = (dd * dd).sum(1), (dd * oc).sum(1), (oc * oc).sum(1) - 1
+        disc = b * b - a * q
+        root = np.sqrt(np.maximum(disc, 0))
+        near, far = (-b - root) / a, (-b + root) / a
+        t = np.where(near > 0, near, far)
+        best = np.where((disc >= 0) & (t > 0), np.minimum(best, t), best)
+    return best
+
+
+def render_classes(cam: Camera, subjects=CLASS_SUBJECTS) -> tuple[np.ndarray, np.ndarray]:
+    """``(visible, silhouettes)`` of an analytic scene of several subjects in ``cam``:
+    visible (H, W) uint8, the class whose surface each pixel's ray meets first (z-buffered, 0
+    background), and silhouettes (K, H, W) bool, each class's silhouette as if it stood alone."""
+    o, d = cam.ray(cam.pixel_grid().reshape(-1, 2))
+    o = np.broadcast_to(o, d.shape)
+    t = np.stack([_first_hits(o, d, parts) for parts in subjects])  # (K, N)
+    silhouettes = np.isfinite(t)
+    visible = np.where(silhouettes.any(0), t.argmin(0) + 1, 0).astype(np.uint8)
+    shape = (cam.height, cam.width)
+    return visible.reshape(shape), silhouettes.reshape(len(subjects), *shape)
