@@ -13,6 +13,13 @@ pixels where it is false contribute nothing and are not counted by the mean. A m
 valid pixels is 0 (with a gradient of 0), never NaN: a batch whose target views all fell
 outside the ROI must not poison the optimiser.
 
+Several classes (a rig of K >= 2 subject classes, docs/multiclass.md): L_L is the (K+1)-class
+cross-entropy; L_S and L_P of class k are ``(1 - bound_k) P_k`` with every class's bound the
+union's (crossview.geometry.class_bounds: behind any subject another may hide), so their sum over
+the classes is the one-class term of the subject probability ``sum_k P_k``: the loop passes that
+map to :func:`cross_view_loss` and :func:`prior_loss` unchanged (tests/crossview/test_losses.py
+holds the identity).
+
 Inputs are checked for shape and dtype on entry, with errors naming the argument. Half-precision
 inputs (a network under autocast, crossview/precision.py) are computed in float32 with autocast
 off: the bound's ``1 - P_hat`` and a mean over tens of thousands of pixels lose what a float16
@@ -49,13 +56,16 @@ def labeled_loss(
     cross-entropy ``- [y log phi_fg + (1 - y) log phi_bg]``, which is the paper's term summed
     over both classes (the log probability of the *true* class at every pixel).
 
+    With K >= 2 subject classes it is the (K+1)-class cross-entropy of the class map.
+
     Args:
-        logits: ``(B, 2, H, W)`` float, channel 0 background, channel 1 foreground.
-        labels: ``(B, H, W)`` long or bool, 1 = foreground, 0 = background.
+        logits: ``(B, K+1, H, W)`` float, channel 0 background, channel k class k (K = 1: channel
+            1 foreground).
+        labels: ``(B, H, W)`` long or bool class ids, 0 = background, 1..K (1 = foreground).
         valid: optional bool mask broadcastable to ``(B, H, W)``.
         reduction: ``"mean"`` over valid pixels (default), ``"sum"`` (the paper's), ``"none"``.
         foreground_weight: factor on the loss of foreground pixels (1 = the paper's plain
-            cross-entropy). A subject covering a few percent of a crop otherwise lets a network
+            cross-entropy), on every subject class. A subject covering a few percent of a crop otherwise lets a network
             trained from scratch settle on "all background" for hundreds of iterations.
 
     Returns:
@@ -65,8 +75,8 @@ def labeled_loss(
     _check_float("logits", logits)
     if not (foreground_weight > 0 and math.isfinite(foreground_weight)):
         raise ValueError(f"labeled_loss: 'foreground_weight' must be a positive number, got {foreground_weight!r}")
-    if logits.dim() != 4 or logits.shape[1] != 2:
-        raise ValueError(f"labeled_loss: 'logits' must be (B, 2, H, W), got {tuple(logits.shape)}")
+    if logits.dim() != 4 or logits.shape[1] < 2:
+        raise ValueError(f"labeled_loss: 'logits' must be (B, K+1, H, W) with K >= 1, got {tuple(logits.shape)}")
     expected = (logits.shape[0],) + tuple(logits.shape[2:])
     if tuple(labels.shape) != expected:
         raise ValueError(
@@ -79,7 +89,7 @@ def labeled_loss(
     with full_precision(logits):
         per_pixel = F.cross_entropy(as_float32(logits), labels, reduction="none")
         if foreground_weight != 1.0:
-            per_pixel = per_pixel * torch.where(labels == 1, foreground_weight, 1.0).to(per_pixel.dtype)
+            per_pixel = per_pixel * torch.where(labels > 0, foreground_weight, 1.0).to(per_pixel.dtype)
         return _reduce(per_pixel, valid, reduction, "labeled_loss")
 
 

@@ -167,7 +167,7 @@ def test_shapes_rejected_naming_the_argument():
     with pytest.raises(ValueError, match="'labels'"):
         labeled_loss(torch.rand(2, 2, 4, 4), torch.zeros(2, 4, 3, dtype=torch.long))
     with pytest.raises(ValueError, match="'logits'"):
-        labeled_loss(torch.rand(2, 3, 4, 4), torch.zeros(2, 4, 4, dtype=torch.long))
+        labeled_loss(torch.rand(2, 1, 4, 4), torch.zeros(2, 4, 4, dtype=torch.long))
     with pytest.raises(ValueError, match="'labels'"):
         labeled_loss(torch.rand(2, 2, 4, 4), torch.zeros(2, 4, 4))  # float labels
     with pytest.raises(ValueError, match="'valid'"):
@@ -195,3 +195,45 @@ def test_foreground_weight_scales_only_foreground_pixels():
 
     with pytest.raises(ValueError, match="foreground_weight"):
         labeled_loss(logits, labels, foreground_weight=0.0)
+
+
+# --- several classes (docs/multiclass.md) ----------------------------------------------------
+
+
+def test_labeled_loss_of_several_classes_is_minus_log_probability_of_the_true_class():
+    g = torch.Generator().manual_seed(0)
+    logits = torch.randn(2, 4, 3, 5, generator=g, dtype=torch.float64)  # background + 3 classes
+    labels = torch.randint(0, 4, (2, 3, 5), generator=g)
+    log_p = torch.log_softmax(logits, dim=1)
+    expected = -log_p.gather(1, labels[:, None])[:, 0]
+    torch.testing.assert_close(labeled_loss(logits, labels, reduction="none"), expected)
+    # The subject weight falls on every subject class, never on the background.
+    weighted = labeled_loss(logits, labels, reduction="none", foreground_weight=3.0)
+    torch.testing.assert_close(weighted, torch.where(labels > 0, 3.0 * expected, expected))
+    valid = labels != 2
+    torch.testing.assert_close(labeled_loss(logits, labels, valid), expected[valid].mean())
+
+
+def test_two_channel_logits_with_class_labels_are_the_one_class_loss():
+    logits = torch.randn(2, 2, 4, 4, dtype=torch.float64)
+    labels = torch.rand(2, 4, 4) > 0.5
+    assert torch.equal(labeled_loss(logits, labels.long(), foreground_weight=2.0),
+                       labeled_loss(logits, labels, foreground_weight=2.0))
+
+
+def test_per_class_bound_terms_sum_to_the_term_of_the_subject_probability():
+    """L_S (and L_P) of class k is (1 - bound) P_k with one bound for every class
+    (crossview.geometry.class_bounds): their sum over k is the term of sum_k P_k, the form the
+    loop computes. Holds for every reduction, with and without valid pixels."""
+    from crossview.geometry.class_bounds import subject_probability
+
+    g = torch.Generator().manual_seed(3)
+    probs = torch.softmax(torch.randn(3, 4, 6, 6, generator=g, dtype=torch.float64), dim=1)
+    bound = torch.rand(3, 6, 6, generator=g, dtype=torch.float64)
+    hull = torch.rand(3, 6, 6, generator=g) > 0.4
+    valid = torch.rand(3, 6, 6, generator=g) > 0.2
+    for reduction in ("sum", "mean", "none"):
+        per_class = sum(cross_view_loss(probs[:, k], bound, valid, reduction) for k in range(1, 4))
+        torch.testing.assert_close(per_class, cross_view_loss(subject_probability(probs), bound, valid, reduction))
+        per_class = sum(prior_loss(probs[:, k], hull, valid, reduction) for k in range(1, 4))
+        torch.testing.assert_close(per_class, prior_loss(subject_probability(probs), hull, valid, reduction))
