@@ -37,12 +37,14 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from crossview.classes import MAX_CLASSES
 from crossview.model.registry import register_model
 
 # ImageNet statistics: a fixed, conventional normalisation (nothing is pretrained on ImageNet).
 IMAGE_MEAN = (0.485, 0.456, 0.406)
 IMAGE_STD = (0.229, 0.224, 0.225)
 BN_EPS = 1e-5
+MAX_OUTPUTS = 1 + MAX_CLASSES  # background and at most MAX_CLASSES subject classes
 
 
 @dataclass(frozen=True)
@@ -56,7 +58,7 @@ class DeepLabConfig:
     aspp_channels: int
     aspp_rates: tuple[int, int, int] | None  # None: the preset's rates for its output stride
     bn_momentum: float
-    num_classes: int = 2
+    num_classes: int = 2             # background + subject classes (crossview.model.class_outputs)
     # Initial foreground probability of every pixel, from a near-zero classifier and a bias.
     # L_S and L_P are linear in P, so their gradient through the softmax carries a factor
     # P (1 - P) that vanishes where a randomly initialised network starts out saturated at
@@ -226,9 +228,15 @@ class DeepLabV3(nn.Module):
         classifier = self.head[-1]
         nn.init.normal_(classifier.weight, std=0.01)
         nn.init.zeros_(classifier.bias)
+        prior = self.arch.foreground_prior
         if self.arch.num_classes == 2:
-            prior = self.arch.foreground_prior
             classifier.bias.data[1] = math.log(prior / (1 - prior))
+        elif self.arch.num_classes > 2:
+            # Several classes (docs/multiclass.md): the same start for the subject probability
+            # sum_k P_k = K e^0 / (e^b + K) = prior, the map L_S and L_P see, with every class
+            # equally likely: the background's bias b = log(K (1 - prior) / prior).
+            k = self.arch.num_classes - 1
+            classifier.bias.data[0] = math.log(k * (1 - prior) / prior)
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         if images.dim() != 4 or images.shape[1] != 3:
@@ -260,6 +268,9 @@ def deeplab_config(preset: str, **overrides) -> DeepLabConfig:
         raise ValueError(f"deeplab: 'widths' {config.widths} and 'blocks' {config.blocks} must be non-empty, equal length")
     if 4 * 2 ** (len(config.widths) - 1) < config.output_stride:
         raise ValueError(f"deeplab: {len(config.widths)} stages cannot reach 'output_stride' {config.output_stride}")
+    if not 2 <= config.num_classes <= MAX_OUTPUTS:
+        raise ValueError(f"deeplab: 'num_classes' must be in [2, {MAX_OUTPUTS}] (background + classes), "
+                         f"got {config.num_classes}")
     if not 0 < config.bn_momentum <= 1:
         raise ValueError(f"deeplab: 'bn_momentum' must be in (0, 1], got {config.bn_momentum}")
     if config.aspp_rates is not None and len(config.aspp_rates) != 3:

@@ -5,7 +5,8 @@ with :func:`build_model_from_config`, so a checkpoint holding ``config`` and ``s
 self-describing.
 
 A factory is ``factory(preset: str, **kwargs) -> nn.Module`` returning a network that maps
-float images in [0, 1], ``(B, 3, H, W)``, to 2-class logits ``(B, 2, H, W)``.
+float images in [0, 1], ``(B, 3, H, W)``, to 2-class logits ``(B, 2, H, W)``, or with ``num_classes=K+1`` (a rig of K >= 2 subject
+classes, :func:`class_outputs`) to ``(B, K+1, H, W)``, channel 0 the background.
 """
 from __future__ import annotations
 
@@ -58,3 +59,10 @@ def build_model_from_config(config: dict[str, Any]) -> nn.Module:
     if missing:
         raise ValueError(f"build_model_from_config: 'config' lacks {missing}")
     return build_model(config["name"], config["preset"], **dict(config.get("kwargs") or {}))
+
+
+def class_outputs(classes) -> dict[str, Any]:
+    """The model keywords for a rig's subject classes (``Rig.classes``): none for one class (the
+    network and its config exactly as before classes existed), ``num_classes=K+1`` for K >= 2."""
+    k = len(classes)
+    return {} if k <= 1 else {"num_classes": k + 1}

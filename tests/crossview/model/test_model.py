@@ -169,3 +169,67 @@ def test_tiny_overfits_one_image_mask_pair():
     truth = mask.bool()
     iou = (predicted & truth).sum() / (predicted | truth).sum()
     assert iou > 0.9, f"IoU {iou:.3f} after 100 steps"
+
+
+# --- several classes (docs/multiclass.md) ----------------------------------------------------
+
+
+def test_one_class_builds_todays_network_and_config():
+    from crossview.model import class_outputs
+
+    assert class_outputs(()) == {} and class_outputs(("a",)) == {}
+    torch.manual_seed(0)
+    plain = build_model("deeplab", "tiny")
+    torch.manual_seed(0)
+    same = build_model("deeplab", "tiny", **class_outputs(()))
+    assert same.config == plain.config
+    for (name, a), (_, b) in zip(plain.state_dict().items(), same.state_dict().items()):
+        assert torch.equal(a, b), name
+
+
+@pytest.mark.parametrize("classes", [("a", "b"), ("a", "b", "c")])
+def test_k_classes_give_k_plus_one_outputs_starting_at_the_foreground_prior(classes):
+    from crossview.model import class_outputs
+
+    model = build_model("deeplab", "tiny", **class_outputs(classes)).eval()
+    assert model.config["kwargs"] == {"num_classes": len(classes) + 1}
+    with torch.no_grad():
+        probs = torch.softmax(model(torch.rand(2, 3, 32, 32)), dim=1)
+    assert probs.shape == (2, len(classes) + 1, 32, 32)
+    # The subject probability starts near the preset's foreground prior (0.5), classes alike.
+    assert abs(float(1 - probs[:, 0].mean()) - 0.5) < 0.05
+    per_class = probs[:, 1:].mean(dim=(0, 2, 3))
+    assert float(per_class.max() - per_class.min()) < 0.05
+    rebuilt = build_model_from_config(model.config)
+    assert rebuilt.head[-1].out_channels == len(classes) + 1
+
+
+def test_num_classes_is_bounded():
+    with pytest.raises(ValueError, match="num_classes"):
+        build_model("deeplab", "tiny", num_classes=1)
+    with pytest.raises(ValueError, match="num_classes"):
+        build_model("deeplab", "tiny", num_classes=10)
+
+
+def test_three_classes_overfit_one_class_map():
+    from crossview.model import class_outputs
+
+    torch.manual_seed(0)
+    model = build_model("deeplab", "tiny", **class_outputs(("a", "b")))
+    images = torch.rand(1, 3, 32, 32)
+    labels = torch.zeros(1, 32, 32, dtype=torch.long)
+    labels[:, 6:18, 6:18] = 1
+    labels[:, 18:30, 16:28] = 2
+    colours = torch.tensor([[0.5, 0.5, 0.5], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])  # background, a, b
+    images = 0.8 * colours[labels].permute(0, 3, 1, 2) + 0.2 * images
+    optimizer = torch.optim.Adam(model.parameters(), lr=1e-2)
+    for _ in range(300):
+        optimizer.zero_grad()
+        labeled_loss(model(images), labels).backward()
+        optimizer.step()
+    model.eval()
+    with torch.no_grad():
+        predicted = model(images).argmax(dim=1)
+    for k in (1, 2):
+        iou = ((predicted == k) & (labels == k)).sum() / ((predicted == k) | (labels == k)).sum()
+        assert iou > 0.8, f"class {k}: IoU {iou:.3f} after 300 steps"
