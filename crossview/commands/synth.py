@@ -8,7 +8,7 @@ import time
 from pathlib import Path
 
 from crossview.errors import UsageError
-from crossview.synth.limits import MAX_CALIB_NOISE, MAX_SIDE, MAX_ZOOM, MIN_SIDE, MIN_ZOOM, RIG_KINDS
+from crossview.synth.limits import MAX_CALIB_NOISE, MAX_SIDE, MAX_SUBJECTS, MAX_ZOOM, MIN_SIDE, MIN_ZOOM, RIG_KINDS
 
 
 def _number(text: str, kind: type, expected: str):
@@ -59,6 +59,13 @@ def _zoom(text: str) -> float:
     return _finite_in(text, MIN_ZOOM, MAX_ZOOM)
 
 
+def _subjects(text: str) -> int:
+    value = _number(text, int, "an integer")
+    if not 1 <= value <= MAX_SUBJECTS:
+        raise argparse.ArgumentTypeError(f"must be 1 to {MAX_SUBJECTS}, got {value}")
+    return value
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rig", choices=RIG_KINDS, default="dome",
                         help="camera layout: dome (ceiling hemisphere), ring (three layers), handheld (irregular)")
@@ -75,6 +82,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--corrupt-masks", type=int, default=0, metavar="K",
                         help="corrupt the WRITTEN masks of K cameras (drawn by the seed): each loses the part of "
                              "its subject beyond a random line (default 0)")
+    parser.add_argument("--subjects", type=_subjects, default=1, metavar="N",
+                        help="animals in the scene, 1 to 3 (default 1); with 2 or 3 each is a class of its own "
+                             "(rig.json classes animal1..), they occlude each other, and the masks are class maps")
     parser.add_argument("--out", required=True, help="output rig folder (must be empty or absent)")
     parser.add_argument("--force", action="store_true", help="replace a non-empty --out folder")
 
@@ -93,10 +103,12 @@ def run(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     scene = make_scene(rig=args.rig, cameras=args.cameras, frames=args.frames, size=args.size,
                        seed=args.seed, calib_noise=args.calib_noise, zoom=args.zoom,
-                       corrupt_masks=args.corrupt_masks)
+                       corrupt_masks=args.corrupt_masks, subjects=args.subjects)
     width, height = args.size
     print(f"synth: {args.rig} rig, {args.cameras} cameras, {args.frames} frames at {width}x{height}, "
           f"seed {args.seed}, calib noise {args.calib_noise:g}, zoom {args.zoom:g} -> {args.out}", flush=True)
+    if scene.classes:
+        print(f"synth: {len(scene.classes)} subjects, classes {', '.join(scene.classes)}", flush=True)
     if scene.corrupted:
         print(f"synth: corrupted masks of {', '.join(scene.corrupted)}", flush=True)
     out = scene.write(args.out, force=args.force, progress=lambda line: print(f"synth: {line}", flush=True))

@@ -8,10 +8,11 @@ from typing import Callable
 
 import numpy as np
 
-from crossview.formats.rig_folder import frame_name, staged_folder, write_image, write_mask, write_rig_json
+from crossview.formats.rig_folder import (frame_name, staged_folder, write_class_map, write_image, write_mask,
+                                          write_rig_json)
 from crossview.geometry import ROI, Rig
 from crossview.synth.render import Renderer
-from crossview.synth.limits import MAX_CALIB_NOISE, MAX_SIDE, MAX_ZOOM, MIN_SIDE, MIN_ZOOM, RIG_KINDS
+from crossview.synth.limits import MAX_CALIB_NOISE, MAX_SIDE, MAX_SUBJECTS, MAX_ZOOM, MIN_SIDE, MIN_ZOOM, RIG_KINDS
 from crossview.synth.rigs import make_cameras, perturb_camera
 from crossview.synth.scene import ROI_MARGIN, Motion, Pose, Room, Subject, make_room
 
@@ -20,6 +21,12 @@ STREAM_MOTION, STREAM_CAMERAS, STREAM_ROOM, STREAM_CALIB, STREAM_SENSOR, STREAM_
 # A corrupted mask loses the part of the subject beyond a random line through its centroid, at
 # this share of the subject's extent from the centroid (a missed limb, a careless polygon).
 CORRUPT_CUT = 0.15
+# Several subjects (--subjects): their centers on a circle of this radius (m) about the ROI's
+# vertical axis, evenly spaced from a seeded angle. Each animal is about 1 m long, so from most
+# directions one stands partly in front of another; they may touch, never matters for the class
+# maps (each pixel is the subject its ray meets first).
+GROUP_RADIUS = {2: 0.55, 3: 0.65}
+CLASS_NAMES = ("animal1", "animal2", "animal3")
 
 
 def _rng(seed: int, *stream: int) -> np.random.Generator:
@@ -32,7 +39,9 @@ class SynthScene:
 
     ``rig`` holds the exact cameras (those the images are rendered with) and the ROI;
     ``written_rig`` is what rig.json says (perturbed when ``calib_noise > 0``);
-    ``corrupted``: names of the cameras whose WRITTEN masks are corrupted (:meth:`written_masks`).
+    ``corrupted``: names of the cameras whose WRITTEN masks are corrupted (:meth:`written_masks`);
+    ``others``: the second and third subjects of a scene of several (``subjects`` > 1), each a
+    class of its own (``rig.classes``): its masks are class maps (:meth:`render_classes`).
     """
 
     kind: str
@@ -45,6 +54,25 @@ class SynthScene:
     room: Room
     renderer: Renderer
     corrupted: tuple[str, ...] = ()
+    others: tuple[Subject, ...] = ()
+
+    @property
+    def classes(self) -> tuple[str, ...]:
+        """The rig's class names: () for one subject, else one per subject (class k = subject k)."""
+        return self.rig.classes
+
+    def poses(self, frame: int) -> tuple[Pose, ...]:
+        """Every subject's primitives in ``frame``, class order."""
+        frame = self._check_frame(frame)
+        return tuple(s.pose(frame) for s in (self.subject, *self.others))
+
+    def render_classes(self, frame: int) -> tuple[np.ndarray, np.ndarray]:
+        """Images ``(n, H, W, 3) uint8`` and class maps ``(n, H, W) uint8`` (z-buffered: each
+        pixel the subject its ray meets first, 0 background), one per camera in rig order."""
+        poses = self.poses(frame)
+        views = [self.renderer.render_classes(cam, poses, _rng(self.seed, STREAM_SENSOR, frame, i))
+                 for i, cam in enumerate(self.rig.cameras)]
+        return np.stack([v[0] for v in views]), np.stack([v[1] for v in views])
 
     def written_masks(self, frame: int, masks: np.ndarray) -> np.ndarray:
         """``masks`` (n, H, W) of ``frame`` as the rig folder holds them: the views of
@@ -60,7 +88,7 @@ class SynthScene:
             extent = max(ys.max() - ys.min(), xs.max() - xs.min()) + 1
             yy, xx = np.mgrid[: masks.shape[1], : masks.shape[2]]
             beyond = (xx - cx) * np.cos(angle) + (yy - cy) * np.sin(angle) > CORRUPT_CUT * extent
-            out[i] &= ~beyond
+            out[i][beyond] = 0  # False of a mask, the background of a class map
         return out
 
     def _check_frame(self, frame: int) -> int:
@@ -69,11 +97,19 @@ class SynthScene:
         return int(frame)
 
     def pose(self, frame: int) -> Pose:
-        """The subject's primitives in ``frame`` (world coordinates)."""
+        """The subject's primitives in ``frame`` (world coordinates); of several subjects, all
+        their primitives as one (occupancy and casts of the union)."""
+        if self.others:
+            poses = self.poses(frame)
+            return Pose(tuple(p for pose in poses for p in pose.parts), poses[0].root, poses[0].rotation)
         return self.subject.pose(self._check_frame(frame))
 
     def render(self, frame: int) -> tuple[np.ndarray, np.ndarray]:
-        """Images ``(n, H, W, 3) uint8`` and masks ``(n, H, W) bool``, one per camera in rig order."""
+        """Images ``(n, H, W, 3) uint8`` and masks ``(n, H, W) bool``, one per camera in rig order
+        (several subjects: the union of the classes)."""
+        if self.others:
+            images, labels = self.render_classes(frame)
+            return images, labels > 0
         pose = self.pose(frame)
         views = [self.renderer.render_view(cam, pose, _rng(self.seed, STREAM_SENSOR, frame, i))
                  for i, cam in enumerate(self.rig.cameras)]
@@ -108,14 +144,17 @@ class SynthScene:
         with staged_folder(out) as tmp:
             write_rig_json(self.written_rig, tmp)
             for frame in range(self.frames):
-                images, masks = self.render(frame)
+                images, masks = self.render_classes(frame) if self.others else self.render(frame)
                 masks = self.written_masks(frame, masks)
                 for cam, image, mask in zip(self.rig.cameras, images, masks):
                     write_image(tmp / "images" / cam.name / f"{frame_name(frame)}.png", image)
-                    write_mask(tmp / "masks" / cam.name / f"{frame_name(frame)}.png", mask)
+                    if self.others:
+                        write_class_map(tmp, cam.name, frame, mask, self.classes)
+                    else:
+                        write_mask(tmp / "masks" / cam.name / f"{frame_name(frame)}.png", mask)
                 if progress is not None:
                     progress(f"frame {frame + 1}/{self.frames}: {len(self.rig)} views, "
-                             f"foreground {masks.mean():.1%} of pixels")
+                             f"foreground {(masks > 0).mean():.1%} of pixels")
         return out
 
 
@@ -130,7 +169,7 @@ def _check_int(name: str, value, low: int, high: int | None = None) -> int:
 
 def make_scene(rig: str = "dome", cameras: int = 8, frames: int = 2, size: tuple[int, int] = (160, 120),
                seed: int = 0, calib_noise: float = 0.0, zoom: float = 1.0,
-               corrupt_masks: int = 0) -> SynthScene:
+               corrupt_masks: int = 0, subjects: int = 1) -> SynthScene:
     """A seeded synthetic capture.
 
     rig: ``"dome"`` | ``"ring"`` | ``"handheld"`` (see :mod:`crossview.synth.rigs`).
@@ -148,6 +187,9 @@ def make_scene(rig: str = "dome", cameras: int = 8, frames: int = 2, size: tuple
     corrupt_masks: how many cameras (drawn by the seed, own random stream) get corrupted
         WRITTEN masks: each loses the part of its subject beyond a random line through the
         mask's centroid (:meth:`SynthScene.written_masks`); ``render`` stays exact.
+    subjects: 1 (default: today's scene, byte for byte) to 3 animals, each a class of its own
+        (rig.json ``classes``: animal1, animal2, animal3), standing on a circle about the ROI's
+        axis so that they occlude each other (GROUP_RADIUS); the masks are class maps.
     """
     if rig not in RIG_KINDS:
         raise ValueError(f"rig: unknown rig kind {rig!r} (choose from {', '.join(RIG_KINDS)})")
@@ -164,25 +206,39 @@ def make_scene(rig: str = "dome", cameras: int = 8, frames: int = 2, size: tuple
             or not math.isfinite(calib_noise) or not 0 <= calib_noise <= MAX_CALIB_NOISE:
         raise ValueError(f"calib_noise: must be a number in [0, {MAX_CALIB_NOISE:g}], got {calib_noise!r}")
     corrupt_masks = _check_int("corrupt_masks", corrupt_masks, 0, cameras)
+    subjects = _check_int("subjects", subjects, 1, MAX_SUBJECTS)
     if isinstance(zoom, bool) or not isinstance(zoom, (int, float, np.floating)) \
             or not math.isfinite(zoom) or not MIN_ZOOM <= zoom <= MAX_ZOOM:
         raise ValueError(f"zoom: must be a number in [{MIN_ZOOM:g}, {MAX_ZOOM:g}], got {zoom!r}")
 
     subject = Subject(Motion.from_seed(_rng(seed, STREAM_MOTION)))
-    lo, hi = subject.motion_bounds()
+    others: tuple[Subject, ...] = ()
+    if subjects > 1:
+        # Own streams (STREAM_MOTION, i): the first subject moves as it does alone, only placed.
+        start = _rng(seed, STREAM_MOTION, 0).uniform(0, 2 * np.pi)
+        angles = start + 2 * np.pi * np.arange(subjects) / subjects
+        centers = GROUP_RADIUS[subjects] * np.stack([np.cos(angles), np.sin(angles)], axis=1)
+        group = [Subject(Motion.from_seed(_rng(seed, STREAM_MOTION) if i == 0 else _rng(seed, STREAM_MOTION, i)),
+                         centers[i]) for i in range(subjects)]
+        subject, others = group[0], tuple(group[1:])
+    bounds = [s.motion_bounds() for s in (subject, *others)]
+    lo, hi = np.min([b[0] for b in bounds], axis=0), np.max([b[1] for b in bounds], axis=0)
     # The margin stops at the floor: nothing of the subject is below it (FLOOR_CLEARANCE).
     roi = ROI(np.maximum(lo - ROI_MARGIN, [-np.inf, -np.inf, 0.0]), hi + ROI_MARGIN)
     cams = make_cameras(rig, cameras, roi, (width, height), _rng(seed, STREAM_CAMERAS, RIG_KINDS.index(rig)),
                         zoom=float(zoom))
     room_rng = _rng(seed, STREAM_ROOM)
-    room = make_room(room_rng, subject.center_xy, np.array([c.center for c in cams]), roi.min, roi.max)
+    room = make_room(room_rng, np.zeros(2) if others else subject.center_xy, np.array([c.center for c in cams]),
+                     roi.min, roi.max)
     renderer = Renderer(room, room_rng)
-    name = f"synth-{rig}-s{seed}" + (f"-z{zoom:g}" if zoom != 1 else "")
-    exact = Rig(name, cams, roi)
+    name = f"synth-{rig}-s{seed}" + (f"-z{zoom:g}" if zoom != 1 else "") + (f"-k{subjects}" if others else "")
+    classes = CLASS_NAMES[:subjects] if others else ()
+    exact = Rig(name, cams, roi, classes)
     target = (roi.min + roi.max) / 2
     calib_rng = _rng(seed, STREAM_CALIB)
     written = exact if calib_noise == 0 else \
-        Rig(name, tuple(perturb_camera(c, float(calib_noise), target, calib_rng) for c in cams), roi)
+        Rig(name, tuple(perturb_camera(c, float(calib_noise), target, calib_rng) for c in cams), roi, classes)
     picked = _rng(seed, STREAM_CORRUPT).choice(cameras, size=corrupt_masks, replace=False) if corrupt_masks else []
     corrupted = tuple(exact.cameras[int(i)].name for i in sorted(picked))
-    return SynthScene(rig, seed, frames, float(calib_noise), exact, written, subject, room, renderer, corrupted)
+    return SynthScene(rig, seed, frames, float(calib_noise), exact, written, subject, room, renderer, corrupted,
+                      others)

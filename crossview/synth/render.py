@@ -23,6 +23,10 @@ LIGHT = np.array([0.4, 0.25, 1.0]) / np.linalg.norm([0.4, 0.25, 1.0])  # toward 
 SENSOR_NOISE = 1.5  # standard deviation, 8-bit levels
 # Palette indices: which surfaces reuse which colors (the subject shares 0 with the floor, 2 with the walls).
 FLOOR_COLORS, WALL_COLORS, CEILING_COLOR, SUBJECT_COLORS = (0, 1), (2, 3, 1), 4, (0, 2, 5)
+# The bands of each subject of a scene of several (class k wears entry k - 1; the first is
+# SUBJECT_COLORS): other combinations of the same palette, so a class is told by its pattern of
+# colours, not by a colour that nothing else in the room has.
+CLASS_COLORS = (SUBJECT_COLORS, (1, 4, 3), (5, 3, 0))
 
 
 def make_palette(rng: np.random.Generator) -> np.ndarray:
@@ -160,10 +164,10 @@ class Renderer:
                 normals[on] = shape.normal(points[on])
         return normals
 
-    def _subject_albedo(self, pose: Pose, points: np.ndarray) -> np.ndarray:
+    def _subject_albedo(self, pose: Pose, points: np.ndarray, colors: tuple[int, ...] = SUBJECT_COLORS) -> np.ndarray:
         body = pose.to_body(points)
         # Bands across the body (they wrap the limbs too), wobbled by noise so edges are not straight.
-        bands = _bands(body[:, 0] + 0.35 * body[:, 2] + 0.05 * self.pattern_noise(body), 0.11, SUBJECT_COLORS)
+        bands = _bands(body[:, 0] + 0.35 * body[:, 2] + 0.05 * self.pattern_noise(body), 0.11, colors)
         return self.palette[bands]
 
     @staticmethod
@@ -174,28 +178,48 @@ class Renderer:
 
     def render_view(self, camera: Camera, pose: Pose, noise_rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         """One camera's ``(image (H, W, 3) uint8, mask (H, W) bool)`` of the posed subject."""
+        image, labels = self.render_classes(camera, (pose,), noise_rng)
+        return image, labels > 0
+
+    def render_classes(self, camera: Camera, poses: tuple[Pose, ...],
+                       noise_rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """One camera's ``(image (H, W, 3) uint8, class map (H, W) uint8)`` of several posed
+        subjects: each pixel shows, and is labeled with, the subject its ray meets first
+        (z-buffered; subject i is class i + 1, 0 the background). One pose renders exactly what
+        :meth:`render_view` always has."""
         dirs, t_background, background = self._view(camera)
         origin = camera.center
-        t_subject, part = self.cast_subject(pose, origin, dirs)
+        t_subject = np.full(len(dirs), np.inf)
+        part = np.full(len(dirs), -1)
+        owner = np.full(len(dirs), -1)
+        for i, pose in enumerate(poses):
+            t_i, part_i = self.cast_subject(pose, origin, dirs)
+            closer = t_i < t_subject
+            t_subject = np.where(closer, t_i, t_subject)
+            part = np.where(closer, part_i, part)
+            owner = np.where(closer, i, owner)
         mask = np.isfinite(t_subject)
         if np.any(t_background[mask] < t_subject[mask]):
             # The scene is built so this cannot happen (place_distractors); fail loudly if it does.
             raise RuntimeError(f"camera {camera.name}: a background surface occludes the subject")
 
         color = background.copy()
-        fg = np.nonzero(mask)[0]
-        points = origin + t_subject[fg, None] * dirs[fg]
-        normals = np.empty_like(points)
-        for k, shape in enumerate(pose.parts):
-            on = np.nonzero(part[fg] == k)[0]
-            if len(on):
-                normals[on] = shape.normal(points[on])
-        modulation = 0.85 + 0.15 * self.shade_noise(pose.to_body(points))
-        color[fg] = self._shade(self._subject_albedo(pose, points), normals, dirs[fg], modulation)
+        for i, pose in enumerate(poses):
+            fg = np.nonzero(owner == i)[0]
+            points = origin + t_subject[fg, None] * dirs[fg]
+            normals = np.empty_like(points)
+            for k, shape in enumerate(pose.parts):
+                on = np.nonzero(part[fg] == k)[0]
+                if len(on):
+                    normals[on] = shape.normal(points[on])
+            modulation = 0.85 + 0.15 * self.shade_noise(pose.to_body(points))
+            colors = SUBJECT_COLORS if len(poses) == 1 else CLASS_COLORS[i]
+            color[fg] = self._shade(self._subject_albedo(pose, points, colors), normals, dirs[fg], modulation)
 
         levels = color * 255 + noise_rng.normal(0.0, SENSOR_NOISE, color.shape)
         image = np.clip(np.rint(levels), 0, 255).astype(np.uint8)
-        return image.reshape(camera.height, camera.width, 3), mask.reshape(camera.height, camera.width)
+        labels = np.where(mask, owner + 1, 0).astype(np.uint8)
+        return image.reshape(camera.height, camera.width, 3), labels.reshape(camera.height, camera.width)
 
 
 def _rays_near_box(origins: np.ndarray, dirs: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:

@@ -36,6 +36,11 @@ class EvalSet:
     # when no view has any (every metric then runs exactly as before ignore masks existed).
     crop_ignore: list[np.ndarray | None] | None = None   # each (S, S) bool or None
     full_ignore: list[np.ndarray | None] | None = None   # each (H, W) bool or None
+    # A rig of K >= 2 classes (docs/multiclass.md): each view's class map (0 background, 1..K),
+    # crop and full; None for one class (crop_masks and full_masks are then the whole truth,
+    # and for classes they stay the union of the classes).
+    crop_classes: torch.Tensor | None = None             # (V, S, S) uint8
+    full_classes: list[np.ndarray] | None = None         # each (H, W) uint8
 
     def ignored(self, k: int) -> tuple[np.ndarray | None, np.ndarray | None]:
         """(crop, full) ignored pixels of evaluation view ``k``, None where it has none."""
@@ -63,6 +68,10 @@ class MultiviewData:
     category: docs/training.md "Ignored pixels"), or None when no labeled view has any (then
     every loss runs exactly as before ignore masks existed). An ignored pixel is unknown: no
     loss counts it, and as a transfer or hull source it may be subject (:meth:`label_beliefs`).
+    classes: the rig's subject classes (``Rig.classes``; () is one class). With K >= 2,
+    label_classes (F, C, S, S) uint8 holds the labeled views' class maps (0 background, 1..K)
+    and label_masks their union, which is what every transfer and hull source is for every
+    class (crossview.geometry.class_bounds, docs/multiclass.md); None for one class.
     """
 
     frames: list[int]
@@ -77,10 +86,23 @@ class MultiviewData:
     labeled_cameras: list[str]
     in_image: torch.Tensor | None = None
     label_ignore: torch.Tensor | None = None
+    classes: tuple[str, ...] = ()
+    label_classes: torch.Tensor | None = None
 
     @property
     def size(self) -> int:
         return self.images.shape[-1]
+
+    @property
+    def num_classes(self) -> int:
+        """K, the subject classes (1 for a rig that names none)."""
+        return max(1, len(self.classes))
+
+    def label_targets(self, frames, cameras) -> torch.Tensor:
+        """(..., S, S) long: the labeled loss's targets, class ids (one class: 0 / 1)."""
+        if self.label_classes is None:
+            return self.label_masks[frames, cameras].long()
+        return self.label_classes[frames, cameras].long()
 
     def in_image_of(self, cameras) -> torch.Tensor:
         """(..., S, S) bool in-image pixels of camera indices ``cameras`` (an int, list or tensor)."""
@@ -194,6 +216,9 @@ def load_rig_data(rig_dir: str | Path, labeled_cameras: Sequence[str], *, size: 
     eval_views, eval_crop, eval_full = [], [], []
     eval_crop_ignore, eval_full_ignore = [], []
     label_ignore = None  # allocated at the first labeled view with ignored pixels
+    classes = tuple(rig.classes) if len(rig.classes) >= 2 else ()
+    label_classes = torch.zeros((F, C, size, size), dtype=torch.uint8) if classes else None
+    eval_crop_classes, eval_full_classes = [], []
     labeled_set = set(labeled_cameras)
     for fi, frame in enumerate(frames):
         for ci, cam in enumerate(rig.cameras):
@@ -210,9 +235,17 @@ def load_rig_data(rig_dir: str | Path, labeled_cameras: Sequence[str], *, size: 
                 # of the two maps: a pixel that is both stays both.
                 ignore = cam.undistort_mask(view.ignore.astype(np.uint8))[0] > 0
                 crop_ignore = crop_image(ignore.astype(np.uint8), boxes[ci], size, mask=True) > 0
+            crop_classes = None
+            if classes:
+                # Nearest neighbour, as the mask: class ids are never blended, and their union is
+                # exactly the union mask above.
+                full_classes = cam.undistort_mask(folder.read_class_map(cam.name, frame))[0]
+                crop_classes = crop_image(full_classes, boxes[ci], size, mask=True)
             if cam.name in labeled_set:
                 label_masks[fi, ci] = crop_mask
                 labeled[fi, ci] = True
+                if crop_classes is not None:
+                    label_classes[fi, ci] = torch.from_numpy(crop_classes)
                 if crop_ignore is not None:
                     if label_ignore is None:
                         label_ignore = torch.zeros((F, C, size, size), dtype=torch.bool)
@@ -223,14 +256,23 @@ def load_rig_data(rig_dir: str | Path, labeled_cameras: Sequence[str], *, size: 
                 eval_full.append(mask)
                 eval_crop_ignore.append(crop_ignore)
                 eval_full_ignore.append(ignore)
+                if crop_classes is not None:
+                    eval_crop_classes.append(torch.from_numpy(crop_classes))
+                    eval_full_classes.append(full_classes)
         if progress is not None:
             progress(fi + 1, F)
     data = MultiviewData(list(frames), names, cameras, full_cameras, boxes, roi, images,
-                         label_masks, labeled, list(labeled_cameras), in_image, label_ignore)
+                         label_masks, labeled, list(labeled_cameras), in_image, label_ignore,
+                         classes, label_classes)
     crop_stack = torch.stack(eval_crop) if eval_crop else torch.zeros((0, size, size), dtype=torch.bool)
     any_ignore = any(i is not None for i in eval_crop_ignore)
+    class_stack = None
+    if classes:
+        class_stack = torch.stack(eval_crop_classes) if eval_crop_classes else \
+            torch.zeros((0, size, size), dtype=torch.uint8)
     return data, EvalSet(eval_views, crop_stack, eval_full, eval_crop_ignore if any_ignore else None,
-                         eval_full_ignore if any_ignore else None)
+                         eval_full_ignore if any_ignore else None,
+                         class_stack, eval_full_classes if classes else None)
 
 
 def color_augment(images: torch.Tensor, generator: torch.Generator) -> torch.Tensor:

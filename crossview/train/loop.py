@@ -21,9 +21,10 @@ import numpy as np
 import torch
 
 from crossview.geometry import shape_transfer
+from crossview.geometry.class_bounds import subject_probability
 from crossview.losses import labeled_loss
 from crossview.precision import grad_scaler, network_autocast
-from crossview.model import build_model
+from crossview.model import build_model, class_outputs
 from crossview.train.data import EvalSet, MultiviewData, color_augment
 from crossview.train.evaluate import evaluate
 from crossview.train.method import Transfer, prior_term, sample_branch_views, triplet_cross_loss, uses_prior
@@ -118,7 +119,7 @@ def _record(model, data, eval_set, transfer: Transfer, device, views, priors) ->
     with torch.no_grad():
         for f, c, partners, gt_index in views:
             batch = _to_float(data.images[f, [c] + partners], device)
-            probs = torch.softmax(model(batch), dim=1)[:, 1]
+            probs = subject_probability(torch.softmax(model(batch), dim=1))
             upper = shape_transfer(data.cameras[c], [data.cameras[s] for s in partners],
                                    transfer.evidence(data, partners, probs[1:]),
                                    data.roi.as_tuple(), method=transfer.method,
@@ -150,7 +151,8 @@ def train(spec: ExperimentSpec, data: MultiviewData, eval_set: EvalSet, callback
 
     # ---- model, optimizer and random streams (all seeded by the spec) ----------------------
     torch.manual_seed(spec.seed)
-    model = build_model(spec.model, preset=spec.preset).to(device)
+    # K+1 outputs for a rig of K >= 2 classes; one class builds exactly today's network.
+    model = build_model(spec.model, preset=spec.preset, **class_outputs(data.classes)).to(device)
     optimizer = torch.optim.Adam(model.parameters(), lr=lr_at(spec, 0), weight_decay=spec.weight_decay)
     scaler = grad_scaler(device, spec.autocast)  # float16 autocast on CUDA only; else a no-op
     rng = np.random.default_rng(spec.seed)                       # which views each iteration uses
@@ -201,10 +203,14 @@ def train(spec: ExperimentSpec, data: MultiviewData, eval_set: EvalSet, callback
         with network_autocast(device, spec.autocast):  # the network only (crossview/precision.py)
             logits = torch.cat([model(images[:n_sup])] + ([model(images[n_sup:])] if extra else []))
         logits = logits.float()  # the transfer, the bounds and the losses run in float32
-        probs = torch.softmax(logits, dim=1)[:, 1]
+        # The subject probability (one class: the foreground channel itself). It is what L_S and
+        # L_P bound for every class: behind any subject another may hide, so the transfer and the
+        # hull of class k are the union's, and the classes' terms sum to this map's
+        # (crossview.geometry.class_bounds, docs/multiclass.md).
+        probs = subject_probability(torch.softmax(logits, dim=1))
 
-        # ---- L_L: labeled cross-entropy ------------------------------------------------------------
-        labels = data.label_masks[idx_f[:n_sup], idx_c[:n_sup]].to(device).long()
+        # ---- L_L: labeled cross-entropy (over K+1 classes for a class rig) --------------------------
+        labels = data.label_targets(idx_f[:n_sup], idx_c[:n_sup]).to(device)
         # Ignored pixels (docs/training.md) count nowhere; None (no view has any) is today's mean.
         counted = data.label_counted(idx_f[:n_sup], idx_c[:n_sup])
         loss_labeled = labeled_loss(logits[:n_sup], labels, None if counted is None else counted.to(device),
@@ -258,7 +264,8 @@ def train(spec: ExperimentSpec, data: MultiviewData, eval_set: EvalSet, callback
             cb.on_checkpoint(iteration, dict(
                 model=model, optimizer=optimizer, spec=spec, iteration=iteration,
                 metrics=result.evaluations[-1][1]["overall"] if result.evaluations else {},
-                extra={"priors": priors, "roi": [data.roi.min.tolist(), data.roi.max.tolist()]},
+                extra={"priors": priors, "roi": [data.roi.min.tolist(), data.roi.max.tolist()],
+                       **({"classes": list(data.classes)} if data.classes else {})},
                 generators=generators))
 
     # The median step, so that one-off warm-up (first allocations, thread pools) does not count.
