@@ -1,6 +1,7 @@
 """``make_scene``: a seeded synthetic rig (cameras, ROI, moving subject, room) and its rig folder."""
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,11 +22,11 @@ STREAM_MOTION, STREAM_CAMERAS, STREAM_ROOM, STREAM_CALIB, STREAM_SENSOR, STREAM_
 # A corrupted mask loses the part of the subject beyond a random line through its centroid, at
 # this share of the subject's extent from the centroid (a missed limb, a careless polygon).
 CORRUPT_CUT = 0.15
-# Several subjects (--subjects): their centers on a circle of this radius (m) about the ROI's
-# vertical axis, evenly spaced from a seeded angle. Each animal is about 1 m long, so from most
-# directions one stands partly in front of another; they may touch, never matters for the class
-# maps (each pixel is the subject its ray meets first).
-GROUP_RADIUS = {2: 0.55, 3: 0.65}
+# Several subjects (--subjects): side by side in a row, facing the first one's way, this far
+# apart (m, center to center, across the body; a torso is 0.28 m wide). From the side one stands
+# in front of the next; each turns and sways on its own, so heads and tails may touch, which
+# never matters for the class maps (each pixel is the subject its ray meets first).
+GROUP_SPACING = 0.42
 CLASS_NAMES = ("animal1", "animal2", "animal3")
 
 
@@ -188,8 +189,8 @@ def make_scene(rig: str = "dome", cameras: int = 8, frames: int = 2, size: tuple
         WRITTEN masks: each loses the part of its subject beyond a random line through the
         mask's centroid (:meth:`SynthScene.written_masks`); ``render`` stays exact.
     subjects: 1 (default: today's scene, byte for byte) to 3 animals, each a class of its own
-        (rig.json ``classes``: animal1, animal2, animal3), standing on a circle about the ROI's
-        axis so that they occlude each other (GROUP_RADIUS); the masks are class maps.
+        (rig.json ``classes``: animal1, animal2, animal3), side by side so that they occlude
+        each other (GROUP_SPACING); the masks are class maps.
     """
     if rig not in RIG_KINDS:
         raise ValueError(f"rig: unknown rig kind {rig!r} (choose from {', '.join(RIG_KINDS)})")
@@ -214,12 +215,14 @@ def make_scene(rig: str = "dome", cameras: int = 8, frames: int = 2, size: tuple
     subject = Subject(Motion.from_seed(_rng(seed, STREAM_MOTION)))
     others: tuple[Subject, ...] = ()
     if subjects > 1:
-        # Own streams (STREAM_MOTION, i): the first subject moves as it does alone, only placed.
-        start = _rng(seed, STREAM_MOTION, 0).uniform(0, 2 * np.pi)
-        angles = start + 2 * np.pi * np.arange(subjects) / subjects
-        centers = GROUP_RADIUS[subjects] * np.stack([np.cos(angles), np.sin(angles)], axis=1)
-        group = [Subject(Motion.from_seed(_rng(seed, STREAM_MOTION) if i == 0 else _rng(seed, STREAM_MOTION, i)),
-                         centers[i]) for i in range(subjects)]
+        # Own streams (STREAM_MOTION, i): the first subject moves as it does alone, only placed;
+        # the others share its heading, so that they stand side by side.
+        first = Motion.from_seed(_rng(seed, STREAM_MOTION))
+        motions = [first] + [dataclasses.replace(Motion.from_seed(_rng(seed, STREAM_MOTION, i)), heading=first.heading)
+                             for i in range(1, subjects)]
+        across = np.array([-np.sin(first.heading), np.cos(first.heading)])
+        offsets = (np.arange(subjects) - (subjects - 1) / 2) * GROUP_SPACING
+        group = [Subject(m, o * across) for m, o in zip(motions, offsets)]
         subject, others = group[0], tuple(group[1:])
     bounds = [s.motion_bounds() for s in (subject, *others)]
     lo, hi = np.min([b[0] for b in bounds], axis=0), np.max([b[1] for b in bounds], axis=0)
