@@ -110,8 +110,20 @@ def grid_specs(base: ExperimentSpec, rig_names: list[str], methods, counts, pool
     return specs
 
 
+def class_keys(rows: list[dict], prefix: str = "iou/") -> list[str]:
+    """The per-class metric keys of the rows (``iou/<class>``, docs/multiclass.md), class order;
+    none for a rig of one class."""
+    keys: list[str] = []
+    for r in rows:
+        keys += [k for k in r if k.startswith(prefix) and k not in keys]
+    return keys
+
+
 def format_table(rows: list[dict], methods, counts) -> str:
-    """The paper's Table 1 layout: methods down, (IoU | pixel acc.) x labeled views across."""
+    """The paper's Table 1 layout: methods down, (IoU | pixel acc.) x labeled views across.
+
+    A rig of several classes: IoU is the mean over the classes, and a second block gives each
+    class's IoU per method (rows ``Cross animal1``, ...)."""
     cell = {(r["method"], r["labeled"]): r for r in rows}
     head = ["Model"] + [f"IoU@{k}" for k in counts] + [f"Acc@{k}" for k in counts]
     lines = [" | ".join(f"{h:>8}" for h in head)]
@@ -123,6 +135,19 @@ def format_table(rows: list[dict], methods, counts) -> str:
                 r = cell.get((m, k))
                 vals.append(f"{r[key]:.3f}" if r and r.get(key) is not None else "-")
         lines.append(" | ".join(f"{v:>8}" for v in [METHOD_NAMES.get(m, m)] + vals))
+    per_class = class_keys(rows)
+    if per_class:
+        width = max(len(f"{METHOD_NAMES.get(m, m)} {k[4:]}") for m in methods for k in per_class)
+        head = [f"{'Model, class':>{width}}"] + [f"{f'IoU@{k}':>8}" for k in counts]
+        lines += ["", " | ".join(head), "-" * len(" | ".join(head))]
+        for m in methods:
+            for key in per_class:
+                vals = []
+                for k in counts:
+                    r = cell.get((m, k))
+                    vals.append(f"{r[key]:.3f}" if r and r.get(key) is not None else "-")
+                label = f"{METHOD_NAMES.get(m, m)} {key[4:]}"
+                lines.append(" | ".join([f"{label:>{width}}"] + [f"{v:>8}" for v in vals]))
     return "\n".join(lines)
 
 
@@ -195,7 +220,9 @@ def _finished_with(run_dir: Path, spec: ExperimentSpec) -> bool:
 def write_outputs(rows, methods, counts, out: Path, title: str) -> None:
     out.mkdir(parents=True, exist_ok=True)
     write_json_atomic(out / "results.json", {"methods": list(methods), "labeled": list(counts), "runs": rows})
+    # Several classes: each class's IoU after the mean's columns (none for one class: today's file).
     keys = ["method", "labeled", "iou", "pixel_acc", "iou_full", "pixel_acc_full", "views",
+            *class_keys(rows), *class_keys(rows, "iou_full/"),
             "seconds_per_iteration", "transfer_forward_share", "run"]
     with open(out / "results.csv", "w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=keys, extrasaction="ignore")

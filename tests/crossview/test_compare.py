@@ -72,3 +72,40 @@ def test_compare_keeps_finished_runs_whose_old_spec_means_the_same(rig_dir, tmp_
     run_grid(base, ["no_aug", "cross"], [2], tmp_path, pool="all", progress=False, log=messages.append)
     assert [m.split(":")[0] for m in messages if "kept finished run" in m] == ["[1/2] no_aug-L2"]
     assert any("cross-L2: the finished run" in m and "training it again" in m for m in messages)
+
+
+# --- several classes (docs/multiclass.md) ----------------------------------------------------
+
+ONE_CLASS_ROWS = [{"method": m, "labeled": k, "iou": 0.5 + 0.1 * i + 0.01 * k, "pixel_acc": 0.9, "iou_full": 0.4,
+                   "pixel_acc_full": 0.95, "views": 4, "seconds_per_iteration": 0.1, "transfer_forward_share": 0.2,
+                   "run": f"{m}-L{k}"} for i, m in enumerate(("no_aug", "cross")) for k in (2, 5)]
+
+
+def test_table_1_of_one_class_has_no_class_block_and_its_csv_todays_columns(tmp_path):
+    from crossview.compare import format_table, write_outputs
+
+    table = format_table(ONE_CLASS_ROWS, ("no_aug", "cross"), (2, 5))
+    assert len(table.splitlines()) == 4 and "class" not in table
+    write_outputs(ONE_CLASS_ROWS, ("no_aug", "cross"), (2, 5), tmp_path, title="t")
+    header = (tmp_path / "results.csv").read_text().splitlines()[0]
+    assert header == ("method,labeled,iou,pixel_acc,iou_full,pixel_acc_full,views,seconds_per_iteration,"
+                      "transfer_forward_share,run")
+
+
+def test_table_1_of_classes_gives_the_mean_and_each_class(tmp_path):
+    import csv
+
+    from crossview.compare import format_table, write_outputs
+
+    rows = [dict(r, **{"iou/animal1": r["iou"] + 0.05, "iou/animal2": r["iou"] - 0.05,
+                       "iou_full/animal1": 0.3, "iou_full/animal2": 0.2}) for r in ONE_CLASS_ROWS]
+    table = format_table(rows, ("no_aug", "cross"), (2, 5))
+    lines = table.splitlines()
+    cross_a2 = next(line for line in lines if line.strip().startswith("Cross animal2"))
+    assert [float(v) for v in cross_a2.split("|")[1:]] == [round(0.6 + 0.02 - 0.05, 3), round(0.6 + 0.05 - 0.05, 3)]
+    assert sum("animal1" in line for line in lines) == 2  # one row per method
+    write_outputs(rows, ("no_aug", "cross"), (2, 5), tmp_path, title="t")
+    with open(tmp_path / "results.csv") as fh:
+        read = list(csv.DictReader(fh))
+    assert list(read[0])[7:11] == ["iou/animal1", "iou/animal2", "iou_full/animal1", "iou_full/animal2"]
+    assert float(read[3]["iou/animal1"]) == rows[3]["iou/animal1"]
