@@ -5,6 +5,11 @@ camera, and ``OUT/predictions.json`` in COCO format (images, one category "subje
 annotation per image with a compressed RLE segmentation). The crop of each camera is the one the
 model was trained with (the checkpoint stores the ROI, input size and crop margin). Output goes
 to a temporary folder first, so an interrupted export leaves no half-written OUT.
+
+A model of several classes (a rig whose rig.json names ``classes``, docs/multiclass.md) writes
+class maps instead (8-bit, 0 background, k the k-th class: the rig folder's format), each pixel
+its most probable class, and a COCO category and annotation per class; --threshold is then not
+used (a value other than 0.5 is refused).
 """
 from __future__ import annotations
 
@@ -19,7 +24,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rig", required=True, help="rig folder whose frames to segment")
     parser.add_argument("--out", required=True, help="output folder (replaced when it exists)")
     parser.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N")
-    parser.add_argument("--threshold", type=float, default=0.5, help="foreground probability threshold")
+    parser.add_argument("--threshold", type=float, default=0.5, help="foreground probability threshold (one class only)")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -186,3 +186,29 @@ def test_a_class_run_trains_k_plus_one_outputs_and_reports_each_class(pair_rig, 
     assert ckpt["extra"]["classes"] == ["animal1", "animal2"]
     if method == "cross":
         assert all("loss/cross" in row for row in result.losses)
+
+
+def test_predictions_of_a_class_run_are_class_maps_of_the_rig_folder(pair_rig, tmp_path):
+    import cv2
+
+    from crossview.masks.rle import decode as rle_decode
+    from crossview.predict import predict_rig
+    from crossview.train.checkpoint import load_checkpoint
+    from crossview.train.offline import run_offline
+
+    spec = tiny_spec(pair_rig, method="no_aug", labeled_cameras=["cam00", "cam03"], iterations=4, eval_interval=4,
+                     checkpoint_interval=4, log_interval=4)
+    run_offline(spec, tmp_path / "run", progress=False)
+    checkpoint = load_checkpoint(tmp_path / "run" / "checkpoint.pt")
+    export = predict_rig(checkpoint, pair_rig, tmp_path / "export", progress=False)
+    coco = json.loads((export / "predictions.json").read_text())
+    assert [c["name"] for c in coco["categories"]] == ["animal1", "animal2"]
+    assert len(coco["images"]) == 6 * 2 and len(coco["annotations"]) == 2 * len(coco["images"])
+    image = coco["images"][0]
+    labels = cv2.imread(str(export / "masks" / image["file_name"]), cv2.IMREAD_UNCHANGED)
+    assert labels.dtype == np.uint8 and labels.shape == (72, 96) and int(labels.max()) <= 2
+    for ann in coco["annotations"][:2]:
+        assert ann["image_id"] == image["id"]
+        assert np.array_equal(rle_decode(ann["segmentation"]), labels == ann["category_id"])
+    with pytest.raises(ValueError, match="threshold"):
+        predict_rig(checkpoint, pair_rig, tmp_path / "export2", progress=False, threshold=0.3)
