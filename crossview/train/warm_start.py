@@ -14,11 +14,11 @@ from __future__ import annotations
 
 import logging
 import sys
-from typing import Callable
+from typing import Callable, Sequence
 
 from torch import nn
 
-from crossview.model import build_model
+from crossview.model import build_model, class_outputs
 from crossview.model.weights import WeightsError, load_backbone_weights, load_model_weights
 from crossview.train.checkpoint import CheckpointError, load_checkpoint, load_state_dict_file
 from crossview.train.spec import ExperimentSpec, SpecError
@@ -36,14 +36,15 @@ def _say(line: str) -> None:
 
 
 def build_initial_model(spec: ExperimentSpec, *, resuming: bool = False,
-                        note: Callable[[str], None] | None = None) -> nn.Module:
+                        note: Callable[[str], None] | None = None, classes: Sequence[str] = ()) -> nn.Module:
     """``spec``'s model with the weights it starts from (on the CPU; the caller moves it).
 
     Call it where the model was built, after seeding: without ``init`` or ``backbone_weights``
     it draws exactly what ``build_model`` draws, so such a run is unchanged bit for bit.
+    ``classes``: the rig's subject classes (K+1 outputs for K >= 2, crossview.model.class_outputs).
     """
     note = note or _say
-    model = build_model(spec.model, preset=spec.preset)
+    model = build_model(spec.model, preset=spec.preset, **class_outputs(classes))
     if resuming:
         return model  # the run's own checkpoint replaces every weight
     if spec.backbone_weights is not None:
