@@ -71,6 +71,8 @@ class Rig(Model):
     frames: int = 0
     images: int = 0
     masks: int = 0
+    # A rig of several subject classes: ({"id": 1, "name": ..., "color": [r, g, b]}, ...); () for one.
+    classes: tuple[dict, ...] = ()
     created_at: datetime | None = None
     updated_at: datetime | None = None
     raw: dict = field(default_factory=dict, repr=False, compare=False)

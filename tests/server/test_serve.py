@@ -33,7 +33,7 @@ def test_serve_migrates_and_answers_health(settings):
     with serve_process(settings) as url:
         reply = httpx.get(f"{url}/api/health")
         assert reply.status_code == 200
-        assert reply.json()["revision"] == HEAD == "0005"  # migrations/versions: the newest
+        assert reply.json()["revision"] == HEAD == "0006"  # migrations/versions: the newest
         assert httpx.get(f"{url}/docs").status_code == 200
         assert "/api/health" in httpx.get(f"{url}/openapi.json").json()["paths"]
 
