@@ -7,6 +7,9 @@
 not a dependency, and its package ``__init__`` needs its C extension, which a torchvision build for
 another torch cannot load. So a stub ``torchvision`` package module is registered with that folder
 as its ``__path__``: its ``__init__`` is skipped and only the pure-python model modules import.
+The folder used on 2026-12-21: ``.venv/bin/pip install --no-deps --target /tmp/tvtest
+/opt/pypi-more/files/torchvision-0.28.0-cp311-cp311-manylinux_2_28_x86_64.whl`` (the wheel on this
+machine's disk; 0.28 is the release paired with torch 2.13).
 
 For each pair (ours, torchvision's, both ``weights=None``; the segmentation models ``aux_loss=False``):
 
