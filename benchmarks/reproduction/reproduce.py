@@ -5,8 +5,8 @@
 
 Table 1 part (``--rigs``): for each rig kind (dome, ring, handheld with calibration noise) and
 each seed of ``--seeds``, a `crossview synth` rig of 16 cameras x 20 frames written with that
-seed; labeled views 2 / 5 / 8 drawn (nested) from half of the cameras, as the paper annotated
-half; methods no_aug / prior / cross; evaluation on every camera that is not labeled.
+seed; labeled views 2 / 5 / 8 (2 / 5 / 7 on handheld, as the paper's Social) drawn (nested) from
+half of the cameras, as the paper annotated half; ``--figure`` draws Fig. acc from them; methods no_aug / prior / cross; evaluation on every camera that is not labeled.
 Held-out part (``--families``): the held-out families of docs/regimes.md (many cameras, one
 frame, subjects on the border, a noisy handheld rig, the Middlebury dino and temple), their rigs
 made by benchmarks/reproduction/regime.py (``make_rig``; its split: seeds of the tuning side
@@ -115,7 +115,7 @@ def unit_setup(unit: Unit, args) -> tuple[Path, str, list[int], Path]:
     if rig in RIG_KINDS:
         folder = make_rig(rig, out / f"seed{seed}", args, seed)
         grid = out / f"seed{seed}" / (rig + (f"-d{draw}" if draw else ""))
-        return folder, "half", args.labeled, grid
+        return folder, "half", rig_counts(rig, args), grid
     folder, pool = regime.make_rig(rig, seed, out)
     return folder, pool, args.labeled_real if is_real(rig) else args.labeled_families, out / unit_name(unit)
 
@@ -238,17 +238,24 @@ def cell_text(r: dict | None, key: str, spread: bool) -> str:
     return f"{r[key]:.3f}"
 
 
-def table_lines(results: dict, kinds: list[str], counts: list[int], methods: list[str], spread: bool) -> list[str]:
+def kind_counts(results: dict, kinds: list[str]) -> dict[str, list[int]]:
+    """Each Table 1 rig's own labeled counts (the handheld rig's differ: 2 / 5 / 7)."""
+    return {k: sorted({r["labeled"] for r in results[k]}) for k in kinds}
+
+
+def table_lines(results: dict, kinds: list[str], methods: list[str], spread: bool) -> list[str]:
     """Table 1's layout: one row per method, IoU then accuracy per (rig, labeled count)."""
-    head = "| Model | " + " | ".join(f"{k} IoU@{c}" for k in kinds for c in counts) + " | " + \
-        " | ".join(f"{k} Acc@{c}" for k in kinds for c in counts) + " |"
-    lines = [head, "|" + "---|" * (1 + 2 * len(kinds) * len(counts))]
+    counts = kind_counts(results, kinds)
+    columns = [(k, c) for k in kinds for c in counts[k]]
+    head = "| Model | " + " | ".join(f"{k} IoU@{c}" for k, c in columns) + " | " + \
+        " | ".join(f"{k} Acc@{c}" for k, c in columns) + " |"
+    lines = [head, "|" + "---|" * (1 + 2 * len(columns))]
     for m in methods:
         vals = []
         for key in ("iou", "pixel_acc"):
-            for k in kinds:
+            for k, c in columns:
                 cell = {(r["method"], r["labeled"]): r for r in results[k]}
-                vals += [cell_text(cell.get((m, c)), key, spread) for c in counts]
+                vals.append(cell_text(cell.get((m, c)), key, spread))
         lines.append(f"| {METHOD_NAMES[m]} | " + " | ".join(vals) + " |")
     return lines
 
@@ -283,9 +290,16 @@ def unit_lines(per_unit: dict[Unit, list[dict]], methods: list[str]) -> list[str
     return lines
 
 
+def rig_counts(kind: str, args) -> list[int]:
+    """A Table 1 rig's labeled counts: the handheld rig stands for the paper's Social, labeled up to 7."""
+    return args.labeled_handheld if kind == "handheld" else args.labeled
+
+
 def unit_counts(unit: Unit, args) -> list[int]:
     rig = unit[0]
-    return args.labeled if rig in RIG_KINDS else args.labeled_real if is_real(rig) else args.labeled_families
+    if rig in RIG_KINDS:
+        return rig_counts(rig, args)
+    return args.labeled_real if is_real(rig) else args.labeled_families
 
 
 def markdown(results: dict, per_unit: dict, args, timing: dict, check_rows, command: str, wall: float,
@@ -309,12 +323,14 @@ def markdown(results: dict, per_unit: dict, args, timing: dict, check_rows, comm
         lines += [f"**Not measured yet** (a reproduction stopped for time; this report holds the finished cells "
                   f"only, `--finished-only`): {', '.join(missing)}.", ""]
     if kinds:
-        counts = sorted({r["labeled"] for k in kinds for r in results[k]})
         lines += [f"Table 1 rigs: {args.cameras} cameras x {args.frames} frames at {args.image_size}, seeds "
                   f"{', '.join(map(str, args.seeds))}; labeled views drawn (nested) from half of the cameras; "
                   "evaluation on every other camera. Foreground IoU and pixel accuracy, crop coordinates "
                   "(full-image numbers in reproduce.json):", ""]
-        lines += table_lines(results, kinds, counts, methods, spread=True)
+        lines += table_lines(results, kinds, methods, spread=True)
+        if args.figure:
+            lines += ["", f"Fig. acc (IoU and pixel accuracy against labeled views, mean ± sd over seeds): "
+                      f"`{args.figure}`.", "", f"![Fig. acc]({Path(args.figure).name})"]
     if families:
         seeds = "; ".join(f"{f} {', '.join(map(str, family_seeds(args, f)))}" for f in families)
         lines += ["", f"Held-out families (docs/regimes.md), seeds: {seeds}:", ""]
@@ -336,6 +352,42 @@ def markdown(results: dict, per_unit: dict, args, timing: dict, check_rows, comm
     return "\n".join(lines) + "\n"
 
 
+def write_figure(path: Path, results: dict, kinds: list[str], methods: list[str]) -> None:
+    """Fig. acc of the paper: per Table 1 rig, IoU (top) and pixel accuracy (bottom) against the
+    number of labeled views, one line per method, error bars the sample sd over seeds."""
+    import matplotlib
+
+    matplotlib.use("Agg")  # no display, no GUI toolkit
+    import matplotlib.pyplot as plt
+
+    counts = kind_counts(results, kinds)
+    fig, axes = plt.subplots(2, len(kinds), figsize=(3.6 * len(kinds), 6.0), squeeze=False, sharex="col")
+    for col, kind in enumerate(kinds):
+        cell = {(r["method"], r["labeled"]): r for r in results[kind]}
+        for row, (key, label) in enumerate((("iou", "IoU"), ("pixel_acc", "pixel accuracy"))):
+            ax = axes[row][col]
+            for m in methods:
+                xs = [c for c in counts[kind] if (m, c) in cell]
+                if xs:
+                    ax.errorbar(xs, [cell[(m, c)][key] for c in xs], yerr=[cell[(m, c)][f"{key}_std"] for c in xs],
+                                marker="o", capsize=3, label=METHOD_NAMES[m])
+            ax.set_xticks(counts[kind])
+            ax.grid(alpha=0.3)
+            if row == 0:
+                ax.set_title(kind)
+            if row == 1:
+                ax.set_xlabel("labeled views")
+            if col == 0:
+                ax.set_ylabel(label)
+    axes[0][0].legend(loc="lower right", fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    fig.savefig(tmp, format="png", dpi=110)
+    plt.close(fig)
+    tmp.replace(path)
+
+
 def int_list(text: str) -> list[int]:
     return [int(v) for v in text.split(",") if v.strip()]
 
@@ -350,7 +402,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--out", default="runs/reproduce")
     p.add_argument("--rigs", default="dome,ring,handheld", help="Table 1 rig kinds ('' for none)")
     p.add_argument("--seeds", default="1,2,3", help="Table 1 rigs' seeds (settings were never chosen on these)")
-    p.add_argument("--labeled", default="2,5,8", help="labeled counts on the Table 1 rigs")
+    p.add_argument("--labeled", default="2,5,8", help="labeled counts on the Table 1 dome and ring rigs")
+    p.add_argument("--labeled-handheld", default="2,5,7",
+                   help="labeled counts on the Table 1 handheld rig (the paper's Social: 7 at most)")
     p.add_argument("--families", default=",".join(regime.HELDOUT["families"]),
                    help="held-out families of docs/regimes.md ('' for none)")
     p.add_argument("--family-seeds", default=None,
@@ -377,11 +431,14 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="train nothing: report the (unit, labeled count) cells whose runs all finished, and "
                         "name the ones left out (a reproduction stopped for time)")
     p.add_argument("--doc", help="write the markdown report here (e.g. docs/reproduction.md)")
+    p.add_argument("--figure", help="write Fig. acc here as a PNG (IoU and pixel accuracy against labeled views "
+                                    "on the Table 1 rigs), e.g. docs/fig-acc.png")
     args = p.parse_args(argv)
     args.seeds = int_list(args.seeds)
     args.family_seeds = None if args.family_seeds is None else int_list(args.family_seeds)
     args.labeled, args.labeled_families, args.labeled_real = (int_list(args.labeled), int_list(args.labeled_families),
                                                               int_list(args.labeled_real))
+    args.labeled_handheld = int_list(args.labeled_handheld)
     args.rigs = [k for k in args.rigs.split(",") if k]
     args.families = [f for f in args.families.split(",") if f]
     args.methods = args.methods.split(",")
@@ -463,6 +520,10 @@ def main(argv=None) -> int:
     (out / "reproduce.json").write_text(json.dumps({
         "args": vars(args), "results": results, "per_unit": {unit_name(u): rows for u, rows in per_unit.items()},
         "timing": timing, "checks": check_rows, "wall_seconds": wall, "not_finished": missing}, indent=1))
+    kinds = [k for k in results if k in RIG_KINDS]
+    if args.figure and kinds:
+        write_figure(Path(args.figure), results, kinds, args.methods)
+        print(f"wrote {args.figure}")
     if args.doc:
         command = shlex.join(["python", "benchmarks/reproduction/reproduce.py",
                               *(argv if argv is not None else sys.argv[1:])])

@@ -82,3 +82,25 @@ def test_finished_only_reports_the_finished_cells_and_names_the_rest(tmp_path, c
     report = doc.read_text()
     assert "**Not measured yet**" in report and "dome16-s100 at 5" in report
     assert "| dome16-s100 | 2 |" in report
+
+
+def test_table1_handheld_has_its_own_counts_and_fig_acc_is_a_png(tmp_path):
+    args = reproduce.parse_args([])
+    assert reproduce.unit_counts(("handheld", 1, 0), args) == [2, 5, 7]  # the paper's Social
+    assert reproduce.unit_counts(("dome", 1, 0), args) == [2, 5, 8]
+
+    def row(method, labeled, iou):
+        return {"method": method, "labeled": labeled, "iou": iou, "pixel_acc": iou + 0.2, "iou_full": iou,
+                "pixel_acc_full": iou}
+
+    results = {kind: reproduce.mean_rows({(kind, 1, 0): [row(m, k, 0.5 + 0.01 * k + (m == "cross") * 0.05)
+                                                         for m in ("no_aug", "cross") for k in counts]})
+               for kind, counts in (("dome", (2, 5, 8)), ("handheld", (2, 5, 7)))}
+    head, _, no_aug, cross = reproduce.table_lines(results, ["dome", "handheld"], ["no_aug", "cross"], spread=True)
+    assert "dome IoU@8" in head and "handheld IoU@7" in head and "handheld IoU@8" not in head
+    assert cross.split(" | ")[1:4] == ["0.570", "0.600", "0.630"]  # dome's cross IoU at 2 / 5 / 8
+    figure = tmp_path / "fig" / "acc.png"
+    reproduce.write_figure(figure, results, ["dome", "handheld"], ["no_aug", "cross"])
+    data = figure.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 5000
+    assert not list(figure.parent.glob("*.tmp"))
