@@ -162,8 +162,8 @@ class ExperimentSpec(BaseModel):
         # One message for every bad value (a union's own errors would name its branches).
         if value == "views":
             return value
-        if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-            raise ValueError(f"expected a number of sources >= 0 or 'views', got {value!r}")
+        if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= MAX_SOURCES_LEFT_OUT:
+            raise ValueError(f"expected a number of sources 0..{MAX_SOURCES_LEFT_OUT} or 'views', got {value!r}")
         return value
 
     @field_validator("prior_robust", mode="before")

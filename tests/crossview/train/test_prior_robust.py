@@ -43,6 +43,16 @@ def test_the_rule_and_its_validation(rig_dir):
             spec_for(rig_dir, ["cam00", "cam01"], prior_robust=bad)
 
 
+def test_transfer_robust_is_bounded_where_it_is_parsed(rig_dir):
+    # A number of sources to leave out at each point: far past any rig's cameras is a typo, and an
+    # unbounded int reaches torch.topk's k (hostile input is normal input: bounded where parsed).
+    assert spec_for(rig_dir, ["cam00", "cam01"], transfer_robust=1000).transfer_robust == 1000
+    assert spec_for(rig_dir, ["cam00", "cam01"], transfer_robust="views").transfer_robust == "views"
+    for bad in (-1, 1001, 10**18, True, 1.5, "half"):
+        with pytest.raises(SpecError, match="'transfer_robust'"):
+            spec_for(rig_dir, ["cam00", "cam01"], transfer_robust=bad)
+
+
 def test_half_is_exact_with_two_labeled_views(rig_dir):
     spec = spec_for(rig_dir, ["cam00", "cam05"])
     data, _ = load_rig_data(spec.rig, spec.labeled_cameras, size=SIZE)
