@@ -39,6 +39,7 @@ from typing import Iterable, Iterator
 import numpy as np
 
 from crossview.masks import bounds
+from crossview.masks.pixels import subject_pixels
 from crossview.names import check_name, frame_name, parse_frame_name
 
 FORMATS = {"png": ("application/zip", ".zip"), "coco-rle": ("application/json", ".json"),
@@ -112,7 +113,7 @@ def decode_png(data: bytes, where: str, max_pixels: int, classes: tuple[str, ...
             raise ValueError(f"{where}: value {top} is not a class id (0 background, 1..{len(classes)}: "
                              f"{', '.join(classes)})")
         return image
-    return (image > 0) if image.ndim == 2 else (image > 0).any(axis=2)
+    return subject_pixels(image)
 
 
 CLASSES_FILE = "classes.json"

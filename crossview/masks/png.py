@@ -28,6 +28,7 @@ from crossview.errors import MaskFormatError
 from crossview.formats.rig_folder import LOSSY_MASK_THRESHOLD
 from crossview.masks.render import is_void
 from crossview.masks.types import ViewMask
+from crossview.masks.pixels import subject_pixels
 from crossview.names import shown
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -275,7 +276,7 @@ def decode_mask(data: bytes, what: str, *, category: str | None = None,
         return _palette_mask(image, category, labels, what)
     # A two-valued mask has one class, the subject: a category chosen for a COCO file beside it
     # does not apply here.
-    return ViewMask((image > 0) if image.ndim == 2 else (image > 0).any(axis=2))
+    return ViewMask(subject_pixels(image))
 
 
 def _palette_indices(data: bytes, what: str) -> np.ndarray:

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from crossview.server.core.domain import Invalid
+from crossview.masks.pixels import subject_pixels
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 JPEG_SIGNATURE = b"\xff\xd8\xff"
@@ -158,14 +159,14 @@ def mask_header(data: bytes, limit: int, what: str) -> ImageHeader:
 
 
 def decode_mask(data: bytes, limit: int, what: str) -> np.ndarray:
-    """bool (H, W) of a PNG mask: nonzero in any channel is foreground."""
+    """bool (H, W) of a PNG mask (crossview.masks.pixels: nonzero colour where not transparent)."""
     import cv2
 
     header = mask_header(data, limit, what)
     image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     if image is None or image.shape[:2] != (header.height, header.width):
         raise Invalid(f"{what}: unreadable PNG")
-    return (image > 0) if image.ndim == 2 else (image > 0).any(axis=2)
+    return subject_pixels(image)
 
 
 def encode_png(array: np.ndarray) -> bytes:

@@ -88,6 +88,31 @@ def test_palette_pngs_void_border_is_never_subject(api, synth_folder, framed):
         np.testing.assert_array_equal(stored[(camera, 0)], truth & ~void_border(truth), err_msg=camera)
 
 
+def _png(array: np.ndarray) -> bytes:
+    ok, buf = cv2.imencode(".png", array)  # array in OpenCV's channel order (BGR, BGRA)
+    assert ok
+    return buf.tobytes()
+
+
+def test_rgba_masks_read_as_they_look(api, synth_folder, framed):
+    # Editors export RGBA: opaque black is background (as it looks), and so is every fully
+    # transparent pixel of a cut-out, whatever colour it holds. Read as "any channel nonzero", the
+    # alpha alone made every pixel subject.
+    truths = {c: _truth(synth_folder, c) for c in CAMS[:2]}
+    opaque = np.zeros(truths["cam00"].shape + (4,), np.uint8)
+    opaque[..., 3] = 255
+    opaque[truths["cam00"], :3] = 255
+    cutout = np.zeros(truths["cam01"].shape + (4,), np.uint8)
+    cutout[..., :3] = (0, 200, 90)  # a colour under the transparent background too
+    cutout[truths["cam01"], 3] = 255
+    files = [("files", ("cam00.png", _png(opaque), "image/png")), ("files", ("cam01.png", _png(cutout), "image/png"))]
+    reply = _post(api, framed, files, camera=["cam00", "cam01"], frame=["0", "0"])
+    assert reply.status_code == 200, reply.text
+    stored = _stored(api, framed)
+    for camera, truth in truths.items():
+        np.testing.assert_array_equal(stored[(camera, 0)], truth, err_msg=camera)
+
+
 def test_png_file_names_map_by_a_name_pattern(api, synth_folder, framed):
     files = [("files", (f"{c}_frame_{f:06d}.PNG", mask_path(synth_folder, c, f).read_bytes(), "image/png"))
              for c in CAMS for f in (0, 1)]
