@@ -1,0 +1,98 @@
+"""The tolerant prior's rule (docs/regimes.md, "A prior that tolerates calibration error"), applied
+to the tuning-side sweep as written there before it ran:
+
+    .venv/bin/python benchmarks/reproduction/prior_rule.py runs/prior-p0 runs/prior-p1 \
+        --out benchmarks/results/prior_rule.json
+
+``runs/prior-p0`` is regime.py's ``--out`` of P0 (no_aug, prior, cross under today's prior);
+``runs/prior-p1`` of P1 (prior and cross with ``prior_robust: "half"``; its no_aug is P0's, which
+the field does not touch). Per family, over its units (seeds) paired by seed, d is the mean and s
+the sample standard deviation of a difference:
+
+  (i)  prior_P - no_aug >= -s, for P0 and for P1;
+  (ii) cross_P1 - cross_P0 >= -s.
+
+P1 becomes the default when it passes (ii) on every family and (i) on handheld32 and on at least
+as many families as P0 passes (i). A family with fewer than 2 paired units has no spread: it is
+reported and fails (the rule asks for 3). Prints the table and the verdict; writes ``--out``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from regime_collect import cells  # noqa: E402
+
+MUST_PASS_I = "handheld32"
+
+
+def paired(a: dict, b: dict, family: str, method_a: str, method_b: str) -> list[float]:
+    """a[method_a] - b[method_b] per seed of ``family`` where both finished (any labeled count:
+    the sweep has one per family)."""
+    out = []
+    for (f, seed, k, m), cell in sorted(a.items()):
+        if f == family and m == method_a and (f, seed, k, method_b) in b:
+            out.append(cell["iou"] - b[(f, seed, k, method_b)]["iou"])
+    return out
+
+
+def check(values: list[float]) -> dict:
+    if len(values) < 2:
+        return {"units": len(values), "mean": statistics.fmean(values) if values else None, "sd": None, "pass": False}
+    mean, sd = statistics.fmean(values), statistics.stdev(values)
+    return {"units": len(values), "mean": mean, "sd": sd, "pass": mean >= -sd, "values": values}
+
+
+def decide(p0: dict, p1: dict) -> dict:
+    families = sorted({key[0] for key in p0} | {key[0] for key in p1})
+    rows = {}
+    for f in families:
+        rows[f] = {"i_P0": check(paired(p0, p0, f, "prior", "no_aug")),
+                   "i_P1": check(paired(p1, p0, f, "prior", "no_aug")),
+                   "ii": check(paired(p1, p0, f, "cross", "cross"))}
+    passes_i = {p: sum(rows[f][f"i_{p}"]["pass"] for f in families) for p in ("P0", "P1")}
+    ii_everywhere = all(rows[f]["ii"]["pass"] for f in families)
+    handheld = rows.get(MUST_PASS_I, {}).get("i_P1", {}).get("pass", False)
+    wins = bool(families) and ii_everywhere and handheld and passes_i["P1"] >= passes_i["P0"]
+    return {"families": rows, "passes_i": passes_i, "ii_on_every_family": ii_everywhere,
+            f"i_P1_on_{MUST_PASS_I}": handheld, "default": "P1 (prior_robust: half)" if wins else "P0 (transfer)"}
+
+
+def cell_text(c: dict) -> str:
+    if c["sd"] is None:
+        return f"{c['units']} unit(s): no spread"
+    return f"{c['mean']:+.3f} ± {c['sd']:.3f} {'pass' if c['pass'] else 'FAIL'}"
+
+
+def report(verdict: dict) -> list[str]:
+    lines = ["| family | (i) prior_P0 - no_aug | (i) prior_P1 - no_aug | (ii) cross_P1 - cross_P0 |",
+             "|---|---|---|---|"]
+    for f, r in verdict["families"].items():
+        lines.append(f"| {f} | {cell_text(r['i_P0'])} | {cell_text(r['i_P1'])} | {cell_text(r['ii'])} |")
+    lines += ["", f"(i) passes: P0 {verdict['passes_i']['P0']}, P1 {verdict['passes_i']['P1']} of "
+              f"{len(verdict['families'])}; (ii) on every family: {verdict['ii_on_every_family']}; "
+              f"(i) of P1 on {MUST_PASS_I}: {verdict[f'i_P1_on_{MUST_PASS_I}']}.",
+              f"Default by the rule: **{verdict['default']}**."]
+    return lines
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("p0", type=Path, help="regime.py --out of P0")
+    parser.add_argument("p1", type=Path, help="regime.py --out of P1")
+    parser.add_argument("--out", type=Path)
+    args = parser.parse_args(argv)
+    verdict = decide(cells(args.p0), cells(args.p1))
+    print("\n".join(report(verdict)))
+    if args.out:
+        args.out.write_text(json.dumps({"p0": str(args.p0), "p1": str(args.p1), **verdict}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,48 @@
+"""benchmarks/reproduction/prior_rule.py applies docs/regimes.md's written rule, nothing else."""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks" / "reproduction"))
+
+import prior_rule  # noqa: E402
+
+
+def sweep(family_values: dict) -> tuple[dict, dict]:
+    """P0 and P1 cells from {family: [(no_aug, prior0, cross0, prior1, cross1) per seed]}."""
+    p0, p1 = {}, {}
+    for family, seeds in family_values.items():
+        for seed, (no_aug, prior0, cross0, prior1, cross1) in enumerate(seeds):
+            for cells, method, iou in ((p0, "no_aug", no_aug), (p0, "prior", prior0), (p0, "cross", cross0),
+                                       (p1, "prior", prior1), (p1, "cross", cross1)):
+                cells[(family, seed, 5, method)] = {"iou": iou}
+    return p0, p1
+
+
+def test_p1_wins_when_it_fixes_handheld_and_keeps_cross():
+    p0, p1 = sweep({"handheld32": [(0.55, 0.40, 0.57, 0.56, 0.58), (0.56, 0.38, 0.57, 0.57, 0.575),
+                                   (0.50, 0.45, 0.55, 0.51, 0.56)],
+                    "dome48": [(0.77, 0.80, 0.82, 0.80, 0.82), (0.78, 0.81, 0.83, 0.81, 0.83),
+                               (0.76, 0.79, 0.81, 0.795, 0.81)]})
+    verdict = prior_rule.decide(p0, p1)
+    assert verdict["passes_i"] == {"P0": 1, "P1": 2}
+    assert verdict["default"].startswith("P1")
+
+
+def test_p0_stays_when_cross_drops_on_one_family_beyond_its_spread():
+    p0, p1 = sweep({"handheld32": [(0.55, 0.40, 0.57, 0.56, 0.58), (0.56, 0.38, 0.57, 0.57, 0.575),
+                                   (0.50, 0.45, 0.55, 0.51, 0.56)],
+                    "dome48": [(0.77, 0.80, 0.82, 0.80, 0.78), (0.78, 0.81, 0.83, 0.81, 0.80),
+                               (0.76, 0.79, 0.81, 0.795, 0.785)]})
+    verdict = prior_rule.decide(p0, p1)
+    assert not verdict["families"]["dome48"]["ii"]["pass"]
+    assert verdict["default"].startswith("P0")
+    assert "FAIL" in "\n".join(prior_rule.report(verdict))
+
+
+def test_a_family_with_one_unit_has_no_spread_and_fails():
+    p0, p1 = sweep({"handheld32": [(0.55, 0.40, 0.57, 0.56, 0.58)]})
+    verdict = prior_rule.decide(p0, p1)
+    assert verdict["families"]["handheld32"]["i_P1"] == {"units": 1, "mean": 0.56 - 0.55, "sd": None, "pass": False}
+    assert verdict["default"].startswith("P0")
