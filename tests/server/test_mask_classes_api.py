@@ -298,3 +298,28 @@ def test_crossview_push_of_a_class_rig_keeps_its_classes_and_class_maps(api, syn
     stored = _class_maps(api, rig["id"])
     for key, labels in maps.items():
         np.testing.assert_array_equal(stored[key], labels, err_msg=str(key))
+
+
+def test_a_gray_class_map_as_the_editor_saves_it_is_stored_and_a_value_over_k_refused(api, synth_folder, tmp_path):
+    """The mask editor saves a class rig's view as an 8-bit gray PNG of class ids with its camera
+    and frame (web/static/js/editor/png.js): stored pixel for pixel as a new manifest version; a
+    value over K is refused with a 422 naming the file field, and nothing is stored."""
+    rig = _class_rig(api, synth_folder, tmp_path)
+    version = api.get(f"/api/rigs/{rig}/manifest").json()["version"]
+    labels = np.zeros((48, 64), np.uint8)
+    labels[5:20, 5:30] = 1
+    labels[25:40, 20:50] = 2
+    ok, png = cv2.imencode(".png", labels)
+    reply = api.post(f"/api/rigs/{rig}/masks", files=[("files", ("cam00-000000.png", png.tobytes(), "image/png"))],
+                     data={"camera": ["cam00"], "frame": ["0"]})
+    assert reply.status_code == 200, reply.text
+    assert reply.json()["version"] == version + 1
+    np.testing.assert_array_equal(_class_maps(api, rig)[("cam00", 0)], labels)
+    labels[0, 0] = 3
+    ok, png = cv2.imencode(".png", labels)
+    with unchanged(api.services):
+        reply = api.post(f"/api/rigs/{rig}/masks", files=[("files", ("cam01-000000.png", png.tobytes(), "image/png"))],
+                         data={"camera": ["cam01"], "frame": ["0"]})
+    assert reply.status_code == 422
+    assert reply.json()["detail"].startswith("files[0] (cam01-000000.png): value 3 is not a class id (0 background, "
+                                             "1..2: monkey, person)"), reply.text

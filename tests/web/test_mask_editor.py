@@ -94,33 +94,39 @@ def stored_mask(api, rig: int, camera: str, frame: int) -> tuple[np.ndarray, dic
     return cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED) > 0, entry
 
 
-def drawn_rig(api, name: str, w: int, h: int, masks: bool = False) -> int:
+def drawn_image(w: int, h: int) -> np.ndarray:
+    """drawn_rig's image as cv2 writes it (BGR: blue and green gradients, red 60-px checks)."""
+    ys, xs = np.mgrid[0:h, 0:w]
+    return np.stack([xs * 255 // (w - 1), ys * 255 // (h - 1), ((xs // 60 + ys // 60) % 2) * 160 + 40], -1).astype(np.uint8)
+
+
+def drawn_rig(api, name: str, w: int, h: int, masks: bool = False, classes: list[str] | None = None) -> int:
     """A two-camera rig of w x h views, through the API: a written calibration (no synthetic scene:
     the editor needs an image, not a subject), a drawn image (gradients and 60-px checks) per
-    camera, and optionally a mask (a disc) of each."""
+    camera, and optionally a mask (a disc) of each; with ``classes`` a rig of those classes, its
+    masks class maps (the disc class 1)."""
     cameras = [{"name": f"cam0{i}", "width": w, "height": h, "K": [[w, 0, (w - 1) / 2], [0, w, (h - 1) / 2], [0, 0, 1]],
                 "dist": [], "R": [[1, 0, 0], [0, 1, 0], [0, 0, 1]], "t": [0.2 * i, 0, 3]} for i in range(2)]
     rig_json = json.dumps({"name": name, "roi": {"min": [-0.5, -0.5, -0.5], "max": [0.5, 0.5, 0.5]}, "cameras": cameras})
-    created = api.post("/api/rigs", json={"name": name}).json()
+    created = api.post("/api/rigs", json={"name": name, **({"classes": classes} if classes else {})}).json()
     base = f"/api/rigs/{created['id']}"
     assert api.post(f"{base}/calibration", files=[("files", ("rig.json", rig_json.encode()))]).status_code == 200
     ys, xs = np.mgrid[0:h, 0:w]
-    image = np.stack([xs * 255 // (w - 1), ys * 255 // (h - 1), ((xs // 60 + ys // 60) % 2) * 160 + 40], -1)
-    png = cv2.imencode(".png", image.astype(np.uint8))[1].tobytes()
+    png = cv2.imencode(".png", drawn_image(w, h))[1].tobytes()
     reply = api.post(f"{base}/frames", files=[("files", ("a.png", png)), ("files", ("b.png", png))],
                      data={"camera": ["cam00", "cam01"], "frame": ["0", "0"]})
     assert reply.status_code == 200, reply.text
     if masks:
-        disc = cv2.imencode(".png", (((xs - w / 2) ** 2 + (ys - h / 2) ** 2) < (h / 4) ** 2).astype(np.uint8) * 255)[1]
+        disc = cv2.imencode(".png", (((xs - w / 2) ** 2 + (ys - h / 2) ** 2) < (h / 4) ** 2).astype(np.uint8) * (1 if classes else 255))[1]
         reply = api.post(f"{base}/masks", files=[("files", ("m0.png", disc.tobytes())), ("files", ("m1.png", disc.tobytes()))],
                          data={"camera": ["cam00", "cam01"], "frame": ["0", "0"]})
         assert reply.status_code == 200, reply.text
     return created["id"]
 
 
-def run_with_prediction(api, rig: int) -> dict:
+def run_with_prediction(api, rig: int, value: int = 255) -> dict:
     """A comparison's run, finished through the worker API as a worker would (claim, predictions
-    zip, result), its predicted mask of cam01 frame 0 the rectangle PREDICTED."""
+    zip, result), its predicted mask of cam01 frame 0 the rectangle PREDICTED (of ``value``)."""
     comparison = api.post("/api/comparisons", json={"rig": str(rig), "name": "before-edit", "base_spec": {
         "preset": "tiny", "iterations": 5}, "cells": [{"method": "no_aug", "labeled_cameras": ["cam00"]}]})
     assert comparison.status_code == 201, comparison.text[:500]
@@ -128,7 +134,7 @@ def run_with_prediction(api, rig: int) -> dict:
     claim = api.post("/api/worker/claim", json={"worker": worker}).json()
     lease = {"worker": worker, "attempt": claim["attempt"]}
     predicted = np.zeros((H, W), np.uint8)
-    predicted[PREDICTED] = 255
+    predicted[PREDICTED] = value
     buffer = io.BytesIO()
     with zipfile.ZipFile(buffer, "w") as archive:
         archive.writestr("masks/cam01/000000.png", cv2.imencode(".png", predicted)[1].tobytes())
@@ -355,3 +361,123 @@ def test_an_edit_keeps_the_view_s_ignored_pixels(service, page, tmp_path):
         f"/api/rigs/{rig}/manifest").json()["version"]
     assert after_mask.sum() > before_mask.sum() and after_mask[200, 40]  # the stroke was saved
     assert (after["ignore_sha256"], after["ignore_pixels"]) == (before["ignore_sha256"], 8 * W)
+
+
+def canvas_rgb(page, view, points) -> list[list[int]]:
+    """The editor canvas's drawn RGB at image points (the pointer moved off it first, so no cursor)."""
+    page.mouse.move(5, 5)
+    return page.evaluate("""([pts, view]) => new Promise((done) => requestAnimationFrame(() => requestAnimationFrame(() => {
+      const c = document.getElementById('editor-canvas'), ctx = c.getContext('2d');
+      done(pts.map(([u, v]) => [...ctx.getImageData(Math.floor(view.ox + view.scale * (u + 0.5)),
+        Math.floor(view.oy + view.scale * (v + 0.5)), 1, 1).data.slice(0, 3)]));
+    })))""", [points, view])
+
+
+def test_a_rig_of_two_classes_paints_class_ids_and_saves_a_class_map(service, page, tmp_path):
+    """A rig of two classes: a binary prediction starts as the picked class (the page says so);
+    the brush paints class 1, a polygon class 2 over it, the eraser background, a stroke undone;
+    each class drawn in the API's colour; the save stores the class map pixel for pixel as a new
+    manifest version, and the editor opened again reads it back as class ids."""
+    api = service.api
+    rig = drawn_rig(api, "two-classes", W, H, masks=True, classes=["monkey-a", "monkey-b"])
+    classes = api.get(f"/api/rigs/{rig}").json()["classes"]
+    colours = {c["id"]: [int(c["color"][k:k + 2], 16) for k in (1, 3, 5)] for c in classes}
+    run = run_with_prediction(api, rig)  # a 0/255 prediction: says subject, not which class
+    before = api.get(f"/api/rigs/{rig}/manifest").json()
+    page.goto(f"{service.url}/#/rigs/{rig}/edit/cam01/0?run={run['id']}")
+    page.wait_for_function("() => document.getElementById('editor-canvas')?.dataset.source === 'run:%d'" % run["id"])
+    page.wait_for_selector("main[data-loaded]")
+    predicted = int(np.zeros((H, W), bool)[PREDICTED].size)
+    wait_state(page, classId=1, classPixels=json.dumps({"1": predicted, "2": 0}, separators=(",", ":")))
+    notice = page.inner_text("#editor-notice")
+    assert "binary" in notice and "class 1 (monkey-a)" in notice, notice
+    assert not unlabelled_controls(page), unlabelled_controls(page)
+
+    # The class picker: a button per class, its colour and name; keys 1..K pick.
+    picks = page.locator("button.class-pick")
+    assert [t.strip() for t in picks.all_inner_texts()] == ["1 monkey-a", "2 monkey-b"]
+    swatches = page.evaluate("() => [...document.querySelectorAll('button.class-pick .swatch')].map((s) => getComputedStyle(s).backgroundColor)")
+    assert swatches == [f"rgb({r}, {g}, {b})" for r, g, b in colours.values()]
+    assert picks.nth(0).get_attribute("aria-pressed") == "true"
+    fitted = view_of(page)
+    page.keyboard.press("2")
+    wait_state(page, classId=2)
+    assert picks.nth(1).get_attribute("aria-pressed") == "true" and picks.nth(0).get_attribute("aria-pressed") == "false"
+    page.keyboard.press("1")
+    wait_state(page, classId=1)
+    assert view_of(page)["scale"] == fitted["scale"]  # "1" picks a class here; A is one image pixel per screen pixel
+    page.keyboard.press("a")
+    wait_state(page, scale=1)
+    page.keyboard.press("f")
+    wait_state(page, scale=fitted["scale"])
+    page.click("button.class-pick[data-class-id='2']")
+    wait_state(page, classId=2)
+    page.keyboard.press("1")
+    view = view_of(page)
+
+    # Brush class 1, polygon class 2 over part of it, eraser through both, a blob undone.
+    page.keyboard.press("b")
+    brush = ((40, 40), (200, 40), 8)
+    stroke(page, view, brush[0], brush[1])
+    wait_state(page, undo=1, classId=1)
+    page.keyboard.press("2")
+    page.keyboard.press("p")
+    polygon = [(100, 20), (220, 30), (200, 200), (90, 180)]
+    for u, v in polygon:
+        click(page, view, u, v)
+    page.keyboard.press("Enter")
+    wait_state(page, undo=2, vertices="[]")
+    page.keyboard.press("e")
+    eraser = ((160, 0), (160, 239), 8)
+    stroke(page, view, eraser[0], eraser[1], steps=20)
+    wait_state(page, undo=3)
+    page.keyboard.press("b")
+    click(page, view, 20, 220)  # a class-2 blob, undone
+    wait_state(page, undo=4)
+    page.keyboard.press("Control+z")
+    wait_state(page, undo=3, redo=1)
+
+    expected = np.zeros((H, W), np.uint8)
+    expected[PREDICTED] = 1
+    expected[capsule_pixels(*brush, W, H)] = 1
+    expected[polygon_pixels(polygon, W, H)] = 2
+    expected[capsule_pixels(*eraser, W, H)] = 0
+    counts = np.bincount(expected.ravel(), minlength=3)
+    wait_state(page, classPixels=json.dumps({"1": int(counts[1]), "2": int(counts[2])}, separators=(",", ":")))
+    assert counts[1] > 500 and counts[2] > 5000 and expected[40, 50] == 1 and expected[40, 120] == 2
+
+    # Each class drawn in its colour over the image (the overlay at 45 %), background the image itself.
+    image = drawn_image(W, H)[:, :, ::-1].astype(float)  # RGB
+    spots = [(50, 40), (120, 100), (60, 120), (20, 220)]  # class 1, class 2, background, the undone blob
+    drawn = canvas_rgb(page, view, spots)
+    for (u, v), rgb in zip(spots, drawn):
+        k = int(expected[v, u])
+        want = image[v, u] if k == 0 else 0.55 * image[v, u] + 0.45 * np.array(colours[k])
+        assert np.abs(np.array(rgb) - want).max() <= 3, ((u, v), k, rgb, want.tolist())
+    page.click("#editor-help-button")
+    help_text = page.inner_text("#editor-help")
+    assert "1–2" in help_text and "monkey-b" in help_text and "one image pixel per screen pixel" in help_text
+    page.keyboard.press("Escape")
+    page.wait_for_function("() => !document.getElementById('editor-help').open")
+    shot(page, "editor-two-classes")
+
+    # Save: a new manifest version holding exactly these class ids.
+    page.keyboard.press("s")
+    page.wait_for_selector("#editor-saved")
+    version = int(page.get_attribute("#editor-saved", "data-version"))
+    assert version == before["version"] + 1 == api.get(f"/api/rigs/{rig}/manifest").json()["version"]
+    entry = next(m for m in api.get(f"/api/rigs/{rig}/masks").json() if (m["camera"], m["frame"]) == ("cam01", 0))
+    stored = cv2.imdecode(np.frombuffer(api.get(entry["url"]).content, np.uint8), cv2.IMREAD_UNCHANGED)
+    assert stored.dtype == np.uint8 and stored.shape == (H, W)
+    wrong = np.argwhere(stored != expected)
+    assert not len(wrong), f"{len(wrong)} pixels differ, e.g. (row, col) {wrong[:5].tolist()}"
+    assert entry["pixels"] == int(np.count_nonzero(expected))
+    assert api.get(f"/api/runs/{run['id']}").json()["manifest_hash"] == before["hash"]
+
+    # Opened again: it starts from the stored class map, each pixel its class.
+    page.goto(f"{service.url}/#/rigs/{rig}")
+    page.goto(f"{service.url}/#/rigs/{rig}/edit/cam01/0")
+    page.wait_for_function("() => document.getElementById('editor-canvas')?.dataset.source === 'current'")
+    page.wait_for_selector("main[data-loaded]")
+    wait_state(page, undo=0, dirty="false", classPixels=json.dumps({"1": int(counts[1]), "2": int(counts[2])}, separators=(",", ":")))
+    assert page.locator("#editor-notice").inner_text() == ""

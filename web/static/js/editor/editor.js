@@ -2,10 +2,16 @@
 // and the tools (polygon, brush, eraser) that edit the mask with undo and redo. It knows nothing
 // of the API: the page (pages/editor.js) gives it the image and the starting mask and saves.
 //
+// A rig of several classes (crossview/classes.py) edits a class map: each pixel its class id, 0
+// background, 1..K the rig's classes, each drawn in its colour; the brush and a polygon paint the
+// picked class, the eraser and a Shift-closed polygon background, and it is saved as a gray PNG of
+// class ids (png.js). A rig of one class edits a 0/1 mask in red, saved as before.
+//
 // The view maps an image point u (pixel centers at integers) to the canvas point
 // s = offset + scale * (u + 0.5); the inverse rounds to the nearest pixel center, so every vertex
 // and brush point sits on a pixel and what is drawn is exactly raster.js's rule.
 import { History, countOn, fillPolygon, paintSegment, unionBox } from "./raster.js";
+import { grayPng } from "./png.js";
 
 export const TOOLS = ["polygon", "brush", "eraser"];
 export const RADIUS = { min: 1, max: 200 };
@@ -14,13 +20,23 @@ const MAX_SCALE = 32;            // 32 screen px per image pixel
 const GRAB_PX = 7;               // a vertex under the pointer within 7 screen px is grabbed
 // The mask in red (drawn translucent), as the rig page's thumbnails: RGBA 255 40 20 255 as one
 // little-endian 32-bit pixel (ImageData's bytes are R, G, B, A in memory order).
-const OVERLAY = new Uint32Array(new Uint8ClampedArray([255, 40, 20, 255]).buffer)[0];
+const pixel32 = (r, g, b) => new Uint32Array(new Uint8ClampedArray([r, g, b, 255]).buffer)[0];
+const OVERLAY = pixel32(255, 40, 20);
+// "#rrggbb" -> [r, g, b] (the class colours come from the API: GET /api/rigs/{id} classes).
+const rgbOf = (hex) => [1, 3, 5].map((k) => parseInt(hex.slice(k, k + 2), 16));
 
 export class MaskEditor {
-  constructor(canvas, { onChange } = {}) {
+  // `classes`: the rig's [{id, name, color}] (GET /api/rigs/{id}), empty for a rig of one class.
+  constructor(canvas, { onChange, classes = [] } = {}) {
     this.canvas = canvas;
     this.ctx = canvas.getContext("2d");
     this.onChange = onChange || (() => {});
+    this.classes = classes;
+    this.value = 1;              // the value the brush and a polygon paint: the picked class id
+    // The overlay's colour of each value, indexed by it (0, background, is never drawn).
+    this.colors = new Uint32Array(Math.max(2, classes.length + 1));
+    if (classes.length) classes.forEach((c) => { this.colors[c.id] = pixel32(...rgbOf(c.color)); });
+    else this.colors[1] = OVERLAY;
     this.tool = "polygon";
     this.radius = 8;
     this.opacity = 0.45;
@@ -79,6 +95,12 @@ export class MaskEditor {
 
   get dirty() { return this.history.done.length !== this.saved || this.vertices.length > 0; }
   get pixels() { return countOn(this.mask); }
+  // Each class's pixels, {id: count} (a rig of classes).
+  classPixels() {
+    const counts = new Array(this.colors.length).fill(0);
+    for (let i = 0; i < this.mask.length; i++) counts[this.mask[i]]++;
+    return Object.fromEntries(this.classes.map((c) => [String(c.id), counts[c.id] || 0]));
+  }
   markSaved() { this.saved = this.history.done.length; this.changed(); }
 
   // The overlay canvas follows the mask in the box that changed.
@@ -88,14 +110,16 @@ export class MaskEditor {
     const data = new ImageData(bw, bh), px = new Uint32Array(data.data.buffer);
     for (let y = 0; y < bh; y++) {
       const row = (box.y0 + y) * this.w + box.x0;
-      for (let x = 0; x < bw; x++) if (this.mask[row + x]) px[y * bw + x] = OVERLAY;
+      for (let x = 0; x < bw; x++) if (this.mask[row + x]) px[y * bw + x] = this.colors[this.mask[row + x]];
     }
     this.overlay.getContext("2d").putImageData(data, box.x0, box.y0);
   }
 
+  // A rig of classes: the class map as an 8-bit gray PNG of class ids (the form the server stores).
   // The mask as a PNG: subject (255, 255, 255, 255), background fully transparent (0, 0, 0, 0), so
   // "nonzero in any channel" (the server's rule, server/services/images.py) is exactly the mask.
   async png() {
+    if (this.classes.length) return grayPng(this.mask, this.w, this.h);
     const out = document.createElement("canvas");
     out.width = this.w; out.height = this.h;
     const data = new ImageData(this.w, this.h), px = new Uint32Array(data.data.buffer);
@@ -153,16 +177,24 @@ export class MaskEditor {
     this.changed();
   }
 
+  // Pick the class the brush and a polygon paint (1..K; a rig of one class has only 1).
+  setClass(id) {
+    if (!Number.isInteger(id) || id < 1 || id > Math.max(1, this.classes.length)) return false;
+    this.value = id;
+    this.changed();
+    return true;
+  }
+
   setRadius(r) {
     this.radius = Math.min(RADIUS.max, Math.max(RADIUS.min, Math.round(r)));
     this.changed();
   }
 
-  // Close the polygon: its pixels become subject (or background with `erase`), one undo step.
+  // Close the polygon: its pixels become the picked class (or background with `erase`), one undo step.
   closePolygon(erase = false) {
     if (this.vertices.length < 3) return false;
     const before = this.mask.slice();
-    const box = fillPolygon(this.mask, this.w, this.h, this.vertices, erase ? 0 : 1);
+    const box = fillPolygon(this.mask, this.w, this.h, this.vertices, erase ? 0 : this.value);
     this.vertices = [];
     this.history.record(before, this.mask, this.w, box);
     this.refresh(box);
@@ -280,7 +312,7 @@ export class MaskEditor {
   }
 
   paint(a, b) {
-    const box = paintSegment(this.mask, this.w, this.h, a, b, this.radius, this.tool === "eraser" ? 0 : 1);
+    const box = paintSegment(this.mask, this.w, this.h, a, b, this.radius, this.tool === "eraser" ? 0 : this.value);
     this.drag.box = unionBox(this.drag.box, box);
     this.refresh(box);
     this.draw();
@@ -360,7 +392,8 @@ export class MaskEditor {
     const { ctx } = this;
     ctx.beginPath();
     ctx.arc(x, y, Math.max(1, this.radius * this.scale), 0, 2 * Math.PI);
-    ctx.strokeStyle = this.tool === "eraser" ? "#ffffff" : "#ff5a3c";
+    const brushColor = this.classes.length ? this.classes[this.value - 1].color : "#ff5a3c";
+    ctx.strokeStyle = this.tool === "eraser" ? "#ffffff" : brushColor;
     ctx.setLineDash(this.tool === "eraser" ? [4, 3] : []);
     ctx.lineWidth = 1.5;
     ctx.stroke();

@@ -1,5 +1,5 @@
 // The mask editor's pixels: a mask is a Uint8Array of width x height, 1 = subject, 0 = background,
-// row-major. Coordinates are image pixels with pixel centers at integers (docs/architecture.md
+// row-major (a rig of several classes: each value a class id, 0 background). Coordinates are image pixels with pixel centers at integers (docs/architecture.md
 // "Geometry conventions"). Every operation is exact and its rule is written down, so a test can
 // compute the same pixels from the coordinates it drove (tests/web/test_mask_editor.py).
 
@@ -67,9 +67,10 @@ export function paintSegment(mask, w, h, a, b, r, value) {
   return box;
 }
 
+// The pixels that are not background (a 0/1 mask's sum; a class map's nonzero ids).
 export function countOn(mask) {
   let n = 0;
-  for (let i = 0; i < mask.length; i++) n += mask[i];
+  for (let i = 0; i < mask.length; i++) if (mask[i]) n++;
   return n;
 }
 

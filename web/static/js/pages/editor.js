@@ -2,17 +2,23 @@
 // starting from the view's current mask, a run's predicted mask of it, or nothing; saved through
 // POST /api/rigs/{rig}/masks as a new manifest version (runs launched before keep theirs).
 // #/rigs/:id/edit?run=N opens the rig's first view (the run page links there).
+// A rig of several classes edits the view's class map: a class picker (keys 1..K), each class in
+// the colour the API gives it (the rig page's legend), saved as a gray PNG of class ids.
 import { ApiError, get, request, token } from "../api.js";
 import { clear, errorBox, field, h } from "../dom.js";
 import { MaskEditor, RADIUS, TOOLS } from "../editor/editor.js";
 
-// What the help overlay lists, and what the key handler below does: one table for both.
-const SHORTCUTS = [
+// What the help overlay lists, and what the key handler below does: one table for both. A rig of
+// classes: the digits 1..K pick a class, so one image pixel per screen pixel is A there (on a rig
+// of one class, 1 or A).
+const shortcutsOf = (classes) => [
+  ...(classes.length ? [[classes.length > 1 ? `1–${classes.length}` : "1",
+    `pick the class the brush and the polygon paint: ${classes.map((c) => `${c.id} ${c.name}`).join(", ")}`]] : []),
   ["P", "polygon tool: click to add a vertex, drag a vertex to move it, right-click it to delete it"],
-  ["B", "brush: paint the subject"],
+  ["B", classes.length ? "brush: paint the picked class" : "brush: paint the subject"],
   ["E", "eraser: paint background"],
   ["[  ]", "brush and eraser radius down / up (with Shift: by 10)"],
-  ["Enter", "close the polygon: its pixels become subject (a click on its first vertex does the same)"],
+  ["Enter", `close the polygon: its pixels become ${classes.length ? "the picked class" : "subject"} (a click on its first vertex does the same)`],
   ["Shift+Enter", "close the polygon as background, cutting it out (Shift+click on the first vertex too)"],
   ["Delete, Backspace", "delete the polygon's vertex under the pointer (else its last)"],
   ["Esc", "cancel the polygon being drawn; close this help"],
@@ -21,7 +27,8 @@ const SHORTCUTS = [
   ["S, Ctrl+S", "save the mask (a new manifest version)"],
   ["wheel", "zoom at the pointer"],
   ["Space+drag, middle drag", "pan"],
-  ["0 or F, 1", "fit the image; one image pixel per screen pixel"],
+  ["0 or F", "fit the image"],
+  [classes.length ? "A" : "1 or A", "one image pixel per screen pixel"],
   ["+  −", "zoom in / out at the view's center"],
   ["M", "hide or show the mask"],
   ["?", "this help"],
@@ -42,7 +49,7 @@ async function fetchBitmap(url, what) {
 // A mask PNG as 0/1 of the image's size: nonzero in red, green or blue is subject. The server stores
 // every mask as a gray 0/255 PNG and predictions are the same; a canvas gives each pixel an alpha
 // of 255, which is not the mask's (read as "any channel", it would make every pixel subject).
-function maskOf(bitmap, w, h, what) {
+function pixelsOf(bitmap, w, h, what) {
   if (bitmap.width !== w || bitmap.height !== h) {
     throw new Error(`${what} is ${bitmap.width}x${bitmap.height}, the image is ${w}x${h}`);
   }
@@ -50,10 +57,34 @@ function maskOf(bitmap, w, h, what) {
   c.width = w; c.height = h;
   const ctx = c.getContext("2d", { willReadFrequently: true });
   ctx.drawImage(bitmap, 0, 0);
-  const px = new Uint32Array(ctx.getImageData(0, 0, w, h).data.buffer);
+  return new Uint32Array(ctx.getImageData(0, 0, w, h).data.buffer);
+}
+
+function maskOf(bitmap, w, h, what) {
+  const px = pixelsOf(bitmap, w, h, what);
   const mask = new Uint8Array(w * h);
   for (let i = 0; i < mask.length; i++) mask[i] = (px[i] & 0x00ffffff) !== 0 ? 1 : 0;  // bytes R G B A, little-endian
   return mask;
+}
+
+// A class rig's mask PNG as class ids of the image's size (a gray PNG: its value, read in red).
+// A value over K is no class: refused, naming it. With `binary` (a run's prediction), a 0/255
+// mask, which says subject but not which class, becomes `binary.as`; the answer says so.
+function classMapOf(bitmap, w, h, what, k, binary = null) {
+  const px = pixelsOf(bitmap, w, h, what);
+  const mask = new Uint8Array(w * h);
+  let over = -1;
+  for (let i = 0; i < mask.length; i++) {
+    mask[i] = px[i] & 0xff;
+    if (mask[i] > k && over < 0) over = i;
+  }
+  if (over < 0) return { mask, binary: false };
+  if (binary && mask.every((v) => v === 0 || v === 255)) {
+    for (let i = 0; i < mask.length; i++) if (mask[i]) mask[i] = binary.as;
+    return { mask, binary: true };
+  }
+  throw new Error(`${what}: value ${mask[over]} at (${over % w}, ${Math.floor(over / w)}) is not a class id `
+    + `(0 background, 1..${k})`);
 }
 
 async function framesOf(rigId) {
@@ -92,6 +123,8 @@ export async function editorPage(main, rigId, camera, frame, runId) {
     return null;
   }
   let current = masks.find((m) => m.camera === camera && m.frame === frame);
+  const classes = rig.classes || [];
+  const SHORTCUTS = shortcutsOf(classes);
   document.title = `${camera} frame ${frame} · ${rig.name} · crossview`;
 
   // --- controls ---------------------------------------------------------------------------------
@@ -108,6 +141,10 @@ export async function editorPage(main, rigId, camera, frame, runId) {
   const sourceSelect = h("select", {}, sources.map(([v, t]) => h("option", { value: v, selected: v === initial }, t)));
   const toolButtons = TOOLS.map((t) => h("button", { type: "button", class: "small tool", dataset: { tool: t },
     "aria-pressed": "false", title: `${t} (${t[0].toUpperCase()})` }, `${t[0].toUpperCase()}${t.slice(1)} (${t[0].toUpperCase()})`));
+  // A rig of classes: one button per class, its colour and name (the rig page's legend).
+  const classButtons = classes.map((c) => h("button", { type: "button", class: "small class-pick",
+    dataset: { classId: c.id }, "aria-pressed": "false", title: `paint ${c.name} (${c.id})` },
+  h("span", { class: "swatch", style: `background:${c.color}` }), ` ${c.id} ${c.name}`));
   const radius = h("input", { type: "number", min: RADIUS.min, max: RADIUS.max, step: 1, value: 8, size: 4 });
   const undo = h("button", { type: "button", class: "small", id: "editor-undo" }, "Undo");
   const redo = h("button", { type: "button", class: "small", id: "editor-redo" }, "Redo");
@@ -119,6 +156,7 @@ export async function editorPage(main, rigId, camera, frame, runId) {
   const status = h("p", { class: "editor-status", id: "editor-status", role: "status" });
   const version = h("span", { id: "editor-version" }, `manifest v${rig.manifest.version}`);
   const message = h("p", { id: "editor-message", "aria-live": "polite" });
+  const notice = h("p", { id: "editor-notice", class: "hint", "aria-live": "polite" });
   const canvas = h("canvas", { class: "editor-canvas", id: "editor-canvas", tabindex: "0",
     "aria-label": `mask of ${camera} frame ${frame} over its image; tools by keyboard: press ? for the shortcuts` });
   const help = h("dialog", { id: "editor-help", "aria-labelledby": "editor-help-title" },
@@ -136,17 +174,19 @@ export async function editorPage(main, rigId, camera, frame, runId) {
       field("editor-source", "Start from", sourceSelect)),
     h("div", { class: "editor-bar", role: "toolbar", "aria-label": "mask tools" },
       h("span", { class: "tools" }, toolButtons),
+      classes.length ? h("span", { class: "tools classes", role: "group", "aria-label": "class to paint" }, classButtons) : null,
       h("label", { class: "radius" }, "Radius (px) ", radius),
       undo, redo, fit, actual,
       h("span", {}, showMask, h("label", { for: "editor-show-mask" }, " mask")),
       helpButton, save),
-    canvas, status, message, help);
+    canvas, status, message, notice, help);
 
   // --- the editor -------------------------------------------------------------------------------
   let saving = false;
-  const editor = new MaskEditor(canvas, { onChange: (_, kind) => show(kind) });
+  const editor = new MaskEditor(canvas, { onChange: (_, kind) => show(kind), classes });
   function show(kind = "state") {
     for (const b of toolButtons) b.setAttribute("aria-pressed", String(b.dataset.tool === editor.tool));
+    for (const b of classButtons) b.setAttribute("aria-pressed", String(Number(b.dataset.classId) === editor.value));
     if (document.activeElement !== radius) radius.value = editor.radius;
     undo.disabled = !editor.vertices.length && !editor.history.done.length;
     redo.disabled = !editor.history.undone.length;
@@ -162,6 +202,10 @@ export async function editorPage(main, rigId, camera, frame, runId) {
       oy: editor.oy, width: editor.w, height: editor.h, vertices: JSON.stringify(editor.vertices),
       undo: editor.history.done.length, redo: editor.history.undone.length, dirty: String(editor.dirty) });
     if (kind === "state") canvas.dataset.pixels = editor.pixels;  // a pass over the mask: not on every pointer move
+    if (classes.length) {
+      canvas.dataset.classId = editor.value;
+      if (kind === "state") canvas.dataset.classPixels = JSON.stringify(editor.classPixels());
+    }
   }
 
   async function load(source) {
@@ -169,15 +213,25 @@ export async function editorPage(main, rigId, camera, frame, runId) {
     delete main.dataset.loaded;
     try {
       const photo = await fetchBitmap(image.url, "the image");
-      let mask = null;
+      let mask = null, said = "";
+      const read = (bitmap, what, binary) => {
+        if (!classes.length) return maskOf(bitmap, photo.width, photo.height, what);
+        const out = classMapOf(bitmap, photo.width, photo.height, what, classes.length, binary);
+        if (out.binary) {
+          const c = classes[binary.as - 1];
+          said = `${what} is binary (subject or background, no class): its subject starts as class ${c.id} (${c.name}).`;
+        }
+        return out.mask;
+      };
       if (source === "current") {
-        mask = maskOf(await fetchBitmap(current.url, "the current mask"), photo.width, photo.height, "the current mask");
+        mask = read(await fetchBitmap(current.url, "the current mask"), "the current mask", null);
       } else if (source.startsWith("run:")) {
         const run = source.slice(4);
         const what = `run #${run}'s prediction`;
-        mask = maskOf(await fetchBitmap(`/api/runs/${run}/predictions/${encodeURIComponent(camera)}/${frame}.png`, what),
-          photo.width, photo.height, what);
+        mask = read(await fetchBitmap(`/api/runs/${run}/predictions/${encodeURIComponent(camera)}/${frame}.png`, what),
+          what, { as: editor.value });
       }
+      notice.textContent = said;
       editor.load(photo, mask);
       if (source !== "current") editor.saved = -1;  // a prediction or an empty mask is not saved yet
       clear(message);
@@ -185,6 +239,7 @@ export async function editorPage(main, rigId, camera, frame, runId) {
       main.dataset.loaded = "true";
       show();
     } catch (err) {
+      notice.textContent = "";
       clear(message, errorBox(err.message));
       main.dataset.loaded = "true";
     }
@@ -248,6 +303,7 @@ export async function editorPage(main, rigId, camera, frame, runId) {
   }
 
   // --- wiring ---------------------------------------------------------------------------------
+  classButtons.forEach((b) => b.addEventListener("click", () => { editor.setClass(Number(b.dataset.classId)); canvas.focus(); }));
   toolButtons.forEach((b) => b.addEventListener("click", () => { editor.setTool(b.dataset.tool); canvas.focus(); }));
   radius.addEventListener("change", () => editor.setRadius(Number(radius.value) || editor.radius));
   undo.addEventListener("click", () => editor.undo());
@@ -285,8 +341,9 @@ export async function editorPage(main, rigId, camera, frame, runId) {
     else if (key === "Escape") editor.cancel();
     else if (key === "Delete" || key === "Backspace") done = editor.deleteVertex();
     else if (key === "s" || key === "S") doSave();
+    else if (classes.length && /^[1-9]$/.test(key)) done = editor.setClass(Number(key));
     else if (key === "0" || key === "f" || key === "F") editor.fit();
-    else if (key === "1") editor.actualSize();
+    else if (key === "1" || key === "a" || key === "A") editor.actualSize();
     else if (key === "+" || key === "=") editor.zoomAt(canvas.width / 2, canvas.height / 2, 1.25);
     else if (key === "-" || key === "_") editor.zoomAt(canvas.width / 2, canvas.height / 2, 0.8);
     else if (key === "m" || key === "M") editor.toggleMask();
