@@ -124,17 +124,18 @@ def drawn_rig(api, name: str, w: int, h: int, masks: bool = False, classes: list
     return created["id"]
 
 
-def run_with_prediction(api, rig: int, value: int = 255) -> dict:
+def run_with_prediction(api, rig: int, predicted: np.ndarray | None = None, name: str = "before-edit") -> dict:
     """A comparison's run, finished through the worker API as a worker would (claim, predictions
-    zip, result), its predicted mask of cam01 frame 0 the rectangle PREDICTED (of ``value``)."""
-    comparison = api.post("/api/comparisons", json={"rig": str(rig), "name": "before-edit", "base_spec": {
+    zip, result), its predicted mask of cam01 frame 0 the rectangle PREDICTED (or ``predicted``)."""
+    comparison = api.post("/api/comparisons", json={"rig": str(rig), "name": name, "base_spec": {
         "preset": "tiny", "iterations": 5}, "cells": [{"method": "no_aug", "labeled_cameras": ["cam00"]}]})
     assert comparison.status_code == 201, comparison.text[:500]
     worker = api.post("/api/worker/register", json={"name": "editor-test"}).json()["id"]
     claim = api.post("/api/worker/claim", json={"worker": worker}).json()
     lease = {"worker": worker, "attempt": claim["attempt"]}
-    predicted = np.zeros((H, W), np.uint8)
-    predicted[PREDICTED] = value
+    if predicted is None:
+        predicted = np.zeros((H, W), np.uint8)
+        predicted[PREDICTED] = 255
     buffer = io.BytesIO()
     with zipfile.ZipFile(buffer, "w") as archive:
         archive.writestr("masks/cam01/000000.png", cv2.imencode(".png", predicted)[1].tobytes())
@@ -382,6 +383,11 @@ def test_a_rig_of_two_classes_paints_class_ids_and_saves_a_class_map(service, pa
     rig = drawn_rig(api, "two-classes", W, H, masks=True, classes=["monkey-a", "monkey-b"])
     classes = api.get(f"/api/rigs/{rig}").json()["classes"]
     colours = {c["id"]: [int(c["color"][k:k + 2], 16) for k in (1, 3, 5)] for c in classes}
+    class_map = np.zeros((H, W), np.uint8)
+    class_map[PREDICTED] = 2
+    class_map[10:30, 10:40] = 1
+    by_class = run_with_prediction(api, rig, class_map, name="class-map")  # a prediction of class ids
+    bad = run_with_prediction(api, rig, np.where(class_map == 2, 7, class_map).astype(np.uint8), name="bad")
     run = run_with_prediction(api, rig)  # a 0/255 prediction: says subject, not which class
     before = api.get(f"/api/rigs/{rig}/manifest").json()
     page.goto(f"{service.url}/#/rigs/{rig}/edit/cam01/0?run={run['id']}")
@@ -392,6 +398,32 @@ def test_a_rig_of_two_classes_paints_class_ids_and_saves_a_class_map(service, pa
     notice = page.inner_text("#editor-notice")
     assert "binary" in notice and "class 1 (monkey-a)" in notice, notice
     assert not unlabelled_controls(page), unlabelled_controls(page)
+
+    # Other starts: a prediction of class ids as it is; one holding a value over K refused, naming
+    # it; the binary one again, now as the picked class 2, then 1.
+    def accept(dialog):  # "Start over from this mask?": a prediction is unsaved
+        dialog.accept()
+    page.on("dialog", accept)
+    page.keyboard.press("2")
+    page.select_option("#editor-source", f"run:{by_class['id']}")
+    wait_state(page, source=f"run:{by_class['id']}", classPixels=json.dumps({"1": 600, "2": 3500}, separators=(",", ":")))
+    assert page.inner_text("#editor-notice") == ""
+    page.select_option("#editor-source", f"run:{bad['id']}")
+    page.wait_for_selector("#editor-message .error, #editor-message [role=alert]")
+    said = page.inner_text("#editor-message")
+    assert f"run #{bad['id']}'s prediction: value 7 at (230, 150) is not a class id (0 background, 1..2)" in said, said
+    page.select_option("#editor-source", f"run:{run['id']}")
+    wait_state(page, source=f"run:{run['id']}", classPixels=json.dumps({"1": 0, "2": predicted}, separators=(",", ":")))
+    assert "class 2 (monkey-b)" in page.inner_text("#editor-notice")
+    page.focus("#editor-canvas")  # the select has the keyboard otherwise
+    page.keyboard.press("1")
+    wait_state(page, classId=1)
+    page.select_option("#editor-source", "empty")
+    wait_state(page, source="empty", classPixels=json.dumps({"1": 0, "2": 0}, separators=(",", ":")))
+    page.select_option("#editor-source", f"run:{run['id']}")
+    wait_state(page, source=f"run:{run['id']}", undo=0, classPixels=json.dumps({"1": predicted, "2": 0}, separators=(",", ":")))
+    page.remove_listener("dialog", accept)
+    page.focus("#editor-canvas")
 
     # The class picker: a button per class, its colour and name; keys 1..K pick.
     picks = page.locator("button.class-pick")
