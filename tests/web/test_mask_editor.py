@@ -159,7 +159,9 @@ def test_polygon_brush_eraser_undo_redo_save_from_a_prediction(service, page, tm
     # starting from the run's prediction of it.
     page.goto(f"{service.url}/#/runs/{run['id']}")
     page.click("#fix-from-prediction")
-    page.wait_for_url(f"**/#/rigs/{rig}/edit?run={run['id']}")
+    # The link's #/rigs/R/edit?run=N is replaced by the view it opens at once: wait for that (a
+    # wait for the short-lived first URL can miss it on a loaded machine).
+    page.wait_for_url(f"**/#/rigs/{rig}/edit/cam01/0?run={run['id']}")
     page.wait_for_function("() => document.getElementById('editor-canvas')?.dataset.source === 'run:%d'" % run["id"])
     assert page.inner_text("main h1") == "Mask of cam01, frame 0"
     assert page.url.endswith(f"#/rigs/{rig}/edit/cam01/0?run={run['id']}")  # the view named, for a reload
