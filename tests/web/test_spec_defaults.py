@@ -100,7 +100,9 @@ def test_the_launch_form_and_the_comparison_page_take_the_spec_defaults_from_the
     # What the form submits is what it shows: the base spec holds the other schema's defaults.
     with page.expect_request(lambda r: r.url.endswith("/api/comparisons") and r.method == "POST") as sent:
         page.click("form.launch button[type=submit]")
-    assert json.loads(sent.value.post_data)["base_spec"] == {n: other["properties"][n]["default"] for n in FORM_FIELDS}
+    # (and the model's choice, its default too; no init: "Start from" is "nothing" by default)
+    assert json.loads(sent.value.post_data)["base_spec"] == {
+        **{n: other["properties"][n]["default"] for n in FORM_FIELDS}, "model": other["properties"]["model"]["default"]}
 
     page.goto(f"{service.url}/#/comparisons/{comparison['id']}")
     page.wait_for_selector("main[data-loaded] #runs-table tbody tr")

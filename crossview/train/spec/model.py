@@ -27,6 +27,9 @@ DEVICE_PATTERN = re.compile(r"^(auto|cpu|cuda|cuda:\d+)$")
 # A bound where the number is parsed: more sources than any rig has cameras leaves nothing out
 # that a smaller number would not.
 MAX_SOURCES_LEFT_OUT = 1000
+# The model names a spec may give (crossview.model.available_models(); tests/crossview/train hold the
+# two equal), served in the schema (the model field's examples) for the launch form's choice.
+MODELS = ("deeplab", *TORCHVISION_MODELS)
 
 
 def _none_or_distinct(values: list | None, what: str, *, empty: str = "must not be empty") -> list | None:
@@ -60,7 +63,7 @@ class ExperimentSpec(BaseModel):
     foreground_weight: float = Field(5.0, gt=0, description="weight of foreground pixels in L_L (paper: 1, plain cross-entropy)")
 
     # --- model --------------------------------------------------------------------------------
-    model: str = Field("deeplab", min_length=1)
+    model: str = Field("deeplab", min_length=1, json_schema_extra={"examples": list(MODELS)})
     preset: Literal["tiny", "small", "paper"] = "small"
     input_size: int = Field(200, ge=32)
     # Where the weights start (docs/training.md "Starting from weights"); null = from scratch.
@@ -68,7 +71,9 @@ class ExperimentSpec(BaseModel):
                                                "or 'run:ID' (a run of the service)")
     backbone_weights: str | None = Field(None, description="a local torchvision weights file (a backbone's or a "
                                                            "deeplabv3 model's) for the deeplabv3_* models; never "
-                                                           "downloaded")
+                                                           "downloaded",
+                                   # the models it fits, served for the launch form (GET /api/spec/schema)
+                                   json_schema_extra={"x-models": list(TORCHVISION_MODELS)})
 
     # --- optimisation -------------------------------------------------------------------------
     iterations: int = Field(2000, gt=0)

@@ -123,6 +123,26 @@ def test_the_json_schema_carries_every_default_bound_and_choice_of_the_model():
     assert ExperimentSpec(**{**served, "rig": "rigs/dome", "labeled_count": 2}) == make()
 
 
+def test_the_json_schema_names_the_models_and_those_backbone_weights_fit():
+    from crossview.model import available_models
+    from crossview.train.spec import TORCHVISION_MODELS
+
+    properties = spec_json_schema()["properties"]
+    # The launch form's model choice: the registry's models, the default first.
+    assert sorted(properties["model"]["examples"]) == available_models()
+    assert properties["model"]["examples"][0] == properties["model"]["default"] == "deeplab"
+    # Where the form offers backbone_weights: the models the spec lets it go with.
+    assert properties["backbone_weights"]["x-models"] == list(TORCHVISION_MODELS)
+    for model in properties["model"]["examples"]:
+        fits = model in properties["backbone_weights"]["x-models"]
+        try:
+            ExperimentSpec(rig="r", labeled_count=2, model=model, backbone_weights="w.pth")
+        except SpecError:
+            assert not fits, model
+        else:
+            assert fits, model
+
+
 # --- resolve_device ------------------------------------------------------------------------
 
 

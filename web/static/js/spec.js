@@ -33,3 +33,16 @@ export function specInput(schema, name) {
   const max = p.maximum ?? (integer && p.exclusiveMaximum !== undefined ? p.exclusiveMaximum - 1 : null);
   return h("input", { type: "number", name, value: String(p.default), step: integer ? "1" : "any", min, max });
 }
+
+// The models a spec may name (the model field's examples, crossview's model registry; the default
+// first) and those a backbone_weights file fits (that field's x-models, the torchvision layouts).
+export function specModels(schema) {
+  const model = property(schema, "model");
+  return { names: model.examples || [model.default], byDefault: model.default,
+    torchvision: property(schema, "backbone_weights")["x-models"] || [] };
+}
+
+// The spec's "run:ID": init naming a run of the service (crossview/train/spec/init.py RUN_PREFIX).
+export function initFromRun(runId) {
+  return `run:${runId}`;
+}
