@@ -92,6 +92,9 @@ def test_a_bad_path_or_combination_shows_the_servers_error_at_the_field_and_crea
     rig = loaded_rig(service.api, write_synth_rig(tmp_path / "rig"), name="init-refused")
     open_form(page, service, rig)
     before = run_count(service.api)
+    # This rig has no finished run: nothing to pick, and the form says so.
+    assert page.is_disabled("#init-from-run") and page.is_disabled("#init-run")
+    assert "no finished run yet" in page.inner_text("#init")
 
     # A checkpoint path the spec refuses ('run:' names a run by its number): the server's words at "Start from".
     page.check("#init-from-file")
