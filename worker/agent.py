@@ -37,6 +37,7 @@ class WorkerOptions:
     exit_when_idle: float | None = None  # exit after the queue stayed empty this long
     give_up_after: float = 3600.0        # seconds the server may stay unreachable
     warm_up: bool = True                 # a tiny run of its own before the first claim (worker/warmup.py)
+    weights_dirs: tuple[Path, ...] = ()  # resolved folders a spec's init / backbone_weights may name (none: no file)
 
 
 class Worker:
@@ -131,7 +132,7 @@ class Worker:
                 continue
             job = RunJob(self.client, self.cache, self.options.cache_dir / "work", self.id, claim, self.shutdown,
                          upload_seconds=self.options.upload_seconds, metric_seconds=self.options.metric_seconds,
-                         live=self.live, device=self.options.device)
+                         live=self.live, device=self.options.device, weights_dirs=self.options.weights_dirs)
             outcome = job.run()
             self.outcomes.append((claim.run, outcome))
             log.info("worker %s: run %s %s", self.id, claim.run, outcome)

@@ -79,6 +79,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--device", default=os.environ.get("CROSSVIEW_WORKER_DEVICE", "auto"),
                         help="auto, cpu, cuda or cuda:N: where runs whose spec says device auto train (default "
                              "CROSSVIEW_WORKER_DEVICE or auto: the first GPU this process sees, else the CPU)")
+    parser.add_argument("--weights-dir", dest="weights_dirs", action="append", metavar="DIR",
+                        default=None,
+                        help="a folder whose files a run's spec may name as init or backbone_weights (repeatable; "
+                             "default CROSSVIEW_WORKER_WEIGHTS_DIRS, folders separated by ':'; none: a run whose "
+                             "spec names a file fails, init run:ID still works)")
     parser.add_argument("--poll-seconds", type=float, default=0.5,
                         help="an idle worker asks for a run this often (a queued run starts within it)")
     parser.add_argument("--upload-seconds", type=float, default=3.0,
@@ -95,6 +100,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--parent-pid", type=int, default=None,
                         help="stop (as on SIGTERM) once this process is gone (crossview serve --workers)")
     parser.add_argument("--log-level", default="INFO")
+
+
+def weights_dirs(args: argparse.Namespace) -> list[str]:
+    """--weights-dir's folders, or CROSSVIEW_WORKER_WEIGHTS_DIRS's when no flag gave one."""
+    if args.weights_dirs is not None:
+        return list(args.weights_dirs)
+    from crossview.worker.spec_files import ENV_VAR
+
+    return [part for part in os.environ.get(ENV_VAR, "").split(os.pathsep) if part]
 
 
 def default_worker_name() -> str:
@@ -114,10 +128,12 @@ def run(args: argparse.Namespace) -> int:
 
     from crossview.worker.agent import Worker, WorkerOptions
     from crossview.worker.device import DeviceError, resolve
+    from crossview.worker.spec_files import resolve_folders
 
     try:
         device = resolve(args.device)
-    except DeviceError as exc:
+        folders = resolve_folders(weights_dirs(args))
+    except (DeviceError, ValueError) as exc:
         print(f"crossview worker: error: {exc}", file=sys.stderr)
         return 2
 
@@ -127,7 +143,8 @@ def run(args: argparse.Namespace) -> int:
                             name=args.name or default_worker_name(),
                             cache_dir=Path(args.cache_dir) if args.cache_dir else default_cache_dir(),
                             device=device, poll_seconds=args.poll_seconds, upload_seconds=args.upload_seconds,
-                            max_runs=args.max_runs, exit_when_idle=args.exit_when_idle, warm_up=args.warm_up)
+                            max_runs=args.max_runs, exit_when_idle=args.exit_when_idle, warm_up=args.warm_up,
+                            weights_dirs=folders)
     if args.token_file and not args.token:
         options.token = read_token_file(Path(args.token_file))
     worker = Worker(options)

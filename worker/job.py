@@ -28,6 +28,7 @@ from crossview.worker.client import ApiError, LeaseLost, ServerClient, ServerUnr
 from crossview.worker.heartbeat import Heartbeat, StopFlags
 from crossview.worker.live import LiveProxy
 from crossview.worker.session import RunSession
+from crossview.worker.spec_files import checked_spec
 from crossview.worker.training import RunCallbacks, Timings, rank_suggestions, run_summary
 from crossview.worker.uploads import RecordingUpload, Uploads, upload_checkpoint, upload_predictions
 
@@ -37,8 +38,9 @@ log = logging.getLogger("crossview.worker")
 class RunJob:
     def __init__(self, client: ServerClient, cache: BlobCache, work_dir: Path, worker_id: int, claim: Claim,
                  shutdown: threading.Event, *, upload_seconds: float = 3.0, metric_seconds: float = 2.0,
-                 live: LiveProxy | None = None, device: str = "auto"):
+                 live: LiveProxy | None = None, device: str = "auto", weights_dirs: tuple[Path, ...] = ()):
         self.client = client
+        self.weights_dirs = weights_dirs  # resolved (worker/spec_files.py): where a spec's files may be read
         self.device = device  # the worker's (worker/device.py): where a spec's device auto trains
         self.cache = cache
         self.worker_id = worker_id
@@ -96,6 +98,8 @@ class RunJob:
         rig_dir = self.cache.materialize(self.client, manifest, self.cache.root / "rigs" / manifest["hash"])
         spec = spec_from_dict({**self.claim.spec, "rig": str(rig_dir), "method": self.claim.method,
                                "labeled_cameras": list(self.claim.labeled_cameras), "labeled_count": None})
+        # Before anything reads them: the spec's file paths inside the operator's folders, resolved.
+        spec = checked_spec(spec, self.weights_dirs)
         if spec.device == "auto":  # follows the worker's device (--device, pinned by serve --gpus)
             spec = spec.model_copy(update={"device": self.device})
         resume = None
