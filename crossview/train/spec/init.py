@@ -10,6 +10,10 @@ training's hook, crossview/train/warm_start.py, with ``torch.load(weights_only=T
 - ``backbone_weights``: a torchvision weights file on the machine that trains (a backbone's,
   ``resnet50-0676ba61.pth``, or a segmentation model's, ``deeplabv3_resnet50_coco-cd0a2569.pth``)
   for the torchvision-layout models (``TORCHVISION_MODELS``). Never downloaded.
+
+A worker reads either file only inside the folders its operator allowed (``crossview worker
+--weights-dir``; none by default), checked in worker/spec_files.py before any read;
+``crossview train`` reads the user's own paths as given (docs/security/worker-files.md).
 """
 from __future__ import annotations
 
