@@ -29,6 +29,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from regime_collect import cells  # noqa: E402
 
 MUST_PASS_I = "handheld32"
+# The sweep's families (docs/regimes.md): the rule decides only when every one was measured.
+RULE_FAMILIES = ("dome48", "ring48", "dome16", "handheld32", "dino")
 
 
 def paired(a: dict, b: dict, family: str, method_a: str, method_b: str) -> list[float]:
@@ -59,8 +61,11 @@ def decide(p0: dict, p1: dict) -> dict:
     ii_everywhere = all(rows[f]["ii"]["pass"] for f in families)
     handheld = rows.get(MUST_PASS_I, {}).get("i_P1", {}).get("pass", False)
     wins = bool(families) and ii_everywhere and handheld and passes_i["P1"] >= passes_i["P0"]
+    missing = [f for f in RULE_FAMILIES if f not in rows]
+    default = ("undecided: the rule needs every family of the sweep; missing " + ", ".join(missing) if missing
+               else "P1 (prior_robust: half)" if wins else "P0 (transfer)")
     return {"families": rows, "passes_i": passes_i, "ii_on_every_family": ii_everywhere,
-            f"i_P1_on_{MUST_PASS_I}": handheld, "default": "P1 (prior_robust: half)" if wins else "P0 (transfer)"}
+            f"i_P1_on_{MUST_PASS_I}": handheld, "missing_families": missing, "default": default}
 
 
 def cell_text(c: dict) -> str:

@@ -20,7 +20,8 @@ def sweep(family_values: dict) -> tuple[dict, dict]:
     return p0, p1
 
 
-def test_p1_wins_when_it_fixes_handheld_and_keeps_cross():
+def test_p1_wins_when_it_fixes_handheld_and_keeps_cross(monkeypatch):
+    monkeypatch.setattr(prior_rule, "RULE_FAMILIES", ("handheld32", "dome48"))
     p0, p1 = sweep({"handheld32": [(0.55, 0.40, 0.57, 0.56, 0.58), (0.56, 0.38, 0.57, 0.57, 0.575),
                                    (0.50, 0.45, 0.55, 0.51, 0.56)],
                     "dome48": [(0.77, 0.80, 0.82, 0.80, 0.82), (0.78, 0.81, 0.83, 0.81, 0.83),
@@ -30,7 +31,8 @@ def test_p1_wins_when_it_fixes_handheld_and_keeps_cross():
     assert verdict["default"].startswith("P1")
 
 
-def test_p0_stays_when_cross_drops_on_one_family_beyond_its_spread():
+def test_p0_stays_when_cross_drops_on_one_family_beyond_its_spread(monkeypatch):
+    monkeypatch.setattr(prior_rule, "RULE_FAMILIES", ("handheld32", "dome48"))
     p0, p1 = sweep({"handheld32": [(0.55, 0.40, 0.57, 0.56, 0.58), (0.56, 0.38, 0.57, 0.57, 0.575),
                                    (0.50, 0.45, 0.55, 0.51, 0.56)],
                     "dome48": [(0.77, 0.80, 0.82, 0.80, 0.78), (0.78, 0.81, 0.83, 0.81, 0.80),
@@ -41,8 +43,18 @@ def test_p0_stays_when_cross_drops_on_one_family_beyond_its_spread():
     assert "FAIL" in "\n".join(prior_rule.report(verdict))
 
 
-def test_a_family_with_one_unit_has_no_spread_and_fails():
+def test_a_family_with_one_unit_has_no_spread_and_fails(monkeypatch):
+    monkeypatch.setattr(prior_rule, "RULE_FAMILIES", ("handheld32",))
     p0, p1 = sweep({"handheld32": [(0.55, 0.40, 0.57, 0.56, 0.58)]})
     verdict = prior_rule.decide(p0, p1)
     assert verdict["families"]["handheld32"]["i_P1"] == {"units": 1, "mean": 0.56 - 0.55, "sd": None, "pass": False}
     assert verdict["default"].startswith("P0")
+
+
+def test_no_default_until_every_family_of_the_sweep_is_measured():
+    p0, p1 = sweep({"handheld32": [(0.55, 0.40, 0.57, 0.56, 0.58), (0.56, 0.38, 0.57, 0.57, 0.575),
+                                   (0.50, 0.45, 0.55, 0.51, 0.56)]})
+    verdict = prior_rule.decide(p0, p1)
+    assert verdict["families"]["handheld32"]["i_P1"]["pass"]
+    assert verdict["missing_families"] == ["dome48", "ring48", "dome16", "dino"]
+    assert verdict["default"].startswith("undecided")
