@@ -68,6 +68,12 @@ def decide(p0: dict, p1: dict) -> dict:
             f"i_P1_on_{MUST_PASS_I}": handheld, "missing_families": missing, "default": default}
 
 
+def json_cells(path: Path, setting: str) -> dict:
+    """The cells of one setting in a results JSON written from regime_collect's cells."""
+    rows = json.loads(path.read_text())["cells"][setting]
+    return {(r["family"], int(r["seed"]), int(r["labeled"]), r["method"]): r for r in rows}
+
+
 def cell_text(c: dict) -> str:
     if c["sd"] is None:
         return f"{c['units']} unit(s): no spread"
@@ -90,9 +96,19 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("p0", type=Path, help="regime.py --out of P0")
     parser.add_argument("p1", type=Path, help="regime.py --out of P1")
+    parser.add_argument("--cells", type=Path, action="append", default=[],
+                        help="cells measured before, kept rather than trained again (training is deterministic): "
+                             "a JSON with 'cells' of 'prior-p0' and 'prior-p1', as "
+                             "benchmarks/results/prior_sweep_handheld32.json; a folder's own cell wins")
     parser.add_argument("--out", type=Path)
     args = parser.parse_args(argv)
-    verdict = decide(cells(args.p0), cells(args.p1))
+    p0, p1 = {}, {}
+    for path in args.cells:
+        p0.update(json_cells(path, "prior-p0"))
+        p1.update(json_cells(path, "prior-p1"))
+    p0.update(cells(args.p0) if args.p0.exists() else {})
+    p1.update(cells(args.p1) if args.p1.exists() else {})
+    verdict = decide(p0, p1)
     print("\n".join(report(verdict)))
     if args.out:
         args.out.write_text(json.dumps({"p0": str(args.p0), "p1": str(args.p1), **verdict}, indent=1))

@@ -58,3 +58,23 @@ def test_no_default_until_every_family_of_the_sweep_is_measured():
     assert verdict["families"]["handheld32"]["i_P1"]["pass"]
     assert verdict["missing_families"] == ["dome48", "ring48", "dome16", "dino"]
     assert verdict["default"].startswith("undecided")
+
+
+def test_cells_kept_in_a_json_join_a_folders(tmp_path, capsys):
+    import json
+
+    kept = tmp_path / "kept.json"
+    kept.write_text(json.dumps({"cells": {
+        "prior-p0": [{"family": "handheld32", "seed": s, "labeled": 5, "method": m, "iou": v}
+                     for s, (n, p, c) in enumerate([(0.55, 0.40, 0.57), (0.56, 0.38, 0.57), (0.50, 0.45, 0.55)])
+                     for m, v in (("no_aug", n), ("prior", p), ("cross", c))],
+        "prior-p1": [{"family": "handheld32", "seed": s, "labeled": 5, "method": m, "iou": v}
+                     for s, (p, c) in enumerate([(0.56, 0.58), (0.57, 0.575), (0.51, 0.56)])
+                     for m, v in (("prior", p), ("cross", c))]}}))
+    out = tmp_path / "verdict.json"
+    assert prior_rule.main([str(tmp_path / "no-p0"), str(tmp_path / "no-p1"), "--cells", str(kept),
+                            "--out", str(out)]) == 0
+    verdict = json.loads(out.read_text())
+    assert verdict["families"]["handheld32"]["i_P1"]["units"] == 3 and verdict["families"]["handheld32"]["i_P1"]["pass"]
+    assert verdict["default"].startswith("undecided")  # four families of the sweep are not in
+    assert "handheld32" in capsys.readouterr().out
