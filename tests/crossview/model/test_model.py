@@ -88,8 +88,13 @@ def test_registry_rejects_unknown_names_listing_available():
         build_model("deeplab", "tiny", output_stride=32)
 
 
-def test_register_model_adds_a_buildable_name():
+def test_register_model_adds_a_buildable_name(monkeypatch):
+    from crossview.model import registry
+
     name = "test-constant-model"
+    # The registry is process-wide: a copy keeps this name out of later tests in the same worker
+    # (the launch form's model list would otherwise offer it).
+    monkeypatch.setattr(registry, "_FACTORIES", dict(registry._FACTORIES))
 
     @register_model(name)
     def factory(preset, **kwargs):
