@@ -65,10 +65,14 @@ class Service:
         wait_until_healthy(self.url, serve, 90, logs=lambda: "\n" + processes.logs(), interval=0.2)
         self.api = httpx.Client(base_url=self.url, timeout=60)
 
-    def start_worker(self, name: str = "worker") -> subprocess.Popen:
+    def start_worker(self, name: str = "worker", warm_up: bool = True) -> subprocess.Popen:
+        """A ``crossview worker`` on this server; ``warm_up=False`` skips its tiny run of its own
+        before the first claim (worker/warmup.py, 10-50 s on a loaded machine): the first run then
+        pays the imports itself, which only a lease far shorter than serve's 60 s could mind."""
         return self.processes.start(name, crossview("worker", "--server", self.url, "--threads", "1",
                                                     "--cache-dir", str(self.root / f"{name}-cache"),
-                                                    "--poll-seconds", "0.2", "--upload-seconds", "1"))
+                                                    "--poll-seconds", "0.2", "--upload-seconds", "1",
+                                                    *(() if warm_up else ("--no-warm-up",))))
 
 
 @pytest.fixture(scope="module")

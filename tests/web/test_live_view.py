@@ -34,7 +34,9 @@ def test_a_running_run_links_its_live_stream_and_the_viewer_receives_it(service,
     [run] = [r["id"] for r in service.api.get("/api/runs", params={"comparison": response.json()["id"]}).json()["runs"]]
     # Not running yet: no live link (the proxy only gets what a running worker tees).
     assert service.api.get(f"/api/runs/{run}").json()["live_url"] is None
-    service.start_worker()
+    # No warm-up: the run's first iterations pay the imports instead, under serve's 60 s lease; the
+    # worker's tiny run of its own was 50 s of this test's 150 s on a loaded machine (2026-12-21).
+    service.start_worker(warm_up=False)
     deadline = time.monotonic() + 180
     while (record := service.api.get(f"/api/runs/{run}").json())["state"] != "running":
         assert record["state"] == "queued" and time.monotonic() < deadline, (record["state"], service.processes.logs())
@@ -55,14 +57,18 @@ def test_a_running_run_links_its_live_stream_and_the_viewer_receives_it(service,
     # page's origin is loopback, which rerun allows anyway; tests/worker/test_live.py checks that
     # the proxy allows a lab network's origin too.)
     want = f"Recording:crossview:{run}"
+    # Polled every 500 ms, not every animation frame: each poll serializes the viewer's state
+    # (and below, its whole recording) inside the page the viewer is drawing in.
     page.wait_for_function("(want) => new TextDecoder().decode(window._handle.viewer_state()).includes(want)",
-                           arg=want, timeout=120_000)
+                           arg=want, timeout=120_000, polling=500)
     state = protobuf_strings(page.evaluate("Array.from(window._handle.viewer_state())"))
     assert want in state, sorted(state)
     # Iterations keep arriving while it runs: the viewer's store grows between two reads.
-    held = lambda: len(page.evaluate("Array.from(window._handle.save_recording())"))  # noqa: E731
-    first = held()
-    page.wait_for_function("(n) => window._handle.save_recording().length > n", arg=first, timeout=60_000)
+    # The length is read in the page: the recording's bytes never cross to Python as a JSON array.
+    first = page.evaluate("() => window._handle.save_recording().length")
+    assert first > 0
+    page.wait_for_function("(n) => window._handle.save_recording().length > n", arg=first, timeout=60_000,
+                           polling=500)
     assert service.api.get(f"/api/runs/{run}").json()["state"] == "running"
     assert not [line for line in page.console_lines if "Rerun has crashed" in line]
     assert service.api.post(f"/api/runs/{run}/cancel").status_code == 200
