@@ -20,7 +20,7 @@ import httpx
 import pytest
 from pydantic import ValidationError
 
-from tests.server.conftest import serve_process, serving
+from tests.server.conftest import serve_process, serving, sqlite_only
 from tests.server.rigdata import create_rig, loaded_rig
 from tests.worker.service import WorkerProcesses, queue_runs, wait_for
 
@@ -135,6 +135,9 @@ def test_max_attempts_is_bounded(value):
         Settings(max_attempts=value)
 
 
+@sqlite_only("the real processes' side: a SIGKILLed worker's lease lapses and the run fails after max_attempts; "
+             "the counting and the failing are the store's sweeper, held on Postgres by "
+             "test_a_run_whose_lease_lapses_on_every_attempt_fails_at_max_attempts above")
 def test_a_worker_sigkilled_on_every_attempt_fails_the_run_at_max_attempts(settings, services, synth_folder,
                                                                           tmp_path):
     env = {"CROSSVIEW_MAX_ATTEMPTS": "2", "CROSSVIEW_LEASE_SECONDS": "2", "CROSSVIEW_LEASE_SWEEP_SECONDS": "0.2"}

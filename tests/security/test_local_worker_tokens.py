@@ -11,7 +11,7 @@ import subprocess
 
 import pytest
 
-from tests.server.conftest import serve_process
+from tests.server.conftest import serve_process, sqlite_only
 from tests.support.servers import serve_log
 from tests.worker.service import wait_for
 
@@ -37,6 +37,9 @@ def in_a_pid_namespace(on_exit: str) -> tuple[str, ...]:
 
 
 @pytest.mark.skipif(not pid_namespaces_work(), reason="needs unshare --pid (root or user namespaces)")
+@sqlite_only("the rule is the server process's: a token named by this host and this pid, left by an unclean stop, "
+             "is not taken for a live server's; the revocation at start (a store delete beside a second server on "
+             "the same database) is held on Postgres by the test below")
 def test_a_restart_with_the_same_pid_after_an_unclean_stop_starts_and_revokes_the_stale_token(settings, services):
     from crossview.server.store.models import Worker
 

@@ -81,6 +81,18 @@ def database_url(request, tmp_path):
         yield url
 
 
+def sqlite_only(why: str):
+    """A test of ``database_url`` (or of a fixture on it: ``settings``, ``services``, ``api``) on
+    SQLite alone, where the rule it holds lives in a process, not in the store: what a worker does
+    on SIGTERM or SIGKILL, how it retries a restarted server. ``why`` says which rule that is and
+    which test holds the store's side of it on Postgres. Every store rule (claims, leases,
+    releases, attempts, transactions, the collector, concurrent servers) keeps its Postgres test:
+    docs/benchmarks.md "Test suite time". The mark overrides the fixture's ``BACKENDS`` (pytest's
+    direct parametrization of a fixture), so the test's id stays ``[sqlite]``."""
+    assert why.strip(), "say why one backend suffices"
+    return pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
+
+
 def copy_sqlite(source: Path, target: Path) -> None:
     """``source`` copied to ``target`` through SQLite's backup API (a consistent copy whatever its WAL holds)."""
     with closing(sqlite3.connect(source)) as src, closing(sqlite3.connect(target)) as dst:

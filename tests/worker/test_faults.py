@@ -10,7 +10,7 @@ import time
 import httpx
 import pytest
 
-from tests.server.conftest import serving
+from tests.server.conftest import serving, sqlite_only
 from tests.server.rigdata import loaded_rig
 from tests.support.servers import free_port, serve_process
 from tests.worker.service import (assert_series_complete, metric_series, queue_runs, read_recording, store_of,
@@ -49,6 +49,10 @@ def assert_equals_reference(services, run: int, reference: int) -> None:
     assert assert_series_complete(services, run, 30) == assert_series_complete(services, reference, 30)
 
 
+@sqlite_only("the rule is the worker's: a run resumed from its last checkpoint by another worker ends with "
+             "the uninterrupted run's metrics; the lapse and requeue it relies on are the store's, held on "
+             "Postgres by test_worker_whose_lease_was_taken_over_gives_the_run_up here and by "
+             "tests/server/test_worker_api.py and test_runs_store.py")
 def test_sigkilled_worker_run_resumes_elsewhere_with_equal_metrics(wapi, synth_folder, workers):
     # Two identical runs: the first is killed mid-way and resumed, the second runs uninterrupted.
     killed, reference, first = train_until_checkpoint(wapi, synth_folder, workers, "cross", 8)
@@ -113,6 +117,9 @@ def test_worker_whose_lease_was_taken_over_gives_the_run_up(wapi, synth_folder, 
     assert other.poll() is None or other.returncode == 0
 
 
+@sqlite_only("the rule is the worker's: on SIGTERM it checkpoints the iteration it stopped after and releases; "
+             "a release requeuing at once is the store's, held on Postgres by tests/server/test_worker_api.py "
+             "(test_release_requeues_at_once) and tests/security/test_attempts.py (a release is no lost attempt)")
 def test_sigterm_checkpoints_the_current_iteration_and_releases(wapi, synth_folder, workers):
     run, reference, first = train_until_checkpoint(wapi, synth_folder, workers, "no_aug", 4)
     first.send_signal(signal.SIGTERM)
@@ -134,6 +141,8 @@ def serve_on(settings, port: int, env: dict):
     return serve_process(settings.data_dir, settings.resolved_database_url, "--workers", "0", env=env, port=port)
 
 
+@sqlite_only("the rule is the worker's: it retries an unreachable server and finishes the run on the same "
+             "claim once the server is back; the claim is a committed row either backend keeps")
 def test_server_restart_mid_run_worker_retries_and_the_run_finishes(settings, synth_folder, workers):
     from crossview.server.services.container import Services
 
