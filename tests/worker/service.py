@@ -65,7 +65,13 @@ class WorkerProcesses:
         self.procs: list[tuple[subprocess.Popen, Path]] = []
 
     def start(self, url: str, *args: str, cache: str = "cache", token: str | None = None,
-              threads: int = 1) -> subprocess.Popen:
+              threads: int = 1, warm_up: bool = True) -> subprocess.Popen:
+        """``warm_up=False`` (``--no-warm-up``) skips the worker's tiny run of its own before its
+        first claim (worker/warmup.py: 10-50 s on a loaded machine, each worker). Only for a server
+        whose lease no first run's imports can outlast (60 s): the warm-up is what keeps the fault
+        tests' 2-3 s leases from lapsing."""
+        if not warm_up:
+            args = (*args, "--no-warm-up")
         log = self.root / f"worker-{len(self.procs)}.log"
         env = {**os.environ, "CROSSVIEW_TEST_SEED": os.environ.get("CROSSVIEW_TEST_SEED", "")}
         command = [sys.executable, "-m", "crossview.cli", "worker", "--server", url, "--threads", str(threads),

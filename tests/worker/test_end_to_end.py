@@ -43,8 +43,8 @@ def test_comparison_grid_trains_on_two_workers(wapi, synth_folder, workers, tmp_
     comparison = reply.json()
     runs = [r["id"] for r in comparison["runs"]]
     assert len(runs) == 6
-    for _ in range(2):
-        workers.start(wapi.server.url, "--exit-when-idle", "3")
+    for _ in range(2):  # no warm-up: the lease is 60 s (wapi), and what is asserted is claims and files
+        workers.start(wapi.server.url, "--exit-when-idle", "3", warm_up=False)
     states = wait_until_final(wapi.services, runs)
     assert states == {r: "succeeded" for r in runs}, workers.logs()
     log = store_of(wapi.services).claim_log()
@@ -78,8 +78,8 @@ def test_four_workers_forty_runs_each_executes_once(wapi, synth_folder, workers)
     rig = loaded_rig(wapi, synth_folder)
     spec = {"iterations": 2, "eval_interval": 2, "log_interval": 2, "checkpoint_interval": 2, "record_views": 1}
     runs = queue_runs(wapi.services, rig, [("no_aug", ["cam00", "cam01"])] * 40, spec=spec)
-    for _ in range(4):
-        workers.start(wapi.server.url, "--exit-when-idle", "3")
+    for _ in range(4):  # no warm-up: four of them on two cores took most of the test; the lease is 60 s
+        workers.start(wapi.server.url, "--exit-when-idle", "3", warm_up=False)
     states = wait_until_final(wapi.services, runs, timeout=400)
     assert states == {r: "succeeded" for r in runs}, workers.logs()
     log = store_of(wapi.services).claim_log()
