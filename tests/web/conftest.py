@@ -5,6 +5,7 @@ Screenshots of every page go to ``runs/test-artifacts/web/`` (git-ignored), to b
 """
 from __future__ import annotations
 
+import base64
 import os
 import subprocess
 import sys
@@ -197,6 +198,16 @@ class _InputChooser:
 
     def set_files(self, files) -> None:
         self.page.set_input_files(self.selector, files)
+
+
+def page_bytes(page, expression: str) -> bytes:
+    """The bytes of the Uint8Array that the JavaScript ``expression`` gives, sent from the page as
+    base64: ``Array.from`` sent them as a JSON array of numbers, about four characters a byte and
+    one JSON value each (5.6 s for a run's recording, test_flows on a loaded machine)."""
+    encoded = page.evaluate(f"""() => {{ const a = {expression}; let s = '';
+      for (let i = 0; i < a.length; i += 0x8000) s += String.fromCharCode.apply(null, a.subarray(i, i + 0x8000));
+      return btoa(s); }}""")
+    return base64.b64decode(encoded)
 
 
 def protobuf_strings(data: bytes) -> set[str]:

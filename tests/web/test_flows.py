@@ -13,7 +13,8 @@ from urllib.parse import parse_qs, urlparse
 
 import pytest
 
-from tests.web.conftest import Service, crossview, open_chooser_by_key, protobuf_strings, shot, unlabelled_controls
+from tests.web.conftest import (Service, crossview, open_chooser_by_key, page_bytes, protobuf_strings, shot,
+                                unlabelled_controls)
 
 pytestmark = pytest.mark.slow
 
@@ -221,14 +222,14 @@ def test_rig_upload_check_launch_runs_results_viewer(service, page, rig_folder, 
     views = ["rig and ROI", "losses", "metrics"] + [f"{c} {k}" for c in cameras for k in ("image", "prediction")]
     page.wait_for_function("""(names) => { const text = new TextDecoder().decode(window._handle.viewer_state());
       return names.every((n) => text.includes(n)); }""", arg=views, timeout=60_000)
-    state = protobuf_strings(page.evaluate("Array.from(window._handle.viewer_state())"))
+    state = protobuf_strings(page_bytes(page, "window._handle.viewer_state()"))
     assert f"Recording:{application_id}:{recording_id}" in state, sorted(state)
     assert set(views) <= state, sorted(state)
     assert {"2D", "3D", "TimeSeries"} <= state
     # The viewer's own store holds every entity of the served recording (WebHandle.save_recording(),
     # the active recording as the viewer has it, read back with rerun's reader).
     held = tmp_path / "viewer.rrd"
-    held.write_bytes(bytes(page.evaluate("Array.from(window._handle.save_recording())")))
+    held.write_bytes(page_bytes(page, "window._handle.save_recording()"))
     assert entity_paths(RrdReader(str(held))) == entity_paths(served)
     # On a panic the viewer's page removes its canvas and logs "Rerun has crashed".
     assert page.locator("canvas#the_canvas_id").count() == 1

@@ -10,7 +10,7 @@ from urllib.parse import parse_qs, urlparse
 import pytest
 
 from tests.support.servers import free_port
-from tests.web.conftest import Service, protobuf_strings, shot
+from tests.web.conftest import Service, page_bytes, protobuf_strings, shot
 from tests.web.test_scale import synth_and_upload
 
 
@@ -61,7 +61,7 @@ def test_a_running_run_links_its_live_stream_and_the_viewer_receives_it(service,
     # (and below, its whole recording) inside the page the viewer is drawing in.
     page.wait_for_function("(want) => new TextDecoder().decode(window._handle.viewer_state()).includes(want)",
                            arg=want, timeout=120_000, polling=500)
-    state = protobuf_strings(page.evaluate("Array.from(window._handle.viewer_state())"))
+    state = protobuf_strings(page_bytes(page, "window._handle.viewer_state()"))
     assert want in state, sorted(state)
     # Iterations keep arriving while it runs: the viewer's store grows between two reads.
     # The length is read in the page: the recording's bytes never cross to Python as a JSON array.
