@@ -7,9 +7,9 @@ counts as a lost attempt; the sweeper requeues the run until ``CROSSVIEW_MAX_ATT
 ``lost_attempts`` and ``max_attempts``; a user's retry starts the count again. A release (a
 worker stopping on SIGTERM hands the run back) is no loss.
 
-Real servers on SQLite and Postgres: the app under uvicorn with a worker that claims and never
-heartbeats, and ``crossview serve`` with real ``crossview worker`` processes SIGKILLed on each
-attempt.
+Real servers: the app under uvicorn with a worker that claims and never heartbeats (SQLite and
+Postgres: the counting is the store's), and ``crossview serve`` with real ``crossview worker``
+processes SIGKILLed on each attempt (SQLite).
 """
 from __future__ import annotations
 

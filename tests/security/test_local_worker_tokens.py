@@ -1,7 +1,7 @@
 """Issue 20, point 8 (tokens): the worker token ``crossview serve --workers N`` makes for its local
 workers has a name no other start can take, and the tokens left behind by a server that did not
-stop cleanly are revoked at the next start on that host. Real ``crossview serve`` processes, on
-SQLite and Postgres."""
+stop cleanly are revoked at the next start on that host. Real ``crossview serve`` processes (the
+revocation beside a running server on SQLite and Postgres, the same-pid restart on SQLite)."""
 from __future__ import annotations
 
 import re

@@ -1,8 +1,8 @@
-"""End to end on loopback, on SQLite and Postgres: a real uvicorn, ``crossview push`` of a
-synthetic rig, a 3-method x 2-count comparison of tiny runs, two real worker processes. Every run
-succeeds, is claimed exactly once (the claim log), the results table is complete, and every
-``recording.rrd`` downloads and opens with rerun's reader holding the entities of
-docs/recordings.md. Also: many workers, many runs, each run once."""
+"""End to end on loopback (the grid on SQLite; the many workers on SQLite and Postgres): a real
+uvicorn, ``crossview push`` of a synthetic rig, a 3-method x 2-count comparison of tiny runs, two
+real worker processes. Every run succeeds, is claimed exactly once (the claim log), the results
+table is complete, and every ``recording.rrd`` downloads and opens with rerun's reader holding the
+entities of docs/recordings.md. Also: many workers, many runs, each run once."""
 from __future__ import annotations
 
 import io
@@ -12,6 +12,7 @@ import zipfile
 
 import pytest
 
+from tests.server.conftest import sqlite_only
 from tests.server.rigdata import loaded_rig, rig_json
 from tests.worker.service import (TINY, assert_series_complete, open_recording, expected_entities, queue_runs,
                                   store_of, view_kinds, wait_until_final)
@@ -33,6 +34,10 @@ def push(url: str, folder) -> int:
     return int(done.stdout.split()[-1])
 
 
+@sqlite_only("the whole pipeline's test (push, a grid, two workers, Table 1, recordings, predictions); its store "
+             "rules are held on Postgres by test_four_workers_forty_runs_each_executes_once (concurrent claims, one "
+             "each), tests/server/test_comparisons_api.py (Table 1 as runs finish) and tests/server/test_runs_api.py "
+             "(a recording uploaded in pieces, served and read back)")
 def test_comparison_grid_trains_on_two_workers(wapi, synth_folder, workers, tmp_path):
     rig = push(wapi.server.url, synth_folder)
     cameras = [c["name"] for c in rig_json(synth_folder)["cameras"]]

@@ -73,6 +73,9 @@ def test_sigkilled_worker_run_resumes_elsewhere_with_equal_metrics(wapi, synth_f
     assert ids == [str(killed)] and segments == 2 and {"rig/cam02/prediction", "loss/total"} <= entities
 
 
+@sqlite_only("the rule is the worker's: it sees the cancel in a heartbeat's reply and stops within one heartbeat; "
+             "the heartbeat carrying the cancel is the store's, held on Postgres by tests/server/test_worker_api.py "
+             "(test_heartbeat_renews_and_carries_cancellation)")
 def test_cancelled_run_stops_within_one_heartbeat(wapi, synth_folder, workers):
     rig = loaded_rig(wapi, synth_folder)
     forever = {"iterations": 100000, "checkpoint_interval": 50, "eval_interval": 100000, "log_interval": 100000}
