@@ -234,9 +234,9 @@ class Client:
 
     # -- runs ----------------------------------------------------------------------------------
 
-    def runs(self, comparison: int | None = None, state: str | None = None) -> list[Run]:
-        """Every run (of a comparison, in a state), in id order, as the runs table lists them."""
-        params = {k: v for k, v in {"comparison": comparison, "state": state}.items() if v is not None}
+    def runs(self, comparison: int | None = None, state: str | None = None, rig: int | None = None) -> list[Run]:
+        """Every run (of a comparison, of a rig, in a state), in id order, as the runs table lists them."""
+        params = {k: v for k, v in {"comparison": comparison, "rig": rig, "state": state}.items() if v is not None}
         return [Run.of(r) for r in self._pages("/api/runs", "runs", "list runs", {**params, "limit": 1000})]
 
     def run(self, run: int) -> Run:

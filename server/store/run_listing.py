@@ -65,12 +65,12 @@ SUMMARY_COLUMNS = (Run.id, Run.comparison_id, Run.rig_id, Run.manifest_hash, Run
                    Run.result, Run.lost_attempts)
 
 
-def run_summaries(db: Database, *, comparison_id: int | None = None, state: str | None = None,
-                  after: int | None = None, limit: int = 100) -> list[RunSummary]:
+def run_summaries(db: Database, *, comparison_id: int | None = None, rig_id: int | None = None,
+                  state: str | None = None, after: int | None = None, limit: int = 100) -> list[RunSummary]:
     """Runs in id order after the cursor ``after``."""
     query = select(*SUMMARY_COLUMNS, _last(LOSS, MetricPoint.iteration).label("iteration"),
                    _last(LOSS, MetricPoint.value).label("loss"), _last(IOU, MetricPoint.value).label("eval_iou"),
                    _worker_name().label("worker")).order_by(Run.id).limit(limit)
-    query = run_filters(query, comparison_id=comparison_id, state=state, after=after)
+    query = run_filters(query, comparison_id=comparison_id, rig_id=rig_id, state=state, after=after)
     with db.read() as s:
         return [RunSummary(**{**row._mapping, "labeled_cameras": list(row.labeled_cameras)}) for row in s.execute(query)]

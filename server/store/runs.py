@@ -99,9 +99,12 @@ def _follows(move: Transition, now: datetime) -> dict:
     return values
 
 
-def run_filters(query, *, comparison_id: int | None = None, state: str | None = None, after: int | None = None):
-    """A listing's filters: the comparison, the state, and the cursor ``after`` (the last id of the
-    previous page)."""
+def run_filters(query, *, comparison_id: int | None = None, rig_id: int | None = None, state: str | None = None,
+                after: int | None = None):
+    """A listing's filters: the comparison, the rig, the state, and the cursor ``after`` (the last id
+    of the previous page)."""
+    if rig_id is not None:
+        query = query.where(Run.rig_id == rig_id)
     if comparison_id is not None:
         query = query.where(Run.comparison_id == comparison_id)
     if state is not None:
@@ -136,11 +139,11 @@ class RunStore:
                 raise NotFound(f"run {run_id} not found")
             return run_record(row)
 
-    def list(self, *, comparison_id: int | None = None, state: str | None = None, after: int | None = None,
-             limit: int = 100) -> list[RunRecord]:
+    def list(self, *, comparison_id: int | None = None, rig_id: int | None = None, state: str | None = None,
+             after: int | None = None, limit: int = 100) -> list[RunRecord]:
         """Runs in id order; ``after`` is the cursor (the last id of the previous page)."""
-        query = run_filters(select(Run).order_by(Run.id).limit(limit), comparison_id=comparison_id, state=state,
-                            after=after)
+        query = run_filters(select(Run).order_by(Run.id).limit(limit), comparison_id=comparison_id, rig_id=rig_id,
+                            state=state, after=after)
         with self.db.read() as s:
             return [run_record(r) for r in s.scalars(query)]
 

@@ -123,6 +123,7 @@ def test_a_comparison_followed_to_table_1_its_runs_metrics_and_downloads(cv, ser
     listed = cv.runs(comparison=comparison.id)
     assert [r.id for r in listed] == [r.id for r in comparison.runs] and all(isinstance(r, Run) for r in listed)
     assert cv.runs(comparison=comparison.id, state="succeeded") == []
+    assert [r.id for r in cv.runs(rig=rig.id)] == [r.id for r in listed] and cv.runs(rig=10**6) == []
     first = cv.run(comparison.runs[0].id)
     assert (first.spec["preset"], first.spec["iterations"], first.spec["input_size"]) == ("tiny", 5, 32)
 

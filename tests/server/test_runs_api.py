@@ -46,6 +46,28 @@ def test_runs_page_by_cursor_and_filter_by_state(api, runs):
                                                                                    {"method": "cross"}, None)
 
 
+def test_runs_filter_by_rig_and_page_within_it(api, runs):
+    services = api.services
+    ring = services.rigs.create("ring")
+    manifest = services.rigs.manifest(ring.id)
+    ring_runs = [r.id for r in services.runs.create([NewRun(ring.id, manifest.id, manifest.hash, {"method": m}, m,
+                                                            ["cam00"]) for m in ("no_aug", "cross", "cross")])]
+    dome = api.get(f"/api/runs/{runs[0]}").json()["rig_id"]
+    listed = api.get("/api/runs", params={"rig": ring.id}).json()
+    assert [r["id"] for r in listed["runs"]] == ring_runs and {r["rig_id"] for r in listed["runs"]} == {ring.id}
+    assert [r["id"] for r in api.get("/api/runs", params={"rig": dome}).json()["runs"]] == runs
+    # With the other filters and the cursor: the page stays within the rig.
+    first = api.get("/api/runs", params={"rig": ring.id, "state": "queued", "limit": 2}).json()
+    assert [r["id"] for r in first["runs"]] == ring_runs[:2] and first["next_cursor"] == ring_runs[1]
+    rest = api.get("/api/runs", params={"rig": ring.id, "limit": 2, "cursor": first["next_cursor"]}).json()
+    assert [r["id"] for r in rest["runs"]] == ring_runs[2:] and rest["next_cursor"] is None
+    # A rig that does not exist lists nothing, as a comparison that does not exist; a bad id is refused.
+    assert api.get("/api/runs", params={"rig": 999}).json() == {"runs": [], "next_cursor": None}
+    for bad in ("0", "-1", "x", "99999999999999999999"):
+        answer = api.get("/api/runs", params={"rig": bad})
+        assert answer.status_code == 422 and answer.json()["detail"][0]["loc"] == ["query", "rig"], bad
+
+
 def test_the_listing_carries_each_run_s_last_loss_iteration_iou_and_worker(api, runs):
     services = api.services
     blank = api.get("/api/runs").json()["runs"][0]

@@ -47,6 +47,7 @@ def _files(services):
 @router.get("", response_model=RunPage)
 def list_runs(services: ServicesDep, _: UserDep,
               comparison: Id | None = None,
+              rig: Annotated[Id | None, Query(description="only runs of this rig")] = None,
               state: Annotated[RunState | None, Query(description="only runs in this state")] = None,
               cursor: Annotated[Count | None, Query(description="next_cursor of the previous "
                                                   "page")] = None,
@@ -55,7 +56,7 @@ def list_runs(services: ServicesDep, _: UserDep,
     its worker's name (what a live runs table shows, without a request per run)."""
     from crossview.server.store.run_listing import run_summaries
 
-    page = run_summaries(services.db, comparison_id=comparison, state=state, after=cursor, limit=limit + 1)
+    page = run_summaries(services.db, comparison_id=comparison, rig_id=rig, state=state, after=cursor, limit=limit + 1)
     more = len(page) > limit
     page = page[:limit]
     cap = services.settings.max_attempts

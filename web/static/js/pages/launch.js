@@ -87,7 +87,7 @@ export async function launchPage(main, rigId) {
   async function loadRuns() {
     const rig = rigSelect.value;
     delete initRunSelect.dataset.loaded;
-    const runs = rig ? (await allPages("/api/runs?state=succeeded", "runs", 1000)).filter((r) => String(r.rig_id) === rig) : [];
+    const runs = rig ? await allPages(`/api/runs?state=succeeded&rig=${encodeURIComponent(rig)}`, "runs", 1000) : [];
     if (rigSelect.value !== rig) return; // the rig changed while they loaded
     runs.sort((a, b) => b.id - a.id);
     clear(initRunSelect, runs.map((r) => h("option", { value: r.id }, `run ${r.id}: ${r.method}, ${r.labeled} labeled, `
