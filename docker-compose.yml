@@ -72,9 +72,14 @@ services:
               "--cache-dir", "/cache"]
     environment:
       CROSSVIEW_WORKER_THREADS: ${CROSSVIEW_WORKER_THREADS:-1}
+      # A spec's `init` file or `backbone_weights` is read only from these folders
+      # (docs/security/worker-files.md; `init: run:ID` needs no file). The workers mount the
+      # weights volume read-only: fill it from outside, or make it a bind mount of a host folder.
+      CROSSVIEW_WORKER_WEIGHTS_DIRS: /weights
     volumes:
       - shared:/shared:ro
       - cache:/cache        # blobs and rig folders, shared by the replicas
+      - weights:/weights:ro # checkpoints and backbone weights a spec may name (never downloaded)
     depends_on:
       server:
         condition: service_healthy
@@ -89,3 +94,4 @@ volumes:
   data:
   shared:
   cache:
+  weights:

@@ -39,6 +39,9 @@ spec:
               value: cuda
             - name: CROSSVIEW_WORKER_THREADS
               value: "4"
+            # A spec's `init` file or `backbone_weights` is read only from here (worker.yaml).
+            - name: CROSSVIEW_WORKER_WEIGHTS_DIRS
+              value: /weights
           resources:
             requests: {cpu: "4", memory: 8Gi}
             limits:
@@ -48,6 +51,12 @@ spec:
           volumeMounts:
             - name: cache
               mountPath: /cache
+            - name: weights
+              mountPath: /weights
+              readOnly: true
       volumes:
         - name: cache
+          emptyDir: {}
+        # Empty here: replace with a volume holding the lab's weights (worker.yaml says more).
+        - name: weights
           emptyDir: {}

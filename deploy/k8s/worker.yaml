@@ -31,6 +31,10 @@ spec:
                 secretKeyRef: {name: crossview-worker-token, key: token}
             - name: CROSSVIEW_WORKER_THREADS
               value: "2"  # = the CPU request
+            # A spec's `init` file or `backbone_weights` is read only from here
+            # (docs/security/worker-files.md); `init: run:ID` needs no file.
+            - name: CROSSVIEW_WORKER_WEIGHTS_DIRS
+              value: /weights
           resources:
             requests: {cpu: "2", memory: 2Gi}
           securityContext:
@@ -38,6 +42,13 @@ spec:
           volumeMounts:
             - name: cache
               mountPath: /cache
+            - name: weights
+              mountPath: /weights
+              readOnly: true
       volumes:
         - name: cache
+          emptyDir: {}
+        # Empty here: replace with a volume holding the lab's checkpoints and backbone weights
+        # (a ReadOnlyMany PersistentVolumeClaim, an NFS share); nothing is downloaded, ever.
+        - name: weights
           emptyDir: {}

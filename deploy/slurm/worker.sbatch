@@ -8,6 +8,8 @@
 #   sbatch --array=0-7 deploy/slurm/worker.sbatch                  # 8 CPU workers
 #   sbatch --array=0-3 --gres=gpu:1 deploy/slurm/worker.sbatch     # 4 GPU workers (--device cuda)
 #   sbatch --array=0-7 deploy/slurm/worker.sbatch --max-runs 5     # more worker flags after the script
+#   export CROSSVIEW_WORKER_WEIGHTS_DIRS=/shared/weights            # where a spec's init / backbone_weights
+#                                       # files may be read (docs/security/worker-files.md); none by default
 #
 # scancel, or the time limit, sends SIGTERM: the worker stops its run after the current iteration,
 # checkpoints it, uploads what it has, releases the run (queued again at once, resumed from the

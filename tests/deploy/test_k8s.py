@@ -100,6 +100,12 @@ def test_server_probes_point_at_health_and_secrets_hold_the_secrets():
         assert env(worker)["CROSSVIEW_WORKER_TOKEN"]["valueFrom"]["secretKeyRef"] == {
             "name": "crossview-worker-token", "key": "token"}
         assert f"http://{service['metadata']['name']}:8000" in worker["command"]
+        # The folder a spec's init / backbone_weights file may come from is mounted, read-only.
+        weights = env(worker)["CROSSVIEW_WORKER_WEIGHTS_DIRS"]["value"]
+        mount = next(m for m in worker["volumeMounts"] if m["mountPath"] == weights)
+        assert mount["readOnly"] is True, name
+        pod = by_name("Deployment", name)["spec"]["template"]["spec"]
+        assert mount["name"] in {v["name"] for v in pod["volumes"]}, name
     assert by_name("Deployment", "crossview-worker")["spec"]["replicas"] >= 2
     gpu = container("Deployment", "crossview-worker-gpu")
     assert gpu["resources"]["limits"]["nvidia.com/gpu"] == 1 and env(gpu)["CROSSVIEW_WORKER_DEVICE"]["value"] == "cuda"

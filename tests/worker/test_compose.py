@@ -95,7 +95,10 @@ def test_compose_is_production_shaped():
     assert volumes["server"][services["server"]["environment"]["CROSSVIEW_DATA_DIR"]] == "data"
     worker_command = services["worker"]["command"]
     assert volumes["worker"][worker_command[worker_command.index("--cache-dir") + 1]] == "cache"
-    assert set(compose()["volumes"]) == {"pgdata", "data", "shared", "cache"}
+    # The spec files a worker may read (init, backbone_weights): a volume of their own, read-only.
+    weights = services["worker"]["environment"]["CROSSVIEW_WORKER_WEIGHTS_DIRS"]
+    assert volumes["worker"][weights] == "weights" and f"weights:{weights}:ro" in services["worker"]["volumes"]
+    assert set(compose()["volumes"]) == {"pgdata", "data", "shared", "cache", "weights"}
 
 
 def create_role_and_database(admin_url: str, user: str, password: str, database: str) -> None:
