@@ -10,7 +10,9 @@ The export ("JSON" in Label Studio's export dialog) is a list of tasks. Per task
 - the annotation read is the one not cancelled (``was_cancelled``), the one marked
   ``ground_truth`` when several are, else the last;
 - its ``result[]`` items of type ``brushlabels`` (``value.rle``: Label Studio's brush RLE over
-  the whole image, :mod:`crossview.masks.brush_rle`) and ``polygonlabels`` (``value.points``, in
+  the whole image, :mod:`crossview.masks.brush_rle`), ``bitmasklabels`` (``value.imageDataURL``:
+  a ``data:image/png;base64,`` PNG of the whole image, painted pixels opaque on a transparent
+  background: the mask is where alpha is not 0) and ``polygonlabels`` (``value.points``, in
   percent of ``original_width`` / ``original_height``) are shapes, one per label they name;
   other types (rectangles, keypoints, choices) carry no mask and are skipped;
 - a task without such a shape (none annotated, all cancelled, an empty result) is *not*
@@ -24,12 +26,14 @@ predictions (a model's, not a person's) are never read as labels.
 
 Hostile files are normal: the file is at most ``max_parse_bytes``, a document nested past json's recursion
 limit is refused,
-every number is bounded where it is read, a brush RLE's pixel count is checked against the image
-before it is decoded, and decoded bitmaps are budgeted (:mod:`crossview.masks.bounds`). Errors
+every number is bounded where it is read, a brush RLE's pixel count and a bitmask PNG's IHDR size
+are checked against the image before either is decoded, and decoded bitmaps are budgeted (:mod:`crossview.masks.bounds`). Errors
 name the task and the item: ``export.json: tasks[2] (id 17) result[1] (brushlabels): rle: ...``.
 """
 from __future__ import annotations
 
+import base64
+import binascii
 import json
 import re
 from typing import Iterable
@@ -117,6 +121,48 @@ def _brush(value: dict, at: str, height: int, width: int, budget: bounds.Budget,
         raise ValueError(f"{at}: value.format: {str(value.get('format'))[:20]!r}, only 'rle' is read")
     data = brush_rle.rle_bytes(value.get("rle"), at, max_bytes=max_bytes)
     mask = brush_rle.decode_alpha(data, height, width, at)  # one image's RGBA at a time, then its box
+    return _boxed(mask, at, budget)
+
+
+DATA_URL_PNG = "data:image/png;base64,"
+
+
+def _bitmask_alpha(value: dict, at: str, height: int, width: int) -> np.ndarray:
+    """bool (height, width): where a BitmaskLabels region's PNG is not transparent."""
+    from crossview.masks.png import image_type, png_size
+
+    field = f"{at}: value.imageDataURL"
+    url = value.get("imageDataURL")
+    if not isinstance(url, str) or not url.startswith(DATA_URL_PNG):
+        raise ValueError(f"{field}: expected a {DATA_URL_PNG!r} URL (Label Studio's bitmask export)")
+    try:  # the URL is part of the file, so it is already within max_parse_bytes
+        data = base64.b64decode(url[len(DATA_URL_PNG):], validate=True)
+    except (binascii.Error, ValueError):
+        raise ValueError(f"{field}: not base64") from None
+    if image_type(data) != "png":
+        raise ValueError(f"{field}: not a PNG (checked by its signature)")
+    size = png_size(data)
+    if size is None:
+        raise ValueError(f"{field}: unreadable PNG (no IHDR)")
+    if size != (height, width):  # before decoding: the header bounds what decoding allocates
+        raise ValueError(f"{field}: a {size[1]}x{size[0]} PNG, the result's original size is {width}x{height}")
+    import cv2
+
+    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    if image is None or image.shape[:2] != (height, width):
+        raise ValueError(f"{field}: unreadable PNG")
+    if image.ndim != 3 or image.shape[2] != 4:
+        # Painted pixels are black on transparent: without alpha there is no telling them apart.
+        raise ValueError(f"{field}: a PNG without alpha; a bitmask is opaque where painted, transparent elsewhere")
+    return image[..., 3] > 0
+
+
+def _bitmask(value: dict, at: str, height: int, width: int, budget: bounds.Budget):
+    return _boxed(_bitmask_alpha(value, at, height, width), at, budget)
+
+
+def _boxed(mask: np.ndarray, at: str, budget: bounds.Budget):
+    """(the mask cut to its box, left, top), its box taken from the budget; (None, 0, 0) when empty."""
     ys, xs = np.nonzero(mask)
     if not len(xs):
         return None, 0, 0  # painted and erased: no shape
@@ -177,7 +223,7 @@ def read_labelstudio(data: bytes, what: str, *, max_pixels: int, max_parse_bytes
             if not isinstance(item, dict):
                 raise ValueError(f"{at}: expected an object")
             kind = item.get("type")
-            if kind not in ("brushlabels", "polygonlabels"):
+            if kind not in ("brushlabels", "bitmasklabels", "polygonlabels"):
                 continue
             at = f"{at} ({kind})"
             value = item.get("value")
@@ -192,8 +238,9 @@ def read_labelstudio(data: bytes, what: str, *, max_pixels: int, max_parse_bytes
                                  f"{size[1]}x{size[0]}")
             size = here
             labels = _labels(value, kind, at)
-            if kind == "brushlabels":
-                bitmap, left, top = _brush(value, at, *size, budget, max_parse_bytes)
+            if kind in ("brushlabels", "bitmasklabels"):
+                bitmap, left, top = (_brush(value, at, *size, budget, max_parse_bytes) if kind == "brushlabels"
+                                     else _bitmask(value, at, *size, budget))
                 if bitmap is not None:
                     shapes += [Shape(label, "bitmap", bitmap, left=left, top=top) for label in labels]
             else:

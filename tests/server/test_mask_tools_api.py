@@ -180,6 +180,48 @@ def test_a_label_studio_export_imports_only_its_labeled_views_pixel_for_pixel(ap
     np.testing.assert_array_equal(ignored(api, framed)[("cam03", 0)], coco_fill(from_percent(VOID)))
 
 
+def bitmask(mask: np.ndarray, label: str, size: tuple[int, int] | None = None) -> dict:
+    """A BitmaskLabels result: its PNG (RGBA, opaque where painted) as a data URL, as Label Studio exports it."""
+    import base64
+
+    import cv2
+
+    rgba = np.zeros(mask.shape + (4,), np.uint8)
+    rgba[..., 3] = np.where(mask, 255, 0)
+    png = cv2.imencode(".png", rgba)[1].tobytes()
+    item = result("bitmasklabels", {"imageDataURL": "data:image/png;base64," + base64.b64encode(png).decode(),
+                                    "bitmasklabels": [label]})
+    if size is not None:
+        item["original_width"], item["original_height"] = size
+    return item
+
+
+def test_label_studio_bitmasks_import_pixel_for_pixel_and_a_mismatched_one_changes_nothing(api, framed):
+    def export(*items) -> list:
+        return [("files", ("project.json", json.dumps([
+            {"id": k + 1, "data": {"image": f"/data/local-files/?d=dome/{camera}/000000.png"},
+             "annotations": [{"id": k + 10, "was_cancelled": False, "ground_truth": False, "result": [item]}]}
+            for k, (camera, item) in enumerate(items)]).encode(), "application/json"))]
+
+    # A PNG of another size than the result says (its IHDR, read before decoding): refused whole,
+    # the good task beside it stored neither.
+    wrong = bitmask(np.ones((H * 2, W * 2), bool), "monkey", size=(W, H))
+    with unchanged(api.services):
+        refused = api.post(f"/api/rigs/{framed}/masks", files=export(("cam00", bitmask(blob(), "monkey")),
+                                                                     ("cam01", wrong)), data={"category": "monkey"})
+    assert refused.status_code == 422, refused.text
+    assert "tasks[1] (id 2) annotations[0] result[0] (bitmasklabels): value.imageDataURL: a 128x96 PNG, the " \
+           "result's original size is 64x48" in refused.json()["detail"]
+    reply = api.post(f"/api/rigs/{framed}/masks", files=export(("cam00", bitmask(blob(), "monkey")),
+                                                               ("cam01", bitmask(coco_fill(PERSON), "monkey"))),
+                     data={"category": "monkey"})
+    assert reply.status_code == 200, reply.text
+    masks = stored(api, framed)
+    assert sorted(masks) == [("cam00", 0), ("cam01", 0)]
+    np.testing.assert_array_equal(masks[("cam00", 0)], blob())
+    np.testing.assert_array_equal(masks[("cam01", 0)], coco_fill(PERSON))
+
+
 def test_the_same_exports_import_offline_to_the_same_masks(synth_folder, tmp_path):
     """``crossview import --masks`` reads a folder's exports, or one export file, through the same module."""
     from crossview.formats.rig_folder import RigFolder

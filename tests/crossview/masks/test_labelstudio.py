@@ -251,3 +251,108 @@ def test_a_brush_claiming_a_huge_image_allocates_nothing_before_it_is_refused():
     peak = tracemalloc.get_traced_memory()[1]
     tracemalloc.stop()
     assert peak < 4 << 20, peak  # no buffer of the claimed image
+
+
+# --- BitmaskLabels: value.imageDataURL, a PNG data URL, black pixels on a transparent background
+def bitmask_png(mask: np.ndarray, *, channels: int = 4, color: int = 0) -> bytes:
+    """The PNG a Bitmask region exports (its canvas's toDataURL): RGBA, opaque where painted."""
+    import cv2
+
+    rgba = np.zeros(mask.shape + (4,), np.uint8)
+    rgba[..., :3] = color
+    rgba[..., 3] = np.where(mask, 255, 0)
+    image = rgba if channels == 4 else (mask.astype(np.uint8) * 255 if channels == 1 else rgba[..., :3])
+    ok, encoded = cv2.imencode(".png", image)
+    assert ok
+    return encoded.tobytes()
+
+
+def data_url(png: bytes) -> str:
+    import base64
+
+    return "data:image/png;base64," + base64.b64encode(png).decode()
+
+
+def bitmask_result(mask: np.ndarray, label: str, *, url: str | None = None, rid: str = "m1") -> dict:
+    return {"id": rid, "type": "bitmasklabels", "from_name": "labels", "to_name": "image", "origin": "manual",
+            "original_width": mask.shape[1], "original_height": mask.shape[0], "image_rotation": 0,
+            "value": {"imageDataURL": url if url is not None else data_url(bitmask_png(mask)),
+                      "bitmasklabels": [label]}}
+
+
+def shape_pixels(shape, height: int, width: int) -> np.ndarray:
+    out = np.zeros((height, width), bool)
+    out[shape.top:shape.top + shape.data.shape[0], shape.left:shape.left + shape.data.shape[1]] = shape.data
+    return out
+
+
+def test_bitmask_labels_read_as_their_painted_pixels():
+    other = np.zeros((H, W), bool)
+    other[9:12, 0:4] = True
+    export = [task(1, "frame_000000.png", [annotation(1, [bitmask_result(monkey_mask(), "monkey"),
+                                                          bitmask_result(other, "cage bar", rid="m2")])]),
+              task(2, "frame_000001.png", [annotation(2, [bitmask_result(np.zeros((H, W), bool), "monkey")])])]
+    first, erased = read(export)
+    assert (first.height, first.width, first.annotated) == (H, W, True)
+    assert [(s.category, s.kind) for s in first.shapes] == [("monkey", "bitmap"), ("cage bar", "bitmap")]
+    assert np.array_equal(shape_pixels(first.shapes[0], H, W), monkey_mask())
+    assert np.array_equal(shape_pixels(first.shapes[1], H, W), other)
+    # Painted and then erased to nothing: no shape, so the task is not annotated.
+    assert (erased.shapes, erased.annotated) == ((), False)
+
+
+def test_a_bitmask_whose_colour_is_not_black_still_reads_by_its_alpha():
+    # The mask is where the canvas is opaque; a label's colour, if a tool keeps it, changes nothing.
+    image, = read([task(1, "a.png", [annotation(1, [bitmask_result(
+        monkey_mask(), "monkey", url=data_url(bitmask_png(monkey_mask(), color=200)))])])])
+    assert np.array_equal(shape_pixels(image.shapes[0], H, W), monkey_mask())
+
+
+MAT = "export.json: tasks[0] (id 9) annotations[0] result[1] (bitmasklabels)"
+
+
+def one_bitmask(**value) -> list:
+    item = bitmask_result(monkey_mask(), "monkey")
+    item["value"].update(value)
+    return [task(9, "a.png", [annotation(1, [polygon_result(SQUARE, "m"), item])])]
+
+
+@pytest.mark.parametrize("document, message", [
+    (one_bitmask(imageDataURL=None), f"{MAT}: value.imageDataURL: expected a 'data:image/png;base64,' URL"),
+    (one_bitmask(imageDataURL="https://example.org/mask.png"),
+     f"{MAT}: value.imageDataURL: expected a 'data:image/png;base64,' URL"),
+    (one_bitmask(imageDataURL="data:image/png;base64,@@@@"), f"{MAT}: value.imageDataURL: not base64"),
+    (one_bitmask(imageDataURL=data_url(b"GIF89a" + b"\0" * 40)), f"{MAT}: value.imageDataURL: not a PNG"),
+    (one_bitmask(imageDataURL=data_url(bitmask_png(np.ones((H + 1, W), bool)))),
+     f"{MAT}: value.imageDataURL: a 16x13 PNG, the result's original size is 16x12"),
+    (one_bitmask(imageDataURL=data_url(bitmask_png(monkey_mask(), channels=3))),
+     f"{MAT}: value.imageDataURL: a PNG without alpha"),
+    (one_bitmask(imageDataURL=data_url(bitmask_png(monkey_mask())[:40])), f"{MAT}: value.imageDataURL: unreadable PNG"),
+    (one_bitmask(bitmasklabels=[]), f"{MAT}: value.bitmasklabels: expected a list of 1 to 100 label names"),
+], ids=lambda v: str(v)[:50] if isinstance(v, str) else None)
+def test_hostile_bitmasks_are_refused_naming_the_task_item_and_field(document, message):
+    with pytest.raises(ValueError) as caught:
+        read(document)
+    assert str(caught.value).startswith(message), str(caught.value)
+
+
+def test_a_bitmask_claiming_a_huge_png_allocates_nothing_before_it_is_refused():
+    import struct
+    import tracemalloc
+    import zlib
+
+    # A few hundred bytes of PNG whose IHDR says 60000 x 60000: refused on the header, against the
+    # result's own size, before anything is decoded.
+    ihdr = struct.pack(">IIBBBBB", 60_000, 60_000, 8, 6, 0, 0, 0)
+    chunk = lambda kind, body: struct.pack(">I", len(body)) + kind + body + struct.pack(  # noqa: E731
+        ">I", zlib.crc32(kind + body))
+    bomb = b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", zlib.compress(b"\0" * 100_000)) + \
+        chunk(b"IEND", b"")
+    data = json.dumps(one_bitmask(imageDataURL=data_url(bomb))).encode()
+    tracemalloc.start()
+    with pytest.raises(ValueError, match=r"a 60000x60000 PNG, the result's original size is 16x12"):
+        read_labelstudio(data, "export.json", **LIMITS)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert peak < 4 << 20, peak
+
