@@ -47,7 +47,9 @@ def shape_transfer(
         target: the target camera (pinhole, already cropped to network resolution).
         sources: the n source cameras; source i's map lives in its own pixel grid.
         source_probs: (..., n, H, W) foreground probabilities in [0, 1], float32 or float64,
-            on any device; H, W must equal every source camera's height, width.
+            on any device; H, W must equal every source camera's height, width. Values
+            above 1 are taken as they are (a sum of class probabilities rounds above 1);
+            values below 0, NaN and infinities raise ValueError.
         roi: ``(min_xyz, max_xyz)`` or :class:`ROI`, the world box holding the subject.
         method: ``"rectified"`` (paper's Eq. maxpool1, the default here) or ``"direct"`` (ray
             sampling, the trainer's default: see ``DEFAULT_METHOD``). Both compute Eq. maxpool.
@@ -158,6 +160,25 @@ def check_robust(robust) -> None:
         raise ValueError(f"robust: expected a number of sources >= 0, got {robust!r}")
 
 
+def check_map_values(source_probs: Tensor) -> None:
+    """Every value finite and >= 0, else ValueError naming ``source_probs``.
+
+    Values above 1 are accepted: ``subject_probability`` (a softmax's subject channels summed)
+    rounds above 1, and both searches find the reference's winners on such maps (the compiled
+    one takes its early exit only when every value is in [0, 1]; the tensor search bounds what
+    it cannot bound by the largest value). Values below 0 are no beliefs and break the tensor
+    search's bounds (a product of upper bounds bounds nothing when a factor is negative); NaN
+    and infinities (inf * 0) make the max ill-defined. So both searches get the same maps,
+    checked here, before either is chosen.
+    """
+    if source_probs.numel() == 0:
+        return
+    low, high = torch.aminmax(source_probs.detach())  # NaN propagates: fails both tests
+    if not bool((low >= 0) & (high < math.inf)):
+        raise ValueError(f"source_probs: expected finite values >= 0 (beliefs), got values from "
+                         f"{float(low)} to {float(high)}")
+
+
 def check_transfer_inputs(target, sources, source_probs, tolerance_px, max_memory_bytes):
     """Validate arguments; return source_probs flattened to (B, n, H, W) and the leading shape."""
     if not isinstance(target, Camera):
@@ -172,6 +193,7 @@ def check_transfer_inputs(target, sources, source_probs, tolerance_px, max_memor
     n = len(sources)
     if source_probs.ndim < 3 or source_probs.shape[-3] != n:
         raise ValueError(f"source_probs: expected shape (..., n={n}, H, W), got {tuple(source_probs.shape)}")
+    check_map_values(source_probs)
     H, W = source_probs.shape[-2:]
     for i, cam in enumerate(sources):
         if not cam.is_pinhole:

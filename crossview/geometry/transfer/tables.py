@@ -30,8 +30,13 @@ BOUND_MARGIN_PX = 1e-2
 def lookup_tables(maps: Tensor) -> Tensor:
     """Per-source value and bound tables, flattened into one row per batch item.
 
-    maps: (B, n, H, W) -> (B, n * L * (H+1) * (W+1) + 1), L = BOUND_LEVELS, laid out as
-    [source][level][row][column], then a final 1 (the no-evidence value).
+    maps: (B, n, H, W) -> (B, n * L * (H+1) * (W+1) + 2), L = BOUND_LEVELS, laid out as
+    [source][level][row][column], then two entries: at T - 2 the no-evidence value 1 (what a
+    point outside a map reads, :func:`value_index`), at T - 1 a bound of every read of the
+    item, ``max(1, largest map value)`` (what a segment that the pyramid cannot bound is bounded
+    by, :func:`bound_index`). Maps may hold values above 1 (``subject_probability``, the sum of
+    a softmax's subject channels, rounds above 1): bounding such a segment by 1 skipped
+    segments that held the maximum. For maps in [0, 1] both entries are 1.
 
     Level 0 is the conservative table: entry ``[floor(v) + 1, floor(u) + 1]`` is the largest of
     the 2x2 pixel centers around ``(u, v)`` with the index clamping of :func:`sample_maps`
@@ -41,9 +46,10 @@ def lookup_tables(maps: Tensor) -> Tensor:
     """
     B, n, H, W = maps.shape
     cells = (H + 1) * (W + 1)
-    flat = maps.new_empty(B, n * BOUND_LEVELS * cells + 1)
-    flat[:, -1] = 1.0
-    levels = flat[:, :-1].view(B, n, BOUND_LEVELS, H + 1, W + 1)
+    flat = maps.new_empty(B, n * BOUND_LEVELS * cells + 2)
+    flat[:, -2] = 1.0
+    flat[:, -1] = maps.reshape(B, -1).amax(1).clamp(min=1.0) if maps.numel() else 1.0
+    levels = flat[:, :-2].view(B, n, BOUND_LEVELS, H + 1, W + 1)
     levels[:, :, 0] = conservative_level0(maps)
     for level in range(1, BOUND_LEVELS):
         half = 2 ** (level - 1)
@@ -131,7 +137,9 @@ def bound_index(uv0: Tensor, uv1: Tensor, ok: Tensor, H: int, W: int, sentinel: 
     cells (widened by BOUND_MARGIN_PX for rounding). With the ends inside the map by that
     margin, so is the segment; the window of the first level at least as wide as the box,
     anchored at its top-left entry, covers it, and its entry bounds every sample's value.
-    Where not ok, some sample may be outside the map, worth 1: the sentinel.
+    Where not ok, some sample may be outside the map (worth 1) or the box too large: the
+    sentinel, which must index a bound of every read (:func:`lookup_tables`' last entry,
+    ``max(1, largest map value)``; not the no-evidence 1, which bounds nothing on maps above 1).
     """
     m = BOUND_MARGIN_PX
     uv0, uv1 = exact_cells(uv0, H, W), exact_cells(uv1, H, W)

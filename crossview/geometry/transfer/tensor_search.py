@@ -79,7 +79,11 @@ def best_samples_pruned(maps: Tensor, plan: RayPlan, max_memory_bytes: int, *, t
        of their values (:func:`bound_index`), and the product of the bounds, UB, bounds every
        interior sample's product (a product of nonnegative factors is monotone in each, in
        floating point too; so is the robust product, ``robust > 0``, see
-       :func:`.tables.combine_factors`).
+       :func:`.tables.combine_factors`). A segment the pyramid cannot bound (an end near or
+       outside a map, or too long a box) is bounded by ``max(1, largest map value)``, which
+       bounds the no-evidence 1 and every read, also on maps above 1. Maps must be nonnegative
+       (the entry points refuse others: with a negative factor a product of bounds bounds
+       nothing).
     2. Fine: every interior sample of the segments with UB > LB, or UB == LB and starting
        before k_win, is evaluated exactly.
 
@@ -112,7 +116,9 @@ def best_samples_pruned(maps: Tensor, plan: RayPlan, max_memory_bytes: int, *, t
     device, G = maps.device, COARSE_SPACING
     table = lookup_tables(maps)
     job_block = n * BOUND_LEVELS * (H + 1) * (W + 1)
-    sentinel = table.shape[1] - 1
+    # Points outside a map read the no-evidence 1 (T - 2); segments the pyramid cannot bound
+    # read the bound of every read, max(1, largest map value) (T - 1): lookup_tables.
+    sentinel, unbounded = table.shape[1] - 2, table.shape[1] - 1
     counts = plan.counts
     best_k = torch.zeros(B, counts.shape[0], dtype=torch.long, device=device)
     itemsize = maps.element_size()
@@ -140,7 +146,7 @@ def best_samples_pruned(maps: Tensor, plan: RayPlan, max_memory_bytes: int, *, t
         # ---- bounds of the segments between consecutive coarse samples -----------------------
         clear = clear_of_border(x, uv, H, W)
         ok = clear[..., :-1] & clear[..., 1:]
-        bound = bound_index(uv[:, :, :-1], uv[:, :, 1:], ok, H, W, sentinel, offset)
+        bound = bound_index(uv[:, :, :-1], uv[:, :, 1:], ok, H, W, unbounded, offset)
         product = product_of_reads(table, bound, robust)  # (B, R, M-1)
         k0, k1 = k[:, :-1], k[:, 1:]
         need = product > lower[..., None]

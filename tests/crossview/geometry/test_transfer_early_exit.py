@@ -102,9 +102,9 @@ def test_search_with_the_exit_finds_the_reference_winners(method, dtype, kind):
         expected = best_samples_exhaustive(maps, plan, DEFAULT_MAX_MEMORY_BYTES)
         assert torch.equal(best_samples_compiled(maps, plan)[0], expected)
         reference = search_rays(maps, plan, DEFAULT_MAX_MEMORY_BYTES, exhaustive=True)
-        # The pruned tensor search bounds what a read outside a map gives by 1, so it takes
-        # probabilities only (as shape_transfer documents); the uncapped maps test the compiled one.
-        for search in ("auto",) if kind == "uncapped" else ("auto", "tensor"):
+        # The uncapped maps too: the pruned tensor search bounds what it cannot bound from its
+        # pyramid by max(1, largest value), not by 1 (test_transfer_value_range.py).
+        for search in ("auto", "tensor"):
             with search_mode(search):
                 assert torch.equal(search_rays(maps, plan, DEFAULT_MAX_MEMORY_BYTES), reference)
 
