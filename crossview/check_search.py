@@ -31,7 +31,6 @@ rays of a round of the per-view rule are never sampled.
 """
 from __future__ import annotations
 
-import threading
 from typing import Sequence
 
 import numba
@@ -45,10 +44,6 @@ from crossview.geometry.transfer.compiled import conservative_table
 from crossview.geometry.transfer.direct import direct_plan
 from crossview.geometry.transfer.plans import RayPlan
 from crossview.geometry.transfer.rectified import rectified_plan
-
-# direct_plan composes cached pieces (PIECE_CACHE, not thread-safe); rectified_plan is pure.
-_PLAN_LOCK = threading.Lock()
-
 
 class CarveTables:
     """Each view's conservative "carves" table, built once per check and read by every target.
@@ -79,8 +74,8 @@ def plan_of(method: str, target: Camera, sources: Sequence[Camera], roi, dtype) 
         plan = rectified_plan(target, list(sources), lo, hi, dtype, "cpu")
         if plan is not None:
             return plan
-    with _PLAN_LOCK:
-        return direct_plan(target, list(sources), lo, hi, dtype, "cpu")
+    # direct_plan composes cached pieces (PIECE_CACHE, thread-safe: plans.PlanCache); rectified_plan is pure.
+    return direct_plan(target, list(sources), lo, hi, dtype, "cpu")
 
 
 def hull_and_sole(tables: CarveTables, plan: RayPlan, target: Camera, sources: Sequence[Camera], *,

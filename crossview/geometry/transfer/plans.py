@@ -10,6 +10,7 @@ The plans themselves are built in :mod:`.direct` and :mod:`.rectified`.
 from __future__ import annotations
 
 import math
+import threading
 from collections import OrderedDict
 from typing import NamedTuple, Sequence
 
@@ -66,11 +67,24 @@ class PlanCache:
     (rays, ROI intervals, projections, sample counts) depend only on the cameras, the ROI, the
     dtype and the device, so they are built once. Keys hold the cameras' matrices bytewise: a
     camera that moves by one ulp is a new entry, never a stale hit.
+
+    Thread-safe (``crossview check`` runs targets in threads; a worker may run threads too).
+    The rule: every read or write of the entries, the byte count and the counters happens under
+    ``self._lock``, and nothing is built under it. A miss marks its key as being built
+    (``self._building``) and builds it with the lock released, so threads build different keys
+    at once; a thread that misses a key another thread is building waits for that build and
+    takes its plan (counted as a hit: the plan is built once, as in one thread; if that build
+    raises, the waiter builds it itself). Without the lock, two threads missing one key both
+    inserted it and counted its bytes twice (then every later insert was evicted at once, and
+    eviction could pop an empty dict), and a hit's ``move_to_end`` raced another thread's
+    eviction (tests/crossview/geometry/test_plan_cache_threads.py).
     """
 
     def __init__(self, max_bytes: int = 128 * 2**20, max_entries: int = 4096):
         self.max_bytes, self.max_entries = max_bytes, max_entries
+        self._lock = threading.Lock()
         self._plans: OrderedDict = OrderedDict()
+        self._building: dict = {}  # key -> _Build: keys being built, by which thread
         self._bytes = 0
         self.hits = self.misses = 0
 
@@ -80,26 +94,64 @@ class PlanCache:
                 dtype, str(device))
 
     def get(self, key, build) -> RayPlan:
-        plan = self._plans.get(key)
-        if plan is not None:
-            self.hits += 1
-            self._plans.move_to_end(key)
-            return plan
-        self.misses += 1
-        plan = build()
+        me = threading.get_ident()
+        while True:
+            with self._lock:
+                plan = self._plans.get(key)
+                if plan is not None:
+                    self.hits += 1
+                    self._plans.move_to_end(key)
+                    return plan
+                pending = self._building.get(key)
+                if pending is None or pending.owner == me:  # nobody builds it (or a build re-enters)
+                    self.misses += 1
+                    mine = None
+                    if pending is None:
+                        mine = self._building[key] = _Build(me)
+                    break
+            pending.done.wait()  # another thread builds it: take its plan, or retry if it raised
+            if pending.plan is not None:
+                with self._lock:
+                    self.hits += 1
+                return pending.plan
+        try:
+            plan = build()
+        except BaseException:
+            if mine is not None:
+                with self._lock:
+                    del self._building[key]
+                mine.done.set()
+            raise
         size = _nbytes(plan)
-        if size <= self.max_bytes:
-            self._plans[key] = plan
-            self._bytes += size
-            while self._bytes > self.max_bytes or len(self._plans) > self.max_entries:
-                _, old = self._plans.popitem(last=False)
-                self._bytes -= _nbytes(old)
+        with self._lock:
+            if key in self._plans:  # inserted meanwhile (by a re-entrant build): keep that one
+                plan = self._plans[key]
+            elif size <= self.max_bytes:
+                self._plans[key] = plan
+                self._bytes += size
+                while self._bytes > self.max_bytes or len(self._plans) > self.max_entries:
+                    _, old = self._plans.popitem(last=False)
+                    self._bytes -= _nbytes(old)
+            if mine is not None:
+                del self._building[key]
+                mine.plan = plan  # for the waiters, also when too large to keep
+        if mine is not None:
+            mine.done.set()
         return plan
 
     def clear(self) -> None:
-        self._plans.clear()
-        self._bytes = 0
-        self.hits = self.misses = 0
+        with self._lock:
+            self._plans.clear()
+            self._bytes = 0
+            self.hits = self.misses = 0
+
+
+class _Build:
+    """A plan being built by thread ``owner``; ``done`` is set when the build ends (``plan``:
+    what it built, None if it raised)."""
+
+    def __init__(self, owner: int):
+        self.owner, self.done, self.plan = owner, threading.Event(), None
 
 
 def _nbytes(entry) -> int:
@@ -108,6 +160,9 @@ def _nbytes(entry) -> int:
     return sum(x.element_size() * x.numel() for x in entry)  # a tuple of tensors
 
 
+# Both caches are shared by every thread of the process (crossview check's target threads, a
+# worker's): use them only through PlanCache.get / clear, which take the cache's lock (see
+# PlanCache); never touch _plans or _bytes from outside.
 # Whole plans by (method, target, sources, ROI, dtype, device) (api.plan_for).
 PLAN_CACHE = PlanCache()
 # Pieces of direct plans (direct_plan): per target its ROI rays, per (target, source) projections.
