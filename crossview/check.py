@@ -363,6 +363,7 @@ def _flag_rounds(views_: _Views, threshold: float, budget: int | None, say: Call
     import torch
 
     from crossview.check_search import hull_and_sole, plan_of
+    from crossview.geometry.transfer.plans import PlanCache
 
     masked = views_.masked
     if budget is None:
@@ -370,6 +371,9 @@ def _flag_rounds(views_: _Views, threshold: float, budget: int | None, say: Call
     if isinstance(budget, bool) or not isinstance(budget, int) or budget < 0:
         raise ValueError(f"budget: expected a number of views >= 0, got {budget!r}")
     flagged: list[str] = []
+    # Rectified plans' per-source speed bounds, shared by the rounds (plan_of's pieces); this
+    # call's own, thread-safe cache, freed with it (PLAN_CACHE is left to training's plans).
+    pieces = PlanCache(max_bytes=256 * 2**20, max_entries=2**16)
     while len(flagged) < budget:
         active = [c for c in masked if c.name not in flagged]
         if len(active) < 3:
@@ -382,7 +386,7 @@ def _flag_rounds(views_: _Views, threshold: float, budget: int | None, say: Call
                 return None  # cover NaN: an empty mask blames no one
             sources = [c for c in active if c.name != target.name]
             # float64: the plan of sole_carvers' weighted transfers, the rule's first version.
-            plan = plan_of(views_.method, target, sources, views_.roi, torch.float64)
+            plan = plan_of(views_.method, target, sources, views_.roi, torch.float64, pieces=pieces)
             hull, sole = hull_and_sole(views_.tables, plan, target, sources, pixels=core, sole_pixels=core)
             cover, _ = cover_and_excess(views_.mask[target.name], hull, views_.valid[target.name])
             if math.isnan(cover) or cover >= threshold:

@@ -42,7 +42,7 @@ from crossview.geometry.sampling import MIN_DEPTH, roi_bounds
 from crossview.geometry.transfer import dilate_maps
 from crossview.geometry.transfer.compiled import conservative_table
 from crossview.geometry.transfer.direct import direct_plan
-from crossview.geometry.transfer.plans import RayPlan
+from crossview.geometry.transfer.plans import PlanCache, RayPlan
 from crossview.geometry.transfer.rectified import rectified_plan
 
 class CarveTables:
@@ -65,13 +65,19 @@ class CarveTables:
         self.height, self.width = int(H), int(W)
 
 
-def plan_of(method: str, target: Camera, sources: Sequence[Camera], roi, dtype) -> RayPlan:
+def plan_of(method: str, target: Camera, sources: Sequence[Camera], roi, dtype, *,
+            pieces: PlanCache | None = None) -> RayPlan:
     """The ray plan ``shape_transfer`` searches (``transfer.api.plan_for``: rectified, falling
     back to direct), built here instead of through ``PLAN_CACHE``: the check builds each plan
-    once per round, would only evict training's plans, and builds them in several threads."""
+    once per round, would only evict training's plans, and builds them in several threads.
+
+    pieces: the check's own cache of rectified plans' per-source pieces
+    (:func:`rectified_plan`'s ``pieces``), kept through the per-view rule's rounds: a round's
+    source sets are the last round's less the flagged view, so its plans reuse them (the same
+    plans, bitwise)."""
     lo, hi = roi_bounds(roi)
     if method == "rectified":
-        plan = rectified_plan(target, list(sources), lo, hi, dtype, "cpu")
+        plan = rectified_plan(target, list(sources), lo, hi, dtype, "cpu", pieces=pieces)
         if plan is not None:
             return plan
     # direct_plan composes cached pieces (PIECE_CACHE, thread-safe: plans.PlanCache); rectified_plan is pure.

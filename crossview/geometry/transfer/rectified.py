@@ -44,14 +44,22 @@ import torch
 from crossview.geometry.camera import Camera
 from crossview.geometry.rectify import rectify_pair
 from crossview.geometry.sampling import projection_tensors, ray_box_interval, target_rays
-from crossview.geometry.transfer.plans import MAX_STEP_PX, RayPlan, source_speed
+from crossview.geometry.transfer.plans import MAX_STEP_PX, PlanCache, RayPlan, bytes_of, camera_key, source_speed
 
 
-def rectified_plan(target: Camera, sources: Sequence[Camera], lo, hi, dtype, device) -> RayPlan | None:
+def rectified_plan(target: Camera, sources: Sequence[Camera], lo, hi, dtype, device, *,
+                   pieces: PlanCache | None = None) -> RayPlan | None:
     """Sample positions of the rectified method: the row's columns, subdivided per ray.
 
     Returns None where the pair (target, sources[0]) cannot be rectified or the target sits
     inside the ROI; the caller then falls back to the direct plan.
+
+    pieces: a cache (:class:`.plans.PlanCache`) of each source's pixel-speed bound on the
+    ROI rays, the costly part of a plan (about 70% of it: ``source_speed``), which depends only
+    on (target, sources[0], that source, ROI, dtype, device). Plans of source sets that share
+    the target and first source reuse them: the rounds of the calibration check's per-view
+    rule, whose source sets shrink round by round (crossview/check_search.py ``plan_of``). The
+    plan is the same, bitwise (the same elementwise operations, on the ROI rays only).
     """
     if np.all(target.center >= lo) and np.all(target.center <= hi):
         return None
@@ -94,9 +102,18 @@ def rectified_plan(target: Camera, sources: Sequence[Camera], lo, hi, dtype, dev
         b.append((-c).expand(D.shape[0], 3))
 
     # Subdivide the column step by an integer factor so every source moves <= 1 px per step.
-    speed = torch.ones_like(u_t)  # one rectified column per step at least
+    # Only the ROI rays are kept (RayPlan.from_rays' selection and order), so the rest is
+    # computed on them: elementwise, the same values as on every ray.
+    rays = torch.nonzero(hits).squeeze(1)
+    where = None if pieces is None else (camera_key(target), camera_key(sources[0]), bytes_of(lo), bytes_of(hi),
+                                         dtype, str(device))
+    speed = torch.ones_like(u_near[rays])  # one rectified column per step at least
     for i, cam in enumerate(sources):
-        speed = torch.maximum(speed, source_speed(a[i], b[i], u_near, u_far, cam))
+        def build(i=i, cam=cam):  # the bound on every ray (as always computed), kept on the ROI rays
+            return (source_speed(a[i], b[i], u_near, u_far, cam)[rays],)
+        piece = build() if pieces is None else pieces.get(("rectified speed", camera_key(cam), *where), build)
+        speed = torch.maximum(speed, piece[0])
+    u_near, u_far = u_near[rays], u_far[rays]
     per_column = torch.ceil(speed / MAX_STEP_PX)
     first_j = torch.ceil(u_near * per_column)
     last_j = torch.floor(u_far * per_column)
@@ -104,5 +121,9 @@ def rectified_plan(target: Camera, sources: Sequence[Camera], lo, hi, dtype, dev
     single = last_j < first_j  # interval shorter than a step: its middle
     first = torch.where(single, (u_near + u_far) / 2, first_j / per_column)
     step = 1.0 / per_column
-    counts = torch.where(hits, counts, torch.zeros_like(counts))
-    return RayPlan.from_rays(a, b, first, step, counts, hits)
+    # RayPlan.from_rays on the ROI rays: sorted by sample count (stable).
+    order = torch.argsort(counts, stable=True)
+    rays = rays[order]
+    return RayPlan(rays, torch.stack([x[rays] for x in a]), torch.stack([x[rays] for x in b]),
+                   first[order].contiguous(), step[order].contiguous(), counts[order].contiguous(),
+                   int(hits.shape[0]))
