@@ -116,13 +116,13 @@ class PlanCache:
                 return pending.plan
         try:
             plan = build()
+            size = _nbytes(plan)
         except BaseException:
             if mine is not None:
                 with self._lock:
                     del self._building[key]
                 mine.done.set()
             raise
-        size = _nbytes(plan)
         with self._lock:
             if key in self._plans:  # inserted meanwhile (by a re-entrant build): keep that one
                 plan = self._plans[key]
