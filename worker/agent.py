@@ -59,6 +59,11 @@ class Worker:
         signal.signal(signal.SIGTERM, stop)
         signal.signal(signal.SIGINT, stop)
 
+    def close(self) -> None:
+        """Close the server connections (after :meth:`run_forever`; the parent watch ends too)."""
+        self.shutdown.set()
+        self.client.close()
+
     def stop_with_parent(self, parent_pid: int, every: float = 1.0) -> None:
         """Stop as on SIGTERM once ``parent_pid`` is gone (the server that started this worker died)."""
         import os

@@ -151,4 +151,25 @@ def run(args: argparse.Namespace) -> int:
     worker.install_signal_handlers()
     if args.parent_pid:
         worker.stop_with_parent(args.parent_pid)
-    return worker.run_forever()
+    try:
+        return worker.run_forever()
+    finally:
+        worker.close()
+        exit_without_final_collections()
+
+
+def exit_without_final_collections() -> None:
+    """Let the interpreter's shutdown skip the heap the worker built (call it last, once the run is
+    released and every file closed).
+
+    A worker holds torch, numba, rerun and OpenCV: some million objects. At exit Python clears
+    every module and runs full garbage collections over all of them; that took 2-3.7 s of CPU on
+    a loaded machine after the worker's main had returned (docs/benchmarks.md "Test suite time").
+    ``gc.freeze`` moves every object to the permanent generation, which those collections skip:
+    atexit handlers, the threading module's join of non-daemon threads, stream flushes and
+    reference-count frees still run; only the cycles among the frozen objects are left for the
+    operating system to reclaim with the process.
+    """
+    import gc
+
+    gc.freeze()

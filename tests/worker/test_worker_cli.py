@@ -4,10 +4,12 @@ parsed in this process),
 ``--token-file`` read, an idle worker ending by itself, and SIGTERM on an idle worker."""
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
@@ -15,6 +17,16 @@ from tests.server.conftest import serve_process
 from tests.server.rigdata import loaded_rig
 from tests.support.servers import free_port
 from tests.worker.service import queue_runs, wait_for
+
+
+IDLE_EXIT_WALL = 2.0  # seconds from SIGTERM to an idle worker's exit
+IDLE_EXIT_CPU = 0.4   # CPU seconds the worker spends on it
+
+
+def cpu_seconds(pid: int) -> float:
+    """The user and system CPU time process ``pid`` has used so far (/proc/PID/stat)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def worker_cli(*args: str, timeout: float = 60) -> subprocess.CompletedProcess:
@@ -103,8 +115,25 @@ def test_sigterm_on_an_idle_worker_exits_0_at_once(settings, tokens, tmp_path):
                                     stdout=out, stderr=subprocess.STDOUT)
         try:
             wait_for(lambda: "registered as" in log.read_text(), 60, "the worker to register")
+            time.sleep(0.5)  # idle: a few empty polls
+            cpu_before = cpu_seconds(proc.pid)
+            sent = time.monotonic()
             proc.send_signal(signal.SIGTERM)
-            assert proc.wait(timeout=10) == 0, log.read_text()[-3000:]
+            while not (reaped := os.wait4(proc.pid, os.WNOHANG))[0]:  # wait4: the child's CPU time, all of it
+                assert time.monotonic() - sent < 10, f"no exit 10 s after SIGTERM: {log.read_text()[-3000:]}"
+                time.sleep(0.01)
+            took = time.monotonic() - sent
+            _, status, usage = reaped
+            proc.returncode = os.waitstatus_to_exitcode(status)
+            assert proc.returncode == 0, log.read_text()[-3000:]
+            # The whole exit, the interpreter's shutdown included. Before worker/cli.py froze the
+            # heap for it: 0.6-0.8 s of CPU (0.7 s wall idle, 2-3.3 s on a loaded 2-core machine);
+            # after: 0.15-0.17 s of CPU, 0.2-0.8 s wall (docs/benchmarks.md "Worker exit").
+            # The CPU seconds tell the two apart whatever the machine's load; the wall bound
+            # catches a wait (a thread sleeping its interval, a join).
+            cpu = usage.ru_utime + usage.ru_stime - cpu_before
+            assert took < IDLE_EXIT_WALL, f"the idle worker took {took:.2f} s to exit after SIGTERM"
+            assert cpu < IDLE_EXIT_CPU, f"the idle worker spent {cpu:.2f} s of CPU exiting after SIGTERM"
         finally:
             if proc.poll() is None:
                 proc.kill()
