@@ -1,6 +1,7 @@
 """The worker's main loop: register, then claim the oldest queued run, train it, repeat.
 
-SIGTERM (or SIGINT) asks it to stop: an idle worker exits at once; a busy one stops its run
+SIGTERM (or SIGINT) asks it to stop: an idle worker exits at once, one in its warm-up (no lease
+held yet) too, the warm-up interrupted; a busy one stops its run
 between two iterations, checkpoints it, sends what it has and releases the lease, so the run
 goes back to the queue and the next worker resumes it (worker/job.py).
 """
@@ -21,6 +22,11 @@ from crossview.worker.job import RunJob
 from crossview.worker.live import LiveProxy
 
 log = logging.getLogger("crossview.worker")
+
+
+class WarmUpStopped(BaseException):
+    """Raised by the signal handler in the warm-up (a BaseException: the warm-up's own errors are
+    caught as Exception); its temporary folder is removed on the way out."""
 
 
 @dataclass
@@ -50,11 +56,14 @@ class Worker:
         self.live = LiveProxy()  # shared by the runs: an unreachable proxy is warned about once
         self.id: int | None = None
         self.outcomes: list[tuple[int, str]] = []
+        self._warming = False  # in the warm-up: SIGTERM interrupts it (it holds no lease, sends nothing)
 
     def install_signal_handlers(self) -> None:
         def stop(signum, _frame):
             log.info("worker %s: %s: stopping after the current iteration", self.id, signal.Signals(signum).name)
             self.shutdown.set()
+            if self._warming:  # nothing held yet: the warm-up ends here, as Ctrl-C would end it
+                raise WarmUpStopped
 
         signal.signal(signal.SIGTERM, stop)
         signal.signal(signal.SIGINT, stop)
@@ -95,7 +104,14 @@ class Worker:
         from crossview.worker.warmup import warm_up
 
         try:
-            warm_up()
+            try:
+                self._warming = True
+                if not self.shutdown.is_set():
+                    warm_up()
+            finally:
+                self._warming = False
+        except WarmUpStopped:
+            log.info("worker %s: warm-up stopped (SIGTERM before any claim)", self.id)
         except Exception as exc:  # noqa: BLE001 - a failed warm-up costs only its purpose
             log.warning("worker %s: warm-up failed (%s: %s); the first run pays its one-off costs",
                         self.id, type(exc).__name__, exc)

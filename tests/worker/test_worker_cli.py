@@ -139,3 +139,30 @@ def test_sigterm_on_an_idle_worker_exits_0_at_once(settings, tokens, tmp_path):
                 proc.kill()
                 proc.wait()
         assert "SIGTERM: stopping" in log.read_text()
+
+
+@pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
+def test_sigterm_in_the_warm_up_stops_it_and_exits_0(settings, tokens, tmp_path):
+    """The warm-up (worker/warmup.py, 10-50 s on a loaded machine) holds no lease and sends
+    nothing: SIGTERM ends it instead of waiting for it (crossview serve's teardown waited 20 s on
+    three workers' warm-ups, tests/worker/test_gpus.py)."""
+    _, worker_token = tokens
+    with serve_process(settings, "--workers", "0", "--require-tokens") as url:
+        log = tmp_path / "worker.log"
+        with open(log, "wb") as out:
+            proc = subprocess.Popen([sys.executable, "-m", "crossview.cli", "worker", "--server", url,
+                                     "--token", worker_token, "--threads", "1", "--poll-seconds", "0.2",
+                                     "--cache-dir", str(tmp_path / "cache")], stdout=out, stderr=subprocess.STDOUT)
+        try:
+            wait_for(lambda: "registered as" in log.read_text(), 60, "the worker to register")
+            sent = time.monotonic()
+            proc.send_signal(signal.SIGTERM)
+            assert proc.wait(timeout=60) == 0, log.read_text()[-3000:]
+            took = time.monotonic() - sent
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    text = log.read_text()
+    assert "warm-up stopped (SIGTERM before any claim)" in text and "warmed up in" not in text, text[-3000:]
+    assert took < 10, f"{took:.1f} s from SIGTERM to the exit: {text[-3000:]}"
