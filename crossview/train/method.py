@@ -77,18 +77,27 @@ def flagged_cameras(data: MultiviewData, transfer: Transfer) -> frozenset[int]:
         if len(labeled) < 3:
             continue
         names = {data.cameras[c].name: c for c in labeled}
-        masks = {data.cameras[c].name: data.label_masks[f, c].numpy() for c in labeled}
-        in_image = None if data.in_image is None else {data.cameras[c].name: data.in_image[c].numpy()
-                                                       for c in labeled}
-        if data.label_ignore is not None:
-            # The check's in_image means "carves as a source, counts in a target": an ignored pixel
-            # does neither, exactly as padding (docs/training.md "Ignored pixels").
-            in_image = {data.cameras[c].name: ~data.label_ignore[f, c].numpy()
-                        & (True if in_image is None else in_image[data.cameras[c].name]) for c in labeled}
-        flagged = flag_views([data.cameras[c] for c in labeled], masks, data.roi.as_tuple(),
+        cameras, masks, in_image = check_inputs(data, f)
+        flagged = flag_views(cameras, masks, data.roi.as_tuple(),
                              method=transfer.method, tolerance_px=transfer.tolerance_px, in_image=in_image)
         out.update(names[name] for name in flagged)
     return frozenset(out)
+
+
+def check_inputs(data: MultiviewData, frame: int):
+    """(cameras, masks, in_image) of ``frame``'s labeled views in the training crops, as
+    crossview.check takes them: the per-view rule's and the prior's "auto" rule's one reading.
+
+    The check's in_image means "carves as a source, counts in a target": crop padding does
+    neither, and nor does an ignored pixel (docs/training.md "Ignored pixels")."""
+    labeled = [int(c) for c in torch.nonzero(data.labeled[frame]).squeeze(1)]
+    names = [data.cameras[c].name for c in labeled]
+    masks = {n: data.label_masks[frame, c].numpy() for n, c in zip(names, labeled)}
+    in_image = None if data.in_image is None else {n: data.in_image[c].numpy() for n, c in zip(names, labeled)}
+    if data.label_ignore is not None:
+        in_image = {n: ~data.label_ignore[frame, c].numpy() & (True if in_image is None else in_image[n])
+                    for n, c in zip(names, labeled)}
+    return [data.cameras[c] for c in labeled], masks, in_image
 
 
 def uses_prior(method: str) -> bool:

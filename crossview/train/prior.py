@@ -8,6 +8,7 @@ thresholded predictions. Training that model is a step of its own, before the ru
 """
 from __future__ import annotations
 
+import math
 from typing import Callable
 
 import torch
@@ -47,12 +48,40 @@ def thresholded_predictions(model: torch.nn.Module, data: MultiviewData, frames:
 def prior_robust_k(rule, transfer_robust, sources: int) -> int:
     """How many of a prior hull's ``sources`` sources to leave out at each point (spec
     ``prior_robust``): "transfer" the transfer's count (0 for its per-view rule, whose left-out
-    cameras the transfer already carries), an int itself, "half" ``(sources - 1) // 2``."""
+    cameras the transfer already carries), an int itself, "half" ``(sources - 1) // 2``. "auto"
+    is resolved per frame before this (auto_prior_k)."""
+    if rule == "auto":
+        raise ValueError("prior_robust 'auto' is resolved per frame by auto_prior_k, not here")
     if rule == "transfer":
         return transfer_robust if isinstance(transfer_robust, int) else 0
     if rule == "half":
         return max(0, (sources - 1) // 2)
     return int(rule)
+
+
+def auto_prior_k(data: MultiviewData, frame: int, transfer: Transfer) -> int:
+    """prior_robust "auto" on ``frame``: the fewest sources k, 0 to (n - 1) // 2 of its n labeled
+    views, whose leaving out at each point lets every labeled mask pass crossview check against
+    the other labeled masks' hull (cover >= DEFAULT_THRESHOLD of its core; an empty mask passes),
+    in the training crops, with the transfer's method and tolerance; (n - 1) // 2 ("half") when
+    no k does. The masks themselves measure the rig's calibration: on an exact rig every mask
+    lies inside the others' exact hull (the transfer is an upper bound), so k = 0 and the prior
+    is the exact one, bit for bit. Fewer than 3 labeled views: 0 (two masks that disagree do not
+    say which is wrong, and (2 - 1) // 2 is 0)."""
+    from crossview.check import check_rig
+    from crossview.train.method import check_inputs
+
+    n = int(data.labeled[frame].sum())
+    most = max(0, (n - 1) // 2)
+    if n < 3:
+        return 0
+    cameras, masks, in_image = check_inputs(data, frame)
+    for k in range(most):
+        checks = check_rig(cameras, masks, data.roi.as_tuple(), method=transfer.method,
+                           tolerance_px=transfer.tolerance_px, robust=k, find_culprits=False, in_image=in_image)
+        if all(c.passed or math.isnan(c.cover) for c in checks):
+            return k
+    return most
 
 
 def hull_priors(data: MultiviewData, predicted: dict[View, torch.Tensor] | None, *, threshold: float,
@@ -73,6 +102,9 @@ def hull_priors(data: MultiviewData, predicted: dict[View, torch.Tensor] | None,
     roi = data.roi.as_tuple()
     for f in range(F):
         labeled = [c for c in range(C) if data.labeled[f, c]]
+        rule = robust_rule
+        if rule == "auto":  # the labeled hull's k from the masks; a bootstrap hull keeps the transfer's
+            rule = auto_prior_k(data, f, transfer) if len(labeled) >= 2 else "transfer"
         for c in range(C):
             if data.labeled[f, c]:
                 continue
@@ -89,7 +121,7 @@ def hull_priors(data: MultiviewData, predicted: dict[View, torch.Tensor] | None,
             hull = binary_hull(data.cameras[c], [data.cameras[s] for s in sources], maps.to(torch.float32),
                                roi, threshold=threshold, method=transfer.method,
                                tolerance_px=transfer.tolerance_px,
-                               robust=prior_robust_k(robust_rule, transfer.robust, len(sources)))
+                               robust=prior_robust_k(rule, transfer.robust, len(sources)))
             priors[f, c] = hull.cpu() > 0.5
     if margin_px > 0:
         # Not penalised within the margin of the hull, in the view's own pixels: a smooth network

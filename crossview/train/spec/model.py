@@ -107,7 +107,9 @@ class ExperimentSpec(BaseModel):
     # (issue 25 item 2, docs/regimes.md): "transfer" is transfer_robust's (today's prior); k
     # leaves out the k most carving sources at each point; "half" leaves out (n - 1) // 2 of a
     # hull's n sources: exact with two labeled views, a vote where many masks each carve a little.
-    prior_robust: int | Literal["transfer", "half"] = "transfer"
+    # "auto": per frame, the fewest k (up to half) at which every labeled mask passes crossview
+    # check against the others' hull: the masks measure the calibration (exact rig: k = 0).
+    prior_robust: int | Literal["transfer", "half", "auto"] = "transfer"
     prior_margin_px: float = Field(0.0, ge=0)
     crop_margin: float = Field(0.1, ge=0)
     # "clipped": the square around the ROI's projection cut to the image, so no input is spent
@@ -174,10 +176,10 @@ class ExperimentSpec(BaseModel):
     @field_validator("prior_robust", mode="before")
     @classmethod
     def _prior_robust_rule(cls, value: Any) -> Any:
-        if value in ("transfer", "half"):
+        if value in ("transfer", "half", "auto"):
             return value
         if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= MAX_SOURCES_LEFT_OUT:
-            raise ValueError(f"expected 'transfer', 'half' or a number of sources 0..{MAX_SOURCES_LEFT_OUT}, "
+            raise ValueError(f"expected 'transfer', 'half', 'auto' or a number of sources 0..{MAX_SOURCES_LEFT_OUT}, "
                              f"got {value!r}")
         return value
 
