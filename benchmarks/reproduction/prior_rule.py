@@ -50,7 +50,7 @@ def check(values: list[float]) -> dict:
     return {"units": len(values), "mean": mean, "sd": sd, "pass": mean >= -sd, "values": values}
 
 
-def decide(p0: dict, p1: dict) -> dict:
+def decide(p0: dict, p1: dict, candidate: str = "P1 (prior_robust: half)") -> dict:
     families = sorted({key[0] for key in p0} | {key[0] for key in p1})
     rows = {}
     for f in families:
@@ -63,7 +63,7 @@ def decide(p0: dict, p1: dict) -> dict:
     wins = bool(families) and ii_everywhere and handheld and passes_i["P1"] >= passes_i["P0"]
     missing = [f for f in RULE_FAMILIES if f not in rows]
     default = ("undecided: the rule needs every family of the sweep; missing " + ", ".join(missing) if missing
-               else "P1 (prior_robust: half)" if wins else "P0 (transfer)")
+               else candidate if wins else "P0 (transfer)")
     return {"families": rows, "passes_i": passes_i, "ii_on_every_family": ii_everywhere,
             f"i_P1_on_{MUST_PASS_I}": handheld, "missing_families": missing, "default": default}
 
@@ -80,16 +80,26 @@ def cell_text(c: dict) -> str:
     return f"{c['mean']:+.3f} ± {c['sd']:.3f} {'pass' if c['pass'] else 'FAIL'}"
 
 
-def report(verdict: dict) -> list[str]:
-    lines = ["| family | (i) prior_P0 - no_aug | (i) prior_P1 - no_aug | (ii) cross_P1 - cross_P0 |",
+def report(verdict: dict, name: str = "P1") -> list[str]:
+    """The verdict as markdown; ``name`` is the candidate's short name (P1, P2, ...)."""
+    lines = [f"| family | (i) prior_P0 - no_aug | (i) prior_{name} - no_aug | (ii) cross_{name} - cross_P0 |",
              "|---|---|---|---|"]
     for f, r in verdict["families"].items():
-        lines.append(f"| {f} | {cell_text(r['i_P0'])} | {cell_text(r['i_P1'])} | {cell_text(r['ii'])} |")
-    lines += ["", f"(i) passes: P0 {verdict['passes_i']['P0']}, P1 {verdict['passes_i']['P1']} of "
+        same = " (P0's cells)" if f in verdict.get("same_as_p0", ()) else ""
+        lines.append(f"| {f}{same} | {cell_text(r['i_P0'])} | {cell_text(r['i_P1'])} | {cell_text(r['ii'])} |")
+    lines += ["", f"(i) passes: P0 {verdict['passes_i']['P0']}, {name} {verdict['passes_i']['P1']} of "
               f"{len(verdict['families'])}; (ii) on every family: {verdict['ii_on_every_family']}; "
-              f"(i) of P1 on {MUST_PASS_I}: {verdict[f'i_P1_on_{MUST_PASS_I}']}.",
+              f"(i) of {name} on {MUST_PASS_I}: {verdict[f'i_P1_on_{MUST_PASS_I}']}.",
               f"Default by the rule: **{verdict['default']}**."]
     return lines
+
+
+def take_p0_cells(p0: dict, candidate: dict, families: list[str]) -> None:
+    """The candidate's prior and cross cells of ``families`` are P0's: the candidate trains P0's
+    prior there bit for bit (P2 "auto" where prior_auto_k.py gave k = 0 on every unit)."""
+    for (f, seed, k, m), cell in p0.items():
+        if f in families and m in ("prior", "cross"):
+            candidate[(f, seed, k, m)] = cell
 
 
 def main(argv=None) -> int:
@@ -100,6 +110,12 @@ def main(argv=None) -> int:
                         help="cells measured before, kept rather than trained again (training is deterministic): "
                              "a JSON with 'cells' of 'prior-p0' and 'prior-p1', as "
                              "benchmarks/results/prior_sweep_handheld32.json; a folder's own cell wins")
+    parser.add_argument("--candidate", default="P1 (prior_robust: half)",
+                        help="the candidate the second folder (and 'prior-p1' cells) hold, as the verdict names it; "
+                             "its first word is its short name in the table")
+    parser.add_argument("--same-as-p0", default="",
+                        help="comma list of families where the candidate is P0 bit for bit (P2: k = 0 on every "
+                             "unit, benchmarks/reproduction/prior_auto_k.py): its cells there are P0's")
     parser.add_argument("--out", type=Path)
     args = parser.parse_args(argv)
     p0, p1 = {}, {}
@@ -108,10 +124,18 @@ def main(argv=None) -> int:
         p1.update(json_cells(path, "prior-p1"))
     p0.update(cells(args.p0) if args.p0.exists() else {})
     p1.update(cells(args.p1) if args.p1.exists() else {})
-    verdict = decide(p0, p1)
-    print("\n".join(report(verdict)))
+    same = [f for f in args.same_as_p0.split(",") if f]
+    measured = sorted({f for (f, *_rest) in p1} & set(same))
+    if measured:
+        print(f"prior_rule.py: --same-as-p0 {', '.join(measured)}: the candidate has cells of its own there",
+              file=sys.stderr)
+        return 2
+    take_p0_cells(p0, p1, same)
+    verdict = {**decide(p0, p1, args.candidate), "same_as_p0": same}
+    print("\n".join(report(verdict, args.candidate.split()[0])))
     if args.out:
-        args.out.write_text(json.dumps({"p0": str(args.p0), "p1": str(args.p1), **verdict}, indent=1))
+        args.out.write_text(json.dumps({"p0": str(args.p0), "p1": str(args.p1), "candidate": args.candidate,
+                                        **verdict}, indent=1))
     return 0
 
 

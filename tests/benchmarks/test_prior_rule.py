@@ -78,3 +78,30 @@ def test_cells_kept_in_a_json_join_a_folders(tmp_path, capsys):
     assert verdict["families"]["handheld32"]["i_P1"]["units"] == 3 and verdict["families"]["handheld32"]["i_P1"]["pass"]
     assert verdict["default"].startswith("undecided")  # four families of the sweep are not in
     assert "handheld32" in capsys.readouterr().out
+
+
+def test_a_candidate_equal_to_p0_on_some_families_takes_their_p0_cells(tmp_path, capsys, monkeypatch):
+    import json
+
+    monkeypatch.setattr(prior_rule, "RULE_FAMILIES", ("handheld32", "dome48"))
+    p0, p2 = sweep({"handheld32": [(0.55, 0.40, 0.57, 0.56, 0.58), (0.56, 0.38, 0.57, 0.57, 0.575),
+                                   (0.50, 0.45, 0.55, 0.51, 0.56)],
+                    "dome48": [(0.77, 0.80, 0.82, 0, 0), (0.78, 0.81, 0.83, 0, 0), (0.76, 0.79, 0.81, 0, 0)]})
+    rows = lambda cells: [{"family": f, "seed": s, "labeled": k, "method": m, **c}  # noqa: E731
+                          for (f, s, k, m), c in cells.items()]
+    kept = tmp_path / "kept.json"
+    kept.write_text(json.dumps({"cells": {"prior-p0": rows(p0),
+                                          "prior-p1": rows({k: v for k, v in p2.items() if k[0] == "handheld32"})}}))
+    out = tmp_path / "verdict.json"
+    # dome48's P2 cells are not measured: prior_auto_k gave k = 0 on each of its units, so P2 trains
+    # P0's prior there bit for bit and the rule reads P0's prior and cross cells as P2's.
+    assert prior_rule.main(["none", "none", "--cells", str(kept), "--same-as-p0", "dome48",
+                            "--candidate", "P2 (prior_robust: auto)", "--out", str(out)]) == 0
+    verdict = json.loads(out.read_text())
+    assert verdict["families"]["dome48"]["ii"]["mean"] == 0.0 and verdict["families"]["dome48"]["ii"]["pass"]
+    assert verdict["families"]["dome48"]["i_P1"]["mean"] == verdict["families"]["dome48"]["i_P0"]["mean"]
+    assert verdict["default"] == "P2 (prior_robust: auto)" and verdict["same_as_p0"] == ["dome48"]
+    printed = capsys.readouterr().out
+    assert "prior_P2 - no_aug" in printed and "P2 (prior_robust: auto)" in printed
+    # A family named the same as P0 but with cells of its own measured is a contradiction: refused.
+    assert prior_rule.main(["none", "none", "--cells", str(kept), "--same-as-p0", "handheld32"]) == 2
