@@ -70,7 +70,7 @@ def decide(p0: dict, p1: dict, candidate: str = "P1 (prior_robust: half)") -> di
 
 def json_cells(path: Path, setting: str) -> dict:
     """The cells of one setting in a results JSON written from regime_collect's cells."""
-    rows = json.loads(path.read_text())["cells"][setting]
+    rows = json.loads(path.read_text())["cells"].get(setting, [])  # a candidate's file holds no P0
     return {(r["family"], int(r["seed"]), int(r["labeled"]), r["method"]): r for r in rows}
 
 
@@ -110,6 +110,9 @@ def main(argv=None) -> int:
                         help="cells measured before, kept rather than trained again (training is deterministic): "
                              "a JSON with 'cells' of 'prior-p0' and 'prior-p1', as "
                              "benchmarks/results/prior_sweep_handheld32.json; a folder's own cell wins")
+    parser.add_argument("--p0-cells", type=Path, action="append", default=[],
+                        help="as --cells, but only its 'prior-p0' cells are read (another candidate's sweep "
+                             "file, whose 'prior-p1' is not this candidate's)")
     parser.add_argument("--candidate", default="P1 (prior_robust: half)",
                         help="the candidate the second folder (and 'prior-p1' cells) hold, as the verdict names it; "
                              "its first word is its short name in the table")
@@ -122,6 +125,8 @@ def main(argv=None) -> int:
     for path in args.cells:
         p0.update(json_cells(path, "prior-p0"))
         p1.update(json_cells(path, "prior-p1"))
+    for path in args.p0_cells:
+        p0.update(json_cells(path, "prior-p0"))
     p0.update(cells(args.p0) if args.p0.exists() else {})
     p1.update(cells(args.p1) if args.p1.exists() else {})
     same = [f for f in args.same_as_p0.split(",") if f]

@@ -105,3 +105,7 @@ def test_a_candidate_equal_to_p0_on_some_families_takes_their_p0_cells(tmp_path,
     assert "prior_P2 - no_aug" in printed and "P2 (prior_robust: auto)" in printed
     # A family named the same as P0 but with cells of its own measured is a contradiction: refused.
     assert prior_rule.main(["none", "none", "--cells", str(kept), "--same-as-p0", "handheld32"]) == 2
+    # --p0-cells reads only a file's P0 cells (another candidate's sweep file): nothing to contradict.
+    assert prior_rule.main(["none", "none", "--p0-cells", str(kept), "--same-as-p0", "handheld32,dome48",
+                            "--candidate", "P2 (prior_robust: auto)", "--out", str(out)]) == 0
+    assert json.loads(out.read_text())["families"]["handheld32"]["ii"]["mean"] == 0.0

@@ -24,8 +24,10 @@ def rig_dir(tmp_path_factory) -> Path:
 
 
 def spec_for(rig_dir, **changes) -> ExperimentSpec:
+    # The prior on transfer_robust's rule (prior_robust "transfer", not the default "auto"): this
+    # file is about what the transfer's rule does to the prior's hull.
     fields = dict(rig=str(rig_dir), labeled_cameras=["cam00", "cam01", "cam02", "cam04"], method="prior",
-                  preset="tiny", input_size=SIZE, iterations=2, device="cpu", seed=1)
+                  preset="tiny", input_size=SIZE, iterations=2, device="cpu", seed=1, prior_robust="transfer")
     fields.update(changes)
     return ExperimentSpec(**fields)
 

@@ -104,12 +104,14 @@ class ExperimentSpec(BaseModel):
     # source carves exactly. Unlabeled views cannot be flagged (no mask to check).
     transfer_robust: int | Literal["views"] = 0
     # The prior's hull (L_P's z_hat and the bootstrap's) on its own rule, for miscalibrated rigs
-    # (issue 25 item 2, docs/regimes.md): "transfer" is transfer_robust's (today's prior); k
-    # leaves out the k most carving sources at each point; "half" leaves out (n - 1) // 2 of a
-    # hull's n sources: exact with two labeled views, a vote where many masks each carve a little.
-    # "auto": per frame, the fewest k (up to half) at which every labeled mask passes crossview
-    # check against the others' hull: the masks measure the calibration (exact rig: k = 0).
-    prior_robust: int | Literal["transfer", "half", "auto"] = "transfer"
+    # (issue 25 item 2, docs/regimes.md): "auto", the default since the tuning sweep's written
+    # rule chose it (candidate P2), takes per frame the fewest k (up to half) at which every
+    # labeled mask passes crossview check against the others' hull: the masks measure the
+    # calibration, so an exact rig keeps the exact hull (k = 0). "transfer" is transfer_robust's
+    # (the prior of before); k leaves out the k most carving sources at each point; "half" leaves
+    # out (n - 1) // 2 of a hull's n sources. A stored run keeps its own: the service stores every
+    # field of a spec.
+    prior_robust: int | Literal["transfer", "half", "auto"] = "auto"
     prior_margin_px: float = Field(0.0, ge=0)
     crop_margin: float = Field(0.1, ge=0)
     # "clipped": the square around the ROI's projection cut to the image, so no input is spent

@@ -77,7 +77,7 @@ def test_prior_margin_dilates_the_prior_in_the_view_by_a_disc(rig_dir):
     on unlabeled views (labeled views never take L_P)."""
     from crossview.geometry.transfer import dilate_maps
 
-    spec = tiny_spec(rig_dir, method="prior")
+    spec = tiny_spec(rig_dir, method="prior", prior_robust="transfer")  # the exact hull, as hull_priors below
     data, _ = load(spec)
     exact = compute_priors(data, spec, "cpu", None)
     wide = compute_priors(data, spec.model_copy(update={"prior_margin_px": 2.0}), "cpu", None)

@@ -34,7 +34,9 @@ def spec_for(rig_dir, labeled, **changes) -> ExperimentSpec:
 
 
 def test_the_rule_and_its_validation(rig_dir):
-    assert spec_for(rig_dir, ["cam00", "cam01"]).prior_robust == "transfer"  # today's prior by default
+    # The default since the sweep of docs/regimes.md (P2); "transfer" (the prior of before) stays a choice.
+    assert spec_for(rig_dir, ["cam00", "cam01"]).prior_robust == "auto"
+    assert spec_for(rig_dir, ["cam00", "cam01"], prior_robust="transfer").prior_robust == "transfer"
     assert [prior_robust_k("half", 0, n) for n in (1, 2, 3, 4, 5, 8)] == [0, 0, 1, 1, 2, 3]
     assert prior_robust_k("transfer", 2, 5) == 2 and prior_robust_k("transfer", "views", 5) == 0
     assert prior_robust_k(1, 0, 5) == 1
@@ -54,7 +56,7 @@ def test_transfer_robust_is_bounded_where_it_is_parsed(rig_dir):
 
 
 def test_half_is_exact_with_two_labeled_views(rig_dir):
-    spec = spec_for(rig_dir, ["cam00", "cam05"])
+    spec = spec_for(rig_dir, ["cam00", "cam05"], prior_robust="transfer")  # the exact hull
     data, _ = load_rig_data(spec.rig, spec.labeled_cameras, size=SIZE)
     exact = compute_priors(data, spec, "cpu", None)
     assert torch.equal(compute_priors(data, spec.model_copy(update={"prior_robust": "half"}), "cpu", None), exact)
@@ -62,7 +64,7 @@ def test_half_is_exact_with_two_labeled_views(rig_dir):
 
 def test_half_of_five_is_robust_two_and_covers_more_of_the_truth(rig_dir):
     labeled = ["cam00", "cam02", "cam04", "cam06", "cam08"]
-    spec = spec_for(rig_dir, labeled)
+    spec = spec_for(rig_dir, labeled, prior_robust="transfer")  # the exact hull
     data, eval_set = load_rig_data(spec.rig, labeled, size=SIZE)
     exact = compute_priors(data, spec, "cpu", None)
     half = compute_priors(data, spec.model_copy(update={"prior_robust": "half"}), "cpu", None)
