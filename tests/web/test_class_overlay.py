@@ -49,4 +49,20 @@ def test_each_class_is_overlaid_in_its_colour_with_a_legend(service, page, tmp_p
     assert (counts["width"], counts["height"]) == (64, 48)  # the thumbnail of a 64x48 image is its size
     assert counts["1"] == int((labels == 1).sum()) and counts["2"] == int((labels == 2).sum())
     assert counts["other"] == 0
+    # Each class's outline is opaque and its inside light: the border of a region, and where two
+    # classes would touch, reads at thumbnail size (the inside lets the image show through).
+    alpha = page.evaluate("""() => {
+      const c = document.querySelector('table.frames canvas.overlay');
+      const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
+      return Array.from({ length: c.width * c.height }, (_, i) => d[4 * i + 3]);
+    }""")
+    alpha = np.array(alpha).reshape(48, 64)
+    regions = labels > 0
+    inside = regions.copy()
+    inside[1:] &= labels[:-1] == labels[1:]
+    inside[:-1] &= labels[1:] == labels[:-1]
+    inside[:, 1:] &= labels[:, :-1] == labels[:, 1:]
+    inside[:, :-1] &= labels[:, 1:] == labels[:, :-1]
+    assert (alpha[regions & ~inside] == 255).all() and (alpha[inside] == 100).all() and (alpha[~regions] == 0).all()
+    assert inside.sum() > 0 and (regions & ~inside).sum() > 0
     shot(page, "class-overlay")

@@ -45,11 +45,22 @@ function classLegend(classes) {
 
 // Mask over thumbnail: the mask's nonzero pixels in translucent red; its ignored pixels (no loss
 // or metric counts them: docs/service.md "Ignored pixels") hatched in grey over everything.
-// data-drawn is set once the overlay is complete.
+// Several classes: each in its colour, its outline opaque and its inside light, so that where
+// two subjects touch the border between them reads at thumbnail size and the image shows
+// through. data-drawn is set once the overlay is complete.
+const CLASS_INSIDE_ALPHA = 100;
+
+// Whether pixel i's class differs from one of its 4 neighbours' (or it lies on the image's edge).
+function onOutline(labels, i, width, height) {
+  const x = i % width, y = (i - x) / width, v = labels[i];
+  return x === 0 || y === 0 || x === width - 1 || y === height - 1
+    || labels[i - 1] !== v || labels[i + 1] !== v || labels[i - width] !== v || labels[i + width] !== v;
+}
+
 async function overlay(canvas, img, maskUrl, ignoreUrl, classes = []) {
   const [width, height] = [img.naturalWidth, img.naturalHeight];
   const subject = await maskPixels(maskUrl, width, height, classes.length > 0);
-  const colours = classes.map((c) => [...rgbOf(c.color), 140]);
+  const colours = classes.map((c) => rgbOf(c.color));
   const ignored = ignoreUrl ? await maskPixels(ignoreUrl, width, height) : null;
   Object.assign(canvas, { width, height });
   const ctx = canvas.getContext("2d");
@@ -57,8 +68,11 @@ async function overlay(canvas, img, maskUrl, ignoreUrl, classes = []) {
   for (let i = 0; i < subject.length; i += 1) {
     const x = i % width, y = Math.floor(i / width);
     if (ignored && ignored[i]) data.data.set((x + y) % 6 < 3 ? [200, 200, 200, 200] : [70, 70, 70, 120], 4 * i);
-    else if (subject[i] && colours.length) data.data.set(colours[subject[i] - 1] || [255, 255, 255, 200], 4 * i);
-    else if (subject[i]) data.data.set([255, 40, 20, 120], 4 * i);
+    else if (subject[i] && colours.length) {
+      const colour = colours[subject[i] - 1];
+      const alpha = onOutline(subject, i, width, height) ? 255 : CLASS_INSIDE_ALPHA;
+      data.data.set(colour ? [...colour, alpha] : [255, 255, 255, 200], 4 * i);
+    } else if (subject[i]) data.data.set([255, 40, 20, 120], 4 * i);
   }
   ctx.putImageData(data, 0, 0);
   canvas.dataset.drawn = "1";
