@@ -26,7 +26,8 @@ from crossview.losses import labeled_loss
 from crossview.precision import grad_scaler, network_autocast
 from crossview.train.data import EvalSet, MultiviewData, color_augment
 from crossview.train.evaluate import evaluate
-from crossview.train.method import Transfer, prior_term, sample_branch_views, triplet_cross_loss, uses_prior
+from crossview.train.method import (Transfer, branch_forwarded, branch_logits, prior_term, sample_branch_views,
+                                    triplet_cross_loss, uses_prior)
 from crossview.train.prior import bootstrap_spec, frames_to_bootstrap, hull_priors, thresholded_predictions
 from crossview.train.schedule import lr_at
 from crossview.train.spec import ExperimentSpec, resolve_device
@@ -202,7 +203,11 @@ def train(spec: ExperimentSpec, data: MultiviewData, eval_set: EvalSet, callback
         # (docs/benchmarks.md).
         n_sup = len(sup)
         with network_autocast(device, spec.autocast):  # the network only (crossview/precision.py)
-            logits = torch.cat([model(images[:n_sup])] + ([model(images[n_sup:])] if extra else []))
+            # A triplet's labeled views skip the branch when nothing reads their prediction
+            # (cross_supervision.forward_labeled false); otherwise every view goes, as before.
+            logits = torch.cat([model(images[:n_sup])] + (
+                [branch_logits(model, images[n_sup:], branch_forwarded(data, extra, triplets, choice))]
+                if extra else []))
         logits = logits.float()  # the transfer, the bounds and the losses run in float32
         # The subject probability (one class: the foreground channel itself). It is what L_S and
         # L_P bound for every class: behind any subject another may hide, so the transfer and the

@@ -148,6 +148,29 @@ def sample_branch_views(method: str, data: MultiviewData, rng: np.random.Generat
     return [], None
 
 
+def branch_forwarded(data: MultiviewData, views: list[View], triplets: list[Triplet] | None,
+                     choice: CrossSupervision) -> list[int]:
+    """The positions in the branch's ``views`` whose images go through the network this step.
+
+    Every view, except with ``choice.forward_labeled`` False on a triplet branch: a labeled view
+    of a triplet then enters L_S as its mask and has no L_P, so its prediction would be read by
+    nothing but batch norm's statistics (CrossSupervision.forward_labeled).
+    """
+    if triplets is None or choice.forward_labeled:
+        return list(range(len(views)))
+    return [i for i, (f, c) in enumerate(views) if not bool(data.labeled[f, c])]
+
+
+def branch_logits(model: torch.nn.Module, images: torch.Tensor, forwarded: list[int]) -> torch.Tensor:
+    """The branch's logits, one per image: the network's for ``forwarded`` (one pass, so batch
+    norm sees them as one batch), zeros that carry no gradient for the others."""
+    if len(forwarded) == len(images):
+        return model(images)
+    seen = model(images[forwarded])
+    index = torch.tensor(forwarded, device=seen.device)
+    return seen.new_zeros((len(images), *seen.shape[1:])).index_copy(0, index, seen)
+
+
 # --------------------------------------------------------------------------- L_P
 def prior_term(probs: torch.Tensor, views: list[View], labeled: torch.Tensor,
                priors: torch.Tensor) -> torch.Tensor | None:

@@ -22,7 +22,7 @@ def test_the_schema_serves_every_default_bound_and_choice_of_experiment_spec(api
     served = {name: schema["properties"][name]["default"] for name in defaults}
     assert served == to_jsonable_python(defaults)
     assert served["cross_supervision"] == {"labeled_per_triplet": 1, "labeled_belief": "mask",
-                                           "unlabeled_bound": "soft_raises_sources"}
+                                           "unlabeled_bound": "soft_raises_sources", "forward_labeled": True}
     assert schema["properties"]["preset"]["enum"] == ["tiny", "small", "paper"]
     assert schema["properties"]["input_size"]["minimum"] == 32
 

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from crossview.train.spec.errors import SpecError
 
@@ -26,6 +26,12 @@ class CrossSupervision(BaseModel):
       foreground cannot pull its sources up) or ``"binary"`` (the hull of its sources
       thresholded at ``prior_threshold``, Eq. sfs, as the prior; a constant).
 
+    And one saving: ``forward_labeled`` (default True), whether a triplet's labeled views go
+    through the network's second branch. With ``labeled_belief "mask"`` their prediction is
+    never read there (L_S takes the mask, L_P skips labeled views, L_L is the other branch's),
+    so False skips them: the same losses but for batch norm's statistics, which then see only
+    the unlabeled views (issue 24's candidate S1, docs/regimes.md).
+
     Named presets: ``"tuned"`` (the defaults, chosen on the tuning rigs) and ``"paper"`` (the
     paper's reading). A spec field of this type accepts a preset's name.
     """
@@ -38,6 +44,18 @@ class CrossSupervision(BaseModel):
     # a held-fixed bound let L_S carve the subject away through the network's own beliefs
     # (docs/regime-results.md, "Candidate 2").
     unlabeled_bound: Literal["soft_raises_sources", "soft", "binary"] = "soft_raises_sources"
+    forward_labeled: bool = True
+
+    @model_validator(mode="after")
+    def _skipping_needs_masks(self) -> "CrossSupervision":
+        if not self.forward_labeled:
+            if self.labeled_belief != "mask":
+                raise ValueError("forward_labeled false needs labeled_belief 'mask': with 'prediction' a "
+                                 "labeled view's prediction is its belief in L_S, so the network must see it")
+            if self.labeled_per_triplet == 3:
+                raise ValueError("forward_labeled false with labeled_per_triplet 3: every view of a triplet "
+                                 "is labeled, so nothing would go through the branch and L_S would train nothing")
+        return self
 
     @classmethod
     def named(cls, preset: str) -> "CrossSupervision":

@@ -165,10 +165,10 @@ def test_cross_supervision_defaults_to_the_tuned_choices_and_names_the_papers():
     assert make().cross_supervision == CrossSupervision() == CrossSupervision.named("tuned")
     # unlabeled_bound soft_raises_sources since 2026-12-19 (issue 11's candidate 2; "soft" before).
     assert CrossSupervision().model_dump() == {"labeled_per_triplet": 1, "labeled_belief": "mask",
-                                               "unlabeled_bound": "soft_raises_sources"}
+                                               "unlabeled_bound": "soft_raises_sources", "forward_labeled": True}
     paper = make(cross_supervision="paper").cross_supervision
     assert paper.model_dump() == {"labeled_per_triplet": 0, "labeled_belief": "prediction",
-                                  "unlabeled_bound": "soft_raises_sources"}
+                                  "unlabeled_bound": "soft_raises_sources", "forward_labeled": True}
     assert (paper.preset_name, CrossSupervision().preset_name, CrossSupervision(labeled_per_triplet=2).preset_name) == \
         ("paper", "tuned", None)
     assert make(cross_supervision={"unlabeled_bound": "binary"}).cross_supervision == \
