@@ -148,7 +148,8 @@ def profile_cross(spec, data, eval_set, priors, args) -> dict:
     from crossview.model import build_model
     from crossview.train import loop
     from crossview.train.data import color_augment
-    from crossview.train.method import Transfer, prior_term, sample_branch_views, triplet_bounds
+    from crossview.train.method import (Transfer, branch_forwarded, branch_logits, prior_term, sample_branch_views,
+                                        triplet_bounds)
     from crossview.train.schedule import lr_at
 
     device = torch.device(args.device)
@@ -187,7 +188,8 @@ def profile_cross(spec, data, eval_set, priors, args) -> dict:
                 n_sup = len(sup)
                 labels = data.label_masks[idx_f[:n_sup], idx_c[:n_sup]].to(device).long()
             with timers.stage("net forward"):
-                logits = torch.cat([model(images[:n_sup]), model(images[n_sup:])])
+                forwarded = branch_forwarded(data, extra, triplets, choice)  # the loop's branch
+                logits = torch.cat([model(images[:n_sup]), branch_logits(model, images[n_sup:], forwarded)])
                 probs = torch.softmax(logits, dim=1)[:, 1]
             with timers.stage("losses"):
                 rest = labeled_loss(logits[:n_sup], labels, foreground_weight=spec.foreground_weight)
