@@ -52,7 +52,7 @@ def test_a_spec_file_with_the_old_cross_fields_trains_from_the_command_line(rig_
     assert main(["train", str(tmp_path / "old.json"), "--out", str(tmp_path / "run"), "--quiet"]) == 0
     saved = json.loads((tmp_path / "run" / "spec.json").read_text())
     assert saved["cross_supervision"] == {"labeled_per_triplet": 0, "labeled_belief": "prediction",
-                                          "unlabeled_bound": "soft_raises_sources"}
+                                          "unlabeled_bound": "soft_raises_sources", "forward_labeled": True}
     (tmp_path / "rejected.json").write_text(json.dumps({**old, "unlabeled_target_weight": "labeled_sources"}))
     assert main(["train", str(tmp_path / "rejected.json"), "--out", str(tmp_path / "no"), "--quiet"]) == 2
     assert "'unlabeled_target_weight'" in capsys.readouterr().err
