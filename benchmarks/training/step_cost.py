@@ -29,15 +29,14 @@ import json
 import os
 import sys
 import tempfile
-import time
-import types
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO / "benchmarks" / "reproduction"))
+sys.path.insert(0, str(REPO / "benchmarks" / "training"))
 
-FAMILIES = ("dome48", "ring48", "dome16", "handheld32", "dome64", "ring32", "dino", "temple")
-CLOCKS = {"wall": time.perf_counter, "process": time.process_time}
+from profile_step import CLOCKS, FAMILIES, loop_figures  # noqa: E402  (the loop's own figures, one clock)
+
 SKIP = {"cross_supervision": {"forward_labeled": False}}
 DEFAULT_CANDIDATES = {"S0": {}, "S1a": SKIP, "S1b": {**SKIP, "triplet_batch": 1}, "S1c": {"triplet_batch": 1}}
 
@@ -92,20 +91,6 @@ def family_specs(family: str, args) -> dict:
     return {s.method: s for s in grid_specs(base, names, ["no_aug", "cross"], [args.labeled], label_pool(names, pool))}
 
 
-def loop_figures(spec, data, eval_set, clock: str) -> dict:
-    """The loop's own median s/step and transfer forward share (its clock swapped for ``clock``)."""
-    from crossview.train import loop, method
-
-    priors = loop.prepare_priors(spec, data)
-    saved = loop.time, method.time
-    loop.time = method.time = types.SimpleNamespace(perf_counter=CLOCKS[clock])
-    try:
-        result = loop.train(spec, data, eval_set, priors=priors)
-    finally:
-        loop.time, method.time = saved
-    return {"seconds_per_step": result.seconds_per_iteration, "transfer_forward_share": result.transfer_forward_share}
-
-
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--families", default=",".join(FAMILIES))
@@ -148,10 +133,10 @@ def main(argv=None) -> int:
         cross = specs["cross"]
         data, eval_set = load_rig_data(cross.rig, cross.labeled_cameras, size=cross.input_size,
                                        crop_margin=cross.crop_margin, crop_mode=cross.crop_mode)
-        no_aug = loop_figures(specs["no_aug"], data, eval_set, args.clock)
+        no_aug = loop_figures(specs["no_aug"], data, eval_set, args.iterations, args.clock)
         rows = {}
         for name, fields in candidates.items():
-            figures = loop_figures(with_fields(cross, fields), data, eval_set, args.clock)
+            figures = loop_figures(with_fields(cross, fields), data, eval_set, args.iterations, args.clock)
             ratio = figures["seconds_per_step"] / no_aug["seconds_per_step"]
             rows[name] = {**figures, "cross_over_no_aug": ratio}
             print(f"| {family} | {name} | {no_aug['seconds_per_step']:.4f} | {figures['seconds_per_step']:.4f} | "
