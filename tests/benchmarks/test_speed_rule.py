@@ -3,18 +3,13 @@ made-up cells (the rule, not a measurement): a candidate that loses on one cell 
 spread fails (ii); (a) reads step_cost's ratios; the fallback needs the 25% cut everywhere."""
 from __future__ import annotations
 
-import importlib.util
 import json
-from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[2]
+from tests.benchmarks.scripts import load_script
 
 
 def rule():
-    spec = importlib.util.spec_from_file_location("speed_rule", REPO / "benchmarks" / "reproduction" / "speed_rule.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("benchmarks/reproduction/speed_rule.py")
 
 
 def cells(offset=0.0, bad=None):

@@ -3,20 +3,15 @@ timings, the skipped views' candidate refused when its fields are not a valid sp
 malformed candidate a clear exit, not a traceback."""
 from __future__ import annotations
 
-import importlib.util
 import json
-from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[2]
+from tests.benchmarks.scripts import load_script
 
 
 def step_cost():
-    spec = importlib.util.spec_from_file_location("benchmarks_step_cost", REPO / "benchmarks" / "training" / "step_cost.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("benchmarks/training/step_cost.py")
 
 
 def test_smoke_form_times_every_candidate(tmp_path, capsys):
