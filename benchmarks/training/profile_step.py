@@ -189,7 +189,9 @@ def profile_cross(spec, data, eval_set, priors, args) -> dict:
                 labels = data.label_masks[idx_f[:n_sup], idx_c[:n_sup]].to(device).long()
             with timers.stage("net forward"):
                 forwarded = branch_forwarded(data, extra, triplets, choice)  # the loop's branch
-                logits = torch.cat([model(images[:n_sup]), branch_logits(model, images[n_sup:], forwarded)])
+                supervised = model(images[:n_sup])
+                logits = torch.cat([supervised, branch_logits(model, images[n_sup:], forwarded,
+                                                              like=supervised.detach())])
                 probs = torch.softmax(logits, dim=1)[:, 1]
             with timers.stage("losses"):
                 rest = labeled_loss(logits[:n_sup], labels, foreground_weight=spec.foreground_weight)

@@ -205,8 +205,10 @@ def train(spec: ExperimentSpec, data: MultiviewData, eval_set: EvalSet, callback
         with network_autocast(device, spec.autocast):  # the network only (crossview/precision.py)
             # A triplet's labeled views skip the branch when nothing reads their prediction
             # (cross_supervision.forward_labeled false); otherwise every view goes, as before.
-            logits = torch.cat([model(images[:n_sup])] + (
-                [branch_logits(model, images[n_sup:], branch_forwarded(data, extra, triplets, choice))]
+            supervised = model(images[:n_sup])
+            logits = torch.cat([supervised] + (
+                [branch_logits(model, images[n_sup:], branch_forwarded(data, extra, triplets, choice),
+                               like=supervised.detach())]
                 if extra else []))
         logits = logits.float()  # the transfer, the bounds and the losses run in float32
         # The subject probability (one class: the foreground channel itself). It is what L_S and

@@ -161,14 +161,20 @@ def branch_forwarded(data: MultiviewData, views: list[View], triplets: list[Trip
     return [i for i, (f, c) in enumerate(views) if not bool(data.labeled[f, c])]
 
 
-def branch_logits(model: torch.nn.Module, images: torch.Tensor, forwarded: list[int]) -> torch.Tensor:
+def branch_logits(model: torch.nn.Module, images: torch.Tensor, forwarded: list[int], *,
+                  like: torch.Tensor) -> torch.Tensor:
     """The branch's logits, one per image: the network's for ``forwarded`` (one pass, so batch
-    norm sees them as one batch), zeros that carry no gradient for the others."""
+    norm sees them as one batch), zeros that carry no gradient for the others. ``like`` (the
+    supervised pass's logits) gives their shape and type when nothing is forwarded: a triplet may
+    be labeled throughout, and batch norm cannot normalise an empty batch."""
     if len(forwarded) == len(images):
         return model(images)
+    zeros = like.new_zeros((len(images), *like.shape[1:]))
+    if not forwarded:
+        return zeros
     seen = model(images[forwarded])
-    index = torch.tensor(forwarded, device=seen.device)
-    return seen.new_zeros((len(images), *seen.shape[1:])).index_copy(0, index, seen)
+    index = torch.tensor(forwarded, dtype=torch.long, device=seen.device)
+    return zeros.to(seen.dtype).index_copy(0, index, seen)
 
 
 # --------------------------------------------------------------------------- L_P

@@ -85,12 +85,14 @@ def test_skipped_logits_are_zeros_without_gradient_and_the_rest_is_one_pass():
     torch.manual_seed(0)
     model = nn.Conv2d(3, 2, 1)
     images = torch.rand(5, 3, 8, 8)
-    out = branch_logits(model, images, [1, 3, 4])
+    out = branch_logits(model, images, [1, 3, 4], like=model(images[:1]))
     assert torch.equal(out[[1, 3, 4]], model(images[[1, 3, 4]]))
     assert torch.equal(out[[0, 2]], torch.zeros(2, 2, 8, 8))
     out[[0, 2]].sum().backward()
     assert model.weight.grad is None or not bool(model.weight.grad.any())
-    assert torch.equal(branch_logits(model, images, [0, 1, 2, 3, 4]), model(images))
+    assert torch.equal(branch_logits(model, images, [0, 1, 2, 3, 4], like=model(images[:1])), model(images))
+    # Nothing to forward (a triplet of labeled views): zeros shaped as the supervised pass's logits.
+    assert torch.equal(branch_logits(model, images, [], like=model(images[:1])), torch.zeros(5, 2, 8, 8))
 
 
 def test_without_batch_norm_the_skip_trains_bit_for_bit_the_same(rig_dir, batch_sizes):
@@ -118,3 +120,18 @@ def test_with_batch_norm_the_branch_sees_only_unlabeled_views_and_trains(rig_dir
     assert len(result.losses) == 4 and all(torch.isfinite(torch.tensor(row["loss/total"])) for row in result.losses)
     assert batch_sizes[0::2] == [3] * 4
     assert all(1 <= size <= 4 for size in batch_sizes[1::2])
+
+
+def test_a_triplet_of_labeled_views_alone_forwards_nothing_and_still_trains(rig_dir, batch_sizes):
+    """labeled_per_triplet 1 may still draw three labeled views when most cameras are labeled: the
+    branch then has nothing to forward (batch norm cannot normalise an empty batch), and the step
+    trains on L_L and the triplet's masks alone."""
+    labeled = ["cam00", "cam01", "cam02", "cam03", "cam04"]
+    spec = tiny_spec(rig_dir, model="test-deeplab-counted", labeled_cameras=labeled, triplet_batch=1,
+                     iterations=12, cross_supervision=SKIP)
+    data, eval_set = load(spec)
+    result = run(spec, data, eval_set)
+    assert len(result.losses) == 12
+    # 12 supervised passes of 3 views; branch passes of the triplet's 1 or 2 unlabeled views, and
+    # none on the steps whose triplet was labeled throughout.
+    assert batch_sizes.count(3) == 12 and set(batch_sizes) <= {1, 2, 3} and len(batch_sizes) < 24
