@@ -38,14 +38,20 @@ from crossview.geometry.transfer import shape_transfer
 
 def subject_probability(class_probs: Tensor) -> Tensor:
     """``(..., K+1, H, W)`` class probabilities (channel 0 background) -> ``(..., H, W)``: the
-    probability that the pixel's ray meets some subject, ``sum_{k >= 1} P_k``.
+    probability that the pixel's ray meets some subject, ``sum_{k >= 1} P_k`` (cut to 1 where
+    float rounding carries it an ulp above).
 
     Two channels (one class) return channel 1 itself: today's foreground, unchanged."""
     if class_probs.dim() < 3 or class_probs.shape[-3] < 2:
         raise ValueError(f"class_probs: expected (..., K+1, H, W) with K >= 1, got {tuple(class_probs.shape)}")
     if class_probs.shape[-3] == 2:
         return class_probs[..., 1, :, :]
-    return class_probs[..., 1:, :, :].sum(dim=-3)
+    total = class_probs[..., 1:, :, :].sum(dim=-3)
+    # The sum of a float softmax's subject channels rounds above 1 by an ulp where the background
+    # is near 0; a map above 1 turns off the compiled search's exact early exit (transfer/compiled.py,
+    # ``capped``). Cut to 1 by subtracting a constant (s - (s - 1) is exactly 1 for s just above 1,
+    # and s - 0 is s), so the value is a probability and the gradient stays the sum's.
+    return total - (total - 1).clamp(min=0).detach()
 
 
 def may_be_class_labels(labels: Tensor, num_classes: int, ignore: Tensor | None = None) -> Tensor:

@@ -108,3 +108,23 @@ def test_class_transfer_checks_its_maps():
     cams, visible, _ = scene("ring")
     with pytest.raises(ValueError, match="source_maps"):
         class_transfer(cams[0], cams[1:], may_be_class_labels(visible[1:], K)[:, 0], ROI_BOX)
+
+
+def test_subject_probability_of_several_classes_never_exceeds_one_and_keeps_its_gradient():
+    """The classes' sum rounds above 1 by an ulp on some pixels (float32 softmax); a map above 1
+    turns off the compiled search's exact early exit (crossview/geometry/transfer/compiled.py,
+    ``capped``) for every transfer of a class rig. The sum is cut to 1 there, and its gradient is
+    the sum's everywhere (the cut is a constant, so training sees today's gradient)."""
+    g = torch.Generator().manual_seed(0)
+    logits = (4 * torch.randn(4, 4, 64, 64, generator=g)).requires_grad_()
+    probs = torch.softmax(logits, dim=1)
+    raw = probs[:, 1:].sum(dim=1)
+    assert bool((raw > 1).any())  # the case exists in this sample
+    subject = subject_probability(probs)
+    assert bool((subject <= 1).all()) and bool((subject >= 0).all())
+    assert torch.equal(subject[raw <= 1], raw[raw <= 1])  # bit for bit where nothing is cut
+    assert bool((subject[raw > 1] == 1).all())
+    weights = torch.rand(subject.shape, generator=g)
+    (grad_cut,) = torch.autograd.grad((subject * weights).sum(), logits, retain_graph=True)
+    (grad_sum,) = torch.autograd.grad((raw * weights).sum(), logits)
+    assert torch.equal(grad_cut, grad_sum)
