@@ -110,7 +110,8 @@ def main() -> None:
             iou.append(float(((mask & hull) & valid).sum() / union) if union else 1.0)
             share.append(float((hull & valid).sum() / valid.sum()))
         _, upper, _ = triplet_bounds(data, triplets, probs, spec.cross_supervision, threshold=spec.prior_threshold,
-                                     transfer=Transfer.of(spec))
+                                     transfer=Transfer.of(spec),
+                                     only_read=False)  # the bounds themselves, every pixel
         upper = upper.detach()
         by_kind: dict[str, dict[int, float]] = {"lab_unl": {}, "unl_unl": {}}
         bound_iou = []

@@ -67,7 +67,8 @@ def measure(rig_dir: Path, cameras: int, labeled: int, pipeline: str, size: int)
     triplets += [[(0, lab[k % len(lab)]), (0, unl[(k + 3) % len(unl)]), (0, c)] for k, c in enumerate(unl)]
     probs = torch.stack([torch.stack([truth[v].to(torch.float32) for v in t]) for t in triplets])
     _, upper, _ = triplet_bounds(data, triplets, probs, spec.cross_supervision, threshold=spec.prior_threshold,
-                                 transfer=Transfer.of(spec))
+                                 transfer=Transfer.of(spec),
+                                 only_read=False)  # the bounds themselves, every pixel
     cross_cover = [cover_and_excess(probs[k, 2].numpy() > 0.5, upper[k, 2].detach().numpy() >= 0.5,
                                     in_image[t[2][1]].numpy())[0] for k, t in enumerate(triplets)]
     shares = [in_image_share(b, cam.width, cam.height) for b, cam in zip(data.boxes, data.full_cameras)]

@@ -197,12 +197,13 @@ def prior_term(probs: torch.Tensor, views: list[View], labeled: torch.Tensor,
 
 # --------------------------------------------------------------------------- L_S
 def transfer_triplets(data: MultiviewData, triplets: list[Triplet], probs: torch.Tensor,
-                      transfer: Transfer) -> torch.Tensor:
+                      transfer: Transfer, wanted: list[torch.Tensor | None] | None = None) -> torch.Tensor:
     """Each view of a triplet is the target of the other two (paper, triplet network).
 
     probs: (T, 3, S, S) beliefs of the triplets' views, with gradients. Returns (T, 3, S, S)
     transferred upper bounds, differentiable w.r.t. every source. All 3T transfers run as one
-    search (shape_transfer_many), which pays the per-call cost once.
+    search (shape_transfer_many), which pays the per-call cost once. ``wanted``: per target (3T,
+    triplet after triplet), the (S, S) pixels to search or None (all); the others hold 1.
     """
     jobs = []
     for k, triplet in enumerate(triplets):
@@ -213,8 +214,22 @@ def transfer_triplets(data: MultiviewData, triplets: list[Triplet], probs: torch
             jobs.append((data.cameras[triplet[t][1]], [data.cameras[s] for s in cams],
                          transfer.evidence(data, cams, probs[k, src])))
     upper = shape_transfer_many(jobs, data.roi.as_tuple(), method=transfer.method,
-                                tolerance_px=transfer.tolerance_px, robust=transfer.robust)
+                                tolerance_px=transfer.tolerance_px, robust=transfer.robust, wanted=wanted)
     return torch.stack(upper).reshape(probs.shape)
+
+
+def read_pixels(beliefs: torch.Tensor, in_label: torch.Tensor, choice: CrossSupervision) -> list[torch.Tensor | None]:
+    """Per target of the triplets (3T, in order), the pixels whose bound L_S reads, or None (all).
+
+    L_S sums (1 - bound) x belief. A labeled target whose belief is its mask has belief 0 outside
+    the mask (and 1 at its ignored pixels), so there the term is 0 whatever the bound, and so is
+    its gradient: those rays need no search (shape_transfer_many's ``wanted``: 1 there). An
+    unlabeled target's belief is a prediction, above 0 everywhere: every pixel is read.
+    """
+    if choice.labeled_belief != "mask":
+        return [None] * beliefs.shape[0] * beliefs.shape[1]
+    flat_beliefs = beliefs.detach().reshape(-1, *beliefs.shape[-2:])
+    return [(b > 0).cpu() if bool(labeled) else None for b, labeled in zip(flat_beliefs, in_label.reshape(-1))]
 
 
 def labeled_in_triplets(data: MultiviewData, triplets: list[Triplet]) -> torch.Tensor:
@@ -223,13 +238,16 @@ def labeled_in_triplets(data: MultiviewData, triplets: list[Triplet]) -> torch.T
 
 
 def triplet_bounds(data: MultiviewData, triplets: list[Triplet], probs: torch.Tensor, choice: CrossSupervision, *,
-                   threshold: float, transfer: Transfer) -> tuple[torch.Tensor, torch.Tensor, float]:
+                   threshold: float, transfer: Transfer,
+                   only_read: bool = True) -> tuple[torch.Tensor, torch.Tensor, float]:
     """The beliefs and upper bounds L_S compares, and the seconds the transfer's forward took.
 
     probs: (T, 3, S, S) the triplets' predicted foreground probabilities, with gradients.
     ``choice.labeled_belief`` says what a labeled view's belief is, ``choice.unlabeled_bound``
     what bounds an unlabeled target and whether it raises its sources through that bound; a
     binary bound thresholds the sources at ``threshold`` (the prior's ``prior_threshold``).
+    ``only_read``: search only the pixels L_S reads (:func:`read_pixels`; the bound is 1 at the
+    others, where L_S multiplies it by 0): the same loss and gradients, bitwise (tests compare).
     """
     views_f = torch.tensor([f for t in triplets for f, _ in t])
     views_c = torch.tensor([c for t in triplets for _, c in t])
@@ -239,7 +257,8 @@ def triplet_bounds(data: MultiviewData, triplets: list[Triplet], probs: torch.Te
         masks = data.label_beliefs(views_f, views_c).to(device=probs.device, dtype=probs.dtype)
         probs = torch.where(in_label, masks.reshape(probs.shape), probs)
     started = time.perf_counter()
-    upper = transfer_triplets(data, triplets, probs, transfer)
+    wanted = read_pixels(probs, in_label, choice) if only_read else None
+    upper = transfer_triplets(data, triplets, probs, transfer, wanted)
     seconds = time.perf_counter() - started
     if choice.unlabeled_bound == "binary":
         # Thresholding commutes with the transfer's max and min, so this is the binary hull of
@@ -253,10 +272,11 @@ def triplet_bounds(data: MultiviewData, triplets: list[Triplet], probs: torch.Te
 
 
 def triplet_cross_loss(data: MultiviewData, triplets: list[Triplet], probs: torch.Tensor, choice: CrossSupervision, *,
-                       threshold: float, transfer: Transfer) -> tuple[torch.Tensor, float]:
+                       threshold: float, transfer: Transfer, only_read: bool = True) -> tuple[torch.Tensor, float]:
     """L_S = mean (1 - P_hat) P of a batch of triplets (see triplet_bounds), and the seconds
     its transfer's forward took."""
-    beliefs, upper, seconds = triplet_bounds(data, triplets, probs, choice, threshold=threshold, transfer=transfer)
+    beliefs, upper, seconds = triplet_bounds(data, triplets, probs, choice, threshold=threshold, transfer=transfer,
+                                             only_read=only_read)
     return cross_view_loss(beliefs, upper, triplet_counted(data, triplets, choice, beliefs.device)), seconds
 
 

@@ -15,7 +15,7 @@ from torch import Tensor
 from crossview.geometry.camera import Camera
 from crossview.geometry.sampling import DEFAULT_MAX_MEMORY_BYTES, roi_bounds
 from crossview.geometry.transfer.direct import combined_direct_plan_cpu, direct_plan
-from crossview.geometry.transfer.plans import PLAN_CACHE, RayPlan, combine_plans
+from crossview.geometry.transfer.plans import PLAN_CACHE, RayPlan, combine_plans, select_rays
 from crossview.geometry.transfer.rectified import rectified_plan
 from crossview.geometry.transfer.search import search_rays, use_compiled_search
 from crossview.geometry.transfer.tolerance import dilate_maps
@@ -90,6 +90,7 @@ def shape_transfer_many(
     tolerance_px: float = 0.0,
     max_memory_bytes: int = DEFAULT_MAX_MEMORY_BYTES,
     robust: int = 0,
+    wanted: Sequence[Tensor | None] | None = None,
 ) -> list[Tensor]:
     """Several transfers in one search: ``[shape_transfer(t, s, p, roi, ...) for t, s, p in jobs]``.
 
@@ -97,8 +98,13 @@ def shape_transfer_many(
         (..., n, H, W), dtype and device (targets may differ in size). In training the 9
         transfers of an iteration's triplets are such a set: searching their rays together pays
         the per-call cost of the search once instead of 9 times.
+    wanted: None, or one entry per job: None (every pixel) or a (H_t, W_t) bool tensor of the
+        target pixels to search. The others are not searched and hold 1, the trivial upper
+        bound, with no gradient. L_S reads a labeled target's bound only inside its mask
+        (crossview.train.method.transfer_triplets).
     Returns one tensor per job, each exactly what :func:`shape_transfer` returns for it (the
-    same samples win), differentiable with respect to its ``source_probs``.
+    same samples win), differentiable with respect to its ``source_probs``; where ``wanted``
+    leaves a pixel out, 1.
 
     Raises:
         ValueError naming the bad argument (``jobs[j]...``, ``roi``, ``method``, ...).
@@ -128,6 +134,7 @@ def shape_transfer_many(
                              f"{maps[0].device} like jobs[0], got {tuple(probs.shape)} {probs.dtype} on {probs.device}")
         maps.append(dilate_maps(probs, tolerance_px))
         leads.append((*lead, target.height, target.width))
+    selected = wanted_pixels(wanted, jobs)
     B, n, H, W = maps[0].shape
     maps = torch.stack(maps, 1).reshape(B, len(jobs) * n, H, W)
     if method == "direct" and use_compiled_search(maps):
@@ -135,9 +142,37 @@ def shape_transfer_many(
     else:
         plan = combine_plans([plan_for(method, target, list(sources), lo, hi, maps.dtype, maps.device)
                               for target, sources, _ in jobs])
+    if selected is not None:
+        plan = select_rays(plan, selected)
     out = search_rays(maps, plan, max_memory_bytes, robust=robust)
+    if selected is not None:
+        out = torch.where(selected.to(out.device), out, out.new_ones(()))
     sizes = [job[0].height * job[0].width for job in jobs]
     return [part.reshape(shape) for part, shape in zip(out.split(sizes, dim=1), leads)]
+
+
+def wanted_pixels(wanted, jobs) -> Tensor | None:
+    """shape_transfer_many's ``wanted`` as one (pixels,) bool over the jobs' targets, job after
+    job; None when every pixel is wanted. ValueError names the bad entry."""
+    if wanted is None:
+        return None
+    wanted = list(wanted)
+    if len(wanted) != len(jobs):
+        raise ValueError(f"wanted: expected one entry per job ({len(jobs)}), got {len(wanted)}")
+    if all(w is None for w in wanted):
+        return None
+    parts = []
+    for j, (w, job) in enumerate(zip(wanted, jobs)):
+        target = job[0]
+        if w is None:
+            parts.append(torch.ones(target.height * target.width, dtype=torch.bool))
+            continue
+        if not isinstance(w, Tensor) or w.dtype != torch.bool or tuple(w.shape) != (target.height, target.width):
+            got = f"{tuple(w.shape)} {w.dtype}" if isinstance(w, Tensor) else type(w).__name__
+            raise ValueError(f"wanted[{j}]: expected a bool tensor of the target's {target.height}x{target.width} "
+                             f"pixels or None, got {got}")
+        parts.append(w.reshape(-1).cpu())
+    return torch.cat(parts)
 
 
 # ------------------------------------------------------------------------------ plans by method

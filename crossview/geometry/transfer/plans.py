@@ -193,6 +193,18 @@ def combine_plans(plans: Sequence[RayPlan]) -> RayPlan:
                    job=job)
 
 
+def select_rays(plan: RayPlan, wanted: Tensor) -> RayPlan:
+    """The plan's rays whose target pixel is ``wanted`` ((pixels,) bool), in the plan's order.
+
+    Each ray's search is its own, so the rays kept find the same winners as in the whole plan."""
+    keep = wanted.to(plan.rays.device)[plan.rays]
+    if bool(keep.all()):
+        return plan
+    index = torch.nonzero(keep).squeeze(1)
+    return RayPlan(plan.rays[index], plan.a[:, index], plan.b[:, index], plan.first[index], plan.step[index],
+                   plan.counts[index], plan.pixels, None if plan.job is None else plan.job[index])
+
+
 def sorted_by_count(plan: RayPlan) -> tuple[RayPlan, Tensor | None]:
     """The plan with its rays sorted by sample count, and the permutation (None: it was sorted).
 

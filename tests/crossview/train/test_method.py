@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 
+from crossview.geometry.transfer import shape_transfer_many
 from crossview.losses import cross_view_loss, prior_loss
 from crossview.train.method import (Transfer, prior_term, sample_branch_views, sample_triplets, transfer_triplets,
                                     triplet_bounds, triplet_cross_loss, uses_prior)
@@ -128,7 +129,8 @@ def test_binary_unlabeled_bound_is_the_hull_of_the_thresholded_sources(rig_dir):
 
     probs = _triplet_probs(data)
     binary = CrossSupervision(unlabeled_bound="binary")
-    beliefs, upper, _ = triplet_bounds(data, triplet, probs, binary, threshold=spec.prior_threshold, transfer=EXACT)
+    beliefs, upper, _ = triplet_bounds(data, triplet, probs, binary, threshold=spec.prior_threshold, transfer=EXACT,
+                                       only_read=False)  # every pixel of the labeled target, to compare
     with torch.no_grad():
         soft = transfer_triplets(data, triplet, beliefs, EXACT)
         hull = transfer_triplets(data, triplet, (beliefs > spec.prior_threshold).float(), EXACT)
@@ -152,3 +154,62 @@ def test_the_transfer_settings_reach_the_bounds(rig_dir):
     exact = transfer_triplets(data, triplet, probs, EXACT)
     wide = transfer_triplets(data, triplet, probs, Transfer.of(spec))
     assert bool((wide >= exact - 1e-6).all()) and float((wide - exact).max()) > 0.01
+
+
+@pytest.mark.parametrize("choice", [TUNED, CrossSupervision(unlabeled_bound="soft"),
+                                    CrossSupervision(unlabeled_bound="binary"), PAPER],
+                         ids=["tuned", "soft", "binary", "paper"])
+def test_searching_only_the_pixels_l_s_reads_changes_nothing(rig_dir, choice):
+    """A labeled target whose belief is its mask is searched only inside the mask (read_pixels):
+    L_S and its gradients are bitwise those of the full transfer, on triplets with 0, 1 and 2
+    labeled views; the bound is the full one inside the mask and 1 outside."""
+    spec = tiny_spec(rig_dir)
+    data, _ = load(spec)
+    triplets = [[(0, 0), (0, 1), (0, 2)], [(0, 0), (0, 1), (0, 3)], [(0, 1), (0, 3), (0, 5)]]
+    results = {}
+    for only_read in (False, True):
+        probs = _triplet_probs(data, seed=3).expand(3, 3, data.size, data.size).clone().detach().requires_grad_()
+        beliefs, upper, _ = triplet_bounds(data, triplets, probs, choice, threshold=spec.prior_threshold,
+                                           transfer=EXACT, only_read=only_read)
+        loss, _ = triplet_cross_loss(data, triplets, probs, choice, threshold=spec.prior_threshold, transfer=EXACT,
+                                     only_read=only_read)
+        (grad,) = torch.autograd.grad(loss, probs)
+        results[only_read] = (beliefs.detach(), upper.detach(), loss.detach(), grad)
+    (b_all, u_all, loss_all, grad_all), (b_read, u_read, loss_read, grad_read) = results[False], results[True]
+    assert torch.equal(loss_read, loss_all) and torch.equal(grad_read, grad_all)
+    assert float(grad_all.abs().max()) > 0
+    labeled = torch.tensor([[bool(data.labeled[f, c]) for f, c in t] for t in triplets])
+    assert labeled.sum(1).tolist() == [2, 1, 0]
+    searched = (b_all > 0) | ~labeled[..., None, None] if choice.labeled_belief == "mask" else torch.ones_like(b_all) > 0
+    assert torch.equal(u_read[searched], u_all[searched])
+    assert bool((u_read[~searched] == 1).all())
+    if choice.labeled_belief == "mask":
+        assert bool((~searched).any())  # some rays were really skipped
+
+
+def test_a_run_trains_bit_for_bit_the_same_searching_only_what_l_s_reads(rig_dir, monkeypatch):
+    """The loop with read_pixels (the default) against the loop searching every pixel: the same
+    losses and evaluations at every step, on the tiny deeplab (batch norm and all)."""
+    import functools
+
+    from crossview.train import loop
+    from tests.crossview.train.runs import run
+
+    spec = tiny_spec(rig_dir, triplet_batch=3, iterations=6, eval_interval=3)
+    data, eval_set = load(spec)
+    searched: list[int] = []
+
+    def counting(jobs, roi, **kwargs):
+        wanted = kwargs.get("wanted")
+        searched.append(sum(int(w.sum()) if w is not None else j[0].height * j[0].width
+                            for w, j in zip(wanted or [None] * len(jobs), jobs)))
+        return shape_transfer_many(jobs, roi, **kwargs)
+
+    monkeypatch.setattr("crossview.train.method.shape_transfer_many", counting)
+    selected = run(spec, data, eval_set)
+    read_counts, searched[:] = list(searched), []
+    monkeypatch.setattr(loop, "triplet_cross_loss", functools.partial(triplet_cross_loss, only_read=False))
+    every = run(spec, data, eval_set)
+    assert selected.losses == every.losses and selected.evaluations == every.evaluations
+    assert all("loss/cross" in row for row in every.losses)
+    assert sum(read_counts) < sum(searched)  # rays were skipped, and it made no difference
