@@ -1,9 +1,10 @@
 """Map values above 1, and values that are no beliefs at all.
 
 "The tensor (CUDA) search is wrong on maps > 1": map VALUES above 1. They are not exotic: a
-rig of K >= 2 classes transfers ``subject_probability`` (the sum of the K subject channels of a
-softmax, crossview/geometry/class_bounds.py), which rounds above 1 by an ulp or two on many
-pixels in float32 (and some in float64). The pruned tensor search
+sum of the K subject channels of a softmax rounds above 1 by an ulp or two on many pixels in
+float32 (and some in float64); a rig of K >= 2 classes transferred that sum until
+``subject_probability`` (crossview/geometry/class_bounds.py) cut it to 1, and shape_transfer
+still takes such maps from any caller, so the searches must agree on them. The pruned tensor search
 (:func:`best_samples_pruned`, the search on CUDA) bounded a segment it cannot bound from the
 pyramid (an end near or outside a map's border, or a box too large) by the no-evidence value 1,
 which bounds nothing when a map holds more than 1: it skipped segments holding the maximum and
@@ -23,7 +24,6 @@ import torch
 import torch.nn.functional as F
 
 from crossview.geometry import shape_transfer
-from crossview.geometry.class_bounds import subject_probability
 from crossview.geometry.sampling import DEFAULT_MAX_MEMORY_BYTES
 from crossview.geometry.transfer import search_mode, shape_transfer_many
 from crossview.geometry.transfer.compiled import best_samples_compiled
@@ -40,15 +40,19 @@ from tests.crossview.geometry.test_transfer_early_exit import ROI_HI, ROI_LO, SI
 MAX = DEFAULT_MAX_MEMORY_BYTES
 
 
+def class_sum(class_probs: torch.Tensor) -> torch.Tensor:
+    """The subject channels' plain sum (dim 1), not cut to 1 as ``subject_probability`` cuts it."""
+    return class_probs[:, 1:].sum(dim=1)
+
+
 def class_sum_maps(n: int, seed: int, dtype) -> torch.Tensor:
-    """(1, n, H, W): ``subject_probability`` of a 3-class softmax, as a multi-class run
-    transfers it; many values round above 1."""
+    """(1, n, H, W): the subject channels' sum of a 3-class softmax; many values round above 1."""
     g = torch.Generator().manual_seed(seed)
     W, H = SIZE
     logits = F.interpolate(torch.randn(n, 4, H // 6 + 2, W // 6 + 2, generator=g, dtype=dtype), size=(H, W),
                            mode="bicubic", align_corners=True)
     logits[:, 0] -= 4
-    return subject_probability(torch.softmax(6 * logits, 1))[None]
+    return class_sum(torch.softmax(6 * logits, 1))[None]
 
 
 def maps_above_one(kind: str, n: int, seed: int, dtype) -> torch.Tensor:
@@ -112,7 +116,7 @@ def _ring():
 def test_tensor_search_bounds_the_truth_on_exact_class_sum_maps(method, dtype):
     # Exact masks as a 3-class network that is sure of them would give them: on the subject the
     # background's logit is -40 and the probability is split at random between the 3 classes;
-    # subject_probability of it rounds above 1 on some of the subject's pixels. The tensor
+    # the subject channels' sum rounds above 1 on some of the subject's pixels. The tensor
     # search must still cover the truth and give the compiled search's values exactly.
     scene = _ring()
     cameras, masks = cropped_views(scene, 0, size=64)
@@ -120,7 +124,7 @@ def test_tensor_search_bounds_the_truth_on_exact_class_sum_maps(method, dtype):
     split = torch.rand((3, *masks.shape), generator=g, dtype=torch.float64)
     fg = masks.to(torch.float64)
     logits = torch.stack([80 * (1 - fg) - 40, *(3 * split - 40 * (1 - fg))], 1)
-    probs = subject_probability(torch.softmax(logits.to(dtype), 1))
+    probs = class_sum(torch.softmax(logits.to(dtype), 1))
     assert bool((probs > 1).any())  # the path under test
     target = 0
     truth = masks[target].bool()
