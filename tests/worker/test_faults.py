@@ -22,7 +22,10 @@ LONG = {"iterations": 30, "checkpoint_interval": 4, "eval_interval": 10, "log_in
 
 @pytest.fixture
 def wapi(settings):
-    with serving(settings, lease_seconds=3.0, lease_sweep_seconds=0.2) as client:
+    # Short enough that a paused worker's lease lapses within a test, long enough that a working
+    # worker's does not: with 3 s (a heartbeat a second) the second worker of the takeover test
+    # lost its lease too once on a loaded machine (claim log: lapsed, lapsed, succeeded).
+    with serving(settings, lease_seconds=6.0, lease_sweep_seconds=0.2) as client:
         yield client
 
 
