@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from typing import Sequence
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -138,12 +139,16 @@ def shape_transfer_many(
     B, n, H, W = maps[0].shape
     maps = torch.stack(maps, 1).reshape(B, len(jobs) * n, H, W)
     if method == "direct" and use_compiled_search(maps):
-        plan = combined_direct_plan_cpu([(job[0], list(job[1])) for job in jobs], lo, hi, maps.dtype)
+        # The wanted rays only, selected while the plan is composed (the whole plan's selection
+        # cost more than it saved: ~6 ms per training step in a profile, mostly tensor indexing).
+        per_job = None if selected is None else np.split(selected.numpy(), np.cumsum(
+            [job[0].height * job[0].width for job in jobs])[:-1])
+        plan = combined_direct_plan_cpu([(job[0], list(job[1])) for job in jobs], lo, hi, maps.dtype, per_job)
     else:
         plan = combine_plans([plan_for(method, target, list(sources), lo, hi, maps.dtype, maps.device)
                               for target, sources, _ in jobs])
-    if selected is not None:
-        plan = select_rays(plan, selected)
+        if selected is not None:
+            plan = select_rays(plan, selected)
     out = search_rays(maps, plan, max_memory_bytes, robust=robust)
     if selected is not None:
         out = torch.where(selected.to(out.device), out, out.new_ones(()))

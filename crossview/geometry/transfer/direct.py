@@ -54,18 +54,26 @@ def direct_pieces(target: Camera, sources: Sequence[Camera], lo, hi, dtype, devi
     return roi_rays, pieces
 
 
-def combined_direct_plan_cpu(jobs: Sequence[tuple[Camera, Sequence[Camera]]], lo, hi, dtype) -> RayPlan:
+def combined_direct_plan_cpu(jobs: Sequence[tuple[Camera, Sequence[Camera]]], lo, hi, dtype,
+                             wanted: Sequence[np.ndarray | None] | None = None) -> RayPlan:
     """``combine_plans([direct_plan(t, s, ...) for t, s in jobs])`` on the CPU, bitwise, in numpy.
 
     The training step's 9 transfers each need a plan; composing them with tensor operations
     cost ~0.2 ms each plus ~1 ms to concatenate (eager PyTorch pays microseconds per call),
     numpy's elementwise float32 arithmetic is the same IEEE arithmetic at a fraction of the
     overhead (tests compare the two field by field).
+
+    ``wanted``: per job None or a (H_t * W_t,) bool array; only the wanted pixels' rays are
+    composed, which is ``plans.select_rays`` of the whole plan (every field is per ray and
+    elementwise) without first building the rays it drops.
     """
     np_float = np.float32 if dtype == torch.float32 else np.float64
     parts = [direct_pieces(target, sources, lo, hi, dtype, "cpu") for target, sources in jobs]
     n = len(parts[0][1])
-    sizes = [roi_rays[0].shape[0] for roi_rays, _ in parts]
+    wanted = list(wanted) if wanted is not None else [None] * len(jobs)
+    # Row indices of each job's wanted rays (np.take with indices: ~3x faster than a boolean mask here).
+    kept = [None if w is None else np.flatnonzero(w[roi_rays[0].numpy()]) for w, (roi_rays, _) in zip(wanted, parts)]
+    sizes = [roi_rays[0].shape[0] if k is None else int(k.shape[0]) for k, (roi_rays, _) in zip(kept, parts)]
     total = sum(sizes)
     # Filled in place, job after job (no per-job stacking and concatenating).
     rays = np.empty(total, np.int64)
@@ -74,23 +82,27 @@ def combined_direct_plan_cpu(jobs: Sequence[tuple[Camera, Sequence[Camera]]], lo
     counts = np.empty(total, np.int64)
     job = np.repeat(np.arange(len(jobs), dtype=np.int32), sizes)
     start, offset = 0, 0
-    for (target, _), (roi_rays, pieces), size in zip(jobs, parts, sizes):
+    for (target, _), (roi_rays, pieces), size, keep in zip(jobs, parts, sizes, kept):
         if len(pieces) != n:
             raise ValueError(f"jobs: every job needs {n} sources like jobs[0], got {len(pieces)}")
         end = start + size
-        near, far = roi_rays[1].numpy(), roi_rays[2].numpy()
-        speed = pieces[0][2].numpy()
+
+        def rows(x):  # this job's per-ray array, on the wanted rays only
+            return x.numpy() if keep is None else np.take(x.numpy(), keep, axis=0)
+
+        near, far = rows(roi_rays[1]), rows(roi_rays[2])
+        speed = rows(pieces[0][2])
         for i, piece in enumerate(pieces):
-            a[i, start:end], b[i, start:end] = piece[0].numpy(), piece[1].numpy()
+            a[i, start:end], b[i, start:end] = rows(piece[0]), rows(piece[1])
             if i:
-                speed = np.maximum(speed, piece[2].numpy())
+                speed = np.maximum(speed, rows(piece[2]))
         length = far - near
         count = np.maximum(np.ceil(length * speed / np_float(MAX_STEP_PX)).astype(np.int64), 0) + 1
         many = count > 1
         step[start:end] = np.where(many, length / np.maximum(count - 1, 1).astype(np_float), np_float(0))
         first[start:end] = np.where(many, near, (near + far) / np_float(2))
         counts[start:end] = count
-        rays[start:end] = roi_rays[0].numpy() + offset
+        rays[start:end] = rows(roi_rays[0]) + offset
         start, offset = end, offset + target.height * target.width
     return RayPlan(rays=torch.from_numpy(rays), a=torch.from_numpy(a), b=torch.from_numpy(b),
                    first=torch.from_numpy(first), step=torch.from_numpy(step), counts=torch.from_numpy(counts),

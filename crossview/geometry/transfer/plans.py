@@ -197,12 +197,15 @@ def select_rays(plan: RayPlan, wanted: Tensor) -> RayPlan:
     """The plan's rays whose target pixel is ``wanted`` ((pixels,) bool), in the plan's order.
 
     Each ray's search is its own, so the rays kept find the same winners as in the whole plan."""
-    keep = wanted.to(plan.rays.device)[plan.rays]
+    keep = wanted.to(plan.rays.device).index_select(0, plan.rays)
     if bool(keep.all()):
         return plan
     index = torch.nonzero(keep).squeeze(1)
-    return RayPlan(plan.rays[index], plan.a[:, index], plan.b[:, index], plan.first[index], plan.step[index],
-                   plan.counts[index], plan.pixels, None if plan.job is None else plan.job[index])
+    # index_select, not advanced indexing: about 4x faster on these (n, R, 3) arrays (measured ad hoc).
+    return RayPlan(plan.rays.index_select(0, index), plan.a.index_select(1, index), plan.b.index_select(1, index),
+                   plan.first.index_select(0, index), plan.step.index_select(0, index),
+                   plan.counts.index_select(0, index), plan.pixels,
+                   None if plan.job is None else plan.job.index_select(0, index))
 
 
 def sorted_by_count(plan: RayPlan) -> tuple[RayPlan, Tensor | None]:

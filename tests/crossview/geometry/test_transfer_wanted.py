@@ -83,3 +83,24 @@ def test_nothing_wanted_searches_nothing_and_is_one(search):
     with search_mode(search):
         out = shape_transfer_many(jobs, ROI, method="direct", wanted=nothing)
     assert all(bool((o == 1).all()) for o in out)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_composing_only_the_wanted_rays_is_selecting_them_from_the_whole_plan(dtype):
+    """The compiled direct path composes the wanted rays only (combined_direct_plan_cpu's
+    ``wanted``); the other paths select them from the whole plan (plans.select_rays). Field for
+    field the same plan."""
+    from crossview.geometry.transfer.direct import combined_direct_plan_cpu
+    from crossview.geometry.transfer.plans import select_rays
+
+    jobs, _, wanted = jobs_and_wanted(dtype)
+    pairs = [(t, list(s)) for t, s, _ in jobs]
+    flat = [None if w is None else w.reshape(-1).numpy() for w in wanted]
+    whole = combined_direct_plan_cpu(pairs, ROI_LO, ROI_HI, dtype)
+    mask = torch.cat([torch.ones(t.height * t.width, dtype=torch.bool) if w is None else w.reshape(-1)
+                      for (t, _), w in zip(pairs, wanted)])
+    selected = select_rays(whole, mask)
+    composed = combined_direct_plan_cpu(pairs, ROI_LO, ROI_HI, dtype, flat)
+    assert composed.pixels == selected.pixels and 0 < composed.rays.numel() < whole.rays.numel()
+    for name in ("rays", "a", "b", "first", "step", "counts", "job"):
+        assert torch.equal(getattr(composed, name), getattr(selected, name)), name
