@@ -103,11 +103,14 @@ class Worker:
         """Pay the process's one-off costs before holding any lease (worker/warmup.py)."""
         from crossview.worker.warmup import warm_up
 
+        log.info("worker %s: warming up before the first claim (--no-warm-up skips it)", self.id)
         try:
             try:
                 self._warming = True
-                if not self.shutdown.is_set():
-                    warm_up()
+                # A SIGTERM between the line above and the flag only set the shutdown event.
+                if self.shutdown.is_set():
+                    raise WarmUpStopped
+                warm_up()
             finally:
                 self._warming = False
         except WarmUpStopped:

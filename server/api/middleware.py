@@ -30,7 +30,8 @@ class _TooLarge(HTTPException):
 DRAIN_BYTES = 64 * 1024 * 1024
 
 
-async def _drain(receive, budget: int) -> None:
+async def drain(receive, budget: int) -> None:
+    """Read and discard the request body, at most about ``budget`` bytes of it."""
     while budget > 0:
         event = await receive()
         if event["type"] != "http.request":
@@ -54,7 +55,7 @@ class UploadLimit:
         length = dict(scope["headers"]).get(b"content-length")
         if length is not None and length.isdigit() and int(length) > self.max_bytes:
             if int(length) <= self.max_bytes + DRAIN_BYTES:
-                await _drain(receive, DRAIN_BYTES)
+                await drain(receive, DRAIN_BYTES)
             return await _send_json(send, 413, message)
         received = 0
         started = False
@@ -66,7 +67,7 @@ class UploadLimit:
                 received += len(event.get("body", b""))
                 if received > self.max_bytes:
                     if event.get("more_body", False):
-                        await _drain(receive, DRAIN_BYTES)
+                        await drain(receive, DRAIN_BYTES)
                     raise _TooLarge(message)
             return event
 

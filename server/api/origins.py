@@ -17,16 +17,20 @@ from __future__ import annotations
 
 import json
 
-from crossview.server.api.middleware import RECORDING_PATH
+from crossview.server.api.middleware import RECORDING_PATH, drain
 from crossview.server.core.origins import OriginRules
 
 UNSAFE = {"POST", "PUT", "PATCH", "DELETE"}
 OTHER_SITES = {"cross-site", "same-site"}
+# A refused request's body is read and discarded up to this size before the answer: answering and
+# closing while the body still arrives resets the connection, and the client loses the answer
+# (CI, 2026-12-21). A larger declared body is not read: its sender may lose the 403.
+REFUSED_DRAIN_BYTES = 1024 * 1024
 FRAME_HEADERS = [(b"x-frame-options", b"SAMEORIGIN"), (b"content-security-policy", b"frame-ancestors 'self'")]
 
 
 async def refuse(send, status: int, detail: str) -> None:
-    """Answer ``{"detail": ...}`` without running the app (and without reading the body)."""
+    """Answer ``{"detail": ...}`` without running the app."""
     body = json.dumps({"detail": detail}).encode()
     await send({"type": "http.response.start", "status": status,
                 "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode()),
@@ -89,6 +93,9 @@ class BrowserGuard:
             return await self.app(scope, receive, send)
         refused = self.refusal(scope)
         if refused is not None:
+            length = dict(scope["headers"]).get(b"content-length", b"")
+            if length.isdigit() and int(length) <= REFUSED_DRAIN_BYTES:
+                await drain(receive, REFUSED_DRAIN_BYTES)
             return await refuse(send, *refused)
 
         async def framed(event):

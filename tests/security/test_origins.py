@@ -9,6 +9,7 @@ and checks the exact answer and that a refused request changed nothing in the st
 """
 from __future__ import annotations
 
+import json
 import socket
 import time
 from urllib.parse import parse_qs, urlparse
@@ -186,6 +187,38 @@ def test_every_unsafe_method_and_a_multipart_upload_are_refused_from_another_ori
     for answer in answers:
         assert (answer.status_code, answer.json()) == (403, origin_refused(FOREIGN)), answer.request.method
     assert api.get(f"/api/rigs/{rig['id']}").json()["cameras"] == 0
+
+
+def test_a_refused_request_s_body_arriving_while_it_is_answered_does_not_reset_the_answer(api):
+    """The refusal reaches the client whole whenever the body arrives. A server that answers the
+    headers and closes while body bytes sit unread in its socket resets the connection, and the
+    client loses the 403 it was sent (CI, 2026-12-21: httpx.ReadError on a refused upload). Before
+    the guard read the body, 50-69 of these 300 connections were reset (2026-12-21)."""
+    body = b"x" * 4096
+    head = (f"POST /api/rigs/dome/calibration HTTP/1.1\r\nHost: 127.0.0.1:{api.server.port}\r\n"
+            f"Origin: {FOREIGN}\r\nContent-Type: application/octet-stream\r\n"
+            f"Content-Length: {len(body)}\r\n\r\n").encode()
+    answers, resets = [], []
+    with unchanged(api.services):
+        for attempt in range(300):
+            with socket.create_connection(("127.0.0.1", api.server.port), timeout=30) as sock:
+                sock.sendall(head)
+                time.sleep((attempt % 20) * 0.0002)  # 0-4 ms: the body lands before, during or after the answer
+                answer = b""
+                try:
+                    sock.sendall(body)
+                    time.sleep(0.002)
+                    while chunk := sock.recv(65536):
+                        answer += chunk
+                except ConnectionResetError:
+                    resets.append(attempt)
+                    continue
+            answers.append(answer)
+    assert resets == []
+    for answer in answers:
+        status_line, _, rest = answer.partition(b"\r\n")
+        assert status_line == b"HTTP/1.1 403 Forbidden", answer[:300]
+        assert json.loads(rest.partition(b"\r\n\r\n")[2]) == origin_refused(FOREIGN)
 
 
 def test_requests_without_origin_and_from_the_servers_own_origin_pass(api, synth_folder):

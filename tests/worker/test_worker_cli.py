@@ -154,7 +154,7 @@ def test_sigterm_in_the_warm_up_stops_it_and_exits_0(settings, tokens, tmp_path)
                                      "--token", worker_token, "--threads", "1", "--poll-seconds", "0.2",
                                      "--cache-dir", str(tmp_path / "cache")], stdout=out, stderr=subprocess.STDOUT)
         try:
-            wait_for(lambda: "registered as" in log.read_text(), 60, "the worker to register")
+            wait_for(lambda: "warming up before the first claim" in log.read_text(), 60, "the warm-up to start")
             sent = time.monotonic()
             proc.send_signal(signal.SIGTERM)
             assert proc.wait(timeout=60) == 0, log.read_text()[-3000:]
