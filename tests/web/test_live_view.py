@@ -59,8 +59,13 @@ def test_a_running_run_links_its_live_stream_and_the_viewer_receives_it(service,
     want = f"Recording:crossview:{run}"
     # Polled every 500 ms, not every animation frame: each poll serializes the viewer's state
     # (and below, its whole recording) inside the page the viewer is drawing in.
-    page.wait_for_function("(want) => new TextDecoder().decode(window._handle.viewer_state()).includes(want)",
-                           arg=want, timeout=120_000, polling=500)
+    try:
+        page.wait_for_function("(want) => new TextDecoder().decode(window._handle.viewer_state()).includes(want)",
+                               arg=want, timeout=120_000, polling=500)
+    except Exception:
+        state = protobuf_strings(page_bytes(page, "window._handle.viewer_state()"))
+        raise AssertionError(f"the viewer never named {want}: its state {sorted(state)[:40]}, console "
+                             f"{page.console_lines[-20:]}, processes {service.processes.logs()[-6000:]}") from None
     state = protobuf_strings(page_bytes(page, "window._handle.viewer_state()"))
     assert want in state, sorted(state)
     # Iterations keep arriving while it runs: the viewer's store grows between two reads.

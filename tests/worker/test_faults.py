@@ -107,7 +107,9 @@ def test_worker_whose_lease_was_taken_over_gives_the_run_up(wapi, synth_folder, 
     try:
         wait_for(lambda: wapi.services.runs.get(run).state == "queued", 30, "the lease to lapse")
         other = workers.start(wapi.server.url, "--exit-when-idle", "5")
-        wait_for(lambda: wapi.services.runs.get(run).attempt == 2, 60, "another worker to take the run")
+        # Its warm-up comes first (worker/warmup.py): 10-50 s on a loaded machine, and 60 s did not
+        # cover warm-up and claim in a 4-worker suite on a machine with 15% steal (2026-12-21).
+        wait_for(lambda: wapi.services.runs.get(run).attempt == 2, 180, "another worker to take the run")
     finally:
         paused.send_signal(signal.SIGCONT)
     first_worker = store_of(wapi.services).claim_log(run)[0][2]
