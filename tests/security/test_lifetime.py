@@ -322,7 +322,13 @@ def test_the_collector_removes_what_no_committed_row_names_once_past_the_grace_p
         assert {sha: missing[sha] >= born[sha] + grace for sha in doomed} == {sha: True for sha in doomed}
         files = set(blob_files(settings))
         assert named <= files
-        assert not ({orphan} | only_gone_blobs) & blob_rows(services)
+        # A file leaves the blob folder when the collector takes it into its trash, before the
+        # transaction that deletes its row commits (server/store/blob_gc.py, steps 2-3): the rows
+        # go within the pass, which a loaded machine can stretch (CI-like run, 2026-12-21).
+        gone_rows = time.monotonic() + 60
+        while leftover := ({orphan} | only_gone_blobs) & blob_rows(services):
+            assert time.monotonic() < gone_rows, f"rows the collector left: {leftover}"
+            time.sleep(0.05)
         assert stray_new in files
         assert set(served_blobs(api, api.get(f"/api/rigs/{kept['id']}/manifest").json()).values()) == {200}
         assert api.get(f"/api/runs/{run}/recording.rrd").content == b"R" * 1000
