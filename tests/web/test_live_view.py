@@ -13,6 +13,8 @@ from tests.support.servers import free_port
 from tests.web.conftest import Service, page_bytes, protobuf_strings, shot
 from tests.web.test_scale import synth_and_upload
 
+VIEWER_VIEWPORT = {"width": 800, "height": 500}
+
 
 @pytest.fixture(scope="module")
 def service(tmp_path_factory, processes) -> Service:
@@ -50,8 +52,18 @@ def test_a_running_run_links_its_live_stream_and_the_viewer_receives_it(service,
     assert page.input_value("#live-command") == f"rerun {service.live_url}"
     shot(page, "15-run-with-live-link")
 
+    # The viewer redraws every arriving iteration, in software (no GPU), on the page's thread that
+    # also takes the stream in: at the page's 1300x900 its recording was named 26-33 s after it
+    # started, at 800x500 3-3.4 s, the whole test 139-169 s against 77-91 s, under four CPU hogs
+    # on 2 cores (2026-12-21, docs/benchmarks.md "The live viewer's test"). CI's loaded machine
+    # starved the big page for minutes.
+    page.set_viewport_size(VIEWER_VIEWPORT)
+    opened = time.monotonic()
+    phases = {}  # seconds since the viewer's page was opened, for the failure message
     page.goto(f"{service.url}{href}")
+    phases["loaded"] = round(time.monotonic() - opened, 1)
     page.wait_for_function("() => window._handle", timeout=120_000)
+    phases["handle"] = round(time.monotonic() - opened, 1)
     # The viewer's own state (WebHandle.viewer_state()) names the run's recording once the stream
     # has reached it through the proxy; a viewer that cannot reach the proxy shows none. (Here the
     # page's origin is loopback, which rerun allows anyway; tests/worker/test_live.py checks that
@@ -62,9 +74,12 @@ def test_a_running_run_links_its_live_stream_and_the_viewer_receives_it(service,
     try:
         page.wait_for_function("(want) => new TextDecoder().decode(window._handle.viewer_state()).includes(want)",
                                arg=want, timeout=120_000, polling=500)
-    except Exception:
+    except Exception as exc:
+        phases[f"wait ended ({type(exc).__name__}: {str(exc)[:300]})"] = round(time.monotonic() - opened, 1)
         state = protobuf_strings(page_bytes(page, "window._handle.viewer_state()"))
-        raise AssertionError(f"the viewer never named {want}: its state {sorted(state)[:40]}, console "
+        phases["state read back"] = round(time.monotonic() - opened, 1)
+        raise AssertionError(f"the viewer never named {want}: phases {phases}, {len(page.console_lines)} console "
+                             f"lines, its state {sorted(state)[:40]}, console "
                              f"{page.console_lines[-20:]}, processes {service.processes.logs()[-6000:]}") from None
     state = protobuf_strings(page_bytes(page, "window._handle.viewer_state()"))
     assert want in state, sorted(state)

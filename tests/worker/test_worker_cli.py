@@ -20,7 +20,7 @@ from tests.worker.service import queue_runs, wait_for
 
 
 IDLE_EXIT_WALL = 2.0  # seconds from SIGTERM to an idle worker's exit
-IDLE_EXIT_CPU = 0.4   # CPU seconds the worker spends on it
+IDLE_EXIT_CPU_SHARE = 0.5  # of the CPU seconds the same exit takes without gc.freeze
 
 
 def cpu_seconds(pid: int) -> float:
@@ -103,42 +103,62 @@ def test_idle_exit_ends_the_worker_and_max_runs_stops_after_n(settings, synth_fo
                 services.close()
 
 
+# The same worker with ``gc.freeze`` made a no-op: its exit as it was before worker/cli.py froze
+# the heap, the reference the idle exit's CPU is measured against on the same machine, at the
+# same time.
+WITHOUT_FREEZE = ("-c", "import gc, sys; gc.freeze = lambda: None; from crossview.cli import main; sys.exit(main())")
+
+
+def idle_exit(url: str, token: str, tmp_path: Path, name: str, interpreter_args: tuple[str, ...]) -> tuple[float, float]:
+    """Start an idle ``crossview worker`` (``python INTERPRETER_ARGS worker ...``), let it poll an
+    empty queue, SIGTERM it: (wall seconds to its exit, CPU seconds it spent on the exit)."""
+    log = tmp_path / f"{name}.log"
+    with open(log, "wb") as out:
+        proc = subprocess.Popen([sys.executable, *interpreter_args, "worker", "--server", url,
+                                 "--token", token, "--threads", "1", "--no-warm-up",
+                                 "--poll-seconds", "0.2", "--cache-dir", str(tmp_path / "cache")],
+                                stdout=out, stderr=subprocess.STDOUT)
+    try:
+        wait_for(lambda: "registered as" in log.read_text(), 60, "the worker to register")
+        time.sleep(0.5)  # idle: a few empty polls
+        cpu_before = cpu_seconds(proc.pid)
+        sent = time.monotonic()
+        proc.send_signal(signal.SIGTERM)
+        while not (reaped := os.wait4(proc.pid, os.WNOHANG))[0]:  # wait4: the child's CPU time, all of it
+            assert time.monotonic() - sent < 10, f"no exit 10 s after SIGTERM: {log.read_text()[-3000:]}"
+            time.sleep(0.01)
+        took = time.monotonic() - sent
+        _, status, usage = reaped
+        proc.returncode = os.waitstatus_to_exitcode(status)
+        assert proc.returncode == 0, log.read_text()[-3000:]
+        assert "SIGTERM: stopping" in log.read_text()
+        return took, usage.ru_utime + usage.ru_stime - cpu_before
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
 @pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
 def test_sigterm_on_an_idle_worker_exits_0_at_once(settings, tokens, tmp_path):
+    """The whole exit, the interpreter's shutdown included, against the same exit without
+    worker/cli.py's ``gc.freeze`` (docs/benchmarks.md "Worker exit"). Measured alone here: 0.15-0.19
+    s of CPU with the freeze, 0.66-0.77 s without it. The CPU seconds tell the two apart whatever
+    the machine's load; an absolute CPU bound did not: CI's loaded 2-core machine once spent 0.45 s
+    on the frozen exit that takes 0.13-0.19 s here under four CPU hogs (2026-12-21). So the two
+    exits are measured in turns, twice each, and the least of each (the least disturbed) compared.
+    The wall bound catches a wait (a thread sleeping its interval, a join)."""
     _, worker_token = tokens
     with serve_process(settings, "--workers", "0", "--require-tokens") as url:
-        log = tmp_path / "worker.log"
-        with open(log, "wb") as out:
-            proc = subprocess.Popen([sys.executable, "-m", "crossview.cli", "worker", "--server", url,
-                                     "--token", worker_token, "--threads", "1", "--no-warm-up",
-                                     "--poll-seconds", "0.2", "--cache-dir", str(tmp_path / "cache")],
-                                    stdout=out, stderr=subprocess.STDOUT)
-        try:
-            wait_for(lambda: "registered as" in log.read_text(), 60, "the worker to register")
-            time.sleep(0.5)  # idle: a few empty polls
-            cpu_before = cpu_seconds(proc.pid)
-            sent = time.monotonic()
-            proc.send_signal(signal.SIGTERM)
-            while not (reaped := os.wait4(proc.pid, os.WNOHANG))[0]:  # wait4: the child's CPU time, all of it
-                assert time.monotonic() - sent < 10, f"no exit 10 s after SIGTERM: {log.read_text()[-3000:]}"
-                time.sleep(0.01)
-            took = time.monotonic() - sent
-            _, status, usage = reaped
-            proc.returncode = os.waitstatus_to_exitcode(status)
-            assert proc.returncode == 0, log.read_text()[-3000:]
-            # The whole exit, the interpreter's shutdown included. Before worker/cli.py froze the
-            # heap for it: 0.6-0.8 s of CPU (0.7 s wall idle, 2-3.3 s on a loaded 2-core machine);
-            # after: 0.15-0.17 s of CPU, 0.2-0.8 s wall (docs/benchmarks.md "Worker exit").
-            # The CPU seconds tell the two apart whatever the machine's load; the wall bound
-            # catches a wait (a thread sleeping its interval, a join).
-            cpu = usage.ru_utime + usage.ru_stime - cpu_before
-            assert took < IDLE_EXIT_WALL, f"the idle worker took {took:.2f} s to exit after SIGTERM"
-            assert cpu < IDLE_EXIT_CPU, f"the idle worker spent {cpu:.2f} s of CPU exiting after SIGTERM"
-        finally:
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait()
-        assert "SIGTERM: stopping" in log.read_text()
+        frozen, unfrozen = [], []
+        for turn in range(2):
+            frozen.append(idle_exit(url, worker_token, tmp_path, f"frozen-{turn}", ("-m", "crossview.cli")))
+            unfrozen.append(idle_exit(url, worker_token, tmp_path, f"unfrozen-{turn}", WITHOUT_FREEZE))
+    cpu, reference = min(c for _, c in frozen), min(c for _, c in unfrozen)
+    assert max(w for w, _ in frozen) < IDLE_EXIT_WALL, f"the idle worker took {frozen} (wall s, CPU s) to exit"
+    assert cpu < IDLE_EXIT_CPU_SHARE * reference, (
+        f"the idle worker's exit cost {cpu:.2f} s of CPU, the same exit without gc.freeze {reference:.2f} s "
+        f"(all: frozen {frozen}, unfrozen {unfrozen})")
 
 
 @pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
