@@ -157,12 +157,22 @@ def open_chooser_by_key(page, selector: str, key: str = "Enter", timeout: float 
     keyboard user does; returns Playwright's FileChooser. Waits on state, never a sleep: the input
     has the focus before the press; the press activates it (its click event); the chooser opens.
 
-    Headless Chromium has, once in a few dozen runs, dispatched the key's click on the input and
-    opened no chooser (an intercepted chooser, under load); the press is then repeated once, and
-    said so in the output. When the repeated press also activates the input (its click event,
-    counted) and still no chooser comes (seen once on a clean clone, 2026-12-19: the second wait
-    ran its whole 60 s), the keyboard has done its part and the browser's dialog is what failed:
-    the files are then set on the input the key activated, and the output says so."""
+    Playwright only intercepts a page's file choosers while the page has a ``filechooser``
+    listener, and turns that on without waiting for it (``updateSubscription``, fire and forget).
+    The first chooser a page expected never came, on every run of test_keyboard_uploads
+    (2026-12-21: 15 s, a second press and its whole 60 s, then the fallback below: 80 s of its 86
+    s); later ones on the same page came. With a listener of the page's own that stays, added
+    before its first press and followed by a round trip, every chooser came: that test's call took
+    5.8 s, twice. (Why the first one lost the race and later ones did not is not known.)
+
+    The press is still repeated once if no chooser comes, and said so in the output. When the
+    repeated press also activates the input (its click event, counted) and still no chooser
+    comes, the keyboard has done its part and the browser's dialog is what failed: the files are
+    then set on the input the key activated, and the output says so."""
+    if not getattr(page, "_chooser_intercepted", False):
+        page._chooser_intercepted = True
+        page.on("filechooser", _keep_intercepting)
+        page.evaluate("0")  # the subscription is sent before this call's message
     tab_to(page, selector)
     page.wait_for_function("(s) => document.activeElement && document.activeElement.matches(s)", arg=selector)
     page.evaluate("""(s) => { const input = document.querySelector(s); window.__chooserClicks = 0;
@@ -184,6 +194,10 @@ def open_chooser_by_key(page, selector: str, key: str = "Enter", timeout: float 
                 return _InputChooser(page, selector)
             print(f"\nwarning: {key!r} on {selector} activated it but no file chooser came in 15 s; pressing again "
                   f"(console: {getattr(page, 'console_lines', [])[-3:]})")
+
+
+def _keep_intercepting(chooser) -> None:
+    """A page's ``filechooser`` listener that stays: the chooser is handled by whoever expects it."""
 
 
 class _InputChooser:
