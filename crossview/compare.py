@@ -151,7 +151,13 @@ def format_table(rows: list[dict], methods, counts) -> str:
     return "\n".join(lines)
 
 
-def plot(rows: list[dict], methods, counts, path: Path, title: str) -> None:
+NO_RESULTS_YET = "no finished run yet"
+
+
+def chart(rows: list[dict], methods, counts, title: str):
+    """The comparison's figure (a matplotlib Figure): mean IoU and pixel accuracy against the
+    number of labeled views, one curve per method with results. Axes without a curve say so
+    (:data:`NO_RESULTS_YET`), and get no legend."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -164,15 +170,28 @@ def plot(rows: list[dict], methods, counts, path: Path, title: str) -> None:
             pts = sorted((r["labeled"], r[key]) for r in rows if r["method"] == m and r.get(key) is not None)
             if pts:
                 ax.plot(*zip(*pts), marker="o", label=METHOD_NAMES.get(m, m), color=colors.get(m))
+        if not ax.lines:
+            ax.text(0.5, 0.5, NO_RESULTS_YET, transform=ax.transAxes, ha="center", va="center", color="0.4")
         ax.set_xlabel("labeled views")
         ax.set_ylabel(label)
         ax.set_xticks(list(counts))
         ax.grid(alpha=0.3)
-    axes[0].legend()
+    if axes[0].lines:
+        axes[0].legend()
     fig.suptitle(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    return fig
+
+
+def plot(rows: list[dict], methods, counts, path: Path, title: str) -> None:
+    """:func:`chart`, written to ``path`` as a PNG."""
+    import matplotlib.pyplot as plt
+
+    fig = chart(rows, methods, counts, title)
+    try:
+        fig.savefig(path, dpi=120)
+    finally:
+        plt.close(fig)
 
 
 def run_grid(base: ExperimentSpec, methods, counts, out: Path, *, pool: str = "half", progress: bool = True,

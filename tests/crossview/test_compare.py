@@ -109,3 +109,33 @@ def test_table_1_of_classes_gives_the_mean_and_each_class(tmp_path):
         read = list(csv.DictReader(fh))
     assert list(read[0])[7:11] == ["iou/animal1", "iou/animal2", "iou_full/animal1", "iou_full/animal2"]
     assert float(read[3]["iou/animal1"]) == rows[3]["iou/animal1"]
+
+
+
+def test_the_plot_of_a_comparison_with_no_results_says_so_and_warns_nothing(tmp_path):
+    """A comparison whose runs have not finished is plotted too (server/api/results.py's chart):
+    its axes say there is nothing yet, and matplotlib is not asked for a legend of no curves
+    (which warned, in the suite's output)."""
+    import warnings
+
+    import cv2
+    import matplotlib.pyplot as plt
+
+    from crossview.compare import NO_RESULTS_YET, chart, plot
+
+    unfinished = [{"method": "cross", "labeled": 1, "iou": None, "pixel_acc": None}]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        plot(unfinished, ["no_aug", "cross"], [1, 2], tmp_path / "empty.png", "nothing yet")
+    assert cv2.imread(str(tmp_path / "empty.png")) is not None
+    assert not plt.get_fignums()  # closed
+
+    empty = chart(unfinished, ["no_aug", "cross"], [1, 2], "nothing yet")
+    one = chart([{"method": "no_aug", "labeled": 1, "iou": 0.5, "pixel_acc": 0.9}], ["no_aug"], [1], "one")
+    try:
+        assert [[t.get_text() for t in ax.texts] for ax in empty.axes] == [[NO_RESULTS_YET], [NO_RESULTS_YET]]
+        assert empty.axes[0].get_legend() is None
+        assert [[t.get_text() for t in ax.texts] for ax in one.axes] == [[], []]
+        assert [t.get_text() for t in one.axes[0].get_legend().get_texts()] == ["No aug"]
+    finally:
+        plt.close("all")
