@@ -20,6 +20,7 @@ from tests.worker.service import queue_runs, wait_for
 
 
 IDLE_EXIT_WALL = 2.0  # seconds from SIGTERM to an idle worker's exit
+IDLE_STOP_SECONDS = 10.0  # from a run's end to --idle-exit 1's stop (1 s of empty queue, a few polls)
 IDLE_EXIT_CPU_SHARE = 0.5  # of the CPU seconds the same exit takes without gc.freeze
 
 
@@ -27,6 +28,15 @@ def cpu_seconds(pid: int) -> float:
     """The user and system CPU time process ``pid`` has used so far (/proc/PID/stat)."""
     fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def logged_at(log: str, text: str) -> float:
+    """The time (seconds, from the log line's own timestamp) of the first line of ``log`` holding
+    ``text``; the worker's lines start ``2026-12-21 18:46:12,907 crossview.worker INFO``."""
+    from datetime import datetime
+
+    line = next(line for line in log.splitlines() if text in line)
+    return datetime.strptime(line[:23], "%Y-%m-%d %H:%M:%S,%f").timestamp()
 
 
 def worker_cli(*args: str, timeout: float = 60) -> subprocess.CompletedProcess:
@@ -93,12 +103,14 @@ def test_idle_exit_ends_the_worker_and_max_runs_stops_after_n(settings, synth_fo
                 assert services.runs.get(first).state == "succeeded"
                 assert services.runs.get(second).state == "queued"
                 # --idle-exit 1: the second run, then an empty queue for 1 s, then exit 0.
-                started = time.monotonic()
                 done = worker_cli(*common, "--idle-exit", "1", timeout=180)
                 assert done.returncode == 0, done.stderr[-3000:]
                 assert services.runs.get(second).state == "succeeded"
-                assert "the queue stayed empty for 1 s: stopping" in done.stderr, done.stderr[-3000:]
-                assert time.monotonic() - started < 120
+                # Timed by the worker's own log, from the run's end to the stop: a process start
+                # under load (this test's whole call took 121 s beside six CPU hogs) is not in it.
+                finished = logged_at(done.stderr, f"run {second} succeeded")
+                stopping = logged_at(done.stderr, "the queue stayed empty for 1 s: stopping")
+                assert 1 <= stopping - finished < IDLE_STOP_SECONDS, done.stderr[-3000:]
             finally:
                 services.close()
 
